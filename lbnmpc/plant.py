@@ -1,0 +1,444 @@
+"""The uncertain plant ``x+ = f0(x, u) + z(x, u) θ + d``.
+
+A user writes the dynamics once, with the uncertain parameters θ inside, as CasADi
+expressions; the toolkit extracts ``f0`` (the part without θ) and the regressor
+``z = ∂f/∂θ`` by algorithmic differentiation and checks that the model is affine
+in θ. Every other module consumes a :class:`Plant`:
+
+* the nominal model ``f(x, u) = f0 + z θ0`` (the designer's guess θ0) carries the
+  safety guarantees (tubes, terminal set);
+* the learned model ``f0 + z θ̂`` carries the cost (θ̂ from an estimator);
+* the true model ``f0 + z θ_true (+ d)`` is used only by simulation.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._validate import as_vector, positive
+from .tubes import Box, HPolytope, as_set
+
+Time = Literal["discrete", "continuous"]
+
+_EQ_TOL = 1e-8
+
+
+def _call_user(fn: Callable[..., Any], x, u, theta, ntheta: int, what: str):
+    """Call ``fn(x, u)`` or ``fn(x, u, theta)`` depending on its signature."""
+    try:
+        n_args = len(inspect.signature(fn).parameters)
+    except (TypeError, ValueError):
+        n_args = 3 if ntheta else 2
+    if n_args >= 3:
+        out = fn(x, u, theta)
+    elif ntheta:
+        raise TypeError(f"{what} takes (x, u) but ntheta={ntheta}: it must take (x, u, theta)")
+    else:
+        out = fn(x, u)
+    if isinstance(out, list | tuple):
+        out = ca.vertcat(*out)
+    try:
+        out = ca.SX(out)
+    except NotImplementedError as exc:
+        raise TypeError(f"{what} must return a CasADi expression or a list of them") from exc
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Plant:
+    """An uncertain discrete-time model affine in its parameters.
+
+    Build one with :meth:`from_continuous` or :meth:`from_discrete` rather than
+    directly. Attributes are read-only; :meth:`replace` makes a modified copy.
+
+    Attributes
+    ----------
+    nx, nu, ntheta : int
+        State, input and parameter dimensions.
+    Ts : float or None
+        Sampling period in seconds (None for a purely discrete model without one).
+    f0, z : casadi.Function
+        ``f0(x, u) -> (nx,)`` and ``z(x, u) -> (nx, ntheta)`` with
+        ``x+ = f0 + z θ``.
+    rhs : casadi.Function or None
+        Continuous-time dynamics ``rhs(x, u, θ) -> dx/dt`` when the plant was built
+        from them.
+    theta_nominal : ndarray
+        The designer's guess θ0.
+    theta_box : Box or None
+        Where the true θ may lie (required for the uncertainty bound W).
+    theta_true : ndarray or None
+        The true θ, used only when simulating.
+    X, U : Box or HPolytope or None
+        State and input constraint sets.
+    D : Box or None
+        Additive disturbance set for ``d``, beyond the parametric error.
+    x_e, u_e : ndarray
+        The equilibrium the terminal ingredients are designed around.
+    discretization : str
+        "euler" or "exact" (from_discrete) — how the model's step was formed.
+    """
+
+    nx: int
+    nu: int
+    ntheta: int
+    Ts: float | None
+    f0: ca.Function
+    z: ca.Function
+    theta_nominal: NDArray[np.float64] = field(default=None)  # type: ignore[assignment]
+    theta_box: Box | None = None
+    theta_true: NDArray[np.float64] | None = None
+    X: Box | HPolytope | None = None
+    U: Box | HPolytope | None = None
+    D: Box | None = None
+    x_e: NDArray[np.float64] = field(default=None)  # type: ignore[assignment]
+    u_e: NDArray[np.float64] = field(default=None)  # type: ignore[assignment]
+    rhs: ca.Function | None = None
+    discretization: str = "exact"
+    name: str = "plant"
+    state_names: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+    theta_names: tuple[str, ...] = ()
+
+    # ------------------------------------------------------------------ construction
+    def __post_init__(self) -> None:
+        for attr in ("nx", "nu"):
+            v = getattr(self, attr)
+            if not isinstance(v, int | np.integer) or v <= 0:
+                raise ValueError(f"{attr} must be a positive integer, got {v!r}")
+        if not isinstance(self.ntheta, int | np.integer) or self.ntheta < 0:
+            raise ValueError(f"ntheta must be a non-negative integer, got {self.ntheta!r}")
+        if self.Ts is not None:
+            object.__setattr__(self, "Ts", positive(self.Ts, "Ts"))
+        nx, nu, p = self.nx, self.nu, self.ntheta
+        tn = as_vector(self.theta_nominal if p else np.zeros(0), "theta_nominal", p)
+        object.__setattr__(self, "theta_nominal", tn)
+        if self.theta_true is not None:
+            object.__setattr__(self, "theta_true", as_vector(self.theta_true, "theta_true", p))
+        if self.theta_box is not None:
+            tb = as_set(self.theta_box, "theta_box", p)
+            if not isinstance(tb, Box):
+                raise TypeError("theta_box must be a Box or a (lower, upper) pair")
+            if not tb.contains(tn, tol=1e-12):
+                raise ValueError(f"theta_nominal {tn} lies outside theta_box "
+                                 f"[{tb.lb}, {tb.ub}]")
+            if self.theta_true is not None and not tb.contains(self.theta_true, tol=1e-12):
+                raise ValueError(f"theta_true {self.theta_true} lies outside theta_box "
+                                 f"[{tb.lb}, {tb.ub}]")
+            object.__setattr__(self, "theta_box", tb)
+        if self.X is not None:
+            object.__setattr__(self, "X", as_set(self.X, "X", nx))
+        if self.U is not None:
+            object.__setattr__(self, "U", as_set(self.U, "U", nu))
+        if self.D is not None:
+            D = as_set(self.D, "D", nx)
+            if not isinstance(D, Box):
+                raise TypeError("D must be a Box or a (lower, upper) pair")
+            object.__setattr__(self, "D", D)
+        x_e = np.zeros(nx) if self.x_e is None else as_vector(self.x_e, "x_e", nx)
+        u_e = np.zeros(nu) if self.u_e is None else as_vector(self.u_e, "u_e", nu)
+        for a in (tn, x_e, u_e):
+            a.setflags(write=False)
+        object.__setattr__(self, "x_e", x_e)
+        object.__setattr__(self, "u_e", u_e)
+        for attr, n, prefix in (("state_names", nx, "x"), ("input_names", nu, "u"),
+                                ("theta_names", p, "theta")):
+            names = tuple(getattr(self, attr)) or tuple(f"{prefix}{i + 1}" for i in range(n))
+            if len(names) != n:
+                raise ValueError(f"{attr} must have {n} entries, got {len(names)}")
+            object.__setattr__(self, attr, names)
+        self._check_functions()
+        self._build_models()
+        self._check_equilibrium()
+
+    def _check_functions(self) -> None:
+        nx, nu, p = self.nx, self.nu, self.ntheta
+        for fn, name, n_in, outs in ((self.f0, "f0", 2, [(nx, 1)]),
+                                     (self.z, "z", 2, [(nx, p)])):
+            if not isinstance(fn, ca.Function):
+                raise TypeError(f"{name} must be a casadi.Function")
+            if fn.n_in() != n_in or fn.size_in(0) != (nx, 1) or fn.size_in(1) != (nu, 1):
+                raise ValueError(f"{name} must take (x: {nx}, u: {nu})")
+            if fn.size_out(0) != outs[0] and not (p == 0 and name == "z"):
+                raise ValueError(f"{name} must return shape {outs[0]}, got {fn.size_out(0)}")
+
+    def _build_models(self) -> None:
+        nx, nu, p = self.nx, self.nu, self.ntheta
+        x = ca.SX.sym("x", nx)
+        u = ca.SX.sym("u", nu)
+        th = ca.SX.sym("theta", p)
+        zx = self.z(x, u) if p else ca.SX(nx, 0)
+        learned = self.f0(x, u) + (ca.mtimes(zx, th) if p else 0)
+        nominal = self.f0(x, u) + (ca.mtimes(zx, ca.DM(self.theta_nominal)) if p else 0)
+        object.__setattr__(self, "_f_learned",
+                           ca.Function("f_learned", [x, u, th], [learned],
+                                       ["x", "u", "theta"], ["x_next"]))
+        object.__setattr__(self, "_f_nominal",
+                           ca.Function("f_nominal", [x, u], [nominal], ["x", "u"], ["x_next"]))
+        jac = [ca.jacobian(learned, x), ca.jacobian(learned, u)]
+        object.__setattr__(self, "_jac_d", ca.Function("jac_d", [x, u, th], jac))
+        if self.rhs is not None:
+            r = self.rhs(x, u, th)
+            object.__setattr__(self, "_jac_c", ca.Function(
+                "jac_c", [x, u, th], [ca.jacobian(r, x), ca.jacobian(r, u)]))
+
+    def _check_equilibrium(self) -> None:
+        nxt = np.asarray(self._f_nominal(self.x_e, self.u_e)).ravel()
+        err = np.abs(nxt - self.x_e).max()
+        scale = max(1.0, float(np.abs(self.x_e).max()))
+        if not np.isfinite(err) or err > _EQ_TOL * scale:
+            raise ValueError(
+                f"(x_e, u_e) = ({self.x_e}, {self.u_e}) is not an equilibrium of the nominal "
+                f"model: f(x_e, u_e) - x_e = {nxt - self.x_e} (max {err:.3g}); choose u_e that "
+                f"holds x_e, or a different x_e")
+
+    @classmethod
+    def from_continuous(cls, rhs: Callable[..., Any], nx: int, nu: int, Ts: float,
+                        ntheta: int = 0, *, method: Literal["euler"] = "euler",
+                        **kwargs: Any) -> Plant:
+        """Build a plant from continuous-time dynamics ``dx/dt = rhs(x, u[, theta])``.
+
+        The model is the explicit Euler step ``x + Ts rhs(x, u, θ)`` (the paper's eq. 49),
+        which keeps the θ-affine form; simulate the true plant more accurately with
+        :meth:`simulate_step` (``integrator="rk4"``), the difference then being model error.
+
+        Parameters
+        ----------
+        rhs : callable
+            ``rhs(x, u)`` or ``rhs(x, u, theta)`` on CasADi SX symbols, returning the
+            time derivative (an expression or a list of them), affine in ``theta``.
+        nx, nu, ntheta : int
+            Dimensions.
+        Ts : float
+            Sampling period, > 0.
+        method : {"euler"}
+            Discretization of the model. Only Euler preserves affinity in θ.
+        **kwargs
+            The remaining :class:`Plant` attributes (theta_nominal, theta_box, theta_true,
+            X, U, D, x_e, u_e, name, state_names, input_names, theta_names).
+        """
+        Ts = positive(Ts, "Ts")
+        if method != "euler":
+            raise ValueError(f"method must be 'euler' (the only θ-affine scheme), got {method!r}")
+        x = ca.SX.sym("x", nx)
+        u = ca.SX.sym("u", nu)
+        th = ca.SX.sym("theta", ntheta)
+        xdot = _call_user(rhs, x, u, th, ntheta, "rhs")
+        if xdot.shape != (nx, 1):
+            raise ValueError(f"rhs must return {nx} derivatives, got shape {xdot.shape}")
+        rhs_fn = ca.Function("rhs", [x, u, th], [xdot], ["x", "u", "theta"], ["xdot"])
+        f0, z = _split_affine(x + Ts * xdot, x, u, th, "rhs")
+        return cls(nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, rhs=rhs_fn,
+                   discretization="euler", **kwargs)
+
+    @classmethod
+    def from_discrete(cls, step: Callable[..., Any], nx: int, nu: int, ntheta: int = 0, *,
+                      Ts: float | None = None, **kwargs: Any) -> Plant:
+        """Build a plant from a discrete-time step ``x+ = step(x, u[, theta])``.
+
+        ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords.
+        """
+        x = ca.SX.sym("x", nx)
+        u = ca.SX.sym("u", nu)
+        th = ca.SX.sym("theta", ntheta)
+        nxt = _call_user(step, x, u, th, ntheta, "step")
+        if nxt.shape != (nx, 1):
+            raise ValueError(f"step must return {nx} next states, got shape {nxt.shape}")
+        f0, z = _split_affine(nxt, x, u, th, "step")
+        return cls(nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, discretization="exact",
+                   **kwargs)
+
+    def replace(self, **changes: Any) -> Plant:
+        """A copy with some attributes changed (validated again)."""
+        return replace(self, **changes)
+
+    # ------------------------------------------------------------------ models
+    @property
+    def f_nominal(self) -> ca.Function:
+        """``f(x, u) = f0 + z θ0``: the model that carries the guarantees."""
+        return self._f_nominal  # type: ignore[attr-defined]
+
+    @property
+    def f_learned(self) -> ca.Function:
+        """``f(x, u, θ) = f0 + z θ``: the model with θ as an argument."""
+        return self._f_learned  # type: ignore[attr-defined]
+
+    @property
+    def f_true(self) -> ca.Function:
+        """``f0 + z θ_true`` (the model step at the true parameters)."""
+        if self.theta_true is None:
+            raise ValueError("this plant has no theta_true; set it with plant.replace("
+                             "theta_true=...)")
+        x = ca.SX.sym("x", self.nx)
+        u = ca.SX.sym("u", self.nu)
+        return ca.Function("f_true", [x, u], [self.f_learned(x, u, self.theta_true)])
+
+    def step(self, x: ArrayLike, u: ArrayLike, theta: ArrayLike | None = None
+             ) -> NDArray[np.float64]:
+        """One numeric model step ``f0(x, u) + z(x, u) θ`` (θ defaults to θ0)."""
+        x = as_vector(x, "x", self.nx)
+        u = as_vector(u, "u", self.nu)
+        th = self.theta_nominal if theta is None else as_vector(theta, "theta", self.ntheta)
+        return np.asarray(self.f_learned(x, u, th)).ravel()
+
+    def regressor(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """``z(x, u)`` as an ``(nx, ntheta)`` array."""
+        x = as_vector(x, "x", self.nx)
+        u = as_vector(u, "u", self.nu)
+        return np.asarray(self.z(x, u)).reshape(self.nx, self.ntheta, order="F") \
+            if self.ntheta else np.zeros((self.nx, 0))
+
+    def simulate_step(self, x: ArrayLike, u: ArrayLike, *, theta: ArrayLike | None = None,
+                      d: ArrayLike | None = None, integrator: str = "model",
+                      substeps: int = 10) -> NDArray[np.float64]:
+        """Advance the *true* plant by one sample.
+
+        Parameters
+        ----------
+        x, u : array_like
+            State and (held) input.
+        theta : array_like, optional
+            Parameters of the true plant; defaults to ``theta_true`` (then θ0).
+        d : array_like, optional
+            Additive disturbance added after the step.
+        integrator : {"model", "rk4", "euler"}
+            "model" takes the model's own step (the paper's setting: the Euler system
+            (49) is the plant). "rk4"/"euler" integrate the continuous-time dynamics with
+            ``substeps`` sub-steps over ``Ts`` — more accurate than the model, so the
+            difference is model error that W must cover.
+        substeps : int
+            Sub-steps for the integrators.
+        """
+        x = as_vector(x, "x", self.nx)
+        u = as_vector(u, "u", self.nu)
+        if theta is None:
+            theta = self.theta_true if self.theta_true is not None else self.theta_nominal
+        th = as_vector(theta, "theta", self.ntheta)
+        if integrator == "model":
+            nxt = np.asarray(self.f_learned(x, u, th)).ravel()
+        elif integrator in ("rk4", "euler"):
+            if self.rhs is None or self.Ts is None:
+                raise ValueError("integrator='rk4'/'euler' needs a plant built with "
+                                 "from_continuous")
+            if int(substeps) < 1:
+                raise ValueError(f"substeps must be >= 1, got {substeps}")
+            h = self.Ts / int(substeps)
+            xi = x.copy()
+            f = self.rhs
+            for _ in range(int(substeps)):
+                if integrator == "euler":
+                    xi = xi + h * np.asarray(f(xi, u, th)).ravel()
+                    continue
+                k1 = np.asarray(f(xi, u, th)).ravel()
+                k2 = np.asarray(f(xi + 0.5 * h * k1, u, th)).ravel()
+                k3 = np.asarray(f(xi + 0.5 * h * k2, u, th)).ravel()
+                k4 = np.asarray(f(xi + h * k3, u, th)).ravel()
+                xi = xi + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            nxt = xi
+        else:
+            raise ValueError(f"integrator must be 'model', 'rk4' or 'euler', got {integrator!r}")
+        if d is not None:
+            nxt = nxt + as_vector(d, "d", self.nx)
+        return nxt
+
+    def jacobians(self, x: ArrayLike | None = None, u: ArrayLike | None = None,
+                  theta: ArrayLike | None = None, time: Time = "discrete"
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Jacobians ``(A, B)`` of the model by AD at ``(x, u, θ)``.
+
+        Defaults: the equilibrium ``(x_e, u_e)`` and ``θ0``. ``time="continuous"`` returns
+        ``∂rhs/∂x, ∂rhs/∂u`` of the continuous-time dynamics (plants built with
+        :meth:`from_continuous` only).
+        """
+        x = self.x_e if x is None else as_vector(x, "x", self.nx)
+        u = self.u_e if u is None else as_vector(u, "u", self.nu)
+        th = self.theta_nominal if theta is None else as_vector(theta, "theta", self.ntheta)
+        if time == "discrete":
+            A, B = self._jac_d(x, u, th)  # type: ignore[attr-defined]
+        elif time == "continuous":
+            if self.rhs is None:
+                raise ValueError("time='continuous' needs a plant built with from_continuous")
+            A, B = self._jac_c(x, u, th)  # type: ignore[attr-defined]
+        else:
+            raise ValueError(f"time must be 'discrete' or 'continuous', got {time!r}")
+        return np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+
+    # ------------------------------------------------------------------ persistence
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-compatible description; CasADi functions are serialized exactly."""
+        def setd(s):
+            if s is None:
+                return None
+            if isinstance(s, Box):
+                return {"kind": "box", "lb": s.lb.tolist(), "ub": s.ub.tolist()}
+            return {"kind": "hpolytope", "H": s.H.tolist(), "h": s.h.tolist()}
+
+        return {
+            "nx": self.nx, "nu": self.nu, "ntheta": self.ntheta, "Ts": self.Ts,
+            "f0": self.f0.serialize(), "z": self.z.serialize(),
+            "rhs": None if self.rhs is None else self.rhs.serialize(),
+            "theta_nominal": self.theta_nominal.tolist(),
+            "theta_true": None if self.theta_true is None else self.theta_true.tolist(),
+            "theta_box": setd(self.theta_box), "X": setd(self.X), "U": setd(self.U),
+            "D": setd(self.D), "x_e": self.x_e.tolist(), "u_e": self.u_e.tolist(),
+            "discretization": self.discretization, "name": self.name,
+            "state_names": list(self.state_names), "input_names": list(self.input_names),
+            "theta_names": list(self.theta_names),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Plant:
+        """Inverse of :meth:`to_dict`."""
+        def getset(d):
+            if d is None:
+                return None
+            if d["kind"] == "box":
+                return Box(np.array(d["lb"]), np.array(d["ub"]))
+            return HPolytope(np.array(d["H"]), np.array(d["h"]))
+
+        de = ca.Function.deserialize
+        return cls(
+            nx=int(data["nx"]), nu=int(data["nu"]), ntheta=int(data["ntheta"]), Ts=data["Ts"],
+            f0=de(data["f0"]), z=de(data["z"]),
+            rhs=None if data["rhs"] is None else de(data["rhs"]),
+            theta_nominal=np.array(data["theta_nominal"], float),
+            theta_true=None if data["theta_true"] is None else np.array(data["theta_true"]),
+            theta_box=getset(data["theta_box"]), X=getset(data["X"]), U=getset(data["U"]),
+            D=getset(data["D"]), x_e=np.array(data["x_e"]), u_e=np.array(data["u_e"]),
+            discretization=data["discretization"], name=data["name"],
+            state_names=tuple(data["state_names"]), input_names=tuple(data["input_names"]),
+            theta_names=tuple(data["theta_names"]),
+        )
+
+    def __repr__(self) -> str:
+        return (f"Plant({self.name!r}, nx={self.nx}, nu={self.nu}, ntheta={self.ntheta}, "
+                f"Ts={self.Ts}, discretization={self.discretization!r})")
+
+
+def _split_affine(expr: ca.SX, x: ca.SX, u: ca.SX, th: ca.SX, what: str
+                  ) -> tuple[ca.Function, ca.Function]:
+    """Split ``expr(x, u, θ)`` into ``f0(x, u)`` and ``z(x, u)``; reject non-affine θ."""
+    nx = x.shape[0]
+    p = th.shape[0]
+    if p == 0:
+        z = ca.SX(nx, 0)
+        f0 = expr
+    else:
+        z = ca.jacobian(expr, th)
+        if ca.depends_on(z, th):
+            deps = [j for j in range(p) if ca.depends_on(z, th[j])]
+            raise ValueError(
+                f"{what} is not affine in theta: ∂/∂theta still depends on theta"
+                f"{deps}; write the model as f0(x, u) + z(x, u) theta (e.g. use 1/m as the "
+                f"parameter instead of m)")
+        f0 = ca.substitute(expr, th, ca.SX.zeros(p))
+    return (ca.Function("f0", [x, u], [f0], ["x", "u"], ["x_next"]),
+            ca.Function("z", [x, u], [z], ["x", "u"], ["z"]))
+

@@ -1,0 +1,101 @@
+"""Axis-aligned boxes ``{x : lb <= x <= ub}``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._validate import as_vector
+
+
+@dataclass(frozen=True, eq=False)
+class Box:
+    """The box ``{x : lb <= x <= ub}``.
+
+    Parameters
+    ----------
+    lb, ub : array_like
+        Lower and upper bounds of equal length; ``lb <= ub`` elementwise. A box with
+        ``lb == ub`` in some coordinate is flat there but not empty.
+    """
+
+    lb: NDArray[np.float64]
+    ub: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        lb = as_vector(self.lb, "lb")
+        ub = as_vector(self.ub, "ub", lb.shape[0])
+        bad = np.flatnonzero(lb > ub)
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(
+                f"Box lower bound above upper bound in coordinate {i}: lb[{i}]={lb[i]:g} > "
+                f"ub[{i}]={ub[i]:g}; swap them or fix the bounds")
+        lb.setflags(write=False)
+        ub.setflags(write=False)
+        object.__setattr__(self, "lb", lb)
+        object.__setattr__(self, "ub", ub)
+
+    @classmethod
+    def symmetric(cls, half_widths: ArrayLike, center: ArrayLike | None = None) -> Box:
+        """The box ``center ± half_widths``."""
+        r = as_vector(half_widths, "half_widths")
+        if np.any(r < 0):
+            raise ValueError("half_widths must be >= 0")
+        c = np.zeros_like(r) if center is None else as_vector(center, "center", r.shape[0])
+        return cls(c - r, c + r)
+
+    @property
+    def dim(self) -> int:
+        """Dimension of the ambient space."""
+        return int(self.lb.shape[0])
+
+    @property
+    def center(self) -> NDArray[np.float64]:
+        """Midpoint ``(lb + ub) / 2``."""
+        return 0.5 * (self.lb + self.ub)
+
+    @property
+    def radius(self) -> NDArray[np.float64]:
+        """Half-widths ``(ub - lb) / 2``."""
+        return 0.5 * (self.ub - self.lb)
+
+    def is_empty(self) -> bool:
+        """A validated box is never empty."""
+        return False
+
+    def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
+        """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact."""
+        p = np.asarray(points, dtype=float)
+        single = p.ndim == 1
+        p = np.atleast_2d(p)
+        if p.shape[1] != self.dim:
+            raise ValueError(f"points must have {self.dim} columns, got shape {p.shape}")
+        inside = np.all((p >= self.lb - tol) & (p <= self.ub + tol), axis=1)
+        return bool(inside[0]) if single else inside
+
+    def support(self, directions: ArrayLike) -> NDArray[np.float64] | float:
+        """Support function ``max_{x in box} d'x`` for one or many directions (rows). Exact."""
+        d = np.asarray(directions, dtype=float)
+        single = d.ndim == 1
+        d = np.atleast_2d(d)
+        if d.shape[1] != self.dim:
+            raise ValueError(f"directions must have {self.dim} columns, got shape {d.shape}")
+        val = d @ self.center + np.abs(d) @ self.radius
+        return float(val[0]) if single else val
+
+    def to_hpolytope(self):
+        """The same set as an :class:`HPolytope` with ``2 n`` facets. Exact."""
+        from .hpolytope import HPolytope
+
+        eye = np.eye(self.dim)
+        return HPolytope(np.vstack([eye, -eye]), np.concatenate([self.ub, -self.lb]))
+
+    def interval_hull(self) -> Box:
+        """The box itself."""
+        return self
+
+    def __repr__(self) -> str:
+        return f"Box(lb={self.lb.tolist()}, ub={self.ub.tolist()})"
