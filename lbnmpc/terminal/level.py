@@ -1,0 +1,432 @@
+"""The level α of the terminal set ``Ω_α = {x : (x − x_e)' P (x − x_e) <= α}`` (eq. (9)).
+
+α is the largest level with
+
+(i)  ``Ω_α ⊆ X`` and ``u_e + K (x − x_e) ∈ U`` on ``Ω_α`` — exact, one closed form per
+     facet: the support of the ellipsoid along ``H_i`` is ``H_i x_e + sqrt(α H_i P⁻¹ H_i')``;
+(ii) the nonlinear decrease condition on ``Ω_α`` (Chen & Allgöwer 1998, the paper's [28]):
+
+     discrete:   ``V_f(f(x, κ_f(x))) − V_f(x) + l(x, κ_f(x)) <= 0``,
+     continuous: ``(x − x_e)' P φ(x) − κ (x − x_e)' P (x − x_e) <= 0`` with
+                 ``φ(x) = rhs(x, κ_f(x)) − A_K (x − x_e)`` the nonlinear remainder.
+
+(ii) is a nonconvex maximization over the ellipsoid. We evaluate it by dense sampling (one
+mapped CasADi call for all points) plus a multistart IPOPT maximization, and bisect on α in
+log scale. Sampling and local optimization only *search* for violations: the result is a
+level at which none was found, with the evidence (points, starts, worst value) reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._validate import as_matrix, as_vector, as_weight, positive
+from ..tubes import Box, HPolytope, as_set
+from .linearization import Time, check_time, linearize
+
+_IPOPT_OPTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+               "ipopt.max_iter": 200, "ipopt.tol": 1e-10, "ipopt.acceptable_tol": 1e-8}
+
+
+@dataclass(frozen=True, eq=False)
+class LevelResult:
+    """Outcome of :func:`terminal_level`.
+
+    Attributes
+    ----------
+    alpha : float
+        ``min(alpha_constraints, alpha_decrease)``: the level to use.
+    alpha_constraints : float
+        Largest level meeting (i) (``inf`` without constraints).
+    alpha_decrease : float
+        Largest level at which the search found no violation of (ii). When (ii) holds at
+        the top of the searched range this is that top (usually ``alpha_constraints``), not
+        the level where (ii) would first fail.
+    decrease_violated_at : float or None
+        Smallest level at which a violation of (ii) was found (None: none found). The true
+        (ii) level lies in ``[alpha_decrease, decrease_violated_at)``.
+    binding : {"constraints", "decrease"}
+        Which condition sets α.
+    binding_facet : str or None
+        The facet of X or U that sets ``alpha_constraints``.
+    facet_alphas : tuple of (str, float)
+        The closed-form level of every facet.
+    worst_value : float
+        Maximum of the decrease function found on ``Ω_alpha`` (<= tolerance).
+    worst_point : ndarray
+        Where it was found.
+    n_points : int
+        Sampled points per level checked.
+    n_starts : int
+        NLP starts per level checked.
+    n_levels : int
+        Levels checked in the bisection.
+    time : str
+    kappa : float or None
+    """
+
+    alpha: float
+    alpha_constraints: float
+    alpha_decrease: float
+    decrease_violated_at: float | None
+    binding: str
+    binding_facet: str | None
+    facet_alphas: tuple[tuple[str, float], ...]
+    worst_value: float
+    worst_point: NDArray[np.float64]
+    n_points: int
+    n_starts: int
+    n_levels: int
+    time: str = "discrete"
+    kappa: float | None = None
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain lists and floats (JSON-compatible)."""
+        d = asdict(self)
+        d["worst_point"] = np.asarray(self.worst_point).tolist()
+        d["facet_alphas"] = [[name, float(a)] for name, a in self.facet_alphas]
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LevelResult:
+        """Inverse of :meth:`to_dict`."""
+        d = dict(data)
+        d["worst_point"] = np.asarray(d["worst_point"], float)
+        d["facet_alphas"] = tuple((str(n), float(a)) for n, a in d["facet_alphas"])
+        return cls(**d)
+
+
+# ---------------------------------------------------------------------------- (i)
+def _facet_names(S, names: tuple[str, ...], what: str) -> list[str]:
+    if isinstance(S, Box):
+        n = S.dim
+        return ([f"{what}: {names[i]} <= {S.ub[i]:g}" for i in range(n)]
+                + [f"{what}: {names[i]} >= {S.lb[i]:g}" for i in range(n)])
+    return [f"{what}: facet {i} (H[{i}] · {'x' if what == 'X' else 'u'} <= {S.h[i]:g})"
+            for i in range(S.n_facets)]
+
+
+def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
+                     x_e: ArrayLike | None = None, u_e: ArrayLike | None = None, *,
+                     state_names: tuple[str, ...] = (), input_names: tuple[str, ...] = ()
+                     ) -> tuple[float, str | None, tuple[tuple[str, float], ...]]:
+    """Largest α with ``Ω_α ⊆ X`` and ``u_e + K (Ω_α − x_e) ⊆ U`` — condition (i), exact.
+
+    Per facet ``H_i x <= h_i``: ``α <= (h_i − H_i x_e)² / (H_i P⁻¹ H_i')``; for U the
+    direction is ``G_i K``.
+
+    Returns
+    -------
+    alpha : float
+        ``inf`` when there are no constraints (or none restricts the ellipsoid).
+    facet : str or None
+        The binding facet.
+    facet_alphas : tuple of (name, alpha_i)
+
+    Raises
+    ------
+    ValueError
+        When x_e (or u_e) lies outside or on the boundary of a facet that restricts the
+        ellipsoid: α would be 0. The message names the facet.
+    """
+    P = as_matrix(P, "P")
+    n = P.shape[0]
+    K = as_matrix(K, "K", (None, n))
+    m = K.shape[0]
+    x_e = np.zeros(n) if x_e is None else as_vector(x_e, "x_e", n)
+    u_e = np.zeros(m) if u_e is None else as_vector(u_e, "u_e", m)
+    Pinv = np.linalg.inv(P)
+    Pinv = 0.5 * (Pinv + Pinv.T)
+    out: list[tuple[str, float]] = []
+    for S, what, center, D, names, nd in ((X, "X", x_e, np.eye(n), state_names, n),
+                                          (U, "U", u_e, K, input_names, m)):
+        if S is None:
+            continue
+        S = as_set(S, what, nd)
+        names = tuple(names) or tuple(f"{'x' if what == 'X' else 'u'}{i + 1}"
+                                      for i in range(nd))
+        Hp = S.to_hpolytope()
+        fnames = _facet_names(S, names, what)
+        HD = Hp.H @ D  # direction of facet i in x-deviation coordinates
+        spread = np.einsum("ij,jk,ik->i", HD, Pinv, HD)
+        margin = Hp.h - Hp.H @ center
+        scale = np.maximum(1.0, np.abs(Hp.h))
+        for i in range(Hp.n_facets):
+            flat = spread[i] <= 1e-14 * max(1.0, np.abs(HD[i]).max() ** 2) * np.abs(Pinv).max()
+            if margin[i] < 0 or (margin[i] <= 1e-12 * scale[i] and not flat):
+                where = "x_e" if what == "X" else "u_e"
+                pos = "outside" if margin[i] < 0 else "on the boundary of"
+                raise ValueError(
+                    f"{where} = {center} lies {pos} {what} at facet '{fnames[i]}' "
+                    f"(margin h_i − H_i {where} = {margin[i]:.6g}): no ellipsoid around x_e "
+                    f"fits, α = 0. Move the equilibrium into the interior or relax {what}")
+            out.append((fnames[i], float(np.inf) if flat else float(margin[i] ** 2 / spread[i])))
+    if not out:
+        return float(np.inf), None, ()
+    i = int(np.argmin([a for _, a in out]))
+    alpha = out[i][1]
+    return alpha, (out[i][0] if np.isfinite(alpha) else None), tuple(out)
+
+
+# ---------------------------------------------------------------------------- (ii)
+def decrease_function(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
+                      x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
+                      time: Time = "discrete", kappa: float | None = None) -> ca.Function:
+    """The function of condition (ii) as a CasADi Function ``x -> value`` (<= 0 required).
+
+    discrete: ``V_f(f(x, κ_f(x))) − V_f(x) + l(x, κ_f(x))`` with the nominal model f and
+    ``l = ||x − x_e||²_Q + ||κ_f(x) − u_e||²_R``;
+    continuous: ``(x − x_e)' P φ(x) − κ (x − x_e)' P (x − x_e)``,
+    ``φ(x) = rhs(x, κ_f(x), θ0) − A_K (x − x_e)``.
+    """
+    check_time(time)
+    n, m = plant.nx, plant.nu
+    P = as_matrix(P, "P", (n, n))
+    K = as_matrix(K, "K", (m, n))
+    Q = as_weight(Q, "Q", n, definite=False)
+    R = as_weight(R, "R", m, definite=True)
+    x_e = plant.x_e if x_e is None else as_vector(x_e, "x_e", n)
+    u_e = plant.u_e if u_e is None else as_vector(u_e, "u_e", m)
+    x = ca.SX.sym("x", n)
+    dx = x - ca.DM(x_e)
+    du = ca.mtimes(ca.DM(K), dx)
+    u = ca.DM(u_e) + du
+    Pd = ca.DM(P)
+    V = ca.bilin(Pd, dx, dx)
+    if time == "discrete":
+        dxn = plant.f_nominal(x, u) - ca.DM(x_e)
+        val = ca.bilin(Pd, dxn, dxn) - V + ca.bilin(ca.DM(Q), dx, dx) + ca.bilin(ca.DM(R), du, du)
+    else:
+        if plant.rhs is None:
+            raise ValueError("time='continuous' needs a plant built with Plant.from_continuous")
+        if kappa is None:
+            raise ValueError("kappa is required for the continuous-time decrease condition")
+        A, B = linearize(plant, x_e, u_e, time="continuous")
+        A_K = A + B @ K
+        phi = plant.rhs(x, u, ca.DM(plant.theta_nominal)) - ca.mtimes(ca.DM(A_K), dx)
+        val = ca.dot(dx, ca.mtimes(Pd, phi)) - float(kappa) * V
+    return ca.Function("decrease", [x], [val], ["x"], ["value"])
+
+
+def unit_ball_samples(n: int, n_samples: int, rng: np.random.Generator) -> NDArray[np.float64]:
+    """``n_samples`` points of the unit ball, columns: half on the sphere, half inside.
+
+    The principal axes ``±e_i`` are always included: in the whitened coordinates used
+    here they are the ellipsoid's axes, where polynomial remainders tend to peak.
+    """
+    axes = np.hstack([np.eye(n), -np.eye(n)])
+    k = max(0, n_samples - 2 * n)
+    g = rng.standard_normal((n, k))
+    g /= np.linalg.norm(g, axis=0, keepdims=True)
+    n_in = k // 2
+    # radius U^(1/n) is uniform in volume
+    g[:, :n_in] *= rng.random(n_in) ** (1.0 / n)
+    return np.hstack([axes, g])
+
+
+class _DecreaseSearch:
+    """Sampling + multistart NLP maximization of the decrease function over ``Ω_α``.
+
+    The NLP is built once with α as a parameter and reused for every level and start.
+    Whitened coordinates ``x = x_e + sqrt(α) L⁻ᵀ y`` (``P = L L'``) turn the ellipsoid
+    into the unit ball ``y'y <= 1`` at every α, which keeps IPOPT well scaled.
+    """
+
+    def __init__(self, F: ca.Function, P, x_e, n_samples: int, n_starts: int, seed: int,
+                 vtol: float):
+        n = P.shape[0]
+        self.n = n
+        self.x_e = np.asarray(x_e, float)
+        L = np.linalg.cholesky(P)
+        self.M = np.linalg.inv(L).T
+        self.F = F
+        self.rng = np.random.default_rng(seed)
+        self.Y = unit_ball_samples(n, n_samples, self.rng)
+        self.Fmap = F.map(self.Y.shape[1])
+        self.n_starts = int(n_starts)
+        self.vtol = vtol
+        y = ca.SX.sym("y", n)
+        a = ca.SX.sym("alpha")
+        xs = ca.DM(self.x_e) + ca.sqrt(a) * ca.mtimes(ca.DM(self.M), y)
+        # maximize value/α: the decrease function scales like α near x_e
+        self.solver = ca.nlpsol("decrease_search", "ipopt",
+                                {"x": y, "p": a, "f": -F(xs) / a, "g": ca.dot(y, y)},
+                                _IPOPT_OPTS)
+        self.last_best: NDArray[np.float64] | None = None
+
+    def points(self, alpha: float, Y: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.x_e[:, None] + np.sqrt(alpha) * (self.M @ Y)
+
+    def check(self, alpha: float) -> tuple[float, NDArray[np.float64]]:
+        """Worst value found on ``Ω_alpha`` and where."""
+        vals = np.asarray(self.Fmap(self.points(alpha, self.Y))).ravel()
+        j = int(np.argmax(vals))
+        best_val, best_y = float(vals[j]), self.Y[:, j]
+        if self.n_starts > 0:
+            n_top = max(1, self.n_starts // 2)
+            starts = [self.Y[:, i] for i in np.argsort(vals)[::-1][:n_top]]
+            if self.last_best is not None:
+                starts[-1] = self.last_best
+            while len(starts) < self.n_starts:
+                g = self.rng.standard_normal(self.n)
+                starts.append(g / np.linalg.norm(g) * self.rng.random() ** (1 / self.n))
+            for y0 in starts:
+                sol = self.solver(x0=y0, p=alpha, lbg=-np.inf, ubg=1.0)
+                y = np.asarray(sol["x"]).ravel()
+                r = np.linalg.norm(y)
+                if r > 1:  # IPOPT may end a hair outside the ball: project back
+                    y = y / r
+                v = float(self.F(self.points(alpha, y[:, None]).ravel()))
+                if v > best_val:
+                    best_val, best_y = v, y
+        self.last_best = best_y
+        return best_val, self.points(alpha, best_y[:, None]).ravel()
+
+    def violated(self, alpha: float, value: float) -> bool:
+        return value > self.vtol * alpha
+
+
+def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
+                   X=None, U=None, x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
+                   time: Time = "discrete", kappa: float | None = None, *,
+                   n_samples: int = 2000, n_starts: int = 6, seed: int = 0,
+                   rtol: float = 1e-3, vtol: float = 1e-14, alpha_max: float | None = None,
+                   ) -> LevelResult:
+    """The largest level α of ``Ω_α`` (eq. (9)) meeting conditions (i) and (ii).
+
+    Parameters
+    ----------
+    plant : Plant
+        Supplies the nominal model ``f`` (discrete) or ``rhs`` (continuous), names, and
+        the default ``X``, ``U``, ``x_e``, ``u_e``.
+    P, K : array_like
+        Terminal weight (eq. (8)) and local gain (``κ_f(x) = u_e + K (x − x_e)``).
+    Q, R : array_like
+        Stage weights of ``l`` in (ii) (discrete time).
+    X, U : Box or HPolytope, optional
+        State and input sets for (i) — pass the *tightened* sets ``X ⊖ C_N``,
+        ``U ⊖ K C_N`` for the tube MPC. Default: the plant's own.
+    x_e, u_e : array_like, optional
+        Equilibrium; default the plant's.
+    time : {"discrete", "continuous"}
+    kappa : float, optional
+        Continuous time: the Chen–Allgöwer margin used for P (required there).
+    n_samples : int
+        Points sampled per level (sphere and interior of the ellipsoid).
+    n_starts : int
+        IPOPT starts per level: the best sampled points, the previous level's worst point,
+        and random points.
+    seed : int
+        Seed of the sampler.
+    rtol : float
+        Bisection stops when ``hi / lo <= 1 + rtol`` (log-scale bisection).
+    vtol : float
+        (ii) counts as violated when the decrease function exceeds ``vtol · α`` (rounding
+        in ``V_f(x+) − V_f(x)`` is of order 1e-16 α; a looser tolerance would hide real
+        violations when τ is tiny, since the decrease margin is then only τ |x − x_e|²).
+    alpha_max : float, optional
+        Top of the (ii) search. Default ``alpha_constraints``; a larger value also brackets
+        the level where (ii) alone would fail (reported in ``alpha_decrease``).
+
+    Returns
+    -------
+    LevelResult
+
+    Raises
+    ------
+    ValueError
+        x_e/u_e outside or on a facet of X/U (names it), or (ii) violated at every level
+        down to 1e-14 of the start (α = 0: τ too small or a bad linearization).
+    """
+    check_time(time)
+    n, m = plant.nx, plant.nu
+    P = as_matrix(P, "P", (n, n))
+    P = 0.5 * (P + P.T)
+    if np.linalg.eigvalsh(P).min() <= 0:
+        raise ValueError("P must be positive definite")
+    K = as_matrix(K, "K", (m, n))
+    x_e = plant.x_e if x_e is None else as_vector(x_e, "x_e", n)
+    u_e = plant.u_e if u_e is None else as_vector(u_e, "u_e", m)
+    X = plant.X if X is None else as_set(X, "X", n)
+    U = plant.U if U is None else as_set(U, "U", m)
+    if time == "continuous" and kappa is None:
+        raise ValueError("kappa is required in continuous time (the value used for P)")
+    rtol = positive(rtol, "rtol")
+    alpha_c, facet, facet_alphas = constraint_level(
+        P, K, X, U, x_e, u_e, state_names=plant.state_names, input_names=plant.input_names)
+    F = decrease_function(plant, P, K, Q, R, x_e, u_e, time, kappa)
+    search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol)
+    n_levels = 0
+
+    def check(a):
+        nonlocal n_levels
+        n_levels += 1
+        v, xw = search.check(a)
+        return search.violated(a, v), v, xw
+
+    hi = alpha_c if alpha_max is None else positive(alpha_max, "alpha_max")
+    violated_at = None
+    if np.isfinite(hi):
+        bad, v, xw = check(hi)
+    else:
+        # no finite constraint level: grow from 1 until (ii) fails (or give up at 1e12)
+        hi = 1.0
+        bad, v, xw = check(hi)
+        while not bad and hi < 1e12:
+            hi *= 10.0
+            bad, v, xw = check(hi)
+    if not bad:
+        lo, lo_v, lo_x = hi, v, xw
+    else:
+        violated_at = hi
+        top = hi
+        lo = hi / 10.0
+        while True:
+            lbad, lv, lx = check(lo)
+            if not lbad:
+                break
+            violated_at = lo
+            hi = lo
+            lo /= 10.0
+            if lo < 1e-14 * top:
+                raise ValueError(
+                    f"the nonlinear decrease condition (ii) fails at every level down to "
+                    f"α = {lo:.3g} (worst value {lv:.3g} at x = {lx}): α = 0. Increase τ (it "
+                    f"sets the room left for the nonlinear remainder) or check that (x_e, u_e) "
+                    f"is the equilibrium the linearization used")
+        lo_v, lo_x = lv, lx
+        while hi / lo > 1.0 + rtol:
+            mid = float(np.sqrt(lo * hi))
+            mbad, mv, mx = check(mid)
+            if mbad:
+                hi = violated_at = mid
+            else:
+                lo, lo_v, lo_x = mid, mv, mx
+    alpha_d = float(lo)
+    if alpha_d >= alpha_c:
+        alpha, binding = float(alpha_c), "constraints"
+        if alpha_d > alpha_c:  # searched beyond alpha_c: report the value at alpha itself
+            _, lo_v, lo_x = check(alpha)
+    else:
+        alpha, binding = alpha_d, "decrease"
+    return LevelResult(
+        alpha=alpha, alpha_constraints=float(alpha_c), alpha_decrease=alpha_d,
+        decrease_violated_at=None if violated_at is None else float(violated_at),
+        binding=binding, binding_facet=facet if binding == "constraints" else None,
+        facet_alphas=facet_alphas, worst_value=float(lo_v), worst_point=np.asarray(lo_x),
+        n_points=int(search.Y.shape[1]), n_starts=int(n_starts), n_levels=n_levels,
+        time=time, kappa=None if kappa is None else float(kappa),
+        settings={"n_samples": int(n_samples), "n_starts": int(n_starts), "seed": int(seed),
+                  "rtol": float(rtol), "vtol": float(vtol),
+                  "alpha_max": None if alpha_max is None else float(alpha_max)})
+
+
+__all__ = ["LevelResult", "constraint_level", "decrease_function", "terminal_level",
+           "unit_ball_samples"]
+_ = HPolytope  # accepted through as_set

@@ -1,0 +1,232 @@
+"""Beyond the paper: choose P and K together by an SDP that maximizes the terminal region.
+
+Kothare-style LMIs (Kothare, Balakrishnan, Morari 1996) in the variables ``Y = α P⁻¹``
+(the region is ``{x : (x − x_e)' Y⁻¹ (x − x_e) <= 1}``), ``L = K Y`` and ``γ = α``::
+
+    [[Y,          (AY + BL)',  Y Q_τ^½,  L' R^½],
+     [AY + BL,    Y,           0,        0     ],
+     [Q_τ^½ Y,    0,           γ I,      0     ],
+     [R^½ L,      0,           0,        γ I   ]]  ⪰ 0,      Q_τ = Q + τ I,
+
+which is the Schur-complement form of ``A_K' P A_K − P ⪯ −(Q + τI + K'RK)`` — eq. (8) as an
+inequality — with ``P = γ Y⁻¹``. The constraints (i) are exact LMIs:
+``H_i Y H_i' <= (h_i − H_i x_e)²`` for X and ``[[m_i², G_i L], [L'G_i', Y]] ⪰ 0`` for U.
+
+Objective. The volume ``det(Y)^½`` only grows with γ (larger γ relaxes the Q, R blocks);
+its supremum is the largest contractive ellipsoid, ``[[Y, (AY+BL)'], [AY+BL, Y]] ⪰ 0``.
+So we solve lexicographically: (1) maximize ``log det Y`` under contraction and the
+constraints; (2) among regions within ``volume_slack`` of that volume, minimize γ — the
+smallest terminal cost that certifies the region. A given ``gamma`` skips stage (1).
+
+The nonlinear decrease condition (ii) is not part of the SDP: run
+:func:`~lbnmpc.terminal.terminal_level` on the result (α may shrink).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from .._validate import as_vector, as_weight, positive
+from ..tubes import as_set
+from .lqr import check_pair, unstabilizable_modes
+
+
+@dataclass(frozen=True, eq=False)
+class LmiResult:
+    """Outcome of :func:`lmi_terminal`.
+
+    Attributes
+    ----------
+    K : ndarray (nu, nx)
+        Gain ``L Y⁻¹`` (``u = u_e + K (x − x_e)``).
+    P : ndarray (nx, nx)
+        Terminal weight ``γ Y⁻¹``; satisfies eq. (8) as an inequality.
+    Y : ndarray (nx, nx)
+        Region shape ``α P⁻¹``.
+    alpha : float
+        ``γ``: the level of the linear design (before condition (ii)).
+    volume : float
+        ``det(Y)^½`` (the region's volume up to the unit-ball constant).
+    volume_contractive : float
+        Stage (1) optimum (NaN when ``gamma`` was given).
+    status : str
+        Solver status of the last stage.
+    polish : float
+        How far the SDP's P missed eq. (8) (largest eigenvalue of the residual, 0 if it
+        did not); that much was added back through a Lyapunov solve. ``volume`` is the
+        SDP's; the polished P's region at level ``alpha`` is a hair smaller.
+    settings : dict
+    """
+
+    K: NDArray[np.float64]
+    P: NDArray[np.float64]
+    Y: NDArray[np.float64]
+    alpha: float
+    volume: float
+    volume_contractive: float
+    status: str
+    polish: float = 0.0
+    settings: dict[str, Any] = field(default_factory=dict)
+
+
+def _constraint_rows(X, U, x_e, u_e, n, m):
+    rows_x, rows_u = [], []
+    for S, what, c, nd, rows in ((X, "X", x_e, n, rows_x), (U, "U", u_e, m, rows_u)):
+        if S is None:
+            continue
+        Hp = as_set(S, what, nd).to_hpolytope()
+        marg = Hp.h - Hp.H @ c
+        i = int(np.argmin(marg))
+        if marg[i] <= 0:
+            where = "x_e" if what == "X" else "u_e"
+            raise ValueError(f"{where} = {c} is not in the interior of {what} (facet {i}: "
+                             f"margin {marg[i]:.6g}): α = 0")
+        rows.extend(zip(Hp.H, marg, strict=True))
+    return rows_x, rows_u
+
+
+def _half_widths(S, c, n):
+    """Per-coordinate extent of S around c (1 where S is absent or unbounded)."""
+    if S is None:
+        return np.ones(n)
+    Hp = as_set(S, "set", n).to_hpolytope()
+    try:
+        hull = Hp.interval_hull()
+    except ValueError:
+        return np.ones(n)
+    r = np.minimum(hull.ub - c, c - hull.lb)
+    return np.where(r > 0, r, 1.0)
+
+
+def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None, U=None,
+                 x_e: ArrayLike | None = None, u_e: ArrayLike | None = None, *,
+                 tau: float = 1e-6, gamma: float | None = None, volume_slack: float = 1e-2,
+                 solver: str = "CLARABEL") -> LmiResult:
+    """Jointly choose K and P maximizing the terminal region (discrete time).
+
+    Parameters
+    ----------
+    A, B : array_like
+        Discrete-time linearization (eq. (7)).
+    Q, R : array_like
+        Stage weights; P certifies ``A_K' P A_K − P ⪯ −(Q + K'RK + τ I)`` (eq. (8)).
+    X, U : Box or HPolytope, optional
+        (Tightened) state and input sets; at least one must bound the region.
+    x_e, u_e : array_like, optional
+        Equilibrium (default zero).
+    tau : float
+        Margin of eq. (8), > 0.
+    gamma : float, optional
+        Fix γ (= α of the linear design) and only maximize volume.
+    volume_slack : float
+        Stage (2) keeps ``det(Y)^½ >= volume_contractive / (1 + volume_slack)``.
+    solver : str
+        cvxpy solver name.
+
+    Returns
+    -------
+    LmiResult
+    """
+    A, B = check_pair(A, B)
+    n, m = B.shape
+    Q = as_weight(Q, "Q", n, definite=False)
+    R = as_weight(R, "R", m, definite=True)
+    tau = positive(tau, "tau")
+    slack = positive(volume_slack, "volume_slack")
+    x_e = np.zeros(n) if x_e is None else as_vector(x_e, "x_e", n)
+    u_e = np.zeros(m) if u_e is None else as_vector(u_e, "u_e", m)
+    bad = unstabilizable_modes(A, B, "discrete")
+    if bad:
+        raise ValueError(f"(A, B) is not stabilizable: mode λ = {bad[0][0]:.6g} is "
+                         f"uncontrollable (PBH)")
+    rows_x, rows_u = _constraint_rows(X, U, x_e, u_e, n, m)
+    if not rows_x and not rows_u:
+        raise ValueError("lmi_terminal needs X or U: without constraints the region is "
+                         "unbounded")
+    # Interior-point SDP solvers need data of unit size: solve in x = T x̂, u = S û with T, S
+    # the box half-widths of X, U (when bounded), and with the costs divided by c (P = γ Y⁻¹
+    # is unchanged when Q, R, τ and γ are all scaled by c).
+    T = np.diag(_half_widths(X, x_e, n))
+    S = np.diag(_half_widths(U, u_e, m))
+    Ti = np.linalg.inv(T)
+    As, Bs = Ti @ A @ T, Ti @ B @ S
+    Qt, Rt = T @ (Q + tau * np.eye(n)) @ T, S @ R @ S
+    c = max(np.linalg.eigvalsh(Qt).max(), np.linalg.eigvalsh(Rt).max())
+    Qh = np.real(scipy.linalg.sqrtm(Qt / c))
+    Rh = np.real(scipy.linalg.sqrtm(Rt / c))
+    Y = cp.Variable((n, n), symmetric=True)
+    L = cp.Variable((m, n))
+    AYBL = As @ Y + Bs @ L
+    base = []
+    for H_i, mg in rows_x:
+        hs = (H_i @ T) / mg
+        base.append(hs @ Y @ hs <= 1.0)
+    for G_i, mg in rows_u:
+        gl = cp.reshape(((G_i @ S) / mg) @ L, (1, n), order="C")
+        base.append(cp.bmat([[np.ones((1, 1)), gl], [gl.T, Y]]) >> 0)
+
+    def solve(prob):
+        try:
+            prob.solve(solver=solver)
+        except cp.error.SolverError as exc:
+            raise RuntimeError(f"SDP solver {solver} failed: {exc}") from exc
+        if prob.status not in ("optimal", "optimal_inaccurate"):
+            raise ValueError(f"the terminal LMI is {prob.status}: no region satisfies the "
+                             f"constraints with these weights")
+        return prob.status
+
+    def lyap(g):
+        Z = np.zeros
+        return cp.bmat([[Y, AYBL.T, Y @ Qh, L.T @ Rh],
+                        [AYBL, Y, Z((n, n)), Z((n, m))],
+                        [Qh @ Y, Z((n, n)), g * np.eye(n), Z((n, m))],
+                        [Rh @ L, Z((m, n)), Z((m, n)), g * np.eye(m)]])
+
+    vol_c = float("nan")
+    logdet_T = float(np.log(np.linalg.det(T)))
+    if gamma is None:
+        # stage 1: the largest contractive ellipsoid (γ → ∞ limit of the Kothare LMI)
+        contr = cp.bmat([[Y, AYBL.T], [AYBL, Y]]) >> 0
+        p1 = cp.Problem(cp.Maximize(cp.log_det(Y)), [contr, *base])
+        solve(p1)
+        ld1 = float(p1.value)
+        vol_c = float(np.exp(0.5 * ld1 + logdet_T))
+        g = cp.Variable(nonneg=True)
+        # stage 2: smallest γ (terminal cost) keeping almost all of that volume
+        p2 = cp.Problem(cp.Minimize(g), [lyap(g) >> 0, *base,
+                                         cp.log_det(Y) >= ld1 - 2 * np.log1p(slack)])
+        status = solve(p2)
+        gam = float(g.value) * c
+    else:
+        gam = positive(gamma, "gamma")
+        p = cp.Problem(cp.Maximize(cp.log_det(Y)), [lyap(gam / c) >> 0, *base])
+        status = solve(p)
+    Yv = T @ (0.5 * (Y.value + Y.value.T)) @ T
+    Yinv = np.linalg.inv(Yv)
+    K = S @ L.value @ T @ Yinv
+    P = gam * Yinv
+    P = 0.5 * (P + P.T)
+    # The SDP meets eq. (8) only to solver tolerance (~1e-8 of γ), far more than τ: polish
+    # P so the inequality holds exactly — A_K' X A_K − X = −λ⁺ I adds what is missing.
+    A_K = A + B @ K
+    res = A_K.T @ P @ A_K - P + Q + K.T @ R @ K + tau * np.eye(n)
+    lam = float(np.linalg.eigvalsh(0.5 * (res + res.T)).max())
+    if lam > 0:
+        if np.max(np.abs(np.linalg.eigvals(A_K))) >= 1:
+            raise ValueError("the LMI gain is not Schur stable to working precision; "
+                             "increase volume_slack")
+        Xc = scipy.linalg.solve_discrete_lyapunov(A_K.T, lam * np.eye(n))
+        P = P + 0.5 * (Xc + Xc.T)
+    return LmiResult(K=K, P=P, Y=Yv, alpha=gam, volume=float(np.sqrt(np.linalg.det(Yv))),
+                     volume_contractive=vol_c, status=status, polish=max(lam, 0.0),
+                     settings={"tau": tau, "gamma": gamma, "volume_slack": slack,
+                               "solver": solver})
+
+
+__all__ = ["LmiResult", "lmi_terminal"]

@@ -1,0 +1,115 @@
+"""The local feedback ``κ_f(x) = u_e + K (x − x_e)`` by LQR (paper Section 1.4)."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._validate import as_matrix, as_weight
+from .linearization import Time, check_time
+
+# PBH rank decisions are made relative to the size of the data, so a mode counts as
+# uncontrollable when [A - λI, B] loses rank up to this relative singular-value level.
+_PBH_RTOL = 1e-9
+
+
+def check_pair(A: ArrayLike, B: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``A`` square ``(n, n)`` and ``B`` ``(n, m)``, as float arrays."""
+    A = as_matrix(A, "A")
+    if A.shape[0] != A.shape[1]:
+        raise ValueError(f"A must be square, got shape {A.shape}")
+    B = as_matrix(B, "B")
+    if B.shape[0] != A.shape[0]:
+        raise ValueError(f"B must have {A.shape[0]} rows (as many as A), got shape {B.shape}")
+    return A, B
+
+
+def unstabilizable_modes(A: ArrayLike, B: ArrayLike, time: Time = "discrete"
+                         ) -> list[tuple[complex, NDArray[np.complex128]]]:
+    """Unstable (or marginal) modes of ``A`` that ``B`` cannot reach — PBH test.
+
+    A mode λ is not stabilizable when it is not strictly stable (``|λ| >= 1`` in discrete
+    time, ``Re λ >= 0`` in continuous time) and ``rank [A − λI, B] < n``.
+
+    Returns
+    -------
+    list of (eigenvalue, left eigenvector w with w' [A − λI, B] ≈ 0)
+    """
+    A, B = check_pair(A, B)
+    check_time(time)
+    n = A.shape[0]
+    scale = max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2))
+    bad = []
+    for lam in np.linalg.eigvals(A):
+        unstable = abs(lam) >= 1 - 1e-12 if time == "discrete" else lam.real >= -1e-12
+        if not unstable:
+            continue
+        M = np.hstack([A - lam * np.eye(n), B.astype(complex)])
+        U, s, _ = np.linalg.svd(M)
+        if s[-1] <= _PBH_RTOL * scale:
+            bad.append((complex(lam), U[:, -1].conj()))
+    return bad
+
+
+def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike,
+             time: Time = "discrete") -> NDArray[np.float64]:
+    """LQR gain in the convention ``u = u_e + K (x − x_e)``, ``A_K = A + B K``.
+
+    python-control returns the gain for ``u = −K x``; ours is its negative, so that the
+    closed loop of the paper's eq. (8) reads ``A* = A + B K``.
+
+    Parameters
+    ----------
+    A, B : array_like
+        Linearization (eq. (7)), discrete- or continuous-time according to ``time``.
+    Q : array_like
+        State weight, symmetric positive semidefinite (scalar or vector → diagonal).
+    R : array_like
+        Input weight, symmetric positive definite.
+    time : {"discrete", "continuous"}
+        ``control.dlqr`` or ``control.lqr``.
+
+    Returns
+    -------
+    K : ndarray, shape (nu, nx)
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes, Q not PSD, R not PD, (A, B) not stabilizable (the offending mode is
+        named), or a Riccati equation without a stabilizing solution (e.g. an unstable
+        mode unobservable through Q).
+    """
+    check_time(time)
+    A, B = check_pair(A, B)
+    n, m = B.shape
+    Q = as_weight(Q, "Q", n, definite=False)
+    R = as_weight(R, "R", m, definite=True)
+    bad = unstabilizable_modes(A, B, time)
+    if bad:
+        lam, w = bad[0]
+        region = "|λ| >= 1" if time == "discrete" else "Re λ >= 0"
+        raise ValueError(
+            f"(A, B) is not stabilizable ({time} time): the mode λ = {lam:.6g} ({region}) is "
+            f"uncontrollable (PBH: left eigenvector w = {np.round(w, 4)} has w'B = 0); no "
+            f"feedback K can make A + B K stable — change the inputs or the linearization "
+            f"point")
+    try:
+        if time == "discrete":
+            Kc, _, _ = control.dlqr(A, B, Q, R)
+        else:
+            Kc, _, _ = control.lqr(A, B, Q, R)
+    except Exception as exc:  # python-control raises several types (ValueError, slycot)
+        raise ValueError(
+            f"the {time}-time Riccati equation has no stabilizing solution for these Q, R: "
+            f"{exc}. Typical cause: an unstable mode of A that Q does not observe; make Q "
+            f"positive definite") from exc
+    return -np.asarray(Kc, dtype=float)
+
+
+def closed_loop(A: ArrayLike, B: ArrayLike, K: ArrayLike) -> NDArray[np.float64]:
+    """``A_K = A + B K`` with shapes checked."""
+    A, B = check_pair(A, B)
+    K = as_matrix(K, "K", (B.shape[1], A.shape[0]))
+    return A + B @ K
