@@ -1,6 +1,47 @@
-"""Convex sets and tubes: boxes, zonotopes, H-polytopes, ellipsoids; W, C_k, tightening."""
+"""Convex sets and tubes: boxes, zonotopes, H-polytopes, ellipsoids; W, C_k, tightening.
+
+* sets: :class:`Box`, :class:`Zonotope`, :class:`HPolytope`, :class:`Ellipsoid` with
+  ``M @ S``, ``S1 + S2``, ``P - Z``, ``support``, ``contains``, ``is_subset``;
+* :func:`bound_disturbance` — the model-error box W;
+* :func:`reachable_tube` — ``C_k = ⊕_{j<k} A_K^j W``; :func:`mrpi_outer` — ``C_∞``;
+* :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K C_k`` per stage.
+"""
 
 from .box import Box
+from .disturbance import DisturbanceBound, DisturbanceValidation, bound_disturbance
+from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope, as_polytope, as_set
+from .mrpi import MRPIBound, mrpi_outer
+from .operations import (
+    is_subset,
+    linear_map,
+    minkowski_sum,
+    pontryagin_difference,
+    scale,
+)
+from .reachability import reachable_tube
+from .tightening import EmptyTighteningError, Tightening, tighten
+from .zonotope import Zonotope
 
-__all__ = ["Box", "HPolytope", "as_polytope", "as_set"]
+__all__ = [
+    "Box",
+    "DisturbanceBound",
+    "DisturbanceValidation",
+    "Ellipsoid",
+    "EmptyTighteningError",
+    "HPolytope",
+    "MRPIBound",
+    "Tightening",
+    "Zonotope",
+    "as_polytope",
+    "as_set",
+    "bound_disturbance",
+    "is_subset",
+    "linear_map",
+    "minkowski_sum",
+    "mrpi_outer",
+    "pontryagin_difference",
+    "reachable_tube",
+    "scale",
+    "tighten",
+]

@@ -8,10 +8,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
+from . import _base
+from ._base import ConvexSet, check_dims, hull_2d
 
 
 @dataclass(frozen=True, eq=False)
-class Box:
+class Box(ConvexSet):
     """The box ``{x : lb <= x <= ub}``.
 
     Parameters
@@ -68,21 +70,13 @@ class Box:
 
     def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
         """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact."""
-        p = np.asarray(points, dtype=float)
-        single = p.ndim == 1
-        p = np.atleast_2d(p)
-        if p.shape[1] != self.dim:
-            raise ValueError(f"points must have {self.dim} columns, got shape {p.shape}")
+        p, single = _base.points(points, self.dim)
         inside = np.all((p >= self.lb - tol) & (p <= self.ub + tol), axis=1)
         return bool(inside[0]) if single else inside
 
     def support(self, directions: ArrayLike) -> NDArray[np.float64] | float:
         """Support function ``max_{x in box} d'x`` for one or many directions (rows). Exact."""
-        d = np.asarray(directions, dtype=float)
-        single = d.ndim == 1
-        d = np.atleast_2d(d)
-        if d.shape[1] != self.dim:
-            raise ValueError(f"directions must have {self.dim} columns, got shape {d.shape}")
+        d, single = _base.directions(directions, self.dim)
         val = d @ self.center + np.abs(d) @ self.radius
         return float(val[0]) if single else val
 
@@ -96,6 +90,23 @@ class Box:
     def interval_hull(self) -> Box:
         """The box itself."""
         return self
+
+    def to_zonotope(self):
+        """The same set as a :class:`Zonotope` with one generator per non-flat axis. Exact."""
+        from .zonotope import Zonotope
+
+        r = self.radius
+        nz = np.flatnonzero(r > 0)
+        G = np.zeros((self.dim, nz.size))
+        G[nz, np.arange(nz.size)] = r[nz]
+        return Zonotope(self.center, G)
+
+    def vertices(self, dims: tuple[int, int] = (0, 1)) -> NDArray[np.float64]:
+        """Corners of the projection onto ``dims``, counter-clockwise. Exact."""
+        i, j = check_dims(dims, self.dim)
+        lo, hi = self.lb[[i, j]], self.ub[[i, j]]
+        return hull_2d(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]],
+                                 [lo[0], hi[1]]]))
 
     def __repr__(self) -> str:
         return f"Box(lb={self.lb.tolist()}, ub={self.ub.tolist()})"

@@ -9,10 +9,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
 from .._validate import as_matrix, as_vector
+from . import _base
+from ._base import ConvexSet, check_dims, polygon_by_support
 
 
 @dataclass(frozen=True, eq=False)
-class HPolytope:
+class HPolytope(ConvexSet):
     """The polyhedron ``{x : H x <= h}``.
 
     Rows of ``H`` are not normalized, so support computations and tightening are
@@ -46,11 +48,7 @@ class HPolytope:
 
     def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
         """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact."""
-        p = np.asarray(points, dtype=float)
-        single = p.ndim == 1
-        p = np.atleast_2d(p)
-        if p.shape[1] != self.dim:
-            raise ValueError(f"points must have {self.dim} columns, got shape {p.shape}")
+        p, single = _base.points(points, self.dim)
         inside = np.all(p @ self.H.T <= self.h + tol, axis=1)
         return bool(inside[0]) if single else inside
 
@@ -63,11 +61,7 @@ class HPolytope:
 
         Returns ``+inf`` in directions of unboundedness and ``-inf`` for an empty set.
         """
-        d = np.asarray(directions, dtype=float)
-        single = d.ndim == 1
-        d = np.atleast_2d(d)
-        if d.shape[1] != self.dim:
-            raise ValueError(f"directions must have {self.dim} columns, got shape {d.shape}")
+        d, single = _base.directions(directions, self.dim)
         out = np.empty(d.shape[0])
         for i, di in enumerate(d):
             res = self._lp(di)
@@ -105,6 +99,71 @@ class HPolytope:
     def to_hpolytope(self) -> HPolytope:
         """The polytope itself."""
         return self
+
+    def require_bounded(self, what: str) -> None:
+        """Raise a ValueError naming ``what`` if the set is empty or unbounded."""
+        if self.is_empty():
+            raise ValueError(f"{what} needs a non-empty HPolytope, but H x <= h is infeasible")
+        if not self.is_bounded():
+            raise ValueError(f"{what} needs a bounded HPolytope, but this one is unbounded; "
+                             f"add constraints (e.g. intersect with a box)")
+
+    def chebyshev_center(self) -> tuple[NDArray[np.float64], float]:
+        """Center and radius of the largest Euclidean ball inside the set (one LP, exact).
+
+        The radius is negative when the set is empty (then it is the smallest uniform
+        relaxation, in units of ``||H_i||``, that would make it non-empty) and ``inf`` when
+        the set contains arbitrarily large balls.
+        """
+        norms = np.linalg.norm(self.H, axis=1)
+        c = np.zeros(self.dim + 1)
+        c[-1] = -1.0
+        res = linprog(c, A_ub=np.hstack([self.H, norms[:, None]]), b_ub=self.h,
+                      bounds=[(None, None)] * (self.dim + 1), method="highs")
+        if res.status == 3:
+            return np.full(self.dim, np.nan), float("inf")
+        if res.status != 0:
+            raise RuntimeError(f"Chebyshev-center LP failed: {res.message}")
+        return res.x[:-1], float(res.x[-1])
+
+    def _support_point(self, d: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+        res = self._lp(d)
+        if res.status != 0:
+            raise RuntimeError(f"support LP failed: {res.message}")
+        return -float(res.fun), res.x
+
+    def vertices(self, dims: tuple[int, int] = (0, 1)) -> NDArray[np.float64]:
+        """Vertices of the projection onto ``dims``, counter-clockwise. Exact.
+
+        The projection of a polytope is a polygon; it is found from LPs in the outward
+        normals of its current edges until every edge is certified (a few LPs per vertex).
+        Requires a bounded, non-empty polytope.
+        """
+        i, j = check_dims(dims, self.dim)
+        self.require_bounded("vertices")
+
+        def sp(d2):
+            d = np.zeros(self.dim)
+            d[[i, j]] = d2
+            val, x = self._support_point(d)
+            return val, x[[i, j]]
+
+        return polygon_by_support(sp)
+
+    def vertices_nd(self) -> NDArray[np.float64]:
+        """All vertices in the full dimension (scipy's halfspace intersection, exact up to
+        floating point). For small, bounded, full-dimensional polytopes only."""
+        from scipy.spatial import HalfspaceIntersection
+
+        self.require_bounded("vertices_nd")
+        x0, r = self.chebyshev_center()
+        if r <= 1e-12:
+            raise ValueError("vertices_nd needs a full-dimensional polytope (it is flat)")
+        if self.dim == 1:
+            s = self.support(np.array([[1.0], [-1.0]]))
+            return np.array([[s[0]], [-s[1]]])
+        hs = HalfspaceIntersection(np.hstack([self.H, -self.h[:, None]]), x0)
+        return np.unique(np.round(hs.intersections, 12), axis=0)
 
     def __repr__(self) -> str:
         return f"HPolytope(dim={self.dim}, facets={self.n_facets})"
