@@ -240,24 +240,44 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
         a = self.k_I / lam_Z
         return max(abs(1.0 - a * S.lambda_min), abs(1.0 - a * S.lambda_max))
 
+    def _watch(self, zf, beta, G) -> bool:
+        """Change detection for :attr:`refresh_tol`.
+
+        A sample votes for a refresh when θ̂ fits it much worse than it fits the stack:
+        ``r_c = ||β − z_f θ̂||/||β|| > refresh_tol`` and ``r_c > 10 r_s`` with ``r_s`` the
+        stack's relative fit error. Comparing with the stack (not with zero) keeps the
+        detector quiet while θ̂ is still converging — then both fit badly. Samples whose
+        regressor energy is below 1 % of the stack's average carry too little signal to
+        judge (β is then mostly noise) and are skipped. A voting sample is not recorded
+        in the stack (returns True), so a suspected change cannot contaminate the stack
+        before it is confirmed by ``refresh_patience`` votes in a row.
+        """
+        S = self.stack
+        if S.size == 0 or S.rank < self.ntheta:
+            self._n_bad = 0
+            return False
+        if float(G.trace()) < 0.01 * float(S.S.trace()) / S.size:
+            return False
+        res = beta - zf @ self._theta
+        bb = float(beta @ beta)
+        r_c = float(np.sqrt(float(res @ res) / bb)) if bb > 0 else 0.0
+        if r_c > self.refresh_tol and r_c > 10.0 * S.relative_fit_error(self._theta):
+            self._n_bad += 1
+            if self._n_bad >= self.refresh_patience:
+                self.reset_stack()
+                self.n_refreshes += 1
+            return True
+        self._n_bad = 0
+        return False
+
     def _learn(self, zf: NDArray[np.float64], beta: NDArray[np.float64]
                ) -> NDArray[np.float64]:
         G = zf.T @ zf
         g = zf.T @ beta
-        if self.refresh_tol is not None and self.stack.size:
-            res = beta - zf @ self._theta
-            rr = float(res @ res)
-            bb = float(beta @ beta)
-            if bb > 0 and rr > self.refresh_tol * self.refresh_tol * bb:
-                self._n_bad += 1
-                if self._n_bad >= self.refresh_patience:
-                    self.reset_stack()
-                    self.n_refreshes += 1
-            else:
-                self._n_bad = 0
+        suspicious = self.refresh_tol is not None and self._watch(zf, beta, G)
         if self._hold > 0:
             self._hold -= 1
-        else:
+        elif not suspicious:
             self.stack.consider(zf, beta, G, g, self.k)
         S = self.stack
         return self._step(G + S.S, g + S.b)

@@ -115,6 +115,7 @@ class HistoryStack:
         self._frozen = False
         self.S = np.zeros((p, p))
         self.b = np.zeros(p)
+        self.bb = 0.0  # Σ β_i'β_i, for the stack's own residual
         self.lambda_min = 0.0
         self.lambda_max = 0.0
         self._v = np.eye(self.ntheta)[0]
@@ -128,6 +129,7 @@ class HistoryStack:
         n = self.size
         self.S = self._G[:n].sum(axis=0)
         self.b = self._g[:n].sum(axis=0)
+        self.bb = float(np.einsum("ij,ij->", self._B[:n], self._B[:n]))
         self._refresh_eigs()
 
     def _refresh_eigs(self) -> None:
@@ -188,6 +190,13 @@ class HistoryStack:
         """``||S θ − b||``, the gradient of the stack's least-squares cost at θ."""
         return float(np.linalg.norm(self.S @ theta - self.b))
 
+    def relative_fit_error(self, theta: NDArray[np.float64]) -> float:
+        """``sqrt(Σ ||β_i − z_f(t_i) θ||² / Σ ||β_i||²)`` from the running sums (O(p²))."""
+        if self.bb <= 0:
+            return 0.0
+        r2 = self.bb - 2.0 * float(theta @ self.b) + float(theta @ self.S @ theta)
+        return float(np.sqrt(max(r2, 0.0) / self.bb))
+
     # ------------------------------------------------------------------ selection
     def _novel(self, zf: NDArray[np.float64]) -> bool:
         zz = float(np.vdot(zf, zf))
@@ -224,6 +233,7 @@ class HistoryStack:
             self.size += 1
             self.S = self.S + G
             self.b = self.b + g
+            self.bb += float(beta @ beta)
             self._refresh_eigs()
             self.n_added += 1
             if self.selection == "rank" and self.rank == self.ntheta:
