@@ -66,6 +66,8 @@ class LevelResult:
         NLP starts per level checked.
     n_levels : int
         Levels checked in the bisection.
+    n_nlp_levels : int
+        Of those, levels where the multistart NLP ran too (the others: samples only).
     time : str
     kappa : float or None
     """
@@ -82,6 +84,7 @@ class LevelResult:
     n_points: int
     n_starts: int
     n_levels: int
+    n_nlp_levels: int = 0
     time: str = "discrete"
     kappa: float | None = None
     settings: dict[str, Any] = field(default_factory=dict)
@@ -253,22 +256,29 @@ class _DecreaseSearch:
         self.vtol = vtol
         y = ca.SX.sym("y", n)
         a = ca.SX.sym("alpha")
+        scale = ca.SX.sym("scale")
         xs = ca.DM(self.x_e) + ca.sqrt(a) * ca.mtimes(ca.DM(self.M), y)
-        # maximize value/α: the decrease function scales like α near x_e
+        # The objective is divided by the spread of the sampled values at this level: with
+        # a tiny τ the decrease function is ~1e-11 α, far below IPOPT's absolute tolerances,
+        # and unscaled IPOPT would stop at its starting point.
         self.solver = ca.nlpsol("decrease_search", "ipopt",
-                                {"x": y, "p": a, "f": -F(xs) / a, "g": ca.dot(y, y)},
-                                _IPOPT_OPTS)
+                                {"x": y, "p": ca.vertcat(a, scale), "f": -F(xs) / scale,
+                                 "g": ca.dot(y, y)}, _IPOPT_OPTS)
         self.last_best: NDArray[np.float64] | None = None
 
     def points(self, alpha: float, Y: NDArray[np.float64]) -> NDArray[np.float64]:
         return self.x_e[:, None] + np.sqrt(alpha) * (self.M @ Y)
 
-    def check(self, alpha: float) -> tuple[float, NDArray[np.float64]]:
+    def check(self, alpha: float, use_nlp: bool = True
+              ) -> tuple[float, NDArray[np.float64]]:
         """Worst value found on ``Ω_alpha`` and where."""
         vals = np.asarray(self.Fmap(self.points(alpha, self.Y))).ravel()
         j = int(np.argmax(vals))
         best_val, best_y = float(vals[j]), self.Y[:, j]
-        if self.n_starts > 0:
+        spread = float(np.max(np.abs(vals)))
+        if not np.isfinite(spread) or spread <= 0:
+            spread = 1.0
+        if use_nlp and self.n_starts > 0:
             n_top = max(1, self.n_starts // 2)
             starts = [self.Y[:, i] for i in np.argsort(vals)[::-1][:n_top]]
             if self.last_best is not None:
@@ -277,7 +287,7 @@ class _DecreaseSearch:
                 g = self.rng.standard_normal(self.n)
                 starts.append(g / np.linalg.norm(g) * self.rng.random() ** (1 / self.n))
             for y0 in starts:
-                sol = self.solver(x0=y0, p=alpha, lbg=-np.inf, ubg=1.0)
+                sol = self.solver(x0=y0, p=[alpha, spread], lbg=-np.inf, ubg=1.0)
                 y = np.asarray(sol["x"]).ravel()
                 r = np.linalg.norm(y)
                 if r > 1:  # IPOPT may end a hair outside the ball: project back
@@ -362,57 +372,67 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
         P, K, X, U, x_e, u_e, state_names=plant.state_names, input_names=plant.input_names)
     F = decrease_function(plant, P, K, Q, R, x_e, u_e, time, kappa)
     search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol)
-    n_levels = 0
+    counts = {"levels": 0, "nlp": 0}
 
-    def check(a):
-        nonlocal n_levels
-        n_levels += 1
-        v, xw = search.check(a)
+    def check(a, full):
+        counts["levels"] += 1
+        counts["nlp"] += int(full)
+        v, xw = search.check(a, use_nlp=full)
         return search.violated(a, v), v, xw
 
-    hi = alpha_c if alpha_max is None else positive(alpha_max, "alpha_max")
-    violated_at = None
-    if np.isfinite(hi):
-        bad, v, xw = check(hi)
-    else:
-        # no finite constraint level: grow from 1 until (ii) fails (or give up at 1e12)
-        hi = 1.0
-        bad, v, xw = check(hi)
-        while not bad and hi < 1e12:
-            hi *= 10.0
-            bad, v, xw = check(hi)
-    if not bad:
-        lo, lo_v, lo_x = hi, v, xw
-    else:
-        violated_at = hi
-        top = hi
-        lo = hi / 10.0
+    def bracket(top, full, step=10.0):
+        """Log-scale bisection below ``top``: (lo verified, hi violated or None, value, x).
+
+        Steps down by ``step``, squaring it after each failure (capped at 10), so a level
+        known to be close costs few checks.
+        """
+        bad, v, xw = check(top, full)
+        if not bad:
+            return top, None, v, xw
+        hi, lo = top, top / step
         while True:
-            lbad, lv, lx = check(lo)
+            lbad, lv, lx = check(lo, full)
             if not lbad:
                 break
-            violated_at = lo
-            hi = lo
-            lo /= 10.0
+            step = min(10.0, step * step)
+            hi, lo = lo, lo / step
             if lo < 1e-14 * top:
                 raise ValueError(
                     f"the nonlinear decrease condition (ii) fails at every level down to "
                     f"α = {lo:.3g} (worst value {lv:.3g} at x = {lx}): α = 0. Increase τ (it "
                     f"sets the room left for the nonlinear remainder) or check that (x_e, u_e) "
                     f"is the equilibrium the linearization used")
-        lo_v, lo_x = lv, lx
         while hi / lo > 1.0 + rtol:
             mid = float(np.sqrt(lo * hi))
-            mbad, mv, mx = check(mid)
+            mbad, mv, mx = check(mid, full)
             if mbad:
-                hi = violated_at = mid
+                hi = mid
             else:
-                lo, lo_v, lo_x = mid, mv, mx
+                lo, lv, lx = mid, mv, mx
+        return lo, hi, lv, lx
+
+    top = alpha_c if alpha_max is None else positive(alpha_max, "alpha_max")
+    if not np.isfinite(top):
+        # no finite constraint level: grow from 1 until samples show a violation (or 1e12)
+        top = 1.0
+        while not check(top, False)[0] and top < 1e12:
+            top *= 10.0
+    # Phase 1, samples only (one mapped call per level): any violation a sample shows is
+    # real, so the bracket's upper end is final. Phase 2 lets the NLP confirm the lower end
+    # and, only if it finds a violation the samples missed, bisects again with it.
+    lo, hi, lo_v, lo_x = bracket(top, False)
+    bad, v, xw = check(lo, True)
+    if bad:
+        lo, hi, lo_v, lo_x = bracket(lo, True, step=1.0 + 10 * rtol)
+    else:
+        lo_v, lo_x = v, xw
+    violated_at = hi
+    n_levels = counts["levels"]
     alpha_d = float(lo)
     if alpha_d >= alpha_c:
         alpha, binding = float(alpha_c), "constraints"
         if alpha_d > alpha_c:  # searched beyond alpha_c: report the value at alpha itself
-            _, lo_v, lo_x = check(alpha)
+            _, lo_v, lo_x = check(alpha, True)
     else:
         alpha, binding = alpha_d, "decrease"
     return LevelResult(
@@ -421,6 +441,7 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
         binding=binding, binding_facet=facet if binding == "constraints" else None,
         facet_alphas=facet_alphas, worst_value=float(lo_v), worst_point=np.asarray(lo_x),
         n_points=int(search.Y.shape[1]), n_starts=int(n_starts), n_levels=n_levels,
+        n_nlp_levels=counts["nlp"],
         time=time, kappa=None if kappa is None else float(kappa),
         settings={"n_samples": int(n_samples), "n_starts": int(n_starts), "seed": int(seed),
                   "rtol": float(rtol), "vtol": float(vtol),

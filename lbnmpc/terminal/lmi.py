@@ -175,7 +175,15 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
         try:
             prob.solve(solver=solver)
         except cp.error.SolverError as exc:
-            raise RuntimeError(f"SDP solver {solver} failed: {exc}") from exc
+            # Clarabel occasionally stalls on the nearly marginal contraction LMI; SCS is
+            # less accurate but robust, and the polish below restores eq. (8) exactly.
+            if solver == "SCS":
+                raise RuntimeError(f"SDP solver {solver} failed: {exc}") from exc
+            try:
+                prob.solve(solver="SCS", eps=1e-9, max_iters=200_000)
+            except cp.error.SolverError as exc2:
+                raise RuntimeError(f"SDP solvers {solver} and SCS failed: {exc}; "
+                                   f"{exc2}") from exc2
         if prob.status not in ("optimal", "optimal_inaccurate"):
             raise ValueError(f"the terminal LMI is {prob.status}: no region satisfies the "
                              f"constraints with these weights")
