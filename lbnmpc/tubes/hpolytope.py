@@ -126,8 +126,14 @@ class HPolytope(ConvexSet):
             raise RuntimeError(f"Chebyshev-center LP failed: {res.message}")
         return res.x[:-1], float(res.x[-1])
 
-    def _support_point(self, d: NDArray[np.float64]) -> tuple[float, NDArray[np.float64]]:
+    def _support_point(self, d: NDArray[np.float64], what: str = "vertices"
+                       ) -> tuple[float, NDArray[np.float64]]:
         res = self._lp(d)
+        if res.status == 2:
+            raise ValueError(f"{what} needs a non-empty HPolytope, but H x <= h is infeasible")
+        if res.status == 3:
+            raise ValueError(f"{what} needs a bounded HPolytope, but this one is unbounded; "
+                             f"add constraints (e.g. intersect with a box)")
         if res.status != 0:
             raise RuntimeError(f"support LP failed: {res.message}")
         return -float(res.fun), res.x
@@ -140,7 +146,8 @@ class HPolytope(ConvexSet):
         Requires a bounded, non-empty polytope.
         """
         i, j = check_dims(dims, self.dim)
-        self.require_bounded("vertices")
+        # The support LPs themselves detect emptiness and unboundedness (in the projected
+        # directions — what matters for drawing), so no separate checks are needed.
 
         def sp(d2):
             d = np.zeros(self.dim)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linprog
 
 from .._validate import as_matrix
 from .box import Box
@@ -108,8 +109,9 @@ def _box_stage_check(h: NDArray[np.float64], n: int, names: list[str], kind: str
         for i in bad:
             parts.append(
                 f"{kind} {names[i]} (coordinate {i}): original [{-orig[n + i]:.6g}, "
-                f"{orig[i]:.6g}], tube needs +{offsets[i]:.6g} / -{offsets[n + i]:.6g}, "
-                f"leaving [{lb[i]:.6g}, {ub[i]:.6g}] — short by {-width[i]:.6g}")
+                f"{orig[i]:.6g}], the tube takes {offsets[i]:.6g} off the upper and "
+                f"{offsets[n + i]:.6g} off the lower bound, leaving [{lb[i]:.6g}, "
+                f"{ub[i]:.6g}] — short by {-width[i]:.6g}")
         worst = float(-width[bad].min())
         msg = (f"{set_name} is empty at stage k={k}: " + "; ".join(parts) + ". "
                "Knobs that shrink the tube: " + "; ".join(KNOBS) + ".")
@@ -119,20 +121,28 @@ def _box_stage_check(h: NDArray[np.float64], n: int, names: list[str], kind: str
 
 def _poly_stage_check(P: HPolytope, kind: str, k: int, set_name: str,
                       offsets: NDArray[np.float64], orig_h: NDArray[np.float64]) -> float:
-    x, r = P.chebyshev_center()
+    norms = np.linalg.norm(P.H, axis=1)
+    obj = np.zeros(P.dim + 1)
+    obj[-1] = -1.0
+    res = linprog(obj, A_ub=np.hstack([P.H, norms[:, None]]), b_ub=P.h,
+                  bounds=[(None, None)] * (P.dim + 1), method="highs")
+    if res.status == 3:
+        return float("inf")
+    if res.status != 0:
+        raise RuntimeError(f"Chebyshev-center LP failed for {set_name}: {res.message}")
+    r = float(res.x[-1])
     if r >= 0:
         return r
-    # The rows active in the relaxed LP are the conflicting ones; find them by residual.
-    norms = np.linalg.norm(P.H, axis=1)
-    resid = P.H @ x - P.h - r * norms
-    active = np.flatnonzero(np.abs(resid) <= 1e-7 * max(1.0, float(np.abs(P.h).max())))
+    # Rows with non-zero duals form the infeasibility certificate: the conflicting ones.
+    duals = np.abs(res.ineqlin.marginals)
+    active = np.flatnonzero(duals > 1e-9 * max(1.0, float(duals.max())))
     parts = [f"row {i} (offset {orig_h[i]:.6g}, tightened by {offsets[i]:.6g})"
              for i in active]
     msg = (f"{set_name} is empty at stage k={k}: the {kind} constraints "
            + ", ".join(parts) + f" conflict; the set would need a uniform relaxation of "
            f"{-r:.6g} (Euclidean) to be non-empty. Knobs that shrink the tube: "
            + "; ".join(KNOBS) + ".")
-    raise EmptyTighteningError(msg, kind, k, float(-r), tuple(f"row {i}" for i in active))
+    raise EmptyTighteningError(msg, kind, k, -r, tuple(f"row {i}" for i in active))
 
 
 def tighten(X, U, K: ArrayLike, tube: Sequence, *, state_names: Sequence[str] | None = None,

@@ -1,0 +1,373 @@
+"""Set algebra: exactness of maps, sums and differences; reduction; containment; geometry.
+
+Properties are checked with hypothesis over random sets and matrices; every set is drawn
+from a seed so failures replay exactly.
+"""
+
+import itertools
+
+import matplotlib
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lbnmpc.tubes import (
+    Box,
+    Ellipsoid,
+    HPolytope,
+    Zonotope,
+    is_subset,
+    linear_map,
+    minkowski_sum,
+    pontryagin_difference,
+)
+
+matplotlib.use("Agg")
+
+PROPS = settings(max_examples=40, deadline=None)
+seeds = st.integers(0, 2**32 - 1)
+dims = st.integers(1, 4)
+
+
+# ---------------------------------------------------------------------- random sets
+def rand_zono(rng, n, m=None, scale=1.0):
+    m = int(rng.integers(0, 7)) if m is None else m
+    return Zonotope(rng.uniform(-1, 1, n) * scale, rng.uniform(-1, 1, (n, m)) * scale)
+
+
+def rand_box(rng, n):
+    lo = rng.uniform(-2, 0.5, n)
+    return Box(lo, lo + rng.uniform(0, 2, n))
+
+
+def rand_poly(rng, n, extra=None):
+    """A bounded polytope containing a ball around a random center."""
+    extra = int(rng.integers(0, 2 * n + 1)) if extra is None else extra
+    H = np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(extra, n))])
+    c = rng.uniform(-0.5, 0.5, n)
+    h = H @ c + rng.uniform(0.5, 2.0, H.shape[0]) * np.linalg.norm(H, axis=1)
+    return HPolytope(H, h)
+
+
+def rand_ellipsoid(rng, n):
+    L = rng.normal(size=(n, n))
+    return Ellipsoid(L @ L.T + 0.2 * np.eye(n), float(rng.uniform(0.2, 2)),
+                     rng.uniform(-1, 1, n))
+
+
+def rand_dirs(rng, n, k=50):
+    return rng.normal(size=(k, n))
+
+
+def corners(Z):
+    """All 2^m points c + G s, s ∈ {-1, 1}^m (the zonotope's vertices are among them)."""
+    m = Z.n_generators
+    signs = np.array(list(itertools.product([-1.0, 1.0], repeat=m))).T if m else \
+        np.zeros((0, 1))
+    return (Z.c[:, None] + Z.G @ signs).T
+
+
+def close(a, b, tol=1e-9):
+    a, b = np.asarray(a), np.asarray(b)
+    np.testing.assert_allclose(a, b, rtol=tol, atol=tol * max(1.0, float(np.abs(b).max())))
+
+
+# ---------------------------------------------------------------------- linear map
+@PROPS
+@given(seeds, dims, st.integers(1, 5))
+def test_linear_map_exact_for_zonotope_and_box(seed, n, p):
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(p, n))
+    d = rand_dirs(rng, p)
+    for S in (rand_zono(rng, n), rand_box(rng, n)):
+        image = M @ S
+        assert isinstance(image, Zonotope)
+        close(image.support(d), S.support(d @ M))
+        close(linear_map(M, S).support(d), S.support(d @ M))
+
+
+@PROPS
+@given(seeds, dims)
+def test_linear_map_exact_for_ellipsoid_and_hpolytope(seed, n):
+    rng = np.random.default_rng(seed)
+    M = rng.normal(size=(n, n)) + 2 * np.eye(n)
+    d = rand_dirs(rng, n)
+    E = rand_ellipsoid(rng, n)
+    close((M @ E).support(d), E.support(d @ M))
+    P = rand_poly(rng, n)
+    MP = M @ P
+    # Membership, not LP-based support: x ∈ P iff M x ∈ M P, away from the boundary.
+    x = rng.uniform(-3, 3, (400, n))
+    slack = (x @ P.H.T - P.h).max(axis=1)
+    keep = np.abs(slack) > 1e-9
+    assert np.array_equal(P.contains(x[keep]), MP.contains(x[keep] @ M.T, tol=1e-12)) or \
+        np.array_equal(P.contains(x[keep]), MP.contains(x[keep] @ M.T))
+
+
+def test_linear_map_of_ellipsoid_or_polytope_needs_invertible_matrix():
+    E = Ellipsoid(np.eye(3))
+    with pytest.raises(ValueError, match="invertible"):
+        np.ones((2, 3)) @ E
+    with pytest.raises(ValueError, match="invertible"):
+        np.zeros((3, 3)) @ Box.symmetric(np.ones(3)).to_hpolytope()
+
+
+# ---------------------------------------------------------------------- Minkowski sum
+@PROPS
+@given(seeds, dims)
+def test_minkowski_sum_exact(seed, n):
+    rng = np.random.default_rng(seed)
+    d = rand_dirs(rng, n)
+    Z1, Z2, B1, B2 = rand_zono(rng, n), rand_zono(rng, n), rand_box(rng, n), rand_box(rng, n)
+    for S1, S2 in ((Z1, Z2), (Z1, B1), (B1, Z1), (B1, B2)):
+        close((S1 + S2).support(d), S1.support(d) + S2.support(d))
+        close(minkowski_sum(S1, S2).support(d), S1.support(d) + S2.support(d))
+    assert isinstance(B1 + B2, Box)
+    v = rng.normal(size=n)
+    for S in (Z1, B1, rand_ellipsoid(rng, n)):
+        close((S + v).support(d), S.support(d) + d @ v)
+        close((v + S).support(d), S.support(d) + d @ v)
+    P = rand_poly(rng, n)
+    x = rng.uniform(-3, 3, (200, n))
+    assert np.array_equal((P + v).contains(x + v), P.contains(x))
+
+
+def test_sums_without_an_exact_form_refuse():
+    with pytest.raises(TypeError, match="Zonotope/Box"):
+        Box.symmetric([1, 1]).to_hpolytope() + Box.symmetric([1, 1])
+    with pytest.raises(TypeError):
+        Ellipsoid(np.eye(2)) + Ellipsoid(np.eye(2))
+
+
+# ---------------------------------------------------------------------- Pontryagin difference
+@PROPS
+@given(seeds, dims, st.integers(0, 4), st.booleans())
+def test_pontryagin_difference_exact(seed, n, m, box_minuend):
+    rng = np.random.default_rng(seed)
+    X = Box.symmetric(rng.uniform(1, 3, n), rng.uniform(-1, 1, n)) if box_minuend else \
+        rand_poly(rng, n)
+    C = rand_zono(rng, n, m, scale=0.5)
+    D = X - C
+    assert isinstance(D, HPolytope)
+    V = corners(C)
+    Hx = X.to_hpolytope()
+    x = rng.uniform(-3, 3, (300, n))
+    # x ∈ X ⊖ C iff x + every vertex of C lies in X; skip points on the boundary.
+    worst = ((x[:, None, :] + V[None]) @ Hx.H.T - Hx.h).max(axis=(1, 2))
+    keep = np.abs(worst) > 1e-9
+    assert np.array_equal(D.contains(x[keep]), worst[keep] <= 0)
+    assert np.array_equal(pontryagin_difference(X, C).h, D.h)
+
+
+def test_pontryagin_difference_of_box_by_box_and_vector():
+    X = Box([-2, -1], [3, 1])
+    D = X - Box([-0.5, -0.25], [1, 0.5])
+    np.testing.assert_allclose(D.interval_hull().lb, [-1.5, -0.75])
+    np.testing.assert_allclose(D.interval_hull().ub, [2, 0.5])
+    assert (X - Box.symmetric([3, 3])).is_empty()
+    np.testing.assert_allclose((X - np.array([1.0, 0])).interval_hull().ub, [2, 1])
+
+
+# ---------------------------------------------------------------------- reduction
+@PROPS
+@given(seeds, dims, st.integers(0, 30), st.sampled_from([1, 1.5, 2, 3]),
+       st.sampled_from(["girard", "pca", "box"]))
+def test_reduce_is_outer_approximation(seed, n, m, order, method):
+    rng = np.random.default_rng(seed)
+    Z = rand_zono(rng, n, m)
+    R = Z.reduce(order, method=method)
+    assert R.n_generators <= max(order * n, n) + 1e-12
+    d = rand_dirs(rng, n, 200)
+    assert np.all(R.support(d) >= Z.support(d) - 1e-12 * (1 + np.abs(Z.support(d))))
+    # Exact containment check on the corners when they are few.
+    if Z.n_generators <= 10 and R.n_facet_combinations() <= 2000:
+        assert np.all(R.contains(corners(Z), tol=1e-9))
+
+
+def test_reduce_rejects_bad_order():
+    with pytest.raises(ValueError, match="order"):
+        Zonotope(np.zeros(2), np.eye(2)).reduce(0.5)
+    with pytest.raises(ValueError, match="method"):
+        Zonotope(np.zeros(2), np.ones((2, 5))).reduce(1, method="nope")
+
+
+# ---------------------------------------------------------------------- containment
+@PROPS
+@given(seeds, dims, st.floats(0.2, 3.0))
+def test_is_subset_zonotope_in_polytope_agrees_with_vertices(seed, n, s):
+    rng = np.random.default_rng(seed)
+    Z = rand_zono(rng, n, int(rng.integers(0, 5)), scale=s)
+    P = rand_poly(rng, n)
+    V = corners(Z)
+    margin = (V @ P.H.T - P.h).max()
+    if abs(margin) < 1e-7:
+        return
+    assert Z.is_subset(P) == (margin <= 0)
+    B = rand_box(rng, n)
+    bm = max((V - B.ub).max(), (B.lb - V).max())
+    if abs(bm) > 1e-7:
+        assert Z.is_subset(B) == (bm <= 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seeds, dims, st.floats(0.3, 3.0))
+def test_is_subset_zonotope_in_zonotope(seed, n, s):
+    rng = np.random.default_rng(seed)
+    Z2 = Zonotope(rng.uniform(-0.3, 0.3, n), rng.uniform(-1, 1, (n, n + 1)) + np.eye(n, n + 1))
+    Z1 = Zonotope(Z2.c + rng.uniform(-0.2, 0.2, n), rng.uniform(-1, 1, (n, 3)) * 0.3 * s)
+    V = corners(Z1)
+    H = Z2.to_hpolytope()
+    margin = (V @ H.H.T - H.h).max()
+    if abs(margin) < 1e-6:
+        return
+    truth = margin <= 0
+    assert Z1.is_subset(Z2, method="exact") == truth
+    # The LP condition is sufficient only: True must be right, False may be conservative.
+    if Z1.is_subset(Z2, method="lp"):
+        assert truth
+    # Scaled copies are always inside (the LP finds Γ = I / 2).
+    assert (0.5 * (Z2 + (-Z2.c)) + Z2.c).is_subset(Z2, method="lp")
+
+
+@PROPS
+@given(seeds, dims, st.floats(0.2, 3.0))
+def test_is_subset_polytope_and_ellipsoid_agree_with_sampling(seed, n, s):
+    rng = np.random.default_rng(seed)
+    P2 = rand_poly(rng, n)
+    P1 = s * rand_poly(rng, n)
+    V = P1.vertices_nd()
+    margin = (V @ P2.H.T - P2.h).max()
+    if abs(margin) > 1e-6:
+        assert P1.is_subset(P2) == (margin <= 0)
+    E = s * rand_ellipsoid(rng, n)
+    u = rng.normal(size=(4000, n))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    L = np.linalg.cholesky(E.shape_matrix)
+    boundary = E.c + u @ L.T
+    viol = (boundary @ P2.H.T - P2.h).max()
+    inside = E.is_subset(P2)
+    if inside:
+        assert viol <= 1e-9
+    elif viol < -1e-2:  # sampled boundary well inside: the exact test must not say False
+        pytest.fail("Ellipsoid.is_subset said False but dense boundary samples are inside")
+    E2 = rand_ellipsoid(rng, n)
+    q = np.einsum("ij,jk,ik->i", boundary - E2.c, E2.P, boundary - E2.c) - E2.alpha
+    if E.is_subset(E2):
+        assert q.max() <= 1e-7 * E2.alpha
+    elif q.max() < -1e-2 * E2.alpha:
+        pytest.fail("Ellipsoid ⊆ Ellipsoid said False but boundary samples are inside")
+    # A zonotope inside an ellipsoid: exact by its corners.
+    Z = rand_zono(rng, n, 3, scale=0.3 * s)
+    qz = np.einsum("ij,jk,ik->i", corners(Z) - E2.c, E2.P, corners(Z) - E2.c).max()
+    if abs(qz - E2.alpha) > 1e-7:
+        assert Z.is_subset(E2) == (qz <= E2.alpha)
+
+
+@PROPS
+@given(seeds, dims)
+def test_contains_vectorized_matches_single_and_support(seed, n):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-3, 3, (30, n))
+    for S in (rand_zono(rng, n), rand_box(rng, n), rand_poly(rng, n), rand_ellipsoid(rng, n)):
+        many = S.contains(x)
+        assert many.shape == (30,)
+        assert [S.contains(xi) for xi in x] == list(many)
+        hull = S.interval_hull()
+        assert np.all(hull.contains(x[many], tol=1e-9))
+
+
+def test_zonotope_membership_by_lp_matches_facets():
+    rng = np.random.default_rng(7)
+    Z = Zonotope(rng.normal(size=4), rng.normal(size=(4, 30)))
+    assert Z.n_facet_combinations() > 2000  # contains() takes the LP path
+    x = Z.c + rng.uniform(-25, 25, (150, 4))
+    H = Z.to_hpolytope()
+    slack = (x @ H.H.T - H.h).max(axis=1)
+    keep = np.abs(slack) > 1e-7
+    assert 10 < np.sum(slack[keep] <= 0) < keep.sum() - 10
+    assert np.array_equal(Z.contains(x[keep]), slack[keep] <= 0)
+
+
+def test_zonotope_facets_match_support():
+    rng = np.random.default_rng(3)
+    for n, m in ((1, 3), (2, 5), (3, 6), (4, 6)):
+        Z = rand_zono(rng, n, m)
+        H = Z.to_hpolytope()
+        np.testing.assert_allclose(H.h, Z.support(H.H), atol=1e-12)
+        d = rng.normal(size=(20, n))
+        np.testing.assert_allclose(H.support(d), Z.support(d), rtol=1e-7, atol=1e-7)
+    flat = Zonotope(np.zeros(3), [[1.0, 0.5], [0.0, 1.0], [0.0, 0.0]])
+    assert flat.contains([0.5, 0.2, 0.0]) and not flat.contains([0.5, 0.2, 1e-3])
+
+
+# ---------------------------------------------------------------------- 2-D projections
+@PROPS
+@given(seeds, st.integers(2, 4))
+def test_vertices_are_exact_projections(seed, n):
+    rng = np.random.default_rng(seed)
+    dims_ = tuple(rng.choice(n, 2, replace=False))
+    d2 = rng.normal(size=(30, 2))
+    d = np.zeros((30, n))
+    d[:, dims_[0]], d[:, dims_[1]] = d2[:, 0], d2[:, 1]
+    for S in (rand_zono(rng, n), rand_box(rng, n), rand_poly(rng, n)):
+        V = S.vertices(dims_)
+        close((V @ d2.T).max(axis=0), S.support(d), 1e-7)
+    E = rand_ellipsoid(rng, n)
+    V = E.vertices(dims_, n_points=2000)
+    h = E.support(d)
+    assert np.all((V @ d2.T).max(axis=0) <= h + 1e-9)
+    assert np.all((V @ d2.T).max(axis=0) >= h - 1e-4 * np.linalg.norm(d2, axis=1) * 10)
+
+
+def test_plot_draws_every_kind():
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    rng = np.random.default_rng(0)
+    for S in (rand_zono(rng, 3, 4), rand_box(rng, 3), rand_poly(rng, 3), rand_ellipsoid(rng, 3),
+              Zonotope.point([0.0, 1.0, 2.0]), Zonotope([0.0, 0, 0], [[1.0], [0], [0]])):
+        assert S.plot(ax, dims=(0, 2)) is not None
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------------- bad input
+def test_dimension_mismatch_errors_name_both_dimensions():
+    Z2, Z3 = Zonotope(np.zeros(2), np.eye(2)), Zonotope(np.zeros(3), np.eye(3))
+    for op in (lambda: Z2 + Z3, lambda: Box.symmetric([1, 1]).to_hpolytope() - Z3,
+               lambda: Z2.is_subset(Z3), lambda: is_subset(Box.symmetric([1, 1]), Z3)):
+        with pytest.raises(ValueError, match=r"dimension 2.*dimension 3|dimension 3.*dimension 2"):
+            op()
+    with pytest.raises(ValueError, match="3 columns.*dimension 2"):
+        np.eye(3) @ Z2
+    with pytest.raises(ValueError, match="dimension 2.*dimension 3"):
+        Z2 + np.ones(3)
+    with pytest.raises(ValueError, match="columns"):
+        Z2.support(np.ones(3))
+    with pytest.raises(ValueError, match="columns"):
+        Z2.contains(np.ones((4, 3)))
+    with pytest.raises(ValueError, match="dimension mismatch"):
+        Zonotope(np.zeros(2), np.ones((3, 2)))
+    with pytest.raises(ValueError, match="dimension mismatch"):
+        Ellipsoid(np.eye(2), 1.0, np.zeros(3))
+    with pytest.raises(ValueError, match="dims"):
+        Z2.vertices((0, 2))
+
+
+def test_unbounded_or_empty_polytopes_where_bounded_required():
+    half = HPolytope([[1.0, 0.0]], [1.0])
+    for op in (half.interval_hull, half.vertices, half.vertices_nd):
+        with pytest.raises(ValueError, match="bounded"):
+            op()
+    assert half.support([-1.0, 0]) == np.inf
+    empty = HPolytope([[1.0, 0], [-1.0, 0]], [-1.0, -1.0])
+    assert empty.is_empty()
+    with pytest.raises(ValueError, match="non-empty"):
+        empty.vertices()
+    assert empty.is_subset(Box.symmetric([0.1, 0.1]))
+    with pytest.raises(ValueError, match="bounded"):
+        Box.symmetric([1, 1]) - half
+    with pytest.raises(ValueError, match="definite"):
+        Ellipsoid(-np.eye(2))
+    with pytest.raises(ValueError, match="alpha"):
+        Ellipsoid(np.eye(2), alpha=0.0)

@@ -1,0 +1,301 @@
+"""Tubes: exact C_k, the mRPI outer bound, tightening and its errors, the model-error box W."""
+
+import time
+
+import control
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from lbnmpc.plants import two_link_manipulator
+from lbnmpc.tubes import (
+    Box,
+    EmptyTighteningError,
+    HPolytope,
+    Zonotope,
+    bound_disturbance,
+    mrpi_outer,
+    pontryagin_difference,
+    reachable_tube,
+    tighten,
+)
+
+PROPS = settings(max_examples=30, deadline=None)
+seeds = st.integers(0, 2**32 - 1)
+
+
+def stable_matrix(rng, n, rho):
+    A = rng.normal(size=(n, n))
+    return rho * A / np.max(np.abs(np.linalg.eigvals(A)))
+
+
+def dlqr_gain(A, B, Q, R):
+    """u = K x with A_K = A + B K (python-control returns the gain of u = -K x)."""
+    return -np.asarray(control.dlqr(A, B, Q, R)[0])
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return two_link_manipulator()
+
+
+@pytest.fixture(scope="module")
+def arm_design(arm):
+    A, B = arm.jacobians()
+    K_tube = dlqr_gain(A, B, np.eye(4), 10 * np.eye(2))
+    K_term = dlqr_gain(A, B, 3000 * np.eye(4), np.eye(2))
+    return {"A": A, "B": B, "K_tube": K_tube, "K_term": K_term, "W": bound_disturbance(arm)}
+
+
+# ---------------------------------------------------------------------- C_k
+@PROPS
+@given(seeds, st.integers(1, 4), st.integers(0, 12))
+def test_reachable_tube_is_exact_sum(seed, n, N):
+    rng = np.random.default_rng(seed)
+    A = stable_matrix(rng, n, rng.uniform(0.2, 1.2))  # C_k is defined for unstable A too
+    W = Box(rng.uniform(-1, 0, n), rng.uniform(0, 1, n))  # off-center on purpose
+    tube = reachable_tube(A, W, N)
+    assert len(tube) == N + 1
+    assert tube[0].n_generators == 0 and np.all(tube[0].c == 0)
+    d = rng.normal(size=(40, n))
+    for k, C in enumerate(tube):
+        # Independent reference: Σ_j h_W((A^j)' d) with explicit matrix powers.
+        ref = sum(W.support(d @ np.linalg.matrix_power(A, j)) for j in range(k)) if k else 0
+        np.testing.assert_allclose(C.support(d), ref, rtol=1e-9, atol=1e-9)
+    if N:
+        reduced = reachable_tube(A, W, N, reduce_order=2)
+        for C, R in zip(tube, reduced, strict=True):
+            assert R.n_generators <= 2 * n
+            assert np.all(R.support(d) >= C.support(d) - 1e-12)
+
+
+def test_reachable_tube_bad_input():
+    W = Box.symmetric(np.ones(4))
+    with pytest.raises(ValueError, match="dimension mismatch.*3x3.*dimension 4"):
+        reachable_tube(np.eye(3), W, 5)
+    with pytest.raises(ValueError, match="square"):
+        reachable_tube(np.ones((4, 3)), W, 5)
+    with pytest.raises(ValueError, match="non-negative"):
+        reachable_tube(np.eye(4), W, -1)
+    with pytest.raises(TypeError, match="interval_hull"):
+        reachable_tube(np.eye(4), W.to_hpolytope(), 5)
+
+
+# ---------------------------------------------------------------------- mRPI
+@PROPS
+@given(seeds, st.integers(1, 4), st.floats(0.1, 0.8), st.sampled_from([1e-2, 1e-3]))
+def test_mrpi_outer_contains_tube_and_is_invariant(seed, n, rho, eps):
+    rng = np.random.default_rng(seed)
+    A = stable_matrix(rng, n, rho)
+    W = Box.symmetric(rng.uniform(0.1, 1, n), rng.uniform(-0.05, 0.05, n))
+    r = mrpi_outer(A, W, eps=eps)
+    F = r.set
+    assert r.certified_rpi and r.k == 1 and 0 < r.eps < 1
+    d = rng.normal(size=(300, n))
+    tube = reachable_tube(A, W, 3 * r.s + 10)
+    for k, C in enumerate(tube):
+        assert np.all(C.support(d) <= F.support(d) + 1e-12), k
+    # Exact certificate for C_s ⊆ F (the LP condition finds Γ = (1-ε)·selection).
+    assert tube[r.s].is_subset(F, method="lp")
+    # A_K F ⊕ W ⊆ F: the LP sufficient condition (a proof), and support functions.
+    AFW = A @ F + W
+    assert np.all(AFW.support(d) <= F.support(d) + 1e-12)
+    assert AFW.is_subset(F, method="lp", tol=1e-7)
+    # Error bound: F ⊆ F_∞ ⊕ B_∞(error_bound), and C_{3s} is within rho^{3s} of F_∞.
+    gap = (F.support(d) - tube[-1].support(d)) / np.abs(d).sum(axis=1)
+    assert gap.max() <= r.error_bound * (1 + 1e-6) + 1e-12
+    assert np.all(r.reduced.support(d) >= F.support(d) - 1e-12)
+
+
+def test_mrpi_outer_manipulator_fast_and_sound(arm, arm_design):
+    A, B, K = arm_design["A"], arm_design["B"], arm_design["K_term"]
+    AK = A + B @ K
+    assert 0.98 < np.max(np.abs(np.linalg.eigvals(AK))) < 1
+    W = arm_design["W"].W  # flat: the model error only enters the velocity rows
+    best = min(mrpi_outer(AK, W).seconds for _ in range(3))
+    r = mrpi_outer(AK, W)
+    assert best < 0.1, best
+    assert 500 < r.s < 5000
+    assert r.k == 2 and not r.certified_rpi  # flat W: the k-step version of the theorem
+    assert r.reduced.n_generators <= 10 * 4
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(2000, 4))
+    F = r.set
+    tube = reachable_tube(AK, W, 3 * r.s)
+    for k in (1, 7, 50, r.s, 3 * r.s):
+        assert np.all(tube[k].support(d) <= F.support(d) + 1e-12)
+    gap = (F.support(d) - tube[-1].support(d)) / np.abs(d).sum(axis=1)
+    assert gap.max() <= r.error_bound
+    # Not certified by the construction, but invariance holds in sampled directions.
+    assert np.all((AK @ F + W).support(d) <= F.support(d) + 1e-12)
+    assert np.all(r.reduced.support(d) >= F.support(d) - 1e-12)
+    # With a full-dimensional W the original theorem applies.
+    Wfull = W + Box.symmetric(1e-4 * np.ones(4))
+    rf = mrpi_outer(AK, Wfull)
+    assert rf.certified_rpi and rf.seconds < 0.1
+
+
+def test_mrpi_outer_bad_input():
+    W = Box.symmetric(np.ones(2))
+    with pytest.raises(ValueError, match="spectral radius is 1 >= 1"):
+        mrpi_outer(np.array([[1.0, 0.1], [0.0, 0.5]]), W)
+    with pytest.raises(ValueError, match="spectral radius"):
+        mrpi_outer(np.array([[0.0, 2.0], [-2.0, 0.0]]), W)
+    with pytest.raises(ValueError, match="eps"):
+        mrpi_outer(0.5 * np.eye(2), W, eps=1.5)
+    with pytest.raises(ValueError, match="dimension mismatch"):
+        mrpi_outer(0.5 * np.eye(3), W)
+    with pytest.raises(ValueError, match="interior"):
+        mrpi_outer(0.5 * np.eye(2), Box([0.0, -1], [1.0, 1]))
+    with pytest.raises(ValueError, match="flat"):
+        mrpi_outer(0.5 * np.eye(2), Box([0.0, -1], [0.0, 1]))
+    with pytest.raises(ValueError, match="max_terms"):
+        mrpi_outer(0.9999 * np.eye(2), W, max_terms=100)
+
+
+# ---------------------------------------------------------------------- tightening
+def test_tightened_sets_nonempty_at_paper_horizon(arm, arm_design):
+    A, B, K = arm_design["A"], arm_design["B"], arm_design["K_tube"]
+    W = arm_design["W"].W
+    tube = reachable_tube(A + B @ K, W, 7)
+    T = tighten(arm.X, arm.U, K, tube, state_names=arm.state_names,
+                input_names=arm.input_names)
+    assert T.N == 7 and len(T.X) == len(T.U) == 8
+    assert np.all(T.margins > 0)
+    for k in range(8):
+        assert not T.X[k].is_empty() and not T.U[k].is_empty()
+        exact = pontryagin_difference(arm.X, tube[k])
+        np.testing.assert_allclose(T.X[k].h, exact.h, atol=1e-14)
+        Hu = arm.U.to_hpolytope()
+        np.testing.assert_allclose(T.offsets_u[k], tube[k].support(Hu.H @ K), atol=1e-14)
+    assert np.all(np.diff(T.offsets_x, axis=0) >= 0)  # C_k grows: 0 ∈ W
+    np.testing.assert_array_equal(T.offsets_x[0], 0)
+    # The terminal gain is feasible too on this (|q̇| <= 1) region, with less room.
+    Kt = arm_design["K_term"]
+    Tt = tighten(arm.X, arm.U, Kt, reachable_tube(A + B @ Kt, W, 7))
+    assert np.all(Tt.margins > 0)
+
+
+@PROPS
+@given(seeds, st.integers(1, 4), st.integers(1, 3))
+def test_tightening_matches_pontryagin_on_polytopes(seed, n, nu):
+    rng = np.random.default_rng(seed)
+    H = np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(3, n))])
+    X = HPolytope(H, 3 + rng.uniform(0, 1, H.shape[0]))
+    U = Box.symmetric(10 * np.ones(nu))
+    K = 0.1 * rng.normal(size=(nu, n))
+    tube = reachable_tube(stable_matrix(rng, n, 0.5), Box.symmetric(0.1 * np.ones(n)), 5)
+    T = tighten(X, U, K, tube)
+    for k, C in enumerate(tube):
+        np.testing.assert_allclose(T.X[k].h, (X - C).h, atol=1e-12)
+        np.testing.assert_allclose(T.U[k].h, (U - K @ C).h, atol=1e-12)
+        assert abs(T.margins[k, 0] - T.X[k].chebyshev_center()[1]) < 1e-7
+
+
+def test_empty_tightening_names_constraint_stage_and_shortfall(arm, arm_design):
+    A, B, K = arm_design["A"], arm_design["B"], arm_design["K_term"]
+    W = Box.symmetric([0, 0, 0.019, 0.17])  # |q̇| <= 3 region, as in DESIGN.md
+    tube = reachable_tube(A + B @ K, W, 7)
+    with pytest.raises(EmptyTighteningError) as info:
+        tighten(arm.X, arm.U, K, tube, state_names=arm.state_names,
+                input_names=arm.input_names)
+    err = info.value
+    msg = str(err)
+    assert isinstance(err, ValueError)
+    assert err.kind == "input" and 1 <= err.stage <= 7
+    assert f"U ⊖ K C_{err.stage}" in msg and f"stage k={err.stage}" in msg
+    assert "u1" in err.constraints and "input u1 (coordinate 0)" in msg
+    hw = tube[err.stage].support(np.array([K[0], -K[0]]))
+    assert err.shortfall == pytest.approx(hw.sum() - 10, rel=1e-9)
+    assert f"short by {err.shortfall:.6g}" in msg
+    for knob in ("smaller region", "K_tube", "Θ", "shorter horizon N", "Ts"):
+        assert knob in msg
+    # A state constraint fails first when the state box is the tight one.
+    X = Box.symmetric([np.pi / 2, np.pi / 2, 0.05, 1.0])
+    with pytest.raises(EmptyTighteningError, match=r"X ⊖ C_\d.*state q3 \(coordinate 2\)"):
+        tighten(X, arm.U, arm_design["K_tube"], reachable_tube(
+            A + B @ arm_design["K_tube"], W, 7), state_names=arm.state_names)
+
+
+def test_empty_tightening_of_polytope_reports_rows():
+    X = HPolytope([[1.0, 0], [-1.0, 0], [0, 1.0], [0, -1.0], [1.0, 1.0]], [1, 1, 1, 1, 1.5])
+    tube = [Zonotope.point(np.zeros(2)), Box.symmetric([0.8, 0.3]).to_zonotope(),
+            Box.symmetric([1.2, 0.3]).to_zonotope()]
+    with pytest.raises(EmptyTighteningError) as info:
+        tighten(X, Box.symmetric([1.0]), np.zeros((1, 2)), tube)
+    err = info.value
+    assert err.kind == "state" and err.stage == 2
+    assert "row 0" in str(err) and "row 1" in str(err)
+    assert err.shortfall == pytest.approx(0.2, rel=1e-6)  # each side relaxed by (2·1.2 - 2)/2
+
+
+def test_tighten_bad_input(arm_design):
+    tube = reachable_tube(0.5 * np.eye(4), Box.symmetric(0.01 * np.ones(4)), 3)
+    U = Box.symmetric(np.ones(2))
+    with pytest.raises(ValueError, match="dimension mismatch.*K is 2x3"):
+        tighten(Box.symmetric(np.ones(4)), U, np.zeros((2, 3)), tube)
+    with pytest.raises(ValueError, match="X has dimension 3, expected 4"):
+        tighten(Box.symmetric(np.ones(3)), U, np.zeros((2, 4)), tube)
+    with pytest.raises(ValueError, match="U has dimension 3, expected 2"):
+        tighten((-1, 1), Box.symmetric(np.ones(3)), np.zeros((2, 4)), tube)
+    with pytest.raises(ValueError, match="at least C_0"):
+        tighten((-1, 1), U, np.zeros((2, 4)), [])
+    T = tighten((-1, 1), (-1, 1), np.zeros((2, 4)), tube)  # (lo, hi) pairs broadcast
+    assert T.X[0].dim == 4 and T.U[0].dim == 2
+
+
+# ---------------------------------------------------------------------- W
+def test_disturbance_bound_covers_sampled_model_errors(arm, arm_design):
+    db = arm_design["W"]
+    W = db.W
+    assert db.method == "optimize" and db.n_starts > 0 and db.margin == 0.05
+    np.testing.assert_array_equal(W.radius[:2], 0)  # θ only enters the velocity rows
+    assert np.all(db.raw_bound.ub >= db.sampled_hi) and np.all(db.raw_bound.lb <= db.sampled_lo)
+    np.testing.assert_allclose(W.ub, db.raw_bound.ub * 1.05)
+    v = db.validate(arm, n=20000, seed=11)
+    assert v.all_inside and v.n_outside == 0 and v.worst_excess == 0
+    assert np.nanmax(v.utilization) > 0.85  # the bound is not loose either
+    # The region the loop visits is the knob: |q̇| <= 0.5 shrinks W.
+    X = Box(arm.X.lb * [1, 1, 0.5, 0.5], arm.X.ub * [1, 1, 0.5, 0.5])
+    small = bound_disturbance(arm, X=X, n_samples=5000, n_starts=4)
+    assert np.all(small.W.ub[2:] < 0.75 * W.ub[2:])
+    assert small.validate(arm, n=5000, seed=2).all_inside
+
+
+def test_disturbance_bound_adds_D_and_respects_theta_box(arm):
+    D = Box.symmetric([1e-3, 1e-3, 2e-3, 2e-3])
+    base = bound_disturbance(arm, method="sample", n_samples=4000, margin=0)
+    withD = bound_disturbance(arm.replace(D=D), method="sample", n_samples=4000, margin=0)
+    np.testing.assert_allclose(withD.W.ub, base.W.ub + D.ub)
+    np.testing.assert_allclose(withD.W.lb, base.W.lb + D.lb)
+    assert withD.validate(arm.replace(D=D), n=4000).all_inside
+    # θ0 at the box center and Θ shrunk around it: W scales with the box.
+    t0 = arm.theta_nominal
+    narrow = bound_disturbance(arm, theta_box=Box(t0 - 0.1, t0 + 0.1), method="sample",
+                               n_samples=4000, margin=0)
+    wide = bound_disturbance(arm, theta_box=Box(t0 - 0.2, t0 + 0.2), method="sample",
+                             n_samples=4000, margin=0)
+    np.testing.assert_allclose(wide.W.ub, 2 * narrow.W.ub, rtol=1e-12)
+
+
+def test_disturbance_bound_bad_input(arm):
+    with pytest.raises(ValueError, match="bounded"):
+        bound_disturbance(arm, X=HPolytope([[1.0, 0, 0, 0]], [1.0]))
+    with pytest.raises(ValueError, match="X has dimension 2, expected 4"):
+        bound_disturbance(arm, X=Box.symmetric([1, 1]))
+    with pytest.raises(ValueError, match="method"):
+        bound_disturbance(arm, method="magic")
+    with pytest.raises(ValueError, match="theta_box"):
+        bound_disturbance(arm.replace(theta_box=None))
+    with pytest.raises(ValueError, match="margin"):
+        bound_disturbance(arm, margin=-0.1)
+
+
+def test_full_design_chain_timing(arm, arm_design):
+    """W → C_k → tightening for the manipulator is interactive-speed."""
+    t = time.perf_counter()
+    A, B, K = arm_design["A"], arm_design["B"], arm_design["K_tube"]
+    tube = reachable_tube(A + B @ K, arm_design["W"].W, 100)
+    tighten(arm.X, arm.U, K, tube)
+    assert time.perf_counter() - t < 0.5
