@@ -299,3 +299,10 @@ def test_full_design_chain_timing(arm, arm_design):
     tube = reachable_tube(A + B @ K, arm_design["W"].W, 100)
     tighten(arm.X, arm.U, K, tube)
     assert time.perf_counter() - t < 0.5
+
+
+def test_tighten_rejects_unbounded_tube_set():
+    half = HPolytope([[1.0, 0.0]], [1.0])
+    with pytest.raises(ValueError, match="C_1 must be bounded"):
+        tighten(Box.symmetric([1, 1]), (-1, 1), np.zeros((1, 2)),
+                [Zonotope.point([0.0, 0.0]), half])

@@ -36,6 +36,17 @@ class HPolytope(ConvexSet):
         object.__setattr__(self, "H", H)
         object.__setattr__(self, "h", h)
 
+    @classmethod
+    def _trusted(cls, H: NDArray[np.float64], h: NDArray[np.float64]) -> HPolytope:
+        # Internal constructor: tightening builds 2 (N + 1) polytopes sharing one read-only
+        # H; validating the same rows again each time is pure overhead.
+        P = object.__new__(cls)
+        h = np.ascontiguousarray(h, dtype=float)
+        h.setflags(write=False)
+        object.__setattr__(P, "H", H)
+        object.__setattr__(P, "h", h)
+        return P
+
     @property
     def dim(self) -> int:
         """Dimension of the ambient space."""

@@ -194,13 +194,18 @@ def tighten(X, U, K: ArrayLike, tube: Sequence, *, state_names: Sequence[str] | 
     # Supports of K C_k in the input rows are supports of C_k in the directions K' H_u.
     dirs = np.vstack([Hx.H, Hu.H @ K])
     offs = np.array([np.atleast_1d(C.support(dirs)) for C in tube])
+    if not np.all(np.isfinite(offs)):
+        k = int(np.flatnonzero(~np.all(np.isfinite(offs), axis=1))[0])
+        raise ValueError(f"tube set C_{k} must be bounded and non-empty: its support is "
+                         f"infinite in some constraint direction")
     off_x, off_u = offs[:, : Hx.n_facets], offs[:, Hx.n_facets:]
     Xk: list[HPolytope] = []
     Uk: list[HPolytope] = []
     margins = np.empty((len(tube), 2))
     for k in range(len(tube)):
-        Px = HPolytope(Hx.H, Hx.h - off_x[k])
-        Pu = HPolytope(Hu.H, Hu.h - off_u[k])
+        # Offsets are finite support values of compact sets, rows come from validated sets.
+        Px = HPolytope._trusted(Hx.H, Hx.h - off_x[k])
+        Pu = HPolytope._trusted(Hu.H, Hu.h - off_u[k])
         if x_is_box:
             margins[k, 0] = _box_stage_check(Px.h, nx, sx, "state", k, f"X ⊖ C_{k}",
                                              off_x[k], Hx.h)
