@@ -438,8 +438,7 @@ def test_bad_baseline_settings(arm):
 
 def _snapshot(est):
     return (est.theta_hat, est.history, est.k, est.z_f, est.beta, est.stack_size,
-            est.stack.S.copy(), est.stack_min_eig, est._filter.xf.copy(),
-            est._filter.ff.copy(), None if est._x_prev is None else est._x_prev.copy())
+            est.stack.S.copy(), est.stack_min_eig, est._reg.xf.copy(), est._reg.ff.copy())
 
 
 def _same(a, b):

@@ -4,7 +4,6 @@ projection onto Θ, the θ̂ history, and the ``update(x, u)`` timing convention
 from __future__ import annotations
 
 import copy as _copy
-import math
 from collections.abc import Callable
 from typing import Any
 
@@ -13,7 +12,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
 from ..tubes import Box
-from .filters import FilterInit, ModelEvaluator, RegressionFilter, _finite
+from .filters import (
+    FilterInit,
+    FusedRegression,
+    ModelEvaluator,
+    NumpyRegression,
+    RegressionFilter,
+    _finite,
+)
 
 
 def check_open_interval(value: Any, name: str, lo: float, hi: float) -> float:
@@ -132,8 +138,12 @@ class EstimatorBase:
         self._ub = None if self.box is None else np.asarray(self.box.ub, float)
 
         self.plant = plant
-        self._eval = ModelEvaluator(nx, p, self.nu, plant=plant, regressor=regressor, f0=f0)
-        self._filter = RegressionFilter(nx, p, self.mu, filter_init)
+        if plant is not None and regressor is None and f0 is None:
+            self._reg = FusedRegression(plant, self.mu, filter_init)
+        else:
+            self._reg = NumpyRegression(
+                ModelEvaluator(nx, p, self.nu, plant=plant, regressor=regressor, f0=f0),
+                RegressionFilter(nx, p, self.mu, filter_init))
         self.filter_init = filter_init
         self.keep_history = bool(keep_history)
         self.reset()
@@ -142,8 +152,8 @@ class EstimatorBase:
     def reset(self) -> None:
         """Back to the freshly constructed state: θ̂ = θ0, filters and data forgotten."""
         self._theta = self.theta0.copy()
-        self._filter.reset()
-        self._x_prev: NDArray[np.float64] | None = None
+        self._reg.reset()
+        self._started = False
         self._hist: list[NDArray[np.float64]] = [self._theta.copy()]
         self._reset_learner()
 
@@ -151,8 +161,23 @@ class EstimatorBase:
         """Subclass hook: forget the estimator-specific state."""
 
     def copy(self):
-        """An independent deep copy (own filters, stack, history and CasADi buffers)."""
+        """An independent deep copy (own filters, stack, history and CasADi buffers).
+
+        The plant and user callables are shared, not copied: they are immutable inputs.
+        """
         return _copy.deepcopy(self)
+
+    def __deepcopy__(self, memo):
+        new = object.__new__(type(self))
+        memo[id(self)] = new
+        for key, val in self.__dict__.items():
+            if key == "plant":
+                new.__dict__[key] = val
+            elif key == "_reg":
+                new.__dict__[key] = val.clone()
+            else:
+                new.__dict__[key] = _copy.deepcopy(val, memo)
+        return new
 
     @property
     def theta_hat(self) -> NDArray[np.float64]:
@@ -167,22 +192,22 @@ class EstimatorBase:
     @property
     def k(self) -> int:
         """Index of the latest sample (−1 before the first call)."""
-        return self._filter.k
+        return self._reg.k
 
     @property
     def z_f(self) -> NDArray[np.float64]:
         """The latest filtered regressor ``z_f(k)`` (eq. 35)."""
-        return self._filter.zf.copy()
+        return self._reg.zf.copy()
 
     @property
     def beta(self) -> NDArray[np.float64]:
         """The latest ``β(k) = x_f(k+1) − f_f(k)`` (≈ ``z_f(k) θ``)."""
-        return self._filter.beta.copy()
+        return self._reg.beta.copy()
 
     def prediction_residual(self, theta: ArrayLike | None = None) -> NDArray[np.float64]:
         """``β(k) − z_f(k) θ`` at θ (default θ̂): the filtered one-step prediction error."""
         th = self._theta if theta is None else as_vector(theta, "theta", self.ntheta)
-        return self._filter.residual(th)
+        return self._reg.beta - self._reg.zf @ th
 
     @property
     def contraction_bound(self) -> float:
@@ -190,11 +215,14 @@ class EstimatorBase:
         return float("nan")
 
     # ------------------------------------------------------------------ update
-    def _check_x(self, x: ArrayLike) -> NDArray[np.float64]:
-        # Fast path for the common case; the shared validator gives the full message.
-        if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (self.nx,) \
-                and _finite(x):
-            return x.copy()
+    def _check_x(self, x: ArrayLike, first: bool) -> NDArray[np.float64]:
+        # Fast path for the common case. The fused CasADi step checks finiteness of x and u
+        # in its single reduction (and names the culprit), so it needs no check here.
+        if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (self.nx,):
+            if self._reg.fused and not first:
+                return x
+            if _finite(x):
+                return x.copy()
         return as_vector(x, "x", self.nx)
 
     def _check_u(self, u: ArrayLike | None, first: bool) -> NDArray[np.float64] | None:
@@ -204,8 +232,11 @@ class EstimatorBase:
             raise ValueError("u is required after the first call: pass the input u(k-1) "
                              "held since the previous measurement")
         if type(u) is np.ndarray and u.dtype == np.float64 and u.ndim == 1 \
-                and (self.nu is None or u.shape[0] == self.nu) and _finite(u):
-            return u.copy()
+                and (self.nu is None or u.shape[0] == self.nu):
+            if self._reg.fused and not first:
+                return u
+            if _finite(u):
+                return u.copy()
         return as_vector(u, "u", self.nu)
 
     def update(self, x: ArrayLike, u: ArrayLike | None = None) -> NDArray[np.float64]:
@@ -231,37 +262,37 @@ class EstimatorBase:
             shape or non-finite values. Everything is validated before any state changes,
             so a rejected call leaves the estimator exactly as it was.
         """
-        x = self._check_x(x)
-        first = self._x_prev is None
+        first = not self._started
+        x = self._check_x(x, first)
         u = self._check_u(u, first)
         if first:
             if u is not None and self.nu is None:
                 self.nu = u.shape[0]
-            self._filter.start(x)
-            self._x_prev = x
+            self._reg.start(x)
+            self._started = True
             if self.keep_history:
                 self._hist.append(self._theta.copy())
             return self._theta.copy()
-        f0p, zp = self._eval(self._x_prev, u)
-        xf, zf, ff, beta = self._filter.propose(x, f0p, zp)
-        chk = float(xf.sum()) + float(zf.sum()) + float(ff.sum())
-        if not math.isfinite(chk) and not (_finite(xf) and _finite(zf) and _finite(ff)):
-            raise ValueError("the filtered signals overflowed; check the scale of x and z")
+        zf, beta, G, g, d2, zz = self._reg.propose(x, u)  # pure; raises on bad data
         # ---- nothing below may raise: the state is mutated from here on
         if self.nu is None:
             self.nu = u.shape[0]
-        self._filter.commit(xf, zf, ff, beta)
-        self._x_prev = x
-        theta = self._learn(zf, beta)
+        self._reg.commit()
+        theta = self._learn(zf, beta, G, g, d2, zz)
         if self._lb is not None:
             theta = np.minimum(np.maximum(theta, self._lb), self._ub)
+        # θ is a fresh array (never mutated in place), so history may keep it as is.
         self._theta = theta
         if self.keep_history:
-            self._hist.append(theta.copy())
+            self._hist.append(theta)
         return theta.copy()
 
-    def _learn(self, zf: NDArray[np.float64], beta: NDArray[np.float64]
-               ) -> NDArray[np.float64]:  # pragma: no cover - abstract
+    def _learn(self, zf: NDArray[np.float64], beta: NDArray[np.float64],
+               G: NDArray[np.float64], g: NDArray[np.float64], d2: float | None,
+               zz: float | None) -> NDArray[np.float64]:  # pragma: no cover - abstract
+        """The estimator's step from the pair ``(z_f, β)`` with ``G = z_f'z_f``,
+        ``g = z_f'β`` and the novelty data ``d2 = ||z_f − z_last||²``, ``zz = ||z_f||²``
+        (None when not precomputed). The arrays may be views into scratch buffers."""
         raise NotImplementedError
 
     def __repr__(self) -> str:

@@ -39,9 +39,8 @@ class GradientEstimator(_NormalizedGradient):
                          f0=f0, ntheta=ntheta, nx=nx, nu=nu, filter_init=filter_init,
                          keep_history=keep_history)
 
-    def _learn(self, zf: NDArray[np.float64], beta: NDArray[np.float64]
-               ) -> NDArray[np.float64]:
-        return self._step(zf.T @ zf, zf.T @ beta)
+    def _learn(self, zf, beta, G, g, d2, zz) -> NDArray[np.float64]:
+        return self._step(G, g)
 
 
 class RLSEstimator(EstimatorBase):
@@ -85,15 +84,13 @@ class RLSEstimator(EstimatorBase):
         """``R⁻¹``, the (unscaled) parameter covariance."""
         return np.linalg.inv(self.R)
 
-    def _learn(self, zf: NDArray[np.float64], beta: NDArray[np.float64]
-               ) -> NDArray[np.float64]:
+    def _learn(self, zf, beta, G, g, d2, zz) -> NDArray[np.float64]:
         lam = self.forgetting
-        R = lam * self.R + zf.T @ zf
+        R = lam * self.R + G
         if lam < 1:
             R.flat[::self.ntheta + 1] += (1 - lam) * self.delta
         self.R = R
-        e = beta - zf @ self._theta
-        rhs = zf.T @ e
+        rhs = g - G @ self._theta  # z_f'(β − z_f θ̂)
         if self.ntheta == 1:
             return self._theta + rhs / R[0, 0]
         if self.ntheta == 2:

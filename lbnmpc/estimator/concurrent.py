@@ -270,14 +270,13 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
         self._n_bad = 0
         return False
 
-    def _learn(self, zf: NDArray[np.float64], beta: NDArray[np.float64]
-               ) -> NDArray[np.float64]:
-        G = zf.T @ zf
-        g = zf.T @ beta
+    def _learn(self, zf, beta, G, g, d2, zz) -> NDArray[np.float64]:
         suspicious = self.refresh_tol is not None and self._watch(zf, beta, G)
         if self._hold > 0:
             self._hold -= 1
-        elif not suspicious:
-            self.stack.consider(zf, beta, G, g, self.k)
+        elif not suspicious and self.stack.consider(zf, beta, G, g, self.k, d2=d2, zz=zz,
+                                                    vGv=self._reg.novelty_screen()):
+            self._reg.set_zlast(zf)
+            self._reg.set_screen(self.stack.screen_vector)
         S = self.stack
         return self._step(G + S.S, g + S.b)

@@ -17,6 +17,7 @@ measured — no future input is needed. This is what makes the estimator causal.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Literal
 
@@ -233,3 +234,217 @@ class RegressionFilter:
     def residual(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
         """``y(k) = β(k) − z_f(k) θ`` (eq. 38): decays like ``(−μ)^k`` for the true θ."""
         return self.beta - self.zf @ theta
+
+
+class NumpyRegression:
+    """Model evaluation + filters for user callables (and as the reference implementation).
+
+    Same interface as :class:`FusedRegression`: :meth:`start`, a pure :meth:`propose`
+    returning ``(z_f, β, G = z_f'z_f, g = z_f'β, d2, zz)`` (``d2``, ``zz`` — novelty data —
+    are None here: the stack computes them), and :meth:`commit`.
+    """
+
+    fused = False
+
+    def __init__(self, evaluator: ModelEvaluator, filt: RegressionFilter) -> None:
+        self._eval, self._filt = evaluator, filt
+        self._x_prev: NDArray[np.float64] | None = None
+        self._pending = None
+
+    def clone(self) -> NumpyRegression:
+        import copy
+
+        new = object.__new__(NumpyRegression)
+        new._eval = self._eval.clone()
+        new._filt = copy.deepcopy(self._filt)
+        new._x_prev = None if self._x_prev is None else self._x_prev.copy()
+        new._pending = None
+        return new
+
+    def __deepcopy__(self, memo) -> NumpyRegression:
+        return self.clone()
+
+    def reset(self) -> None:
+        self._filt.reset()
+        self._x_prev = None
+
+    def start(self, x0: NDArray[np.float64]) -> None:
+        self._filt.start(x0)
+        self._x_prev = x0
+
+    def propose(self, x: NDArray[np.float64], u: NDArray[np.float64]):
+        f0p, zp = self._eval(self._x_prev, u)
+        xf, zf, ff, beta = self._filt.propose(x, f0p, zp)
+        chk = float(xf.sum()) + float(zf.sum()) + float(ff.sum())
+        if not math.isfinite(chk) and not (_finite(xf) and _finite(zf) and _finite(ff)):
+            raise ValueError("the filtered signals overflowed; check the scale of x and z")
+        self._pending = (x, xf, zf, ff, beta)
+        return zf, beta, zf.T @ zf, zf.T @ beta, None, None
+
+    def commit(self) -> None:
+        x, xf, zf, ff, beta = self._pending
+        self._filt.commit(xf, zf, ff, beta)
+        self._x_prev = x
+        self._pending = None
+
+    def set_zlast(self, zf) -> None:
+        """Unused here (the stack computes the novelty itself)."""
+
+    def set_screen(self, v) -> None:
+        """Unused here (the stack computes the screen itself)."""
+
+    def novelty_screen(self) -> None:
+        return None
+
+    k = property(lambda self: self._filt.k)
+    zf = property(lambda self: self._filt.zf)
+    beta = property(lambda self: self._filt.beta)
+    xf = property(lambda self: self._filt.xf)
+    ff = property(lambda self: self._filt.ff)
+
+
+class FusedRegression:
+    """Model, filters (34)–(36), β, ``z_f'z_f``, ``z_f'β`` and novelty in ONE CasADi call.
+
+    For a :class:`~lbnmpc.Plant` everything a sample needs before the stack decision is a
+    fixed arithmetic graph of ``(x(k), u(k−1))`` and the filter state, so it is compiled
+    into a single Function called through CasADi's buffer interface (< 1 µs), replacing
+    ~20 small numpy operations (~1 µs each). The filter state
+    ``[x(k−1); x_f(k+1); vec z_f(k); f_f(k); β(k)]`` lives in the Function's input buffer;
+    :meth:`propose` writes only the output buffer, and :meth:`commit` copies it back —
+    so a rejected sample never touches the state.
+    """
+
+    fused = True
+
+    def __init__(self, plant, mu: float, init: FilterInit = "matched") -> None:
+        if init not in ("matched", "zero"):
+            raise ValueError(f"filter_init must be 'matched' or 'zero', got {init!r}")
+        nx, nu, p = plant.nx, plant.nu, plant.ntheta
+        self.nx, self.ntheta, self.mu, self.init = nx, p, float(mu), init
+        xu = ca.SX.sym("xu", nx + nu)
+        s = ca.SX.sym("s", 4 * nx + nx * p)
+        zlast = ca.SX.sym("zlast", nx * p)
+        v = ca.SX.sym("v", p)
+        x, u = xu[:nx], xu[nx:]
+        x_prev, xf, ff = s[:nx], s[nx:2 * nx], s[2 * nx + nx * p:3 * nx + nx * p]
+        zf = ca.reshape(s[2 * nx:2 * nx + nx * p], nx, p)  # column-major, as ca.vec
+        zf_n = plant.z(x_prev, u) - mu * zf
+        ff_n = plant.f0(x_prev, u) - mu * ff
+        xf_n = x - mu * xf
+        beta = xf_n - ff_n
+        zv = ca.vec(zf_n)
+        d = zv - zlast
+        state = ca.vertcat(x, xf_n, zv, ff_n, beta)
+        zfv = ca.mtimes(zf_n, v)
+        aux = ca.vertcat(ca.vec(ca.mtimes(zf_n.T, zf_n)), ca.mtimes(zf_n.T, beta),
+                         ca.dot(zfv, zfv), ca.dot(d, d), ca.dot(zv, zv))
+        chk = ca.sum1(state) + ca.sum1(aux) + ca.sum1(u)
+        self._fn = ca.Function("lbnmpc_filter_step", [xu, s, zlast, v],
+                               [ca.densify(state), ca.densify(ca.vertcat(aux, chk))])
+        self._setup()
+        self.reset()
+
+    def _setup(self) -> None:
+        nx, p = self.nx, self.ntheta
+        self._xu = np.zeros(self._fn.size1_in(0))
+        self._s = np.zeros(self._fn.size1_in(1))
+        self._zlast = np.zeros(nx * p)
+        self._v = np.zeros(p)
+        self._out = np.zeros(self._fn.size1_out(0))
+        self._aux = np.zeros(self._fn.size1_out(1))
+        buf, call = self._fn.buffer()
+        for i, a in enumerate((self._xu, self._s, self._zlast, self._v)):
+            buf.set_arg(i, memoryview(a))
+        buf.set_res(0, memoryview(self._out))
+        buf.set_res(1, memoryview(self._aux))
+        self._buf, self._call = buf, call
+        # Views into the buffers, built once: slicing costs as much as the call itself.
+        o, a, s = self._out, self._aux, self._s
+        self._o_zf = o[2 * nx:2 * nx + nx * p].reshape(p, nx).T
+        self._o_beta = o[3 * nx + nx * p:]
+        self._a_G = a[:p * p].reshape(p, p)
+        self._a_g = a[p * p:p * p + p]
+        self._s_zf = s[2 * nx:2 * nx + nx * p].reshape(p, nx).T
+
+    def clone(self) -> FusedRegression:
+        new = object.__new__(FusedRegression)
+        new.__dict__.update({k: v for k, v in self.__dict__.items()
+                             if k in ("nx", "ntheta", "mu", "init", "_fn", "k")})
+        new._setup()
+        new._s[:] = self._s
+        new._zlast[:] = self._zlast
+        new._v[:] = self._v
+        return new
+
+    def __deepcopy__(self, memo) -> FusedRegression:
+        return self.clone()
+
+    def __getstate__(self):
+        raise TypeError("FusedRegression holds CasADi buffers; use estimator.copy() instead")
+
+    def reset(self) -> None:
+        self._s[:] = 0.0
+        self._zlast[:] = 0.0
+        self._v[:] = 0.0
+        self.k = -1
+
+    def start(self, x0: NDArray[np.float64]) -> None:
+        nx, p = self.nx, self.ntheta
+        s = self._s
+        s[:] = 0.0
+        s[:nx] = x0
+        s[nx:2 * nx] = x0  # x_f(1) = x(0) from x_f(0) = 0
+        if self.init == "matched":
+            s[2 * nx + nx * p:3 * nx + nx * p] = x0  # f_f(0) = x(0): y(0) = 0
+        s[3 * nx + nx * p:] = s[nx:2 * nx] - s[2 * nx + nx * p:3 * nx + nx * p]
+        self.k = 0
+
+    def propose(self, x: NDArray[np.float64], u: NDArray[np.float64]):
+        nx = self.nx
+        self._xu[:nx] = x
+        self._xu[nx:] = u
+        self._call()
+        a = self._aux
+        if not math.isfinite(a[-1]) and not (_finite(self._out) and _finite(a)):
+            # The caller skipped the finiteness checks of x and u: name the culprit here.
+            if not _finite(x):
+                raise ValueError(f"x must be finite, got {x}")
+            if not _finite(u):
+                raise ValueError(f"u must be finite, got {u}")
+            raise ValueError(f"the model or the filtered signals are not finite at "
+                             f"x(k-1)={self._s[:nx]}, u={u}")
+        return self._o_zf, self._o_beta, self._a_G, self._a_g, float(a[-3]), float(a[-2])
+
+    def novelty_screen(self) -> float:
+        """``||z_f v||²`` of the latest proposal, with v from :meth:`set_screen`."""
+        return float(self._aux[-4])
+
+    def commit(self) -> None:
+        self._s[:] = self._out
+        self.k += 1
+
+    def set_zlast(self, zf: NDArray[np.float64]) -> None:
+        """The stack recorded ``zf``: novelty is now measured from it."""
+        self._zlast[:] = zf.T.ravel()
+
+    def set_screen(self, v: NDArray[np.float64]) -> None:
+        """The stack's λ_min eigenvector, for the replacement screen ``||z_f v||²``."""
+        self._v[:] = v
+
+    @property
+    def zf(self) -> NDArray[np.float64]:
+        return self._s_zf
+
+    @property
+    def beta(self) -> NDArray[np.float64]:
+        return self._s[3 * self.nx + self.nx * self.ntheta:]
+
+    @property
+    def xf(self) -> NDArray[np.float64]:
+        return self._s[self.nx:2 * self.nx]
+
+    @property
+    def ff(self) -> NDArray[np.float64]:
+        n, p = self.nx, self.ntheta
+        return self._s[2 * n + n * p:3 * n + n * p]

@@ -163,6 +163,11 @@ class HistoryStack:
             self._min_vGv = 0.0
 
     @property
+    def screen_vector(self) -> NDArray[np.float64]:
+        """Unit eigenvector of ``λ_min(S)``, used to screen replacement candidates."""
+        return self._v
+
+    @property
     def full(self) -> bool:
         return self.size == self.capacity
 
@@ -198,14 +203,17 @@ class HistoryStack:
         return float(np.sqrt(max(r2, 0.0) / self.bb))
 
     # ------------------------------------------------------------------ selection
-    def _novel(self, zf: NDArray[np.float64]) -> bool:
-        zz = float(np.vdot(zf, zf))
+    def _novel(self, zf: NDArray[np.float64], d2: float | None, zz: float | None) -> bool:
+        if zz is None:
+            zz = float(np.vdot(zf, zf))
         if zz == 0.0:
             return False
         if self._last < 0:
             return True
-        d = zf - self._Z[self._last]
-        return float(np.vdot(d, d)) >= self.novelty * self.novelty * zz
+        if d2 is None:
+            d = zf - self._Z[self._last]
+            d2 = float(np.vdot(d, d))
+        return d2 >= self.novelty * self.novelty * zz
 
     def _store(self, j: int, zf, beta, G, g, t) -> None:
         self._Z[j] = zf
@@ -217,12 +225,16 @@ class HistoryStack:
 
     def consider(self, zf: NDArray[np.float64], beta: NDArray[np.float64],
                  G: NDArray[np.float64] | None = None, g: NDArray[np.float64] | None = None,
-                 t: int = -1) -> bool:
+                 t: int = -1, *, d2: float | None = None, zz: float | None = None,
+                 vGv: float | None = None) -> bool:
         """Offer the pair ``(z_f, β)``; return True when it was recorded.
 
-        ``G = z_f' z_f`` and ``g = z_f' β`` may be passed when the caller already has them.
+        ``G = z_f' z_f``, ``g = z_f' β``, ``zz = ||z_f||²`` and ``d2 = ||z_f − z_last||²``
+        (``z_last`` the most recently recorded point) may be passed when the caller already
+        has them, and ``vGv = ||z_f v||²`` with ``v`` = :attr:`screen_vector`; the arrays
+        are copied, never kept.
         """
-        if self._frozen or not self._novel(zf):
+        if self._frozen or not self._novel(zf, d2, zz):
             return False
         if G is None:
             G = zf.T @ zf
@@ -250,8 +262,10 @@ class HistoryStack:
                 self._frozen = True
             return True
         margin = 1e-12 * self.lambda_max
-        zv = zf @ self._v
-        if float(zv @ zv) <= self._min_vGv + margin:
+        if vGv is None:
+            zv = zf @ self._v
+            vGv = float(zv @ zv)
+        if vGv <= self._min_vGv + margin:
             return False  # exact screen, see _refresh_eigs
         cand = batched_lambda_min(self.S + G - self._G)
         j = int(np.argmax(cand))
