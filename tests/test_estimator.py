@@ -532,3 +532,38 @@ def test_update_is_fast(arm, finite_data):
 
         t = min(timeit.repeat(one, number=300, repeat=3)) / 300
         assert t < 500e-6, f"{cls.__name__}: {t * 1e6:.0f} µs per update"
+
+
+def test_first_call_validates_and_p3_plant_fused_matches_numpy_path():
+    """A 3-parameter Plant: the fused CasADi step and the numpy path agree to round-off."""
+    import casadi as ca
+
+    from lbnmpc import Plant
+
+    def step(x, u, th):
+        return ca.vertcat(0.9 * x[0] + 0.1 * x[1] + 0.1 * th[0] * ca.sin(x[0]),
+                          0.8 * x[1] + 0.1 * u[0] + 0.1 * th[1] * ca.tanh(x[1])
+                          + 0.1 * th[2] * x[0] * u[0])
+
+    plant = Plant.from_discrete(step, nx=2, nu=1, ntheta=3, theta_nominal=np.zeros(3),
+                                theta_true=np.array([0.3, -0.5, 0.8]))
+    fused = ConcurrentLearningEstimator(plant, capacity=6)
+    slow = ConcurrentLearningEstimator(
+        plant, capacity=6, regressor=plant.regressor,
+        f0=lambda x, u: np.asarray(plant.f0(x, u)).ravel())
+    assert fused._reg.fused and not slow._reg.fused
+    with pytest.raises(ValueError, match="x"):
+        fused.update([np.nan, 0.0])
+    assert fused.k == -1 and fused.history.shape == (1, 3)
+    x = np.array([0.5, -0.4])
+    rng = np.random.default_rng(4)
+    for e in (fused, slow):
+        e.update(x)
+    for k in range(800):
+        u = np.array([rng.uniform(-2, 2) if k < 80 else 0.0])
+        x = plant.simulate_step(x, u)
+        fused.update(x, u)
+        slow.update(x, u)
+    np.testing.assert_allclose(fused.history, slow.history, rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(fused.theta_hat, plant.theta_true, atol=1e-6)
+    assert fused.stack_rank == 3 and fused.stack.n_replaced > 0

@@ -100,6 +100,8 @@ class EstimatorBase:
             p = int(ntheta)
         elif theta0 is not None:
             p = as_vector(theta0, "theta0").shape[0]
+        elif plant is not None:
+            p = plant.ntheta  # a user regressor replacing the plant's z, same parameters
         else:
             raise ValueError("with a user regressor give ntheta (or theta0) so the "
                              "regressor's shape (nx, ntheta) can be checked")
