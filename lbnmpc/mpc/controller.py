@@ -1,0 +1,287 @@
+"""The online LBNMPC controller (paper eqs. 10–15) and its NMPC / AMPC variants."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._validate import as_vector
+from ..reference import Reference
+from ..tubes import as_polytope
+from .builder import BuiltNLP, ProblemData, build_nlp
+from .problem import VARIANTS, OCPSpec, StepInfo
+from .solvers import SolverChoice, make_solver
+
+
+class Estimator(Protocol):
+    """What the controller needs of a parameter estimator."""
+
+    @property
+    def theta_hat(self) -> NDArray[np.float64]: ...
+
+    def update(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]: ...
+
+
+def problem_data(design: Any) -> ProblemData:
+    """The numbers the OCP needs, taken from a :class:`~lbnmpc.Design` (duck-typed)."""
+    plant = design.plant
+    return ProblemData(
+        plant=plant, Q=np.asarray(design.Q, float), R=np.asarray(design.R, float),
+        N=int(design.N), P=np.asarray(design.P, float), alpha=float(design.alpha),
+        K=np.asarray(design.K, float), X_stages=tuple(design.X_tight),
+        U_stages=tuple(design.U_tight),
+        X=as_polytope(plant.X, "plant.X", plant.nx), U=as_polytope(plant.U, "plant.U", plant.nu),
+    )
+
+
+class LBNMPC:
+    """Learning-based NMPC on a :class:`~lbnmpc.Design`, built once, re-solved warm.
+
+    Parameters
+    ----------
+    design : Design
+        The offline results (plant, Q, R, N, P, α, K, tightened sets).
+    estimator : Estimator, optional
+        Supplies θ̂. The controller calls ``estimator.update(x, u_prev)`` at each
+        :meth:`step` with the measured state and the input applied since the last
+        call, then uses ``estimator.theta_hat`` in the learned model. Without one,
+        θ̂ = θ0 ("LBNMPC without learning").
+    variant : {"lbnmpc", "nmpc", "ampc"}
+        See :class:`~lbnmpc.mpc.problem.OCPSpec`.
+    solver : {"ipopt", "sqp", "rti", "sqp-exact"}
+        See :func:`~lbnmpc.mpc.solvers.make_solver`.
+    reference : Reference, optional
+        ``x_r(k)``, ``u_r(k)``; defaults to the equilibrium.
+    tightened : bool, optional
+        Stage-wise tightened constraints; default True for "lbnmpc", False otherwise.
+    soft : bool
+        Exact-penalty slacks on state and terminal constraints (reported every step).
+    penalty : float
+        L1 penalty weight of the slacks.
+    input_cost : {"deviation", "absolute"}
+        ``||ũ − u_r||_R`` or the paper's ``||ũ||_R``.
+    terminal : bool
+        Impose the terminal constraint (15).
+    learning : bool
+        Pass θ̂ from the estimator; False freezes θ̂ = θ0 even with an estimator.
+    solver_options : dict, optional
+        Extra CasADi options.
+    jit : bool
+        Compile generated C code for the NLP functions.
+    check_tol : float
+        Largest constraint residual accepted in a returned solution; solutions beyond it
+        are treated as failures whatever the solver says.
+    """
+
+    def __init__(self, design: Any, estimator: Estimator | None = None,
+                 variant: str = "lbnmpc", solver: str = "ipopt", *,
+                 reference: Reference | None = None, tightened: bool | None = None,
+                 soft: bool = False, penalty: float = 1e3, input_cost: str = "deviation",
+                 terminal: bool = True, learning: bool = True,
+                 solver_options: dict[str, Any] | None = None, jit: bool = False,
+                 check_tol: float = 1e-6) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        self.data = problem_data(design)
+        plant = self.data.plant
+        if len(self.data.X_stages) < self.data.N + 1 or len(self.data.U_stages) < self.data.N:
+            raise ValueError(
+                f"design has {len(self.data.X_stages)} tightened state sets and "
+                f"{len(self.data.U_stages)} input sets; N = {self.data.N} needs N + 1 and N")
+        self.spec = OCPSpec(variant=variant,  # type: ignore[arg-type]
+                            tightened=(variant == "lbnmpc") if tightened is None else tightened,
+                            soft=soft, penalty=penalty,
+                            input_cost=input_cost,  # type: ignore[arg-type]
+                            terminal=terminal)
+        self.estimator = estimator
+        self.learning = learning
+        if reference is None:
+            reference = Reference.constant(plant.x_e, plant.u_e)
+        self.reference = self._check_reference(reference)
+        self.check_tol = float(check_tol)
+        self.built: BuiltNLP = build_nlp(self.data, self.spec)
+        self.solver: SolverChoice = make_solver(self.built, solver, solver_options, jit=jit)
+        self.solver_name = solver
+        self.history: list[StepInfo] = []
+        self._fail_next = 0
+        self.reset()
+
+    # ---------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Forget the previous plan, multipliers and step history."""
+        self._w: NDArray[np.float64] | None = None
+        self._lam_g: NDArray[np.float64] | None = None
+        self._lam_x: NDArray[np.float64] | None = None
+        self._plan: NDArray[np.float64] | None = None
+        self._u_prev: NDArray[np.float64] | None = None
+        self._k = 0
+        self.history = []
+
+    def _check_reference(self, ref: Reference) -> Reference:
+        plant = self.data.plant
+        if not isinstance(ref, Reference):
+            raise TypeError(f"reference must be a lbnmpc.Reference, got {type(ref).__name__}")
+        if ref.nx != plant.nx or ref.nu != plant.nu:
+            raise ValueError(f"reference has (nx, nu) = ({ref.nx}, {ref.nu}), the plant "
+                             f"({plant.nx}, {plant.nu})")
+        return ref
+
+    def set_reference(self, reference: Reference) -> None:
+        """Replace the reference (keeps the warm start)."""
+        self.reference = self._check_reference(reference)
+
+    def inject_failure(self, n: int = 1) -> None:
+        """Treat the next ``n`` solves as failed (for testing the fallback path)."""
+        self._fail_next = int(n)
+
+    @property
+    def theta_hat(self) -> NDArray[np.float64]:
+        """The θ̂ used in the learned model."""
+        plant = self.data.plant
+        if self.estimator is None or not self.learning:
+            return plant.theta_nominal
+        return np.asarray(self.estimator.theta_hat, float)
+
+    @property
+    def last(self) -> StepInfo | None:
+        """Diagnostics of the latest step."""
+        return self.history[-1] if self.history else None
+
+    # ---------------------------------------------------------------- helpers
+    def _rollout(self, x: NDArray, U: NDArray, theta: NDArray | None) -> NDArray:
+        plant = self.data.plant
+        xs = [x]
+        for u in U:
+            xs.append(plant.step(xs[-1], u, theta))
+        return np.array(xs)
+
+    def _initial_guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray,
+                       par: NDArray) -> NDArray:
+        b = self.built
+        w = np.zeros(b.n_w)
+        if self._plan is not None:
+            U = np.vstack([self._plan[1:], self._tail(self._plan, x, xr, ur)])
+        else:
+            U = ur.copy()
+        U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u])
+        w[b.idx_u] = U
+        if b.idx_xn is not None:
+            w[b.idx_xn] = self._rollout(x, U, None)[1:]
+        if b.idx_xl is not None:
+            w[b.idx_xl] = self._rollout(x, U, theta)[1:]
+        if b.need_fn is not None:
+            # Start the slacks feasible: interior-point methods otherwise see a huge
+            # initial infeasibility and may declare the (always feasible) soft problem
+            # infeasible.
+            w[b.idx_s] = 1.01 * np.asarray(b.need_fn(w, par)).ravel()
+        return w
+
+    def _tail(self, plan: NDArray, x: NDArray, xr: NDArray, ur: NDArray) -> NDArray:
+        """Lemma 1's tail input ``u_r + K (x̄_N − x_r(N))`` for a shifted plan."""
+        xN = self._rollout(x, plan[1:], None)[-1]
+        return ur[-1] + self.data.K @ (xN - xr[-1])
+
+    def _violation(self, w: NDArray, g: NDArray) -> float:
+        b = self.built
+        v = max(np.max(g - b.ubg, initial=0.0), np.max(b.lbg - g, initial=0.0),
+                np.max(w - b.ubx, initial=0.0), np.max(b.lbx - w, initial=0.0))
+        return float(v) if np.all(np.isfinite(w)) and np.all(np.isfinite(g)) else np.inf
+
+    # ---------------------------------------------------------------- the step
+    def step(self, x: ArrayLike, k: int | None = None) -> NDArray[np.float64]:
+        """Compute the input for the measured state ``x`` at time index ``k``.
+
+        Never raises on a solver failure: it applies the shifted previous plan with a
+        ``K`` tail (Lemma 1's candidate) and records ``fallback=True`` in
+        :attr:`last`. Raises ``ValueError`` for a measurement of the wrong shape or with
+        NaN/inf entries (the estimator and the warm start are left untouched).
+        """
+        plant = self.data.plant
+        b = self.built
+        N = self.data.N
+        x = as_vector(x, "measured state x", plant.nx, finite=False)
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"measured state x has non-finite entries {x}; a NaN "
+                             f"measurement cannot be controlled on — filter or hold it")
+        k = self._k if k is None else int(k)
+        if self.estimator is not None and self.learning:
+            u_prev = plant.u_e if self._u_prev is None else self._u_prev
+            self.estimator.update(x, u_prev)
+        theta = self.theta_hat
+        xr, ur = self.reference.window(k, N)
+        # vec() of the (nx, N+1) symbol stacks columns, i.e. the rows of xr.
+        par = np.concatenate([x, theta, xr.ravel(), ur.ravel()])
+        w0 = self._initial_guess(x, xr, ur, theta, par)
+        args: dict[str, Any] = {"x0": w0, "p": par, "lbx": b.lbx, "ubx": b.ubx,
+                                "lbg": b.lbg, "ubg": b.ubg}
+        if self._lam_g is not None:
+            args["lam_g0"] = self._lam_g
+            args["lam_x0"] = self._lam_x
+        t0 = time.perf_counter()
+        try:
+            sol = self.solver.function(**args)
+            stats = self.solver.function.stats()
+            status = str(stats.get("return_status", "unknown"))
+            iters = int(stats.get("iter_count", -1))
+            w = np.asarray(sol["x"]).ravel()
+            g = np.asarray(sol["g"]).ravel()
+        except RuntimeError as exc:  # CasADi raises on evaluation errors (NaN in model)
+            status, iters, w, g, sol = f"exception: {exc}", -1, w0 * np.nan, b.lbg * np.nan, None
+        solve_time = time.perf_counter() - t0
+        viol = self._violation(w, g)
+        tol = self.check_tol * (100.0 if self.solver.single_iteration else 1.0)
+        success = (status in self.solver.ok_status) and viol <= tol
+        if self._fail_next > 0:
+            self._fail_next -= 1
+            success, status = False, f"injected failure ({status})"
+        slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
+        if success:
+            U = w[b.idx_u]
+            self._w, self._plan = w, U
+            self._lam_g = np.asarray(sol["lam_g"]).ravel()
+            self._lam_x = np.asarray(sol["lam_x"]).ravel()
+            cost = float(b.cost_fn(w, par))
+            xn = np.vstack([x, w[b.idx_xn]]) if b.idx_xn is not None else None
+            xl = np.vstack([x, w[b.idx_xl]]) if b.idx_xl is not None else None
+            fallback = False
+        else:
+            if self._plan is not None:
+                U = np.vstack([self._plan[1:], self._tail(self._plan, x, xr, ur)])
+                status = f"fallback: shifted plan ({status})"
+            else:
+                U = np.tile(plant.u_e + self.data.K @ (x - plant.x_e), (N, 1))
+                status = f"fallback: no previous plan, local feedback ({status})"
+            U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u]) if self.spec.tightened else U
+            U = self._clip_to_U(U)
+            self._plan = U
+            self._lam_g = self._lam_x = None
+            cost = float("nan")
+            xn, xl = None, None
+            fallback = True
+        if xn is None:
+            xn = self._rollout(x, U, None)
+        if xl is None:
+            xl = self._rollout(x, U, theta) if self.spec.uses_learned else xn
+        if not self.spec.uses_learned:
+            xl = xn
+        if not self.spec.uses_nominal:
+            xn = self._rollout(x, U, None) if fallback else xl
+        u = U[0].copy()
+        self._u_prev = u
+        self._k = k + 1
+        self.history.append(StepInfo(
+            k=k, success=success, status=status, iterations=iters, solve_time=solve_time,
+            cost=cost, u=u, u_plan=U.copy(), x_nominal=xn, x_learned=xl, fallback=fallback,
+            slack=slack, constraint_violation=viol))
+        return u
+
+    def _clip_to_U(self, U: NDArray) -> NDArray:
+        """Clip a fallback plan into the box hull of U (fallbacks must stay admissible)."""
+        Ub = self.data.plant.U
+        lb = getattr(Ub, "lb", None)
+        if lb is None:
+            return U
+        return np.clip(U, Ub.lb, Ub.ub)

@@ -1,0 +1,129 @@
+"""The declarative description of the online optimal control problem.
+
+Kept apart from the solver (as acados_template keeps its ``AcadosOcp`` apart from the
+compiled solver): :class:`OCPSpec` says *what* is solved, :mod:`lbnmpc.mpc.builder` turns
+it into one CasADi NLP, built once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+Variant = Literal["lbnmpc", "nmpc", "ampc"]
+
+VARIANTS: tuple[str, ...] = ("lbnmpc", "nmpc", "ampc")
+
+
+@dataclass(frozen=True)
+class OCPSpec:
+    """What the controller optimizes, for one of the three variants.
+
+    Paper eqs. (10)–(15) for ``variant="lbnmpc"``:
+
+    * ``x̄(0) = x̂(0) = x`` (11), ``x̄+ = f(x̄, ũ)`` on the nominal model (12),
+      ``x̂+ = f0(x̂, ũ) + z(x̂, ũ) θ̂`` on the learned model (13);
+    * cost (10) on the learned trajectory x̂;
+    * ``x̄(k) ∈ X ⊖ C_k``, ``ũ(k) ∈ U ⊖ K C_k`` (14) and ``x̄(N) ∈ Ω`` (15) on the
+      nominal trajectory.
+
+    ``"nmpc"`` keeps only the nominal trajectory (cost and constraints on it, no
+    learning). ``"ampc"`` keeps only the learned trajectory (certainty-equivalence
+    adaptive MPC: cost *and* constraints on the learned model).
+
+    Attributes
+    ----------
+    variant : {"lbnmpc", "nmpc", "ampc"}
+    tightened : bool
+        Use the stage-wise tightened sets (X ⊖ C_k, U ⊖ K C_k) or the plain X, U.
+    soft : bool
+        Exact-penalty (L1) slacks on the state and terminal constraints; the slacks are
+        reported every step and are zero whenever the hard problem is feasible and the
+        penalty exceeds the largest multiplier.
+    penalty : float
+        Weight of the L1 slack penalty, in units of the objective scaled so that the
+        largest entry of Q or R is 1.
+    input_cost : {"deviation", "absolute"}
+        ``||ũ − u_r||_R`` (tracking with feed-forward) or the paper's ``||ũ||_R``.
+    terminal : bool
+        Impose the terminal ellipsoid (15).
+    """
+
+    variant: Variant = "lbnmpc"
+    tightened: bool = True
+    soft: bool = False
+    penalty: float = 1e3
+    input_cost: Literal["deviation", "absolute"] = "deviation"
+    terminal: bool = True
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        if self.input_cost not in ("deviation", "absolute"):
+            raise ValueError("input_cost must be 'deviation' or 'absolute', got "
+                             f"{self.input_cost!r}")
+        if not (np.isfinite(self.penalty) and self.penalty > 0):
+            raise ValueError(f"penalty must be finite and > 0, got {self.penalty!r}")
+
+    @property
+    def uses_nominal(self) -> bool:
+        """Whether the nominal trajectory x̄ is part of the problem."""
+        return self.variant in ("lbnmpc", "nmpc")
+
+    @property
+    def uses_learned(self) -> bool:
+        """Whether the learned trajectory x̂ is part of the problem."""
+        return self.variant in ("lbnmpc", "ampc")
+
+    @property
+    def constrained_trajectory(self) -> str:
+        """Which trajectory carries the constraints: "nominal" or "learned"."""
+        return "learned" if self.variant == "ampc" else "nominal"
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """Diagnostics of one controller step.
+
+    Attributes
+    ----------
+    k : int
+        Time index of the step.
+    success : bool
+        The solver converged and the solution passed our own residual check.
+    status : str
+        The solver's return status (or the reason of the fallback).
+    iterations : int
+    solve_time : float
+        Wall time of the solver call [s].
+    cost : float
+        Optimal cost (10) (slack penalty excluded); NaN on fallback.
+    u : ndarray
+        The input applied.
+    u_plan : ndarray, shape (N, nu)
+    x_nominal, x_learned : ndarray, shape (N + 1, nx)
+        Predicted trajectories (the one a variant does not use equals the other).
+    fallback : bool
+        Lemma 1's candidate (shifted plan plus K tail) was applied instead.
+    slack : float
+        Largest slack of the softened constraints (0 for hard problems).
+    constraint_violation : float
+        Largest violation of the NLP constraints in the returned point.
+    """
+
+    k: int
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+    cost: float
+    u: NDArray[np.float64]
+    u_plan: NDArray[np.float64]
+    x_nominal: NDArray[np.float64]
+    x_learned: NDArray[np.float64]
+    fallback: bool
+    slack: float
+    constraint_violation: float

@@ -1,0 +1,118 @@
+"""Reference trajectories ``x_r(k)`` with feed-forward inputs ``u_r(k)``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._validate import as_matrix, as_vector
+from .plant import Plant
+
+
+@dataclass(frozen=True, eq=False)
+class Reference:
+    """A sampled reference: states ``x[k]`` (k = 0..T) and inputs ``u[k]`` (k = 0..T−1).
+
+    Beyond its end a reference holds its last value, so a horizon may look past it.
+    """
+
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        x = as_matrix(self.x, "reference x")
+        u = as_matrix(self.u, "reference u")
+        if u.shape[0] not in (x.shape[0], x.shape[0] - 1):
+            raise ValueError(f"reference u must have {x.shape[0] - 1} or {x.shape[0]} rows "
+                             f"(one per x sample), got {u.shape[0]}")
+        x.setflags(write=False)
+        u.setflags(write=False)
+        object.__setattr__(self, "x", x)
+        object.__setattr__(self, "u", u)
+
+    @property
+    def nx(self) -> int:
+        """State dimension."""
+        return int(self.x.shape[1])
+
+    @property
+    def nu(self) -> int:
+        """Input dimension."""
+        return int(self.u.shape[1])
+
+    def window(self, k: int, N: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(x_r[k..k+N], u_r[k..k+N−1])`` with the last sample held past the end."""
+        ix = np.minimum(np.arange(k, k + N + 1), self.x.shape[0] - 1)
+        iu = np.minimum(np.arange(k, k + N), self.u.shape[0] - 1)
+        return self.x[ix], self.u[iu]
+
+    @classmethod
+    def constant(cls, x_r: ArrayLike, u_r: ArrayLike) -> Reference:
+        """A set-point reference."""
+        x_r = as_vector(x_r, "x_r")
+        u_r = as_vector(u_r, "u_r")
+        return cls(x_r[None, :], u_r[None, :])
+
+
+def feedforward(plant: Plant, x_ref: ArrayLike, iterations: int = 8) -> NDArray[np.float64]:
+    """Inputs ``u_r(k)`` that make the nominal model follow ``x_ref`` best.
+
+    Solves ``min_u ||f(x_r(k), u) − x_r(k+1)||²`` per sample by Gauss–Newton on the
+    nominal model (exact when the reference is feasible for the model, e.g. a fully
+    actuated manipulator). Returns an array of shape ``(len(x_ref) − 1, nu)``.
+    """
+    xr = as_matrix(x_ref, "x_ref", (None, plant.nx))
+    x = ca.SX.sym("x", plant.nx)
+    u = ca.SX.sym("u", plant.nu)
+    y = ca.SX.sym("y", plant.nx)
+    r = plant.f_nominal(x, u) - y
+    J = ca.jacobian(r, u)
+    du = -ca.solve(ca.mtimes(J.T, J) + 1e-12 * ca.SX.eye(plant.nu), ca.mtimes(J.T, r))
+    gn = ca.Function("gn", [x, u, y], [u + du])
+    T = xr.shape[0] - 1
+    gn_map = gn.map(max(T, 1))
+    U = np.tile(plant.u_e, (max(T, 1), 1)).T
+    X0 = xr[:-1].T if T else xr.T
+    Y = xr[1:].T if T else xr.T
+    for _ in range(iterations):
+        U = np.asarray(gn_map(X0, U, Y))
+    return U.T[:T] if T else U.T
+
+
+def reference_from_function(plant: Plant, fn: Callable[[float], ArrayLike], n_steps: int,
+                            horizon: int = 0, feedforward_inputs: bool = True) -> Reference:
+    """Sample ``fn(t)`` at ``t = k Ts`` for ``k = 0..n_steps + horizon``.
+
+    With ``feedforward_inputs`` the inputs come from :func:`feedforward`; otherwise
+    they are ``u_e``.
+    """
+    if plant.Ts is None:
+        raise ValueError("reference_from_function needs a plant with a sampling period Ts")
+    ks = np.arange(n_steps + horizon + 1)
+    xr = np.array([as_vector(fn(k * plant.Ts), "reference", plant.nx) for k in ks])
+    if feedforward_inputs:
+        ur = feedforward(plant, xr)
+    else:
+        ur = np.tile(plant.u_e, (len(ks) - 1, 1))
+    return Reference(xr, ur)
+
+
+def paper_reference(plant: Plant, n_steps: int, horizon: int = 0) -> Reference:
+    """The manipulator reference of Section 4 with ``t = k Ts`` in seconds.
+
+    ``x_d(t) = [0.5 sin 0.5t, 0.5 cos 0.5t, 0.25 cos 0.5t, −0.25 sin 0.5t]``: the
+    velocities are the derivatives of the positions only when t is in seconds (the
+    paper writes ``k``).
+    """
+    if plant.nx != 4:
+        raise ValueError("paper_reference is the 4-state manipulator reference")
+
+    def xd(t: float) -> NDArray[np.float64]:
+        return np.array([0.5 * np.sin(0.5 * t), 0.5 * np.cos(0.5 * t),
+                         0.25 * np.cos(0.5 * t), -0.25 * np.sin(0.5 * t)])
+
+    return reference_from_function(plant, xd, n_steps, horizon)
