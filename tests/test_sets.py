@@ -302,7 +302,7 @@ def test_zonotope_facets_match_support():
 
 
 # ---------------------------------------------------------------------- 2-D projections
-@PROPS
+@settings(max_examples=25, deadline=None)
 @given(seeds, st.integers(2, 4))
 def test_vertices_are_exact_projections(seed, n):
     rng = np.random.default_rng(seed)

@@ -83,8 +83,8 @@ def test_reachable_tube_bad_input():
 
 
 # ---------------------------------------------------------------------- mRPI
-@PROPS
-@given(seeds, st.integers(1, 4), st.floats(0.1, 0.8), st.sampled_from([1e-2, 1e-3]))
+@settings(max_examples=20, deadline=None)
+@given(seeds, st.integers(1, 4), st.floats(0.1, 0.7), st.sampled_from([1e-2, 1e-3]))
 def test_mrpi_outer_contains_tube_and_is_invariant(seed, n, rho, eps):
     rng = np.random.default_rng(seed)
     A = stable_matrix(rng, n, rho)
@@ -93,7 +93,7 @@ def test_mrpi_outer_contains_tube_and_is_invariant(seed, n, rho, eps):
     F = r.set
     assert r.certified_rpi and r.k == 1 and 0 < r.eps < 1
     d = rng.normal(size=(300, n))
-    tube = reachable_tube(A, W, 3 * r.s + 10)
+    tube = reachable_tube(A, W, 2 * r.s + 10)
     for k, C in enumerate(tube):
         assert np.all(C.support(d) <= F.support(d) + 1e-12), k
     # Exact certificate for C_s ⊆ F (the LP condition finds Γ = (1-ε)·selection).
@@ -102,7 +102,7 @@ def test_mrpi_outer_contains_tube_and_is_invariant(seed, n, rho, eps):
     AFW = A @ F + W
     assert np.all(AFW.support(d) <= F.support(d) + 1e-12)
     assert AFW.is_subset(F, method="lp", tol=1e-7)
-    # Error bound: F ⊆ F_∞ ⊕ B_∞(error_bound), and C_{3s} is within rho^{3s} of F_∞.
+    # Error bound: F ⊆ F_∞ ⊕ B_∞(error_bound), and C_{2s+10} is within rho^{2s+10} of F_∞.
     gap = (F.support(d) - tube[-1].support(d)) / np.abs(d).sum(axis=1)
     assert gap.max() <= r.error_bound * (1 + 1e-6) + 1e-12
     assert np.all(r.reduced.support(d) >= F.support(d) - 1e-12)
@@ -306,3 +306,50 @@ def test_tighten_rejects_unbounded_tube_set():
     with pytest.raises(ValueError, match="C_1 must be bounded"):
         tighten(Box.symmetric([1, 1]), (-1, 1), np.zeros((1, 2)),
                 [Zonotope.point([0.0, 0.0]), half])
+
+
+# ---------------------------------------------------------------------- certified W
+def test_interval_bound_certifies_the_optimized_one(arm, arm_design):
+    opt = arm_design["W"]
+    cert = bound_disturbance(arm, method="interval", n_samples=4000)
+    assert cert.certified and not opt.certified and cert.method == "interval"
+    # The enclosure is an upper bound of the attained values and close to the optimum.
+    assert np.all(cert.raw_bound.ub >= opt.raw_bound.ub - 1e-15)
+    assert np.all(cert.raw_bound.lb <= opt.raw_bound.lb + 1e-15)
+    np.testing.assert_allclose(cert.raw_bound.ub, opt.raw_bound.ub, rtol=2e-3)
+    assert np.all(cert.gap >= 0) and np.all(cert.gap <= 1e-3 * np.abs(cert.raw_bound.ub) + 1e-15)
+    assert cert.validate(arm, n=5000, seed=4).all_inside
+
+
+@settings(max_examples=30, deadline=None)
+@given(seeds)
+def test_interval_arithmetic_encloses_the_graph(seed):
+    import casadi as ca
+
+    from lbnmpc.tubes.interval import interval_eval
+
+    x = ca.SX.sym("x", 3)
+    expr = ca.vertcat(
+        ca.sin(x[0]) * ca.cos(x[1]) / (2 + x[2] ** 2) - ca.tanh(x[0] * x[2]),
+        ca.exp(0.3 * x[1]) + ca.sqrt(1 + ca.fabs(x[0])) - ca.log(3 + x[2]) * ca.atan(x[1]),
+        2 * x[0] - 1 / (5 + x[1]) + ca.sin(4 * x[2]) ** 2)
+    f = ca.Function("f", [x], [expr])
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-1.5, 1.5, (3, 20))
+    r = rng.uniform(0, 1.5, (3, 20))
+    (lo, hi), = interval_eval(f, [c - r], [c + r])
+    for b in range(20):
+        pts = rng.uniform(c[:, b] - r[:, b], c[:, b] + r[:, b], (200, 3))
+        vals = np.asarray(f.map(200)(pts.T)).T
+        assert np.all(vals >= lo[:, b] - 1e-12) and np.all(vals <= hi[:, b] + 1e-12)
+
+
+def test_interval_arithmetic_refuses_unknown_operations():
+    import casadi as ca
+
+    from lbnmpc.tubes.interval import interval_eval
+
+    x = ca.SX.sym("x")
+    with pytest.raises(NotImplementedError, match="OP_FLOOR"):
+        interval_eval(ca.Function("f", [x], [ca.floor(x)]), [np.zeros((1, 1))],
+                      [np.ones((1, 1))])

@@ -6,7 +6,8 @@ interval chosen by the sign of ``z_ij``). What remains is a nonconvex maximizati
 the box ``X × U``: dense sampling plus multistart IPOPT, then a stated relative
 safety margin. That is a *sampled/optimized* bound, not a certificate: a narrow peak
 missed by every start and sample would be missed by W too. ``validate`` re-checks it
-on fresh samples.
+on fresh samples. ``method="interval"`` instead certifies the bound by interval
+arithmetic on the CasADi graph of ``z`` with branch and bound over ``X × U``.
 
 Not done: the Taylor (linearization-remainder) term of the error dynamics; W here
 covers the parametric error and the plant's additive D only.
@@ -83,7 +84,7 @@ class DisturbanceBound:
     n_samples, n_starts : int
         Samples of ``(x, u)`` and IPOPT starts per component and side.
     method : str
-        "optimize" (sampling + multistart IPOPT) or "sample".
+        "optimize" (sampling + multistart IPOPT), "sample" or "interval".
     X, U, theta_box : Box
         The regions the bound is over.
     D : Box or None
@@ -106,6 +107,12 @@ class DisturbanceBound:
     theta_box: Box
     D: Box | None
     seconds: float
+    certified: bool = False
+    """True for ``method="interval"``: ``raw_bound`` provably encloses the model error
+    (up to floating-point rounding); otherwise it is sampled/optimized."""
+    gap: NDArray[np.float64] | None = None
+    """For ``method="interval"``: certified bound minus the best value attained, per
+    component and side (shape (2, nx): lower side, upper side)."""
 
     def validate(self, plant: Plant, n: int = 10000, seed: int = 1) -> DisturbanceValidation:
         """Sample ``x ∈ X``, ``u ∈ U``, ``θ ∈ Θ``, ``d ∈ D`` afresh and check every
@@ -173,7 +180,8 @@ def _extremes(Z: NDArray[np.float64], dlo: NDArray[np.float64], dhi: NDArray[np.
 
 def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: float = 0.05,
                       method: str = "auto", n_samples: int = 20000, n_starts: int = 8,
-                      seed: int = 0) -> DisturbanceBound:
+                      seed: int = 0, interval_rtol: float = 1e-3,
+                      interval_max_boxes: int = 20000) -> DisturbanceBound:
     """A box ``W ⊇ {z(x,u)(θ - θ0) : x ∈ X, u ∈ U, θ ∈ Θ} ⊕ D``.
 
     Parameters
@@ -189,16 +197,25 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
     margin : float
         Relative safety margin (>= 0): each side moved outward by ``margin`` times the
         component's largest magnitude.
-    method : {"auto", "optimize", "sample"}
+    method : {"auto", "optimize", "sample", "interval"}
         "optimize" (= "auto"): dense sampling, then multistart IPOPT per component and
         side over ``X × U × Θ`` (one NLP built once, the direction a parameter), starting
         from the best sample and ``n_starts - 1`` random points. "sample": sampling only.
+        "interval": a certificate — interval arithmetic on the CasADi graph of ``z``
+        over sub-boxes of ``X × U``, bisected (only along the variables the component
+        depends on) until the enclosure is within ``interval_rtol`` of the best sampled
+        value or ``interval_max_boxes`` is reached; the bound is the enclosure.
     n_samples : int
         Uniform samples of ``(x, u)``; the θ-extremes are exact for each sample.
     n_starts : int
         IPOPT starts per component and side.
     seed : int
         Random seed.
+    interval_rtol : float
+        Relative gap at which branch and bound stops (method="interval").
+    interval_max_boxes : int
+        Cap on live boxes per component and side (method="interval"); the enclosure is
+        valid whenever it stops, only less tight.
 
     Returns
     -------
@@ -213,8 +230,9 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
     """
     t0 = time.perf_counter()
     margin = positive(margin, "margin", allow_zero=True)
-    if method not in ("auto", "optimize", "sample"):
-        raise ValueError(f"method must be 'auto', 'optimize' or 'sample', got {method!r}")
+    if method not in ("auto", "optimize", "sample", "interval"):
+        raise ValueError(f"method must be 'auto', 'optimize', 'sample' or 'interval', got "
+                         f"{method!r}")
     method = "optimize" if method == "auto" else method
     n_samples = int(n_samples)
     n_starts = int(n_starts)
@@ -273,6 +291,21 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
                         hi[i] = max(hi[i], zh[i])
                     else:
                         lo[i] = min(lo[i], zl[i])
+    gap = None
+    if method == "interval":
+        gap = np.zeros((2, nx))
+        deps = _dependencies(plant)
+        for i in live_rows:
+            for side, sign in enumerate((-1.0, 1.0)):
+                bound, attained = _branch_and_bound(
+                    plant, i, sign, Xb, Ub, dlo, dhi, deps[i],
+                    float(sign * (sampled_hi[i] if sign > 0 else sampled_lo[i])),
+                    interval_rtol, int(interval_max_boxes))
+                if sign > 0:
+                    hi[i] = bound
+                else:
+                    lo[i] = -bound
+                gap[side, i] = bound - attained
     raw = Box(lo, hi)
     pad = margin * np.maximum(np.abs(lo), np.abs(hi))
     wl, wh = lo - pad, hi + pad
@@ -284,7 +317,8 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
         sampled_max=np.maximum(np.abs(sampled_lo), np.abs(sampled_hi)),
         sampled_lo=sampled_lo, sampled_hi=sampled_hi, n_samples=n_samples,
         n_starts=n_starts if method == "optimize" else 0, method=method, X=Xb, U=Ub,
-        theta_box=Tb, D=D, seconds=time.perf_counter() - t0)
+        theta_box=Tb, D=D, seconds=time.perf_counter() - t0,
+        certified=method == "interval", gap=gap)
 
 
 def _build_nlp(plant: Plant, Xb: Box, Ub: Box, dlo, dhi):
@@ -309,3 +343,71 @@ def _solve(solver, v0, lbv, ubv, direction):
     except RuntimeError:
         return None
     return np.asarray(sol["x"], dtype=float).ravel()
+
+
+def _dependencies(plant: Plant) -> list[NDArray[np.int_]]:
+    """Per row of ``z``, the indices of ``(x, u)`` it depends on structurally — the only
+    directions worth bisecting."""
+    x = ca.SX.sym("x", plant.nx)
+    u = ca.SX.sym("u", plant.nu)
+    zx = plant.z(x, u)
+    v = ca.vertcat(x, u)
+    return [np.array([j for j in range(v.shape[0]) if ca.depends_on(zx[i, :], v[j])], int)
+            for i in range(plant.nx)]
+
+
+def _branch_and_bound(plant: Plant, i: int, sign: float, Xb: Box, Ub: Box, dlo, dhi,
+                      dims: NDArray[np.int_], attained: float, rtol: float,
+                      max_boxes: int) -> tuple[float, float]:
+    """Certified ``max sign·w_i`` over ``X × U × Θ``, and the best value attained.
+
+    Each box's enclosure of ``sign·z_i`` gives an upper bound of ``sign·z_i Δθ`` (the
+    interval product with the Δθ box); midpoints give attained values. Boxes whose
+    bound cannot beat the best attained value are dropped; the rest are bisected along
+    their widest relevant coordinate (relative to the full region).
+    """
+    from .interval import interval_eval
+
+    nx = plant.nx
+    lb0 = np.concatenate([Xb.lb, Ub.lb])
+    ub0 = np.concatenate([Xb.ub, Ub.ub])
+    full = np.where(ub0 > lb0, ub0 - lb0, 1.0)
+    lo = lb0[:, None].copy()
+    hi = ub0[:, None].copy()
+    # z's output nonzeros that belong to row i, and their columns j.
+    sp = plant.z.sparsity_out(0)
+    rows, cols = np.array(sp.row()), np.array(sp.get_col())
+    nz = np.flatnonzero(rows == i)
+    cj = cols[nz]
+    best = attained
+    while True:
+        with np.errstate(all="ignore"):
+            (zlo, zhi), = interval_eval(plant.z, [lo[:nx], lo[nx:]], [hi[:nx], hi[nx:]])
+        zl, zh = zlo[nz], zhi[nz]
+        if sign < 0:
+            zl, zh = -zh, -zl
+        a, b = dlo[cj][:, None], dhi[cj][:, None]
+        prods = np.stack([zl * a, zl * b, zh * a, zh * b])
+        prods = np.where(np.isnan(prods), np.inf, prods)  # 0·inf: be conservative
+        upper = prods.max(axis=0).sum(axis=0)
+        mid = 0.5 * (lo + hi)
+        Zm = _regressor_batch(plant, mid[:nx].T, mid[nx:].T)
+        ml, mh = _extremes(Zm, dlo, dhi)
+        vals = mh[:, i] if sign > 0 else -ml[:, i]
+        best = max(best, float(vals.max()))
+        keep = upper > best
+        bound = float(upper.max())
+        tol = rtol * max(abs(best), 1e-12)
+        if bound - best <= tol or not np.any(keep) or dims.size == 0:
+            return max(bound, best), best
+        n_live = int(keep.sum())
+        if 2 * n_live > max_boxes:
+            return bound, best
+        lo, hi = lo[:, keep], hi[:, keep]
+        rel = (hi[dims] - lo[dims]) / full[dims, None]
+        split = dims[np.argmax(rel, axis=0)]
+        cut = 0.5 * (lo[split, np.arange(lo.shape[1])] + hi[split, np.arange(lo.shape[1])])
+        lo2, hi2 = lo.copy(), hi.copy()
+        hi[split, np.arange(lo.shape[1])] = cut
+        lo2[split, np.arange(lo.shape[1])] = cut
+        lo, hi = np.hstack([lo, lo2]), np.hstack([hi, hi2])

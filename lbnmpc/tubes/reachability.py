@@ -79,8 +79,10 @@ def reachable_tube(A_K: ArrayLike, W, N: int, reduce_order: float | None = None
         raise ValueError(f"N must be a non-negative integer, got {N!r}")
     n, m = Wz.G.shape
     blocks = generator_blocks(A, Wz.G, int(N))
-    # Generators of C_k are the first k blocks side by side; build them once.
-    G_all = blocks.transpose(1, 0, 2).reshape(n, int(N) * m)
+    # Generators of C_k are the first k blocks side by side: build them once, and let every
+    # C_k be a read-only view of the first k m columns (O(N) memory, not O(N²)).
+    G_all = np.ascontiguousarray(blocks.transpose(1, 0, 2).reshape(n, int(N) * m))
+    G_all.setflags(write=False)
     centers = np.zeros((int(N) + 1, n))
     ck = Wz.c.copy()
     for k in range(1, int(N) + 1):
@@ -88,7 +90,7 @@ def reachable_tube(A_K: ArrayLike, W, N: int, reduce_order: float | None = None
         ck = A @ ck
     tube = []
     for k in range(int(N) + 1):
-        Ck = Zonotope._trusted(centers[k], G_all[:, : k * m].copy())
+        Ck = Zonotope._trusted(centers[k], G_all[:, : k * m])
         if reduce_order is not None:
             Ck = Ck.reduce(reduce_order)
         tube.append(Ck)
