@@ -268,7 +268,7 @@ def test_lmi_region_at_least_as_large_under_linear_constraints(arm):
     assert vol_lmi >= vol_lqr
     assert vol_lmi > 1e3 * vol_lqr  # not marginal: the dlqr gain is aggressive
     # with γ fixed to the LQR level, the LQR design is feasible: the SDP can only do better
-    fixed = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U, gamma=a_lqr)
+    fixed = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U, gamma=a_lqr, decay=0.0)
     assert fixed.volume >= vol_lqr * (1 - 1e-6)
 
 

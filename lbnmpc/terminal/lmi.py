@@ -15,8 +15,9 @@ inequality — with ``P = γ Y⁻¹``. The constraints (i) are exact LMIs:
 Objective. The volume ``det(Y)^½`` only grows with γ (larger γ relaxes the Q, R blocks);
 its supremum is the largest contractive ellipsoid, ``[[Y, (AY+BL)'], [AY+BL, Y]] ⪰ 0``.
 So we solve lexicographically: (1) maximize ``log det Y`` under contraction and the
-constraints; (2) among regions within ``volume_slack`` of that volume, minimize γ — the
-smallest terminal cost that certifies the region. A given ``gamma`` skips stage (1).
+constraints; (2) the smallest γ (bisection, one fixed-γ max-log-det SDP per step) whose
+region keeps all but ``volume_slack`` of that volume — the smallest terminal cost that
+certifies almost the largest region. A given ``gamma`` skips the search.
 
 The nonlinear decrease condition (ii) is not part of the SDP: run
 :func:`~lbnmpc.terminal.terminal_level` on the result (α may shrink).
@@ -107,7 +108,8 @@ def _half_widths(S, c, n):
 def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None, U=None,
                  x_e: ArrayLike | None = None, u_e: ArrayLike | None = None, *,
                  tau: float = 1e-6, gamma: float | None = None, volume_slack: float = 1e-2,
-                 solver: str = "CLARABEL") -> LmiResult:
+                 decay: float = 1e-4, gamma_rtol: float = 0.02, solver: str = "CLARABEL"
+                 ) -> LmiResult:
     """Jointly choose K and P maximizing the terminal region (discrete time).
 
     Parameters
@@ -126,6 +128,15 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
         Fix γ (= α of the linear design) and only maximize volume.
     volume_slack : float
         Stage (2) keeps ``det(Y)^½ >= volume_contractive / (1 + volume_slack)``.
+    decay : float
+        ρ in [0, 1): require ``A_K' P A_K − (1 − ρ) P ⪯ −(Q + K'RK + τI)``, i.e. V_f drops
+        by an extra ``ρ V_f`` per step — the discrete analogue of Chen–Allgöwer's κ. Stage
+        (2) makes the inequality tight in some direction, leaving the nonlinear remainder
+        only τ there; ρ > 0 gives condition (ii) room proportional to V_f. On the
+        manipulator ρ = 1e-4 costs 0.01 % of the volume and lets the region fill X, while
+        ρ = 0 leaves (ii) binding at a 30x smaller volume.
+    gamma_rtol : float
+        Relative precision of the stage-(2) bisection on γ.
     solver : str
         cvxpy solver name.
 
@@ -139,6 +150,9 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
     R = as_weight(R, "R", m, definite=True)
     tau = positive(tau, "tau")
     slack = positive(volume_slack, "volume_slack")
+    rho = float(decay)
+    if not 0 <= rho < 1:
+        raise ValueError(f"decay must lie in [0, 1), got {decay!r}")
     x_e = np.zeros(n) if x_e is None else as_vector(x_e, "x_e", n)
     u_e = np.zeros(m) if u_e is None else as_vector(u_e, "u_e", m)
     bad = unstabilizable_modes(A, B, "discrete")
@@ -191,33 +205,63 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
 
     def lyap(g):
         Z = np.zeros
-        return cp.bmat([[Y, AYBL.T, Y @ Qh, L.T @ Rh],
+        return cp.bmat([[(1 - rho) * Y, AYBL.T, Y @ Qh, L.T @ Rh],
                         [AYBL, Y, Z((n, n)), Z((n, m))],
                         [Qh @ Y, Z((n, n)), g * np.eye(n), Z((n, m))],
                         [Rh @ L, Z((m, n)), Z((m, n)), g * np.eye(m)]])
 
     vol_c = float("nan")
     logdet_T = float(np.log(np.linalg.det(T)))
+    g_par = cp.Parameter(nonneg=True)
+    p_fixed = cp.Problem(cp.Maximize(cp.log_det(Y)), [lyap(g_par) >> 0, *base])
+    n_sdp = 0
+
+    def max_logdet(g):
+        nonlocal n_sdp
+        n_sdp += 1
+        g_par.value = g
+        st = solve(p_fixed)
+        return float(p_fixed.value), st, Y.value.copy(), L.value.copy()
+
     if gamma is None:
         # stage 1: the largest contractive ellipsoid (γ → ∞ limit of the Kothare LMI)
-        contr = cp.bmat([[Y, AYBL.T], [AYBL, Y]]) >> 0
+        contr = cp.bmat([[(1 - rho) * Y, AYBL.T], [AYBL, Y]]) >> 0
         p1 = cp.Problem(cp.Maximize(cp.log_det(Y)), [contr, *base])
         solve(p1)
+        n_sdp += 1
         ld1 = float(p1.value)
         vol_c = float(np.exp(0.5 * ld1 + logdet_T))
-        g = cp.Variable(nonneg=True)
-        # stage 2: smallest γ (terminal cost) keeping almost all of that volume
-        p2 = cp.Problem(cp.Minimize(g), [lyap(g) >> 0, *base,
-                                         cp.log_det(Y) >= ld1 - 2 * np.log1p(slack)])
-        status = solve(p2)
-        gam = float(g.value) * c
+        target = ld1 - 2 * np.log1p(slack)
+        # stage 2: the smallest γ whose largest region keeps that volume. "minimize γ subject
+        # to log det Y >= target" in one SDP is badly conditioned (Clarabel stalls); the
+        # fixed-γ problem is well posed and monotone in γ, so bisect on γ instead.
+        hi = 1.0
+        best = max_logdet(hi)
+        while best[0] < target:
+            if hi > 1e12:
+                raise ValueError("no finite terminal cost reaches the contractive volume; "
+                                 "increase volume_slack")
+            hi *= 10.0
+            best = max_logdet(hi)
+        lo = hi / 10.0
+        while (cur := max_logdet(lo))[0] >= target:
+            hi, best, lo = lo, cur, lo / 10.0
+        while hi / lo > 1.0 + gamma_rtol:
+            mid = float(np.sqrt(lo * hi))
+            cur = max_logdet(mid)
+            if cur[0] >= target:
+                hi, best = mid, cur
+            else:
+                lo = mid
+        gam_s = hi
     else:
-        gam = positive(gamma, "gamma")
-        p = cp.Problem(cp.Maximize(cp.log_det(Y)), [lyap(gam / c) >> 0, *base])
-        status = solve(p)
-    Yv = T @ (0.5 * (Y.value + Y.value.T)) @ T
+        gam_s = positive(gamma, "gamma") / c
+        best = max_logdet(gam_s)
+    _, status, Yval, Lval = best
+    gam = gam_s * c
+    Yv = T @ (0.5 * (Yval + Yval.T)) @ T
     Yinv = np.linalg.inv(Yv)
-    K = S @ L.value @ T @ Yinv
+    K = S @ Lval @ T @ Yinv
     P = gam * Yinv
     P = 0.5 * (P + P.T)
     # The SDP meets eq. (8) only to solver tolerance (~1e-8 of γ), far more than τ: polish
@@ -231,9 +275,10 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
                              "increase volume_slack")
         Xc = scipy.linalg.solve_discrete_lyapunov(A_K.T, lam * np.eye(n))
         P = P + 0.5 * (Xc + Xc.T)
-    return LmiResult(K=K, P=P, Y=Yv, alpha=gam, volume=float(np.sqrt(np.linalg.det(Yv))),
+    return LmiResult(K=K, P=P, Y=Yv, alpha=float(gam), volume=float(np.sqrt(np.linalg.det(Yv))),
                      volume_contractive=vol_c, status=status, polish=max(lam, 0.0),
-                     settings={"tau": tau, "gamma": gamma, "volume_slack": slack,
+                     settings={"tau": tau, "gamma": gamma, "volume_slack": slack, "decay": rho,
+                               "gamma_rtol": gamma_rtol, "n_sdp": n_sdp,
                                "solver": solver})
 
 

@@ -252,7 +252,8 @@ class TerminalSet:
 def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
                     K: ArrayLike | None = None, tau: float = 1e-6, kappa: float | None = None,
                     time: Time = "discrete", method: str = "lqr",
-                    theta: ArrayLike | None = None, **level_options: Any) -> TerminalSet:
+                    theta: ArrayLike | None = None, lmi_options: dict[str, Any] | None = None,
+                    **level_options: Any) -> TerminalSet:
     """Full terminal design: linearize (eq. (7)), K, P (eq. (8)), α (eq. (9)).
 
     Parameters
@@ -274,6 +275,8 @@ def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
         :func:`lmi_terminal` (discrete time; ignored when K is given).
     theta : array_like, optional
         Parameters for the linearization (default θ0). (ii) always uses the nominal model.
+    lmi_options : dict, optional
+        Extra keywords for :func:`lmi_terminal` (decay, volume_slack, gamma, solver).
     **level_options
         Passed to :func:`terminal_level` (n_samples, n_starts, seed, rtol, vtol,
         alpha_max).
@@ -300,10 +303,13 @@ def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
     elif method == "lmi":
         if time != "discrete":
             raise ValueError("method='lmi' is implemented for time='discrete' only")
-        res = lmi_terminal(A, B, Q, R, Xs, Us, plant.x_e, plant.u_e, tau=tau)
+        res = lmi_terminal(A, B, Q, R, Xs, Us, plant.x_e, plant.u_e, tau=tau,
+                           **(lmi_options or {}))
         K, P = res.K, res.P
         lmi_info = {"alpha_linear": res.alpha, "volume": res.volume,
-                    "volume_contractive": res.volume_contractive, "status": res.status}
+                    "volume_contractive": res.volume_contractive, "status": res.status,
+                    "polish": res.polish, **{k: v for k, v in res.settings.items()
+                                             if k != "tau"}}
         source = "lmi"
     else:
         K = lqr_gain(A, B, Q, R, time=time)
