@@ -275,26 +275,33 @@ class EstimatorBase:
             if self.keep_history:
                 self._hist.append(self._theta.copy())
             return self._theta.copy()
-        zf, beta, G, g, d2, zz = self._reg.propose(x, u)  # pure; raises on bad data
+        # pure; raises on bad data. With θ̂ given, the fused path also computes update (42).
+        zf, beta, G, g, d2, zz = self._reg.propose(x, u, self._theta)
         # ---- nothing below may raise: the state is mutated from here on
         if self.nu is None:
             self.nu = u.shape[0]
         self._reg.commit()
         theta = self._learn(zf, beta, G, g, d2, zz)
-        if self._lb is not None:
-            theta = np.minimum(np.maximum(theta, self._lb), self._ub)
         # θ is a fresh array (never mutated in place), so history may keep it as is.
         self._theta = theta
         if self.keep_history:
             self._hist.append(theta)
         return theta.copy()
 
+    def _project(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Clip onto the box Θ (a Euclidean projection, hence non-expansive towards any
+        θ in the box: it never increases ||θ̂ − θ||)."""
+        if self._lb is None:
+            return theta
+        return np.minimum(np.maximum(theta, self._lb), self._ub)
+
     def _learn(self, zf: NDArray[np.float64], beta: NDArray[np.float64],
                G: NDArray[np.float64], g: NDArray[np.float64], d2: float | None,
                zz: float | None) -> NDArray[np.float64]:  # pragma: no cover - abstract
         """The estimator's step from the pair ``(z_f, β)`` with ``G = z_f'z_f``,
         ``g = z_f'β`` and the novelty data ``d2 = ||z_f − z_last||²``, ``zz = ||z_f||²``
-        (None when not precomputed). The arrays may be views into scratch buffers."""
+        (None when not precomputed). The arrays may be views into scratch buffers. Returns
+        the new θ̂, already projected (:meth:`_project`), as a fresh array."""
         raise NotImplementedError
 
     def __repr__(self) -> str:

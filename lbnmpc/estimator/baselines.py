@@ -40,7 +40,9 @@ class GradientEstimator(_NormalizedGradient):
                          keep_history=keep_history)
 
     def _learn(self, zf, beta, G, g, d2, zz) -> NDArray[np.float64]:
-        return self._step(G, g)
+        if self._reg.has_step:  # the stack sums in the fused step stay zero
+            return self._fused_result()
+        return self._project(self._step(G, g))
 
 
 class RLSEstimator(EstimatorBase):
@@ -91,6 +93,9 @@ class RLSEstimator(EstimatorBase):
             R.flat[::self.ntheta + 1] += (1 - lam) * self.delta
         self.R = R
         rhs = g - G @ self._theta  # z_f'(β − z_f θ̂)
+        return self._project(self._solve(R, rhs))
+
+    def _solve(self, R, rhs) -> NDArray[np.float64]:
         if self.ntheta == 1:
             return self._theta + rhs / R[0, 0]
         if self.ntheta == 2:

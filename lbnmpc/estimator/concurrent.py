@@ -64,6 +64,13 @@ class _NormalizedGradient(EstimatorBase):
     def _reset_learner(self) -> None:
         self._lam = (0.0, 0.0)
         self._lambda_Z = float("nan")
+        self._reg.set_gain(self.k_I, self._offset, self._lb, self._ub)
+
+    def _fused_result(self) -> NDArray[np.float64]:
+        theta, lmin, lmax, lam_Z = self._reg.step_result()
+        self._lam = (lmin, lmax)
+        self._lambda_Z = lam_Z
+        return theta
 
     def _step(self, Z: NDArray[np.float64], r: NDArray[np.float64]) -> NDArray[np.float64]:
         lmin, lmax = eig_extremes(Z)
@@ -199,6 +206,8 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
         super()._reset_learner()
         cap, sel, nov = self._stack_cfg
         self.stack = HistoryStack(self.nx, self.ntheta, cap, sel, nov)
+        # _reg.reset() zeroed the fused step's stack sums: in sync with the empty stack.
+        self._synced = self.stack.version
         self._hold = 0
         self._n_bad = 0
         self.n_refreshes = 0
@@ -279,4 +288,10 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
             self._reg.set_zlast(zf)
             self._reg.set_screen(self.stack.screen_vector)
         S = self.stack
-        return self._step(G + S.S, g + S.b)
+        if self._reg.has_step and S.version == self._synced:
+            return self._fused_result()  # the stack the fused step used is still current
+        theta = self._project(self._step(G + S.S, g + S.b))
+        if self._reg.has_step:
+            self._reg.set_stack(S.S, S.b)
+            self._synced = S.version
+        return theta

@@ -99,12 +99,14 @@ class HistoryStack:
             raise ValueError(f"rank_tol must lie in (0, 1), got {rank_tol!r}")
         self.nx, self.ntheta, self.capacity = int(nx), int(ntheta), int(capacity)
         self.selection, self.novelty, self.rank_tol = selection, novelty, rank_tol
+        self.version = 0  # bumped on every change of the stored data
         self.clear()
 
     # ------------------------------------------------------------------ state
     def clear(self) -> None:
         """Empty the stack (keeps the settings)."""
         q, n, p = self.capacity, self.nx, self.ntheta
+        self.version += 1
         self._Z = np.zeros((q, n, p))
         self._B = np.zeros((q, n))
         self._G = np.zeros((q, p, p))
@@ -222,6 +224,7 @@ class HistoryStack:
         self._g[j] = g
         self._t[j] = t
         self._last = j
+        self.version += 1
 
     def consider(self, zf: NDArray[np.float64], beta: NDArray[np.float64],
                  G: NDArray[np.float64] | None = None, g: NDArray[np.float64] | None = None,
