@@ -6,6 +6,8 @@ import time
 import control
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import minimize
 
 from lbnmpc.plants import chen_allgower, two_link_manipulator
@@ -358,3 +360,26 @@ def test_decrease_alpha_zero_is_an_error(arm):
     P = terminal_penalty(A, B, K, Q_ARM, R_ARM)
     with pytest.raises(ValueError, match=r"decrease condition \(ii\) fails at every level"):
         terminal_level(arm, P, K, Q_ARM, R_ARM, n_samples=500, n_starts=2)
+
+
+# ------------------------------------------------------------------ property: closed form (i)
+@settings(max_examples=50, deadline=None)
+@given(st.integers(min_value=0, max_value=2**32 - 1))
+def test_constraint_level_ellipsoid_touches_and_stays_inside(seed):
+    rng = np.random.default_rng(seed)
+    n, m, k = 3, 2, 6
+    G = rng.standard_normal((n, n))
+    P = G @ G.T + 0.1 * np.eye(n)
+    K = rng.standard_normal((m, n))
+    H = rng.standard_normal((k, n))
+    x_e = 0.1 * rng.standard_normal(n)
+    h = H @ x_e + rng.uniform(0.1, 2.0, k)
+    U = Box(-rng.uniform(0.5, 2, m), rng.uniform(0.5, 2, m))
+    a, facet, per = constraint_level(P, K, HPolytope(H, h), U, x_e, np.zeros(m))
+    Pinv = np.linalg.inv(P)
+    Hall = np.vstack([H, np.vstack([np.eye(m), -np.eye(m)]) @ K])
+    hall = np.concatenate([h - H @ x_e, np.concatenate([U.ub, -U.lb])])
+    support = np.sqrt(a * np.einsum("ij,jk,ik->i", Hall, Pinv, Hall))
+    assert np.all(support <= hall * (1 + 1e-12))
+    assert np.min(hall - support) <= 1e-9 * np.max(hall)
+    assert facet == per[int(np.argmin([v for _, v in per]))][0]
