@@ -353,3 +353,28 @@ def test_interval_arithmetic_refuses_unknown_operations():
     with pytest.raises(NotImplementedError, match="OP_FLOOR"):
         interval_eval(ca.Function("f", [x], [ca.floor(x)]), [np.zeros((1, 1))],
                       [np.ones((1, 1))])
+
+
+def test_parallelotope_W_is_valid_and_tighter(arm, arm_design):
+    db = arm_design["W"]
+    Wz = db.W_zonotope
+    assert isinstance(Wz, Zonotope) and Wz.n_generators == 2
+    np.testing.assert_allclose(np.abs(db.zonotope_directions @ db.zonotope_directions.T),
+                               np.eye(2), atol=1e-12)
+    v = db.validate(arm, n=20000, seed=12)
+    assert v.all_inside and v.all_inside_zonotope
+    assert Wz.is_subset(Box(db.W.lb * 1.5, db.W.ub * 1.5))
+    # The velocity errors are correlated, so K·W is much smaller for the parallelotope.
+    K = arm_design["K_term"]
+    box_u = Box.symmetric(np.ones(2)).to_hpolytope().H @ K
+    assert np.all((K @ Wz).support(np.eye(2)) < (K @ db.W).support(np.eye(2)))
+    assert Wz.support(box_u[0]) < 0.3 * db.W.support(box_u[0])
+    # |q̇| <= 3 with the terminal gain: empty with the box W, feasible with the parallelotope.
+    fast = two_link_manipulator(velocity_limit=3.0)
+    b3 = bound_disturbance(fast, n_samples=5000, n_starts=3)
+    A, B = arm_design["A"], arm_design["B"]
+    with pytest.raises(EmptyTighteningError):
+        tighten(fast.X, fast.U, K, reachable_tube(A + B @ K, b3.W, 7))
+    T = tighten(fast.X, fast.U, K, reachable_tube(A + B @ K, b3.W_zonotope, 7))
+    assert np.all(T.margins > 0)
+    assert b3.validate(fast, n=5000, seed=3).all_inside_zonotope

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from .._validate import positive
 from .box import Box
 from .hpolytope import HPolytope, as_set
+from .zonotope import Zonotope
 
 if TYPE_CHECKING:  # the Plant module imports this package
     from ..plant import Plant
@@ -52,6 +53,8 @@ class DisturbanceValidation:
     utilization : ndarray
         ``max |sampled extreme| / |W bound|`` per component (NaN where W is flat at 0):
         how much of W the samples use.
+    all_inside_zonotope : bool or None
+        Every sampled ``w`` lies in ``W_zonotope`` (None when there is none).
     """
 
     n: int
@@ -61,6 +64,7 @@ class DisturbanceValidation:
     sampled_lo: NDArray[np.float64]
     sampled_hi: NDArray[np.float64]
     utilization: NDArray[np.float64]
+    all_inside_zonotope: bool | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,10 +117,18 @@ class DisturbanceBound:
     gap: NDArray[np.float64] | None = None
     """For ``method="interval"``: certified bound minus the best value attained, per
     component and side (shape (2, nx): lower side, upper side)."""
+    W_zonotope: Zonotope | None = None
+    """A parallelotope bound (plus D) in the principal axes of the sampled errors, each
+    axis bounded like the box. Much tighter than ``W`` when the components of w are
+    correlated (the manipulator's two velocity errors are, at -0.99); use either."""
+    zonotope_directions: NDArray[np.float64] | None = None
+    """Orthonormal rows ``d_k`` of the parallelotope's axes."""
+    zonotope_raw: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+    """``(lo_k, hi_k)`` bounds of ``d_k'w`` before the margin."""
 
     def validate(self, plant: Plant, n: int = 10000, seed: int = 1) -> DisturbanceValidation:
         """Sample ``x ∈ X``, ``u ∈ U``, ``θ ∈ Θ``, ``d ∈ D`` afresh and check every
-        ``w = z(x,u)(θ-θ0) + d`` lies in W."""
+        ``w = z(x,u)(θ-θ0) + d`` lies in W (and in ``W_zonotope``)."""
         rng = np.random.default_rng(seed)
         n = int(n)
         xs = rng.uniform(self.X.lb, self.X.ub, (n, plant.nx))
@@ -134,10 +146,15 @@ class DisturbanceBound:
         ref = np.maximum(np.abs(self.W.lb), np.abs(self.W.ub))
         with np.errstate(invalid="ignore", divide="ignore"):
             util = np.where(ref > 0, np.maximum(np.abs(lo), np.abs(hi)) / ref, np.nan)
+        in_z = None
+        if self.W_zonotope is not None:
+            scale = float(np.abs(self.W_zonotope.G).sum(axis=1).max())
+            in_z = bool(np.all(self.W_zonotope.contains(w, tol=1e-12 * max(scale, 1e-300))))
         return DisturbanceValidation(n=n, all_inside=bool(np.all(excess <= 0)),
                                      n_outside=int(np.sum(excess > 0)),
                                      worst_excess=float(max(excess.max(), 0.0)),
-                                     sampled_lo=lo, sampled_hi=hi, utilization=util)
+                                     sampled_lo=lo, sampled_hi=hi, utilization=util,
+                                     all_inside_zonotope=in_z)
 
 
 def _as_region(value, default, name: str, dim: int) -> Box:
@@ -181,8 +198,9 @@ def _extremes(Z: NDArray[np.float64], dlo: NDArray[np.float64], dhi: NDArray[np.
 def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: float = 0.05,
                       method: str = "auto", n_samples: int = 20000, n_starts: int = 8,
                       seed: int = 0, interval_rtol: float = 1e-3,
-                      interval_max_boxes: int = 20000) -> DisturbanceBound:
-    """A box ``W ⊇ {z(x,u)(θ - θ0) : x ∈ X, u ∈ U, θ ∈ Θ} ⊕ D``.
+                      interval_max_boxes: int = 20000, zonotope: bool = True
+                      ) -> DisturbanceBound:
+    """A box ``W ⊇ {z(x,u)(θ - θ0) : x ∈ X, u ∈ U, θ ∈ Θ} ⊕ D`` (and a parallelotope).
 
     Parameters
     ----------
@@ -216,6 +234,9 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
     interval_max_boxes : int
         Cap on live boxes per component and side (method="interval"); the enclosure is
         valid whenever it stops, only less tight.
+    zonotope : bool
+        Also compute :attr:`DisturbanceBound.W_zonotope` (same method, one more bound per
+        principal axis and side).
 
     Returns
     -------
@@ -260,65 +281,115 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
     Z = _regressor_batch(plant, xs, us) if p else np.zeros((n_samples, nx, 0))
     lo_s, hi_s = _extremes(Z, dlo, dhi)
     sampled_lo, sampled_hi = lo_s.min(axis=0), hi_s.max(axis=0)
-    lo, hi = sampled_lo.copy(), sampled_hi.copy()
 
     sp = plant.z.sparsity_out(0)
     live_rows = sorted(set(sp.row())) if p else []
-    lo[[i for i in range(nx) if i not in live_rows]] = 0.0
-    hi[[i for i in range(nx) if i not in live_rows]] = 0.0
-
-    if method == "optimize" and live_rows:
-        solver, lbv, ubv = _build_nlp(plant, Xb, Ub, dlo, dhi)
-        for i in live_rows:
-            for sign in (1.0, -1.0):
-                score = hi_s[:, i] if sign > 0 else -lo_s[:, i]
-                best = int(np.argmax(score))
-                starts = [np.concatenate([xs[best], us[best]])]
-                for _ in range(n_starts - 1):
-                    starts.append(np.concatenate([rng.uniform(Xb.lb, Xb.ub),
-                                                  rng.uniform(Ub.lb, Ub.ub)]))
-                direction = np.zeros(nx)
-                direction[i] = sign
-                for xu in starts:
-                    zi = np.asarray(plant.z(xu[:nx], xu[nx:])).reshape(nx, p, order="F")[i]
-                    th0 = np.where(sign * zi >= 0, dhi, dlo)
-                    v = _solve(solver, np.concatenate([xu, th0]), lbv, ubv, direction)
-                    if v is None:
-                        continue
-                    xv, uv = np.clip(v[:nx], Xb.lb, Xb.ub), np.clip(v[nx:nx + nu], Ub.lb, Ub.ub)
-                    zl, zh = _extremes(plant.regressor(xv, uv), dlo, dhi)
-                    if sign > 0:
-                        hi[i] = max(hi[i], zh[i])
-                    else:
-                        lo[i] = min(lo[i], zl[i])
-    gap = None
-    if method == "interval":
-        gap = np.zeros((2, nx))
-        deps = _dependencies(plant)
-        for i in live_rows:
-            for side, sign in enumerate((-1.0, 1.0)):
-                bound, attained = _branch_and_bound(
-                    plant, i, sign, Xb, Ub, dlo, dhi, deps[i],
-                    float(sign * (sampled_hi[i] if sign > 0 else sampled_lo[i])),
-                    interval_rtol, int(interval_max_boxes))
-                if sign > 0:
-                    hi[i] = bound
-                else:
-                    lo[i] = -bound
-                gap[side, i] = bound - attained
+    search = _Search(plant, Xb, Ub, dlo, dhi, xs, us, Z, method, n_starts, rng,
+                     interval_rtol, int(interval_max_boxes))
+    lo, hi = np.zeros(nx), np.zeros(nx)
+    gap = np.zeros((2, nx)) if method == "interval" else None
+    for i in live_rows:
+        e = np.zeros(nx)
+        e[i] = 1.0
+        hi[i], g_hi = search.max_along(e)
+        m, g_lo = search.max_along(-e)
+        lo[i] = -m
+        if gap is not None:
+            gap[:, i] = (g_lo, g_hi)
     raw = Box(lo, hi)
     pad = margin * np.maximum(np.abs(lo), np.abs(hi))
     wl, wh = lo - pad, hi + pad
     D = plant.D
     if D is not None:
         wl, wh = wl + D.lb, wh + D.ub
+    Wz, dirs, zlo, zhi = None, None, None, None
+    if zonotope and live_rows:
+        dirs = _principal_directions(Z, dlo, dhi, live_rows, nx, rng)
+        zlo, zhi = np.empty(len(dirs)), np.empty(len(dirs))
+        for k, d in enumerate(dirs):
+            zhi[k] = search.max_along(d)[0]
+            zlo[k] = -search.max_along(-d)[0]
+        zpad = margin * np.maximum(np.abs(zlo), np.abs(zhi))
+        a, b = zlo - zpad, zhi + zpad
+        # {w ∈ span(dirs) : a_k <= d_k'w <= b_k} with orthonormal d_k is this parallelotope.
+        Wz = Zonotope(dirs.T @ (0.5 * (a + b)), dirs.T * (0.5 * (b - a)))
+        if D is not None:
+            Wz = Wz + D
     return DisturbanceBound(
         W=Box(wl, wh), raw_bound=raw, margin=margin,
         sampled_max=np.maximum(np.abs(sampled_lo), np.abs(sampled_hi)),
         sampled_lo=sampled_lo, sampled_hi=sampled_hi, n_samples=n_samples,
         n_starts=n_starts if method == "optimize" else 0, method=method, X=Xb, U=Ub,
         theta_box=Tb, D=D, seconds=time.perf_counter() - t0,
-        certified=method == "interval", gap=gap)
+        certified=method == "interval", gap=gap, W_zonotope=Wz,
+        zonotope_directions=dirs, zonotope_raw=None if dirs is None else (zlo, zhi))
+
+
+def _principal_directions(Z, dlo, dhi, live_rows, nx, rng) -> NDArray[np.float64]:
+    """Orthonormal directions (rows) spanning the live rows, along the principal axes of
+    sampled model errors (Δθ at random vertices of its box, where the extremes are)."""
+    corner = rng.random((Z.shape[0], Z.shape[2])) < 0.5
+    w = np.einsum("kij,kj->ki", Z, np.where(corner, dlo, dhi))[:, live_rows]
+    w = w - w.mean(axis=0)
+    _, vecs = np.linalg.eigh(w.T @ w)
+    dirs = np.zeros((len(live_rows), nx))
+    dirs[:, live_rows] = vecs[:, ::-1].T
+    return dirs
+
+
+class _Search:
+    """``max_{x ∈ X, u ∈ U, Δθ} d' z(x, u) Δθ`` for any direction ``d``, by the chosen
+    method; the NLP is built once and reused for every direction and start."""
+
+    def __init__(self, plant, Xb, Ub, dlo, dhi, xs, us, Z, method, n_starts, rng, rtol,
+                 max_boxes):
+        self.plant, self.Xb, self.Ub, self.dlo, self.dhi = plant, Xb, Ub, dlo, dhi
+        self.xs, self.us, self.Z = xs, us, Z
+        self.method, self.n_starts, self.rng = method, n_starts, rng
+        self.rtol, self.max_boxes = rtol, max_boxes
+        self._nlp = None
+        self._deps = None
+
+    def _value(self, Zd: NDArray[np.float64]) -> NDArray[np.float64]:
+        # Zd: (k, p) rows of d'z; the best Δθ takes each term at its better end.
+        return np.maximum(Zd * self.dlo, Zd * self.dhi).sum(axis=-1)
+
+    def max_along(self, d: NDArray[np.float64]) -> tuple[float, float]:
+        """Bound of ``max d'w`` and (interval only) its gap to the best attained value."""
+        plant = self.plant
+        nx, nu, p = plant.nx, plant.nu, plant.ntheta
+        vals = self._value(np.einsum("i,kij->kj", d, self.Z))
+        best = float(vals.max())
+        if self.method == "interval":
+            if self._deps is None:
+                self._deps = _dependencies(plant)
+            dims = np.unique(np.concatenate(
+                [self._deps[i] for i in np.flatnonzero(d)] + [np.zeros(0, int)]))
+            bound, attained = _branch_and_bound(plant, d, self.Xb, self.Ub, self.dlo,
+                                                self.dhi, dims, best, self.rtol,
+                                                self.max_boxes)
+            return bound, bound - attained
+        if self.method != "optimize":
+            return best, 0.0
+        if self._nlp is None:
+            self._nlp = _build_nlp(plant, self.Xb, self.Ub, self.dlo, self.dhi)
+        solver, lbv, ubv = self._nlp
+        k = int(np.argmax(vals))
+        starts = [np.concatenate([self.xs[k], self.us[k]])]
+        for _ in range(self.n_starts - 1):
+            starts.append(np.concatenate([self.rng.uniform(self.Xb.lb, self.Xb.ub),
+                                          self.rng.uniform(self.Ub.lb, self.Ub.ub)]))
+        for xu in starts:
+            dz = d @ plant.regressor(xu[:nx], xu[nx:])
+            v = _solve(solver, np.concatenate([xu, np.where(dz >= 0, self.dhi, self.dlo)]),
+                       lbv, ubv, d)
+            if v is None:
+                continue
+            xv = np.clip(v[:nx], self.Xb.lb, self.Xb.ub)
+            uv = np.clip(v[nx:nx + nu], self.Ub.lb, self.Ub.ub)
+            # Re-evaluate at the solver's (x, u) with the exact best Δθ: never below it.
+            best = max(best, float(self._value((d @ plant.regressor(xv, uv)).reshape(1, p))[0]))
+        return best, 0.0
 
 
 def _build_nlp(plant: Plant, Xb: Box, Ub: Box, dlo, dhi):
@@ -356,15 +427,16 @@ def _dependencies(plant: Plant) -> list[NDArray[np.int_]]:
             for i in range(plant.nx)]
 
 
-def _branch_and_bound(plant: Plant, i: int, sign: float, Xb: Box, Ub: Box, dlo, dhi,
+def _branch_and_bound(plant: Plant, d: NDArray[np.float64], Xb: Box, Ub: Box, dlo, dhi,
                       dims: NDArray[np.int_], attained: float, rtol: float,
                       max_boxes: int) -> tuple[float, float]:
-    """Certified ``max sign·w_i`` over ``X × U × Θ``, and the best value attained.
+    """Certified ``max d'w`` over ``X × U × Θ``, and the best value attained.
 
-    Each box's enclosure of ``sign·z_i`` gives an upper bound of ``sign·z_i Δθ`` (the
-    interval product with the Δθ box); midpoints give attained values. Boxes whose
-    bound cannot beat the best attained value are dropped; the rest are bisected along
-    their widest relevant coordinate (relative to the full region).
+    On each box, the enclosures of the entries of ``z`` combine into an enclosure of
+    ``d'z`` per column, whose interval product with the Δθ box bounds ``d'z Δθ``;
+    midpoints give attained values. Boxes whose bound cannot beat the best attained
+    value are dropped; the rest are bisected along their widest relevant coordinate
+    (relative to the full region).
     """
     from .interval import interval_eval
 
@@ -374,40 +446,39 @@ def _branch_and_bound(plant: Plant, i: int, sign: float, Xb: Box, Ub: Box, dlo, 
     full = np.where(ub0 > lb0, ub0 - lb0, 1.0)
     lo = lb0[:, None].copy()
     hi = ub0[:, None].copy()
-    # z's output nonzeros that belong to row i, and their columns j.
     sp = plant.z.sparsity_out(0)
     rows, cols = np.array(sp.row()), np.array(sp.get_col())
-    nz = np.flatnonzero(rows == i)
-    cj = cols[nz]
+    coef = d[rows][:, None]
     best = attained
     while True:
         with np.errstate(all="ignore"):
             (zlo, zhi), = interval_eval(plant.z, [lo[:nx], lo[nx:]], [hi[:nx], hi[nx:]])
-        zl, zh = zlo[nz], zhi[nz]
-        if sign < 0:
-            zl, zh = -zh, -zl
-        a, b = dlo[cj][:, None], dhi[cj][:, None]
-        prods = np.stack([zl * a, zl * b, zh * a, zh * b])
-        prods = np.where(np.isnan(prods), np.inf, prods)  # 0·inf: be conservative
-        upper = prods.max(axis=0).sum(axis=0)
+            a, b = coef * zlo, coef * zhi
+            # Interval of d'z per column j: the sum of the scaled entries of column j.
+            cl = np.zeros((plant.ntheta, lo.shape[1]))
+            ch = np.zeros_like(cl)
+            np.add.at(cl, cols, np.minimum(a, b))
+            np.add.at(ch, cols, np.maximum(a, b))
+            ta, tb = dlo[:, None], dhi[:, None]
+            prods = np.stack([cl * ta, cl * tb, ch * ta, ch * tb])
+            prods = np.where(np.isnan(prods), np.inf, prods)  # 0·inf: be conservative
+            upper = prods.max(axis=0).sum(axis=0)
         mid = 0.5 * (lo + hi)
         Zm = _regressor_batch(plant, mid[:nx].T, mid[nx:].T)
-        ml, mh = _extremes(Zm, dlo, dhi)
-        vals = mh[:, i] if sign > 0 else -ml[:, i]
-        best = max(best, float(vals.max()))
+        Zd = np.einsum("i,kij->kj", d, Zm)
+        best = max(best, float(np.maximum(Zd * dlo, Zd * dhi).sum(axis=-1).max()))
         keep = upper > best
         bound = float(upper.max())
         tol = rtol * max(abs(best), 1e-12)
         if bound - best <= tol or not np.any(keep) or dims.size == 0:
             return max(bound, best), best
-        n_live = int(keep.sum())
-        if 2 * n_live > max_boxes:
+        if 2 * int(keep.sum()) > max_boxes:
             return bound, best
         lo, hi = lo[:, keep], hi[:, keep]
-        rel = (hi[dims] - lo[dims]) / full[dims, None]
-        split = dims[np.argmax(rel, axis=0)]
-        cut = 0.5 * (lo[split, np.arange(lo.shape[1])] + hi[split, np.arange(lo.shape[1])])
+        cols_ = np.arange(lo.shape[1])
+        split = dims[np.argmax((hi[dims] - lo[dims]) / full[dims, None], axis=0)]
+        cut = 0.5 * (lo[split, cols_] + hi[split, cols_])
         lo2, hi2 = lo.copy(), hi.copy()
-        hi[split, np.arange(lo.shape[1])] = cut
-        lo2[split, np.arange(lo.shape[1])] = cut
+        hi[split, cols_] = cut
+        lo2[split, cols_] = cut
         lo, hi = np.hstack([lo, lo2]), np.hstack([hi, hi2])
