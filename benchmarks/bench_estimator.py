@@ -129,23 +129,47 @@ def main(argv=None):
         "paper reference only": dict(window=(0, 0), track=True),
     }
     th = plant.theta_true
-    print(f"## Steps to 1 % error, θ0 = {tuple(plant.theta_nominal)} → θ = {tuple(th)}, "
+    print(f"## Steps to 1 % error, θ0 = {tuple(plant.theta_nominal.tolist())} → "
+          f"θ = {tuple(th.tolist())}, "
           f"Ts = {plant.Ts} s, {N} steps")
     for title, sc in scenarios.items():
         X, U = simulate(plant, K, N, sc["window"], sc["track"])
         print(f"\n### {title}")
         print(f"| {'estimator':<32} | {'steps to 1 %':>12} | {'final rel. error':>16} | "
-              f"{'stack λmin/λmax':>15} |")
-        print(f"|{'-' * 34}|{'-' * 13}:|{'-' * 17}:|{'-' * 16}:|")
+              f"{'stack λmin/λmax':>15} | {'stack rate':>10} |")
+        print(f"|{'-' * 34}|{'-' * 13}:|{'-' * 17}:|{'-' * 16}:|{'-' * 11}:|")
         for name, make in estimators(plant).items():
             est = feed(make(), X, U)
             s = steps_to_relative_error(est.history, th, 0.01)
             e = np.linalg.norm(est.history - th, axis=1)
-            cond = ""
+            cond = rate = ""
             if isinstance(est, ConcurrentLearningEstimator) and est.stack.lambda_max > 0:
                 cond = f"{est.stack_min_eig / est.stack.lambda_max:.2e}"
+                rate = f"{est.asymptotic_contraction:.6f}"
             steps = "never" if s is None else str(s)
-            print(f"| {name:<32} | {steps:>12} | {e[-1] / e[0]:16.2e} | {cond:>15} |")
+            print(f"| {name:<32} | {steps:>12} | {e[-1] / e[0]:16.2e} | {cond:>15} | "
+                  f"{rate:>10} |")
+    print("\n'stack rate' = 1 − k_I λ_min(S)/λ_Z per step once z_f → 0 (Theorem 2's factor).")
+
+    # The paper's λ_Z = 1 + λ_max(Z) makes the rate depend on the units of z ∝ Ts.
+    print("\n## λ_Z rule vs sampling period (finite excitation, 3 s window, 60 s)")
+    print(f"| {'Ts [s]':>7} | {'λ_max(S)':>9} | {'paper: steps':>12} | {'paper: final':>12} | "
+          f"{'scale-inv.: steps':>17} | {'scale-inv.: final':>17} |")
+    print(f"|{'-' * 8}:|{'-' * 10}:|{'-' * 13}:|{'-' * 13}:|{'-' * 18}:|{'-' * 18}:|")
+    for Ts in (0.002, 0.01, 0.05):
+        pl = two_link_manipulator(Ts=Ts)
+        A, B = pl.jacobians()
+        Kt = -np.asarray(control.dlqr(A, B, 3000 * np.eye(4), np.eye(2))[0])
+        n = int(round((20.0 if args.quick else 60.0) / Ts))
+        X, U = simulate(pl, Kt, n, (0, int(round(3.0 / Ts))), track=False)
+        row = []
+        for rule in ("paper", "scale_invariant"):
+            est = feed(ConcurrentLearningEstimator(pl, lambda_rule=rule), X, U)
+            s = steps_to_relative_error(est.history, th, 0.01)
+            e = np.linalg.norm(est.history - th, axis=1)
+            row += ["never" if s is None else str(s), f"{e[-1] / e[0]:.2e}"]
+        print(f"| {Ts:7.3f} | {est.stack.lambda_max:9.2e} | {row[0]:>12} | {row[1]:>12} | "
+              f"{row[2]:>17} | {row[3]:>17} |")
 
 
 if __name__ == "__main__":

@@ -505,14 +505,17 @@ def test_wrong_regressor_shape_or_nan_is_rejected_without_mutation():
 def test_reset_copy_and_history(arm, finite_data):
     X, U = finite_data
     est = feed(ConcurrentLearningEstimator(arm), X[:300], U[:299])
-    assert est.history.shape == (301, 2)
+    assert est.k == 299 and est.history.shape == (300, 2)  # row j ↔ sample x(j)
     np.testing.assert_array_equal(est.history[0], arm.theta_nominal)
     c = est.copy()
     c.update(X[300], U[299])
-    assert c.k == est.k + 1 and est.history.shape == (301, 2)
+    assert c.k == est.k + 1 and est.history.shape == (300, 2)
     est.reset()
     assert est.k == -1 and est.stack_size == 0 and est.history.shape == (1, 2)
     np.testing.assert_array_equal(est.theta_hat, arm.theta_nominal)
+    lean = feed(ConcurrentLearningEstimator(arm, keep_history=False), X[:300], U[:299])
+    assert lean.history.shape == (1, 2) and lean.k == 299
+    np.testing.assert_array_equal(lean.theta_hat, c.history[299])
     # theta_hat is a copy: mutating it does not touch the estimator
     th = c.theta_hat
     th[:] = 0

@@ -15,15 +15,17 @@ held since the previous call; the returned θ̂ is the one to use for ``u(k)``.
 from ._base import EstimatorBase, steps_to_relative_error
 from .baselines import GradientEstimator, RLSEstimator
 from .concurrent import ConcurrentLearningEstimator
-from .filters import ModelEvaluator, RegressionFilter
+from .filters import FusedRegression, ModelEvaluator, NumpyRegression, RegressionFilter
 from .history import HistoryStack, batched_lambda_min, eig_extremes
 
 __all__ = [
     "ConcurrentLearningEstimator",
     "EstimatorBase",
+    "FusedRegression",
     "GradientEstimator",
     "HistoryStack",
     "ModelEvaluator",
+    "NumpyRegression",
     "RLSEstimator",
     "RegressionFilter",
     "batched_lambda_min",

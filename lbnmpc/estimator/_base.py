@@ -188,7 +188,10 @@ class EstimatorBase:
 
     @property
     def history(self) -> NDArray[np.float64]:
-        """θ̂ after each call, shape ``(n_calls + 1, ntheta)``; row 0 is θ0."""
+        """θ̂ per sample, shape ``(k + 1, ntheta)``: row j is θ̂ after ``x(j)`` was processed.
+
+        Row 0 is θ0 (also before the first call); with ``keep_history=False`` only row 0.
+        """
         return np.array(self._hist)
 
     @property
@@ -272,9 +275,7 @@ class EstimatorBase:
                 self.nu = u.shape[0]
             self._reg.start(x)
             self._started = True
-            if self.keep_history:
-                self._hist.append(self._theta.copy())
-            return self._theta.copy()
+            return self._theta.copy()  # x(0) alone carries no information: θ̂ = θ0
         # pure; raises on bad data. With θ̂ given, the fused path also computes update (42).
         zf, beta, G, g, d2, zz = self._reg.propose(x, u, self._theta)
         # ---- nothing below may raise: the state is mutated from here on
@@ -311,7 +312,10 @@ class EstimatorBase:
 
 def steps_to_relative_error(history: ArrayLike, theta_true: ArrayLike, tol: float = 0.01,
                             reference: ArrayLike | None = None) -> int | None:
-    """First step after which ``||θ̂ − θ|| ≤ tol · ||θ_ref − θ||`` holds for good.
+    """First sample k after which ``||θ̂ − θ|| ≤ tol · ||θ_ref − θ||`` holds for good.
+
+    With an estimator's :attr:`~EstimatorBase.history`, row k is θ̂ after ``x(k)``, so
+    the result counts samples (Ts each) since the first measurement.
 
     ``reference`` defaults to the first row of ``history`` (θ0). Returns None if the
     history never settles below the tolerance.

@@ -160,10 +160,16 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
     Notes
     -----
     The timing of :meth:`update` is that of :class:`~lbnmpc.estimator._base.EstimatorBase`:
-    ``update(x(0))`` first, then ``update(x(k), u(k−1))``. Each call costs one CasADi
-    evaluation (f0 and z fused into one Function) and O(p² n) numpy work on tiny arrays;
-    the stack sums are kept incrementally and the batched λ_min of the candidate
-    replacements is evaluated only for a novel point.
+    ``update(x(0))`` first, then ``update(x(k), u(k−1))``.
+
+    Cost: for a Plant, one CasADi buffer call evaluates f0, z, the filters, β,
+    ``z_f'z_f``, ``z_f'β``, the novelty data and (p ≤ 2) the update (42) with closed-form
+    eigenvalues and the projection (:class:`~lbnmpc.estimator.filters.FusedRegression`);
+    numpy work is left only for stack decisions. The stack sums are kept incrementally,
+    and the batched λ_min of the candidate replacements is evaluated only for a novel point
+    that passes an exact eigenvector screen. About 5–10 µs per update at p = 2, n = 4,
+    q = 20 (``benchmarks/bench_estimator.py``); user callables take the numpy path
+    (~30–60 µs plus the callables themselves).
     """
 
     def __init__(self, plant=None, mu: float = 0.2, k_I: float = 1.0, capacity: int = 20,
