@@ -16,7 +16,7 @@ import control
 import numpy as np
 
 from lbnmpc.plants import two_link_manipulator
-from lbnmpc.terminal import constraint_level, design_terminal, linearize
+from lbnmpc.terminal import constraint_level, design_terminal, linearize, lmi_terminal
 
 PAPER_A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, -4.62, 2.59], [0, 0, 10.32, -23.39]])
 PAPER_B = np.array([[0, 0], [0, 0], [0.34, -0.75], [-0.75, 6.78]])
@@ -94,6 +94,22 @@ def main() -> None:
         b = design_terminal(arm, Q, R, tau=tau, method="lmi")
         print(f"{tau:8.0e} | {a.alpha:11.4g} {a.level.binding:>11} {a.volume():10.3g} | "
               f"{b.alpha:11.4g} {b.level.binding:>11} {b.volume():10.3g}")
+    print("(α is in the units of each P, so only the volumes compare across routes)")
+
+    print("=" * 78)
+    print("5. Region volume det(αP⁻¹)^½ under the linear constraints (i) only, τ = 1e-6")
+    A, B = T.A, T.B
+    a_lqr, f_lqr, _ = constraint_level(T.P, T.K, arm.X, arm.U)
+    v_lqr = np.sqrt(np.linalg.det(a_lqr * np.linalg.inv(T.P)))
+    res = lmi_terminal(A, B, Q, R, arm.X, arm.U)
+    a_lmi, f_lmi, _ = constraint_level(res.P, res.K, arm.X, arm.U)
+    v_lmi = np.sqrt(np.linalg.det(a_lmi * np.linalg.inv(res.P)))
+    print(f"LQR/Lyapunov: {v_lqr:.4g} (binding {f_lqr});  LMI: {v_lmi:.4g} (binding {f_lmi}); "
+          f"ratio {v_lmi / v_lqr:.3g}; largest contractive ellipsoid {res.volume_contractive:.4g}")
+    L = design_terminal(arm, Q, R, method="lmi")
+    show("LMI K", L.K)
+    print(f"LMI Ω half-widths: {L.ellipsoid_halfwidths()} (X: ±π/2, ±π/2, ±1, ±1); with (ii): "
+          f"volume {L.volume():.4g}, binding {L.level.binding} ({L.level.binding_facet})")
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix, as_vector, as_weight, positive
-from ..tubes import Box, HPolytope, as_set
+from ..tubes import Box, as_set
 from .linearization import Time, check_time, linearize
 
 _IPOPT_OPTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -450,4 +450,3 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
 
 __all__ = ["LevelResult", "constraint_level", "decrease_function", "terminal_level",
            "unit_ball_samples"]
-_ = HPolytope  # accepted through as_set
