@@ -51,8 +51,11 @@ class RLSEstimator(EstimatorBase):
     Information form (p × p, no n × n inverse):
     ``R ← λ R + z_f'z_f + (1 − λ) δ I``, ``θ̂ ← θ̂ + R⁻¹ z_f'(β − z_f θ̂)``. This minimizes
     ``Σ_j λ^(k−j) ||β(j) − z_f(j) θ||² + δ ||θ − θ0||²``-like costs; the ``(1 − λ) δ I`` term
-    keeps ``R ≥ δ I`` so the covariance ``R⁻¹`` cannot wind up when excitation stops
-    (plain forgetting lets ``R`` decay like ``λ^k`` and θ̂ turns erratic on noise).
+    keeps ``R ≥ δ I``, so the covariance ``R⁻¹`` stays bounded by ``1/δ`` when excitation
+    stops (plain forgetting lets ``R`` decay like ``λ^k`` until it underflows). With a
+    small δ the gain is still large then: on noisy data without excitation RLS with
+    forgetting follows the noise (see ``benchmarks/bench_estimator.py``) — the windup the
+    history stack avoids.
 
     Parameters
     ----------

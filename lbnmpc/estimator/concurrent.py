@@ -126,8 +126,10 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
         ``λ_Z = eps + λ_max(Z)`` (default) or the paper's ``λ_Z = 1 + λ_max(Z)``.
     eps : float
         The small positive offset of the scale-invariant rule. It only matters when
-        ``λ_max(Z)`` is comparable to it: keep it well below the smallest ``|z_f|²`` of
-        interest (with z ∝ Ts, ~1e-6 for the manipulator at Ts = 0.01).
+        ``λ_max(Z)`` is comparable to it: keep it well below the stack's ``λ_max`` (about
+        0.09 for the manipulator at Ts = 0.01 with joint speeds ~1 rad/s). It also sets how
+        small a current ``z_f`` still gets a full normalized step, which matters for the
+        stack-less gradient estimator on noisy data.
     theta0 : array_like, optional
         Initial estimate; defaults to ``plant.theta_nominal`` (zeros without a plant).
     project : bool or Box or (lb, ub)
