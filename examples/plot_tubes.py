@@ -1,8 +1,9 @@
 """Tubes of the paper's manipulator in the (q3, q4) = (q̇1, q̇2) plane.
 
-Left: the tube gain K_tube = dlqr(A, B, I, 10 I) (gentle). Right: the terminal gain
-dlqr(A, B, 3000 I, I) of the paper's weights, with the mRPI outer bound C_∞. Each panel
-shows X, the tightened sets X ⊖ C_k and the cross-sections C_k for k = 1..N (N = 7).
+Left: the tube gain K_tube = dlqr(A, B, I, 10 I) (gentle), box W. Middle: the terminal
+gain dlqr(A, B, 3000 I, I) of the paper's weights, box W, with the mRPI outer bound C_∞.
+Right: the same gain with the parallelotope W (``W_zonotope``). Each panel shows X, the
+tightened sets X ⊖ C_k and the cross-sections C_k for k = 1..N (N = 7).
 
     python examples/plot_tubes.py [output.png]
 """
@@ -30,15 +31,18 @@ def main(out: str = "plot_tubes.png") -> None:
     A, B = arm.jacobians()
     db = bound_disturbance(arm)
     print(f"W half-widths {db.W.radius} (sampled max {db.sampled_max}, margin {db.margin})")
-    gains = {
-        "K_tube = dlqr(I, 10 I)": -np.asarray(control.dlqr(A, B, np.eye(4), 10 * np.eye(2))[0]),
-        "K = dlqr(3000 I, I)": -np.asarray(control.dlqr(A, B, 3000 * np.eye(4), np.eye(2))[0]),
+    K_tube = -np.asarray(control.dlqr(A, B, np.eye(4), 10 * np.eye(2))[0])
+    K_term = -np.asarray(control.dlqr(A, B, 3000 * np.eye(4), np.eye(2))[0])
+    cases = {
+        "K_tube = dlqr(I, 10 I), box W": (K_tube, db.W),
+        "K = dlqr(3000 I, I), box W": (K_term, db.W),
+        "K = dlqr(3000 I, I), parallelotope W": (K_term, db.W_zonotope),
     }
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5))
+    fig, axes = plt.subplots(1, 3, figsize=(18, 6))
     cmap = plt.get_cmap("viridis")
-    for ax, (title, K) in zip(axes, gains.items(), strict=True):
+    for ax, (title, (K, W)) in zip(axes, cases.items(), strict=True):
         AK = A + B @ K
-        tube = reachable_tube(AK, db.W, N)
+        tube = reachable_tube(AK, W, N)
         T = tighten(arm.X, arm.U, K, tube, state_names=arm.state_names,
                     input_names=arm.input_names)
         arm.X.plot(ax, dims=DIMS, facecolor="0.85", alpha=1.0, label="X")
@@ -50,12 +54,12 @@ def main(out: str = "plot_tubes.png") -> None:
                          label="C_k" if k == N else None)
         rho = np.max(np.abs(np.linalg.eigvals(AK)))
         if rho < 0.995:  # the gentle gain's slow pole needs ~10^5 terms: skip C_∞ there
-            m = mrpi_outer(AK, db.W)
+            m = mrpi_outer(AK, W)
             m.set.plot(ax, dims=DIMS, facecolor="none", edgecolor="r", linestyle="--",
                        alpha=1.0, label=f"C_∞ outer (s={m.s}, {1e3 * m.seconds:.0f} ms)")
         print(f"{title}: offsets_x at N {T.offsets_x[N, :4]}, offsets_u at N "
               f"{T.offsets_u[N, :2]}, margins at N {T.margins[N]}")
-        ax.set_title(f"{title}, N = {N}, spectral radius {rho:.4f}")
+        ax.set_title(f"{title}\nN = {N}, spectral radius {rho:.4f}", fontsize=10)
         ax.set_xlabel("q3 = q̇1 [rad/s]")
         ax.set_ylabel("q4 = q̇2 [rad/s]")
         ax.set_aspect("equal")

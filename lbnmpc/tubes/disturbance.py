@@ -3,11 +3,16 @@
 For component ``i`` the model error is ``w_i = Σ_j z_ij(x, u) Δθ_j`` with ``Δθ`` in a
 box, so for fixed ``(x, u)`` its extremes are closed-form (each term at the end of its
 interval chosen by the sign of ``z_ij``). What remains is a nonconvex maximization over
-the box ``X × U``: dense sampling plus multistart IPOPT, then a stated relative
-safety margin. That is a *sampled/optimized* bound, not a certificate: a narrow peak
+the box ``X × U``: dense sampling plus multistart IPOPT (the default), then a stated
+relative safety margin. That is a *sampled/optimized* bound, not a certificate: a narrow peak
 missed by every start and sample would be missed by W too. ``validate`` re-checks it
 on fresh samples. ``method="interval"`` instead certifies the bound by interval
 arithmetic on the CasADi graph of ``z`` with branch and bound over ``X × U``.
+
+Besides the box, the same bounds along the principal axes of the sampled errors give a
+parallelotope ``W_zonotope``: when the components of w are correlated (the
+manipulator's velocity errors both come from one column of ``M(q)^-1``) it is far
+smaller where it matters, e.g. in the directions of the tube gain's rows.
 
 Not done: the Taylor (linearization-remainder) term of the error dynamics; W here
 covers the parametric error and the plant's additive D only.
@@ -241,8 +246,9 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
     Returns
     -------
     DisturbanceBound
-        W and the diagnostics. It is a sampled/optimized bound, not a certificate; see
-        :meth:`DisturbanceBound.validate`.
+        W, W_zonotope and the diagnostics. With "optimize"/"sample" the bound is
+        sampled/optimized, not a certificate (see :meth:`DisturbanceBound.validate`);
+        with "interval" it is certified (``certified=True``), margin on top.
 
     Notes
     -----

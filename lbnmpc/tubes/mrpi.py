@@ -23,11 +23,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._validate import positive
-from .reachability import as_zonotope, closed_loop_matrix
+from .reachability import as_zonotope, closed_loop_matrix, generator_blocks
 from .zonotope import Zonotope
 
 #: Default reduction order of :attr:`MRPIBound.reduced` (generators per dimension).
 DEFAULT_REDUCE_ORDER = 10
+_CHUNK = 64
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,29 +146,38 @@ def mrpi_outer(A_K: ArrayLike, W, eps: float = 1e-5, reduce_order: float | None 
         raise ValueError("mrpi_outer needs the origin in the interior of ⊕_{j<k} A_K^j W "
                          "(W must contain 0 in its relative interior)")
 
-    # Walk s up, one product per step; the test is h_{A^s F_k}(H_i) <= ε g_i, i.e. the
-    # support of the last k blocks (plus the shifted center) in every facet normal.
+    # Walk s up in chunks: the test at s is h_{A^s F_k}(H_i) <= ε g_i, i.e. the support of
+    # blocks s..s+k-1 (plus the shifted center) in every facet normal. A^1..A^L are built
+    # once by repeated multiplication; each chunk of L blocks is then one batched product
+    # from the last block computed, so the Python loop runs s / L times, not s times.
+    L = _CHUNK
+    P = generator_blocks(A, np.eye(n), L + 1)[1:]  # A^1 .. A^L
     cap = int(max_terms) + k
     Ball = np.empty((cap, n, m))
     Ball[:k] = np.array(blocks)
-    HB = np.empty((cap, H.shape[0]))  # ||H_i A^j G||_1 per block
-    for j in range(k):
-        HB[j] = np.abs(H @ Ball[j]).sum(axis=1)
-    window = HB[:k].sum(axis=0)
-    As_ck = ck.copy()  # A^s c_{F_k}
-    s = 0
-    while True:
-        s += 1
-        if s > max_terms:
+    HB = np.empty((cap, H.shape[0]))  # ||H_i A^j G||_1 per block j
+    HB[:k] = np.abs(H @ Ball[:k]).sum(axis=2)
+    Cv = np.empty((cap, n))  # A^j c_{F_k}
+    Cv[0] = ck
+    for j in range(1, k):
+        Cv[j] = A @ Cv[j - 1]
+    filled, s_done, s = k, 0, 0
+    while not s:
+        new = min(L, cap - filled)
+        if new <= 0:
             raise ValueError(f"mrpi_outer: no s <= max_terms={max_terms} gives A_K^s W ⊆ "
                              f"{eps:g} W (spectral radius {rho:.6g}); raise eps or max_terms")
-        j = s + k - 1
-        np.matmul(A, Ball[j - 1], out=Ball[j])
-        HB[j] = np.abs(H @ Ball[j]).sum(axis=1)
-        window += HB[j] - HB[s - 1]
-        As_ck = A @ As_ck
-        if np.all(H @ As_ck + window <= eps * g):
-            break
+        Ball[filled:filled + new] = P[:new] @ Ball[filled - 1]
+        Cv[filled:filled + new] = P[:new] @ Cv[filled - 1]
+        HB[filled:filled + new] = np.abs(H @ Ball[filled:filled + new]).sum(axis=2)
+        filled += new
+        cand = np.arange(s_done + 1, filled - k + 1)
+        cand = cand[cand <= max_terms]
+        window = sum(HB[cand + i] for i in range(k))  # direct sums: no cancellation
+        ok = np.all(Cv[cand] @ H.T + window <= eps * g, axis=1)
+        if np.any(ok):
+            s = int(cand[np.argmax(ok)])
+        s_done = filled - k
     Gs = Ball[:s].transpose(1, 0, 2).reshape(n, s * m)
     cs = np.zeros(n)
     cj = c.copy()
