@@ -570,3 +570,31 @@ def test_first_call_validates_and_p3_plant_fused_matches_numpy_path():
     np.testing.assert_allclose(fused.history, slow.history, rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(fused.theta_hat, plant.theta_true, atol=1e-6)
     assert fused.stack_rank == 3 and fused.stack.n_replaced > 0
+
+
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
+def test_scale_invariant_rule_is_invariant_to_regressor_units(scale):
+    """z → c z, θ → θ / c (new units): the scale-invariant rule gives the same relative
+    error history; the paper's 1 + λ_max(Z) does not."""
+    f0, basis, theta = _basis_system()
+    scaled = lambda x, u: scale * basis(x, u)  # noqa: E731
+    rng = np.random.default_rng(8)
+    x = np.array([0.5, -0.4])
+    X, U = [x], []
+    for k in range(600):
+        u = np.array([rng.uniform(-2, 2) if k < 60 else 0.0])
+        x = f0(x, u) + basis(x, u) @ theta
+        X.append(x)
+        U.append(u)
+    X, U = np.array(X), np.array(U)
+    out = {}
+    for rule in ("scale_invariant", "paper"):
+        ref = feed(ConcurrentLearningEstimator(regressor=basis, f0=f0, ntheta=3, nx=2,
+                                               lambda_rule=rule, eps=1e-15), X, U)
+        sc = feed(ConcurrentLearningEstimator(regressor=scaled, f0=f0, ntheta=3, nx=2,
+                                              lambda_rule=rule, eps=1e-15), X, U)
+        out[rule] = (rel_err(ref, theta), rel_err(sc, theta / scale))
+    a, b = out["scale_invariant"]
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-12)
+    a, b = out["paper"]
+    assert np.max(np.abs(a - b)) > 1e-2
