@@ -107,7 +107,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         counter += n
         return v, idx
 
-    n_slack = (N + 1) if spec.soft else 0
+    n_slack = (N + 1) if spec.soft_any else 0
     f_nom = plant.f_nominal
     f_lrn = plant.f_learned
     X_st = data.X_stages if spec.tightened else (data.X,) * (N + 1)
@@ -137,7 +137,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
             if (traj == "n" and not use_n) or (traj == "l" and not use_l):
                 continue
             constrained = (traj == "n") == (spec.constrained_trajectory == "nominal")
-            xb = _axis_bounds(Xk) if (constrained and not spec.soft) else None
+            xb = _axis_bounds(Xk) if (constrained and not spec.soft_states) else None
             lb, ub = xb if xb is not None else (-inf, inf)
             xk1, idx_arr[k] = new_var(f"x{traj}_{k + 1}", nx, lb, ub)
             prev = syms[-1]
@@ -153,7 +153,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     need = [ca.MX(0)] * n_slack
     for k, xk, Xk in state_rows:
         row = ca.mtimes(ca.DM(Xk.H), xk)
-        if spec.soft:
+        if spec.soft_states:
             need[k - 1] = ca.fmax(need[k - 1], ca.mmax(row - ca.DM(Xk.h)))
             row = row - s_sym[k - 1]
         g.append(row)
@@ -167,7 +167,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         e = x_con[N] - xr[:, N]
         # Normalized (level 1) so its multiplier does not scale with 1/α.
         term = ca.bilin(ca.DM(data.P / data.alpha), e, e) - 1.0
-        if spec.soft:
+        if spec.soft_terminal:
             need[N] = ca.fmax(0, term)
             term = term - s_sym[N]
         idx_g_terminal = int(sum(np.size(b) for b in lbg))
@@ -189,7 +189,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     # subproblems; scaling the objective to unit-size weights keeps them O(1) without
     # changing the minimizer.
     scale = 1.0 / max(float(np.max(np.diag(data.Q))), float(np.max(np.diag(data.R))))
-    f = scale * cost + (spec.penalty * ca.sum1(s_sym) if spec.soft else 0)
+    f = scale * cost + (spec.penalty * ca.sum1(s_sym) if spec.soft_any else 0)
     gg = ca.vertcat(*g)
     built = BuiltNLP(
         nlp={"x": w, "p": par, "f": f, "g": gg},
@@ -198,7 +198,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         idx_u=idx_u, idx_xn=idx_xn, idx_xl=idx_xl, idx_s=idx_s,
         idx_g_terminal=idx_g_terminal, n_w=counter, n_p=par.shape[0],
         cost_fn=ca.Function("cost", [w, par], [cost]),
-        need_fn=ca.Function("need", [w, par], [ca.vertcat(*need)]) if spec.soft else None,
+        need_fn=ca.Function("need", [w, par], [ca.vertcat(*need)]) if spec.soft_any else None,
     )
     built.hess_gn = _gauss_newton_hessian(built, scale * cost, term, w, par, gg.shape[0])
     return built

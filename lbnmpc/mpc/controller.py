@@ -57,8 +57,9 @@ class LBNMPC:
         ``x_r(k)``, ``u_r(k)``; defaults to the equilibrium.
     tightened : bool, optional
         Stage-wise tightened constraints; default True for "lbnmpc", False otherwise.
-    soft : bool
-        Exact-penalty slacks on state and terminal constraints (reported every step).
+    soft : bool or {"terminal", "all"}
+        Exact-penalty slacks on the terminal constraint only, or also on the state
+        constraints (reported every step); see :class:`~lbnmpc.mpc.problem.OCPSpec`.
     penalty : float
         L1 penalty weight of the slacks.
     input_cost : {"deviation", "absolute"}
@@ -79,7 +80,7 @@ class LBNMPC:
     def __init__(self, design: Any, estimator: Estimator | None = None,
                  variant: str = "lbnmpc", solver: str = "ipopt", *,
                  reference: Reference | None = None, tightened: bool | None = None,
-                 soft: bool = False, penalty: float = 1e3, input_cost: str = "deviation",
+                 soft: bool | str = False, penalty: float = 1e3, input_cost: str = "deviation",
                  terminal: bool = True, learning: bool = True,
                  solver_options: dict[str, Any] | None = None, jit: bool = False,
                  check_tol: float = 1e-6) -> None:
@@ -208,8 +209,11 @@ class LBNMPC:
                              f"measurement cannot be controlled on — filter or hold it")
         k = self._k if k is None else int(k)
         if self.estimator is not None and self.learning:
-            u_prev = plant.u_e if self._u_prev is None else self._u_prev
-            self.estimator.update(x, u_prev)
+            # The estimator's convention: update(x(0)) first, then update(x(k), u(k-1)).
+            if self._u_prev is None:
+                self.estimator.update(x)
+            else:
+                self.estimator.update(x, self._u_prev)
         theta = self.theta_hat
         xr, ur = self.reference.window(k, N)
         # vec() of the (nx, N+1) symbol stacks columns, i.e. the rows of xr.
@@ -239,7 +243,9 @@ class LBNMPC:
             success, status = False, f"injected failure ({status})"
         slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
         if success:
-            U = w[b.idx_u]
+            # Interior-point solutions sit up to ~1e-8 outside their bounds; the actuator
+            # gets the plan projected onto the (tightened) input bounds.
+            U = np.clip(w[b.idx_u], b.lbx[b.idx_u], b.ubx[b.idx_u])
             self._w, self._plan = w, U
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
             self._lam_x = np.asarray(sol["lam_x"]).ravel()

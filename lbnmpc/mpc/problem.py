@@ -39,10 +39,12 @@ class OCPSpec:
     variant : {"lbnmpc", "nmpc", "ampc"}
     tightened : bool
         Use the stage-wise tightened sets (X ⊖ C_k, U ⊖ K C_k) or the plain X, U.
-    soft : bool
-        Exact-penalty (L1) slacks on the state and terminal constraints; the slacks are
-        reported every step and are zero whenever the hard problem is feasible and the
-        penalty exceeds the largest multiplier.
+    soft : bool or {"terminal", "all"}
+        Exact-penalty (L1) slacks: ``"terminal"`` softens only the terminal constraint
+        (15) (the state and input constraints stay hard, so the tube guarantee on X and
+        U is kept), ``"all"`` (or True) also the state constraints. Slacks are reported
+        every step and are zero whenever the hard problem is feasible and the penalty
+        exceeds the largest multiplier.
     penalty : float
         Weight of the L1 slack penalty, in units of the objective scaled so that the
         largest entry of Q or R is 1.
@@ -54,7 +56,7 @@ class OCPSpec:
 
     variant: Variant = "lbnmpc"
     tightened: bool = True
-    soft: bool = False
+    soft: bool | str = False
     penalty: float = 1e3
     input_cost: Literal["deviation", "absolute"] = "deviation"
     terminal: bool = True
@@ -65,8 +67,25 @@ class OCPSpec:
         if self.input_cost not in ("deviation", "absolute"):
             raise ValueError("input_cost must be 'deviation' or 'absolute', got "
                              f"{self.input_cost!r}")
+        if self.soft not in (False, True, "terminal", "all"):
+            raise ValueError(f"soft must be False, True, 'terminal' or 'all', got {self.soft!r}")
         if not (np.isfinite(self.penalty) and self.penalty > 0):
             raise ValueError(f"penalty must be finite and > 0, got {self.penalty!r}")
+
+    @property
+    def soft_states(self) -> bool:
+        """Whether the state constraints carry slacks."""
+        return self.soft is True or self.soft == "all"
+
+    @property
+    def soft_terminal(self) -> bool:
+        """Whether the terminal constraint carries a slack."""
+        return bool(self.soft)
+
+    @property
+    def soft_any(self) -> bool:
+        """Whether there are slack variables at all."""
+        return bool(self.soft)
 
     @property
     def uses_nominal(self) -> bool:

@@ -1,0 +1,178 @@
+"""Closed-loop simulation of a controller on the true plant, with its metrics."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._validate import as_vector
+from .plant import Plant
+from .tubes import as_polytope
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationResult:
+    """One closed loop: trajectories, solver statistics and constraint margins.
+
+    Arrays are indexed by the sample ``k``: states have ``T + 1`` rows, inputs ``T``.
+    ``state_margin[k] = min_i (h_i − H_i x(k))`` over the facets of the plant's X
+    (negative = violated), likewise ``input_margin`` for U.
+    """
+
+    label: str
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+    x_ref: NDArray[np.float64]
+    u_ref: NDArray[np.float64]
+    theta_hat: NDArray[np.float64]
+    theta_true: NDArray[np.float64]
+    stage_cost: NDArray[np.float64]
+    optimal_cost: NDArray[np.float64]
+    solve_time: NDArray[np.float64]
+    iterations: NDArray[np.int_]
+    fallback: NDArray[np.bool_]
+    slack: NDArray[np.float64]
+    state_margin: NDArray[np.float64]
+    input_margin: NDArray[np.float64]
+    x_nominal_pred: NDArray[np.float64]
+    statuses: tuple[str, ...] = ()
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of closed-loop samples T."""
+        return int(self.u.shape[0])
+
+    def first_hard_feasible_step(self, tol: float = 1e-6) -> int | None:
+        """First k from which every later step needed no slack (None if never)."""
+        bad = np.flatnonzero((self.slack > tol) | self.fallback)
+        if bad.size == 0:
+            return 0
+        k = int(bad[-1]) + 1
+        return k if k < self.n_steps else None
+
+    def metrics(self) -> dict[str, Any]:
+        """Summary numbers (JSON-compatible)."""
+        e = self.x[: self.n_steps] - self.x_ref[: self.n_steps]
+        st = self.solve_time[1:] if self.n_steps > 1 else self.solve_time
+        est_err = (np.abs(self.theta_hat[-1] - self.theta_true).tolist()
+                   if self.theta_true.size else [])
+        return {
+            "label": self.label,
+            "steps": self.n_steps,
+            "tracking_rmse": np.sqrt(np.mean(e ** 2, axis=0)).tolist(),
+            "total_cost": float(np.sum(self.stage_cost)),
+            "state_violations": int(np.sum(self.state_margin < -1e-9)),
+            "input_violations": int(np.sum(self.input_margin < -1e-9)),
+            "min_state_margin": float(np.min(self.state_margin)),
+            "min_input_margin": float(np.min(self.input_margin)),
+            "fallbacks": int(np.sum(self.fallback)),
+            "max_slack": float(np.max(self.slack, initial=0.0)),
+            "first_hard_feasible_step": self.first_hard_feasible_step(),
+            "solve_time_median_ms": float(1e3 * np.median(st)),
+            "solve_time_p95_ms": float(1e3 * np.percentile(st, 95)),
+            "solve_time_max_ms": float(1e3 * np.max(st)),
+            "final_estimation_error": est_err,
+        }
+
+
+def _margin(S, pts: NDArray) -> NDArray:
+    return np.min(S.h - pts @ S.H.T, axis=1)
+
+
+def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | None = None,
+             integrator: str = "model", substeps: int = 10, noise_std: float = 0.0,
+             noise_states: ArrayLike | None = None, disturbance: ArrayLike | None = None,
+             seed: int = 0, label: str | None = None, progress: bool = False
+             ) -> SimulationResult:
+    """Run ``controller`` in closed loop with the true plant for ``n_steps`` samples.
+
+    Parameters
+    ----------
+    controller : LBNMPC
+        Anything with ``step(x, k) -> u``, ``history`` of StepInfo, ``reference`` and
+        ``theta_hat``.
+    x0 : array_like
+        Initial true state.
+    n_steps : int
+    plant : Plant, optional
+        The true plant (default: the controller's, simulated at its ``theta_true``).
+    integrator : {"model", "rk4", "euler"}
+        See :meth:`Plant.simulate_step`.
+    noise_std : float
+        Standard deviation of zero-mean Gaussian measurement noise.
+    noise_states : array_like of int, optional
+        Which states are measured with noise (default all; the paper's Fig. 7 uses the
+        velocities).
+    disturbance : array_like, shape (n_steps, nx), optional
+        Additive disturbance sequence on the true state.
+    seed : int
+        Seed of the noise generator.
+    """
+    data = controller.data
+    plant = data.plant if plant is None else plant
+    nx, nu = plant.nx, plant.nu
+    x = as_vector(x0, "x0", nx)
+    T = int(n_steps)
+    if T < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+    rng = np.random.default_rng(seed)
+    noise_idx = np.arange(nx) if noise_states is None else np.asarray(noise_states, int)
+    if disturbance is not None:
+        dist = np.asarray(disturbance, float)
+        if dist.shape != (T, nx):
+            raise ValueError(f"disturbance must have shape {(T, nx)}, got {dist.shape}")
+    X = as_polytope(plant.X, "plant.X", nx)
+    U = as_polytope(plant.U, "plant.U", nu)
+    theta_true = (plant.theta_true if plant.theta_true is not None else plant.theta_nominal)
+    xs, us, th = [x], [], []
+    Q, R = data.Q, data.R
+    stage = np.zeros(T)
+    ref = controller.reference
+    xr_all, ur_all = ref.window(0, T)
+    bar = max(T // 20, 1)
+    for k in range(T):
+        y = x.copy()
+        if noise_std > 0:
+            y[noise_idx] += rng.normal(0.0, noise_std, noise_idx.size)
+        u = controller.step(y, k)
+        th.append(np.asarray(controller.theta_hat, float).copy())
+        e = x - xr_all[k]
+        du = u - ur_all[k] if controller.spec.input_cost == "deviation" else u
+        stage[k] = e @ Q @ e + du @ R @ du
+        x = plant.simulate_step(x, u, theta=theta_true, integrator=integrator,
+                                substeps=substeps,
+                                d=None if disturbance is None else dist[k])
+        xs.append(x)
+        us.append(u)
+        if progress and (k % bar == 0 or k == T - 1):
+            sys.stderr.write(f"\r[simulate] {label or ''} {k + 1}/{T}")
+            sys.stderr.flush()
+    if progress:
+        sys.stderr.write("\n")
+    hist = controller.history[-T:]
+    xs_a = np.array(xs)
+    us_a = np.array(us)
+    return SimulationResult(
+        label=label or controller.spec.variant,
+        t=np.arange(T + 1) * (plant.Ts or 1.0), x=xs_a, u=us_a,
+        x_ref=ref.window(0, T)[0], u_ref=ur_all,
+        theta_hat=np.array(th) if plant.ntheta else np.zeros((T, 0)),
+        theta_true=np.asarray(theta_true, float),
+        stage_cost=stage,
+        optimal_cost=np.array([h.cost for h in hist]),
+        solve_time=np.array([h.solve_time for h in hist]),
+        iterations=np.array([h.iterations for h in hist]),
+        fallback=np.array([h.fallback for h in hist]),
+        slack=np.array([h.slack for h in hist]),
+        state_margin=_margin(X, xs_a), input_margin=_margin(U, us_a),
+        x_nominal_pred=np.array([h.x_nominal for h in hist]),
+        statuses=tuple(h.status for h in hist),
+        meta={"variant": controller.spec.variant, "solver": controller.solver_name,
+              "noise_std": noise_std, "integrator": integrator, "seed": seed},
+    )
