@@ -1,0 +1,184 @@
+"""The online controller, the Design round trip and the closed loop (issue 6)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from lbnmpc.design import Design, design
+from lbnmpc.estimator import ConcurrentLearningEstimator
+from lbnmpc.mpc import LBNMPC, OCPSpec
+from lbnmpc.plants import chen_allgower, two_link_manipulator
+from lbnmpc.reference import Reference, paper_reference
+from lbnmpc.simulation import simulate
+
+X0 = np.array([0.5, 0.2, 0.05, 0.1])
+REGION = ([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2)
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return two_link_manipulator()
+
+
+@pytest.fixture(scope="module")
+def arm_design(arm):
+    return design(arm, 3000 * np.eye(4), np.eye(2), 7, tau=30.0, W_region_x=REGION,
+                  verify=False)
+
+
+class FixedTheta:
+    """An 'estimator' that knows the truth (for the θ̂ = θ comparison)."""
+
+    def __init__(self, theta):
+        self.theta_hat = np.asarray(theta, float)
+
+    def update(self, x, u=None):
+        return self.theta_hat
+
+
+def test_design_round_trip_is_exact(arm_design, tmp_path):
+    path = arm_design.save(tmp_path / "d.lbn")
+    back = Design.load(path)
+    for name in ("Q", "R", "P", "K", "K_tube", "A", "B"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(arm_design, name))
+    assert back.alpha == arm_design.alpha and back.N == arm_design.N
+    for a, b in zip(back.X_tight, arm_design.X_tight, strict=True):
+        np.testing.assert_array_equal(a.h, b.h)
+    for a, b in zip(back.tube, arm_design.tube, strict=True):
+        np.testing.assert_array_equal(a.G, b.G)
+    x, u = np.array([0.1, 0.2, 0.3, 0.4]), np.array([1.0, -1.0])
+    np.testing.assert_array_equal(back.plant.step(x, u), arm_design.plant.step(x, u))
+    assert back.to_dict() == arm_design.to_dict()
+
+
+def test_load_rejects_other_files(tmp_path):
+    bad = tmp_path / "x.lbn"
+    bad.write_text("not gzip")
+    with pytest.raises(ValueError, match="not a readable lbnmpc design"):
+        Design.load(bad)
+
+
+def test_plan_satisfies_tightened_and_terminal_sets(arm_design):
+    c = LBNMPC(arm_design)
+    x = np.array([0.01, -0.01, 0.0, 0.02])
+    c.step(x, 0)
+    info = c.last
+    assert info.success and not info.fallback
+    xn = info.x_nominal
+    for k in range(1, arm_design.N + 1):
+        assert arm_design.X_tight[k].contains(xn[k], tol=1e-6)
+    for k in range(arm_design.N):
+        assert arm_design.U_tight[k].contains(info.u_plan[k], tol=1e-6)
+    e = xn[-1] - arm_design.plant.x_e
+    assert e @ arm_design.P @ e <= arm_design.alpha * (1 + 1e-6)
+
+
+def test_stabilization_enters_omega_and_cost_decreases(arm_design, arm):
+    nominal_plant = arm.replace(theta_true=arm.theta_nominal)
+    c = LBNMPC(arm_design)
+    r = simulate(c, [0.03, -0.02, 0.0, 0.05], 150, plant=nominal_plant)
+    assert not r.fallback.any()
+    J = r.optimal_cost
+    assert np.all(np.diff(J) <= 1e-6 * J[0]), "Theorem 1: the optimal cost decreases"
+    V = np.einsum("ki,ij,kj->k", r.x, arm_design.P, r.x)
+    assert V[0] > arm_design.alpha, "the start lies outside the terminal set"
+    entered = int(np.argmax(V <= arm_design.alpha))
+    assert entered > 0 and np.all(V[entered:] <= arm_design.alpha)
+    assert V[-1] < 0.1 * V[0]
+
+
+@pytest.mark.parametrize("learning", [True, False])
+def test_tracking_keeps_true_state_and_input_in_X_and_U(arm_design, arm, learning):
+    T = 250
+    ref = paper_reference(arm, T, arm_design.N)
+    est = ConcurrentLearningEstimator(arm) if learning else None
+    c = LBNMPC(arm_design, estimator=est, reference=ref, soft="terminal")
+    r = simulate(c, X0, T)
+    m = r.metrics()
+    assert m["state_violations"] == 0 and m["input_violations"] == 0
+    assert m["fallbacks"] == 0
+    # The hard terminal constraint is infeasible from the paper's start; the slack says so.
+    assert m["max_slack"] > 0
+    assert m["first_hard_feasible_step"] is not None
+
+
+def test_true_theta_beats_nominal_nmpc(arm_design, arm):
+    T = 300
+    ref = paper_reference(arm, T, arm_design.N)
+    costs = {}
+    for name, kw in (("lbnmpc", {"estimator": FixedTheta(arm.theta_true)}),
+                     ("nmpc", {"variant": "nmpc"})):
+        c = LBNMPC(arm_design, reference=ref, soft="terminal", **kw)
+        costs[name] = simulate(c, X0, T).metrics()["total_cost"]
+    assert costs["lbnmpc"] < costs["nmpc"]
+
+
+def test_injected_failure_falls_back_and_continues(arm_design, arm):
+    T = 30
+    ref = paper_reference(arm, T, arm_design.N)
+    c = LBNMPC(arm_design, reference=ref, soft="terminal")
+    x = X0.copy()
+    for k in range(T):
+        if k == 10:
+            c.inject_failure(3)
+        u = c.step(x, k)
+        assert np.all(np.abs(u) <= 5.0 + 1e-9)
+        x = arm.simulate_step(x, u)
+    fb = [h.fallback for h in c.history]
+    assert fb[10:13] == [True, True, True] and not any(fb[13:])
+    assert "fallback: shifted plan" in c.history[10].status
+    # The fallback applies the shifted previous plan (Lemma 1's candidate).
+    np.testing.assert_allclose(c.history[10].u, c.history[9].u_plan[1], atol=1e-9)
+
+
+def test_first_step_failure_uses_local_feedback(arm_design):
+    c = LBNMPC(arm_design)
+    c.inject_failure(1)
+    u = c.step(np.array([0.01, 0.0, 0.0, 0.0]), 0)
+    assert c.last.fallback and "no previous plan" in c.last.status
+    assert np.all(np.isfinite(u))
+
+
+def test_nan_measurement_is_a_clear_error_and_leaves_state(arm_design, arm):
+    est = ConcurrentLearningEstimator(arm)
+    c = LBNMPC(arm_design, estimator=est)
+    c.step(np.zeros(4), 0)
+    theta_before = est.theta_hat.copy()
+    with pytest.raises(ValueError, match="non-finite"):
+        c.step(np.array([0.0, np.nan, 0.0, 0.0]), 1)
+    np.testing.assert_array_equal(est.theta_hat, theta_before)
+    assert len(c.history) == 1
+
+
+def test_reference_and_design_size_mismatch(arm_design):
+    with pytest.raises(ValueError, match="reference has"):
+        LBNMPC(arm_design, reference=Reference.constant(np.zeros(2), np.zeros(1)))
+    with pytest.raises(ValueError, match="variant"):
+        LBNMPC(arm_design, variant="bogus")
+    short = SimpleNamespace(plant=arm_design.plant, Q=arm_design.Q, R=arm_design.R, N=7,
+                            P=arm_design.P, alpha=1.0, K=arm_design.K,
+                            X_tight=arm_design.X_tight[:3], U_tight=arm_design.U_tight)
+    with pytest.raises(ValueError, match="tightened state sets"):
+        LBNMPC(short)
+    with pytest.raises(ValueError, match="soft"):
+        OCPSpec(soft="sometimes")
+
+
+def test_ampc_and_nmpc_variants_build_and_run(arm_design, arm):
+    ref = paper_reference(arm, 20, arm_design.N)
+    for variant in ("nmpc", "ampc"):
+        c = LBNMPC(arm_design, variant=variant, reference=ref, soft="terminal",
+                   estimator=ConcurrentLearningEstimator(arm))
+        r = simulate(c, X0, 20)
+        assert r.metrics()["fallbacks"] == 0
+
+
+def test_design_on_second_plant():
+    p = chen_allgower()
+    d = design(p, 0.5 * np.eye(2), np.eye(1), 5, verify=True, verify_samples=2000,
+               W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]))
+    assert d.alpha > 0 and d.diagnostics["checks"]["terminal_invariance"]
+    c = LBNMPC(d)
+    r = simulate(c, [0.2, -0.2], 40)
+    assert r.metrics()["state_violations"] == 0 and np.linalg.norm(r.x[-1]) < 0.05
