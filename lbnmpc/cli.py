@@ -1,0 +1,224 @@
+"""The ``lbnmpc`` command line: design, verify, simulate, reproduce, campaign."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _cmd_design(args: argparse.Namespace) -> int:
+    from . import plotting
+    from .spec import design_from_spec, load_spec
+
+    spec = load_spec(args.spec)
+    d = design_from_spec(spec, progress=not args.quiet)
+    out = d.save(args.output)
+    report = Path(args.report) if args.report else out.with_suffix("").with_name(
+        out.stem + "_report")
+    report.mkdir(parents=True, exist_ok=True)
+    (report / "design.md").write_text(d.summary() + "\n")
+    plotting.save(plotting.plot_tightened(d), report / "tightened_sets.png")
+    plotting.save(plotting.plot_terminal_region(d, None, (0, 1), "Ω in (q1, q2)"),
+                  report / "terminal_q1_q2.png")
+    print(d.summary())
+    print(f"\nwrote {out} and {report}/")
+    return 0
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from .design import Design
+
+    d = Design.load(args.design)
+    failures = []
+    inv = d.terminal.verify_invariance(d.plant, n_samples=args.samples, seed=args.seed,
+                                       U=d.U_tight[d.N])
+    print(f"terminal invariance: {'pass' if inv.passed else 'FAIL'} "
+          f"(worst margin {inv.worst_margin:.3g}, {inv.n_samples} samples)")
+    if not inv.passed:
+        failures.append("terminal invariance")
+    # W against fresh samples of the model error over the region it was bounded on.
+    reg = d.diagnostics.get("W", {})
+    if "region_x" in reg and d.plant.ntheta:
+        rng = np.random.default_rng(args.seed + 1)
+        lx, ux = np.array(reg["region_x"]["lb"]), np.array(reg["region_x"]["ub"])
+        lu, uu = np.array(reg["region_u"]["lb"]), np.array(reg["region_u"]["ub"])
+        tb = d.plant.theta_box
+        n = args.samples
+        xs = rng.uniform(lx, ux, (n, d.plant.nx))
+        us = rng.uniform(lu, uu, (n, d.plant.nu))
+        th = rng.uniform(tb.lb, tb.ub, (n, d.plant.ntheta)) - d.plant.theta_nominal
+        Z = np.asarray(d.plant.z.map(n)(xs.T, us.T)).reshape(d.plant.nx, d.plant.ntheta, n,
+                                                             order="F")
+        w = np.einsum("ipn,np->ni", Z, th)
+        inside = bool(np.all(d.W.contains(w, tol=1e-12)))
+        print(f"W covers {n} sampled model errors: {'pass' if inside else 'FAIL'}")
+        if not inside:
+            failures.append("W coverage")
+    empty = [k for k, S in enumerate(d.X_tight) if S.is_empty()]
+    empty += [k for k, S in enumerate(d.U_tight) if S.is_empty()]
+    print(f"tightened sets non-empty: {'pass' if not empty else 'FAIL at stages ' + str(empty)}")
+    if empty:
+        failures.append("empty tightened sets")
+    # C_k ⊆ C_{k+1} holds exactly when 0 ∈ W; check by support functions.
+    rng = np.random.default_rng(args.seed)
+    dirs = rng.normal(size=(200, d.plant.nx))
+    nested = all(np.all(d.tube[k].support(dirs) <= d.tube[k + 1].support(dirs) + 1e-12)
+                 for k in range(d.N))
+    print(f"tube nested C_k ⊆ C_(k+1) (200 directions): {'pass' if nested else 'FAIL'}")
+    if not nested:
+        failures.append("tube containment")
+    if failures:
+        print("FAILED: " + ", ".join(failures))
+        return 1
+    print("all checks passed")
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from . import plotting
+    from .design import Design
+    from .estimator import ConcurrentLearningEstimator
+    from .mpc import LBNMPC
+    from .reference import Reference, paper_reference
+    from .simulation import simulate
+
+    d = Design.load(args.design)
+    sim = d.spec.get("simulation", {})
+    steps = args.steps or int(sim.get("steps", 1500))
+    plant = d.plant
+    if args.scenario == "tracking":
+        if plant.nx != 4:
+            print("error: --scenario tracking is the manipulator's reference; use stabilize",
+                  file=sys.stderr)
+            return 2
+        ref = paper_reference(plant, steps, d.N)
+        x0 = sim.get("x0", [0.5, 0.2, 0.05, 0.1])
+        soft = sim.get("soft", "terminal")
+    else:
+        ref = Reference.constant(plant.x_e, plant.u_e)
+        x0 = sim.get("stabilize_x0", list(plant.x_e))
+        soft = False
+    est = None if args.controller == "nmpc" else ConcurrentLearningEstimator(plant)
+    c = LBNMPC(d, estimator=est, variant=args.controller, solver=args.solver, reference=ref,
+               soft=soft)
+    r = simulate(c, x0, steps, noise_std=args.noise, noise_states=[2, 3] if args.noise and
+                 plant.nx == 4 else None, seed=args.seed, label=args.controller,
+                 progress=True)
+    r.meta["state_names"] = list(plant.state_names)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    m = r.metrics()
+    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    lines = ["| metric | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in m.items()]
+    (out / "metrics.md").write_text("\n".join(lines) + "\n")
+    plotting.save(plotting.plot_tracking([r], "tracking"), out / "states.png")
+    plotting.save(plotting.plot_tracking([r], "errors", errors=True), out / "errors.png")
+    plotting.save(plotting.plot_inputs([r]), out / "inputs.png")
+    plotting.save(plotting.plot_cost([r]), out / "cost.png")
+    if plant.ntheta:
+        plotting.save(plotting.plot_estimates([r], plant.theta_names), out / "estimates.png")
+    print("\n".join(lines))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .reproduce import reproduce
+
+    reproduce(args.out, args.spec, steps=args.steps, progress=True)
+    print(f"figures and claims.md written to {args.out}/")
+    return 0
+
+
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    try:
+        from .campaign import campaign
+    except ImportError as exc:  # pragma: no cover
+        print(f"error: campaigns are not available: {exc}", file=sys.stderr)
+        return 2
+    from .design import Design
+
+    d = Design.load(args.design)
+    res = campaign(d, args.runs, seed=args.seed, variant=args.controller,
+                   n_jobs=args.jobs, backend="dask" if args.scheduler else "loky",
+                   scheduler=args.scheduler, out_dir=args.out, n_steps=args.steps)
+    print(res.to_markdown())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (also used to render ``--help``)."""
+    p = argparse.ArgumentParser(
+        prog="lbnmpc", description="Learning-based nonlinear MPC with convex tubes: offline "
+        "design from a TOML spec, verification, closed-loop simulation, the paper's "
+        "experiments.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("design", help="run the offline stage of a spec into a design file")
+    d.add_argument("spec", help="TOML spec (see examples/two_link.toml)")
+    d.add_argument("-o", "--output", default="design.lbn", help="design file to write")
+    d.add_argument("--report", default=None, help="report folder (default <output>_report)")
+    d.add_argument("--quiet", action="store_true", help="no per-stage timing lines")
+    d.set_defaults(func=_cmd_design)
+
+    v = sub.add_parser("verify", help="re-check a saved design; exit code 1 on any failure")
+    v.add_argument("design", help="design file (.lbn)")
+    v.add_argument("--samples", type=int, default=20000, help="samples per check")
+    v.add_argument("--seed", type=int, default=0, help="random seed")
+    v.set_defaults(func=_cmd_verify)
+
+    s = sub.add_parser("simulate", help="closed loop of a design, with plots and metrics")
+    s.add_argument("design", help="design file (.lbn)")
+    s.add_argument("--scenario", choices=("tracking", "stabilize"), default="tracking",
+                   help="the paper's moving reference, or stabilization to x_e")
+    s.add_argument("--controller", choices=("lbnmpc", "nmpc", "ampc"), default="lbnmpc",
+                   help="LBNMPC (cost on the learned, constraints on the nominal model), "
+                   "NMPC (nominal only), AMPC (learned model for both)")
+    s.add_argument("--solver", choices=("ipopt", "sqp", "rti", "sqp-exact"), default="ipopt",
+                   help="NLP solver")
+    s.add_argument("--noise", type=float, default=0.0,
+                   help="std of Gaussian noise on the measured velocities")
+    s.add_argument("--steps", type=int, default=None, help="samples (default from the spec)")
+    s.add_argument("--seed", type=int, default=0, help="noise seed")
+    s.add_argument("--out", required=True, help="output folder")
+    s.set_defaults(func=_cmd_simulate)
+
+    r = sub.add_parser("reproduce", help="all experiments of the paper's Section 4")
+    r.add_argument("--out", default="results", help="output folder")
+    r.add_argument("--spec", default=None, help="spec (default: the built-in two_link.toml)")
+    r.add_argument("--steps", type=int, default=None, help="samples per run (default spec)")
+    r.set_defaults(func=_cmd_reproduce)
+
+    c = sub.add_parser("campaign", help="Monte Carlo closed loops over θ, disturbances, x0")
+    c.add_argument("design", help="design file (.lbn)")
+    c.add_argument("--runs", type=int, default=100, help="number of closed loops")
+    c.add_argument("--jobs", type=int, default=1, help="local worker processes")
+    c.add_argument("--scheduler", default=None, help="Dask scheduler address (a cluster)")
+    c.add_argument("--controller", choices=("lbnmpc", "nmpc", "ampc"), default="lbnmpc")
+    c.add_argument("--steps", type=int, default=300, help="samples per run")
+    c.add_argument("--seed", type=int, default=0, help="campaign seed")
+    c.add_argument("--out", required=True, help="output folder (resumable)")
+    c.set_defaults(func=_cmd_campaign)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``lbnmpc`` command."""
+    from .spec import SpecError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except SpecError as exc:
+        print(f"error in spec: {exc}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

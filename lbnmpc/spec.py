@@ -1,0 +1,177 @@
+"""TOML design specs: strict parsing (unknown keys are errors) and spec → Plant → Design.
+
+A spec has three tables::
+
+    [plant]       name = "two_link_manipulator" | "chen_allgower", plus that plant's options
+    [design]      N, Q, R, tau, tube_gain, Q_tube, R_tube, W_margin, W_method,
+                  W_region_x, W_region_u, terminal_method, verify, verify_samples, seed
+    [simulation]  steps, x0, solver, soft, penalty, integrator, seed
+
+Every error names the key path (``design.Q``) and what is allowed.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .plant import Plant
+from .plants import chen_allgower, two_link_manipulator
+
+PLANTS = {
+    "two_link_manipulator": (two_link_manipulator, {
+        "Ts": float, "theta_nominal": list, "theta_true": list, "theta_box": list,
+        "position_limit": float, "velocity_limit": float, "torque_limit": float}),
+    "chen_allgower": (chen_allgower, {
+        "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": list,
+        "state_limit": float, "input_limit": float}),
+}
+
+DESIGN_KEYS: dict[str, type | tuple[type, ...]] = {
+    "N": int, "Q": (float, list), "R": (float, list), "tau": float,
+    "tube_gain": (str, list), "Q_tube": (float, list), "R_tube": (float, list),
+    "W_margin": float, "W_method": str, "W_samples": int, "W_region_x": dict,
+    "W_region_u": dict, "terminal_method": str, "verify": bool, "verify_samples": int,
+    "seed": int,
+}
+SIMULATION_KEYS: dict[str, type | tuple[type, ...]] = {
+    "steps": int, "x0": list, "solver": str, "soft": (bool, str), "penalty": float,
+    "integrator": str, "seed": int, "stabilize_x0": list,
+}
+CHOICES = {
+    "design.tube_gain": ("lqr", "terminal", "zero"),
+    "design.W_method": ("auto", "optimize", "sample", "interval"),
+    "design.terminal_method": ("lqr", "lmi"),
+    "simulation.solver": ("ipopt", "sqp", "rti", "sqp-exact"),
+    "simulation.soft": (False, True, "terminal", "all"),
+    "simulation.integrator": ("model", "rk4", "euler"),
+}
+
+
+class SpecError(ValueError):
+    """A spec file with a wrong key, type or value; the message names the key path."""
+
+
+def _check_table(table: Any, path: str, allowed: dict[str, Any]) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise SpecError(f"{path}: must be a table, got {type(table).__name__}")
+    for key, val in table.items():
+        if key not in allowed:
+            raise SpecError(f"{path}.{key}: unknown key; allowed keys are "
+                            f"{', '.join(sorted(allowed))}")
+        want = allowed[key]
+        want_t = want if isinstance(want, tuple) else (want,)
+        ok = isinstance(val, want_t) or (float in want_t and isinstance(val, int)
+                                          and not isinstance(val, bool))
+        if isinstance(val, bool) and bool not in want_t:
+            ok = False
+        if not ok:
+            names = " or ".join(t.__name__ for t in want_t)
+            raise SpecError(f"{path}.{key}: expected {names}, got {val!r}")
+        choice = CHOICES.get(f"{path}.{key}")
+        if choice is not None and isinstance(val, str | bool) and val not in choice:
+            raise SpecError(f"{path}.{key}: {val!r} is not allowed; choose one of {choice}")
+    return dict(table)
+
+
+def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
+    """Validate a spec dictionary (as read from TOML); returns it normalized."""
+    allowed_top = {"plant", "design", "simulation"}
+    for key in data:
+        if key not in allowed_top:
+            raise SpecError(f"{key}: unknown table; allowed tables are "
+                            f"{', '.join(sorted(allowed_top))}")
+    if "plant" not in data:
+        raise SpecError("plant: missing table (with at least name = ...)")
+    plant = dict(data["plant"]) if isinstance(data["plant"], dict) else data["plant"]
+    if not isinstance(plant, dict) or "name" not in plant:
+        raise SpecError("plant.name: missing; choose one of " + ", ".join(PLANTS))
+    name = plant.pop("name")
+    if name not in PLANTS:
+        raise SpecError(f"plant.name: {name!r} is not a built-in plant; choose one of "
+                        + ", ".join(PLANTS))
+    _check_table(plant, "plant", PLANTS[name][1])
+    design = _check_table(data.get("design", {}), "design", DESIGN_KEYS)
+    if "N" not in design:
+        raise SpecError("design.N: missing (the prediction horizon, an integer >= 1)")
+    if design["N"] < 1:
+        raise SpecError(f"design.N: must be >= 1, got {design['N']}")
+    for region in ("W_region_x", "W_region_u"):
+        if region in design:
+            _check_table(design[region], f"design.{region}",
+                         {"lower": list, "upper": list})
+            if set(design[region]) != {"lower", "upper"}:
+                raise SpecError(f"design.{region}: needs both lower and upper")
+    sim = _check_table(data.get("simulation", {}), "simulation", SIMULATION_KEYS)
+    return {"plant": {"name": name, **plant}, "design": design, "simulation": sim}
+
+
+def load_spec(path: str | Path) -> dict[str, Any]:
+    """Read and validate a TOML spec file."""
+    path = Path(path)
+    if not path.exists():
+        raise SpecError(f"spec file {path} does not exist")
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{path}: not valid TOML: {exc}") from exc
+    return parse_spec(data)
+
+
+def plant_from_spec(spec: dict[str, Any]) -> Plant:
+    """Build the spec's plant."""
+    opts = dict(spec["plant"])
+    name = opts.pop("name")
+    factory = PLANTS[name][0]
+    if "theta_box" in opts:
+        tb = opts["theta_box"]
+        opts["theta_box"] = (tuple(tb[0]), tuple(tb[1])) if name != "chen_allgower" \
+            else tuple(tb)
+    try:
+        return factory(**opts)
+    except (TypeError, ValueError) as exc:
+        raise SpecError(f"plant: {exc}") from exc
+
+
+def _weight(val: Any) -> Any:
+    return np.asarray(val, float) if isinstance(val, list) else float(val)
+
+
+def design_from_spec(spec: dict[str, Any], progress: bool = False):
+    """Run :func:`lbnmpc.design` with the spec's settings; stores the spec in the Design."""
+    from .design import design
+
+    plant = plant_from_spec(spec)
+    d = dict(spec["design"])
+    kwargs: dict[str, Any] = {}
+    for key, n in (("Q_tube", plant.nx), ("R_tube", plant.nu)):
+        if key in d:
+            v = d[key]
+            kwargs[key] = np.diag(np.asarray(v, float)) if isinstance(v, list) \
+                else float(v) * np.eye(n)
+    for key in ("W_region_x", "W_region_u"):
+        if key in d:
+            kwargs[key] = (np.asarray(d[key]["lower"], float), np.asarray(d[key]["upper"], float))
+    tube_gain = d.get("tube_gain", "lqr")
+    if isinstance(tube_gain, list):
+        tube_gain = np.asarray(tube_gain, float)
+    for key in ("tau", "W_margin", "W_method", "W_samples", "terminal_method", "verify",
+                "verify_samples", "seed"):
+        if key in d:
+            kwargs[key] = d[key]
+    try:
+        return design(plant, _weight(d.get("Q", 1.0)), _weight(d.get("R", 1.0)), int(d["N"]),
+                      tube_gain=tube_gain, spec=spec, progress=progress, **kwargs)
+    except SpecError:
+        raise
+    except ValueError as exc:
+        raise SpecError(f"design: {exc}") from exc
+
+
+def default_spec_path() -> Path:
+    """The built-in manipulator spec (a copy of ``examples/two_link.toml``)."""
+    return Path(__file__).parent / "specs" / "two_link.toml"
