@@ -197,7 +197,7 @@ def claims_markdown(claims: list[Claim], metrics: dict[str, dict[str, Any]]) -> 
                      f"{c.evidence} |")
     lines += ["", "| run | total cost | state viol. | input viol. | fallbacks | "
               "hard-feasible from | median solve [ms] |", "|---|---|---|---|---|---|---|"]
-    for k, v in metrics.items():
+    for v in metrics.values():
         lines.append(f"| {v['label']} | {v['total_cost']:.6g} | {v['state_violations']} | "
                      f"{v['input_violations']} | {v['fallbacks']} | "
                      f"{v['first_hard_feasible_step']} | {v['solve_time_median_ms']:.2f} |")

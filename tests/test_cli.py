@@ -1,0 +1,97 @@
+"""The command line on a small spec: design → verify → simulate, and bad specs."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lbnmpc.cli import main
+from lbnmpc.spec import SpecError, load_spec, parse_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "examples" / "two_link.toml"
+
+
+@pytest.fixture(scope="module")
+def designed(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli")
+    rc = main(["design", str(SPEC), "-o", str(out / "d.lbn"), "--quiet"])
+    assert rc == 0
+    return out
+
+
+def test_design_writes_file_and_report(designed):
+    assert (designed / "d.lbn").stat().st_size > 1000
+    assert (designed / "d_report" / "design.md").read_text().startswith("# Design")
+    assert (designed / "d_report" / "tightened_sets.png").exists()
+
+
+def test_verify_passes_and_fails(designed, tmp_path, capsys):
+    assert main(["verify", str(designed / "d.lbn"), "--samples", "5000"]) == 0
+    assert "all checks passed" in capsys.readouterr().out
+    # A deliberately too large α must fail the invariance check with exit code 1.
+    from lbnmpc.design import Design
+
+    d = Design.load(designed / "d.lbn")
+    from dataclasses import replace
+
+    bad = replace(d, terminal=d.terminal.with_alpha(d.alpha * 1e4))
+    bad.save(tmp_path / "bad.lbn")
+    assert main(["verify", str(tmp_path / "bad.lbn"), "--samples", "5000"]) == 1
+    assert "FAIL" in capsys.readouterr().out
+
+
+def test_simulate_writes_metrics_and_plots(designed, tmp_path):
+    out = tmp_path / "sim"
+    rc = main(["simulate", str(designed / "d.lbn"), "--steps", "40", "--out", str(out)])
+    assert rc == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["steps"] == 40 and m["state_violations"] == 0
+    for name in ("states.png", "inputs.png", "estimates.png", "metrics.md"):
+        assert (out / name).exists()
+
+
+def test_simulate_stabilize_nmpc(designed, tmp_path):
+    rc = main(["simulate", str(designed / "d.lbn"), "--scenario", "stabilize", "--controller",
+               "nmpc", "--steps", "20", "--out", str(tmp_path / "s")])
+    assert rc == 0
+
+
+@pytest.mark.parametrize("mutate, match", [
+    (lambda s: s["design"].update(bogus=1), r"design\.bogus: unknown key"),
+    (lambda s: s["design"].update(N="seven"), r"design\.N: expected int"),
+    (lambda s: s["design"].update(tube_gain="wild"), r"design\.tube_gain: 'wild' is not"),
+    (lambda s: s["plant"].update(name="robot"), r"plant\.name: 'robot'"),
+    (lambda s: s["simulation"].update(solver="cplex"), r"simulation\.solver"),
+    (lambda s: s.update(extra={}), r"extra: unknown table"),
+    (lambda s: s["design"].pop("N"), r"design\.N: missing"),
+])
+def test_bad_specs_name_the_key_path(mutate, match):
+    import tomllib
+
+    data = tomllib.loads(SPEC.read_text())
+    mutate(data)
+    with pytest.raises(SpecError, match=match):
+        parse_spec(data)
+
+
+def test_bad_spec_file_exit_code(tmp_path, capsys):
+    p = tmp_path / "bad.toml"
+    p.write_text('[plant]\nname = "two_link_manipulator"\nTs = 0.01\n[design]\nN = 7\nQQ = 1\n')
+    assert main(["design", str(p), "-o", str(tmp_path / "x.lbn")]) == 2
+    assert "design.QQ: unknown key" in capsys.readouterr().err
+
+
+def test_builtin_spec_matches_example():
+    from lbnmpc.spec import default_spec_path
+
+    assert default_spec_path().read_text() == SPEC.read_text()
+    assert load_spec(default_spec_path())["design"]["N"] == 7
+
+
+def test_help_runs():
+    out = subprocess.run([sys.executable, "-m", "lbnmpc.cli", "simulate", "--help"],
+                         capture_output=True, text=True, check=True).stdout
+    assert "--controller" in out and "--noise" in out
