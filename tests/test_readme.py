@@ -1,0 +1,30 @@
+"""The README's commands and example are the real ones."""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+
+
+def test_ci_runs_the_readme_test_command_verbatim():
+    blocks = re.findall(r"```\n(.*?)\n```", README, flags=re.S)
+    test_cmd = next(b for b in blocks if "pytest" in b).strip()
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert test_cmd in ci
+
+
+def test_readme_quick_start_has_two_commands():
+    quick = README.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    cmds = re.findall(r"```\n(.*?)\n```", quick, flags=re.S)
+    assert len(cmds) == 2 and "lbnmpc reproduce" in cmds[0] and "pytest" in cmds[1]
+
+
+def test_readme_example_runs(tmp_path, monkeypatch):
+    code = re.search(r"```python\n(.*?)\n```", README, flags=re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    ns: dict = {}
+    exec(compile(code, "README example", "exec"), ns)
+    m = ns["result"].metrics()
+    assert m["state_violations"] == 0 and m["fallbacks"] == 0
+    assert (tmp_path / "pendulum.lbn").exists()
