@@ -1,7 +1,7 @@
 """lbnmpc — learning-based nonlinear MPC with convex tubes.
 
-Data flows one way: :class:`Plant` → ``terminal`` / ``tubes`` → ``Design`` →
-controller → simulation → report.
+Data flows one way: :class:`Plant` → ``terminal`` / ``tubes`` → :class:`Design` →
+:class:`LBNMPC` controller → :func:`simulate` → report.
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -13,4 +13,10 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0"
 
-__all__ = ["Plant", "__version__"]
+from .design import Design, design  # noqa: E402
+from .mpc import LBNMPC  # noqa: E402
+from .reference import Reference, paper_reference  # noqa: E402
+from .simulation import SimulationResult, simulate  # noqa: E402
+
+__all__ = ["LBNMPC", "Design", "Plant", "Reference", "SimulationResult", "__version__",
+           "design", "paper_reference", "simulate"]
