@@ -1,11 +1,20 @@
 """Turn an :class:`~lbnmpc.mpc.problem.OCPSpec` into one CasADi NLP, once.
 
-Multiple shooting with the decision vector in stage order
-``[ũ_0, x̄_1, x̂_1, ũ_1, x̄_2, x̂_2, …, ũ_{N−1}, x̄_N, x̂_N, slacks]`` (a variant that
-does not use a trajectory leaves it out). Gap constraints are written as
-``x_{k+1} − F(x_k, u_k)`` in stage order, the form structure-exploiting solvers want.
-Axis-aligned constraint sets become variable bounds (cheap for every QP solver); other
-polytopes become linear rows of ``g``.
+Multiple shooting in the stage-structured layout that OCP solvers (``fatrop``, ``hpipm``)
+detect: the decision vector is ``[X_0, U_0, X_1, U_1, …, X_N, U_N]`` with
+
+* ``X_0 = x_0`` (the measured state, a variable fixed by the equality ``x_0 − x = 0``),
+  ``X_k = (x̄_k, x̂_k)`` for k ≥ 1 (a variant that does not use a trajectory leaves it
+  out);
+* ``U_k = (ũ_k, s_k)`` for k < N, ``U_N = (s_N, s_term)``: the slack ``s_k`` of the
+  softened state constraints of stage k (k ≥ 1) and the slack of the terminal constraint
+  live in the control vector of the stage whose constraints they relax, so every
+  constraint touches one stage only;
+
+and the constraint vector ``[gap_0, c_0, gap_1, c_1, …, gap_{N−1}, c_{N−1}, c_N]`` with
+the gaps written as ``X_{k+1} − F(X_k, U_k)`` and ``c_k`` the stage-k rows (the x_0
+equality, non-box input rows, the state rows of softened or non-box X_k, the terminal
+ellipsoid). Axis-aligned constraint sets of hard constraints become variable bounds.
 """
 
 from __future__ import annotations
@@ -50,13 +59,33 @@ class BuiltNLP:
     idx_u: NDArray[np.int_]          # (N, nu)
     idx_xn: NDArray[np.int_] | None  # (N, nx) for x̄_1..x̄_N
     idx_xl: NDArray[np.int_] | None  # (N, nx) for x̂_1..x̂_N
-    idx_s: NDArray[np.int_]          # slacks
+    idx_s: NDArray[np.int_]          # slacks, in the order of need_fn's entries
     idx_g_terminal: int | None
     n_w: int
     n_p: int
     cost_fn: ca.Function             # (w, p) -> tracking cost without slack penalty
-    need_fn: ca.Function | None      # (w, p) -> slack each soft stage needs at w
+    need_fn: ca.Function | None      # (w, p) -> slack each soft constraint needs at w
     hess_gn: ca.Function | None = field(default=None)
+    #: Index of the variable x_0 (fixed to the measurement by an equality constraint).
+    idx_x0: NDArray[np.int_] | None = field(default=None)
+    #: Stage structure (length N + 1 each): state, control and stage-constraint counts,
+    #: in the form of the ``N``/``nx``/``nu``/``ng`` options of fatrop and hpipm.
+    stage_nx: list[int] = field(default_factory=list)
+    stage_nu: list[int] = field(default_factory=list)
+    stage_ng: list[int] = field(default_factory=list)
+    #: Indices into g of the gap (dynamics) rows of each stage, and of the x_0 rows.
+    idx_g_gap: list[NDArray[np.int_]] = field(default_factory=list)
+    idx_g_x0: NDArray[np.int_] | None = None
+    #: Objective scale applied to the tracking cost (1 / largest weight).
+    scale: float = 1.0
+    #: The last stage's slacks σ_N (states) and the stage-(N−1) controls v that carry
+    #: them (gap rows σ_N − v = 0); an initial guess needs v = σ_N.
+    idx_sigma: NDArray[np.int_] | None = None
+    idx_carry: NDArray[np.int_] | None = None
+    #: The free variables of the condensed (single-shooting) problem — inputs, then
+    #: slacks — and ``w_of_z: (z, p) -> w`` with the states simulated from x_0 = p[:nx].
+    idx_z: NDArray[np.int_] | None = None
+    w_of_z: ca.Function | None = None
 
 
 def _axis_bounds(poly: HPolytope) -> tuple[NDArray, NDArray] | None:
@@ -77,105 +106,185 @@ def _axis_bounds(poly: HPolytope) -> tuple[NDArray, NDArray] | None:
     return lb, ub
 
 
+class _Layout:
+    """Accumulates variables and constraint rows stage by stage."""
+
+    def __init__(self) -> None:
+        self.w: list[ca.MX] = []
+        self.lbx: list[NDArray] = []
+        self.ubx: list[NDArray] = []
+        self.g: list[ca.MX] = []
+        self.lbg: list[NDArray] = []
+        self.ubg: list[NDArray] = []
+        self.nw = 0
+        self.ng = 0
+
+    def var(self, name: str, n: int, lb: NDArray, ub: NDArray) -> tuple[ca.MX, NDArray]:
+        v = ca.MX.sym(name, n)
+        self.w.append(v)
+        self.lbx.append(np.broadcast_to(np.asarray(lb, float), (n,)).copy())
+        self.ubx.append(np.broadcast_to(np.asarray(ub, float), (n,)).copy())
+        idx = np.arange(self.nw, self.nw + n)
+        self.nw += n
+        return v, idx
+
+    def con(self, expr: ca.MX, lb: NDArray, ub: NDArray) -> NDArray:
+        n = expr.shape[0]
+        self.g.append(expr)
+        self.lbg.append(np.broadcast_to(np.asarray(lb, float), (n,)).copy())
+        self.ubg.append(np.broadcast_to(np.asarray(ub, float), (n,)).copy())
+        idx = np.arange(self.ng, self.ng + n)
+        self.ng += n
+        return idx
+
+    def _locate(self, idx: NDArray) -> tuple[int, NDArray]:
+        start = 0
+        for j, b in enumerate(self.lbx):
+            if idx[0] < start + b.size:
+                return j, idx - start
+            start += b.size
+        raise IndexError(idx)
+
+    def lbx_set(self, idx: NDArray, values: NDArray) -> None:
+        j, loc = self._locate(idx)
+        self.lbx[j][loc] = values
+
+    def ubx_set(self, idx: NDArray, values: NDArray) -> None:
+        j, loc = self._locate(idx)
+        self.ubx[j][loc] = values
+
+
 def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     """Assemble the NLP of ``spec`` on ``data``. Called once per controller."""
     plant = data.plant
     nx, nu, p, N = plant.nx, plant.nu, plant.ntheta, data.N
     use_n, use_l = spec.uses_nominal, spec.uses_learned
+    con_nominal = spec.constrained_trajectory == "nominal"
+    soft_x = spec.soft_states
+    soft_t = spec.soft_terminal and spec.terminal
 
-    x0 = ca.MX.sym("x0", nx)
+    xm = ca.MX.sym("x0", nx)
     theta = ca.MX.sym("theta", p)
     xr = ca.MX.sym("x_ref", nx, N + 1)
     ur = ca.MX.sym("u_ref", nu, N)
-    par = ca.vertcat(x0, theta, ca.vec(xr), ca.vec(ur))
+    par = ca.vertcat(xm, theta, ca.vec(xr), ca.vec(ur))
 
-    blocks: list[ca.MX] = []
-    lbx: list[NDArray] = []
-    ubx: list[NDArray] = []
-    g: list[ca.MX] = []
-    lbg: list[NDArray] = []
-    ubg: list[NDArray] = []
-    counter = 0
-
-    def new_var(name: str, n: int, lb: NDArray, ub: NDArray) -> tuple[ca.MX, NDArray]:
-        nonlocal counter
-        v = ca.MX.sym(name, n)
-        blocks.append(v)
-        lbx.append(np.asarray(lb, float))
-        ubx.append(np.asarray(ub, float))
-        idx = np.arange(counter, counter + n)
-        counter += n
-        return v, idx
-
-    n_slack = (N + 1) if spec.soft_any else 0
-    f_nom = plant.f_nominal
-    f_lrn = plant.f_learned
     X_st = data.X_stages if spec.tightened else (data.X,) * (N + 1)
     U_st = data.U_stages if spec.tightened else (data.U,) * N
+    f_nom, f_lrn = plant.f_nominal, plant.f_learned
+    inf = np.full(nx, np.inf)
+    L = _Layout()
 
     idx_u = np.zeros((N, nu), int)
     idx_xn = np.zeros((N, nx), int) if use_n else None
     idx_xl = np.zeros((N, nx), int) if use_l else None
-    u_syms: list[ca.MX] = []
-    xn_syms: list[ca.MX] = [x0]
-    xl_syms: list[ca.MX] = [x0]
-    state_rows: list[tuple[int, ca.MX, HPolytope]] = []  # deferred: need slack symbols
-    inf = np.full(nx, np.inf)
-    for k in range(N):
-        Uk = U_st[k]
-        bnd = _axis_bounds(Uk)
-        lb, ub = bnd if bnd is not None else (np.full(nu, -np.inf), np.full(nu, np.inf))
-        uk, idx_u[k] = new_var(f"u_{k}", nu, lb, ub)
-        u_syms.append(uk)
-        if bnd is None:
-            g.append(ca.mtimes(ca.DM(Uk.H), uk))
-            lbg.append(np.full(Uk.n_facets, -np.inf))
-            ubg.append(Uk.h)
-        Xk = X_st[k + 1]
-        for traj, syms, idx_arr, fn in (("n", xn_syms, idx_xn, f_nom), ("l", xl_syms, idx_xl,
-                                                                           f_lrn)):
-            if (traj == "n" and not use_n) or (traj == "l" and not use_l):
-                continue
-            constrained = (traj == "n") == (spec.constrained_trajectory == "nominal")
-            xb = _axis_bounds(Xk) if (constrained and not spec.soft_states) else None
-            lb, ub = xb if xb is not None else (-inf, inf)
-            xk1, idx_arr[k] = new_var(f"x{traj}_{k + 1}", nx, lb, ub)
-            prev = syms[-1]
-            step = fn(prev, uk) if traj == "n" else fn(prev, uk, theta)
-            g.append(xk1 - step)
-            lbg.append(np.zeros(nx))
-            ubg.append(np.zeros(nx))
-            syms.append(xk1)
-            if constrained and xb is None:
-                state_rows.append((k + 1, xk1, Xk))
-
-    s_sym, idx_s = new_var("slack", n_slack, np.zeros(n_slack), np.full(n_slack, np.inf))
-    need = [ca.MX(0)] * n_slack
-    for k, xk, Xk in state_rows:
-        row = ca.mtimes(ca.DM(Xk.H), xk)
-        if spec.soft_states:
-            need[k - 1] = ca.fmax(need[k - 1], ca.mmax(row - ca.DM(Xk.h)))
-            row = row - s_sym[k - 1]
-        g.append(row)
-        lbg.append(np.full(Xk.n_facets, -np.inf))
-        ubg.append(Xk.h)
-
-    x_con = xn_syms if spec.constrained_trajectory == "nominal" else xl_syms
+    s_syms: list[ca.MX] = []
+    s_idx: list[NDArray] = []
+    need: list[ca.MX] = []
+    stage_nx, stage_nu, stage_ng = [nx], [], []
+    idx_g_gap: list[NDArray] = []
     idx_g_terminal = None
+    idx_g_x0 = np.zeros(0, int)
     term = None
-    if spec.terminal:
-        e = x_con[N] - xr[:, N]
-        # Normalized (level 1) so its multiplier does not scale with 1/α.
-        term = ca.bilin(ca.DM(data.P / data.alpha), e, e) - 1.0
-        if spec.soft_terminal:
-            need[N] = ca.fmax(0, term)
-            term = term - s_sym[N]
-        idx_g_terminal = int(sum(np.size(b) for b in lbg))
-        g.append(term)
-        lbg.append(np.array([-np.inf]))
-        ubg.append(np.array([0.0]))
 
-    x_cost = xl_syms if spec.variant in ("lbnmpc", "ampc") else xn_syms
+    n_last = int(soft_x) + int(soft_t)
+    sigma: ca.MX = ca.MX(0, 1)
+    i_sigma: NDArray = np.zeros(0, int)
+    v_last: ca.MX = ca.MX(0, 1)
+    i_carry: NDArray = np.zeros(0, int)
+    x0_sym, idx_x0 = L.var("x_0", nx, -inf, inf)
+    xn_syms: list[ca.MX] = [x0_sym]
+    xl_syms: list[ca.MX] = [x0_sym]
+    u_syms: list[ca.MX] = []
+    for k in range(N + 1):
+        # ---- U_k: the input (k < N), then the slacks of this stage's rows
+        n_before = L.nw
+        uk = None
+        if k < N:
+            Uk = U_st[k]
+            ubnd = _axis_bounds(Uk)
+            lb, ub = ubnd if ubnd is not None else (np.full(nu, -np.inf), np.full(nu, np.inf))
+            uk, idx_u[k] = L.var(f"u_{k}", nu, lb, ub)
+            u_syms.append(uk)
+        s_k = s_t = None
+        if soft_x and 1 <= k < N:
+            s_k, i = L.var(f"s_{k}", 1, 0.0, np.inf)
+            s_syms.append(s_k)
+            s_idx.append(i)
+        if k == N - 1 and n_last:
+            # The last stage has no controls in fatrop/hpipm: its slacks are states,
+            # carried from controls of stage N−1 by the gap rows σ_N − v_{N−1} = 0.
+            v_last, i_carry = L.var("v_carry", n_last, -np.inf, np.inf)
+        if k == N and soft_x:
+            s_k = sigma[0]
+            s_syms.append(s_k)
+            s_idx.append(i_sigma[:1])
+        if k == N and soft_t:
+            s_t, i_t = sigma[n_last - 1], i_sigma[n_last - 1:]
+        if k < N:
+            stage_nu.append(L.nw - n_before)
+        # ---- c_k: this stage's rows
+        rows: list[tuple[ca.MX, NDArray, NDArray, str]] = []
+        if k == 0:
+            rows.append((x0_sym - xm, np.zeros(nx), np.zeros(nx), "x0"))
+        if k < N and _axis_bounds(U_st[k]) is None:
+            Uk = U_st[k]
+            rows.append((ca.mtimes(ca.DM(Uk.H), uk), np.full(Uk.n_facets, -np.inf), Uk.h,
+                         "u"))
+        if k >= 1:
+            Xk = X_st[k]
+            xk = xn_syms[k] if con_nominal else xl_syms[k]
+            xbnd = _axis_bounds(Xk)
+            if soft_x or xbnd is None:
+                row = ca.mtimes(ca.DM(Xk.H), xk)
+                if s_k is not None:
+                    need.append(ca.fmax(0, ca.mmax(row - ca.DM(Xk.h))))
+                    row = row - s_k
+                rows.append((row, np.full(Xk.n_facets, -np.inf), Xk.h, "x"))
+            else:  # hard box: bounds on the constrained trajectory's variables
+                idx = (idx_xn if con_nominal else idx_xl)[k - 1]
+                L.lbx_set(idx, xbnd[0])
+                L.ubx_set(idx, xbnd[1])
+        if k == N and spec.terminal:
+            xk = xn_syms[N] if con_nominal else xl_syms[N]
+            e = xk - xr[:, N]
+            # Normalized (level 1) so its multiplier does not scale with 1/α.
+            term = ca.bilin(ca.DM(data.P / data.alpha), e, e) - 1.0
+            row = term
+            if s_t is not None:
+                need.append(ca.fmax(0, term))
+                s_syms.append(s_t)
+                s_idx.append(i_t)
+                row = term - s_t
+            rows.append((row, np.array([-np.inf]), np.array([0.0]), "terminal"))
+        # ---- X_{k+1} and the gap rows, which precede c_k in g
+        if k < N:
+            gaps = []
+            if use_n:
+                xn1, idx_xn[k] = L.var(f"xn_{k + 1}", nx, -inf, inf)
+                gaps.append(xn1 - f_nom(xn_syms[k], uk))
+                xn_syms.append(xn1)
+            if use_l:
+                xl1, idx_xl[k] = L.var(f"xl_{k + 1}", nx, -inf, inf)
+                gaps.append(xl1 - f_lrn(xl_syms[k], uk, theta))
+                xl_syms.append(xl1)
+            if k == N - 1 and n_last:
+                sigma, i_sigma = L.var("s_N", n_last, 0.0, np.inf)
+                gaps.append(sigma - v_last)
+            gap = ca.vertcat(*gaps)
+            idx_g_gap.append(L.con(gap, np.zeros(gap.shape[0]), np.zeros(gap.shape[0])))
+            stage_nx.append(gap.shape[0])
+        n_rows = 0
+        for expr, lb, ub, what in rows:
+            idx = L.con(expr, lb, ub)
+            n_rows += expr.shape[0]
+            if what == "terminal":
+                idx_g_terminal = int(idx[0])
+            elif what == "x0":
+                idx_g_x0 = idx
+        stage_ng.append(n_rows)
+
+    x_cost = xn_syms if spec.variant == "nmpc" else xl_syms
     Q, R, P = ca.DM(data.Q), ca.DM(data.R), ca.DM(data.P)
     cost = 0
     for k in range(N):
@@ -184,24 +293,68 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         cost = cost + ca.bilin(Q, e, e) + ca.bilin(R, du, du)
     eN = x_cost[N] - xr[:, N]
     cost = cost + ca.bilin(P, eN, eN)
-    w = ca.vertcat(*blocks)
+    w = ca.vertcat(*L.w)
     # The paper's weights (Q = 3000 I, P ~ 1e5) put multipliers near 1e10 in the SQP
     # subproblems; scaling the objective to unit-size weights keeps them O(1) without
     # changing the minimizer.
     scale = 1.0 / max(float(np.max(np.diag(data.Q))), float(np.max(np.diag(data.R))))
-    f = scale * cost + (spec.penalty * ca.sum1(s_sym) if spec.soft_any else 0)
-    gg = ca.vertcat(*g)
+    s_all = ca.vertcat(*s_syms) if s_syms else ca.MX(0, 1)
+    f = scale * cost + (spec.penalty * ca.sum1(s_all) if s_syms else 0)
+    gg = ca.vertcat(*L.g)
+    idx_s = np.concatenate(s_idx) if s_idx else np.zeros(0, int)
     built = BuiltNLP(
         nlp={"x": w, "p": par, "f": f, "g": gg},
-        lbx=np.concatenate(lbx), ubx=np.concatenate(ubx),
-        lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
+        lbx=np.concatenate(L.lbx), ubx=np.concatenate(L.ubx),
+        lbg=np.concatenate(L.lbg), ubg=np.concatenate(L.ubg),
         idx_u=idx_u, idx_xn=idx_xn, idx_xl=idx_xl, idx_s=idx_s,
-        idx_g_terminal=idx_g_terminal, n_w=counter, n_p=par.shape[0],
+        idx_g_terminal=idx_g_terminal, n_w=L.nw, n_p=par.shape[0],
         cost_fn=ca.Function("cost", [w, par], [cost]),
-        need_fn=ca.Function("need", [w, par], [ca.vertcat(*need)]) if spec.soft_any else None,
+        need_fn=ca.Function("need", [w, par], [ca.vertcat(*need)]) if need else None,
+        idx_x0=idx_x0, stage_nx=stage_nx, stage_nu=stage_nu, stage_ng=stage_ng,
+        idx_g_gap=idx_g_gap, idx_g_x0=idx_g_x0, scale=scale,
+        idx_sigma=i_sigma if n_last else None, idx_carry=i_carry if n_last else None,
     )
+    built.idx_z, built.w_of_z = _condensing_map(built, data)
     built.hess_gn = _gauss_newton_hessian(built, scale * cost, term, w, par, gg.shape[0])
     return built
+
+
+def _condensing_map(built: BuiltNLP, data: ProblemData) -> tuple[NDArray, ca.Function]:
+    """The free variables z and ``w(z, p)``: the states simulated from the measurement.
+
+    ``z = (ũ_0, …, ũ_{N−1}, slacks)`` (slacks in the order of ``idx_s``). ``w(z, p)``
+    satisfies every gap row and the x_0 equality exactly, so an NLP in z alone (single
+    shooting, "condensed") has the same minimizers; it has ``N nu + n_s`` variables
+    instead of ``n_w``, small enough for a dense QP solver.
+    """
+    plant = data.plant
+    nx, nu, N = plant.nx, plant.nu, data.N
+    idx_z = np.concatenate([built.idx_u.ravel(), built.idx_s]).astype(int)
+    z = ca.SX.sym("z", idx_z.size)
+    par = ca.SX.sym("p", built.n_p)
+    x0 = par[:nx]
+    theta = par[nx:nx + plant.ntheta]
+    out: list[ca.SX] = [ca.SX(0)] * built.n_w
+    for i, j in enumerate(idx_z):
+        out[int(j)] = z[i]
+    assert built.idx_x0 is not None
+    for i, j in enumerate(built.idx_x0):
+        out[int(j)] = x0[i]
+    xn = xl = x0
+    for k in range(N):
+        uk = z[k * nu:(k + 1) * nu]
+        if built.idx_xn is not None:
+            xn = plant.f_nominal(xn, uk)
+            for i, j in enumerate(built.idx_xn[k]):
+                out[int(j)] = xn[i]
+        if built.idx_xl is not None:
+            xl = plant.f_learned(xl, uk, theta)
+            for i, j in enumerate(built.idx_xl[k]):
+                out[int(j)] = xl[i]
+    if built.idx_carry is not None and built.idx_sigma is not None:
+        for jc, js in zip(built.idx_carry, built.idx_sigma, strict=True):
+            out[int(jc)] = out[int(js)]
+    return idx_z, ca.Function("w_of_z", [z, par], [ca.vertcat(*out)], ["z", "p"], ["w"])
 
 
 def _gauss_newton_hessian(built: BuiltNLP, cost: ca.MX, term: ca.MX | None, w: ca.MX,
@@ -209,10 +362,11 @@ def _gauss_newton_hessian(built: BuiltNLP, cost: ca.MX, term: ca.MX | None, w: c
     """Hessian of the Lagrangian without the curvature of the dynamics.
 
     The cost and the terminal ellipsoid are quadratic, so their Hessians are exact and
-    constant; the gap constraints' curvature is dropped (Gauss–Newton). Variables with
-    no curvature at all (the nominal trajectory, which carries no cost, and the slacks)
-    get ``reg`` on the diagonal, since QP solvers that need strict convexity fail on a
-    singular Hessian.
+    constant; the gap constraints' curvature is dropped (Gauss–Newton; with an Euler step
+    it is O(Ts) times the multipliers). Variables with no curvature at all (the nominal
+    trajectory, which carries no cost, and the slacks) get ``reg`` on the diagonal, since
+    QP solvers that need strict convexity fail on a singular Hessian. The sparsity is
+    block diagonal by stage, as structure-exploiting QP solvers need.
     """
     lam_f = ca.MX.sym("lam_f")
     lam_g = ca.MX.sym("lam_g", ng)
@@ -220,13 +374,14 @@ def _gauss_newton_hessian(built: BuiltNLP, cost: ca.MX, term: ca.MX | None, w: c
     # Both Hessians are constant: evaluate them once and embed them as sparse constants,
     # so each SQP iteration costs a scaled sparse add, not an MX Hessian evaluation.
     H_cost = ca.sparsify(ca.Function("hc", [w, par], [ca.hessian(cost, w)[0]])(zeros_w, zeros_p))
-    H = lam_f * H_cost
+    diag = np.abs(np.diag(np.asarray(ca.densify(H_cost))))
+    reg_vec = np.where(diag > 0, 0.0, reg)
+    H = lam_f * (H_cost + ca.diag(ca.DM(reg_vec)))
     if term is not None and built.idx_g_terminal is not None:
         H_term = ca.sparsify(
             ca.Function("ht", [w, par], [ca.hessian(term, w)[0]])(zeros_w, zeros_p))
-        H = H + lam_g[built.idx_g_terminal] * H_term
-    diag = np.abs(np.diag(np.asarray(ca.densify(H_cost))))
-    reg_vec = np.where(diag > 0, 0.0, reg)
-    H = H + ca.diag(ca.DM(reg_vec))
+        # A negative multiplier estimate (possible mid-iteration) would make the
+        # Hessian indefinite; the multiplier of an upper-bounded row is >= 0 at a KKT point.
+        H = H + ca.fmax(lam_g[built.idx_g_terminal], 0) * H_term
     return ca.Function("hess_gn", [w, par, lam_f, lam_g], [H],
-                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]).expand()

@@ -1,16 +1,78 @@
-"""Solver back-ends selectable by name, each built once from a :class:`BuiltNLP`."""
+"""Solver back-ends selectable by name, each built once from a :class:`BuiltNLP`.
+
+Every back-end is returned as a :class:`SolverChoice` whose ``function`` is called like
+a CasADi ``nlpsol`` (keyword arguments ``x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0``;
+result dict with ``x, f, g, lam_x, lam_g``) and has ``stats()`` with ``return_status``
+and ``iter_count``. All of them
+
+* put the measured state (the first ``nx`` entries of ``p``) into the initial guess of
+  the variable ``x_0`` (it is fixed by an equality, so the guess only matters for the
+  first linearization, but there it matters: a real-time iteration linearizes there);
+* evaluate the NLP in SX (``expand``), the largest single speed-up on a problem this
+  small (an MX graph walk costs more than the arithmetic).
+
+Names
+-----
+``"ipopt"``
+    Interior point, exact Hessian (robust default).
+``"sqp"``
+    CasADi ``sqpmethod`` with the Gauss–Newton Hessian of
+    :func:`~lbnmpc.mpc.builder._gauss_newton_hessian` and ``hpipm``, the Riccati-based
+    interior-point QP solver, on the stage structure of the NLP (``N``, ``nx``, ``nu``,
+    ``ng`` from :class:`~lbnmpc.mpc.builder.BuiltNLP`); iterated to convergence.
+``"sqp-qrqp"``, ``"sqp-qpoases"``
+    The same with the sparse active-set ``qrqp`` or the dense ``qpOASES``.
+``"sqp-exact"``
+    ``sqpmethod`` + ``qrqp`` with the exact Hessian (convexified).
+``"fatrop"``
+    The structure-exploiting interior-point NLP solver, exact Hessian, on the same
+    stage structure.
+``"rti"``
+    Real-time iteration: one Gauss–Newton QP per sample from the shifted previous
+    solution (``hpipm``); the first call, and any call without multipliers (after a
+    fallback), runs the converged ``"sqp"`` instead. Judged by the controller's own
+    residual check.
+``"rti-qrqp"``
+    The same with ``qrqp``.
+``"sqp-codegen"``
+    ``"sqp-qrqp"`` generated as one C function, compiled with the system C compiler and
+    cached on disk by the hash of the generated code (built once, loaded in
+    milliseconds afterwards). A compiled function has no solver statistics, so its
+    status comes from our own check of the returned point: the constraint residuals
+    and the stationarity of the Lagrangian (see :class:`_Compiled`).
+
+Known traps (issue 6): osqp is not offered (its ADMM accuracy, ~1e-4, is too low for
+the SQP to converge); the nominal trajectory and the slacks carry no curvature, so the
+Gauss–Newton Hessian gets a 1e-8 diagonal there; the gap rows are ``x_{k+1} − F`` in
+stage order so that ``fatrop``/``hpipm`` see the OCP structure; ``qrqp`` cycles between
+"dropped/enforced for regularity" on its default 1e-8 dual tolerance when the
+multipliers are O(1e3) (soft constraints), so it gets 1e-6.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import os
+import subprocess
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
 
 from .builder import BuiltNLP
 
 #: Solver names accepted by :class:`~lbnmpc.mpc.LBNMPC`.
-SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "rti", "sqp-exact")
+SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "sqp-qrqp", "sqp-ms", "sqp-hpipm", "sqp-exact",
+                            "fatrop", "rti", "rti-qrqp", "sqp-codegen")
+
+#: Status reported by a real-time iteration whose QP was solved.
+RTI_STATUS = "RTI_QP_Solved"
+#: Status reported by a compiled solver whose result passed our residual check.
+CODEGEN_OK = "Compiled_Solution_Checked"
 
 
 @dataclass(frozen=True)
@@ -18,15 +80,415 @@ class SolverChoice:
     """A built solver and how to read its status."""
 
     name: str
-    function: ca.Function
+    function: Any
     ok_status: tuple[str, ...]
     #: Real-time iteration: one QP per step, judged by our own residual check.
     single_iteration: bool = False
 
 
-def _quiet_qp() -> dict[str, Any]:
+def _quiet_qrqp() -> dict[str, Any]:
+    # qrqp's default dual tolerance (1e-8) is below what its QR factorization reaches
+    # when multipliers are O(1e3) (exact-penalty slacks): it then cycles between
+    # "dropped/enforced for regularity" for hundreds of iterations.
     return {"print_iter": False, "print_header": False, "print_info": False,
-            "error_on_fail": False}
+            "error_on_fail": False, "dual_inf_tol": 1e-6, "max_iter": 200}
+
+
+def _hpipm_options(built: BuiltNLP) -> dict[str, Any]:
+    # Infinite bounds become ±inf in hpipm's box/general constraints; the default
+    # replacement (1e8) makes the interior-point iterations stall near the 1e-8
+    # tolerances. 1e4 is far outside every physical bound here (states, inputs O(1),
+    # slacks O(10)), and every bound row that large is inactive.
+    N = len(built.stage_nu)
+    return {"N": N, "nx": list(built.stage_nx), "nu": list(built.stage_nu) + [0],
+            "ng": list(built.stage_ng), "inf": 1e4, "error_on_fail": False,
+            "hpipm": {"mode": "robust", "iter_max": 50, "res_g_max": 1e-8, "res_b_max": 1e-10,
+                      "res_d_max": 1e-10, "res_m_max": 1e-10}}
+
+
+def _qp_choice(built: BuiltNLP, qp: str, dense: bool = False) -> tuple[str, dict[str, Any]]:
+    if qp == "hpipm" and not dense:
+        return "hpipm", _hpipm_options(built)
+    if qp == "qpoases":
+        return "qpoases", {"printLevel": "none", "error_on_fail": False}
+    if qp == "qrqp":
+        return "qrqp", _quiet_qrqp()
+    raise ValueError(f"unknown QP solver {qp!r}")
+
+
+class _Buffered:
+    """A CasADi Function called through its buffer interface.
+
+    Inputs and outputs live in preallocated numpy arrays (the nonzeros of each
+    argument); a call costs about a microsecond, where ``Function.__call__`` converts
+    every numpy argument to a DM (20–50 µs each — more than the arithmetic here).
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self.arg = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
+        self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self.i_in = {fn.name_in(i): i for i in range(fn.n_in())}
+        self.i_out = {fn.name_out(i): i for i in range(fn.n_out())}
+        self.buf, self._call = fn.buffer()
+        for i, x in enumerate(self.arg):
+            self.buf.set_arg(i, memoryview(x))
+        for i, x in enumerate(self.res):
+            self.buf.set_res(i, memoryview(x))
+
+    def link_arg(self, i: int, array: NDArray) -> None:
+        """Read input ``i`` from ``array`` (e.g. another function's output buffer)."""
+        self.arg[i] = array
+        self.buf.set_arg(i, memoryview(array))
+
+    def __call__(self) -> None:
+        self._call()
+
+    def stats(self) -> dict[str, Any]:
+        return dict(self.buf.stats())
+
+
+def _vec(x: Any, n: int) -> NDArray:
+    return np.asarray(x, float).reshape(n)
+
+
+class _WithX0:
+    """A buffered ``nlpsol`` on the full NLP; puts the measured state into the x_0 guess."""
+
+    def __init__(self, fn: ca.Function, built: BuiltNLP) -> None:
+        self.fn = fn
+        self.b = _Buffered(fn)
+        self.idx_x0 = built.idx_x0
+        self.nx = 0 if built.idx_x0 is None else len(built.idx_x0)
+        self.idx_sigma, self.idx_carry = built.idx_sigma, built.idx_carry
+        self.n_w, self.n_p, self.n_g = built.n_w, built.n_p, int(built.lbg.size)
+
+    def guess(self, args: dict[str, Any]) -> NDArray:
+        """The initial guess with x_0 = measurement and the slack carries consistent."""
+        w = np.array(args["x0"], float).reshape(self.n_w)
+        if self.idx_x0 is not None:
+            w[self.idx_x0] = _vec(args["p"], self.n_p)[:self.nx]
+        if self.idx_carry is not None:
+            w[self.idx_carry] = w[self.idx_sigma]
+        return w
+
+    def __call__(self, **args: Any) -> dict[str, Any]:
+        b = self.b
+        a = b.arg
+        a[0][:] = self.guess(args)
+        a[1][:] = _vec(args["p"], self.n_p)
+        a[2][:], a[3][:] = _vec(args["lbx"], self.n_w), _vec(args["ubx"], self.n_w)
+        a[4][:], a[5][:] = _vec(args["lbg"], self.n_g), _vec(args["ubg"], self.n_g)
+        lx, lg = args.get("lam_x0"), args.get("lam_g0")
+        a[6][:] = 0.0 if lx is None else _vec(lx, self.n_w)
+        a[7][:] = 0.0 if lg is None else _vec(lg, self.n_g)
+        b()
+        r = b.res
+        return {"x": r[0].copy(), "f": float(r[1][0]), "g": r[2].copy(),
+                "lam_x": r[3].copy(), "lam_g": r[4].copy()}
+
+    def stats(self) -> dict[str, Any]:
+        return self.b.stats()
+
+
+class _Condensed:
+    """The NLP in the free variables z only (single shooting), with maps to and from w.
+
+    ``w = w(z, p)`` simulates the states from the measurement (builder's
+    ``w_of_z``), so the gap rows and the x_0 rows hold by construction and drop out;
+    the remaining rows of ``g`` stay, and finite bounds on states become rows. The
+    Gauss–Newton Hessian is ``J_wᵀ H_GN J_w`` with ``J_w = ∂w/∂z`` (dense, nz × nz).
+    """
+
+    def __init__(self, built: BuiltNLP, fopts: dict[str, Any]) -> None:
+        assert built.w_of_z is not None and built.idx_z is not None
+        assert built.hess_gn is not None
+        nlp = built.nlp
+        ng = int(nlp["g"].shape[0])
+        self.idx_z = built.idx_z
+        self.n_w, self.n_p, self.n_g = built.n_w, built.n_p, ng
+        self.nz = nz = self.idx_z.size
+        drop = set(np.concatenate(list(built.idx_g_gap) + [built.idx_g_x0]).tolist()) \
+            if built.idx_g_x0 is not None else set()
+        self.rows = np.array([i for i in range(ng) if i not in drop], int)
+        free = set(self.idx_z.tolist()) | set((built.idx_x0 if built.idx_x0 is not None
+                                               else np.zeros(0, int)).tolist())
+        self.sb = np.array([j for j in range(built.n_w) if j not in free and (
+            np.isfinite(built.lbx[j]) or np.isfinite(built.ubx[j]))], int)
+        fg = ca.Function("fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).expand()
+        z = ca.SX.sym("z", nz)
+        p = ca.SX.sym("p", built.n_p)
+        w = built.w_of_z(z, p)
+        f, g = fg(w, p)
+        g_c = ca.vertcat(g[self.rows.tolist()], w[self.sb.tolist()])
+        self.nlp = {"x": z, "p": p, "f": f, "g": g_c}
+        self.nc = nc = int(g_c.shape[0])
+        lam_f = ca.SX.sym("lam_f")
+        lam_c = ca.SX.sym("lam_c", nc)
+        lam_full = ca.SX.zeros(ng)
+        for i, r in enumerate(self.rows):
+            lam_full[int(r)] = lam_c[i]
+        Jw = ca.jacobian(w, z)
+        Hc = ca.mtimes([Jw.T, built.hess_gn(w, p, lam_f, lam_full), Jw])
+        self.hess = _sx(ca.Function("hess_c", [z, p, lam_f, lam_c], [Hc],
+                                    ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]), fopts)
+        self.hess_full = ca.substitute(Hc, lam_f, ca.SX(1.0))
+        lam_zx = ca.SX.sym("lam_zx", nz)
+        lam_x_full = ca.SX.zeros(built.n_w)
+        for i, j in enumerate(self.idx_z):
+            lam_x_full[int(j)] = lam_zx[i]
+        for i, j in enumerate(self.sb):
+            lam_x_full[int(j)] = lam_c[len(self.rows) + i]
+        self.post = _Buffered(_sx(ca.Function(
+            "post", [z, p, lam_c, lam_zx],
+            [w, f, g, ca.densify(lam_full), ca.densify(lam_x_full)]), fopts))
+        self.lam_c_full = lam_c  # symbols, for subclasses
+        self.slack_pos = np.arange(built.idx_u.size, nz)
+        self.need = (ca.Function("need_c", [z, p], [built.need_fn(w, p)]).expand()
+                     if built.need_fn is not None else None)
+        self._bounds_key: tuple = ()
+        self._bounds: tuple[NDArray, ...] = ()
+
+    def bounds(self, args: dict[str, Any]) -> tuple[NDArray, ...]:
+        key = (id(args["lbx"]), id(args["ubx"]), id(args["lbg"]), id(args["ubg"]))
+        if key != self._bounds_key:  # the controller passes the same arrays every step
+            lbx, ubx = _vec(args["lbx"], self.n_w), _vec(args["ubx"], self.n_w)
+            lbg, ubg = _vec(args["lbg"], self.n_g), _vec(args["ubg"], self.n_g)
+            self._bounds = (lbx[self.idx_z], ubx[self.idx_z],
+                            np.concatenate([lbg[self.rows], lbx[self.sb]]),
+                            np.concatenate([ubg[self.rows], ubx[self.sb]]))
+            self._bounds_key = key
+        return self._bounds
+
+    def lam_in(self, args: dict[str, Any]) -> tuple[NDArray | None, NDArray | None]:
+        lg, lx = args.get("lam_g0"), args.get("lam_x0")
+        if lg is None or lx is None:
+            return None, None
+        lg = _vec(lg, self.n_g)
+        lx = _vec(lx, self.n_w)
+        return np.concatenate([lg[self.rows], lx[self.sb]]), lx[self.idx_z]
+
+    def result(self, z: NDArray, p: NDArray, lam_c: NDArray, lam_z: NDArray
+               ) -> dict[str, Any]:
+        b = self.post
+        b.arg[0][:], b.arg[1][:], b.arg[2][:], b.arg[3][:] = z, p, lam_c, lam_z
+        b()
+        r = b.res
+        return {"x": r[0].copy(), "f": float(r[1][0]), "g": r[2].copy(),
+                "lam_g": r[3].copy(), "lam_x": r[4].copy()}
+
+
+class _CondensedSQP:
+    """``sqpmethod`` on the condensed NLP (dense QPs), called like the full NLP."""
+
+    def __init__(self, built: BuiltNLP, opts: dict[str, Any], name: str,
+                 fopts: dict[str, Any]) -> None:
+        self.c = _Condensed(built, fopts)
+        self.built = built
+        self.opts = dict(opts, hess_lag=self.c.hess)
+        self.fn = ca.nlpsol(name, "sqpmethod", self.c.nlp, self.opts)
+        self.b = _Buffered(self.fn)
+        self.guess = _WithX0.guess.__get__(self)  # type: ignore[attr-defined]
+        self.idx_x0 = built.idx_x0
+        self.nx = 0 if built.idx_x0 is None else len(built.idx_x0)
+        self.idx_sigma, self.idx_carry = built.idx_sigma, built.idx_carry
+        self.n_w, self.n_p = built.n_w, built.n_p
+
+    def use(self, fn: ca.Function) -> None:
+        """Solve with ``fn`` (same signature, e.g. the compiled solver) from now on."""
+        self.fn = fn
+        self.b = _Buffered(fn)
+
+    def solve(self, args: dict[str, Any]) -> tuple[list[NDArray], dict[str, Any]]:
+        """``(condensed result buffers, full-space result)`` for nlpsol-style args."""
+        c = self.c
+        w0 = self.guess(args)
+        p = _vec(args["p"], self.n_p)
+        lbz, ubz, lbg, ubg = c.bounds(args)
+        lam_c, lam_z = c.lam_in(args)
+        a = self.b.arg
+        a[0][:], a[1][:], a[2][:], a[3][:], a[4][:], a[5][:] = (w0[c.idx_z], p, lbz, ubz,
+                                                               lbg, ubg)
+        a[6][:] = 0.0 if lam_z is None else lam_z
+        a[7][:] = 0.0 if lam_c is None else lam_c
+        self.b()
+        r = self.b.res
+        return r, c.result(r[0], p, r[4], r[3])
+
+    def __call__(self, **args: Any) -> dict[str, Any]:
+        return self.solve(args)[1]
+
+    def stats(self) -> dict[str, Any]:
+        return self.b.stats()
+
+
+class _CondensedRTI:
+    """One dense Gauss–Newton QP per call on the condensed NLP; converged when cold.
+
+    The step keeps the states exactly on the model (they are simulated); softened rows
+    that the nonlinearity pushes past their bounds get the slack they need, so the
+    returned point is feasible for soft problems and within O(|Δz|²) for hard ones.
+    """
+
+    def __init__(self, built: BuiltNLP, qp: str, full: _CondensedSQP,
+                 fopts: dict[str, Any]) -> None:
+        self.c = c = full.c
+        self.full = full
+        z, p = c.nlp["x"], c.nlp["p"]
+        lam_c = c.lam_c_full
+        J = ca.jacobian(c.nlp["g"], z)
+        Hf = c.hess_full
+        self.lin = _Buffered(_sx(ca.Function("rti_lin", [z, p, lam_c], [
+            ca.densify(Hf), ca.gradient(c.nlp["f"], z), J, c.nlp["g"]]), fopts))
+        plugin, qopts = _qp_choice(built, qp, dense=True)
+        self.qp = _Buffered(ca.conic("rti_qp", plugin, {"h": ca.Sparsity.dense(c.nz, c.nz),
+                                                        "a": J.sparsity()}, qopts))
+        # The QP reads H, g, A straight from the linearization's output buffers.
+        q_in = self.qp.i_in
+        self.qp.link_arg(q_in["h"], self.lin.res[0])
+        self.qp.link_arg(q_in["g"], self.lin.res[1])
+        self.qp.link_arg(q_in["a"], self.lin.res[2])
+        self.need = _Buffered(c.need) if c.need is not None else None
+        self._stats: dict[str, Any] = {}
+
+    def __call__(self, **args: Any) -> dict[str, Any]:
+        c = self.c
+        lam_c0, lam_z0 = c.lam_in(args)
+        if lam_c0 is None:  # cold: converge once (RTI initialization)
+            sol = self.full(**args)
+            self._stats = self.full.stats()
+            return sol
+        z0 = self.full.guess(args)[c.idx_z]
+        p = _vec(args["p"], c.n_p)
+        lbz, ubz, lbg, ubg = c.bounds(args)
+        la = self.lin.arg
+        la[0][:], la[1][:], la[2][:] = z0, p, lam_c0
+        self.lin()
+        g = self.lin.res[3]
+        q, qi = self.qp.arg, self.qp.i_in
+        q[qi["lba"]][:] = lbg - g
+        q[qi["uba"]][:] = ubg - g
+        q[qi["lbx"]][:] = lbz - z0
+        q[qi["ubx"]][:] = ubz - z0
+        q[qi["x0"]][:] = 0.0
+        q[qi["lam_x0"]][:] = lam_z0
+        q[qi["lam_a0"]][:] = lam_c0
+        self.qp()
+        st = self.qp.buf.stats()
+        r, ro = self.qp.res, self.qp.i_out
+        z = z0 + r[ro["x"]]
+        if self.need is not None and c.slack_pos.size:
+            self.need.arg[0][:], self.need.arg[1][:] = z, p
+            self.need()
+            z[c.slack_pos] = np.maximum(z[c.slack_pos], self.need.res[0])
+        ok = bool(st.get("success", False))
+        self._stats = {"return_status": RTI_STATUS if ok else
+                       f"RTI_QP_Failed ({st.get('return_status')})",
+                       "iter_count": 1, "success": ok}
+        return c.result(z, p, r[ro["lam_a"]], r[ro["lam_x"]])
+
+    def stats(self) -> dict[str, Any]:
+        return self._stats
+
+
+class _Compiled:
+    """A generated, compiled solver: no statistics, so we judge the result ourselves.
+
+    The returned point is accepted ("Compiled_Solution_Checked") when it is finite, its
+    largest bound/constraint violation (full NLP) is at most ``tol_pr`` and the largest
+    entry of the condensed Lagrangian gradient ``∇f + Jᵀ λ_g + λ_x`` is at most
+    ``tol_du``; otherwise the status names the failed test, so the controller falls back.
+    """
+
+    def __init__(self, cond: _CondensedSQP, compiled: ca.Function, tol_pr: float,
+                 tol_du: float) -> None:
+        self.cond = cond
+        cond.use(compiled)
+        c = cond.c
+        z, p = c.nlp["x"], c.nlp["p"]
+        lam_c = ca.SX.sym("lam_c", c.nc)
+        lam_z = ca.SX.sym("lam_z", z.shape[0])
+        grad_l = (ca.gradient(c.nlp["f"], z) + ca.mtimes(ca.jacobian(c.nlp["g"], z).T, lam_c)
+                  + lam_z)
+        self.kkt = _Buffered(ca.Function("kkt", [z, p, lam_c, lam_z], [grad_l]))
+        self.tol_pr, self.tol_du = tol_pr, tol_du
+        self._stats: dict[str, Any] = {}
+
+    def __call__(self, **args: Any) -> dict[str, Any]:
+        r, sol = self.cond.solve(args)
+        w, g = sol["x"], sol["g"]
+        c = self.cond.c
+        lbx, ubx = _vec(args["lbx"], c.n_w), _vec(args["ubx"], c.n_w)
+        lbg, ubg = _vec(args["lbg"], c.n_g), _vec(args["ubg"], c.n_g)
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(g))):
+            status = "Compiled_NonFinite"
+        else:
+            pr = max(np.max(lbx - w, initial=0.0), np.max(w - ubx, initial=0.0),
+                     np.max(lbg - g, initial=0.0), np.max(g - ubg, initial=0.0))
+            k = self.kkt
+            k.arg[0][:], k.arg[1][:], k.arg[2][:], k.arg[3][:] = (
+                r[0], _vec(args["p"], c.n_p), r[4], r[3])
+            k()
+            du = float(np.max(np.abs(k.res[0]), initial=0.0))
+            if pr > self.tol_pr:
+                status = f"Compiled_Infeasible (residual {pr:.2e})"
+            elif not np.isfinite(du) or du > self.tol_du:
+                status = f"Compiled_Not_Stationary (|grad L| {du:.2e})"
+            else:
+                status = CODEGEN_OK
+        self._stats = {"return_status": status, "iter_count": -1,
+                       "success": status == CODEGEN_OK}
+        return sol
+
+    def stats(self) -> dict[str, Any]:
+        return self._stats
+
+
+def cache_dir() -> Path:
+    """Where compiled solvers are cached (``$LBNMPC_CACHE`` or ``~/.cache/lbnmpc``)."""
+    root = os.environ.get("LBNMPC_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "lbnmpc")
+    path = Path(root)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def compile_cached(fn: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
+    """``fn`` generated as C, compiled to a shared library, cached by the code's hash.
+
+    The first call generates and compiles (seconds); later calls with the same function
+    (same generated code, same flags, same CasADi version) load the cached library.
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        cname = f"{fn.name()}.c"
+        cg = ca.CodeGenerator(cname, {"with_header": False})
+        cg.add(fn)
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            cg.generate()
+        finally:
+            os.chdir(cwd)
+        code = Path(tmp, cname).read_bytes()
+    key = hashlib.sha256(code + " ".join(flags).encode() + ca.__version__.encode()
+                         ).hexdigest()[:16]
+    lib = cache_dir() / f"{fn.name()}_{key}.so"
+    if not lib.exists():
+        src = cache_dir() / f"{fn.name()}_{key}.c"
+        src.write_bytes(code)
+        cc = os.environ.get("CC", "gcc")
+        tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp")
+        subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(tmp_lib), "-lm"],
+                       check=True, capture_output=True)
+        os.replace(tmp_lib, lib)  # atomic: concurrent builders never see a partial file
+    return ca.external(fn.name(), str(lib))
+
+
+def _jit_options(jit: bool) -> dict[str, Any]:
+    if not jit:
+        return {}
+    return {"jit": True, "compiler": "shell",
+            "jit_options": {"flags": ["-O2"], "verbose": False}}
 
 
 def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | None = None,
@@ -35,48 +497,90 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
 
     Parameters
     ----------
-    name : {"ipopt", "sqp", "rti", "sqp-exact"}
-        ``"ipopt"``: interior point, exact Hessian (robust default).
-        ``"sqp"``: CasADi ``sqpmethod`` + ``qrqp`` active-set QPs with the Gauss–Newton
-        Hessian of :func:`~lbnmpc.mpc.builder._gauss_newton_hessian`, iterated to
-        convergence. ``"rti"``: the same, one QP per sample (real-time iteration).
-        ``"sqp-exact"``: sqpmethod with the exact Hessian.
+    name : str
+        One of :data:`SOLVERS`; see the module docstring.
     options : dict, optional
-        Extra CasADi options merged over the defaults.
+        Extra CasADi options merged over the defaults (for ``"rti"``: those of the
+        converged solver used on cold starts). ``"qp"`` picks the QP solver of the SQP
+        and RTI options ("qpoases", "qrqp", "hpipm").
     jit : bool
         Generate C code for the NLP functions and compile it (needs a C compiler).
     """
     if name not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
-    base: dict[str, Any] = {"print_time": False, "error_on_fail": False}
-    if jit:
-        base.update({"jit": True, "compiler": "shell",
-                     "jit_options": {"flags": ["-O2"], "verbose": False}})
+    options = dict(options or {})
+    base: dict[str, Any] = {"print_time": False, "error_on_fail": False, "expand": True}
+    base.update(_jit_options(jit))
     if name == "ipopt":
         opts = dict(base, ipopt={"print_level": 0, "sb": "yes", "tol": 1e-8,
                                  "acceptable_tol": 1e-6, "max_iter": 200,
-                                 "warm_start_init_point": "yes",
-                                 "mu_init": 1e-3})
-        ok = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+                                 "warm_start_init_point": "yes", "mu_init": 1e-3})
+        ok: tuple[str, ...] = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        fn = ca.nlpsol("lbnmpc_ipopt", "ipopt", built.nlp, _merge(opts, options))
+        return SolverChoice(name, _WithX0(fn, built), ok)
+    if name == "fatrop":
+        N = len(built.stage_nu)
+        opts = dict(base, structure_detection="manual", N=N, nx=list(built.stage_nx),
+                    nu=list(built.stage_nu) + [0], ng=list(built.stage_ng),
+                    fatrop={"print_level": 0, "tol": 1e-8, "mu_init": 1e-2,
+                            "max_iter": 200, "warm_start_init_point": True})
+        fn = ca.nlpsol("lbnmpc_fatrop", "fatrop", built.nlp, _merge(opts, options))
+        return SolverChoice(name, _WithX0(fn, built), ("Solve_Succeeded", "Success"))
+    condensed = name in ("sqp", "sqp-qrqp", "rti", "rti-qrqp", "sqp-codegen")
+    qp = options.pop("qp", None) or {"sqp": "qpoases", "rti": "qpoases",
+                                     "sqp-hpipm": "hpipm"}.get(name, "qrqp")
+    plugin, qopts = _qp_choice(built, qp, dense=condensed)
+    # tol_du is on the scaled objective, whose slack penalty puts gradients at O(1e3):
+    # 1e-3 is a relative stationarity of ~1e-6. Full steps (no line search): from the
+    # shifted warm start the Gauss–Newton step is good, and the L1 merit line search
+    # only shortened the first step (a slack jump) and cost an iteration.
+    opts = dict(base, qpsol=plugin, qpsol_options=qopts, print_header=False,
+                print_iteration=False, print_status=False, tol_pr=1e-8, tol_du=1e-3,
+                max_iter=50, min_step_size=1e-10, max_iter_ls=0)
+    # A step below min_step_size at a point that passes the controller's own residual
+    # check is converged in practice.
+    ok = ("Solve_Succeeded", "Search_Direction_Becomes_Too_Small")
+    fname = f"lbnmpc_{name.replace('-', '_')}"
+    if name == "sqp-codegen":
+        opts = _merge(opts, options)
+        for key in ("jit", "compiler", "jit_options"):
+            opts.pop(key, None)
+        cond = _CondensedSQP(built, opts, fname, {})
+        compiled = compile_cached(cond.fn)
+        return SolverChoice(name, _Compiled(cond, compiled, tol_pr=1e-6, tol_du=1e-2),
+                            (CODEGEN_OK,))
+    if condensed:
+        full = _CondensedSQP(built, _merge(opts, options), fname, _jit_options(jit))
+        if name.startswith("rti"):
+            return SolverChoice(name, _CondensedRTI(built, qp, full, _jit_options(jit)),
+                                ok + (RTI_STATUS,), single_iteration=True)
+        return SolverChoice(name, full, ok)
+    if name == "sqp-exact":
+        opts["convexify_strategy"] = "regularize"
+        opts["max_iter_ls"] = 3
     else:
-        opts = dict(base, qpsol="qrqp", qpsol_options=_quiet_qp(), print_header=False,
-                    print_iteration=False, print_status=False, tol_pr=1e-8, tol_du=1e-6,
-                    max_iter=1 if name == "rti" else 50, min_step_size=1e-12)
-        if name in ("sqp", "rti"):
-            opts["hess_lag"] = built.hess_gn
-        # A step below min_step_size at a point that passes the controller's own
-        # residual check is converged in practice (objective scales reach 1e8 when the
-        # soft terminal slack is large).
-        ok = ("Solve_Succeeded", "Search_Direction_Becomes_Too_Small")
-        if name == "rti":
-            ok = ok + ("Maximum_Iterations_Exceeded",)
-    plugin = "ipopt" if name == "ipopt" else "sqpmethod"
-    if options:
-        for key, val in options.items():
-            # Plugin option dicts merge; a replaced QP solver takes its own options whole.
-            if key == "ipopt" and isinstance(val, dict):
-                opts[key] = dict(opts[key], **val)
-            else:
-                opts[key] = val
-    fn = ca.nlpsol(f"lbnmpc_{name.replace('-', '_')}", plugin, built.nlp, opts)
-    return SolverChoice(name=name, function=fn, ok_status=ok, single_iteration=name == "rti")
+        opts["hess_lag"] = built.hess_gn
+    fn = ca.nlpsol(fname, "sqpmethod", built.nlp, _merge(opts, options))
+    return SolverChoice(name, _WithX0(fn, built), ok)
+
+
+def _sx(fn: ca.Function, fopts: dict[str, Any]) -> ca.Function:
+    """``fn`` expanded to SX, optionally rebuilt with the JIT options."""
+    fx = fn.expand()
+    if not fopts:
+        return fx
+    sx_in = fx.sx_in()
+    return ca.Function(fn.name() + "_jit", sx_in, fx.call(sx_in), fopts)
+
+
+def _merge(opts: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(opts)
+    for key, val in extra.items():
+        # Plugin option dicts merge; a replaced QP solver takes its own options whole.
+        if key in ("ipopt", "fatrop") and isinstance(val, dict) and key in out:
+            out[key] = dict(out[key], **val)
+        elif key == "qpsol_options" and isinstance(val, dict) and "qpsol" not in extra:
+            out[key] = dict(out.get(key, {}), **val)
+        else:
+            out[key] = val
+    return out
