@@ -64,12 +64,25 @@ _META = "campaign.json"
 
 
 # --------------------------------------------------------------------------- the design
+def _without_timings(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _without_timings(v) for k, v in obj.items() if k != "seconds"}
+    if isinstance(obj, list):
+        return [_without_timings(v) for v in obj]
+    return obj
+
+
+def _design_hash(data: dict[str, Any]) -> str:
+    """SHA-256 of the design's JSON without its wall times (a recomputed design matches)."""
+    text = json.dumps(_without_timings(data), sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def _design_payload(design: Design | dict | str | os.PathLike) -> tuple[tuple[str, str], str]:
     """``((kind, value), sha256)`` of the design: its JSON text, or a file path."""
     if isinstance(design, str | os.PathLike):
         path = Path(design).resolve()
-        text = json.dumps(Design.load(path).to_dict(), sort_keys=True)
-        return ("path", str(path)), hashlib.sha256(text.encode()).hexdigest()
+        return ("path", str(path)), _design_hash(Design.load(path).to_dict())
     if isinstance(design, Design):
         data = design.to_dict()
     elif isinstance(design, dict):
@@ -77,8 +90,7 @@ def _design_payload(design: Design | dict | str | os.PathLike) -> tuple[tuple[st
     else:
         raise TypeError(f"design must be a Design, its dict or a path to a .lbn file, got "
                         f"{type(design).__name__}")
-    text = json.dumps(data, sort_keys=True)
-    return ("json", text), hashlib.sha256(text.encode()).hexdigest()
+    return ("json", json.dumps(data, sort_keys=True)), _design_hash(data)
 
 
 _DESIGN_CACHE: dict[tuple[str, str], Design] = {}
@@ -588,7 +600,7 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
              noise_std: float = 0.0, disturbance_scale: float = 0.5,
              x0_spread: float | Iterable[float] = 0.02, estimator: str | None = "concurrent",
              integrator: str = "model", controller_options: dict[str, Any] | None = None,
-             backend: str = "loky", n_jobs: int = 1, scheduler: Any = None,
+             backend: str | None = None, n_jobs: int = 1, scheduler: Any = None,
              out_dir: str | os.PathLike | None = None, progress: bool = True
              ) -> CampaignResult:
     """Run ``n_runs`` random closed loops of one controller on ``design``.
@@ -625,8 +637,9 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         discretization error, which W does not cover unless the design was made for it.
     controller_options : dict, optional
         Keywords for :class:`~lbnmpc.mpc.LBNMPC`; default ``{"soft": "terminal"}``.
-    backend : {"loky", "sequential", "dask"}
-        joblib's process pool, the calling process, or Dask distributed.
+    backend : {"loky", "sequential", "dask"}, optional
+        joblib's process pool, the calling process, or Dask distributed. Default "loky",
+        or "dask" when a ``scheduler`` is given.
     n_jobs : int
         Worker processes (loky; and a local Dask cluster when ``scheduler`` is None).
     scheduler : str, Client or cluster, optional
@@ -649,6 +662,10 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    if backend is None:
+        backend = "loky" if scheduler is None else "dask"
+    if scheduler is not None and backend != "dask":
+        raise ValueError(f"a scheduler is given but backend={backend!r}; use backend='dask'")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if estimator not in ESTIMATORS:

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -15,12 +18,16 @@ STEPS = 40
 RUNS = 4
 
 
-@pytest.fixture(scope="module")
-def dsg():
+def make_design():
     p = two_link_manipulator()
     return design(p, 3000 * np.eye(4), np.eye(2), 7, tau=30,
                   W_region_x=([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2),
                   verify=False)
+
+
+@pytest.fixture(scope="module")
+def dsg():
+    return make_design()
 
 
 @pytest.fixture(scope="module")
@@ -117,6 +124,34 @@ def test_resume_computes_only_missing_runs(reference_result, dsg, tmp_path):
     assert "state violations" in loaded.to_markdown()
 
 
+def test_killed_campaign_resumes(reference_result, dsg, tmp_path):
+    """SIGKILL a campaign process after its first run is written, then resume it."""
+    path = dsg.save(tmp_path / "d.lbn")
+    out = tmp_path / "camp"
+    script = (f"from lbnmpc.campaign import campaign\n"
+              f"campaign({str(path)!r}, {RUNS}, seed=3, n_steps={STEPS}, "
+              f"backend='sequential', out_dir={str(out)!r}, progress=False)\n")
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    runs = out / "runs.jsonl"
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < 60 and proc.poll() is None:
+            if runs.exists() and runs.read_text().count("\n") >= 1:
+                break
+            time.sleep(0.01)
+    finally:
+        proc.kill()
+        proc.wait()
+    n_written = len([x for x in runs.read_text().splitlines() if x.strip()])
+    assert 1 <= n_written < RUNS  # killed mid-campaign
+    # A design recomputed from scratch (other wall times inside) is the same campaign.
+    r = campaign(make_design(), RUNS, seed=3, n_steps=STEPS, backend="sequential",
+                 out_dir=out, progress=False)
+    assert r.summary["n_resumed"] == n_written
+    assert r.summary["n_computed"] == RUNS - n_written
+    assert r.outcomes() == reference_result.outcomes()
+
+
 def test_resume_refuses_a_different_campaign(dsg, tmp_path):
     out = tmp_path / "camp"
     campaign(dsg, 1, seed=3, n_steps=STEPS, backend="sequential", out_dir=out, progress=False)
@@ -133,6 +168,8 @@ def test_argument_errors(dsg):
         campaign(dsg, 1, variant="lqr", progress=False)
     with pytest.raises(ValueError, match="backend"):
         campaign(dsg, 1, backend="ray", progress=False)
+    with pytest.raises(ValueError, match="scheduler"):
+        campaign(dsg, 1, backend="loky", scheduler="tcp://127.0.0.1:1", progress=False)
     with pytest.raises(ValueError, match="scenario"):
         campaign(dsg, 1, scenario="circle", progress=False)
     with pytest.raises(TypeError, match="design"):
