@@ -4,8 +4,8 @@ Run: ``python benchmarks/bench_campaign.py [--runs 8] [--steps 150] [--workers 1
 [--dask]``.
 
 Each configuration first runs a 2-run warm-up (process pool start, imports, design
-deserialization; joblib keeps its loky pool between calls, a Dask LocalCluster is started
-inside the timed call, so its row includes the cluster start), then the timed campaign on
+deserialization; joblib keeps its loky pool between calls, the Dask LocalCluster is
+started once per row, outside the timed call), then the timed campaign on
 the manipulator with the paper's reference. Reported: wall time, runs per second, speed-up
 against the sequential (in-process) backend, and whether the outcomes equal the sequential
 ones (they must: each run draws from its own SeedSequence child). The load average is
@@ -16,6 +16,7 @@ without the benchmark is near 0.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import time
 
@@ -51,11 +52,18 @@ def main() -> None:
     ref = None
     base = None
     for backend, w in configs:
-        if backend != "dask":
-            campaign(d, 2, backend=backend, n_jobs=w, **common)  # warm-up
-        t0 = time.perf_counter()
-        r = campaign(d, args.runs, backend=backend, n_jobs=w, **common)
-        wall = time.perf_counter() - t0
+        with contextlib.ExitStack() as stack:
+            kw: dict = {"backend": backend, "n_jobs": w}
+            if backend == "dask":
+                from dask.distributed import Client, LocalCluster
+
+                cluster = stack.enter_context(LocalCluster(
+                    n_workers=w, threads_per_worker=1, dashboard_address=None))
+                kw["scheduler"] = stack.enter_context(Client(cluster))
+            campaign(d, 2, **kw, **common)  # warm-up
+            t0 = time.perf_counter()
+            r = campaign(d, args.runs, **kw, **common)
+            wall = time.perf_counter() - t0
         if ref is None:
             ref, base = r.outcomes(), wall
         rows.append((backend, w, args.runs, wall, args.runs / wall, base / wall,

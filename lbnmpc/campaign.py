@@ -489,8 +489,13 @@ class CampaignResult:
             with np.load(d / "worst_trajectory.npz") as z:
                 worst = {k: z[k] for k in z.files}
         recs = [recs[i] for i in sorted(recs)]
-        return cls(records=recs, summary=summarize(recs), worst=worst, out_dir=d,
-                   config=meta.get("config", {}))
+        summary = summarize(recs)
+        if worst is not None and int(worst["index"]) != summary.get("worst_state_run"):
+            worst = None  # saved before more runs were appended
+        config = dict(meta.get("config", {}))
+        if "seed" in meta:
+            config["seed"] = meta["seed"]
+        return cls(records=recs, summary=summary, worst=worst, out_dir=d, config=config)
 
 
 # --------------------------------------------------------------------------- storage
@@ -513,6 +518,7 @@ def _read_runs(path: Path) -> dict[int, dict[str, Any]]:
 
 def _prepare_out_dir(out: Path, meta: dict[str, Any]) -> dict[int, dict[str, Any]]:
     out.mkdir(parents=True, exist_ok=True)
+    meta = json.loads(json.dumps(meta))  # compare JSON forms (tuples → lists)
     mpath = out / _META
     if mpath.exists():
         old = json.loads(mpath.read_text())
