@@ -112,7 +112,12 @@ def _qp_choice(built: BuiltNLP, qp: str, dense: bool = False) -> tuple[str, dict
     if qp == "qpoases":
         return "qpoases", {"printLevel": "none", "error_on_fail": False}
     if qp == "qrqp":
-        return "qrqp", _quiet_qrqp()
+        opts = _quiet_qrqp()
+        if dense:
+            # Condensed QPs are dense and worse conditioned (the slacks' 1e-8 curvature
+            # next to O(1) blocks): 1e-6 still makes qrqp cycle, 1e-4 does not.
+            opts["dual_inf_tol"] = 1e-4
+        return "qrqp", opts
     raise ValueError(f"unknown QP solver {qp!r}")
 
 
@@ -189,6 +194,17 @@ class _WithX0:
 
     def stats(self) -> dict[str, Any]:
         return self.b.stats()
+
+
+class _Fatrop(_WithX0):
+    """fatrop reports an integer return flag; name it like the other solvers do."""
+
+    def stats(self) -> dict[str, Any]:
+        st = self.b.stats()
+        flag = st.get("return_status")
+        st["return_status"] = ("Solve_Succeeded" if st.get("success") else
+                               f"fatrop_return_flag_{flag}")
+        return st
 
 
 class _Condensed:
@@ -323,23 +339,30 @@ class _CondensedSQP:
 
 
 class _CondensedRTI:
-    """One dense Gauss–Newton QP per call on the condensed NLP; converged when cold.
+    """Real-time iteration on the condensed NLP: one dense Gauss–Newton QP per call.
 
     The step keeps the states exactly on the model (they are simulated); softened rows
-    that the nonlinearity pushes past their bounds get the slack they need, so the
-    returned point is feasible for soft problems and within O(|Δz|²) for hard ones.
+    that the nonlinearity pushes past their bounds get the slack they need. A hard row
+    can still end up violated by O(|Δz|²) (an active velocity bound, say); then, and
+    only then, another QP is solved from the new point, up to ``max_iter`` QPs, until
+    the largest violation is at most ``tol``. A cold call (no multipliers: the first
+    step, or after a fallback) runs the converged SQP instead (RTI initialization).
     """
 
     def __init__(self, built: BuiltNLP, qp: str, full: _CondensedSQP,
-                 fopts: dict[str, Any]) -> None:
+                 fopts: dict[str, Any], tol: float = 1e-6, max_iter: int = 3,
+                 step_tol: float = np.inf) -> None:
         self.c = c = full.c
         self.full = full
+        self.tol, self.max_iter, self.step_tol = float(tol), int(max_iter), float(step_tol)
+        self.n_u = built.idx_u.size
+        self.steps: list[float] = []
         z, p = c.nlp["x"], c.nlp["p"]
         lam_c = c.lam_c_full
         J = ca.jacobian(c.nlp["g"], z)
-        Hf = c.hess_full
         self.lin = _Buffered(_sx(ca.Function("rti_lin", [z, p, lam_c], [
-            ca.densify(Hf), ca.gradient(c.nlp["f"], z), J, c.nlp["g"]]), fopts))
+            ca.densify(c.hess_full), ca.gradient(c.nlp["f"], z), J, c.nlp["g"]]), fopts))
+        self.gfun = _Buffered(_sx(ca.Function("rti_g", [z, p], [c.nlp["g"]]), fopts))
         plugin, qopts = _qp_choice(built, qp, dense=True)
         self.qp = _Buffered(ca.conic("rti_qp", plugin, {"h": ca.Sparsity.dense(c.nz, c.nz),
                                                         "a": J.sparsity()}, qopts))
@@ -353,39 +376,55 @@ class _CondensedRTI:
 
     def __call__(self, **args: Any) -> dict[str, Any]:
         c = self.c
-        lam_c0, lam_z0 = c.lam_in(args)
-        if lam_c0 is None:  # cold: converge once (RTI initialization)
+        lam_c, lam_z = c.lam_in(args)
+        if lam_c is None:  # cold: converge once (RTI initialization)
             sol = self.full(**args)
             self._stats = self.full.stats()
             return sol
-        z0 = self.full.guess(args)[c.idx_z]
+        z = self.full.guess(args)[c.idx_z]
         p = _vec(args["p"], c.n_p)
         lbz, ubz, lbg, ubg = c.bounds(args)
-        la = self.lin.arg
-        la[0][:], la[1][:], la[2][:] = z0, p, lam_c0
-        self.lin()
-        g = self.lin.res[3]
-        q, qi = self.qp.arg, self.qp.i_in
-        q[qi["lba"]][:] = lbg - g
-        q[qi["uba"]][:] = ubg - g
-        q[qi["lbx"]][:] = lbz - z0
-        q[qi["ubx"]][:] = ubz - z0
-        q[qi["x0"]][:] = 0.0
-        q[qi["lam_x0"]][:] = lam_z0
-        q[qi["lam_a0"]][:] = lam_c0
-        self.qp()
-        st = self.qp.buf.stats()
+        la, q, qi = self.lin.arg, self.qp.arg, self.qp.i_in
         r, ro = self.qp.res, self.qp.i_out
-        z = z0 + r[ro["x"]]
-        if self.need is not None and c.slack_pos.size:
-            self.need.arg[0][:], self.need.arg[1][:] = z, p
-            self.need()
-            z[c.slack_pos] = np.maximum(z[c.slack_pos], self.need.res[0])
-        ok = bool(st.get("success", False))
+        ok, it, viol = True, 0, np.inf
+        while it < self.max_iter:
+            it += 1
+            la[0][:], la[1][:], la[2][:] = z, p, lam_c
+            self.lin()
+            g = self.lin.res[3]
+            q[qi["lba"]][:] = lbg - g
+            q[qi["uba"]][:] = ubg - g
+            q[qi["lbx"]][:] = lbz - z
+            q[qi["ubx"]][:] = ubz - z
+            q[qi["x0"]][:] = 0.0
+            q[qi["lam_x0"]][:] = lam_z
+            q[qi["lam_a0"]][:] = lam_c
+            self.qp()
+            st = self.qp.buf.stats()
+            ok = bool(st.get("success", False))
+            dz = r[ro["x"]]
+            step = float(np.max(np.abs(dz[:self.n_u]), initial=0.0))
+            z = z + dz
+            lam_c, lam_z = r[ro["lam_a"]].copy(), r[ro["lam_x"]].copy()
+            if self.need is not None and c.slack_pos.size:
+                self.need.arg[0][:], self.need.arg[1][:] = z, p
+                self.need()
+                z[c.slack_pos] = np.maximum(z[c.slack_pos], self.need.res[0])
+            if not ok:
+                break
+            self.gfun.arg[0][:], self.gfun.arg[1][:] = z, p
+            self.gfun()
+            gz = self.gfun.res[0]
+            viol = max(np.max(lbg - gz, initial=0.0), np.max(gz - ubg, initial=0.0),
+                       np.max(lbz - z, initial=0.0), np.max(z - ubz, initial=0.0))
+            if viol <= self.tol and step <= self.step_tol:
+                break
         self._stats = {"return_status": RTI_STATUS if ok else
                        f"RTI_QP_Failed ({st.get('return_status')})",
-                       "iter_count": 1, "success": ok}
-        return c.result(z, p, r[ro["lam_a"]], r[ro["lam_x"]])
+                       "iter_count": it, "success": ok, "violation": viol,
+                       "last_input_step": step}
+        self.steps.append(step)
+        return c.result(z, p, lam_c, lam_z)
 
     def stats(self) -> dict[str, Any]:
         return self._stats
@@ -522,11 +561,14 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         N = len(built.stage_nu)
         opts = dict(base, structure_detection="manual", N=N, nx=list(built.stage_nx),
                     nu=list(built.stage_nu) + [0], ng=list(built.stage_ng),
-                    fatrop={"print_level": 0, "tol": 1e-8, "mu_init": 1e-2,
-                            "max_iter": 200, "warm_start_init_point": True})
+                    fatrop={"print_level": 0, "tol": 1e-8, "mu_init": 1e-4,
+                            "max_iter": 200})
         fn = ca.nlpsol("lbnmpc_fatrop", "fatrop", built.nlp, _merge(opts, options))
-        return SolverChoice(name, _WithX0(fn, built), ("Solve_Succeeded", "Success"))
+        return SolverChoice(name, _Fatrop(fn, built), ("Solve_Succeeded",))
     condensed = name in ("sqp", "sqp-qrqp", "rti", "rti-qrqp", "sqp-codegen")
+    rti_tol = float(options.pop("rti_tol", 1e-6))
+    rti_max_iter = int(options.pop("rti_max_iter", 3))
+    rti_step_tol = float(options.pop("rti_step_tol", np.inf))
     qp = options.pop("qp", None) or {"sqp": "qpoases", "rti": "qpoases",
                                      "sqp-hpipm": "hpipm"}.get(name, "qrqp")
     plugin, qopts = _qp_choice(built, qp, dense=condensed)
@@ -552,8 +594,9 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     if condensed:
         full = _CondensedSQP(built, _merge(opts, options), fname, _jit_options(jit))
         if name.startswith("rti"):
-            return SolverChoice(name, _CondensedRTI(built, qp, full, _jit_options(jit)),
-                                ok + (RTI_STATUS,), single_iteration=True)
+            rti = _CondensedRTI(built, qp, full, _jit_options(jit), tol=rti_tol,
+                                max_iter=rti_max_iter, step_tol=rti_step_tol)
+            return SolverChoice(name, rti, ok + (RTI_STATUS,), single_iteration=True)
         return SolverChoice(name, full, ok)
     if name == "sqp-exact":
         opts["convexify_strategy"] = "regularize"

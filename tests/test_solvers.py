@@ -1,0 +1,209 @@
+"""The solver options of the online MPC (issue 6): same results as IPOPT, failures caught."""
+
+import time
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from lbnmpc.design import design
+from lbnmpc.estimator import ConcurrentLearningEstimator
+from lbnmpc.mpc import LBNMPC
+from lbnmpc.mpc.solvers import CODEGEN_OK, RTI_STATUS, SOLVERS, compile_cached
+from lbnmpc.plants import two_link_manipulator
+from lbnmpc.reference import paper_reference
+
+X0 = np.array([0.5, 0.2, 0.05, 0.1])
+REGION = ([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2)
+T = 40
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return two_link_manipulator()
+
+
+@pytest.fixture(scope="module")
+def arm_design(arm):
+    return design(arm, 3000 * np.eye(4), np.eye(2), 7, tau=30.0, W_region_x=REGION,
+                  verify=False)
+
+
+@pytest.fixture(scope="module")
+def ref(arm, arm_design):
+    return paper_reference(arm, T, arm_design.N)
+
+
+def run(c, arm, steps=T):
+    x = X0.copy()
+    cost = 0.0
+    for k in range(steps):
+        u = c.step(x, k)
+        e = x - c.reference.x[k]
+        cost += 3000 * e @ e + u @ u
+        x = arm.simulate_step(x, u)
+    U = np.array([h.u for h in c.history])
+    return U, cost
+
+
+@pytest.fixture(scope="module")
+def ipopt_runs(arm, arm_design, ref):
+    out = {}
+    for key, kw in (("lbnmpc", {"soft": "terminal"}), ("soft_all", {"soft": True}),
+                    ("nmpc", {"variant": "nmpc", "soft": "terminal"})):
+        c = LBNMPC(arm_design, reference=ref, solver="ipopt", **kw)
+        out[key] = run(c, arm)
+    return out
+
+
+def test_solver_names(arm_design, ref):
+    assert {"ipopt", "sqp", "rti", "fatrop", "sqp-codegen"} <= set(SOLVERS)
+    with pytest.raises(ValueError, match="solver must be one of"):
+        LBNMPC(arm_design, reference=ref, solver="osqp")
+
+
+@pytest.mark.parametrize("solver", ["sqp", "rti", "fatrop", "sqp-ms", "sqp-hpipm"])
+@pytest.mark.parametrize("problem", ["lbnmpc", "soft_all", "nmpc"])
+def test_same_closed_loop_as_ipopt(arm, arm_design, ref, ipopt_runs, solver, problem):
+    kw = {"lbnmpc": {"soft": "terminal"}, "soft_all": {"soft": True},
+          "nmpc": {"variant": "nmpc", "soft": "terminal"}}[problem]
+    c = LBNMPC(arm_design, reference=ref, solver=solver, **kw)
+    U, cost = run(c, arm)
+    U0, cost0 = ipopt_runs[problem]
+    assert not any(h.fallback for h in c.history), [h.status for h in c.history
+                                                    if h.fallback]
+    if solver == "rti":
+        # One QP per sample (more only while a hard row is violated): an approximation,
+        # close to the converged loop in cost; the inputs differ in the transients.
+        assert abs(cost - cost0) / cost0 < 5e-3
+        assert any(h.status == RTI_STATUS for h in c.history)
+        assert np.median([h.iterations for h in c.history]) <= 2
+    else:
+        assert np.max(np.abs(U - U0)) < 1e-3
+        assert abs(cost - cost0) / cost0 < 1e-4
+
+
+@pytest.mark.parametrize("soft", ["terminal", True])
+def test_rti_with_a_step_tolerance_tracks_the_converged_loop(arm, arm_design, ref,
+                                                             ipopt_runs, soft):
+    c = LBNMPC(arm_design, reference=ref, solver="rti", soft=soft,
+               solver_options={"rti_step_tol": 1e-2, "rti_max_iter": 5})
+    U, cost = run(c, arm)
+    U0, cost0 = ipopt_runs["lbnmpc" if soft == "terminal" else "soft_all"]
+    assert np.max(np.abs(U - U0)) < 1e-3
+    assert abs(cost - cost0) / cost0 < 1e-4
+
+
+def test_learning_run_matches_ipopt(arm, arm_design, ref):
+    res = {}
+    for solver in ("ipopt", "sqp", "rti"):
+        c = LBNMPC(arm_design, estimator=ConcurrentLearningEstimator(arm), reference=ref,
+                   soft="terminal", solver=solver)
+        res[solver] = run(c, arm)
+        assert not any(h.fallback for h in c.history)
+    for solver in ("sqp", "rti"):
+        assert abs(res[solver][1] - res["ipopt"][1]) / res["ipopt"][1] < 1e-3
+
+
+def test_plans_satisfy_constraints_and_trajectories_are_consistent(arm, arm_design, ref):
+    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal")
+    x = X0.copy()
+    for k in range(10):
+        u = c.step(x, k)
+        h = c.last
+        assert h.constraint_violation < 1e-6
+        # the nominal trajectory is the nominal model's rollout of the plan
+        xs = [x]
+        for uk in h.u_plan:
+            xs.append(arm.step(xs[-1], uk))
+        np.testing.assert_allclose(h.x_nominal, np.array(xs), atol=1e-7)
+        x = arm.simulate_step(x, u)
+
+
+def _impossible(c):
+    """Make the hard terminal constraint impossible (ellipsoid level below its minimum)."""
+    b = c.built
+    b.ubg[b.idx_g_terminal] = -2.0
+
+
+@pytest.mark.parametrize("solver", ["sqp", "rti", "fatrop", "sqp-codegen"])
+def test_impossible_problem_is_reported_and_falls_back(arm_design, ref, solver):
+    c = LBNMPC(arm_design, reference=ref, solver=solver, soft=False)
+    x = ref.x[0] + 1e-3  # next to the reference: the hard problem is feasible
+    c.step(x, 0)
+    c.step(x, 1)
+    assert not c.last.fallback, c.last.status
+    _impossible(c)
+    u = c.step(x, 2)
+    assert c.last.fallback and not c.last.success
+    assert "fallback: shifted plan" in c.last.status
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 5 + 1e-9)
+    if solver == "sqp-codegen":
+        assert "Compiled_Infeasible" in c.last.status
+
+
+def test_compiled_solver_checks_residuals_itself(arm, arm_design, ref):
+    c = LBNMPC(arm_design, reference=ref, solver="sqp-codegen", soft="terminal")
+    U, cost = run(c, arm, 15)
+    assert all(h.status == CODEGEN_OK for h in c.history)
+    # a compiled function has no statistics: the status is our own check's
+    assert c.solver.function.stats()["return_status"] == CODEGEN_OK
+    ref_c = LBNMPC(arm_design, reference=ref, solver="ipopt", soft="terminal")
+    U0, cost0 = run(ref_c, arm, 15)
+    assert np.max(np.abs(U - U0)) < 1e-3
+    c.inject_failure(1)
+    c.step(X0, 0)
+    assert c.last.fallback and "injected failure" in c.last.status
+
+
+def test_rti_failure_then_recovers(arm, arm_design, ref):
+    c = LBNMPC(arm_design, reference=ref, solver="rti", soft="terminal")
+    x = X0.copy()
+    for k in range(12):
+        if k == 5:
+            c.inject_failure(1)
+        u = c.step(x, k)
+        x = arm.simulate_step(x, u)
+    fb = [h.fallback for h in c.history]
+    assert fb[5] and not any(fb[6:])
+    # after a fallback (no multipliers) the RTI converges once, then iterates again
+    assert c.history[6].status == "Solve_Succeeded"
+    assert c.history[8].status == RTI_STATUS
+
+
+def test_stage_structure_of_the_nlp(arm_design, ref):
+    for kw in ({"soft": False}, {"soft": "terminal"}, {"soft": True},
+               {"variant": "nmpc"}, {"variant": "ampc"}):
+        b = LBNMPC(arm_design, reference=ref, **kw).built
+        N = arm_design.N
+        assert len(b.stage_nx) == N + 1 and len(b.stage_nu) == N
+        assert len(b.stage_ng) == N + 1
+        assert sum(b.stage_nx) + sum(b.stage_nu) == b.n_w
+        assert sum(b.stage_ng) + sum(b.stage_nx[1:]) == b.lbg.size
+        assert b.idx_u.shape == (N, 2)
+        # gap rows x_{k+1} − F: +I on the next stage's states
+        J = ca.Function("J", [b.nlp["x"], b.nlp["p"]],
+                        [ca.jacobian(b.nlp["g"], b.nlp["x"])])(np.zeros(b.n_w),
+                                                               np.zeros(b.n_p))
+        J = np.array(J)
+        col = b.stage_nx[0] + b.stage_nu[0]
+        for k, rows in enumerate(b.idx_g_gap):
+            np.testing.assert_array_equal(J[np.ix_(rows, range(col, col + len(rows)))],
+                                          np.eye(len(rows)))
+            col += b.stage_nx[k + 1] + (b.stage_nu[k + 1] if k + 1 < N else 0)
+
+
+def test_compile_cached_reuses_the_library(tmp_path, monkeypatch):
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("cache_probe", [x], [ca.sin(x) * 2])
+    g1 = compile_cached(f)
+    libs = list(tmp_path.glob("cache_probe_*.so"))
+    assert len(libs) == 1
+    t0 = time.perf_counter()
+    g2 = compile_cached(f)
+    assert time.perf_counter() - t0 < 2.0
+    assert list(tmp_path.glob("cache_probe_*.so")) == libs
+    v = np.array([0.1, 0.2, 0.3])
+    np.testing.assert_allclose(np.array(g1(v)).ravel(), 2 * np.sin(v))
+    np.testing.assert_allclose(np.array(g2(v)).ravel(), 2 * np.sin(v))
