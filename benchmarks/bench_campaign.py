@@ -69,16 +69,20 @@ def main() -> None:
         rows.append((backend, w, args.runs, wall, args.runs / wall, base / wall,
                      r.outcomes() == ref,
                      float(np.median([x["timing"]["solve_time_median_ms"]
-                                      for x in r.records]))))
+                                      for x in r.records])),
+                     float(np.median([x["timing"]["cpu_s"] for x in r.records]))))
     load = os.getloadavg()
     print(f"# campaign throughput: {args.runs} runs × {args.steps} steps, solver "
           f"{args.solver}, {os.cpu_count()} CPUs, load average {load[0]:.2f} / {load[1]:.2f} "
           f"(1 / 5 min; other processes share the CPUs above ~0)\n")
     print("| backend | workers | runs | wall [s] | runs/s | speed-up | same outcomes | "
-          "median solve [ms] |")
-    print("|---|---|---|---|---|---|---|---|")
-    for b, w, n, wall, rate, sp, same, ms in rows:
-        print(f"| {b} | {w} | {n} | {wall:.2f} | {rate:.3f} | {sp:.2f} | {same} | {ms:.2f} |")
+          "median solve [ms] | CPU s / run |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for b, w, n, wall, rate, sp, same, ms, cpu in rows:
+        print(f"| {b} | {w} | {n} | {wall:.2f} | {rate:.3f} | {sp:.2f} | {same} | {ms:.2f} | "
+              f"{cpu:.2f} |")
+    print("\nCPU s / run is the process time of one run in its worker; on idle cores the "
+          "throughput of w workers approaches w / (CPU s / run).")
 
 
 if __name__ == "__main__":

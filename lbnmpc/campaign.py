@@ -209,7 +209,7 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
     from .simulation import simulate
 
     with _RUN_LOCK:
-        t_wall = time.perf_counter()
+        t_wall, t_cpu = time.perf_counter(), time.process_time()
         d = _get_design(payload)
         plant = d.plant
         nx, T = plant.nx, int(config["n_steps"])
@@ -248,6 +248,7 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
         timing = {k: m.pop(k) for k in list(m) if k.startswith("solve_time")}
         m.pop("label", None)
         timing["wall_s"] = time.perf_counter() - t_wall
+        timing["cpu_s"] = time.process_time() - t_cpu
         timing["pid"] = os.getpid()
         rec = {
             "index": int(index),
@@ -584,7 +585,8 @@ def _iter_dask(payload, config, tasks, sampler, scenario, n_jobs, scheduler) -> 
         if payload[0] == "path":
             # A cluster need not share the file system: ship the design itself.
             payload = ("json", json.dumps(Design.load(payload[1]).to_dict(), sort_keys=True))
-        pf = client.scatter(payload, broadcast=True)
+        # hash=False: a unique key, so a release from a previous call cannot race this one.
+        pf = client.scatter(payload, broadcast=True, hash=False)
         futs = [client.submit(run_one, pf, config, i, ss, sampler, scenario, pure=False)
                 for i, ss in tasks]
         try:
