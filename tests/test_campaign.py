@@ -77,7 +77,10 @@ def test_same_result_on_dask_local_cluster(reference_result, dsg, tmp_path):
                       dashboard_address=None) as cluster, Client(cluster) as client:
         r3 = campaign(path, RUNS, seed=3, n_steps=STEPS, backend="dask", scheduler=client,
                       progress=False)
+        # The same client again, with the same design (the scattered copy is per call).
+        r4 = campaign(dsg, 2, seed=3, n_steps=STEPS, scheduler=client, progress=False)
     assert r3.outcomes() == reference_result.outcomes()
+    assert r4.outcomes() == reference_result.outcomes()[:2]
 
 
 def test_design_dict_and_path_give_same_result(reference_result, dsg, tmp_path):
