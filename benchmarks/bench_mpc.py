@@ -58,9 +58,11 @@ from lbnmpc.reference import Reference, paper_reference  # noqa: E402
 from lbnmpc.spec import design_from_spec, load_spec  # noqa: E402
 
 X0 = np.array([0.5, 0.2, 0.05, 0.1])
-ALL_SOLVERS = ("ipopt", "sqp", "rti", "fatrop", "sqp-ms", "sqp-hpipm", "sqp-qrqp", "rti-qrqp",
-               "sqp-codegen")
-QUICK_SOLVERS = ("ipopt", "sqp", "rti", "fatrop", "sqp-ms", "sqp-codegen")
+#: Solver options timed; "+jit" = the same with ``jit=True`` (the SX functions generated
+#: as C, compiled once and cached on disk, see ``lbnmpc.mpc.solvers.compile_cached``).
+ALL_SOLVERS = ("ipopt", "sqp", "sqp+jit", "rti", "rti+jit", "fatrop", "sqp-ms", "sqp-hpipm",
+               "sqp-qrqp", "rti-qrqp", "sqp-codegen")
+QUICK_SOLVERS = ("ipopt", "sqp", "sqp+jit", "rti", "rti+jit", "fatrop", "sqp-codegen")
 
 
 def load() -> tuple[float, float, float]:
@@ -92,11 +94,14 @@ def nmpc_design(N: int, Ts: float):
 
 
 def make_controller(kind: str, solver: str, design, ref: Reference) -> LBNMPC:
+    name, _, flag = solver.partition("+")
+    jit = flag == "jit"
     if kind == "lbnmpc":
         est = ConcurrentLearningEstimator(design.plant)
-        return LBNMPC(design, estimator=est, reference=ref, soft="terminal", solver=solver)
-    return LBNMPC(design, variant="nmpc", reference=ref, solver=solver, terminal=False,
-                  input_cost="absolute")
+        return LBNMPC(design, estimator=est, reference=ref, soft="terminal", solver=name,
+                      jit=jit)
+    return LBNMPC(design, variant="nmpc", reference=ref, solver=name, terminal=False,
+                  input_cost="absolute", jit=jit)
 
 
 def closed_loop(c: LBNMPC, steps: int, prob) -> dict:
@@ -119,7 +124,9 @@ def closed_loop(c: LBNMPC, steps: int, prob) -> dict:
     for i in h:
         key = i.status.split(" (")[0][:60]
         statuses[key] = statuses.get(key, 0) + 1
+    fallback_statuses = [(i.k, i.status) for i in h if i.fallback][:10]
     return {"solve": np.array([i.solve_time for i in h]), "step": t_step,
+            "fallback_statuses": fallback_statuses,
             "iterations": [i.iterations for i in h],
             "fallbacks": int(sum(i.fallback for i in h)),
             "max_violation": float(max(i.constraint_violation for i in h)),
@@ -218,7 +225,8 @@ def main(argv: list[str] | None = None) -> dict:
                  "cost_rel_diff_vs_ipopt": (cost - base_cost) / base_cost if base else None,
                  "max_abs_u_diff_vs_ipopt": (float(np.max(np.abs(rs[0]["u"] - base[0]["u"])))
                                              if base else None),
-                 "statuses": rs[-1]["statuses"], "build_s": build_s[s]}
+                 "statuses": rs[-1]["statuses"], "build_s": build_s[s],
+                 "fallback_statuses": [r["fallback_statuses"] for r in rs]}
         if kind == "nmpc":
             entry["speedup_vs_dompc"] = dompc["timing"]["median_ms"] / entry["solve"][
                 "median_ms"]

@@ -248,6 +248,10 @@ class _Condensed:
         Hc = ca.mtimes([Jw.T, built.hess_gn(w, p, lam_f, lam_full), Jw])
         self.hess = _sx(ca.Function("hess_c", [z, p, lam_f, lam_c], [Hc],
                                     ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]), fopts)
+        # sqpmethod's Jacobian oracle, compiled along with the Hessian when jit is on
+        self.jac_fg = _sx(ca.Function("jac_fg_c", [z, p], [
+            f, ca.gradient(f, z), g_c, ca.jacobian(g_c, z)], ["x", "p"],
+            ["f", "grad_f_x", "g", "jac_g_x"]), fopts) if fopts else None
         self.hess_full = ca.substitute(Hc, lam_f, ca.SX(1.0))
         lam_zx = ca.SX.sym("lam_zx", nz)
         lam_x_full = ca.SX.zeros(built.n_w)
@@ -302,6 +306,10 @@ class _CondensedSQP:
         self.c = _Condensed(built, fopts)
         self.built = built
         self.opts = dict(opts, hess_lag=self.c.hess)
+        if self.c.jac_fg is not None:
+            self.opts["jac_fg"] = self.c.jac_fg
+        for key in ("jit", "compiler", "jit_options"):  # compiled through compile_cached
+            self.opts.pop(key, None)
         self.fn = ca.nlpsol(name, "sqpmethod", self.c.nlp, self.opts)
         self.b = _Buffered(self.fn)
         self.guess = _WithX0.guess.__get__(self)  # type: ignore[attr-defined]
@@ -608,12 +616,13 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
 
 
 def _sx(fn: ca.Function, fopts: dict[str, Any]) -> ca.Function:
-    """``fn`` expanded to SX, optionally rebuilt with the JIT options."""
+    """``fn`` expanded to SX; with ``fopts`` (jit requested) generated as C, compiled and
+    cached by :func:`compile_cached` (seconds once, milliseconds on later builds)."""
     fx = fn.expand()
     if not fopts:
         return fx
-    sx_in = fx.sx_in()
-    return ca.Function(fn.name() + "_jit", sx_in, fx.call(sx_in), fopts)
+    flags = tuple(fopts.get("jit_options", {}).get("flags", ["-O2"]))
+    return compile_cached(fx, flags)
 
 
 def _merge(opts: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
