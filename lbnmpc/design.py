@@ -240,6 +240,19 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def _intersect(S: Box | HPolytope, region: Box | None) -> Box | HPolytope:
+    """``S ∩ region`` (exact); boxes stay boxes."""
+    if region is None:
+        return S
+    if isinstance(S, Box):
+        lb, ub = np.maximum(S.lb, region.lb), np.minimum(S.ub, region.ub)
+        if np.any(lb > ub):
+            raise ValueError("the W region does not intersect the constraint set")
+        return Box(lb, ub)
+    R = region.to_hpolytope()
+    return HPolytope(np.vstack([S.H, R.H]), np.concatenate([S.h, R.h]))
+
+
 def _region(value, default: Box | HPolytope | None, dim: int, name: str) -> Box | None:
     if value is None:
         return default if isinstance(default, Box) or default is None else \
@@ -286,7 +299,9 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         Use this model-error bound instead of computing it.
     W_region_x, W_region_u : Box or (lower, upper), optional
         The region W is bounded over (default ``plant.X``, ``plant.U``). This is the main
-        knob: the model error grows with the velocities the loop visits.
+        knob: the model error grows with the velocities the loop visits. The region is
+        intersected with X (U) before tightening, so the controller keeps the true state
+        inside the region where W is valid.
     W_margin, W_method, W_samples
         Passed to :func:`~lbnmpc.tubes.bound_disturbance`.
     terminal_method : {"lqr", "lmi"}
@@ -373,7 +388,12 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     t0 = time.perf_counter()
     A_K = A + B @ Kt
     tube = tuple(reachable_tube(A_K, Wset, N))
-    tg = tighten(plant.X, plant.U, Kt, tube, state_names=plant.state_names,
+    # W holds only on the region it was bounded over; making that region part of the
+    # constraints lets the tube keep the true state there, so the guarantee's premise is
+    # enforced rather than assumed.
+    X_con = _intersect(plant.X, w_diag.get("region_x"))
+    U_con = _intersect(plant.U, w_diag.get("region_u"))
+    tg = tighten(X_con, U_con, Kt, tube, state_names=plant.state_names,
                  input_names=plant.input_names)
     stage("tube + tightening", t0)
 

@@ -78,6 +78,8 @@ class SimulationResult:
             "solve_time_p95_ms": float(1e3 * np.percentile(st, 95)),
             "solve_time_max_ms": float(1e3 * np.max(st)),
             "final_estimation_error": est_err,
+            "model_error_outside_W": self.meta.get("model_error_outside_W"),
+            "steps_outside_W_region": self.meta.get("steps_outside_W_region"),
         }
 
 
@@ -88,8 +90,8 @@ def _margin(S, pts: NDArray) -> NDArray:
 def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | None = None,
              integrator: str = "model", substeps: int = 10, noise_std: float = 0.0,
              noise_states: ArrayLike | None = None, disturbance: ArrayLike | None = None,
-             seed: int = 0, label: str | None = None, progress: bool = False
-             ) -> SimulationResult:
+             seed: int = 0, label: str | None = None, progress: bool = False,
+             reset: bool = True, meta: dict[str, Any] | None = None) -> SimulationResult:
     """Run ``controller`` in closed loop with the true plant for ``n_steps`` samples.
 
     Parameters
@@ -113,16 +115,47 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         Additive disturbance sequence on the true state.
     seed : int
         Seed of the noise generator.
+    label : str, optional
+        Name of the run in plots and tables.
+    progress : bool
+        A progress line on stderr.
+    reset : bool
+        Reset the controller (plan, warm start, estimator) first, so repeated calls give
+        identical runs.
+    meta : dict, optional
+        Extra entries for :attr:`SimulationResult.meta`.
+
+    Returns
+    -------
+    SimulationResult
+        Besides the trajectories, it checks the premise of the tube guarantee: the
+        realized one-step model error ``x(k+1) − f(x(k), u(k))`` against the design's W
+        (``model_error_outside_W``) and the true state against the region W was bounded
+        over (``steps_outside_W_region``).
     """
     data = controller.data
     plant = data.plant if plant is None else plant
+    if not isinstance(plant, Plant):
+        raise TypeError(f"plant must be a lbnmpc.Plant, got {type(plant).__name__}")
+    if (plant.nx, plant.nu) != (data.plant.nx, data.plant.nu):
+        raise ValueError(f"the true plant has (nx, nu) = ({plant.nx}, {plant.nu}) but the "
+                         f"controller's design ({data.plant.nx}, {data.plant.nu})")
+    if not (np.isfinite(noise_std) and noise_std >= 0):
+        raise ValueError(f"noise_std must be finite and >= 0, got {noise_std!r}")
+    if reset:
+        controller.reset()
     nx, nu = plant.nx, plant.nu
     x = as_vector(x0, "x0", nx)
+    if not isinstance(n_steps, int | np.integer):
+        raise TypeError(f"n_steps must be an integer, got {n_steps!r}")
     T = int(n_steps)
     if T < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     rng = np.random.default_rng(seed)
     noise_idx = np.arange(nx) if noise_states is None else np.asarray(noise_states, int)
+    if noise_idx.size and (noise_idx.min() < 0 or noise_idx.max() >= nx):
+        raise ValueError(f"noise_states must be state indices in 0..{nx - 1}, got "
+                         f"{noise_idx.tolist()}")
     if disturbance is not None:
         dist = np.asarray(disturbance, float)
         if dist.shape != (T, nx):
@@ -158,6 +191,10 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     hist = controller.history[-T:]
     xs_a = np.array(xs)
     us_a = np.array(us)
+    premise = _premise(getattr(controller, "design", None), data.plant, xs_a, us_a)
+    info = {"variant": controller.spec.variant, "solver": controller.solver_name,
+            "noise_std": noise_std, "integrator": integrator, "seed": seed,
+            "state_names": list(plant.state_names), **premise, **(meta or {})}
     return SimulationResult(
         label=label or controller.spec.variant,
         t=np.arange(T + 1) * (plant.Ts or 1.0), x=xs_a, u=us_a,
@@ -173,6 +210,21 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         state_margin=_margin(X, xs_a), input_margin=_margin(U, us_a),
         x_nominal_pred=np.array([h.x_nominal for h in hist]),
         statuses=tuple(h.status for h in hist),
-        meta={"variant": controller.spec.variant, "solver": controller.solver_name,
-              "noise_std": noise_std, "integrator": integrator, "seed": seed},
+        meta=info,
     )
+
+
+def _premise(design: Any, nominal: Plant, xs: NDArray, us: NDArray) -> dict[str, Any]:
+    """Whether the run stayed where the design's W is valid (the tube's premise)."""
+    if design is None or not hasattr(design, "W"):
+        return {}
+    f = nominal.f_nominal.map(us.shape[0])
+    w = xs[1:] - np.asarray(f(xs[:-1].T, us.T)).T
+    out = {"model_error_outside_W": int(np.sum(~design.W.contains(w, tol=1e-9)))}
+    reg = design.diagnostics.get("W", {}).get("region_x")
+    if reg is not None:
+        lb, ub = np.asarray(reg["lb"] if isinstance(reg, dict) else reg.lb), \
+            np.asarray(reg["ub"] if isinstance(reg, dict) else reg.ub)
+        inside = np.all((xs >= lb - 1e-9) & (xs <= ub + 1e-9), axis=1)
+        out["steps_outside_W_region"] = int(np.sum(~inside))
+    return out

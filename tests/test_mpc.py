@@ -119,17 +119,27 @@ def test_injected_failure_falls_back_and_continues(arm_design, arm):
     ref = paper_reference(arm, T, arm_design.N)
     c = LBNMPC(arm_design, reference=ref, soft="terminal")
     x = X0.copy()
+    xs = []
     for k in range(T):
         if k == 10:
             c.inject_failure(3)
+        xs.append(x)
         u = c.step(x, k)
         assert np.all(np.abs(u) <= 5.0 + 1e-9)
         x = arm.simulate_step(x, u)
     fb = [h.fallback for h in c.history]
     assert fb[10:13] == [True, True, True] and not any(fb[13:])
     assert "fallback: shifted plan" in c.history[10].status
-    # The fallback applies the shifted previous plan (Lemma 1's candidate).
-    np.testing.assert_allclose(c.history[10].u, c.history[9].u_plan[1], atol=1e-9)
+    # The fallback applies Lemma 1's candidate: the shifted plan corrected by the tube gain
+    # for the deviation of the measured state from the predicted nominal one...
+    prev = c.history[9]
+    want = prev.u_plan[1] + arm_design.K_tube @ (xs[10] - prev.x_nominal[1])
+    np.testing.assert_allclose(c.history[10].u, np.clip(want, -5, 5), atol=1e-9)
+    # ...and its last input is the terminal feedback around the reference.
+    xr, ur = ref.window(10, arm_design.N)
+    xb = c.history[10].x_nominal[arm_design.N - 1]
+    np.testing.assert_allclose(c.history[10].u_plan[-1],
+                               ur[-1] + arm_design.K @ (xb - xr[arm_design.N - 1]), atol=1e-9)
 
 
 def test_first_step_failure_uses_local_feedback(arm_design):
@@ -176,9 +186,53 @@ def test_ampc_and_nmpc_variants_build_and_run(arm_design, arm):
 
 def test_design_on_second_plant():
     p = chen_allgower()
-    d = design(p, 0.5 * np.eye(2), np.eye(1), 5, verify=True, verify_samples=2000,
+    d = design(p, 0.5 * np.eye(2), np.eye(1), 10, tau=0.5, verify=True, verify_samples=2000,
                W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]))
     assert d.alpha > 0 and d.diagnostics["checks"]["terminal_invariance"]
     c = LBNMPC(d)
     r = simulate(c, [0.2, -0.2], 40)
-    assert r.metrics()["state_violations"] == 0 and np.linalg.norm(r.x[-1]) < 0.05
+    m = r.metrics()
+    assert m["state_violations"] == 0 and m["fallbacks"] == 0
+    assert np.linalg.norm(r.x[-1]) < 0.05
+
+
+def test_repeated_simulation_is_identical(arm_design, arm):
+    ref = paper_reference(arm, 30, arm_design.N)
+    c = LBNMPC(arm_design, estimator=ConcurrentLearningEstimator(arm), reference=ref,
+               soft="terminal")
+    a = simulate(c, X0, 30)
+    b = simulate(c, X0, 30)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.theta_hat, b.theta_hat)
+
+
+def test_soft_slack_is_zero_when_hard_problem_is_feasible(arm_design, arm):
+    x = np.array([0.01, -0.01, 0.0, 0.02])
+    for soft in ("terminal", "all"):
+        c = LBNMPC(arm_design, soft=soft)
+        c.step(x, 0)
+        assert c.last.success and c.last.slack < 1e-7
+    # From far away the hard problem is infeasible and the slack says by how much.
+    hard = LBNMPC(arm_design)
+    hard.step(X0, 0)
+    soft = LBNMPC(arm_design, soft="terminal")
+    soft.step(X0, 0)
+    assert hard.last.fallback and not soft.last.fallback and soft.last.slack > 1.0
+
+
+def test_premise_of_the_guarantee_is_reported(arm_design, arm):
+    T = 200
+    ref = paper_reference(arm, T, arm_design.N)
+    c = LBNMPC(arm_design, reference=ref, soft="terminal")
+    m = simulate(c, X0, T).metrics()
+    assert m["model_error_outside_W"] == 0 and m["steps_outside_W_region"] == 0
+
+
+def test_simulation_bad_input(arm_design):
+    c = LBNMPC(arm_design)
+    with pytest.raises(ValueError, match="true plant has"):
+        simulate(c, [0.0, 0.0], 5, plant=chen_allgower())
+    with pytest.raises(ValueError, match="noise_std"):
+        simulate(c, np.zeros(4), 5, noise_std=-1.0)
+    with pytest.raises(ValueError, match="noise_states"):
+        simulate(c, np.zeros(4), 5, noise_std=1e-3, noise_states=[7])

@@ -86,7 +86,11 @@ class LBNMPC:
                  check_tol: float = 1e-6) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        self.design = design
         self.data = problem_data(design)
+        K_tube = getattr(design, "K_tube", None)
+        self._K_tube = (np.zeros((self.data.plant.nu, self.data.plant.nx)) if K_tube is None
+                        else np.asarray(K_tube, float))
         plant = self.data.plant
         if len(self.data.X_stages) < self.data.N + 1 or len(self.data.U_stages) < self.data.N:
             raise ValueError(
@@ -112,11 +116,14 @@ class LBNMPC:
 
     # ---------------------------------------------------------------- state
     def reset(self) -> None:
-        """Forget the previous plan, multipliers and step history."""
+        """Forget the previous plan, multipliers and step history; reset the estimator."""
         self._w: NDArray[np.float64] | None = None
         self._lam_g: NDArray[np.float64] | None = None
         self._lam_x: NDArray[np.float64] | None = None
         self._plan: NDArray[np.float64] | None = None
+        self._xbar_plan: NDArray[np.float64] | None = None
+        if self.estimator is not None and hasattr(self.estimator, "reset"):
+            self.estimator.reset()
         self._u_prev: NDArray[np.float64] | None = None
         self._k = 0
         self.history = []
@@ -164,7 +171,7 @@ class LBNMPC:
         b = self.built
         w = np.zeros(b.n_w)
         if self._plan is not None:
-            U = np.vstack([self._plan[1:], self._tail(self._plan, x, xr, ur)])
+            U = self._candidate(x, xr, ur)
         else:
             U = ur.copy()
         U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u])
@@ -180,10 +187,23 @@ class LBNMPC:
             w[b.idx_s] = 1.01 * np.asarray(b.need_fn(w, par)).ravel()
         return w
 
-    def _tail(self, plan: NDArray, x: NDArray, xr: NDArray, ur: NDArray) -> NDArray:
-        """Lemma 1's tail input ``u_r + K (x̄_N − x_r(N))`` for a shifted plan."""
-        xN = self._rollout(x, plan[1:], None)[-1]
-        return ur[-1] + self.data.K @ (xN - xr[-1])
+    def _candidate(self, x: NDArray, xr: NDArray, ur: NDArray) -> NDArray:
+        """Lemma 1's feasible candidate for this step, built from the previous plan.
+
+        ``ũ_j = ũ*_{j+1} + K_tube (x̄_j − x̄*_{j+1})`` for ``j < N − 1`` along the nominal
+        rollout from the measured ``x`` (the correction the tightening ``U ⊖ K_tube C_k``
+        was built to absorb), and the terminal feedback
+        ``ũ_{N−1} = u_r(N−1) + K (x̄_{N−1} − x_r(N−1))``.
+        """
+        plant = self.data.plant
+        N = self.data.N
+        U = np.empty_like(self._plan)
+        xb = x
+        for j in range(N - 1):
+            U[j] = self._plan[j + 1] + self._K_tube @ (xb - self._xbar_plan[j + 1])
+            xb = plant.step(xb, U[j])
+        U[N - 1] = ur[N - 1] + self.data.K @ (xb - xr[N - 1])
+        return U
 
     def _violation(self, w: NDArray, g: NDArray) -> float:
         b = self.built
@@ -255,10 +275,10 @@ class LBNMPC:
             fallback = False
         else:
             if self._plan is not None:
-                U = np.vstack([self._plan[1:], self._tail(self._plan, x, xr, ur)])
+                U = self._candidate(x, xr, ur)
                 status = f"fallback: shifted plan ({status})"
             else:
-                U = np.tile(plant.u_e + self.data.K @ (x - plant.x_e), (N, 1))
+                U = np.tile(ur[0] + self.data.K @ (x - xr[0]), (N, 1))
                 status = f"fallback: no previous plan, local feedback ({status})"
             U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u]) if self.spec.tightened else U
             U = self._clip_to_U(U)
@@ -275,6 +295,7 @@ class LBNMPC:
             xl = xn
         if not self.spec.uses_nominal:
             xn = self._rollout(x, U, None) if fallback else xl
+        self._xbar_plan = xl if self.spec.constrained_trajectory == "learned" else xn
         u = U[0].copy()
         self._u_prev = u
         self._k = k + 1
