@@ -147,7 +147,12 @@ def call_worker(args: list[str], timeout: float, mem_gb: float) -> dict:
                            preexec_fn=_limits(int(mem_gb * 2**30)))
     except subprocess.TimeoutExpired as e:
         out = e.stdout.decode() if isinstance(e.stdout, bytes) else (e.stdout or "")
-        _, prog = _parse(out)
+        res, prog = _parse(out)
+        if res is not None and res.get("status") == "ok":  # killed during a repeat
+            res["note"] = f"timeout (> {timeout:g} s) in a repeat after {res['time']['runs']} runs"
+            res["progress"] = prog
+            res["wall"] = time.perf_counter() - t0
+            return res
         return {"status": "timeout", "error": f"timeout (> {timeout:g} s wall, incl. import)",
                 "progress": prog, "wall": time.perf_counter() - t0}
     res, prog = _parse(r.stdout)
@@ -184,8 +189,9 @@ def probe_peers(timeout: float, mem_gb: float) -> dict:
 
 # ----------------------------------------------------------------------------- analysis
 def classify(offsets, exact) -> dict:
-    off = np.asarray(offsets, float)
-    if off.shape != exact.shape or not np.all(np.isfinite(off)):
+    """Worst error over every answer the peer gave (``offsets`` may hold several rows)."""
+    off = np.atleast_2d(np.asarray(offsets, float))
+    if off.shape[1:] != exact.shape or not np.all(np.isfinite(off)):
         return {"max_abs_err": None, "max_signed": None, "min_signed": None,
                 "verdict": "no offsets (rows missing or not finite)"}
     d = off - exact
@@ -269,7 +275,8 @@ def markdown(results: dict) -> str:
                 ratio = ""
                 if b and b.get("status") == "ok" and label != base_label:
                     ratio = f" ({t / b['time']['median']:.3g}x)"
-                row.append(f"{_fmt_ms(t)}{ratio} [{r['time']['runs']} runs]")
+                note = " (then killed/failed in a repeat)" if r.get("note") else ""
+                row.append(f"{_fmt_ms(t)}{ratio} [{r['time']['runs']} runs]{note}")
         lines.append(f"| {label} | " + " | ".join(row) + " |")
     lines.append("")
     lines.append("### Time without building the library's sets from the arrays (`setup`), "
@@ -490,8 +497,10 @@ def main(argv: list[str] | None = None) -> int:
                     r["ref_err"] = float(np.max(np.abs(off - reference_offsets(prob, N))))
                     if exact is None:
                         exact = off
-                r.update(classify(off, reference_offsets(prob, N) if exact is None
-                                  else exact))
+                r.update(classify(r.get("offsets_all", off),
+                                  reference_offsets(prob, N) if exact is None else exact))
+                if len(r.get("offsets_all", [])) > 1:
+                    r["verdict"] += f" ({len(r['offsets_all'])} different answers)"
                 print(f"{1e3 * r['time']['median']:10.3f} ms  {r['verdict']}",
                       file=sys.stderr)
                 medians = (prev or {}).get("round_medians", []) + [r["time"]["median"]]

@@ -38,34 +38,44 @@ def _emit(obj: dict) -> None:
     print("RESULT " + json.dumps(obj, default=float), flush=True)
 
 
-def _timed(fn, budget: float, max_reps: int, min_total: float):
+def _summary(times, phases, outs) -> dict:
+    skip = 1 if len(times) >= 3 else 0
+    body, ph = times[skip:], phases[skip:]
+    core = [t - p.get("setup", 0.0) for t, p in zip(body, ph, strict=True)]
+    names = dict.fromkeys(k for p in ph for k in p)
+    out = dict(outs[-1])
+    out["phases"] = {k: statistics.median(p.get(k, 0.0) for p in ph) for k in names}
+    if "offsets" in out:  # every distinct answer (some peers are not deterministic)
+        out["offsets_all"] = [list(r) for r in dict.fromkeys(tuple(o["offsets"])
+                                                              for o in outs)]
+    out["time"] = {"median": statistics.median(body), "min": min(body), "first": times[0],
+                   "core_median": statistics.median(core), "runs": len(times)}
+    return out
+
+
+def _timed(fn, budget: float, max_reps: int, min_total: float, emit) -> None:
     """Run ``fn`` once, then again while cheap: until ``max_reps`` runs, or at least 5
     runs and ``min_total`` seconds spent, or the next run might pass ``budget / 2``.
-    Returns the last output (with ``phases`` replaced by per-phase medians) and the
-    timing summary; ``core`` is the time without the ``setup`` phase (building the
-    library's objects from the problem arrays)."""
-    times, phases, out = [], [], None
+    After every run ``emit`` gets the summary so far (so a later repeat that hits the
+    parent's time limit loses nothing): the last output, with ``phases`` replaced by
+    per-phase medians, and the timing; ``core`` is the time without the ``setup`` phase
+    (building the library's objects from the problem arrays). The median is over the
+    runs after the first (warm-up) when there are at least three."""
+    times, phases, outs = [], [], []
     t_start = time.perf_counter()
     while True:
         t0 = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t0)
         phases.append(out.get("phases", {}))
+        outs.append(out)
         spent = time.perf_counter() - t_start
-        if len(times) >= max_reps:
-            break
-        if len(times) >= 5 and spent >= min_total:
-            break
-        if spent + times[-1] > 0.5 * budget:
-            break
-    skip = 1 if len(times) >= 3 else 0
-    body, ph = times[skip:], phases[skip:]
-    core = [t - p.get("setup", 0.0) for t, p in zip(body, ph, strict=True)]
-    names = dict.fromkeys(k for p in ph for k in p)
-    out = dict(out)
-    out["phases"] = {k: statistics.median(p.get(k, 0.0) for p in ph) for k in names}
-    return out, {"median": statistics.median(body), "min": min(body), "first": times[0],
-                 "core_median": statistics.median(core), "runs": len(times)}
+        final = (len(times) >= max_reps or (len(times) >= 5 and spent >= min_total)
+                 or spent + times[-1] > 0.5 * budget)
+        if final or times[-1] > 0.05:
+            emit(_summary(times, phases, outs) | {"final": final})
+        if final:
+            return
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mrpi-eps", type=float, default=None,
                     help="(ours only) time mrpi_outer(A_K, W, eps) instead")
     a = ap.parse_args(argv)
+    last_ok: list[dict] = []
     try:
         mod = importlib.import_module(PEERS[a.peer])
         mod.import_lib()
@@ -91,17 +102,25 @@ def main(argv: list[str] | None = None) -> int:
         from tube_peers.common import load_problem
 
         prob = load_problem(a.problem)
+        def emit(summary: dict) -> None:
+            last_ok[:] = [{"status": "ok", "version": ver, **summary}]
+            _emit(last_ok[0])
+
         if a.mrpi_eps is not None:
-            out, t = _timed(lambda: mod.run_mrpi(prob, a.mrpi_eps), a.budget, 51, a.min_total)
+            _timed(lambda: mod.run_mrpi(prob, a.mrpi_eps), a.budget, 51, a.min_total, emit)
         else:
-            out, t = _timed(lambda: mod.run(prob, a.N, a.variant), a.budget, a.max_reps,
-                            a.min_total)
-        _emit({"status": "ok", "version": ver, "time": t, **out})
-    except MemoryError:
-        _emit({"status": "memory", "error": "MemoryError (address-space limit)"})
+            _timed(lambda: mod.run(prob, a.N, a.variant), a.budget, a.max_reps, a.min_total,
+                   emit)
     except BaseException as e:  # report, never hang: the parent reads the last line
-        tb = traceback.format_exc(limit=6)
-        _emit({"status": "error", "error": f"{type(e).__name__}: {e}"[:500], "traceback": tb})
+        if isinstance(e, MemoryError):
+            err = {"status": "memory", "error": "MemoryError (address-space limit)"}
+        else:
+            err = {"status": "error", "error": f"{type(e).__name__}: {e}"[:500],
+                   "traceback": traceback.format_exc(limit=6)}
+        if last_ok:  # a repeat failed: keep the runs that finished, say what happened
+            _emit(last_ok[0] | {"note": f"a later repeat failed: {err['error']}"})
+        else:
+            _emit(err)
     return 0
 
 
