@@ -216,7 +216,8 @@ class _Condensed:
     Gauss–Newton Hessian is ``J_wᵀ H_GN J_w`` with ``J_w = ∂w/∂z`` (dense, nz × nz).
     """
 
-    def __init__(self, built: BuiltNLP, fopts: dict[str, Any]) -> None:
+    def __init__(self, built: BuiltNLP, fopts: dict[str, Any], slack_reg: float = 0.0
+                 ) -> None:
         assert built.w_of_z is not None and built.idx_z is not None
         assert built.hess_gn is not None
         nlp = built.nlp
@@ -246,6 +247,13 @@ class _Condensed:
             lam_full[int(r)] = lam_c[i]
         Jw = ca.jacobian(w, z)
         Hc = ca.mtimes([Jw.T, built.hess_gn(w, p, lam_f, lam_full), Jw])
+        # The slacks carry only a linear penalty: a proximal term on them keeps the dense
+        # QP's active-set solvers (qrqp) from cycling. It changes the SQP step, not its
+        # fixed point (the NLP's KKT conditions do not involve the Hessian).
+        n_s = nz - built.idx_u.size
+        if n_s and slack_reg > 0:
+            Hc = Hc + ca.diag(ca.vertcat(ca.DM.zeros(built.idx_u.size),
+                                         slack_reg * ca.DM.ones(n_s)))
         self.hess = _sx(ca.Function("hess_c", [z, p, lam_f, lam_c], [Hc],
                                     ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"]), fopts)
         # sqpmethod's Jacobian oracle, compiled along with the Hessian when jit is on
@@ -302,8 +310,8 @@ class _CondensedSQP:
     """``sqpmethod`` on the condensed NLP (dense QPs), called like the full NLP."""
 
     def __init__(self, built: BuiltNLP, opts: dict[str, Any], name: str,
-                 fopts: dict[str, Any]) -> None:
-        self.c = _Condensed(built, fopts)
+                 fopts: dict[str, Any], slack_reg: float = 0.0) -> None:
+        self.c = _Condensed(built, fopts, slack_reg)
         self.built = built
         self.opts = dict(opts, hess_lag=self.c.hess)
         if self.c.jac_fg is not None:
@@ -358,7 +366,7 @@ class _CondensedRTI:
     """
 
     def __init__(self, built: BuiltNLP, qp: str, full: _CondensedSQP,
-                 fopts: dict[str, Any], tol: float = 1e-6, max_iter: int = 3,
+                 fopts: dict[str, Any], tol: float = 1e-5, max_iter: int = 3,
                  step_tol: float = np.inf) -> None:
         self.c = c = full.c
         self.full = full
@@ -574,11 +582,12 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         fn = ca.nlpsol("lbnmpc_fatrop", "fatrop", built.nlp, _merge(opts, options))
         return SolverChoice(name, _Fatrop(fn, built), ("Solve_Succeeded",))
     condensed = name in ("sqp", "sqp-qrqp", "rti", "rti-qrqp", "sqp-codegen")
-    rti_tol = float(options.pop("rti_tol", 1e-6))
+    rti_tol = float(options.pop("rti_tol", 1e-5))
     rti_max_iter = int(options.pop("rti_max_iter", 3))
     rti_step_tol = float(options.pop("rti_step_tol", np.inf))
     qp = options.pop("qp", None) or {"sqp": "qpoases", "rti": "qpoases",
                                      "sqp-hpipm": "hpipm"}.get(name, "qrqp")
+    slack_reg = float(options.pop("slack_reg", 1e-4 if qp == "qrqp" else 0.0))
     plugin, qopts = _qp_choice(built, qp, dense=condensed)
     # tol_du is on the scaled objective, whose slack penalty puts gradients at O(1e3):
     # 1e-3 is a relative stationarity of ~1e-6. Full steps (no line search): from the
@@ -595,12 +604,13 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         opts = _merge(opts, options)
         for key in ("jit", "compiler", "jit_options"):
             opts.pop(key, None)
-        cond = _CondensedSQP(built, opts, fname, {})
+        cond = _CondensedSQP(built, opts, fname, {}, slack_reg=slack_reg)
         compiled = compile_cached(cond.fn)
         return SolverChoice(name, _Compiled(cond, compiled, tol_pr=1e-6, tol_du=1e-2),
                             (CODEGEN_OK,))
     if condensed:
-        full = _CondensedSQP(built, _merge(opts, options), fname, _jit_options(jit))
+        full = _CondensedSQP(built, _merge(opts, options), fname, _jit_options(jit),
+                             slack_reg=slack_reg)
         if name.startswith("rti"):
             rti = _CondensedRTI(built, qp, full, _jit_options(jit), tol=rti_tol,
                                 max_iter=rti_max_iter, step_tol=rti_step_tol)
