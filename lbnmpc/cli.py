@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .mpc.solvers import SOLVERS as SOLVER_CHOICES
+
 
 def _cmd_design(args: argparse.Namespace) -> int:
     from . import plotting
@@ -21,9 +23,12 @@ def _cmd_design(args: argparse.Namespace) -> int:
         out.stem + "_report")
     report.mkdir(parents=True, exist_ok=True)
     (report / "design.md").write_text(d.summary() + "\n")
-    plotting.save(plotting.plot_tightened(d), report / "tightened_sets.png")
-    plotting.save(plotting.plot_terminal_region(d, None, (0, 1), "Ω in (q1, q2)"),
-                  report / "terminal_q1_q2.png")
+    dims = (2, 3) if d.plant.nx >= 4 else (0, 1)
+    plotting.save(plotting.plot_tightened(d, dims=dims), report / "tightened_sets.png")
+    names = d.plant.state_names
+    plotting.save(plotting.plot_terminal_region(d, None, (0, 1),
+                                                f"Ω in ({names[0]}, {names[1]})"),
+                  report / f"terminal_{names[0]}_{names[1]}.png")
     print(d.summary())
     print(f"\nwrote {out} and {report}/")
     return 0
@@ -54,10 +59,27 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         Z = np.asarray(d.plant.z.map(n)(xs.T, us.T)).reshape(d.plant.nx, d.plant.ntheta, n,
                                                              order="F")
         w = np.einsum("ipn,np->ni", Z, th)
-        inside = bool(np.all(d.W.contains(w, tol=1e-12)))
-        print(f"W covers {n} sampled model errors: {'pass' if inside else 'FAIL'}")
-        if not inside:
+        if d.plant.D is not None:
+            w = w + rng.uniform(d.plant.D.lb, d.plant.D.ub, w.shape)
+        covered = bool(np.all(d.W.contains(w, tol=1e-12)))
+        print(f"W covers {n} sampled model errors: {'pass' if covered else 'FAIL'}")
+        if not covered:
             failures.append("W coverage")
+    else:
+        print("W coverage: skipped (W was given explicitly, or the plant has no θ)")
+    # Ω ⊆ X ⊖ C_N and K Ω ⊆ U ⊖ K C_N, in closed form per facet.
+    Pinv = np.linalg.inv(d.P)
+    xe, ue = d.plant.x_e, d.plant.u_e
+    XN, UN = d.X_tight[d.N], d.U_tight[d.N]
+    sx = XN.H @ xe + np.sqrt(d.alpha * np.einsum("ij,jk,ik->i", XN.H, Pinv, XN.H))
+    HK = UN.H @ d.K
+    su = UN.H @ ue + np.sqrt(d.alpha * np.einsum("ij,jk,ik->i", HK, Pinv, HK))
+    inside = bool(np.all(sx <= XN.h * (1 + 1e-9) + 1e-12) and
+                  np.all(su <= UN.h * (1 + 1e-9) + 1e-12))
+    print(f"terminal set inside the stage-N tightened sets (Ω ⊆ X ⊖ C_N, KΩ ⊆ U ⊖ K C_N): "
+          f"{'pass' if inside else 'FAIL'}")
+    if not inside:
+        failures.append("terminal set containment")
     empty = [k for k, S in enumerate(d.X_tight) if S.is_empty()]
     empty += [k for k, S in enumerate(d.U_tight) if S.is_empty()]
     print(f"tightened sets non-empty: {'pass' if not empty else 'FAIL at stages ' + str(empty)}")
@@ -88,7 +110,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     d = Design.load(args.design)
     sim = d.spec.get("simulation", {})
-    steps = args.steps or int(sim.get("steps", 1500))
+    steps = args.steps if args.steps is not None else int(sim.get("steps", 1500))
+    if steps < 1 or args.noise < 0:
+        print("error: --steps must be >= 1 and --noise >= 0", file=sys.stderr)
+        return 2
     plant = d.plant
     if args.scenario == "tracking":
         if plant.nx != 4:
@@ -103,12 +128,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         x0 = sim.get("stabilize_x0", list(plant.x_e))
         soft = False
     est = None if args.controller == "nmpc" else ConcurrentLearningEstimator(plant)
-    c = LBNMPC(d, estimator=est, variant=args.controller, solver=args.solver, reference=ref,
-               soft=soft)
+    c = LBNMPC(d, estimator=est, variant=args.controller,
+               solver=args.solver or sim.get("solver", "ipopt"), reference=ref, soft=soft,
+               penalty=float(sim.get("penalty", 1e3)))
     r = simulate(c, x0, steps, noise_std=args.noise, noise_states=[2, 3] if args.noise and
                  plant.nx == 4 else None, seed=args.seed, label=args.controller,
-                 progress=True)
-    r.meta["state_names"] = list(plant.state_names)
+                 integrator=sim.get("integrator", "model"), progress=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     m = r.metrics()
@@ -144,7 +169,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     d = Design.load(args.design)
     res = campaign(d, args.runs, seed=args.seed, variant=args.controller,
                    n_jobs=args.jobs, backend="dask" if args.scheduler else "loky",
-                   scheduler=args.scheduler, out_dir=args.out, n_steps=args.steps)
+                   scheduler=args.scheduler, out_dir=args.out, n_steps=args.steps,
+                   scenario=args.scenario, solver=args.solver)
     print(res.to_markdown())
     return 0
 
@@ -177,8 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--controller", choices=("lbnmpc", "nmpc", "ampc"), default="lbnmpc",
                    help="LBNMPC (cost on the learned, constraints on the nominal model), "
                    "NMPC (nominal only), AMPC (learned model for both)")
-    s.add_argument("--solver", choices=("ipopt", "sqp", "rti", "sqp-exact"), default="ipopt",
-                   help="NLP solver")
+    s.add_argument("--solver", choices=SOLVER_CHOICES, default=None,
+                   help="NLP solver (default: the spec's simulation.solver)")
     s.add_argument("--noise", type=float, default=0.0,
                    help="std of Gaussian noise on the measured velocities")
     s.add_argument("--steps", type=int, default=None, help="samples (default from the spec)")
@@ -199,6 +225,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--scheduler", default=None, help="Dask scheduler address (a cluster)")
     c.add_argument("--controller", choices=("lbnmpc", "nmpc", "ampc"), default="lbnmpc")
     c.add_argument("--steps", type=int, default=300, help="samples per run")
+    c.add_argument("--scenario", choices=("tracking", "regulation"), default="tracking",
+                   help="the paper's moving reference, or regulation to x_e")
+    c.add_argument("--solver", choices=SOLVER_CHOICES, default="ipopt", help="NLP solver")
     c.add_argument("--seed", type=int, default=0, help="campaign seed")
     c.add_argument("--out", required=True, help="output folder (resumable)")
     c.set_defaults(func=_cmd_campaign)
@@ -215,8 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     except SpecError as exc:
         print(f"error in spec: {exc}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except (FileNotFoundError, ValueError, TypeError, KeyError) as exc:
+        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
 
 

@@ -158,6 +158,10 @@ class Design:
         if int(data.get("format_version", -1)) != FORMAT_VERSION:
             raise ValueError(f"design file format version {data.get('format_version')} is "
                              f"not supported (this lbnmpc reads version {FORMAT_VERSION})")
+        missing = [k for k in ("plant", "Q", "R", "N", "terminal", "K_tube", "W", "tube",
+                               "tightening") if k not in data]
+        if missing:
+            raise ValueError(f"design file is missing the entries {missing}")
         plant = Plant.from_dict(data["plant"])
         nx = plant.nx
 

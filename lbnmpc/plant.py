@@ -30,6 +30,13 @@ Time = Literal["discrete", "continuous"]
 _EQ_TOL = 1e-8
 
 
+def _check_sizes(nx: Any, nu: Any, ntheta: Any) -> None:
+    """Reject bad dimensions before any CasADi symbol is made from them."""
+    for name, v, low in (("nx", nx, 1), ("nu", nu, 1), ("ntheta", ntheta, 0)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+
+
 def _call_user(fn: Callable[..., Any], x, u, theta, ntheta: int, what: str):
     """Call ``fn(x, u)`` or ``fn(x, u, theta)`` depending on its signature."""
     try:
@@ -118,6 +125,8 @@ class Plant:
         if self.Ts is not None:
             object.__setattr__(self, "Ts", positive(self.Ts, "Ts"))
         nx, nu, p = self.nx, self.nu, self.ntheta
+        if p and self.theta_nominal is None:
+            raise ValueError(f"theta_nominal is required for a plant with ntheta={p}")
         tn = as_vector(self.theta_nominal if p else np.zeros(0), "theta_nominal", p)
         object.__setattr__(self, "theta_nominal", tn)
         if self.theta_true is not None:
@@ -225,6 +234,7 @@ class Plant:
             X, U, D, x_e, u_e, name, state_names, input_names, theta_names).
         """
         Ts = positive(Ts, "Ts")
+        _check_sizes(nx, nu, ntheta)
         if method != "euler":
             raise ValueError(f"method must be 'euler' (the only θ-affine scheme), got {method!r}")
         x = ca.SX.sym("x", nx)
@@ -245,6 +255,7 @@ class Plant:
 
         ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords.
         """
+        _check_sizes(nx, nu, ntheta)
         x = ca.SX.sym("x", nx)
         u = ca.SX.sym("u", nu)
         th = ca.SX.sym("theta", ntheta)
@@ -439,6 +450,19 @@ def _split_affine(expr: ca.SX, x: ca.SX, u: ca.SX, th: ca.SX, what: str
                 f"{deps}; write the model as f0(x, u) + z(x, u) theta (e.g. use 1/m as the "
                 f"parameter instead of m)")
         f0 = ca.substitute(expr, th, ca.SX.zeros(p))
+        # AD sees through if_else/sign branches as piecewise constant; compare numerically
+        # too, so a model whose θ-dependence switches is caught.
+        full = ca.Function("full", [x, u, th], [expr])
+        split = ca.Function("split", [x, u, th], [f0 + ca.mtimes(z, th)])
+        rng = np.random.default_rng(12345)
+        for _ in range(8):
+            args = (rng.uniform(-1, 1, nx), rng.uniform(-1, 1, u.shape[0]),
+                    rng.normal(0, 3, p))
+            a, b = np.asarray(full(*args)).ravel(), np.asarray(split(*args)).ravel()
+            if np.all(np.isfinite(a)) and not np.allclose(a, b, rtol=1e-9, atol=1e-9):
+                raise ValueError(f"{what} is not affine in theta: f0 + z theta differs from "
+                                 f"the model by {np.abs(a - b).max():.3g} at a test point "
+                                 "(a branch on theta, e.g. if_else or sign?)")
     return (ca.Function("f0", [x, u], [f0], ["x", "u"], ["x_next"]),
             ca.Function("z", [x, u], [z], ["x", "u"], ["z"]))
 

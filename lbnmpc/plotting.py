@@ -5,13 +5,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from .simulation import SimulationResult
 
-from .simulation import SimulationResult  # noqa: E402
+
+def _subplots(nrows: int = 1, ncols: int = 1, figsize=(8, 4), **kw):
+    """A figure outside pyplot's global figure manager (no backend switch, no leaks)."""
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(nrows, ncols, **kw)
 
 
 def _names(r: SimulationResult, n: int) -> list[str]:
@@ -21,7 +24,7 @@ def _names(r: SimulationResult, n: int) -> list[str]:
 def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: bool = False):
     """States (or tracking errors) of several closed loops, with the reference."""
     nx = results[0].x.shape[1]
-    fig, axes = plt.subplots(nx, 1, figsize=(8, 1.9 * nx), sharex=True)
+    fig, axes = _subplots(nx, 1, figsize=(8, 1.9 * nx), sharex=True)
     for i, ax in enumerate(np.atleast_1d(axes)):
         for r in results:
             y = r.x[:, i] - r.x_ref[:, i] if errors else r.x[:, i]
@@ -41,7 +44,7 @@ def plot_inputs(results: Sequence[SimulationResult], u_max: float | None = None,
                 title: str = ""):
     """Inputs with the input bounds."""
     nu = results[0].u.shape[1]
-    fig, axes = plt.subplots(nu, 1, figsize=(8, 2.2 * nu), sharex=True)
+    fig, axes = _subplots(nu, 1, figsize=(8, 2.2 * nu), sharex=True)
     for i, ax in enumerate(np.atleast_1d(axes)):
         for r in results:
             ax.plot(r.t[:-1], r.u[:, i], label=r.label)
@@ -61,7 +64,7 @@ def plot_estimates(results: Sequence[SimulationResult], names: Sequence[str] = (
                    title: str = ""):
     """θ̂ against the true θ, and the estimation errors."""
     p = results[0].theta_hat.shape[1]
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    fig, axes = _subplots(2, 1, figsize=(8, 5), sharex=True)
     for r in results:
         for j in range(p):
             nm = names[j] if j < len(names) else f"theta{j + 1}"
@@ -80,7 +83,7 @@ def plot_estimates(results: Sequence[SimulationResult], names: Sequence[str] = (
 
 def plot_cost(results: Sequence[SimulationResult], title: str = "", optimal: bool = True):
     """Optimal cost V_N per step (or the realized stage cost), log scale."""
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig, ax = _subplots(1, 1, figsize=(8, 3.5))
     for r in results:
         y = r.optimal_cost if optimal else r.stage_cost
         ax.semilogy(r.t[:-1], np.maximum(y, 1e-12), label=r.label)
@@ -96,7 +99,7 @@ def plot_cost(results: Sequence[SimulationResult], title: str = "", optimal: boo
 def plot_terminal_region(design, result: SimulationResult | None = None,
                          dims: tuple[int, int] = (0, 1), title: str = ""):
     """The 2-D section of Ω (through x_e) with a trajectory."""
-    fig, ax = plt.subplots(figsize=(5, 5))
+    fig, ax = _subplots(1, 1, figsize=(5, 5))
     P = np.asarray(design.P)[np.ix_(dims, dims)]
     # Section of the ellipsoid with the other coordinates at x_e.
     L = np.linalg.cholesky(np.linalg.inv(P / design.alpha))
@@ -119,7 +122,7 @@ def plot_terminal_region(design, result: SimulationResult | None = None,
 
 def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int] | None = None):
     """X, X ⊖ C_k and C_k in a 2-D plane."""
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
+    fig, axes = _subplots(1, 2, figsize=(10, 4.5))
     N = design.N
     stages = list(range(0, N + 1, max(1, N // 4))) if stages is None else list(stages)
     for k in stages:
@@ -141,5 +144,4 @@ def save(fig, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

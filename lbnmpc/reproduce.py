@@ -42,7 +42,6 @@ def _run(design, spec, label, *, variant="lbnmpc", learning=True, noise=0.0, ste
                  integrator=sim.get("integrator", "model"), noise_std=noise,
                  noise_states=[2, 3] if noise else None, seed=int(sim.get("seed", 0)),
                  label=label, progress=progress)
-    r.meta["state_names"] = list(plant.state_names)
     return r
 
 
@@ -150,11 +149,13 @@ def _claims(design, R: dict[str, SimulationResult]) -> list[Claim]:
     c.append(Claim("Fig. 5", "The inputs satisfy |u| <= 5", m["lbnmpc"]["input_violations"] == 0,
                    f"{m['lbnmpc']['input_violations']} violations, smallest margin "
                    f"{m['lbnmpc']['min_input_margin']:.3g}"))
+    Jt = R["lbnmpc"].optimal_cost
+    decreasing = float(np.mean(np.diff(Jt[np.isfinite(Jt)]) <= 0))
     c.append(Claim("Fig. 6", "The optimal cost decreases and converges to (near) zero",
-                   bool(R["lbnmpc"].optimal_cost[-1] < 1e-2 * R["lbnmpc"].optimal_cost[0]),
+                   bool(Jt[-1] < 1e-2 * Jt[0]),
                    f"V_N from {R['lbnmpc'].optimal_cost[0]:.4g} to "
-                   f"{R['lbnmpc'].optimal_cost[-1]:.4g} (tracking a moving reference: V_N "
-                   "does not reach 0)"))
+                   f"{R['lbnmpc'].optimal_cost[-1]:.4g}; it decreases in {100 * decreasing:.0f} % "
+                   "of the steps (a moving reference: V_N is not a Lyapunov function here)"))
     c.append(Claim("Fig. 7", "Position tracking stays good under velocity noise "
                    "σ = 1e-3 and 3e-3", bool(max(pos_rmse["noise1"], pos_rmse["noise3"])
                                             < 2 * pos_rmse["lbnmpc"] + 5e-3),
@@ -173,10 +174,15 @@ def _claims(design, R: dict[str, SimulationResult]) -> list[Claim]:
                    cost["lbnmpc"] < min(cost["ampc"], cost["nmpc"]),
                    f"total cost LBNMPC {cost['lbnmpc']:.6g}, AMPC {cost['ampc']:.6g}, NMPC "
                    f"{cost['nmpc']:.6g}"))
-    c.append(Claim("(ours)", "LBNMPC keeps the true state in X and the input in U",
-                   m["lbnmpc"]["state_violations"] == 0 and m["lbnmpc"]["input_violations"] == 0,
-                   f"state violations {m['lbnmpc']['state_violations']}, smallest state margin "
-                   f"{m['lbnmpc']['min_state_margin']:.3g}"))
+    ml = m["lbnmpc"]
+    c.append(Claim("(ours)", "LBNMPC keeps the true state in X and the input in U, with the "
+                   "guarantee's premise (model error in W, state in W's region) checked",
+                   ml["state_violations"] == 0 and ml["input_violations"] == 0
+                   and ml["model_error_outside_W"] == 0 and ml["steps_outside_W_region"] == 0,
+                   f"state violations {ml['state_violations']}, smallest state margin "
+                   f"{ml['min_state_margin']:.3g}; model errors outside W "
+                   f"{ml['model_error_outside_W']}, steps outside W's region "
+                   f"{ml['steps_outside_W_region']}"))
     c.append(Claim("(ours)", "AMPC (constraints on the learned model) violates X",
                    m["ampc"]["state_violations"] > 0,
                    f"AMPC state violations {m['ampc']['state_violations']}, smallest margin "

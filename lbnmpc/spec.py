@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .mpc.solvers import SOLVERS
 from .plant import Plant
 from .plants import chen_allgower, two_link_manipulator
 
@@ -45,7 +46,7 @@ CHOICES = {
     "design.tube_gain": ("lqr", "terminal", "zero"),
     "design.W_method": ("auto", "optimize", "sample", "interval"),
     "design.terminal_method": ("lqr", "lmi"),
-    "simulation.solver": ("ipopt", "sqp", "rti", "sqp-exact"),
+    "simulation.solver": SOLVERS,
     "simulation.soft": (False, True, "terminal", "all"),
     "simulation.integrator": ("model", "rk4", "euler"),
 }
@@ -105,7 +106,33 @@ def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
                          {"lower": list, "upper": list})
             if set(design[region]) != {"lower", "upper"}:
                 raise SpecError(f"design.{region}: needs both lower and upper")
+            for side in ("lower", "upper"):
+                vals = design[region][side]
+                if not all(isinstance(v, int | float) and not isinstance(v, bool)
+                           for v in vals):
+                    raise SpecError(f"design.{region}.{side}: must be a list of numbers, got "
+                                    f"{vals!r}")
     sim = _check_table(data.get("simulation", {}), "simulation", SIMULATION_KEYS)
+    if "steps" in sim and sim["steps"] < 1:
+        raise SpecError(f"simulation.steps: must be >= 1, got {sim['steps']}")
+    if "penalty" in sim and not sim["penalty"] > 0:
+        raise SpecError(f"simulation.penalty: must be > 0, got {sim['penalty']}")
+    for key in ("x0", "stabilize_x0"):
+        if key in sim and not all(isinstance(v, int | float) and not isinstance(v, bool)
+                                  for v in sim[key]):
+            raise SpecError(f"simulation.{key}: must be a list of numbers, got {sim[key]!r}")
+    for key in ("verify_samples", "W_samples"):
+        if key in design and design[key] < 1:
+            raise SpecError(f"design.{key}: must be >= 1, got {design[key]}")
+    for key in ("tau", "W_margin"):
+        if key in design and not design[key] >= 0:
+            raise SpecError(f"design.{key}: must be >= 0, got {design[key]}")
+    for key in ("Q", "R", "Q_tube", "R_tube"):
+        v = design.get(key)
+        if isinstance(v, list) and not all(isinstance(e, int | float) and
+                                           not isinstance(e, bool) for e in v):
+            raise SpecError(f"design.{key}: must be a number or a list of numbers (the "
+                            f"diagonal), got {v!r}")
     return {"plant": {"name": name, **plant}, "design": design, "simulation": sim}
 
 
@@ -129,12 +156,32 @@ def plant_from_spec(spec: dict[str, Any]) -> Plant:
     factory = PLANTS[name][0]
     if "theta_box" in opts:
         tb = opts["theta_box"]
-        opts["theta_box"] = (tuple(tb[0]), tuple(tb[1])) if name != "chen_allgower" \
-            else tuple(tb)
+        if name == "chen_allgower":
+            if len(tb) != 2 or not all(isinstance(v, int | float) for v in tb):
+                raise SpecError("plant.theta_box: must be [lower, upper] of mu")
+            opts["theta_box"] = tuple(tb)
+        else:
+            if len(tb) != 2 or not all(isinstance(v, list) for v in tb):
+                raise SpecError("plant.theta_box: must be [[lower p5, lower p7], [upper p5, "
+                                f"upper p7]], got {tb!r}")
+            opts["theta_box"] = (tuple(tb[0]), tuple(tb[1]))
     try:
-        return factory(**opts)
+        plant = factory(**opts)
     except (TypeError, ValueError) as exc:
         raise SpecError(f"plant: {exc}") from exc
+    sim = spec.get("simulation", {})
+    for key in ("x0", "stabilize_x0"):
+        if key in sim and len(sim[key]) != plant.nx:
+            raise SpecError(f"simulation.{key}: needs {plant.nx} entries (the plant's states "
+                            f"{', '.join(plant.state_names)}), got {len(sim[key])}")
+    design = spec.get("design", {})
+    for region, n in (("W_region_x", plant.nx), ("W_region_u", plant.nu)):
+        if region in design:
+            for side in ("lower", "upper"):
+                if len(design[region][side]) != n:
+                    raise SpecError(f"design.{region}.{side}: needs {n} entries, got "
+                                    f"{len(design[region][side])}")
+    return plant
 
 
 def _weight(val: Any) -> Any:

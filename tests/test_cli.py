@@ -95,3 +95,30 @@ def test_help_runs():
     out = subprocess.run([sys.executable, "-m", "lbnmpc.cli", "simulate", "--help"],
                          capture_output=True, text=True, check=True).stdout
     assert "--controller" in out and "--noise" in out
+
+
+def test_second_plant_through_the_cli(tmp_path):
+    spec = tmp_path / "ca.toml"
+    spec.write_text('[plant]\nname = "chen_allgower"\n[design]\nN = 10\nQ = 0.5\nR = 1.0\n'
+                    'tau = 0.5\nverify_samples = 2000\n'
+                    'W_region_x = { lower = [-0.5, -0.5], upper = [0.5, 0.5] }\n'
+                    'W_region_u = { lower = [-1.0], upper = [1.0] }\n'
+                    '[simulation]\nstabilize_x0 = [0.2, -0.2]\n')
+    assert main(["design", str(spec), "-o", str(tmp_path / "ca.lbn"), "--quiet"]) == 0
+    assert main(["verify", str(tmp_path / "ca.lbn"), "--samples", "2000"]) == 0
+    assert main(["simulate", str(tmp_path / "ca.lbn"), "--scenario", "stabilize", "--steps",
+                 "20", "--out", str(tmp_path / "s")]) == 0
+
+
+@pytest.mark.parametrize("text, match", [
+    ('theta_box = [0.3, 1.2]', r"plant\.theta_box"),
+    ('Ts = -1.0', r"plant: Ts"),
+])
+def test_bad_plant_values(tmp_path, text, match):
+    import tomllib
+
+    from lbnmpc.spec import plant_from_spec
+
+    data = tomllib.loads(f'[plant]\nname = "two_link_manipulator"\n{text}\n[design]\nN = 7\n')
+    with pytest.raises(SpecError, match=match):
+        plant_from_spec(parse_spec(data))

@@ -156,3 +156,21 @@ def test_numeric_calls_check_shapes(arm):
         arm.step([0, 0, 0, 0], [np.nan, 0])
     with pytest.raises(ValueError, match="integrator"):
         arm.simulate_step(np.zeros(4), np.zeros(2), integrator="bogus")
+
+
+def test_branching_on_theta_is_caught():
+    with pytest.raises(ValueError, match="not affine in theta"):
+        Plant.from_continuous(lambda x, u, th: [x[1], ca.if_else(th[0] > 0, x[0], -x[0]) + u[0]],
+                              nx=2, nu=1, Ts=0.1, ntheta=1, theta_nominal=[1.0])
+
+
+@pytest.mark.parametrize("nx, nu", [(-1, 1), (2.5, 1), (2, 0)])
+def test_bad_sizes_are_clear_errors(nx, nu):
+    with pytest.raises(ValueError, match="must be an integer"):
+        Plant.from_discrete(lambda x, u: [x[0]], nx=nx, nu=nu)
+
+
+def test_missing_theta_nominal():
+    with pytest.raises(ValueError, match="theta_nominal is required"):
+        Plant.from_continuous(lambda x, u, th: [th[0] * x[0] + u[0]], nx=1, nu=1, Ts=0.1,
+                              ntheta=1)
