@@ -1,20 +1,24 @@
 """Turn an :class:`~lbnmpc.mpc.problem.OCPSpec` into one CasADi NLP, once.
 
 Multiple shooting in the stage-structured layout that OCP solvers (``fatrop``, ``hpipm``)
-detect: the decision vector is ``[X_0, U_0, X_1, U_1, …, X_N, U_N]`` with
+detect: the decision vector is ``[X_0, U_0, X_1, U_1, …, U_{N−1}, X_N]`` with
 
 * ``X_0 = x_0`` (the measured state, a variable fixed by the equality ``x_0 − x = 0``),
-  ``X_k = (x̄_k, x̂_k)`` for k ≥ 1 (a variant that does not use a trajectory leaves it
-  out);
-* ``U_k = (ũ_k, s_k)`` for k < N, ``U_N = (s_N, s_term)``: the slack ``s_k`` of the
-  softened state constraints of stage k (k ≥ 1) and the slack of the terminal constraint
-  live in the control vector of the stage whose constraints they relax, so every
-  constraint touches one stage only;
+  ``X_k = (x̄_k, x̂_k)`` for 1 ≤ k < N (a variant that does not use a trajectory leaves
+  it out) and ``X_N = (x̄_N, x̂_N, σ_N)``;
+* ``U_k = (ũ_k, s_k)``: the slack ``s_k`` of the softened state rows of stage k
+  (1 ≤ k < N) is a control of that stage, so every constraint touches one stage only.
+  The last stage has no controls in fatrop/hpipm, so its slacks σ_N (state rows of
+  stage N, terminal ellipsoid) are states, carried from extra controls v of stage
+  N − 1 by the gap rows ``σ_N − v = 0``;
 
 and the constraint vector ``[gap_0, c_0, gap_1, c_1, …, gap_{N−1}, c_{N−1}, c_N]`` with
 the gaps written as ``X_{k+1} − F(X_k, U_k)`` and ``c_k`` the stage-k rows (the x_0
 equality, non-box input rows, the state rows of softened or non-box X_k, the terminal
 ellipsoid). Axis-aligned constraint sets of hard constraints become variable bounds.
+``BuiltNLP`` also carries the stage dimensions, and ``w_of_z`` — the full decision
+vector from the inputs and slacks alone (states simulated), for condensed solvers.
+Only the slacks a spec needs exist (``idx_s`` lists them in ``need_fn``'s order).
 """
 
 from __future__ import annotations
@@ -68,8 +72,8 @@ class BuiltNLP:
     hess_gn: ca.Function | None = field(default=None)
     #: Index of the variable x_0 (fixed to the measurement by an equality constraint).
     idx_x0: NDArray[np.int_] | None = field(default=None)
-    #: Stage structure (length N + 1 each): state, control and stage-constraint counts,
-    #: in the form of the ``N``/``nx``/``nu``/``ng`` options of fatrop and hpipm.
+    #: Stage structure: state and stage-constraint counts (length N + 1) and control
+    #: counts (length N; fatrop/hpipm take ``nu + [0]``), as their ``nx``/``ng``/``nu``.
     stage_nx: list[int] = field(default_factory=list)
     stage_nu: list[int] = field(default_factory=list)
     stage_ng: list[int] = field(default_factory=list)

@@ -6,47 +6,69 @@ result dict with ``x, f, g, lam_x, lam_g``) and has ``stats()`` with ``return_st
 and ``iter_count``. All of them
 
 * put the measured state (the first ``nx`` entries of ``p``) into the initial guess of
-  the variable ``x_0`` (it is fixed by an equality, so the guess only matters for the
-  first linearization, but there it matters: a real-time iteration linearizes there);
-* evaluate the NLP in SX (``expand``), the largest single speed-up on a problem this
-  small (an MX graph walk costs more than the arithmetic).
+  the variable ``x_0`` (fixed by an equality: the guess matters only for the first
+  linearization, which for a real-time iteration is the only one);
+* evaluate the NLP in SX (``expand``);
+* call CasADi through its buffer interface (preallocated numpy arrays): a plain
+  ``Function.__call__`` converts every numpy argument to a DM, 20–50 µs each, which on a
+  problem this small cost more than the solve itself.
 
 Names
 -----
 ``"ipopt"``
     Interior point, exact Hessian (robust default).
 ``"sqp"``
-    CasADi ``sqpmethod`` with the Gauss–Newton Hessian of
-    :func:`~lbnmpc.mpc.builder._gauss_newton_hessian` and ``hpipm``, the Riccati-based
-    interior-point QP solver, on the stage structure of the NLP (``N``, ``nx``, ``nu``,
-    ``ng`` from :class:`~lbnmpc.mpc.builder.BuiltNLP`); iterated to convergence.
-``"sqp-qrqp"``, ``"sqp-qpoases"``
-    The same with the sparse active-set ``qrqp`` or the dense ``qpOASES``.
+    Gauss–Newton SQP (CasADi ``sqpmethod``, full steps) on the *condensed* NLP: the
+    states are simulated from the inputs (builder's ``w_of_z``), leaving the N·nu
+    inputs and the slacks (16–22 variables here), whose dense QPs ``qpOASES`` solves in
+    tens of µs. The Gauss–Newton Hessian is ``J_wᵀ H_GN J_w`` with
+    ``H_GN`` of :func:`~lbnmpc.mpc.builder._gauss_newton_hessian`. Iterated to
+    convergence (``tol_pr`` 1e-8; ``tol_du`` 1e-3 on the scaled objective, whose slack
+    penalty puts gradients at O(1e3)); same minimizer as the full NLP.
+``"sqp-qrqp"``
+    The same with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops its
+    cycling on the dense QPs).
+``"sqp-ms"``, ``"sqp-hpipm"``
+    ``sqpmethod`` on the full multiple-shooting NLP with ``qrqp``, or with ``hpipm`` (the
+    Riccati interior-point QP solver) on the stage structure of the NLP (``N``, ``nx``,
+    ``nu``, ``ng`` from :class:`~lbnmpc.mpc.builder.BuiltNLP`).
 ``"sqp-exact"``
-    ``sqpmethod`` + ``qrqp`` with the exact Hessian (convexified).
+    ``sqpmethod`` + ``qrqp`` with the exact (regularized) Hessian. Diagnostic only: on
+    the manipulator the exact Hessian is strongly indefinite (multiplier × dynamics
+    curvature) and it does not converge.
 ``"fatrop"``
-    The structure-exploiting interior-point NLP solver, exact Hessian, on the same
-    stage structure.
+    The structure-exploiting interior-point NLP solver (exact Hessian) on the stage
+    structure. Converges on the nominal NMPC; on the soft-terminal LBNMPC it stalls
+    under heavy inertia regularization near the step where the slack reaches zero, and
+    the controller falls back (reported).
 ``"rti"``
-    Real-time iteration: one Gauss–Newton QP per sample from the shifted previous
-    solution (``hpipm``); the first call, and any call without multipliers (after a
-    fallback), runs the converged ``"sqp"`` instead. Judged by the controller's own
-    residual check.
+    Real-time iteration on the condensed NLP: one Gauss–Newton QP (``qpOASES``) from
+    the shifted previous solution; another one (up to ``rti_max_iter`` = 3) only while
+    the new point violates a hard row by more than ``rti_tol`` = 1e-5 (with hard
+    tightened state bounds a single step leaves O(|Δu|²) violations that the
+    controller's check would reject). ``rti_step_tol`` (default off) also iterates
+    while an input moves more than that. The first call, and any call without
+    multipliers (after a fallback), runs the converged ``"sqp"`` (RTI initialization).
 ``"rti-qrqp"``
     The same with ``qrqp``.
 ``"sqp-codegen"``
     ``"sqp-qrqp"`` generated as one C function, compiled with the system C compiler and
-    cached on disk by the hash of the generated code (built once, loaded in
-    milliseconds afterwards). A compiled function has no solver statistics, so its
-    status comes from our own check of the returned point: the constraint residuals
-    and the stationarity of the Lagrangian (see :class:`_Compiled`).
+    cached on disk by the hash of the generated code (:func:`compile_cached`: seconds
+    once, milliseconds afterwards). A compiled function has no solver statistics, so
+    its status comes from our own check of the returned point: the constraint
+    residuals and the stationarity of the Lagrangian (see :class:`_Compiled`).
+
+``jit=True`` compiles the SX functions of ``"sqp"``/``"rti"`` (Hessian, Jacobian oracle,
+linearization, result map) through the same cache; for the others it sets CasADi's
+``jit`` options (recompiled at every build).
 
 Known traps (issue 6): osqp is not offered (its ADMM accuracy, ~1e-4, is too low for
 the SQP to converge); the nominal trajectory and the slacks carry no curvature, so the
 Gauss–Newton Hessian gets a 1e-8 diagonal there; the gap rows are ``x_{k+1} − F`` in
 stage order so that ``fatrop``/``hpipm`` see the OCP structure; ``qrqp`` cycles between
 "dropped/enforced for regularity" on its default 1e-8 dual tolerance when the
-multipliers are O(1e3) (soft constraints), so it gets 1e-6.
+multipliers are O(1e3) (soft constraints), so it gets 1e-6 (sparse) or 1e-4 (dense);
+hpipm's default replacement of infinite bounds (1e8) stalls its iterations, 1e4 does not.
 """
 
 from __future__ import annotations
