@@ -26,6 +26,8 @@ class Reference:
     def __post_init__(self) -> None:
         x = as_matrix(self.x, "reference x")
         u = as_matrix(self.u, "reference u")
+        if x.shape[0] == 0 or u.shape[0] == 0:
+            raise ValueError("a reference needs at least one state and one input sample")
         if u.shape[0] not in (x.shape[0], x.shape[0] - 1):
             raise ValueError(f"reference u must have {x.shape[0] - 1} or {x.shape[0]} rows "
                              f"(one per x sample), got {u.shape[0]}")
@@ -45,7 +47,24 @@ class Reference:
         return int(self.u.shape[1])
 
     def window(self, k: int, N: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``(x_r[k..k+N], u_r[k..k+N−1])`` with the last sample held past the end."""
+        """The reference over a horizon.
+
+        Parameters
+        ----------
+        k : int
+            First time index, >= 0.
+        N : int
+            Horizon.
+
+        Returns
+        -------
+        x_r : ndarray, shape (N + 1, nx)
+            ``x_r(k) .. x_r(k + N)``, the last sample held past the end.
+        u_r : ndarray, shape (N, nu)
+            ``u_r(k) .. u_r(k + N − 1)``.
+        """
+        if k < 0:
+            raise ValueError(f"reference index k must be >= 0, got {k}")
         ix = np.minimum(np.arange(k, k + N + 1), self.x.shape[0] - 1)
         iu = np.minimum(np.arange(k, k + N), self.u.shape[0] - 1)
         return self.x[ix], self.u[iu]

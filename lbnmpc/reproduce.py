@@ -78,7 +78,7 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
     plant = design.plant
     Tst = min(int(steps or spec["simulation"].get("steps", 1500)), 300)
     ref0 = Reference.constant(plant.x_e, plant.u_e)
-    x0s = spec["simulation"].get("stabilize_x0", [0.03, -0.02, 0.0, 0.05])
+    x0s = spec["simulation"].get("stabilize_x0", list(plant.x_e))
     t = time.perf_counter()
     runs["stabilize"] = _run(design, spec, "LBNMPC stabilization", steps=Tst, reference=ref0,
                              x0=x0s, soft=False)

@@ -20,9 +20,11 @@ class Estimator(Protocol):
     """What the controller needs of a parameter estimator."""
 
     @property
-    def theta_hat(self) -> NDArray[np.float64]: ...
+    def theta_hat(self) -> NDArray[np.float64]:
+        """The current estimate θ̂."""
 
-    def update(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]: ...
+    def update(self, x: ArrayLike, u: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Take ``x(k)`` and the input ``u(k−1)`` held since the last call (None first)."""
 
 
 def problem_data(design: Any) -> ProblemData:
@@ -101,6 +103,10 @@ class LBNMPC:
                             soft=soft, penalty=penalty,
                             input_cost=input_cost,  # type: ignore[arg-type]
                             terminal=terminal)
+        if estimator is not None and not (hasattr(estimator, "update")
+                                          and hasattr(estimator, "theta_hat")):
+            raise TypeError("estimator must have update(x, u) and theta_hat (e.g. a "
+                            "lbnmpc.estimator.ConcurrentLearningEstimator)")
         self.estimator = estimator
         self.learning = learning
         if reference is None:
@@ -215,10 +221,29 @@ class LBNMPC:
     def step(self, x: ArrayLike, k: int | None = None) -> NDArray[np.float64]:
         """Compute the input for the measured state ``x`` at time index ``k``.
 
-        Never raises on a solver failure: it applies the shifted previous plan with a
-        ``K`` tail (Lemma 1's candidate) and records ``fallback=True`` in
-        :attr:`last`. Raises ``ValueError`` for a measurement of the wrong shape or with
-        NaN/inf entries (the estimator and the warm start are left untouched).
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            The measured state; it initializes both predicted trajectories (eq. 11).
+        k : int, optional
+            Time index into the reference (default: one past the previous call).
+
+        Returns
+        -------
+        ndarray, shape (nu,)
+            The input to apply, ``ũ*(0)``. Diagnostics are in :attr:`last`.
+
+        Raises
+        ------
+        ValueError
+            For a measurement of the wrong shape or with NaN/inf entries, or a negative
+            ``k`` (the estimator and the warm start are left untouched).
+
+        Notes
+        -----
+        Never raises on a solver failure: it applies Lemma 1's candidate (the shifted plan
+        with the tube-gain correction and a terminal-feedback tail) and records
+        ``fallback=True`` in :attr:`last`.
         """
         plant = self.data.plant
         b = self.built
@@ -228,6 +253,8 @@ class LBNMPC:
             raise ValueError(f"measured state x has non-finite entries {x}; a NaN "
                              f"measurement cannot be controlled on — filter or hold it")
         k = self._k if k is None else int(k)
+        if k < 0:
+            raise ValueError(f"time index k must be >= 0, got {k}")
         if self.estimator is not None and self.learning:
             # The estimator's convention: update(x(0)) first, then update(x(k), u(k-1)).
             if self._u_prev is None:
