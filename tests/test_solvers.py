@@ -223,3 +223,46 @@ def test_fatrop_failures_are_reported(arm, arm_design, ref):
     for h in c.history:
         assert h.success or (h.fallback and "fatrop_return_flag" in h.status)
     assert sum(h.success for h in c.history) >= 0.8 * len(c.history)
+
+
+def test_stabilization_matches_ipopt(arm_design):
+    """Small objective values: the SQP's stationarity tolerance must not stop early."""
+    x0 = np.array([0.03, -0.02, 0.0, 0.05])
+    res = {}
+    for solver in ("ipopt", "sqp", "rti"):
+        c = LBNMPC(arm_design, solver=solver)
+        res[solver] = run_to(c, x0, 40)
+    for solver in ("sqp", "rti"):
+        assert abs(res[solver] - res["ipopt"]) / res["ipopt"] < 1e-4
+
+
+def test_second_plant_cold_start_and_soft():
+    """Chen–Allgower: full Gauss–Newton steps from a cold guess oscillate; the cold start
+    goes to IPOPT and the warm SQP matches it."""
+    from lbnmpc.plants import chen_allgower
+
+    p = chen_allgower()
+    d = design(p, 0.5 * np.eye(2), np.eye(1), 10, tau=0.5, verify=False,
+               W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]))
+    for soft in (False, True):
+        costs = {}
+        for solver in ("ipopt", "sqp"):
+            c = LBNMPC(d, solver=solver, soft=soft)
+            costs[solver] = run_to(c, np.array([0.2, -0.2]), 30)
+            assert not any(h.fallback for h in c.history)
+        assert abs(costs["sqp"] - costs["ipopt"]) / costs["ipopt"] < 1e-4
+
+
+def run_to(c, x0, steps):
+    """Closed loop to the set point; cost Σ |x − x_r|²_Q + |u − u_r|²_R."""
+    x = np.asarray(x0, float)
+    plant = c.data.plant
+    Q, R = c.data.Q, c.data.R
+    cost = 0.0
+    for k in range(steps):
+        u = c.step(x, k)
+        xr, ur = c.reference.window(k, 0)
+        e, du = x - xr[0], u - plant.u_e
+        cost += e @ Q @ e + du @ R @ du
+        x = plant.simulate_step(x, u)
+    return cost

@@ -347,6 +347,8 @@ class _CondensedSQP:
         self.nx = 0 if built.idx_x0 is None else len(built.idx_x0)
         self.idx_sigma, self.idx_carry = built.idx_sigma, built.idx_carry
         self.n_w, self.n_p = built.n_w, built.n_p
+        self.cold: _WithX0 | None = None
+        self._stats: dict[str, Any] | None = None
 
     def use(self, fn: ca.Function) -> None:
         """Solve with ``fn`` (same signature, e.g. the compiled solver) from now on."""
@@ -370,10 +372,18 @@ class _CondensedSQP:
         return r, c.result(r[0], p, r[4], r[3])
 
     def __call__(self, **args: Any) -> dict[str, Any]:
+        if self.cold is not None and (args.get("lam_g0") is None or args.get("lam_x0") is None):
+            # Cold start (first step, or after a fallback): full Gauss–Newton steps from an
+            # arbitrary guess can oscillate (seen on the Chen–Allgower plant); IPOPT's
+            # globalization gets the first solution, the warm SQP takes it from there.
+            sol = self.cold(**args)
+            self._stats = self.cold.stats()
+            return sol
+        self._stats = None
         return self.solve(args)[1]
 
     def stats(self) -> dict[str, Any]:
-        return self.b.stats()
+        return self._stats if self._stats is not None else self.b.stats()
 
 
 class _CondensedRTI:
@@ -605,18 +615,19 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         return SolverChoice(name, _Fatrop(fn, built), ("Solve_Succeeded",))
     condensed = name in ("sqp", "sqp-qrqp", "rti", "rti-qrqp", "sqp-codegen")
     rti_tol = float(options.pop("rti_tol", 1e-5))
+    cold_start = options.pop("cold_start", "ipopt")
     rti_max_iter = int(options.pop("rti_max_iter", 3))
     rti_step_tol = float(options.pop("rti_step_tol", np.inf))
     qp = options.pop("qp", None) or {"sqp": "qpoases", "rti": "qpoases",
                                      "sqp-hpipm": "hpipm"}.get(name, "qrqp")
     slack_reg = float(options.pop("slack_reg", 1e-4 if qp == "qrqp" else 0.0))
     plugin, qopts = _qp_choice(built, qp, dense=condensed)
-    # tol_du is on the scaled objective, whose slack penalty puts gradients at O(1e3):
-    # 1e-3 is a relative stationarity of ~1e-6. Full steps (no line search): from the
-    # shifted warm start the Gauss–Newton step is good, and the L1 merit line search
-    # only shortened the first step (a slack jump) and cost an iteration.
+    # tol_du is absolute, on the scaled objective: 1e-6 (1e-3 stopped early in the
+    # stabilization runs, where the objective is small). Full steps (no line search):
+    # from the shifted warm start the Gauss–Newton step is good, and the L1 merit line
+    # search only shortened the first step (a slack jump) and cost an iteration.
     opts = dict(base, qpsol=plugin, qpsol_options=qopts, print_header=False,
-                print_iteration=False, print_status=False, tol_pr=1e-8, tol_du=1e-3,
+                print_iteration=False, print_status=False, tol_pr=1e-8, tol_du=1e-6,
                 max_iter=50, min_step_size=1e-10, max_iter_ls=0)
     # A step below min_step_size at a point that passes the controller's own residual
     # check is converged in practice.
@@ -633,6 +644,8 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     if condensed:
         full = _CondensedSQP(built, _merge(opts, options), fname, _jit_options(jit),
                              slack_reg=slack_reg)
+        if cold_start == "ipopt":
+            full.cold = make_solver(built, "ipopt").function
         if name.startswith("rti"):
             rti = _CondensedRTI(built, qp, full, _jit_options(jit), tol=rti_tol,
                                 max_iter=rti_max_iter, step_tol=rti_step_tol)
