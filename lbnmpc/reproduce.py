@@ -131,8 +131,11 @@ def _claims(design, R: dict[str, SimulationResult]) -> list[Claim]:
     m = {k: r.metrics() for k, r in R.items()}
     cost = {k: v["total_cost"] for k, v in m.items()}
     late = {k: float(np.sqrt(np.mean(_after(r) ** 2))) for k, r in R.items()}
-    err = np.abs(R["lbnmpc"].theta_hat[-1] - R["lbnmpc"].theta_true) / np.abs(
+    th = R["lbnmpc"].theta_hat
+    err = np.abs(th[-1] - R["lbnmpc"].theta_true) / np.abs(R["lbnmpc"].theta_true)
+    err_half = np.abs(th[len(th) // 2] - R["lbnmpc"].theta_true) / np.abs(
         R["lbnmpc"].theta_true)
+    err0 = np.abs(th[0] - R["lbnmpc"].theta_true) / np.abs(R["lbnmpc"].theta_true)
     st = R["stabilize"]
     V = np.einsum("ki,ij,kj->k", st.x - design.plant.x_e, design.P, st.x - design.plant.x_e)
     J = st.optimal_cost[np.isfinite(st.optimal_cost)]
@@ -143,9 +146,11 @@ def _claims(design, R: dict[str, SimulationResult]) -> list[Claim]:
                    "cost than without", cost["lbnmpc"] < cost["nolearn"],
                    f"total cost {cost['lbnmpc']:.6g} vs {cost['nolearn']:.6g} "
                    f"({100 * (cost['lbnmpc'] / cost['nolearn'] - 1):+.2f} %)"))
-    c.append(Claim("Fig. 4", "The estimates of p5, p7 converge to the true values",
-                   bool(np.all(err < 0.01)),
-                   f"final relative errors {np.round(err, 6).tolist()}"))
+    c.append(Claim("Fig. 4", "The estimates of p5, p7 converge to the true values (we ask: "
+                   "within 1 % by the end of the run)", bool(np.all(err < 0.01)),
+                   f"relative errors {np.round(err0, 4).tolist()} at the start, "
+                   f"{np.round(err_half, 4).tolist()} half-way, {np.round(err, 4).tolist()} "
+                   "at the end"))
     c.append(Claim("Fig. 5", "The inputs satisfy |u| <= 5", m["lbnmpc"]["input_violations"] == 0,
                    f"{m['lbnmpc']['input_violations']} violations, smallest margin "
                    f"{m['lbnmpc']['min_input_margin']:.3g}"))
