@@ -26,8 +26,9 @@ Names
     convergence (``tol_pr`` 1e-8; ``tol_du`` 1e-3 on the scaled objective, whose slack
     penalty puts gradients at O(1e3)); same minimizer as the full NLP.
 ``"sqp-qrqp"``
-    The same with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops its
-    cycling on the dense QPs).
+    The same with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops most of
+    its cycling on the dense QPs). Slower than qpOASES here and less robust: qrqp still
+    hits its iteration limit on some dense QPs (reported; the controller falls back).
 ``"sqp-ms"``, ``"sqp-hpipm"``
     ``sqpmethod`` on the full multiple-shooting NLP with ``qrqp``, or with ``hpipm`` (the
     Riccati interior-point QP solver) on the stage structure of the NLP (``N``, ``nx``,
@@ -50,7 +51,7 @@ Names
     while an input moves more than that. The first call, and any call without
     multipliers (after a fallback), runs the converged ``"sqp"`` (RTI initialization).
 ``"rti-qrqp"``
-    The same with ``qrqp``.
+    The same with ``qrqp`` (same caveat: occasional QP failures, reported as fallbacks).
 ``"sqp-codegen"``
     ``"sqp-qrqp"`` generated as one C function, compiled with the system C compiler and
     cached on disk by the hash of the generated code (:func:`compile_cached`: seconds
