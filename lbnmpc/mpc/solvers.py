@@ -297,19 +297,14 @@ class _Condensed:
         self.slack_pos = np.arange(built.idx_u.size, nz)
         self.need = (ca.Function("need_c", [z, p], [built.need_fn(w, p)]).expand()
                      if built.need_fn is not None else None)
-        self._bounds_key: tuple = ()
-        self._bounds: tuple[NDArray, ...] = ()
 
     def bounds(self, args: dict[str, Any]) -> tuple[NDArray, ...]:
-        key = (id(args["lbx"]), id(args["ubx"]), id(args["lbg"]), id(args["ubg"]))
-        if key != self._bounds_key:  # the controller passes the same arrays every step
-            lbx, ubx = _vec(args["lbx"], self.n_w), _vec(args["ubx"], self.n_w)
-            lbg, ubg = _vec(args["lbg"], self.n_g), _vec(args["ubg"], self.n_g)
-            self._bounds = (lbx[self.idx_z], ubx[self.idx_z],
-                            np.concatenate([lbg[self.rows], lbx[self.sb]]),
-                            np.concatenate([ubg[self.rows], ubx[self.sb]]))
-            self._bounds_key = key
-        return self._bounds
+        # Recomputed every call (a few µs): bounds edited in place must reach the solver.
+        lbx, ubx = _vec(args["lbx"], self.n_w), _vec(args["ubx"], self.n_w)
+        lbg, ubg = _vec(args["lbg"], self.n_g), _vec(args["ubg"], self.n_g)
+        return (lbx[self.idx_z], ubx[self.idx_z],
+                np.concatenate([lbg[self.rows], lbx[self.sb]]),
+                np.concatenate([ubg[self.rows], ubx[self.sb]]))
 
     def lam_in(self, args: dict[str, Any]) -> tuple[NDArray | None, NDArray | None]:
         lg, lx = args.get("lam_g0"), args.get("lam_x0")
