@@ -62,6 +62,7 @@ RUNS = [
     ("pytope", "highs", "pytope: same, solve_lp -> HiGHS", True),
     ("pycddlib", "vhv", "pycddlib: vertex sums, V->H->V", True),
     ("pycddlib", "redund", "pycddlib: vertex sums, redundancy removal", True),
+    ("pycddlib", "vhv-gmp", "pycddlib: V->H->V in exact rationals (gmp)", True),
 ]
 BASELINE = ("ours", "tube")
 INSTALL_HINTS = {
