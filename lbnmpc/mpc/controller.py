@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
 from typing import Any, Protocol
 
@@ -14,6 +17,26 @@ from ..tubes import as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, OCPSpec, StepInfo
 from .solvers import SolverChoice, make_solver
+
+
+@contextlib.contextmanager
+def _quiet_c_stdout():
+    """Silence output written by C/C++ code to the process's stdout (fd 1)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # e.g. captured by pytest or Jupyter
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, fd)
+        os.close(saved)
 
 
 class Estimator(Protocol):
@@ -113,11 +136,15 @@ class LBNMPC:
             reference = Reference.constant(plant.x_e, plant.u_e)
         self.reference = self._check_reference(reference)
         self.check_tol = float(check_tol)
+        self._build_helpers()
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
-        self.solver: SolverChoice = make_solver(self.built, solver, solver_options, jit=jit)
+        with _quiet_c_stdout():  # qpOASES prints its licence banner from C++
+            self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
+                                                    jit=jit)
         self.solver_name = solver
         self.history: list[StepInfo] = []
         self._fail_next = 0
+        self._solved_once = False
         self.reset()
 
     # ---------------------------------------------------------------- state
@@ -165,12 +192,46 @@ class LBNMPC:
         return self.history[-1] if self.history else None
 
     # ---------------------------------------------------------------- helpers
-    def _rollout(self, x: NDArray, U: NDArray, theta: NDArray | None) -> NDArray:
+    def _build_helpers(self) -> None:
+        """CasADi functions for the rollouts and Lemma 1's candidate, built once.
+
+        Python loops over ``plant.step`` cost ~70 µs per call (argument conversion), which
+        dominated a step; one expanded SX call does a whole horizon.
+        """
+        import casadi as ca
+
         plant = self.data.plant
-        xs = [x]
-        for u in U:
-            xs.append(plant.step(xs[-1], u, theta))
-        return np.array(xs)
+        nx, nu, N = plant.nx, plant.nu, self.data.N
+        x = ca.SX.sym("x", nx)
+        U = ca.SX.sym("U", nu, N)
+        th = ca.SX.sym("theta", plant.ntheta)
+        xn, xl = [x], [x]
+        for j in range(N):
+            xn.append(plant.f_nominal(xn[-1], U[:, j]))
+            xl.append(plant.f_learned(xl[-1], U[:, j], th))
+        self._roll_fn = ca.Function("rollout", [x, U, th],
+                                    [ca.horzcat(*xn), ca.horzcat(*xl)]).expand()
+        Up = ca.SX.sym("U_prev", nu, N)
+        Xp = ca.SX.sym("X_prev", nx, N + 1)
+        xr = ca.SX.sym("x_ref", nx)
+        ur = ca.SX.sym("u_ref", nu)
+        cols, xb = [], x
+        for j in range(N - 1):
+            uj = Up[:, j + 1] + ca.mtimes(ca.DM(self._K_tube), xb - Xp[:, j + 1])
+            cols.append(uj)
+            xb = plant.f_nominal(xb, uj)
+        cols.append(ur + ca.mtimes(ca.DM(self.data.K), xb - xr))
+        self._cand_fn = ca.Function("candidate", [x, Up, Xp, xr, ur],
+                                    [ca.horzcat(*cols)]).expand()
+
+    def _rollout(self, x: NDArray, U: NDArray, theta: NDArray | None) -> NDArray:
+        th = self.data.plant.theta_nominal if theta is None else theta
+        xn, xl = self._roll_fn(x, U.T, th)
+        return np.asarray(xn if theta is None else xl).T
+
+    def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
+        xn, xl = self._roll_fn(x, U.T, theta)
+        return np.asarray(xn).T, np.asarray(xl).T
 
     def _initial_guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray,
                        par: NDArray) -> NDArray:
@@ -182,10 +243,11 @@ class LBNMPC:
             U = ur.copy()
         U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u])
         w[b.idx_u] = U
+        Xn, Xl = self._rollouts(x, U, theta)
         if b.idx_xn is not None:
-            w[b.idx_xn] = self._rollout(x, U, None)[1:]
+            w[b.idx_xn] = Xn[1:]
         if b.idx_xl is not None:
-            w[b.idx_xl] = self._rollout(x, U, theta)[1:]
+            w[b.idx_xl] = Xl[1:]
         if b.need_fn is not None:
             # Start the slacks feasible: interior-point methods otherwise see a huge
             # initial infeasibility and may declare the (always feasible) soft problem
@@ -201,15 +263,9 @@ class LBNMPC:
         was built to absorb), and the terminal feedback
         ``ũ_{N−1} = u_r(N−1) + K (x̄_{N−1} − x_r(N−1))``.
         """
-        plant = self.data.plant
         N = self.data.N
-        U = np.empty_like(self._plan)
-        xb = x
-        for j in range(N - 1):
-            U[j] = self._plan[j + 1] + self._K_tube @ (xb - self._xbar_plan[j + 1])
-            xb = plant.step(xb, U[j])
-        U[N - 1] = ur[N - 1] + self.data.K @ (xb - xr[N - 1])
-        return U
+        U = self._cand_fn(x, self._plan.T, self._xbar_plan.T, xr[N - 1], ur[N - 1])
+        return np.asarray(U).T
 
     def _violation(self, w: NDArray, g: NDArray) -> float:
         b = self.built
@@ -272,8 +328,11 @@ class LBNMPC:
             args["lam_g0"] = self._lam_g
             args["lam_x0"] = self._lam_x
         t0 = time.perf_counter()
+        quiet = _quiet_c_stdout() if not self._solved_once else contextlib.nullcontext()
         try:
-            sol = self.solver.function(**args)
+            with quiet:
+                sol = self.solver.function(**args)
+            self._solved_once = True
             stats = self.solver.function.stats()
             status = str(stats.get("return_status", "unknown"))
             iters = int(stats.get("iter_count", -1))
