@@ -76,8 +76,10 @@ class LBNMPC:
         θ̂ = θ0 ("LBNMPC without learning").
     variant : {"lbnmpc", "nmpc", "ampc"}
         See :class:`~lbnmpc.mpc.problem.OCPSpec`.
-    solver : {"ipopt", "sqp", "rti", "sqp-exact"}
-        See :func:`~lbnmpc.mpc.solvers.make_solver`.
+    solver : str
+        One of :data:`lbnmpc.mpc.SOLVERS` ("ipopt" robust default, "sqp" converged
+        Gauss–Newton SQP, "rti" real-time iteration, ...); see
+        :func:`~lbnmpc.mpc.solvers.make_solver`.
     reference : Reference, optional
         ``x_r(k)``, ``u_r(k)``; defaults to the equilibrium.
     tightened : bool, optional
