@@ -20,10 +20,11 @@ What is drawn (the premises of the tube guarantee, see DESIGN.md):
   is *not* covered by the tube, whose initial error is zero).
 
 W is bounded only over the region the design was told the loop visits (``W_region_x``), so
-each record also checks the premises after the fact: ``w_outside_W`` counts the steps
-whose realized model error ``x(k+1) − f(x(k), u(k))`` left W and ``steps_outside_W_region``
-the states outside that region. A violation of X or U in a run whose premises held would
-contradict the guarantee; one in a run where they failed does not.
+each record also checks the premises after the fact: ``model_error_outside_W`` counts
+the steps whose realized model error ``x(k+1) − f(x(k), u(k))`` left W and
+``steps_outside_W_region`` the states outside that region. A violation of X or U in a
+run whose premises held would contradict the guarantee; one in a run where they failed
+does not.
 
 Incremental output: with ``out_dir``, each finished run is appended (and flushed) to
 ``out_dir/runs.jsonl`` by the calling process; ``out_dir/campaign.json`` records the seed,
@@ -241,12 +242,18 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
         used = np.abs(w - np.asarray(d.W.center, float))[:, rad > 0] / rad[rad > 0]
         region = _w_region(d)
         if region is not None:
-            out_reg = np.any((r.x[:T] < region.lb - 1e-12) | (r.x[:T] > region.ub + 1e-12),
-                             axis=1)
+            out_reg = np.any((r.x < region.lb - 1e-9) | (r.x > region.ub + 1e-9), axis=1)
         else:
-            out_reg = np.zeros(T, bool)
+            out_reg = np.zeros(T + 1, bool)
         timing = {k: m.pop(k) for k in list(m) if k.startswith("solve_time")}
         m.pop("label", None)
+        # simulate() reports the premises too (when it knows the design); else ours.
+        n_w_out = m.pop("model_error_outside_W", None)
+        n_reg_out = m.pop("steps_outside_W_region", None)
+        if n_w_out is None:
+            n_w_out = int(np.sum(np.max(exc, axis=1) > 1e-9))
+        if n_reg_out is None:
+            n_reg_out = int(np.sum(out_reg))
         timing["wall_s"] = time.perf_counter() - t_wall
         timing["cpu_s"] = time.process_time() - t_cpu
         timing["pid"] = os.getpid()
@@ -257,15 +264,16 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
             "theta_true": theta.tolist(),
             "x0": x0.tolist(),
             **m,
-            "w_outside_W": int(np.sum(np.max(exc, axis=1) > 1e-12)),
+            "model_error_outside_W": int(n_w_out),
             "max_w_excess": float(np.max(exc)),
             "w_utilization": float(np.max(used, initial=0.0)),
-            "steps_outside_W_region": int(np.sum(out_reg)),
+            "steps_outside_W_region": int(n_reg_out),
             "max_abs_x": np.max(np.abs(r.x), axis=0).tolist(),
             "max_abs_u": np.max(np.abs(r.u), axis=0).tolist(),
             TIMING_KEY: timing,
         }
-        rec["premises_held"] = rec["w_outside_W"] == 0 and rec["steps_outside_W_region"] == 0
+        rec["premises_held"] = (rec["model_error_outside_W"] == 0
+                                and rec["steps_outside_W_region"] == 0)
         traj = None
         if trajectory:
             traj = {"index": int(index), "t": r.t, "x": r.x, "u": r.u, "x_ref": r.x_ref,
@@ -317,7 +325,8 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         "final_estimation_error_mean": est.mean(axis=0).tolist() if est.ndim == 2 else [],
         "final_estimation_error_max": est.max(axis=0).tolist() if est.ndim == 2 else [],
         "runs_premises_held": len(prem),
-        "runs_w_outside_W": int(sum(r["w_outside_W"] > 0 for r in records)),
+        "runs_model_error_outside_W": int(sum(r["model_error_outside_W"] > 0
+                                              for r in records)),
         "runs_outside_W_region": int(sum(r["steps_outside_W_region"] > 0 for r in records)),
         "max_w_excess": float(np.max(col("max_w_excess"))),
         "max_w_utilization": float(np.max(col("w_utilization"))),
@@ -394,7 +403,7 @@ class CampaignResult:
             ("final |θ̂ − θ| mean / max", f"{g(s['final_estimation_error_mean'])} / "
                                           f"{g(s['final_estimation_error_max'])}"),
             ("runs with premises held", f"{s['runs_premises_held']} / {s['n_runs']}"),
-            ("runs with model error outside W", s["runs_w_outside_W"]),
+            ("runs with model error outside W", s["runs_model_error_outside_W"]),
             ("largest |w − c_W| / radius of W", g(s["max_w_utilization"])),
             ("runs leaving the W region", s["runs_outside_W_region"]),
             ("violations in runs with premises held", s["violations_with_premises_held"]),

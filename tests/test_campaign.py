@@ -43,7 +43,7 @@ def test_records_and_premises(reference_result, dsg):
         assert box.contains(np.array(rec["theta_true"]), tol=0)
         assert rec["steps"] == STEPS
         # Drawn as intended: the realized model error stays in W, the states in the region.
-        assert rec["w_outside_W"] == 0 and rec["premises_held"]
+        assert rec["model_error_outside_W"] == 0 and rec["premises_held"]
         assert 0 < rec["w_utilization"] <= 1
         assert rec["state_violations"] == 0 and rec["input_violations"] == 0
     assert r.summary["n_runs"] == RUNS and r.summary["n_computed"] == RUNS
