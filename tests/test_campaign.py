@@ -63,6 +63,7 @@ def test_disturbance_box_fits_in_W(dsg):
 
 
 def test_same_result_with_two_workers(reference_result, dsg):
+    pytest.importorskip("joblib")
     r2 = campaign(dsg, RUNS, seed=3, n_steps=STEPS, backend="loky", n_jobs=2, progress=False)
     assert r2.outcomes() == reference_result.outcomes()
     assert len({rec["timing"]["pid"] for rec in r2.records}) >= 1
