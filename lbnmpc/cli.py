@@ -170,7 +170,8 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     res = campaign(d, args.runs, seed=args.seed, variant=args.controller,
                    n_jobs=args.jobs, backend="dask" if args.scheduler else "loky",
                    scheduler=args.scheduler, out_dir=args.out, n_steps=args.steps,
-                   scenario=args.scenario, solver=args.solver)
+                   scenario=args.scenario, solver=args.solver,
+                   x0_spread=args.x0_spread if len(args.x0_spread) > 1 else args.x0_spread[0])
     print(res.to_markdown())
     return 0
 
@@ -228,6 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--scenario", choices=("tracking", "regulation"), default="tracking",
                    help="the paper's moving reference, or regulation to x_e")
     c.add_argument("--solver", choices=SOLVER_CHOICES, default="ipopt", help="NLP solver")
+    c.add_argument("--x0-spread", type=float, nargs="+", default=[0.02],
+                   help="half-widths of the box around x_r(0) the initial states are drawn "
+                   "in (one value, or one per state)")
     c.add_argument("--seed", type=int, default=0, help="campaign seed")
     c.add_argument("--out", required=True, help="output folder (resumable)")
     c.set_defaults(func=_cmd_campaign)
