@@ -125,10 +125,13 @@ def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int]
     fig, axes = _subplots(1, 2, figsize=(10, 4.5))
     N = design.N
     stages = list(range(0, N + 1, max(1, N // 4))) if stages is None else list(stages)
-    for k in stages:
-        design.X_tight[k].plot(axes[0], dims=dims, fill=False, label=f"X ⊖ C_{k}")
+    for i, k in enumerate(stages):
+        color = f"C{i % 10}"
+        design.X_tight[k].plot(axes[0], dims=dims, fill=False, edgecolor=color, alpha=1.0, lw=1.2,
+                               label=f"X ⊖ C_{k}")
         if k > 0:
-            design.tube[k].plot(axes[1], dims=dims, fill=False, label=f"C_{k}")
+            design.tube[k].plot(axes[1], dims=dims, fill=False, edgecolor=color, alpha=1.0, lw=1.2,
+                                label=f"C_{k}")
     for ax, t in zip(axes, ("tightened state sets", "tube cross-sections C_k"), strict=True):
         ax.set_title(t)
         ax.set_xlabel(design.plant.state_names[dims[0]])
