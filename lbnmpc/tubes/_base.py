@@ -7,9 +7,36 @@ operation (and its exactness statement) is written once for all pairs of set typ
 from __future__ import annotations
 
 from collections.abc import Callable
+from math import isfinite
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from .._validate import as_matrix, as_vector
+
+_F64 = np.dtype(np.float64)
+_pontryagin_difference = None  # operations.pontryagin_difference, imported on first use
+
+
+def fast_vector(value, name: str, n: int | None = None) -> NDArray[np.float64]:
+    """:func:`lbnmpc._validate.as_vector` with a fast path for what it would return
+    unchanged (a finite 1-D float64 ndarray of the right length); same result, same
+    errors."""
+    # ``v·v`` is finite only if every entry is (an overflow just takes the slow path).
+    if (type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 1
+            and (n is None or value.shape[0] == n) and isfinite(value.dot(value))):
+        return value
+    return as_vector(value, name, n)
+
+
+def fast_matrix(value, name: str) -> NDArray[np.float64]:
+    """:func:`lbnmpc._validate.as_matrix` (no shape check) with a fast path for a finite
+    2-D float64 ndarray, which it would return unchanged; same result, same errors."""
+    if type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 2:
+        f = value.ravel()
+        if isfinite(f.dot(f)):
+            return value
+    return as_matrix(value, name)
 
 
 class ConvexSet:
@@ -38,9 +65,10 @@ class ConvexSet:
         return minkowski_sum(other, self)
 
     def __sub__(self, other):
-        from .operations import pontryagin_difference
-
-        return pontryagin_difference(self, other)
+        global _pontryagin_difference
+        if _pontryagin_difference is None:
+            from .operations import pontryagin_difference as _pontryagin_difference
+        return _pontryagin_difference(self, other)
 
     def __mul__(self, a):
         from .operations import scale

@@ -9,7 +9,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
 from . import _base
-from ._base import ConvexSet, check_dims, hull_2d
+from ._base import ConvexSet, check_dims, fast_vector, hull_2d
+
+_EYE: dict[int, NDArray[np.float64]] = {}
 
 
 @dataclass(frozen=True, eq=False)
@@ -27,11 +29,10 @@ class Box(ConvexSet):
     ub: NDArray[np.float64]
 
     def __post_init__(self) -> None:
-        lb = as_vector(self.lb, "lb")
-        ub = as_vector(self.ub, "ub", lb.shape[0])
-        bad = np.flatnonzero(lb > ub)
-        if bad.size:
-            i = int(bad[0])
+        lb = fast_vector(self.lb, "lb")
+        ub = fast_vector(self.ub, "ub", lb.shape[0])
+        if lb.shape[0] and min((ub - lb).tolist()) < 0:  # finite: ub - lb < 0 iff ub < lb
+            i = int(np.flatnonzero(lb > ub)[0])
             raise ValueError(
                 f"Box lower bound above upper bound in coordinate {i}: lb[{i}]={lb[i]:g} > "
                 f"ub[{i}]={ub[i]:g}; swap them or fix the bounds")
@@ -95,11 +96,25 @@ class Box(ConvexSet):
         """The same set as a :class:`Zonotope` with one generator per non-flat axis. Exact."""
         from .zonotope import Zonotope
 
-        r = self.radius
-        nz = np.flatnonzero(r > 0)
-        G = np.zeros((self.dim, nz.size))
-        G[nz, np.arange(nz.size)] = r[nz]
-        return Zonotope(self.center, G)
+        c, G = self._center_generators()
+        return Zonotope._trusted(c, G)
+
+    def _center_generators(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        # Center and generator matrix of to_zonotope(), from already validated bounds.
+        r = 0.5 * (self.ub - self.lb)
+        if all(r.tolist()):  # no flat axis: G = diag(r), as one product with a cached identity
+            n = r.shape[0]
+            eye = _EYE.get(n)
+            if eye is None:
+                eye = np.eye(n)
+                eye.setflags(write=False)
+                eye = _EYE.setdefault(n, eye)
+            G = eye * r
+        else:
+            nz = np.flatnonzero(r > 0)
+            G = np.zeros((self.dim, nz.size))
+            G[nz, np.arange(nz.size)] = r[nz]
+        return 0.5 * (self.lb + self.ub), G
 
     def vertices(self, dims: tuple[int, int] = (0, 1)) -> NDArray[np.float64]:
         """Corners of the projection onto ``dims``, counter-clockwise. Exact."""

@@ -8,9 +8,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linprog
 
-from .._validate import as_matrix, as_vector
 from . import _base
-from ._base import ConvexSet, check_dims, polygon_by_support
+from ._base import ConvexSet, check_dims, fast_matrix, fast_vector, polygon_by_support
 
 
 @dataclass(frozen=True, eq=False)
@@ -26,9 +25,11 @@ class HPolytope(ConvexSet):
     h: NDArray[np.float64]
 
     def __post_init__(self) -> None:
-        H = as_matrix(self.H, "H")
-        h = as_vector(self.h, "h", H.shape[0])
-        if np.any(np.all(H == 0, axis=1)):
+        H = fast_matrix(self.H, "H")
+        h = fast_vector(self.h, "h", H.shape[0])
+        # Row sums of squares: all non-zero proves no zero row (an underflow to 0 just
+        # takes the exact test).
+        if not all((H * H).sum(axis=1).tolist()) and np.any(np.all(H == 0, axis=1)):
             i = int(np.flatnonzero(np.all(H == 0, axis=1))[0])
             raise ValueError(f"row {i} of H is zero; drop it (or it makes the set empty)")
         H.setflags(write=False)

@@ -8,6 +8,8 @@ returning an approximation.
 
 from __future__ import annotations
 
+from math import isfinite
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -153,6 +155,13 @@ def pontryagin_difference(P, S):
     zonotopes only). The result keeps the minuend's rows and may be empty — check
     :meth:`HPolytope.is_empty`.
     """
+    if type(P) is HPolytope and type(S) is Zonotope and P.H.shape[1] == S.c.shape[0]:
+        # Fast path (X - C_k): the closed-form support in P's rows. Both operands are
+        # validated sets, so only a non-finite result needs the general path's errors.
+        H = P.H
+        h = P.h - (H.dot(S.c) + np.abs(H.dot(S.G)).sum(axis=1))
+        if isfinite(h.dot(h)):  # finite only if every entry is (overflow: general path)
+            return HPolytope._trusted(H, h)
     if isinstance(P, Ellipsoid) or not _is_set(P):
         raise TypeError(f"pontryagin_difference needs a Box, Zonotope or HPolytope minuend, "
                         f"got {type(P).__name__}")

@@ -76,6 +76,15 @@ class Zonotope(ConvexSet):
         return z
 
     @classmethod
+    def _wrap(cls, c: NDArray[np.float64], G: NDArray[np.float64]) -> Zonotope:
+        # Leanest internal constructor: c and G are already read-only float64 arrays of
+        # matching shapes (the views reachable_tube hands out).
+        z = object.__new__(cls)
+        object.__setattr__(z, "c", c)
+        object.__setattr__(z, "G", G)
+        return z
+
+    @classmethod
     def point(cls, c: ArrayLike) -> Zonotope:
         """The single point ``{c}`` (no generators)."""
         c = as_vector(c, "c")
