@@ -29,6 +29,7 @@ from .zonotope import Zonotope
 #: Default reduction order of :attr:`MRPIBound.reduced` (generators per dimension).
 DEFAULT_REDUCE_ORDER = 10
 _CHUNK = 64
+_CHUNK_MAX = 4096
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,6 +151,8 @@ def mrpi_outer(A_K: ArrayLike, W, eps: float = 1e-5, reduce_order: float | None 
     # blocks s..s+k-1 (plus the shifted center) in every facet normal. A^1..A^L are built
     # once by repeated multiplication; each chunk of L blocks is then one batched product
     # from the last block computed, so the Python loop runs s / L times, not s times.
+    # The chunk length doubles (up to _CHUNK_MAX) while no s is found, so a large s costs
+    # O(log s + s / _CHUNK_MAX) iterations; A^{L+1}..A^{2L} = A^L (A^1..A^L).
     L = _CHUNK
     P = generator_blocks(A, np.eye(n), L + 1)[1:]  # A^1 .. A^L
     cap = int(max_terms) + k
@@ -175,18 +178,25 @@ def mrpi_outer(A_K: ArrayLike, W, eps: float = 1e-5, reduce_order: float | None 
         cand = cand[cand <= max_terms]
         window = sum(HB[cand + i] for i in range(k))  # direct sums: no cancellation
         ok = np.all(Cv[cand] @ H.T + window <= eps * g, axis=1)
-        if np.any(ok):
+        if ok.any():
             s = int(cand[np.argmax(ok)])
         s_done = filled - k
-    Gs = Ball[:s].transpose(1, 0, 2).reshape(n, s * m)
+        if not s and L < _CHUNK_MAX:
+            P = np.concatenate([P, P[-1] @ P])
+            L *= 2
+    scale = 1.0 / (1.0 - eps)
+    # Scaled generators of F in one pass (no unscaled copy); the row sums for the error
+    # bound straight from the blocks.
+    Fs = np.empty((n, s, m))
+    np.multiply(Ball[:s].transpose(1, 0, 2), scale, out=Fs)
+    Gsum = np.abs(Ball[:s]).sum(axis=(0, 2))
     cs = np.zeros(n)
     cj = c.copy()
     for _ in range(s) if np.any(c) else ():
         cs = cs + cj
         cj = A @ cj
-    scale = 1.0 / (1.0 - eps)
-    F = Zonotope._trusted(scale * cs, scale * Gs)
-    r_inf = max(float(np.max(np.abs(cs) + np.abs(Gs).sum(axis=1))), 0.0)
+    F = Zonotope._trusted(scale * cs, Fs.reshape(n, s * m))
+    r_inf = max(float(np.max(np.abs(cs) + Gsum)), 0.0)
     order = DEFAULT_REDUCE_ORDER if reduce_order is None else float(reduce_order)
     reduced = F.reduce(order)
     return MRPIBound(set=F, s=s, eps=eps, error_bound=eps * scale * r_inf, reduced=reduced,

@@ -151,11 +151,32 @@ class Zonotope(ConvexSet):
         order = float(order)
         if not np.isfinite(order) or order < 1:
             raise ValueError(f"order must be >= 1, got {order}")
-        n, m = self.dim, self.n_generators
-        G = self.G[:, np.any(self.G != 0, axis=0)]
+        n = self.dim
+        nz = self.G.any(axis=0)
+        G = self.G if nz.all() else self.G[:, nz]
         m = G.shape[1]
         if m <= order * n and method != "box":
             return Zonotope._trusted(self.c, G)
+        if method == "girard":
+            # Same split as the stable argsort below, without sorting all m scores: the
+            # n_keep largest by a partition (ties at the threshold by lowest index), then
+            # only those sorted. The rest is summed in place (kept columns zeroed).
+            n_keep = min(int(np.floor(n * (order - 1))), m)
+            aG = np.abs(G)
+            score = aG.sum(axis=0) - aG.max(axis=0)
+            if n_keep:
+                t = score[np.argpartition(-score, n_keep - 1)[:n_keep]].min()
+                above = np.flatnonzero(score > t)
+                ties = np.flatnonzero(score == t)[: n_keep - above.size]
+                sel = np.sort(np.concatenate([above, ties]))
+                sel = sel[np.argsort(-score[sel], kind="stable")]
+            else:
+                sel = np.zeros(0, dtype=np.intp)
+            keep = G[:, sel]
+            aG[:, sel] = 0.0
+            boxed = np.diag(aG.sum(axis=1))
+            boxed = boxed[:, np.any(boxed != 0, axis=0)]
+            return Zonotope._trusted(self.c, np.hstack([keep, boxed]))
         if method == "box":
             keep, rest = G[:, :0], G
         elif method in ("girard", "pca"):
