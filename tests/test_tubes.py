@@ -70,6 +70,85 @@ def test_reachable_tube_is_exact_sum(seed, n, N):
             assert np.all(R.support(d) >= C.support(d) - 1e-12)
 
 
+@PROPS
+@given(seeds, st.integers(1, 4), st.integers(0, 40), st.booleans(), st.booleans())
+def test_reachable_tube_matches_one_step_recursion(seed, n, N, centered, flat):
+    """The doubling construction and the lazy sequence against the plain recursion
+    S <- A S, C <- C + S (as zonotopes), with zero and non-zero centers, flat W too."""
+    rng = np.random.default_rng(seed)
+    A = stable_matrix(rng, n, rng.uniform(0.3, 1.1))
+    half = rng.uniform(0.1, 1, n)
+    if flat:
+        half[0] = 0.0
+    W = Box.symmetric(half, None if centered else rng.uniform(-0.5, 0.5, n))
+    tube = reachable_tube(A, W, N)
+    Wz = W.to_zonotope()
+    C, S, ref = Zonotope.point(np.zeros(n)), Wz, []
+    for _ in range(N + 1):
+        ref.append(C)
+        C, S = C + S, A @ S
+    assert len(tube) == N + 1
+    for k, (Ck, Rk) in enumerate(zip(tube, ref, strict=True)):
+        assert isinstance(Ck, Zonotope)
+        assert Ck.G.shape == Rk.G.shape and not Ck.G.flags.writeable
+        np.testing.assert_allclose(Ck.G, Rk.G, rtol=1e-12, atol=1e-14 * max(1, N))
+        np.testing.assert_allclose(Ck.c, Rk.c, rtol=1e-12, atol=1e-14 * max(1, N))
+        assert tube[k] is Ck and tube[k - N - 1] is Ck
+    assert [Z is tube[k] for k, Z in enumerate(tube[1::2], start=0)] or N == 0
+    assert all(a is b for a, b in zip(tube[1::2], [tube[k] for k in range(1, N + 1, 2)],
+                                      strict=True))
+    with pytest.raises(IndexError):
+        tube[N + 1]
+    with pytest.raises(TypeError):
+        tube[1.0]
+    # Same values through the other public paths that read the tube.
+    Wz2 = Zonotope(Wz.c, Wz.G)
+    tube2 = reachable_tube(A, Wz2, N)
+    for Ck, Dk in zip(tube, tube2, strict=True):
+        np.testing.assert_array_equal(Ck.G, Dk.G)
+        np.testing.assert_array_equal(Ck.c, Dk.c)
+
+
+def test_pontryagin_difference_fast_path_matches_support():
+    rng = np.random.default_rng(3)
+    Z = Zonotope(rng.normal(size=3), rng.normal(size=(3, 7)))
+    H = np.vstack([np.eye(3), -np.eye(3), rng.normal(size=(2, 3))])
+    X = HPolytope(H, 10 + rng.uniform(size=8))
+    D = X - Z
+    assert type(D) is HPolytope and D.H is X.H
+    np.testing.assert_array_equal(D.h, X.h - Z.support(H))
+    with pytest.raises(ValueError, match="dimension mismatch"):
+        X - Zonotope(np.zeros(2), np.eye(2))
+    with np.errstate(over="ignore"), pytest.raises(ValueError, match="finite"):
+        HPolytope(H, np.full(8, -1e308)) - Zonotope(np.zeros(3), 1e308 * np.eye(3))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seeds, st.integers(1, 4), st.integers(0, 60), st.floats(1, 6), st.booleans())
+def test_reduce_girard_matches_stable_sort(seed, n, m, order, ties):
+    """The partition-based Girard split keeps exactly the generators a stable full sort
+    keeps (ties by lowest index) and boxes the rest."""
+    rng = np.random.default_rng(seed)
+    G = rng.normal(size=(n, m))
+    if ties and m:
+        G[:, rng.integers(0, m, size=m)] = G[:, :1]  # many equal scores
+        G[:, rng.integers(0, m, size=max(1, m // 4))] = 0.0
+    Z = Zonotope(rng.normal(size=n), G)
+    R = Z.reduce(order)
+    Gn = G[:, np.any(G != 0, axis=0)]
+    if Gn.shape[1] <= order * n:
+        np.testing.assert_array_equal(R.G, Gn)
+        return
+    n_keep = int(np.floor(n * (order - 1)))
+    score = np.abs(Gn).sum(axis=0) - np.abs(Gn).max(axis=0)
+    idx = np.argsort(-score, kind="stable")
+    keep, rest = Gn[:, idx[:n_keep]], Gn[:, idx[n_keep:]]
+    boxed = np.diag(np.abs(rest).sum(axis=1))
+    boxed = boxed[:, np.any(boxed != 0, axis=0)]
+    np.testing.assert_array_equal(R.G[:, :keep.shape[1]], keep)
+    np.testing.assert_allclose(R.G[:, keep.shape[1]:], boxed, rtol=1e-13)
+
+
 def test_reachable_tube_bad_input():
     W = Box.symmetric(np.ones(4))
     with pytest.raises(ValueError, match="dimension mismatch.*3x3.*dimension 4"):

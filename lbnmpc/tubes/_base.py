@@ -18,13 +18,20 @@ _F64 = np.dtype(np.float64)
 _pontryagin_difference = None  # operations.pontryagin_difference, imported on first use
 
 
+def all_finite(a: NDArray[np.float64]) -> bool:
+    """Whether every entry of the float array ``a`` is finite (no floating-point flags
+    raised; small arrays are checked as Python floats, which is faster)."""
+    if a.size <= 64:
+        return all(map(isfinite, a.ravel().tolist()))
+    return bool(np.isfinite(a).all())
+
+
 def fast_vector(value, name: str, n: int | None = None) -> NDArray[np.float64]:
     """:func:`lbnmpc._validate.as_vector` with a fast path for what it would return
     unchanged (a finite 1-D float64 ndarray of the right length); same result, same
     errors."""
-    # ``v·v`` is finite only if every entry is (an overflow just takes the slow path).
     if (type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 1
-            and (n is None or value.shape[0] == n) and isfinite(value.dot(value))):
+            and (n is None or value.shape[0] == n) and all_finite(value)):
         return value
     return as_vector(value, name, n)
 
@@ -32,10 +39,9 @@ def fast_vector(value, name: str, n: int | None = None) -> NDArray[np.float64]:
 def fast_matrix(value, name: str) -> NDArray[np.float64]:
     """:func:`lbnmpc._validate.as_matrix` (no shape check) with a fast path for a finite
     2-D float64 ndarray, which it would return unchanged; same result, same errors."""
-    if type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 2:
-        f = value.ravel()
-        if isfinite(f.dot(f)):
-            return value
+    if (type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 2
+            and all_finite(value)):
+        return value
     return as_matrix(value, name)
 
 

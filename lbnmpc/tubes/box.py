@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import gt
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -31,7 +32,7 @@ class Box(ConvexSet):
     def __post_init__(self) -> None:
         lb = fast_vector(self.lb, "lb")
         ub = fast_vector(self.ub, "ub", lb.shape[0])
-        if lb.shape[0] and min((ub - lb).tolist()) < 0:  # finite: ub - lb < 0 iff ub < lb
+        if any(map(gt, lb.tolist(), ub.tolist())):
             i = int(np.flatnonzero(lb > ub)[0])
             raise ValueError(
                 f"Box lower bound above upper bound in coordinate {i}: lb[{i}]={lb[i]:g} > "

@@ -27,9 +27,8 @@ class HPolytope(ConvexSet):
     def __post_init__(self) -> None:
         H = fast_matrix(self.H, "H")
         h = fast_vector(self.h, "h", H.shape[0])
-        # Row sums of squares: all non-zero proves no zero row (an underflow to 0 just
-        # takes the exact test).
-        if not all((H * H).sum(axis=1).tolist()) and np.any(np.all(H == 0, axis=1)):
+        small = H.size <= 256  # a zero row has no truthy entry; checked in Python if small
+        if not (all(map(any, H.tolist())) if small else H.any(axis=1).all()):
             i = int(np.flatnonzero(np.all(H == 0, axis=1))[0])
             raise ValueError(f"row {i} of H is zero; drop it (or it makes the set empty)")
         H.setflags(write=False)

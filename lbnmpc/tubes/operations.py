@@ -8,13 +8,11 @@ returning an approximation.
 
 from __future__ import annotations
 
-from math import isfinite
-
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .._validate import as_matrix
-from ._base import same_dim
+from ._base import all_finite, same_dim
 from .box import Box
 from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope
@@ -160,7 +158,7 @@ def pontryagin_difference(P, S):
         # validated sets, so only a non-finite result needs the general path's errors.
         H = P.H
         h = P.h - (H.dot(S.c) + np.abs(H.dot(S.G)).sum(axis=1))
-        if isfinite(h.dot(h)):  # finite only if every entry is (overflow: general path)
+        if all_finite(h):
             return HPolytope._trusted(H, h)
     if isinstance(P, Ellipsoid) or not _is_set(P):
         raise TypeError(f"pontryagin_difference needs a Box, Zonotope or HPolytope minuend, "
