@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
 from . import _base
-from ._base import ConvexSet, check_dims, fast_vector, hull_2d
+from ._base import ConvexSet, all_finite, check_dims, fast_vector, hull_2d
 
 _EYE: dict[int, NDArray[np.float64]] = {}
 
@@ -102,7 +102,16 @@ class Box(ConvexSet):
 
     def _center_generators(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         # Center and generator matrix of to_zonotope(), from already validated bounds.
+        from .zonotope import Zonotope
+
         r = 0.5 * (self.ub - self.lb)
+        c = 0.5 * (self.lb + self.ub)
+        if not (all_finite(r) and all_finite(c)):  # overflow: the checked constructor
+            nz = np.flatnonzero(r > 0)           # raises as it always did
+            G = np.zeros((self.dim, nz.size))
+            G[nz, np.arange(nz.size)] = r[nz]
+            Z = Zonotope(c, G)
+            return Z.c, Z.G
         if all(r.tolist()):  # no flat axis: G = diag(r), as one product with a cached identity
             n = r.shape[0]
             eye = _EYE.get(n)
@@ -115,7 +124,7 @@ class Box(ConvexSet):
             nz = np.flatnonzero(r > 0)
             G = np.zeros((self.dim, nz.size))
             G[nz, np.arange(nz.size)] = r[nz]
-        return 0.5 * (self.lb + self.ub), G
+        return c, G
 
     def vertices(self, dims: tuple[int, int] = (0, 1)) -> NDArray[np.float64]:
         """Corners of the projection onto ``dims``, counter-clockwise. Exact."""
