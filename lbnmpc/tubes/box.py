@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from math import isfinite
 from operator import gt
 
 import numpy as np
@@ -10,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
 from . import _base
-from ._base import ConvexSet, all_finite, check_dims, fast_vector, hull_2d
+from ._base import _F64, ConvexSet, all_finite, check_dims, fast_vector, hull_2d
 
 _EYE: dict[int, NDArray[np.float64]] = {}
 
@@ -30,9 +31,20 @@ class Box(ConvexSet):
     ub: NDArray[np.float64]
 
     def __post_init__(self) -> None:
-        lb = fast_vector(self.lb, "lb")
-        ub = fast_vector(self.ub, "ub", lb.shape[0])
-        if any(map(gt, lb.tolist(), ub.tolist())):
+        lb, ub = self.lb, self.ub
+        if (type(lb) is np.ndarray and type(ub) is np.ndarray and lb.dtype is _F64
+                and ub.dtype is _F64 and lb.ndim == 1 and lb.shape == ub.shape):
+            # Fast path, one pass over the bounds as Python floats: what as_vector would
+            # return unchanged (finite 1-D float64 of equal length), then the order check.
+            lo, hi = lb.tolist(), ub.tolist()
+            if not (all(map(isfinite, lo)) and all(map(isfinite, hi))):
+                lb = fast_vector(lb, "lb")  # raises the checked constructor's error
+                ub = fast_vector(ub, "ub", lb.shape[0])
+        else:
+            lb = fast_vector(lb, "lb")
+            ub = fast_vector(ub, "ub", lb.shape[0])
+            lo, hi = lb.tolist(), ub.tolist()
+        if any(map(gt, lo, hi)):
             i = int(np.flatnonzero(lb > ub)[0])
             raise ValueError(
                 f"Box lower bound above upper bound in coordinate {i}: lb[{i}]={lb[i]:g} > "

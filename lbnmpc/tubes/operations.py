@@ -157,7 +157,7 @@ def pontryagin_difference(P, S):
         # Fast path (X - C_k): the closed-form support in P's rows. Both operands are
         # validated sets, so only a non-finite result needs the general path's errors.
         H = P.H
-        h = P.h - (H.dot(S.c) + np.abs(H.dot(S.G)).sum(axis=1))
+        h = P.h - (H.dot(S.c) + np.add.reduce(np.abs(H.dot(S.G)), 1))
         if all_finite(h):
             return HPolytope._trusted(H, h)
     if isinstance(P, Ellipsoid) or not _is_set(P):

@@ -73,7 +73,7 @@ def stacked_blocks(A: NDArray[np.float64], M: NDArray[np.float64], count: int
     if count == 0:
         return out.T
     out[:p] = M.T
-    AT = np.ascontiguousarray(A.T)
+    AT = A.T  # a transposed view: BLAS takes it as is
     if count <= 6:  # one product per block is no more products than doubling here
         for j in range(1, count):
             np.dot(out[(j - 1) * p: j * p], AT, out=out[j * p:(j + 1) * p])
