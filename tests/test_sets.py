@@ -371,3 +371,37 @@ def test_unbounded_or_empty_polytopes_where_bounded_required():
         Ellipsoid(-np.eye(2))
     with pytest.raises(ValueError, match="alpha"):
         Ellipsoid(np.eye(2), alpha=0.0)
+
+
+def test_constructor_fast_paths_keep_the_checks():
+    """Box / HPolytope / reachable_tube validate float64 arrays on a fast path; the
+    errors (and the accepted inputs) are those of the checked path."""
+    from lbnmpc.tubes import reachable_tube
+
+    for lb, ub, match in [([0, np.inf], [1, 1], "lb must be finite"),
+                          ([0, 0], [1, np.nan], "ub must be finite"),
+                          ([0, 2.0], [1, 1], "coordinate 1"),
+                          ([0, 0], [1, 1, 1], "length 2"),
+                          (np.zeros((2, 1)) + [[0], [1]], [1, 2], None)]:
+        if match is None:
+            B = Box(np.asarray(lb, float), np.asarray(ub, float))
+            assert B.lb.shape == (2,) and not B.lb.flags.writeable
+            continue
+        with pytest.raises(ValueError, match=match):
+            Box(np.asarray(lb, float), np.asarray(ub, float))
+    H = np.vstack([np.eye(2), -np.eye(2)])
+    with pytest.raises(ValueError, match="row 2 of H is zero"):
+        HPolytope(np.vstack([H[:2], np.zeros((1, 2)), H[2:]]), np.ones(5))
+    with pytest.raises(ValueError, match="H must be finite"):
+        HPolytope(np.where(H == 1, np.inf, H), np.ones(4))
+    with pytest.raises(ValueError, match="h must be finite"):
+        HPolytope(H, np.array([1, 1, np.nan, 1.0]))
+    big = np.vstack([np.eye(20), np.zeros((1, 20)), -np.eye(20)])  # > 256 entries
+    with pytest.raises(ValueError, match="row 20 of H is zero"):
+        HPolytope(big, np.ones(41))
+    P = HPolytope(1e-200 * H, np.ones(4))  # tiny rows are not zero rows
+    assert P.n_facets == 4
+    with pytest.raises(ValueError, match="A_K must be finite"):
+        reachable_tube(np.array([[np.nan, 0], [0, 0.5]]), Box.symmetric([1, 1]), 3)
+    with np.errstate(over="ignore"), pytest.raises(ValueError, match="finite"):
+        reachable_tube(0.5 * np.eye(2), Box(np.array([-1e308, 0]), np.array([1e308, 1])), 3)
