@@ -417,7 +417,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
             val = wb.validate(plant, n=verify_samples, seed=seed + 1)
             checks["W_covers_samples"] = bool(val.all_inside)
             checks["W_worst_excess"] = float(val.worst_excess)
-        checks["tightened_nonempty"] = True  # tighten() raises otherwise
+        # tighten() already raises on an empty stage; record the room left as evidence.
+        margins = np.asarray(tg.margins)
+        checks["tightened_nonempty"] = bool(np.all(margins >= 0))
+        checks["tightened_min_margin_state_input"] = margins.min(axis=0).tolist()
         stage("verification", t0)
     times["total"] = time.perf_counter() - t_all
     diagnostics = {"W": w_diag, "checks": checks, "seconds": times,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
@@ -59,14 +60,16 @@ def test_disturbance_box_fits_in_W(dsg):
     raw_ub = np.asarray(dsg.diagnostics["W"]["raw_ub"])
     assert np.all(raw_lb + D.lb >= dsg.W.lb - 1e-15)
     assert np.all(raw_ub + D.ub <= dsg.W.ub + 1e-15)
-    assert np.all(D.ub - D.lb > 0) or np.any(D.ub > 0)
+    # Room is left on the velocity rows (the position rows of W are flat at 0).
+    assert np.all(D.ub[2:] > 0) and np.all(D.lb[2:] < 0)
 
 
 def test_same_result_with_two_workers(reference_result, dsg):
     pytest.importorskip("joblib")
     r2 = campaign(dsg, RUNS, seed=3, n_steps=STEPS, backend="loky", n_jobs=2, progress=False)
     assert r2.outcomes() == reference_result.outcomes()
-    assert len({rec["timing"]["pid"] for rec in r2.records}) >= 1
+    # The runs were computed in worker processes, not in this one.
+    assert os.getpid() not in {rec["timing"]["pid"] for rec in r2.records}
 
 
 def test_same_result_on_dask_local_cluster(reference_result, dsg, tmp_path):
