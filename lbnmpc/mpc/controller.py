@@ -16,7 +16,7 @@ from ..reference import Reference
 from ..tubes import as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, OCPSpec, StepInfo
-from .solvers import SolverChoice, make_solver
+from .solvers import SolverChoice, _Buffered, make_solver
 
 
 @contextlib.contextmanager
@@ -225,6 +225,12 @@ class LBNMPC:
         cols.append(ur + ca.mtimes(ca.DM(self.data.K), xb - xr))
         self._cand_fn = ca.Function("candidate", [x, Up, Xp, xr, ur],
                                     [ca.horzcat(*cols)]).expand()
+        # The warm start in one buffered call: candidate, then both rollouts of it.
+        Uc = ca.horzcat(*cols)
+        rn, rl = self._roll_fn(x, Uc, th)
+        self._guess_buf = _Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th],
+                                                [Uc, rn, rl]).expand())
+        self._roll_buf = _Buffered(self._roll_fn)
 
     def _rollout(self, x: NDArray, U: NDArray, theta: NDArray | None) -> NDArray:
         th = self.data.plant.theta_nominal if theta is None else theta
@@ -232,20 +238,28 @@ class LBNMPC:
         return np.asarray(xn if theta is None else xl).T
 
     def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
-        xn, xl = self._roll_fn(x, U.T, theta)
-        return np.asarray(xn).T, np.asarray(xl).T
+        rb = self._roll_buf
+        rb.arg[0][:] = x
+        rb.arg[1][:] = U.ravel()
+        rb.arg[2][:] = theta
+        rb()
+        nx = self.data.plant.nx
+        return rb.res[0].reshape(-1, nx).copy(), rb.res[1].reshape(-1, nx).copy()
 
     def _initial_guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray,
                        par: NDArray) -> NDArray:
         b = self.built
         w = np.zeros(b.n_w)
+        lo, hi = b.lbx[b.idx_u], b.ubx[b.idx_u]
         if self._plan is not None:
-            U = self._candidate(x, xr, ur)
+            U, Xn, Xl = self._guess(x, xr, ur, theta)
+            if np.any(U < lo) or np.any(U > hi):
+                U = np.clip(U, lo, hi)
+                Xn, Xl = self._rollouts(x, U, theta)
         else:
-            U = ur.copy()
-        U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u])
+            U = np.clip(ur, lo, hi)
+            Xn, Xl = self._rollouts(x, U, theta)
         w[b.idx_u] = U
-        Xn, Xl = self._rollouts(x, U, theta)
         if b.idx_xn is not None:
             w[b.idx_xn] = Xn[1:]
         if b.idx_xl is not None:
@@ -256,6 +270,21 @@ class LBNMPC:
             # infeasible.
             w[b.idx_s] = 1.01 * np.asarray(b.need_fn(w, par)).ravel()
         return w
+
+    def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray
+               ) -> tuple[NDArray, NDArray, NDArray]:
+        """Lemma 1's candidate and its nominal and learned rollouts, in one call."""
+        gb = self._guess_buf
+        N, nx, nu = self.data.N, self.data.plant.nx, self.data.plant.nu
+        gb.arg[0][:] = x
+        gb.arg[1][:] = self._plan.ravel()
+        gb.arg[2][:] = self._xbar_plan.ravel()
+        gb.arg[3][:] = xr[N - 1]
+        gb.arg[4][:] = ur[N - 1]
+        gb.arg[5][:] = theta
+        gb()
+        return (gb.res[0].reshape(N, nu).copy(), gb.res[1].reshape(N + 1, nx).copy(),
+                gb.res[2].reshape(N + 1, nx).copy())
 
     def _candidate(self, x: NDArray, xr: NDArray, ur: NDArray) -> NDArray:
         """Lemma 1's feasible candidate for this step, built from the previous plan.
@@ -271,9 +300,9 @@ class LBNMPC:
 
     def _violation(self, w: NDArray, g: NDArray) -> float:
         b = self.built
-        v = max(np.max(g - b.ubg, initial=0.0), np.max(b.lbg - g, initial=0.0),
-                np.max(w - b.ubx, initial=0.0), np.max(b.lbx - w, initial=0.0))
-        return float(v) if np.all(np.isfinite(w)) and np.all(np.isfinite(g)) else np.inf
+        v = max(0.0, float(np.max(np.concatenate([g - b.ubg, b.lbg - g, w - b.ubx,
+                                                   b.lbx - w]))))
+        return v if np.isfinite(w).all() and np.isfinite(g).all() else np.inf
 
     # ---------------------------------------------------------------- the step
     def step(self, x: ArrayLike, k: int | None = None) -> NDArray[np.float64]:
