@@ -144,7 +144,6 @@ class LBNMPC:
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
                                                     jit=jit)
         self.solver_name = solver
-        self.history: list[StepInfo] = []
         self._fail_next = 0
         self._solved_once = False
         self.reset()
@@ -152,7 +151,6 @@ class LBNMPC:
     # ---------------------------------------------------------------- state
     def reset(self) -> None:
         """Forget the previous plan, multipliers and step history; reset the estimator."""
-        self._w: NDArray[np.float64] | None = None
         self._lam_g: NDArray[np.float64] | None = None
         self._lam_x: NDArray[np.float64] | None = None
         self._plan: NDArray[np.float64] | None = None
@@ -161,7 +159,7 @@ class LBNMPC:
             self.estimator.reset()
         self._u_prev: NDArray[np.float64] | None = None
         self._k = 0
-        self.history = []
+        self.history: list[StepInfo] = []
 
     def _check_reference(self, ref: Reference) -> Reference:
         plant = self.data.plant
@@ -211,8 +209,8 @@ class LBNMPC:
         for j in range(N):
             xn.append(plant.f_nominal(xn[-1], U[:, j]))
             xl.append(plant.f_learned(xl[-1], U[:, j], th))
-        self._roll_fn = ca.Function("rollout", [x, U, th],
-                                    [ca.horzcat(*xn), ca.horzcat(*xl)]).expand()
+        roll = ca.Function("rollout", [x, U, th],
+                           [ca.horzcat(*xn), ca.horzcat(*xl)]).expand()
         Up = ca.SX.sym("U_prev", nu, N)
         Xp = ca.SX.sym("X_prev", nx, N + 1)
         xr = ca.SX.sym("x_ref", nx)
@@ -223,19 +221,12 @@ class LBNMPC:
             cols.append(uj)
             xb = plant.f_nominal(xb, uj)
         cols.append(ur + ca.mtimes(ca.DM(self.data.K), xb - xr))
-        self._cand_fn = ca.Function("candidate", [x, Up, Xp, xr, ur],
-                                    [ca.horzcat(*cols)]).expand()
-        # The warm start in one buffered call: candidate, then both rollouts of it.
+        # Lemma 1's candidate and both rollouts of it in one buffered call.
         Uc = ca.horzcat(*cols)
-        rn, rl = self._roll_fn(x, Uc, th)
+        rn, rl = roll(x, Uc, th)
         self._guess_buf = _Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th],
                                                 [Uc, rn, rl]).expand())
-        self._roll_buf = _Buffered(self._roll_fn)
-
-    def _rollout(self, x: NDArray, U: NDArray, theta: NDArray | None) -> NDArray:
-        th = self.data.plant.theta_nominal if theta is None else theta
-        xn, xl = self._roll_fn(x, U.T, th)
-        return np.asarray(xn if theta is None else xl).T
+        self._roll_buf = _Buffered(roll)
 
     def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
         rb = self._roll_buf
@@ -247,17 +238,22 @@ class LBNMPC:
         return rb.res[0].reshape(-1, nx).copy(), rb.res[1].reshape(-1, nx).copy()
 
     def _initial_guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray,
-                       par: NDArray) -> NDArray:
+                       par: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """The solver's start and its pieces ``(w0, U, X̄, X̂)``.
+
+        With a previous plan, ``U`` is Lemma 1's candidate clipped to the input bounds
+        and doubles as the fallback plan; without one it is the feed-forward.
+        """
         b = self.built
         w = np.zeros(b.n_w)
-        lo, hi = b.lbx[b.idx_u], b.ubx[b.idx_u]
         if self._plan is not None:
             U, Xn, Xl = self._guess(x, xr, ur, theta)
-            if np.any(U < lo) or np.any(U > hi):
-                U = np.clip(U, lo, hi)
+            Uc = self._clip_to_U(U)
+            if not np.array_equal(Uc, U):
+                U = Uc
                 Xn, Xl = self._rollouts(x, U, theta)
         else:
-            U = np.clip(ur, lo, hi)
+            U = self._clip_to_U(ur)
             Xn, Xl = self._rollouts(x, U, theta)
         w[b.idx_u] = U
         if b.idx_xn is not None:
@@ -269,11 +265,17 @@ class LBNMPC:
             # initial infeasibility and may declare the (always feasible) soft problem
             # infeasible.
             w[b.idx_s] = 1.01 * np.asarray(b.need_fn(w, par)).ravel()
-        return w
+        return w, U, Xn, Xl
 
     def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray
                ) -> tuple[NDArray, NDArray, NDArray]:
-        """Lemma 1's candidate and its nominal and learned rollouts, in one call."""
+        """Lemma 1's feasible candidate and its nominal and learned rollouts, in one call.
+
+        ``ũ_j = ũ*_{j+1} + K_tube (x̄_j − x̄*_{j+1})`` for ``j < N − 1`` along the nominal
+        rollout from the measured ``x`` (the correction the tightening ``U ⊖ K_tube C_k``
+        was built to absorb), and the terminal feedback
+        ``ũ_{N−1} = u_r(N−1) + K (x̄_{N−1} − x_r(N−1))``.
+        """
         gb = self._guess_buf
         N, nx, nu = self.data.N, self.data.plant.nx, self.data.plant.nu
         gb.arg[0][:] = x
@@ -285,18 +287,6 @@ class LBNMPC:
         gb()
         return (gb.res[0].reshape(N, nu).copy(), gb.res[1].reshape(N + 1, nx).copy(),
                 gb.res[2].reshape(N + 1, nx).copy())
-
-    def _candidate(self, x: NDArray, xr: NDArray, ur: NDArray) -> NDArray:
-        """Lemma 1's feasible candidate for this step, built from the previous plan.
-
-        ``ũ_j = ũ*_{j+1} + K_tube (x̄_j − x̄*_{j+1})`` for ``j < N − 1`` along the nominal
-        rollout from the measured ``x`` (the correction the tightening ``U ⊖ K_tube C_k``
-        was built to absorb), and the terminal feedback
-        ``ũ_{N−1} = u_r(N−1) + K (x̄_{N−1} − x_r(N−1))``.
-        """
-        N = self.data.N
-        U = self._cand_fn(x, self._plan.T, self._xbar_plan.T, xr[N - 1], ur[N - 1])
-        return np.asarray(U).T
 
     def _violation(self, w: NDArray, g: NDArray) -> float:
         b = self.built
@@ -352,7 +342,7 @@ class LBNMPC:
         xr, ur = self.reference.window(k, N)
         # vec() of the (nx, N+1) symbol stacks columns, i.e. the rows of xr.
         par = np.concatenate([x, theta, xr.ravel(), ur.ravel()])
-        w0 = self._initial_guess(x, xr, ur, theta, par)
+        w0, U0, Xn0, Xl0 = self._initial_guess(x, xr, ur, theta, par)
         args: dict[str, Any] = {"x0": w0, "p": par, "lbx": b.lbx, "ubx": b.ubx,
                                 "lbg": b.lbg, "ubg": b.ubg}
         if self._lam_g is not None:
@@ -383,7 +373,6 @@ class LBNMPC:
             # Interior-point solutions sit up to ~1e-8 outside their bounds; the actuator
             # gets the plan projected onto the (tightened) input bounds.
             U = np.clip(w[b.idx_u], b.lbx[b.idx_u], b.ubx[b.idx_u])
-            self._w, self._plan = w, U
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
             cost = float(b.cost_fn(w, par))
@@ -392,26 +381,22 @@ class LBNMPC:
             fallback = False
         else:
             if self._plan is not None:
-                U = self._candidate(x, xr, ur)
+                # The warm start already is Lemma 1's candidate.
+                U, xn, xl = U0, Xn0, Xl0
                 status = f"fallback: shifted plan ({status})"
             else:
-                U = np.tile(ur[0] + self.data.K @ (x - xr[0]), (N, 1))
+                U = self._clip_to_U(np.tile(ur[0] + self.data.K @ (x - xr[0]), (N, 1)))
+                xn, xl = self._rollouts(x, U, theta)
                 status = f"fallback: no previous plan, local feedback ({status})"
-            U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u]) if self.spec.tightened else U
-            U = self._clip_to_U(U)
-            self._plan = U
             self._lam_g = self._lam_x = None
             cost = float("nan")
-            xn, xl = None, None
             fallback = True
-        if xn is None:
-            xn = self._rollout(x, U, None)
-        if xl is None:
-            xl = self._rollout(x, U, theta) if self.spec.uses_learned else xn
+        # A variant that lacks one trajectory reports the other in its place.
+        if not self.spec.uses_nominal:
+            xn = xl
         if not self.spec.uses_learned:
             xl = xn
-        if not self.spec.uses_nominal:
-            xn = self._rollout(x, U, None) if fallback else xl
+        self._plan = U
         self._xbar_plan = xl if self.spec.constrained_trajectory == "learned" else xn
         u = U[0].copy()
         self._u_prev = u
@@ -423,9 +408,8 @@ class LBNMPC:
         return u
 
     def _clip_to_U(self, U: NDArray) -> NDArray:
-        """Clip a fallback plan into the box hull of U (fallbacks must stay admissible)."""
+        """Clip a fallback plan into the problem's input bounds and the box hull of U."""
+        b = self.built
+        U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u])
         Ub = self.data.plant.U
-        lb = getattr(Ub, "lb", None)
-        if lb is None:
-            return U
-        return np.clip(U, Ub.lb, Ub.ub)
+        return np.clip(U, Ub.lb, Ub.ub) if hasattr(Ub, "lb") else U
