@@ -36,6 +36,8 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 def _cmd_verify(args: argparse.Namespace) -> int:
     from .design import Design
+    from .terminal import constraint_level
+    from .tubes import sample_model_errors
 
     d = Design.load(args.design)
     failures = []
@@ -46,36 +48,23 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     if not inv.passed:
         failures.append("terminal invariance")
     # W against fresh samples of the model error over the region it was bounded on.
-    reg = d.diagnostics.get("W", {})
-    if "region_x" in reg and d.plant.ntheta:
-        rng = np.random.default_rng(args.seed + 1)
-        lx, ux = np.array(reg["region_x"]["lb"]), np.array(reg["region_x"]["ub"])
-        lu, uu = np.array(reg["region_u"]["lb"]), np.array(reg["region_u"]["ub"])
-        tb = d.plant.theta_box
-        n = args.samples
-        xs = rng.uniform(lx, ux, (n, d.plant.nx))
-        us = rng.uniform(lu, uu, (n, d.plant.nu))
-        th = rng.uniform(tb.lb, tb.ub, (n, d.plant.ntheta)) - d.plant.theta_nominal
-        Z = np.asarray(d.plant.z.map(n)(xs.T, us.T)).reshape(d.plant.nx, d.plant.ntheta, n,
-                                                             order="F")
-        w = np.einsum("ipn,np->ni", Z, th)
-        if d.plant.D is not None:
-            w = w + rng.uniform(d.plant.D.lb, d.plant.D.ub, w.shape)
+    region = d.W_region
+    if region is not None and d.plant.ntheta:
+        w = sample_model_errors(d.plant, region[0], region[1], d.plant.theta_box, d.plant.D,
+                                args.samples, args.seed + 1)
         covered = bool(np.all(d.W.contains(w, tol=1e-12)))
-        print(f"W covers {n} sampled model errors: {'pass' if covered else 'FAIL'}")
+        print(f"W covers {args.samples} sampled model errors: {'pass' if covered else 'FAIL'}")
         if not covered:
             failures.append("W coverage")
     else:
         print("W coverage: skipped (W was given explicitly, or the plant has no θ)")
-    # Ω ⊆ X ⊖ C_N and K Ω ⊆ U ⊖ K C_N, in closed form per facet.
-    Pinv = np.linalg.inv(d.P)
-    xe, ue = d.plant.x_e, d.plant.u_e
-    XN, UN = d.X_tight[d.N], d.U_tight[d.N]
-    sx = XN.H @ xe + np.sqrt(d.alpha * np.einsum("ij,jk,ik->i", XN.H, Pinv, XN.H))
-    HK = UN.H @ d.K
-    su = UN.H @ ue + np.sqrt(d.alpha * np.einsum("ij,jk,ik->i", HK, Pinv, HK))
-    inside = bool(np.all(sx <= XN.h * (1 + 1e-9) + 1e-12) and
-                  np.all(su <= UN.h * (1 + 1e-9) + 1e-12))
+    # Ω ⊆ X ⊖ C_N and K Ω ⊆ U ⊖ K C_N: condition (i), in closed form per facet.
+    try:
+        alpha_i = constraint_level(d.P, d.K, X=d.X_tight[d.N], U=d.U_tight[d.N],
+                                   x_e=d.plant.x_e, u_e=d.plant.u_e)[0]
+        inside = d.alpha <= alpha_i * (1 + 1e-9)
+    except ValueError:  # x_e on or outside a tightened facet: no ellipsoid fits
+        inside = False
     print(f"terminal set inside the stage-N tightened sets (Ω ⊆ X ⊖ C_N, KΩ ⊆ U ⊖ K C_N): "
           f"{'pass' if inside else 'FAIL'}")
     if not inside:

@@ -115,6 +115,18 @@ class Design:
         return float(self.terminal.alpha)
 
     @property
+    def W_region(self) -> tuple[Box, Box] | None:
+        """The state and input boxes W was bounded over (None for a given W)."""
+        w = self.diagnostics.get("W", {})
+        if "region_x" not in w:
+            return None
+
+        def box(r) -> Box:
+            return r if isinstance(r, Box) else Box(np.asarray(r["lb"]), np.asarray(r["ub"]))
+
+        return box(w["region_x"]), box(w["region_u"])
+
+    @property
     def X_tight(self) -> tuple[HPolytope, ...]:
         """``X ⊖ C_k``, k = 0..N."""
         return self.tightening.X
@@ -257,19 +269,6 @@ def _intersect(S: Box | HPolytope, region: Box | None) -> Box | HPolytope:
     return HPolytope(np.vstack([S.H, R.H]), np.concatenate([S.h, R.h]))
 
 
-def _region(value, default: Box | HPolytope | None, dim: int, name: str) -> Box | None:
-    if value is None:
-        return default if isinstance(default, Box) or default is None else \
-            default.interval_hull()
-    if isinstance(value, Box):
-        return value
-    if isinstance(value, tuple | list) and len(value) == 2:
-        lo = np.broadcast_to(np.asarray(value[0], float), (dim,)).copy()
-        hi = np.broadcast_to(np.asarray(value[1], float), (dim,)).copy()
-        return Box(lo, hi)
-    raise TypeError(f"{name} must be a Box or a (lower, upper) pair")
-
-
 def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | None = None,
            tube_gain: str | ArrayLike = "lqr", Q_tube: ArrayLike | None = None,
            R_tube: ArrayLike | None = None, W: Box | None = None,
@@ -373,15 +372,15 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         if plant.theta_box is None and plant.ntheta:
             raise ValueError("the plant has no theta_box: give one (where the true θ may lie) "
                              "or pass W explicitly")
-        Xr = _region(W_region_x, plant.X, nx, "W_region_x")
-        Ur = _region(W_region_u, plant.U, nu, "W_region_u")
-        wb = bound_disturbance(plant, X=Xr, U=Ur, margin=W_margin, method=W_method,
+        # bound_disturbance normalizes the regions (pairs, polytopes' interval hulls).
+        wb = bound_disturbance(plant, X=W_region_x, U=W_region_u, margin=W_margin,
+                               method=W_method,
                                n_samples=W_samples, seed=seed)
         Wset = wb.W
         w_diag = {"method": wb.method, "margin": wb.margin, "certified": bool(wb.certified),
                   "raw_lb": wb.raw_bound.lb, "raw_ub": wb.raw_bound.ub,
                   "sampled_max": wb.sampled_max, "n_samples": wb.n_samples,
-                  "n_starts": wb.n_starts, "region_x": Xr, "region_u": Ur}
+                  "n_starts": wb.n_starts, "region_x": wb.X, "region_u": wb.U}
     else:
         if not isinstance(W, Box):
             raise TypeError("W must be a Box")

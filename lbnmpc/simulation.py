@@ -221,10 +221,7 @@ def _premise(design: Any, nominal: Plant, xs: NDArray, us: NDArray) -> dict[str,
     f = nominal.f_nominal.map(us.shape[0])
     w = xs[1:] - np.asarray(f(xs[:-1].T, us.T)).T
     out = {"model_error_outside_W": int(np.sum(~design.W.contains(w, tol=1e-9)))}
-    reg = design.diagnostics.get("W", {}).get("region_x")
-    if reg is not None:
-        lb, ub = np.asarray(reg["lb"] if isinstance(reg, dict) else reg.lb), \
-            np.asarray(reg["ub"] if isinstance(reg, dict) else reg.ub)
-        inside = np.all((xs >= lb - 1e-9) & (xs <= ub + 1e-9), axis=1)
-        out["steps_outside_W_region"] = int(np.sum(~inside))
+    region = design.W_region if hasattr(design, "W_region") else None
+    if region is not None:
+        out["steps_outside_W_region"] = int(np.sum(~region[0].contains(xs, tol=1e-9)))
     return out

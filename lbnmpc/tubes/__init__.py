@@ -8,7 +8,12 @@
 """
 
 from .box import Box
-from .disturbance import DisturbanceBound, DisturbanceValidation, bound_disturbance
+from .disturbance import (
+    DisturbanceBound,
+    DisturbanceValidation,
+    bound_disturbance,
+    sample_model_errors,
+)
 from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope, as_polytope, as_set
 from .mrpi import MRPIBound, mrpi_outer
@@ -42,6 +47,7 @@ __all__ = [
     "mrpi_outer",
     "pontryagin_difference",
     "reachable_tube",
+    "sample_model_errors",
     "scale",
     "tighten",
 ]

@@ -134,18 +134,8 @@ class DisturbanceBound:
     def validate(self, plant: Plant, n: int = 10000, seed: int = 1) -> DisturbanceValidation:
         """Sample ``x ∈ X``, ``u ∈ U``, ``θ ∈ Θ``, ``d ∈ D`` afresh and check every
         ``w = z(x,u)(θ-θ0) + d`` lies in W (and in ``W_zonotope``)."""
-        rng = np.random.default_rng(seed)
         n = int(n)
-        xs = rng.uniform(self.X.lb, self.X.ub, (n, plant.nx))
-        us = rng.uniform(self.U.lb, self.U.ub, (n, plant.nu))
-        tb = self.theta_box
-        th = rng.uniform(tb.lb, tb.ub, (n, plant.ntheta))
-        corner = rng.random((n // 2, plant.ntheta)) < 0.5
-        th[: n // 2] = np.where(corner, tb.lb, tb.ub)
-        Z = _regressor_batch(plant, xs, us)
-        w = np.einsum("kij,kj->ki", Z, th - plant.theta_nominal)
-        if self.D is not None:
-            w = w + rng.uniform(self.D.lb, self.D.ub, (n, plant.nx))
+        w = sample_model_errors(plant, self.X, self.U, self.theta_box, self.D, n, seed)
         excess = np.maximum(w - self.W.ub, self.W.lb - w).max(axis=1)
         lo, hi = w.min(axis=0), w.max(axis=0)
         ref = np.maximum(np.abs(self.W.lb), np.abs(self.W.ub))
@@ -160,6 +150,25 @@ class DisturbanceBound:
                                      worst_excess=float(max(excess.max(), 0.0)),
                                      sampled_lo=lo, sampled_hi=hi, utilization=util,
                                      all_inside_zonotope=in_z)
+
+
+def sample_model_errors(plant: Plant, X: Box, U: Box, theta_box: Box, D: Box | None,
+                        n: int, seed: int = 1) -> NDArray[np.float64]:
+    """Fresh samples of the model error ``w = z(x,u)(θ − θ0) + d``, shape ``(n, nx)``.
+
+    ``x``, ``u``, ``d`` uniform in their boxes; θ uniform in Θ for half the samples and
+    at random corners of Θ (where the affine error is extreme) for the other half.
+    """
+    rng = np.random.default_rng(seed)
+    xs = rng.uniform(X.lb, X.ub, (n, plant.nx))
+    us = rng.uniform(U.lb, U.ub, (n, plant.nu))
+    th = rng.uniform(theta_box.lb, theta_box.ub, (n, plant.ntheta))
+    corner = rng.random((n // 2, plant.ntheta)) < 0.5
+    th[: n // 2] = np.where(corner, theta_box.lb, theta_box.ub)
+    w = np.einsum("kij,kj->ki", _regressor_batch(plant, xs, us), th - plant.theta_nominal)
+    if D is not None:
+        w = w + rng.uniform(D.lb, D.ub, (n, plant.nx))
+    return w
 
 
 def _as_region(value, default, name: str, dim: int) -> Box:
