@@ -236,3 +236,18 @@ def test_simulation_bad_input(arm_design):
         simulate(c, np.zeros(4), 5, noise_std=-1.0)
     with pytest.raises(ValueError, match="noise_states"):
         simulate(c, np.zeros(4), 5, noise_std=1e-3, noise_states=[7])
+
+
+@pytest.mark.parametrize("soft, solver", [("terminal", "ipopt"), ("all", "sqp")])
+def test_reported_cost_is_eq10_on_the_learned_plan(arm_design, arm, soft, solver):
+    ref = paper_reference(arm, 5, arm_design.N)
+    c = LBNMPC(arm_design, reference=ref, soft=soft, solver=solver)
+    c.step(X0, 0)
+    c.step(arm.step(X0, c.last.u), 1)
+    h = c.last
+    xr, ur = ref.window(1, arm_design.N)
+    e, du = h.x_learned - xr, h.u_plan - ur
+    J = sum(e[k] @ arm_design.Q @ e[k] + du[k] @ arm_design.R @ du[k]
+            for k in range(arm_design.N)) + e[-1] @ arm_design.P @ e[-1]
+    assert h.success and h.slack > 0
+    assert abs(h.cost - J) <= 1e-8 * J

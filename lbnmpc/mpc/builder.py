@@ -67,7 +67,6 @@ class BuiltNLP:
     idx_g_terminal: int | None
     n_w: int
     n_p: int
-    cost_fn: ca.Function             # (w, p) -> tracking cost without slack penalty
     need_fn: ca.Function | None      # (w, p) -> slack each soft constraint needs at w
     hess_gn: ca.Function | None = field(default=None)
     #: Index of the variable x_0 (fixed to the measurement by an equality constraint).
@@ -80,7 +79,8 @@ class BuiltNLP:
     #: Indices into g of the gap (dynamics) rows of each stage, and of the x_0 rows.
     idx_g_gap: list[NDArray[np.int_]] = field(default_factory=list)
     idx_g_x0: NDArray[np.int_] | None = None
-    #: Objective scale applied to the tracking cost (1 / largest weight).
+    #: Objective scale applied to the tracking cost (1 / largest weight):
+    #: ``f = scale · cost + penalty · Σ slacks``.
     scale: float = 1.0
     #: The last stage's slacks σ_N (states) and the stage-(N−1) controls v that carry
     #: them (gap rows σ_N − v = 0); an initial guess needs v = σ_N.
@@ -312,7 +312,6 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         lbg=np.concatenate(L.lbg), ubg=np.concatenate(L.ubg),
         idx_u=idx_u, idx_xn=idx_xn, idx_xl=idx_xl, idx_s=idx_s,
         idx_g_terminal=idx_g_terminal, n_w=L.nw, n_p=par.shape[0],
-        cost_fn=ca.Function("cost", [w, par], [cost]),
         need_fn=ca.Function("need", [w, par], [ca.vertcat(*need)]) if need else None,
         idx_x0=idx_x0, stage_nx=stage_nx, stage_nu=stage_nu, stage_ng=stage_ng,
         idx_g_gap=idx_g_gap, idx_g_x0=idx_g_x0, scale=scale,

@@ -140,6 +140,8 @@ class LBNMPC:
         self.check_tol = float(check_tol)
         self._build_helpers()
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
+        self._need = (None if self.built.need_fn is None
+                      else _Buffered(self.built.need_fn.expand()))
         with _quiet_c_stdout():  # qpOASES prints its licence banner from C++
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
                                                     jit=jit)
@@ -260,11 +262,18 @@ class LBNMPC:
             w[b.idx_xn] = Xn[1:]
         if b.idx_xl is not None:
             w[b.idx_xl] = Xl[1:]
-        if b.need_fn is not None:
+        if b.idx_x0 is not None:
+            w[b.idx_x0] = x
+        if self._need is not None:
             # Start the slacks feasible: interior-point methods otherwise see a huge
             # initial infeasibility and may declare the (always feasible) soft problem
             # infeasible.
-            w[b.idx_s] = 1.01 * np.asarray(b.need_fn(w, par)).ravel()
+            self._need.arg[0][:] = w
+            self._need.arg[1][:] = par
+            self._need()
+            w[b.idx_s] = 1.01 * self._need.res[0]
+        if b.idx_carry is not None:
+            w[b.idx_carry] = w[b.idx_sigma]
         return w, U, Xn, Xl
 
     def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray
@@ -375,7 +384,9 @@ class LBNMPC:
             U = np.clip(w[b.idx_u], b.lbx[b.idx_u], b.ubx[b.idx_u])
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
-            cost = float(b.cost_fn(w, par))
+            # The tracking cost (10): the solver's objective without the slack penalty,
+            # unscaled.
+            cost = (float(sol["f"]) - self.spec.penalty * float(np.sum(w[b.idx_s]))) / b.scale
             xn = np.vstack([x, w[b.idx_xn]]) if b.idx_xn is not None else None
             xl = np.vstack([x, w[b.idx_xl]]) if b.idx_xl is not None else None
             fallback = False

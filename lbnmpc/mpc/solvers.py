@@ -5,9 +5,10 @@ a CasADi ``nlpsol`` (keyword arguments ``x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_
 result dict with ``x, f, g, lam_x, lam_g``) and has ``stats()`` with ``return_status``
 and ``iter_count``. All of them
 
-* put the measured state (the first ``nx`` entries of ``p``) into the initial guess of
-  the variable ``x_0`` (fixed by an equality: the guess matters only for the first
-  linearization, which for a real-time iteration is the only one);
+* take the initial guess as given (the controller puts the measured state into the
+  guess of ``x_0`` — fixed by an equality, it matters only for the first linearization,
+  which for a real-time iteration is the only one — and keeps the slack carries
+  consistent);
 * evaluate the NLP in SX (``expand``);
 * call CasADi through its buffer interface (preallocated numpy arrays): a plain
   ``Function.__call__`` converts every numpy argument to a DM, 20–50 µs each, which on a
@@ -23,7 +24,7 @@ Names
     inputs and the slacks (16–22 variables here), whose dense QPs ``qpOASES`` solves in
     tens of µs. The Gauss–Newton Hessian is ``J_wᵀ H_GN J_w`` with
     ``H_GN`` of :func:`~lbnmpc.mpc.builder._gauss_newton_hessian`. Iterated to
-    convergence (``tol_pr`` 1e-8; ``tol_du`` 1e-3 on the scaled objective, whose slack
+    convergence (``tol_pr`` 1e-8; ``tol_du`` 1e-6 on the scaled objective, whose slack
     penalty puts gradients at O(1e3)); same minimizer as the full NLP.
 ``"sqp-qrqp"``
     The same with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops most of
@@ -49,7 +50,8 @@ Names
     tightened state bounds a single step leaves O(|Δu|²) violations that the
     controller's check would reject). ``rti_step_tol`` (default off) also iterates
     while an input moves more than that. The first call, and any call without
-    multipliers (after a fallback), runs the converged ``"sqp"`` (RTI initialization).
+    multipliers (after a fallback), is solved to convergence by IPOPT (RTI
+    initialization), as the cold starts of ``"sqp"`` are.
 ``"rti-qrqp"``
     The same with ``qrqp`` (same caveat: occasional QP failures, reported as fallbacks).
 ``"sqp-codegen"``
@@ -180,30 +182,17 @@ def _vec(x: Any, n: int) -> NDArray:
     return np.asarray(x, float).reshape(n)
 
 
-class _WithX0:
-    """A buffered ``nlpsol`` on the full NLP; puts the measured state into the x_0 guess."""
+class _FullNLP:
+    """A buffered ``nlpsol`` on the full (multiple-shooting) NLP."""
 
     def __init__(self, fn: ca.Function, built: BuiltNLP) -> None:
-        self.fn = fn
         self.b = _Buffered(fn)
-        self.idx_x0 = built.idx_x0
-        self.nx = 0 if built.idx_x0 is None else len(built.idx_x0)
-        self.idx_sigma, self.idx_carry = built.idx_sigma, built.idx_carry
         self.n_w, self.n_p, self.n_g = built.n_w, built.n_p, int(built.lbg.size)
-
-    def guess(self, args: dict[str, Any]) -> NDArray:
-        """The initial guess with x_0 = measurement and the slack carries consistent."""
-        w = np.array(args["x0"], float).reshape(self.n_w)
-        if self.idx_x0 is not None:
-            w[self.idx_x0] = _vec(args["p"], self.n_p)[:self.nx]
-        if self.idx_carry is not None:
-            w[self.idx_carry] = w[self.idx_sigma]
-        return w
 
     def __call__(self, **args: Any) -> dict[str, Any]:
         b = self.b
         a = b.arg
-        a[0][:] = self.guess(args)
+        a[0][:] = _vec(args["x0"], self.n_w)
         a[1][:] = _vec(args["p"], self.n_p)
         a[2][:], a[3][:] = _vec(args["lbx"], self.n_w), _vec(args["ubx"], self.n_w)
         a[4][:], a[5][:] = _vec(args["lbg"], self.n_g), _vec(args["ubg"], self.n_g)
@@ -219,7 +208,7 @@ class _WithX0:
         return self.b.stats()
 
 
-class _Fatrop(_WithX0):
+class _Fatrop(_FullNLP):
     """fatrop reports an integer return flag; name it like the other solvers do."""
 
     def stats(self) -> dict[str, Any]:
@@ -330,7 +319,6 @@ class _CondensedSQP:
     def __init__(self, built: BuiltNLP, opts: dict[str, Any], name: str,
                  fopts: dict[str, Any], slack_reg: float = 0.0) -> None:
         self.c = _Condensed(built, fopts, slack_reg)
-        self.built = built
         self.opts = dict(opts, hess_lag=self.c.hess)
         if self.c.jac_fg is not None:
             self.opts["jac_fg"] = self.c.jac_fg
@@ -338,12 +326,8 @@ class _CondensedSQP:
             self.opts.pop(key, None)
         self.fn = ca.nlpsol(name, "sqpmethod", self.c.nlp, self.opts)
         self.b = _Buffered(self.fn)
-        self.guess = _WithX0.guess.__get__(self)  # type: ignore[attr-defined]
-        self.idx_x0 = built.idx_x0
-        self.nx = 0 if built.idx_x0 is None else len(built.idx_x0)
-        self.idx_sigma, self.idx_carry = built.idx_sigma, built.idx_carry
         self.n_w, self.n_p = built.n_w, built.n_p
-        self.cold: _WithX0 | None = None
+        self.cold: _FullNLP | None = None
         self._stats: dict[str, Any] | None = None
 
     def use(self, fn: ca.Function) -> None:
@@ -354,7 +338,7 @@ class _CondensedSQP:
     def solve(self, args: dict[str, Any]) -> tuple[list[NDArray], dict[str, Any]]:
         """``(condensed result buffers, full-space result)`` for nlpsol-style args."""
         c = self.c
-        w0 = self.guess(args)
+        w0 = _vec(args["x0"], self.n_w)
         p = _vec(args["p"], self.n_p)
         lbz, ubz, lbg, ubg = c.bounds(args)
         lam_c, lam_z = c.lam_in(args)
@@ -400,7 +384,6 @@ class _CondensedRTI:
         self.full = full
         self.tol, self.max_iter, self.step_tol = float(tol), int(max_iter), float(step_tol)
         self.n_u = built.idx_u.size
-        self.steps: list[float] = []
         z, p = c.nlp["x"], c.nlp["p"]
         lam_c = c.lam_c_full
         J = ca.jacobian(c.nlp["g"], z)
@@ -416,6 +399,7 @@ class _CondensedRTI:
         self.qp.link_arg(q_in["g"], self.lin.res[1])
         self.qp.link_arg(q_in["a"], self.lin.res[2])
         self.need = _Buffered(c.need) if c.need is not None else None
+        self.qp.arg[q_in["x0"]][:] = 0.0  # QP steps start at 0; nothing else writes it
         self._stats: dict[str, Any] = {}
 
     def __call__(self, **args: Any) -> dict[str, Any]:
@@ -425,7 +409,7 @@ class _CondensedRTI:
             sol = self.full(**args)
             self._stats = self.full.stats()
             return sol
-        z = self.full.guess(args)[c.idx_z]
+        z = _vec(args["x0"], self.full.n_w)[c.idx_z]
         p = _vec(args["p"], c.n_p)
         lbz, ubz, lbg, ubg = c.bounds(args)
         la, q, qi = self.lin.arg, self.qp.arg, self.qp.i_in
@@ -440,7 +424,6 @@ class _CondensedRTI:
             q[qi["uba"]][:] = ubg - g
             q[qi["lbx"]][:] = lbz - z
             q[qi["ubx"]][:] = ubz - z
-            q[qi["x0"]][:] = 0.0
             q[qi["lam_x0"]][:] = lam_z
             q[qi["lam_a0"]][:] = lam_c
             self.qp()
@@ -467,7 +450,6 @@ class _CondensedRTI:
                        f"RTI_QP_Failed ({st.get('return_status')})",
                        "iter_count": it, "success": ok, "violation": viol,
                        "last_input_step": step}
-        self.steps.append(step)
         return c.result(z, p, lam_c, lam_z)
 
     def stats(self) -> dict[str, Any]:
@@ -600,7 +582,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
                                  "warm_start_init_point": "yes", "mu_init": 1e-3})
         ok: tuple[str, ...] = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         fn = ca.nlpsol("lbnmpc_ipopt", "ipopt", built.nlp, _merge(opts, options))
-        return SolverChoice(name, _WithX0(fn, built), ok)
+        return SolverChoice(name, _FullNLP(fn, built), ok)
     if name == "fatrop":
         N = len(built.stage_nu)
         opts = dict(base, structure_detection="manual", N=N, nx=list(built.stage_nx),
@@ -612,6 +594,8 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     condensed = name in ("sqp", "sqp-qrqp", "rti", "rti-qrqp", "sqp-codegen")
     rti_tol = float(options.pop("rti_tol", 1e-5))
     cold_start = options.pop("cold_start", "ipopt")
+    if cold_start not in ("ipopt", None):
+        raise ValueError(f"cold_start must be 'ipopt' or None, got {cold_start!r}")
     rti_max_iter = int(options.pop("rti_max_iter", 3))
     rti_step_tol = float(options.pop("rti_step_tol", np.inf))
     qp = options.pop("qp", None) or {"sqp": "qpoases", "rti": "qpoases",
@@ -630,10 +614,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     ok = ("Solve_Succeeded", "Search_Direction_Becomes_Too_Small")
     fname = f"lbnmpc_{name.replace('-', '_')}"
     if name == "sqp-codegen":
-        opts = _merge(opts, options)
-        for key in ("jit", "compiler", "jit_options"):
-            opts.pop(key, None)
-        cond = _CondensedSQP(built, opts, fname, {}, slack_reg=slack_reg)
+        cond = _CondensedSQP(built, _merge(opts, options), fname, {}, slack_reg=slack_reg)
         compiled = compile_cached(cond.fn)
         return SolverChoice(name, _Compiled(cond, compiled, tol_pr=1e-6, tol_du=1e-2),
                             (CODEGEN_OK,))
@@ -653,7 +634,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     else:
         opts["hess_lag"] = built.hess_gn
     fn = ca.nlpsol(fname, "sqpmethod", built.nlp, _merge(opts, options))
-    return SolverChoice(name, _WithX0(fn, built), ok)
+    return SolverChoice(name, _FullNLP(fn, built), ok)
 
 
 def _sx(fn: ca.Function, fopts: dict[str, Any]) -> ca.Function:
