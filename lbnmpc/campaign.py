@@ -114,16 +114,6 @@ def _get_design(payload: tuple[str, str]) -> Design:
     return d
 
 
-def _as_box(obj: Any) -> Box | None:
-    if obj is None:
-        return None
-    if isinstance(obj, Box):
-        return obj
-    if isinstance(obj, dict) and "lb" in obj:
-        return Box(np.asarray(obj["lb"], float), np.asarray(obj["ub"], float))
-    return None
-
-
 def extra_disturbance_box(design: Design) -> Box:
     """The additive disturbance that fits in W on top of the parametric error.
 
@@ -142,11 +132,6 @@ def extra_disturbance_box(design: Design) -> Box:
     if D is not None:
         return D
     return Box(np.zeros(design.plant.nx), np.zeros(design.plant.nx))
-
-
-def _w_region(design: Design) -> Box | None:
-    wd = design.diagnostics.get("W", {}) if isinstance(design.diagnostics, dict) else {}
-    return _as_box(wd.get("region_x"))
 
 
 # --------------------------------------------------------------------------- one run
@@ -220,7 +205,7 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
         ref = _reference(d, config["scenario"] if scenario is None else scenario, T)
         spread = np.broadcast_to(np.asarray(config["x0_spread"], float), (nx,))
         x0 = ref.x[0] + rng.uniform(-spread, spread)
-        Xb = plant.X.interval_hull() if not isinstance(plant.X, Box) else plant.X
+        Xb = plant.X.interval_hull()
         x0 = np.clip(x0, Xb.lb, Xb.ub)
         Dx = extra_disturbance_box(d)
         scale = float(config["disturbance_scale"])
@@ -234,26 +219,8 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
                      noise_std=float(config["noise_std"]), seed=noise_seed,
                      integrator=config["integrator"], label=f"run {index}")
         m = r.metrics()
-        # Premises of the guarantee, checked on the realized trajectory.
-        fn = plant.f_nominal.map(T)
-        w = r.x[1:] - np.asarray(fn(r.x[:-1].T, r.u.T)).T
-        exc = np.maximum(w - d.W.ub, d.W.lb - w)
-        rad = np.asarray(d.W.radius, float)
-        used = np.abs(w - np.asarray(d.W.center, float))[:, rad > 0] / rad[rad > 0]
-        region = _w_region(d)
-        if region is not None:
-            out_reg = np.any((r.x < region.lb - 1e-9) | (r.x > region.ub + 1e-9), axis=1)
-        else:
-            out_reg = np.zeros(T + 1, bool)
         timing = {k: m.pop(k) for k in list(m) if k.startswith("solve_time")}
         m.pop("label", None)
-        # simulate() reports the premises too (when it knows the design); else ours.
-        n_w_out = m.pop("model_error_outside_W", None)
-        n_reg_out = m.pop("steps_outside_W_region", None)
-        if n_w_out is None:
-            n_w_out = int(np.sum(np.max(exc, axis=1) > 1e-9))
-        if n_reg_out is None:
-            n_reg_out = int(np.sum(out_reg))
         timing["wall_s"] = time.perf_counter() - t_wall
         timing["cpu_s"] = time.process_time() - t_cpu
         timing["pid"] = os.getpid()
@@ -263,17 +230,14 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
             "variant": config["variant"],
             "theta_true": theta.tolist(),
             "x0": x0.tolist(),
-            **m,
-            "model_error_outside_W": int(n_w_out),
-            "max_w_excess": float(np.max(exc)),
-            "w_utilization": float(np.max(used, initial=0.0)),
-            "steps_outside_W_region": int(n_reg_out),
+            **m,  # includes the guarantee's premises, checked by simulate()
             "max_abs_x": np.max(np.abs(r.x), axis=0).tolist(),
             "max_abs_u": np.max(np.abs(r.u), axis=0).tolist(),
             TIMING_KEY: timing,
         }
+        # No W region (a W given explicitly) leaves only the model-error premise.
         rec["premises_held"] = (rec["model_error_outside_W"] == 0
-                                and rec["steps_outside_W_region"] == 0)
+                                and not rec["steps_outside_W_region"])
         traj = None
         if trajectory:
             traj = {"index": int(index), "t": r.t, "x": r.x, "u": r.u, "x_ref": r.x_ref,
@@ -327,7 +291,7 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         "runs_premises_held": len(prem),
         "runs_model_error_outside_W": int(sum(r["model_error_outside_W"] > 0
                                               for r in records)),
-        "runs_outside_W_region": int(sum(r["steps_outside_W_region"] > 0 for r in records)),
+        "runs_outside_W_region": int(sum(bool(r["steps_outside_W_region"]) for r in records)),
         "max_w_excess": float(np.max(col("max_w_excess"))),
         "max_w_utilization": float(np.max(col("w_utilization"))),
         "violations_with_premises_held": int(sum(r["state_violations"] + r["input_violations"]
@@ -773,8 +737,7 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
             # The worst run was resumed from disk: it is deterministic, so run it again.
             _, worst = run_one(payload, config, wi, children[wi], theta_sampler, scen_obj)
         d = _get_design(payload)
-        X = d.plant.X if isinstance(d.plant.X, Box) else d.plant.X.interval_hull()
-        U = d.plant.U if isinstance(d.plant.U, Box) else d.plant.U.interval_hull()
+        X, U = d.plant.X.interval_hull(), d.plant.U.interval_hull()
         worst = dict(worst, X_lb=X.lb, X_ub=X.ub, U_lb=U.lb, U_ub=U.ub)
     config = dict(config, seed=int(seed))
     result = CampaignResult(records=recs, summary=summary, worst=worst, out_dir=out,

@@ -79,6 +79,8 @@ class SimulationResult:
             "solve_time_max_ms": float(1e3 * np.max(st)),
             "final_estimation_error": est_err,
             "model_error_outside_W": self.meta.get("model_error_outside_W"),
+            "max_w_excess": self.meta.get("max_w_excess"),
+            "w_utilization": self.meta.get("w_utilization"),
             "steps_outside_W_region": self.meta.get("steps_outside_W_region"),
         }
 
@@ -220,7 +222,13 @@ def _premise(design: Any, nominal: Plant, xs: NDArray, us: NDArray) -> dict[str,
         return {}
     f = nominal.f_nominal.map(us.shape[0])
     w = xs[1:] - np.asarray(f(xs[:-1].T, us.T)).T
-    out = {"model_error_outside_W": int(np.sum(~design.W.contains(w, tol=1e-9)))}
+    W = design.W
+    excess = np.maximum(w - W.ub, W.lb - w)
+    rad = np.asarray(W.radius, float)
+    used = np.abs(w - W.center)[:, rad > 0] / rad[rad > 0]
+    out = {"model_error_outside_W": int(np.sum(excess.max(axis=1) > 1e-9)),
+           "max_w_excess": float(np.max(excess)),
+           "w_utilization": float(np.max(used, initial=0.0))}
     region = design.W_region if hasattr(design, "W_region") else None
     if region is not None:
         out["steps_outside_W_region"] = int(np.sum(~region[0].contains(xs, tol=1e-9)))
