@@ -8,23 +8,11 @@ import pytest
 from lbnmpc.design import Design, design
 from lbnmpc.estimator import ConcurrentLearningEstimator
 from lbnmpc.mpc import LBNMPC, OCPSpec
-from lbnmpc.plants import chen_allgower, two_link_manipulator
+from lbnmpc.plants import chen_allgower
 from lbnmpc.reference import Reference, paper_reference
 from lbnmpc.simulation import simulate
 
 X0 = np.array([0.5, 0.2, 0.05, 0.1])
-REGION = ([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2)
-
-
-@pytest.fixture(scope="module")
-def arm():
-    return two_link_manipulator()
-
-
-@pytest.fixture(scope="module")
-def arm_design(arm):
-    return design(arm, 3000 * np.eye(4), np.eye(2), 7, tau=30.0, W_region_x=REGION,
-                  verify=False)
 
 
 class FixedTheta:

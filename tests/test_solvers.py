@@ -10,23 +10,11 @@ from lbnmpc.design import design
 from lbnmpc.estimator import ConcurrentLearningEstimator
 from lbnmpc.mpc import LBNMPC
 from lbnmpc.mpc.solvers import CODEGEN_OK, RTI_STATUS, SOLVERS, compile_cached
-from lbnmpc.plants import two_link_manipulator
 from lbnmpc.reference import paper_reference
+from lbnmpc.simulation import simulate
 
 X0 = np.array([0.5, 0.2, 0.05, 0.1])
-REGION = ([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2)
 T = 40
-
-
-@pytest.fixture(scope="module")
-def arm():
-    return two_link_manipulator()
-
-
-@pytest.fixture(scope="module")
-def arm_design(arm):
-    return design(arm, 3000 * np.eye(4), np.eye(2), 7, tau=30.0, W_region_x=REGION,
-                  verify=False)
 
 
 @pytest.fixture(scope="module")
@@ -35,15 +23,9 @@ def ref(arm, arm_design):
 
 
 def run(c, arm, steps=T):
-    x = X0.copy()
-    cost = 0.0
-    for k in range(steps):
-        u = c.step(x, k)
-        e = x - c.reference.x[k]
-        cost += 3000 * e @ e + u @ u
-        x = arm.simulate_step(x, u)
-    U = np.array([h.u for h in c.history])
-    return U, cost
+    """Inputs and realized cost of a closed loop from the paper's x0."""
+    r = simulate(c, X0, steps, plant=arm)
+    return r.u, float(r.stage_cost.sum())
 
 
 @pytest.fixture(scope="module")
@@ -111,12 +93,18 @@ def test_learning_run_matches_ipopt(arm, arm_design, ref):
         assert abs(res[solver][1] - res["ipopt"][1]) / res["ipopt"][1] < 1e-3
 
 
-def test_plans_satisfy_constraints_and_trajectories_are_consistent(arm, arm_design, ref):
-    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal")
+@pytest.mark.parametrize("solver", ["sqp-ms", "ipopt"])
+def test_plans_satisfy_constraints_and_trajectories_are_consistent(arm, arm_design, ref,
+                                                                   solver):
+    # Multiple shooting: the gaps are real constraints, so the predicted nominal
+    # trajectory agreeing with the model's rollout is a property of the solution (the
+    # condensed solvers compute it by rollout, which would make the check vacuous).
+    c = LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal")
     x = X0.copy()
     for k in range(10):
         u = c.step(x, k)
         h = c.last
+        assert not h.fallback
         assert h.constraint_violation < 1e-6
         # the nominal trajectory is the nominal model's rollout of the plan
         xs = [x]
@@ -206,10 +194,21 @@ def test_compile_cached_reuses_the_library(tmp_path, monkeypatch):
     g1 = compile_cached(f)
     libs = list(tmp_path.glob("cache_probe_*.so"))
     assert len(libs) == 1
+    built_at = libs[0].stat().st_mtime_ns
+    # A second call must load the cached library, not compile again.
+    import subprocess
+
+    def no_compiler(*a, **k):
+        raise AssertionError("compile_cached ran the compiler for a cached function")
+
+    monkeypatch.setattr(subprocess, "run", no_compiler)
+    monkeypatch.setattr(subprocess, "check_call", no_compiler)
+    monkeypatch.setattr(subprocess, "check_output", no_compiler)
     t0 = time.perf_counter()
     g2 = compile_cached(f)
     assert time.perf_counter() - t0 < 2.0
     assert list(tmp_path.glob("cache_probe_*.so")) == libs
+    assert libs[0].stat().st_mtime_ns == built_at
     v = np.array([0.1, 0.2, 0.3])
     np.testing.assert_allclose(np.array(g1(v)).ravel(), 2 * np.sin(v))
     np.testing.assert_allclose(np.array(g2(v)).ravel(), 2 * np.sin(v))
@@ -231,7 +230,7 @@ def test_stabilization_matches_ipopt(arm_design):
     res = {}
     for solver in ("ipopt", "sqp", "rti"):
         c = LBNMPC(arm_design, solver=solver)
-        res[solver] = run_to(c, x0, 40)
+        res[solver] = float(simulate(c, x0, 40).stage_cost.sum())
     for solver in ("sqp", "rti"):
         assert abs(res[solver] - res["ipopt"]) / res["ipopt"] < 1e-4
 
@@ -248,21 +247,6 @@ def test_second_plant_cold_start_and_soft():
         costs = {}
         for solver in ("ipopt", "sqp"):
             c = LBNMPC(d, solver=solver, soft=soft)
-            costs[solver] = run_to(c, np.array([0.2, -0.2]), 30)
+            costs[solver] = float(simulate(c, [0.2, -0.2], 30).stage_cost.sum())
             assert not any(h.fallback for h in c.history)
         assert abs(costs["sqp"] - costs["ipopt"]) / costs["ipopt"] < 1e-4
-
-
-def run_to(c, x0, steps):
-    """Closed loop to the set point; cost Σ |x − x_r|²_Q + |u − u_r|²_R."""
-    x = np.asarray(x0, float)
-    plant = c.data.plant
-    Q, R = c.data.Q, c.data.R
-    cost = 0.0
-    for k in range(steps):
-        u = c.step(x, k)
-        xr, ur = c.reference.window(k, 0)
-        e, du = x - xr[0], u - plant.u_e
-        cost += e @ Q @ e + du @ R @ du
-        x = plant.simulate_step(x, u)
-    return cost

@@ -1,0 +1,21 @@
+"""Shared fixtures: the manipulator and the design most tests run on."""
+
+import numpy as np
+import pytest
+
+from lbnmpc.design import design
+from lbnmpc.plants import two_link_manipulator
+
+#: W is bounded over |q̇| <= 0.5 (and that region becomes part of the constraints).
+REGION = ([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2)
+
+
+@pytest.fixture(scope="session")
+def arm():
+    return two_link_manipulator()
+
+
+@pytest.fixture(scope="session")
+def arm_design(arm):
+    return design(arm, 3000 * np.eye(4), np.eye(2), 7, tau=30.0, W_region_x=REGION,
+                  verify=False)
