@@ -18,7 +18,6 @@ import argparse
 import statistics
 import timeit
 
-import control
 import numpy as np
 
 from lbnmpc.estimator import (
@@ -28,6 +27,7 @@ from lbnmpc.estimator import (
     steps_to_relative_error,
 )
 from lbnmpc.plants import two_link_manipulator
+from lbnmpc.terminal import lqr_gain
 
 X0 = np.array([0.5, 0.2, 0.05, 0.1])
 
@@ -102,7 +102,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     plant = two_link_manipulator()
     A, B = plant.jacobians()
-    K = -np.asarray(control.dlqr(A, B, 3000 * np.eye(4), np.eye(2))[0])
+    K = lqr_gain(A, B, 3000 * np.eye(4), np.eye(2))
     N = 2000 if args.quick else 6000
     runs = 3 if args.quick else 7
 
@@ -159,7 +159,7 @@ def main(argv=None):
     for Ts in (0.002, 0.01, 0.05):
         pl = two_link_manipulator(Ts=Ts)
         A, B = pl.jacobians()
-        Kt = -np.asarray(control.dlqr(A, B, 3000 * np.eye(4), np.eye(2))[0])
+        Kt = lqr_gain(A, B, 3000 * np.eye(4), np.eye(2))
         n = int(round((20.0 if args.quick else 60.0) / Ts))
         X, U = simulate(pl, Kt, n, (0, int(round(3.0 / Ts))), track=False)
         row = []

@@ -271,10 +271,11 @@ def test_auto_refresh_quiet_on_constant_theta_with_noise(arm, gain):
 def test_manipulator_tracking_converges_to_true_p5_p7(arm, gain):
     """Paper reference x_d(t) plus a 2 s exciting window: (0.6, 1.8) → (1.1, 2.35)."""
     X, U = simulate(arm, gain, 3000, windows=((0, 200),), track=True)
-    for est in (ConcurrentLearningEstimator(arm), RLSEstimator(arm)):
+    # measured: 252 samples (CL: the stack fills during the 200-sample window), 2 (RLS)
+    for est, bound in ((ConcurrentLearningEstimator(arm), 400), (RLSEstimator(arm), 20)):
         feed(est, X, U)
         np.testing.assert_allclose(est.theta_hat, [1.1, 2.35], atol=1e-6)
-        assert steps_to_relative_error(est.history, arm.theta_true) is not None
+        assert steps_to_relative_error(est.history, arm.theta_true) <= bound
     gr = feed(GradientEstimator(arm), X, U)
     assert np.linalg.norm(gr.theta_hat - arm.theta_true) > 1e-2
 
@@ -359,6 +360,9 @@ def test_chen_allgower_scalar_parameter():
     assert est.ntheta == 1
     assert abs(est.theta_hat[0] - 0.55) < 1e-6 * 0.05
     assert est.contraction_bound < 1
+    # p = 1: the normalized gradient step with k_I = 1 is (up to eps) exact, so the
+    # stack-less estimator does not stall here either
+    assert abs(gr.theta_hat[0] - 0.55) < 1e-6 * 0.05
 
 
 def _basis_system():

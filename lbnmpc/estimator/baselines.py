@@ -13,8 +13,9 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._validate import positive
 from ..tubes import Box
-from ._base import EstimatorBase, check_open_interval
+from ._base import EstimatorBase
 from .concurrent import LambdaRule, _NormalizedGradient
 from .filters import FilterInit
 
@@ -76,7 +77,7 @@ class RLSEstimator(EstimatorBase):
         if lam is None or not (np.isfinite(lam) and 0 < lam <= 1):
             raise ValueError(f"forgetting must lie in (0, 1], got {forgetting!r}")
         self.forgetting = lam
-        self.delta = check_open_interval(delta, "delta", 0.0, np.inf)
+        self.delta = positive(delta, "delta")
         super().__init__(plant, mu=mu, theta0=theta0, project=project, regressor=regressor,
                          f0=f0, ntheta=ntheta, nx=nx, nu=nu, filter_init=filter_init,
                          keep_history=keep_history)

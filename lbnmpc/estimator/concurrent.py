@@ -31,10 +31,11 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._validate import positive
 from ..tubes import Box
 from ._base import EstimatorBase, check_open_interval
 from .filters import FilterInit
-from .history import HistoryStack, Selection, eig_extremes
+from .history import HistoryStack, Selection, check_stack_settings, eig_extremes
 
 LambdaRule = Literal["scale_invariant", "paper"]
 
@@ -43,13 +44,12 @@ def check_lambda_rule(rule: str, eps: float) -> float:
     """Validate ``lambda_rule`` and ``eps``; return ``eps`` as a float."""
     if rule not in ("scale_invariant", "paper"):
         raise ValueError(f"lambda_rule must be 'scale_invariant' or 'paper', got {rule!r}")
-    try:
-        e = float(eps)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"eps must be a number, got {eps!r}") from exc
-    if not (np.isfinite(e) and e > 0):
-        raise ValueError(f"eps must be finite and > 0, got {eps!r}")
-    return e
+    return positive(eps, "eps")
+
+
+def contraction_factor(a: float, lmin: float, lmax: float) -> float:
+    """Spectral norm ``max(|1 − a λ_min|, |1 − a λ_max|)`` of ``I − a Z`` (Z symmetric)."""
+    return max(abs(1.0 - a * lmin), abs(1.0 - a * lmax))
 
 
 class _NormalizedGradient(EstimatorBase):
@@ -100,9 +100,7 @@ class _NormalizedGradient(EstimatorBase):
         """
         if not np.isfinite(self._lambda_Z):
             return 1.0
-        lmin, lmax = self._lam
-        a = self.k_I / self._lambda_Z
-        return max(abs(1.0 - a * lmin), abs(1.0 - a * lmax))
+        return contraction_factor(self.k_I / self._lambda_Z, *self._lam)
 
 
 class ConcurrentLearningEstimator(_NormalizedGradient):
@@ -186,10 +184,7 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
         self._init_gain(k_I, lambda_rule, eps)
         mu_v = check_open_interval(mu, "mu", 0.0, 1.0)
         if refresh_tol is not None:
-            refresh_tol = float(refresh_tol)
-            if not (np.isfinite(refresh_tol) and refresh_tol > 0):
-                raise ValueError(f"refresh_tol must be None or finite and > 0, "
-                                 f"got {refresh_tol!r}")
+            refresh_tol = positive(refresh_tol, "refresh_tol")
         if isinstance(refresh_patience, bool) or not isinstance(
                 refresh_patience, int | np.integer) or refresh_patience < 1:
             raise ValueError(f"refresh_patience must be an integer >= 1, "
@@ -203,17 +198,16 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
         self.holdoff = int(holdoff)
         # Dimensions are known only after the base class has read the plant/regressor, but
         # the stack settings must be validated first so that a bad one fails early.
-        HistoryStack(1, 1, capacity, selection, novelty)
-        self._stack_cfg = (capacity, selection, novelty)
-        self.capacity, self.selection, self.novelty = int(capacity), selection, float(novelty)
+        self.capacity, self.selection, self.novelty = check_stack_settings(
+            capacity, selection, novelty)
         super().__init__(plant, mu=mu, theta0=theta0, project=project, regressor=regressor,
                          f0=f0, ntheta=ntheta, nx=nx, nu=nu, filter_init=filter_init,
                          keep_history=keep_history)
 
     def _reset_learner(self) -> None:
         super()._reset_learner()
-        cap, sel, nov = self._stack_cfg
-        self.stack = HistoryStack(self.nx, self.ntheta, cap, sel, nov)
+        self.stack = HistoryStack(self.nx, self.ntheta, self.capacity, self.selection,
+                                  self.novelty)
         # _reg.reset() zeroed the fused step's stack sums: in sync with the empty stack.
         self._synced = self.stack.version
         self._hold = 0
@@ -230,8 +224,6 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
         self.stack.clear()
         self._hold = self.holdoff
         self._n_bad = 0
-
-    refresh = reset_stack
 
     @property
     def stack_rank(self) -> int:
@@ -253,9 +245,8 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
         S = self.stack
         if S.size == 0:
             return 1.0
-        lam_Z = self._offset + S.lambda_max
-        a = self.k_I / lam_Z
-        return max(abs(1.0 - a * S.lambda_min), abs(1.0 - a * S.lambda_max))
+        return contraction_factor(self.k_I / (self._offset + S.lambda_max), S.lambda_min,
+                                  S.lambda_max)
 
     def _watch(self, zf, beta, G) -> bool:
         """Change detection for :attr:`refresh_tol`.

@@ -231,10 +231,6 @@ class RegressionFilter:
         self.xf, self.zf, self.ff, self.beta = xf, zf, ff, beta
         self.k += 1
 
-    def residual(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``y(k) = β(k) − z_f(k) θ`` (eq. 38): decays like ``(−μ)^k`` for the true θ."""
-        return self.beta - self.zf @ theta
-
 
 class NumpyRegression:
     """Model evaluation + filters for user callables (and as the reference implementation).

@@ -65,6 +65,20 @@ def batched_lambda_min(Ms: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.linalg.eigvalsh(Ms)[:, 0]
 
 
+def check_stack_settings(capacity: int, selection: str, novelty: float
+                         ) -> tuple[int, Selection, float]:
+    """Validate the stack settings; return ``(capacity, selection, novelty)`` normalized."""
+    if isinstance(capacity, bool) or not isinstance(capacity, int | np.integer) \
+            or capacity < 1:
+        raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
+    if selection not in ("min_eig", "rank"):
+        raise ValueError(f"selection must be 'min_eig' or 'rank', got {selection!r}")
+    novelty = float(novelty)
+    if not (np.isfinite(novelty) and novelty >= 0):
+        raise ValueError(f"novelty must be finite and >= 0, got {novelty!r}")
+    return int(capacity), selection, novelty  # type: ignore[return-value]
+
+
 class HistoryStack:
     """A fixed-capacity stack of ``(z_f(t_i), β(t_i))`` with incremental Gram sums.
 
@@ -86,14 +100,7 @@ class HistoryStack:
     def __init__(self, nx: int, ntheta: int, capacity: int = 20,
                  selection: Selection = "min_eig", novelty: float = 0.05,
                  rank_tol: float = 1e-9) -> None:
-        if isinstance(capacity, bool) or not isinstance(capacity, int | np.integer) \
-                or capacity < 1:
-            raise ValueError(f"capacity must be an integer >= 1, got {capacity!r}")
-        if selection not in ("min_eig", "rank"):
-            raise ValueError(f"selection must be 'min_eig' or 'rank', got {selection!r}")
-        novelty = float(novelty)
-        if not (np.isfinite(novelty) and novelty >= 0):
-            raise ValueError(f"novelty must be finite and >= 0, got {novelty!r}")
+        capacity, selection, novelty = check_stack_settings(capacity, selection, novelty)
         rank_tol = float(rank_tol)
         if not (np.isfinite(rank_tol) and 0 < rank_tol < 1):
             raise ValueError(f"rank_tol must lie in (0, 1), got {rank_tol!r}")
@@ -192,10 +199,6 @@ class HistoryStack:
     def points(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Copies of the recorded ``z_f(t_i)`` (size, nx, p) and ``β(t_i)`` (size, nx)."""
         return self._Z[:self.size].copy(), self._B[:self.size].copy()
-
-    def residual(self, theta: NDArray[np.float64]) -> float:
-        """``||S θ − b||``, the gradient of the stack's least-squares cost at θ."""
-        return float(np.linalg.norm(self.S @ theta - self.b))
 
     def relative_fit_error(self, theta: NDArray[np.float64]) -> float:
         """``sqrt(Σ ||β_i − z_f(t_i) θ||² / Σ ||β_i||²)`` from the running sums (O(p²))."""

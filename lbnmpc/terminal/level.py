@@ -356,17 +356,12 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
     """
     check_time(time)
     n, m = plant.nx, plant.nu
-    P = as_matrix(P, "P", (n, n))
-    P = 0.5 * (P + P.T)
-    if np.linalg.eigvalsh(P).min() <= 0:
-        raise ValueError("P must be positive definite")
+    P = as_weight(P, "P", n, definite=True)
     K = as_matrix(K, "K", (m, n))
     x_e = plant.x_e if x_e is None else as_vector(x_e, "x_e", n)
     u_e = plant.u_e if u_e is None else as_vector(u_e, "u_e", m)
     X = plant.X if X is None else as_set(X, "X", n)
     U = plant.U if U is None else as_set(U, "U", m)
-    if time == "continuous" and kappa is None:
-        raise ValueError("kappa is required in continuous time (the value used for P)")
     rtol = positive(rtol, "rtol")
     alpha_c, facet, facet_alphas = constraint_level(
         P, K, X, U, x_e, u_e, state_names=plant.state_names, input_names=plant.input_names)
@@ -380,15 +375,17 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
         v, xw = search.check(a, use_nlp=full)
         return search.violated(a, v), v, xw
 
-    def bracket(top, full, step=10.0):
+    def bracket(top, full, step=10.0, known_bad=False):
         """Log-scale bisection below ``top``: (lo verified, hi violated or None, value, x).
 
         Steps down by ``step``, squaring it after each failure (capped at 10), so a level
-        known to be close costs few checks.
+        known to be close costs few checks. ``known_bad`` skips the check at ``top`` (the
+        caller has just seen it violated with the same ``full``).
         """
-        bad, v, xw = check(top, full)
-        if not bad:
-            return top, None, v, xw
+        if not known_bad:
+            bad, v, xw = check(top, full)
+            if not bad:
+                return top, None, v, xw
         hi, lo = top, top / step
         while True:
             lbad, lv, lx = check(lo, full)
@@ -412,22 +409,22 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
         return lo, hi, lv, lx
 
     top = alpha_c if alpha_max is None else positive(alpha_max, "alpha_max")
+    top_bad = False
     if not np.isfinite(top):
         # no finite constraint level: grow from 1 until samples show a violation (or 1e12)
         top = 1.0
-        while not check(top, False)[0] and top < 1e12:
+        while not (top_bad := check(top, False)[0]) and top < 1e12:
             top *= 10.0
     # Phase 1, samples only (one mapped call per level): any violation a sample shows is
     # real, so the bracket's upper end is final. Phase 2 lets the NLP confirm the lower end
     # and, only if it finds a violation the samples missed, bisects again with it.
-    lo, hi, lo_v, lo_x = bracket(top, False)
+    lo, hi, lo_v, lo_x = bracket(top, False, known_bad=top_bad)
     bad, v, xw = check(lo, True)
     if bad:
-        lo, hi, lo_v, lo_x = bracket(lo, True, step=1.0 + 10 * rtol)
+        lo, hi, lo_v, lo_x = bracket(lo, True, step=1.0 + 10 * rtol, known_bad=True)
     else:
         lo_v, lo_x = v, xw
     violated_at = hi
-    n_levels = counts["levels"]
     alpha_d = float(lo)
     if alpha_d >= alpha_c:
         alpha, binding = float(alpha_c), "constraints"
@@ -440,7 +437,7 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
         decrease_violated_at=None if violated_at is None else float(violated_at),
         binding=binding, binding_facet=facet if binding == "constraints" else None,
         facet_alphas=facet_alphas, worst_value=float(lo_v), worst_point=np.asarray(lo_x),
-        n_points=int(search.Y.shape[1]), n_starts=int(n_starts), n_levels=n_levels,
+        n_points=int(search.Y.shape[1]), n_starts=int(n_starts), n_levels=counts["levels"],
         n_nlp_levels=counts["nlp"],
         time=time, kappa=None if kappa is None else float(kappa),
         settings={"n_samples": int(n_samples), "n_starts": int(n_starts), "seed": int(seed),

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._validate import as_vector
-
-Time = Literal["discrete", "continuous"]
+from ..plant import Time
 
 
 def check_time(time: str) -> str:
@@ -46,8 +42,4 @@ def linearize(plant, x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
     A : ndarray, shape (nx, nx)
     B : ndarray, shape (nx, nu)
     """
-    check_time(time)
-    x = plant.x_e if x_e is None else as_vector(x_e, "x_e", plant.nx)
-    u = plant.u_e if u_e is None else as_vector(u_e, "u_e", plant.nu)
-    A, B = plant.jacobians(x, u, theta, time=time)
-    return A.reshape(plant.nx, plant.nx), B.reshape(plant.nx, plant.nu)
+    return plant.jacobians(x_e, u_e, theta, time=time)

@@ -237,6 +237,7 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
         # fixed-γ problem is well posed and monotone in γ, so bisect on γ instead.
         hi = 1.0
         best = max_logdet(hi)
+        grew = best[0] < target
         while best[0] < target:
             if hi > 1e12:
                 raise ValueError("no finite terminal cost reaches the contractive volume; "
@@ -244,8 +245,9 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
             hi *= 10.0
             best = max_logdet(hi)
         lo = hi / 10.0
-        while (cur := max_logdet(lo))[0] >= target:
-            hi, best, lo = lo, cur, lo / 10.0
+        if not grew:  # otherwise max_logdet(lo) was solved above and missed the target
+            while (cur := max_logdet(lo))[0] >= target:
+                hi, best, lo = lo, cur, lo / 10.0
         while hi / lo > 1.0 + gamma_rtol:
             mid = float(np.sqrt(lo * hi))
             cur = max_logdet(mid)
