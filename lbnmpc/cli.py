@@ -92,37 +92,20 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from . import plotting
     from .design import Design
-    from .estimator import ConcurrentLearningEstimator
-    from .mpc import LBNMPC
-    from .reference import Reference, paper_reference
-    from .simulation import simulate
+    from .spec import simulate_from_spec
 
     d = Design.load(args.design)
-    sim = d.spec.get("simulation", {})
-    steps = args.steps if args.steps is not None else int(sim.get("steps", 1500))
-    if steps < 1 or args.noise < 0:
+    plant = d.plant
+    if (args.steps is not None and args.steps < 1) or args.noise < 0:
         print("error: --steps must be >= 1 and --noise >= 0", file=sys.stderr)
         return 2
-    plant = d.plant
-    if args.scenario == "tracking":
-        if plant.nx != 4:
-            print("error: --scenario tracking is the manipulator's reference; use stabilize",
-                  file=sys.stderr)
-            return 2
-        ref = paper_reference(plant, steps, d.N)
-        x0 = sim.get("x0", [0.5, 0.2, 0.05, 0.1])
-        soft = sim.get("soft", "terminal")
-    else:
-        ref = Reference.constant(plant.x_e, plant.u_e)
-        x0 = sim.get("stabilize_x0", list(plant.x_e))
-        soft = False
-    est = None if args.controller == "nmpc" else ConcurrentLearningEstimator(plant)
-    c = LBNMPC(d, estimator=est, variant=args.controller,
-               solver=args.solver or sim.get("solver", "ipopt"), reference=ref, soft=soft,
-               penalty=float(sim.get("penalty", 1e3)))
-    r = simulate(c, x0, steps, noise_std=args.noise, noise_states=[2, 3] if args.noise and
-                 plant.nx == 4 else None, seed=args.seed, label=args.controller,
-                 integrator=sim.get("integrator", "model"), progress=True)
+    if args.scenario == "tracking" and plant.nx != 4:
+        print("error: --scenario tracking is the manipulator's reference; use stabilize",
+              file=sys.stderr)
+        return 2
+    r = simulate_from_spec(d, args.scenario, variant=args.controller, noise=args.noise,
+                           steps=args.steps, solver=args.solver, seed=args.seed,
+                           progress=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     m = r.metrics()

@@ -401,7 +401,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     stage("tube + tightening", t0)
 
     t0 = time.perf_counter()
-    term = design_terminal(plant, Qm, Rm, X=tg.X[N], U=tg.U[N], tau=tau,
+    # The paper's single K: reuse the gain already computed for the tube.
+    K_term = Kt if (isinstance(tube_gain, str) and tube_gain == "terminal"
+                    and terminal_method == "lqr") else None
+    term = design_terminal(plant, Qm, Rm, X=tg.X[N], U=tg.U[N], K=K_term, tau=tau,
                            method=terminal_method, **(level_options or {"seed": seed}))
     stage("terminal K, P, alpha", t0)
 

@@ -11,11 +11,8 @@ from typing import Any
 import numpy as np
 
 from . import plotting
-from .estimator import ConcurrentLearningEstimator
-from .mpc import LBNMPC
-from .reference import Reference, paper_reference
-from .simulation import SimulationResult, simulate
-from .spec import default_spec_path, design_from_spec, load_spec
+from .simulation import SimulationResult
+from .spec import default_spec_path, design_from_spec, load_spec, simulate_from_spec
 
 
 @dataclass(frozen=True)
@@ -26,23 +23,6 @@ class Claim:
     claim: str
     holds: bool
     evidence: str
-
-
-def _run(design, spec, label, *, variant="lbnmpc", learning=True, noise=0.0, steps=None,
-         reference=None, x0=None, soft=None, progress=False) -> SimulationResult:
-    sim = spec["simulation"]
-    plant = design.plant
-    T = int(steps or sim.get("steps", 1500))
-    ref = reference if reference is not None else paper_reference(plant, T, design.N)
-    est = ConcurrentLearningEstimator(plant) if (learning and variant != "nmpc") else None
-    c = LBNMPC(design, estimator=est, variant=variant, solver=sim.get("solver", "ipopt"),
-               reference=ref, soft=sim.get("soft", "terminal") if soft is None else soft,
-               penalty=float(sim.get("penalty", 1e3)))
-    r = simulate(c, np.asarray(x0 if x0 is not None else sim["x0"], float), T,
-                 integrator=sim.get("integrator", "model"), noise_std=noise,
-                 noise_states=[2, 3] if noise else None, seed=int(sim.get("seed", 0)),
-                 label=label, progress=progress)
-    return r
 
 
 def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int | None = None,
@@ -72,16 +52,15 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
     ]
     for key, kw in plan:
         t = time.perf_counter()
-        runs[key] = _run(design, spec, steps=steps, progress=progress, **kw)
+        runs[key] = simulate_from_spec(design, "tracking", steps=steps, progress=progress,
+                                       **kw)
         say(f"[reproduce] {kw['label']:<24s} {time.perf_counter() - t:6.1f} s")
     # Fig. 8: stabilization to the origin, with the terminal region.
     plant = design.plant
     Tst = min(int(steps or spec["simulation"].get("steps", 1500)), 300)
-    ref0 = Reference.constant(plant.x_e, plant.u_e)
-    x0s = spec["simulation"].get("stabilize_x0", list(plant.x_e))
     t = time.perf_counter()
-    runs["stabilize"] = _run(design, spec, "LBNMPC stabilization", steps=Tst, reference=ref0,
-                             x0=x0s, soft=False)
+    runs["stabilize"] = simulate_from_spec(design, "stabilize", steps=Tst,
+                                           label="LBNMPC stabilization")
     say(f"[reproduce] {'stabilization':<24s} {time.perf_counter() - t:6.1f} s")
 
     R = runs
@@ -106,8 +85,8 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
     }
     for name, fig in figs.items():
         plotting.save(fig, out / name)
-    claims = _claims(design, R)
     metrics = {k: r.metrics() for k, r in R.items()}
+    claims = _claims(design, R, metrics)
     summary = {
         "design_seconds": t_design,
         "total_seconds": time.perf_counter() - t0,
@@ -127,8 +106,8 @@ def _after(r: SimulationResult, frac: float = 0.5) -> np.ndarray:
     return r.x[k:r.n_steps] - r.x_ref[k:r.n_steps]
 
 
-def _claims(design, R: dict[str, SimulationResult]) -> list[Claim]:
-    m = {k: r.metrics() for k, r in R.items()}
+def _claims(design, R: dict[str, SimulationResult], m: dict[str, dict[str, Any]]
+            ) -> list[Claim]:
     cost = {k: v["total_cost"] for k, v in m.items()}
     late = {k: float(np.sqrt(np.mean(_after(r) ** 2))) for k, r in R.items()}
     th = R["lbnmpc"].theta_hat

@@ -222,3 +222,57 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
 def default_spec_path() -> Path:
     """The built-in manipulator spec (a copy of ``examples/two_link.toml``)."""
     return Path(__file__).parent / "specs" / "two_link.toml"
+
+
+def simulate_from_spec(design, scenario: str = "tracking", *, variant: str = "lbnmpc",
+                       learning: bool = True, noise: float = 0.0, steps: int | None = None,
+                       solver: str | None = None, seed: int | None = None,
+                       label: str | None = None, progress: bool = False):
+    """One closed loop as the design's ``[simulation]`` table describes it.
+
+    Parameters
+    ----------
+    design : Design
+        Its ``spec["simulation"]`` supplies x0 / stabilize_x0, steps, solver, soft,
+        penalty, integrator and seed; the arguments here override them.
+    scenario : {"tracking", "stabilize"}
+        The paper's moving reference (manipulator only), or stabilization to ``x_e``
+        with the hard terminal constraint.
+    variant : {"lbnmpc", "nmpc", "ampc"}
+    learning : bool
+        Attach a concurrent-learning estimator (never for "nmpc").
+    noise : float
+        Std of the Gaussian noise on the measured velocities (states 3 and 4 of the
+        manipulator; all states otherwise).
+
+    Returns
+    -------
+    SimulationResult
+    """
+    from .estimator import ConcurrentLearningEstimator
+    from .mpc import LBNMPC
+    from .reference import Reference, paper_reference
+    from .simulation import simulate
+
+    sim = design.spec.get("simulation", {})
+    plant = design.plant
+    T = int(steps if steps is not None else sim.get("steps", 1500))
+    if scenario == "tracking":
+        ref = paper_reference(plant, T, design.N)
+        x0 = sim.get("x0", [0.5, 0.2, 0.05, 0.1])
+        soft = sim.get("soft", "terminal")
+    elif scenario == "stabilize":
+        ref = Reference.constant(plant.x_e, plant.u_e)
+        x0 = sim.get("stabilize_x0", list(plant.x_e))
+        soft = False
+    else:
+        raise ValueError(f"scenario must be 'tracking' or 'stabilize', got {scenario!r}")
+    est = ConcurrentLearningEstimator(plant) if (learning and variant != "nmpc") else None
+    c = LBNMPC(design, estimator=est, variant=variant,
+               solver=solver or sim.get("solver", "ipopt"), reference=ref, soft=soft,
+               penalty=float(sim.get("penalty", 1e3)))
+    noise_states = ([2, 3] if plant.nx == 4 else None) if noise else None
+    return simulate(c, np.asarray(x0, float), T, integrator=sim.get("integrator", "model"),
+                    noise_std=noise, noise_states=noise_states,
+                    seed=int(sim.get("seed", 0)) if seed is None else seed,
+                    label=label or variant, progress=progress)
