@@ -25,6 +25,7 @@ from lbnmpc.terminal import (
     terminal_level,
     terminal_penalty,
 )
+from lbnmpc.tubes import bound_disturbance, mrpi_outer
 
 RUNS = 5
 
@@ -48,6 +49,7 @@ def main() -> None:
     P = terminal_penalty(A, B, K, Q, R)
     T = design_terminal(arm, Q, R)
     T_lmi = design_terminal(arm, Q, R, method="lmi")
+    W = bound_disturbance(arm, seed=0).W  # over the plant's X, U and Θ
 
     rows = [
         ("linearize (CasADi AD)", lambda: linearize(arm)),
@@ -65,6 +67,8 @@ def main() -> None:
          lambda: T_lmi.verify_invariance(arm, n_samples=100_000)),
         ("verify_invariance 1e5, no NLP",
          lambda: T.verify_invariance(arm, n_samples=100_000, optimize=False)),
+        ("mrpi_outer(A + B K_terminal, W, 1e-5)",
+         lambda: mrpi_outer(A + B @ K, W, eps=1e-5, reduce_order=10)),
     ]
     print(f"cores available: {os.cpu_count()}, affinity: {len(os.sched_getaffinity(0))}")
     print(f"{'step':42s} {'median [s]':>11s} {'min [s]':>9s}  result")
@@ -75,6 +79,8 @@ def main() -> None:
             lev = getattr(out, "level", out)
             if hasattr(lev, "binding"):
                 extra += f" ({lev.binding}, {lev.n_levels} levels, {lev.n_nlp_levels} with NLP)"
+        elif hasattr(out, "error_bound"):
+            extra = f"s={out.s}, error bound={out.error_bound:.3g}"
         elif hasattr(out, "passed"):
             extra = f"passed={out.passed}, worst margin={out.worst_margin:.4g}"
         else:
