@@ -40,6 +40,8 @@ from .tubes import (
     Zonotope,
     bound_disturbance,
     reachable_tube,
+    set_from_dict,
+    set_to_dict,
     tighten,
 )
 
@@ -122,7 +124,7 @@ class Design:
             return None
 
         def box(r) -> Box:
-            return r if isinstance(r, Box) else Box(np.asarray(r["lb"]), np.asarray(r["ub"]))
+            return r if isinstance(r, Box) else set_from_dict(r)
 
         return box(w["region_x"]), box(w["region_u"])
 
@@ -148,12 +150,11 @@ class Design:
             "Q": self.Q.tolist(), "R": self.R.tolist(), "N": self.N,
             "terminal": self.terminal.to_dict(),
             "K_tube": self.K_tube.tolist(),
-            "W": {"lb": self.W.lb.tolist(), "ub": self.W.ub.tolist()},
-            "tube": [{"c": Z.c.tolist(), "G": np.asarray(Z.G).tolist(),
-                      "m": int(np.asarray(Z.G).shape[1])} for Z in self.tube],
+            "W": set_to_dict(self.W),
+            "tube": [set_to_dict(Z) for Z in self.tube],
             "tightening": {
-                "X": [{"H": S.H.tolist(), "h": S.h.tolist()} for S in tg.X],
-                "U": [{"H": S.H.tolist(), "h": S.h.tolist()} for S in tg.U],
+                "X": [set_to_dict(S) for S in tg.X],
+                "U": [set_to_dict(S) for S in tg.U],
                 "offsets_x": np.asarray(tg.offsets_x).tolist(),
                 "offsets_u": np.asarray(tg.offsets_u).tolist(),
                 "margins": np.asarray(tg.margins).tolist(),
@@ -175,16 +176,10 @@ class Design:
         if missing:
             raise ValueError(f"design file is missing the entries {missing}")
         plant = Plant.from_dict(data["plant"])
-        nx = plant.nx
-
-        def zono(d):
-            G = np.asarray(d["G"], float).reshape(nx, int(d["m"]))
-            return Zonotope(np.asarray(d["c"], float), G)
-
         t = data["tightening"]
         tightening = Tightening(
-            X=tuple(HPolytope(np.asarray(s["H"]), np.asarray(s["h"])) for s in t["X"]),
-            U=tuple(HPolytope(np.asarray(s["H"]), np.asarray(s["h"])) for s in t["U"]),
+            X=tuple(set_from_dict(d) for d in t["X"]),
+            U=tuple(set_from_dict(d) for d in t["U"]),
             offsets_x=np.asarray(t["offsets_x"], float),
             offsets_u=np.asarray(t["offsets_u"], float),
             margins=np.asarray(t["margins"], float), K=np.asarray(t["K"], float))
@@ -192,8 +187,8 @@ class Design:
             plant=plant, Q=np.asarray(data["Q"], float), R=np.asarray(data["R"], float),
             N=int(data["N"]), terminal=TerminalSet.from_dict(data["terminal"]),
             K_tube=np.asarray(data["K_tube"], float),
-            W=Box(np.asarray(data["W"]["lb"], float), np.asarray(data["W"]["ub"], float)),
-            tube=tuple(zono(d) for d in data["tube"]), tightening=tightening,
+            W=set_from_dict(data["W"]),
+            tube=tuple(set_from_dict(d) for d in data["tube"]), tightening=tightening,
             diagnostics=data.get("diagnostics", {}), spec=data.get("spec", {}),
             package_version=data.get("package_version", ""))
 
@@ -252,7 +247,7 @@ def _jsonable(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
     if isinstance(obj, Box):
-        return {"lb": obj.lb.tolist(), "ub": obj.ub.tolist()}
+        return set_to_dict(obj)
     return obj
 
 

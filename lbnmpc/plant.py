@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._validate import as_vector, positive
-from .tubes import Box, HPolytope, as_set
+from .tubes import Box, HPolytope, as_set, set_from_dict, set_to_dict
 
 Time = Literal["discrete", "continuous"]
 
@@ -384,21 +384,15 @@ class Plant:
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:
         """A JSON-compatible description; CasADi functions are serialized exactly."""
-        def setd(s):
-            if s is None:
-                return None
-            if isinstance(s, Box):
-                return {"kind": "box", "lb": s.lb.tolist(), "ub": s.ub.tolist()}
-            return {"kind": "hpolytope", "H": s.H.tolist(), "h": s.h.tolist()}
-
         return {
             "nx": self.nx, "nu": self.nu, "ntheta": self.ntheta, "Ts": self.Ts,
             "f0": self.f0.serialize(), "z": self.z.serialize(),
             "rhs": None if self.rhs is None else self.rhs.serialize(),
             "theta_nominal": self.theta_nominal.tolist(),
             "theta_true": None if self.theta_true is None else self.theta_true.tolist(),
-            "theta_box": setd(self.theta_box), "X": setd(self.X), "U": setd(self.U),
-            "D": setd(self.D), "x_e": self.x_e.tolist(), "u_e": self.u_e.tolist(),
+            "theta_box": set_to_dict(self.theta_box), "X": set_to_dict(self.X),
+            "U": set_to_dict(self.U),
+            "D": set_to_dict(self.D), "x_e": self.x_e.tolist(), "u_e": self.u_e.tolist(),
             "discretization": self.discretization, "name": self.name,
             "state_names": list(self.state_names), "input_names": list(self.input_names),
             "theta_names": list(self.theta_names),
@@ -407,13 +401,6 @@ class Plant:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Plant:
         """Inverse of :meth:`to_dict`."""
-        def getset(d):
-            if d is None:
-                return None
-            if d["kind"] == "box":
-                return Box(np.array(d["lb"]), np.array(d["ub"]))
-            return HPolytope(np.array(d["H"]), np.array(d["h"]))
-
         de = ca.Function.deserialize
         return cls(
             nx=int(data["nx"]), nu=int(data["nu"]), ntheta=int(data["ntheta"]), Ts=data["Ts"],
@@ -421,8 +408,9 @@ class Plant:
             rhs=None if data["rhs"] is None else de(data["rhs"]),
             theta_nominal=np.array(data["theta_nominal"], float),
             theta_true=None if data["theta_true"] is None else np.array(data["theta_true"]),
-            theta_box=getset(data["theta_box"]), X=getset(data["X"]), U=getset(data["U"]),
-            D=getset(data["D"]), x_e=np.array(data["x_e"]), u_e=np.array(data["u_e"]),
+            theta_box=set_from_dict(data["theta_box"]), X=set_from_dict(data["X"]),
+            U=set_from_dict(data["U"]),
+            D=set_from_dict(data["D"]), x_e=np.array(data["x_e"]), u_e=np.array(data["u_e"]),
             discretization=data["discretization"], name=data["name"],
             state_names=tuple(data["state_names"]), input_names=tuple(data["input_names"]),
             theta_names=tuple(data["theta_names"]),

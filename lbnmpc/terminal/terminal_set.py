@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector, as_weight
-from ..tubes import as_set
+from ..tubes import as_set, set_to_dict
 from .level import _IPOPT_OPTS, LevelResult, terminal_level, unit_ball_samples
 from .linearization import Time, check_time, linearize
 from .lmi import lmi_terminal
@@ -320,20 +320,12 @@ def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
     settings = {"method": source, "plant": plant.name, "Ts": plant.Ts,
                 "theta": (plant.theta_nominal if theta is None
                           else as_vector(theta, "theta", plant.ntheta)).tolist(),
-                "X": _set_dict(Xs), "U": _set_dict(Us), "level_options": dict(level_options),
+                "X": set_to_dict(Xs), "U": set_to_dict(Us), "level_options": dict(level_options),
                 "lmi": lmi_info, "seconds": _time.perf_counter() - t0}
     return TerminalSet(A=A, B=B, K=K, P=P, alpha=level.alpha, x_e=plant.x_e, u_e=plant.u_e,
                        Q=Q, R=R, time=time, tau=float(tau),
                        kappa=None if kappa is None else float(kappa), level=level,
                        settings=settings)
-
-
-def _set_dict(S):
-    if S is None:
-        return None
-    if hasattr(S, "lb"):
-        return {"kind": "box", "lb": S.lb.tolist(), "ub": S.ub.tolist()}
-    return {"kind": "hpolytope", "H": S.H.tolist(), "h": S.h.tolist()}
 
 
 __all__ = ["InvarianceReport", "TerminalSet", "design_terminal"]

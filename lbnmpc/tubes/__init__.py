@@ -25,6 +25,7 @@ from .operations import (
     scale,
 )
 from .reachability import reachable_tube
+from .serialize import set_from_dict, set_to_dict
 from .tightening import EmptyTighteningError, Tightening, tighten
 from .zonotope import Zonotope
 
@@ -49,5 +50,7 @@ __all__ = [
     "reachable_tube",
     "sample_model_errors",
     "scale",
+    "set_from_dict",
+    "set_to_dict",
     "tighten",
 ]
