@@ -48,7 +48,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))  # for mpc_peers
 sys.path.insert(0, str(ROOT))
 
-from mpc_peers._problem import closed_loop_cost, make_problem, reference  # noqa: E402
+from mpc_peers._problem import (  # noqa: E402
+    closed_loop_cost,
+    make_problem,
+    reference,
+    time_stats,
+)
 from mpc_peers.dompc_manipulator import run_dompc, silenced  # noqa: E402
 
 from lbnmpc.estimator import ConcurrentLearningEstimator  # noqa: E402
@@ -67,14 +72,6 @@ QUICK_SOLVERS = ("ipopt", "sqp", "sqp+jit", "rti", "rti+jit", "fatrop", "sqp-cod
 
 def load() -> tuple[float, float, float]:
     return os.getloadavg()
-
-
-def stats_ms(t: np.ndarray) -> dict[str, float]:
-    t = np.asarray(t, float) * 1e3
-    rest = t[1:] if t.size > 1 else t
-    return {"median_ms": float(np.median(rest)), "p95_ms": float(np.percentile(rest, 95)),
-            "max_ms": float(np.max(rest)), "mean_ms": float(np.mean(rest)),
-            "first_ms": float(t[0])}
 
 
 def lbnmpc_design():
@@ -162,7 +159,7 @@ def failure_check(design, ref: Reference) -> dict:
 
 
 def med(runs: list[dict], key: str) -> dict[str, float]:
-    per = [stats_ms(r[key]) for r in runs]
+    per = [time_stats(r[key]) for r in runs]
     return {k: float(np.median([s[k] for s in per])) for k in per[0]}
 
 

@@ -119,14 +119,18 @@ def _quiet_qrqp() -> dict[str, Any]:
             "error_on_fail": False, "dual_inf_tol": 1e-6, "max_iter": 200}
 
 
+def _stages(built: BuiltNLP) -> dict[str, Any]:
+    """The stage structure as hpipm and fatrop take it (no controls at the last stage)."""
+    return {"N": len(built.stage_nu), "nx": list(built.stage_nx),
+            "nu": list(built.stage_nu) + [0], "ng": list(built.stage_ng)}
+
+
 def _hpipm_options(built: BuiltNLP) -> dict[str, Any]:
     # Infinite bounds become ±inf in hpipm's box/general constraints; the default
     # replacement (1e8) makes the interior-point iterations stall near the 1e-8
     # tolerances. 1e4 is far outside every physical bound here (states, inputs O(1),
     # slacks O(10)), and every bound row that large is inactive.
-    N = len(built.stage_nu)
-    return {"N": N, "nx": list(built.stage_nx), "nu": list(built.stage_nu) + [0],
-            "ng": list(built.stage_ng), "inf": 1e4, "error_on_fail": False,
+    return {**_stages(built), "inf": 1e4, "error_on_fail": False,
             "hpipm": {"mode": "robust", "iter_max": 50, "res_g_max": 1e-8, "res_b_max": 1e-10,
                       "res_d_max": 1e-10, "res_m_max": 1e-10}}
 
@@ -584,9 +588,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         fn = ca.nlpsol("lbnmpc_ipopt", "ipopt", built.nlp, _merge(opts, options))
         return SolverChoice(name, _FullNLP(fn, built), ok)
     if name == "fatrop":
-        N = len(built.stage_nu)
-        opts = dict(base, structure_detection="manual", N=N, nx=list(built.stage_nx),
-                    nu=list(built.stage_nu) + [0], ng=list(built.stage_ng),
+        opts = dict(base, structure_detection="manual", **_stages(built),
                     fatrop={"print_level": 0, "tol": 1e-8, "mu_init": 1e-4,
                             "max_iter": 200})
         fn = ca.nlpsol("lbnmpc_fatrop", "fatrop", built.nlp, _merge(opts, options))
