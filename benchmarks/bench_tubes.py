@@ -466,6 +466,7 @@ def main(argv: list[str] | None = None) -> int:
     failed_at: dict[str, int] = {}
     for N in Ns:
         exact = None
+        ref_N = reference_offsets(prob, N)
         for rnd in range(a.rounds):
             for peer, variant, label, stop in runs_cfg:
                 per_N = results["runs"].setdefault(label, {})
@@ -497,11 +498,11 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 off = np.asarray(r["offsets"], float)
                 if label == base_label:
-                    r["ref_err"] = float(np.max(np.abs(off - reference_offsets(prob, N))))
+                    r["ref_err"] = float(np.max(np.abs(off - ref_N)))
                     if exact is None:
                         exact = off
                 r.update(classify(r.get("offsets_all", off),
-                                  reference_offsets(prob, N) if exact is None else exact))
+                                  ref_N if exact is None else exact))
                 if len(r.get("offsets_all", [])) > 1:
                     r["verdict"] += f" ({len(r['offsets_all'])} different answers)"
                 print(f"{1e3 * r['time']['median']:10.3f} ms  {r['verdict']}",

@@ -22,6 +22,7 @@ from lbnmpc.tubes import (
     minkowski_sum,
     pontryagin_difference,
 )
+from lbnmpc.tubes.zonotope import EXACT_FACET_LIMIT
 
 matplotlib.use("Agg")
 
@@ -101,8 +102,7 @@ def test_linear_map_exact_for_ellipsoid_and_hpolytope(seed, n):
     x = rng.uniform(-3, 3, (400, n))
     slack = (x @ P.H.T - P.h).max(axis=1)
     keep = np.abs(slack) > 1e-9
-    assert np.array_equal(P.contains(x[keep]), MP.contains(x[keep] @ M.T, tol=1e-12)) or \
-        np.array_equal(P.contains(x[keep]), MP.contains(x[keep] @ M.T))
+    assert np.array_equal(P.contains(x[keep]), MP.contains(x[keep] @ M.T))
 
 
 def test_linear_map_of_ellipsoid_or_polytope_needs_invertible_matrix():
@@ -181,7 +181,7 @@ def test_reduce_is_outer_approximation(seed, n, m, order, method):
     d = rand_dirs(rng, n, 200)
     assert np.all(R.support(d) >= Z.support(d) - 1e-12 * (1 + np.abs(Z.support(d))))
     # Exact containment check on the corners when they are few.
-    if Z.n_generators <= 10 and R.n_facet_combinations() <= 2000:
+    if Z.n_generators <= 10 and R.n_facet_combinations() <= EXACT_FACET_LIMIT:
         assert np.all(R.contains(corners(Z), tol=1e-9))
 
 
@@ -280,9 +280,10 @@ def test_contains_vectorized_matches_single_and_support(seed, n):
 def test_zonotope_membership_by_lp_matches_facets():
     rng = np.random.default_rng(7)
     Z = Zonotope(rng.normal(size=4), rng.normal(size=(4, 30)))
-    assert Z.n_facet_combinations() > 2000  # contains() takes the LP path
+    assert Z.n_facet_combinations() > EXACT_FACET_LIMIT  # contains() takes the LP path
     x = Z.c + rng.uniform(-25, 25, (150, 4))
-    H = Z.to_hpolytope()
+    H = Zonotope(Z.c, Z.G).to_hpolytope()  # a copy: Z keeps no cached H-form
+    assert getattr(Z, "_hrep", None) is None
     slack = (x @ H.H.T - H.h).max(axis=1)
     keep = np.abs(slack) > 1e-7
     assert 10 < np.sum(slack[keep] <= 0) < keep.sum() - 10
@@ -327,7 +328,11 @@ def test_plot_draws_every_kind():
     rng = np.random.default_rng(0)
     for S in (rand_zono(rng, 3, 4), rand_box(rng, 3), rand_poly(rng, 3), rand_ellipsoid(rng, 3),
               Zonotope.point([0.0, 1.0, 2.0]), Zonotope([0.0, 0, 0], [[1.0], [0], [0]])):
-        assert S.plot(ax, dims=(0, 2)) is not None
+        artist = S.plot(ax, dims=(0, 2))
+        xy = artist.get_xy() if hasattr(artist, "get_xy") else np.asarray(artist.get_xydata())
+        # A closed polygon repeats its first vertex: compare the sets of points.
+        assert {tuple(p) for p in np.round(xy, 12)} == \
+            {tuple(p) for p in np.round(S.vertices((0, 2)), 12)}
     plt.close(fig)
 
 

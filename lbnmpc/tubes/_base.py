@@ -125,26 +125,25 @@ class ConvexSet:
         return artist
 
 
-def directions(d: ArrayLike, dim: int) -> tuple[NDArray[np.float64], bool]:
-    """Rows of directions as a 2-D array, and whether a single vector was given."""
-    arr = np.asarray(d, dtype=float)
+def _rows(a: ArrayLike, dim: int, what: str) -> tuple[NDArray[np.float64], bool]:
+    """Rows of ``what`` as a 2-D array with ``dim`` columns, and whether one was given."""
+    arr = np.asarray(a, dtype=float)
     single = arr.ndim == 1
     arr = np.atleast_2d(arr)
     if arr.ndim != 2 or arr.shape[1] != dim:
-        raise ValueError(f"directions must have {dim} columns (the set's dimension), "
-                         f"got shape {np.shape(d)}")
+        raise ValueError(f"{what} must have {dim} columns (the set's dimension), "
+                         f"got shape {np.shape(a)}")
     return arr, single
+
+
+def directions(d: ArrayLike, dim: int) -> tuple[NDArray[np.float64], bool]:
+    """Rows of directions as a 2-D array, and whether a single vector was given."""
+    return _rows(d, dim, "directions")
 
 
 def points(p: ArrayLike, dim: int) -> tuple[NDArray[np.float64], bool]:
     """Rows of points as a 2-D array, and whether a single point was given."""
-    arr = np.asarray(p, dtype=float)
-    single = arr.ndim == 1
-    arr = np.atleast_2d(arr)
-    if arr.ndim != 2 or arr.shape[1] != dim:
-        raise ValueError(f"points must have {dim} columns (the set's dimension), "
-                         f"got shape {np.shape(p)}")
-    return arr, single
+    return _rows(p, dim, "points")
 
 
 def check_dims(dims, n: int) -> tuple[int, int]:

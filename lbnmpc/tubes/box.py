@@ -113,29 +113,26 @@ class Box(ConvexSet):
         return Zonotope._trusted(c, G)
 
     def _center_generators(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        # Center and generator matrix of to_zonotope(), from already validated bounds.
-        from .zonotope import Zonotope
-
-        r = 0.5 * (self.ub - self.lb)
-        c = 0.5 * (self.lb + self.ub)
-        if not (all_finite(r) and all_finite(c)):  # overflow: the checked constructor
-            nz = np.flatnonzero(r > 0)           # raises as it always did
-            G = np.zeros((self.dim, nz.size))
-            G[nz, np.arange(nz.size)] = r[nz]
-            Z = Zonotope(c, G)
-            return Z.c, Z.G
-        if all(r.tolist()):  # no flat axis: G = diag(r), as one product with a cached identity
-            n = r.shape[0]
+        # Center and generator matrix of to_zonotope() (one column per non-flat axis),
+        # from already validated bounds.
+        r, c = self.radius, self.center
+        finite = all_finite(r) and all_finite(c)
+        if finite and all(r.tolist()):  # no flat axis: G = diag(r), one product with a
+            n = r.shape[0]               # cached identity
             eye = _EYE.get(n)
             if eye is None:
                 eye = np.eye(n)
                 eye.setflags(write=False)
                 eye = _EYE.setdefault(n, eye)
-            G = eye * r
-        else:
-            nz = np.flatnonzero(r > 0)
-            G = np.zeros((self.dim, nz.size))
-            G[nz, np.arange(nz.size)] = r[nz]
+            return c, eye * r
+        nz = np.flatnonzero(r > 0)
+        G = np.zeros((self.dim, nz.size))
+        G[nz, np.arange(nz.size)] = r[nz]
+        if not finite:  # overflow: the checked constructor raises as it always did
+            from .zonotope import Zonotope
+
+            Z = Zonotope(c, G)
+            return Z.c, Z.G
         return c, G
 
     def vertices(self, dims: tuple[int, int] = (0, 1)) -> NDArray[np.float64]:

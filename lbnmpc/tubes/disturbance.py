@@ -105,7 +105,6 @@ class DisturbanceBound:
     W: Box
     raw_bound: Box
     margin: float
-    sampled_max: NDArray[np.float64]
     sampled_lo: NDArray[np.float64]
     sampled_hi: NDArray[np.float64]
     n_samples: int
@@ -116,9 +115,6 @@ class DisturbanceBound:
     theta_box: Box
     D: Box | None
     seconds: float
-    certified: bool = False
-    """True for ``method="interval"``: ``raw_bound`` provably encloses the model error
-    (up to floating-point rounding); otherwise it is sampled/optimized."""
     gap: NDArray[np.float64] | None = None
     """For ``method="interval"``: certified bound minus the best value attained, per
     component and side (shape (2, nx): lower side, upper side)."""
@@ -130,6 +126,17 @@ class DisturbanceBound:
     """Orthonormal rows ``d_k`` of the parallelotope's axes."""
     zonotope_raw: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     """``(lo_k, hi_k)`` bounds of ``d_k'w`` before the margin."""
+
+    @property
+    def sampled_max(self) -> NDArray[np.float64]:
+        """Largest sampled ``|w_i|`` per component: ``max(|sampled_lo|, |sampled_hi|)``."""
+        return np.maximum(np.abs(self.sampled_lo), np.abs(self.sampled_hi))
+
+    @property
+    def certified(self) -> bool:
+        """True for ``method="interval"``: ``raw_bound`` provably encloses the model error
+        (up to floating-point rounding); otherwise it is sampled/optimized."""
+        return self.method == "interval"
 
     def validate(self, plant: Plant, n: int = 10000, seed: int = 1) -> DisturbanceValidation:
         """Sample ``x ∈ X``, ``u ∈ U``, ``θ ∈ Θ``, ``d ∈ D`` afresh and check every
@@ -207,6 +214,13 @@ def _extremes(Z: NDArray[np.float64], dlo: NDArray[np.float64], dhi: NDArray[np.
     """Closed-form min and max of ``Z Δθ`` over the box ``Δθ ∈ [dlo, dhi]`` per sample."""
     a, b = Z * dlo, Z * dhi
     return np.minimum(a, b).sum(axis=-1), np.maximum(a, b).sum(axis=-1)
+
+
+def _best_value(Zd: NDArray[np.float64], dlo: NDArray[np.float64], dhi: NDArray[np.float64]
+                ) -> NDArray[np.float64]:
+    """``max_{Δθ ∈ [dlo, dhi]} Zd Δθ`` per row of ``Zd`` (rows of ``d'z``): each term at
+    its better end."""
+    return np.maximum(Zd * dlo, Zd * dhi).sum(axis=-1)
 
 
 def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: float = 0.05,
@@ -331,12 +345,11 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
         if D is not None:
             Wz = Wz + D
     return DisturbanceBound(
-        W=Box(wl, wh), raw_bound=raw, margin=margin,
-        sampled_max=np.maximum(np.abs(sampled_lo), np.abs(sampled_hi)),
-        sampled_lo=sampled_lo, sampled_hi=sampled_hi, n_samples=n_samples,
+        W=Box(wl, wh), raw_bound=raw, margin=margin, sampled_lo=sampled_lo,
+        sampled_hi=sampled_hi, n_samples=n_samples,
         n_starts=n_starts if method == "optimize" else 0, method=method, X=Xb, U=Ub,
         theta_box=Tb, D=D, seconds=time.perf_counter() - t0,
-        certified=method == "interval", gap=gap, W_zonotope=Wz,
+        gap=gap, W_zonotope=Wz,
         zonotope_directions=dirs, zonotope_raw=None if dirs is None else (zlo, zhi))
 
 
@@ -366,8 +379,7 @@ class _Search:
         self._deps = None
 
     def _value(self, Zd: NDArray[np.float64]) -> NDArray[np.float64]:
-        # Zd: (k, p) rows of d'z; the best Δθ takes each term at its better end.
-        return np.maximum(Zd * self.dlo, Zd * self.dhi).sum(axis=-1)
+        return _best_value(Zd, self.dlo, self.dhi)
 
     def max_along(self, d: NDArray[np.float64]) -> tuple[float, float]:
         """Bound of ``max d'w`` and (interval only) its gap to the best attained value."""
@@ -481,7 +493,7 @@ def _branch_and_bound(plant: Plant, d: NDArray[np.float64], Xb: Box, Ub: Box, dl
         mid = 0.5 * (lo + hi)
         Zm = _regressor_batch(plant, mid[:nx].T, mid[nx:].T)
         Zd = np.einsum("i,kij->kj", d, Zm)
-        best = max(best, float(np.maximum(Zd * dlo, Zd * dhi).sum(axis=-1).max()))
+        best = max(best, float(_best_value(Zd, dlo, dhi).max()))
         keep = upper > best
         bound = float(upper.max())
         tol = rtol * max(abs(best), 1e-12)

@@ -119,6 +119,14 @@ class HPolytope(ConvexSet):
             raise ValueError(f"{what} needs a bounded HPolytope, but this one is unbounded; "
                              f"add constraints (e.g. intersect with a box)")
 
+    def _chebyshev_lp(self):
+        """The Chebyshev-centre LP ``max r s.t. H x + ||H_i|| r <= h`` (HiGHS result)."""
+        norms = np.linalg.norm(self.H, axis=1)
+        c = np.zeros(self.dim + 1)
+        c[-1] = -1.0
+        return linprog(c, A_ub=np.hstack([self.H, norms[:, None]]), b_ub=self.h,
+                       bounds=[(None, None)] * (self.dim + 1), method="highs")
+
     def chebyshev_center(self) -> tuple[NDArray[np.float64], float]:
         """Center and radius of the largest Euclidean ball inside the set (one LP, exact).
 
@@ -126,11 +134,7 @@ class HPolytope(ConvexSet):
         relaxation, in units of ``||H_i||``, that would make it non-empty) and ``inf`` when
         the set contains arbitrarily large balls.
         """
-        norms = np.linalg.norm(self.H, axis=1)
-        c = np.zeros(self.dim + 1)
-        c[-1] = -1.0
-        res = linprog(c, A_ub=np.hstack([self.H, norms[:, None]]), b_ub=self.h,
-                      bounds=[(None, None)] * (self.dim + 1), method="highs")
+        res = self._chebyshev_lp()
         if res.status == 3:
             return np.full(self.dim, np.nan), float("inf")
         if res.status != 0:

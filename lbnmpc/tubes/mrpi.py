@@ -70,9 +70,13 @@ class MRPIBound:
     reduced: Zonotope
     reduce_order: float
     k: int
-    certified_rpi: bool
     spectral_radius: float
     seconds: float
+
+    @property
+    def certified_rpi(self) -> bool:
+        """True when ``k == 1``: then ``A_K set ⊕ W ⊆ set`` holds by the theorem."""
+        return self.k == 1
 
 
 def mrpi_outer(A_K: ArrayLike, W, eps: float = 1e-5, reduce_order: float | None = None,
@@ -200,5 +204,5 @@ def mrpi_outer(A_K: ArrayLike, W, eps: float = 1e-5, reduce_order: float | None 
     order = DEFAULT_REDUCE_ORDER if reduce_order is None else float(reduce_order)
     reduced = F.reduce(order)
     return MRPIBound(set=F, s=s, eps=eps, error_bound=eps * scale * r_inf, reduced=reduced,
-                     reduce_order=order, k=k, certified_rpi=(k == 1), spectral_radius=rho,
+                     reduce_order=order, k=k, spectral_radius=rho,
                      seconds=time.perf_counter() - t0)

@@ -16,7 +16,7 @@ from ._base import all_finite, same_dim
 from .box import Box
 from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope
-from .zonotope import Zonotope
+from .zonotope import EXACT_FACET_LIMIT, Zonotope
 
 _SETS = (Box, Zonotope, HPolytope, Ellipsoid)
 #: Zonotope/box vertex enumeration (for containment in an ellipsoid) is exact but
@@ -76,7 +76,8 @@ def linear_map(M: ArrayLike, S):
         raise ValueError(f"dimension mismatch in linear_map: the matrix has {M.shape[1]} "
                          f"columns, the set has dimension {S.dim}")
     if isinstance(S, Box):
-        return Zonotope._trusted(M @ S.center, M @ np.diag(S.radius)[:, S.radius > 0])
+        c, G = S._center_generators()
+        return Zonotope._trusted(M @ c, M @ G)
     if isinstance(S, Zonotope):
         return Zonotope._trusted(M @ S.c, M @ S.G)
     Minv = _invertible(M, type(S).__name__)
@@ -153,13 +154,6 @@ def pontryagin_difference(P, S):
     zonotopes only). The result keeps the minuend's rows and may be empty — check
     :meth:`HPolytope.is_empty`.
     """
-    if type(P) is HPolytope and type(S) is Zonotope and P.H.shape[1] == S.c.shape[0]:
-        # Fast path (X - C_k): the closed-form support in P's rows. Both operands are
-        # validated sets, so only a non-finite result needs the general path's errors.
-        H = P.H
-        h = P.h - (H.dot(S.c) + np.add.reduce(np.abs(H.dot(S.G)), 1))
-        if all_finite(h):
-            return HPolytope._trusted(H, h)
     if isinstance(P, Ellipsoid) or not _is_set(P):
         raise TypeError(f"pontryagin_difference needs a Box, Zonotope or HPolytope minuend, "
                         f"got {type(P).__name__}")
@@ -171,10 +165,12 @@ def pontryagin_difference(P, S):
         raise TypeError(f"cannot subtract a {type(S).__name__} from a set")
     same_dim(P.dim, S.dim, "pontryagin_difference", "minuend", "subtrahend")
     offs = np.atleast_1d(S.support(Hp.H))
-    if not np.all(np.isfinite(offs)):
+    h = Hp.h - offs
+    if not all_finite(h):
         raise ValueError("pontryagin_difference needs a bounded, non-empty subtrahend; its "
                          "support function is infinite in some facet direction")
-    return HPolytope(Hp.H, Hp.h - offs)
+    # Hp's rows are validated already and the offsets are finite: no re-validation.
+    return HPolytope._trusted(Hp.H, h)
 
 
 # ---------------------------------------------------------------------- containment
@@ -257,8 +253,8 @@ def is_subset(A, B, tol: float = 1e-9, method: str = "auto") -> bool:
     * Box/Zonotope ⊆ Zonotope: ``method="exact"`` enumerates the facets of ``B``
       (exact; small ``B`` only); ``method="lp"`` is the Sadraddini–Tedrake LP, a
       **sufficient** condition (True is a proof, False may be a false negative);
-      ``"auto"`` uses the exact test when ``B`` has at most 2000 generator subsets and
-      the LP otherwise.
+      ``"auto"`` uses the exact test when ``B`` has at most ``EXACT_FACET_LIMIT`` (2000)
+      generator subsets and the LP otherwise.
     * HPolytope/Ellipsoid ⊆ Zonotope: exact via the facets of ``B`` (small ``B`` only).
     * Box/Zonotope ⊆ Ellipsoid: exact, all corners (at most 2^16) in ``B``.
     * HPolytope ⊆ Ellipsoid: exact, all vertices in ``B`` (low-dimensional ``A``).
@@ -277,7 +273,7 @@ def is_subset(A, B, tol: float = 1e-9, method: str = "auto") -> bool:
     if isinstance(B, Box | HPolytope):
         return _within_supports(A, B.to_hpolytope(), tol)
     if isinstance(B, Zonotope):
-        small = B.n_facet_combinations() <= 2000
+        small = B.n_facet_combinations() <= EXACT_FACET_LIMIT
         if isinstance(A, Box | Zonotope) and (method == "lp" or (method == "auto" and not small)):
             Z1 = A.to_zonotope() if isinstance(A, Box) else A
             return _zonotope_in_zonotope_lp(Z1, B, tol)

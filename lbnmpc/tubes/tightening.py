@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linprog
 
 from .._validate import as_matrix
 from .box import Box
@@ -121,11 +120,7 @@ def _box_stage_check(h: NDArray[np.float64], n: int, names: list[str], kind: str
 
 def _poly_stage_check(P: HPolytope, kind: str, k: int, set_name: str,
                       offsets: NDArray[np.float64], orig_h: NDArray[np.float64]) -> float:
-    norms = np.linalg.norm(P.H, axis=1)
-    obj = np.zeros(P.dim + 1)
-    obj[-1] = -1.0
-    res = linprog(obj, A_ub=np.hstack([P.H, norms[:, None]]), b_ub=P.h,
-                  bounds=[(None, None)] * (P.dim + 1), method="highs")
+    res = P._chebyshev_lp()
     if res.status == 3:
         return float("inf")
     if res.status != 0:

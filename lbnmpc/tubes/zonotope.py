@@ -22,6 +22,14 @@ from ._base import ConvexSet, check_dims, hull_2d
 #: Facet enumeration (``to_hpolytope``) is attempted only up to this many generator
 #: subsets; beyond it, reduce the zonotope first.
 MAX_FACET_COMBINATIONS = 20000
+#: Up to this many generator subsets, membership and containment tests use the exact
+#: halfspace form (facet enumeration); beyond it, LPs.
+EXACT_FACET_LIMIT = 2000
+
+
+def _n_subsets(m: int, r: int) -> int:
+    """Generator subsets facet enumeration visits: ``C(m, r-1)`` (1 when ``r < 2``)."""
+    return comb(m, r - 1) if r >= 2 else 1
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,7 +187,7 @@ class Zonotope(ConvexSet):
             return Zonotope._trusted(self.c, np.hstack([keep, boxed]))
         if method == "box":
             keep, rest = G[:, :0], G
-        elif method in ("girard", "pca"):
+        elif method == "pca":
             n_keep = int(np.floor(n * (order - 1)))
             score = np.abs(G).sum(axis=0) - np.abs(G).max(axis=0)
             idx = np.argsort(-score, kind="stable")
@@ -198,8 +206,7 @@ class Zonotope(ConvexSet):
     def n_facet_combinations(self) -> int:
         """How many generator subsets facet enumeration would visit."""
         m = int(np.count_nonzero(np.any(self.G != 0, axis=0)))
-        r = self.rank()
-        return comb(m, r - 1) if r >= 2 else 1
+        return _n_subsets(m, self.rank())
 
     def to_hpolytope(self):
         """The same set in halfspace form. Exact (facet enumeration).
@@ -217,13 +224,19 @@ class Zonotope(ConvexSet):
             return cached
         n = self.dim
         G = self.G[:, np.any(self.G != 0, axis=0)]
-        if self.n_facet_combinations() > MAX_FACET_COMBINATIONS:
+        # One SVD gives both the rank (numpy.linalg.matrix_rank's tolerance, on the full
+        # G's shape; zero columns add no singular values) and the basis of the hull.
+        if G.shape[1]:
+            U, sv = np.linalg.svd(G, full_matrices=True)[:2]
+            r = int(np.count_nonzero(sv > sv.max() * max(self.G.shape) * np.finfo(float).eps))
+        else:
+            U, r = np.eye(n), 0
+        n_subsets = _n_subsets(G.shape[1], r)
+        if n_subsets > MAX_FACET_COMBINATIONS:
             raise ValueError(
                 f"to_hpolytope: {G.shape[1]} generators in dimension {n} need "
-                f"{self.n_facet_combinations()} generator subsets (limit "
+                f"{n_subsets} generator subsets (limit "
                 f"{MAX_FACET_COMBINATIONS}); reduce the zonotope first (Zonotope.reduce)")
-        r = self.rank()
-        U = np.linalg.svd(G, full_matrices=True)[0] if G.shape[1] else np.eye(n)
         Ur, Nn = U[:, :r], U[:, r:]
         normals: list[NDArray[np.float64]] = []
         if r == 1:
@@ -266,7 +279,8 @@ class Zonotope(ConvexSet):
         (``G ξ = p - c``, ``|ξ| <= 1 + tol``).
         """
         P, single = _base.points(points, self.dim)
-        if self.n_facet_combinations() <= 2000:
+        if (getattr(self, "_hrep", None) is not None
+                or self.n_facet_combinations() <= EXACT_FACET_LIMIT):
             H = self.to_hpolytope()
             inside = np.all(P @ H.H.T <= H.h + tol + 1e-12 * np.abs(H.h).max(initial=1), axis=1)
         else:
