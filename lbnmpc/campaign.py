@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._json import to_jsonable
 from .design import Design
 from .tubes import Box
 
@@ -167,19 +168,6 @@ def _estimator(name: str | None, plant: Any):
     return cls(plant)
 
 
-def _f(x: Any) -> Any:
-    """JSON-compatible copy (floats stay exact through json's repr round trip)."""
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, dict):
-        return {k: _f(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_f(v) for v in x]
-    return x
-
-
 def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
             seed_seq: np.random.SeedSequence,
             theta_sampler: Callable[[np.random.Generator, Any], Any] | None = None,
@@ -226,7 +214,8 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
         timing["pid"] = os.getpid()
         rec = {
             "index": int(index),
-            "seed": {"entropy": _f(seed_seq.entropy), "spawn_key": list(seed_seq.spawn_key)},
+            "seed": {"entropy": to_jsonable(seed_seq.entropy),
+                     "spawn_key": list(seed_seq.spawn_key)},
             "variant": config["variant"],
             "theta_true": theta.tolist(),
             "x0": x0.tolist(),
@@ -243,7 +232,7 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
             traj = {"index": int(index), "t": r.t, "x": r.x, "u": r.u, "x_ref": r.x_ref,
                     "u_ref": r.u_ref, "theta_hat": r.theta_hat, "theta_true": theta,
                     "state_margin": r.state_margin, "input_margin": r.input_margin}
-        return _f(rec), traj
+        return to_jsonable(rec), traj
 
 
 # --------------------------------------------------------------------------- summary
@@ -675,7 +664,7 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         f"{getattr(theta_sampler, '__qualname__', repr(theta_sampler))}",
         "noise_std": float(noise_std), "disturbance_scale": float(disturbance_scale),
         "x0_spread": spread.tolist(), "estimator": estimator, "integrator": integrator,
-        "controller_options": _f(dict({"soft": "terminal"} if controller_options is None
+        "controller_options": to_jsonable(dict({"soft": "terminal"} if controller_options is None
                                       else controller_options)),
     }
     if not isinstance(scenario, str):

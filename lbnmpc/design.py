@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
 from .plant import Plant
 from .terminal import TerminalSet, design_terminal, linearize, lqr_gain
@@ -160,7 +161,7 @@ class Design:
                 "margins": np.asarray(tg.margins).tolist(),
                 "K": np.asarray(tg.K).tolist(),
             },
-            "diagnostics": _jsonable(self.diagnostics),
+            "diagnostics": to_jsonable(self.diagnostics),
         }
 
     @classmethod
@@ -235,20 +236,6 @@ class Design:
         for key, val in self.diagnostics.get("checks", {}).items():
             lines.append(f"* check {key}: {val}")
         return "\n".join(lines)
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Box):
-        return set_to_dict(obj)
-    return obj
 
 
 def _intersect(S: Box | HPolytope, region: Box | None) -> Box | HPolytope:
