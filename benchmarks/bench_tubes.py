@@ -40,6 +40,8 @@ import time
 
 import numpy as np
 
+from lbnmpc._json import to_jsonable
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 WORKER = os.path.join(HERE, "tube_peers", "worker.py")
 N_FULL = (5, 10, 20, 50, 100)
@@ -107,18 +109,6 @@ def reference_offsets(prob: dict, N: int) -> np.ndarray:
         s += np.abs(H @ M).sum(axis=1)
         M = A @ M
     return (prob["h"].astype(np.longdouble) - s).astype(float)
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 # ----------------------------------------------------------------------------- workers
@@ -449,12 +439,12 @@ def main(argv: list[str] | None = None) -> int:
     tmpdir = tempfile.mkdtemp(prefix="bench_tubes_")
     prob_path = os.path.join(tmpdir, "problem.json")
     with open(prob_path, "w") as f:
-        json.dump(_jsonable(prob), f)
+        json.dump(to_jsonable(prob), f)
 
     print(f"# bench_tubes  N={list(Ns)}  timeout {a.timeout:g} s  memory {a.mem_gb:g} GB",
           file=sys.stderr)
     peers = probe_peers(a.timeout, a.mem_gb)
-    results = {"N": list(Ns), "peers": peers, "runs": {}, "problem": _jsonable(prob),
+    results = {"N": list(Ns), "peers": peers, "runs": {}, "problem": to_jsonable(prob),
                "meta": {"date_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
                         "python": sys.version.split()[0], "numpy": np.__version__,
                         "platform": platform.platform(), "cpus": os.cpu_count(),
@@ -537,7 +527,7 @@ def main(argv: list[str] | None = None) -> int:
     if out_dir:
         os.makedirs(out_dir, exist_ok=True)
     with open(a.out, "w") as f:
-        json.dump(_jsonable(results), f, indent=1, default=str)
+        json.dump(to_jsonable(results), f, indent=1, default=str)
     print(md)
     if a.profile:
         print("```\n" + results["profile"] + "```")
