@@ -6,11 +6,16 @@
 2. the tube (ancillary) gain ``K_tube`` — by default a gentle LQR, separate from the
    terminal gain, because ``U ⊖ K C_k`` shrinks in proportion to ``|K|``;
 3. the model-error bound ``W ⊇ z(x,u)(θ − θ0) ⊕ D`` over the region the loop visits;
-4. the tube ``C_k = ⊕_{j<k} A_K^j W`` with ``A_K = A + B K_tube`` (exact zonotopes);
-5. the tightened sets ``X ⊖ C_k`` and ``U ⊖ K_tube C_k`` (exact, eq. 14);
+4. the linearization remainder ``R`` of the error dynamics (a fixed point, see
+   :mod:`lbnmpc.tubes.remainder`) and the sound tube ``T_{k+1} = T_k ⊕ E_k`` with the
+   gaps ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ R``, ``A_K = A + B K_tube`` (exact zonotopes;
+   with the remainder off it is the paper's ``C_k = ⊕_{j<k} A_K^j W``);
+5. the tightened sets ``X ⊖ T_k`` and ``U ⊖ K_tube T_k`` (exact, eq. 14);
 6. the terminal ingredients ``K``, ``P`` (eq. 8) and ``α`` (eq. 9) inside the stage-N
    tightened sets;
-7. verification: invariance of Ω under κ_f, W against fresh samples.
+7. verification, every check labelled ``exact``, ``certified`` or ``sampled (n points)``:
+   invariance of Ω under κ_f, W and ``W ⊕ R`` against fresh samples, the robust terminal
+   conditions Lemma 1 needs (:mod:`lbnmpc.terminal.robust`).
 
 The file format (``.lbn``) is gzip-compressed JSON: ``{"format": "lbnmpc-design",
 "format_version": 1, "package_version": ..., "spec": ..., ...}``. Floats are written
@@ -33,21 +38,24 @@ from numpy.typing import ArrayLike, NDArray
 from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
 from .plant import Plant
-from .terminal import TerminalSet, design_terminal, linearize, lqr_gain
+from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
 from .tubes import (
     Box,
     HPolytope,
     Tightening,
     Zonotope,
     bound_disturbance,
-    reachable_tube,
+    error_tube,
+    sample_error_dynamics,
     set_from_dict,
     set_to_dict,
     tighten,
 )
 
 FORMAT = "lbnmpc-design"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Older versions still read (version 1 had no remainder: R = 0, gaps from W alone).
+READABLE_VERSIONS = (1, 2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,16 +74,21 @@ class Design:
     K_tube : ndarray, shape (nu, nx)
         Gain of the error dynamics ``A_K = A + B K_tube`` the tube is built with.
     W : Box
-        Bound of the one-step model error.
+        Bound of the one-step model error (the premise about the true plant).
     tube : tuple of Zonotope
-        ``C_0 .. C_N``.
+        ``T_0 .. T_N``, the tightening sets (the paper's ``C_k`` when ``R = 0``).
     tightening : Tightening
-        ``X ⊖ C_k`` and ``U ⊖ K_tube C_k`` for ``k = 0..N``.
+        ``X ⊖ T_k`` and ``U ⊖ K_tube T_k`` for ``k = 0..N``.
     diagnostics : dict
         JSON-compatible reports (W bound, terminal level, invariance, timings).
     spec : dict
         The settings the design was made with (e.g. the TOML spec), for traceability.
     package_version : str
+    remainder : Box or None
+        Bound R of the linearization remainder of the error dynamics (None: switched
+        off).
+    gaps : tuple of Zonotope
+        ``E_0 .. E_{N−1}``: where Lemma 1's candidate may deviate from the shifted plan.
     """
 
     plant: Plant
@@ -90,6 +103,15 @@ class Design:
     diagnostics: dict[str, Any] = field(default_factory=dict)
     spec: dict[str, Any] = field(default_factory=dict)
     package_version: str = ""
+    remainder: Box | None = None
+    gaps: tuple[Zonotope, ...] = ()
+
+    @property
+    def W_total(self) -> Box:
+        """``W ⊕ R``: the bound of the one-step error of the error dynamics."""
+        if self.remainder is None:
+            return self.W
+        return Box(self.W.lb + self.remainder.lb, self.W.ub + self.remainder.ub)
 
     # Convenience views used by the controller.
     @property
@@ -162,6 +184,8 @@ class Design:
                 "K": np.asarray(tg.K).tolist(),
             },
             "diagnostics": to_jsonable(self.diagnostics),
+            "remainder": None if self.remainder is None else set_to_dict(self.remainder),
+            "gaps": [set_to_dict(Z) for Z in self.gaps],
         }
 
     @classmethod
@@ -169,9 +193,10 @@ class Design:
         """Inverse of :meth:`to_dict`; checks the format tag and version."""
         if data.get("format") != FORMAT:
             raise ValueError(f"not an lbnmpc design file (format tag {data.get('format')!r})")
-        if int(data.get("format_version", -1)) != FORMAT_VERSION:
+        if int(data.get("format_version", -1)) not in READABLE_VERSIONS:
             raise ValueError(f"design file format version {data.get('format_version')} is "
-                             f"not supported (this lbnmpc reads version {FORMAT_VERSION})")
+                             f"not supported (this lbnmpc reads versions "
+                             f"{list(READABLE_VERSIONS)})")
         missing = [k for k in ("plant", "Q", "R", "N", "terminal", "K_tube", "W", "tube",
                                "tightening") if k not in data]
         if missing:
@@ -191,7 +216,10 @@ class Design:
             W=set_from_dict(data["W"]),
             tube=tuple(set_from_dict(d) for d in data["tube"]), tightening=tightening,
             diagnostics=data.get("diagnostics", {}), spec=data.get("spec", {}),
-            package_version=data.get("package_version", ""))
+            package_version=data.get("package_version", ""),
+            remainder=(None if data.get("remainder") is None
+                       else set_from_dict(data["remainder"])),
+            gaps=tuple(set_from_dict(d) for d in data.get("gaps", [])))
 
     def save(self, path: str | Path) -> Path:
         """Write the design to ``path`` (gzip JSON, conventionally ``.lbn``)."""
@@ -226,15 +254,35 @@ class Design:
             f"{np.round(np.linalg.eigvalsh(self.P), 4).tolist()}",
             f"* terminal gain K = {np.round(self.K, 4).tolist()}",
             f"* tube gain K_tube = {np.round(self.K_tube, 4).tolist()}",
-            f"* W half-widths = {np.round(self.W.radius, 6).tolist()} "
+            f"* W (model error) half-widths = {np.round(self.W.radius, 6).tolist()} "
             f"(center {np.round(self.W.center, 6).tolist()})",
+        ]
+        rem = self.diagnostics.get("remainder", {})
+        if self.remainder is not None:
+            lines.append(
+                f"* remainder R half-widths = {np.round(self.remainder.radius, 6).tolist()} "
+                f"({rem.get('label', '?')}; {rem.get('iterations', '?')} fixed-point "
+                f"iterations; share of W ⊕ R {np.round(rem.get('share', []), 3).tolist()})")
+        else:
+            lines.append("* remainder R: switched off — the tube is the paper's ⊕ A_K^j W, "
+                         "sound only for a linear model")
+        lines += [
             f"* tightening offsets at stage N (state rows) = "
             f"{np.round(np.asarray(tg.offsets_x)[-1], 6).tolist()}",
             f"* tightening offsets at stage N (input rows) = "
             f"{np.round(np.asarray(tg.offsets_u)[-1], 6).tolist()}",
         ]
         for key, val in self.diagnostics.get("checks", {}).items():
-            lines.append(f"* check {key}: {val}")
+            if isinstance(val, dict):
+                verdict = "holds" if val.get("holds") else "FAILS"
+                value = val.get("value")
+                vtxt = "" if value is None else f", value {value:.4g}"
+                lines.append(f"* check {key}: {verdict} — {val.get('label', '?')}{vtxt}")
+            else:  # files written before checks carried labels
+                lines.append(f"* check {key}: {val} (unlabelled)")
+        lines.append("* tracking terminal set (Ω translated to x_r(k)): heuristic — not "
+                     "covered by the proof; `lbnmpc.terminal.reference_decrease` checks (ii) "
+                     "along a reference (sampled)")
         return "\n".join(lines)
 
 
@@ -256,9 +304,12 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
            R_tube: ArrayLike | None = None, W: Box | None = None,
            W_region_x: Box | tuple | None = None, W_region_u: Box | tuple | None = None,
            W_margin: float = 0.05, W_method: str = "auto", W_samples: int = 20000,
+           remainder: bool = True, remainder_method: str | None = None,
+           remainder_options: dict[str, Any] | None = None,
            terminal_method: str = "lqr", level_options: dict[str, Any] | None = None,
-           verify: bool = True, verify_samples: int = 20000, seed: int = 0,
-           spec: dict[str, Any] | None = None, progress: bool = False) -> Design:
+           verify: bool = True, verify_samples: int = 20000, certify: bool = False,
+           seed: int = 0, spec: dict[str, Any] | None = None,
+           progress: bool = False) -> Design:
     """Run the whole offline stage and return a :class:`Design`.
 
     Parameters
@@ -289,6 +340,15 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         inside the region where W is valid.
     W_margin, W_method, W_samples
         Passed to :func:`~lbnmpc.tubes.bound_disturbance`.
+    remainder : bool
+        Bound the linearization remainder R of the error dynamics and build the sound
+        tube (default). False gives the paper's ``⊕ A_K^j W``, sound only for a model
+        linear in ``(x, u)``: for comparison and tests, not for a nonlinear plant.
+    remainder_method : {"optimize", "sample", "interval"}, optional
+        How R is bounded; default "interval" (certified) when ``W_method="interval"``,
+        else "optimize". ``W_margin`` is its safety margin too.
+    remainder_options : dict, optional
+        Passed to :func:`~lbnmpc.tubes.error_tube` (rtol, max_iter, n_samples, ...).
     terminal_method : {"lqr", "lmi"}
         LQR + Lyapunov (the paper) or the LMI design of K and P.
     level_options : dict, optional
@@ -296,7 +356,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     verify : bool
         Run the invariance check and the W validation and store them.
     verify_samples : int
-        Samples for both checks.
+        Samples for the sampled checks.
+    certify : bool
+        Also certify the decrease condition (ii) on Ω (and on the robust level β) by
+        branch and bound on interval arithmetic (:func:`~lbnmpc.terminal.certify_decrease`).
     seed : int
         Seed of every random step (reproducible designs).
     spec : dict, optional
@@ -372,12 +435,27 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
 
     t0 = time.perf_counter()
     A_K = A + B @ Kt
-    tube = tuple(reachable_tube(A_K, Wset, N))
     # W holds only on the region it was bounded over; making that region part of the
     # constraints lets the tube keep the true state there, so the guarantee's premise is
     # enforced rather than assumed.
     X_con = _intersect(plant.X, w_diag.get("region_x"))
     U_con = _intersect(plant.U, w_diag.get("region_u"))
+    rm = remainder_method or ("interval" if W_method == "interval" else "optimize")
+    et = error_tube(plant, A_K, Kt, Wset, int(N), _hull(X_con), _hull(U_con),
+                    remainder=remainder, method=rm, margin=W_margin, seed=seed,
+                    **(remainder_options or {}))
+    tube = et.tube
+    rem_diag = {"enabled": bool(remainder), "method": rm if remainder else None,
+                "certified": bool(et.certified), "iterations": et.iterations,
+                "share": et.remainder_share, "history": list(et.history),
+                "gap_hull_lb": et.gap_hull.lb, "gap_hull_ub": et.gap_hull.ub,
+                "seconds": et.seconds,
+                "label": ("switched off" if not remainder else
+                          "certified (interval, mean-value form)" if et.certified else
+                          f"sampled/optimized ({et.settings['n_samples']} samples, "
+                          f"{et.settings['n_starts']} starts)")}
+    stage("remainder fixed point", t0)
+    t0 = time.perf_counter()
     tg = tighten(X_con, U_con, Kt, tube, state_names=plant.state_names,
                  input_names=plant.input_names)
     stage("tube + tightening", t0)
@@ -393,22 +471,73 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     checks: dict[str, Any] = {}
     if verify:
         t0 = time.perf_counter()
-        inv = term.verify_invariance(plant, n_samples=verify_samples, seed=seed,
-                                     U=tg.U[N])
-        checks["terminal_invariance"] = bool(inv.passed)
-        checks["terminal_worst_margin"] = float(inv.worst_margin)
-        if wb is not None:
-            val = wb.validate(plant, n=verify_samples, seed=seed + 1)
-            checks["W_covers_samples"] = bool(val.all_inside)
-            checks["W_worst_excess"] = float(val.worst_excess)
-        # tighten() already raises on an empty stage; record the room left as evidence.
-        margins = np.asarray(tg.margins)
-        checks["tightened_nonempty"] = bool(np.all(margins >= 0))
-        checks["tightened_min_margin_state_input"] = margins.min(axis=0).tolist()
+        checks = _verify(plant, term, Wset, wb, et, tg, A_K, Kt, X_con, U_con, int(N),
+                         verify_samples, seed, certify)
         stage("verification", t0)
     times["total"] = time.perf_counter() - t_all
-    diagnostics = {"W": w_diag, "checks": checks, "seconds": times,
+    diagnostics = {"W": w_diag, "remainder": rem_diag, "checks": checks, "seconds": times,
                    "level": None if term.level is None else term.level.to_dict()}
     return Design(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=np.asarray(Kt),
                   W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,
-                  spec=dict(spec or {}), package_version=__version__)
+                  spec=dict(spec or {}), package_version=__version__,
+                  remainder=et.R if remainder else None, gaps=et.gaps)
+
+
+def _hull(S: Box | HPolytope) -> Box:
+    """The interval hull (exact for a box, outer for a polytope: a larger region keeps
+    the remainder bound valid)."""
+    return S if isinstance(S, Box) else S.interval_hull()
+
+
+def _check(holds: bool, label: str, value: float | None = None, **extra: Any
+           ) -> dict[str, Any]:
+    return {"holds": bool(holds), "label": label,
+            "value": None if value is None else float(value), **extra}
+
+
+def _verify(plant: Plant, term, Wset: Box, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
+            N: int, n: int, seed: int, certify: bool) -> dict[str, Any]:
+    """Every check of the design, each labelled exact / certified / sampled."""
+    checks: dict[str, Any] = {}
+    inv = term.verify_invariance(plant, n_samples=n, seed=seed, U=tg.U[N])
+    checks["terminal_invariance"] = _check(
+        inv.passed, f"sampled ({inv.n_samples} points, {inv.n_starts} starts)",
+        inv.worst_margin, sign="<= 0 holds (V_f(x+)/α − 1)")
+    lvl = term.level
+    if lvl is not None:
+        checks["terminal_decrease"] = _check(
+            True, f"sampled ({lvl.n_points} points per level, {lvl.n_starts} starts)",
+            lvl.worst_value)
+    if certify:
+        from .terminal import certify_decrease
+
+        cert = certify_decrease(plant, term.P, term.K, term.Q, term.R, term.alpha,
+                                term.x_e, term.u_e)
+        checks["terminal_decrease_certificate"] = _check(
+            cert.certified, cert.label, cert.worst_upper_bound, seconds=cert.seconds)
+    if wb is not None:
+        val = wb.validate(plant, n=n, seed=seed + 1)
+        checks["W_covers_samples"] = _check(val.all_inside, f"sampled ({val.n} points)",
+                                            val.worst_excess, sign="0 holds (excess)")
+        checks["W_bound"] = _check(
+            True, "certified (interval arithmetic, outward rounding)" if wb.certified
+            else f"sampled/optimized ({wb.n_samples} samples, {wb.n_starts} starts)")
+    # The premise of the sound tube: one-step errors of the error dynamics (model error
+    # plus remainder) with the gap at the vertices of its hull lie in W ⊕ R.
+    Wt = et.W_total
+    w = sample_error_dynamics(plant, A_K, Kt, _hull(X_con), _hull(U_con), et.gap_hull, n,
+                              seed + 2)
+    excess = float(max(np.max(np.maximum(w - Wt.ub, Wt.lb - w)), 0.0))
+    checks["error_dynamics_in_W_plus_R"] = _check(
+        excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
+        f"sampled ({n} points, gaps at vertices)", excess, sign="0 holds (excess)")
+    rob = robust_terminal(plant, term, et.gaps[-1], tg.X[N - 1], tg.U[N - 1],
+                          seed=seed, certify=certify)
+    checks["robust_terminal"] = _check(rob.holds, rob.label, rob.alpha_needed,
+                                       alpha=rob.alpha, epsilon=rob.epsilon,
+                                       beta=rob.beta, sampled_worst=rob.sampled_worst,
+                                       input_margin=rob.input_margin)
+    margins = np.asarray(tg.margins)
+    checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
+                                          float(margins.min()))
+    return checks

@@ -1,6 +1,8 @@
-"""Built-in plants: the paper's two-link manipulator and the Chen–Allgöwer benchmark."""
+"""Built-in plants: the paper's two-link manipulator, the Chen–Allgöwer benchmark and a
+large-angle pendulum."""
 
 from .chen_allgower import chen_allgower
 from .manipulator import MANIPULATOR_PARAMETERS, two_link_manipulator
+from .pendulum import pendulum
 
-__all__ = ["MANIPULATOR_PARAMETERS", "chen_allgower", "two_link_manipulator"]
+__all__ = ["MANIPULATOR_PARAMETERS", "chen_allgower", "pendulum", "two_link_manipulator"]

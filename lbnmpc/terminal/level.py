@@ -302,6 +302,36 @@ class _DecreaseSearch:
         return value > self.vtol * alpha
 
 
+def check_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
+                   level: float, x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
+                   *, n_samples: int = 2000, n_starts: int = 6, seed: int = 0,
+                   vtol: float = 1e-14) -> tuple[bool, float, NDArray[np.float64]]:
+    """Search for a violation of the decrease condition (ii) on ``Ω_level`` (discrete).
+
+    Sampled and optimized (the same search :func:`terminal_level` runs per level), so a
+    ``True`` is evidence — no violation found among ``n_samples`` points and
+    ``n_starts`` IPOPT starts —, not a certificate (see
+    :func:`lbnmpc.terminal.certify_decrease` for that).
+
+    Returns
+    -------
+    holds : bool
+        No value above ``vtol · level`` was found.
+    worst_value : float
+        Largest value of the decrease function found.
+    worst_point : ndarray
+        Where.
+    """
+    n = plant.nx
+    P = as_weight(P, "P", n, definite=True)
+    level = positive(level, "level")
+    x_e = plant.x_e if x_e is None else as_vector(x_e, "x_e", n)
+    F = decrease_function(plant, P, K, Q, R, x_e, u_e)
+    search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol)
+    v, xw = search.check(level, use_nlp=True)
+    return not search.violated(level, v), float(v), xw
+
+
 def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
                    X=None, U=None, x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
                    time: Time = "discrete", kappa: float | None = None, *,
@@ -445,5 +475,5 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
                   "alpha_max": None if alpha_max is None else float(alpha_max)})
 
 
-__all__ = ["LevelResult", "constraint_level", "decrease_function", "terminal_level",
-           "unit_ball_samples"]
+__all__ = ["LevelResult", "check_decrease", "constraint_level", "decrease_function",
+           "terminal_level", "unit_ball_samples"]

@@ -4,6 +4,8 @@
   ``M @ S``, ``S1 + S2``, ``P - Z``, ``support``, ``contains``, ``is_subset``;
 * :func:`bound_disturbance` — the model-error box W;
 * :func:`reachable_tube` — ``C_k = ⊕_{j<k} A_K^j W``; :func:`mrpi_outer` — ``C_∞``;
+* :func:`error_tube` — the linearization remainder R of the error dynamics (fixed point)
+  and the sound tube ``T_k`` of a nonlinear plant;
 * :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K C_k`` per stage.
 """
 
@@ -25,6 +27,17 @@ from .operations import (
     scale,
 )
 from .reachability import reachable_tube
+from .remainder import (
+    ErrorTube,
+    RemainderBound,
+    RemainderDivergenceError,
+    bound_remainder,
+    error_tube,
+    gap_sets,
+    remainder_function,
+    sample_error_dynamics,
+    stage_tube,
+)
 from .serialize import set_from_dict, set_to_dict
 from .tightening import EmptyTighteningError, Tightening, tighten
 from .zonotope import Zonotope
@@ -35,22 +48,31 @@ __all__ = [
     "DisturbanceValidation",
     "Ellipsoid",
     "EmptyTighteningError",
+    "ErrorTube",
     "HPolytope",
     "MRPIBound",
+    "RemainderBound",
+    "RemainderDivergenceError",
     "Tightening",
     "Zonotope",
     "as_polytope",
     "as_set",
     "bound_disturbance",
+    "bound_remainder",
+    "error_tube",
+    "gap_sets",
     "is_subset",
     "linear_map",
     "minkowski_sum",
     "mrpi_outer",
     "pontryagin_difference",
     "reachable_tube",
+    "remainder_function",
+    "sample_error_dynamics",
     "sample_model_errors",
     "scale",
     "set_from_dict",
     "set_to_dict",
+    "stage_tube",
     "tighten",
 ]

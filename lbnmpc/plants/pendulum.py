@@ -1,0 +1,49 @@
+"""A damped pendulum with unknown damping, for large angles: where the remainder counts.
+
+``q̈ = −(g/l) sin q − θ q̇ + u``: affine in θ, and its Jacobian ``∂q̈/∂q = −(g/l) cos q``
+changes sign over ``|q| <= 2.5`` (1 at the origin, −0.8 at 2.5 rad), so the linearization
+remainder of the error dynamics is first order in the error there and can dominate the
+model error — the test case of the sound tube.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from ..plant import Plant
+from ..tubes import Box
+
+
+def pendulum(Ts: float = 0.05, theta_nominal: float = 0.35, *, theta_true: float | None = 0.5,
+             theta_box: tuple[float, float] = (0.1, 0.6), angle_limit: float = 2.5,
+             rate_limit: float = 3.0, input_limit: float = 10.0, g_over_l: float = 9.81
+             ) -> Plant:
+    """The pendulum, Euler-discretized with ``Ts``.
+
+    Parameters
+    ----------
+    Ts : float
+        Sampling period [s].
+    theta_nominal, theta_true : float
+        Nominal and true damping θ [1/s].
+    theta_box : (float, float)
+        Interval of θ.
+    angle_limit, rate_limit : float
+        ``|q| <= angle_limit`` [rad], ``|q̇| <= rate_limit`` [rad/s].
+    input_limit : float
+        ``|u| <= input_limit`` [rad/s²] (torque per inertia).
+    g_over_l : float
+        ``g / l`` [1/s²].
+    """
+    def rhs(x, u, th):
+        return ca.vertcat(x[1], -g_over_l * ca.sin(x[0]) - th[0] * x[1] + u[0])
+
+    return Plant.from_continuous(
+        rhs, nx=2, nu=1, Ts=Ts, ntheta=1, theta_nominal=np.array([theta_nominal], float),
+        theta_true=None if theta_true is None else np.array([theta_true], float),
+        theta_box=Box(np.array([theta_box[0]]), np.array([theta_box[1]])),
+        X=Box(np.array([-angle_limit, -rate_limit]), np.array([angle_limit, rate_limit])),
+        U=Box(np.array([-input_limit]), np.array([input_limit])),
+        name="pendulum", state_names=("q", "q_dot"), input_names=("u",),
+        theta_names=("damping",))

@@ -1,0 +1,630 @@
+"""The linearization remainder of the error dynamics, and the tube it makes sound.
+
+LBNMPC re-initializes the nominal plan at the measured state every step (``x̄(0) = x``).
+Recursive feasibility (Lemma 1) rests on the candidate built from the previous plan
+``(ū*, x̄*)``: ``ũ_j = ū*_{j+1} + K_tube e_j`` with ``e_j = x̄_j − x̄*_{j+1}`` the gap
+between the new nominal rollout and the old plan. That gap obeys
+
+    e_0     = x(t+1) − x̄*_1 = w                         (the model error, w ∈ W)
+    e_{j+1} = f(x̄*_{j+1} + e_j, ū*_{j+1} + K_tube e_j) − f(x̄*_{j+1}, ū*_{j+1})
+            = A_K e_j + r(x̄*_{j+1}, ū*_{j+1}, e_j),
+    r(x̄, ū, e) = f(x̄ + e, ū + K_tube e) − f(x̄, ū) − A_K e   (the remainder),
+
+with ``A_K = A + B K_tube`` at the equilibrium and f the nominal model. With a box
+``R ∋ r`` over the region the plan may visit, the gaps lie in
+
+    E_0 = W,   E_{j+1} = A_K E_j ⊕ R,   i.e.  E_j = A_K^j W ⊕ ⊕_{i<j} A_K^i R,
+
+and the stage-wise tightening that makes the candidate feasible is
+
+    T_0 = {0},  T_{k+1} = T_k ⊕ E_k:  x̄(k) ∈ X ⊖ T_k,  ũ(k) ∈ U ⊖ K_tube T_k
+
+(``x̄*_{j+1} ∈ X ⊖ T_{j+1}`` and ``e_j ∈ E_j`` give ``x̄_j ∈ X ⊖ T_j``; the linear map
+distributes over ⊕ exactly, so the inputs follow). With ``R = {0}`` this is the paper's
+``C_k = ⊕_{j<k} A_K^j W``. Since ``T_N`` grows like ``Σ_i (N−1−i) A_K^i R`` in R, the
+remainder counts more than in a one-step bound; in exchange it is bounded over the gaps
+``E_j`` (one model error propagated), not over the whole tube ``C_N``, which is why we
+chose this formulation: it is what Lemma 1's candidate actually needs, and tighter.
+
+R depends on the gaps, which depend on R: :func:`error_tube` iterates
+``R ← bound of r over (X, U, hull ∪_{j<N} E_j(R))`` from ``R = {0}`` (monotone) to the
+fixed point, and raises :class:`RemainderDivergenceError`, naming the knobs, when it
+does not settle.
+
+Methods for the bound of r (per component and side):
+
+* ``"optimize"``: dense sampling (the gaps at vertices of their hull) plus multistart
+  IPOPT — a sampled/optimized bound, evidence and not a certificate;
+* ``"sample"``: sampling only;
+* ``"interval"``: certified, by the mean-value form
+  ``r = (∫_0^1 J(x̄ + s e, ū + s K_tube e) ds − A_K) e`` with ``J = ∂f/∂x + ∂f/∂u K_tube``:
+  the interval enclosure of J over each sub-box of ``X × U`` (widened by the gap box)
+  minus ``A_K``, times the gap box, with branch and bound over ``X × U``. This is the
+  linear-differential-inclusion bound; it is outer (conservative) and sound with the
+  outward-rounded interval arithmetic of :mod:`lbnmpc.tubes.interval`.
+
+Components of f that are affine in ``(x, u)`` (e.g. ``q+ = q + Ts q̇``) have r ≡ 0 and
+get exactly 0 (detected structurally).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .._validate import as_matrix, positive
+from .box import Box
+from .zonotope import Zonotope
+
+if TYPE_CHECKING:
+    from ..plant import Plant
+
+_EPS = np.finfo(float).eps
+_CHUNK = 8192
+
+
+class RemainderDivergenceError(ValueError):
+    """The remainder fixed point of :func:`error_tube` did not settle.
+
+    Attributes
+    ----------
+    iterations : int
+    R : Box
+        The last remainder bound.
+    hull : Box
+        The last hull of the gaps E_j.
+    """
+
+    def __init__(self, message: str, iterations: int, R: Box, hull: Box) -> None:
+        super().__init__(message)
+        self.iterations = iterations
+        self.R = R
+        self.hull = hull
+
+
+@dataclass(frozen=True, eq=False)
+class RemainderBound:
+    """A box enclosing ``r(x̄, ū, e)`` over ``X × U × E`` (see the module docstring).
+
+    Attributes
+    ----------
+    R : Box
+        The bound (without margin).
+    method : {"optimize", "sample", "interval"}
+    certified : bool
+        True for ``"interval"``: R provably encloses r (outward-rounded interval
+        arithmetic, mean-value form); otherwise sampled/optimized evidence.
+    sampled_lo, sampled_hi : ndarray
+        Componentwise extremes over the samples (attained values).
+    n_samples : int
+    n_boxes : int
+        Sub-boxes of ``X × U`` in the final interval enclosure (0 otherwise).
+    affine_rows : tuple of int
+        Components where f is affine in ``(x, u)``: r ≡ 0 there.
+    seconds : float
+    """
+
+    R: Box
+    method: str
+    certified: bool
+    sampled_lo: NDArray[np.float64]
+    sampled_hi: NDArray[np.float64]
+    n_samples: int
+    n_boxes: int
+    affine_rows: tuple[int, ...]
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class ErrorTube:
+    """The sound tube of LBNMPC for a nonlinear plant (see the module docstring).
+
+    Attributes
+    ----------
+    W : Box
+        Model-error bound the tube starts from (``E_0``).
+    R : Box
+        Remainder bound used (margin included): the fixed point.
+    gaps : tuple of Zonotope
+        ``E_0 .. E_{N−1}``: where the gap between Lemma 1's candidate and the previous
+        plan lies at each stage. ``gaps[-1]`` perturbs the terminal stage.
+    tube : tuple of Zonotope
+        ``T_0 .. T_N`` with ``T_{k+1} = T_k ⊕ E_k``: the tightening sets.
+    iterations : int
+        Fixed-point iterations (0 when the remainder was switched off).
+    history : tuple of ndarray
+        The remainder half-widths (max of both sides) after each iteration.
+    converged : bool
+    remainder_share : ndarray
+        Per component, ``|R| / (|W| + |R|)`` (half-widths; 0 where both are 0): how
+        much of the one-step bound ``W ⊕ R`` the remainder takes.
+    bound : RemainderBound or None
+        The last bound computed (None with the remainder off).
+    settings : dict
+    seconds : float
+    """
+
+    W: Box
+    R: Box
+    gaps: tuple[Zonotope, ...]
+    tube: tuple[Zonotope, ...]
+    iterations: int
+    history: tuple[NDArray[np.float64], ...]
+    converged: bool
+    remainder_share: NDArray[np.float64]
+    bound: RemainderBound | None
+    settings: dict[str, Any] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def W_total(self) -> Box:
+        """``W ⊕ R``: the one-step bound of the error dynamics ``e+ − A_K e``."""
+        return Box(self.W.lb + self.R.lb, self.W.ub + self.R.ub)
+
+    @property
+    def gap_hull(self) -> Box:
+        """Interval hull of ``∪_j E_j`` (where r was bounded over e)."""
+        return _gap_hull(self.gaps)
+
+    @property
+    def certified(self) -> bool:
+        """True when R was bounded by the interval method (or is switched off: then the
+        tube is the paper's, and no claim about r is made — see ``settings``)."""
+        return self.bound is not None and self.bound.certified
+
+
+def remainder_function(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike) -> ca.Function:
+    """``r(x̄, ū, e) = f(x̄ + e, ū + K_tube e) − f(x̄, ū) − A_K e`` as a CasADi Function
+    (f the nominal model)."""
+    nx, nu = plant.nx, plant.nu
+    A_K = as_matrix(A_K, "A_K", (nx, nx))
+    K_tube = as_matrix(K_tube, "K_tube", (nu, nx))
+    xb, ub, e = ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu), ca.SX.sym("e", nx)
+    r = (plant.f_nominal(xb + e, ub + ca.mtimes(ca.DM(K_tube), e)) - plant.f_nominal(xb, ub)
+         - ca.mtimes(ca.DM(A_K), e))
+    return ca.Function("remainder", [xb, ub, e], [r], ["xbar", "ubar", "e"], ["r"])
+
+
+def _closed_loop_jacobian(plant: Plant, K_tube: NDArray[np.float64]
+                          ) -> tuple[ca.Function, list[int]]:
+    """``J(x, u) = ∂f/∂x + ∂f/∂u K_tube`` as an SX function, and the rows of f that are
+    affine in ``(x, u)`` (J constant there, so r ≡ 0)."""
+    x, u = ca.SX.sym("x", plant.nx), ca.SX.sym("u", plant.nu)
+    fx = plant.f_nominal(x, u)
+    J = ca.jacobian(fx, x) + ca.mtimes(ca.jacobian(fx, u), ca.DM(K_tube))
+    v = ca.vertcat(x, u)
+    affine = [i for i in range(plant.nx) if not ca.depends_on(J[i, :], v)]
+    return ca.Function("J_cl", [x, u], [ca.densify(J)]), affine
+
+
+def _gap_hull(gaps) -> Box:
+    his = [Z.interval_hull() for Z in gaps]
+    return Box(np.min([h.lb for h in his], axis=0), np.max([h.ub for h in his], axis=0))
+
+
+class _RemainderSearch:
+    """The bound of r over ``X × U × E`` for any gap box E; the sampler's points in
+    ``X × U``, the NLP and the Jacobian function are built once and reused across the
+    fixed-point iterations."""
+
+    def __init__(self, plant: Plant, A_K, K_tube, X: Box, U: Box, n_samples: int,
+                 n_starts: int, seed: int, max_boxes: int) -> None:
+        self.plant, self.X, self.U = plant, X, U
+        self.A_K = np.asarray(A_K, float)
+        self.K = np.asarray(K_tube, float)
+        self.rfun = remainder_function(plant, self.A_K, self.K)
+        self.J, self.affine = _closed_loop_jacobian(plant, self.K)
+        self.live = [i for i in range(plant.nx) if i not in self.affine]
+        self.rng = np.random.default_rng(seed)
+        nx, nu = plant.nx, plant.nu
+        n = int(n_samples)
+        self.xs = self.rng.uniform(X.lb, X.ub, (n, nx))
+        self.us = self.rng.uniform(U.lb, U.ub, (n, nu))
+        n_corner = min(n // 4, 2 ** (nx + nu))
+        if n_corner:
+            bits = self.rng.random((n_corner, nx + nu)) < 0.5
+            self.xs[:n_corner] = np.where(bits[:, :nx], X.lb, X.ub)
+            self.us[:n_corner] = np.where(bits[:, nx:], U.lb, U.ub)
+        self.signs = self.rng.random((n, nx))
+        self.n_starts = int(n_starts)
+        self.max_boxes = int(max_boxes)
+        self._nlp = None
+        self._map: dict[int, ca.Function] = {}
+
+    def _eval(self, xs, us, es) -> NDArray[np.float64]:
+        n = xs.shape[0]
+        out = np.empty((n, self.plant.nx))
+        for a in range(0, n, _CHUNK):
+            b = min(n, a + _CHUNK)
+            fm = self._map.get(b - a)
+            if fm is None:
+                fm = self._map[b - a] = self.rfun.map(b - a)
+            out[a:b] = np.asarray(fm(xs[a:b].T, us[a:b].T, es[a:b].T)).T
+        return out
+
+    def sample(self, E: Box) -> tuple[NDArray[np.float64], NDArray[np.float64], int, int]:
+        """Extremes of r over the samples; the gaps at vertices of E (where the
+        first-order term peaks) for half the points, uniform in E for the rest."""
+        n = self.xs.shape[0]
+        es = np.where(self.signs < 0.5, E.lb, E.ub)
+        half = n // 2
+        es[half:] = E.lb + self.signs[half:] * (E.ub - E.lb)
+        r = self._eval(self.xs, self.us, es)
+        r[:, self.affine] = 0.0
+        ilo, ihi = np.argmin(r, axis=0), np.argmax(r, axis=0)
+        self._last = (es, ilo, ihi)
+        return r.min(axis=0), r.max(axis=0), int(ilo[0]), int(ihi[0])
+
+    def optimize(self, E: Box, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
+        """Multistart IPOPT on each live component and side, from the best samples."""
+        plant = self.plant
+        nx, nu = plant.nx, plant.nu
+        if self._nlp is None:
+            v = ca.SX.sym("v", 2 * nx + nu)
+            d = ca.SX.sym("d", nx)
+            r = self.rfun(v[:nx], v[nx:nx + nu], v[nx + nu:])
+            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+                    "ipopt.max_iter": 100, "ipopt.tol": 1e-10}
+            self._nlp = ca.nlpsol("remainder_bound", "ipopt",
+                                  {"x": v, "p": d, "f": -ca.dot(d, r)}, opts)
+        es, ilo, ihi = self._last
+        lbv = np.concatenate([self.X.lb, self.U.lb, E.lb])
+        ubv = np.concatenate([self.X.ub, self.U.ub, E.ub])
+        lo, hi = lo.copy(), hi.copy()
+        for i in self.live:
+            for sign, k0 in ((1.0, ihi[i]), (-1.0, ilo[i])):
+                d = np.zeros(nx)
+                d[i] = sign
+                starts = [np.concatenate([self.xs[k0], self.us[k0], es[k0]])]
+                for _ in range(self.n_starts - 1):
+                    starts.append(self.rng.uniform(lbv, ubv))
+                for v0 in starts:
+                    try:
+                        sol = self._nlp(x0=v0, lbx=lbv, ubx=ubv, p=d)
+                    except RuntimeError:
+                        continue
+                    v = np.clip(np.asarray(sol["x"]).ravel(), lbv, ubv)
+                    rv = self.rfun(v[:nx], v[nx:nx + nu], v[nx + nu:])
+                    val = float(np.asarray(rv).ravel()[i])
+                    if sign > 0:
+                        hi[i] = max(hi[i], val)
+                    else:
+                        lo[i] = min(lo[i], val)
+        return lo, hi
+
+    def interval(self, E: Box, lo_att: NDArray, hi_att: NDArray, rtol: float
+                 ) -> tuple[NDArray, NDArray, int]:
+        """Certified enclosure of r over ``X × U × E`` (mean-value form, branch and
+        bound over ``X × U``); ``lo_att``, ``hi_att`` are attained values for pruning."""
+        from .interval import interval_eval
+
+        plant = self.plant
+        nx = plant.nx
+        # ξ = x̄ + s e, s ∈ [0, 1]: the segment from x̄ lies in x̄ ⊕ conv({0}, E).
+        elo, ehi = np.minimum(E.lb, 0.0), np.maximum(E.ub, 0.0)
+        # K_tube e over the box: each term at its extreme end, summed; then a cushion of
+        # nu ulps of the summed magnitudes for the rounding of the products and the sum.
+        ka, kb = self.K * elo, self.K * ehi
+        kmag = np.maximum(np.abs(ka), np.abs(kb)).sum(axis=1)
+        kelo = np.nextafter(np.minimum(ka, kb).sum(axis=1) - nx * _EPS * kmag, -np.inf)
+        kehi = np.nextafter(np.maximum(ka, kb).sum(axis=1) + nx * _EPS * kmag, np.inf)
+        lb0 = np.concatenate([self.X.lb, self.U.lb])
+        ub0 = np.concatenate([self.X.ub, self.U.ub])
+        full = np.where(ub0 > lb0, ub0 - lb0, 1.0)
+        lo, hi = lb0[:, None].copy(), ub0[:, None].copy()
+        live = np.array(self.live, int)
+        out_lo, out_hi = np.zeros(nx), np.zeros(nx)
+        if live.size == 0:
+            return out_lo, out_hi, 0
+        dims = np.flatnonzero(ub0 > lb0)
+        a_lo, a_hi = lo_att.copy(), hi_att.copy()
+        while True:
+            xl = np.nextafter(lo[:nx] + elo[:, None], -np.inf)
+            xh = np.nextafter(hi[:nx] + ehi[:, None], np.inf)
+            ul = np.nextafter(lo[nx:] + kelo[:, None], -np.inf)
+            uh = np.nextafter(hi[nx:] + kehi[:, None], np.inf)
+            with np.errstate(all="ignore"):
+                (jl, jh), = interval_eval(self.J, [xl, ul], [xh, uh])
+            # Dense column-major (nx*nx, B) -> (B, nx, nx) entries of J − A_K.
+            B = lo.shape[1]
+            jl = np.nextafter(jl.reshape(nx, nx, B).transpose(2, 1, 0) - self.A_K, -np.inf)
+            jh = np.nextafter(jh.reshape(nx, nx, B).transpose(2, 1, 0) - self.A_K, np.inf)
+            # Interval product with the gap box, per entry, then summed over columns; the
+            # cushion covers one rounding per product and nx − 1 per sum (IEEE ops).
+            p = np.stack([jl * E.lb, jl * E.ub, jh * E.lb, jh * E.ub])
+            p = np.where(np.isnan(p), np.inf, p)
+            mag = np.abs(p).max(axis=0).sum(axis=2)
+            cushion = (nx + 1) * _EPS * mag
+            plo = p.min(axis=0).sum(axis=2) - cushion
+            phi = p.max(axis=0).sum(axis=2) + cushion
+            blo, bhi = plo.min(axis=0), phi.max(axis=0)
+            keep = np.zeros(B, bool)
+            gap = 0.0
+            for i in live:
+                tol_i = rtol * max(abs(a_lo[i]), abs(a_hi[i]), 1e-300)
+                keep |= (phi[:, i] > a_hi[i] + tol_i) | (plo[:, i] < a_lo[i] - tol_i)
+                gap = max(gap, (bhi[i] - a_hi[i]) / max(tol_i, 1e-300),
+                          (a_lo[i] - blo[i]) / max(tol_i, 1e-300))
+            done = gap <= 1.0 or not keep.any() or dims.size == 0
+            if done or 2 * int(keep.sum()) > self.max_boxes:
+                out_lo[live] = np.minimum(blo[live], a_lo[live])
+                out_hi[live] = np.maximum(bhi[live], a_hi[live])
+                return out_lo, out_hi, B
+            # Midpoints give attained values (r at the box centre, gap at E's vertices
+            # chosen by the sign of the centre Jacobian row: first-order extreme).
+            mid = 0.5 * (lo + hi)
+            self._tighten_attained(mid, E, a_lo, a_hi)
+            lo, hi = lo[:, keep], hi[:, keep]
+            cols = np.arange(lo.shape[1])
+            split = dims[np.argmax((hi[dims] - lo[dims]) / full[dims, None], axis=0)]
+            cut = 0.5 * (lo[split, cols] + hi[split, cols])
+            lo2, hi2 = lo.copy(), hi.copy()
+            hi[split, cols] = cut
+            lo2[split, cols] = cut
+            lo, hi = np.hstack([lo, lo2]), np.hstack([hi, hi2])
+
+    def _tighten_attained(self, mid, E: Box, a_lo, a_hi) -> None:
+        nx = self.plant.nx
+        B = mid.shape[1]
+        xs, us = mid[:nx].T, mid[nx:].T
+        for i in self.live:
+            for sign in (1.0, -1.0):
+                idx = np.random.default_rng(i).random((B, nx)) < 0.5
+                es = np.where(idx, E.lb, E.ub)
+                r = self._eval(xs, us, es)[:, i]
+                if sign > 0:
+                    a_hi[i] = max(a_hi[i], float(r.max()))
+                else:
+                    a_lo[i] = min(a_lo[i], float(r.min()))
+
+    def bound(self, E: Box, method: str, rtol: float) -> RemainderBound:
+        t0 = time.perf_counter()
+        lo, hi, _, _ = self.sample(E)
+        s_lo, s_hi = lo.copy(), hi.copy()
+        n_boxes = 0
+        if method == "optimize":
+            lo, hi = self.optimize(E, lo, hi)
+        elif method == "interval":
+            lo, hi, n_boxes = self.interval(E, lo, hi, rtol)
+        lo[self.affine] = 0.0
+        hi[self.affine] = 0.0
+        return RemainderBound(R=Box(np.minimum(lo, 0.0), np.maximum(hi, 0.0)), method=method,
+                              certified=method == "interval", sampled_lo=s_lo, sampled_hi=s_hi,
+                              n_samples=int(self.xs.shape[0]), n_boxes=int(n_boxes),
+                              affine_rows=tuple(self.affine),
+                              seconds=time.perf_counter() - t0)
+
+
+def bound_remainder(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Box, U: Box,
+                    E: Box, *, method: str = "optimize", n_samples: int = 20000,
+                    n_starts: int = 4, seed: int = 0, rtol: float = 0.05,
+                    max_boxes: int = 20000) -> RemainderBound:
+    """A box enclosing the remainder ``r(x̄, ū, e)`` over ``x̄ ∈ X, ū ∈ U, e ∈ E``.
+
+    Parameters
+    ----------
+    plant : Plant
+        Supplies the nominal model f.
+    A_K : array_like, shape (nx, nx)
+        ``A + B K_tube`` at the equilibrium.
+    K_tube : array_like, shape (nu, nx)
+        The tube (ancillary) gain.
+    X, U : Box
+        Where the nominal state and input may be.
+    E : Box
+        Where the gap e may be.
+    method : {"optimize", "sample", "interval"}
+        See the module docstring; only "interval" is certified.
+    n_samples, n_starts, seed
+        Sampling and IPOPT starts per component and side.
+    rtol : float
+        "interval": branch and bound stops when the enclosure is within ``rtol`` of the
+        attained extremes (relative).
+    max_boxes : int
+        "interval": cap on live sub-boxes; the enclosure stays valid, only looser.
+
+    Returns
+    -------
+    RemainderBound
+    """
+    if method not in ("optimize", "sample", "interval"):
+        raise ValueError(f"method must be 'optimize', 'sample' or 'interval', got {method!r}")
+    search = _RemainderSearch(plant, A_K, K_tube, X, U, n_samples, n_starts, seed, max_boxes)
+    return search.bound(E, method, positive(rtol, "rtol"))
+
+
+def gap_sets(A_K: ArrayLike, W, R: Box | None, N: int) -> tuple[Zonotope, ...]:
+    """``E_0 .. E_{N−1}`` with ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ R`` (exact zonotopes)."""
+    Wz = W.to_zonotope() if isinstance(W, Box) else W
+    A = np.asarray(A_K, float)
+    E = [Wz]
+    Rz = None if R is None or not np.any(R.ub - R.lb) and not np.any(R.center) \
+        else R.to_zonotope()
+    for _ in range(N - 1):
+        Z = A @ E[-1]
+        E.append(Z if Rz is None else Z + Rz)
+    return tuple(E)
+
+
+def stage_tube(gaps) -> tuple[Zonotope, ...]:
+    """``T_0 = {0}``, ``T_{k+1} = T_k ⊕ E_k`` (exact zonotopes)."""
+    n = gaps[0].dim
+    T = [Zonotope.point(np.zeros(n))]
+    for Ek in gaps:
+        T.append(T[-1] + Ek)
+    return tuple(T)
+
+
+def error_tube(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, W: Box, N: int, X: Box,
+               U: Box, *, remainder: bool = True, method: str = "optimize",
+               margin: float = 0.05, rtol: float = 1e-3, max_iter: int = 40,
+               n_samples: int = 20000, n_starts: int = 4, seed: int = 0,
+               max_boxes: int = 20000) -> ErrorTube:
+    """The remainder fixed point and the sound tube ``T_0 .. T_N`` (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+    A_K, K_tube : array_like
+        Error-dynamics matrix ``A + B K_tube`` and the tube gain.
+    W : Box
+        Model-error bound (``E_0``).
+    N : int
+        Horizon.
+    X, U : Box
+        Region the nominal plan may visit (the W region intersected with X, U).
+    remainder : bool
+        False gives the paper's tube ``⊕ A_K^j W`` (sound only for a linear f).
+    method : {"optimize", "sample", "interval"}
+        How r is bounded (only "interval" certifies it).
+    margin : float
+        Relative safety margin on R (each side moved out by ``margin · max|R_i|``).
+    rtol : float
+        Fixed point reached when one more bound grows no component beyond
+        ``(1 + rtol)`` of the R in use.
+    max_iter : int
+        Iterations before :class:`RemainderDivergenceError`.
+    n_samples, n_starts, seed, max_boxes
+        For :func:`bound_remainder`.
+
+    Returns
+    -------
+    ErrorTube
+
+    Raises
+    ------
+    RemainderDivergenceError
+        The iteration grows without settling (or the gaps outgrow the region).
+    """
+    t0 = time.perf_counter()
+    nx = plant.nx
+    if not isinstance(N, int | np.integer) or N < 1:
+        raise ValueError(f"N must be an integer >= 1, got {N!r}")
+    margin = positive(margin, "margin", allow_zero=True)
+    settings = {"remainder": bool(remainder), "method": method, "margin": margin,
+                "rtol": rtol, "max_iter": max_iter, "n_samples": n_samples,
+                "n_starts": n_starts, "seed": seed}
+    zero = Box(np.zeros(nx), np.zeros(nx))
+    if not remainder:
+        gaps = gap_sets(A_K, W, None, N)
+        return ErrorTube(W=W, R=zero, gaps=gaps, tube=stage_tube(gaps), iterations=0,
+                         history=(), converged=True, remainder_share=np.zeros(nx),
+                         bound=None, settings=settings, seconds=time.perf_counter() - t0)
+    if method not in ("optimize", "sample", "interval"):
+        raise ValueError(f"method must be 'optimize', 'sample' or 'interval', got {method!r}")
+    search = _RemainderSearch(plant, A_K, K_tube, X, U, n_samples, n_starts, seed, max_boxes)
+    width = np.maximum(X.ub - X.lb, 1e-300)
+
+    def padded(b: Box) -> Box:
+        m = np.maximum(np.abs(b.lb), np.abs(b.ub)) * max(margin, rtol)
+        return Box(b.lb - m, b.ub + m)
+
+    R_raw = zero
+    R_use = zero
+    history: list[NDArray[np.float64]] = []
+    # Sampling drives the iteration (cheap); the costly method runs once the samples
+    # have settled, and the iteration goes on if it moves R.
+    fine = method != "sample"
+    stage_method = "sample"
+    bound = None
+    for it in range(1, int(max_iter) + 1):
+        gaps = gap_sets(A_K, W, R_use, N)
+        H = _gap_hull(gaps)
+        if np.any(H.ub - H.lb > width):
+            raise RemainderDivergenceError(
+                _divergence_message(it, R_use, H, plant, "the gaps E_j outgrow the region"),
+                it, R_use, H)
+        bound = search.bound(H, stage_method, 0.05 if rtol < 0.05 else rtol)
+        b = bound.R
+        history.append(np.maximum(np.abs(b.lb), np.abs(b.ub)))
+        inside = bool(np.all(b.lb >= R_use.lb) and np.all(b.ub <= R_use.ub))
+        if inside:
+            if fine and stage_method == "sample":
+                stage_method = method
+                continue
+            share = _share(W, R_use)
+            return ErrorTube(W=W, R=R_use, gaps=gaps, tube=stage_tube(gaps), iterations=it,
+                             history=tuple(history), converged=True, remainder_share=share,
+                             bound=bound, settings=settings,
+                             seconds=time.perf_counter() - t0)
+        R_raw = Box(np.minimum(R_raw.lb, b.lb), np.maximum(R_raw.ub, b.ub))
+        R_use = padded(R_raw)
+    gaps = gap_sets(A_K, W, R_use, N)
+    H = _gap_hull(gaps)
+    raise RemainderDivergenceError(
+        _divergence_message(int(max_iter), R_use, H, plant,
+                            f"no fixed point within {max_iter} iterations"),
+        int(max_iter), R_use, H)
+
+
+def _share(W: Box, R: Box) -> NDArray[np.float64]:
+    wr = np.maximum(np.abs(W.lb), np.abs(W.ub))
+    rr = np.maximum(np.abs(R.lb), np.abs(R.ub))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(wr + rr > 0, rr / (wr + rr), 0.0)
+
+
+def _divergence_message(it: int, R: Box, H: Box, plant, why: str) -> str:
+    names = plant.state_names or tuple(f"x{i + 1}" for i in range(plant.nx))
+    rr = np.maximum(np.abs(R.lb), np.abs(R.ub))
+    i = int(np.argmax(rr))
+    return (f"the linearization remainder of the error dynamics has no fixed point: {why} "
+            f"(iteration {it}; largest remainder {rr[i]:.3g} on {names[i]}, gap hull "
+            f"half-widths {np.round(0.5 * (H.ub - H.lb), 6).tolist()}). The Jacobian varies "
+            f"too much over the region for this tube. Knobs: shrink the W region "
+            f"(W_region_x / W_region_u), strengthen the tube gain (Q_tube up or R_tube "
+            f"down: a faster A_K keeps the gaps small), shorten N, or reduce Ts")
+
+
+
+
+def sample_error_dynamics(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Box, U: Box,
+                          E: Box, n: int, seed: int = 0, *, theta_box: Box | None = None
+                          ) -> NDArray[np.float64]:
+    """Fresh samples of the one-step error of the error dynamics, shape ``(n, nx)``:
+
+        ``f_true(x̄ + e, ū + K_tube e; θ) + d − f(x̄, ū) − A_K e``
+
+    (model error plus remainder) with ``θ`` in Θ (half at its corners), ``d`` in the
+    plant's D, ``e`` in the box E (half at its vertices), and ``x̄``, ``ū`` such that the
+    true state and input ``x̄ + e``, ``ū + K_tube e`` stay in X, U where that leaves room
+    (else the sample is clipped into X, U). A sound design has every sample in
+    ``W ⊕ R`` (:attr:`ErrorTube.W_total`).
+    """
+    rng = np.random.default_rng(seed)
+    nx, nu, p = plant.nx, plant.nu, plant.ntheta
+    A_K = as_matrix(A_K, "A_K", (nx, nx))
+    K = as_matrix(K_tube, "K_tube", (nu, nx))
+    es = rng.uniform(E.lb, E.ub, (n, nx))
+    es[: n // 2] = np.where(rng.random((n // 2, nx)) < 0.5, E.lb, E.ub)
+    lo, hi = X.lb - E.lb, X.ub - E.ub
+    lo, hi = np.where(lo <= hi, lo, X.lb), np.where(lo <= hi, hi, X.ub)
+    xs = rng.uniform(lo, hi, (n, nx))
+    us = rng.uniform(U.lb, U.ub, (n, nu))
+    ut = np.clip(us + es @ K.T, U.lb, U.ub)
+    us = ut - es @ K.T
+    Tb = plant.theta_box if theta_box is None else theta_box
+    if p:
+        th = rng.uniform(Tb.lb, Tb.ub, (n, p))
+        th[: n // 2] = np.where(rng.random((n // 2, p)) < 0.5, Tb.lb, Tb.ub)
+    else:
+        th = np.zeros((n, 0))
+    x, u, e = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("e", nx)
+    t = ca.SX.sym("th", p)
+    ue = u + ca.mtimes(ca.DM(K), e)
+    w = (plant.f_learned(x + e, ue, t) - plant.f_nominal(x, u) - ca.mtimes(ca.DM(A_K), e))
+    F = ca.Function("err_dyn", [x, u, e, t], [w]).map(n)
+    out = np.asarray(F(xs.T, us.T, es.T, th.T)).T
+    if plant.D is not None:
+        out = out + rng.uniform(plant.D.lb, plant.D.ub, (n, nx))
+    return out
+
+
+__all__ = ["ErrorTube", "RemainderBound", "RemainderDivergenceError", "bound_remainder",
+           "error_tube", "gap_sets", "remainder_function", "sample_error_dynamics",
+           "stage_tube"]
