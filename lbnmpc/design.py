@@ -28,7 +28,7 @@ from __future__ import annotations
 import gzip
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,7 @@ from .tubes import (
     HPolytope,
     Tightening,
     Zonotope,
+    as_set,
     bound_disturbance,
     error_tube,
     sample_error_dynamics,
@@ -307,6 +308,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
            remainder: bool = True, remainder_method: str | None = None,
            remainder_options: dict[str, Any] | None = None,
            terminal_method: str = "lqr", level_options: dict[str, Any] | None = None,
+           robust_alpha: bool = True,
            verify: bool = True, verify_samples: int = 20000, certify: bool = False,
            seed: int = 0, spec: dict[str, Any] | None = None,
            progress: bool = False) -> Design:
@@ -353,6 +355,12 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         LQR + Lyapunov (the paper) or the LMI design of K and P.
     level_options : dict, optional
         Passed to :func:`~lbnmpc.terminal.terminal_level` (samples, starts, ...).
+    robust_alpha : bool
+        When the robust terminal conditions of Lemma 1
+        (:func:`~lbnmpc.terminal.robust_terminal`) fail only because (ii) is unknown on
+        the level ``(sqrt α + ε)²``, shrink α to ``(sqrt α − ε)²`` if that makes them
+        hold (reported in the ``robust_terminal`` check). They are always checked and
+        reported.
     verify : bool
         Run the invariance check and the W validation and store them.
     verify_samples : int
@@ -431,6 +439,13 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
             raise TypeError("W must be a Box")
         Wset, wb = W, None
         w_diag = {"method": "given"}
+        # A given W still holds only where its author bounded it: the region, if named,
+        # joins the constraints as for a computed W.
+        if W_region_x is not None or W_region_u is not None:
+            w_diag["region_x"] = _hull(as_set(plant.X if W_region_x is None
+                                              else W_region_x, "W_region_x", nx))
+            w_diag["region_u"] = _hull(as_set(plant.U if W_region_u is None
+                                              else W_region_u, "W_region_u", nu))
     stage("disturbance bound W", t0)
 
     t0 = time.perf_counter()
@@ -466,14 +481,34 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                     and terminal_method == "lqr") else None
     term = design_terminal(plant, Qm, Rm, X=tg.X[N], U=tg.U[N], K=K_term, tau=tau,
                            method=terminal_method, **(level_options or {"seed": seed}))
+    # Lemma 1 for every w ∈ W: the robust terminal conditions (iii)-(iv). When only (ii)
+    # on the larger level β = (sqrt α + ε)² fails, the level sqrt α − ε (where (ii) was
+    # verified) may still meet them: shrink α to it only if that makes them hold.
+    rob = robust_terminal(plant, term, et.gaps[-1], tg.X[N - 1], tg.U[N - 1], seed=seed,
+                          certify=certify)
+    alpha_shrunk_from = None
+    if not rob.holds and robust_alpha and rob.epsilon < np.sqrt(term.alpha):
+        a_new = float((np.sqrt(term.alpha) - rob.epsilon) ** 2)
+        if rob.alpha_needed <= a_new and rob.input_margin >= 0 and rob.state_margin >= 0:
+            cand = replace(term, alpha=a_new,
+                           settings={**term.settings, "alpha_robust_from": term.alpha})
+            rob2 = robust_terminal(plant, cand, et.gaps[-1], tg.X[N - 1], tg.U[N - 1],
+                                   seed=seed, certify=certify)
+            if rob2.holds:
+                alpha_shrunk_from, term, rob = term.alpha, cand, rob2
     stage("terminal K, P, alpha", t0)
 
     checks: dict[str, Any] = {}
     if verify:
         t0 = time.perf_counter()
-        checks = _verify(plant, term, Wset, wb, et, tg, A_K, Kt, X_con, U_con, int(N),
+        checks = _verify(plant, term, wb, et, tg, A_K, Kt, X_con, U_con, int(N),
                          verify_samples, seed, certify)
         stage("verification", t0)
+    checks["robust_terminal"] = _check(rob.holds, rob.label, rob.alpha_needed,
+                                       alpha=rob.alpha, epsilon=rob.epsilon,
+                                       beta=rob.beta, sampled_worst=rob.sampled_worst,
+                                       input_margin=rob.input_margin,
+                                       alpha_shrunk_from=alpha_shrunk_from)
     times["total"] = time.perf_counter() - t_all
     diagnostics = {"W": w_diag, "remainder": rem_diag, "checks": checks, "seconds": times,
                    "level": None if term.level is None else term.level.to_dict()}
@@ -495,7 +530,7 @@ def _check(holds: bool, label: str, value: float | None = None, **extra: Any
             "value": None if value is None else float(value), **extra}
 
 
-def _verify(plant: Plant, term, Wset: Box, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
+def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
             N: int, n: int, seed: int, certify: bool) -> dict[str, Any]:
     """Every check of the design, each labelled exact / certified / sampled."""
     checks: dict[str, Any] = {}
@@ -531,12 +566,6 @@ def _verify(plant: Plant, term, Wset: Box, wb, et, tg: Tightening, A_K, Kt, X_co
     checks["error_dynamics_in_W_plus_R"] = _check(
         excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
         f"sampled ({n} points, gaps at vertices)", excess, sign="0 holds (excess)")
-    rob = robust_terminal(plant, term, et.gaps[-1], tg.X[N - 1], tg.U[N - 1],
-                          seed=seed, certify=certify)
-    checks["robust_terminal"] = _check(rob.holds, rob.label, rob.alpha_needed,
-                                       alpha=rob.alpha, epsilon=rob.epsilon,
-                                       beta=rob.beta, sampled_worst=rob.sampled_worst,
-                                       input_margin=rob.input_margin)
     margins = np.asarray(tg.margins)
     checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
                                           float(margins.min()))
