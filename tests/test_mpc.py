@@ -176,7 +176,7 @@ def test_design_on_second_plant():
     p = chen_allgower()
     d = design(p, 0.5 * np.eye(2), np.eye(1), 10, tau=0.5, verify=True, verify_samples=2000,
                W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]))
-    assert d.alpha > 0 and d.diagnostics["checks"]["terminal_invariance"]
+    assert d.alpha > 0 and d.diagnostics["checks"]["terminal_invariance"]["holds"]
     c = LBNMPC(d)
     r = simulate(c, [0.2, -0.2], 40)
     m = r.metrics()
