@@ -14,8 +14,10 @@ parallelotope ``W_zonotope``: when the components of w are correlated (the
 manipulator's velocity errors both come from one column of ``M(q)^-1``) it is far
 smaller where it matters, e.g. in the directions of the tube gain's rows.
 
-Not done: the Taylor (linearization-remainder) term of the error dynamics; W here
-covers the parametric error and the plant's additive D only.
+W here covers the parametric error and the plant's additive D; the linearization
+remainder of the error dynamics is bounded on top of it by
+:func:`lbnmpc.tubes.error_tube` (a fixed point over the tube), which ``design()`` runs
+by default.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ if TYPE_CHECKING:  # the Plant module imports this package
     from ..plant import Plant
 
 _CHUNK = 4096
+_EPS = float(np.finfo(float).eps)
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,7 +138,8 @@ class DisturbanceBound:
     @property
     def certified(self) -> bool:
         """True for ``method="interval"``: ``raw_bound`` provably encloses the model error
-        (up to floating-point rounding); otherwise it is sampled/optimized."""
+        (interval arithmetic with outward rounding, :mod:`lbnmpc.tubes.interval`);
+        otherwise it is sampled/optimized."""
         return self.method == "interval"
 
     def validate(self, plant: Plant, n: int = 10000, seed: int = 1) -> DisturbanceValidation:
@@ -490,6 +494,13 @@ def _branch_and_bound(plant: Plant, d: NDArray[np.float64], Xb: Box, Ub: Box, dl
             prods = np.stack([cl * ta, cl * tb, ch * ta, ch * tb])
             prods = np.where(np.isnan(prods), np.inf, prods)  # 0·inf: be conservative
             upper = prods.max(axis=0).sum(axis=0)
+            # Outward rounding of this step's own arithmetic (the scaling by d, the column
+            # sums, the products with Δθ and their sum): one ulp per operation, bounded by
+            # (terms + 2) ulps of the magnitudes involved.
+            mag = (np.abs(prods).max(axis=0).sum(axis=0)
+                   + np.maximum(np.abs(dlo), np.abs(dhi)).max(initial=0.0)
+                   * np.maximum(np.abs(cl), np.abs(ch)).sum(axis=0))
+            upper = np.nextafter(upper + (rows.size + plant.ntheta + 2) * _EPS * mag, np.inf)
         mid = 0.5 * (lo + hi)
         Zm = _regressor_batch(plant, mid[:nx].T, mid[nx:].T)
         Zd = np.einsum("i,kij->kj", d, Zm)
