@@ -13,6 +13,7 @@ import numpy as np
 from . import plotting
 from .simulation import SimulationResult
 from .spec import default_spec_path, design_from_spec, load_spec, simulate_from_spec
+from .terminal import reference_decrease
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,20 @@ def _claims(design, R: dict[str, SimulationResult], m: dict[str, dict[str, Any]]
                    m["ampc"]["state_violations"] > 0,
                    f"AMPC state violations {m['ampc']['state_violations']}, smallest margin "
                    f"{m['ampc']['min_state_margin']:.3g}"))
+    rob = design.diagnostics.get("checks", {}).get("robust_terminal")
+    if isinstance(rob, dict):
+        c.append(Claim("(ours)", "Lemma 1's terminal step holds for every model error in W "
+                       "(robust terminal conditions (iii)-(iv))", bool(rob["holds"]),
+                       f"{rob['label']}"))
+    trk = R["lbnmpc"]
+    ref = reference_decrease(design.plant, design.terminal, trk.x_ref, trk.u_ref,
+                             n_samples=200)
+    c.append(Claim("(ours)", "The tracking terminal set (Ω translated to x_r(k)) satisfies "
+                   "the decrease condition (ii) along the reference at every step",
+                   ref["first_failure"] is None,
+                   f"holds at {100 * ref['fraction']:.1f} % of {ref['steps']} steps "
+                   f"({ref['label']}); first failure at step {ref['first_failure']}; a "
+                   "heuristic either way: the proof covers a fixed equilibrium"))
     c.append(Claim("(ours)", "The hard terminal constraint is feasible from the first step",
                    m["lbnmpc"]["first_hard_feasible_step"] == 0,
                    f"hard problem feasible from step {m['lbnmpc']['first_hard_feasible_step']} "
