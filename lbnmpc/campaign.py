@@ -42,6 +42,7 @@ import os
 import sys
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -178,8 +179,13 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
     ``payload`` is ``("json", text)`` or ``("path", file)``; the design is rebuilt (and
     cached per process) from it. ``scenario`` overrides ``config["scenario"]`` (for a
     :class:`~lbnmpc.reference.Reference`, which is not JSON).
+
+    The controller's :class:`~lbnmpc.mpc.GuaranteeLostWarning` is silenced here (one per
+    run would flood a campaign's stderr): the record counts the steps without the tube
+    guarantee instead (``steps_without_guarantee``, ``first_step_without_guarantee``),
+    and :func:`summarize` aggregates them.
     """
-    from .mpc import LBNMPC
+    from .mpc import LBNMPC, GuaranteeLostWarning
     from .simulation import simulate
 
     with _RUN_LOCK:
@@ -203,9 +209,11 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
         ctrl = LBNMPC(d, estimator=est, variant=config["variant"], solver=config["solver"],
                       reference=ref, **config["controller_options"])
         true_plant = plant.replace(theta_true=theta)
-        r = simulate(ctrl, x0, T, plant=true_plant, disturbance=dist,
-                     noise_std=float(config["noise_std"]), seed=noise_seed,
-                     integrator=config["integrator"], label=f"run {index}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", GuaranteeLostWarning)
+            r = simulate(ctrl, x0, T, plant=true_plant, disturbance=dist,
+                         noise_std=float(config["noise_std"]), seed=noise_seed,
+                         integrator=config["integrator"], label=f"run {index}")
         m = r.metrics()
         timing = {k: m.pop(k) for k in list(m) if k.startswith("solve_time")}
         m.pop("label", None)
@@ -247,7 +255,12 @@ def _stats(v: list[float]) -> dict[str, float]:
 
 
 def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
-    """Aggregate numbers over run records (JSON-compatible)."""
+    """Aggregate numbers over run records (JSON-compatible).
+
+    Among them ``steps_without_guarantee`` (total over the runs) and
+    ``runs_without_guarantee`` (runs with at least one step without the tube guarantee;
+    records written before that was counted contribute 0).
+    """
     n = len(records)
     if n == 0:
         return {"n_runs": 0}
@@ -259,6 +272,7 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
     prem = [r for r in records if r["premises_held"]]
     rmse = np.asarray(col("tracking_rmse"), float)
     est = np.asarray(col("final_estimation_error"), float)
+    no_guar = [int(r.get("steps_without_guarantee", 0)) for r in records]
     return {
         "n_runs": n,
         "variants": sorted({r["variant"] for r in records}),
@@ -273,6 +287,9 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
         "fallbacks": int(sum(col("fallbacks"))),
         "runs_with_fallback": int(sum(v > 0 for v in col("fallbacks"))),
         "max_slack": float(np.max(col("max_slack"))),
+        "steps_without_guarantee": int(sum(no_guar)),
+        "runs_without_guarantee": int(sum(v > 0 for v in no_guar)),
+        "recovery_steps": int(sum(r.get("recovery_steps", 0) for r in records)),
         "total_cost": _stats(col("total_cost")),
         "tracking_rmse_mean": rmse.mean(axis=0).tolist() if rmse.ndim == 2 else [],
         "final_estimation_error_mean": est.mean(axis=0).tolist() if est.ndim == 2 else [],
@@ -350,6 +367,8 @@ class CampaignResult:
             ("smallest input margin (run)", f"{g(s['min_input_margin'])} ({s['worst_input_run']})"),
             ("fallbacks (steps / runs)", f"{s['fallbacks']} / {s['runs_with_fallback']}"),
             ("largest terminal slack", g(s["max_slack"])),
+            ("steps without the tube guarantee (steps / runs)",
+             f"{s.get('steps_without_guarantee', 0)} / {s.get('runs_without_guarantee', 0)}"),
             ("total cost mean / median / p95 / max",
              f"{g(tc['mean'])} / {g(tc['median'])} / {g(tc['p95'])} / {g(tc['max'])}"),
             ("tracking RMSE (mean per state)", g(s["tracking_rmse_mean"])),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -89,9 +90,49 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Exit code of ``lbnmpc simulate`` when the true state or input left X or U.
+EXIT_VIOLATED = 3
+
+#: The exit codes of ``lbnmpc simulate``, shown by its ``--help``.
+SIMULATE_EPILOG = (
+    "exit codes: 0 ok; 1 internal error; 2 user error (bad arguments, spec or design "
+    "file); 3 the true state or input violated X or U. Steps without the tube guarantee "
+    "(no feasible plan of the tightened problem, or a state slack used) are counted in "
+    "metrics.json "
+    "(steps_without_guarantee) and announced by a one-line warning on stderr.")
+
+
+def _guarantee_line(r, m: dict) -> str | None:
+    """The one-line stderr warning of a run without the guarantee or with violations."""
+    n_bad, sv, iv = m["steps_without_guarantee"], m["state_violations"], m["input_violations"]
+    if not (n_bad or sv or iv):
+        return None
+    parts = []
+    if n_bad:
+        k0 = m["first_step_without_guarantee"]
+        why = r.guarantee_reasons[k0] if k0 < len(r.guarantee_reasons) else ""
+        parts.append(f"no tube guarantee on {n_bad} of {m['steps']} steps (first at k = {k0}"
+                     + (f": {why})" if why else ")"))
+    if sv or iv:
+        parts.append(f"true state outside X at {sv} samples (smallest margin "
+                     f"{m['min_state_margin']:.3g}), input outside U at {iv}; exit code "
+                     f"{EXIT_VIOLATED}")
+    else:
+        parts.append("X and U were not violated")
+    return "warning: " + "; ".join(parts)
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    """Run one closed loop; exit 3 when the true state or input violated X or U.
+
+    Writes ``metrics.json``, ``metrics.md`` and the plots to ``--out`` and prints the
+    metrics table; a run with steps without the tube guarantee, or with violations,
+    also gets one warning line on stderr (the controller's own
+    :class:`~lbnmpc.mpc.GuaranteeLostWarning` is folded into it).
+    """
     from . import plotting
     from .design import Design
+    from .mpc import GuaranteeLostWarning
     from .spec import simulate_from_spec
 
     d = Design.load(args.design)
@@ -103,9 +144,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         print("error: --scenario tracking is the manipulator's reference; use stabilize",
               file=sys.stderr)
         return 2
-    r = simulate_from_spec(d, args.scenario, variant=args.controller, noise=args.noise,
-                           steps=args.steps, solver=args.solver, seed=args.seed,
-                           progress=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", GuaranteeLostWarning)  # reported below, one line
+        r = simulate_from_spec(d, args.scenario, variant=args.controller, noise=args.noise,
+                               steps=args.steps, solver=args.solver, seed=args.seed,
+                               progress=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     m = r.metrics()
@@ -119,7 +162,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if plant.ntheta:
         plotting.save(plotting.plot_estimates([r], plant.theta_names), out / "estimates.png")
     print("\n".join(lines))
-    return 0
+    line = _guarantee_line(r, m)
+    if line is not None:
+        sys.stdout.flush()
+        print(line, file=sys.stderr)
+    return EXIT_VIOLATED if (m["state_violations"] or m["input_violations"]) else 0
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -145,6 +192,12 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
                    scenario=args.scenario, solver=args.solver,
                    x0_spread=args.x0_spread if len(args.x0_spread) > 1 else args.x0_spread[0])
     print(res.to_markdown())
+    s = res.summary
+    if s.get("runs_without_guarantee"):
+        print(f"warning: {s['runs_without_guarantee']} of {s['n_runs']} runs had steps "
+              f"without the tube guarantee ({s['steps_without_guarantee']} steps in all); "
+              f"{s['runs_with_state_violation']} runs violated X, "
+              f"{s['runs_with_input_violation']} U", file=sys.stderr)
     return 0
 
 
@@ -169,7 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--seed", type=int, default=0, help="random seed")
     v.set_defaults(func=_cmd_verify)
 
-    s = sub.add_parser("simulate", help="closed loop of a design, with plots and metrics")
+    s = sub.add_parser("simulate", help="closed loop of a design, with plots and metrics",
+                       epilog=SIMULATE_EPILOG)
     s.add_argument("design", help="design file (.lbn)")
     s.add_argument("--scenario", choices=("tracking", "stabilize"), default="tracking",
                    help="the paper's moving reference, or stabilization to x_e")

@@ -20,7 +20,10 @@ class SimulationResult:
 
     Arrays are indexed by the sample ``k``: states have ``T + 1`` rows, inputs ``T``.
     ``state_margin[k] = min_i (h_i − H_i x(k))`` over the facets of the plant's X
-    (negative = violated), likewise ``input_margin`` for U.
+    (negative = violated), likewise ``input_margin`` for U. ``guaranteed[k]`` is the
+    controller's :attr:`StepInfo.guaranteed <lbnmpc.mpc.StepInfo.guaranteed>` (False:
+    no tube guarantee at step k, the reason in ``guarantee_reasons[k]``), ``recovery[k]``
+    whether step k solved the controller's recovery problem.
     """
 
     label: str
@@ -40,7 +43,10 @@ class SimulationResult:
     state_margin: NDArray[np.float64]
     input_margin: NDArray[np.float64]
     x_nominal_pred: NDArray[np.float64]
+    guaranteed: NDArray[np.bool_]
+    recovery: NDArray[np.bool_]
     statuses: tuple[str, ...] = ()
+    guarantee_reasons: tuple[str, ...] = ()
     meta: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -56,8 +62,25 @@ class SimulationResult:
         k = int(bad[-1]) + 1
         return k if k < self.n_steps else None
 
+    @property
+    def steps_without_guarantee(self) -> int:
+        """Number of steps at which the tube guarantee did not hold."""
+        return int(np.sum(~self.guaranteed))
+
+    @property
+    def first_step_without_guarantee(self) -> int | None:
+        """First step at which the tube guarantee did not hold (None if it always did)."""
+        bad = np.flatnonzero(~self.guaranteed)
+        return int(bad[0]) if bad.size else None
+
     def metrics(self) -> dict[str, Any]:
-        """Summary numbers (JSON-compatible)."""
+        """Summary numbers (JSON-compatible).
+
+        Besides cost, tracking error, constraint violations of the true state and input
+        and solver statistics: ``steps_without_guarantee`` and
+        ``first_step_without_guarantee`` (see :attr:`guaranteed`), and
+        ``recovery_steps``, the steps that solved the recovery problem.
+        """
         e = self.x[: self.n_steps] - self.x_ref[: self.n_steps]
         st = self.solve_time[1:] if self.n_steps > 1 else self.solve_time
         est_err = (np.abs(self.theta_hat[-1] - self.theta_true).tolist()
@@ -74,6 +97,9 @@ class SimulationResult:
             "fallbacks": int(np.sum(self.fallback)),
             "max_slack": float(np.max(self.slack, initial=0.0)),
             "first_hard_feasible_step": self.first_hard_feasible_step(),
+            "steps_without_guarantee": self.steps_without_guarantee,
+            "first_step_without_guarantee": self.first_step_without_guarantee,
+            "recovery_steps": int(np.sum(self.recovery)),
             "solve_time_median_ms": float(1e3 * np.median(st)),
             "solve_time_p95_ms": float(1e3 * np.percentile(st, 95)),
             "solve_time_max_ms": float(1e3 * np.max(st)),
@@ -100,7 +126,7 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     ----------
     controller : LBNMPC
         Anything with ``step(x, k) -> u``, ``history`` of StepInfo, ``reference`` and
-        ``theta_hat``.
+        ``theta_hat``. A StepInfo without ``guaranteed`` counts as guaranteed.
     x0 : array_like
         Initial true state.
     n_steps : int
@@ -133,7 +159,13 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         Besides the trajectories, it checks the premise of the tube guarantee: the
         realized one-step model error ``x(k+1) − f(x(k), u(k))`` against the design's W
         (``model_error_outside_W``) and the true state against the region W was bounded
-        over (``steps_outside_W_region``).
+        over (``steps_outside_W_region``), and records the steps without the tube
+        guarantee (``guaranteed``, ``metrics()["steps_without_guarantee"]``).
+
+    Warns
+    -----
+    GuaranteeLostWarning
+        From the controller, the first time a step of the run has no guarantee.
     """
     data = controller.data
     plant = data.plant if plant is None else plant
@@ -211,7 +243,10 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         slack=np.array([h.slack for h in hist]),
         state_margin=_margin(X, xs_a), input_margin=_margin(U, us_a),
         x_nominal_pred=np.array([h.x_nominal for h in hist]),
+        guaranteed=np.array([bool(getattr(h, "guaranteed", True)) for h in hist], bool),
+        recovery=np.array([bool(getattr(h, "recovery", False)) for h in hist], bool),
         statuses=tuple(h.status for h in hist),
+        guarantee_reasons=tuple(str(getattr(h, "guarantee_reason", "")) for h in hist),
         meta=info,
     )
 

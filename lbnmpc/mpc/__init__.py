@@ -1,8 +1,8 @@
 """The online LBNMPC in CasADi: one NLP built once, re-solved warm (paper eqs. 10–15)."""
 
 from .controller import LBNMPC, problem_data
-from .problem import VARIANTS, OCPSpec, StepInfo
+from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
 from .solvers import SOLVERS, make_solver
 
-__all__ = ["LBNMPC", "OCPSpec", "SOLVERS", "StepInfo", "VARIANTS", "make_solver",
-           "problem_data"]
+__all__ = ["GuaranteeLostWarning", "LBNMPC", "OCPSpec", "SOLVERS", "StepInfo", "VARIANTS",
+           "make_solver", "problem_data"]

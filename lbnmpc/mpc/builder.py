@@ -80,7 +80,7 @@ class BuiltNLP:
     idx_g_gap: list[NDArray[np.int_]] = field(default_factory=list)
     idx_g_x0: NDArray[np.int_] | None = None
     #: Objective scale applied to the tracking cost (1 / largest weight):
-    #: ``f = scale · cost + penalty · Σ slacks``.
+    #: ``f = scale · cost + Σ slack_weights · slacks``.
     scale: float = 1.0
     #: The last stage's slacks σ_N (states) and the stage-(N−1) controls v that carry
     #: them (gap rows σ_N − v = 0); an initial guess needs v = σ_N.
@@ -90,6 +90,12 @@ class BuiltNLP:
     #: slacks — and ``w_of_z: (z, p) -> w`` with the states simulated from x_0 = p[:nx].
     idx_z: NDArray[np.int_] | None = None
     w_of_z: ca.Function | None = None
+    #: The entries of ``idx_s`` that are slacks of *state* rows (the rest: the terminal
+    #: ellipsoid's); a state slack in use voids the tube guarantee, a terminal one not.
+    idx_s_state: NDArray[np.int_] = field(default_factory=lambda: np.zeros(0, int))
+    #: The L1 weight of each slack, in the order of ``idx_s``: the spec's ``penalty`` for
+    #: state rows, its ``terminal_penalty`` (default the same) for the terminal one.
+    slack_weights: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 def _axis_bounds(poly: HPolytope) -> tuple[NDArray, NDArray] | None:
@@ -184,6 +190,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     idx_xl = np.zeros((N, nx), int) if use_l else None
     s_syms: list[ca.MX] = []
     s_idx: list[NDArray] = []
+    s_state: list[bool] = []  # per entry of s_idx: a state row's slack (else terminal)
     need: list[ca.MX] = []
     stage_nx, stage_nu, stage_ng = [nx], [], []
     idx_g_gap: list[NDArray] = []
@@ -215,6 +222,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
             s_k, i = L.var(f"s_{k}", 1, 0.0, np.inf)
             s_syms.append(s_k)
             s_idx.append(i)
+            s_state.append(True)
         if k == N - 1 and n_last:
             # The last stage has no controls in fatrop/hpipm: its slacks are states,
             # carried from controls of stage N−1 by the gap rows σ_N − v_{N−1} = 0.
@@ -223,6 +231,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
             s_k = sigma[0]
             s_syms.append(s_k)
             s_idx.append(i_sigma[:1])
+            s_state.append(True)
         if k == N and soft_t:
             s_t, i_t = sigma[n_last - 1], i_sigma[n_last - 1:]
         if k < N:
@@ -259,6 +268,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
                 need.append(ca.fmax(0, term))
                 s_syms.append(s_t)
                 s_idx.append(i_t)
+                s_state.append(False)
                 row = term - s_t
             rows.append((row, np.array([-np.inf]), np.array([0.0]), "terminal"))
         # ---- X_{k+1} and the gap rows, which precede c_k in g
@@ -303,7 +313,9 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     # changing the minimizer.
     scale = 1.0 / max(float(np.max(np.diag(data.Q))), float(np.max(np.diag(data.R))))
     s_all = ca.vertcat(*s_syms) if s_syms else ca.MX(0, 1)
-    f = scale * cost + (spec.penalty * ca.sum1(s_all) if s_syms else 0)
+    t_pen = spec.penalty if spec.terminal_penalty is None else spec.terminal_penalty
+    s_w = np.array([spec.penalty if st else t_pen for st in s_state], float)
+    f = scale * cost + (ca.dot(ca.DM(s_w), s_all) if s_syms else 0)
     gg = ca.vertcat(*L.g)
     idx_s = np.concatenate(s_idx) if s_idx else np.zeros(0, int)
     built = BuiltNLP(
@@ -316,6 +328,9 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         idx_x0=idx_x0, stage_nx=stage_nx, stage_nu=stage_nu, stage_ng=stage_ng,
         idx_g_gap=idx_g_gap, idx_g_x0=idx_g_x0, scale=scale,
         idx_sigma=i_sigma if n_last else None, idx_carry=i_carry if n_last else None,
+        idx_s_state=np.array([int(i[0]) for i, st in zip(s_idx, s_state, strict=True) if st],
+                             int),
+        slack_weights=s_w,
     )
     built.idx_z, built.w_of_z = _condensing_map(built, data)
     built.hess_gn = _gauss_newton_hessian(built, scale * cost, term, w, par, gg.shape[0])

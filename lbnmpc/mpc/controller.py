@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import sys
 import time
+import warnings
 from typing import Any, Protocol
 
 import numpy as np
@@ -15,8 +17,15 @@ from .._validate import as_vector
 from ..reference import Reference
 from ..tubes import as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
-from .problem import VARIANTS, OCPSpec, StepInfo
+from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
 from .solvers import SolverChoice, _Buffered, make_solver
+
+#: Weight of the recovery problem's terminal slack relative to its state slacks: the
+#: state constraints get priority over reaching Ω. With equal weights the solver trades
+#: violations of X for progress towards Ω: from the paper's x0 with the hard terminal set
+#: its plans used state slack 0.77 at once and q̇2 reached −1.40; with 1e-1 … 1e-5 the
+#: state slack stayed 0 and q̇2 ≥ −0.43.
+RECOVERY_TERMINAL_WEIGHT = 1e-3
 
 
 @contextlib.contextmanager
@@ -102,6 +111,22 @@ class LBNMPC:
     check_tol : float
         Largest constraint residual accepted in a returned solution; solutions beyond it
         are treated as failures whatever the solver says.
+    recovery : bool
+        Solve the recovery problem (see Notes) on a step with no accepted solution and no
+        feasible Lemma-1 candidate. False applies the candidate clipped to U (or the
+        local feedback without a previous plan) instead, as earlier versions did; such
+        steps are still reported with ``guaranteed=False``.
+
+    Notes
+    -----
+    When the main problem has no accepted solution, the step applies Lemma 1's candidate
+    if it satisfies the tightened constraints (checked, not assumed); otherwise — no
+    previous plan (a start outside the feasible set), or a candidate that violates them
+    — it solves the *recovery* problem: the same OCP with every state row and the
+    terminal constraint softened by the L1 exact penalty (``soft="all"``) and the inputs
+    in the plant's U, solved by IPOPT (built on first need, once per controller). Such a
+    step has ``StepInfo.guaranteed = False`` and the first one after each :meth:`reset`
+    emits a :class:`~lbnmpc.mpc.GuaranteeLostWarning`.
     """
 
     def __init__(self, design: Any, estimator: Estimator | None = None,
@@ -110,7 +135,7 @@ class LBNMPC:
                  soft: bool | str = False, penalty: float = 1e3, input_cost: str = "deviation",
                  terminal: bool = True, learning: bool = True,
                  solver_options: dict[str, Any] | None = None, jit: bool = False,
-                 check_tol: float = 1e-6) -> None:
+                 check_tol: float = 1e-6, recovery: bool = True) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
         self.design = design
@@ -138,6 +163,7 @@ class LBNMPC:
             reference = Reference.constant(plant.x_e, plant.u_e)
         self.reference = self._check_reference(reference)
         self.check_tol = float(check_tol)
+        self.use_recovery = bool(recovery)
         self._build_helpers()
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
         self._need = (None if self.built.need_fn is None
@@ -148,6 +174,11 @@ class LBNMPC:
         self.solver_name = solver
         self._fail_next = 0
         self._solved_once = False
+        # Built on first need: the NLP's constraint function (to check Lemma 1's
+        # candidate) and the recovery problem with its solver.
+        self._g_buf: _Buffered | None = None
+        self._recovery: tuple[BuiltNLP, SolverChoice, _Buffered] | None = None
+        self._recovery_solved_once = False
         self.reset()
 
     # ---------------------------------------------------------------- state
@@ -161,6 +192,7 @@ class LBNMPC:
             self.estimator.reset()
         self._u_prev: NDArray[np.float64] | None = None
         self._k = 0
+        self._guarantee_warned = False
         self.history: list[StepInfo] = []
 
     def _check_reference(self, ref: Reference) -> Reference:
@@ -192,6 +224,11 @@ class LBNMPC:
     def last(self) -> StepInfo | None:
         """Diagnostics of the latest step."""
         return self.history[-1] if self.history else None
+
+    @property
+    def recovery_solver(self) -> SolverChoice | None:
+        """The IPOPT solver of the recovery problem (None until a step first needed it)."""
+        return None if self._recovery is None else self._recovery[1]
 
     # ---------------------------------------------------------------- helpers
     def _build_helpers(self) -> None:
@@ -246,8 +283,6 @@ class LBNMPC:
         With a previous plan, ``U`` is Lemma 1's candidate clipped to the input bounds
         and doubles as the fallback plan; without one it is the feed-forward.
         """
-        b = self.built
-        w = np.zeros(b.n_w)
         if self._plan is not None:
             U, Xn, Xl = self._guess(x, xr, ur, theta)
             Uc = self._clip_to_U(U)
@@ -257,24 +292,7 @@ class LBNMPC:
         else:
             U = self._clip_to_U(ur)
             Xn, Xl = self._rollouts(x, U, theta)
-        w[b.idx_u] = U
-        if b.idx_xn is not None:
-            w[b.idx_xn] = Xn[1:]
-        if b.idx_xl is not None:
-            w[b.idx_xl] = Xl[1:]
-        if b.idx_x0 is not None:
-            w[b.idx_x0] = x
-        if self._need is not None:
-            # Start the slacks feasible: interior-point methods otherwise see a huge
-            # initial infeasibility and may declare the (always feasible) soft problem
-            # infeasible.
-            self._need.arg[0][:] = w
-            self._need.arg[1][:] = par
-            self._need()
-            w[b.idx_s] = 1.01 * self._need.res[0]
-        if b.idx_carry is not None:
-            w[b.idx_carry] = w[b.idx_sigma]
-        return w, U, Xn, Xl
+        return _fill_guess(self.built, self._need, x, U, Xn, Xl, par), U, Xn, Xl
 
     def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray
                ) -> tuple[NDArray, NDArray, NDArray]:
@@ -297,11 +315,82 @@ class LBNMPC:
         return (gb.res[0].reshape(N, nu).copy(), gb.res[1].reshape(N + 1, nx).copy(),
                 gb.res[2].reshape(N + 1, nx).copy())
 
-    def _violation(self, w: NDArray, g: NDArray) -> float:
-        b = self.built
+    def _violation(self, w: NDArray, g: NDArray, b: BuiltNLP | None = None) -> float:
+        """Largest violation of the bounds and constraint rows of ``b`` (the main NLP)."""
+        b = self.built if b is None else b
         v = max(0.0, float(np.max(np.concatenate([g - b.ubg, b.lbg - g, w - b.ubx,
                                                    b.lbx - w]))))
         return v if np.isfinite(w).all() and np.isfinite(g).all() else np.inf
+
+    def _candidate_violation(self, w0: NDArray, par: NDArray) -> float:
+        """How far Lemma 1's candidate (the warm start ``w0``) is from being feasible.
+
+        The NLP's constraint function is evaluated at ``w0`` with the *state* slacks set to
+        zero (the terminal slack, when the main problem has one, keeps the value it
+        needs), so the tightened state rows, the input rows and bounds, the hard terminal
+        constraint and the gap rows are all checked as hard constraints, with the
+        residual measure of :meth:`_violation`.
+        """
+        b = self.built
+        if self._g_buf is None:
+            nlp = b.nlp
+            self._g_buf = _Buffered(_expanded_function("g", [nlp["x"], nlp["p"]], [nlp["g"]]))
+        w = w0.copy()
+        w[b.idx_s_state] = 0.0
+        if b.idx_carry is not None:
+            w[b.idx_carry] = w[b.idx_sigma]
+        gb = self._g_buf
+        gb.arg[0][:] = w
+        gb.arg[1][:] = par
+        gb()
+        return self._violation(w, gb.res[0])
+
+    def _recovery_parts(self) -> tuple[BuiltNLP, SolverChoice, _Buffered]:
+        """The recovery NLP, its IPOPT solver and its slack-need function, built once.
+
+        The main OCP with ``soft="all"`` (state rows and terminal constraint softened by
+        the same L1 penalty) and the inputs bounded by the plant's U instead of the
+        tightened ``U ⊖ K C_k`` (the actuator's limit, the most authority there is to get
+        back). Always feasible when U is non-empty.
+        """
+        if self._recovery is None:
+            spec = dataclasses.replace(
+                self.spec, soft="all",
+                terminal_penalty=self.spec.penalty * RECOVERY_TERMINAL_WEIGHT)
+            data = dataclasses.replace(self.data, U_stages=(self.data.U,) * self.data.N)
+            built = build_nlp(data, spec)
+            assert built.need_fn is not None  # soft="all" has a slack at every stage
+            opts = {"ipopt": {"max_iter": 500}}
+            with _quiet_c_stdout():
+                solver = make_solver(built, "ipopt", opts)
+            self._recovery = (built, solver, _Buffered(built.need_fn.expand()))
+        return self._recovery
+
+    def _solve_recovery(self, x: NDArray, U0: NDArray, Xn0: NDArray, Xl0: NDArray,
+                        par: NDArray) -> tuple[bool, str, NDArray, Any, float]:
+        """Solve the recovery problem from the candidate ``U0``.
+
+        Returns ``(accepted, status, w, solution, wall time)``; ``accepted`` means IPOPT
+        converged and the point passes the residual check.
+        """
+        rb, rs, rneed = self._recovery_parts()
+        w0 = _fill_guess(rb, rneed, x, U0, Xn0, Xl0, par)
+        t0 = time.perf_counter()
+        quiet = (_quiet_c_stdout() if not self._recovery_solved_once
+                 else contextlib.nullcontext())
+        try:
+            with quiet:
+                sol = rs.function(x0=w0, p=par, lbx=rb.lbx, ubx=rb.ubx, lbg=rb.lbg,
+                                  ubg=rb.ubg)
+            self._recovery_solved_once = True
+            status = str(rs.function.stats().get("return_status", "unknown"))
+            w = np.asarray(sol["x"]).ravel()
+            g = np.asarray(sol["g"]).ravel()
+        except RuntimeError as exc:
+            status, w, g, sol = f"exception: {exc}", w0 * np.nan, rb.lbg * np.nan, None
+        elapsed = time.perf_counter() - t0
+        ok = status in rs.ok_status and self._violation(w, g, rb) <= self.check_tol
+        return ok, status, w, sol, elapsed
 
     # ---------------------------------------------------------------- the step
     def step(self, x: ArrayLike, k: int | None = None) -> NDArray[np.float64]:
@@ -325,11 +414,19 @@ class LBNMPC:
             For a measurement of the wrong shape or with NaN/inf entries, or a negative
             ``k`` (the estimator and the warm start are left untouched).
 
+        Warns
+        -----
+        GuaranteeLostWarning
+            The first time after :meth:`reset` that a step has ``guaranteed=False``.
+
         Notes
         -----
-        Never raises on a solver failure: it applies Lemma 1's candidate (the shifted plan
-        with the tube-gain correction and a terminal-feedback tail) and records
-        ``fallback=True`` in :attr:`last`.
+        Never raises on a solver failure. It applies Lemma 1's candidate (the shifted plan
+        with the tube-gain correction and a terminal-feedback tail) when the candidate
+        satisfies the tightened constraints (``guaranteed`` stays True); otherwise the
+        recovery problem's plan (see the class notes), and if even that fails the
+        candidate clipped to U (or, without a previous plan, the local feedback
+        ``u_r + K (x − x_r)``). All of these record ``fallback=True`` in :attr:`last`.
         """
         plant = self.data.plant
         b = self.built
@@ -378,6 +475,7 @@ class LBNMPC:
             self._fail_next -= 1
             success, status = False, f"injected failure ({status})"
         slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
+        reason, recovery = "", False
         if success:
             # Interior-point solutions sit up to ~1e-8 outside their bounds; the actuator
             # gets the plan projected onto the (tightened) input bounds.
@@ -386,22 +484,55 @@ class LBNMPC:
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
             # The tracking cost (10): the solver's objective without the slack penalty,
             # unscaled.
-            cost = (float(sol["f"]) - self.spec.penalty * float(np.sum(w[b.idx_s]))) / b.scale
+            cost = (float(sol["f"]) - float(b.slack_weights @ w[b.idx_s])) / b.scale
             xn = np.vstack([x, w[b.idx_xn]]) if b.idx_xn is not None else None
             xl = np.vstack([x, w[b.idx_xl]]) if b.idx_xl is not None else None
             fallback = False
+            s_state = float(np.max(w[b.idx_s_state], initial=0.0))
+            if s_state > tol:
+                reason = f"state slack {s_state:.3g} used (the tightened X is violated)"
         else:
-            if self._plan is not None:
-                # The warm start already is Lemma 1's candidate.
-                U, xn, xl = U0, Xn0, Xl0
-                status = f"fallback: shifted plan ({status})"
-            else:
-                U = self._clip_to_U(np.tile(ur[0] + self.data.K @ (x - xr[0]), (N, 1)))
-                xn, xl = self._rollouts(x, U, theta)
-                status = f"fallback: no previous plan, local feedback ({status})"
             self._lam_g = self._lam_x = None
             cost = float("nan")
             fallback = True
+            # The warm start already is Lemma 1's candidate; keep it only if it is
+            # feasible (Lemma 1 assumes a feasible previous plan and W's premise).
+            cand = np.inf if self._plan is None else self._candidate_violation(w0, par)
+            if cand <= tol:
+                U, xn, xl = U0, Xn0, Xl0
+                status = f"fallback: shifted plan ({status})"
+            else:
+                why = ("no previous plan" if self._plan is None
+                       else f"Lemma 1 candidate infeasible by {cand:.3g}")
+                ok, r_status = False, "disabled"
+                if self.use_recovery:
+                    recovery = True
+                    ok, r_status, wr, solr, r_time = self._solve_recovery(x, U0, Xn0, Xl0,
+                                                                          par)
+                    solve_time += r_time
+                if ok:
+                    rb = self._recovery_parts()[0]
+                    U = np.clip(wr[rb.idx_u], rb.lbx[rb.idx_u], rb.ubx[rb.idx_u])
+                    xn = np.vstack([x, wr[rb.idx_xn]]) if rb.idx_xn is not None else None
+                    xl = np.vstack([x, wr[rb.idx_xl]]) if rb.idx_xl is not None else None
+                    slack = float(np.max(wr[rb.idx_s], initial=0.0))
+                    s_state = float(np.max(wr[rb.idx_s_state], initial=0.0))
+                    cost = (float(solr["f"]) - float(rb.slack_weights @ wr[rb.idx_s])) / rb.scale
+                    status = (f"recovery ({why}): exact-penalty problem {r_status}, state "
+                              f"slack {s_state:.3g}, largest slack {slack:.3g} (main: {status})")
+                    reason = f"{why}; recovery problem used (state slack {s_state:.3g})"
+                else:
+                    if self._plan is not None:
+                        U, xn, xl = U0, Xn0, Xl0  # already clipped to U
+                        what = "Lemma 1 candidate clipped to U"
+                    else:
+                        U = self._clip_to_U(np.tile(ur[0] + self.data.K @ (x - xr[0]),
+                                                    (N, 1)))
+                        xn, xl = self._rollouts(x, U, theta)
+                        what = "local feedback"
+                    status = (f"fallback: {why}, no feasible plan, {what} (main: {status}; "
+                              f"recovery: {r_status})")
+                    reason = f"{why}; no feasible plan (recovery problem: {r_status})"
         # A variant that lacks one trajectory reports the other in its place.
         if not self.spec.uses_nominal:
             xn = xl
@@ -415,7 +546,13 @@ class LBNMPC:
         self.history.append(StepInfo(
             k=k, success=success, status=status, iterations=iters, solve_time=solve_time,
             cost=cost, u=u, u_plan=U.copy(), x_nominal=xn, x_learned=xl, fallback=fallback,
-            slack=slack, constraint_violation=viol))
+            slack=slack, constraint_violation=viol, guaranteed=not reason,
+            guarantee_reason=reason, recovery=recovery))
+        if reason and not self._guarantee_warned:
+            self._guarantee_warned = True
+            warnings.warn(f"LBNMPC: the tube guarantee does not hold at step k = {k}: "
+                          f"{reason}. Later steps are not warned about again; see "
+                          "StepInfo.guaranteed.", GuaranteeLostWarning, stacklevel=2)
         return u
 
     def _clip_to_U(self, U: NDArray) -> NDArray:
@@ -424,3 +561,38 @@ class LBNMPC:
         U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u])
         Ub = self.data.plant.U
         return np.clip(U, Ub.lb, Ub.ub) if hasattr(Ub, "lb") else U
+
+
+def _expanded_function(name: str, inputs: list, outputs: list) -> Any:
+    """An expanded (SX) CasADi Function of MX expressions."""
+    import casadi as ca
+
+    return ca.Function(name, inputs, outputs).expand()
+
+
+def _fill_guess(b: BuiltNLP, need: _Buffered | None, x: NDArray, U: NDArray, Xn: NDArray,
+                Xl: NDArray, par: NDArray) -> NDArray:
+    """The decision vector of ``b`` for the inputs ``U`` and their rollouts ``Xn``, ``Xl``.
+
+    The slacks start at 1.01 times what the point needs (``need`` evaluates that) and the
+    last stage's slack carries equal the slacks they carry.
+    """
+    w = np.zeros(b.n_w)
+    w[b.idx_u] = U
+    if b.idx_xn is not None:
+        w[b.idx_xn] = Xn[1:]
+    if b.idx_xl is not None:
+        w[b.idx_xl] = Xl[1:]
+    if b.idx_x0 is not None:
+        w[b.idx_x0] = x
+    if need is not None:
+        # Start the slacks feasible: interior-point methods otherwise see a huge
+        # initial infeasibility and may declare the (always feasible) soft problem
+        # infeasible.
+        need.arg[0][:] = w
+        need.arg[1][:] = par
+        need()
+        w[b.idx_s] = 1.01 * need.res[0]
+    if b.idx_carry is not None:
+        w[b.idx_carry] = w[b.idx_sigma]
+    return w

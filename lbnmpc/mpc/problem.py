@@ -48,6 +48,10 @@ class OCPSpec:
     penalty : float
         Weight of the L1 slack penalty, in units of the objective scaled so that the
         largest entry of Q or R is 1.
+    terminal_penalty : float, optional
+        Weight of the terminal constraint's slack; None (default) uses ``penalty``. A
+        smaller one gives the state constraints priority over reaching Ω (the
+        controller's recovery problem uses ``penalty · 1e-3``).
     input_cost : {"deviation", "absolute"}
         ``||ũ − u_r||_R`` (tracking with feed-forward) or the paper's ``||ũ||_R``.
     terminal : bool
@@ -58,6 +62,7 @@ class OCPSpec:
     tightened: bool = True
     soft: bool | str = False
     penalty: float = 1e3
+    terminal_penalty: float | None = None
     input_cost: Literal["deviation", "absolute"] = "deviation"
     terminal: bool = True
 
@@ -71,6 +76,9 @@ class OCPSpec:
             raise ValueError(f"soft must be False, True, 'terminal' or 'all', got {self.soft!r}")
         if not (np.isfinite(self.penalty) and self.penalty > 0):
             raise ValueError(f"penalty must be finite and > 0, got {self.penalty!r}")
+        tp = self.terminal_penalty
+        if tp is not None and not (np.isfinite(tp) and tp > 0):
+            raise ValueError(f"terminal_penalty must be None or finite and > 0, got {tp!r}")
 
     @property
     def soft_states(self) -> bool:
@@ -103,6 +111,17 @@ class OCPSpec:
         return "learned" if self.variant == "ampc" else "nominal"
 
 
+class GuaranteeLostWarning(UserWarning):
+    """The tube guarantee (robust satisfaction of X and U) does not hold at some step.
+
+    Emitted by :meth:`LBNMPC.step <lbnmpc.mpc.LBNMPC.step>` the first time after a
+    :meth:`~lbnmpc.mpc.LBNMPC.reset` that a step has no feasible plan of the tightened
+    problem and no valid Lemma-1 candidate (or uses a state slack); the message names the
+    step and the reason. Later steps are not warned about again but are all marked
+    ``StepInfo.guaranteed = False``.
+    """
+
+
 @dataclass(frozen=True)
 class StepInfo:
     """Diagnostics of one controller step.
@@ -114,23 +133,40 @@ class StepInfo:
     success : bool
         The solver converged and the solution passed our own residual check.
     status : str
-        The solver's return status (or the reason of the fallback).
+        The solver's return status, or what was applied instead and why
+        (``"fallback: shifted plan (...)"``, ``"recovery (...): ..."``,
+        ``"fallback: ..., no feasible plan, ..."``).
     iterations : int
+        Iterations of the main solve.
     solve_time : float
-        Wall time of the solver call [s].
+        Wall time of the solver calls of the step [s] (the main solve, plus the recovery
+        solve when there was one).
     cost : float
-        Optimal cost (10) (slack penalty excluded); NaN on fallback.
+        Optimal cost (10) of the applied plan (slack penalty excluded); NaN when no
+        solved plan was applied (Lemma 1's candidate or the last resort).
     u : ndarray
         The input applied.
     u_plan : ndarray, shape (N, nu)
     x_nominal, x_learned : ndarray, shape (N + 1, nx)
         Predicted trajectories (the one a variant does not use equals the other).
     fallback : bool
-        Lemma 1's candidate (shifted plan plus K tail) was applied instead.
+        The main problem's solution was not applied: Lemma 1's candidate (shifted plan
+        plus K tail), the recovery problem's plan or the last-resort input was.
     slack : float
         Largest slack of the softened constraints (0 for hard problems).
     constraint_violation : float
-        Largest violation of the NLP constraints in the returned point.
+        Largest violation of the NLP constraints in the point returned by the main solve.
+    guaranteed : bool
+        The tube guarantee holds at this step: the applied plan satisfies the tightened
+        state and input constraints — a feasible solution of the main problem without
+        state slack, or a Lemma-1 candidate checked against the constraints. False when
+        the recovery problem was used, the candidate was infeasible, a state slack was
+        used, or no feasible plan was found. A terminal slack alone (``soft="terminal"``)
+        keeps it, since X and U stay hard in the plan.
+    guarantee_reason : str
+        Why the guarantee does not hold (``""`` when it does).
+    recovery : bool
+        The exact-penalty recovery problem (``soft="all"``, inputs in U) was solved.
     """
 
     k: int
@@ -146,3 +182,6 @@ class StepInfo:
     fallback: bool
     slack: float
     constraint_violation: float
+    guaranteed: bool = True
+    guarantee_reason: str = ""
+    recovery: bool = False
