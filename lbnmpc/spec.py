@@ -36,7 +36,7 @@ DESIGN_KEYS: dict[str, type | tuple[type, ...]] = {
     "tube_gain": (str, list), "Q_tube": (float, list), "R_tube": (float, list),
     "W_margin": float, "W_method": str, "W_samples": int, "W_region_x": dict,
     "W_region_u": dict, "terminal_method": str, "verify": bool, "verify_samples": int,
-    "seed": int,
+    "seed": int, "remainder": bool, "remainder_method": str, "certify": bool,
 }
 SIMULATION_KEYS: dict[str, type | tuple[type, ...]] = {
     "steps": int, "x0": list, "solver": str, "soft": (bool, str), "penalty": float,
@@ -207,7 +207,7 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
     if isinstance(tube_gain, list):
         tube_gain = np.asarray(tube_gain, float)
     for key in ("tau", "W_margin", "W_method", "W_samples", "terminal_method", "verify",
-                "verify_samples", "seed"):
+                "verify_samples", "seed", "remainder", "remainder_method", "certify"):
         if key in d:
             kwargs[key] = d[key]
     try:

@@ -100,7 +100,7 @@ def test_help_runs():
 def test_second_plant_through_the_cli(tmp_path):
     spec = tmp_path / "ca.toml"
     spec.write_text('[plant]\nname = "chen_allgower"\n[design]\nN = 10\nQ = 0.5\nR = 1.0\n'
-                    'tau = 0.5\nverify_samples = 2000\n'
+                    'tau = 0.5\nverify_samples = 2000\nremainder = false\n'
                     'W_region_x = { lower = [-0.5, -0.5], upper = [0.5, 0.5] }\n'
                     'W_region_u = { lower = [-1.0], upper = [1.0] }\n'
                     '[simulation]\nstabilize_x0 = [0.2, -0.2]\n')

@@ -65,7 +65,8 @@ def test_plan_satisfies_tightened_and_terminal_sets(arm_design):
 def test_stabilization_enters_omega_and_cost_decreases(arm_design, arm):
     nominal_plant = arm.replace(theta_true=arm.theta_nominal)
     c = LBNMPC(arm_design)
-    r = simulate(c, [0.03, -0.02, 0.0, 0.05], 150, plant=nominal_plant)
+    # V_f/α ≈ 1.8 at the start: outside Ω, the hard problem feasible.
+    r = simulate(c, [0.024, -0.016, 0.0, 0.04], 150, plant=nominal_plant)
     assert not r.fallback.any()
     J = r.optimal_cost
     assert np.all(np.diff(J) <= 1e-6 * J[0]), "Theorem 1: the optimal cost decreases"
@@ -106,7 +107,9 @@ def test_injected_failure_falls_back_and_continues(arm_design, arm):
     T = 30
     ref = paper_reference(arm, T, arm_design.N)
     c = LBNMPC(arm_design, reference=ref, soft="terminal")
-    x = X0.copy()
+    # Start next to the reference, so the plan at the fault has no terminal slack and
+    # Lemma 1's candidate is valid (from the paper's x0 it is not, and recovery runs).
+    x = ref.x[0] + 1e-3
     xs = []
     for k in range(T):
         if k == 10:
@@ -174,8 +177,12 @@ def test_ampc_and_nmpc_variants_build_and_run(arm_design, arm):
 
 def test_design_on_second_plant():
     p = chen_allgower()
+    # Chen–Allgöwer's input gain changes sign at x2 = 0.25, so over this region the
+    # remainder fixed point diverges (RemainderDivergenceError): the pipeline is tested with
+    # the paper's tube, which is not sound here (tests/test_soundness.py covers soundness).
     d = design(p, 0.5 * np.eye(2), np.eye(1), 10, tau=0.5, verify=True, verify_samples=2000,
-               W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]))
+               W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]),
+               remainder=False)
     assert d.alpha > 0 and d.diagnostics["checks"]["terminal_invariance"]["holds"]
     c = LBNMPC(d)
     r = simulate(c, [0.2, -0.2], 40)

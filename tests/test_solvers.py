@@ -130,7 +130,9 @@ def test_impossible_problem_is_reported_and_falls_back(arm_design, ref, solver):
     _impossible(c)
     u = c.step(x, 2)
     assert c.last.fallback and not c.last.success
-    assert "fallback: shifted plan" in c.last.status
+    # The impossible terminal constraint also breaks Lemma 1's candidate: the recovery
+    # problem runs and the step is reported without a guarantee.
+    assert c.last.recovery and not c.last.guaranteed
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 5 + 1e-9)
     if solver == "sqp-codegen":
         assert "Compiled_Infeasible" in c.last.status
@@ -241,8 +243,10 @@ def test_second_plant_cold_start_and_soft():
     from lbnmpc.plants import chen_allgower
 
     p = chen_allgower()
+    # remainder=False: its input gain changes sign at x2 = 0.25, the fixed point diverges.
     d = design(p, 0.5 * np.eye(2), np.eye(1), 10, tau=0.5, verify=False,
-               W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]))
+               W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]),
+               remainder=False)
     for soft in (False, True):
         costs = {}
         for solver in ("ipopt", "sqp"):
