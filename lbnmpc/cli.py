@@ -37,56 +37,76 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 def _cmd_verify(args: argparse.Namespace) -> int:
     from .design import Design
-    from .terminal import constraint_level
-    from .tubes import sample_model_errors
+    from .terminal import constraint_level, robust_terminal
+    from .tubes import Box, sample_error_dynamics, sample_model_errors
 
+    if args.samples < 1:
+        raise ValueError(f"--samples must be >= 1, got {args.samples}: a check of 0 "
+                         f"samples proves nothing")
     d = Design.load(args.design)
-    failures = []
-    inv = d.terminal.verify_invariance(d.plant, n_samples=args.samples, seed=args.seed,
+    n = args.samples
+    results: list[tuple[str, bool, str]] = []
+
+    def check(name: str, holds: bool, label: str, detail: str = "") -> None:
+        results.append((name, holds, label))
+        extra = f"; {detail}" if detail else ""
+        print(f"{name}: {'pass' if holds else 'FAIL'} — {label}{extra}")
+
+    inv = d.terminal.verify_invariance(d.plant, n_samples=n, seed=args.seed,
                                        U=d.U_tight[d.N])
-    print(f"terminal invariance: {'pass' if inv.passed else 'FAIL'} "
-          f"(worst margin {inv.worst_margin:.3g}, {inv.n_samples} samples)")
-    if not inv.passed:
-        failures.append("terminal invariance")
-    # W against fresh samples of the model error over the region it was bounded on.
+    check("terminal invariance (nominal, under κ_f)", inv.passed,
+          f"sampled ({inv.n_samples} points, {inv.n_starts} NLP starts)",
+          f"worst V_f(x+)/α − 1 = {inv.worst_margin:.3g} (<= 0 holds)")
     region = d.W_region
     if region is not None and d.plant.ntheta:
         w = sample_model_errors(d.plant, region[0], region[1], d.plant.theta_box, d.plant.D,
-                                args.samples, args.seed + 1)
-        covered = bool(np.all(d.W.contains(w, tol=1e-12)))
-        print(f"W covers {args.samples} sampled model errors: {'pass' if covered else 'FAIL'}")
-        if not covered:
-            failures.append("W coverage")
+                                n, args.seed + 1)
+        check("W covers the model error", bool(np.all(d.W.contains(w, tol=1e-12))),
+              f"sampled ({n} points)")
     else:
-        print("W coverage: skipped (W was given explicitly, or the plant has no θ)")
-    # Ω ⊆ X ⊖ C_N and K Ω ⊆ U ⊖ K C_N: condition (i), in closed form per facet.
+        print("W covers the model error: skipped (W was given explicitly, or the plant "
+              "has no θ)")
+    if d.gaps and region is not None:
+        Xr = Box(np.maximum(region[0].lb, d.plant.X.interval_hull().lb),
+                 np.minimum(region[0].ub, d.plant.X.interval_hull().ub))
+        H = Box(np.min([Z.interval_hull().lb for Z in d.gaps], axis=0),
+                np.max([Z.interval_hull().ub for Z in d.gaps], axis=0))
+        e = sample_error_dynamics(d.plant, d.A + d.B @ d.K_tube, d.K_tube, Xr, region[1], H,
+                                  n, args.seed + 2)
+        Wt = d.W_total
+        excess = float(max(np.max(np.maximum(e - Wt.ub, Wt.lb - e)), 0.0))
+        what = "W ⊕ R" if d.remainder is not None else "W (remainder switched off)"
+        check(f"error dynamics (model error + remainder) in {what}",
+              excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
+              f"sampled ({n} points, gaps at the vertices of their hull)",
+              f"largest excess {excess:.3g}")
     try:
         alpha_i = constraint_level(d.P, d.K, X=d.X_tight[d.N], U=d.U_tight[d.N],
                                    x_e=d.plant.x_e, u_e=d.plant.u_e)[0]
         inside = d.alpha <= alpha_i * (1 + 1e-9)
     except ValueError:  # x_e on or outside a tightened facet: no ellipsoid fits
         inside = False
-    print(f"terminal set inside the stage-N tightened sets (Ω ⊆ X ⊖ C_N, KΩ ⊆ U ⊖ K C_N): "
-          f"{'pass' if inside else 'FAIL'}")
-    if not inside:
-        failures.append("terminal set containment")
+    check("terminal set inside the stage-N tightened sets (Ω ⊆ X ⊖ T_N, "
+          "K_terminal Ω ⊆ U ⊖ K_tube T_N)", inside, "exact (closed form per facet)")
+    if d.gaps and d.terminal.time == "discrete":
+        rob = robust_terminal(d.plant, d.terminal, d.gaps[-1], d.X_tight[d.N - 1],
+                              d.U_tight[d.N - 1], seed=args.seed)
+        # Reported, not a failure of the file: the design records whether it held.
+        print(f"robust terminal conditions of Lemma 1: {'pass' if rob.holds else 'no'} — "
+              f"{rob.label}")
     empty = [k for k, S in enumerate(d.X_tight) if S.is_empty()]
     empty += [k for k, S in enumerate(d.U_tight) if S.is_empty()]
-    print(f"tightened sets non-empty: {'pass' if not empty else 'FAIL at stages ' + str(empty)}")
-    if empty:
-        failures.append("empty tightened sets")
-    # C_k ⊆ C_{k+1} holds exactly when 0 ∈ W; check by support functions.
-    rng = np.random.default_rng(args.seed)
-    dirs = rng.normal(size=(200, d.plant.nx))
-    nested = all(np.all(d.tube[k].support(dirs) <= d.tube[k + 1].support(dirs) + 1e-12)
-                 for k in range(d.N))
-    print(f"tube nested C_k ⊆ C_(k+1) (200 directions): {'pass' if nested else 'FAIL'}")
-    if not nested:
-        failures.append("tube containment")
+    check("tightened sets non-empty", not empty,
+          "exact (per facet / LP)", "" if not empty else f"empty at stages {empty}")
+    # T_{k+1} = T_k ⊕ E_k contains T_k exactly when 0 ∈ E_k (exact membership test).
+    if d.gaps:
+        nested = all(bool(Z.contains(np.zeros(d.plant.nx), tol=1e-12)) for Z in d.gaps)
+        check("tube nested T_k ⊆ T_(k+1) (0 ∈ E_k)", nested, "exact")
+    failures = [name for name, ok, _ in results if not ok]
     if failures:
         print("FAILED: " + ", ".join(failures))
         return 1
-    print("all checks passed")
+    print(f"all {len(results)} checks passed (labels say which are exact and which sampled)")
     return 0
 
 
@@ -218,7 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("verify", help="re-check a saved design; exit code 1 on any failure")
     v.add_argument("design", help="design file (.lbn)")
-    v.add_argument("--samples", type=int, default=20000, help="samples per check")
+    v.add_argument("--samples", type=int, default=20000,
+                   help="samples per sampled check, >= 1 (default: %(default)s)")
     v.add_argument("--seed", type=int, default=0, help="random seed")
     v.set_defaults(func=_cmd_verify)
 

@@ -30,7 +30,7 @@ def test_design_writes_file_and_report(designed):
 
 def test_verify_passes_and_fails(designed, tmp_path, capsys):
     assert main(["verify", str(designed / "d.lbn"), "--samples", "5000"]) == 0
-    assert "all checks passed" in capsys.readouterr().out
+    assert "checks passed" in capsys.readouterr().out
     # A deliberately too large α must fail the invariance check with exit code 1.
     from lbnmpc.design import Design
 
@@ -97,7 +97,7 @@ def test_help_runs():
     assert "--controller" in out and "--noise" in out
 
 
-def test_second_plant_through_the_cli(tmp_path):
+def test_second_plant_through_the_cli(tmp_path, capsys):
     spec = tmp_path / "ca.toml"
     spec.write_text('[plant]\nname = "chen_allgower"\n[design]\nN = 10\nQ = 0.5\nR = 1.0\n'
                     'tau = 0.5\nverify_samples = 2000\nremainder = false\n'
@@ -105,7 +105,10 @@ def test_second_plant_through_the_cli(tmp_path):
                     'W_region_u = { lower = [-1.0], upper = [1.0] }\n'
                     '[simulation]\nstabilize_x0 = [0.2, -0.2]\n')
     assert main(["design", str(spec), "-o", str(tmp_path / "ca.lbn"), "--quiet"]) == 0
-    assert main(["verify", str(tmp_path / "ca.lbn"), "--samples", "2000"]) == 0
+    # With the remainder off the paper's tube misses the error dynamics of this bilinear
+    # plant, and verify says so (exit 1) — the check that makes remainder=False visible.
+    assert main(["verify", str(tmp_path / "ca.lbn"), "--samples", "2000"]) == 1
+    assert "FAIL — sampled" in capsys.readouterr().out
     assert main(["simulate", str(tmp_path / "ca.lbn"), "--scenario", "stabilize", "--steps",
                  "20", "--out", str(tmp_path / "s")]) == 0
 
