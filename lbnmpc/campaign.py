@@ -58,6 +58,7 @@ from .tubes import Box
 __all__ = ["CampaignResult", "campaign", "extra_disturbance_box", "run_one", "summarize"]
 
 BACKENDS = ("sequential", "loky", "dask")
+DISTURBANCES = ("uniform", "adversarial")
 SCENARIOS = ("tracking", "regulation")
 ESTIMATORS = ("concurrent", "gradient", "rls", None)
 #: Keys of a record that depend on the machine (excluded from determinism comparisons).
@@ -186,7 +187,7 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
     and :func:`summarize` aggregates them.
     """
     from .mpc import LBNMPC, GuaranteeLostWarning
-    from .simulation import simulate
+    from .simulation import adversarial_disturbance, simulate
 
     with _RUN_LOCK:
         t_wall, t_cpu = time.perf_counter(), time.process_time()
@@ -204,6 +205,8 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
         Dx = extra_disturbance_box(d)
         scale = float(config["disturbance_scale"])
         dist = rng.uniform(scale * Dx.lb, scale * Dx.ub, (T, nx)) if scale > 0 else None
+        if config.get("disturbance", "uniform") == "adversarial":
+            dist = adversarial_disturbance(d, theta=theta)
         noise_seed = int(rng.integers(0, 2 ** 63 - 1))
         est = _estimator(config["estimator"], plant)
         ctrl = LBNMPC(d, estimator=est, variant=config["variant"], solver=config["solver"],
@@ -587,6 +590,7 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
              scenario: str | Any = "tracking",
              theta_sampler: Callable[[np.random.Generator, Any], Any] | None = None,
              noise_std: float = 0.0, disturbance_scale: float = 0.5,
+             disturbance: str = "uniform",
              x0_spread: float | Iterable[float] = 0.02, estimator: str | None = "concurrent",
              integrator: str = "model", controller_options: dict[str, Any] | None = None,
              backend: str | None = None, n_jobs: int = 1, scheduler: Any = None,
@@ -617,6 +621,12 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
     disturbance_scale : float
         Fraction of :func:`extra_disturbance_box` the additive disturbance is drawn in
         (0 = none; ≤ 1 keeps the total model error inside W).
+    disturbance : {"uniform", "adversarial"}
+        "uniform": i.i.d. in ``disturbance_scale ·`` :func:`extra_disturbance_box`.
+        "adversarial": every step the total model error is the vertex of W that pushes
+        the state towards its nearest facet of X
+        (:func:`lbnmpc.simulation.adversarial_disturbance`): the worst case inside the
+        guarantee's premise; ``disturbance_scale`` is then unused.
     x0_spread : float or array
         Half-widths of the box around ``x_r(0)`` the initial state is drawn in.
     estimator : {"concurrent", "gradient", "rls", None}
@@ -666,6 +676,8 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     if not (np.isfinite(disturbance_scale) and disturbance_scale >= 0):
         raise ValueError(f"disturbance_scale must be >= 0, got {disturbance_scale}")
+    if disturbance not in DISTURBANCES:
+        raise ValueError(f"disturbance must be one of {DISTURBANCES}, got {disturbance!r}")
     if not (np.isfinite(noise_std) and noise_std >= 0):
         raise ValueError(f"noise_std must be >= 0, got {noise_std}")
     if n_jobs == 0 or n_jobs < -1:
@@ -682,6 +694,7 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         f"{getattr(theta_sampler, '__module__', '?')}."
         f"{getattr(theta_sampler, '__qualname__', repr(theta_sampler))}",
         "noise_std": float(noise_std), "disturbance_scale": float(disturbance_scale),
+        "disturbance": disturbance,
         "x0_spread": spread.tolist(), "estimator": estimator, "integrator": integrator,
         "controller_options": to_jsonable(dict({"soft": "terminal"} if controller_options is None
                                       else controller_options)),

@@ -139,8 +139,10 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     noise_states : array_like of int, optional
         Which states are measured with noise (default all; the paper's Fig. 7 uses the
         velocities).
-    disturbance : array_like, shape (n_steps, nx), optional
-        Additive disturbance sequence on the true state.
+    disturbance : array_like, shape (n_steps, nx), or callable, optional
+        Additive disturbance on the true state: a sequence, or a policy
+        ``disturbance(k, x, u) -> d`` that sees the true state and the input (e.g.
+        :func:`adversarial_disturbance`).
     seed : int
         Seed of the noise generator.
     label : str, optional
@@ -190,7 +192,8 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     if noise_idx.size and (noise_idx.min() < 0 or noise_idx.max() >= nx):
         raise ValueError(f"noise_states must be state indices in 0..{nx - 1}, got "
                          f"{noise_idx.tolist()}")
-    if disturbance is not None:
+    policy = disturbance if callable(disturbance) else None
+    if disturbance is not None and policy is None:
         dist = np.asarray(disturbance, float)
         if dist.shape != (T, nx):
             raise ValueError(f"disturbance must have shape {(T, nx)}, got {dist.shape}")
@@ -212,9 +215,12 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         e = x - xr_all[k]
         du = u - ur_all[k] if controller.spec.input_cost == "deviation" else u
         stage[k] = e @ Q @ e + du @ R @ du
+        if policy is not None:
+            dk = np.asarray(policy(k, x, u), float)
+        else:
+            dk = None if disturbance is None else dist[k]
         x = plant.simulate_step(x, u, theta=theta_true, integrator=integrator,
-                                substeps=substeps,
-                                d=None if disturbance is None else dist[k])
+                                substeps=substeps, d=dk)
         xs.append(x)
         us.append(u)
         if progress and (k % bar == 0 or k == T - 1):
@@ -268,3 +274,43 @@ def _premise(design: Any, nominal: Plant, xs: NDArray, us: NDArray) -> dict[str,
     if region is not None:
         out["steps_outside_W_region"] = int(np.sum(~region[0].contains(xs, tol=1e-9)))
     return out
+
+
+def adversarial_disturbance(design: Any, plant: Plant | None = None, *,
+                            theta: ArrayLike | None = None):
+    """A disturbance policy that spends the whole room W leaves, against the constraints.
+
+    At each step it makes the *total* one-step model error ``x(k+1) − f(x(k), u(k))``
+    the vertex of W (``design.W``) that pushes the state towards the facet of X the
+    nominal successor is closest to (largest ``H_i x+ − h_i``; the vertex maximizing
+    ``H_i (I + A + A²) w``, since a velocity error reaches a position a step later): a
+    worst case the guarantee must survive, inside its premise (the total error stays in
+    W). With
+    ``theta`` (the true θ) the disturbance is ``d = w* − z(x, u)(θ − θ0)``, so that the
+    parametric error plus d equals the vertex ``w*`` on the true plant
+    (``integrator="model"``).
+
+    Returns
+    -------
+    callable
+        ``policy(k, x, u) -> d`` for :func:`simulate`'s ``disturbance``.
+    """
+    p = design.plant if plant is None else plant
+    W = design.W
+    Xh = as_polytope(p.X, "plant.X", p.nx)
+    th = p.theta_nominal if theta is None else as_vector(theta, "theta", p.ntheta)
+    dth = th - p.theta_nominal
+
+    # An error in a velocity reaches a position only a step later: push along the facet
+    # normal propagated three steps through the linearization, H_i (I + A + A²).
+    A = np.asarray(design.A, float)
+    prop = Xh.H @ (np.eye(p.nx) + A + A @ A)
+
+    def policy(k: int, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+        xn = np.asarray(p.f_nominal(x, u), float).ravel()
+        i = int(np.argmax(Xh.H @ xn - Xh.h))
+        w = np.where(prop[i] >= 0, W.ub, W.lb)
+        param = p.regressor(x, u) @ dth if p.ntheta else np.zeros(p.nx)
+        return w - param
+
+    return policy

@@ -74,8 +74,10 @@ def test_same_closed_loop_as_ipopt(arm, arm_design, ref, ipopt_runs, solver, pro
 @pytest.mark.parametrize("soft", ["terminal", True])
 def test_rti_with_a_step_tolerance_tracks_the_converged_loop(arm, arm_design, ref,
                                                              ipopt_runs, soft):
+    # The same back-off as the IPOPT run, so that both solve the same problem.
     c = LBNMPC(arm_design, reference=ref, solver="rti", soft=soft,
-               solver_options={"rti_step_tol": 1e-2, "rti_max_iter": 5})
+               solver_options={"rti_step_tol": 1e-2, "rti_max_iter": 5},
+               constraint_backoff=1e-6)
     U, cost = run(c, arm)
     U0, cost0 = ipopt_runs["lbnmpc" if soft == "terminal" else "soft_all"]
     assert np.max(np.abs(U - U0)) < 1e-3

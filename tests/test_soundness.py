@@ -314,3 +314,53 @@ def test_casadi_remainder_matches_numpy(pend_design):
            - A_K @ e)
     np.testing.assert_allclose(np.asarray(rf(xb, ub, e)).ravel(), ref, atol=1e-15)
     assert isinstance(rf, ca.Function)
+
+
+# ------------------------------------------------------------------ a closed loop that binds
+def _binding_loop(d, d_true, runs=4, seed=0):
+    """The binding scenario of examples/campaign_binding.py: a swing beyond X, θ in Θ,
+    the adversarial vertex of the *true* W every step."""
+    import warnings
+
+    from lbnmpc.mpc import GuaranteeLostWarning
+    from lbnmpc.plants import boundary_reference
+    from lbnmpc.simulation import adversarial_disturbance, simulate
+
+    plant = d.plant
+    ref = boundary_reference(plant, 150, d.N)
+    ctrl = LBNMPC(d, solver="sqp", reference=ref, soft="terminal")
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(runs):
+        th = rng.uniform(plant.theta_box.lb, plant.theta_box.ub)
+        x0 = ref.x[0] + rng.uniform([-0.3, -0.5], [0.3, 0.5])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", GuaranteeLostWarning)
+            r = simulate(ctrl, x0, 150, plant=plant.replace(theta_true=th),
+                         disturbance=adversarial_disturbance(d_true, theta=th))
+        out.append(r.metrics())
+    return out
+
+
+@pytest.fixture(scope="module")
+def boundary_design():
+    plant = pendulum(angle_limit=1.5)
+    return design(plant, np.eye(2), 0.1, 10, R_tube=1.0, verify=False)
+
+
+def test_binding_closed_loop_keeps_X(boundary_design):
+    ms = _binding_loop(boundary_design, boundary_design)
+    # The constraints really bind: the worst disturbance drives the true state to within
+    # the solver back-off (1e-6) of X, and never beyond.
+    assert all(m["min_state_margin"] < 1e-2 for m in ms)
+    assert all(m["state_violations"] == 0 and m["input_violations"] == 0 for m in ms)
+    assert all(m["model_error_outside_W"] == 0 for m in ms)
+
+
+def test_binding_closed_loop_catches_a_shrunk_W(boundary_design):
+    W = boundary_design.W
+    plant = boundary_design.plant
+    d = design(plant, np.eye(2), 0.1, 10, R_tube=1.0, verify=False,
+               W=Box(0.9 * W.lb, 0.9 * W.ub), W_region_x=(plant.X.lb, plant.X.ub))
+    ms = _binding_loop(d, boundary_design, runs=2)
+    assert any(m["state_violations"] > 0 for m in ms)

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
 from ..reference import Reference
-from ..tubes import as_polytope
+from ..tubes import HPolytope, as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
 from .solvers import SolverChoice, _Buffered, make_solver
@@ -59,13 +59,23 @@ class Estimator(Protocol):
         """Take ``x(k)`` and the input ``u(k−1)`` held since the last call (None first)."""
 
 
-def problem_data(design: Any) -> ProblemData:
-    """The numbers the OCP needs, taken from a :class:`~lbnmpc.Design` (duck-typed)."""
+def problem_data(design: Any, backoff: float = 0.0) -> ProblemData:
+    """The numbers the OCP needs, taken from a :class:`~lbnmpc.Design` (duck-typed).
+
+    ``backoff`` moves every tightened state facet of stages ``k >= 1`` inward by that
+    much (times the row norm): a solver returns points that meet its constraints only
+    up to its tolerance, and without a back-off a plan on a tightened bound plus the
+    worst model error would leave X by that residual.
+    """
     plant = design.plant
+    X_stages = tuple(design.X_tight)
+    if backoff > 0:
+        X_stages = X_stages[:1] + tuple(
+            HPolytope(S.H, S.h - backoff * np.linalg.norm(S.H, axis=1)) for S in X_stages[1:])
     return ProblemData(
         plant=plant, Q=np.asarray(design.Q, float), R=np.asarray(design.R, float),
         N=int(design.N), P=np.asarray(design.P, float), alpha=float(design.alpha),
-        K=np.asarray(design.K, float), X_stages=tuple(design.X_tight),
+        K=np.asarray(design.K, float), X_stages=X_stages,
         U_stages=tuple(design.U_tight),
         X=as_polytope(plant.X, "plant.X", plant.nx), U=as_polytope(plant.U, "plant.U", plant.nu),
     )
@@ -111,6 +121,11 @@ class LBNMPC:
     check_tol : float
         Largest constraint residual accepted in a returned solution; solutions beyond it
         are treated as failures whatever the solver says.
+    constraint_backoff : float, optional
+        How far the tightened state bounds of stages k >= 1 are moved inward, so that an
+        accepted residual cannot become a violation of X under the worst model error.
+        Default: the accepted residual (``check_tol``, x100 for the one-iteration "rti"
+        solvers).
     recovery : bool
         Solve the recovery problem (see Notes) on a step with no accepted solution and no
         feasible Lemma-1 candidate. False applies the candidate clipped to U (or the
@@ -135,11 +150,23 @@ class LBNMPC:
                  soft: bool | str = False, penalty: float = 1e3, input_cost: str = "deviation",
                  terminal: bool = True, learning: bool = True,
                  solver_options: dict[str, Any] | None = None, jit: bool = False,
-                 check_tol: float = 1e-6, recovery: bool = True) -> None:
+                 check_tol: float = 1e-6, recovery: bool = True,
+                 constraint_backoff: float | None = None) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
         self.design = design
-        self.data = problem_data(design)
+        # The accepted residual of a solution (check_tol, x100 for one-iteration solvers)
+        # is taken off the tightened state bounds, so it cannot become a violation of X.
+        single = "rti" in str(solver)
+        self.backoff = (float(check_tol) * (100.0 if single else 1.0)
+                        if constraint_backoff is None else float(constraint_backoff))
+        if not (np.isfinite(self.backoff) and self.backoff >= 0):
+            raise ValueError(f"constraint_backoff must be finite and >= 0, got "
+                             f"{constraint_backoff!r}")
+        self.data = problem_data(design, backoff=self.backoff if tightened is not False
+                                 and variant == "lbnmpc" else 0.0)
+        Xc = design.X_tight[0] if hasattr(design, "X_tight") else None
+        self._X0 = Xc
         K_tube = getattr(design, "K_tube", None)
         self._K_tube = (np.zeros((self.data.plant.nu, self.data.plant.nx)) if K_tube is None
                         else np.asarray(K_tube, float))
@@ -476,6 +503,12 @@ class LBNMPC:
             success, status = False, f"injected failure ({status})"
         slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
         reason, recovery = "", False
+        if self._X0 is not None and self.spec.variant == "lbnmpc" and self.spec.tightened:
+            out = float(np.max(self._X0.H @ x - self._X0.h))
+            if out > 1e-9:
+                # The premise of the tube: the true state starts in X ∩ (W's region).
+                reason = (f"measured state outside X ∩ W region by {out:.3g} (the tube "
+                          f"premise fails)")
         if success:
             # Interior-point solutions sit up to ~1e-8 outside their bounds; the actuator
             # gets the plan projected onto the (tightened) input bounds.

@@ -3,6 +3,7 @@ large-angle pendulum."""
 
 from .chen_allgower import chen_allgower
 from .manipulator import MANIPULATOR_PARAMETERS, two_link_manipulator
-from .pendulum import pendulum
+from .pendulum import boundary_reference, pendulum
 
-__all__ = ["MANIPULATOR_PARAMETERS", "chen_allgower", "pendulum", "two_link_manipulator"]
+__all__ = ["MANIPULATOR_PARAMETERS", "boundary_reference", "chen_allgower", "pendulum",
+           "two_link_manipulator"]

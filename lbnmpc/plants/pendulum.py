@@ -47,3 +47,24 @@ def pendulum(Ts: float = 0.05, theta_nominal: float = 0.35, *, theta_true: float
         U=Box(np.array([-input_limit]), np.array([input_limit])),
         name="pendulum", state_names=("q", "q_dot"), input_names=("u",),
         theta_names=("damping",))
+
+
+def boundary_reference(plant: Plant, n_steps: int, horizon: int = 0, *, amplitude: float = 1.6,
+                       omega: float = 2.0, ramp: float = 1.0):
+    """A swing whose peaks lie beyond the constraints: ``q_r = a(t) sin ωt`` with
+    ``a(t) = amplitude · min(1, t / ramp)`` (velocity its derivative).
+
+    With ``|q| <= 1.5``, ``|q̇| <= 3`` and the defaults, both the angle (1.6) and the rate
+    (3.2) of the reference exceed X, so the optimizer keeps the plan on the tightened
+    bounds at every swing: the scenario in which the tube, not slack, keeps the state in
+    X. Starts at rest at the origin.
+    """
+    from ..reference import reference_from_function
+
+    def xr(t: float) -> np.ndarray:
+        a = amplitude * min(1.0, t / ramp)
+        da = amplitude / ramp if t < ramp else 0.0
+        return np.array([a * np.sin(omega * t), da * np.sin(omega * t)
+                         + a * omega * np.cos(omega * t)])
+
+    return reference_from_function(plant, xr, n_steps, horizon)
