@@ -444,21 +444,27 @@ class CampaignResult:
             return
         x, u, t = np.asarray(w["x"]), np.asarray(w["u"]), np.asarray(w["t"])
         nx, nu = x.shape[1], u.shape[1]
+        # Files written before the names were stored fall back to x_i, u_i.
+        sn = [str(v) for v in w.get("state_names", [f"x{i + 1}" for i in range(nx)])]
+        un = [str(v) for v in w.get("input_names", [f"u{j + 1}" for j in range(nu)])]
         fig = Figure(figsize=(10, 2.2 * ((nx + nu + 1) // 2)), layout="constrained")
         for i in range(nx + nu):
             ax = fig.add_subplot((nx + nu + 1) // 2, 2, i + 1)
             if i < nx:
                 ax.plot(t, x[:, i], label="x")
                 ax.plot(t, np.asarray(w["x_ref"])[:, i], "k--", lw=0.8, label="x_r")
-                lb, ub, name = w["X_lb"][i], w["X_ub"][i], f"x{i + 1}"
+                lb, ub, name = w["X_lb"][i], w["X_ub"][i], sn[i]
             else:
                 j = i - nx
                 ax.step(t[:-1], u[:, j], where="post", label="u")
-                lb, ub, name = w["U_lb"][j], w["U_ub"][j], f"u{j + 1}"
+                lb, ub, name = w["U_lb"][j], w["U_ub"][j], un[j]
             for b in (lb, ub):
                 if np.isfinite(b):
                     ax.axhline(b, color="r", lw=0.8)
             ax.set_ylabel(name)
+            ax.set_xlabel("time [s]")
+            if i == 0:
+                ax.legend(loc="best", fontsize=8)
         fig.suptitle(f"{label}: worst run {int(w['index'])} (smallest state margin "
                      f"{float(np.min(w['state_margin'])):.4g})")
         fig.savefig(out / "worst_trajectory.png", dpi=120)
@@ -759,7 +765,9 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
             _, worst = run_one(payload, config, wi, children[wi], theta_sampler, scen_obj)
         d = _get_design(payload)
         X, U = d.plant.X.interval_hull(), d.plant.U.interval_hull()
-        worst = dict(worst, X_lb=X.lb, X_ub=X.ub, U_lb=U.lb, U_ub=U.ub)
+        worst = dict(worst, X_lb=X.lb, X_ub=X.ub, U_lb=U.lb, U_ub=U.ub,
+                     state_names=np.array(d.plant.state_names),
+                     input_names=np.array(d.plant.input_names))
     config = dict(config, seed=int(seed))
     result = CampaignResult(records=recs, summary=summary, worst=worst, out_dir=out,
                             config=config)

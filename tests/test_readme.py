@@ -28,3 +28,19 @@ def test_readme_example_runs(tmp_path, monkeypatch):
     m = ns["result"].metrics()
     assert m["state_violations"] == 0 and m["fallbacks"] == 0
     assert (tmp_path / "pendulum.lbn").exists()
+
+
+def test_readme_binding_campaign_matches_its_results_file():
+    import json
+
+    res = json.loads((ROOT / "docs" / "results" / "campaign_binding.json").read_text())
+    sec = README.split("### A campaign in which the constraints bind", 1)[1].split("\n## ")[0]
+    viol = res["runs_with_state_violation"] + res["runs_with_input_violation"]
+    assert f"| **{viol} / {res['runs']}** |" in sec
+    assert f"| {100 * res['share_margin_below_0.01']:.0f} % |" in sec
+    assert f"| {res['min_state_margin']:.1e} (the solver back-off) |" in sec
+    assert f"| {res['runs_model_error_outside_W']} / {res['steps_without_guarantee']} |" in sec
+    mut = res["mutated_W_shrunk_10pct"]
+    assert (f"{mut['runs_with_state_violation']} / {mut['runs']} runs leave X (margin "
+            f"{mut['min_state_margin']:.2g})".replace("-", "−") in sec)
+    assert res["guarantee_held"] and res["binding"] and res["mutation_caught"]
