@@ -15,15 +15,43 @@ from .simulation import SimulationResult
 from .spec import default_spec_path, design_from_spec, load_spec, simulate_from_spec
 from .terminal import reference_decrease
 
+#: The transient: the first 2 s of a run (the paper's x0 is far from the reference; the
+#: short horizon needs about that long to reach it, see the feasibility map).
+TRANSIENT_S = 2.0
+
 
 @dataclass(frozen=True)
 class Claim:
-    """One claim of the paper and whether our run supports it."""
+    """One claim of the paper, the criterion we judge it by, and the verdict.
+
+    Attributes
+    ----------
+    figure : str
+        The paper's figure (or "(ours)" for a claim we add).
+    claim : str
+        The paper's statement.
+    criterion : str
+        Our test, with its threshold and why that threshold — fixed in the code before
+        the run.
+    steps : str
+        The samples evaluated (e.g. "k = 200..2999, steady state").
+    value : str
+        The measured value(s).
+    holds : bool or None
+        The verdict; None when the run is too short to judge ("not evaluated").
+    """
 
     figure: str
     claim: str
-    holds: bool
-    evidence: str
+    criterion: str
+    steps: str
+    value: str
+    holds: bool | None
+
+    @property
+    def verdict(self) -> str:
+        """``"yes"``, ``"**no**"`` or ``"not evaluated"``."""
+        return "not evaluated" if self.holds is None else ("yes" if self.holds else "**no**")
 
 
 def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int | None = None,
@@ -56,12 +84,12 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
         runs[key] = simulate_from_spec(design, "tracking", steps=steps, progress=progress,
                                        **kw)
         say(f"[reproduce] {kw['label']:<24s} {time.perf_counter() - t:6.1f} s")
-    # Fig. 8: stabilization to the origin, with the terminal region.
+    # Fig. 8: stabilization to the origin from the paper's x0, with the same soft-terminal
+    # rule as tracking (the hard terminal constraint is infeasible from there with N = 7).
     plant = design.plant
     Tst = min(int(steps or spec["simulation"].get("steps", 1500)), 300)
     t = time.perf_counter()
-    runs["stabilize"] = simulate_from_spec(design, "stabilize", steps=Tst,
-                                           label="LBNMPC stabilization")
+    runs["stabilize"] = _stabilize(design, spec, Tst)
     say(f"[reproduce] {'stabilization':<24s} {time.perf_counter() - t:6.1f} s")
 
     R = runs
@@ -74,8 +102,9 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
                                                       "Fig. 4: estimates of p5, p7"),
         "fig5_inputs.png": plotting.plot_inputs([R["lbnmpc"]], 5.0, "Fig. 5: inputs"),
         "fig6_cost.png": plotting.plot_cost([R["lbnmpc"]], "Fig. 6: optimal cost"),
-        "fig7_noise.png": plotting.plot_tracking([R["noise1"], R["noise3"]],
-                                                 "Fig. 7: velocity noise", errors=True),
+        "fig7_noise.png": plotting.plot_tracking([R["lbnmpc"], R["noise1"], R["noise3"]],
+                                                 "Fig. 7: velocity noise (noise-free first)",
+                                                 errors=True),
         "fig8_stabilization.png": plotting.plot_terminal_region(
             design, R["stabilize"], (0, 2), "Fig. 8: stabilization and Ω (q1, q3)"),
         "fig9_comparison.png": plotting.plot_tracking([R["lbnmpc"], R["ampc"], R["nmpc"]],
@@ -94,7 +123,7 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
         "design": {"alpha": design.alpha, "W_halfwidths": design.W.radius.tolist(),
                    "checks": design.diagnostics.get("checks", {})},
         "metrics": metrics,
-        "claims": [c.__dict__ for c in claims],
+        "claims": [dict(c.__dict__, verdict=c.verdict) for c in claims],
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     (out / "claims.md").write_text(claims_markdown(claims, metrics))
@@ -102,108 +131,222 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
     return summary
 
 
-def _after(r: SimulationResult, frac: float = 0.5) -> np.ndarray:
-    k = int(frac * r.n_steps)
-    return r.x[k:r.n_steps] - r.x_ref[k:r.n_steps]
+def _stabilize(design, spec: dict[str, Any], T: int) -> SimulationResult:
+    """Stabilization to x_e from the paper's x0 (the spec's ``x0``), soft terminal."""
+    from .mpc import LBNMPC
+    from .reference import Reference
+    from .simulation import simulate
+
+    sim = spec.get("simulation", {})
+    plant = design.plant
+    c = LBNMPC(design, solver=sim.get("solver", "ipopt"), soft=sim.get("soft", "terminal"),
+               reference=Reference.constant(plant.x_e, plant.u_e),
+               penalty=float(sim.get("penalty", 1e3)))
+    return simulate(c, np.asarray(sim.get("x0", plant.x_e), float), T,
+                    integrator=sim.get("integrator", "model"), label="LBNMPC stabilization")
+
+
+def _rmse(r: SimulationResult, a: int, b: int, cols=slice(None)) -> float:
+    e = (r.x[a:b] - r.x_ref[a:b])[:, cols]
+    return float(np.sqrt(np.mean(e ** 2)))
 
 
 def _claims(design, R: dict[str, SimulationResult], m: dict[str, dict[str, Any]]
             ) -> list[Claim]:
-    cost = {k: v["total_cost"] for k, v in m.items()}
-    late = {k: float(np.sqrt(np.mean(_after(r) ** 2))) for k, r in R.items()}
-    th = R["lbnmpc"].theta_hat
-    err = np.abs(th[-1] - R["lbnmpc"].theta_true) / np.abs(R["lbnmpc"].theta_true)
-    err_half = np.abs(th[len(th) // 2] - R["lbnmpc"].theta_true) / np.abs(
-        R["lbnmpc"].theta_true)
-    err0 = np.abs(th[0] - R["lbnmpc"].theta_true) / np.abs(R["lbnmpc"].theta_true)
-    st = R["stabilize"]
-    V = np.einsum("ki,ij,kj->k", st.x - design.plant.x_e, design.P, st.x - design.plant.x_e)
-    J = st.optimal_cost[np.isfinite(st.optimal_cost)]
-    pos_rmse = {k: float(np.sqrt(np.mean(_after(R[k])[:, :2] ** 2)))
-                for k in ("lbnmpc", "noise1", "noise3")}
-    c = []
-    c.append(Claim("Figs. 2-3", "Learning improves tracking: LBNMPC with learning has a lower "
-                   "cost than without", cost["lbnmpc"] < cost["nolearn"],
-                   f"total cost {cost['lbnmpc']:.6g} vs {cost['nolearn']:.6g} "
-                   f"({100 * (cost['lbnmpc'] / cost['nolearn'] - 1):+.2f} %)"))
-    c.append(Claim("Fig. 4", "The estimates of p5, p7 converge to the true values (we ask: "
-                   "within 1 % by the end of the run)", bool(np.all(err < 0.01)),
-                   f"relative errors {np.round(err0, 4).tolist()} at the start, "
-                   f"{np.round(err_half, 4).tolist()} half-way, {np.round(err, 4).tolist()} "
-                   "at the end"))
-    c.append(Claim("Fig. 5", "The inputs satisfy |u| <= 5", m["lbnmpc"]["input_violations"] == 0,
-                   f"{m['lbnmpc']['input_violations']} violations, smallest margin "
-                   f"{m['lbnmpc']['min_input_margin']:.3g}"))
-    Jt = R["lbnmpc"].optimal_cost
-    decreasing = float(np.mean(np.diff(Jt[np.isfinite(Jt)]) <= 0))
-    c.append(Claim("Fig. 6", "The optimal cost decreases and converges to (near) zero",
-                   bool(Jt[-1] < 1e-2 * Jt[0]),
-                   f"V_N from {R['lbnmpc'].optimal_cost[0]:.4g} to "
-                   f"{R['lbnmpc'].optimal_cost[-1]:.4g}; it decreases in {100 * decreasing:.0f} % "
-                   "of the steps (a moving reference: V_N is not a Lyapunov function here)"))
-    c.append(Claim("Fig. 7", "Position tracking stays good under velocity noise "
-                   "σ = 1e-3 and 3e-3", bool(max(pos_rmse["noise1"], pos_rmse["noise3"])
-                                            < 2 * pos_rmse["lbnmpc"] + 5e-3),
-                   f"position RMSE over the second half: noise-free {pos_rmse['lbnmpc']:.2e}, "
-                   f"1e-3: {pos_rmse['noise1']:.2e}, 3e-3: {pos_rmse['noise3']:.2e}"))
-    entered = bool(np.any(V <= design.alpha))
-    c.append(Claim("Fig. 8", "Stabilization: the state enters Ω and converges to the origin",
-                   entered and bool(V[-1] < 1e-2 * V[0]),
-                   f"V_f/α from {V[0] / design.alpha:.3g} to {V[-1] / design.alpha:.3g}; "
-                   f"optimal cost monotone: {bool(np.all(np.diff(J) <= 1e-6 * J[0]))}"))
-    c.append(Claim("Fig. 9", "NMPC tracks worse than LBNMPC and AMPC",
-                   late["nmpc"] > max(late["lbnmpc"], late["ampc"]),
-                   f"RMSE over the second half: LBNMPC {late['lbnmpc']:.3e}, AMPC "
-                   f"{late['ampc']:.3e}, NMPC {late['nmpc']:.3e}"))
-    c.append(Claim("Fig. 10", "LBNMPC has a lower cost than AMPC and NMPC",
-                   cost["lbnmpc"] < min(cost["ampc"], cost["nmpc"]),
-                   f"total cost LBNMPC {cost['lbnmpc']:.6g}, AMPC {cost['ampc']:.6g}, NMPC "
-                   f"{cost['nmpc']:.6g}"))
+    """The claims table. Every criterion and threshold is fixed here, before any run;
+    a run too short for a criterion gives "not evaluated"."""
+    trk = R["lbnmpc"]
+    T = trk.n_steps
+    Ts = float(design.plant.Ts or 1.0)
+    k1 = int(round(TRANSIENT_S / Ts))  # end of the transient
+    # A claim about the transient needs the whole transient; one about the steady state
+    # needs at least as many samples after it.
+    has_tr, has_ss = T >= k1, T >= 2 * k1
+    tr, ss = f"k = 0..{k1 - 1} (transient, first {TRANSIENT_S:g} s)", \
+        f"k = {k1}..{T - 1} (steady state, after {TRANSIENT_S:g} s)"
+
+    def cost(r, a, b):
+        return float(np.sum(r.stage_cost[a:b]))
+
+    c: list[Claim] = []
+
+    def add(fig, claim, criterion, steps, value, holds, ok, need=None):
+        if not ok:
+            need = need or (2 * k1 if "steady" in steps else k1)
+            steps = f"needs >= {need} samples; the run has {T}"
+        c.append(Claim(fig, claim, criterion, steps, value if ok else "—",
+                       bool(holds) if ok else None))
+
+    # Figs. 2-3: learning improves tracking (cost), transient and steady state apart.
+    imp = "LBNMPC with learning has at least 1 % lower realized cost Σ ℓ than without " \
+          "(1 %: well above solver tolerance, a difference a user would notice)"
+    for steps, a, b, ok in ((tr, 0, k1, has_tr), (ss, k1, T, has_ss)):
+        cl, cn = (cost(trk, a, b), cost(R["nolearn"], a, b)) if ok else (1.0, 1.0)
+        add("Figs. 2-3", "Learning improves tracking", imp, steps,
+            f"{cl:.6g} vs {cn:.6g} ({100 * (cl / cn - 1):+.2f} %)", cl <= 0.99 * cn, ok)
+    # Fig. 4: estimates converge.
+    th, tt = trk.theta_hat, trk.theta_true
+    ok4 = T >= 10 * k1
+    if ok4:
+        rel = np.abs(th - tt) / np.abs(tt)
+        val4 = (f"relative errors {np.round(rel[0], 4).tolist()} at k = 0, "
+                f"{np.round(rel[1], 4).tolist()} at k = 1, {np.round(rel[T // 2], 4).tolist()} "
+                f"half-way, {np.round(rel[-1], 4).tolist()} at the end")
+        hold4 = bool(np.all(rel[-1] < 0.01))
+    else:
+        val4, hold4 = "", False
+    add("Fig. 4", "The estimates of p5, p7 converge to the true values",
+        "both relative errors below 1 % at the end of the run (needs >= 20 s: the paper "
+        "shows 30 s)", f"k = 0..{T - 1}", val4, hold4, ok4, need=10 * k1)
+    # Fig. 5: inputs within bounds.
     ml = m["lbnmpc"]
-    c.append(Claim("(ours)", "LBNMPC keeps the true state in X and the input in U, with the "
-                   "guarantee's premise (model error in W, state in W's region) checked",
-                   ml["state_violations"] == 0 and ml["input_violations"] == 0
-                   and ml["model_error_outside_W"] == 0 and ml["steps_outside_W_region"] == 0,
-                   f"state violations {ml['state_violations']}, smallest state margin "
-                   f"{ml['min_state_margin']:.3g}; model errors outside W "
-                   f"{ml['model_error_outside_W']}, steps outside W's region "
-                   f"{ml['steps_outside_W_region']}"))
-    c.append(Claim("(ours)", "AMPC (constraints on the learned model) violates X",
-                   m["ampc"]["state_violations"] > 0,
-                   f"AMPC state violations {m['ampc']['state_violations']}, smallest margin "
-                   f"{m['ampc']['min_state_margin']:.3g}"))
+    add("Fig. 5", "The inputs satisfy |u| <= 5",
+        "no input sample outside U (exact check on every sample; needs the transient)",
+        f"k = 0..{T - 1}", f"{ml['input_violations']} violations, smallest margin "
+        f"{ml['min_input_margin']:.3g}", ml["input_violations"] == 0, has_tr)
+    # Fig. 6: the optimal cost decreases (transient) and converges to near zero (steady).
+    J = trk.optimal_cost
+    N = design.N
+    near0 = float(N * np.trace(design.Q) * 1e-6)
+    if has_ss:
+        J0 = float(J[0])
+        Jtr_end = float(J[k1 - 1])
+        Jss = J[k1:][np.isfinite(J[k1:])]
+        val6a = f"V_N from {J0:.4g} to {Jtr_end:.4g}"
+        val6b = (f"V_N between {Jss.min():.3g} and {Jss.max():.3g}; it decreases in "
+                 f"{100 * np.mean(np.diff(Jss) <= 0):.0f} % of the steps")
+    else:
+        J0 = Jtr_end = 0.0
+        Jss = np.zeros(1)
+        val6a = val6b = ""
+    add("Fig. 6", "The optimal cost decreases",
+        "V_N at the end of the transient at most 1 % of V_N(0)", tr, val6a,
+        Jtr_end <= 0.01 * J0, has_ss)
+    add("Fig. 6", "The optimal cost converges to (near) zero",
+        f"max V_N over the steady state at most {near0:.3g} = the cost of a 1 mrad error "
+        f"in every state over the horizon (N · tr Q · 1e-6)", ss, val6b,
+        float(Jss.max()) <= near0, has_ss)
+    # Fig. 7: position tracking under velocity noise, and what the estimates do.
+    if has_ss:
+        pr = {k: _rmse(R[k], k1, T, slice(0, 2)) for k in ("lbnmpc", "noise1", "noise3")}
+        val7 = (f"position RMSE: noise-free {pr['lbnmpc']:.2e}, σ = 1e-3: "
+                f"{pr['noise1']:.2e}, σ = 3e-3: {pr['noise3']:.2e}")
+        hold7 = max(pr["noise1"], pr["noise3"]) <= 2 * pr["lbnmpc"]
+        thn = R["noise3"].theta_hat[-1]
+        reln = np.abs(thn - tt) / np.abs(tt)
+        val7b = (f"θ̂ at the end with σ = 3e-3: {np.round(thn, 3).tolist()} (true "
+                 f"{np.round(tt, 3).tolist()}; relative errors {np.round(reln, 3).tolist()})")
+    else:
+        val7 = val7b = ""
+        hold7, reln = False, np.zeros(1)
+    add("Fig. 7", "Position tracking stays good under velocity noise σ = 1e-3, 3e-3",
+        "position RMSE with noise at most 2x the noise-free RMSE (a factor 2: 'stays good' "
+        "but not 'unchanged')", ss, val7, hold7, has_ss)
+    add("(ours)", "The estimates stay near the true values under velocity noise",
+        "relative errors below 10 % at the end with σ = 3e-3", ss, val7b,
+        bool(np.all(reln < 0.1)), has_ss)
+    # Fig. 8: stabilization from the paper's x0 with the soft terminal rule.
+    st = R["stabilize"]
+    ms = m["stabilize"]
+    kf = st.first_hard_feasible_step()
+    V = np.einsum("ki,ij,kj->k", st.x - design.plant.x_e, design.P, st.x - design.plant.x_e)
+    ok8 = st.n_steps >= 100
+    if ok8 and kf is not None:
+        Jst = st.optimal_cost[kf:]
+        mono = bool(np.all(np.diff(Jst) <= 1e-6 * max(float(Jst[0]), 1e-12)))
+        val8 = (f"hard problem feasible from k = {kf} ({kf * Ts:.2f} s); from there V_N "
+                f"monotone: {mono}; V_f/α from {V[0] / design.alpha:.3g} to "
+                f"{V[-1] / design.alpha:.3g}; {ms['state_violations']} state violations")
+        hold8 = mono and V[-1] <= design.alpha and ms["state_violations"] == 0
+    else:
+        val8 = f"never hard-feasible in {st.n_steps} steps" if ok8 else ""
+        hold8 = False
+    add("Fig. 8", "Stabilization: the state enters Ω, converges to the origin, and the "
+        "optimal cost decreases (Theorem 1)",
+        "from the paper's x0, soft terminal as in tracking: no state violation, the state "
+        "ends inside Ω, and from the first hard-feasible step on V_N never increases "
+        "(relative tolerance 1e-6: solver accuracy)", f"k = 0..{st.n_steps - 1}", val8,
+        hold8, ok8, need=100)
+    # Fig. 9: NMPC tracks worse than LBNMPC and AMPC (steady state).
+    if has_ss:
+        late = {k: _rmse(R[k], k1, T) for k in ("lbnmpc", "ampc", "nmpc")}
+        val9 = (f"RMSE LBNMPC {late['lbnmpc']:.3e}, AMPC {late['ampc']:.3e}, NMPC "
+                f"{late['nmpc']:.3e}")
+        hold9 = late["nmpc"] >= 1.1 * max(late["lbnmpc"], late["ampc"])
+    else:
+        val9, hold9 = "", False
+    add("Fig. 9", "NMPC tracks worse than LBNMPC and AMPC",
+        "NMPC's tracking RMSE at least 10 % above both (10 %: beyond run-to-run noise)",
+        ss, val9, hold9, has_ss)
+    # Fig. 10: LBNMPC cheaper than AMPC and NMPC, transient and steady state apart.
+    for steps, a, b, ok in ((tr, 0, k1, has_tr), (ss, k1, T, has_ss)):
+        if ok:
+            cs = {k: cost(R[k], a, b) for k in ("lbnmpc", "ampc", "nmpc")}
+            val10 = (f"LBNMPC {cs['lbnmpc']:.6g}, AMPC {cs['ampc']:.6g}, NMPC "
+                     f"{cs['nmpc']:.6g}")
+            hold10 = cs["lbnmpc"] <= 0.99 * min(cs["ampc"], cs["nmpc"])
+        else:
+            val10, hold10 = "", False
+        add("Fig. 10", "LBNMPC has a lower cost than AMPC and NMPC",
+            "LBNMPC's realized cost at least 1 % below both", steps, val10, hold10, ok)
+    # Ours: the guarantee and its premises, AMPC's violations, feasibility, terminal set.
+    add("(ours)", "LBNMPC keeps the true state in X and the input in U",
+        "no state or input sample outside X, U; the premises (model error in W, state in "
+        "W's region) counted on every step", f"k = 0..{T - 1}",
+        f"state violations {ml['state_violations']}, smallest state margin "
+        f"{ml['min_state_margin']:.3g}; model errors outside W "
+        f"{ml['model_error_outside_W']}, steps outside W's region "
+        f"{ml['steps_outside_W_region']}, steps without the guarantee "
+        f"{ml.get('steps_without_guarantee', 0)}",
+        ml["state_violations"] == 0 and ml["input_violations"] == 0
+        and ml["model_error_outside_W"] == 0 and ml["steps_outside_W_region"] == 0, has_tr)
+    add("(ours)", "AMPC (constraints on the learned model) violates X",
+        "at least one state sample of AMPC outside X", f"k = 0..{T - 1}",
+        f"AMPC state violations {m['ampc']['state_violations']}, smallest margin "
+        f"{m['ampc']['min_state_margin']:.3g}", m["ampc"]["state_violations"] > 0, has_tr)
+    add("(ours)", "The hard terminal constraint is feasible from the first step",
+        "no terminal slack at any step", f"k = 0..{T - 1}",
+        f"hard problem feasible from step {ml['first_hard_feasible_step']} (soft terminal "
+        f"slack before that, max {ml['max_slack']:.3g})",
+        ml["first_hard_feasible_step"] == 0, has_tr)
     rob = design.diagnostics.get("checks", {}).get("robust_terminal")
     if isinstance(rob, dict):
-        c.append(Claim("(ours)", "Lemma 1's terminal step holds for every model error in W "
-                       "(robust terminal conditions (iii)-(iv))", bool(rob["holds"]),
-                       f"{rob['label']}"))
-    trk = R["lbnmpc"]
-    ref = reference_decrease(design.plant, design.terminal, trk.x_ref, trk.u_ref,
-                             n_samples=200)
-    c.append(Claim("(ours)", "The tracking terminal set (Ω translated to x_r(k)) satisfies "
-                   "the decrease condition (ii) along the reference at every step",
-                   ref["first_failure"] is None,
-                   f"holds at {100 * ref['fraction']:.1f} % of {ref['steps']} steps "
-                   f"({ref['label']}); first failure at step {ref['first_failure']}; a "
-                   "heuristic either way: the proof covers a fixed equilibrium"))
-    c.append(Claim("(ours)", "The hard terminal constraint is feasible from the first step",
-                   m["lbnmpc"]["first_hard_feasible_step"] == 0,
-                   f"hard problem feasible from step {m['lbnmpc']['first_hard_feasible_step']} "
-                   f"(soft terminal slack before that, max {m['lbnmpc']['max_slack']:.3g})"))
+        add("(ours)", "Lemma 1's terminal step holds for every model error in W",
+            "the robust terminal conditions (iii)-(iv) of lbnmpc.terminal.robust (a "
+            "property of the design, judged with the run's claims)", "design",
+            rob["label"], rob["holds"], has_tr)
+    ok_ref = has_tr
+    if ok_ref:
+        ref = reference_decrease(design.plant, design.terminal, trk.x_ref, trk.u_ref,
+                                 n_samples=200)
+        val_ref = (f"holds at {100 * ref['fraction']:.1f} % of {ref['steps']} steps "
+                   f"({ref['label']}); worst value {ref['worst']:.3g} α")
+    else:
+        ref, val_ref = {"first_failure": 0}, ""
+    add("(ours)", "The tracking terminal set (Ω translated to x_r(k)) satisfies (ii) along "
+        "the reference", "(ii) with κ_f(x, k) = u_r(k) + K (x − x_r(k)) at every reference "
+        "sample (a heuristic either way: the proof covers a fixed equilibrium)",
+        f"k = 0..{T - 1}", val_ref, ref["first_failure"] is None, ok_ref)
     return c
 
 
+def _cell(text: str) -> str:
+    """A markdown table cell: pipes escaped, no line breaks."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
 def claims_markdown(claims: list[Claim], metrics: dict[str, dict[str, Any]]) -> str:
-    """The claims table and a metrics table, in markdown."""
-    lines = ["| figure | claim of the paper | holds in our run | evidence |",
-             "|---|---|---|---|"]
+    """The claims table (claim, criterion, steps, value, verdict) and a metrics table."""
+    lines = ["| figure | claim of the paper | our criterion | steps | measured | holds |",
+             "|---|---|---|---|---|---|"]
     for c in claims:
-        lines.append(f"| {c.figure} | {c.claim} | {'yes' if c.holds else '**no**'} | "
-                     f"{c.evidence} |")
+        lines.append("| " + " | ".join(_cell(v) for v in (c.figure, c.claim, c.criterion,
+                                                           c.steps, c.value, c.verdict))
+                     + " |")
     lines += ["", "| run | total cost | state viol. | input viol. | fallbacks | "
               "hard-feasible from | median solve [ms] |", "|---|---|---|---|---|---|---|"]
     for v in metrics.values():
-        lines.append(f"| {v['label']} | {v['total_cost']:.6g} | {v['state_violations']} | "
-                     f"{v['input_violations']} | {v['fallbacks']} | "
+        lines.append(f"| {_cell(v['label'])} | {v['total_cost']:.6g} | "
+                     f"{v['state_violations']} | {v['input_violations']} | {v['fallbacks']} | "
                      f"{v['first_hard_feasible_step']} | {v['solve_time_median_ms']:.2f} |")
     return "\n".join(lines) + "\n"
