@@ -8,10 +8,21 @@ A spec has three tables::
     [simulation]  steps, x0, solver, soft, penalty, integrator, seed
 
 Every error names the key path (``design.Q``) and what is allowed.
+
+Sets (``plant.theta_box``, ``design.W_region_x``, ``design.W_region_u``) have one form,
+an inline table of a lower and an upper vector, one entry per component::
+
+    theta_box = { lower = [0.3, 1.5], upper = [1.2, 2.6] }   # p5 in [0.3, 1.2], p7 in [1.5, 2.6]
+
+A list such as ``[[0.3, 1.2], [1.5, 2.6]]`` is refused: it reads as per-component
+intervals as easily as lower/upper vectors. Both vectors must be finite, as long as the
+plant's θ, x or u, and ``lower <= upper`` in every component.
 """
 
 from __future__ import annotations
 
+import functools
+import math
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -24,12 +35,21 @@ from .plants import chen_allgower, two_link_manipulator
 
 PLANTS = {
     "two_link_manipulator": (two_link_manipulator, {
-        "Ts": float, "theta_nominal": list, "theta_true": list, "theta_box": list,
+        "Ts": float, "theta_nominal": list, "theta_true": list, "theta_box": dict,
         "position_limit": float, "velocity_limit": float, "torque_limit": float}),
     "chen_allgower": (chen_allgower, {
-        "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": list,
+        "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": dict,
         "state_limit": float, "input_limit": float}),
 }
+
+#: The keys of a spec that are sets, and which of the plant's vectors each lives in.
+SET_KEYS: dict[str, str] = {
+    "plant.theta_box": "theta", "design.W_region_x": "x", "design.W_region_u": "u",
+}
+
+#: Scalar box limits of the built-in plants (|x_i| <= limit): finite and > 0.
+LIMIT_KEYS = ("position_limit", "velocity_limit", "torque_limit", "state_limit",
+              "input_limit")
 
 DESIGN_KEYS: dict[str, type | tuple[type, ...]] = {
     "N": int, "Q": (float, list), "R": (float, list), "tau": float,
@@ -56,6 +76,99 @@ class SpecError(ValueError):
     """A spec file with a wrong key, type or value; the message names the key path."""
 
 
+@functools.cache
+def plant_components(name: str) -> dict[str, tuple[str, ...]]:
+    """The component names of a built-in plant's θ, x and u.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`PLANTS`.
+
+    Returns
+    -------
+    dict
+        ``{"theta": theta_names, "x": state_names, "u": input_names}`` of the plant built
+        with its defaults; their lengths are the dimensions a spec's sets must have.
+    """
+    plant = PLANTS[name][0]()
+    return {"theta": tuple(plant.theta_names), "x": tuple(plant.state_names),
+            "u": tuple(plant.input_names)}
+
+
+def _set_form(path: str, names: tuple[str, ...] | None = None) -> str:
+    """The one accepted way to write the set at ``path``, for error messages."""
+    key = path.rsplit(".", 1)[-1]
+    if names:
+        lo = ", ".join(f"{n}_min" for n in names)
+        hi = ", ".join(f"{n}_max" for n in names)
+        return f"{key} = {{ lower = [{lo}], upper = [{hi}] }}"
+    return f"{key} = {{ lower = [...], upper = [...] }}"
+
+
+def _check_set(value: Any, path: str, names: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """Validate a set written as ``{ lower = [...], upper = [...] }``.
+
+    Parameters
+    ----------
+    value : Any
+        The value read from the spec.
+    path : str
+        Its key path (``plant.theta_box``), named by every error.
+    names : tuple of str, optional
+        The component names of the vector the set lives in (``("p5", "p7")``); when
+        given, both vectors must have that many entries, and errors name the component.
+
+    Returns
+    -------
+    dict
+        ``{"lower": [float, ...], "upper": [float, ...]}``.
+
+    Raises
+    ------
+    SpecError
+        On the list form (ambiguous), a missing or unknown key, a non-number, a
+        non-finite value, a wrong length, or ``lower > upper`` in some component.
+    """
+    if isinstance(value, list):
+        raise SpecError(f"{path}: write sets as {{ lower = [...], upper = [...] }} (a list "
+                        f"[[a, b], [c, d]] is ambiguous: per-parameter intervals or lower/upper "
+                        f"vectors?); here: {_set_form(path, names)}; got {value!r}")
+    if not isinstance(value, dict):
+        raise SpecError(f"{path}: write sets as {_set_form(path, names)}, got {value!r}")
+    _check_table(value, path, {"lower": list, "upper": list})
+    if set(value) != {"lower", "upper"}:
+        missing = " and ".join(sorted({"lower", "upper"} - set(value)))
+        raise SpecError(f"{path}: needs both lower and upper (missing {missing}); write "
+                        f"{_set_form(path, names)}")
+    out: dict[str, list[float]] = {}
+    for side in ("lower", "upper"):
+        vals = value[side]
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in vals):
+            raise SpecError(f"{path}.{side}: must be a list of numbers, got {vals!r}")
+        if names is not None and len(vals) != len(names):
+            raise SpecError(f"{path}.{side}: needs {len(names)} entries (one per component "
+                            f"{', '.join(names)}), got {len(vals)}")
+        for i, v in enumerate(vals):
+            if not math.isfinite(v):
+                raise SpecError(f"{path}.{side}[{i}]{_component(names, i)}: must be finite, "
+                                f"got {v}")
+        out[side] = [float(v) for v in vals]
+    lo, hi = out["lower"], out["upper"]
+    if len(lo) != len(hi):
+        raise SpecError(f"{path}: lower has {len(lo)} entries, upper {len(hi)}; they must "
+                        f"be equally long")
+    for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
+        if a > b:
+            raise SpecError(f"{path}: lower > upper in component {i}{_component(names, i)}: "
+                            f"lower[{i}] = {a:g} > upper[{i}] = {b:g}")
+    return out
+
+
+def _component(names: tuple[str, ...] | None, i: int) -> str:
+    return f" ({names[i]})" if names is not None and i < len(names) else ""
+
+
 def _check_table(table: Any, path: str, allowed: dict[str, Any]) -> dict[str, Any]:
     if not isinstance(table, dict):
         raise SpecError(f"{path}: must be a table, got {type(table).__name__}")
@@ -63,6 +176,8 @@ def _check_table(table: Any, path: str, allowed: dict[str, Any]) -> dict[str, An
         if key not in allowed:
             raise SpecError(f"{path}.{key}: unknown key; allowed keys are "
                             f"{', '.join(sorted(allowed))}")
+        if f"{path}.{key}" in SET_KEYS:
+            continue  # a set: parse_spec checks it with _check_set (and says how to write it)
         want = allowed[key]
         want_t = want if isinstance(want, tuple) else (want,)
         ok = isinstance(val, want_t) or (float in want_t and isinstance(val, int)
@@ -79,7 +194,27 @@ def _check_table(table: Any, path: str, allowed: dict[str, Any]) -> dict[str, An
 
 
 def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
-    """Validate a spec dictionary (as read from TOML); returns it normalized."""
+    """Validate a spec dictionary (as read from TOML) and return it normalized.
+
+    Parameters
+    ----------
+    data : dict
+        The ``[plant]``, ``[design]`` and ``[simulation]`` tables.
+
+    Returns
+    -------
+    dict
+        The same tables (copies); every set (``plant.theta_box``, ``design.W_region_x``,
+        ``design.W_region_u``) as ``{"lower": [float, ...], "upper": [float, ...]}``.
+
+    Raises
+    ------
+    SpecError
+        On an unknown table or key, a wrong type or value; the message starts with the key
+        path. A set written as a list (``[[a, b], [c, d]]``) is refused with the form to
+        use, as are sets with non-finite entries, ``lower > upper`` in a component (named)
+        or a length other than the plant's θ, x or u dimension.
+    """
     allowed_top = {"plant", "design", "simulation"}
     for key in data:
         if key not in allowed_top:
@@ -94,24 +229,22 @@ def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
     if name not in PLANTS:
         raise SpecError(f"plant.name: {name!r} is not a built-in plant; choose one of "
                         + ", ".join(PLANTS))
+    components = plant_components(name)
     _check_table(plant, "plant", PLANTS[name][1])
+    for key in LIMIT_KEYS:
+        if key in plant and not (math.isfinite(plant[key]) and plant[key] > 0):
+            raise SpecError(f"plant.{key}: must be finite and > 0 (the box is "
+                            f"[-{key}, {key}]), got {plant[key]}")
     design = _check_table(data.get("design", {}), "design", DESIGN_KEYS)
     if "N" not in design:
         raise SpecError("design.N: missing (the prediction horizon, an integer >= 1)")
     if design["N"] < 1:
         raise SpecError(f"design.N: must be >= 1, got {design['N']}")
-    for region in ("W_region_x", "W_region_u"):
-        if region in design:
-            _check_table(design[region], f"design.{region}",
-                         {"lower": list, "upper": list})
-            if set(design[region]) != {"lower", "upper"}:
-                raise SpecError(f"design.{region}: needs both lower and upper")
-            for side in ("lower", "upper"):
-                vals = design[region][side]
-                if not all(isinstance(v, int | float) and not isinstance(v, bool)
-                           for v in vals):
-                    raise SpecError(f"design.{region}.{side}: must be a list of numbers, got "
-                                    f"{vals!r}")
+    for spec_path, vector in SET_KEYS.items():
+        table, key = spec_path.split(".")
+        holder = plant if table == "plant" else design
+        if key in holder:
+            holder[key] = _check_set(holder[key], spec_path, components[vector])
     sim = _check_table(data.get("simulation", {}), "simulation", SIMULATION_KEYS)
     if "steps" in sim and sim["steps"] < 1:
         raise SpecError(f"simulation.steps: must be >= 1, got {sim['steps']}")
@@ -137,7 +270,23 @@ def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
 
 
 def load_spec(path: str | Path) -> dict[str, Any]:
-    """Read and validate a TOML spec file."""
+    """Read and validate a TOML spec file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The spec file.
+
+    Returns
+    -------
+    dict
+        The spec as :func:`parse_spec` returns it.
+
+    Raises
+    ------
+    SpecError
+        When the file is missing, not TOML, or :func:`parse_spec` refuses it.
+    """
     path = Path(path)
     if not path.exists():
         raise SpecError(f"spec file {path} does not exist")
@@ -150,21 +299,33 @@ def load_spec(path: str | Path) -> dict[str, Any]:
 
 
 def plant_from_spec(spec: dict[str, Any]) -> Plant:
-    """Build the spec's plant."""
+    """Build the spec's plant.
+
+    Parameters
+    ----------
+    spec : dict
+        A spec as :func:`parse_spec` returns it.
+
+    Returns
+    -------
+    Plant
+        The built-in plant ``spec["plant"]["name"]`` with the spec's options.
+
+    Raises
+    ------
+    SpecError
+        When the factory refuses an option, or a set or initial state does not fit the
+        plant's dimensions.
+    """
     opts = dict(spec["plant"])
     name = opts.pop("name")
     factory = PLANTS[name][0]
     if "theta_box" in opts:
-        tb = opts["theta_box"]
+        tb = _check_set(opts["theta_box"], "plant.theta_box", plant_components(name)["theta"])
         if name == "chen_allgower":
-            if len(tb) != 2 or not all(isinstance(v, int | float) for v in tb):
-                raise SpecError("plant.theta_box: must be [lower, upper] of mu")
-            opts["theta_box"] = tuple(tb)
+            opts["theta_box"] = (tb["lower"][0], tb["upper"][0])
         else:
-            if len(tb) != 2 or not all(isinstance(v, list) for v in tb):
-                raise SpecError("plant.theta_box: must be [[lower p5, lower p7], [upper p5, "
-                                f"upper p7]], got {tb!r}")
-            opts["theta_box"] = (tuple(tb[0]), tuple(tb[1]))
+            opts["theta_box"] = (tuple(tb["lower"]), tuple(tb["upper"]))
     try:
         plant = factory(**opts)
     except (TypeError, ValueError) as exc:
@@ -175,12 +336,9 @@ def plant_from_spec(spec: dict[str, Any]) -> Plant:
             raise SpecError(f"simulation.{key}: needs {plant.nx} entries (the plant's states "
                             f"{', '.join(plant.state_names)}), got {len(sim[key])}")
     design = spec.get("design", {})
-    for region, n in (("W_region_x", plant.nx), ("W_region_u", plant.nu)):
+    for region, names in (("W_region_x", plant.state_names), ("W_region_u", plant.input_names)):
         if region in design:
-            for side in ("lower", "upper"):
-                if len(design[region][side]) != n:
-                    raise SpecError(f"design.{region}.{side}: needs {n} entries, got "
-                                    f"{len(design[region][side])}")
+            _check_set(design[region], f"design.{region}", tuple(names))
     return plant
 
 
