@@ -417,53 +417,64 @@ class CampaignResult:
 
     def _plots(self, out: Path) -> None:
         from matplotlib.figure import Figure
+        from matplotlib.ticker import MaxNLocator
 
         recs = self.records
         label = self.config.get("variant", "")
         fig = Figure(figsize=(5, 3.5), layout="constrained")
         ax = fig.add_subplot()
         ax.hist([r["total_cost"] for r in recs], bins=min(40, max(5, len(recs) // 5)))
-        ax.set_xlabel("closed-loop cost Σ ℓ(x, u)")
+        ax.set_xlabel("closed-loop cost Σ ℓ(x, u) [–]")
         ax.set_ylabel("runs")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(f"{label}: cost over {len(recs)} runs")
         fig.savefig(out / "hist_cost.png", dpi=120)
 
         fig = Figure(figsize=(9, 3.5), layout="constrained")
-        for j, (key, name) in enumerate((("min_state_margin", "state"),
-                                         ("min_input_margin", "input"))):
+        for j, (key, name, S) in enumerate((("min_state_margin", "state", "X"),
+                                            ("min_input_margin", "input", "U"))):
             ax = fig.add_subplot(1, 2, j + 1)
             ax.hist([r[key] for r in recs], bins=min(40, max(5, len(recs) // 5)))
             ax.axvline(0.0, color="r", lw=1)
-            ax.set_xlabel(f"smallest {name} margin over the run")
+            ax.set_xlabel(f"smallest {name} margin over the run [units of {S}'s rows]")
             ax.set_ylabel("runs")
+            ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         fig.suptitle(f"{label}: constraint margins (< 0 = violated)")
         fig.savefig(out / "hist_margins.png", dpi=120)
 
         w = self.worst
         if w is None:
             return
+        from .plotting import axis_label
+
         x, u, t = np.asarray(w["x"]), np.asarray(w["u"]), np.asarray(w["t"])
         nx, nu = x.shape[1], u.shape[1]
-        # Files written before the names were stored fall back to x_i, u_i.
+        # Files written before the names (or units) were stored fall back to x_i, u_i
+        # (unitless).
         sn = [str(v) for v in w.get("state_names", [f"x{i + 1}" for i in range(nx)])]
         un = [str(v) for v in w.get("input_names", [f"u{j + 1}" for j in range(nu)])]
+        su = [str(v) for v in w.get("state_units", [""] * nx)]
+        uu = [str(v) for v in w.get("input_units", [""] * nu)]
         fig = Figure(figsize=(10, 2.2 * ((nx + nu + 1) // 2)), layout="constrained")
         for i in range(nx + nu):
             ax = fig.add_subplot((nx + nu + 1) // 2, 2, i + 1)
             if i < nx:
-                ax.plot(t, x[:, i], label="x")
-                ax.plot(t, np.asarray(w["x_ref"])[:, i], "k--", lw=0.8, label="x_r")
-                lb, ub, name = w["X_lb"][i], w["X_ub"][i], sn[i]
+                ax.plot(t, x[:, i], label="state x (worst run)")
+                ax.plot(t, np.asarray(w["x_ref"])[:, i], "k--", lw=0.8, label="reference x_r")
+                lb, ub, ylab, what = w["X_lb"][i], w["X_ub"][i], axis_label(sn[i], su[i]), "X"
             else:
                 j = i - nx
-                ax.step(t[:-1], u[:, j], where="post", label="u")
-                lb, ub, name = w["U_lb"][j], w["U_ub"][j], un[j]
+                ax.step(t[:-1], u[:, j], where="post", label="input u (worst run)")
+                lb, ub, ylab, what = w["U_lb"][j], w["U_ub"][j], axis_label(un[j], uu[j]), "U"
+            first = True
             for b in (lb, ub):
                 if np.isfinite(b):
-                    ax.axhline(b, color="r", lw=0.8)
-            ax.set_ylabel(name)
-            ax.set_xlabel("time [s]")
-            if i == 0:
+                    ax.axhline(b, color="r", lw=0.8,
+                               label=f"bounds of {what}" if first else "_bound")
+                    first = False
+            ax.set_ylabel(ylab)
+            ax.set_xlabel("t [s]")
+            if i in (0, nx):
                 ax.legend(loc="best", fontsize=8)
         fig.suptitle(f"{label}: worst run {int(w['index'])} (smallest state margin "
                      f"{float(np.min(w['state_margin'])):.4g})")

@@ -175,12 +175,22 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
     lines = ["| metric | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in m.items()]
     (out / "metrics.md").write_text("\n".join(lines) + "\n")
-    plotting.save(plotting.plot_tracking([r], "tracking"), out / "states.png")
-    plotting.save(plotting.plot_tracking([r], "errors", errors=True), out / "errors.png")
-    plotting.save(plotting.plot_inputs([r]), out / "inputs.png")
-    plotting.save(plotting.plot_cost([r]), out / "cost.png")
+    # Titles name the scenario: a stabilization run is not "tracking".
+    tracking = args.scenario == "tracking"
+    what = "tracking the paper's reference" if tracking else "stabilization to x_e"
+    head = f"{args.controller.upper()}, {what}"
+    plotting.save(plotting.plot_tracking([r], f"{head}: states", plant=plant),
+                  out / "states.png")
+    plotting.save(plotting.plot_tracking(
+        [r], f"{head}: {'tracking errors x − x_r' if tracking else 'deviation x − x_e'}",
+        errors=True, plant=plant), out / "errors.png")
+    plotting.save(plotting.plot_inputs([r], title=f"{head}: inputs", plant=plant),
+                  out / "inputs.png")
+    plotting.save(plotting.plot_cost([r], f"{head}: optimal cost", plant=plant),
+                  out / "cost.png")
     if plant.ntheta:
-        plotting.save(plotting.plot_estimates([r], plant.theta_names), out / "estimates.png")
+        plotting.save(plotting.plot_estimates([r], title=f"{head}: parameter estimates",
+                                              plant=plant), out / "estimates.png")
     print("\n".join(lines))
     line = _guarantee_line(r, m)
     if line is not None:

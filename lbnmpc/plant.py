@@ -91,6 +91,14 @@ class Plant:
         The equilibrium the terminal ingredients are designed around.
     discretization : str
         "euler" or "exact" (from_discrete) — how the model's step was formed.
+    name : str
+        A label for reports.
+    state_names, input_names, theta_names : tuple of str
+        Names of the coordinates (default ``x1..``, ``u1..``, ``theta1..``).
+    state_units, input_units, theta_units : tuple of str
+        Units of the coordinates, e.g. ``("rad", "rad/s")``, used by the plots' axis
+        labels as "name [unit]". Empty (the default) means unitless; otherwise one entry
+        per coordinate, ``""`` for a unitless one.
     """
 
     nx: int
@@ -113,6 +121,9 @@ class Plant:
     state_names: tuple[str, ...] = ()
     input_names: tuple[str, ...] = ()
     theta_names: tuple[str, ...] = ()
+    state_units: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
+    theta_units: tuple[str, ...] = ()
 
     # ------------------------------------------------------------------ construction
     def __post_init__(self) -> None:
@@ -163,6 +174,18 @@ class Plant:
             if len(names) != n:
                 raise ValueError(f"{attr} must have {n} entries, got {len(names)}")
             object.__setattr__(self, attr, names)
+        for attr, n in (("state_units", nx), ("input_units", nu), ("theta_units", p)):
+            units = getattr(self, attr)
+            if isinstance(units, str):
+                raise TypeError(f"{attr} must be a sequence of {n} strings, got the string "
+                                f"{units!r}")
+            units = () if units is None else tuple(units)
+            if units and len(units) != n:
+                raise ValueError(f"{attr} must be empty (unitless) or have {n} entries, got "
+                                 f"{len(units)}")
+            if not all(isinstance(v, str) for v in units):
+                raise TypeError(f"{attr} must contain strings, got {units!r}")
+            object.__setattr__(self, attr, units)
         self._check_functions()
         self._build_models()
         self._check_equilibrium()
@@ -231,7 +254,8 @@ class Plant:
             Discretization of the model. Only Euler preserves affinity in θ.
         **kwargs
             The remaining :class:`Plant` attributes (theta_nominal, theta_box, theta_true,
-            X, U, D, x_e, u_e, name, state_names, input_names, theta_names).
+            X, U, D, x_e, u_e, name, state_names, input_names, theta_names, state_units,
+            input_units, theta_units).
         """
         Ts = positive(Ts, "Ts")
         _check_sizes(nx, nu, ntheta)
@@ -383,8 +407,12 @@ class Plant:
 
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-compatible description; CasADi functions are serialized exactly."""
-        return {
+        """A JSON-compatible description; CasADi functions are serialized exactly.
+
+        The unit lists are written only when not empty, so a unitless plant's dictionary
+        is the same as before units existed (and a loaded old file writes back unchanged).
+        """
+        data = {
             "nx": self.nx, "nu": self.nu, "ntheta": self.ntheta, "Ts": self.Ts,
             "f0": self.f0.serialize(), "z": self.z.serialize(),
             "rhs": None if self.rhs is None else self.rhs.serialize(),
@@ -397,10 +425,14 @@ class Plant:
             "state_names": list(self.state_names), "input_names": list(self.input_names),
             "theta_names": list(self.theta_names),
         }
+        for attr in ("state_units", "input_units", "theta_units"):
+            if getattr(self, attr):
+                data[attr] = list(getattr(self, attr))
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Plant:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict` (dictionaries written without units load unitless)."""
         de = ca.Function.deserialize
         return cls(
             nx=int(data["nx"]), nu=int(data["nu"]), ntheta=int(data["ntheta"]), Ts=data["Ts"],
@@ -414,6 +446,9 @@ class Plant:
             discretization=data["discretization"], name=data["name"],
             state_names=tuple(data["state_names"]), input_names=tuple(data["input_names"]),
             theta_names=tuple(data["theta_names"]),
+            state_units=tuple(data.get("state_units", ())),
+            input_units=tuple(data.get("input_units", ())),
+            theta_units=tuple(data.get("theta_units", ())),
         )
 
     def __repr__(self) -> str:

@@ -1,150 +1,535 @@
-"""Matplotlib figures of designs and closed loops (the paper's Figs. 2–10)."""
+"""Matplotlib figures of designs and closed loops (the paper's Figs. 2–10).
+
+Every axis is labelled "name [unit]" from the plant's ``state_names`` / ``state_units``
+(``input_*``, ``theta_*`` likewise; a coordinate without a unit gets no bracket), time
+axes "t [s]". Pass ``plant=`` to the closed-loop plots for the units: a
+:class:`~lbnmpc.simulation.SimulationResult` carries only the state names. Names are
+shown with :func:`display_name` (``q1_dot`` as q̇1, ``tau1`` as τ1).
+
+The module also holds the markdown helpers of the reports (:func:`md_escape`,
+:func:`markdown_table`), which escape ``|`` in cell text.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import re
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from .simulation import SimulationResult
 
+#: Spelled-out Greek letters that :func:`display_name` renders as symbols.
+_GREEK = {
+    "alpha": "α", "beta": "β", "gamma": "γ", "delta": "δ", "epsilon": "ε", "zeta": "ζ",
+    "eta": "η", "theta": "θ", "kappa": "κ", "lambda": "λ", "mu": "μ", "nu": "ν",
+    "xi": "ξ", "pi": "π", "rho": "ρ", "sigma": "σ", "tau": "τ", "phi": "φ", "chi": "χ",
+    "psi": "ψ", "omega": "ω",
+}
+_NAME = re.compile(r"(?P<base>[A-Za-z]+)(?P<sep>_?)(?P<index>\d*)(?:_(?P<dots>d{1,2})ot)?")
+_SUB = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
+#: Line styles cycled over the closed loops of one figure.
+_STYLES = ("-", "--", "-.", ":")
 
-def _subplots(nrows: int = 1, ncols: int = 1, figsize=(8, 4), **kw):
-    """A figure outside pyplot's global figure manager (no backend switch, no leaks)."""
-    fig = Figure(figsize=figsize)
-    return fig, fig.subplots(nrows, ncols, **kw)
+
+# ---------------------------------------------------------------------- names and units
+def display_name(name: str) -> str:
+    """A coordinate name as it is shown on a figure.
+
+    ``"q1_dot"`` → "q̇1", ``"q_ddot"`` → "q̈", ``"tau1"`` → "τ1", ``"mu"`` → "μ"; a name
+    of another form (e.g. ``"damping"``, ``"x1"``) is returned unchanged.
+
+    Parameters
+    ----------
+    name : str
+        A plant's state, input or parameter name.
+
+    Returns
+    -------
+    str
+    """
+    m = _NAME.fullmatch(str(name))
+    if m is None:
+        return str(name)
+    base = _GREEK.get(m["base"], m["base"])
+    if m["dots"]:
+        base += "\u0307" if m["dots"] == "d" else "\u0308"  # combining dot / diaeresis
+    return base + m["index"]
 
 
-def _names(r: SimulationResult, n: int) -> list[str]:
-    return list(r.meta.get("state_names", [f"x{i + 1}" for i in range(n)]))
+def axis_label(name: str, unit: str = "") -> str:
+    """``"name [unit]"`` with the display name; no bracket for an empty unit.
+
+    Parameters
+    ----------
+    name : str
+        Coordinate name (shown with :func:`display_name`).
+    unit : str
+        Its unit, "" for unitless.
+
+    Returns
+    -------
+    str
+    """
+    return f"{display_name(name)} [{unit}]" if unit else display_name(name)
 
 
-def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: bool = False):
-    """States (or tracking errors) of several closed loops, with the reference."""
-    nx = results[0].x.shape[1]
-    fig, axes = _subplots(nx, 1, figsize=(8, 1.9 * nx), sharex=True)
-    for i, ax in enumerate(np.atleast_1d(axes)):
-        for r in results:
-            y = r.x[:, i] - r.x_ref[:, i] if errors else r.x[:, i]
-            ax.plot(r.t, y, label=r.label)
-        if not errors:
-            ax.plot(results[0].t, results[0].x_ref[:, i], "k", lw=0.8, label="reference")
-        ax.set_ylabel(("e_" if errors else "") + _names(results[0], nx)[i])
+def _coords(kind: str, n: int, plant: Any = None, results: Sequence[SimulationResult] = (),
+            names: Sequence[str] = ()) -> list[tuple[str, str]]:
+    """``(name, unit)`` of the ``n`` states / inputs / parameters (``kind``).
+
+    Names come from ``names``, then the plant, then the first result's ``meta`` (its
+    ``{kind}_names`` / ``{kind}_units``), then ``x1..``/``u1..``/``theta1..``.
+    """
+    prefix = {"state": "x", "input": "u", "theta": "theta"}[kind]
+    meta = results[0].meta if results else {}
+    nm = list(names) or list(getattr(plant, f"{kind}_names", ()) or ()) \
+        or list(meta.get(f"{kind}_names", ()))
+    un = list(getattr(plant, f"{kind}_units", ()) or ()) or list(meta.get(f"{kind}_units", ()))
+    return [(str(nm[i]) if i < len(nm) else f"{prefix}{i + 1}",
+             str(un[i]) if i < len(un) else "") for i in range(n)]
+
+
+def _time_label(plant: Any = None) -> str:
+    """"t [s]" (or "k [samples]" for a plant without a sampling period)."""
+    return "k [samples]" if plant is not None and plant.Ts is None else "t [s]"
+
+
+# ---------------------------------------------------------------------- figure helpers
+def _figure(nrows: int = 1, ncols: int = 1, figsize=(8, 4), **kw):
+    """A constrained-layout figure outside pyplot's global manager (no backend switch)."""
+    fig = Figure(figsize=figsize, layout="constrained")
+    return fig, np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False, **kw))
+
+
+def _figure_legend(fig: Figure, ax, title: str = "") -> None:
+    """One legend below the axes with every curve of ``ax`` (the curves shared by all)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3),
+                   fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title)
+
+
+def _roughness(y: np.ndarray) -> float:
+    """Mean absolute step of a curve (noise makes it large)."""
+    d = np.diff(y[np.isfinite(y)])
+    return float(np.mean(np.abs(d))) if d.size else 0.0
+
+
+def _constant_reference(r: SimulationResult) -> bool:
+    return bool(np.allclose(r.x_ref, r.x_ref[:1], atol=1e-12, rtol=0.0))
+
+
+# ---------------------------------------------------------------------- closed loops
+def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: bool = False,
+                  *, plant: Any = None, baseline: SimulationResult | None = None) -> Figure:
+    """States (or tracking errors ``x − x_r``) of several closed loops, with the reference.
+
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+        The closed loops (each curve is labelled with ``result.label``).
+    title : str
+        Figure title (say which scenario: tracking, stabilization, ...).
+    errors : bool
+        Plot ``x − x_r`` instead of ``x`` and the reference.
+    plant : Plant, optional
+        Supplies the state names and units of the axis labels.
+    baseline : SimulationResult, optional
+        A reference run (e.g. noise-free) drawn in black on top of the others, labelled
+        "<label> (baseline)".
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Notes
+    -----
+    With several curves, smoother ones are drawn above rougher ones and every curve is
+    slightly transparent with its own line style, so a noisy run cannot hide a clean one.
+    """
+    results = list(results)
+    if not results and baseline is None:
+        raise ValueError("plot_tracking needs at least one result")
+    first = results[0] if results else baseline
+    nx = first.x.shape[1]
+    coords = _coords("state", nx, plant, [first])
+    fig, axes = _figure(nx, 1, figsize=(8, 1.7 * nx + 0.9), sharex=True)
+    axes = axes[:, 0]
+    many = len(results) + (baseline is not None) > 1
+    for i, ax in enumerate(axes):
+        ys = [(r.x[:, i] - r.x_ref[:, i]) if errors else r.x[:, i] for r in results]
+        # Smoother curves on top (higher zorder) of rougher ones.
+        order = np.argsort([-_roughness(y) for y in ys], kind="stable")
+        z = {int(j): 2.0 + 0.5 * rank / max(len(ys), 1) for rank, j in enumerate(order)}
+        # With a baseline the others are wide translucent bands under its thin black line,
+        # so neither hides the other.
+        lw, alpha = (2.2, 0.55) if baseline is not None else (1.1, 0.8 if many else 1.0)
+        for j, (r, y) in enumerate(zip(results, ys, strict=True)):
+            ax.plot(r.t, y, color=f"C{j % 10}", ls=_STYLES[j % len(_STYLES)], lw=lw,
+                    alpha=alpha, zorder=z[j], label=r.label)
+        if baseline is not None:
+            yb = baseline.x[:, i] - baseline.x_ref[:, i] if errors else baseline.x[:, i]
+            ax.plot(baseline.t, yb, color="k", lw=0.9, zorder=3.0,
+                    label=f"{baseline.label} (baseline)")
+        if errors:
+            ax.axhline(0.0, color="0.6", lw=0.6, zorder=1.0)
+        else:
+            ref_label = "set point x_e" if _constant_reference(first) else "reference x_r"
+            ax.plot(first.t, first.x_ref[:, i], color="0.25", ls=(0, (4, 2)), lw=0.9,
+                    zorder=3.1, label=ref_label)
+        name, unit = coords[i]
+        dn = display_name(name)
+        ax.set_ylabel(f"{dn} − {dn},r [{unit}]" if errors and unit else
+                      f"{dn} − {dn},r" if errors else axis_label(name, unit))
         ax.grid(alpha=0.3)
-    np.atleast_1d(axes)[0].legend(loc="upper right", fontsize=8)
-    np.atleast_1d(axes)[-1].set_xlabel("t [s]")
-    fig.suptitle(title)
-    fig.tight_layout()
+    axes[-1].set_xlabel(_time_label(plant))
+    _figure_legend(fig, axes[0], title)
     return fig
 
 
 def plot_inputs(results: Sequence[SimulationResult], u_max: float | None = None,
-                title: str = ""):
-    """Inputs with the input bounds."""
+                title: str = "", *, plant: Any = None) -> Figure:
+    """Inputs (held over each sample) with the input bounds.
+
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+    u_max : float, optional
+        Draw the bounds ``±u_max`` on every input; by default the bounds of ``plant.U``
+        (its interval hull) when a plant is given.
+    title : str
+    plant : Plant, optional
+        Supplies the input names, units and bounds.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    results = list(results)
     nu = results[0].u.shape[1]
-    fig, axes = _subplots(nu, 1, figsize=(8, 2.2 * nu), sharex=True)
-    for i, ax in enumerate(np.atleast_1d(axes)):
-        for r in results:
-            ax.plot(r.t[:-1], r.u[:, i], label=r.label)
-        if u_max is not None:
-            ax.axhline(u_max, color="r", ls="--", lw=0.8)
-            ax.axhline(-u_max, color="r", ls="--", lw=0.8)
-        ax.set_ylabel(f"u{i + 1}")
+    coords = _coords("input", nu, plant, results)
+    if u_max is not None:
+        lb, ub = -float(u_max) * np.ones(nu), float(u_max) * np.ones(nu)
+    elif plant is not None and plant.U is not None:
+        hull = plant.U.interval_hull()
+        lb, ub = np.asarray(hull.lb, float), np.asarray(hull.ub, float)
+    else:
+        lb, ub = np.full(nu, -np.inf), np.full(nu, np.inf)
+    fig, axes = _figure(nu, 1, figsize=(8, 1.9 * nu + 0.9), sharex=True)
+    axes = axes[:, 0]
+    many = len(results) > 1
+    for i, ax in enumerate(axes):
+        for j, r in enumerate(results):
+            ax.step(r.t[:-1], r.u[:, i], where="post", color=f"C{j % 10}",
+                    ls=_STYLES[j % len(_STYLES)], lw=1.1, alpha=0.8 if many else 1.0,
+                    label=r.label)
+        first = True
+        for b in (lb[i], ub[i]):
+            if np.isfinite(b):
+                ax.axhline(b, color="r", ls="--", lw=0.8,
+                           label="input bounds" if first else "_bound")
+                first = False
+        ax.set_ylabel(axis_label(*coords[i]))
         ax.grid(alpha=0.3)
-    np.atleast_1d(axes)[0].legend(fontsize=8)
-    np.atleast_1d(axes)[-1].set_xlabel("t [s]")
-    fig.suptitle(title)
-    fig.tight_layout()
+    axes[-1].set_xlabel(_time_label(plant))
+    _figure_legend(fig, axes[0], title)
     return fig
 
 
 def plot_estimates(results: Sequence[SimulationResult], names: Sequence[str] = (),
-                   title: str = ""):
-    """θ̂ against the true θ, and the estimation errors."""
+                   title: str = "", *, plant: Any = None) -> Figure:
+    """θ̂ against the true θ (left) and the estimation errors (right), one row per θ_j.
+
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+    names : sequence of str, optional
+        Parameter names (default: the plant's ``theta_names``).
+    title : str
+    plant : Plant, optional
+        Supplies the parameter names and units.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The legends name every estimate and the true values ("p5 true = 1.1").
+    """
+    results = list(results)
     p = results[0].theta_hat.shape[1]
-    fig, axes = _subplots(2, 1, figsize=(8, 5), sharex=True)
-    for r in results:
-        for j in range(p):
-            nm = names[j] if j < len(names) else f"theta{j + 1}"
-            axes[0].plot(r.t[:-1], r.theta_hat[:, j], "--", label=f"{nm} estimate ({r.label})")
-            axes[0].axhline(r.theta_true[j], color="k", lw=0.8)
-            axes[1].plot(r.t[:-1], r.theta_hat[:, j] - r.theta_true[j], label=f"{nm} error")
-    axes[0].legend(fontsize=8)
-    axes[1].legend(fontsize=8)
-    axes[1].set_xlabel("t [s]")
-    for ax in axes:
-        ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
+    if p == 0:
+        raise ValueError("plot_estimates needs a plant with parameters (ntheta >= 1)")
+    coords = _coords("theta", p, plant, results, names)
+    fig, axes = _figure(p, 2, figsize=(10, 2.3 * p + 0.8), sharex=True)
+    many = len(results) > 1
+    for j in range(p):
+        name, unit = coords[j]
+        dn = display_name(name)
+        left, right = axes[j]
+        trues: list[float] = []
+        for k, r in enumerate(results):
+            suffix = f" ({r.label})" if many else ""
+            style = dict(color=f"C{k % 10}", ls=_STYLES[k % len(_STYLES)], lw=1.2)
+            left.plot(r.t[:-1], r.theta_hat[:, j], label=f"{dn} estimate{suffix}", **style)
+            right.plot(r.t[:-1], r.theta_hat[:, j] - r.theta_true[j],
+                       label=f"{dn} error{suffix}", **style)
+            v = float(r.theta_true[j])
+            if not any(np.isclose(v, w) for w in trues):
+                trues.append(v)
+                # A line over the run (not axhline): the autoscaled limits include it.
+                left.plot(r.t[[0, -2]], [v, v], color="k", ls=(0, (4, 2)), lw=0.9,
+                          label=f"{dn} true = {v:g}")
+        right.axhline(0.0, color="0.6", lw=0.6)
+        left.set_ylabel(axis_label(name, unit))
+        right.set_ylabel(f"{dn} estimate − true [{unit}]" if unit else
+                         f"{dn} estimate − true")
+        for ax in (left, right):
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8, loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel(_time_label(plant))
+    if title:
+        fig.suptitle(title)
     return fig
 
 
-def plot_cost(results: Sequence[SimulationResult], title: str = "", optimal: bool = True):
-    """Optimal cost V_N per step (or the realized stage cost), log scale."""
-    fig, ax = _subplots(1, 1, figsize=(8, 3.5))
-    for r in results:
+def plot_cost(results: Sequence[SimulationResult], title: str = "", optimal: bool = True,
+              *, plant: Any = None) -> Figure:
+    """Optimal cost V_N per step (or the realized stage cost ℓ), log scale.
+
+    Parameters
+    ----------
+    results : sequence of SimulationResult
+    title : str
+    optimal : bool
+        The optimal cost of the MPC problem (True) or the stage cost of the true loop.
+    plant : Plant, optional
+        Only for the time axis.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The cost is dimensionless (the weights Q, R absorb the units): "[–]".
+    """
+    results = list(results)
+    fig, axes = _figure(1, 1, figsize=(8, 3.5))
+    ax = axes[0, 0]
+    for j, r in enumerate(results):
         y = r.optimal_cost if optimal else r.stage_cost
-        ax.semilogy(r.t[:-1], np.maximum(y, 1e-12), label=r.label)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("optimal cost $V_N$" if optimal else "stage cost")
+        ax.semilogy(r.t[:-1], np.maximum(y, 1e-12), color=f"C{j % 10}",
+                    ls=_STYLES[j % len(_STYLES)], lw=1.2, label=r.label)
+    ax.set_xlabel(_time_label(plant))
+    ax.set_ylabel("optimal cost $V_N$ [–]" if optimal else "stage cost ℓ(x, u) [–]")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
-    ax.set_title(title)
-    fig.tight_layout()
+    if title:
+        ax.set_title(title)
     return fig
 
 
+# ---------------------------------------------------------------------- design
 def plot_terminal_region(design, result: SimulationResult | None = None,
-                         dims: tuple[int, int] = (0, 1), title: str = ""):
-    """The 2-D section of Ω (through x_e) with a trajectory."""
-    fig, ax = _subplots(1, 1, figsize=(5, 5))
-    P = np.asarray(design.P)[np.ix_(dims, dims)]
-    # Section of the ellipsoid with the other coordinates at x_e.
-    L = np.linalg.cholesky(np.linalg.inv(P / design.alpha))
+                         dims: tuple[int, int] = (0, 1), title: str = "") -> Figure:
+    """The terminal set Ω in a plane of two states, with a closed-loop trajectory.
+
+    Ω = {x : (x − x_e)ᵀ P (x − x_e) ≤ α} is drawn as its section through x_e (the other
+    states at x_e) and, for more than two states, its projection onto the plane (where
+    the projected trajectory must be while the state is in Ω).
+
+    Parameters
+    ----------
+    design : Design
+    result : SimulationResult, optional
+        A closed loop. For a run to the equilibrium the state itself is drawn ("closed-loop
+        state"); for a moving reference the error shifted to x_e, ``x − x_r + x_e``.
+    dims : (int, int)
+        The two states of the plane.
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plant = design.plant
+    dims = (int(dims[0]), int(dims[1]))
+    fig, axes = _figure(1, 1, figsize=(6, 6))
+    ax = axes[0, 0]
+    P, alpha, x_e = np.asarray(design.P), design.alpha, np.asarray(plant.x_e)
     th = np.linspace(0, 2 * np.pi, 200)
-    pts = (L @ np.vstack([np.cos(th), np.sin(th)])).T + design.plant.x_e[list(dims)]
-    ax.plot(pts[:, 0], pts[:, 1], "g", label="Ω section")
+    circle = np.vstack([np.cos(th), np.sin(th)])
+    # Section: the 2x2 block of P; projection: the 2x2 block of P^{-1}.
+    sec = np.linalg.cholesky(np.linalg.inv(P[np.ix_(dims, dims)] / alpha))
+    ax.plot(*((sec @ circle).T + x_e[list(dims)]).T, "g", lw=1.4,
+            label="Ω section through x_e" if plant.nx > 2 else "Ω")
+    if plant.nx > 2:
+        prj = np.linalg.cholesky(alpha * np.linalg.inv(P)[np.ix_(dims, dims)])
+        ax.plot(*((prj @ circle).T + x_e[list(dims)]).T, "g--", lw=1.0,
+                label="Ω projection")
+    ax.plot(*x_e[list(dims)], "k+", ms=10, label="equilibrium x_e")
     if result is not None:
-        e = result.x - result.x_ref
-        ax.plot(e[:, dims[0]], e[:, dims[1]], "b.-", ms=2, lw=0.8, label="tracking error")
-        ax.plot(e[0, dims[0]], e[0, dims[1]], "ro", label="start")
-    names = design.plant.state_names
-    ax.set_xlabel(names[dims[0]])
-    ax.set_ylabel(names[dims[1]])
+        if _constant_reference(result) and np.allclose(result.x_ref[0], x_e, atol=1e-12):
+            pts, what = result.x, "closed-loop state"
+        else:
+            pts, what = result.x - result.x_ref + x_e, "closed-loop x − x_r + x_e"
+        ax.plot(pts[:, dims[0]], pts[:, dims[1]], "b.-", ms=2, lw=0.8, label=what)
+        d = pts - x_e
+        inside = np.flatnonzero(np.einsum("ki,ij,kj->k", d, P, d) <= alpha)
+        start_in = bool(inside.size and inside[0] == 0)
+        ax.plot(pts[0, dims[0]], pts[0, dims[1]], "ro",
+                label="start (in Ω)" if start_in else "start")
+        if inside.size and not start_in:
+            k = int(inside[0])
+            ax.plot(pts[k, dims[0]], pts[k, dims[1]], "*", color="darkorange", ms=11,
+                    label=f"enters Ω, t = {result.t[k]:.3g} s")
+    coords = _coords("state", plant.nx, plant)
+    ax.set_xlabel(axis_label(*coords[dims[0]]))
+    ax.set_ylabel(axis_label(*coords[dims[1]]))
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title)
-    fig.tight_layout()
+    _figure_legend(fig, ax)
+    if title:
+        ax.set_title(title)
     return fig
 
 
-def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int] | None = None):
-    """X, X ⊖ C_k and C_k in a 2-D plane."""
-    fig, axes = _subplots(1, 2, figsize=(10, 4.5))
+def stage_set_labels(design, stages: Iterable[int]) -> dict[int, str]:
+    """Legend labels of the tightened state sets ``design.X_tight[k]``.
+
+    The design tightens ``X ∩ W region`` when W was bounded over a region (the region
+    joins the constraints), else ``X``; the stage-0 set is that set itself (T_0 = {0}).
+    The tube is named T_k (the sound tube), or C_k (the paper's) without the remainder.
+
+    Parameters
+    ----------
+    design : Design
+    stages : iterable of int
+
+    Returns
+    -------
+    dict
+        Stage → label, e.g. ``{0: "X ∩ W region", 3: "(X ∩ W region) ⊖ T₃"}``.
+    """
+    base = "X ∩ W region" if design.W_region is not None else "X"
+    tube = "C" if design.remainder is None else "T"
+    inner = f"({base})" if "∩" in base else base
+    return {int(k): base if int(k) == 0 else f"{inner} ⊖ {tube}{str(int(k)).translate(_SUB)}"
+            for k in stages}
+
+
+def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int] | None = None,
+                   title: str = "") -> Figure:
+    """The tightened state sets (left) and the tube sections (right) in a 2-D plane.
+
+    Left: X, W's region (when W was bounded over one) and the tightened sets
+    ``(X ∩ W region) ⊖ T_k`` of the chosen stages, stage 0 being ``X ∩ W region``.
+    Right: the tube sections T_k (deviations of the true state from the nominal plan).
+    All are projections onto ``dims``.
+
+    Parameters
+    ----------
+    design : Design
+    dims : (int, int)
+        The two states of the plane (default the manipulator's velocities).
+    stages : sequence of int, optional
+        Default: about five stages from 0 to N, N included.
+    title : str
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from .tubes import Box
+
+    plant = design.plant
+    dims = (int(dims[0]), int(dims[1]))
     N = design.N
-    stages = list(range(0, N + 1, max(1, N // 4))) if stages is None else list(stages)
+    if stages is None:
+        stages = sorted(set(range(0, N + 1, max(1, N // 4))) | {N})
+    stages = [int(k) for k in stages]
+    labels = stage_set_labels(design, stages)
+    tube = "C" if design.remainder is None else "T"
+    fig, axes = _figure(1, 2, figsize=(13, 4.8))
+    left, right = axes[0]
+    plant.X.plot(left, dims=dims, fill=False, edgecolor="k", ls="--", lw=1.0, label="X")
+    region = design.W_region
+    if region is not None:
+        # Wide and light, beneath the others: visible where X ∩ region coincides with it.
+        Box(region[0].lb, region[0].ub).plot(left, dims=dims, fill=False, edgecolor="0.8",
+                                             lw=4.0, zorder=0.5, label="W region")
     for i, k in enumerate(stages):
         color = f"C{i % 10}"
-        design.X_tight[k].plot(axes[0], dims=dims, fill=False, edgecolor=color, alpha=1.0, lw=1.2,
-                               label=f"X ⊖ C_{k}")
+        design.X_tight[k].plot(left, dims=dims, fill=False, edgecolor=color, alpha=1.0,
+                               lw=1.2, label=labels[k])
         if k > 0:
-            design.tube[k].plot(axes[1], dims=dims, fill=False, edgecolor=color, alpha=1.0, lw=1.2,
-                                label=f"C_{k}")
-    for ax, t in zip(axes, ("tightened state sets", "tube cross-sections C_k"), strict=True):
-        ax.set_title(t)
-        ax.set_xlabel(design.plant.state_names[dims[0]])
-        ax.set_ylabel(design.plant.state_names[dims[1]])
-        ax.legend(fontsize=7)
+            design.tube[k].plot(right, dims=dims, fill=False, edgecolor=color, alpha=1.0,
+                                lw=1.2, label=f"{tube}{str(k).translate(_SUB)}")
+    coords = _coords("state", plant.nx, plant)
+    left.set_title("tightened state sets")
+    right.set_title(f"tube sections ${tube}_k$ (deviation from the nominal plan)")
+    left.set_xlabel(axis_label(*coords[dims[0]]))
+    left.set_ylabel(axis_label(*coords[dims[1]]))
+    dev = [f"Δ{display_name(n)}" + (f" [{u}]" if u else "") for n, u in
+           (coords[dims[0]], coords[dims[1]])]
+    right.set_xlabel(dev[0])
+    right.set_ylabel(dev[1])
+    for ax in (left, right):
+        # Outside, right of each panel: the sets fill the plane.
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax.grid(alpha=0.3)
-    fig.tight_layout()
+    if title:
+        fig.suptitle(title)
     return fig
 
 
 def save(fig, path: str | Path) -> Path:
-    """Save and close a figure."""
+    """Save a figure as PNG (110 dpi); the parent folder is created."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
+
+
+# ---------------------------------------------------------------------- markdown
+def md_escape(text: Any) -> str:
+    """Cell text safe inside a markdown table: ``|`` escaped, line breaks as spaces.
+
+    Parameters
+    ----------
+    text : any
+        Converted with ``str``.
+
+    Returns
+    -------
+    str
+    """
+    return re.sub(r"\s*[\r\n]+\s*", " ", str(text)).replace("|", r"\|")
+
+
+def markdown_table(header: Sequence[Any], rows: Iterable[Sequence[Any]]) -> str:
+    """A markdown table with every cell escaped by :func:`md_escape`.
+
+    Parameters
+    ----------
+    header : sequence
+        Column titles.
+    rows : iterable of sequences
+        One sequence of cells per row, as long as ``header``.
+
+    Returns
+    -------
+    str
+        The table's lines joined with newlines (no trailing newline).
+    """
+    header = list(header)
+    lines = ["| " + " | ".join(md_escape(h) for h in header) + " |",
+             "|" + "---|" * len(header)]
+    for row in rows:
+        row = list(row)
+        if len(row) != len(header):
+            raise ValueError(f"a row has {len(row)} cells, the header {len(header)}")
+        lines.append("| " + " | ".join(md_escape(c) for c in row) + " |")
+    return "\n".join(lines)

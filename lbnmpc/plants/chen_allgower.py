@@ -46,5 +46,6 @@ def chen_allgower(Ts: float = 0.1, theta_nominal: float = 0.5, *,
         X=Box(-state_limit * np.ones(2), state_limit * np.ones(2)),
         U=Box(np.array([-input_limit]), np.array([input_limit])),
         name="chen_allgower",
-        theta_names=("mu",),
+        # A unitless benchmark: no state_units / input_units / theta_units.
+        state_names=("x1", "x2"), input_names=("u1",), theta_names=("mu",),
     )

@@ -42,6 +42,11 @@ def two_link_manipulator(Ts: float = 0.01, theta_nominal: Sequence[float] = (0.6
                          torque_limit: float = 5.0) -> Plant:
     """The paper's manipulator, Euler-discretized as eq. (49), θ = (p5, p7) unknown.
 
+    States ``(q1, q2, q1_dot, q2_dot)`` [rad, rad, rad/s, rad/s] (the paper's q3, q4 are
+    the joint velocities q̇1, q̇2), inputs the joint torques ``(tau1, tau2)`` [N·m],
+    parameters ``p5`` [N·m·s/rad] (viscous friction of joint 2) and ``p7`` [N·m] (its
+    Coulomb-like ``tanh`` friction).
+
     Parameters
     ----------
     Ts : float
@@ -62,7 +67,7 @@ def two_link_manipulator(Ts: float = 0.01, theta_nominal: Sequence[float] = (0.6
         |q̇1|, |q̇2| ≤ this [rad/s]: four times the reference speed 0.25 rad/s. The model
         error z(x)(θ − θ0) grows with |q̇2|, so this choice scales W directly.
     torque_limit : float
-        |u1|, |u2| ≤ this [N·m]; the paper's U = [−5, 5]².
+        |τ1|, |τ2| ≤ this [N·m]; the paper's U = [−5, 5]².
     """
     if theta_box is not None and not isinstance(theta_box, Box):
         theta_box = Box(np.asarray(theta_box[0], float), np.asarray(theta_box[1], float))
@@ -75,7 +80,11 @@ def two_link_manipulator(Ts: float = 0.01, theta_nominal: Sequence[float] = (0.6
         X=Box(-qv, qv),
         U=Box(-torque_limit * np.ones(2), torque_limit * np.ones(2)),
         name="two_link_manipulator",
-        state_names=("q1", "q2", "q3", "q4"),
-        input_names=("u1", "u2"),
+        state_names=("q1", "q2", "q1_dot", "q2_dot"),
+        input_names=("tau1", "tau2"),
         theta_names=("p5", "p7"),
+        state_units=("rad", "rad", "rad/s", "rad/s"),
+        input_units=("N·m", "N·m"),
+        # p5 multiplies q̇2 in the friction (N·m per rad/s), p7 multiplies tanh q̇2.
+        theta_units=("N·m·s/rad", "N·m"),
     )

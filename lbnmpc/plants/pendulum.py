@@ -21,6 +21,9 @@ def pendulum(Ts: float = 0.05, theta_nominal: float = 0.35, *, theta_true: float
              ) -> Plant:
     """The pendulum, Euler-discretized with ``Ts``.
 
+    States ``(q, q_dot)`` [rad, rad/s], input ``u`` [rad/s²], parameter ``damping``
+    [1/s].
+
     Parameters
     ----------
     Ts : float
@@ -46,7 +49,8 @@ def pendulum(Ts: float = 0.05, theta_nominal: float = 0.35, *, theta_true: float
         X=Box(np.array([-angle_limit, -rate_limit]), np.array([angle_limit, rate_limit])),
         U=Box(np.array([-input_limit]), np.array([input_limit])),
         name="pendulum", state_names=("q", "q_dot"), input_names=("u",),
-        theta_names=("damping",))
+        theta_names=("damping",), state_units=("rad", "rad/s"), input_units=("rad/s²",),
+        theta_units=("1/s",))
 
 
 def boundary_reference(plant: Plant, n_steps: int, horizon: int = 0, *, amplitude: float = 1.6,
