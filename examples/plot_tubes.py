@@ -1,4 +1,4 @@
-"""Tubes of the paper's manipulator in the (q3, q4) = (q̇1, q̇2) plane.
+"""Tubes of the paper's manipulator in the (q̇1, q̇2) plane.
 
 Left: the tube gain K_tube = dlqr(A, B, I, 10 I) (gentle), box W. Middle: the terminal
 gain dlqr(A, B, 3000 I, I) of the paper's weights, box W, with the mRPI outer bound C_∞.
@@ -60,8 +60,8 @@ def main(out: str = "plot_tubes.png") -> None:
         print(f"{title}: offsets_x at N {T.offsets_x[N, :4]}, offsets_u at N "
               f"{T.offsets_u[N, :2]}, margins at N {T.margins[N]}")
         ax.set_title(f"{title}\nN = {N}, spectral radius {rho:.4f}", fontsize=10)
-        ax.set_xlabel("q3 = q̇1 [rad/s]")
-        ax.set_ylabel("q4 = q̇2 [rad/s]")
+        ax.set_xlabel("q̇1 [rad/s]")
+        ax.set_ylabel("q̇2 [rad/s]")
         ax.set_aspect("equal")
         ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()

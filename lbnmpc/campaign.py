@@ -388,8 +388,10 @@ class CampaignResult:
         if "wall_s" in s:
             rows.append(("campaign wall time [s] (computed runs)",
                          f"{g(s['wall_s'])} ({s.get('n_computed')})"))
-        lines = ["# Campaign summary", "", "| quantity | value |", "|---|---|"]
-        lines += [f"| {k} | {v} |" for k, v in rows]
+        from .plotting import markdown_table
+
+        lines = ["# Campaign summary", "",
+                 markdown_table(("quantity", "value"), rows).rstrip("\n")]
         lines += ["", f"seed {c.get('seed')}, θ drawn in the plant's box, disturbance "
                       f"scale {c.get('disturbance_scale')} of the slack of W, noise std "
                       f"{c.get('noise_std')}, x0 spread {c.get('x0_spread')}."]
@@ -778,7 +780,9 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         X, U = d.plant.X.interval_hull(), d.plant.U.interval_hull()
         worst = dict(worst, X_lb=X.lb, X_ub=X.ub, U_lb=U.lb, U_ub=U.ub,
                      state_names=np.array(d.plant.state_names),
-                     input_names=np.array(d.plant.input_names))
+                     input_names=np.array(d.plant.input_names),
+                     state_units=np.array(d.plant.state_units),
+                     input_units=np.array(d.plant.input_units))
     config = dict(config, seed=int(seed))
     result = CampaignResult(records=recs, summary=summary, worst=worst, out_dir=out,
                             config=config)

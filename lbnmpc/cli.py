@@ -173,8 +173,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     m = r.metrics()
     (out / "metrics.json").write_text(json.dumps(m, indent=2))
-    lines = ["| metric | value |", "|---|---|"] + [f"| {k} | {v} |" for k, v in m.items()]
-    (out / "metrics.md").write_text("\n".join(lines) + "\n")
+    table = plotting.markdown_table(("metric", "value"), m.items())
+    (out / "metrics.md").write_text(table)
     # Titles name the scenario: a stabilization run is not "tracking".
     tracking = args.scenario == "tracking"
     what = "tracking the paper's reference" if tracking else "stabilization to x_e"
@@ -191,7 +191,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if plant.ntheta:
         plotting.save(plotting.plot_estimates([r], title=f"{head}: parameter estimates",
                                               plant=plant), out / "estimates.png")
-    print("\n".join(lines))
+    print(table)
     line = _guarantee_line(r, m)
     if line is not None:
         sys.stdout.flush()

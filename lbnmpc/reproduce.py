@@ -67,7 +67,8 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
     design = design_from_spec(spec, progress=progress)
     design.save(out / "design.lbn")
     (out / "design.md").write_text(design.summary() + "\n")
-    plotting.save(plotting.plot_tightened(design), out / "tightened_sets.png")
+    plotting.save(plotting.plot_tightened(design, title="Tightened state sets and tube "
+                                          "sections"), out / "tightened_sets.png")
     t_design = time.perf_counter() - t0
     say = print if progress else (lambda *a, **k: None)
     runs: dict[str, SimulationResult] = {}
@@ -94,24 +95,28 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
 
     R = runs
     figs = {
-        "fig2_tracking.png": plotting.plot_tracking([R["nolearn"], R["lbnmpc"]],
-                                                    "Fig. 2: tracking with/without learning"),
-        "fig3_errors.png": plotting.plot_tracking([R["nolearn"], R["lbnmpc"]],
-                                                  "Fig. 3: tracking errors", errors=True),
-        "fig4_estimates.png": plotting.plot_estimates([R["lbnmpc"]], plant.theta_names,
-                                                      "Fig. 4: estimates of p5, p7"),
-        "fig5_inputs.png": plotting.plot_inputs([R["lbnmpc"]], 5.0, "Fig. 5: inputs"),
-        "fig6_cost.png": plotting.plot_cost([R["lbnmpc"]], "Fig. 6: optimal cost"),
-        "fig7_noise.png": plotting.plot_tracking([R["lbnmpc"], R["noise1"], R["noise3"]],
-                                                 "Fig. 7: velocity noise (noise-free first)",
-                                                 errors=True),
+        "fig2_tracking.png": plotting.plot_tracking(
+            [R["nolearn"], R["lbnmpc"]], "Fig. 2: tracking with/without learning", plant=plant),
+        "fig3_errors.png": plotting.plot_tracking(
+            [R["nolearn"], R["lbnmpc"]], "Fig. 3: tracking errors", errors=True, plant=plant),
+        "fig4_estimates.png": plotting.plot_estimates(
+            [R["lbnmpc"]], title="Fig. 4: estimates of p5, p7", plant=plant),
+        "fig5_inputs.png": plotting.plot_inputs([R["lbnmpc"]], title="Fig. 5: inputs",
+                                                plant=plant),
+        "fig6_cost.png": plotting.plot_cost([R["lbnmpc"]], "Fig. 6: optimal cost",
+                                            plant=plant),
+        "fig7_noise.png": plotting.plot_tracking(
+            [R["noise1"], R["noise3"]], "Fig. 7: tracking errors under velocity noise",
+            errors=True, plant=plant, baseline=R["lbnmpc"]),
         "fig8_stabilization.png": plotting.plot_terminal_region(
-            design, R["stabilize"], (0, 2), "Fig. 8: stabilization and Ω (q1, q3)"),
-        "fig9_comparison.png": plotting.plot_tracking([R["lbnmpc"], R["ampc"], R["nmpc"]],
-                                                      "Fig. 9: LBNMPC vs AMPC vs NMPC",
-                                                      errors=True),
-        "fig10_cost.png": plotting.plot_cost([R["lbnmpc"], R["ampc"], R["nmpc"]],
-                                             "Fig. 10: realized stage cost", optimal=False),
+            design, R["stabilize"], (0, 2),
+            "Fig. 8: stabilization from the paper's x0 and Ω (q1, q̇1)"),
+        "fig9_comparison.png": plotting.plot_tracking(
+            [R["lbnmpc"], R["ampc"], R["nmpc"]], "Fig. 9: LBNMPC vs AMPC vs NMPC",
+            errors=True, plant=plant),
+        "fig10_cost.png": plotting.plot_cost(
+            [R["lbnmpc"], R["ampc"], R["nmpc"]], "Fig. 10: realized stage cost",
+            optimal=False, plant=plant),
     }
     for name, fig in figs.items():
         plotting.save(fig, out / name)
@@ -330,23 +335,17 @@ def _claims(design, R: dict[str, SimulationResult], m: dict[str, dict[str, Any]]
     return c
 
 
-def _cell(text: str) -> str:
-    """A markdown table cell: pipes escaped, no line breaks."""
-    return str(text).replace("|", "\\|").replace("\n", " ")
-
-
 def claims_markdown(claims: list[Claim], metrics: dict[str, dict[str, Any]]) -> str:
     """The claims table (claim, criterion, steps, value, verdict) and a metrics table."""
     lines = ["| figure | claim of the paper | our criterion | steps | measured | holds |",
              "|---|---|---|---|---|---|"]
     for c in claims:
-        lines.append("| " + " | ".join(_cell(v) for v in (c.figure, c.claim, c.criterion,
-                                                           c.steps, c.value, c.verdict))
-                     + " |")
+        cells = (c.figure, c.claim, c.criterion, c.steps, c.value, c.verdict)
+        lines.append("| " + " | ".join(plotting.md_escape(v) for v in cells) + " |")
     lines += ["", "| run | total cost | state viol. | input viol. | fallbacks | "
               "hard-feasible from | median solve [ms] |", "|---|---|---|---|---|---|---|"]
     for v in metrics.values():
-        lines.append(f"| {_cell(v['label'])} | {v['total_cost']:.6g} | "
+        lines.append(f"| {plotting.md_escape(v['label'])} | {v['total_cost']:.6g} | "
                      f"{v['state_violations']} | {v['input_violations']} | {v['fallbacks']} | "
                      f"{v['first_hard_feasible_step']} | {v['solve_time_median_ms']:.2f} |")
     return "\n".join(lines) + "\n"

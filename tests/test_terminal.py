@@ -346,10 +346,10 @@ def test_x_e_outside_X_names_the_facet(arm, arm_lqr):
 
 def test_alpha_zero_on_facet_names_it(arm, arm_lqr):
     X = Box(np.array([-1, -1, -1, 0.0]), np.ones(4))
-    with pytest.raises(ValueError, match=r"on the boundary of X at facet 'X: q4 >= 0'.*α = 0"):
+    with pytest.raises(ValueError, match=r"on the boundary of X at facet 'X: q2_dot >= 0'.*α = 0"):
         terminal_level(arm, arm_lqr.P, arm_lqr.K, Q_ARM, R_ARM, X=X)
     U = Box(np.array([-5.0, 0.0]), np.array([5.0, 5.0]))
-    with pytest.raises(ValueError, match=r"u_e .* on the boundary of U at facet 'U: u2 >= 0'"):
+    with pytest.raises(ValueError, match=r"u_e .* on the boundary of U at facet 'U: tau2 >= 0'"):
         terminal_level(arm, arm_lqr.P, arm_lqr.K, Q_ARM, R_ARM, U=U)
 
 

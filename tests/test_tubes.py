@@ -283,7 +283,7 @@ def test_empty_tightening_names_constraint_stage_and_shortfall(arm, arm_design):
     assert isinstance(err, ValueError)
     assert err.kind == "input" and 1 <= err.stage <= 7
     assert f"U ⊖ K C_{err.stage}" in msg and f"stage k={err.stage}" in msg
-    assert "u1" in err.constraints and "input u1 (coordinate 0)" in msg
+    assert "tau1" in err.constraints and "input tau1 (coordinate 0)" in msg
     hw = tube[err.stage].support(np.array([K[0], -K[0]]))
     assert err.shortfall == pytest.approx(hw.sum() - 10, rel=1e-9)
     assert f"short by {err.shortfall:.6g}" in msg
@@ -291,7 +291,7 @@ def test_empty_tightening_names_constraint_stage_and_shortfall(arm, arm_design):
         assert knob in msg
     # A state constraint fails first when the state box is the tight one.
     X = Box.symmetric([np.pi / 2, np.pi / 2, 0.05, 1.0])
-    with pytest.raises(EmptyTighteningError, match=r"X ⊖ C_\d.*state q3 \(coordinate 2\)"):
+    with pytest.raises(EmptyTighteningError, match=r"X ⊖ C_\d.*state q1_dot \(coordinate 2\)"):
         tighten(X, arm.U, arm_design["K_tube"], reachable_tube(
             A + B @ arm_design["K_tube"], W, 7), state_names=arm.state_names)
 
