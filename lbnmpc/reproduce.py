@@ -126,6 +126,13 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
         "design_seconds": t_design,
         "total_seconds": time.perf_counter() - t0,
         "design": {"alpha": design.alpha, "W_halfwidths": design.W.radius.tolist(),
+                   "remainder_halfwidths": (None if design.remainder is None
+                                            else design.remainder.radius.tolist()),
+                   "binding": None if design.terminal.level is None
+                   else design.terminal.level.binding,
+                   "binding_facet": None if design.terminal.level is None
+                   else design.terminal.level.binding_facet,
+                   "tau": design.terminal.tau,
                    "checks": design.diagnostics.get("checks", {})},
         "metrics": metrics,
         "claims": [dict(c.__dict__, verdict=c.verdict) for c in claims],
