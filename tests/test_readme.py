@@ -44,3 +44,27 @@ def test_readme_binding_campaign_matches_its_results_file():
     assert (f"{mut['runs_with_state_violation']} / {mut['runs']} runs leave X (margin "
             f"{mut['min_state_margin']:.2g})".replace("-", "−") in sec)
     assert res["guarantee_held"] and res["binding"] and res["mutation_caught"]
+
+
+def test_readme_generated_blocks_match_their_files():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "update_readme_results", ROOT / "examples" / "update_readme_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for name, path in mod.BLOCKS.items():
+        begin, end = mod.block(name)
+        inside = README.split(begin, 1)[1].split(end, 1)[0].strip()
+        assert inside == mod.first_table(path.read_text()).strip(), (
+            f"README block {name} differs from {path.name}: run "
+            f"python examples/update_readme_results.py")
+    assert mod.render(README) == README
+
+
+def test_readme_design_numbers_match_the_reproduce_summary():
+    import json
+
+    d = json.loads((ROOT / "docs" / "results" / "reproduce" / "summary.json").read_text())
+    alpha = d["design"]["alpha"]
+    assert f"α = {alpha:.4g}" in README
