@@ -23,7 +23,8 @@ def campaign_table() -> str:
     """The LBNMPC-vs-AMPC table from the two campaigns' ``summary.json``."""
     import json
 
-    s = {v: json.loads((RESULTS / "campaign_manipulator" / v / "summary.json").read_text())
+    folder = RESULTS / "campaign_manipulator"
+    s = {v: json.loads((folder / v / "summary.json").read_text())["summary"]
          for v in ("lbnmpc", "ampc")}
 
     def runs(d, key):
