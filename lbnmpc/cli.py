@@ -1,16 +1,274 @@
-"""The ``lbnmpc`` command line: design, verify, simulate, reproduce, campaign."""
+"""The ``lbnmpc`` command line: design, verify, simulate, reproduce, campaign.
+
+One error path for every subcommand (:func:`main`): a user error — a bad option, spec,
+design file or output path — is one line ``error: <what and where>`` on stderr and exit
+code 2; anything else is an internal error and keeps its traceback (exit code 1). Output
+paths are checked before the long work starts and every file is written atomically
+(:mod:`lbnmpc._atomic`). The exit codes are listed in :data:`EXIT_CODES_EPILOG`.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import re
 import sys
+import textwrap
+import time
 import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, TextIO
 
 import numpy as np
 
+from ._atomic import OutputPathError, atomic_path, check_output_dir, check_output_file
+from ._atomic import write_text as _write_text
 from .mpc.solvers import SOLVERS as SOLVER_CHOICES
+
+#: Exit code of a user error (bad option, spec, design file or output path).
+EXIT_USAGE = 2
+#: Exit code of ``lbnmpc simulate`` when the true state or input left X or U.
+EXIT_VIOLATED = 3
+#: Exit code of ``lbnmpc design`` when the design failed its own checks (nothing written).
+EXIT_CHECKS_FAILED = 4
+#: Exit code after Ctrl-C (128 + SIGINT, the shell's convention).
+EXIT_INTERRUPTED = 130
+#: Exit code when stdout was closed early (``lbnmpc verify d.lbn | head``): 128 + SIGPIPE.
+EXIT_BROKEN_PIPE = 141
+
+#: Checks of ``Design.diagnostics["checks"]`` that report a property instead of
+#: certifying the file: ``robust_terminal`` (Lemma 1's robust terminal conditions) fails
+#: on the paper's manipulator by construction (see the README); it is printed, never a
+#: failure of ``lbnmpc design``.
+REPORTED_PROPERTIES = frozenset({"robust_terminal"})
+
+#: The scenario names: ``stabilize`` is documented; ``regulation`` (the campaign's old
+#: name) is accepted by ``simulate`` and ``campaign`` for one release.
+SCENARIO_ALIASES = {"regulation": "stabilize"}
+
+#: Set this environment variable to 1 to get the traceback of user errors as well.
+TRACEBACK_ENV = "LBNMPC_TRACEBACK"
+
+EXIT_CODES_EPILOG = f"""\
+exit codes (every subcommand):
+  0    success
+  1    internal error (a bug: the traceback is printed); `verify`: a check failed
+  2    user error: bad option, spec, design file or output path -- one line
+       "error: <what and where>" on stderr, nothing written
+  3    `simulate`: the true state or input violated X or U
+  4    `design`: the design failed its own checks; nothing written
+       (--allow-failed-checks writes it and exits 0)
+  130  interrupted (Ctrl-C); `campaign`: the finished runs are saved, rerun the same
+       command to resume
+  141  stdout was closed early (e.g. `lbnmpc verify design.lbn | head`)
+
+Output paths are checked before any long computation; files are written atomically
+(a temporary file in the same folder, then renamed), so no half-written file is left.
+Progress is redrawn in place only on a terminal; a log gets one plain line per stage.
+{TRACEBACK_ENV}=1 prints the traceback of user errors too."""
+
+#: The exit codes of ``lbnmpc simulate``, shown by its ``--help``.
+SIMULATE_EPILOG = (
+    "exit codes: 0 ok; 1 internal error; 2 user error (bad arguments, spec or design "
+    "file); 3 the true state or input violated X or U. Steps without the tube guarantee "
+    "(no feasible plan of the tightened problem, or a state slack used) are counted in "
+    "metrics.json "
+    "(steps_without_guarantee) and announced by a one-line warning on stderr.")
+
+
+class UsageError(ValueError):
+    """A user error found by the command line itself (exit code 2, one line)."""
+
+
+# --------------------------------------------------------------------------- parsing
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the epilog's layout and appends ``(default: ...)`` to every option with
+    a meaningful default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if ("%(default)" in text or not action.option_strings or default is None
+                or default is False or default is argparse.SUPPRESS):
+            return text
+        shown = " ".join(map(str, default)) if isinstance(default, list | tuple) \
+            else str(default)
+        return f"{text} (default: {shown.replace('%', '%%')})"
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line and which reads ``-1e-3`` as a number.
+
+    argparse takes ``-1e-3`` for an option (``expected one argument``); here any
+    negative number, in any notation, is a value, so the option's own check can say
+    what is wrong with it.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+
+    def error(self, message: str):  # noqa: D401 - argparse's hook
+        """One line ``error: <prog>: <message>`` on stderr, exit code 2."""
+        sys.stderr.write(f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+        sys.exit(EXIT_USAGE)
+
+
+def _para(text: str) -> str:
+    """A help paragraph wrapped for the raw-layout formatter."""
+    return textwrap.fill(text, 79, break_on_hyphens=False)
+
+
+def _int_at_least(low: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got "
+                                             f"{text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def _jobs(text: str) -> int:
+    """An argparse type: worker processes, >= 1 or -1 (one per CPU)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1 or -1, got "
+                                         f"{text!r}") from None
+    if value < 1 and value != -1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, or -1 for one per CPU; got {value}")
+    return value
+
+
+def _nonneg_float(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
+    return value
+
+
+_POSITIVE = _int_at_least(1)
+_NONNEG = _int_at_least(0)
+
+
+def _scenario(name: str) -> str:
+    """The documented scenario name of ``name`` (a note on stderr for an alias)."""
+    if name in SCENARIO_ALIASES:
+        new = SCENARIO_ALIASES[name]
+        print(f"note: --scenario {name} is deprecated and will be removed; it is the same "
+              f"as --scenario {new}", file=sys.stderr)
+        return new
+    return name
+
+
+# --------------------------------------------------------------------------- output
+def _save_figure(fig, path: Path) -> Path:
+    """:func:`lbnmpc.plotting.save`, atomically (temporary name, then renamed)."""
+    from . import plotting
+
+    with atomic_path(path) as tmp:
+        plotting.save(fig, tmp)
+    return path
+
+
+class _PlainProgress:
+    """A stand-in for a non-terminal stderr: ``\\r``-redrawn progress lines collapse.
+
+    A terminal shows only the text after the last carriage return of a line; a log
+    file keeps every redraw. This stream writes what a terminal would end up showing:
+    each progress line once, when it is finished (its newline), plus — for a long
+    stage — its current state at most every ``interval`` seconds.
+    """
+
+    def __init__(self, stream: TextIO, interval: float = 60.0) -> None:
+        self._stream = stream
+        self._line = ""
+        self._interval = interval
+        self._last = time.monotonic()
+
+    def write(self, text: str) -> int:
+        for part in re.split(r"(\r\n|\r|\n)", text):
+            if part in ("\n", "\r\n"):
+                self._stream.write(self._line + "\n")
+                self._line = ""
+            elif part == "\r":
+                now = time.monotonic()
+                if self._line.strip() and now - self._last >= self._interval:
+                    self._stream.write(self._line + "\n")
+                    self._last = now
+                self._line = ""
+            else:
+                self._line += part
+        return len(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+    def close_line(self) -> None:
+        """Write a pending unfinished line (at the end of the command)."""
+        if self._line:
+            self._stream.write(self._line + "\n")
+            self._line = ""
+        self._stream.flush()
+
+    def isatty(self) -> bool:
+        return False
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
+@contextmanager
+def _progress_for_logs() -> Iterator[None]:
+    """On a non-terminal stderr, collapse ``\\r`` progress into plain lines."""
+    original = sys.stderr
+    if original is None or original.isatty():
+        yield
+        return
+    plain = _PlainProgress(original)
+    sys.stderr = plain
+    try:
+        yield
+    finally:
+        sys.stderr = original
+        plain.close_line()
+
+
+# --------------------------------------------------------------------------- design
+def _failed_checks(d) -> list[str]:
+    """The design's own checks that failed, as ``name (label, value v)``; the reported
+    properties (:data:`REPORTED_PROPERTIES`, and anything named a report) excluded."""
+    failed = []
+    for name, val in d.diagnostics.get("checks", {}).items():
+        if name in REPORTED_PROPERTIES or "report" in name:
+            continue
+        holds = val.get("holds") if isinstance(val, dict) else val
+        if holds is not None and not holds:
+            if isinstance(val, dict):
+                value = val.get("value")
+                vtxt = "" if value is None else f", value {value:.4g}"
+                failed.append(f"{name} ({val.get('label', '?')}{vtxt})")
+            else:
+                failed.append(name)
+    return failed
 
 
 def _cmd_design(args: argparse.Namespace) -> int:
@@ -18,30 +276,42 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from .spec import design_from_spec, load_spec
 
     spec = load_spec(args.spec)
+    out = check_output_file(args.output, "-o/--output")
+    report = Path(args.report) if args.report else out.with_name(out.stem + "_report")
+    check_output_dir(report, "--report")
     d = design_from_spec(spec, progress=not args.quiet)
-    out = d.save(args.output)
-    report = Path(args.report) if args.report else out.with_suffix("").with_name(
-        out.stem + "_report")
-    report.mkdir(parents=True, exist_ok=True)
-    (report / "design.md").write_text(d.summary() + "\n")
-    dims = (2, 3) if d.plant.nx >= 4 else (0, 1)
-    plotting.save(plotting.plot_tightened(d, dims=dims), report / "tightened_sets.png")
-    names = d.plant.state_names
-    plotting.save(plotting.plot_terminal_region(d, None, (0, 1),
-                                                f"Ω in ({names[0]}, {names[1]})"),
-                  report / f"terminal_{names[0]}_{names[1]}.png")
+    failed = _failed_checks(d)
     print(d.summary())
+    if failed and not args.allow_failed_checks:
+        sys.stdout.flush()
+        print(f"error: the design failed {len(failed)} of its checks: {'; '.join(failed)}; "
+              f"nothing written (--allow-failed-checks writes it anyway)", file=sys.stderr)
+        return EXIT_CHECKS_FAILED
+    report.mkdir(parents=True, exist_ok=True)
+    _write_text(report / "design.md", d.summary() + "\n")
+    dims = (2, 3) if d.plant.nx >= 4 else (0, 1)
+    _save_figure(plotting.plot_tightened(d, dims=dims), report / "tightened_sets.png")
+    names = d.plant.state_names
+    _save_figure(plotting.plot_terminal_region(d, None, (0, 1),
+                                               f"Ω in ({names[0]}, {names[1]})"),
+                 report / f"terminal_{names[0]}_{names[1]}.png")
+    d.save(out)  # last: a design file exists only with its report
     print(f"\nwrote {out} and {report}/")
+    if failed:
+        sys.stdout.flush()
+        print(f"warning: written although {len(failed)} checks failed "
+              f"(--allow-failed-checks): {'; '.join(failed)}", file=sys.stderr)
     return 0
 
 
+# --------------------------------------------------------------------------- verify
 def _cmd_verify(args: argparse.Namespace) -> int:
     from .design import Design
     from .terminal import constraint_level, robust_terminal
     from .tubes import Box, sample_error_dynamics, sample_model_errors
 
-    if args.samples < 1:
-        raise ValueError(f"--samples must be >= 1, got {args.samples}: a check of 0 "
+    if args.samples < 1:  # argparse refuses it; kept for direct callers of the handler
+        raise UsageError(f"--samples must be >= 1, got {args.samples}: a check of 0 "
                          f"samples proves nothing")
     d = Design.load(args.design)
     n = args.samples
@@ -54,9 +324,11 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
     inv = d.terminal.verify_invariance(d.plant, n_samples=n, seed=args.seed,
                                        U=d.U_tight[d.N])
+    # Printed with the convention of every margin: >= 0 holds (the report stores
+    # V_f(x+)/α − 1, <= 0 holds).
     check("terminal invariance (nominal, under κ_f)", inv.passed,
           f"sampled ({inv.n_samples} points, {inv.n_starts} NLP starts)",
-          f"worst V_f(x+)/α − 1 = {inv.worst_margin:.3g} (<= 0 holds)")
+          f"smallest margin 1 − V_f(x+)/α = {-inv.worst_margin:.3g} (>= 0 holds)")
     region = d.W_region
     if region is not None and d.plant.ntheta:
         w = sample_model_errors(d.plant, region[0], region[1], d.plant.theta_box, d.plant.D,
@@ -79,7 +351,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         check(f"error dynamics (model error + remainder) in {what}",
               excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
               f"sampled ({n} points, gaps at the vertices of their hull)",
-              f"largest excess {excess:.3g}")
+              f"largest excess {excess:.3g} (0 holds)")
     try:
         alpha_i = constraint_level(d.P, d.K, X=d.X_tight[d.N], U=d.U_tight[d.N],
                                    x_e=d.plant.x_e, u_e=d.plant.u_e)[0]
@@ -110,18 +382,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     return 0
 
 
-#: Exit code of ``lbnmpc simulate`` when the true state or input left X or U.
-EXIT_VIOLATED = 3
-
-#: The exit codes of ``lbnmpc simulate``, shown by its ``--help``.
-SIMULATE_EPILOG = (
-    "exit codes: 0 ok; 1 internal error; 2 user error (bad arguments, spec or design "
-    "file); 3 the true state or input violated X or U. Steps without the tube guarantee "
-    "(no feasible plan of the tightened problem, or a state slack used) are counted in "
-    "metrics.json "
-    "(steps_without_guarantee) and announced by a one-line warning on stderr.")
-
-
+# --------------------------------------------------------------------------- simulate
 def _guarantee_line(r, m: dict) -> str | None:
     """The one-line stderr warning of a run without the guarantee or with violations."""
     n_bad, sv, iv = m["steps_without_guarantee"], m["state_violations"], m["input_violations"]
@@ -146,52 +407,52 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     """Run one closed loop; exit 3 when the true state or input violated X or U.
 
     Writes ``metrics.json``, ``metrics.md`` and the plots to ``--out`` and prints the
-    metrics table; a run with steps without the tube guarantee, or with violations,
-    also gets one warning line on stderr (the controller's own
-    :class:`~lbnmpc.mpc.GuaranteeLostWarning` is folded into it).
+    metrics table and where it wrote them; a run with steps without the tube
+    guarantee, or with violations, also gets one warning line on stderr (the
+    controller's own :class:`~lbnmpc.mpc.GuaranteeLostWarning` is folded into it).
     """
     from . import plotting
     from .design import Design
     from .mpc import GuaranteeLostWarning
     from .spec import simulate_from_spec
 
+    scenario = _scenario(args.scenario)
     d = Design.load(args.design)
     plant = d.plant
-    if (args.steps is not None and args.steps < 1) or args.noise < 0:
-        print("error: --steps must be >= 1 and --noise >= 0", file=sys.stderr)
-        return 2
-    if args.scenario == "tracking" and plant.nx != 4:
-        print("error: --scenario tracking is the manipulator's reference; use stabilize",
-              file=sys.stderr)
-        return 2
+    if scenario == "tracking" and plant.nx != 4:
+        raise UsageError(f"--scenario tracking is the manipulator's reference; use "
+                         f"--scenario stabilize for {plant.name}")
+    out = check_output_dir(args.out, "--out")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GuaranteeLostWarning)  # reported below, one line
-        r = simulate_from_spec(d, args.scenario, variant=args.controller, noise=args.noise,
+        r = simulate_from_spec(d, scenario, variant=args.controller, noise=args.noise,
                                steps=args.steps, solver=args.solver, seed=args.seed,
                                progress=True)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     m = r.metrics()
-    (out / "metrics.json").write_text(json.dumps(m, indent=2))
+    _write_text(out / "metrics.json", json.dumps(m, indent=2))
     table = plotting.markdown_table(("metric", "value"), m.items())
-    (out / "metrics.md").write_text(table)
+    _write_text(out / "metrics.md", table)
     # Titles name the scenario: a stabilization run is not "tracking".
-    tracking = args.scenario == "tracking"
+    tracking = scenario == "tracking"
     what = "tracking the paper's reference" if tracking else "stabilization to x_e"
     head = f"{args.controller.upper()}, {what}"
-    plotting.save(plotting.plot_tracking([r], f"{head}: states", plant=plant),
-                  out / "states.png")
-    plotting.save(plotting.plot_tracking(
-        [r], f"{head}: {'tracking errors x − x_r' if tracking else 'deviation x − x_e'}",
-        errors=True, plant=plant), out / "errors.png")
-    plotting.save(plotting.plot_inputs([r], title=f"{head}: inputs", plant=plant),
-                  out / "inputs.png")
-    plotting.save(plotting.plot_cost([r], f"{head}: optimal cost", plant=plant),
-                  out / "cost.png")
+    figures = {
+        "states.png": plotting.plot_tracking([r], f"{head}: states", plant=plant),
+        "errors.png": plotting.plot_tracking(
+            [r], f"{head}: {'tracking errors x − x_r' if tracking else 'deviation x − x_e'}",
+            errors=True, plant=plant),
+        "inputs.png": plotting.plot_inputs([r], title=f"{head}: inputs", plant=plant),
+        "cost.png": plotting.plot_cost([r], f"{head}: optimal cost", plant=plant),
+    }
     if plant.ntheta:
-        plotting.save(plotting.plot_estimates([r], title=f"{head}: parameter estimates",
-                                              plant=plant), out / "estimates.png")
+        figures["estimates.png"] = plotting.plot_estimates(
+            [r], title=f"{head}: parameter estimates", plant=plant)
+    for name, fig in figures.items():
+        _save_figure(fig, out / name)
     print(table)
+    print(f"wrote metrics.json, metrics.md and {len(figures)} plots "
+          f"({', '.join(figures)}) to {out}/")
     line = _guarantee_line(r, m)
     if line is not None:
         sys.stdout.flush()
@@ -199,28 +460,69 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_VIOLATED if (m["state_violations"] or m["input_violations"]) else 0
 
 
+# --------------------------------------------------------------------------- reproduce
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
 
+    check_output_dir(args.out, "--out")
     reproduce(args.out, args.spec, steps=args.steps, progress=True)
     print(f"figures and claims.md written to {args.out}/")
     return 0
 
 
+# --------------------------------------------------------------------------- campaign
+def _saved_runs(out: Path) -> int:
+    """Successful runs in ``out/runs.jsonl`` (what a rerun resumes from)."""
+    done: set[int] = set()
+    try:
+        with open(out / "runs.jsonl", encoding="utf-8") as fh:
+            for line in fh:
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line cut by the interrupt
+                if isinstance(rec, dict) and "index" in rec and not rec.get("failed"):
+                    done.add(int(rec["index"]))
+    except OSError:
+        return 0
+    return len(done)
+
+
 def _cmd_campaign(args: argparse.Namespace) -> int:
     try:
-        from .campaign import campaign
+        from . import campaign as campaign_mod
     except ImportError as exc:  # pragma: no cover
-        print(f"error: campaigns are not available: {exc}", file=sys.stderr)
-        return 2
+        raise UsageError(f"campaigns are not available: {exc}") from exc
     from .design import Design
 
+    scenario = _scenario(args.scenario)
+    # The library's name of the stabilization scenario (kept: resumable folders compare it).
+    lib_scenarios = getattr(campaign_mod, "SCENARIOS", ("tracking", "regulation"))
+    if scenario == "stabilize" and "stabilize" not in lib_scenarios:
+        scenario = "regulation"
+    out = check_output_dir(args.out, "--out")
     d = Design.load(args.design)
-    res = campaign(d, args.runs, seed=args.seed, variant=args.controller,
-                   n_jobs=args.jobs, backend="dask" if args.scheduler else "loky",
-                   scheduler=args.scheduler, out_dir=args.out, n_steps=args.steps,
-                   scenario=args.scenario, solver=args.solver,
-                   x0_spread=args.x0_spread if len(args.x0_spread) > 1 else args.x0_spread[0])
+    locked = getattr(campaign_mod, "CampaignLockedError", None)
+    spread = args.x0_spread if len(args.x0_spread) > 1 else args.x0_spread[0]
+    try:
+        res = campaign_mod.campaign(
+            d, args.runs, seed=args.seed, variant=args.controller, n_jobs=args.jobs,
+            backend="dask" if args.scheduler else "loky", scheduler=args.scheduler,
+            out_dir=out, n_steps=args.steps, scenario=scenario, solver=args.solver,
+            x0_spread=spread)
+    except KeyboardInterrupt as exc:
+        n = getattr(exc, "n_saved", None)
+        n = _saved_runs(out) if n is None else int(n)
+        sys.stdout.flush()
+        print(f"interrupted: {n} of {args.runs} runs saved in {out}; rerun the same command "
+              f"to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except ValueError as exc:  # the campaign's option checks (before anything is written)
+        raise UsageError(f"campaign: {exc}") from exc
+    except Exception as exc:
+        if locked is not None and isinstance(exc, locked):
+            raise UsageError(str(exc)) from exc
+        raise
     print(res.to_markdown())
     s = res.summary
     if s.get("runs_without_guarantee"):
@@ -228,86 +530,185 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
               f"without the tube guarantee ({s['steps_without_guarantee']} steps in all); "
               f"{s['runs_with_state_violation']} runs violated X, "
               f"{s['runs_with_input_violation']} U", file=sys.stderr)
+    if s.get("n_failed"):
+        print(f"warning: {s['n_failed']} runs failed (listed in {out}/summary.md); rerun "
+              f"the same command to retry them", file=sys.stderr)
     return 0
 
 
+# --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (also used to render ``--help``)."""
-    p = argparse.ArgumentParser(
-        prog="lbnmpc", description="Learning-based nonlinear MPC with convex tubes: offline "
-        "design from a TOML spec, verification, closed-loop simulation, the paper's "
-        "experiments.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = _Parser(
+        prog="lbnmpc", description=_para(
+            "Learning-based nonlinear MPC with convex tubes: offline design from a TOML "
+            "spec, verification, closed-loop simulation, the paper's experiments."),
+        epilog=EXIT_CODES_EPILOG)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    d = sub.add_parser("design", help="run the offline stage of a spec into a design file")
+    d = sub.add_parser("design", help="run the offline stage of a spec into a design file",
+                       epilog=_para(
+                           f"exit codes: 0 written; 2 user error; {EXIT_CHECKS_FAILED} the "
+                           "design failed its own checks (listed on stderr; nothing written "
+                           "unless --allow-failed-checks). The robust terminal conditions "
+                           "of Lemma 1 are reported, not counted as a failure."))
     d.add_argument("spec", help="TOML spec (see examples/two_link.toml)")
     d.add_argument("-o", "--output", default="design.lbn", help="design file to write")
-    d.add_argument("--report", default=None, help="report folder (default <output>_report)")
+    d.add_argument("--report", default=None,
+                   help="report folder (default: the output's name without its suffix + "
+                   "'_report', e.g. -o design.lbn writes design_report/)")
+    d.add_argument("--allow-failed-checks", action="store_true",
+                   help=f"write the design even when its checks fail (exit 0, the failed "
+                   f"checks listed on stderr) instead of writing nothing and exiting "
+                   f"{EXIT_CHECKS_FAILED}")
     d.add_argument("--quiet", action="store_true", help="no per-stage timing lines")
     d.set_defaults(func=_cmd_design)
 
-    v = sub.add_parser("verify", help="re-check a saved design; exit code 1 on any failure")
+    v = sub.add_parser("verify", help="re-check a saved design; exit code 1 on any failure",
+                       epilog=_para(
+                           "exit codes: 0 every check passed; 1 a check failed; 2 user "
+                           "error (bad option or design file). Margins are printed with the "
+                           "convention >= 0 holds."))
     v.add_argument("design", help="design file (.lbn)")
-    v.add_argument("--samples", type=int, default=20000,
-                   help="samples per sampled check, >= 1 (default: %(default)s)")
-    v.add_argument("--seed", type=int, default=0, help="random seed")
+    v.add_argument("--samples", type=_POSITIVE, default=20000,
+                   help="samples per sampled check, >= 1")
+    v.add_argument("--seed", type=_NONNEG, default=0, help="random seed, >= 0")
     v.set_defaults(func=_cmd_verify)
 
     s = sub.add_parser("simulate", help="closed loop of a design, with plots and metrics",
-                       epilog=SIMULATE_EPILOG)
+                       epilog=_para(SIMULATE_EPILOG))
     s.add_argument("design", help="design file (.lbn)")
-    s.add_argument("--scenario", choices=("tracking", "stabilize"), default="tracking",
-                   help="the paper's moving reference, or stabilization to x_e")
+    s.add_argument("--scenario", choices=("tracking", "stabilize", *SCENARIO_ALIASES),
+                   default="tracking", metavar="{tracking,stabilize}",
+                   help="the paper's moving reference, or stabilization to x_e "
+                   "('regulation' is a deprecated alias of stabilize)")
     s.add_argument("--controller", choices=("lbnmpc", "nmpc", "ampc"), default="lbnmpc",
                    help="LBNMPC (cost on the learned, constraints on the nominal model), "
                    "NMPC (nominal only), AMPC (learned model for both)")
     s.add_argument("--solver", choices=SOLVER_CHOICES, default=None,
                    help="NLP solver (default: the spec's simulation.solver)")
-    s.add_argument("--noise", type=float, default=0.0,
-                   help="std of Gaussian noise on the measured velocities")
-    s.add_argument("--steps", type=int, default=None, help="samples (default from the spec)")
-    s.add_argument("--seed", type=int, default=0, help="noise seed")
-    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--noise", type=_nonneg_float, default=0.0,
+                   help="std of Gaussian noise on the measured velocities, >= 0")
+    s.add_argument("--steps", type=_POSITIVE, default=None,
+                   help="samples, >= 1 (default: the spec's simulation.steps)")
+    s.add_argument("--seed", type=_NONNEG, default=0, help="noise seed, >= 0")
+    s.add_argument("--out", required=True,
+                   help="output folder (created; metrics.json, metrics.md, plots)")
     s.set_defaults(func=_cmd_simulate)
 
     r = sub.add_parser("reproduce", help="all experiments of the paper's Section 4")
     r.add_argument("--out", default="results", help="output folder")
     r.add_argument("--spec", default=None, help="spec (default: the built-in two_link.toml)")
-    r.add_argument("--steps", type=int, default=None, help="samples per run (default spec)")
+    r.add_argument("--steps", type=_POSITIVE, default=None,
+                   help="samples per run, >= 1 (default: the spec's simulation.steps)")
     r.set_defaults(func=_cmd_reproduce)
 
-    c = sub.add_parser("campaign", help="Monte Carlo closed loops over θ, disturbances, x0")
+    c = sub.add_parser("campaign", help="Monte Carlo closed loops over θ, disturbances, x0",
+                       epilog=_para(
+                           "exit codes: 0 done; 2 user error (bad option or design file, or "
+                           "the output folder is in use by another campaign); 130 "
+                           "interrupted: the finished runs are saved in --out and the same "
+                           "command resumes."))
     c.add_argument("design", help="design file (.lbn)")
-    c.add_argument("--runs", type=int, default=100, help="number of closed loops")
-    c.add_argument("--jobs", type=int, default=1, help="local worker processes")
+    c.add_argument("--runs", type=_POSITIVE, default=100, help="number of closed loops")
+    c.add_argument("--jobs", type=_jobs, default=1,
+                   help="local worker processes (-1: one per CPU)")
     c.add_argument("--scheduler", default=None, help="Dask scheduler address (a cluster)")
-    c.add_argument("--controller", choices=("lbnmpc", "nmpc", "ampc"), default="lbnmpc")
-    c.add_argument("--steps", type=int, default=300, help="samples per run")
-    c.add_argument("--scenario", choices=("tracking", "regulation"), default="tracking",
-                   help="the paper's moving reference, or regulation to x_e")
+    c.add_argument("--controller", choices=("lbnmpc", "nmpc", "ampc"), default="lbnmpc",
+                   help="controller variant")
+    c.add_argument("--steps", type=_POSITIVE, default=300, help="samples per run")
+    c.add_argument("--scenario", choices=("tracking", "stabilize", *SCENARIO_ALIASES),
+                   default="tracking", metavar="{tracking,stabilize}",
+                   help="the paper's moving reference, or stabilization to x_e "
+                   "('regulation' is a deprecated alias of stabilize)")
     c.add_argument("--solver", choices=SOLVER_CHOICES, default="ipopt", help="NLP solver")
-    c.add_argument("--x0-spread", type=float, nargs="+", default=[0.02],
+    c.add_argument("--x0-spread", type=_nonneg_float, nargs="+", default=[0.02],
                    help="half-widths of the box around x_r(0) the initial states are drawn "
                    "in (one value, or one per state)")
-    c.add_argument("--seed", type=int, default=0, help="campaign seed")
+    c.add_argument("--seed", type=_NONNEG, default=0, help="campaign seed, >= 0")
     c.add_argument("--out", required=True, help="output folder (resumable)")
     c.set_defaults(func=_cmd_campaign)
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``lbnmpc`` command."""
+# --------------------------------------------------------------------------- errors
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def _raised_by_lbnmpc(exc: BaseException) -> bool:
+    """Was ``exc`` raised by lbnmpc's own code (an argument check), not by a library
+    it calls (numpy's 'negative dimensions are not allowed' is a missing check: a bug)?"""
+    tb = exc.__traceback__
+    if tb is None:
+        return False
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    try:
+        return Path(tb.tb_frame.f_code.co_filename).resolve().is_relative_to(_PACKAGE_DIR)
+    except (OSError, ValueError):
+        return False
+
+
+def _user_error(exc: BaseException, args: argparse.Namespace | None) -> str | None:
+    """The one-line message of a user error, or None for an internal error."""
+    from .design import DesignFileError
     from .spec import SpecError
 
-    args = build_parser().parse_args(argv)
+    if isinstance(exc, SpecError):
+        msg = str(exc)
+        spec = getattr(args, "spec", None)
+        if spec is not None and str(spec) not in msg:
+            msg = f"spec {spec}: {msg}"
+        return msg
+    if isinstance(exc, UsageError | DesignFileError | OutputPathError):
+        return str(exc)
+    if isinstance(exc, OSError):  # the file system: missing, permissions, full disk, ...
+        if exc.filename is not None:
+            where = f"{exc.filename}" + (f" -> {exc.filename2}" if exc.filename2 else "")
+            return f"{where}: {exc.strerror or exc}"
+        return exc.strerror if exc.errno is not None and exc.strerror else str(exc)
+    if isinstance(exc, ValueError) and _raised_by_lbnmpc(exc):
+        return str(exc)
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``lbnmpc`` command.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit code (see :data:`EXIT_CODES_EPILOG`): a user error is one line
+        ``error: ...`` on stderr and 2; an internal error propagates with its
+        traceback (exit code 1).
+    """
     try:
-        return int(args.func(args))
-    except SpecError as exc:
-        print(f"error in spec: {exc}", file=sys.stderr)
-        return 2
-    except (FileNotFoundError, ValueError, TypeError, KeyError) as exc:
-        print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 2
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a one-line argument error (2)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    try:
+        with _progress_for_logs():
+            return int(args.func(args))
+    except KeyboardInterrupt:
+        sys.stdout.flush()
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # stdout closed early (``| head``): not an error to report
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes it
+        return EXIT_BROKEN_PIPE
+    except Exception as exc:
+        msg = _user_error(exc, args)
+        if msg is None or os.environ.get(TRACEBACK_ENV) == "1":
+            raise
+        sys.stdout.flush()
+        print("error: " + " ".join(msg.split()), file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":  # pragma: no cover

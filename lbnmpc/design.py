@@ -25,6 +25,7 @@ with Python's shortest round-trip repr and CasADi functions with
 
 from __future__ import annotations
 
+import errno
 import gzip
 import json
 import time
@@ -35,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._atomic import write_bytes
 from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
 from .plant import Plant
@@ -54,9 +56,16 @@ from .tubes import (
 )
 
 FORMAT = "lbnmpc-design"
+#: The longest horizon :func:`design` accepts: the tube, the tightened sets and the
+#: NLP grow with N (N = 1000 takes seconds to design; N = 100000 would run for hours).
+MAX_HORIZON = 1000
 FORMAT_VERSION = 2
 #: Older versions still read (version 1 had no remainder: R = 0, gaps from W alone).
 READABLE_VERSIONS = (1, 2)
+
+
+class DesignFileError(ValueError):
+    """A design file that cannot be read: not gzip, truncated, not JSON, wrong format."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -223,25 +232,84 @@ class Design:
             gaps=tuple(set_from_dict(d) for d in data.get("gaps", [])))
 
     def save(self, path: str | Path) -> Path:
-        """Write the design to ``path`` (gzip JSON, conventionally ``.lbn``)."""
+        """Write the design to ``path`` (gzip JSON, conventionally ``.lbn``), atomically.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file; its folder is created if missing. The document is written to a
+            temporary file in that folder and moved onto ``path`` with :func:`os.replace`,
+            so ``path`` is either the old file or the complete new one, never a part.
+
+        Returns
+        -------
+        Path
+            ``path``.
+
+        Raises
+        ------
+        IsADirectoryError
+            When ``path`` is an existing folder.
+        OSError
+            When the folder cannot be created or written.
+        """
         path = Path(path)
+        if path.is_dir():
+            raise IsADirectoryError(errno.EISDIR, "is a folder; give a file name such as "
+                                    "design.lbn", str(path))
         path.parent.mkdir(parents=True, exist_ok=True)
-        with gzip.open(path, "wt", encoding="utf-8") as fh:
-            json.dump(self.to_dict(), fh)
-        return path
+        # mtime=0: the bytes depend on the design only.
+        data = gzip.compress(json.dumps(self.to_dict()).encode("utf-8"), mtime=0)
+        return write_bytes(path, data)
 
     @classmethod
     def load(cls, path: str | Path) -> Design:
-        """Read a design written by :meth:`save`."""
+        """Read a design written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or Path
+            A ``.lbn`` file.
+
+        Returns
+        -------
+        Design
+
+        Raises
+        ------
+        FileNotFoundError
+            When ``path`` does not exist.
+        DesignFileError
+            When it is a folder, not gzip, truncated, not JSON, or not a design of a
+            readable format version (the message names the file and what is wrong).
+        """
         path = Path(path)
         if not path.exists():
-            raise FileNotFoundError(f"design file {path} does not exist")
+            raise FileNotFoundError(errno.ENOENT, "design file does not exist", str(path))
+        if path.is_dir():
+            raise DesignFileError(f"{path} is a folder, not a design file (.lbn)")
         try:
             with gzip.open(path, "rt", encoding="utf-8") as fh:
                 data = json.load(fh)
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{path} is not a readable lbnmpc design file: {exc}") from exc
-        return cls.from_dict(data)
+        except PermissionError:
+            raise
+        except (OSError, EOFError, ValueError) as exc:
+            # OSError: not gzip (BadGzipFile) or a bit flip (CRC); EOFError: truncated;
+            # ValueError: JSONDecodeError, UnicodeDecodeError.
+            what = ("truncated (the compressed stream ends early)"
+                    if isinstance(exc, EOFError) else str(exc))
+            raise DesignFileError(f"{path} is not a readable lbnmpc design file: "
+                                  f"{what}") from exc
+        if not isinstance(data, dict):
+            raise DesignFileError(f"{path} is not an lbnmpc design file (a JSON "
+                                  f"{type(data).__name__}, not a design document)")
+        try:
+            return cls.from_dict(data)
+        except ValueError as exc:  # from_dict's own checks name what is wrong
+            raise DesignFileError(f"{path}: {exc}") from exc
+        except (KeyError, TypeError, IndexError) as exc:
+            raise DesignFileError(f"{path} is not a valid lbnmpc design file (damaged or "
+                                  f"edited: {type(exc).__name__}: {exc})") from exc
 
     def summary(self) -> str:
         """A short human-readable summary (markdown)."""
@@ -321,7 +389,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     Q, R : array_like
         Stage weights (scalars and vectors become diagonals).
     N : int
-        Horizon, >= 1.
+        Horizon, ``1 <= N <= MAX_HORIZON`` (1000); a bool is refused.
     tau : float, optional
         τ of eq. (8), > 0. Default ``0.01 λ_min(Q)`` (or 1e-6 for a singular Q): the
         decrease condition (ii) needs the slack τ|x|² to dominate the cubic remainder of
@@ -379,8 +447,11 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
 
     if not isinstance(plant, Plant):
         raise TypeError(f"plant must be a lbnmpc.Plant, got {type(plant).__name__}")
-    if not isinstance(N, int | np.integer) or N < 1:
-        raise ValueError(f"N must be an integer >= 1, got {N!r}")
+    if isinstance(N, bool) or not isinstance(N, int | np.integer):
+        raise ValueError(f"N must be an integer (the horizon; a bool is not one), got {N!r}")
+    if not 1 <= N <= MAX_HORIZON:
+        raise ValueError(f"N must be between 1 and {MAX_HORIZON} (the horizon; the tube and "
+                         f"the NLP grow with it), got {N}")
     if plant.X is None or plant.U is None:
         raise ValueError("the plant needs state and input sets X and U for a design; build "
                          "it with X=..., U=...")

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from . import plotting
+from ._atomic import atomic_path, check_output_dir, write_text
 from .simulation import SimulationResult
 from .spec import default_spec_path, design_from_spec, load_spec, simulate_from_spec
 from .terminal import reference_decrease
@@ -58,17 +59,49 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
               progress: bool = True) -> dict[str, Any]:
     """Run the paper's experiments; write PNG figures, ``claims.md`` and ``summary.json``.
 
-    Returns the summary (metrics per run, claims, timings).
+    Parameters
+    ----------
+    out : str or Path
+        Output folder (created if missing).
+    spec_path : str or Path, optional
+        The spec; default the built-in ``two_link.toml``.
+    steps : int, optional
+        Samples per tracking run (>= 1); default the spec's ``simulation.steps``.
+    progress : bool
+        Print a line per stage.
+
+    Returns
+    -------
+    dict
+        The summary (metrics per run, claims, timings).
+
+    Raises
+    ------
+    ValueError
+        When ``steps`` is not an integer >= 1 (checked before anything is computed or
+        written).
+    OutputPathError
+        When ``out`` cannot be a writable folder (checked before any work).
+    SpecError
+        When the spec is refused.
+
+    Notes
+    -----
+    Every file is written atomically (a temporary file in ``out`` moved onto its name),
+    so an interrupted run leaves complete files only.
     """
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if steps is not None and (isinstance(steps, bool)
+                              or not isinstance(steps, int | np.integer) or steps < 1):
+        raise ValueError(f"steps must be an integer >= 1 (samples per run), got {steps!r}")
+    out = check_output_dir(out)
     spec = load_spec(spec_path or default_spec_path())
     t0 = time.perf_counter()
     design = design_from_spec(spec, progress=progress)
+    out.mkdir(parents=True, exist_ok=True)
     design.save(out / "design.lbn")
-    (out / "design.md").write_text(design.summary() + "\n")
-    plotting.save(plotting.plot_tightened(design, title="Tightened state sets and tube "
-                                          "sections"), out / "tightened_sets.png")
+    write_text(out / "design.md", design.summary() + "\n")
+    _save_figure(plotting.plot_tightened(design, title="Tightened state sets and tube "
+                                         "sections"), out / "tightened_sets.png")
     t_design = time.perf_counter() - t0
     say = print if progress else (lambda *a, **k: None)
     runs: dict[str, SimulationResult] = {}
@@ -119,7 +152,7 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
             optimal=False, plant=plant),
     }
     for name, fig in figs.items():
-        plotting.save(fig, out / name)
+        _save_figure(fig, out / name)
     metrics = {k: r.metrics() for k, r in R.items()}
     claims = _claims(design, R, metrics)
     summary = {
@@ -137,10 +170,16 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
         "metrics": metrics,
         "claims": [dict(c.__dict__, verdict=c.verdict) for c in claims],
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
-    (out / "claims.md").write_text(claims_markdown(claims, metrics))
+    write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
+    write_text(out / "claims.md", claims_markdown(claims, metrics))
     say(claims_markdown(claims, metrics))
     return summary
+
+
+def _save_figure(fig, path: Path) -> None:
+    """:func:`lbnmpc.plotting.save` to a temporary name, then moved onto ``path``."""
+    with atomic_path(path) as tmp:
+        plotting.save(fig, tmp)
 
 
 def _stabilize(design, spec: dict[str, Any], T: int) -> SimulationResult:

@@ -7,7 +7,9 @@ A spec has three tables::
                   W_region_x, W_region_u, terminal_method, verify, verify_samples, seed
     [simulation]  steps, x0, solver, soft, penalty, integrator, seed
 
-Every error names the key path (``design.Q``) and what is allowed.
+Every error names the key path (``design.Q``) and what is allowed. ``design.N`` is an
+integer (a bool is refused) in ``1 .. 1000`` (:data:`lbnmpc.design.MAX_HORIZON`); every
+number must be finite (TOML's ``inf`` and ``nan`` are refused).
 
 Sets (``plant.theta_box``, ``design.W_region_x``, ``design.W_region_u``) have one form,
 an inline table of a lower and an upper vector, one entry per component::
@@ -29,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from .design import MAX_HORIZON
 from .mpc.solvers import SOLVERS
 from .plant import Plant
 from .plants import chen_allgower, two_link_manipulator
@@ -193,6 +196,20 @@ def _check_table(table: Any, path: str, allowed: dict[str, Any]) -> dict[str, An
     return dict(table)
 
 
+def _check_finite(table: dict[str, Any], path: str) -> None:
+    """Every number of ``table`` (and of its lists) is finite; TOML allows inf and nan.
+
+    Sets are skipped (:func:`_check_set` checks them and names the component).
+    """
+    for key, val in table.items():
+        if f"{path}.{key}" in SET_KEYS:
+            continue
+        vals = val if isinstance(val, list) else [val]
+        for v in vals:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise SpecError(f"{path}.{key}: must be finite, got {val!r}")
+
+
 def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
     """Validate a spec dictionary (as read from TOML) and return it normalized.
 
@@ -238,14 +255,17 @@ def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
     design = _check_table(data.get("design", {}), "design", DESIGN_KEYS)
     if "N" not in design:
         raise SpecError("design.N: missing (the prediction horizon, an integer >= 1)")
-    if design["N"] < 1:
-        raise SpecError(f"design.N: must be >= 1, got {design['N']}")
+    if not 1 <= design["N"] <= MAX_HORIZON:
+        raise SpecError(f"design.N: must be between 1 and {MAX_HORIZON} (the prediction "
+                        f"horizon; the tube and the NLP grow with it), got {design['N']}")
+    _check_finite(design, "design")
     for spec_path, vector in SET_KEYS.items():
         table, key = spec_path.split(".")
         holder = plant if table == "plant" else design
         if key in holder:
             holder[key] = _check_set(holder[key], spec_path, components[vector])
     sim = _check_table(data.get("simulation", {}), "simulation", SIMULATION_KEYS)
+    _check_finite(sim, "simulation")
     if "steps" in sim and sim["steps"] < 1:
         raise SpecError(f"simulation.steps: must be >= 1, got {sim['steps']}")
     if "penalty" in sim and not sim["penalty"] > 0:
@@ -374,7 +394,23 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
     except SpecError:
         raise
     except ValueError as exc:
-        raise SpecError(f"design: {exc}") from exc
+        raise SpecError(f"design: {_spec_hint(str(exc), d)}") from exc
+
+
+def _spec_hint(msg: str, design: dict[str, Any]) -> str:
+    """Say which spec keys move a library error whose advice names no spec key."""
+    if msg.endswith("choose another K"):
+        # A spec has no K: the terminal gain is the LQR (or LMI) gain of Q and R.
+        q = design.get("Q", 1.0)
+        zero = np.all(np.asarray(q, float) == 0)
+        why = ("design.Q = 0 weights no state, so the LQR gain does not stabilize the "
+               "linearization" if zero else
+               "the LQR gain of design.Q, design.R does not stabilize the linearization "
+               "(a state that Q does not weight is left unstabilized)")
+        return (msg[: -len("choose another K")].rstrip("; ") + f"; the terminal gain K "
+                f"comes from design.Q and design.R: {why}; make design.Q positive definite "
+                f"(e.g. Q = 1.0) or set design.terminal_method = \"lmi\"")
+    return msg
 
 
 def default_spec_path() -> Path:

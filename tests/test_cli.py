@@ -104,9 +104,14 @@ def test_second_plant_through_the_cli(tmp_path, capsys):
                     'W_region_x = { lower = [-0.5, -0.5], upper = [0.5, 0.5] }\n'
                     'W_region_u = { lower = [-1.0], upper = [1.0] }\n'
                     '[simulation]\nstabilize_x0 = [0.2, -0.2]\n')
-    assert main(["design", str(spec), "-o", str(tmp_path / "ca.lbn"), "--quiet"]) == 0
     # With the remainder off the paper's tube misses the error dynamics of this bilinear
-    # plant, and verify says so (exit 1) — the check that makes remainder=False visible.
+    # plant: design refuses to write it (exit 4) unless told to, and verify says so
+    # (exit 1) — the check that makes remainder=False visible.
+    assert main(["design", str(spec), "-o", str(tmp_path / "ca.lbn"), "--quiet"]) == 4
+    assert "error_dynamics_in_W_plus_R" in capsys.readouterr().err
+    assert not (tmp_path / "ca.lbn").exists()
+    assert main(["design", str(spec), "-o", str(tmp_path / "ca.lbn"), "--quiet",
+                 "--allow-failed-checks"]) == 0
     assert main(["verify", str(tmp_path / "ca.lbn"), "--samples", "2000"]) == 1
     assert "FAIL — sampled" in capsys.readouterr().out
     assert main(["simulate", str(tmp_path / "ca.lbn"), "--scenario", "stabilize", "--steps",
