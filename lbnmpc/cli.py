@@ -254,7 +254,7 @@ def _progress_for_logs() -> Iterator[None]:
 
 # --------------------------------------------------------------------------- design
 def _failed_checks(d) -> list[str]:
-    """The design's own checks that failed, as ``name (label, value v)``; the reported
+    """The design's own checks that failed, as ``name (label, margin m)``; the reported
     properties (:data:`REPORTED_PROPERTIES`, and anything named a report) excluded."""
     failed = []
     for name, val in d.diagnostics.get("checks", {}).items():
@@ -263,8 +263,8 @@ def _failed_checks(d) -> list[str]:
         holds = val.get("holds") if isinstance(val, dict) else val
         if holds is not None and not holds:
             if isinstance(val, dict):
-                value = val.get("value")
-                vtxt = "" if value is None else f", value {value:.4g}"
+                value = val.get("margin", val.get("value"))
+                vtxt = "" if value is None else f", margin {value:.4g} (>= 0 holds)"
                 failed.append(f"{name} ({val.get('label', '?')}{vtxt})")
             else:
                 failed.append(name)

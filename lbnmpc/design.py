@@ -344,8 +344,8 @@ class Design:
         for key, val in self.diagnostics.get("checks", {}).items():
             if isinstance(val, dict):
                 verdict = "holds" if val.get("holds") else "FAILS"
-                value = val.get("value")
-                vtxt = "" if value is None else f", value {value:.4g}"
+                value = val.get("margin")
+                vtxt = "" if value is None else f", margin {value:.4g} (>= 0 holds)"
                 lines.append(f"* check {key}: {verdict} — {val.get('label', '?')}{vtxt}")
             else:  # files written before checks carried labels
                 lines.append(f"* check {key}: {val} (unlabelled)")
@@ -575,8 +575,9 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         checks = _verify(plant, term, wb, et, tg, A_K, Kt, X_con, U_con, int(N),
                          verify_samples, seed, certify)
         stage("verification", t0)
-    checks["robust_terminal"] = _check(rob.holds, rob.label, rob.alpha_needed,
-                                       alpha=rob.alpha, epsilon=rob.epsilon,
+    checks["robust_terminal"] = _check(rob.holds, rob.label, rob.alpha - rob.alpha_needed,
+                                       alpha=rob.alpha, alpha_needed=rob.alpha_needed,
+                                       epsilon=rob.epsilon,
                                        beta=rob.beta, sampled_worst=rob.sampled_worst,
                                        input_margin=rob.input_margin,
                                        alpha_shrunk_from=alpha_shrunk_from)
@@ -595,10 +596,12 @@ def _hull(S: Box | HPolytope) -> Box:
     return S if isinstance(S, Box) else S.interval_hull()
 
 
-def _check(holds: bool, label: str, value: float | None = None, **extra: Any
+def _check(holds: bool, label: str, margin: float | None = None, **extra: Any
            ) -> dict[str, Any]:
+    """One labelled check. ``margin`` follows the one convention of the package: ``>= 0``
+    holds (the room left), ``< 0`` fails (by how much)."""
     return {"holds": bool(holds), "label": label,
-            "value": None if value is None else float(value), **extra}
+            "margin": None if margin is None else float(margin), **extra}
 
 
 def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
@@ -608,23 +611,25 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
     inv = term.verify_invariance(plant, n_samples=n, seed=seed, U=tg.U[N])
     checks["terminal_invariance"] = _check(
         inv.passed, f"sampled ({inv.n_samples} points, {inv.n_starts} starts)",
-        inv.worst_margin, sign="<= 0 holds (V_f(x+)/α − 1)")
+        -inv.worst_margin, meaning="1 − max V_f(x+)/α")
     lvl = term.level
     if lvl is not None:
         checks["terminal_decrease"] = _check(
             True, f"sampled ({lvl.n_points} points per level, {lvl.n_starts} starts)",
-            lvl.worst_value)
+            -lvl.worst_value, meaning="−max of the decrease function (ii) on Ω")
     if certify:
         from .terminal import certify_decrease
 
         cert = certify_decrease(plant, term.P, term.K, term.Q, term.R, term.alpha,
                                 term.x_e, term.u_e)
         checks["terminal_decrease_certificate"] = _check(
-            cert.certified, cert.label, cert.worst_upper_bound, seconds=cert.seconds)
+            cert.certified, cert.label, -cert.worst_upper_bound, seconds=cert.seconds,
+            meaning="−(certified upper bound of the decrease function on Ω)")
     if wb is not None:
         val = wb.validate(plant, n=n, seed=seed + 1)
         checks["W_covers_samples"] = _check(val.all_inside, f"sampled ({val.n} points)",
-                                            val.worst_excess, sign="0 holds (excess)")
+                                            -val.worst_excess,
+                                            meaning="−(largest excess of a sample over W)")
         checks["W_bound"] = _check(
             True, "certified (interval arithmetic, outward rounding)" if wb.certified
             else f"sampled/optimized ({wb.n_samples} samples, {wb.n_starts} starts)")
@@ -636,8 +641,10 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
     excess = float(max(np.max(np.maximum(w - Wt.ub, Wt.lb - w)), 0.0))
     checks["error_dynamics_in_W_plus_R"] = _check(
         excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
-        f"sampled ({n} points, gaps at vertices)", excess, sign="0 holds (excess)")
+        f"sampled ({n} points, gaps at vertices)", -excess,
+        meaning="−(largest excess of a sample over W ⊕ R)")
     margins = np.asarray(tg.margins)
     checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
-                                          float(margins.min()))
+                                          float(margins.min()),
+                                          meaning="smallest room left in a tightened set")
     return checks
