@@ -52,13 +52,14 @@ def _as_box(value: Any, p: int) -> Box:
 class EstimatorBase:
     """Common machinery; subclasses implement :meth:`_learn`.
 
-    Timing convention of :meth:`update`
-    ----------------------------------
-    Call ``est.update(x(0))`` once with the first measurement, then once per sample
-    ``est.update(x(k), u(k−1))`` with the newly measured state and the input that was
-    held over the interval that ended with that measurement (the one applied at the
-    previous call). The estimator keeps ``x(k−1)`` itself and evaluates ``f0`` and ``z`` at
-    ``(x(k−1), u(k−1))``. A closed loop therefore reads::
+    Notes
+    -----
+    Timing convention of :meth:`update`: call ``est.update(x(0))`` once with the first
+    measurement, then once per sample ``est.update(x(k), u(k−1))`` with the newly
+    measured state and the input that was held over the interval that ended with that
+    measurement (the one applied at the previous call). The estimator keeps ``x(k−1)``
+    itself and evaluates ``f0`` and ``z`` at ``(x(k−1), u(k−1))``. A closed loop
+    therefore reads::
 
         est.update(x)
         for k in range(N):

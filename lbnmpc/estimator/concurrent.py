@@ -237,6 +237,7 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
 
     @property
     def stack_size(self) -> int:
+        """Number of samples in the history stack."""
         return self.stack.size
 
     @property

@@ -249,6 +249,7 @@ class NumpyRegression:
         self._pending = None
 
     def clone(self) -> NumpyRegression:
+        """A copy with its own evaluator buffers and filter states."""
         import copy
 
         new = object.__new__(NumpyRegression)
@@ -262,14 +263,17 @@ class NumpyRegression:
         return self.clone()
 
     def reset(self) -> None:
+        """Forget everything; the next sample must go to :meth:`start`."""
         self._filt.reset()
         self._x_prev = None
 
     def start(self, x0: NDArray[np.float64]) -> None:
+        """Take the first measurement ``x(0)`` (see :meth:`RegressionFilter.start`)."""
         self._filt.start(x0)
         self._x_prev = x0
 
     def propose(self, x: NDArray[np.float64], u: NDArray[np.float64], theta=None):
+        """Evaluate the sample (pure): ``(z_f, β, z_f'z_f, z_f'β, None, None)``."""
         f0p, zp = self._eval(self._x_prev, u)
         xf, zf, ff, beta = self._filt.propose(x, f0p, zp)
         chk = float(xf.sum()) + float(zf.sum()) + float(ff.sum())
@@ -279,6 +283,7 @@ class NumpyRegression:
         return zf, beta, zf.T @ zf, zf.T @ beta, None, None
 
     def commit(self) -> None:
+        """Store what :meth:`propose` computed."""
         x, xf, zf, ff, beta = self._pending
         self._filt.commit(xf, zf, ff, beta)
         self._x_prev = x
@@ -297,13 +302,33 @@ class NumpyRegression:
         """Unused here (no fused update)."""
 
     def novelty_screen(self) -> None:
+        """Unused here (the stack computes the screen itself): None."""
         return None
 
-    k = property(lambda self: self._filt.k)
-    zf = property(lambda self: self._filt.zf)
-    beta = property(lambda self: self._filt.beta)
-    xf = property(lambda self: self._filt.xf)
-    ff = property(lambda self: self._filt.ff)
+    @property
+    def k(self) -> int:
+        """Index of the latest sample (-1 before :meth:`start`)."""
+        return self._filt.k
+
+    @property
+    def zf(self) -> NDArray[np.float64]:
+        """``z_f(k)`` of the latest sample."""
+        return self._filt.zf
+
+    @property
+    def beta(self) -> NDArray[np.float64]:
+        """``β(k)`` of the latest sample."""
+        return self._filt.beta
+
+    @property
+    def xf(self) -> NDArray[np.float64]:
+        """``x_f(k+1)`` after the latest sample."""
+        return self._filt.xf
+
+    @property
+    def ff(self) -> NDArray[np.float64]:
+        """``f_f(k)`` of the latest sample."""
+        return self._filt.ff
 
 
 class FusedRegression:
@@ -409,6 +434,7 @@ class FusedRegression:
         self._th_new = self._th[:p]
 
     def clone(self) -> FusedRegression:
+        """A copy with its own CasADi buffers (buffers cannot be shared)."""
         new = object.__new__(FusedRegression)
         new.__dict__.update({k: v for k, v in self.__dict__.items()
                              if k in ("nx", "ntheta", "mu", "init", "_fn", "k", "has_step")})
@@ -449,6 +475,7 @@ class FusedRegression:
         self._q_b[:] = b
 
     def start(self, x0: NDArray[np.float64]) -> None:
+        """Take the first measurement ``x(0)`` (see :meth:`RegressionFilter.start`)."""
         nx, p = self.nx, self.ntheta
         s = self._s
         s[:] = 0.0
@@ -490,6 +517,7 @@ class FusedRegression:
         return float(self._aux[-4])
 
     def commit(self) -> None:
+        """Store what :meth:`propose` computed."""
         self._s[:] = self._out
         self.k += 1
 
@@ -503,17 +531,21 @@ class FusedRegression:
 
     @property
     def zf(self) -> NDArray[np.float64]:
+        """``z_f(k)`` of the latest sample."""
         return self._s_zf
 
     @property
     def beta(self) -> NDArray[np.float64]:
+        """``β(k)`` of the latest sample."""
         return self._s[3 * self.nx + self.nx * self.ntheta:]
 
     @property
     def xf(self) -> NDArray[np.float64]:
+        """``x_f(k+1)`` after the latest sample."""
         return self._s[self.nx:2 * self.nx]
 
     @property
     def ff(self) -> NDArray[np.float64]:
+        """``f_f(k)`` of the latest sample."""
         n, p = self.nx, self.ntheta
         return self._s[2 * n + n * p:3 * n + n * p]

@@ -178,6 +178,7 @@ class HistoryStack:
 
     @property
     def full(self) -> bool:
+        """Whether the stack holds ``capacity`` samples."""
         return self.size == self.capacity
 
     @property

@@ -4,11 +4,11 @@
 
 (i)  ``Ω_α ⊆ X`` and ``u_e + K (x − x_e) ∈ U`` on ``Ω_α`` — exact, one closed form per
      facet: the support of the ellipsoid along ``H_i`` is ``H_i x_e + sqrt(α H_i P⁻¹ H_i')``;
-(ii) the nonlinear decrease condition on ``Ω_α`` (Chen & Allgöwer 1998, the paper's [28]):
+(ii) the nonlinear decrease condition on ``Ω_α`` (Chen & Allgöwer 1998, the paper's [28])::
 
-     discrete:   ``V_f(f(x, κ_f(x))) − V_f(x) + l(x, κ_f(x)) <= 0``,
-     continuous: ``(x − x_e)' P φ(x) − κ (x − x_e)' P (x − x_e) <= 0`` with
-                 ``φ(x) = rhs(x, κ_f(x)) − A_K (x − x_e)`` the nonlinear remainder.
+         discrete:   V_f(f(x, κ_f(x))) − V_f(x) + l(x, κ_f(x)) <= 0,
+         continuous: (x − x_e)' P φ(x) − κ (x − x_e)' P (x − x_e) <= 0 with
+                     φ(x) = rhs(x, κ_f(x)) − A_K (x − x_e) the nonlinear remainder.
 
 (ii) is a nonconvex maximization over the ellipsoid. We evaluate it by dense sampling (one
 mapped CasADi call for all points) plus a multistart IPOPT maximization, and bisect on α in

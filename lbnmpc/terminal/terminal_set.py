@@ -100,6 +100,7 @@ class TerminalSet:
 
     @property
     def nx(self) -> int:
+        """State dimension."""
         return int(self.P.shape[0])
 
     def value(self, x: ArrayLike) -> NDArray[np.float64] | float:

@@ -3,7 +3,7 @@
 LBNMPC re-initializes the nominal plan at the measured state every step (``x̄(0) = x``).
 Recursive feasibility (Lemma 1) rests on the candidate built from the previous plan
 ``(ū*, x̄*)``: ``ũ_j = ū*_{j+1} + K_tube e_j`` with ``e_j = x̄_j − x̄*_{j+1}`` the gap
-between the new nominal rollout and the old plan. That gap obeys
+between the new nominal rollout and the old plan. That gap obeys::
 
     e_0     = x(t+1) − x̄*_1 = w                         (the model error, w ∈ W)
     e_{j+1} = f(x̄*_{j+1} + e_j, ū*_{j+1} + K_tube e_j) − f(x̄*_{j+1}, ū*_{j+1})
