@@ -311,6 +311,14 @@ class Design:
             raise DesignFileError(f"{path} is not a valid lbnmpc design file (damaged or "
                                   f"edited: {type(exc).__name__}: {exc})") from exc
 
+    def _repr_html_(self) -> str:
+        """Jupyter's rich display: key numbers, the labelled checks and a figure of X, the
+        tightened sets and Ω (see :func:`lbnmpc.display.design_html`); ``repr`` is
+        unchanged."""
+        from .display import design_html
+
+        return design_html(self)
+
     def summary(self) -> str:
         """A short human-readable summary (markdown)."""
         tg = self.tightening

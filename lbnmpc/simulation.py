@@ -73,6 +73,15 @@ class SimulationResult:
         bad = np.flatnonzero(~self.guaranteed)
         return int(bad[0]) if bad.size else None
 
+    def _repr_html_(self) -> str:
+        """Jupyter's rich display: the key metrics and a figure of the state margin.
+
+        See :func:`lbnmpc.display.simulation_html`; ``repr`` is unchanged.
+        """
+        from .display import simulation_html
+
+        return simulation_html(self)
+
     def metrics(self) -> dict[str, Any]:
         """Summary numbers (JSON-compatible).
 

@@ -96,6 +96,15 @@ class ConvexSet:
 
         return is_subset(self, other, tol=tol, method=method)
 
+    def _repr_html_(self) -> str:
+        """Jupyter's rich display: kind, size, interval hull and (2-D) an SVG figure.
+
+        See :func:`lbnmpc.display.set_html`; ``repr`` is unchanged.
+        """
+        from ..display import set_html
+
+        return set_html(self)
+
     def plot(self, ax=None, dims: tuple[int, int] = (0, 1), **kwargs):
         """Draw the 2-D projection onto ``dims`` with matplotlib.
 

@@ -1,0 +1,684 @@
+"""Rich displays for Jupyter: compact HTML tables of the key numbers, small SVG figures.
+
+A cell that ends in a :class:`~lbnmpc.design.Design`, a set (:class:`~lbnmpc.tubes.Box`,
+:class:`~lbnmpc.tubes.Zonotope`, :class:`~lbnmpc.tubes.HPolytope`,
+:class:`~lbnmpc.tubes.Ellipsoid`), a :class:`~lbnmpc.simulation.SimulationResult` or a
+:class:`~lbnmpc.campaign.CampaignResult` shows the table built here; their
+``_repr_html_`` methods only delegate to this module, and ``repr`` is unchanged.
+
+Every check is shown with its verdict and its label — ``exact``, ``certified`` or
+``sampled (n points)`` — as :meth:`Design.summary() <lbnmpc.design.Design.summary>`
+reports it. Figures are inline SVG written here (no matplotlib, no backend): a 2-D set is
+drawn exactly (an inscribed 200-gon for an ellipsoid), a design in the plane of the two
+states it tightens most, a closed loop as its smallest state margin over time.
+
+The functions return HTML fragments (``str``); :func:`set_svg` and :func:`line_svg` are
+usable on their own, e.g. ``IPython.display.HTML(set_svg([(X, {}), (S, {})]))``.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+#: Colours of the layers of a figure (matplotlib's first tab10 colours, then grey).
+_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#7f7f7f")
+_STYLE = ("<style>.lbn-table td, .lbn-table th {padding: 1px 8px; text-align: left;} "
+          ".lbn-table {border-collapse: collapse; font-size: 0.9em; margin: 4px 0;} "
+          ".lbn-ok {color: #1a7f37; font-weight: bold;} "
+          ".lbn-bad {color: #cf222e; font-weight: bold;} "
+          ".lbn-note {color: #57606a; font-size: 0.85em;}</style>")
+
+
+# ---------------------------------------------------------------------- formatting
+def fmt(value: Any, digits: int = 4) -> str:
+    """A number (or a list of them) as short text: ``digits`` significant digits.
+
+    Parameters
+    ----------
+    value : any
+        int, float, bool, None, a sequence or an array of numbers, or anything else
+        (converted with ``str``).
+    digits : int
+        Significant digits of floats.
+
+    Returns
+    -------
+    str
+        ``"—"`` for None, ``"[a, b, ...]"`` for sequences; not HTML-escaped.
+    """
+    if value is None:
+        return "—"
+    if isinstance(value, bool | np.bool_):
+        return "yes" if value else "no"
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "∞" if v > 0 else "−∞"
+        return f"{v + 0.0:.{digits}g}"  # + 0.0: no "-0"
+    if isinstance(value, np.ndarray | list | tuple):
+        return "[" + ", ".join(fmt(v, digits) for v in np.asarray(value).ravel().tolist()) + "]"
+    return str(value)
+
+
+def _e(text: Any) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def verdict(holds: bool | None) -> str:
+    """``holds`` / ``FAILS`` (or ``—`` for None) as coloured HTML."""
+    if holds is None:
+        return "—"
+    return ('<span class="lbn-ok">✓ holds</span>' if holds
+            else '<span class="lbn-bad">✗ FAILS</span>')
+
+
+def table(rows: Iterable[Sequence[Any]], header: Sequence[str] | None = None,
+          raw: Iterable[int] = ()) -> str:
+    """An HTML table; cells are escaped except the columns listed in ``raw``.
+
+    Parameters
+    ----------
+    rows : iterable of sequences
+        The cells of each row (converted with :func:`fmt`).
+    header : sequence of str, optional
+        Column titles.
+    raw : iterable of int
+        Column indices whose cells are already HTML (e.g. :func:`verdict`).
+
+    Returns
+    -------
+    str
+    """
+    raw = set(raw)
+    out = ['<table class="lbn-table">']
+    if header:
+        out.append("<tr>" + "".join(f"<th>{_e(h)}</th>" for h in header) + "</tr>")
+    for row in rows:
+        cells = []
+        for j, c in enumerate(row):
+            text = c if j in raw else _e(c if isinstance(c, str) else fmt(c))
+            cells.append(f"<td>{text}</td>")
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    out.append("</table>")
+    return "".join(out)
+
+
+def _block(title: str, *parts: str) -> str:
+    return (f'<div class="lbn-display">{_STYLE}<strong>{_e(title)}</strong>'
+            + "".join(parts) + "</div>")
+
+
+def _note(text: str) -> str:
+    return f'<div class="lbn-note">{_e(text)}</div>'
+
+
+def _label(name: str, unit: str = "") -> str:
+    from .plotting import axis_label
+
+    return axis_label(name, unit)
+
+
+def _names(kind: str, n: int, plant: Any) -> list[tuple[str, str]]:
+    prefix = {"state": "x", "input": "u", "theta": "theta"}[kind]
+    names = list(getattr(plant, f"{kind}_names", ()) or ())
+    units = list(getattr(plant, f"{kind}_units", ()) or ())
+    return [(names[i] if i < len(names) else f"{prefix}{i + 1}",
+             units[i] if i < len(units) else "") for i in range(n)]
+
+
+# ---------------------------------------------------------------------- SVG
+def _ticks(lo: float, hi: float) -> tuple[str, str]:
+    return f"{lo:.3g}", f"{hi:.3g}"
+
+
+def svg_figure(layers: Sequence[tuple[np.ndarray, dict[str, Any]]], xlabel: str = "",
+               ylabel: str = "", width: int = 240, height: int = 200,
+               closed: bool = True, hlines: Sequence[tuple[float, dict[str, Any]]] = (),
+               equal: bool = False) -> str:
+    """A small SVG plot of polygons or polylines, with axis ranges, labels and a legend.
+
+    Parameters
+    ----------
+    layers : sequence of (points, style)
+        ``points`` of shape ``(k, 2)``; ``style`` keys: ``label``, ``color``, ``dash``
+        (e.g. ``"4 2"``), ``fill`` (a colour or ``"none"``), ``width`` (stroke width).
+        Empty layers are skipped.
+    xlabel, ylabel : str
+        Axis labels (plain text, escaped here).
+    width, height : int
+        Size in pixels of the plotting area (the labels and legend add to it).
+    closed : bool
+        Draw polygons (True) or polylines (False).
+    hlines : sequence of (y, style)
+        Horizontal lines across the plot (e.g. a zero line), included in the y range.
+    equal : bool
+        Equal scales on both axes (the range of one axis is widened), unless the ranges
+        differ by more than a factor 4 from the plot's aspect (then each axis is filled).
+
+    Returns
+    -------
+    str
+        ``<svg ...>...</svg>``.
+    """
+    pts = [np.asarray(p, float).reshape(-1, 2) for p, _ in layers]
+    keep = [i for i, p in enumerate(pts) if p.size and np.all(np.isfinite(p))]
+    if not keep:
+        return ""
+    allp = np.vstack([pts[i] for i in keep])
+    ys = [float(y) for y, _ in hlines]
+    xlo, xhi = float(allp[:, 0].min()), float(allp[:, 0].max())
+    ylo, yhi = min([float(allp[:, 1].min()), *ys]), max([float(allp[:, 1].max()), *ys])
+    if xhi - xlo <= 0:
+        xlo, xhi = xlo - 0.5 * max(abs(xlo), 1.0), xhi + 0.5 * max(abs(xhi), 1.0)
+    if yhi - ylo <= 0:
+        ylo, yhi = ylo - 0.5 * max(abs(ylo), 1.0), yhi + 0.5 * max(abs(yhi), 1.0)
+    px, py = 0.06 * (xhi - xlo), 0.06 * (yhi - ylo)
+    xlo, xhi, ylo, yhi = xlo - px, xhi + px, ylo - py, yhi + py
+    ticks = (xlo + px, xhi - px), (ylo + py, yhi - py)
+    if equal:
+        sx, sy = width / (xhi - xlo), height / (yhi - ylo)
+        if 0.25 <= sx / sy <= 4.0:
+            s = min(sx, sy)
+            cx, cy, hx, hy = 0.5 * (xlo + xhi), 0.5 * (ylo + yhi), 0.5 * width / s, \
+                0.5 * height / s
+            xlo, xhi, ylo, yhi = cx - hx, cx + hx, cy - hy, cy + hy
+    left, top = 52, 8
+    n_leg = sum(1 for i in keep if layers[i][1].get("label")) + sum(
+        1 for _, s in hlines if s.get("label"))
+    W, H = left + width + 10, top + height + 34 + 14 * n_leg
+
+    def X(x):
+        return left + (np.asarray(x) - xlo) / (xhi - xlo) * width
+
+    def Y(y):
+        return top + (yhi - np.asarray(y)) / (yhi - ylo) * height
+
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" '
+           f'viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="10">',
+           f'<rect x="{left}" y="{top}" width="{width}" height="{height}" fill="white" '
+           f'stroke="#999" stroke-width="0.8"/>']
+    for y, st in hlines:
+        yy = float(Y(y))
+        out.append(f'<line x1="{left}" y1="{yy:.1f}" x2="{left + width}" y2="{yy:.1f}" '
+                   f'stroke="{st.get("color", "#d62728")}" stroke-width="0.8" '
+                   f'stroke-dasharray="{st.get("dash", "3 2")}"/>')
+    for n, i in enumerate(keep):
+        p, st = pts[i], layers[i][1]
+        color = st.get("color", _COLORS[n % len(_COLORS)])
+        coords = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(X(p[:, 0]), Y(p[:, 1]),
+                                                             strict=True))
+        dash = f' stroke-dasharray="{st["dash"]}"' if st.get("dash") else ""
+        sw = st.get("width", 1.3)
+        if p.shape[0] == 1:
+            out.append(f'<circle cx="{float(X(p[0, 0])):.1f}" cy="{float(Y(p[0, 1])):.1f}" '
+                       f'r="2.5" fill="{color}"/>')
+        elif closed and p.shape[0] >= 3:
+            fill = st.get("fill", "none")
+            op = ' fill-opacity="0.25"' if fill != "none" else ""
+            out.append(f'<polygon points="{coords}" fill="{fill}"{op} stroke="{color}" '
+                       f'stroke-width="{sw}"{dash}/>')
+        else:
+            out.append(f'<polyline points="{coords}" fill="none" stroke="{color}" '
+                       f'stroke-width="{sw}"{dash}/>')
+    # The data ranges as ticks on the frame, labels below and left.
+    xt, yt = _ticks(*ticks[0]), _ticks(*ticks[1])
+    yb = top + height
+    (x0, x1), (y0, y1) = (float(v) for v in X(ticks[0])), (float(v) for v in Y(ticks[1]))
+    for xx in (x0, x1):
+        out.append(f'<line x1="{xx:.1f}" y1="{yb}" x2="{xx:.1f}" y2="{yb + 3}" '
+                   f'stroke="#999"/>')
+    for yy in (y0, y1):
+        out.append(f'<line x1="{left - 3}" y1="{yy:.1f}" x2="{left}" y2="{yy:.1f}" '
+                   f'stroke="#999"/>')
+    out += [f'<text x="{x0:.1f}" y="{yb + 12}" text-anchor="middle">{_e(xt[0])}</text>',
+            f'<text x="{x1:.1f}" y="{yb + 12}" text-anchor="middle">{_e(xt[1])}</text>',
+            f'<text x="{left - 4}" y="{y0 + 3:.1f}" text-anchor="end">{_e(yt[0])}</text>',
+            f'<text x="{left - 4}" y="{y1 + 3:.1f}" text-anchor="end">{_e(yt[1])}</text>',
+            f'<text x="{left + width / 2:.0f}" y="{yb + 24}" '
+            f'text-anchor="middle">{_e(xlabel)}</text>',
+            f'<text x="12" y="{top + height / 2:.0f}" text-anchor="middle" '
+            f'transform="rotate(-90 12 {top + height / 2:.0f})">{_e(ylabel)}</text>']
+    y = yb + 38
+    entries = [(layers[i][1], n) for n, i in enumerate(keep) if layers[i][1].get("label")]
+    entries += [(st, None) for _, st in hlines if st.get("label")]
+    for st, n in entries:
+        color = st.get("color", _COLORS[(n or 0) % len(_COLORS)] if n is not None
+                       else "#d62728")
+        dash = f' stroke-dasharray="{st["dash"]}"' if st.get("dash") else ""
+        out.append(f'<line x1="{left}" y1="{y - 3}" x2="{left + 18}" y2="{y - 3}" '
+                   f'stroke="{color}" stroke-width="1.5"{dash}/>'
+                   f'<text x="{left + 23}" y="{y}">{_e(st["label"])}</text>')
+        y += 14
+    out.append("</svg>")
+    return "".join(out)
+
+
+def set_svg(sets: Sequence[tuple[Any, dict[str, Any]]], dims: tuple[int, int] = (0, 1),
+            xlabel: str = "", ylabel: str = "", **kw: Any) -> str:
+    """Sets drawn in the plane of ``dims`` (their exact 2-D projections).
+
+    Parameters
+    ----------
+    sets : sequence of (set, style)
+        Anything with ``vertices(dims)`` (Box, Zonotope, HPolytope, Ellipsoid); see
+        :func:`svg_figure` for the style keys.
+    dims : (int, int)
+        The two coordinates.
+    xlabel, ylabel : str
+        Default ``x{i+1}``, ``x{j+1}``.
+    **kw
+        Passed to :func:`svg_figure`.
+
+    Returns
+    -------
+    str
+    """
+    layers = [(S.vertices(dims), st) for S, st in sets]
+    kw.setdefault("equal", True)
+    return svg_figure(layers, xlabel or f"x{dims[0] + 1}", ylabel or f"x{dims[1] + 1}", **kw)
+
+
+def line_svg(t: np.ndarray, y: np.ndarray, xlabel: str = "", ylabel: str = "",
+             label: str = "", zero: str | None = None, **kw: Any) -> str:
+    """A small SVG line plot of ``y`` over ``t`` (optionally with a labelled zero line).
+
+    Parameters
+    ----------
+    t, y : ndarray
+        Abscissa and ordinate (equal lengths).
+    xlabel, ylabel, label : str
+        Axis labels and the curve's legend entry.
+    zero : str, optional
+        Legend entry of a dashed red line at 0.
+    **kw
+        Passed to :func:`svg_figure`.
+
+    Returns
+    -------
+    str
+    """
+    p = np.column_stack([np.asarray(t, float), np.asarray(y, float)])
+    p = p[np.all(np.isfinite(p), axis=1)]
+    hl = [(0.0, {"label": zero})] if zero is not None else []
+    return svg_figure([(p, {"label": label})], xlabel, ylabel, closed=False, hlines=hl,
+                      height=kw.pop("height", 110), **kw)
+
+
+# ---------------------------------------------------------------------- sets
+def set_html(S: Any) -> str:
+    """The HTML display of a set: its kind and size, interval hull, and (2-D) a figure.
+
+    Parameters
+    ----------
+    S : Box, Zonotope, HPolytope or Ellipsoid
+
+    Returns
+    -------
+    str
+    """
+    name = type(S).__name__
+    n = int(S.dim)
+    rows: list[tuple[Any, ...]] = []
+    notes: list[str] = []
+    title = f"{name} in R^{n}"
+    empty = False
+    if name == "Zonotope":
+        title += f", {S.n_generators} generators (order {S.order:.3g})"
+        rows.append(("center", fmt(S.c)))
+    elif name == "HPolytope":
+        title += f", {S.n_facets} facets"
+        try:
+            c, r = S.chebyshev_center()
+            empty = r < 0
+            rows.append(("Chebyshev radius (exact, one LP)",
+                         "empty" if empty else fmt(r)))
+            if not empty and np.all(np.isfinite(c)):
+                rows.append(("Chebyshev center", fmt(c)))
+        except (RuntimeError, ValueError) as exc:
+            notes.append(f"Chebyshev center unavailable: {exc}")
+    elif name == "Ellipsoid":
+        title += f", α = {fmt(S.alpha)}"
+        rows.append(("center", fmt(S.c)))
+        semi = np.sqrt(np.maximum(np.linalg.eigvalsh(S.shape_matrix), 0.0))
+        rows.append(("semi-axes sqrt(eig(α P⁻¹)) (exact)", fmt(semi)))
+    hull = None
+    if not empty:
+        try:
+            hull = S.interval_hull()
+        except ValueError as exc:
+            notes.append(f"interval hull unavailable: {exc}")
+    if hull is not None:
+        exact = "exact" + (" (2 n LPs)" if name == "HPolytope" else "")
+        rows.append((f"interval hull, lower ({exact})", fmt(hull.lb)))
+        rows.append((f"interval hull, upper ({exact})", fmt(hull.ub)))
+        rows.append(("half-widths", fmt(0.5 * (hull.ub - hull.lb))))
+    fig = ""
+    if n == 2 and not empty and hull is not None:
+        try:
+            how = "inscribed 200-gon" if name == "Ellipsoid" else "exact"
+            fig = set_svg([(S, {"label": f"{name} ({how})", "fill": "#1f77b4"})])
+        except (RuntimeError, ValueError) as exc:
+            notes.append(f"figure unavailable: {exc}")
+    elif n != 2:
+        notes.append(f"dimension {n}: no figure (draw a projection with "
+                     f"S.plot(ax, dims=(i, j)))")
+    return _block(title, table(rows, ("quantity", "value")), fig,
+                  *(_note(t) for t in notes))
+
+
+# ---------------------------------------------------------------------- design
+def _kind(label: str) -> str:
+    low = label.lower()
+    for k in ("certified", "exact", "sampled"):
+        if low.startswith(k) or low.startswith("not " + k):
+            return k
+    return "—"
+
+
+def check_rows(checks: dict[str, Any]) -> list[tuple[str, str, str, str, str]]:
+    """Rows ``(check, verdict HTML, kind, label, margin)`` of a design's checks.
+
+    Parameters
+    ----------
+    checks : dict
+        ``design.diagnostics["checks"]``: name → ``{"holds", "label", "margin", ...}``
+        (``margin >= 0`` holds; files written before margins carry a ``"value"``
+        instead, shown as it is).
+
+    Returns
+    -------
+    list of tuple
+        ``kind`` is ``exact``, ``certified``, ``sampled`` or ``—`` (a failure whose label
+        is its reason).
+    """
+    rows = []
+    for key, val in checks.items():
+        if isinstance(val, dict):
+            label = str(val.get("label", "?"))
+            if "margin" in val:
+                num = fmt(val.get("margin"))
+                if val.get("meaning") and val.get("margin") is not None:
+                    num += f" ({val['meaning']})"
+            else:
+                num = fmt(val.get("value")) + (" (value)" if val.get("value") is not None
+                                               else "")
+            rows.append((key, verdict(bool(val.get("holds"))), _kind(label), label, num))
+        else:  # files written before checks carried labels
+            rows.append((key, _e(val), "—", "unlabelled", "—"))
+    return rows
+
+
+def _design_plane(d: Any) -> tuple[int, int]:
+    """The two states whose stage-N tightening is largest relative to X (box rows)."""
+    n = d.plant.nx
+    if n == 2:
+        return (0, 1)
+    try:
+        hull = d.X_tight[0].interval_hull()
+        half = 0.5 * (hull.ub - hull.lb)
+        off = np.asarray(d.tightening.offsets_x)[-1]
+        H = np.asarray(d.X_tight[0].H)
+        rel = np.zeros(n)
+        for row, o in zip(H, off, strict=True):
+            i = int(np.argmax(np.abs(row)))
+            if np.count_nonzero(row) == 1 and half[i] > 0:
+                rel[i] = max(rel[i], o / half[i])
+        i, j = np.argsort(-rel, kind="stable")[:2]
+        return (int(min(i, j)), int(max(i, j)))
+    except (ValueError, RuntimeError, IndexError):
+        return (n - 2, n - 1)
+
+
+def design_figure(d: Any, dims: tuple[int, int] | None = None) -> str:
+    """SVG of X, the stage-0 and stage-N tightened state sets and Ω in a plane.
+
+    Parameters
+    ----------
+    d : Design
+    dims : (int, int), optional
+        Default: the two states the tube tightens most (relative to X).
+
+    Returns
+    -------
+    str
+    """
+    from .plotting import stage_set_labels
+    from .tubes import Ellipsoid
+
+    dims = _design_plane(d) if dims is None else dims
+    plant = d.plant
+    coords = _names("state", plant.nx, plant)
+    labels = stage_set_labels(d, (0, d.N))
+    omega = Ellipsoid(np.asarray(d.P), d.alpha, np.asarray(plant.x_e))
+    sets = [(plant.X, {"label": "X", "color": "#555", "dash": "4 2"})]
+    if d.W_region is not None:
+        sets.append((d.X_tight[0], {"label": labels[0], "color": "#1f77b4"}))
+    sets += [(d.X_tight[d.N], {"label": labels[d.N], "color": "#ff7f0e"}),
+             (omega, {"label": "Ω" if plant.nx == 2 else "Ω projection", "color": "#2ca02c",
+                      "fill": "#2ca02c"})]
+    return set_svg(sets, dims, _label(*coords[dims[0]]), _label(*coords[dims[1]]))
+
+
+def design_html(d: Any) -> str:
+    """The HTML display of a :class:`~lbnmpc.design.Design`.
+
+    Key numbers (N, Ts, α and what binds it, τ, W, R, the tightening at stage N), every
+    check with its verdict and label, and a figure of X, the tightened sets and Ω.
+
+    Parameters
+    ----------
+    d : Design
+
+    Returns
+    -------
+    str
+    """
+    plant = d.plant
+    sc = _names("state", plant.nx, plant)
+    ic = _names("input", plant.nu, plant)
+    level = d.diagnostics.get("level") or {}
+    rem = d.diagnostics.get("remainder", {})
+    Ts = plant.Ts
+    rows: list[tuple[Any, ...]] = [
+        ("horizon N", f"{d.N}" + (f" ({fmt(d.N * Ts)} s at Ts = {fmt(Ts)} s)" if Ts else "")),
+        ("terminal level α (eq. 9)", fmt(d.alpha, 6)),
+    ]
+    if level:
+        facet = level.get("binding_facet")
+        rows.append(("α set by", f"{level.get('binding', '?')}"
+                     + (f" ({facet})" if facet else "")))
+    rows.append(("τ of eq. (8)", fmt(float(d.terminal.tau))))
+    rows.append(("eigenvalues of P", fmt(np.linalg.eigvalsh(np.asarray(d.P)))))
+    half = np.asarray(d.W.radius)
+    rows.append(("W half-widths (model error)",
+                 ", ".join(f"{_label(nm, u)}: {fmt(h)}" for (nm, u), h in
+                           zip(sc, half, strict=True))))
+    if d.remainder is not None:
+        rows.append(("R half-widths (remainder, " + str(rem.get("label", "?")) + ")",
+                     fmt(np.asarray(d.remainder.radius))))
+        rows.append(("share of W ⊕ R taken by R", fmt(rem.get("share"), 3)))
+    else:
+        rows.append(("remainder R", "switched off: the paper's ⊕ A_K^j W (sound only for "
+                                    "a linear model)"))
+    tg = d.tightening
+    H = np.asarray(d.X_tight[0].H)
+    offs = np.asarray(tg.offsets_x)[-1]
+    rows.append((f"state tightening at stage N = {d.N}",
+                 ", ".join(_row_text(r, o, sc) for r, o in zip(H, offs, strict=True)
+                           if _upper_row(r))))
+    Hu = np.asarray(d.U_tight[0].H)
+    offu = np.asarray(tg.offsets_u)[-1]
+    rows.append((f"input tightening at stage N = {d.N}",
+                 ", ".join(_row_text(r, o, ic) for r, o in zip(Hu, offu, strict=True)
+                           if _upper_row(r))))
+    checks = check_rows(d.diagnostics.get("checks", {}))
+    checks.append(("tracking terminal set (Ω at x_r(k))", "heuristic", "—",
+                   "not covered by the proof; lbnmpc.terminal.reference_decrease checks "
+                   "(ii) along a reference (sampled)", "—"))
+    parts = [table(rows, ("quantity", "value")),
+             table(checks, ("check", "verdict", "kind", "label", "margin (>= 0 holds)"),
+                   raw=(1,))]
+    try:
+        parts.append(design_figure(d))
+    except (ValueError, RuntimeError) as exc:
+        parts.append(_note(f"figure unavailable: {exc}"))
+    parts.append(_note("d.summary() prints the same as markdown; lbnmpc verify re-runs the "
+                       "checks."))
+    return _block(f"Design: {plant.name} (nx = {plant.nx}, nu = {plant.nu}, "
+                  f"θ in R^{plant.ntheta})", *parts)
+
+
+def _upper_row(row: np.ndarray) -> bool:
+    """A box row ``+e_i`` (the lower rows repeat the offsets of symmetric sets)."""
+    nz = np.flatnonzero(row)
+    return nz.size != 1 or row[nz[0]] > 0
+
+
+def _row_text(row: np.ndarray, off: float, names: list[tuple[str, str]]) -> str:
+    nz = np.flatnonzero(row)
+    if nz.size == 1:
+        nm, u = names[int(nz[0])]
+        return f"{_label(nm, u)}: {fmt(off)}"
+    return f"row {fmt(row, 3)}: {fmt(off)}"
+
+
+# ---------------------------------------------------------------------- closed loops
+def simulation_html(r: Any) -> str:
+    """The HTML display of a :class:`~lbnmpc.simulation.SimulationResult`.
+
+    Cost, constraint violations of the true state and input (exact on every sample),
+    the steps without the tube guarantee, the premises of the guarantee (model error in
+    W, state in W's region, checked every step), solver statistics and the final
+    estimation error; a figure of the smallest state margin over time.
+
+    Parameters
+    ----------
+    r : SimulationResult
+
+    Returns
+    -------
+    str
+    """
+    from .plotting import display_name
+
+    m = r.metrics()
+    meta = r.meta
+    names = [display_name(str(n)) for n in meta.get("state_names", [])] or [
+        f"x{i + 1}" for i in range(r.x.shape[1])]
+    T = r.n_steps
+    dt = float(r.t[1] - r.t[0]) if r.t.size > 1 else 1.0
+    rows: list[tuple[Any, ...]] = [
+        ("steps", f"{T} ({fmt(T * dt)} s)"),
+        ("controller", f"{meta.get('variant', '?')}, solver {meta.get('solver', '?')}"),
+        ("total cost Σ ℓ(x, u)", fmt(m["total_cost"])),
+        ("tracking RMSE", ", ".join(f"{n}: {fmt(v, 3)}" for n, v in
+                                    zip(names, m["tracking_rmse"], strict=False))),
+        ("state violations (exact, every sample against X)",
+         f"{m['state_violations']} (smallest margin {fmt(m['min_state_margin'])})"),
+        ("input violations (exact, every sample against U)",
+         f"{m['input_violations']} (smallest margin {fmt(m['min_input_margin'])})"),
+        ("steps without the tube guarantee", _guarantee_text(m)),
+        ("fallbacks / recovery steps", f"{m['fallbacks']} / {m['recovery_steps']}"),
+        ("largest terminal slack / hard-feasible from step",
+         f"{fmt(m['max_slack'])} / {fmt(m['first_hard_feasible_step'])}"),
+    ]
+    if m.get("model_error_outside_W") is not None:
+        rows.append(("premise: steps with model error outside W (checked every step)",
+                     f"{m['model_error_outside_W']} (largest |w − c_W| / radius "
+                     f"{fmt(m['w_utilization'], 3)})"))
+    if m.get("steps_outside_W_region") is not None:
+        rows.append(("premise: steps outside W's region (checked every step)",
+                     m["steps_outside_W_region"]))
+    rows.append(("solve time median / p95 / max [ms]",
+                 f"{fmt(m['solve_time_median_ms'], 3)} / {fmt(m['solve_time_p95_ms'], 3)} / "
+                 f"{fmt(m['solve_time_max_ms'], 3)}"))
+    if m["final_estimation_error"]:
+        rows.append(("final |θ̂ − θ|", fmt(m["final_estimation_error"], 3)))
+    fig = line_svg(r.t, r.state_margin, "t [s]" if dt != 1.0 else "k",
+                   "margin to X", "smallest state margin", zero="boundary of X")
+    return _block(f"SimulationResult: {r.label}", table(rows, ("quantity", "value")), fig,
+                  _note("r.metrics() has every number; lbnmpc.plotting draws the "
+                        "trajectories."))
+
+
+def _guarantee_text(m: dict[str, Any]) -> str:
+    n = m["steps_without_guarantee"]
+    if not n:
+        return "0"
+    return f"{n} (first at step {m['first_step_without_guarantee']})"
+
+
+def campaign_html(c: Any) -> str:
+    """The HTML display of a :class:`~lbnmpc.campaign.CampaignResult`.
+
+    Parameters
+    ----------
+    c : CampaignResult
+
+    Returns
+    -------
+    str
+    """
+    s = c.summary
+    cfg = c.config or s.get("config", {})
+    n = s.get("n_runs", 0)
+    failed = s.get("n_failed", len(getattr(c, "failures", []) or []))
+    title = f"CampaignResult: {n} runs of {cfg.get('variant', '?')}"
+    if not n:
+        return _block(title, _note(f"no successful runs ({failed} failed)"))
+    tc = s.get("total_cost", {})
+
+    def g(key: str, default: Any = None) -> Any:
+        return s.get(key, default)
+
+    rows = [
+        ("runs (failed, not in the statistics)", f"{n} ({failed})"),
+        ("solver / steps per run", f"{cfg.get('solver', '?')} / {cfg.get('n_steps', '?')}"),
+        ("runs with a state violation (exact, every sample)",
+         f"{g('runs_with_state_violation')} / {n} ({g('state_violations')} steps)"),
+        ("runs with an input violation (exact, every sample)",
+         f"{g('runs_with_input_violation')} / {n} ({g('input_violations')} steps)"),
+        ("smallest state margin (run)", f"{fmt(g('min_state_margin'))} "
+                                        f"({fmt(g('worst_state_run'))})"),
+        ("smallest input margin (run)", f"{fmt(g('min_input_margin'))} "
+                                        f"({fmt(g('worst_input_run'))})"),
+        ("runs with premises held (model error in W, state in W's region)",
+         f"{g('runs_premises_held')} / {n}"),
+        ("violations in runs with premises held", g("violations_with_premises_held")),
+        ("runs with a step without the tube guarantee",
+         f"{g('runs_without_guarantee', 0)} / {n} ({g('steps_without_guarantee', 0)} "
+         f"steps)"),
+        ("fallbacks (steps / runs)", f"{g('fallbacks')} / {g('runs_with_fallback')}"),
+        ("total cost mean / median / max",
+         f"{fmt(tc.get('mean'))} / {fmt(tc.get('median'))} / {fmt(tc.get('max'))}"),
+        ("final |θ̂ − θ| mean", fmt(g("final_estimation_error_mean"), 3)),
+    ]
+    margins = sorted(float(r["min_state_margin"]) for r in c.records
+                     if r.get("min_state_margin") is not None)
+    fig = ""
+    if margins:
+        pts = np.column_stack([np.arange(1, len(margins) + 1), margins])
+        fig = svg_figure([(pts, {"label": "smallest state margin of each run, sorted"})],
+                         "runs (sorted)", "margin to X", closed=False, height=110,
+                         hlines=[(0.0, {"label": "boundary of X"})])
+    notes = ["c.to_markdown() has the full table; c.save(folder) writes it with the "
+             "figures."]
+    if failed:
+        notes.insert(0, f"{failed} failed runs: see c.failures (retried by the next call "
+                        f"with the same out_dir)")
+    return _block(title, table(rows, ("quantity", "value")), fig,
+                  *(_note(t) for t in notes))
+
+
+__all__ = ["campaign_html", "check_rows", "design_figure", "design_html", "fmt",
+           "line_svg", "set_html", "set_svg", "simulation_html", "svg_figure", "table",
+           "verdict"]
