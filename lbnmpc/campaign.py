@@ -719,6 +719,13 @@ class CampaignResult:
         return cls(records=recs, summary=summary, worst=worst, out_dir=d, config=config,
                    failures=failures)
 
+    def _repr_html_(self) -> str:
+        """Jupyter's rich display: the summary's key numbers (see
+        :func:`lbnmpc.display.campaign_html`); ``repr`` is unchanged."""
+        from .display import campaign_html
+
+        return campaign_html(self)
+
 
 # --------------------------------------------------------------------------- storage
 def _read_runs(path: Path) -> dict[int, dict[str, Any]]:
