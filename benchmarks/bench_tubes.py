@@ -68,9 +68,11 @@ RUNS = [
 ]
 BASELINE = ("ours", "tube")
 INSTALL_HINTS = {
-    "pycddlib": "pycddlib 3 builds from source: needs cddlib and GMP headers "
-                "(Debian: apt-get install libcdd-dev libgmp-dev)",
-    "pytope": "pytope 0.0.4 (2020) imports pycddlib and scipy",
+    "pycddlib": "optional extra 'cdd': pycddlib 3 builds from source and needs cddlib and "
+                "GMP headers (Debian: apt-get install libcdd-dev libgmp-dev, then "
+                "pip install -e '.[cdd]')",
+    "pytope": "optional extra 'cdd': pytope 0.0.4 (2020) requires pycddlib, which needs "
+              "libcdd-dev and libgmp-dev (then pip install -e '.[cdd]')",
 }
 
 
@@ -175,6 +177,8 @@ def probe_peers(timeout: float, mem_gb: float) -> dict:
         else:
             out[peer] = {"status": "not installable",
                          "error": r.get("error", "?"), "hint": INSTALL_HINTS.get(peer, "")}
+            print(f"# skipping {peer}: not installed ({INSTALL_HINTS.get(peer) or r.get('error')})",
+                  file=sys.stderr)
     return out
 
 

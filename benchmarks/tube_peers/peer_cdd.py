@@ -28,11 +28,19 @@ VARIANTS = {
 
 
 def import_lib() -> None:
-    """Import the library (outside the timed region; an ImportError here is reported)."""
+    """Import the library (outside the timed region; an ImportError here is reported).
+
+    pycddlib is optional (the ``cdd`` extra: it builds against libcdd and GMP); when it is
+    missing the benchmark skips this peer and says so in one line.
+    """
     import importlib
 
-    importlib.import_module("cdd")
-    importlib.import_module("cdd.gmp")
+    try:
+        importlib.import_module("cdd")
+        importlib.import_module("cdd.gmp")
+    except ImportError as exc:
+        raise ImportError(f"pycddlib is not installed ({exc}); it is optional: apt-get "
+                          "install libcdd-dev libgmp-dev, then pip install -e '.[cdd]'") from exc
 
 
 def version() -> str:
