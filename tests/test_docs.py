@@ -280,6 +280,9 @@ def test_every_readme_include_finds_its_markers():
             continue
         for path, start, end in _includes(page):
             target = (page.parent / path).resolve()
+            if target.parent == DOCS / "generated":  # written by the docs build
+                assert target.name in lbnmpc_docs.GENERATED_PAGES, f"{page}: {path}"
+                continue
             assert target.exists(), f"{page}: includes missing {path}"
             if target.name == "README.md":
                 found += 1

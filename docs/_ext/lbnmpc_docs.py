@@ -38,6 +38,8 @@ ROOT = DOCS.parent
 GENERATED = DOCS / "generated"
 API = DOCS / "api"
 PACKAGE = "lbnmpc"
+#: The pages the build writes into ``docs/generated/`` (included by the hand-written ones).
+GENERATED_PAGES = ("spec_keys.md", "performance.md", "cli.md")
 
 
 # ----------------------------------------------------------------------------- public API
@@ -890,9 +892,11 @@ def _generate(app) -> None:
     except LookupError as exc:
         log.warning(f"spec reference: {exc}", type="lbnmpc", subtype="spec")
         text = "(the spec reference could not be generated; see the build log)\n"
-    _write_if_changed(GENERATED / "spec_keys.md", text)
-    _write_if_changed(GENERATED / "performance.md", performance_page())
-    _write_if_changed(GENERATED / "cli.md", cli_page())
+    pages = {"spec_keys.md": text, "performance.md": performance_page(),
+             "cli.md": cli_page()}
+    assert set(pages) == set(GENERATED_PAGES)
+    for name, page in pages.items():
+        _write_if_changed(GENERATED / name, page)
 
 
 _SENTENCE_END = re.compile(r"``.*?``|`[^`]*`|\.(?=\s|$)")
