@@ -30,13 +30,20 @@ RECOVERY_TERMINAL_WEIGHT = 1e-3
 
 @contextlib.contextmanager
 def _quiet_c_stdout():
-    """Silence output written by C/C++ code to the process's stdout (fd 1)."""
+    """Silence output written by C/C++ code to the process's stdout (fd 1).
+
+    C++ writes to file descriptor 1 whatever ``sys.stdout`` is (under ipykernel it is a
+    stream on another descriptor, under pytest a capture), so fd 1 itself is redirected.
+    """
+    fd = 1
     try:
-        fd = sys.stdout.fileno()
-    except (AttributeError, OSError, ValueError):  # e.g. captured by pytest or Jupyter
+        os.fstat(fd)
+    except OSError:  # no fd 1 at all (a daemon): nothing to silence
         yield
         return
-    sys.stdout.flush()
+    for stream in (sys.stdout, sys.__stdout__):
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            stream.flush()
     saved = os.dup(fd)
     try:
         with open(os.devnull, "w") as null:
