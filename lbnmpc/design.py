@@ -636,7 +636,7 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
     if wb is not None:
         val = wb.validate(plant, n=n, seed=seed + 1)
         checks["W_covers_samples"] = _check(val.all_inside, f"sampled ({val.n} points)",
-                                            -val.worst_excess,
+                                            0.0 - val.worst_excess,
                                             meaning="−(largest excess of a sample over W)")
         checks["W_bound"] = _check(
             True, "certified (interval arithmetic, outward rounding)" if wb.certified
@@ -647,9 +647,11 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
     w = sample_error_dynamics(plant, A_K, Kt, _hull(X_con), _hull(U_con), et.gap_hull, n,
                               seed + 2)
     excess = float(max(np.max(np.maximum(w - Wt.ub, Wt.lb - w)), 0.0))
+    # Affine rows (r ≡ 0 in real arithmetic) evaluate to ±1e-16: rounding, not excess.
+    tol = 1e-12 * max(1.0, float(np.abs(Wt.ub).max()))
+    excess = excess if excess > tol else 0.0
     checks["error_dynamics_in_W_plus_R"] = _check(
-        excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
-        f"sampled ({n} points, gaps at vertices)", -excess,
+        excess == 0.0, f"sampled ({n} points, gaps at vertices)", 0.0 - excess,
         meaning="−(largest excess of a sample over W ⊕ R)")
     margins = np.asarray(tg.margins)
     checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
