@@ -127,12 +127,13 @@ def _label(name: str, unit: str = "") -> str:
     return axis_label(name, unit)
 
 
-def _names(kind: str, n: int, plant: Any) -> list[tuple[str, str]]:
-    prefix = {"state": "x", "input": "u", "theta": "theta"}[kind]
-    names = list(getattr(plant, f"{kind}_names", ()) or ())
-    units = list(getattr(plant, f"{kind}_units", ()) or ())
-    return [(names[i] if i < len(names) else f"{prefix}{i + 1}",
-             units[i] if i < len(units) else "") for i in range(n)]
+def _names(kind: str, n: int, plant: Any = None, results: Sequence[Any] = ()
+           ) -> list[tuple[str, str]]:
+    """``(name, unit)`` of the coordinates, as the figures name them
+    (:func:`lbnmpc.plotting._coords`, imported here only when a display is built)."""
+    from .plotting import _coords
+
+    return _coords(kind, n, plant, results)
 
 
 # ---------------------------------------------------------------------- SVG
@@ -572,8 +573,7 @@ def simulation_html(r: Any) -> str:
 
     m = r.metrics()
     meta = r.meta
-    names = [display_name(str(n)) for n in meta.get("state_names", [])] or [
-        f"x{i + 1}" for i in range(r.x.shape[1])]
+    names = [display_name(n) for n, _ in _names("state", r.x.shape[1], results=[r])]
     T = r.n_steps
     dt = float(r.t[1] - r.t[0]) if r.t.size > 1 else 1.0
     rows: list[tuple[Any, ...]] = [

@@ -355,30 +355,33 @@ def plot_terminal_region(design, result: SimulationResult | None = None,
     -------
     matplotlib.figure.Figure
     """
+    from .tubes import Ellipsoid
+
     plant = design.plant
     dims = (int(dims[0]), int(dims[1]))
     fig, axes = _figure(1, 1, figsize=(6, 6))
     ax = axes[0, 0]
-    P, alpha, x_e = np.asarray(design.P), design.alpha, np.asarray(plant.x_e)
-    th = np.linspace(0, 2 * np.pi, 200)
-    circle = np.vstack([np.cos(th), np.sin(th)])
-    # Section: the 2x2 block of P; projection: the 2x2 block of P^{-1}.
-    sec = np.linalg.cholesky(np.linalg.inv(P[np.ix_(dims, dims)] / alpha))
-    ax.plot(*((sec @ circle).T + x_e[list(dims)]).T, "g", lw=1.4,
-            label="Ω section through x_e" if plant.nx > 2 else "Ω")
+    omega = design.terminal
+    P, alpha, x_e = omega.P, omega.alpha, omega.x_e
+    plane = list(dims)
+
+    def closed(v):
+        return np.vstack([v, v[:1]]).T
+
+    # Section: the ellipse of the 2x2 block of P; projection: Ω's own (Ellipsoid.vertices).
+    sec = Ellipsoid(P[np.ix_(plane, plane)], alpha, x_e[plane]).vertices()
+    ax.plot(*closed(sec), "g", lw=1.4, label="Ω section through x_e" if plant.nx > 2 else "Ω")
     if plant.nx > 2:
-        prj = np.linalg.cholesky(alpha * np.linalg.inv(P)[np.ix_(dims, dims)])
-        ax.plot(*((prj @ circle).T + x_e[list(dims)]).T, "g--", lw=1.0,
+        ax.plot(*closed(Ellipsoid(P, alpha, x_e).vertices(dims)), "g--", lw=1.0,
                 label="Ω projection")
-    ax.plot(*x_e[list(dims)], "k+", ms=10, label="equilibrium x_e")
+    ax.plot(*x_e[plane], "k+", ms=10, label="equilibrium x_e")
     if result is not None:
         if _constant_reference(result) and np.allclose(result.x_ref[0], x_e, atol=1e-12):
             pts, what = result.x, "closed-loop state"
         else:
             pts, what = result.x - result.x_ref + x_e, "closed-loop x − x_r + x_e"
         ax.plot(pts[:, dims[0]], pts[:, dims[1]], "b.-", ms=2, lw=0.8, label=what)
-        d = pts - x_e
-        inside = np.flatnonzero(np.einsum("ki,ij,kj->k", d, P, d) <= alpha)
+        inside = np.flatnonzero(omega.contains(pts))
         start_in = bool(inside.size and inside[0] == 0)
         ax.plot(pts[0, dims[0]], pts[0, dims[1]], "ro",
                 label="start (in Ω)" if start_in else "start")

@@ -273,3 +273,22 @@ def test_markdown_cells_escape_pipes():
         assert len(re.split(r"(?<!\\)\|", line)) == 4, line
     with pytest.raises(ValueError, match="3 cells"):
         plotting.markdown_table(["a", "b"], [[1, 2, 3]])
+
+
+def test_terminal_region_curves_lie_on_the_boundary_of_omega(arm_design, arm_figures,
+                                                              pend_design, pend_figures):
+    """The section (other states at x_e) is a level curve V_f = α; the projection's
+    points are the support points of Ω in the plane (nothing of Ω lies outside)."""
+    for d, fig in ((arm_design, arm_figures["terminal"]), (pend_design, pend_figures["terminal"])):
+        T, dims = d.terminal, [0, 1]
+        lines = {ln.get_label(): ln.get_xydata() for ln in fig.axes[0].get_lines()}
+        sec = lines["Ω section through x_e" if d.plant.nx > 2 else "Ω"]
+        full = np.tile(T.x_e, (len(sec), 1))
+        full[:, dims] = sec
+        np.testing.assert_allclose(T.value(full), T.alpha, rtol=1e-9)
+        if d.plant.nx > 2:
+            prj = lines["Ω projection"] - T.x_e[dims]
+            # x in the projection's boundary ⇔ x' ((αP⁻¹)[dims, dims])⁻¹ x = 1.
+            S = T.alpha * np.linalg.inv(T.P)[np.ix_(dims, dims)]
+            np.testing.assert_allclose(np.einsum("ki,ij,kj->k", prj, np.linalg.inv(S), prj),
+                                       1.0, rtol=1e-9)
