@@ -190,3 +190,26 @@ def test_bad_arguments(chen, kw, match):
     args = {"level": T.alpha, **kw}
     with pytest.raises(ValueError, match=match):
         certify_decrease(plant, T.P, T.K, T.Q, T.R, **args)
+
+
+def test_helper_sums_bound_the_exact_reals():
+    """The bound of test (c) and ``|y|²`` in test (a) are rounded outward, not to nearest."""
+    from fractions import Fraction
+
+    from lbnmpc.terminal.certify import _dist2, _sum_up
+
+    rng = np.random.default_rng(0)
+    # terms of mixed sign and magnitude, where round-to-nearest loses the small ones
+    terms = [rng.standard_normal(500) * 10.0 ** rng.integers(-20, 5, 500) for _ in range(5)]
+    up = _sum_up(*terms)
+    for j in range(500):
+        assert Fraction(float(up[j])) >= sum(Fraction(float(t[j])) for t in terms)
+    lo = rng.uniform(-1, 1, (500, 3)) / 3
+    hi = lo + rng.uniform(0, 1, (500, 3)) / 3
+    dmin, dmax = _dist2(lo, hi)
+    for j in range(500):
+        near = [0 if a <= 0 <= b else min(abs(Fraction(a)), abs(Fraction(b)))
+                for a, b in zip(lo[j], hi[j], strict=True)]
+        far = [max(abs(Fraction(a)), abs(Fraction(b))) for a, b in zip(lo[j], hi[j], strict=True)]
+        assert Fraction(float(dmin[j])) <= sum(v * v for v in near)
+        assert Fraction(float(dmax[j])) >= sum(v * v for v in far)

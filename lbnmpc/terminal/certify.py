@@ -56,9 +56,9 @@ the last term a cushion for the floating-point eigenvalue computations (LAPACK's
 eigensolver is backward stable with error of order ``n ε ||H||``). The enclosures of
 ``H_ij`` and ``H_ji`` are intersected (the true Hessian is symmetric).
 
-Soundness rests on the enclosures of :func:`interval_eval`; the few floating-point sums
-done here (the bound of (c), ``min |y|²`` in (a)) carry a relative cushion of a few ulps
-per term, and the box corners are dyadic (exact). The tolerance: (ii) evaluated in floating
+Soundness rests on the enclosures of :func:`interval_eval`; the few products and sums
+done here (the bound of (c), ``min |y|²`` in (a)) use its outward-rounded operations, and
+the box corners are dyadic (exact). The tolerance: (ii) evaluated in floating
 point is only meaningful up to the rounding of ``V_f(x+) − V_f(x)``, of order ``1e-16 β``
 (the search in :func:`terminal_level` counts ``F > vtol · α``, ``vtol = 1e-14``, as a
 violation); the default ``tol = 1e-12 β`` sits above that. What is certified is exactly
@@ -78,7 +78,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix, as_vector, as_weight, positive
-from ..tubes.interval import interval_eval
+from ..tubes.interval import _down, _mul, _sq, _up, interval_eval
 from .level import decrease_function
 from .linearization import Time, check_time
 
@@ -213,42 +213,33 @@ def _lambda_max_upper(Hlo: NDArray[np.float64], Hhi: NDArray[np.float64]
 
 
 def _sum_up(*terms: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``Σ terms`` rounded upward: recursive summation errs by at most ``(k−1) ε Σ|t|``."""
-    s = np.zeros_like(terms[0])
-    mag = np.zeros_like(terms[0])
-    for t in terms:
-        s = s + t
-        mag = mag + np.abs(t)
-    return s + 2 * len(terms) * _EPS * mag
+    """``Σ terms`` rounded upward: each partial sum moved up as :func:`interval_eval`'s ``+``."""
+    s = terms[0]
+    for t in terms[1:]:
+        s = _up(s + t)
+    return s
 
 
 def _dist2(lo: NDArray[np.float64], hi: NDArray[np.float64]
            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(min, max)`` of ``|y|²`` over boxes (rows), with ``n ε`` relative cushions."""
-    n = lo.shape[1]
-    near = np.where(lo > 0, lo, np.where(hi < 0, -hi, 0.0))
-    far = np.maximum(np.abs(lo), np.abs(hi))
-    c = 2 * (n + 1) * _EPS
-    return (near ** 2).sum(axis=1) * (1 - c), (far ** 2).sum(axis=1) * (1 + c)
-
-
-def _linear_max(glo, ghi, dlo, dhi) -> NDArray[np.float64]:
-    """Per row, ``max Σ_i g_i d_i`` over ``g ∈ [glo, ghi]``, ``d ∈ [dlo, dhi]`` (as terms)."""
-    p = np.stack([glo * dlo, glo * dhi, ghi * dlo, ghi * dhi])
-    p = np.where(np.isnan(p), 0.0, p)  # 0 · inf from an unbounded enclosure: the term is 0
-    return p.max(axis=0)
+    """``(min, max)`` of ``|y|²`` over boxes (rows), rounded outward."""
+    qlo, qhi = _sq((lo, hi))  # the range of y_i², outward-rounded, per side
+    dmin, dmax = qlo[:, 0], qhi[:, 0]
+    for i in range(1, lo.shape[1]):
+        dmin, dmax = _down(dmin + qlo[:, i]), _up(dmax + qhi[:, i])
+    return dmin, dmax
 
 
 def _mean_value_bound(Ghi, glo, ghi, lam, dlo, dhi) -> NDArray[np.float64]:
     """Upper bound of ``G(p) + ∇G(p)'d + ½ d' H d`` for ``d ∈ [dlo, dhi]`` (rows) and
     ``λ_max(H) <= lam``: the linear part by interval products, the quadratic part by
     ``½ lam min|d|²`` (``lam <= 0``) or ``½ lam max|d|²`` (``lam > 0``)."""
-    lin = _linear_max(glo, ghi, dlo, dhi)
-    dmin, dmax = _dist2(dlo, dhi)
-    with np.errstate(invalid="ignore"):
-        quad = 0.5 * lam * np.where(lam <= 0, dmin, dmax)
-    quad = np.where(np.isnan(quad), np.inf, quad)
-    return _sum_up(np.broadcast_to(Ghi, quad.shape), *lin.T, quad)
+    with np.errstate(invalid="ignore", over="ignore"):
+        lin = _mul((glo, ghi), (dlo, dhi), None, None)[1]  # max of each g_i d_i, rounded up
+        dmin, dmax = _dist2(dlo, dhi)
+        quad = _up(0.5 * lam * np.where(lam <= 0, dmin, dmax))
+        quad = np.where(np.isnan(quad), np.inf, quad)
+        return _sum_up(np.broadcast_to(Ghi, quad.shape), *lin.T, quad)
 
 
 # ---------------------------------------------------------------------------- certificate
