@@ -539,10 +539,11 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                     remainder=remainder, method=rm, margin=W_margin, seed=seed,
                     **(remainder_options or {}))
     tube = et.tube
+    hull = et.gap_hull
     rem_diag = {"enabled": bool(remainder), "method": rm if remainder else None,
                 "certified": bool(et.certified), "iterations": et.iterations,
                 "share": et.remainder_share, "history": list(et.history),
-                "gap_hull_lb": et.gap_hull.lb, "gap_hull_ub": et.gap_hull.ub,
+                "gap_hull_lb": hull.lb, "gap_hull_ub": hull.ub,
                 "seconds": et.seconds,
                 "label": ("switched off" if not remainder else
                           "certified (interval, mean-value form)" if et.certified else

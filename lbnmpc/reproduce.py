@@ -183,18 +183,12 @@ def _save_figure(fig, path: Path) -> None:
 
 
 def _stabilize(design, spec: dict[str, Any], T: int) -> SimulationResult:
-    """Stabilization to x_e from the paper's x0 (the spec's ``x0``), soft terminal."""
-    from .mpc import LBNMPC
-    from .reference import Reference
-    from .simulation import simulate
-
+    """Stabilization to x_e from the paper's x0 (the spec's ``x0``), soft terminal as in
+    tracking, without an estimator."""
     sim = spec.get("simulation", {})
-    plant = design.plant
-    c = LBNMPC(design, solver=sim.get("solver", "ipopt"), soft=sim.get("soft", "terminal"),
-               reference=Reference.constant(plant.x_e, plant.u_e),
-               penalty=float(sim.get("penalty", 1e3)))
-    return simulate(c, np.asarray(sim.get("x0", plant.x_e), float), T,
-                    integrator=sim.get("integrator", "model"), label="LBNMPC stabilization")
+    return simulate_from_spec(design, "stabilize", steps=T, learning=False,
+                              x0=sim.get("x0", design.plant.x_e),
+                              soft=sim.get("soft", "terminal"), label="LBNMPC stabilization")
 
 
 def _rmse(r: SimulationResult, a: int, b: int, cols=slice(None)) -> float:

@@ -421,7 +421,8 @@ def default_spec_path() -> Path:
 def simulate_from_spec(design, scenario: str = "tracking", *, variant: str = "lbnmpc",
                        learning: bool = True, noise: float = 0.0, steps: int | None = None,
                        solver: str | None = None, seed: int | None = None,
-                       label: str | None = None, progress: bool = False):
+                       label: str | None = None, progress: bool = False,
+                       x0: Any = None, soft: bool | str | None = None):
     """One closed loop as the design's ``[simulation]`` table describes it.
 
     Parameters
@@ -438,6 +439,11 @@ def simulate_from_spec(design, scenario: str = "tracking", *, variant: str = "lb
     noise : float
         Std of the Gaussian noise on the measured velocities (states 3 and 4 of the
         manipulator; all states otherwise).
+    x0 : array_like, optional
+        Initial state instead of the scenario's (``x0`` / ``stabilize_x0``).
+    soft : bool or {"terminal", "all"}, optional
+        Exact-penalty slacks instead of the scenario's (``soft`` for tracking, hard for
+        stabilization).
 
     Returns
     -------
@@ -453,20 +459,20 @@ def simulate_from_spec(design, scenario: str = "tracking", *, variant: str = "lb
     T = int(steps if steps is not None else sim.get("steps", 1500))
     if scenario == "tracking":
         ref = paper_reference(plant, T, design.N)
-        x0 = sim.get("x0", [0.5, 0.2, 0.05, 0.1])
-        soft = sim.get("soft", "terminal")
+        x0_s, soft_s = sim.get("x0", [0.5, 0.2, 0.05, 0.1]), sim.get("soft", "terminal")
     elif scenario == "stabilize":
         ref = Reference.constant(plant.x_e, plant.u_e)
-        x0 = sim.get("stabilize_x0", list(plant.x_e))
-        soft = False
+        x0_s, soft_s = sim.get("stabilize_x0", list(plant.x_e)), False
     else:
         raise ValueError(f"scenario must be 'tracking' or 'stabilize', got {scenario!r}")
     est = ConcurrentLearningEstimator(plant) if (learning and variant != "nmpc") else None
     c = LBNMPC(design, estimator=est, variant=variant,
-               solver=solver or sim.get("solver", "ipopt"), reference=ref, soft=soft,
+               solver=solver or sim.get("solver", "ipopt"), reference=ref,
+               soft=soft_s if soft is None else soft,
                penalty=float(sim.get("penalty", 1e3)))
     noise_states = ([2, 3] if plant.nx == 4 else None) if noise else None
-    return simulate(c, np.asarray(x0, float), T, integrator=sim.get("integrator", "model"),
+    return simulate(c, np.asarray(x0_s if x0 is None else x0, float), T,
+                    integrator=sim.get("integrator", "model"),
                     noise_std=noise, noise_states=noise_states,
                     seed=int(sim.get("seed", 0)) if seed is None else seed,
                     label=label or variant, progress=progress)

@@ -16,6 +16,7 @@ from lbnmpc.tubes import (
     RemainderDivergenceError,
     bound_remainder,
     error_tube,
+    gap_hull,
     remainder_function,
     sample_error_dynamics,
 )
@@ -48,8 +49,7 @@ def _worst_case_errors(d):
     Θ — the worst case of the first-order term — plus the model-error part."""
     plant = d.plant
     Xr, Ur = _region(d)
-    H = Box(np.min([Z.interval_hull().lb for Z in d.gaps], axis=0),
-            np.max([Z.interval_hull().ub for Z in d.gaps], axis=0))
+    H = gap_hull(d.gaps)
     lo, hi = Xr.lb - H.lb, Xr.ub - H.ub
     nx, nu = plant.nx, plant.nu
     A_K = d.A + d.B @ d.K_tube
@@ -76,8 +76,7 @@ def _excess(d, w) -> float:
 
 def _premise_excess(d, n=20000, seed=5) -> float:
     Xr, Ur = _region(d)
-    H = Box(np.min([Z.interval_hull().lb for Z in d.gaps], axis=0),
-            np.max([Z.interval_hull().ub for Z in d.gaps], axis=0))
+    H = gap_hull(d.gaps)
     w = sample_error_dynamics(d.plant, d.A + d.B @ d.K_tube, d.K_tube, Xr, Ur, H, n, seed)
     return max(_excess(d, w), _excess(d, _worst_case_errors(d)))
 
@@ -115,8 +114,7 @@ def test_interval_remainder_encloses_the_optimized_one(pend_design):
     d = pend_design
     Xr, Ur = _region(d)
     A_K = d.A + d.B @ d.K_tube
-    H = Box(np.min([Z.interval_hull().lb for Z in d.gaps], axis=0),
-            np.max([Z.interval_hull().ub for Z in d.gaps], axis=0))
+    H = gap_hull(d.gaps)
     opt = bound_remainder(d.plant, A_K, d.K_tube, Xr, Ur, H, method="optimize")
     cert = bound_remainder(d.plant, A_K, d.K_tube, Xr, Ur, H, method="interval")
     assert cert.certified and not opt.certified

@@ -172,8 +172,8 @@ class LBNMPC:
                              f"{constraint_backoff!r}")
         self.data = problem_data(design, backoff=self.backoff if tightened is not False
                                  and variant == "lbnmpc" else 0.0)
-        Xc = design.X_tight[0] if hasattr(design, "X_tight") else None
-        self._X0 = Xc
+        # X ∩ W region: where the tube's premise holds (stage 0 of the tightening).
+        self._X0 = design.X_tight[0] if hasattr(design, "X_tight") else None
         K_tube = getattr(design, "K_tube", None)
         self._K_tube = (np.zeros((self.data.plant.nu, self.data.plant.nx)) if K_tube is None
                         else np.asarray(K_tube, float))
@@ -509,13 +509,14 @@ class LBNMPC:
             self._fail_next -= 1
             success, status = False, f"injected failure ({status})"
         slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
-        reason, recovery = "", False
+        reasons: list[str] = []
+        recovery = False
         if self._X0 is not None and self.spec.variant == "lbnmpc" and self.spec.tightened:
             out = float(np.max(self._X0.H @ x - self._X0.h))
             if out > 1e-9:
                 # The premise of the tube: the true state starts in X ∩ (W's region).
-                reason = (f"measured state outside X ∩ W region by {out:.3g} (the tube "
-                          f"premise fails)")
+                reasons.append(f"measured state outside X ∩ W region by {out:.3g} (the "
+                               f"tube premise fails)")
         if success:
             # Interior-point solutions sit up to ~1e-8 outside their bounds; the actuator
             # gets the plan projected onto the (tightened) input bounds.
@@ -530,7 +531,8 @@ class LBNMPC:
             fallback = False
             s_state = float(np.max(w[b.idx_s_state], initial=0.0))
             if s_state > tol:
-                reason = f"state slack {s_state:.3g} used (the tightened X is violated)"
+                reasons.append(f"state slack {s_state:.3g} used (the tightened X is "
+                               f"violated)")
         else:
             self._lam_g = self._lam_x = None
             cost = float("nan")
@@ -560,7 +562,8 @@ class LBNMPC:
                     cost = (float(solr["f"]) - float(rb.slack_weights @ wr[rb.idx_s])) / rb.scale
                     status = (f"recovery ({why}): exact-penalty problem {r_status}, state "
                               f"slack {s_state:.3g}, largest slack {slack:.3g} (main: {status})")
-                    reason = f"{why}; recovery problem used (state slack {s_state:.3g})"
+                    reasons.append(f"{why}; recovery problem used (state slack "
+                                   f"{s_state:.3g})")
                 else:
                     if self._plan is not None:
                         U, xn, xl = U0, Xn0, Xl0  # already clipped to U
@@ -572,7 +575,8 @@ class LBNMPC:
                         what = "local feedback"
                     status = (f"fallback: {why}, no feasible plan, {what} (main: {status}; "
                               f"recovery: {r_status})")
-                    reason = f"{why}; no feasible plan (recovery problem: {r_status})"
+                    reasons.append(f"{why}; no feasible plan (recovery problem: {r_status})")
+        reason = "; ".join(reasons)
         # A variant that lacks one trajectory reports the other in its place.
         if not self.spec.uses_nominal:
             xn = xl

@@ -169,7 +169,7 @@ class ErrorTube:
     @property
     def gap_hull(self) -> Box:
         """Interval hull of ``∪_j E_j`` (where r was bounded over e)."""
-        return _gap_hull(self.gaps)
+        return gap_hull(self.gaps)
 
     @property
     def certified(self) -> bool:
@@ -202,7 +202,8 @@ def _closed_loop_jacobian(plant: Plant, K_tube: NDArray[np.float64]
     return ca.Function("J_cl", [x, u], [ca.densify(J)]), affine
 
 
-def _gap_hull(gaps) -> Box:
+def gap_hull(gaps) -> Box:
+    """Interval hull of ``∪_j E_j`` (exact: the union of the exact hulls)."""
     his = [Z.interval_hull() for Z in gaps]
     return Box(np.min([h.lb for h in his], axis=0), np.max([h.ub for h in his], axis=0))
 
@@ -247,7 +248,7 @@ class _RemainderSearch:
             out[a:b] = np.asarray(fm(xs[a:b].T, us[a:b].T, es[a:b].T)).T
         return out
 
-    def sample(self, E: Box) -> tuple[NDArray[np.float64], NDArray[np.float64], int, int]:
+    def sample(self, E: Box) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Extremes of r over the samples; the gaps at vertices of E (where the
         first-order term peaks) for half the points, uniform in E for the rest."""
         n = self.xs.shape[0]
@@ -258,7 +259,7 @@ class _RemainderSearch:
         r[:, self.affine] = 0.0
         ilo, ihi = np.argmin(r, axis=0), np.argmax(r, axis=0)
         self._last = (es, ilo, ihi)
-        return r.min(axis=0), r.max(axis=0), int(ilo[0]), int(ihi[0])
+        return r.min(axis=0), r.max(axis=0)
 
     def optimize(self, E: Box, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
         """Multistart IPOPT on each live component and side, from the best samples."""
@@ -355,10 +356,9 @@ class _RemainderSearch:
                 out_lo[live] = np.minimum(blo[live], a_lo[live])
                 out_hi[live] = np.maximum(bhi[live], a_hi[live])
                 return out_lo, out_hi, B
-            # Midpoints give attained values (r at the box centre, gap at E's vertices
-            # chosen by the sign of the centre Jacobian row: first-order extreme).
-            mid = 0.5 * (lo + hi)
-            self._tighten_attained(mid, E, a_lo, a_hi)
+            # Attained values at the box centres (the gap at random vertices of E) raise
+            # the pruning thresholds as the boxes shrink.
+            self._tighten_attained(0.5 * (lo + hi), E, a_lo, a_hi)
             lo, hi = lo[:, keep], hi[:, keep]
             cols = np.arange(lo.shape[1])
             split = dims[np.argmax((hi[dims] - lo[dims]) / full[dims, None], axis=0)]
@@ -369,22 +369,17 @@ class _RemainderSearch:
             lo, hi = np.hstack([lo, lo2]), np.hstack([hi, hi2])
 
     def _tighten_attained(self, mid, E: Box, a_lo, a_hi) -> None:
+        """Raise the attained extremes ``a_lo``, ``a_hi`` (in place) with r at ``mid``."""
         nx = self.plant.nx
-        B = mid.shape[1]
-        xs, us = mid[:nx].T, mid[nx:].T
-        for i in self.live:
-            for sign in (1.0, -1.0):
-                idx = np.random.default_rng(i).random((B, nx)) < 0.5
-                es = np.where(idx, E.lb, E.ub)
-                r = self._eval(xs, us, es)[:, i]
-                if sign > 0:
-                    a_hi[i] = max(a_hi[i], float(r.max()))
-                else:
-                    a_lo[i] = min(a_lo[i], float(r.min()))
+        es = np.where(self.rng.random((mid.shape[1], nx)) < 0.5, E.lb, E.ub)
+        r = self._eval(mid[:nx].T, mid[nx:].T, es)
+        live = self.live
+        a_hi[live] = np.maximum(a_hi[live], r[:, live].max(axis=0))
+        a_lo[live] = np.minimum(a_lo[live], r[:, live].min(axis=0))
 
     def bound(self, E: Box, method: str, rtol: float) -> RemainderBound:
         t0 = time.perf_counter()
-        lo, hi, _, _ = self.sample(E)
+        lo, hi = self.sample(E)
         s_lo, s_hi = lo.copy(), hi.copy()
         n_boxes = 0
         if method == "optimize":
@@ -534,7 +529,7 @@ def error_tube(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, W: Box, N: int, 
     bound = None
     for it in range(1, int(max_iter) + 1):
         gaps = gap_sets(A_K, W, R_use, N)
-        H = _gap_hull(gaps)
+        H = gap_hull(gaps)
         if np.any(H.ub - H.lb > width):
             raise RemainderDivergenceError(
                 _divergence_message(it, R_use, H, plant, "the gaps E_j outgrow the region"),
@@ -555,7 +550,7 @@ def error_tube(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, W: Box, N: int, 
         R_raw = Box(np.minimum(R_raw.lb, b.lb), np.maximum(R_raw.ub, b.ub))
         R_use = padded(R_raw)
     gaps = gap_sets(A_K, W, R_use, N)
-    H = _gap_hull(gaps)
+    H = gap_hull(gaps)
     raise RemainderDivergenceError(
         _divergence_message(int(max_iter), R_use, H, plant,
                             f"no fixed point within {max_iter} iterations"),
@@ -626,5 +621,6 @@ def sample_error_dynamics(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Bo
 
 
 __all__ = ["ErrorTube", "RemainderBound", "RemainderDivergenceError", "bound_remainder",
-           "error_tube", "gap_sets", "remainder_function", "sample_error_dynamics",
+           "error_tube", "gap_hull", "gap_sets", "remainder_function",
+           "sample_error_dynamics",
            "stage_tube"]
