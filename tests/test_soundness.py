@@ -362,3 +362,20 @@ def test_binding_closed_loop_catches_a_shrunk_W(boundary_design):
                W=Box(0.9 * W.lb, 0.9 * W.ub), W_region_x=(plant.X.lb, plant.X.ub))
     ms = _binding_loop(d, boundary_design, runs=2)
     assert any(m["state_violations"] > 0 for m in ms)
+
+
+def test_certified_design_labels_its_certificates(robust_pend):
+    # design(certify=True): (ii) on Ω and on the robust level β by branch and bound.
+    d = _robust_design(robust_pend, certify=True, W_method="interval")
+    ch = d.diagnostics["checks"]
+    assert ch["terminal_decrease_certificate"]["holds"]
+    assert ch["terminal_decrease_certificate"]["label"] == "certified"
+    assert ch["robust_terminal"]["holds"] and ch["robust_terminal"]["label"] == "certified"
+    assert ch["W_bound"]["label"].startswith("certified")
+    assert d.diagnostics["remainder"]["certified"]
+    # ... and a level far beyond the verified one is refuted by the same certificate.
+    from lbnmpc.terminal import certify_decrease
+
+    t = d.terminal
+    bad = certify_decrease(d.plant, t.P, t.K, t.Q, t.R, 100 * t.alpha, t.x_e, t.u_e)
+    assert not bad.certified and bad.counterexample is not None
