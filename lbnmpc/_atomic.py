@@ -28,11 +28,6 @@ class OutputPathError(OSError):
     """
 
 
-def _tmp_name(path: Path) -> Path:
-    """A fresh hidden name next to ``path``."""
-    return path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-
-
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path for ``path``; on success move what was written onto it.
@@ -71,7 +66,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file + fsync + :func:`os.replace`).
+    """Write ``data`` to ``path`` atomically (:func:`atomic_path`, with an fsync).
 
     Parameters
     ----------
@@ -87,19 +82,13 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     dest = Path(path)
     if dest.is_dir():
         raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(dest))
-    tmp = _tmp_name(dest)
-    try:
+    with atomic_path(dest) as tmp:
         # os.open with 0o666 lets the umask decide the permissions, as open() would.
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, dest)
-    except BaseException:
-        with suppress(OSError):
-            os.unlink(tmp)
-        raise
     return dest
 
 
