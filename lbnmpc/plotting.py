@@ -121,6 +121,22 @@ def _roughness(y: np.ndarray) -> float:
     return float(np.mean(np.abs(d))) if d.size else 0.0
 
 
+def _plane_labels(ax, plant: Any, dims: tuple[int, int]) -> list[tuple[str, str]]:
+    """Label ``ax`` with the two states ``dims``; returns their ``(name, unit)``."""
+    coords = _coords("state", plant.nx, plant)
+    pair = [coords[dims[0]], coords[dims[1]]]
+    ax.set_xlabel(axis_label(*pair[0]))
+    ax.set_ylabel(axis_label(*pair[1]))
+    return pair
+
+
+def _tube_name(design, k: int | None = None) -> str:
+    """The tube's symbol, T (the sound tube) or C (the paper's, without the remainder),
+    with the subscript ``k`` when given ("T₃")."""
+    sym = "C" if design.remainder is None else "T"
+    return sym if k is None else sym + str(int(k)).translate(_SUB)
+
+
 def _constant_reference(r: SimulationResult) -> bool:
     return bool(np.allclose(r.x_ref, r.x_ref[:1], atol=1e-12, rtol=0.0))
 
@@ -389,9 +405,7 @@ def plot_terminal_region(design, result: SimulationResult | None = None,
             k = int(inside[0])
             ax.plot(pts[k, dims[0]], pts[k, dims[1]], "*", color="darkorange", ms=11,
                     label=f"enters Ω, t = {result.t[k]:.3g} s")
-    coords = _coords("state", plant.nx, plant)
-    ax.set_xlabel(axis_label(*coords[dims[0]]))
-    ax.set_ylabel(axis_label(*coords[dims[1]]))
+    _plane_labels(ax, plant, dims)
     ax.grid(alpha=0.3)
     _figure_legend(fig, ax)
     if title:
@@ -417,9 +431,8 @@ def stage_set_labels(design, stages: Iterable[int]) -> dict[int, str]:
         Stage → label, e.g. ``{0: "X ∩ W region", 3: "(X ∩ W region) ⊖ T₃"}``.
     """
     base = "X ∩ W region" if design.W_region is not None else "X"
-    tube = "C" if design.remainder is None else "T"
     inner = f"({base})" if "∩" in base else base
-    return {int(k): base if int(k) == 0 else f"{inner} ⊖ {tube}{str(int(k)).translate(_SUB)}"
+    return {int(k): base if int(k) == 0 else f"{inner} ⊖ {_tube_name(design, k)}"
             for k in stages}
 
 
@@ -445,8 +458,6 @@ def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int]
     -------
     matplotlib.figure.Figure
     """
-    from .tubes import Box
-
     plant = design.plant
     dims = (int(dims[0]), int(dims[1]))
     N = design.N
@@ -454,29 +465,25 @@ def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int]
         stages = sorted(set(range(0, N + 1, max(1, N // 4))) | {N})
     stages = [int(k) for k in stages]
     labels = stage_set_labels(design, stages)
-    tube = "C" if design.remainder is None else "T"
     fig, axes = _figure(1, 2, figsize=(13, 4.8))
     left, right = axes[0]
     plant.X.plot(left, dims=dims, fill=False, edgecolor="k", ls="--", lw=1.0, label="X")
     region = design.W_region
     if region is not None:
         # Wide and light, beneath the others: visible where X ∩ region coincides with it.
-        Box(region[0].lb, region[0].ub).plot(left, dims=dims, fill=False, edgecolor="0.8",
-                                             lw=4.0, zorder=0.5, label="W region")
+        region[0].plot(left, dims=dims, fill=False, edgecolor="0.8", lw=4.0, zorder=0.5,
+                       label="W region")
     for i, k in enumerate(stages):
         color = f"C{i % 10}"
         design.X_tight[k].plot(left, dims=dims, fill=False, edgecolor=color, alpha=1.0,
                                lw=1.2, label=labels[k])
         if k > 0:
             design.tube[k].plot(right, dims=dims, fill=False, edgecolor=color, alpha=1.0,
-                                lw=1.2, label=f"{tube}{str(k).translate(_SUB)}")
-    coords = _coords("state", plant.nx, plant)
+                                lw=1.2, label=_tube_name(design, k))
     left.set_title("tightened state sets")
-    right.set_title(f"tube sections ${tube}_k$ (deviation from the nominal plan)")
-    left.set_xlabel(axis_label(*coords[dims[0]]))
-    left.set_ylabel(axis_label(*coords[dims[1]]))
+    right.set_title(f"tube sections ${_tube_name(design)}_k$ (deviation from the nominal plan)")
     dev = [f"Δ{display_name(n)}" + (f" [{u}]" if u else "") for n, u in
-           (coords[dims[0]], coords[dims[1]])]
+           _plane_labels(left, plant, dims)]
     right.set_xlabel(dev[0])
     right.set_ylabel(dev[1])
     for ax in (left, right):

@@ -214,7 +214,7 @@ def test_tightened_stage0_is_x_cap_w_region(arm_design, arm_figures):
     stage0 = next(p for p in left.patches if p.get_label() == "X ∩ W region")
     v = stage0.get_xy()
     np.testing.assert_allclose([v[:, 0].min(), v[:, 0].max()], [-0.5, 0.5], atol=1e-9)
-    assert {lab[0] for lab in _labelled(right)} == {"T"}
+    assert {lab[0] for lab in _labelled(right)} == {"T"} and "$T_k$" in right.get_title()
 
 
 def test_stage_labels_without_region_or_remainder():
