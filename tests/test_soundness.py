@@ -290,6 +290,12 @@ def test_adversarial_run_catches_the_remainder_off(robust_pend, robust_design):
     assert worst > 1e-5
 
 
+def test_candidate_only_run_catches_the_remainder_off(robust_pend, robust_design):
+    d = _robust_design(robust_pend, remainder=False)
+    worst, _ = _adversarial_run(d, robust_design.W, steps=60, reoptimize=False)
+    assert worst > 1e-5  # measured 2.5e-3; the sound design keeps a slack of 5e-3
+
+
 def test_robust_terminal_fails_loudly_on_the_manipulator(arm_design):
     # The paper's setup: one step of model error (0.058 rad/s on q̇2) is of the size of
     # Ω itself, so Lemma 1's terminal step is not guaranteed — and the design says so.
