@@ -68,3 +68,11 @@ def test_readme_design_numbers_match_the_reproduce_summary():
     d = json.loads((ROOT / "docs" / "results" / "reproduce" / "summary.json").read_text())
     alpha = d["design"]["alpha"]
     assert f"α = {alpha:.4g}" in README
+
+
+def test_readme_W_halfwidth_matches_the_reproduce_summary():
+    import json
+
+    d = json.loads((ROOT / "docs" / "results" / "reproduce" / "summary.json").read_text())
+    w = d["design"]["W_halfwidths"][3]
+    assert f"W's half-width on q̇2, {w:.2g} rad/s" in README
