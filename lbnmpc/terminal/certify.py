@@ -57,8 +57,8 @@ eigensolver is backward stable with error of order ``n ε ||H||``). The enclosur
 ``H_ij`` and ``H_ji`` are intersected (the true Hessian is symmetric).
 
 Soundness rests on the enclosures of :func:`interval_eval`; the few products and sums
-done here (the bound of (c), ``min |y|²`` in (a)) use its outward-rounded operations, and
-the box corners are dyadic (exact). The tolerance: (ii) evaluated in floating
+done here (the bound of (c), ``min |y|²`` in (a), the offsets ``y − p`` from a box centre)
+use its outward-rounded operations. The tolerance: (ii) evaluated in floating
 point is only meaningful up to the rounding of ``V_f(x+) − V_f(x)``, of order ``1e-16 β``
 (the search in :func:`terminal_level` counts ``F > vtol · α``, ``vtol = 1e-14``, as a
 violation); the default ``tol = 1e-12 β`` sits above that. What is certified is exactly
@@ -370,7 +370,10 @@ def certify_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLi
                                    blo[i0], bhi[i0])
         if taylor:
             _, Gchi, gclo, gchi = value_and_grad(cen)
-            bc = _mean_value_bound(Gchi, gclo, gchi, lam[i0.size:], blo - cen, bhi - cen)
+            # y − cen rounded outward: exact while a side has been halved < 53 times, but
+            # max_depth allows more (a point of B all the same, so the hull B still holds ξ)
+            bc = _mean_value_bound(Gchi, gclo, gchi, lam[i0.size:], _down(blo - cen),
+                                   _up(bhi - cen))
         return b0, bc
 
     def in_omega(Y):
@@ -426,7 +429,7 @@ def certify_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLi
             continue
 
         # (c) mean-value forms around 0 and around the box centre
-        cen = 0.5 * (blo + bhi)  # exact: box corners are dyadic
+        cen = 0.5 * (blo + bhi)  # a point of B (exact until a side is halved 53 times)
         b0, bc = mean_value_bounds(blo, bhi, cen)
         by_h = b0 <= tol
         by_t = (bc <= tol) & ~by_h
