@@ -310,9 +310,6 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from .terminal import constraint_level, robust_terminal
     from .tubes import Box, sample_error_dynamics, sample_model_errors
 
-    if args.samples < 1:  # argparse refuses it; kept for direct callers of the handler
-        raise UsageError(f"--samples must be >= 1, got {args.samples}: a check of 0 "
-                         f"samples proves nothing")
     d = Design.load(args.design)
     n = args.samples
     results: list[tuple[str, bool, str]] = []
@@ -471,23 +468,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- campaign
-def _saved_runs(out: Path) -> int:
-    """Successful runs in ``out/runs.jsonl`` (what a rerun resumes from)."""
-    done: set[int] = set()
-    try:
-        with open(out / "runs.jsonl", encoding="utf-8") as fh:
-            for line in fh:
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    continue  # a line cut by the interrupt
-                if isinstance(rec, dict) and "index" in rec and not rec.get("failed"):
-                    done.add(int(rec["index"]))
-    except OSError:
-        return 0
-    return len(done)
-
-
 def _cmd_campaign(args: argparse.Namespace) -> int:
     try:
         from . import campaign as campaign_mod
@@ -496,13 +476,10 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     from .design import Design
 
     scenario = _scenario(args.scenario)
-    # The library's name of the stabilization scenario (kept: resumable folders compare it).
-    lib_scenarios = getattr(campaign_mod, "SCENARIOS", ("tracking", "regulation"))
-    if scenario == "stabilize" and "stabilize" not in lib_scenarios:
+    if scenario == "stabilize":  # the library's name (kept: resumable folders compare it)
         scenario = "regulation"
     out = check_output_dir(args.out, "--out")
     d = Design.load(args.design)
-    locked = getattr(campaign_mod, "CampaignLockedError", None)
     spread = args.x0_spread if len(args.x0_spread) > 1 else args.x0_spread[0]
     try:
         res = campaign_mod.campaign(
@@ -511,18 +488,18 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
             out_dir=out, n_steps=args.steps, scenario=scenario, solver=args.solver,
             x0_spread=spread)
     except KeyboardInterrupt as exc:
-        n = getattr(exc, "n_saved", None)
-        n = _saved_runs(out) if n is None else int(n)
+        n = getattr(exc, "n_saved", None)  # a CampaignInterrupted carries the count
+        if n is None:  # interrupted before the campaign's handler: count what is on disk
+            runs = campaign_mod._read_runs(out / campaign_mod._RUNS)
+            n = sum(i < args.runs and not campaign_mod._is_failed(r) for i, r in runs.items())
         sys.stdout.flush()
         print(f"interrupted: {n} of {args.runs} runs saved in {out}; rerun the same command "
               f"to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
     except ValueError as exc:  # the campaign's option checks (before anything is written)
         raise UsageError(f"campaign: {exc}") from exc
-    except Exception as exc:
-        if locked is not None and isinstance(exc, locked):
-            raise UsageError(str(exc)) from exc
-        raise
+    except campaign_mod.CampaignLockedError as exc:
+        raise UsageError(str(exc)) from exc
     print(res.to_markdown())
     s = res.summary
     if s.get("runs_without_guarantee"):

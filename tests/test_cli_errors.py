@@ -395,13 +395,12 @@ def test_campaign_ctrl_c_says_what_was_saved(designed, tmp_path, capsys, monkeyp
     assert err.splitlines() == [f"interrupted: 2 of 5 runs saved in {out}; rerun the same "
                                 f"command to resume"]
     # The library's own CampaignInterrupted carries the count.
-    if hasattr(cm, "CampaignInterrupted"):
-        def library_interrupt(design, n_runs, **kw):
-            raise cm.CampaignInterrupted(7, Path(kw["out_dir"]), n_runs)
+    def library_interrupt(design, n_runs, **kw):
+        raise cm.CampaignInterrupted(7, Path(kw["out_dir"]), n_runs)
 
-        monkeypatch.setattr(cm, "campaign", library_interrupt)
-        assert main(["campaign", str(designed), "--runs", "9", "--out", str(out)]) == 130
-        assert capsys.readouterr().err.startswith(f"interrupted: 7 of 9 runs saved in {out}")
+    monkeypatch.setattr(cm, "campaign", library_interrupt)
+    assert main(["campaign", str(designed), "--runs", "9", "--out", str(out)]) == 130
+    assert capsys.readouterr().err.startswith(f"interrupted: 7 of 9 runs saved in {out}")
 
 
 def test_campaign_option_and_lock_errors_are_user_errors(designed, tmp_path, capsys,
@@ -416,17 +415,9 @@ def test_campaign_option_and_lock_errors_are_user_errors(designed, tmp_path, cap
     monkeypatch.setattr(cm, "campaign", bad_option)
     _one_error(capsys, main(["campaign", str(designed), "--out", str(out)]),
                "campaign: x0_spread must have 1 or 4 entries")
-    if not hasattr(cm, "CampaignLockedError"):
-        pytest.skip("lbnmpc.campaign has no CampaignLockedError yet")
-
     def locked(design, n_runs, **kw):
         o = Path(kw["out_dir"])
-        try:
-            exc = cm.CampaignLockedError(o, o / ".lock", {"pid": 4242, "host": "h"})
-        except TypeError:  # another signature: any instance carries the mapping
-            exc = cm.CampaignLockedError.__new__(cm.CampaignLockedError)
-            Exception.__init__(exc, f"{o} is in use by another campaign")
-        raise exc
+        raise cm.CampaignLockedError(o, o / ".lock", {"pid": 4242, "host": "h"})
 
     monkeypatch.setattr(cm, "campaign", locked)
     _one_error(capsys, main(["campaign", str(designed), "--out", str(out)]),
