@@ -77,6 +77,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._atomic import write_text
 from ._json import to_jsonable
 from .design import Design
 from .tubes import Box
@@ -613,15 +614,9 @@ class CampaignResult:
         """
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / (_RUNS + ".tmp")
-        try:
-            with open(tmp, "w", encoding="utf-8") as fh:
-                for r in sorted(self.records + self.failures, key=lambda r: r["index"]):
-                    fh.write(json.dumps(r) + "\n")
-            os.replace(tmp, out / _RUNS)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        write_text(out / _RUNS, "".join(
+            json.dumps(r) + "\n"
+            for r in sorted(self.records + self.failures, key=lambda r: r["index"])))
         (out / "summary.md").write_text(self.to_markdown(), encoding="utf-8")
         (out / "summary.json").write_text(
             json.dumps({"summary": self.summary, "config": self.config}, indent=2),
@@ -822,9 +817,7 @@ class _RunStore:
         try:
             if self.meta is not None:
                 target = self.out / _META
-                tmp = self.out / (_META + ".tmp")
-                tmp.write_text(json.dumps(self.meta, indent=2))
-                os.replace(tmp, target)
+                write_text(target, json.dumps(self.meta, indent=2))
                 self.meta, target = None, self.path
             if self.fh is None:
                 self.fh = open(self.path, "a", encoding="utf-8")
@@ -1457,11 +1450,8 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
     except KeyboardInterrupt as exc:
         if isinstance(exc, CampaignInterrupted):
             raise
-        if store is not None:
-            store.close()
-            n_saved, n_failed = store.count()
-        else:
-            n_saved, n_failed = 0, 0
+        # _run_tasks closed the store on its way out; the count is read back from disk.
+        n_saved, n_failed = store.count() if store is not None else (0, 0)
         raise CampaignInterrupted(n_saved, out, n_runs, n_failed) from None
     finally:
         if store is not None:
