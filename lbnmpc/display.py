@@ -193,9 +193,14 @@ def svg_figure(layers: Sequence[tuple[np.ndarray, dict[str, Any]]], xlabel: str 
                 0.5 * height / s
             xlo, xhi, ylo, yhi = cx - hx, cx + hx, cy - hy, cy + hy
     left, top = 52, 8
-    n_leg = sum(1 for i in keep if layers[i][1].get("label")) + sum(
-        1 for _, s in hlines if s.get("label"))
-    W, H = left + width + 10, top + height + 34 + 14 * n_leg
+    # Each drawn item's colour and dash, reused by its legend entry.
+    hcolors = [st.get("color", "#d62728") for _, st in hlines]
+    colors = [layers[i][1].get("color", _COLORS[n % len(_COLORS)]) for n, i in enumerate(keep)]
+    entries = [(layers[i][1]["label"], c, layers[i][1].get("dash"))
+               for i, c in zip(keep, colors, strict=True) if layers[i][1].get("label")]
+    entries += [(st["label"], c, st.get("dash", "3 2"))
+                for (_, st), c in zip(hlines, hcolors, strict=True) if st.get("label")]
+    W, H = left + width + 10, top + height + 34 + 14 * len(entries)
 
     def X(x):
         return left + (np.asarray(x) - xlo) / (xhi - xlo) * width
@@ -207,14 +212,13 @@ def svg_figure(layers: Sequence[tuple[np.ndarray, dict[str, Any]]], xlabel: str 
            f'viewBox="0 0 {W} {H}" font-family="sans-serif" font-size="10">',
            f'<rect x="{left}" y="{top}" width="{width}" height="{height}" fill="white" '
            f'stroke="#999" stroke-width="0.8"/>']
-    for y, st in hlines:
+    for (y, st), color in zip(hlines, hcolors, strict=True):
         yy = float(Y(y))
         out.append(f'<line x1="{left}" y1="{yy:.1f}" x2="{left + width}" y2="{yy:.1f}" '
-                   f'stroke="{st.get("color", "#d62728")}" stroke-width="0.8" '
+                   f'stroke="{color}" stroke-width="0.8" '
                    f'stroke-dasharray="{st.get("dash", "3 2")}"/>')
-    for n, i in enumerate(keep):
+    for i, color in zip(keep, colors, strict=True):
         p, st = pts[i], layers[i][1]
-        color = st.get("color", _COLORS[n % len(_COLORS)])
         coords = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(X(p[:, 0]), Y(p[:, 1]),
                                                              strict=True))
         dash = f' stroke-dasharray="{st["dash"]}"' if st.get("dash") else ""
@@ -249,15 +253,11 @@ def svg_figure(layers: Sequence[tuple[np.ndarray, dict[str, Any]]], xlabel: str 
             f'<text x="12" y="{top + height / 2:.0f}" text-anchor="middle" '
             f'transform="rotate(-90 12 {top + height / 2:.0f})">{_e(ylabel)}</text>']
     y = yb + 38
-    entries = [(layers[i][1], n) for n, i in enumerate(keep) if layers[i][1].get("label")]
-    entries += [(st, None) for _, st in hlines if st.get("label")]
-    for st, n in entries:
-        color = st.get("color", _COLORS[(n or 0) % len(_COLORS)] if n is not None
-                       else "#d62728")
-        dash = f' stroke-dasharray="{st["dash"]}"' if st.get("dash") else ""
+    for label, color, dash in entries:
+        dash = f' stroke-dasharray="{dash}"' if dash else ""
         out.append(f'<line x1="{left}" y1="{y - 3}" x2="{left + 18}" y2="{y - 3}" '
                    f'stroke="{color}" stroke-width="1.5"{dash}/>'
-                   f'<text x="{left + 23}" y="{y}">{_e(st["label"])}</text>')
+                   f'<text x="{left + 23}" y="{y}">{_e(label)}</text>')
         y += 14
     out.append("</svg>")
     return "".join(out)

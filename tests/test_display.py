@@ -15,6 +15,7 @@ from lbnmpc.campaign import campaign
 from lbnmpc.design import design
 from lbnmpc.mpc import LBNMPC
 from lbnmpc.plants import pendulum
+from lbnmpc.plotting import stage_set_labels
 from lbnmpc.reference import Reference
 from lbnmpc.simulation import simulate
 from lbnmpc.tubes import Box, Ellipsoid, HPolytope, Zonotope
@@ -88,7 +89,10 @@ def test_design_shows_alpha_N_and_labelled_checks(pend_design):
     # the pendulum's robust terminal condition fails, and the display says so
     assert not checks["robust_terminal"]["holds"] and "✗ FAILS" in text
     assert "heuristic" in text                       # the tracking terminal set
-    assert "<svg" in html and "Ω" in html            # X, tightened sets and Ω
+    # The figure itself (not only the check table) shows X, the tightened sets and Ω.
+    svg = re.search(r"<svg.*?</svg>", html, flags=re.S).group(0)
+    for label in ("X", "Ω", stage_set_labels(d, [d.N])[d.N]):
+        assert f">{label}</text>" in svg, label
     assert display.fmt(float(d.W.radius[1])) in text
     assert repr(d).startswith("Design(plant=Plant('pendulum'")
 
@@ -136,6 +140,11 @@ def test_campaign_result_shows_summary(pend_design):
 def test_svg_escapes_and_handles_degenerate_input():
     svg = display.svg_figure([(np.array([[0.0, 0.0]]), {"label": "a < b"})], "x & y", "z")
     assert "a &lt; b" in svg and "x &amp; y" in svg and "<circle" in svg
+    # A legend entry is drawn in its item's colour and dash (a zero line's default too).
+    svg = display.line_svg(np.arange(3.0), np.array([1.0, -1.0, 2.0]), label="m", zero="0")
+    assert svg.count('stroke="#d62728" stroke-width="0.8" stroke-dasharray="3 2"') == 1
+    assert 'stroke="#d62728" stroke-width="1.5" stroke-dasharray="3 2"/><text' in svg
+    assert f'stroke="{display._COLORS[0]}" stroke-width="1.5"/><text' in svg
     assert display.svg_figure([(np.zeros((0, 2)), {})]) == ""
     assert display.fmt(None) == "—" and display.fmt(np.inf) == "∞"
     assert display.fmt([1.0, 2.5]) == "[1, 2.5]"
