@@ -147,6 +147,7 @@ def test_display_name(name, shown):
 @pytest.mark.parametrize("which", ["arm_figures", "pend_figures"])
 def test_legends_name_every_curve(which, request):
     for name, fig in request.getfixturevalue(which).items():
+        assert any(_labelled(ax) for ax in fig.axes), name  # not vacuous: curves are named
         for ax in fig.axes:
             missing = _labelled(ax) - _legend_texts(fig, ax)
             assert not missing, (name, missing)
