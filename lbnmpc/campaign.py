@@ -366,8 +366,7 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
         timing["pid"] = os.getpid()
         rec = {
             "index": int(index),
-            "seed": {"entropy": to_jsonable(seed_seq.entropy),
-                     "spawn_key": list(seed_seq.spawn_key)},
+            "seed": _seed_json(seed_seq),
             "variant": config["variant"],
             "theta_true": theta.tolist(),
             "x0": x0.tolist(),
@@ -387,14 +386,18 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
         return to_jsonable(rec), traj
 
 
+def _seed_json(seed_seq: np.random.SeedSequence) -> dict[str, Any]:
+    """A run's seed as stored in its record (success or failure alike)."""
+    return {"entropy": to_jsonable(seed_seq.entropy), "spawn_key": list(seed_seq.spawn_key)}
+
+
 def _failure_record(index: int, seed_seq: np.random.SeedSequence, config: dict[str, Any],
                     exc: BaseException, wall_s: float = math.nan) -> dict[str, Any]:
     """The record of run ``index`` that raised ``exc`` (no metrics; retried on resume)."""
     tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
     return to_jsonable({
         "index": int(index),
-        "seed": {"entropy": to_jsonable(seed_seq.entropy),
-                 "spawn_key": list(seed_seq.spawn_key)},
+        "seed": _seed_json(seed_seq),
         "variant": config["variant"],
         "failed": True,
         "error_type": type(exc).__name__,
