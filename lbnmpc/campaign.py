@@ -84,7 +84,7 @@ from .tubes import Box
 
 __all__ = ["BackendUnavailableError", "CampaignInterrupted", "CampaignLockedError",
            "CampaignResult", "CampaignWriteError", "FailedRunsWarning", "StaleLockWarning",
-           "campaign", "extra_disturbance_box", "run_one", "summarize"]
+           "campaign", "extra_disturbance_box", "run_one", "saved_runs", "summarize"]
 
 BACKENDS = ("sequential", "loky", "dask")
 DISTURBANCES = ("uniform", "adversarial")
@@ -745,6 +745,25 @@ def _read_runs(path: Path) -> dict[int, dict[str, Any]]:
             if i not in out or _is_failed(out[i]):
                 out[i] = rec
     return out
+
+
+def saved_runs(out_dir: str | os.PathLike, n_runs: int | None = None) -> int:
+    """How many runs below ``n_runs`` (all, if None) ``out_dir/runs.jsonl`` holds
+    successfully — what a resume would skip.
+
+    Parameters
+    ----------
+    out_dir : path
+        A campaign folder.
+    n_runs : int, optional
+        Count only runs with an index below it.
+
+    Returns
+    -------
+    int
+    """
+    runs = _read_runs(Path(out_dir) / _RUNS)
+    return sum((n_runs is None or i < n_runs) and not _is_failed(r) for i, r in runs.items())
 
 
 def _append_record(fh: Any, line: str) -> None:

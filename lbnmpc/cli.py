@@ -490,8 +490,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     except KeyboardInterrupt as exc:
         n = getattr(exc, "n_saved", None)  # a CampaignInterrupted carries the count
         if n is None:  # interrupted before the campaign's handler: count what is on disk
-            runs = campaign_mod._read_runs(out / campaign_mod._RUNS)
-            n = sum(i < args.runs and not campaign_mod._is_failed(r) for i, r in runs.items())
+            n = campaign_mod.saved_runs(out, args.runs)
         sys.stdout.flush()
         print(f"interrupted: {n} of {args.runs} runs saved in {out}; rerun the same command "
               f"to resume", file=sys.stderr)

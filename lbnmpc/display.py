@@ -130,10 +130,10 @@ def _label(name: str, unit: str = "") -> str:
 def _names(kind: str, n: int, plant: Any = None, results: Sequence[Any] = ()
            ) -> list[tuple[str, str]]:
     """``(name, unit)`` of the coordinates, as the figures name them
-    (:func:`lbnmpc.plotting._coords`, imported here only when a display is built)."""
-    from .plotting import _coords
+    (:func:`lbnmpc.plotting.coordinates`, imported here only when a display is built)."""
+    from .plotting import coordinates
 
-    return _coords(kind, n, plant, results)
+    return coordinates(kind, n, plant, results)
 
 
 # ---------------------------------------------------------------------- SVG

@@ -77,7 +77,7 @@ def axis_label(name: str, unit: str = "") -> str:
     return f"{display_name(name)} [{unit}]" if unit else display_name(name)
 
 
-def _coords(kind: str, n: int, plant: Any = None, results: Sequence[SimulationResult] = (),
+def coordinates(kind: str, n: int, plant: Any = None, results: Sequence[SimulationResult] = (),
             names: Sequence[str] = ()) -> list[tuple[str, str]]:
     """``(name, unit)`` of the ``n`` states / inputs / parameters (``kind``).
 
@@ -123,7 +123,7 @@ def _roughness(y: np.ndarray) -> float:
 
 def _plane_labels(ax, plant: Any, dims: tuple[int, int]) -> list[tuple[str, str]]:
     """Label ``ax`` with the two states ``dims``; returns their ``(name, unit)``."""
-    coords = _coords("state", plant.nx, plant)
+    coords = coordinates("state", plant.nx, plant)
     pair = [coords[dims[0]], coords[dims[1]]]
     ax.set_xlabel(axis_label(*pair[0]))
     ax.set_ylabel(axis_label(*pair[1]))
@@ -174,7 +174,7 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
         raise ValueError("plot_tracking needs at least one result")
     first = results[0] if results else baseline
     nx = first.x.shape[1]
-    coords = _coords("state", nx, plant, [first])
+    coords = coordinates("state", nx, plant, [first])
     fig, axes = _figure(nx, 1, figsize=(8, 1.7 * nx + 0.9), sharex=True)
     axes = axes[:, 0]
     many = len(results) + (baseline is not None) > 1
@@ -229,7 +229,7 @@ def plot_inputs(results: Sequence[SimulationResult], u_max: float | None = None,
     """
     results = list(results)
     nu = results[0].u.shape[1]
-    coords = _coords("input", nu, plant, results)
+    coords = coordinates("input", nu, plant, results)
     if u_max is not None:
         lb, ub = -float(u_max) * np.ones(nu), float(u_max) * np.ones(nu)
     elif plant is not None and plant.U is not None:
@@ -280,7 +280,7 @@ def plot_estimates(results: Sequence[SimulationResult], names: Sequence[str] = (
     p = results[0].theta_hat.shape[1]
     if p == 0:
         raise ValueError("plot_estimates needs a plant with parameters (ntheta >= 1)")
-    coords = _coords("theta", p, plant, results, names)
+    coords = coordinates("theta", p, plant, results, names)
     fig, axes = _figure(p, 2, figsize=(10, 2.3 * p + 0.8), sharex=True)
     many = len(results) > 1
     for j in range(p):

@@ -78,7 +78,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix, as_vector, as_weight, positive
-from ..tubes.interval import _down, _mul, _sq, _up, interval_eval
+from ..tubes.interval import (
+    interval_eval,
+    interval_mul,
+    interval_square,
+    round_down,
+    round_up,
+)
 from .level import decrease_function
 from .linearization import Time, check_time
 
@@ -216,17 +222,17 @@ def _sum_up(*terms: NDArray[np.float64]) -> NDArray[np.float64]:
     """``Σ terms`` rounded upward: each partial sum moved up as :func:`interval_eval`'s ``+``."""
     s = terms[0]
     for t in terms[1:]:
-        s = _up(s + t)
+        s = round_up(s + t)
     return s
 
 
 def _dist2(lo: NDArray[np.float64], hi: NDArray[np.float64]
            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """``(min, max)`` of ``|y|²`` over boxes (rows), rounded outward."""
-    qlo, qhi = _sq((lo, hi))  # the range of y_i², outward-rounded, per side
+    qlo, qhi = interval_square((lo, hi))  # the range of y_i², outward-rounded, per side
     dmin, dmax = qlo[:, 0], qhi[:, 0]
     for i in range(1, lo.shape[1]):
-        dmin, dmax = _down(dmin + qlo[:, i]), _up(dmax + qhi[:, i])
+        dmin, dmax = round_down(dmin + qlo[:, i]), round_up(dmax + qhi[:, i])
     return dmin, dmax
 
 
@@ -235,9 +241,9 @@ def _mean_value_bound(Ghi, glo, ghi, lam, dlo, dhi) -> NDArray[np.float64]:
     ``λ_max(H) <= lam``: the linear part by interval products, the quadratic part by
     ``½ lam min|d|²`` (``lam <= 0``) or ``½ lam max|d|²`` (``lam > 0``)."""
     with np.errstate(invalid="ignore", over="ignore"):
-        lin = _mul((glo, ghi), (dlo, dhi), None, None)[1]  # max of each g_i d_i, rounded up
+        lin = interval_mul((glo, ghi), (dlo, dhi))[1]  # max of each g_i d_i, rounded up
         dmin, dmax = _dist2(dlo, dhi)
-        quad = _up(0.5 * lam * np.where(lam <= 0, dmin, dmax))
+        quad = round_up(0.5 * lam * np.where(lam <= 0, dmin, dmax))
         quad = np.where(np.isnan(quad), np.inf, quad)
         return _sum_up(np.broadcast_to(Ghi, quad.shape), *lin.T, quad)
 
@@ -372,8 +378,8 @@ def certify_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLi
             _, Gchi, gclo, gchi = value_and_grad(cen)
             # y − cen rounded outward: exact while a side has been halved < 53 times, but
             # max_depth allows more (a point of B all the same, so the hull B still holds ξ)
-            bc = _mean_value_bound(Gchi, gclo, gchi, lam[i0.size:], _down(blo - cen),
-                                   _up(bhi - cen))
+            bc = _mean_value_bound(Gchi, gclo, gchi, lam[i0.size:], round_down(blo - cen),
+                                   round_up(bhi - cen))
         return b0, bc
 
     def in_omega(Y):

@@ -378,3 +378,27 @@ def interval_eval(fn: ca.Function, lo: list[NDArray[np.float64]],
                 work[out[0]] = r
                 const.pop(out[0], None)  # work slots are reused
     return outs
+
+
+# ------------------------------------------------------------------ public building blocks
+def round_down(x: NDArray) -> NDArray:
+    """A lower bound of the real number each entry of ``x`` rounds (one ulp, at most two,
+    below; ``+inf`` becomes the largest double): for sums and products computed outside
+    :func:`interval_eval` that must stay enclosures."""
+    return _down(np.asarray(x, float))
+
+
+def round_up(x: NDArray) -> NDArray:
+    """An upper bound one ulp (at most two) above each entry of ``x``; see
+    :func:`round_down`."""
+    return _up(np.asarray(x, float))
+
+
+def interval_mul(a: Interval, b: Interval) -> Interval:
+    """The outward-rounded enclosure of the products of two intervals (0·inf counts as 0)."""
+    return _mul(a, b, None, None)
+
+
+def interval_square(a: Interval) -> Interval:
+    """The outward-rounded enclosure of the squares of an interval (>= 0)."""
+    return _sq(a)
