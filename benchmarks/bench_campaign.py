@@ -1,7 +1,7 @@
 """Benchmark of :func:`lbnmpc.campaign.campaign`: runs per second against the workers.
 
 Run: ``python benchmarks/bench_campaign.py [--runs 8] [--steps 150] [--workers 1 2]
-[--dask]``.
+[--dask] [--out results/bench_campaign.json]``.
 
 Each configuration first runs a 2-run warm-up (process pool start, imports, design
 deserialization; joblib keeps its loky pool between calls, the Dask LocalCluster is
@@ -21,6 +21,7 @@ import os
 import time
 
 import numpy as np
+import summary
 
 from lbnmpc.campaign import campaign
 from lbnmpc.design import design
@@ -41,6 +42,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--dask", action="store_true", help="also a Dask LocalCluster")
     ap.add_argument("--solver", default="ipopt")
+    ap.add_argument("--out", default=summary.default_out("bench_campaign"))
     args = ap.parse_args()
 
     d = make_design()
@@ -81,6 +83,18 @@ def main() -> None:
     for b, w, n, wall, rate, sp, same, ms, cpu in rows:
         print(f"| {b} | {w} | {n} | {wall:.2f} | {rate:.3f} | {sp:.2f} | {same} | {ms:.2f} | "
               f"{cpu:.2f} |")
+    seq = rows[0]
+    best = max(rows, key=lambda r: r[4])
+    summary.write(args.out, "bench_campaign", [
+        summary.row(f"campaign throughput, manipulator, {args.steps} steps per run, solver "
+                    f"{args.solver}",
+                    f"{seq[4]:.3g} runs/s sequential, {best[4]:.3g} runs/s with {best[0]} × "
+                    f"{best[1]} ({best[5]:.2f}× at load {load[0]:.2f}); outcomes identical "
+                    f"across backends: {all(r[6] for r in rows)}",
+                    "identical outcomes", all(r[6] for r in rows)),
+    ], {"rows": [dict(zip(("backend", "workers", "runs", "wall_s", "runs_per_s", "speedup",
+                           "same_outcomes", "solve_median_ms", "cpu_s_per_run"), r,
+                          strict=True)) for r in rows]})
     print("\nCPU s / run is the process time of one run in its worker; on idle cores the "
           "throughput of w workers approaches w / (CPU s / run).")
 

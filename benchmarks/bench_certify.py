@@ -1,6 +1,6 @@
 """Timing of the certificate of the decrease condition (ii) next to the sampled search.
 
-Run: python benchmarks/bench_certify.py
+Run: python benchmarks/bench_certify.py [--out results/bench_certify.json]
 
 For each plant the terminal set is designed once (dlqr + eq. (8) + α by terminal_level);
 then, in the same process, the median of several runs of
@@ -16,12 +16,14 @@ Hessian form around 0 and (d) only) to show what that form buys.
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 import warnings
 
 import casadi as ca
 import numpy as np
+import summary
 
 from lbnmpc.plant import Plant
 from lbnmpc.plants import chen_allgower, two_link_manipulator
@@ -60,7 +62,11 @@ def counts(c) -> str:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=summary.default_out("bench_certify"))
+    args = ap.parse_args()
     warnings.simplefilter("ignore")
+    rows = []
     print(f"{'plant':<22}{'alpha':>11}  {'binding':<12}{'search [s]':>11}{'certify [s]':>12}"
           f"  result")
     notes = []
@@ -72,6 +78,10 @@ def main() -> None:
         t_cert, c = median_time(lambda plant=plant, T=T: certify_terminal(T, plant), runs)
         print(f"{name:<22}{T.alpha:>11.5g}  {L.binding:<12}{t_search:>11.3f}{t_cert:>12.3f}"
               f"  {c.label}")
+        rows.append(summary.row(
+            f"certificate of (ii) at α vs the sampled α search, {name}",
+            f"certify {t_cert:.3g} s ({c.label}, {c.n_boxes_processed} boxes), search "
+            f"{t_search:.3g} s (same run)"))
         notes.append(f"  {name}: {counts(c)}; worst certified bound {c.worst_upper_bound:.3g}"
                      f" <= tol {c.tol:.3g}; search: {L.n_levels} levels "
                      f"({L.n_nlp_levels} with NLP), violation first seen at "
@@ -88,6 +98,7 @@ def main() -> None:
                          f"{b.worst_open_bound:.3g})")
     print("\nmedian wall time; box counts of the certificate at alpha:")
     print("\n".join(notes))
+    summary.write(args.out, "bench_certify", rows, {"notes": notes})
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """The whole offline design of the manipulator with the remainder fixed point, and the
 certified variants (median of several runs; the machine has 2 shared cores).
 
-Run: python benchmarks/bench_design.py [--runs 3]
+Run: python benchmarks/bench_design.py [--runs 3] [--out results/bench_design.json]
 
 Rows:
 
@@ -23,6 +23,7 @@ import statistics
 import time
 
 import numpy as np
+import summary
 
 from lbnmpc.spec import design_from_spec, load_spec
 from lbnmpc.terminal import certify_decrease, terminal_level
@@ -41,6 +42,7 @@ def bench(fn, runs: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--out", default=summary.default_out("bench_design"))
     args = ap.parse_args()
     spec = load_spec("examples/two_link.toml")
     spec_i = {**spec, "design": {**spec["design"], "W_method": "interval"}}
@@ -73,6 +75,19 @@ def main() -> None:
     print("|---|---|---|---|")
     for name, med, lo, hi, note in rows:
         print(f"| {name} | {med:.3f} | {lo:.3f}–{hi:.3f} | {note} |")
+    whole, cert, _, _, search, ii = rows
+    summary.write(args.out, "bench_design", [
+        summary.row("whole offline design, manipulator (W, remainder fixed point, α, checks)",
+                    f"{whole[1]:.3g} s median ({whole[2]:.3g}–{whole[3]:.3g})", "< 5 s",
+                    whole[1] < 5),
+        summary.row("the same with W and R certified (interval, outward rounding)",
+                    f"{cert[1]:.3g} s median"),
+        summary.row("α search alone (samples + multistart IPOPT + bisection)",
+                    f"{search[1]:.3g} s median"),
+        summary.row("certificate of (ii) on Ω at the manipulator's α (branch and bound)",
+                    f"{ii[1]:.3g} s median ({ii[4]})"),
+    ], {"runs": args.runs, "rows": [dict(zip(("what", "median_s", "min_s", "max_s", "note"),
+                                             r, strict=True)) for r in rows]})
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Benchmark of the estimators: cost of one update and steps to 1 % error.
 
-Run: ``python benchmarks/bench_estimator.py [--quick]``.
+Run: ``python benchmarks/bench_estimator.py [--quick] [--out results/bench_estimator.json]``.
 
 * Cost: median over several ``timeit`` runs of one ``update`` at p = 2, n = 4 (the
   manipulator), the CL stack full (q = 20), on data with excitation throughout (the CL's
@@ -19,6 +19,7 @@ import statistics
 import timeit
 
 import numpy as np
+import summary
 
 from lbnmpc.estimator import (
     ConcurrentLearningEstimator,
@@ -99,7 +100,9 @@ def time_update(make, X, U, warm, n, runs):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps and runs")
+    ap.add_argument("--out", default=summary.default_out("bench_estimator"))
     args = ap.parse_args(argv)
+    costs: dict[str, tuple[float, float]] = {}
     plant = two_link_manipulator()
     A, B = plant.jacobians()
     K = lqr_gain(A, B, 3000 * np.eye(4), np.eye(2))
@@ -120,6 +123,7 @@ def main(argv=None):
         te = time_update(make, Xe, Ue, 1000, 1000, runs)
         tq = time_update(make, Xq, Uq, 1000, 1000, runs)
         print(f"| {name:<14} | {te:18.1f} | {tq:21.1f} |")
+        costs[name] = (te, tq)
     t_sim = timeit.timeit(lambda: plant.simulate_step(X0, np.zeros(2)), number=2000) / 2000
     print(f"(for scale: one plant.simulate_step costs {t_sim * 1e6:.1f} µs)\n")
 
@@ -170,6 +174,14 @@ def main(argv=None):
             row += ["never" if s is None else str(s), f"{e[-1] / e[0]:.2e}"]
         print(f"| {Ts:7.3f} | {est.stack.lambda_max:9.2e} | {row[0]:>12} | {row[1]:>12} | "
               f"{row[2]:>17} | {row[3]:>17} |")
+    worst = max(max(v) for k, v in costs.items() if k.startswith("CL"))
+    summary.write(args.out, "bench_estimator", [
+        summary.row("concurrent-learning update (p = 2, n = 4, stack 20)",
+                    f"{min(min(v) for k, v in costs.items() if k.startswith('CL')):.3g}–"
+                    f"{worst:.3g} µs median (exciting / steady data, both selection rules)",
+                    "< 50 µs", worst < 50),
+    ], {"update_us": {k: {"exciting": v[0], "steady": v[1]} for k, v in costs.items()}},
+        argv)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
@@ -48,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))  # for mpc_peers
 sys.path.insert(0, str(ROOT))
 
+import summary  # noqa: E402
 from mpc_peers._problem import (  # noqa: E402
     closed_loop_cost,
     make_problem,
@@ -169,8 +169,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--steps", type=int, default=None, help="closed-loop steps (default 300)")
     ap.add_argument("--repeats", type=int, default=None, help="runs per solver (default 5)")
     ap.add_argument("--solvers", default=None, help="comma-separated solver names")
-    ap.add_argument("--out", default=str(ROOT / "results" / "bench_mpc.json"))
+    ap.add_argument("--out", default=summary.default_out("bench_mpc"))
     a = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     steps = a.steps or (100 if a.quick else 300)
     repeats = a.repeats or (2 if a.quick else 5)
     solvers = tuple(a.solvers.split(",")) if a.solvers else (
@@ -244,11 +245,43 @@ def main(argv: list[str] | None = None) -> dict:
                     "wall_s": time.perf_counter() - t_all},
     }
     print_tables(out)
-    path = Path(a.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
-    print(f"\nwrote {path}")
+    summary.write(a.out, "bench_mpc", summary_rows(out), out, argv)
     return out
+
+
+def summary_rows(out: dict) -> list[dict]:
+    """The speed-table rows: medians over the run, ratios against peers of the same run."""
+    rows = []
+    lb, nm, dm = out["lbnmpc"], out["nmpc"], out["dompc"]
+    ip = lb.get("ipopt")
+    for s in ("auto", "sqp", "sqp+jit", "rti", "rti+jit"):
+        if s not in lb:
+            continue
+        e = lb[s]
+        target = 0.3 if s.startswith("rti") else 0.6
+        rel = e["cost_rel_diff_vs_ipopt"]
+        vs = (f", {ip['step']['median_ms'] / e['step']['median_ms']:.0f}× faster than "
+              f"IPOPT's step" if ip else "")
+        rows.append(summary.row(
+            f"whole controller step, LBNMPC `solver=\"{s}\"` (warm start, Lemma-1 "
+            "candidate, solve, residual check)",
+            f"{e['step']['median_ms']:.3g} ms median (solve {e['solve']['median_ms']:.3g} ms){vs}"
+            + ("" if rel is None else f"; cost {rel:+.1e} vs IPOPT")
+            + f"; {e['fallbacks']} fallbacks",
+            f"< {target} ms", e["step"]["median_ms"] < target))
+    if ip:
+        rows.append(summary.row("whole controller step, LBNMPC with IPOPT",
+                                f"{ip['step']['median_ms']:.3g} ms median"))
+    best = min((nm[s] for s in nm if s != "ipopt"), key=lambda e: e["solve"]["median_ms"],
+               default=None)
+    if best is not None:
+        name = next(s for s in nm if nm[s] is best)
+        rows.append(summary.row(
+            f"nominal NMPC solve vs do-mpc {dm['version']} (IPOPT), same run",
+            f"`{name}` {best['solve']['median_ms']:.3g} ms vs do-mpc "
+            f"{dm['timing']['median_ms']:.3g} ms: {best['speedup_vs_dompc']:.0f}×",
+            "≥ 10×", best["speedup_vs_dompc"] >= 10))
+    return rows
 
 
 def print_tables(out: dict) -> None:

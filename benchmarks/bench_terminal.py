@@ -1,6 +1,6 @@
 """Timing of the terminal design on the manipulator (median of 5 runs).
 
-Run: python benchmarks/bench_terminal.py
+Run: python benchmarks/bench_terminal.py [--out results/bench_terminal.json]
 
 Rows: the full design (linearize + dlqr + eq. (8) + α by sampling/NLP/bisection), its
 pieces, the LMI design, the continuous-time Chen–Allgöwer design, and verify_invariance
@@ -10,12 +10,14 @@ cores.
 
 from __future__ import annotations
 
+import argparse
 import os
 import statistics
 import time
 import warnings
 
 import numpy as np
+import summary
 
 from lbnmpc.plants import chen_allgower, two_link_manipulator
 from lbnmpc.terminal import (
@@ -40,6 +42,9 @@ def bench(fn, runs: int = RUNS) -> tuple[float, float, object]:
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=summary.default_out("bench_terminal"))
+    args = ap.parse_args()
     warnings.simplefilter("ignore")
     arm = two_link_manipulator()
     ca = chen_allgower()
@@ -72,6 +77,7 @@ def main() -> None:
     ]
     print(f"cores available: {os.cpu_count()}, affinity: {len(os.sched_getaffinity(0))}")
     print(f"{'step':42s} {'median [s]':>11s} {'min [s]':>9s}  result")
+    measured = {}
     for name, fn in rows:
         med, mn, out = bench(fn)
         if hasattr(out, "alpha"):
@@ -86,6 +92,23 @@ def main() -> None:
         else:
             extra = ""
         print(f"{name:42s} {med:11.4f} {mn:9.4f}  {extra}")
+        measured[name] = (med, mn, extra)
+
+    def cell(name: str) -> str:
+        med, mn, extra = measured[name]
+        return f"{med:.3g} s median (min {mn:.3g}); {extra}"
+
+    summary.write(args.out, "bench_terminal", [
+        summary.row("terminal design alone (linearize, dlqr, eq. 8, α search), manipulator",
+                    cell("design_terminal, LQR (full)"), "< 5 s",
+                    measured["design_terminal, LQR (full)"][0] < 5),
+        summary.row("`verify_invariance`, 10⁵ samples + NLP", cell(
+            "verify_invariance 1e5, LQR Omega")),
+        summary.row("mRPI outer bound (ε = 1e-5), terminal-gain A_K",
+                    cell("mrpi_outer(A + B K_terminal, W, 1e-5)"), "< 0.1 s",
+                    measured["mrpi_outer(A + B K_terminal, W, 1e-5)"][0] < 0.1),
+    ], {"runs": RUNS, "rows": [{"what": k, "median_s": v[0], "min_s": v[1], "note": v[2]}
+                               for k, v in measured.items()]})
 
 
 if __name__ == "__main__":

@@ -400,6 +400,41 @@ def targets(results: dict) -> list[str]:
     return out
 
 
+def summary_rows(results: dict) -> list[dict]:
+    """The speed-table rows (see benchmarks/summary.py), from the same data as targets()."""
+    import summary
+
+    runs, Ns = results["runs"], results["N"]
+    label = {(p, v): lbl for p, v, lbl, _ in RUNS}
+    base = runs.get(label[BASELINE], {})
+    ok = [N for N in Ns if base.get(str(N), {}).get("status") == "ok"]
+    rows = []
+    if ok:
+        t = [base[str(N)]["time"]["median"] for N in ok]
+        errs = [base[str(N)].get("ref_err") or 0.0 for N in ok]
+        zo = [label[("zonoopt", v)] for v in ("pontry", "support")]
+        sps = []
+        for N in ok:
+            zs = [runs.get(lb, {}).get(str(N)) for lb in zo]
+            zs = [z for z in zs if z and z.get("status") == "ok"
+                  and (z.get("max_abs_err") or 0) <= 1e-9]
+            if zs:
+                sps.append(min(z["time"]["median"] for z in zs) / base[str(N)]["time"]["median"])
+        vs = (f", {min(sps):.2g}–{max(sps):.2g}× faster than zonoopt (same run)"
+              if sps else ", zonoopt not measured")
+        rows.append(summary.row(
+            f"C_k and X ⊖ C_N in R⁴, N = {min(ok)} … {max(ok)}, through the public classes",
+            f"{_fmt_ms(min(t))}–{_fmt_ms(max(t))} ms{vs}; offsets exact to {max(errs):.1e}",
+            "≥ 5× zonoopt at every N", bool(sps) and len(sps) == len(ok) and min(sps) >= 5))
+    m = results.get("mrpi")
+    if m and m.get("status") == "ok":
+        rows.append(summary.row(
+            f"mRPI outer bound (ε = {m['info']['eps']:g}), gentle tube gain "
+            f"(s = {m['info']['s']})", f"{_fmt_ms(m['time']['median'])} ms median",
+            "< 0.1 s", m["time"]["median"] < 0.1))
+    return rows
+
+
 def profile_ours(prob: dict, N: int, reps: int = 2000) -> str:
     """cProfile of our pipeline (variant "tube") in this process; the top entries."""
     sys.path.insert(0, HERE)
@@ -421,7 +456,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="N in {5, 10} only")
     ap.add_argument("--N", type=int, nargs="+", default=None, help="override the N values")
-    ap.add_argument("--out", default=os.path.join("results", "bench_tubes.json"))
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(HERE), "results",
+                                                  "bench_tubes.json"))
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds per peer and N")
     ap.add_argument("--mem-gb", type=float, default=4.0, help="address-space limit per peer")
     ap.add_argument("--peers", nargs="+", default=None,
@@ -527,11 +563,10 @@ def main(argv: list[str] | None = None) -> int:
     results["markdown"] = md
     if a.profile:
         results["profile"] = profile_ours(prob, max(Ns))
-    out_dir = os.path.dirname(a.out)
-    if out_dir:
-        os.makedirs(out_dir, exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(to_jsonable(results), f, indent=1, default=str)
+    import summary
+
+    summary.write(a.out, "bench_tubes", summary_rows(results), to_jsonable(results),
+                  sys.argv[1:] if argv is None else argv)
     print(md)
     if a.profile:
         print("```\n" + results["profile"] + "```")

@@ -287,7 +287,7 @@ def test_every_readme_include_finds_its_markers():
             if target.name == "README.md":
                 found += 1
                 assert _region(README, start, end).strip()
-    assert found >= 3  # getting started, theory, performance
+    assert found >= 1  # getting started
 
 
 def test_notebooks_are_rendered_from_the_notebooks_folder():

@@ -5,6 +5,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
+RESULTS_PAGE = (ROOT / "docs" / "measured-results.md").read_text()
+THEORY = (ROOT / "docs" / "theory.md").read_text()
 
 
 def test_ci_runs_the_readme_test_command_verbatim():
@@ -30,11 +32,12 @@ def test_readme_example_runs(tmp_path, monkeypatch):
     assert (tmp_path / "pendulum.lbn").exists()
 
 
-def test_readme_binding_campaign_matches_its_results_file():
+def test_binding_campaign_page_matches_its_results_file():
     import json
 
     res = json.loads((ROOT / "docs" / "results" / "campaign_binding.json").read_text())
-    sec = README.split("### A campaign in which the constraints bind", 1)[1].split("\n## ")[0]
+    sec = RESULTS_PAGE.split("## A campaign in which the constraints bind", 1)[1].split(
+        "\n## ")[0]
     viol = res["runs_with_state_violation"] + res["runs_with_input_violation"]
     assert f"| **{viol} / {res['runs']}** |" in sec
     assert f"| {100 * res['share_margin_below_0.01']:.0f} % |" in sec
@@ -46,33 +49,65 @@ def test_readme_binding_campaign_matches_its_results_file():
     assert res["guarantee_held"] and res["binding"] and res["mutation_caught"]
 
 
-def test_readme_generated_blocks_match_their_files():
+def _generator():
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
         "update_readme_results", ROOT / "examples" / "update_readme_results.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    for name, path in mod.BLOCKS.items():
-        begin, end = mod.block(name)
-        inside = README.split(begin, 1)[1].split(end, 1)[0].strip()
-        assert inside == mod.first_table(path.read_text()).strip(), (
-            f"README block {name} differs from {path.name}: run "
-            f"python examples/update_readme_results.py")
-    assert mod.render(README) == README
+    return mod
 
 
-def test_readme_design_numbers_match_the_reproduce_summary():
+def test_generated_blocks_match_their_files():
+    mod = _generator()
+    seen = set()
+    for page in mod.PAGES:
+        text = page.read_text()
+        for name, path in mod.BLOCKS.items():
+            begin, end = mod.block(name)
+            if begin not in text:
+                continue
+            seen.add(name)
+            inside = text.split(begin, 1)[1].split(end, 1)[0].strip()
+            assert inside == mod.first_table(path.read_text()).strip(), (
+                f"{page.name}: block {name} differs from {path.name}: run "
+                f"python examples/update_readme_results.py")
+        assert mod.render(text) == text
+    assert seen == set(mod.BLOCKS), f"blocks on no page: {set(mod.BLOCKS) - seen}"
+
+
+def test_generated_table_files_are_what_the_results_give():
+    # the derived tables (speed table, front-page numbers) are up to date with the files
+    mod = _generator()
+    assert (mod.RESULTS / "performance_table.md").read_text() == mod.performance_table()
+    assert (mod.RESULTS / "at_a_glance.md").read_text() == mod.at_a_glance()
+
+
+def test_speed_table_holds_every_published_benchmark_row():
+    import json
+
+    mod = _generator()
+    table = mod.performance_table()
+    published = sorted((ROOT / "docs" / "results").glob("bench_*.json"))
+    for path in published:
+        data = json.loads(path.read_text())
+        assert data["command"].startswith(f"python benchmarks/{path.stem}.py"), path.name
+        for r in data["summary"]:
+            assert f"| {mod._cell(r['what'])} | {mod._cell(r['measured'])} |" in table
+
+
+def test_theory_design_numbers_match_the_reproduce_summary():
     import json
 
     d = json.loads((ROOT / "docs" / "results" / "reproduce" / "summary.json").read_text())
     alpha = d["design"]["alpha"]
-    assert f"α = {alpha:.4g}" in README
+    assert f"α = {alpha:.4g}" in THEORY
 
 
-def test_readme_W_halfwidth_matches_the_reproduce_summary():
+def test_theory_W_halfwidth_matches_the_reproduce_summary():
     import json
 
     d = json.loads((ROOT / "docs" / "results" / "reproduce" / "summary.json").read_text())
     w = d["design"]["W_halfwidths"][3]
-    assert f"W's half-width on q̇2, {w:.2g} rad/s" in README
+    assert f"W's half-width on q̇2, {w:.2g} rad/s" in THEORY
