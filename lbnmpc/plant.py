@@ -13,8 +13,9 @@ in θ. Every other module consumes a :class:`Plant`:
 
 from __future__ import annotations
 
+import contextlib
 import inspect
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -37,18 +38,35 @@ def _check_sizes(nx: Any, nu: Any, ntheta: Any) -> None:
             raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
 
 
+@contextlib.contextmanager
+def _casadi_aware_numpy() -> Iterator[None]:
+    """Let a user's ``np.sin(x[0])`` on CasADi symbols mean ``casadi.sin`` while it runs.
+
+    CasADi >= 3.8 warns about its legacy numpy dispatch (issue #2959) and offers an opt-in
+    mode; it is a process-wide option, so it is set for the call only and restored.
+    """
+    opts = ca.GlobalOptions
+    if not (hasattr(opts, "setNumpyMode") and hasattr(opts, "getNumpyMode")):
+        yield
+        return
+    old = opts.getNumpyMode()
+    opts.setNumpyMode(1)
+    try:
+        yield
+    finally:
+        opts.setNumpyMode(old)
+
+
 def _call_user(fn: Callable[..., Any], x, u, theta, ntheta: int, what: str):
     """Call ``fn(x, u)`` or ``fn(x, u, theta)`` depending on its signature."""
     try:
         n_args = len(inspect.signature(fn).parameters)
     except (TypeError, ValueError):
         n_args = 3 if ntheta else 2
-    if n_args >= 3:
-        out = fn(x, u, theta)
-    elif ntheta:
+    if n_args < 3 and ntheta:
         raise TypeError(f"{what} takes (x, u) but ntheta={ntheta}: it must take (x, u, theta)")
-    else:
-        out = fn(x, u)
+    with _casadi_aware_numpy():
+        out = fn(x, u, theta) if n_args >= 3 else fn(x, u)
     if isinstance(out, list | tuple):
         out = ca.vertcat(*out)
     try:
