@@ -77,10 +77,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._atomic import write_text
-from ._json import to_jsonable
-from .design import Design
-from .tubes import Box
+from .._atomic import write_text
+from .._json import to_jsonable
+from ..design import Design
+from ..tubes import Box
 
 __all__ = ["BackendUnavailableError", "CampaignInterrupted", "CampaignLockedError",
            "CampaignResult", "CampaignWriteError", "FailedRunsWarning", "StaleLockWarning",
@@ -287,7 +287,7 @@ def uniform_theta(rng: np.random.Generator, plant: Any) -> NDArray[np.float64]:
 
 
 def _reference(design: Design, scenario: Any, n_steps: int):
-    from .reference import Reference, paper_reference
+    from ..reference import Reference, paper_reference
 
     plant = design.plant
     if isinstance(scenario, Reference):
@@ -300,7 +300,7 @@ def _reference(design: Design, scenario: Any, n_steps: int):
 
 
 def _estimator(name: str | None, plant: Any):
-    from .estimator import ConcurrentLearningEstimator, GradientEstimator, RLSEstimator
+    from ..estimator import ConcurrentLearningEstimator, GradientEstimator, RLSEstimator
 
     if name is None:
         return None
@@ -327,8 +327,8 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
     guarantee instead (``steps_without_guarantee``, ``first_step_without_guarantee``),
     and :func:`summarize` aggregates them.
     """
-    from .mpc import LBNMPC, GuaranteeLostWarning
-    from .simulation import adversarial_disturbance, simulate
+    from ..mpc import LBNMPC, GuaranteeLostWarning
+    from ..simulation import adversarial_disturbance, simulate
 
     with _RUN_LOCK:
         t_wall, t_cpu = time.perf_counter(), time.process_time()
@@ -599,7 +599,7 @@ class CampaignResult:
         if "wall_s" in s:
             rows.append(("campaign wall time [s] (computed runs)",
                          f"{g(s['wall_s'])} ({s.get('n_computed')})"))
-        from .plotting import markdown_table
+        from ..plotting import markdown_table
 
         lines = ["# Campaign summary", "",
                  markdown_table(("quantity", "value"), rows).rstrip("\n")]
@@ -661,7 +661,7 @@ class CampaignResult:
         w = self.worst
         if w is None:
             return
-        from .plotting import axis_label
+        from ..plotting import axis_label
 
         x, u, t = np.asarray(w["x"]), np.asarray(w["u"]), np.asarray(w["t"])
         nx, nu = x.shape[1], u.shape[1]
@@ -720,7 +720,7 @@ class CampaignResult:
     def _repr_html_(self) -> str:
         """Jupyter's rich display: the summary's key numbers (see
         :func:`lbnmpc.display.campaign_html`); ``repr`` is unchanged."""
-        from .display import campaign_html
+        from ..display import campaign_html
 
         return campaign_html(self)
 
@@ -1201,8 +1201,8 @@ def _check_run_setup(d: Design, scenario: Any, n_steps: int, estimator: str | No
                      variant: str, solver: str, opts: dict[str, Any], disturbance: str,
                      integrator: str) -> None:
     """Build once here what every run builds (a systematic error is an option error)."""
-    from .mpc import LBNMPC, GuaranteeLostWarning
-    from .simulation import adversarial_disturbance
+    from ..mpc import LBNMPC, GuaranteeLostWarning
+    from ..simulation import adversarial_disturbance
 
     plant = d.plant
     name = scenario if isinstance(scenario, str) else "a Reference"
@@ -1354,8 +1354,8 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         A write to ``out_dir`` failed (an ``OSError``, e.g. a full disk); the runs saved
         before it stay valid and the same call resumes.
     """
-    from .mpc import SOLVERS, VARIANTS
-    from .reference import Reference
+    from ..mpc import SOLVERS, VARIANTS
+    from ..reference import Reference
 
     # Every option is checked before anything is written.
     n_runs = _check_int("n_runs", n_runs, 0)
