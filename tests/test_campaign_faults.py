@@ -22,7 +22,7 @@ import time
 import numpy as np
 import pytest
 
-import lbnmpc.campaign as C
+import lbnmpc.campaign.store as campaign_store
 from lbnmpc.campaign import (
     BackendUnavailableError,
     CampaignInterrupted,
@@ -334,7 +334,7 @@ def test_a_killed_worker_fails_only_its_run(pend_design, tmp_path, reference):
 def test_full_disk_stops_cleanly_and_resumes(pend_design, tmp_path, reference, monkeypatch):
     out = tmp_path / "c"
     k = 2
-    real = C._append_record
+    real = campaign_store.append_record
     written = []
 
     def full_disk(fh, line):
@@ -345,7 +345,7 @@ def test_full_disk_stops_cleanly_and_resumes(pend_design, tmp_path, reference, m
         real(fh, line)
         written.append(line)
 
-    monkeypatch.setattr(C, "_append_record", full_disk)
+    monkeypatch.setattr(campaign_store, "append_record", full_disk)
     with pytest.raises(CampaignWriteError) as ei:
         campaign(pend_design, RUNS, out_dir=out, **BASE)
     e = ei.value
@@ -355,7 +355,7 @@ def test_full_disk_stops_cleanly_and_resumes(pend_design, tmp_path, reference, m
     assert not _open_files(out / "runs.jsonl")
     assert not (out / ".lock").exists()
     assert [x["index"] for x in _valid_lines(out)] == list(range(k))  # the cut line skipped
-    monkeypatch.setattr(C, "_append_record", real)
+    monkeypatch.setattr(campaign_store, "append_record", real)
     r = campaign(pend_design, RUNS, out_dir=out, **BASE)
     assert r.summary["n_resumed"] == k and r.summary["n_computed"] == RUNS - k
     assert r.outcomes() == reference
