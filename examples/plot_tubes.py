@@ -29,7 +29,7 @@ DIMS = (2, 3)
 def main(out: str = "plot_tubes.png") -> None:
     arm = two_link_manipulator()
     A, B = arm.jacobians()
-    db = bound_disturbance(arm)
+    db = bound_disturbance(arm, zonotope=True)
     print(f"W half-widths {db.W.radius} (sampled max {db.sampled_max}, margin {db.margin})")
     K_tube = -np.asarray(control.dlqr(A, B, np.eye(4), 10 * np.eye(2))[0])
     K_term = -np.asarray(control.dlqr(A, B, 3000 * np.eye(4), np.eye(2))[0])

@@ -45,7 +45,8 @@ def arm_design(arm):
     A, B = arm.jacobians()
     K_tube = dlqr_gain(A, B, np.eye(4), 10 * np.eye(2))
     K_term = dlqr_gain(A, B, 3000 * np.eye(4), np.eye(2))
-    return {"A": A, "B": B, "K_tube": K_tube, "K_term": K_term, "W": bound_disturbance(arm)}
+    return {"A": A, "B": B, "K_tube": K_tube, "K_term": K_term,
+            "W": bound_disturbance(arm, zonotope=True)}
 
 
 # ---------------------------------------------------------------------- C_k
@@ -449,10 +450,22 @@ def test_parallelotope_W_is_valid_and_tighter(arm, arm_design):
     assert Wz.support(box_u[0]) < 0.3 * db.W.support(box_u[0])
     # |q̇| <= 3 with the terminal gain: empty with the box W, feasible with the parallelotope.
     fast = two_link_manipulator(velocity_limit=3.0)
-    b3 = bound_disturbance(fast, n_samples=5000, n_starts=3)
+    b3 = bound_disturbance(fast, n_samples=5000, n_starts=3, zonotope=True)
     A, B = arm_design["A"], arm_design["B"]
     with pytest.raises(EmptyTighteningError):
         tighten(fast.X, fast.U, K, reachable_tube(A + B @ K, b3.W, 7))
     T = tighten(fast.X, fast.U, K, reachable_tube(A + B @ K, b3.W_zonotope, 7))
     assert np.all(T.margins > 0)
     assert b3.validate(fast, n=5000, seed=3).all_inside_zonotope
+
+
+def test_the_parallelotope_W_is_computed_only_on_request(arm):
+    """design() uses the box W alone, so bound_disturbance skips the parallelotope (as
+    costly again as the box) unless asked; the box is the same either way."""
+    plain = bound_disturbance(arm, method="sample", n_samples=3000)
+    both = bound_disturbance(arm, method="sample", n_samples=3000, zonotope=True)
+    assert plain.W_zonotope is None and plain.zonotope_directions is None
+    assert plain.zonotope_raw is None and isinstance(both.W_zonotope, Zonotope)
+    np.testing.assert_array_equal(plain.W.lb, both.W.lb)
+    np.testing.assert_array_equal(plain.W.ub, both.W.ub)
+    assert plain.validate(arm, n=2000, seed=5).all_inside_zonotope is None

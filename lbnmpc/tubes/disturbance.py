@@ -9,8 +9,8 @@ missed by every start and sample would be missed by W too. ``validate`` re-check
 on fresh samples. ``method="interval"`` instead certifies the bound by interval
 arithmetic on the CasADi graph of ``z`` with branch and bound over ``X × U``.
 
-Besides the box, the same bounds along the principal axes of the sampled errors give a
-parallelotope ``W_zonotope``: when the components of w are correlated (the
+On request (``zonotope=True``) the same bounds along the principal axes of the sampled
+errors give a parallelotope ``W_zonotope``: when the components of w are correlated (the
 manipulator's velocity errors both come from one column of ``M(q)^-1``) it is far
 smaller where it matters, e.g. in the directions of the tube gain's rows.
 
@@ -123,8 +123,9 @@ class DisturbanceBound:
     component and side (shape (2, nx): lower side, upper side)."""
     W_zonotope: Zonotope | None = None
     """A parallelotope bound (plus D) in the principal axes of the sampled errors, each
-    axis bounded like the box. Much tighter than ``W`` when the components of w are
-    correlated (the manipulator's two velocity errors are, at -0.99); use either."""
+    axis bounded like the box; only with ``zonotope=True``. Much tighter than ``W`` when
+    the components of w are correlated (the manipulator's two velocity errors are, at
+    -0.99); use either."""
     zonotope_directions: NDArray[np.float64] | None = None
     """Orthonormal rows ``d_k`` of the parallelotope's axes."""
     zonotope_raw: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
@@ -230,7 +231,7 @@ def _best_value(Zd: NDArray[np.float64], dlo: NDArray[np.float64], dhi: NDArray[
 def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: float = 0.05,
                       method: str = "auto", n_samples: int = 20000, n_starts: int = 8,
                       seed: int = 0, interval_rtol: float = 1e-3,
-                      interval_max_boxes: int = 20000, zonotope: bool = True
+                      interval_max_boxes: int = 20000, zonotope: bool = False
                       ) -> DisturbanceBound:
     """A box ``W ⊇ {z(x,u)(θ - θ0) : x ∈ X, u ∈ U, θ ∈ Θ} ⊕ D`` (and a parallelotope).
 
@@ -268,7 +269,9 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
         valid whenever it stops, only less tight.
     zonotope : bool
         Also compute :attr:`DisturbanceBound.W_zonotope` (same method, one more bound per
-        principal axis and side).
+        principal axis and side: about as costly again as the box). Off by default
+        because :func:`~lbnmpc.design.design` uses the box W only; ask for it to build
+        tubes by hand (:func:`~lbnmpc.tubes.reachable_tube` accepts a zonotope).
 
     Returns
     -------
