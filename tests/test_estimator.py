@@ -602,3 +602,33 @@ def test_scale_invariant_rule_is_invariant_to_regressor_units(scale):
     np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-12)
     a, b = out["paper"]
     assert np.max(np.abs(a - b)) > 1e-2
+
+
+@pytest.mark.parametrize("cls", [ConcurrentLearningEstimator, GradientEstimator])
+def test_fused_update_matches_an_independent_computation_of_eq_42(arm, gain, cls):
+    """The fused CasADi step (p = 2: closed-form eigenvalues, projection) against eq. (42)
+    computed here from scratch with ``eigvalsh``: ``θ̂+ = Π_Θ(θ̂ − (k_I/λ_Z)(Z θ̂ − r))``,
+    ``Z = z_f'z_f + S``, ``r = z_f'β + b``, ``λ_Z = ε + λ_max(Z)``, with S, b the stack's sums
+    after this sample (zero without a stack). Noisy data and a tight projection box make
+    every branch run: stack replacements, clipping, the θ̂ the stack did not change."""
+    X, U = simulate(arm, gain, 600, windows=((0, 200),), noise=1e-4, seed=3)
+    box = (arm.theta_nominal - 0.2, arm.theta_nominal + 0.4)
+    est = cls(arm, project=box, k_I=1.3)
+    assert est._reg.fused and est._reg.has_step  # the path under test
+    est.update(X[0])
+    n_clipped = 0
+    for k in range(len(U)):
+        th = est.theta_hat
+        new = est.update(X[k + 1], U[k])
+        zf, beta = est.z_f, est.beta
+        stack = getattr(est, "stack", None)
+        S = np.zeros((2, 2)) if stack is None else stack.S
+        b = np.zeros(2) if stack is None else stack.b
+        Z = zf.T @ zf + S
+        lam_Z = est.eps + np.linalg.eigvalsh(Z)[-1]
+        raw = th - (est.k_I / lam_Z) * (Z @ th - zf.T @ beta - b)
+        ref = np.clip(raw, *box)
+        n_clipped += bool(np.any(raw != ref))
+        np.testing.assert_allclose(new, ref, rtol=1e-9, atol=1e-12)
+        assert est.lambda_Z == pytest.approx(lam_Z, rel=1e-9)
+    assert n_clipped > 0

@@ -14,7 +14,7 @@ held since the previous call; the returned θ̂ is the one to use for ``u(k)``.
 
 from ._base import EstimatorBase, steps_to_relative_error
 from .baselines import GradientEstimator, RLSEstimator
-from .concurrent import ConcurrentLearningEstimator
+from .concurrent import ConcurrentLearningEstimator, NormalizedGradientEstimator
 from .filters import FusedRegression, ModelEvaluator, NumpyRegression, RegressionFilter
 from .history import HistoryStack, batched_lambda_min, eig_extremes
 
@@ -25,6 +25,7 @@ __all__ = [
     "GradientEstimator",
     "HistoryStack",
     "ModelEvaluator",
+    "NormalizedGradientEstimator",
     "NumpyRegression",
     "RLSEstimator",
     "RegressionFilter",

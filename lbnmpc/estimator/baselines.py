@@ -16,11 +16,11 @@ from numpy.typing import ArrayLike, NDArray
 from .._validate import positive
 from ..tubes import Box
 from ._base import EstimatorBase
-from .concurrent import LambdaRule, _NormalizedGradient
+from .concurrent import LambdaRule, NormalizedGradientEstimator
 from .filters import FilterInit
 
 
-class GradientEstimator(_NormalizedGradient):
+class GradientEstimator(NormalizedGradientEstimator):
     """Normalized-gradient (CE) estimator: eq. (40), ``Z = z_f'z_f``, no stored data.
 
     ``θ̂+ = θ̂ − (k_I/λ_Z) z_f'(z_f θ̂ − β)`` with ``λ_Z`` from the same ``lambda_rule``

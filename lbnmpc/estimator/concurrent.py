@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._validate import positive
 from ..tubes import Box
 from ._base import EstimatorBase, check_open_interval
-from .filters import FilterInit
+from .filters import FilterInit, normalized_update
 from .history import HistoryStack, Selection, check_stack_settings, eig_extremes
 
 LambdaRule = Literal["scale_invariant", "paper"]
@@ -52,8 +52,13 @@ def contraction_factor(a: float, lmin: float, lmax: float) -> float:
     return max(abs(1.0 - a * lmin), abs(1.0 - a * lmax))
 
 
-class _NormalizedGradient(EstimatorBase):
-    """Shared normalized update ``θ̂ − (k_I/λ_Z)(Z θ̂ − r)`` and its contraction bound."""
+class NormalizedGradientEstimator(EstimatorBase):
+    """Base of the estimators with the normalized update ``θ̂ − (k_I/λ_Z)(Z θ̂ − r)``.
+
+    Holds the gain ``k_I``, the ``λ_Z`` rule and the contraction bound shared by
+    :class:`ConcurrentLearningEstimator` (``Z`` with the history stack) and
+    :class:`~lbnmpc.estimator.GradientEstimator` (``Z = z_f'z_f``). Not used directly.
+    """
 
     def _init_gain(self, k_I: float, lambda_rule: str, eps: float) -> None:
         self.k_I = check_open_interval(k_I, "k_I", 0.0, 2.0)
@@ -77,7 +82,7 @@ class _NormalizedGradient(EstimatorBase):
         lam_Z = self._offset + lmax
         self._lam = (lmin, lmax)
         self._lambda_Z = lam_Z
-        return self._theta - (self.k_I / lam_Z) * (Z @ self._theta - r)
+        return normalized_update(self._theta, Z, r, self.k_I, lam_Z)
 
     @property
     def lambda_Z(self) -> float:
@@ -103,7 +108,7 @@ class _NormalizedGradient(EstimatorBase):
         return contraction_factor(self.k_I / self._lambda_Z, *self._lam)
 
 
-class ConcurrentLearningEstimator(_NormalizedGradient):
+class ConcurrentLearningEstimator(NormalizedGradientEstimator):
     """Concurrent-learning estimate of θ in ``x+ = f0(x, u) + z(x, u) θ`` (eqs. 34–42).
 
     Parameters

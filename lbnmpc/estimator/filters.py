@@ -159,6 +159,45 @@ class ModelEvaluator:
         return f0, z
 
 
+def filter_step(mu: float, x, xf, zf, ff, z_prev, f0_prev):
+    """One step of the filters (34)–(36) and ``β = x_f(k+1) − f_f(k)``.
+
+    The single definition of the filter: plain arithmetic, so it serves numpy arrays
+    (:class:`RegressionFilter`) and CasADi symbols (the graph of
+    :class:`FusedRegression`) alike.
+
+    Parameters
+    ----------
+    mu : float
+        Filter coefficient μ.
+    x : array (nx,)
+        The new measurement ``x(k)``.
+    xf, zf, ff : arrays
+        ``x_f(k)``, ``z_f(k−1)``, ``f_f(k−1)``.
+    z_prev, f0_prev : arrays
+        ``z`` and ``f0`` at ``(x(k−1), u(k−1))``.
+
+    Returns
+    -------
+    xf, zf, ff, beta
+        ``x_f(k+1)``, ``z_f(k)``, ``f_f(k)`` and ``β(k)``.
+    """
+    zf_n = z_prev - mu * zf
+    ff_n = f0_prev - mu * ff
+    xf_n = x - mu * xf
+    return xf_n, zf_n, ff_n, xf_n - ff_n
+
+
+def normalized_update(theta, Z, r, k_I, lam_Z):
+    """The normalized update ``θ̂ − (k_I/λ_Z)(Z θ̂ − r)`` of eq. (42), unprojected.
+
+    One definition for the numpy step
+    (:class:`~lbnmpc.estimator.NormalizedGradientEstimator`) and the fused CasADi step
+    (:class:`FusedRegression`); ``r = z_f'β + Σ_i z_f(t_i)'β(t_i)``.
+    """
+    return theta - (k_I / lam_Z) * (Z @ theta - r)
+
+
 class RegressionFilter:
     """The filters (34)–(36) and ``β = x_f+ − f_f`` (below eq. 41).
 
@@ -220,11 +259,7 @@ class RegressionFilter:
         xf, zf, ff, beta
             ``x_f(k+1)``, ``z_f(k)``, ``f_f(k)`` and ``β(k) = x_f(k+1) − f_f(k)``.
         """
-        mu = self.mu
-        zf = z_prev - mu * self.zf
-        ff = f0_prev - mu * self.ff
-        xf = x - mu * self.xf
-        return xf, zf, ff, xf - ff
+        return filter_step(self.mu, x, self.xf, self.zf, self.ff, z_prev, f0_prev)
 
     def commit(self, xf, zf, ff, beta) -> None:
         """Store what :meth:`propose` returned."""
@@ -366,10 +401,8 @@ class FusedRegression:
         x, u = xu[:nx], xu[nx:]
         x_prev, xf, ff = s[:nx], s[nx:2 * nx], s[2 * nx + nx * p:3 * nx + nx * p]
         zf = ca.reshape(s[2 * nx:2 * nx + nx * p], nx, p)  # column-major, as ca.vec
-        zf_n = plant.z(x_prev, u) - mu * zf
-        ff_n = plant.f0(x_prev, u) - mu * ff
-        xf_n = x - mu * xf
-        beta = xf_n - ff_n
+        xf_n, zf_n, ff_n, beta = filter_step(mu, x, xf, zf, ff, plant.z(x_prev, u),
+                                             plant.f0(x_prev, u))
         zv = ca.vec(zf_n)
         d = zv - zlast
         state = ca.vertcat(x, xf_n, zv, ff_n, beta)
@@ -391,10 +424,11 @@ class FusedRegression:
             else:
                 a_, b_, c_ = Z[0, 0], Z[0, 1], Z[1, 1]
                 lmax = 0.5 * (a_ + c_) + ca.sqrt(0.25 * (a_ - c_) ** 2 + b_ * b_)
-                # det/λ_max keeps λ_min accurate when Z is ill-conditioned (as eig_extremes)
+                # The closed form of history.eig_extremes, in CasADi (det/λ_max keeps λ_min
+                # accurate when Z is ill-conditioned).
                 lmin = ca.if_else(lmax > 0, ca.fmax((a_ * c_ - b_ * b_) / lmax, 0), 0)
             lam_Z = off + lmax
-            th_n = th - (k_I / lam_Z) * (ca.mtimes(Z, th) - g - b)
+            th_n = normalized_update(th, Z, g + b, k_I, lam_Z)
             th_n = ca.fmin(ca.fmax(th_n, lb), ub)
             outs.append(ca.densify(ca.vertcat(th_n, lmin, lmax, lam_Z)))
         else:
