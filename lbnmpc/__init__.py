@@ -17,6 +17,7 @@ from .design import Design, design  # noqa: E402
 from .mpc import LBNMPC  # noqa: E402
 from .reference import Reference, paper_reference  # noqa: E402
 from .simulation import SimulationResult, simulate  # noqa: E402
+from .trim import Trim, TrimError, trim  # noqa: E402
 
 __all__ = ["LBNMPC", "Design", "Plant", "Reference", "SimulationResult", "__version__",
-           "design", "paper_reference", "simulate"]
+           "Trim", "TrimError", "design", "paper_reference", "simulate", "trim"]

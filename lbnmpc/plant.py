@@ -222,14 +222,48 @@ class Plant:
                 "jac_c", [x, u, th], [ca.jacobian(r, x), ca.jacobian(r, u)]))
 
     def _check_equilibrium(self) -> None:
-        nxt = np.asarray(self._f_nominal(self.x_e, self.u_e)).ravel()
-        err = np.abs(nxt - self.x_e).max()
+        """Accept an exact equilibrium, Newton-polish a nearly-right one, refuse the rest.
+
+        A residual of 1e-10 would make the terminal decrease condition fail near x_e at
+        every level (it is checked to 1e-14 α), so a residual above the rounding level but
+        within ``_EQ_TOL`` is polished by :func:`lbnmpc.trim.polish_equilibrium` (u_e
+        first, x_e held) and the polished point replaces the user's; what was changed is
+        kept in :attr:`equilibrium_polish`.
+        """
+        from .trim import TrimError, polish_equilibrium, residual
+
+        object.__setattr__(self, "_polish", None)
+        r, tol = residual(self, self.x_e, self.u_e)
+        if np.all(np.abs(r) <= tol):
+            return  # exact up to rounding: keep the user's numbers bit for bit
+        err = float(np.abs(r).max())
         scale = max(1.0, float(np.abs(self.x_e).max()))
+        hint = (f"(x_e, u_e) = ({self.x_e}, {self.u_e}) is not an equilibrium of the nominal "
+                f"model: f(x_e, u_e) - x_e = {r} (max {err:.3g}); choose u_e that holds x_e, "
+                f"or find one with lbnmpc.trim(plant, x={{...}}) (a setpoint state or input "
+                f"held, the rest solved to machine precision)")
         if not np.isfinite(err) or err > _EQ_TOL * scale:
-            raise ValueError(
-                f"(x_e, u_e) = ({self.x_e}, {self.u_e}) is not an equilibrium of the nominal "
-                f"model: f(x_e, u_e) - x_e = {nxt - self.x_e} (max {err:.3g}); choose u_e that "
-                f"holds x_e, or a different x_e")
+            raise ValueError(hint)
+        try:
+            t = polish_equilibrium(self)
+        except TrimError as exc:
+            raise ValueError(f"{hint}; polishing it failed: {exc}") from None
+        old_x, old_u = self.x_e, self.u_e
+        for name, v in (("x_e", t.x), ("u_e", t.u)):
+            v = np.array(v, float)
+            v.setflags(write=False)
+            object.__setattr__(self, name, v)
+        object.__setattr__(self, "_polish", {
+            "x_e_given": old_x.tolist(), "u_e_given": old_u.tolist(),
+            "residual_given": r.tolist(), "residual": t.residual.tolist(),
+            "dx": (t.x - old_x).tolist(), "du": (t.u - old_u).tolist()})
+
+    @property
+    def equilibrium_polish(self) -> dict[str, Any] | None:
+        """What the Plant changed to make ``(x_e, u_e)`` an equilibrium to machine
+        precision (the given point, its residual, the corrections), or None when the given
+        point was exact."""
+        return self._polish  # type: ignore[attr-defined]
 
     @classmethod
     def from_continuous(cls, rhs: Callable[..., Any], nx: int, nu: int, Ts: float,
