@@ -40,6 +40,7 @@ from ._atomic import write_bytes
 from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
 from .plant import Plant
+from .scaling import default_tube_weights
 from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
 from .tubes import (
     Box,
@@ -399,16 +400,29 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     N : int
         Horizon, ``1 <= N <= MAX_HORIZON`` (1000); a bool is refused.
     tau : float, optional
-        τ of eq. (8), > 0. Default ``0.01 λ_min(Q)`` (or 1e-6 for a singular Q): the
-        decrease condition (ii) needs the slack τ|x|² to dominate the cubic remainder of
-        the dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude (on
-        the manipulator: α = 8e-5 at τ = 1e-6 versus 269 at τ = 30, where the input
-        constraint binds instead).
+        τ of eq. (8), > 0. Default ``0.01 λ_min(Q)``, in Q's units (so a Q written by
+        Bryson's rule gives a τ in the same scale); for a singular Q, 1 % of Bryson's
+        smallest state weight ``min_i 1/ρ_x[i]²`` (:mod:`lbnmpc.scaling`). The decrease
+        condition (ii) needs the slack τ|x|² to dominate the cubic remainder of the
+        dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude (on the
+        manipulator: α = 8e-5 at τ = 1e-6 versus 269 at τ = 30, where the input
+        constraint binds instead). τ multiplies the identity (eq. 8), so it cannot weigh
+        states of different units alike: with such states write Q in scaled units.
     tube_gain : {"lqr", "terminal", "zero"} or array_like
-        ``K_tube``: "lqr" = dlqr with ``Q_tube``, ``R_tube`` (default ``I`` and
-        ``10 I``: a gentle gain, so ``K_tube C_k`` stays small); "terminal" = the
-        terminal gain (the paper's single K); "zero" = open-loop tube (valid only for a
+        ``K_tube``: "lqr" = dlqr with ``Q_tube``, ``R_tube``; "terminal" = the terminal
+        gain (the paper's single K); "zero" = open-loop tube (valid only for a
         Schur-stable A); or a matrix.
+    Q_tube, R_tube : array_like, optional
+        Weights of the "lqr" tube gain. Default (both omitted): unit-free, from the
+        constraint sets (:func:`lbnmpc.scaling.default_tube_weights`): Bryson's rule
+        ``Q_B = diag(1/ρ_x²)``, ``R_B = diag(1/ρ_u²)`` with ``ρ`` the room between
+        ``x_e``/``u_e`` and the nearer bound of X/U (W's region), and ``R_tube = r R_B``
+        with r on a log grid balancing the state and the input tightening (the largest
+        share of room any row loses to the linear tube at stage N, minimized; reported
+        in ``diagnostics["tube_weights"]``). Only one given: the other is Bryson's.
+        (Before: ``I`` and ``10 I``, unit-dependent; on the manipulator the new default
+        gives α = 226.8 instead of 150.3, and the row that loses most room to the stage-N
+        tube (q2_dot) loses 35 % instead of 57 %.)
     W : Box, optional
         Use this model-error bound instead of computing it.
     W_region_x, W_region_u : Box or (lower, upper), optional
@@ -464,11 +478,20 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         raise ValueError("the plant needs state and input sets X and U for a design; build "
                          "it with X=..., U=...")
     nx, nu = plant.nx, plant.nu
+    if isinstance(tube_gain, str) and tube_gain not in ("lqr", "terminal", "zero"):
+        raise ValueError(f"tube_gain must be 'lqr', 'terminal', 'zero' or a matrix, got "
+                         f"{tube_gain!r}")
     Qm = as_weight(Q, "Q", nx, definite=False)
     Rm = as_weight(R, "R", nu, definite=True)
     if tau is None:
         lam = float(np.linalg.eigvalsh(Qm).min())
-        tau = 0.01 * lam if lam > 0 else 1e-6
+        if lam > 0:
+            tau = 0.01 * lam
+        else:  # a singular Q has no scale of its own: take Bryson's smallest state weight
+            from .scaling import room
+
+            rho = room(plant.X, plant.x_e, "X", plant.state_names)
+            tau = 0.01 * float(np.min(1.0 / rho ** 2))
     times: dict[str, float] = {}
     t_all = time.perf_counter()
 
@@ -477,27 +500,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         if progress:
             print(f"[design] {name:<22s} {times[name]:7.3f} s", flush=True)
 
-    t0 = time.perf_counter()
     A, B = linearize(plant)
-    if isinstance(tube_gain, str):
-        if tube_gain == "lqr":
-            Kt = lqr_gain(A, B, np.eye(nx) if Q_tube is None else Q_tube,
-                          10.0 * np.eye(nu) if R_tube is None else R_tube)
-        elif tube_gain == "terminal":
-            Kt = lqr_gain(A, B, Qm, Rm)
-        elif tube_gain == "zero":
-            Kt = np.zeros((nu, nx))
-            rho = float(np.max(np.abs(np.linalg.eigvals(A))))
-            if rho >= 1:
-                raise ValueError(f"tube_gain='zero' needs a Schur-stable A (spectral radius "
-                                 f"{rho:.4g} >= 1); use 'lqr'")
-        else:
-            raise ValueError(f"tube_gain must be 'lqr', 'terminal', 'zero' or a matrix, got "
-                             f"{tube_gain!r}")
-    else:
-        Kt = as_matrix(tube_gain, "tube_gain", (nu, nx))
-    stage("linearize + tube gain", t0)
-
     t0 = time.perf_counter()
     w_diag: dict[str, Any] = {}
     if W is None:
@@ -526,14 +529,44 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
             w_diag["region_u"] = _hull(as_set(plant.U if W_region_u is None
                                               else W_region_u, "W_region_u", nu))
     stage("disturbance bound W", t0)
-
-    t0 = time.perf_counter()
-    A_K = A + B @ Kt
     # W holds only on the region it was bounded over; making that region part of the
     # constraints lets the tube keep the true state there, so the guarantee's premise is
     # enforced rather than assumed.
     X_con = _intersect(plant.X, w_diag.get("region_x"))
     U_con = _intersect(plant.U, w_diag.get("region_u"))
+    tube_weights: dict[str, Any] | None = None
+    t0 = time.perf_counter()
+    if isinstance(tube_gain, str):
+        if tube_gain == "lqr":
+            if Q_tube is None or R_tube is None:
+                # Unit-free defaults: Bryson's rule on the room around (x_e, u_e), the
+                # input weight balanced so neither the state nor the input rows lose
+                # most of their room (see lbnmpc.scaling).
+                tw = default_tube_weights(A, B, Wset, int(N), _hull(X_con), _hull(U_con),
+                                          plant.x_e, plant.u_e, plant.state_names,
+                                          plant.input_names)
+                tube_weights = tw.to_dict()
+                both = Q_tube is None and R_tube is None
+                Q_tube = tw.Q_tube if Q_tube is None else Q_tube
+                R_tube = (tw.R_tube if both else tw.R_tube / tw.r) if R_tube is None \
+                    else R_tube
+            Kt = lqr_gain(A, B, Q_tube, R_tube)
+        elif tube_gain == "terminal":
+            Kt = lqr_gain(A, B, Qm, Rm)
+        elif tube_gain == "zero":
+            Kt = np.zeros((nu, nx))
+            rho = float(np.max(np.abs(np.linalg.eigvals(A))))
+            if rho >= 1:
+                raise ValueError(f"tube_gain='zero' needs a Schur-stable A (spectral radius "
+                                 f"{rho:.4g} >= 1); use 'lqr'")
+        else:
+            raise ValueError(f"tube_gain must be 'lqr', 'terminal', 'zero' or a matrix, got "
+                             f"{tube_gain!r}")
+    else:
+        Kt = as_matrix(tube_gain, "tube_gain", (nu, nx))
+    stage("linearize + tube gain", t0)
+    t0 = time.perf_counter()
+    A_K = A + B @ Kt
     rm = remainder_method or ("interval" if W_method == "interval" else "optimize")
     et = error_tube(plant, A_K, Kt, Wset, int(N), _hull(X_con), _hull(U_con),
                     remainder=remainder, method=rm, margin=W_margin, seed=seed,
@@ -592,6 +625,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                                        alpha_shrunk_from=alpha_shrunk_from)
     times["total"] = time.perf_counter() - t_all
     diagnostics = {"W": w_diag, "remainder": rem_diag, "checks": checks, "seconds": times,
+                   "tube_weights": tube_weights,
                    "level": None if term.level is None else term.level.to_dict()}
     return Design(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=np.asarray(Kt),
                   W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,
