@@ -13,6 +13,7 @@ in θ. Every other module consumes a :class:`Plant`:
 
 from __future__ import annotations
 
+import contextvars
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -28,6 +29,9 @@ from .tubes import Box, HPolytope, as_set, set_from_dict, set_to_dict
 Time = Literal["discrete", "continuous"]
 
 _EQ_TOL = 1e-8
+#: Set while a plant is built only to be trimmed (``trim=`` of the constructors): its
+#: x_e/u_e are a guess, replaced by the trim before the plant is returned.
+_TRIMMING: contextvars.ContextVar[bool] = contextvars.ContextVar("_TRIMMING", default=False)
 
 
 def _check_sizes(nx: Any, nu: Any, ntheta: Any) -> None:
@@ -233,6 +237,8 @@ class Plant:
         from .trim import TrimError, polish_equilibrium, residual
 
         object.__setattr__(self, "_polish", None)
+        if _TRIMMING.get():
+            return
         r, tol = residual(self, self.x_e, self.u_e)
         if np.all(np.abs(r) <= tol):
             return  # exact up to rounding: keep the user's numbers bit for bit
@@ -268,7 +274,7 @@ class Plant:
     @classmethod
     def from_continuous(cls, rhs: Callable[..., Any], nx: int, nu: int, Ts: float,
                         ntheta: int = 0, *, method: Literal["euler"] = "euler",
-                        **kwargs: Any) -> Plant:
+                        trim: dict[str, Any] | None = None, **kwargs: Any) -> Plant:
         """Build a plant from continuous-time dynamics ``dx/dt = rhs(x, u[, theta])``.
 
         The model is the explicit Euler step ``x + Ts rhs(x, u, θ)`` (the paper's eq. 49),
@@ -286,6 +292,10 @@ class Plant:
             Sampling period, > 0.
         method : {"euler"}
             Discretization of the model. Only Euler preserves affinity in θ.
+        trim : dict, optional
+            Keyword arguments of :func:`lbnmpc.trim` (``x={"T": 350.0}``, ``u=...``,
+            ``x_guess=...``): the plant's equilibrium is found by trim instead of given, so
+            a plant whose equilibrium is not known in closed form can be built at all.
         **kwargs
             The remaining :class:`Plant` attributes (theta_nominal, theta_box, theta_true,
             X, U, D, x_e, u_e, name, state_names, input_names, theta_names, state_units,
@@ -303,15 +313,17 @@ class Plant:
             raise ValueError(f"rhs must return {nx} derivatives, got shape {xdot.shape}")
         rhs_fn = ca.Function("rhs", [x, u, th], [xdot], ["x", "u", "theta"], ["xdot"])
         f0, z = _split_affine(x + Ts * xdot, x, u, th, "rhs")
-        return cls(nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, rhs=rhs_fn,
-                   discretization="euler", **kwargs)
+        return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, rhs=rhs_fn,
+                      discretization="euler", **kwargs)
 
     @classmethod
     def from_discrete(cls, step: Callable[..., Any], nx: int, nu: int, ntheta: int = 0, *,
-                      Ts: float | None = None, **kwargs: Any) -> Plant:
+                      Ts: float | None = None, trim: dict[str, Any] | None = None,
+                      **kwargs: Any) -> Plant:
         """Build a plant from a discrete-time step ``x+ = step(x, u[, theta])``.
 
-        ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords.
+        ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords
+        (``trim=`` included).
         """
         _check_sizes(nx, nu, ntheta)
         x = ca.SX.sym("x", nx)
@@ -321,8 +333,8 @@ class Plant:
         if nxt.shape != (nx, 1):
             raise ValueError(f"step must return {nx} next states, got shape {nxt.shape}")
         f0, z = _split_affine(nxt, x, u, th, "step")
-        return cls(nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, discretization="exact",
-                   **kwargs)
+        return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z,
+                      discretization="exact", **kwargs)
 
     def replace(self, **changes: Any) -> Plant:
         """A copy with some attributes changed (validated again)."""
@@ -488,6 +500,21 @@ class Plant:
     def __repr__(self) -> str:
         return (f"Plant({self.name!r}, nx={self.nx}, nu={self.nu}, ntheta={self.ntheta}, "
                 f"Ts={self.Ts}, discretization={self.discretization!r})")
+
+
+def _build(cls: type[Plant], trim: dict[str, Any] | None, **kwargs: Any) -> Plant:
+    """``cls(**kwargs)``, or, with ``trim``, the plant at the equilibrium trim finds."""
+    if trim is None:
+        return cls(**kwargs)
+    from .trim import trim as _trim
+
+    token = _TRIMMING.set(True)
+    try:
+        rough = cls(**kwargs)
+    finally:
+        _TRIMMING.reset(token)
+    t = _trim(rough, **trim)
+    return rough.replace(x_e=t.x, u_e=t.u)
 
 
 def _split_affine(expr: ca.SX, x: ca.SX, u: ca.SX, th: ca.SX, what: str

@@ -2,7 +2,8 @@
 
 A spec has three tables::
 
-    [plant]       name = "two_link_manipulator" | "chen_allgower", plus that plant's options
+    [plant]       name = one of PLANTS (two_link_manipulator, chen_allgower, cart_pole,
+                  quadrotor, cstr), plus that plant's options
     [design]      N, Q, R, tau, tube_gain, Q_tube, R_tube, W_margin, W_method,
                   W_region_x, W_region_u, terminal_method, verify, verify_samples, seed
     [simulation]  steps, x0, solver, soft, penalty, integrator, seed
@@ -34,7 +35,7 @@ import numpy as np
 from .design import MAX_HORIZON
 from .mpc.solvers import SOLVERS
 from .plant import Plant
-from .plants import chen_allgower, two_link_manipulator
+from .plants import cart_pole, chen_allgower, cstr, quadrotor, two_link_manipulator
 
 PLANTS = {
     "two_link_manipulator": (two_link_manipulator, {
@@ -43,7 +44,24 @@ PLANTS = {
     "chen_allgower": (chen_allgower, {
         "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": dict,
         "state_limit": float, "input_limit": float}),
+    "cart_pole": (cart_pole, {
+        "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": dict,
+        "cart_mass": float, "pole_mass": float, "pole_length": float,
+        "position_limit": float, "angle_limit": float, "speed_limit": float,
+        "rate_limit": float, "force_limit": float}),
+    "quadrotor": (quadrotor, {
+        "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": dict,
+        "position_limit": float, "tilt_limit": float, "yaw_limit": float,
+        "speed_limit": float, "rate_limit": float, "thrust_margin": float,
+        "torque_limit": float}),
+    "cstr": (cstr, {
+        "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": dict,
+        "setpoint": float, "concentration_band": float, "temperature_band": float,
+        "heat_band": float}),
 }
+
+#: Built-in plants whose θ is a scalar: a spec's theta_box becomes a (lower, upper) pair.
+SCALAR_THETA = ("chen_allgower", "cart_pole", "quadrotor", "cstr")
 
 #: The keys of a spec that are sets, and which of the plant's vectors each lives in.
 SET_KEYS: dict[str, str] = {
@@ -52,7 +70,9 @@ SET_KEYS: dict[str, str] = {
 
 #: Scalar box limits of the built-in plants (|x_i| <= limit): finite and > 0.
 LIMIT_KEYS = ("position_limit", "velocity_limit", "torque_limit", "state_limit",
-              "input_limit")
+              "input_limit", "angle_limit", "speed_limit", "rate_limit", "force_limit",
+              "tilt_limit", "yaw_limit", "thrust_margin", "concentration_band",
+              "temperature_band", "heat_band")
 
 DESIGN_KEYS: dict[str, type | tuple[type, ...]] = {
     "N": int, "Q": (float, list), "R": (float, list), "tau": float,
@@ -342,7 +362,7 @@ def plant_from_spec(spec: dict[str, Any]) -> Plant:
     factory = PLANTS[name][0]
     if "theta_box" in opts:
         tb = _check_set(opts["theta_box"], "plant.theta_box", plant_components(name)["theta"])
-        if name == "chen_allgower":
+        if name in SCALAR_THETA:
             opts["theta_box"] = (tb["lower"][0], tb["upper"][0])
         else:
             opts["theta_box"] = (tuple(tb["lower"]), tuple(tb["upper"]))

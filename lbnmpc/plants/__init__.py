@@ -1,9 +1,13 @@
-"""Built-in plants: the paper's two-link manipulator, the Chen–Allgöwer benchmark and a
-large-angle pendulum."""
+"""Built-in plants: the paper's two-link manipulator, the Chen–Allgöwer benchmark, a
+large-angle pendulum, an underactuated cart-pole, a 12-state quadrotor and an exothermic
+CSTR with badly scaled units."""
 
+from .cart_pole import cart_pole
 from .chen_allgower import chen_allgower
+from .cstr import cstr
 from .manipulator import MANIPULATOR_PARAMETERS, two_link_manipulator
 from .pendulum import boundary_reference, pendulum
+from .quadrotor import quadrotor
 
-__all__ = ["MANIPULATOR_PARAMETERS", "boundary_reference", "chen_allgower", "pendulum",
-           "two_link_manipulator"]
+__all__ = ["MANIPULATOR_PARAMETERS", "boundary_reference", "cart_pole", "chen_allgower", "cstr",
+           "pendulum", "quadrotor", "two_link_manipulator"]
