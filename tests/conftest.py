@@ -17,5 +17,7 @@ def arm():
 
 @pytest.fixture(scope="session")
 def arm_design(arm):
+    # The tube weights of examples/two_link.toml (the README's design), pinned: the
+    # default tube weights are now scale-aware and give another (stronger) K_tube.
     return design(arm, 3000 * np.eye(4), np.eye(2), 7, tau=30.0, W_region_x=REGION,
-                  verify=False)
+                  Q_tube=np.eye(4), R_tube=10 * np.eye(2), verify=False)
