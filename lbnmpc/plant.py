@@ -14,6 +14,7 @@ in θ. Every other module consumes a :class:`Plant`:
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import inspect
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
@@ -29,6 +30,9 @@ from .tubes import Box, HPolytope, as_set, set_from_dict, set_to_dict
 Time = Literal["discrete", "continuous"]
 
 _EQ_TOL = 1e-8
+#: Set while a plant is built only to be trimmed (``trim=`` of the constructors): its
+#: x_e/u_e are a guess, replaced by the trim before the plant is returned.
+_TRIMMING: contextvars.ContextVar[bool] = contextvars.ContextVar("_TRIMMING", default=False)
 
 
 def _check_sizes(nx: Any, nu: Any, ntheta: Any) -> None:
@@ -240,19 +244,55 @@ class Plant:
                 "jac_c", [x, u, th], [ca.jacobian(r, x), ca.jacobian(r, u)]))
 
     def _check_equilibrium(self) -> None:
-        nxt = np.asarray(self._f_nominal(self.x_e, self.u_e)).ravel()
-        err = np.abs(nxt - self.x_e).max()
+        """Accept an exact equilibrium, Newton-polish a nearly-right one, refuse the rest.
+
+        A residual of 1e-10 would make the terminal decrease condition fail near x_e at
+        every level (it is checked to 1e-14 α), so a residual above the rounding level but
+        within ``_EQ_TOL`` is polished by :func:`lbnmpc.trim.polish_equilibrium` (u_e
+        first, x_e held) and the polished point replaces the user's; what was changed is
+        kept in :attr:`equilibrium_polish`.
+        """
+        from .trim import TrimError, polish_equilibrium, residual
+
+        object.__setattr__(self, "_polish", None)
+        if _TRIMMING.get():
+            return
+        r, tol = residual(self, self.x_e, self.u_e)
+        if np.all(np.abs(r) <= tol):
+            return  # exact up to rounding: keep the user's numbers bit for bit
+        err = float(np.abs(r).max())
         scale = max(1.0, float(np.abs(self.x_e).max()))
+        hint = (f"(x_e, u_e) = ({self.x_e}, {self.u_e}) is not an equilibrium of the nominal "
+                f"model: f(x_e, u_e) - x_e = {r} (max {err:.3g}); choose u_e that holds x_e, "
+                f"or find one with lbnmpc.trim(plant, x={{...}}) (a setpoint state or input "
+                f"held, the rest solved to machine precision)")
         if not np.isfinite(err) or err > _EQ_TOL * scale:
-            raise ValueError(
-                f"(x_e, u_e) = ({self.x_e}, {self.u_e}) is not an equilibrium of the nominal "
-                f"model: f(x_e, u_e) - x_e = {nxt - self.x_e} (max {err:.3g}); choose u_e that "
-                f"holds x_e, or a different x_e")
+            raise ValueError(hint)
+        try:
+            t = polish_equilibrium(self)
+        except TrimError as exc:
+            raise ValueError(f"{hint}; polishing it failed: {exc}") from None
+        old_x, old_u = self.x_e, self.u_e
+        for name, v in (("x_e", t.x), ("u_e", t.u)):
+            v = np.array(v, float)
+            v.setflags(write=False)
+            object.__setattr__(self, name, v)
+        object.__setattr__(self, "_polish", {
+            "x_e_given": old_x.tolist(), "u_e_given": old_u.tolist(),
+            "residual_given": r.tolist(), "residual": t.residual.tolist(),
+            "dx": (t.x - old_x).tolist(), "du": (t.u - old_u).tolist()})
+
+    @property
+    def equilibrium_polish(self) -> dict[str, Any] | None:
+        """What the Plant changed to make ``(x_e, u_e)`` an equilibrium to machine
+        precision (the given point, its residual, the corrections), or None when the given
+        point was exact."""
+        return self._polish  # type: ignore[attr-defined]
 
     @classmethod
     def from_continuous(cls, rhs: Callable[..., Any], nx: int, nu: int, Ts: float,
                         ntheta: int = 0, *, method: Literal["euler"] = "euler",
-                        **kwargs: Any) -> Plant:
+                        trim: dict[str, Any] | None = None, **kwargs: Any) -> Plant:
         """Build a plant from continuous-time dynamics ``dx/dt = rhs(x, u[, theta])``.
 
         The model is the explicit Euler step ``x + Ts rhs(x, u, θ)`` (the paper's eq. 49),
@@ -270,6 +310,10 @@ class Plant:
             Sampling period, > 0.
         method : {"euler"}
             Discretization of the model. Only Euler preserves affinity in θ.
+        trim : dict, optional
+            Keyword arguments of :func:`lbnmpc.trim` (``x={"T": 350.0}``, ``u=...``,
+            ``x_guess=...``): the plant's equilibrium is found by trim instead of given, so
+            a plant whose equilibrium is not known in closed form can be built at all.
         **kwargs
             The remaining :class:`Plant` attributes (theta_nominal, theta_box, theta_true,
             X, U, D, x_e, u_e, name, state_names, input_names, theta_names, state_units,
@@ -287,15 +331,17 @@ class Plant:
             raise ValueError(f"rhs must return {nx} derivatives, got shape {xdot.shape}")
         rhs_fn = ca.Function("rhs", [x, u, th], [xdot], ["x", "u", "theta"], ["xdot"])
         f0, z = _split_affine(x + Ts * xdot, x, u, th, "rhs")
-        return cls(nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, rhs=rhs_fn,
-                   discretization="euler", **kwargs)
+        return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, rhs=rhs_fn,
+                      discretization="euler", **kwargs)
 
     @classmethod
     def from_discrete(cls, step: Callable[..., Any], nx: int, nu: int, ntheta: int = 0, *,
-                      Ts: float | None = None, **kwargs: Any) -> Plant:
+                      Ts: float | None = None, trim: dict[str, Any] | None = None,
+                      **kwargs: Any) -> Plant:
         """Build a plant from a discrete-time step ``x+ = step(x, u[, theta])``.
 
-        ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords.
+        ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords
+        (``trim=`` included).
         """
         _check_sizes(nx, nu, ntheta)
         x = ca.SX.sym("x", nx)
@@ -305,8 +351,8 @@ class Plant:
         if nxt.shape != (nx, 1):
             raise ValueError(f"step must return {nx} next states, got shape {nxt.shape}")
         f0, z = _split_affine(nxt, x, u, th, "step")
-        return cls(nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, discretization="exact",
-                   **kwargs)
+        return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z,
+                      discretization="exact", **kwargs)
 
     def replace(self, **changes: Any) -> Plant:
         """A copy with some attributes changed (validated again)."""
@@ -472,6 +518,21 @@ class Plant:
     def __repr__(self) -> str:
         return (f"Plant({self.name!r}, nx={self.nx}, nu={self.nu}, ntheta={self.ntheta}, "
                 f"Ts={self.Ts}, discretization={self.discretization!r})")
+
+
+def _build(cls: type[Plant], trim: dict[str, Any] | None, **kwargs: Any) -> Plant:
+    """``cls(**kwargs)``, or, with ``trim``, the plant at the equilibrium trim finds."""
+    if trim is None:
+        return cls(**kwargs)
+    from .trim import trim as _trim
+
+    token = _TRIMMING.set(True)
+    try:
+        rough = cls(**kwargs)
+    finally:
+        _TRIMMING.reset(token)
+    t = _trim(rough, **trim)
+    return rough.replace(x_e=t.x, u_e=t.u)
 
 
 def _split_affine(expr: ca.SX, x: ca.SX, u: ca.SX, th: ca.SX, what: str
