@@ -24,9 +24,10 @@ import time
 
 import numpy as np
 
+from lbnmpc.sets import Box
 from lbnmpc.spec import design_from_spec, load_spec
 from lbnmpc.terminal import certify_decrease, terminal_level
-from lbnmpc.tubes import Box, error_tube
+from lbnmpc.tubes import error_tube
 
 
 def bench(fn, runs: int):

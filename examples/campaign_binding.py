@@ -37,8 +37,8 @@ from lbnmpc.campaign import campaign
 from lbnmpc.design import design
 from lbnmpc.mpc import LBNMPC, GuaranteeLostWarning
 from lbnmpc.plants import boundary_reference, pendulum
+from lbnmpc.sets import Box
 from lbnmpc.simulation import adversarial_disturbance, simulate
-from lbnmpc.tubes import Box
 
 STEPS = 150
 SPREAD = (0.3, 0.5)

@@ -2,9 +2,20 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+#: Encoders of library types, by class: filled by the modules defining them (the sets
+#: register :func:`lbnmpc.sets.set_to_dict`), so this leaf module imports nothing of
+#: lbnmpc and the packages above it stay free to import it.
+_ENCODERS: dict[type, Callable[[Any], Any]] = {}
+
+
+def register(cls: type, encoder: Callable[[Any], Any]) -> None:
+    """Make :func:`to_jsonable` turn instances of ``cls`` (and subclasses) into ``encoder(obj)``."""
+    _ENCODERS[cls] = encoder
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -17,8 +28,7 @@ def to_jsonable(obj: Any) -> Any:
         return obj.tolist()
     if isinstance(obj, np.generic):
         return obj.item()
-    from .tubes import Box, HPolytope, Zonotope, set_to_dict
-
-    if isinstance(obj, Box | HPolytope | Zonotope):
-        return set_to_dict(obj)
+    for cls, encoder in _ENCODERS.items():
+        if isinstance(obj, cls):
+            return encoder(obj)
     return obj

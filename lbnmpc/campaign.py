@@ -80,7 +80,7 @@ from numpy.typing import NDArray
 from ._atomic import write_text
 from ._json import to_jsonable
 from .design import Design
-from .tubes import Box
+from .sets import Box
 
 __all__ = ["BackendUnavailableError", "CampaignInterrupted", "CampaignLockedError",
            "CampaignResult", "CampaignWriteError", "FailedRunsWarning", "StaleLockWarning",

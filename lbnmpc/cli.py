@@ -307,8 +307,9 @@ def _cmd_design(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- verify
 def _cmd_verify(args: argparse.Namespace) -> int:
     from .design import Design
+    from .sets import Box
     from .terminal import constraint_level, robust_terminal
-    from .tubes import Box, sample_error_dynamics, sample_model_errors
+    from .tubes import sample_error_dynamics, sample_model_errors
 
     d = Design.load(args.design)
     n = args.samples

@@ -40,18 +40,20 @@ from ._atomic import write_bytes
 from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
 from .plant import Plant
-from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
-from .tubes import (
+from .sets import (
     Box,
     HPolytope,
-    Tightening,
     Zonotope,
     as_set,
+    set_from_dict,
+    set_to_dict,
+)
+from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
+from .tubes import (
+    Tightening,
     bound_disturbance,
     error_tube,
     sample_error_dynamics,
-    set_from_dict,
-    set_to_dict,
     tighten,
 )
 

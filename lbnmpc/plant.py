@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._validate import as_vector, positive
-from .tubes import Box, HPolytope, as_set, set_from_dict, set_to_dict
+from .sets import Box, HPolytope, as_set, set_from_dict, set_to_dict
 
 Time = Literal["discrete", "continuous"]
 

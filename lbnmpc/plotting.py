@@ -371,7 +371,7 @@ def plot_terminal_region(design, result: SimulationResult | None = None,
     -------
     matplotlib.figure.Figure
     """
-    from .tubes import Ellipsoid
+    from .sets import Ellipsoid
 
     plant = design.plant
     dims = (int(dims[0]), int(dims[1]))

@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._validate import as_vector
 from .plant import Plant
-from .tubes import as_polytope
+from .sets import as_polytope
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,8 +17,9 @@ from lbnmpc.mpc import LBNMPC
 from lbnmpc.plants import pendulum
 from lbnmpc.plotting import stage_set_labels
 from lbnmpc.reference import Reference
+from lbnmpc.sets import Box, Ellipsoid, HPolytope, Zonotope
+from lbnmpc.sets.html import COLORS
 from lbnmpc.simulation import simulate
-from lbnmpc.tubes import Box, Ellipsoid, HPolytope, Zonotope
 
 
 def _text(html: str) -> str:
@@ -144,7 +145,7 @@ def test_svg_escapes_and_handles_degenerate_input():
     svg = display.line_svg(np.arange(3.0), np.array([1.0, -1.0, 2.0]), label="m", zero="0")
     assert svg.count('stroke="#d62728" stroke-width="0.8" stroke-dasharray="3 2"') == 1
     assert 'stroke="#d62728" stroke-width="1.5" stroke-dasharray="3 2"/><text' in svg
-    assert f'stroke="{display._COLORS[0]}" stroke-width="1.5"/><text' in svg
+    assert f'stroke="{COLORS[0]}" stroke-width="1.5"/><text' in svg
     assert display.svg_figure([(np.zeros((0, 2)), {})]) == ""
     assert display.fmt(None) == "—" and display.fmt(np.inf) == "∞"
     assert display.fmt([1.0, 2.5]) == "[1, 2.5]"

@@ -7,7 +7,7 @@ import pytest
 from lbnmpc import Plant
 from lbnmpc.plants import chen_allgower, two_link_manipulator
 from lbnmpc.plants.manipulator import manipulator_rhs
-from lbnmpc.tubes import Box, HPolytope
+from lbnmpc.sets import Box, HPolytope
 
 PAPER_A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, -4.62, 2.59], [0, 0, 10.32, -23.39]])
 PAPER_B = np.array([[0, 0], [0, 0], [0.34, -0.75], [-0.75, 6.78]])

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lbnmpc.tubes import (
+from lbnmpc.sets import (
     Box,
     Ellipsoid,
     HPolytope,
@@ -22,7 +22,7 @@ from lbnmpc.tubes import (
     minkowski_sum,
     pontryagin_difference,
 )
-from lbnmpc.tubes.zonotope import EXACT_FACET_LIMIT
+from lbnmpc.sets.zonotope import EXACT_FACET_LIMIT
 
 matplotlib.use("Agg")
 

@@ -11,8 +11,8 @@ import pytest
 from lbnmpc.design import design
 from lbnmpc.mpc import LBNMPC
 from lbnmpc.plants import pendulum
+from lbnmpc.sets import Box
 from lbnmpc.tubes import (
-    Box,
     RemainderDivergenceError,
     bound_remainder,
     error_tube,

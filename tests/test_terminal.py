@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize
 
 from lbnmpc.plants import chen_allgower, two_link_manipulator
+from lbnmpc.sets import Box, HPolytope
 from lbnmpc.terminal import (
     TerminalSet,
     constraint_level,
@@ -23,7 +24,6 @@ from lbnmpc.terminal import (
     terminal_level,
     terminal_penalty,
 )
-from lbnmpc.tubes import Box, HPolytope
 
 Q_ARM = 3000 * np.eye(4)
 R_ARM = np.eye(2)

@@ -9,14 +9,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lbnmpc.plants import two_link_manipulator
-from lbnmpc.tubes import (
+from lbnmpc.sets import (
     Box,
-    EmptyTighteningError,
     HPolytope,
     Zonotope,
+    pontryagin_difference,
+)
+from lbnmpc.tubes import (
+    EmptyTighteningError,
     bound_disturbance,
     mrpi_outer,
-    pontryagin_difference,
     reachable_tube,
     tighten,
 )

@@ -28,7 +28,7 @@ def version() -> str:
 
 
 def _sets(prob):
-    from lbnmpc.tubes import Box, HPolytope
+    from lbnmpc.sets import Box, HPolytope
 
     W = Box(-prob["W_half"], prob["W_half"])
     X = HPolytope(prob["H"], prob["h"])
@@ -36,7 +36,8 @@ def _sets(prob):
 
 
 def run(prob, N: int, variant: str) -> dict:
-    from lbnmpc.tubes import Box, Zonotope, reachable_tube, tighten
+    from lbnmpc.sets import Box, Zonotope
+    from lbnmpc.tubes import reachable_tube, tighten
 
     clock = Phases()
     W, X = _sets(prob)
@@ -77,7 +78,8 @@ def run(prob, N: int, variant: str) -> dict:
 
 
 def run_mrpi(prob, eps: float) -> dict:
-    from lbnmpc.tubes import Box, mrpi_outer
+    from lbnmpc.sets import Box
+    from lbnmpc.tubes import mrpi_outer
 
     W = Box(-prob["W_half"], prob["W_half"])
     res = mrpi_outer(prob["A_K"], W, eps)

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
-from ..tubes import Box
+from ..sets import Box
 from .filters import (
     FilterInit,
     FusedRegression,

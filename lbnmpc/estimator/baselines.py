@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import positive
-from ..tubes import Box
+from ..sets import Box
 from ._base import EstimatorBase
 from .concurrent import LambdaRule, _NormalizedGradient
 from .filters import FilterInit

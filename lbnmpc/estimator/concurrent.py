@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import positive
-from ..tubes import Box
+from ..sets import Box
 from ._base import EstimatorBase, check_open_interval
 from .filters import FilterInit
 from .history import HistoryStack, Selection, check_stack_settings, eig_extremes

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..plant import Plant
-from ..tubes import HPolytope
+from ..sets import HPolytope
 from .problem import OCPSpec
 
 

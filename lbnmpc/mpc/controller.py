@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
 from ..reference import Reference
-from ..tubes import HPolytope, as_polytope
+from ..sets import HPolytope, as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
 from .solvers import SolverChoice, _Buffered, make_solver

@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from ..plant import Plant
-from ..tubes import Box
+from ..sets import Box
 
 
 def chen_allgower_rhs(x, u, theta):

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 
 from ..plant import Plant
-from ..tubes import Box
+from ..sets import Box
 
 #: Physical parameters p1..p7 of eq. (48).
 MANIPULATOR_PARAMETERS: tuple[float, ...] = (3.473, 0.196, 0.242, 5.3, 1.1, 8.45, 2.35)

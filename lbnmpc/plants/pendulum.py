@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from ..plant import Plant
-from ..tubes import Box
+from ..sets import Box
 
 
 def pendulum(Ts: float = 0.05, theta_nominal: float = 0.35, *, theta_true: float | None = 0.5,

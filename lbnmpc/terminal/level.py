@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix, as_vector, as_weight, positive
-from ..tubes import Box, as_set
+from ..sets import Box, as_set
 from .linearization import Time, check_time, linearize
 
 _IPOPT_OPTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",

@@ -34,7 +34,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector, as_weight, positive
-from ..tubes import as_set
+from ..sets import as_set
 from .lqr import check_pair, unstabilizable_modes
 
 

@@ -42,7 +42,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from ..tubes import Zonotope, as_set
+from ..sets import Zonotope, as_set
 from .level import check_decrease, unit_ball_samples
 
 _VERTEX_LIMIT = 16  # generators up to which max ||e||_P is taken over all sign vectors

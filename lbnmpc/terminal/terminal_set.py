@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector, as_weight
-from ..tubes import as_set, set_to_dict
+from ..sets import as_set, set_to_dict
 from .level import _IPOPT_OPTS, LevelResult, terminal_level, unit_ball_samples
 from .linearization import Time, check_time, linearize
 from .lmi import lmi_terminal

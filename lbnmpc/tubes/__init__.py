@@ -1,31 +1,30 @@
-"""Convex sets and tubes: boxes, zonotopes, H-polytopes, ellipsoids; W, C_k, tightening.
+"""Tubes: what the plant's model error and nonlinearity add to the nominal prediction.
 
-* sets: :class:`Box`, :class:`Zonotope`, :class:`HPolytope`, :class:`Ellipsoid` with
-  ``M @ S``, ``S1 + S2``, ``P - Z``, ``support``, ``contains``, ``is_subset``;
+Built on :mod:`lbnmpc.plant` and the geometry of :mod:`lbnmpc.sets`:
+
 * :func:`bound_disturbance` — the model-error box W;
 * :func:`reachable_tube` — ``C_k = ⊕_{j<k} A_K^j W``; :func:`mrpi_outer` — ``C_∞``;
 * :func:`error_tube` — the linearization remainder R of the error dynamics (fixed point)
   and the sound tube ``T_k`` of a nonlinear plant;
-* :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K C_k`` per stage.
+* :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K C_k`` per stage;
+* :mod:`lbnmpc.tubes.interval` — outward-rounded interval arithmetic for certificates.
+
+The set classes and operations (``Box``, ``Zonotope``, ``HPolytope``, ``Ellipsoid``,
+``linear_map``, ``set_to_dict``, ...) moved to :mod:`lbnmpc.sets`. Importing them from
+here, or from the old modules ``lbnmpc.tubes.box`` etc., still works for one release and
+emits a DeprecationWarning.
 """
 
-from .box import Box
+import warnings as _warnings
+
+from .. import sets as _sets
 from .disturbance import (
     DisturbanceBound,
     DisturbanceValidation,
     bound_disturbance,
     sample_model_errors,
 )
-from .ellipsoid import Ellipsoid
-from .hpolytope import HPolytope, as_polytope, as_set
 from .mrpi import MRPIBound, mrpi_outer
-from .operations import (
-    is_subset,
-    linear_map,
-    minkowski_sum,
-    pontryagin_difference,
-    scale,
-)
 from .reachability import reachable_tube
 from .remainder import (
     ErrorTube,
@@ -39,42 +38,45 @@ from .remainder import (
     sample_error_dynamics,
     stage_tube,
 )
-from .serialize import set_from_dict, set_to_dict
 from .tightening import EmptyTighteningError, Tightening, tighten
-from .zonotope import Zonotope
+
+#: Names that moved to lbnmpc.sets in 0.2; resolved by __getattr__ with a warning.
+_MOVED = frozenset({
+    "Box", "Ellipsoid", "HPolytope", "Zonotope", "as_polytope", "as_set", "is_subset",
+    "linear_map", "minkowski_sum", "pontryagin_difference", "scale", "set_from_dict",
+    "set_to_dict",
+})
+
+
+def __getattr__(name: str):
+    # Only called for names not found above (PEP 562): the moved set names.
+    if name in _MOVED:
+        _warnings.warn(f"lbnmpc.tubes.{name} moved to lbnmpc.sets.{name}; import it from "
+                       f"lbnmpc.sets (the old path goes away in the next release)",
+                       DeprecationWarning, stacklevel=2)
+        return getattr(_sets, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
-    "Box",
     "DisturbanceBound",
     "DisturbanceValidation",
-    "Ellipsoid",
     "EmptyTighteningError",
     "ErrorTube",
-    "HPolytope",
     "MRPIBound",
     "RemainderBound",
     "RemainderDivergenceError",
     "Tightening",
-    "Zonotope",
-    "as_polytope",
-    "as_set",
     "bound_disturbance",
     "bound_remainder",
     "error_tube",
     "gap_hull",
     "gap_sets",
-    "is_subset",
-    "linear_map",
-    "minkowski_sum",
     "mrpi_outer",
-    "pontryagin_difference",
     "reachable_tube",
     "remainder_function",
     "sample_error_dynamics",
     "sample_model_errors",
-    "scale",
-    "set_from_dict",
-    "set_to_dict",
     "stage_tube",
     "tighten",
 ]

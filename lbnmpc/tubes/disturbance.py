@@ -24,19 +24,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
 from .._validate import positive
-from .box import Box
-from .hpolytope import HPolytope, as_set
-from .zonotope import Zonotope
-
-if TYPE_CHECKING:  # the Plant module imports this package
-    from ..plant import Plant
+from ..plant import Plant
+from ..sets import Box, HPolytope, Zonotope, as_set
 
 _CHUNK = 4096
 _EPS = float(np.finfo(float).eps)

@@ -1,107 +1,13 @@
-"""Ellipsoids ``{x : (x - c)' P (x - c) <= α}``: the shape of terminal sets ``Ω_α``."""
+"""Deprecated alias of :mod:`lbnmpc.sets.ellipsoid` (moved in 0.2; removed in the next release)."""
 
-from __future__ import annotations
+import warnings
 
-from dataclasses import dataclass
+from ..sets import ellipsoid as _new
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
-
-from .._validate import as_vector, as_weight, positive
-from . import _base
-from ._base import ConvexSet, check_dims
+warnings.warn("lbnmpc.tubes.ellipsoid moved to lbnmpc.sets.ellipsoid; import from lbnmpc.sets",
+              DeprecationWarning, stacklevel=2)
 
 
-@dataclass(frozen=True, eq=False)
-class Ellipsoid(ConvexSet):
-    """The ellipsoid ``{x : (x - c)' P (x - c) <= alpha}``.
-
-    Parameters
-    ----------
-    P : array_like, shape (n, n)
-        Symmetric positive definite shape matrix.
-    alpha : float
-        Level, > 0.
-    c : array_like, shape (n,), optional
-        Center (default the origin).
-
-    Notes
-    -----
-    Never empty. Support function, membership, interval hull, containment in a
-    polytope and linear maps by invertible matrices are exact closed forms.
-    """
-
-    P: NDArray[np.float64]
-    alpha: float = 1.0
-    c: NDArray[np.float64] | None = None
-
-    def __post_init__(self) -> None:
-        P = np.asarray(self.P, dtype=float)
-        n = P.shape[0] if P.ndim == 2 else (P.size if P.ndim == 1 else 1)
-        P = as_weight(P, "P", n, definite=True)
-        alpha = positive(self.alpha, "alpha")
-        c = np.zeros(n) if self.c is None else as_vector(self.c, "c")
-        if c.shape[0] != n:
-            raise ValueError(f"dimension mismatch in Ellipsoid: P is {n}x{n}, center c has "
-                             f"dimension {c.shape[0]}")
-        P.setflags(write=False)
-        c.setflags(write=False)
-        object.__setattr__(self, "P", P)
-        object.__setattr__(self, "alpha", alpha)
-        object.__setattr__(self, "c", c)
-        # α P⁻¹ is the "shape" matrix of the support function; factor it once.
-        Q = alpha * np.linalg.inv(P)
-        Q = 0.5 * (Q + Q.T)
-        Q.setflags(write=False)
-        object.__setattr__(self, "_Q", Q)
-
-    @property
-    def dim(self) -> int:
-        """Dimension of the ambient space."""
-        return int(self.P.shape[0])
-
-    @property
-    def shape_matrix(self) -> NDArray[np.float64]:
-        """``α P⁻¹``: the ellipsoid is ``{c + L u : ||u|| <= 1}`` with ``L L' = α P⁻¹``."""
-        return self._Q  # type: ignore[attr-defined]
-
-    def is_empty(self) -> bool:
-        """An ellipsoid with ``α > 0`` is never empty."""
-        return False
-
-    def support(self, d: ArrayLike) -> NDArray[np.float64] | float:
-        """Support function ``h(d) = d'c + sqrt(α d' P⁻¹ d)`` per row of ``d``. Exact."""
-        D, single = _base.directions(d, self.dim)
-        quad = np.einsum("ij,jk,ik->i", D, self.shape_matrix, D)
-        val = D @ self.c + np.sqrt(np.maximum(quad, 0.0))
-        return float(val[0]) if single else val
-
-    def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
-        """Membership of one point or many (rows): ``(x-c)'P(x-c) <= α + tol``. Exact."""
-        X, single = _base.points(points, self.dim)
-        e = X - self.c
-        inside = np.einsum("ij,jk,ik->i", e, self.P, e) <= self.alpha + tol
-        return bool(inside[0]) if single else inside
-
-    def interval_hull(self):
-        """The smallest box containing the ellipsoid: ``c ± sqrt(diag(α P⁻¹))``. Exact."""
-        from .box import Box
-
-        r = np.sqrt(np.diag(self.shape_matrix))
-        return Box(self.c - r, self.c + r)
-
-    def vertices(self, dims: tuple[int, int] = (0, 1), n_points: int = 200
-                 ) -> NDArray[np.float64]:
-        """``n_points`` points on the boundary of the projection onto ``dims``.
-
-        The projection is the ellipse with shape matrix ``(α P⁻¹)[dims, dims]`` (exact);
-        the polygon through these points is an inner approximation of it.
-        """
-        i, j = check_dims(dims, self.dim)
-        S = self.shape_matrix[np.ix_([i, j], [i, j])]
-        L = np.linalg.cholesky(S + 1e-300 * np.eye(2))
-        t = np.linspace(0, 2 * np.pi, int(n_points), endpoint=False)
-        return self.c[[i, j]] + (L @ np.vstack([np.cos(t), np.sin(t)])).T
-
-    def __repr__(self) -> str:
-        return f"Ellipsoid(dim={self.dim}, alpha={self.alpha:g})"
+def __getattr__(name: str):
+    # Every name of the new module, looked up there (PEP 562), so the alias never drifts.
+    return getattr(_new, name)

@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._validate import positive
+from ..sets import Zonotope
 from .reachability import as_zonotope, closed_loop_matrix, generator_blocks
-from .zonotope import Zonotope
 
 #: Default reduction order of :attr:`MRPIBound.reduced` (generators per dimension).
 DEFAULT_REDUCE_ORDER = 10

@@ -9,10 +9,8 @@ from collections.abc import Iterator, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._base import fast_matrix
-from .box import Box
-from .hpolytope import HPolytope
-from .zonotope import Zonotope
+from ..sets import Box, HPolytope, Zonotope
+from ..sets.base import fast_matrix
 
 
 def as_zonotope(W, name: str = "W") -> Zonotope:

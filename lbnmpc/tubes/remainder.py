@@ -51,18 +51,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix, positive
-from .box import Box
-from .zonotope import Zonotope
-
-if TYPE_CHECKING:
-    from ..plant import Plant
+from ..plant import Plant
+from ..sets import Box, Zonotope
 
 _EPS = np.finfo(float).eps
 _CHUNK = 8192

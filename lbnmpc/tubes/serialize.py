@@ -1,40 +1,13 @@
-"""Sets to and from JSON-compatible dictionaries (exact: floats round-trip via repr)."""
+"""Deprecated alias of :mod:`lbnmpc.sets.serialize` (moved in 0.2; removed in the next release)."""
 
-from __future__ import annotations
+import warnings
 
-from typing import Any
+from ..sets import serialize as _new
 
-import numpy as np
-
-from .box import Box
-from .hpolytope import HPolytope
-from .zonotope import Zonotope
+warnings.warn("lbnmpc.tubes.serialize moved to lbnmpc.sets.serialize; import from lbnmpc.sets",
+              DeprecationWarning, stacklevel=2)
 
 
-def set_to_dict(S: Box | HPolytope | Zonotope | None) -> dict[str, Any] | None:
-    """``{"kind": "box"|"hpolytope"|"zonotope", ...}`` for a set (None stays None)."""
-    if S is None:
-        return None
-    if isinstance(S, Box):
-        return {"kind": "box", "lb": S.lb.tolist(), "ub": S.ub.tolist()}
-    if isinstance(S, HPolytope):
-        return {"kind": "hpolytope", "H": S.H.tolist(), "h": S.h.tolist()}
-    if isinstance(S, Zonotope):
-        G = np.asarray(S.G)
-        return {"kind": "zonotope", "c": S.c.tolist(), "G": G.tolist(), "m": int(G.shape[1])}
-    raise TypeError(f"cannot serialize a {type(S).__name__}")
-
-
-def set_from_dict(d: dict[str, Any] | None) -> Box | HPolytope | Zonotope | None:
-    """Inverse of :func:`set_to_dict`."""
-    if d is None:
-        return None
-    kind = d.get("kind")
-    if kind == "box":
-        return Box(np.asarray(d["lb"], float), np.asarray(d["ub"], float))
-    if kind == "hpolytope":
-        return HPolytope(np.asarray(d["H"], float), np.asarray(d["h"], float))
-    if kind == "zonotope":
-        c = np.asarray(d["c"], float)
-        return Zonotope(c, np.asarray(d["G"], float).reshape(c.shape[0], int(d["m"])))
-    raise ValueError(f"unknown set kind {kind!r}")
+def __getattr__(name: str):
+    # Every name of the new module, looked up there (PEP 562), so the alias never drifts.
+    return getattr(_new, name)

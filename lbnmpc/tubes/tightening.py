@@ -16,8 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix
-from .box import Box
-from .hpolytope import HPolytope, as_set
+from ..sets import Box, HPolytope, as_set
 
 KNOBS = ("bound W over a smaller region (the X/U boxes given to bound_disturbance)",
          "a gentler tube gain K_tube (smaller K·C_k for the inputs, slower decay for states)",

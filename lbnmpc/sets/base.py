@@ -2,20 +2,60 @@
 
 The operators only dispatch; the mathematics lives in :mod:`.operations` so that each
 operation (and its exactness statement) is written once for all pairs of set types.
+
+The modules of this package import each other in one direction only: ``base`` ← ``box``
+← ``hpolytope`` ← ``zonotope``, ``ellipsoid`` ← ``operations`` ← ``serialize``. What points
+the other way — the operators here, which need :mod:`.operations`, and ``Box.to_zonotope``
+/ ``Box.to_hpolytope``, which return classes defined after ``Box`` — goes through two
+small registries filled at import time: :func:`set_class` (every subclass of
+:class:`ConvexSet`, by name, at class definition) and :func:`operation` (the functions of
+:mod:`.operations`). ``lbnmpc/sets/__init__.py`` imports every module, and Python runs it
+before any of them, so both registries are complete before a set can be built.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from math import isfinite
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix, as_vector
+from .html import set_html
 
-_F64 = np.dtype(np.float64)
-_pontryagin_difference = None  # operations.pontryagin_difference, imported on first use
+F64 = np.dtype(np.float64)
+
+#: The set classes by name, filled by ConvexSet.__init_subclass__.
+_CLASSES: dict[str, type[ConvexSet]] = {}
+#: The set-algebra functions by name, filled by the @operation decorator in .operations.
+_OPERATIONS: dict[str, Callable[..., Any]] = {}
+
+
+def set_class(name: str) -> type[ConvexSet]:
+    """The set class called ``name`` (``"Box"``, ``"Zonotope"``, ``"HPolytope"``, ...)."""
+    return _CLASSES[name]
+
+
+def operation(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Decorator registering a set-algebra function under its name for the operators."""
+    _OPERATIONS[fn.__name__] = fn
+    return fn
+
+
+def owned(arr: NDArray[np.float64], value: Any) -> NDArray[np.float64]:
+    """``arr`` (validated from the caller's ``value``) as a read-only array the set owns.
+
+    A list, tuple or number was already converted into a fresh array; anything else (an
+    ndarray, a view of one, a buffer) may share memory with the caller's array, so it is
+    copied first: freezing must not make the caller's array read-only (``lb[:] = ...``
+    in a loop), and a later write to it must not change the set.
+    """
+    if not isinstance(value, list | tuple | float | int):
+        arr = arr.copy()
+    arr.setflags(write=False)
+    return arr
 
 
 def all_finite(a: NDArray[np.float64]) -> bool:
@@ -30,7 +70,7 @@ def fast_vector(value, name: str, n: int | None = None) -> NDArray[np.float64]:
     """:func:`lbnmpc._validate.as_vector` with a fast path for what it would return
     unchanged (a finite 1-D float64 ndarray of the right length); same result, same
     errors."""
-    if (type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 1
+    if (type(value) is np.ndarray and value.dtype is F64 and value.ndim == 1
             and (n is None or value.shape[0] == n) and all_finite(value)):
         return value
     return as_vector(value, name, n)
@@ -39,7 +79,7 @@ def fast_vector(value, name: str, n: int | None = None) -> NDArray[np.float64]:
 def fast_matrix(value, name: str) -> NDArray[np.float64]:
     """:func:`lbnmpc._validate.as_matrix` (no shape check) with a fast path for a finite
     2-D float64 ndarray, which it would return unchanged; same result, same errors."""
-    if (type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 2
+    if (type(value) is np.ndarray and value.dtype is F64 and value.ndim == 2
             and all_finite(value)):
         return value
     return as_matrix(value, name)
@@ -55,54 +95,48 @@ class ConvexSet:
 
     __array_ufunc__ = None
 
-    def __rmatmul__(self, M):
-        from .operations import linear_map
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        _CLASSES[cls.__name__] = cls
 
-        return linear_map(M, self)
+    def __rmatmul__(self, M):
+        return _OPERATIONS["linear_map"](M, self)
 
     def __add__(self, other):
-        from .operations import minkowski_sum
-
-        return minkowski_sum(self, other)
+        return _OPERATIONS["minkowski_sum"](self, other)
 
     def __radd__(self, other):
-        from .operations import minkowski_sum
-
-        return minkowski_sum(other, self)
+        return _OPERATIONS["minkowski_sum"](other, self)
 
     def __sub__(self, other):
-        global _pontryagin_difference
-        if _pontryagin_difference is None:
-            from .operations import pontryagin_difference as _pontryagin_difference
-        return _pontryagin_difference(self, other)
+        """``S - v`` translates by ``-v`` (same type); ``S - T`` is ``S ⊖ T``.
+
+        See :func:`lbnmpc.sets.pontryagin_difference` for the type and exactness of the
+        difference of two sets.
+        """
+        if not isinstance(other, ConvexSet):
+            return _OPERATIONS["translate"](self, other, -1.0, "S - v")
+        return _OPERATIONS["pontryagin_difference"](self, other)
 
     def __mul__(self, a):
-        from .operations import scale
-
         if not np.isscalar(a):
             return NotImplemented
-        return scale(a, self)
+        return _OPERATIONS["scale"](a, self)
 
     __rmul__ = __mul__
 
     def __neg__(self):
-        from .operations import scale
-
-        return scale(-1.0, self)
+        return _OPERATIONS["scale"](-1.0, self)
 
     def is_subset(self, other, tol: float = 1e-9, method: str = "auto") -> bool:
-        """Whether ``self ⊆ other``; see :func:`lbnmpc.tubes.is_subset` for exactness."""
-        from .operations import is_subset
-
-        return is_subset(self, other, tol=tol, method=method)
+        """Whether ``self ⊆ other``; see :func:`lbnmpc.sets.is_subset` for exactness."""
+        return _OPERATIONS["is_subset"](self, other, tol=tol, method=method)
 
     def _repr_html_(self) -> str:
         """Jupyter's rich display: kind, size, interval hull and (2-D) an SVG figure.
 
-        See :func:`lbnmpc.display.set_html`; ``repr`` is unchanged.
+        See :func:`lbnmpc.sets.html.set_html`; ``repr`` is unchanged.
         """
-        from ..display import set_html
-
         return set_html(self)
 
     def plot(self, ax=None, dims: tuple[int, int] = (0, 1), **kwargs):
