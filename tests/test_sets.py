@@ -410,3 +410,128 @@ def test_constructor_fast_paths_keep_the_checks():
         reachable_tube(np.array([[np.nan, 0], [0, 0.5]]), Box.symmetric([1, 1]), 3)
     with np.errstate(over="ignore"), pytest.raises(ValueError, match="finite"):
         reachable_tube(0.5 * np.eye(2), Box(np.array([-1e308, 0]), np.array([1e308, 1])), 3)
+
+
+# ---------------------------------------------------------------------- API of a value type
+def test_constructors_copy_their_inputs():
+    """A set owns its arrays: the caller's stay writable, and later writes don't leak in."""
+    lb, ub = np.zeros(3), np.ones(3)
+    boxes = []
+    for k in range(3):  # the loop of the issue: refill the same buffers, build a box
+        lb[:] = -k - 1.0
+        ub[:] = k + 1.0
+        boxes.append(Box(lb, ub))
+    assert lb.flags.writeable and ub.flags.writeable
+    assert [float(B.ub[0]) for B in boxes] == [1.0, 2.0, 3.0]
+    c, G = np.zeros(2), np.eye(2)
+    Z = Zonotope(c, G)
+    H, h = np.vstack([np.eye(2), -np.eye(2)]), np.ones(4)
+    P = HPolytope(H, h)
+    E = Ellipsoid(np.eye(2), 1.0, c)
+    col = np.zeros((2, 1))  # as_vector reshapes a column to a view: still not shared
+    Bc = Box(col, col + 1)
+    for a in (c, G, H, h, col):
+        assert a.flags.writeable
+        a += 5.0
+    assert not Z.c.any() and np.array_equal(Z.G, np.eye(2))
+    assert np.array_equal(P.h, np.ones(4)) and not E.c.any() and not Bc.lb.any()
+    for arr in (boxes[0].lb, Z.c, Z.G, P.H, P.h, E.c, E.P):
+        assert not arr.flags.writeable  # the copies are frozen
+        with pytest.raises(ValueError):
+            arr[0] = 1.0
+
+
+def test_minus_vector_is_a_translation_keeping_the_type():
+    """``S - v`` translates (same type, no facet enumeration); ``S - T`` is ``S ⊖ T``."""
+    v = np.array([0.5, -1.0])
+    rng = np.random.default_rng(3)
+    # 30 generators in R^2 are cheap to translate; their H-form would be 30 facet pairs,
+    # and in R^6 with 60 generators (C(60, 5) > 5e6 subsets) facet enumeration raises.
+    Z = Zonotope(rng.normal(size=2), rng.normal(size=(2, 30)))
+    big = Zonotope(np.zeros(6), rng.normal(size=(6, 60)))
+    B = Box(np.zeros(2), np.ones(2))
+    E = Ellipsoid(np.diag([1.0, 4.0]), 2.0, np.ones(2))
+    P = B.to_hpolytope()
+    for S in (Z, B, E, P):
+        T = S - v
+        assert type(T) is type(S)
+        D = rng.normal(size=(20, 2))
+        assert np.allclose(T.support(D), S.support(D) - D @ v)
+        assert np.allclose((S + (-v)).support(D), T.support(D))
+    Tb = big - np.ones(6)
+    assert type(Tb) is Zonotope and np.array_equal(Tb.c, -np.ones(6))
+    with pytest.raises(ValueError, match="generator subsets"):
+        pontryagin_difference(big, np.ones(6))  # the function itself keeps its H-form
+    # With a set on the right it stays the Pontryagin difference (an H-polytope).
+    small = Box(np.full(2, 0.25), np.full(2, 0.5))
+    D = B - small
+    assert type(D) is HPolytope
+    assert np.allclose(D.interval_hull().lb, [-0.25, -0.25])
+    assert np.allclose(D.interval_hull().ub, [0.5, 0.5])
+    with pytest.raises(TypeError, match="cannot subtract a str"):
+        B - "a"  # noqa: B018
+    with pytest.raises(ValueError, match="dimension"):
+        B - np.ones(3)  # noqa: B018
+
+
+# ---------------------------------------------------------------------- the move from tubes
+OLD_MODULES = ["box", "zonotope", "hpolytope", "ellipsoid", "operations", "serialize"]
+
+
+@pytest.mark.parametrize("name", ["Box", "Zonotope", "HPolytope", "Ellipsoid", "as_set",
+                                  "as_polytope", "linear_map", "minkowski_sum", "scale",
+                                  "pontryagin_difference", "is_subset", "set_to_dict",
+                                  "set_from_dict"])
+def test_old_tubes_names_warn_and_are_the_sets_names(name):
+    import lbnmpc.sets
+    import lbnmpc.tubes
+
+    with pytest.warns(DeprecationWarning, match=f"lbnmpc.sets.{name}"):
+        old = getattr(lbnmpc.tubes, name)
+    assert old is getattr(lbnmpc.sets, name)
+    with pytest.raises(AttributeError):
+        lbnmpc.tubes.no_such_name  # noqa: B018
+
+
+@pytest.mark.parametrize("module", OLD_MODULES)
+def test_old_tubes_modules_warn_and_alias_the_sets_modules(module):
+    import importlib
+    import sys
+
+    sys.modules.pop(f"lbnmpc.tubes.{module}", None)  # warn on this import, not a cached one
+    with pytest.warns(DeprecationWarning, match=f"lbnmpc.sets.{module}"):
+        old = importlib.import_module(f"lbnmpc.tubes.{module}")
+    new = importlib.import_module(f"lbnmpc.sets.{module}")
+    for name in [n for n in vars(new) if not n.startswith("_")]:
+        assert getattr(old, name) is getattr(new, name)
+
+
+def test_library_itself_triggers_no_deprecation_warning():
+    """A fresh interpreter: import lbnmpc, design the arm, save/load; no lbnmpc warning."""
+    import os
+    import subprocess
+    import sys
+
+    code = """
+import warnings
+warnings.simplefilter("always")
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    import numpy as np
+    import lbnmpc
+    from lbnmpc.plants import two_link_manipulator
+    region = ([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2)
+    d = lbnmpc.design(two_link_manipulator(), 3000 * np.eye(4), np.eye(2), 3, tau=30.0,
+                      W_region_x=region, verify=False, W_samples=2000)
+    d.summary()
+    import lbnmpc.cli, lbnmpc.campaign, lbnmpc.reproduce, lbnmpc.display, lbnmpc.plotting
+ours = [w for w in caught if issubclass(w.category, DeprecationWarning)
+        and ("lbnmpc" in str(w.message) or "lbnmpc" in w.filename)]
+assert not ours, [f"{w.filename}:{w.lineno}: {w.message}" for w in ours]
+print("ok")
+"""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=root + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, timeout=600)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-3000:]
