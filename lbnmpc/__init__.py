@@ -4,19 +4,12 @@ Data flows one way: :class:`Plant` → ``terminal`` / ``tubes`` → :class:`Desi
 :class:`LBNMPC` controller → :func:`simulate` → report.
 """
 
-from importlib.metadata import PackageNotFoundError, version
-
+from ._version import __version__
+from .design import Design, design
+from .mpc import LBNMPC
 from .plant import Plant
-
-try:
-    __version__ = version("lbnmpc")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0"
-
-from .design import Design, design  # noqa: E402
-from .mpc import LBNMPC  # noqa: E402
-from .reference import Reference, paper_reference  # noqa: E402
-from .simulation import SimulationResult, simulate  # noqa: E402
+from .reference import Reference, paper_reference
+from .simulation import SimulationResult, simulate
 
 __all__ = ["LBNMPC", "Design", "Plant", "Reference", "SimulationResult", "__version__",
            "design", "paper_reference", "simulate"]

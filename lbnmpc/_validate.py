@@ -84,3 +84,13 @@ def positive(value: float, name: str, *, allow_zero: bool = False) -> float:
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
     return v
+
+
+def finite_array(a: NDArray[np.float64]) -> bool:
+    """Whether every entry of the float array ``a`` is finite (for per-step checks)."""
+    # One reduction instead of isfinite().all(): a sum of finite numbers is finite unless it
+    # overflows, and that rare case falls through to the exact check.
+    s = float(a.sum())
+    if s == s and s not in (np.inf, -np.inf):
+        return True
+    return bool(np.isfinite(a).all())

@@ -453,7 +453,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     progress : bool
         Print one line per stage with its time.
     """
-    from . import __version__
+    from ._version import __version__
 
     if not isinstance(plant, Plant):
         raise TypeError(f"plant must be a lbnmpc.Plant, got {type(plant).__name__}")

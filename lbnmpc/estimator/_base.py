@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
+from .._validate import finite_array as _finite
 from ..sets import Box
 from .filters import (
     FilterInit,
@@ -18,7 +19,6 @@ from .filters import (
     ModelEvaluator,
     NumpyRegression,
     RegressionFilter,
-    _finite,
 )
 
 

@@ -25,16 +25,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from .._validate import finite_array as _finite  # shared with estimator._base
+
 FilterInit = Literal["matched", "zero"]
-
-
-def _finite(a: NDArray[np.float64]) -> bool:
-    # One reduction instead of isfinite().all(): a sum of finite numbers is finite unless it
-    # overflows, and that rare case falls through to the exact check.
-    s = float(a.sum())
-    if s == s and s not in (np.inf, -np.inf):
-        return True
-    return bool(np.isfinite(a).all())
 
 
 class ModelEvaluator:

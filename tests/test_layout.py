@@ -1,0 +1,227 @@
+"""The import graph of lbnmpc, read from the source (AST), against its layer map.
+
+Every ``import`` / ``from ... import`` in every ``lbnmpc/**/*.py`` counts — at module
+level, inside functions, under ``if TYPE_CHECKING`` — since each is a dependency a reader
+has to follow and a cycle the interpreter may hit. Relative imports are resolved against
+the file's package.
+
+The layers, lowest first; a module may import its own layer and those below it, never one
+above (names are the top-level modules and packages of ``lbnmpc``):
+
+0. utilities: ``_validate``, ``_json``, ``_atomic``, ``_version`` (import nothing of lbnmpc)
+1. ``sets`` — the geometry
+2. ``plant``
+3. ``terminal``, ``tubes``, ``estimator``, ``plants``, ``reference``
+4. ``design``
+5. ``mpc``
+6. ``simulation``
+7. ``plotting`` (figures of simulation results), ``campaign``
+8. ``display`` (tables and figures of designs, closed loops, campaigns), ``spec``
+9. ``reproduce``
+10. ``cli`` and the package facade ``lbnmpc/__init__.py``
+
+One documented exception: a ``_repr_html_`` method may import :mod:`lbnmpc.display`
+lazily — IPython's display protocol wants the method on the class, the HTML is built
+above it. Such an edge is skipped by the layer and cycle checks and must sit in a function
+named ``_repr_html_``.
+"""
+
+from __future__ import annotations
+
+import ast
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1] / "lbnmpc"
+
+LAYERS: dict[str, int] = {
+    "_validate": 0, "_json": 0, "_atomic": 0, "_version": 0,
+    "sets": 1,
+    "plant": 2,
+    "terminal": 3, "tubes": 3, "estimator": 3, "plants": 3, "reference": 3,
+    "design": 4,
+    "mpc": 5,
+    "simulation": 6,
+    "plotting": 7, "campaign": 7,
+    "display": 8, "spec": 8,
+    "reproduce": 9,
+    "cli": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
+}
+UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version"})
+#: The shims of the old set paths (lbnmpc.tubes.box, ...) alias lbnmpc.sets on purpose.
+#: Private names still imported across modules, being made public on other branches:
+#: this list must shrink to nothing, and the xfail below goes away with it.
+KNOWN_PRIVATE = frozenset({
+    ("lbnmpc.mpc.controller", "_Buffered"),
+    ("lbnmpc.estimator.baselines", "_NormalizedGradient"),
+    ("lbnmpc.terminal.terminal_set", "_IPOPT_OPTS"),
+})
+
+
+@dataclass(frozen=True)
+class Edge:
+    """One import: ``src`` (a module) imports ``dst`` (a module), naming ``name``."""
+
+    src: str
+    dst: str
+    name: str | None  # the imported name of a from-import (None for ``import x``)
+    line: int
+    function: str | None  # the innermost enclosing function, if any
+
+    @property
+    def where(self) -> str:
+        return f"{self.src}:{self.line} imports {self.dst}" + (f".{self.name}" if self.name
+                                                                else "")
+
+
+def module_name(path: Path) -> str:
+    parts = ("lbnmpc",) + path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def is_package(path: Path) -> bool:
+    return path.name == "__init__.py"
+
+
+MODULES: dict[str, Path] = {module_name(p): p for p in sorted(ROOT.rglob("*.py"))}
+
+
+def _resolve(mod: str, pkg_file: Path, level: int, target: str | None) -> str:
+    """The absolute name of ``from <level dots><target> import ...`` in module ``mod``."""
+    if level == 0:
+        return target or ""
+    base = mod.split(".") if is_package(pkg_file) else mod.split(".")[:-1]
+    base = base[: len(base) - (level - 1)]
+    return ".".join(base + ([target] if target else []))
+
+
+def _edges_of(mod: str, path: Path) -> list[Edge]:
+    tree = ast.parse(path.read_text(encoding="utf-8"), str(path))
+    out: list[Edge] = []
+
+    def visit(node: ast.AST, function: str | None) -> None:
+        for child in ast.iter_child_nodes(node):
+            fn = child.name if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef) \
+                else function
+            if isinstance(child, ast.Import):
+                out.extend(Edge(mod, a.name, None, child.lineno, function)
+                           for a in child.names if a.name.split(".")[0] == "lbnmpc")
+            elif isinstance(child, ast.ImportFrom):
+                target = _resolve(mod, path, child.level, child.module)
+                if target.split(".")[0] != "lbnmpc":
+                    continue
+                for a in child.names:
+                    sub = f"{target}.{a.name}"
+                    # ``from pkg import module`` depends on the module, else on pkg.
+                    dst = sub if sub in MODULES else target
+                    out.append(Edge(mod, dst, a.name, child.lineno, function))
+            visit(child, fn)
+
+    visit(tree, None)
+    return out
+
+
+EDGES: list[Edge] = [e for m, p in MODULES.items() for e in _edges_of(m, p)]
+
+
+def unit(module: str) -> str:
+    """The top-level module or package of lbnmpc that ``module`` belongs to."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def exempt(e: Edge) -> bool:
+    return e.function == "_repr_html_" and e.dst == "lbnmpc.display"
+
+
+def test_every_unit_has_a_layer():
+    units = {unit(m) for m in MODULES}
+    assert units <= set(LAYERS), f"add to LAYERS: {sorted(units - set(LAYERS))}"
+    assert len(EDGES) > 100  # the walk found the imports (a broken walk passes vacuously)
+    assert any(e.function for e in EDGES)  # ... including those inside functions
+
+
+def test_utilities_import_nothing_of_lbnmpc():
+    bad = [e.where for e in EDGES if unit(e.src) in UTILITIES and unit(e.dst) not in UTILITIES]
+    assert not bad, bad
+
+
+def test_sets_import_only_the_utilities():
+    bad = [e.where for e in EDGES
+           if unit(e.src) == "sets" and unit(e.dst) not in UTILITIES | {"sets"}]
+    assert not bad, bad
+
+
+def test_plant_imports_only_sets():
+    bad = [e.where for e in EDGES
+           if unit(e.src) == "plant" and unit(e.dst) not in UTILITIES | {"sets", "plant"}]
+    assert not bad, bad
+
+
+def test_no_import_goes_up_a_layer():
+    bad = [f"{e.where} (layer {LAYERS[unit(e.src)]} → {LAYERS[unit(e.dst)]})" for e in EDGES
+           if not exempt(e) and LAYERS[unit(e.dst)] > LAYERS[unit(e.src)]]
+    assert not bad, "\n".join(bad)
+
+
+def test_no_cycle_between_files_of_different_packages():
+    """No cycle of imports (between files) that leaves a package and comes back."""
+    graph: dict[str, set[str]] = defaultdict(set)
+    for e in EDGES:
+        if not exempt(e) and e.src != e.dst:
+            graph[e.src].add(e.dst)
+    # Strongly connected components (Tarjan); a component spanning two units is a cycle
+    # across packages (a package's __init__ importing its own modules is fine).
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    comps: list[set[str]] = []
+
+    def strong(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            comps.append(comp)
+
+    for v in list(MODULES):
+        if v not in index:
+            strong(v)
+    bad = [sorted(c) for c in comps if len({unit(m) for m in c}) > 1]
+    assert not bad, bad
+
+
+def _private_imports() -> set[tuple[str, str]]:
+    return {(e.src, e.name) for e in EDGES
+            if e.name and e.name.startswith("_") and not e.name.startswith("__")}
+
+
+def test_no_private_name_imported_from_another_module_but_the_known_ones():
+    """Everything except the three names being fixed on other branches passes now."""
+    bad = sorted(_private_imports() - KNOWN_PRIVATE)
+    assert not bad, bad
+
+
+@pytest.mark.xfail(strict=False, reason="_Buffered (mpc/controller.py), _NormalizedGradient "
+                   "(estimator/baselines.py), _IPOPT_OPTS (terminal/terminal_set.py) are "
+                   "made public on other branches")
+def test_no_private_name_imported_from_another_module():
+    bad = sorted(_private_imports())
+    assert not bad, bad
