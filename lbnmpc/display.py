@@ -1,8 +1,8 @@
 """Rich displays for Jupyter: compact HTML tables of the key numbers, small SVG figures.
 
-A cell that ends in a :class:`~lbnmpc.design.Design`, a set (:class:`~lbnmpc.tubes.Box`,
-:class:`~lbnmpc.tubes.Zonotope`, :class:`~lbnmpc.tubes.HPolytope`,
-:class:`~lbnmpc.tubes.Ellipsoid`), a :class:`~lbnmpc.simulation.SimulationResult` or a
+A cell that ends in a :class:`~lbnmpc.design.Design`, a set (:class:`~lbnmpc.sets.Box`,
+:class:`~lbnmpc.sets.Zonotope`, :class:`~lbnmpc.sets.HPolytope`,
+:class:`~lbnmpc.sets.Ellipsoid`), a :class:`~lbnmpc.simulation.SimulationResult` or a
 :class:`~lbnmpc.campaign.CampaignResult` shows the table built here; their
 ``_repr_html_`` methods only delegate to this module, and ``repr`` is unchanged.
 

@@ -51,7 +51,6 @@ LAYERS: dict[str, int] = {
     "cli": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
 }
 UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version"})
-#: The shims of the old set paths (lbnmpc.tubes.box, ...) alias lbnmpc.sets on purpose.
 #: Private names still imported across modules, being made public on other branches:
 #: this list must shrink to nothing, and the xfail below goes away with it.
 KNOWN_PRIVATE = frozenset({

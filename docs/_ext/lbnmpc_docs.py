@@ -24,6 +24,7 @@ fail the build with ``nitpicky``).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import json
 import pkgutil
@@ -59,11 +60,22 @@ def public_modules() -> list[str]:
             subpackages.append(name)
             sub = importlib.import_module(name)
             for s in sorted(pkgutil.iter_modules(sub.__path__), key=lambda m: m.name):
-                if not s.name.startswith("_"):
+                if not s.name.startswith("_") and not _deprecated_alias(f"{name}.{s.name}"):
                     inner.append(f"{name}.{s.name}")
         else:
             modules.append(name)
     return [PACKAGE, *subpackages, *modules, *inner]
+
+
+def _deprecated_alias(modname: str) -> bool:
+    """Whether ``modname`` is the shim of a moved module (e.g. ``lbnmpc.tubes.box``).
+
+    Read from its source, not imported: importing a shim is what emits its warning.
+    """
+    spec = importlib.util.find_spec(modname)
+    if spec is None or not spec.origin:
+        return False
+    return Path(spec.origin).read_text(encoding="utf-8").startswith('"""Deprecated alias')
 
 
 def public_names(modname: str) -> list[str]:
