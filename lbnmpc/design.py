@@ -41,18 +41,20 @@ from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
 from .plant import Plant
 from .scaling import default_tube_weights
-from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
-from .tubes import (
+from .sets import (
     Box,
     HPolytope,
-    Tightening,
     Zonotope,
     as_set,
+    set_from_dict,
+    set_to_dict,
+)
+from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
+from .tubes import (
+    Tightening,
     bound_disturbance,
     error_tube,
     sample_error_dynamics,
-    set_from_dict,
-    set_to_dict,
     tighten,
 )
 
@@ -465,7 +467,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     progress : bool
         Print one line per stage with its time.
     """
-    from . import __version__
+    from ._version import __version__
 
     if not isinstance(plant, Plant):
         raise TypeError(f"plant must be a lbnmpc.Plant, got {type(plant).__name__}")

@@ -6,7 +6,7 @@ import pytest
 from lbnmpc.plants import pendulum
 from lbnmpc.scaling import default_tube_weights, room
 from lbnmpc.terminal import linearize, lqr_gain
-from lbnmpc.tubes import Box
+from lbnmpc.sets import Box
 
 
 def _weights(plant, W):

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from .._json import to_jsonable
 from ..design import Design
-from ..tubes import Box
+from ..sets import Box
 from .records import TIMING_KEY, failure_record, seed_json
 
 __all__ = ["DISTURBANCES", "ESTIMATORS", "INTEGRATORS", "SCENARIOS", "design_payload",

@@ -11,14 +11,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
-from ..tubes import Box
+from .._validate import finite_array as _finite
+from ..sets import Box
 from .filters import (
     FilterInit,
     FusedRegression,
     ModelEvaluator,
     NumpyRegression,
     RegressionFilter,
-    _finite,
 )
 
 

@@ -15,7 +15,7 @@ import casadi as ca
 import numpy as np
 
 from ..plant import Plant
-from ..tubes import Box
+from ..sets import Box
 
 
 def cart_pole(Ts: float = 0.02, theta_nominal: float = 0.1, *, theta_true: float | None = 0.2,

@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 
 from ..plant import Plant
-from ..tubes import Box
+from ..sets import Box
 
 
 def cstr(Ts: float = 1.0, theta_nominal: float = 1 / 60, *,

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from ..plant import Plant
-from ..tubes import Box
+from ..sets import Box
 
 G = 9.81
 
