@@ -7,10 +7,9 @@ Data flows one way: :class:`Plant` → ``terminal`` / ``tubes`` → :class:`Desi
 from ._version import __version__
 from .design import Design, design
 from .mpc import LBNMPC
-from .plant import Plant
+from .plant import Plant, Trim, TrimError, trim
 from .reference import Reference, paper_reference
 from .simulation import SimulationResult, simulate
-from .trim import Trim, TrimError, trim
 
 __all__ = ["LBNMPC", "Design", "Plant", "Reference", "SimulationResult", "__version__",
            "Trim", "TrimError", "design", "paper_reference", "simulate", "trim"]

@@ -42,7 +42,7 @@ LAYERS: dict[str, int] = {
     "sets": 1,
     "plant": 2,
     "terminal": 3, "tubes": 3, "estimator": 3, "plants": 3, "reference": 3,
-    "design": 4,
+    "design": 4, "scaling": 4,
     "mpc": 5,
     "simulation": 6,
     "plotting": 7, "campaign": 7,
@@ -55,7 +55,6 @@ UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version"})
 #: this list must shrink to nothing, and the xfail below goes away with it.
 KNOWN_PRIVATE = frozenset({
     ("lbnmpc.mpc.controller", "_Buffered"),
-    ("lbnmpc.estimator.baselines", "_NormalizedGradient"),
     ("lbnmpc.terminal.terminal_set", "_IPOPT_OPTS"),
 })
 

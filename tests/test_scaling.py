@@ -5,8 +5,8 @@ import pytest
 
 from lbnmpc.plants import pendulum
 from lbnmpc.scaling import default_tube_weights, room
-from lbnmpc.terminal import linearize, lqr_gain
 from lbnmpc.sets import Box
+from lbnmpc.terminal import linearize, lqr_gain
 
 
 def _weights(plant, W):

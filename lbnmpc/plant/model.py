@@ -24,8 +24,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validate import as_vector, positive
-from .sets import Box, HPolytope, as_set, set_from_dict, set_to_dict
+from .._validate import as_vector, positive
+from ..sets import Box, HPolytope, as_set, set_from_dict, set_to_dict
 
 Time = Literal["discrete", "continuous"]
 
@@ -248,11 +248,11 @@ class Plant:
 
         A residual of 1e-10 would make the terminal decrease condition fail near x_e at
         every level (it is checked to 1e-14 α), so a residual above the rounding level but
-        within ``_EQ_TOL`` is polished by :func:`lbnmpc.trim.polish_equilibrium` (u_e
+        within ``_EQ_TOL`` is polished by :func:`lbnmpc.plant.polish_equilibrium` (u_e
         first, x_e held) and the polished point replaces the user's; what was changed is
         kept in :attr:`equilibrium_polish`.
         """
-        from .trim import TrimError, polish_equilibrium, residual
+        from .equilibrium import TrimError, polish_equilibrium, residual
 
         object.__setattr__(self, "_polish", None)
         if _TRIMMING.get():
@@ -524,7 +524,7 @@ def _build(cls: type[Plant], trim: dict[str, Any] | None, **kwargs: Any) -> Plan
     """``cls(**kwargs)``, or, with ``trim``, the plant at the equilibrium trim finds."""
     if trim is None:
         return cls(**kwargs)
-    from .trim import trim as _trim
+    from .equilibrium import trim as _trim
 
     token = _TRIMMING.set(True)
     try:

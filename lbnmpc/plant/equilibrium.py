@@ -26,10 +26,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ._validate import as_vector
+from .._validate import as_vector
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .plant import Plant
+    from .model import Plant
 
 #: Residual per equation accepted as "machine precision": this many ulps of the state's
 #: magnitude (the Euler step ``x + Ts·rhs`` rounds at about one ulp of ``|x|``).
