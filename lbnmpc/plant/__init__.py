@@ -12,6 +12,6 @@ This package sits on :mod:`lbnmpc.sets` only; the library of ready-made plants i
 """
 
 from .equilibrium import Trim, TrimError, polish_equilibrium, residual, trim
-from .model import Plant, Time
+from .model import Plant
 
-__all__ = ["Plant", "Time", "Trim", "TrimError", "polish_equilibrium", "residual", "trim"]
+__all__ = ["Plant", "Trim", "TrimError", "polish_equilibrium", "residual", "trim"]

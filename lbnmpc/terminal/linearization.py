@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..plant import Time
+from ..plant.model import Time
 
 
 def check_time(time: str) -> str:
