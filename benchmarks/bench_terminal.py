@@ -44,20 +44,23 @@ def main() -> None:
     arm = two_link_manipulator()
     ca = chen_allgower()
     Q, R = 3000 * np.eye(4), np.eye(2)
+    # The paper's τ (the longest α search; the README's row): explicit, since the
+    # default is default_tau(Q).
+    tau = 1e-6
     A, B = linearize(arm)
     K = lqr_gain(A, B, Q, R)
-    P = terminal_penalty(A, B, K, Q, R)
-    T = design_terminal(arm, Q, R)
-    T_lmi = design_terminal(arm, Q, R, method="lmi")
+    P = terminal_penalty(A, B, K, Q, R, tau=tau)
+    T = design_terminal(arm, Q, R, tau=tau)
+    T_lmi = design_terminal(arm, Q, R, method="lmi", tau=tau)
     W = bound_disturbance(arm, seed=0).W  # over the plant's X, U and Θ
 
     rows = [
         ("linearize (CasADi AD)", lambda: linearize(arm)),
         ("lqr_gain (dlqr)", lambda: lqr_gain(A, B, Q, R)),
-        ("terminal_penalty (eq. 8)", lambda: terminal_penalty(A, B, K, Q, R)),
+        ("terminal_penalty (eq. 8)", lambda: terminal_penalty(A, B, K, Q, R, tau=tau)),
         ("terminal_level (alpha)", lambda: terminal_level(arm, P, K, Q, R)),
-        ("design_terminal, LQR (full)", lambda: design_terminal(arm, Q, R)),
-        ("design_terminal, LMI (full)", lambda: design_terminal(arm, Q, R, method="lmi")),
+        ("design_terminal, LQR (full)", lambda: design_terminal(arm, Q, R, tau=tau)),
+        ("design_terminal, LMI (full)", lambda: design_terminal(arm, Q, R, method="lmi", tau=tau)),
         ("design_terminal, Chen-Allgower (cont.)",
          lambda: design_terminal(ca, 0.5 * np.eye(2), np.eye(1), time="continuous",
                                  kappa=0.95)),

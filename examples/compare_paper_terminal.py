@@ -74,7 +74,7 @@ def main() -> None:
 
     print("=" * 78)
     print("3. Ours: discrete time (dlqr, eq. (8), τ = 1e-6), nominal θ0, X and U of the plant")
-    T = design_terminal(arm, Q, R)
+    T = design_terminal(arm, Q, R, tau=1e-6)  # the paper's τ
     show("A (Euler, θ0)", T.A)
     show("B", T.B)
     show("K (u = u_e + K (x − x_e))", T.K)
@@ -101,12 +101,12 @@ def main() -> None:
     A, B = T.A, T.B
     a_lqr, f_lqr, _ = constraint_level(T.P, T.K, arm.X, arm.U)
     v_lqr = np.sqrt(np.linalg.det(a_lqr * np.linalg.inv(T.P)))
-    res = lmi_terminal(A, B, Q, R, arm.X, arm.U)
+    res = lmi_terminal(A, B, Q, R, arm.X, arm.U, tau=1e-6)
     a_lmi, f_lmi, _ = constraint_level(res.P, res.K, arm.X, arm.U)
     v_lmi = np.sqrt(np.linalg.det(a_lmi * np.linalg.inv(res.P)))
     print(f"LQR/Lyapunov: {v_lqr:.4g} (binding {f_lqr});  LMI: {v_lmi:.4g} (binding {f_lmi}); "
           f"ratio {v_lmi / v_lqr:.3g}; largest contractive ellipsoid {res.volume_contractive:.4g}")
-    L = design_terminal(arm, Q, R, method="lmi")
+    L = design_terminal(arm, Q, R, method="lmi", tau=1e-6)
     show("LMI K", L.K)
     print(f"LMI Ω half-widths: {L.ellipsoid_halfwidths()} (X: ±π/2, ±π/2, ±1, ±1); with (ii): "
           f"volume {L.volume():.4g}, binding {L.level.binding} ({L.level.binding_facet})")

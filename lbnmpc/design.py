@@ -41,6 +41,7 @@ from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
 from .plant import Plant
 from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
+from .terminal.options import default_tau
 from .tubes import (
     Box,
     HPolytope,
@@ -399,7 +400,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     N : int
         Horizon, ``1 <= N <= MAX_HORIZON`` (1000); a bool is refused.
     tau : float, optional
-        τ of eq. (8), > 0. Default ``0.01 λ_min(Q)`` (or 1e-6 for a singular Q): the
+        τ of eq. (8), > 0. Default :func:`~lbnmpc.terminal.default_tau` ``(Q)`` =
+        ``0.01 λ_min(Q)`` (or 1e-6 for a singular Q), as in every terminal function: the
         decrease condition (ii) needs the slack τ|x|² to dominate the cubic remainder of
         the dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude (on
         the manipulator: α = 8e-5 at τ = 1e-6 versus 269 at τ = 30, where the input
@@ -467,8 +469,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     Qm = as_weight(Q, "Q", nx, definite=False)
     Rm = as_weight(R, "R", nu, definite=True)
     if tau is None:
-        lam = float(np.linalg.eigvalsh(Qm).min())
-        tau = 0.01 * lam if lam > 0 else 1e-6
+        tau = default_tau(Qm)
     times: dict[str, float] = {}
     t_all = time.perf_counter()
 

@@ -26,6 +26,8 @@ from lbnmpc.terminal import (
 from lbnmpc.tubes import Box, HPolytope
 
 Q_ARM = 3000 * np.eye(4)
+#: The paper's τ: these tests check the behaviour at it (the default is default_tau(Q)).
+TAU_PAPER = 1e-6
 R_ARM = np.eye(2)
 PAPER_A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, -4.62, 2.59], [0, 0, 10.32, -23.39]])
 PAPER_B = np.array([[0, 0], [0, 0], [0.34, -0.75], [-0.75, 6.78]])
@@ -40,14 +42,14 @@ def arm():
 @pytest.fixture(scope="module")
 def arm_lqr(arm):
     t0 = time.perf_counter()
-    T = design_terminal(arm, Q_ARM, R_ARM)
+    T = design_terminal(arm, Q_ARM, R_ARM, tau=TAU_PAPER)
     T.settings["test_seconds"] = time.perf_counter() - t0
     return T
 
 
 @pytest.fixture(scope="module")
 def arm_lmi(arm):
-    return design_terminal(arm, Q_ARM, R_ARM, method="lmi")
+    return design_terminal(arm, Q_ARM, R_ARM, method="lmi", tau=TAU_PAPER)
 
 
 @pytest.fixture(scope="module")
@@ -262,16 +264,17 @@ def test_continuous_invariance_and_inputs(ca, ca_design):
 def test_lmi_region_at_least_as_large_under_linear_constraints(arm):
     A, B = linearize(arm)
     K = lqr_gain(A, B, Q_ARM, R_ARM)
-    P = terminal_penalty(A, B, K, Q_ARM, R_ARM)
+    P = terminal_penalty(A, B, K, Q_ARM, R_ARM, tau=TAU_PAPER)
     a_lqr, _, _ = constraint_level(P, K, arm.X, arm.U)
     vol_lqr = np.sqrt(np.linalg.det(a_lqr * np.linalg.inv(P)))
-    res = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U)
+    res = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U, tau=TAU_PAPER)
     a_lmi, _, _ = constraint_level(res.P, res.K, arm.X, arm.U)
     vol_lmi = np.sqrt(np.linalg.det(a_lmi * np.linalg.inv(res.P)))
     assert vol_lmi >= vol_lqr
     assert vol_lmi > 1e3 * vol_lqr  # not marginal: the dlqr gain is aggressive
     # with γ fixed to the LQR level, the LQR design is feasible: the SDP can only do better
-    fixed = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U, gamma=a_lqr, decay=0.0)
+    fixed = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U, gamma=a_lqr, decay=0.0,
+                         tau=TAU_PAPER)
     assert fixed.volume >= vol_lqr * (1 - 1e-6)
 
 
@@ -358,7 +361,7 @@ def test_decrease_alpha_zero_is_an_error(arm):
     # decrease fails at every level, at first order
     A, B = linearize(arm, theta=arm.theta_true)
     K = lqr_gain(A, B, Q_ARM, R_ARM)
-    P = terminal_penalty(A, B, K, Q_ARM, R_ARM)
+    P = terminal_penalty(A, B, K, Q_ARM, R_ARM, tau=TAU_PAPER)
     with pytest.raises(ValueError, match=r"decrease condition \(ii\) fails at every level"):
         terminal_level(arm, P, K, Q_ARM, R_ARM, n_samples=500, n_starts=2)
 
@@ -384,3 +387,33 @@ def test_constraint_level_ellipsoid_touches_and_stays_inside(seed):
     assert np.all(support <= hall * (1 + 1e-12))
     assert np.min(hall - support) <= 1e-9 * np.max(hall)
     assert facet == per[int(np.argmin([v for _, v in per]))][0]
+
+
+# ------------------------------------------------------------------ one τ default
+def test_one_tau_default_everywhere(arm):
+    from lbnmpc.terminal import default_tau
+
+    assert default_tau(Q_ARM) == pytest.approx(0.01 * 3000)
+    assert default_tau(np.diag([1.0, 0.0])) == 1e-6  # singular Q: the fallback
+    assert default_tau([2.0, 4.0]) == pytest.approx(0.02)  # a vector is a diagonal
+    A, B = linearize(arm)
+    K = lqr_gain(A, B, Q_ARM, R_ARM)
+    tau = default_tau(Q_ARM)
+    np.testing.assert_array_equal(terminal_penalty(A, B, K, Q_ARM, R_ARM),
+                                  terminal_penalty(A, B, K, Q_ARM, R_ARM, tau=tau))
+    P = terminal_penalty(A, B, K, Q_ARM, R_ARM)
+    assert lyapunov_residual(A, B, K, Q_ARM, R_ARM, P) < 1e-8
+    assert lyapunov_residual(A, B, K, Q_ARM, R_ARM, P, tau=1e-6) > 1e-6  # τ is used
+    assert lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U).settings["tau"] == tau
+    T = design_terminal(arm, Q_ARM, R_ARM, n_samples=200, n_starts=1)
+    assert T.tau == tau
+    np.testing.assert_array_equal(T.P, P)
+
+
+def test_ipopt_options_is_a_fresh_public_dict():
+    from lbnmpc.terminal import ipopt_options
+
+    a = ipopt_options()
+    a["ipopt.max_iter"] = 1
+    assert ipopt_options()["ipopt.max_iter"] == 200
+    assert ipopt_options(**{"ipopt.max_iter": 5})["ipopt.max_iter"] == 5

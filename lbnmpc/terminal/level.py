@@ -28,9 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._validate import as_matrix, as_vector, as_weight, positive
 from ..tubes import Box, as_set
 from .linearization import Time, check_time, linearize
-
-_IPOPT_OPTS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-               "ipopt.max_iter": 200, "ipopt.tol": 1e-10, "ipopt.acceptable_tol": 1e-8}
+from .options import ipopt_options
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,7 +261,7 @@ class _DecreaseSearch:
         # and unscaled IPOPT would stop at its starting point.
         self.solver = ca.nlpsol("decrease_search", "ipopt",
                                 {"x": y, "p": ca.vertcat(a, scale), "f": -F(xs) / scale,
-                                 "g": ca.dot(y, y)}, _IPOPT_OPTS)
+                                 "g": ca.dot(y, y)}, ipopt_options())
         self.last_best: NDArray[np.float64] | None = None
 
     def points(self, alpha: float, Y: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -36,6 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._validate import as_vector, as_weight, positive
 from ..tubes import as_set
 from .lqr import check_pair, unstabilizable_modes
+from .options import default_tau
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,7 +108,7 @@ def _half_widths(S, c, n):
 
 def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None, U=None,
                  x_e: ArrayLike | None = None, u_e: ArrayLike | None = None, *,
-                 tau: float = 1e-6, gamma: float | None = None, volume_slack: float = 1e-2,
+                 tau: float | None = None, gamma: float | None = None, volume_slack: float = 1e-2,
                  decay: float = 1e-4, gamma_rtol: float = 0.02, solver: str = "CLARABEL"
                  ) -> LmiResult:
     """Jointly choose K and P maximizing the terminal region (discrete time).
@@ -122,8 +123,8 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
         (Tightened) state and input sets; at least one must bound the region.
     x_e, u_e : array_like, optional
         Equilibrium (default zero).
-    tau : float
-        Margin of eq. (8), > 0.
+    tau : float, optional
+        Margin of eq. (8), > 0. Default :func:`~lbnmpc.terminal.default_tau` ``(Q)``.
     gamma : float, optional
         Fix γ (= α of the linear design) and only maximize volume.
     volume_slack : float
@@ -148,7 +149,7 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
     n, m = B.shape
     Q = as_weight(Q, "Q", n, definite=False)
     R = as_weight(R, "R", m, definite=True)
-    tau = positive(tau, "tau")
+    tau = positive(default_tau(Q) if tau is None else tau, "tau")
     slack = positive(volume_slack, "volume_slack")
     rho = float(decay)
     if not 0 <= rho < 1:

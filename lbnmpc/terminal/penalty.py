@@ -9,6 +9,7 @@ from numpy.typing import ArrayLike, NDArray
 from .._validate import as_weight
 from .linearization import Time, check_time
 from .lqr import closed_loop
+from .options import default_tau
 
 
 def kappa_range(A_K: ArrayLike) -> float:
@@ -17,7 +18,7 @@ def kappa_range(A_K: ArrayLike) -> float:
 
 
 def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                     tau: float = 1e-6, kappa: float | None = None,
+                     tau: float | None = None, kappa: float | None = None,
                      time: Time = "discrete") -> NDArray[np.float64]:
     """Terminal weight P from the closed-loop Lyapunov equation.
 
@@ -35,9 +36,10 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
         Linearization and gain (``u = u_e + K (x − x_e)``).
     Q, R : array_like
         Stage weights (Q PSD, R PD).
-    tau : float
+    tau : float, optional
         Discrete time only: the strictness margin of eq. (8); must be > 0 so that the
-        nonlinear decrease condition has room near x_e.
+        nonlinear decrease condition has room near x_e. Default
+        :func:`~lbnmpc.terminal.default_tau` ``(Q)``.
     kappa : float
         Continuous time only (required there): the decay margin of Chen–Allgöwer.
     time : {"discrete", "continuous"}
@@ -55,6 +57,7 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
     Qs = Q + K.T @ R @ K
     eig = np.linalg.eigvals(A_K)
     if time == "discrete":
+        tau = default_tau(Q) if tau is None else tau
         if not np.isfinite(tau) or tau <= 0:
             raise ValueError(f"tau must be finite and > 0 in eq. (8) (it makes the decrease "
                              f"strict so the nonlinear remainder has room), got {tau!r}")
@@ -89,15 +92,21 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
 
 
 def lyapunov_residual(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                      P: ArrayLike, tau: float = 1e-6, kappa: float | None = None,
+                      P: ArrayLike, tau: float | None = None, kappa: float | None = None,
                       time: Time = "discrete") -> float:
-    """Max-abs residual of eq. (8) (or its continuous analogue), relative to ``max |P|``."""
+    """Max-abs residual of eq. (8) (or its continuous analogue), relative to ``max |P|``.
+
+    ``tau`` defaults to :func:`~lbnmpc.terminal.default_tau` ``(Q)``, as in
+    :func:`terminal_penalty`.
+    """
     A_K = closed_loop(A, B, K)
     n, m = np.shape(B)
     K = np.asarray(K, float)
     P = np.asarray(P, float)
-    Qs = as_weight(Q, "Q", n, definite=False) + K.T @ as_weight(R, "R", m, definite=True) @ K
+    Qw = as_weight(Q, "Q", n, definite=False)
+    Qs = Qw + K.T @ as_weight(R, "R", m, definite=True) @ K
     if time == "discrete":
+        tau = default_tau(Qw) if tau is None else tau
         res = A_K.T @ P @ A_K - P + Qs + tau * np.eye(n)
     else:
         Ak = A_K + (kappa or 0.0) * np.eye(n)

@@ -12,10 +12,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector, as_weight
 from ..tubes import as_set, set_to_dict
-from .level import _IPOPT_OPTS, LevelResult, terminal_level, unit_ball_samples
+from .level import LevelResult, terminal_level, unit_ball_samples
 from .linearization import Time, check_time, linearize
 from .lmi import lmi_terminal
 from .lqr import lqr_gain
+from .options import default_tau, ipopt_options
 from .penalty import terminal_penalty
 
 
@@ -197,7 +198,7 @@ class TerminalSet:
             y = ca.SX.sym("y", n)
             xs = ca.DM(self.x_e) + sa * ca.mtimes(ca.DM(M), y)
             solver = ca.nlpsol("invariance", "ipopt",
-                               {"x": y, "f": -G(xs)[0], "g": ca.dot(y, y)}, _IPOPT_OPTS)
+                               {"x": y, "f": -G(xs)[0], "g": ca.dot(y, y)}, ipopt_options())
             order = np.argsort(mg)[::-1]
             starts = [Yb[:, i] for i in order[: max(1, n_starts // 2)]]
             while len(starts) < n_starts:
@@ -251,7 +252,8 @@ class TerminalSet:
 
 
 def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
-                    K: ArrayLike | None = None, tau: float = 1e-6, kappa: float | None = None,
+                    K: ArrayLike | None = None, tau: float | None = None,
+                    kappa: float | None = None,
                     time: Time = "discrete", method: str = "lqr",
                     theta: ArrayLike | None = None, lmi_options: dict[str, Any] | None = None,
                     **level_options: Any) -> TerminalSet:
@@ -266,8 +268,9 @@ def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
         (Tightened) sets for condition (i); default the plant's.
     K : array_like, optional
         Use this gain instead of computing one.
-    tau : float
-        Margin of eq. (8) (discrete time).
+    tau : float, optional
+        Margin of eq. (8) (discrete time). Default :func:`~lbnmpc.terminal.default_tau`
+        ``(Q)``, the same as :func:`~lbnmpc.design`'s.
     kappa : float, optional
         Chen–Allgöwer margin (continuous time, required there).
     time : {"discrete", "continuous"}
@@ -291,6 +294,7 @@ def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
     n, m = plant.nx, plant.nu
     Q = as_weight(Q, "Q", n, definite=False)
     R = as_weight(R, "R", m, definite=True)
+    tau = default_tau(Q) if tau is None else float(tau)
     Xs = plant.X if X is None else as_set(X, "X", n)
     Us = plant.U if U is None else as_set(U, "U", m)
     if method not in ("lqr", "lmi"):
