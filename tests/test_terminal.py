@@ -417,3 +417,53 @@ def test_ipopt_options_is_a_fresh_public_dict():
     a["ipopt.max_iter"] = 1
     assert ipopt_options()["ipopt.max_iter"] == 200
     assert ipopt_options(**{"ipopt.max_iter": 5})["ipopt.max_iter"] == 5
+
+
+# ------------------------------------------------------------------ python-control interop
+def test_linearize_as_statespace_carries_dt_and_names(arm, ca):
+    sys = linearize(arm, as_statespace=True)
+    assert isinstance(sys, control.StateSpace)
+    assert sys.dt == arm.Ts and control.isdtime(sys, strict=True)
+    A, B = linearize(arm)
+    np.testing.assert_array_equal(sys.A, A)
+    np.testing.assert_array_equal(sys.B, B)
+    assert sys.state_labels == list(arm.state_names)
+    assert sys.input_labels == list(arm.input_names)
+    sc = linearize(ca, time="continuous", as_statespace=True)
+    assert sc.dt == 0 and control.isctime(sc, strict=True)
+
+
+def test_terminal_functions_accept_a_statespace(arm, ca):
+    from lbnmpc.terminal import closed_loop, unstabilizable_modes
+
+    sys = linearize(arm, as_statespace=True)
+    A, B = linearize(arm)
+    K = lqr_gain(A, B, Q_ARM, R_ARM)
+    np.testing.assert_array_equal(lqr_gain(sys, Q_ARM, R_ARM), K)
+    np.testing.assert_array_equal(lqr_gain(sys, Q=Q_ARM, R=R_ARM), K)
+    np.testing.assert_array_equal(closed_loop(sys, K), A + B @ K)
+    P = terminal_penalty(A, B, K, Q_ARM, R_ARM, tau=1.0)
+    np.testing.assert_array_equal(terminal_penalty(sys, K, Q_ARM, R_ARM, tau=1.0), P)
+    assert lyapunov_residual(sys, K, Q_ARM, R_ARM, P, tau=1.0) < 1e-8
+    assert unstabilizable_modes(sys) == []
+    res = lmi_terminal(sys, Q_ARM, R_ARM, arm.X, arm.U, tau=1.0)
+    np.testing.assert_allclose(res.K, lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U,
+                                                   tau=1.0).K)
+    # the time base comes from dt: continuous for dt = 0
+    sc = linearize(ca, time="continuous", as_statespace=True)
+    Ac, Bc = linearize(ca, time="continuous")
+    np.testing.assert_allclose(lqr_gain(sc, np.eye(2), np.eye(1)),
+                               lqr_gain(Ac, Bc, np.eye(2), np.eye(1), time="continuous"))
+
+
+def test_statespace_dt_contradicting_time_is_an_error(arm, ca):
+    sys = linearize(arm, as_statespace=True)
+    with pytest.raises(ValueError, match=r"time='continuous' contradicts.*dt = 0\.01"):
+        lqr_gain(sys, Q_ARM, R_ARM, time="continuous")
+    sc = linearize(ca, time="continuous", as_statespace=True)
+    with pytest.raises(ValueError, match=r"time='discrete' contradicts.*dt = 0"):
+        lqr_gain(sc, np.eye(2), np.eye(1), time="discrete")
+    with pytest.raises(ValueError, match="discrete-time design"):
+        lmi_terminal(sc, np.eye(2), np.eye(1), ca.X, ca.U)
+    with pytest.raises(TypeError, match="one positional argument too many"):
+        terminal_penalty(sys, np.zeros((2, 4)), Q_ARM, R_ARM, 1.0)

@@ -28,6 +28,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+import control
 import cvxpy as cp
 import numpy as np
 import scipy.linalg
@@ -35,6 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector, as_weight, positive
 from ..tubes import as_set
+from .linearization import require, unpack_system
 from .lqr import check_pair, unstabilizable_modes
 from .options import default_tau
 
@@ -106,7 +108,8 @@ def _half_widths(S, c, n):
     return np.where(r > 0, r, 1.0)
 
 
-def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None, U=None,
+def lmi_terminal(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
+                 Q: ArrayLike | None = None, R: ArrayLike | None = None, X=None, U=None,
                  x_e: ArrayLike | None = None, u_e: ArrayLike | None = None, *,
                  tau: float | None = None, gamma: float | None = None, volume_slack: float = 1e-2,
                  decay: float = 1e-4, gamma_rtol: float = 0.02, solver: str = "CLARABEL"
@@ -116,7 +119,8 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
     Parameters
     ----------
     A, B : array_like
-        Discrete-time linearization (eq. (7)).
+        Discrete-time linearization (eq. (7)), or a discrete-time ``control.StateSpace``
+        in place of both (``lmi_terminal(sys, Q, R, X, U)``; ``dt = 0`` is refused).
     Q, R : array_like
         Stage weights; P certifies ``A_K' P A_K − P ⪯ −(Q + K'RK + τ I)`` (eq. (8)).
     X, U : Box or HPolytope, optional
@@ -145,6 +149,12 @@ def lmi_terminal(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, X=None,
     -------
     LmiResult
     """
+    A, B, (Q, R, X, U, x_e, u_e), time = unpack_system(
+        A, B, (Q, R, X, U, x_e, u_e), None, ("Q", "R", "X", "U", "x_e", "u_e"))
+    if time != "discrete":
+        raise ValueError("lmi_terminal is a discrete-time design; the StateSpace has dt = 0 "
+                         "(continuous): discretize it first (e.g. control.c2d)")
+    require((B, Q, R), ("B", "Q", "R"))
     A, B = check_pair(A, B)
     n, m = B.shape
     Q = as_weight(Q, "Q", n, definite=False)

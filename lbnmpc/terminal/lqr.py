@@ -1,4 +1,9 @@
-"""The local feedback ``κ_f(x) = u_e + K (x − x_e)`` by LQR (paper Section 1.4)."""
+"""The local feedback ``κ_f(x) = u_e + K (x − x_e)`` by LQR (paper Section 1.4).
+
+``K`` here is the terminal gain (or any gain in the package's sign convention, see
+:mod:`lbnmpc.terminal`); every function taking ``A, B`` also takes a
+``control.StateSpace`` in their place.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix, as_weight
-from .linearization import Time, check_time
+from .linearization import Time, require, unpack_system
 
 # PBH rank decisions are made relative to the size of the data, so a mode counts as
 # uncontrollable when [A - λI, B] loses rank up to this relative singular-value level.
@@ -25,19 +30,27 @@ def check_pair(A: ArrayLike, B: ArrayLike) -> tuple[NDArray[np.float64], NDArray
     return A, B
 
 
-def unstabilizable_modes(A: ArrayLike, B: ArrayLike, time: Time = "discrete"
+def unstabilizable_modes(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
+                         time: Time | None = None
                          ) -> list[tuple[complex, NDArray[np.complex128]]]:
     """Unstable (or marginal) modes of ``A`` that ``B`` cannot reach — PBH test.
 
     A mode λ is not stabilizable when it is not strictly stable (``|λ| >= 1`` in discrete
     time, ``Re λ >= 0`` in continuous time) and ``rank [A − λI, B] < n``.
 
+    Parameters
+    ----------
+    A, B : array_like, or a control.StateSpace in place of both
+    time : {"discrete", "continuous"}, optional
+        Default: from the StateSpace's ``dt``, else discrete.
+
     Returns
     -------
     list of (eigenvalue, left eigenvector w with w' [A − λI, B] ≈ 0)
     """
+    A, B, _, time = unpack_system(A, B, (), time)
+    require((B,), ("B",))
     A, B = check_pair(A, B)
-    check_time(time)
     n = A.shape[0]
     scale = max(1.0, np.linalg.norm(A, 2), np.linalg.norm(B, 2))
     bad = []
@@ -52,23 +65,27 @@ def unstabilizable_modes(A: ArrayLike, B: ArrayLike, time: Time = "discrete"
     return bad
 
 
-def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike,
-             time: Time = "discrete") -> NDArray[np.float64]:
+def lqr_gain(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
+             Q: ArrayLike | None = None, R: ArrayLike | None = None,
+             time: Time | None = None) -> NDArray[np.float64]:
     """LQR gain in the convention ``u = u_e + K (x − x_e)``, ``A_K = A + B K``.
 
-    python-control returns the gain for ``u = −K x``; ours is its negative, so that the
-    closed loop of the paper's eq. (8) reads ``A* = A + B K``.
+    python-control returns the gain for ``u = −K x``; ours is its negative (the sign
+    convention of the package, see :mod:`lbnmpc.terminal`), so that the closed loop of
+    the paper's eq. (8) reads ``A* = A + B K``.
 
     Parameters
     ----------
     A, B : array_like
-        Linearization (eq. (7)), discrete- or continuous-time according to ``time``.
+        Linearization (eq. (7)), discrete- or continuous-time according to ``time``; or
+        a ``control.StateSpace`` in place of both, as in ``lqr_gain(sys, Q, R)``.
     Q : array_like
         State weight, symmetric positive semidefinite (scalar or vector → diagonal).
     R : array_like
         Input weight, symmetric positive definite.
-    time : {"discrete", "continuous"}
-        ``control.dlqr`` or ``control.lqr``.
+    time : {"discrete", "continuous"}, optional
+        ``control.dlqr`` or ``control.lqr``. Default: from the StateSpace's ``dt``
+        (an error when it contradicts a given ``time``), else discrete.
 
     Returns
     -------
@@ -81,7 +98,8 @@ def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike,
         named), or a Riccati equation without a stabilizing solution (e.g. an unstable
         mode unobservable through Q).
     """
-    check_time(time)
+    A, B, (Q, R), time = unpack_system(A, B, (Q, R), time, ("Q", "R"))
+    require((B, Q, R), ("B", "Q", "R"))
     A, B = check_pair(A, B)
     n, m = B.shape
     Q = as_weight(Q, "Q", n, definite=False)
@@ -108,8 +126,11 @@ def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike,
     return -np.asarray(Kc, dtype=float)
 
 
-def closed_loop(A: ArrayLike, B: ArrayLike, K: ArrayLike) -> NDArray[np.float64]:
-    """``A_K = A + B K`` with shapes checked."""
+def closed_loop(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
+                K: ArrayLike | None = None) -> NDArray[np.float64]:
+    """``A_K = A + B K`` with shapes checked (``closed_loop(sys, K)`` for a StateSpace)."""
+    A, B, (K,), _ = unpack_system(A, B, (K,), None, ("K",))
+    require((B, K), ("B", "K"))
     A, B = check_pair(A, B)
     K = as_matrix(K, "K", (B.shape[1], A.shape[0]))
     return A + B @ K

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import control
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_weight
-from .linearization import Time, check_time
+from .linearization import Time, require, unpack_system
 from .lqr import closed_loop
 from .options import default_tau
 
@@ -17,9 +18,11 @@ def kappa_range(A_K: ArrayLike) -> float:
     return float(-np.max(np.linalg.eigvals(np.asarray(A_K, float)).real))
 
 
-def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                     tau: float | None = None, kappa: float | None = None,
-                     time: Time = "discrete") -> NDArray[np.float64]:
+def terminal_penalty(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
+                     K: ArrayLike | None = None, Q: ArrayLike | None = None,
+                     R: ArrayLike | None = None, tau: float | None = None,
+                     kappa: float | None = None, time: Time | None = None
+                     ) -> NDArray[np.float64]:
     """Terminal weight P from the closed-loop Lyapunov equation.
 
     Discrete time, eq. (8) with ``A* = A + B K`` and ``Q* = Q + K'RK``::
@@ -33,7 +36,9 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
     Parameters
     ----------
     A, B, K : array_like
-        Linearization and gain (``u = u_e + K (x − x_e)``).
+        Linearization and terminal gain (sign convention of :mod:`lbnmpc.terminal`:
+        ``u = u_e + K (x − x_e)``). A ``control.StateSpace`` may replace ``A, B``:
+        ``terminal_penalty(sys, K, Q, R, tau=...)``.
     Q, R : array_like
         Stage weights (Q PSD, R PD).
     tau : float, optional
@@ -42,13 +47,16 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
         :func:`~lbnmpc.terminal.default_tau` ``(Q)``.
     kappa : float
         Continuous time only (required there): the decay margin of Chen–Allgöwer.
-    time : {"discrete", "continuous"}
+    time : {"discrete", "continuous"}, optional
+        Default: from the StateSpace's ``dt`` (an error when they contradict), else
+        discrete.
 
     Returns
     -------
     P : ndarray, symmetric positive definite
     """
-    check_time(time)
+    A, B, (K, Q, R), time = unpack_system(A, B, (K, Q, R), time, ("K", "Q", "R"))
+    require((B, K, Q, R), ("B", "K", "Q", "R"))
     A_K = closed_loop(A, B, K)
     n, m = np.shape(B)
     K = np.asarray(K, float)
@@ -91,14 +99,19 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
     return P
 
 
-def lyapunov_residual(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                      P: ArrayLike, tau: float | None = None, kappa: float | None = None,
-                      time: Time = "discrete") -> float:
+def lyapunov_residual(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
+                      K: ArrayLike | None = None, Q: ArrayLike | None = None,
+                      R: ArrayLike | None = None, P: ArrayLike | None = None,
+                      tau: float | None = None, kappa: float | None = None,
+                      time: Time | None = None) -> float:
     """Max-abs residual of eq. (8) (or its continuous analogue), relative to ``max |P|``.
 
-    ``tau`` defaults to :func:`~lbnmpc.terminal.default_tau` ``(Q)``, as in
-    :func:`terminal_penalty`.
+    Arguments as in :func:`terminal_penalty` (a ``control.StateSpace`` may replace
+    ``A, B``); ``tau`` defaults to :func:`~lbnmpc.terminal.default_tau` ``(Q)``.
     """
+    A, B, (K, Q, R, P), time = unpack_system(A, B, (K, Q, R, P), time,
+                                             ("K", "Q", "R", "P"))
+    require((B, K, Q, R, P), ("B", "K", "Q", "R", "P"))
     A_K = closed_loop(A, B, K)
     n, m = np.shape(B)
     K = np.asarray(K, float)
