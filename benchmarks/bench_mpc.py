@@ -38,7 +38,6 @@ import os
 import platform
 import sys
 import time
-import types
 from pathlib import Path
 
 import casadi as ca
@@ -56,6 +55,7 @@ from mpc_peers._problem import (  # noqa: E402
 )
 from mpc_peers.dompc_manipulator import run_dompc, silenced  # noqa: E402
 
+from lbnmpc.design import Design  # noqa: E402
 from lbnmpc.estimator import ConcurrentLearningEstimator  # noqa: E402
 from lbnmpc.mpc import LBNMPC  # noqa: E402
 from lbnmpc.mpc.solvers import CODEGEN_OK  # noqa: E402
@@ -81,13 +81,10 @@ def lbnmpc_design():
 
 
 def nmpc_design(N: int, Ts: float):
-    """The do-mpc peer's problem as a duck-typed Design (plain X, U; its P, K)."""
+    """The do-mpc peer's problem as a Design without a tube (plain X, U; its P, K)."""
     prob = make_problem(Ts, N)
-    p = prob.plant
-    Xh, Uh = p.X.to_hpolytope(), p.U.to_hpolytope()
-    return prob, types.SimpleNamespace(plant=p, Q=prob.Q, R=prob.R, N=N, P=prob.P, alpha=1.0,
-                                       K=prob.K, X_tight=(Xh,) * (N + 1),
-                                       U_tight=(Uh,) * (N + 1))
+    return prob, Design.without_tube(prob.plant, prob.Q, prob.R, N, prob.P, prob.K,
+                                     alpha=1.0)
 
 
 def make_controller(kind: str, solver: str, design, ref: Reference) -> LBNMPC:

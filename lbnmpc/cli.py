@@ -350,7 +350,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
               f"sampled ({n} points, gaps at the vertices of their hull)",
               f"largest excess {excess:.3g} (0 holds)")
     try:
-        alpha_i = constraint_level(d.P, d.K, X=d.X_tight[d.N], U=d.U_tight[d.N],
+        alpha_i = constraint_level(d.P, d.K_terminal, X=d.X_tight[d.N], U=d.U_tight[d.N],
                                    x_e=d.plant.x_e, u_e=d.plant.u_e)[0]
         inside = d.alpha <= alpha_i * (1 + 1e-9)
     except ValueError:  # x_e on or outside a tightened facet: no ellipsoid fits

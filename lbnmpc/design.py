@@ -4,21 +4,23 @@
 
 1. the Jacobian linearization at ``(x_e, u_e)`` (eq. 7);
 2. the tube (ancillary) gain ``K_tube`` — by default a gentle LQR, separate from the
-   terminal gain, because ``U ⊖ K C_k`` shrinks in proportion to ``|K|``;
+   terminal gain ``K_terminal``, because ``U ⊖ K_tube C_k`` shrinks in proportion to
+   ``|K_tube|`` (both gains in the sign convention ``u = u_e + K (x − x_e)``, see
+   :mod:`lbnmpc.terminal`);
 3. the model-error bound ``W ⊇ z(x,u)(θ − θ0) ⊕ D`` over the region the loop visits;
-4. the linearization remainder ``R`` of the error dynamics (a fixed point, see
+4. the bound ``remainder`` of the linearization remainder of the error dynamics (a fixed point, see
    :mod:`lbnmpc.tubes.remainder`) and the sound tube ``T_{k+1} = T_k ⊕ E_k`` with the
-   gaps ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ R``, ``A_K = A + B K_tube`` (exact zonotopes;
+   gaps ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ remainder``, ``A_K = A + B K_tube`` (exact zonotopes;
    with the remainder off it is the paper's ``C_k = ⊕_{j<k} A_K^j W``);
 5. the tightened sets ``X ⊖ T_k`` and ``U ⊖ K_tube T_k`` (exact, eq. 14);
-6. the terminal ingredients ``K``, ``P`` (eq. 8) and ``α`` (eq. 9) inside the stage-N
-   tightened sets;
+6. the terminal ingredients ``K_terminal``, ``P`` (eq. 8) and ``α`` (eq. 9) inside the
+   stage-N tightened sets ``X ⊖ C_N``, ``U ⊖ K_tube C_N``;
 7. verification, every check labelled ``exact``, ``certified`` or ``sampled (n points)``:
-   invariance of Ω under κ_f, W and ``W ⊕ R`` against fresh samples, the robust terminal
+   invariance of Ω under κ_f, W and ``W ⊕ remainder`` against fresh samples, the robust terminal
    conditions Lemma 1 needs (:mod:`lbnmpc.terminal.robust`).
 
 The file format (``.lbn``) is gzip-compressed JSON: ``{"format": "lbnmpc-design",
-"format_version": 1, "package_version": ..., "spec": ..., ...}``. Floats are written
+"format_version": 3, "package_version": ..., "spec": ..., ...}``. Floats are written
 with Python's shortest round-trip repr and CasADi functions with
 ``Function.serialize``, so ``load(save(d))`` reproduces every number bit for bit.
 """
@@ -29,6 +31,7 @@ import errno
 import gzip
 import json
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -41,6 +44,7 @@ from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
 from .plant import Plant
 from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
+from .terminal.level import OutsideConstraintError
 from .terminal.options import default_tau
 from .tubes import (
     Box,
@@ -55,14 +59,16 @@ from .tubes import (
     set_to_dict,
     tighten,
 )
+from .tubes.tightening import KNOBS, row_text
 
 FORMAT = "lbnmpc-design"
 #: The longest horizon :func:`design` accepts: the tube, the tightened sets and the
 #: NLP grow with N (N = 1000 takes seconds to design; N = 100000 would run for hours).
 MAX_HORIZON = 1000
-FORMAT_VERSION = 2
-#: Older versions still read (version 1 had no remainder: R = 0, gaps from W alone).
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+#: Older versions still read (version 1 had no remainder: gaps from W alone; versions 1
+#: and 2 stored the tube gain of the tightening as "K", version 3 as "K_tube").
+READABLE_VERSIONS = (1, 2, 3)
 
 
 class DesignFileError(ValueError):
@@ -77,17 +83,19 @@ class Design:
     ----------
     plant : Plant
     Q, R : ndarray
-        Stage weights of the cost (10).
+        Stage weights of the cost (10) (``R`` is the input weight; the remainder bound is
+        :attr:`remainder`).
     N : int
         Prediction horizon.
     terminal : TerminalSet
-        ``A, B`` (discrete Jacobians at the equilibrium), terminal gain ``K``, ``P``, ``α``.
+        ``A, B`` (discrete Jacobians at the equilibrium), the terminal gain
+        (``terminal.K``, also :attr:`K_terminal`), ``P``, ``α``.
     K_tube : ndarray, shape (nu, nx)
         Gain of the error dynamics ``A_K = A + B K_tube`` the tube is built with.
     W : Box
         Bound of the one-step model error (the premise about the true plant).
     tube : tuple of Zonotope
-        ``T_0 .. T_N``, the tightening sets (the paper's ``C_k`` when ``R = 0``).
+        ``T_0 .. T_N``, the tightening sets (the paper's ``C_k`` without the remainder).
     tightening : Tightening
         ``X ⊖ T_k`` and ``U ⊖ K_tube T_k`` for ``k = 0..N``.
     diagnostics : dict
@@ -96,7 +104,7 @@ class Design:
         The settings the design was made with (e.g. the TOML spec), for traceability.
     package_version : str
     remainder : Box or None
-        Bound R of the linearization remainder of the error dynamics (None: switched
+        Bound of the linearization remainder of the error dynamics (None: switched
         off).
     gaps : tuple of Zonotope
         ``E_0 .. E_{N−1}``: where Lemma 1's candidate may deviate from the shifted plan.
@@ -119,10 +127,60 @@ class Design:
 
     @property
     def W_total(self) -> Box:
-        """``W ⊕ R``: the bound of the one-step error of the error dynamics."""
+        """``W ⊕ remainder``: the bound of the one-step error of the error dynamics."""
         if self.remainder is None:
             return self.W
         return Box(self.W.lb + self.remainder.lb, self.W.ub + self.remainder.ub)
+
+    @classmethod
+    def without_tube(cls, plant: Plant, Q: ArrayLike, R: ArrayLike, N: int,
+                     P: ArrayLike, K_terminal: ArrayLike, alpha: float = 1.0) -> Design:
+        """A design with no model error: tube ``{0}``, ``K_tube = 0``, the plant's X and
+        U at every stage, and the given terminal ingredients (not verified).
+
+        For a nominal NMPC (a peer's problem in a benchmark, a test) run by
+        :class:`~lbnmpc.mpc.LBNMPC`, which accepts only a Design. Nothing of the tube
+        MPC's guarantee carries over: W is ``{0}`` by assumption.
+
+        Parameters
+        ----------
+        plant : Plant
+            Needs X and U.
+        Q, R : array_like
+            Stage weights.
+        N : int
+            Horizon.
+        P : array_like
+            Terminal weight.
+        K_terminal : array_like, shape (nu, nx)
+            Terminal gain (sign convention of :mod:`lbnmpc.terminal`).
+        alpha : float
+            Level of Ω.
+
+        Returns
+        -------
+        Design
+        """
+        if plant.X is None or plant.U is None:
+            raise ValueError("Design.without_tube needs a plant with X and U")
+        nx, nu = plant.nx, plant.nu
+        Qm = as_weight(Q, "Q", nx, definite=False)
+        Rm = as_weight(R, "R", nu, definite=True)
+        Kf = as_matrix(K_terminal, "K_terminal", (nu, nx))
+        A, B = linearize(plant)
+        term = TerminalSet(A=A, B=B, K=Kf, P=as_matrix(P, "P", (nx, nx)), alpha=alpha,
+                           x_e=plant.x_e, u_e=plant.u_e, Q=Qm, R=Rm, time="discrete",
+                           tau=0.0, kappa=None, level=None,
+                           settings={"method": "given (Design.without_tube)"})
+        zero = Zonotope.point(np.zeros(nx))
+        tube = (zero,) * (int(N) + 1)
+        Kt = np.zeros((nu, nx))
+        tg = tighten(plant.X, plant.U, Kt, tube, state_names=plant.state_names,
+                     input_names=plant.input_names)
+        return cls(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=Kt,
+                   W=Box(np.zeros(nx), np.zeros(nx)), tube=tube, tightening=tg,
+                   diagnostics={"W": {"method": "zero (Design.without_tube)"}},
+                   gaps=(zero,) * int(N))
 
     # Convenience views used by the controller.
     @property
@@ -136,8 +194,15 @@ class Design:
         return self.terminal.B
 
     @property
+    def K_terminal(self) -> NDArray[np.float64]:
+        """Terminal gain, ``κ_f(x) = u_e + K_terminal (x − x_e)`` (not :attr:`K_tube`)."""
+        return self.terminal.K
+
+    @property
     def K(self) -> NDArray[np.float64]:
-        """Terminal gain, ``κ_f(x) = u_e + K (x − x_e)``."""
+        """Deprecated alias of :attr:`K_terminal` (kept for one release)."""
+        warnings.warn("Design.K is deprecated: use Design.K_terminal (the terminal gain; "
+                      "the tube gain is Design.K_tube)", DeprecationWarning, stacklevel=2)
         return self.terminal.K
 
     @property
@@ -192,7 +257,7 @@ class Design:
                 "offsets_x": np.asarray(tg.offsets_x).tolist(),
                 "offsets_u": np.asarray(tg.offsets_u).tolist(),
                 "margins": np.asarray(tg.margins).tolist(),
-                "K": np.asarray(tg.K).tolist(),
+                "K_tube": np.asarray(tg.K_tube).tolist(),
             },
             "diagnostics": to_jsonable(self.diagnostics),
             "remainder": None if self.remainder is None else set_to_dict(self.remainder),
@@ -219,7 +284,9 @@ class Design:
             U=tuple(set_from_dict(d) for d in t["U"]),
             offsets_x=np.asarray(t["offsets_x"], float),
             offsets_u=np.asarray(t["offsets_u"], float),
-            margins=np.asarray(t["margins"], float), K=np.asarray(t["K"], float))
+            margins=np.asarray(t["margins"], float),
+            # Files of format versions 1 and 2 call the tube gain "K".
+            K_tube=np.asarray(t["K_tube"] if "K_tube" in t else t["K"], float))
         return cls(
             plant=plant, Q=np.asarray(data["Q"], float), R=np.asarray(data["R"], float),
             N=int(data["N"]), terminal=TerminalSet.from_dict(data["terminal"]),
@@ -330,7 +397,7 @@ class Design:
             f"R = diag{np.diag(self.R).tolist()}",
             f"* terminal: α = {self.alpha:.6g}, eigenvalues of P = "
             f"{np.round(np.linalg.eigvalsh(self.P), 4).tolist()}",
-            f"* terminal gain K = {np.round(self.K, 4).tolist()}",
+            f"* terminal gain K_terminal = {np.round(self.K_terminal, 4).tolist()}",
             f"* tube gain K_tube = {np.round(self.K_tube, 4).tolist()}",
             f"* W (model error) half-widths = {np.round(self.W.radius, 6).tolist()} "
             f"(center {np.round(self.W.center, 6).tolist()})",
@@ -338,11 +405,12 @@ class Design:
         rem = self.diagnostics.get("remainder", {})
         if self.remainder is not None:
             lines.append(
-                f"* remainder R half-widths = {np.round(self.remainder.radius, 6).tolist()} "
+                f"* remainder half-widths = {np.round(self.remainder.radius, 6).tolist()} "
                 f"({rem.get('label', '?')}; {rem.get('iterations', '?')} fixed-point "
-                f"iterations; share of W ⊕ R {np.round(rem.get('share', []), 3).tolist()})")
+                f"iterations; share of W ⊕ remainder "
+                f"{np.round(rem.get('share', []), 3).tolist()})")
         else:
-            lines.append("* remainder R: switched off — the tube is the paper's ⊕ A_K^j W, "
+            lines.append("* remainder: switched off — the tube is the paper's ⊕ A_K^j W, "
                          "sound only for a linear model")
         lines += [
             f"* tightening offsets at stage N (state rows) = "
@@ -421,12 +489,12 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     W_margin, W_method, W_samples
         Passed to :func:`~lbnmpc.tubes.bound_disturbance`.
     remainder : bool
-        Bound the linearization remainder R of the error dynamics and build the sound
+        Bound the linearization remainder of the error dynamics and build the sound
         tube (default). False gives the paper's ``⊕ A_K^j W``, sound only for a model
         linear in ``(x, u)``: for comparison and tests, not for a nonlinear plant.
     remainder_method : {"optimize", "sample", "interval"}, optional
-        How R is bounded; default "interval" (certified) when ``W_method="interval"``,
-        else "optimize". ``W_margin`` is its safety margin too.
+        How the remainder is bounded; default "interval" (certified) when
+        ``W_method="interval"``, else "optimize". ``W_margin`` is its safety margin too.
     remainder_options : dict, optional
         Passed to :func:`~lbnmpc.tubes.error_tube` (rtol, max_iter, n_samples, ...).
     terminal_method : {"lqr", "lmi"}
@@ -560,8 +628,15 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     # The paper's single K: reuse the gain already computed for the tube.
     K_term = Kt if (isinstance(tube_gain, str) and tube_gain == "terminal"
                     and terminal_method == "lqr") else None
-    term = design_terminal(plant, Qm, Rm, X=tg.X[N], U=tg.U[N], K=K_term, tau=tau,
-                           method=terminal_method, **(level_options or {"seed": seed}))
+    try:
+        term = design_terminal(plant, Qm, Rm, X=tg.X[N], U=tg.U[N], K=K_term, tau=tau,
+                               method=terminal_method, **(level_options or {"seed": seed}))
+    except OutsideConstraintError as exc:
+        # The sets handed over are the stage-N tightened ones: say so, with the user's
+        # own bound and what the tube took off it, instead of "relax X".
+        raise OutsideConstraintError(_outside_tightened_message(exc, plant, tg, int(N)),
+                                     exc.set, exc.facet, exc.facet_name,
+                                     exc.margin) from exc
     # Lemma 1 for every w ∈ W: the robust terminal conditions (iii)-(iv). When only (ii)
     # on the larger level β = (sqrt α + ε)² fails, the level sqrt α − ε (where (ii) was
     # verified) may still meet them: shrink α to it only if that makes them hold.
@@ -598,6 +673,33 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                   W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,
                   spec=dict(spec or {}), package_version=__version__,
                   remainder=et.R if remainder else None, gaps=et.gaps)
+
+
+def _outside_tightened_message(exc: OutsideConstraintError, plant: Plant, tg: Tightening,
+                               N: int) -> str:
+    """The message of an equilibrium outside a stage-N tightened set, in the user's terms:
+    the tightened set, the state or input by name, the original bound, the tube's
+    offset and the knobs that move it."""
+    i = exc.facet
+    if exc.set == "X":
+        S, offs, names, where, center = tg.X[N], tg.offsets_x[N], plant.state_names, \
+            "x_e", plant.x_e
+        tight, orig_name, kind = f"X ⊖ C_{N}", "X", "state"
+    else:
+        S, offs, names, where, center = tg.U[N], tg.offsets_u[N], plant.input_names, \
+            "u_e", plant.u_e
+        tight, orig_name, kind = f"U ⊖ K_tube C_{N}", "U", "input"
+    H_i, h_i, off = S.H[i], float(S.h[i]), float(offs[i])
+    value = float(H_i @ center)
+    nz = np.flatnonzero(H_i)
+    who = f"{kind} {names[int(nz[0])]}" if nz.size == 1 else f"{kind} row {i}"
+    pos = "outside" if exc.margin < 0 else "on the boundary of"
+    return (f"{where} lies {pos} the tightened set {tight} (stage N = {N}) at {who}: the "
+            f"original bound {orig_name} says {row_text(H_i, h_i + off, names)}, the tube "
+            f"takes {off:.6g} off it, so {tight} requires {row_text(H_i, h_i, names)}, and "
+            f"{where} gives {value:.6g} there (room {exc.margin:.6g}): no terminal set fits "
+            f"(α = 0). Knobs that shrink the tube's offset: " + "; ".join(KNOBS)
+            + f"; or move {where} away from that bound, or relax {orig_name}.")
 
 
 def _hull(S: Box | HPolytope) -> Box:
@@ -644,7 +746,7 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
             True, "certified (interval arithmetic, outward rounding)" if wb.certified
             else f"sampled/optimized ({wb.n_samples} samples, {wb.n_starts} starts)")
     # The premise of the sound tube: one-step errors of the error dynamics (model error
-    # plus remainder) with the gap at the vertices of its hull lie in W ⊕ R.
+    # plus remainder) with the gap at the vertices of its hull lie in W ⊕ remainder.
     Wt = et.W_total
     w = sample_error_dynamics(plant, A_K, Kt, _hull(X_con), _hull(U_con), et.gap_hull, n,
                               seed + 2)
@@ -654,7 +756,7 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
     excess = excess if excess > tol else 0.0
     checks["error_dynamics_in_W_plus_R"] = _check(
         excess == 0.0, f"sampled ({n} points, gaps at vertices)", 0.0 - excess,
-        meaning="−(largest excess of a sample over W ⊕ R)")
+        meaning="−(largest excess of a sample over W ⊕ remainder)")
     margins = np.asarray(tg.margins)
     checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
                                           float(margins.min()),

@@ -1,5 +1,9 @@
 """The online controller, the Design round trip and the closed loop (issue 6)."""
 
+import dataclasses
+import gzip
+import json
+import warnings
 from types import SimpleNamespace
 
 import numpy as np
@@ -28,7 +32,7 @@ class FixedTheta:
 def test_design_round_trip_is_exact(arm_design, tmp_path):
     path = arm_design.save(tmp_path / "d.lbn")
     back = Design.load(path)
-    for name in ("Q", "R", "P", "K", "K_tube", "A", "B"):
+    for name in ("Q", "R", "P", "K_terminal", "K_tube", "A", "B"):
         np.testing.assert_array_equal(getattr(back, name), getattr(arm_design, name))
     assert back.alpha == arm_design.alpha and back.N == arm_design.N
     for a, b in zip(back.X_tight, arm_design.X_tight, strict=True):
@@ -38,6 +42,54 @@ def test_design_round_trip_is_exact(arm_design, tmp_path):
     x, u = np.array([0.1, 0.2, 0.3, 0.4]), np.array([1.0, -1.0])
     np.testing.assert_array_equal(back.plant.step(x, u), arm_design.plant.step(x, u))
     assert back.to_dict() == arm_design.to_dict()
+
+
+def test_design_file_of_version_2_still_loads(arm_design, tmp_path):
+    # Versions 1 and 2 stored the tube gain of the tightening as "K".
+    doc = arm_design.to_dict()
+    assert doc["format_version"] == 3 and "K" not in doc["tightening"]
+    doc["format_version"] = 2
+    doc["tightening"]["K"] = doc["tightening"].pop("K_tube")
+    path = tmp_path / "old.lbn"
+    path.write_bytes(gzip.compress(json.dumps(doc).encode()))
+    back = Design.load(path)
+    np.testing.assert_array_equal(back.tightening.K_tube, arm_design.K_tube)
+    np.testing.assert_array_equal(back.K_terminal, arm_design.K_terminal)
+
+
+def test_old_gain_names_warn_and_still_work(arm_design):
+    with pytest.warns(DeprecationWarning, match="K_terminal"):
+        K = arm_design.K
+    np.testing.assert_array_equal(K, arm_design.terminal.K)
+    with pytest.warns(DeprecationWarning, match="K_tube"):
+        Kt = arm_design.tightening.K
+    np.testing.assert_array_equal(Kt, arm_design.K_tube)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the new names do not warn
+        assert arm_design.K_terminal.shape == arm_design.K_tube.shape == (2, 4)
+    # the two gains are different matrices (the default tube gain is a gentler LQR)
+    assert not np.allclose(arm_design.K_terminal, arm_design.K_tube)
+
+
+def test_controller_refuses_what_is_not_a_design(arm_design):
+    duck = SimpleNamespace(plant=arm_design.plant, Q=arm_design.Q, R=arm_design.R, N=7,
+                           P=arm_design.P, alpha=1.0, K=arm_design.K_terminal,
+                           X_tight=arm_design.X_tight, U_tight=arm_design.U_tight)
+    with pytest.raises(TypeError, match=r"needs a lbnmpc\.Design, got types\.SimpleNamespace"
+                                        r".*lbnmpc\.design\(plant, Q, R, N\).*Design\.load"):
+        LBNMPC(duck)
+    with pytest.raises(TypeError, match="got builtins.dict"):
+        LBNMPC(arm_design.to_dict())
+
+
+def test_design_without_tube_runs_a_nominal_controller(arm_design):
+    d = Design.without_tube(arm_design.plant, arm_design.Q, arm_design.R, 5, arm_design.P,
+                            arm_design.K_terminal, alpha=arm_design.alpha)
+    assert np.all(d.K_tube == 0) and d.N == 5 and len(d.X_tight) == 6
+    np.testing.assert_array_equal(d.X_tight[5].h, d.X_tight[0].h)  # nothing tightened
+    c = LBNMPC(d, variant="nmpc", terminal=False)
+    u = c.step(X0, 0)
+    assert u.shape == (2,) and np.all(np.isfinite(u))
 
 
 def test_load_rejects_other_files(tmp_path):
@@ -130,7 +182,8 @@ def test_injected_failure_falls_back_and_continues(arm_design, arm):
     xr, ur = ref.window(10, arm_design.N)
     xb = c.history[10].x_nominal[arm_design.N - 1]
     np.testing.assert_allclose(c.history[10].u_plan[-1],
-                               ur[-1] + arm_design.K @ (xb - xr[arm_design.N - 1]), atol=1e-9)
+                               ur[-1] + arm_design.K_terminal @ (xb - xr[arm_design.N - 1]),
+                               atol=1e-9)
 
 
 def test_first_step_failure_uses_local_feedback(arm_design):
@@ -157,9 +210,8 @@ def test_reference_and_design_size_mismatch(arm_design):
         LBNMPC(arm_design, reference=Reference.constant(np.zeros(2), np.zeros(1)))
     with pytest.raises(ValueError, match="variant"):
         LBNMPC(arm_design, variant="bogus")
-    short = SimpleNamespace(plant=arm_design.plant, Q=arm_design.Q, R=arm_design.R, N=7,
-                            P=arm_design.P, alpha=1.0, K=arm_design.K,
-                            X_tight=arm_design.X_tight[:3], U_tight=arm_design.U_tight)
+    tg = arm_design.tightening
+    short = dataclasses.replace(arm_design, tightening=dataclasses.replace(tg, X=tg.X[:3]))
     with pytest.raises(ValueError, match="tightened state sets"):
         LBNMPC(short)
     with pytest.raises(ValueError, match="soft"):

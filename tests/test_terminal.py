@@ -467,3 +467,36 @@ def test_statespace_dt_contradicting_time_is_an_error(arm, ca):
         lmi_terminal(sc, np.eye(2), np.eye(1), ca.X, ca.U)
     with pytest.raises(TypeError, match="one positional argument too many"):
         terminal_penalty(sys, np.zeros((2, 4)), Q_ARM, R_ARM, 1.0)
+
+
+# ------------------------------------------------------------------ issue 13: error messages
+def test_x_e_outside_the_tightened_set_names_it_the_state_bound_offset_and_knobs(arm):
+    from lbnmpc.design import design
+    from lbnmpc.terminal import OutsideConstraintError
+
+    W = Box.symmetric([0, 0, 0.002, 0.01])
+    X = Box(np.array([-np.pi / 2] * 2 + [-0.5, -0.5]), np.array([np.pi / 2] * 2 + [0.5, 0.001]))
+    with pytest.raises(OutsideConstraintError) as info:
+        design(arm.replace(X=X), Q_ARM, R_ARM, 5, W=W, remainder=False, verify=False)
+    msg = str(info.value)
+    assert "outside the tightened set X ⊖ C_5" in msg
+    assert "state q2_dot" in msg and "H[" not in msg and "facet 7" not in msg
+    assert "the original bound X says q2_dot <= 0.001" in msg
+    assert "the tube takes 0.0376989 off it" in msg
+    for knob in ("horizon N", "W_region_x", "Q_tube / R_tube", "theta_box"):
+        assert knob in msg
+    assert info.value.set == "X" and info.value.margin < 0
+    # the same for an input: U ⊖ K_tube C_N, the input by name
+    U = Box(-5 * np.ones(2), np.array([5.0, 1e-3]))
+    with pytest.raises(OutsideConstraintError,
+                       match=r"u_e lies outside the tightened set U ⊖ K_tube C_5 .* input "
+                             r"tau2: the original bound U says tau2 <= 0\.001"):
+        design(arm.replace(U=U), Q_ARM, R_ARM, 5, W=W, remainder=False, verify=False)
+
+
+def test_facets_of_a_tightened_box_are_named_by_state(arm, arm_lqr):
+    # a tightened box is an HPolytope with the box's rows: named "q1 <= ...", not "H[0]·x"
+    X = arm.X.to_hpolytope()
+    _, _, per = constraint_level(arm_lqr.P, arm_lqr.K, X, None, state_names=arm.state_names)
+    assert per[0][0] == f"X: facet 0 (q1 <= {np.pi / 2:.6g})"
+    assert per[4][0] == f"X: facet 4 (q1 >= {-np.pi / 2:.6g})"

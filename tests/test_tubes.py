@@ -282,7 +282,7 @@ def test_empty_tightening_names_constraint_stage_and_shortfall(arm, arm_design):
     msg = str(err)
     assert isinstance(err, ValueError)
     assert err.kind == "input" and 1 <= err.stage <= 7
-    assert f"U ⊖ K C_{err.stage}" in msg and f"stage k={err.stage}" in msg
+    assert f"U ⊖ K_tube C_{err.stage}" in msg and f"stage k={err.stage}" in msg
     assert "tau1" in err.constraints and "input tau1 (coordinate 0)" in msg
     hw = tube[err.stage].support(np.array([K[0], -K[0]]))
     assert err.shortfall == pytest.approx(hw.sum() - 10, rel=1e-9)
@@ -311,7 +311,7 @@ def test_empty_tightening_of_polytope_reports_rows():
 def test_tighten_bad_input(arm_design):
     tube = reachable_tube(0.5 * np.eye(4), Box.symmetric(0.01 * np.ones(4)), 3)
     U = Box.symmetric(np.ones(2))
-    with pytest.raises(ValueError, match="dimension mismatch.*K is 2x3"):
+    with pytest.raises(ValueError, match="dimension mismatch.*K_tube is 2x3"):
         tighten(Box.symmetric(np.ones(4)), U, np.zeros((2, 3)), tube)
     with pytest.raises(ValueError, match="X has dimension 3, expected 4"):
         tighten(Box.symmetric(np.ones(3)), U, np.zeros((2, 4)), tube)
@@ -456,3 +456,35 @@ def test_parallelotope_W_is_valid_and_tighter(arm, arm_design):
     T = tighten(fast.X, fast.U, K, reachable_tube(A + B @ K, b3.W_zonotope, 7))
     assert np.all(T.margins > 0)
     assert b3.validate(fast, n=5000, seed=3).all_inside_zonotope
+
+
+def test_tighten_old_keyword_K_warns(arm):
+    tube = reachable_tube(0.5 * np.eye(4), Box.symmetric(0.01 * np.ones(4)), 2)
+    Kt = np.zeros((2, 4))
+    with pytest.warns(DeprecationWarning, match="K_tube"):
+        old = tighten(arm.X, arm.U, K=Kt, tube=tube)
+    new = tighten(arm.X, arm.U, K_tube=Kt, tube=tube)
+    np.testing.assert_array_equal(old.offsets_x, new.offsets_x)
+    with pytest.raises(TypeError, match="both K_tube and the deprecated K"):
+        tighten(arm.X, arm.U, Kt, tube, K=Kt)
+
+
+def test_empty_tightened_set_message_names_set_state_bound_and_knobs(arm):
+    # issue 13: the message names X ⊖ C_k (not X), the state by name, the user's own bound,
+    # what the tube takes off it, and the knobs N, the region of W, Q_tube/R_tube, Θ
+    X = Box.symmetric([np.pi / 2, np.pi / 2, 0.05, 1.0])
+    tube = [Zonotope.point(np.zeros(4)), Box.symmetric([0, 0, 0.03, 0.1]).to_zonotope(),
+            Box.symmetric([0, 0, 0.06, 0.2]).to_zonotope()]
+    with pytest.raises(EmptyTighteningError) as info:
+        tighten(X, arm.U, np.zeros((2, 4)), tube, state_names=arm.state_names)
+    msg = str(info.value)
+    assert "the tightened state set X ⊖ C_2 is empty at stage k=2" in msg
+    assert "state q1_dot" in msg and "facet" not in msg
+    assert "the original bound X says -0.05 <= q1_dot <= 0.05" in msg
+    assert "the tube takes 0.06 off the upper" in msg
+    for knob in ("horizon N", "W_region_x", "Q_tube / R_tube", "theta_box"):
+        assert knob in msg
+    # a polytope's rows are written with the names too
+    P = HPolytope([[0, 0, 1.0, 0], [0, 0, -1.0, 0], [0, 0, 1.0, 1.0]], [0.05, 0.05, 2.0])
+    with pytest.raises(EmptyTighteningError, match=r"X ⊖ C_2.*row 0: X says q1_dot <= 0\.05"):
+        tighten(P, arm.U, np.zeros((2, 4)), tube, state_names=arm.state_names)

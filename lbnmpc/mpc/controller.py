@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
+from ..design import Design
 from ..reference import Reference
 from ..tubes import HPolytope, as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
@@ -66,8 +67,8 @@ class Estimator(Protocol):
         """Take ``x(k)`` and the input ``u(k−1)`` held since the last call (None first)."""
 
 
-def problem_data(design: Any, backoff: float = 0.0) -> ProblemData:
-    """The numbers the OCP needs, taken from a :class:`~lbnmpc.Design` (duck-typed).
+def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
+    """The numbers the OCP needs, taken from a :class:`~lbnmpc.Design`.
 
     ``backoff`` moves every tightened state facet of stages ``k >= 1`` inward by that
     much (times the row norm): a solver returns points that meet its constraints only
@@ -82,7 +83,7 @@ def problem_data(design: Any, backoff: float = 0.0) -> ProblemData:
     return ProblemData(
         plant=plant, Q=np.asarray(design.Q, float), R=np.asarray(design.R, float),
         N=int(design.N), P=np.asarray(design.P, float), alpha=float(design.alpha),
-        K=np.asarray(design.K, float), X_stages=X_stages,
+        K=np.asarray(design.K_terminal, float), X_stages=X_stages,
         U_stages=tuple(design.U_tight),
         X=as_polytope(plant.X, "plant.X", plant.nx), U=as_polytope(plant.U, "plant.U", plant.nu),
     )
@@ -94,7 +95,10 @@ class LBNMPC:
     Parameters
     ----------
     design : Design
-        The offline results (plant, Q, R, N, P, α, K, tightened sets).
+        The offline results (plant, Q, R, N, P, α, K_terminal, K_tube, tightened sets),
+        from :func:`lbnmpc.design`, :meth:`lbnmpc.Design.load` or
+        :meth:`lbnmpc.Design.without_tube`; anything else is refused with a TypeError
+        (a missing ``K_tube`` would silently break Lemma 1's candidate).
     estimator : Estimator, optional
         Supplies θ̂. The controller calls ``estimator.update(x, u_prev)`` at each
         :meth:`step` with the measured state and the input applied since the last
@@ -151,7 +155,7 @@ class LBNMPC:
     emits a :class:`~lbnmpc.mpc.GuaranteeLostWarning`.
     """
 
-    def __init__(self, design: Any, estimator: Estimator | None = None,
+    def __init__(self, design: Design, estimator: Estimator | None = None,
                  variant: str = "lbnmpc", solver: str = "ipopt", *,
                  reference: Reference | None = None, tightened: bool | None = None,
                  soft: bool | str = False, penalty: float = 1e3, input_cost: str = "deviation",
@@ -159,6 +163,13 @@ class LBNMPC:
                  solver_options: dict[str, Any] | None = None, jit: bool = False,
                  check_tol: float = 1e-6, recovery: bool = True,
                  constraint_backoff: float | None = None) -> None:
+        if not isinstance(design, Design):
+            raise TypeError(
+                f"LBNMPC needs a lbnmpc.Design, got {type(design).__module__}."
+                f"{type(design).__qualname__}: make one with lbnmpc.design(plant, Q, R, N) "
+                f"(or `lbnmpc design spec.toml` and lbnmpc.Design.load(path)); for a plain "
+                f"NMPC without a tube, lbnmpc.Design.without_tube(plant, Q, R, N, P, "
+                f"K_terminal)")
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
         self.design = design
@@ -173,10 +184,8 @@ class LBNMPC:
         self.data = problem_data(design, backoff=self.backoff if tightened is not False
                                  and variant == "lbnmpc" else 0.0)
         # X ∩ W region: where the tube's premise holds (stage 0 of the tightening).
-        self._X0 = design.X_tight[0] if hasattr(design, "X_tight") else None
-        K_tube = getattr(design, "K_tube", None)
-        self._K_tube = (np.zeros((self.data.plant.nu, self.data.plant.nx)) if K_tube is None
-                        else np.asarray(K_tube, float))
+        self._X0 = design.X_tight[0]
+        self._K_tube = np.asarray(design.K_tube, float)
         plant = self.data.plant
         if len(self.data.X_stages) < self.data.N + 1 or len(self.data.U_stages) < self.data.N:
             raise ValueError(

@@ -27,6 +27,7 @@ The functions taking ``A, B`` (:func:`lqr_gain`, :func:`terminal_penalty`,
 from .certify import DecreaseCertificate, certify_decrease, certify_terminal
 from .level import (
     LevelResult,
+    OutsideConstraintError,
     check_decrease,
     constraint_level,
     decrease_function,
@@ -41,7 +42,8 @@ from .robust import RobustTerminalReport, max_p_norm, reference_decrease, robust
 from .terminal_set import InvarianceReport, TerminalSet, design_terminal
 
 __all__ = ["DecreaseCertificate", "certify_decrease", "certify_terminal",
-           "InvarianceReport", "LevelResult", "LmiResult", "RobustTerminalReport", "TerminalSet",
+           "InvarianceReport", "LevelResult", "OutsideConstraintError", "LmiResult",
+           "RobustTerminalReport", "TerminalSet",
            "check_decrease", "closed_loop", "max_p_norm", "reference_decrease",
            "robust_terminal",
            "constraint_level", "decrease_function", "default_tau", "design_terminal",

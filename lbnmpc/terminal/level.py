@@ -27,6 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_matrix, as_vector, as_weight, positive
 from ..tubes import Box, as_set
+from ..tubes.tightening import row_text
 from .linearization import Time, check_time, linearize
 from .options import ipopt_options
 
@@ -104,12 +105,38 @@ class LevelResult:
 
 
 # ---------------------------------------------------------------------------- (i)
+class OutsideConstraintError(ValueError):
+    """x_e (or u_e) lies outside, or on, a facet of X (or U) that restricts Ω: α = 0.
+
+    Attributes
+    ----------
+    set : {"X", "U"}
+        Which constraint set.
+    facet : int
+        Row of the set's halfspace form ``H v <= h`` (Box rows: upper bounds, then lower).
+    facet_name : str
+        The row written with the state or input names.
+    margin : float
+        ``h_i − H_i x_e`` (or ``− H_i u_e``): <= 0.
+    """
+
+    def __init__(self, message: str, set: str, facet: int, facet_name: str,
+                 margin: float) -> None:
+        super().__init__(message)
+        self.set = set
+        self.facet = facet
+        self.facet_name = facet_name
+        self.margin = margin
+
+
 def _facet_names(S, names: tuple[str, ...], what: str) -> list[str]:
     if isinstance(S, Box):
         n = S.dim
         return ([f"{what}: {names[i]} <= {S.ub[i]:g}" for i in range(n)]
                 + [f"{what}: {names[i]} >= {S.lb[i]:g}" for i in range(n)])
-    return [f"{what}: facet {i} (H[{i}] · {'x' if what == 'X' else 'u'} <= {S.h[i]:g})"
+    # Rows by the states' / inputs' names (a tightened box is an HPolytope with the
+    # box's rows: "q2 <= 133.7", not "H[2] · x <= 133.7").
+    return [f"{what}: facet {i} ({row_text(S.H[i], S.h[i], names)})"
             for i in range(S.n_facets)]
 
 
@@ -120,7 +147,9 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
     """Largest α with ``Ω_α ⊆ X`` and ``u_e + K (Ω_α − x_e) ⊆ U`` — condition (i), exact.
 
     Per facet ``H_i x <= h_i``: ``α <= (h_i − H_i x_e)² / (H_i P⁻¹ H_i')``; for U the
-    direction is ``G_i K``.
+    direction is ``G_i K``. ``K`` is the terminal gain (sign convention of
+    :mod:`lbnmpc.terminal`); for the tube MPC, X and U are the tightened sets
+    ``X ⊖ C_N`` and ``U ⊖ K_tube C_N``.
 
     Returns
     -------
@@ -132,9 +161,10 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
 
     Raises
     ------
-    ValueError
-        When x_e (or u_e) lies outside or on the boundary of a facet that restricts the
-        ellipsoid: α would be 0. The message names the facet.
+    OutsideConstraintError
+        (a ValueError) When x_e (or u_e) lies outside or on the boundary of a facet that
+        restricts the ellipsoid: α would be 0. The message names the facet by the
+        state's or input's name.
     """
     P = as_matrix(P, "P")
     n = P.shape[0]
@@ -163,10 +193,11 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
             if margin[i] < 0 or (margin[i] <= 1e-12 * scale[i] and not flat):
                 where = "x_e" if what == "X" else "u_e"
                 pos = "outside" if margin[i] < 0 else "on the boundary of"
-                raise ValueError(
+                raise OutsideConstraintError(
                     f"{where} = {center} lies {pos} {what} at facet '{fnames[i]}' "
                     f"(margin h_i − H_i {where} = {margin[i]:.6g}): no ellipsoid around x_e "
-                    f"fits, α = 0. Move the equilibrium into the interior or relax {what}")
+                    f"fits, α = 0. Move the equilibrium into the interior or relax {what}",
+                    what, i, fnames[i], float(margin[i]))
             out.append((fnames[i], float(np.inf) if flat else float(margin[i] ** 2 / spread[i])))
     if not out:
         return float(np.inf), None, ()
@@ -344,12 +375,13 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
         Supplies the nominal model ``f`` (discrete) or ``rhs`` (continuous), names, and
         the default ``X``, ``U``, ``x_e``, ``u_e``.
     P, K : array_like
-        Terminal weight (eq. (8)) and local gain (``κ_f(x) = u_e + K (x − x_e)``).
+        Terminal weight (eq. (8)) and the terminal gain
+        (``κ_f(x) = u_e + K (x − x_e)``, sign convention of :mod:`lbnmpc.terminal`).
     Q, R : array_like
         Stage weights of ``l`` in (ii) (discrete time).
     X, U : Box or HPolytope, optional
         State and input sets for (i) — pass the *tightened* sets ``X ⊖ C_N``,
-        ``U ⊖ K C_N`` for the tube MPC. Default: the plant's own.
+        ``U ⊖ K_tube C_N`` for the tube MPC. Default: the plant's own.
     x_e, u_e : array_like, optional
         Equilibrium; default the plant's.
     time : {"discrete", "continuous"}
@@ -473,5 +505,5 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
                   "alpha_max": None if alpha_max is None else float(alpha_max)})
 
 
-__all__ = ["LevelResult", "check_decrease", "constraint_level", "decrease_function",
-           "terminal_level", "unit_ball_samples"]
+__all__ = ["LevelResult", "OutsideConstraintError", "check_decrease", "constraint_level",
+           "decrease_function", "terminal_level", "unit_ball_samples"]
