@@ -167,9 +167,9 @@ class ConcurrentLearningEstimator(_NormalizedGradient):
     eigenvalues and the projection (:class:`~lbnmpc.estimator.filters.FusedRegression`);
     numpy work is left only for stack decisions. The stack sums are kept incrementally,
     and the batched λ_min of the candidate replacements is evaluated only for a novel point
-    that passes an exact eigenvector screen. About 5–10 µs per update at p = 2, n = 4,
-    q = 20 (``benchmarks/bench_estimator.py``); user callables take the numpy path
-    (~30–60 µs plus the callables themselves).
+    that passes an exact eigenvector screen. User callables take the (slower) numpy path.
+    The cost of one update, both paths, is measured by ``benchmarks/bench_estimator.py``
+    (timings are machine-specific, so they live there and in its results, not here).
     """
 
     def __init__(self, plant=None, mu: float = 0.2, k_I: float = 1.0, capacity: int = 20,

@@ -42,7 +42,8 @@ class ModelEvaluator:
 
     For a :class:`~lbnmpc.Plant` both are compiled into ONE dense CasADi Function of the
     stacked argument ``[x; u]`` and called through CasADi's buffer interface, which skips
-    the DM conversions (a plain ``Function.__call__`` costs ~30 µs, the buffer call < 1 µs).
+    the DM conversions that dominate a plain ``Function.__call__`` on arguments this small
+    (``benchmarks/bench_estimator.py`` measures an update).
     User callables (a basis-function / neural-network regressor, the paper's eq. 32 reading)
     are called as they are and their outputs checked.
 
@@ -337,8 +338,9 @@ class FusedRegression:
 
     For a :class:`~lbnmpc.Plant` everything a sample needs is a fixed arithmetic graph of
     ``(x(k), u(k−1))``, the filter state, the stack sums and θ̂, so it is compiled into a
-    single Function called through CasADi's buffer interface (< 1 µs), replacing ~30 small
-    numpy operations (~1 µs each). The filter state
+    single Function called through CasADi's buffer interface, replacing ~30 small numpy
+    operations, each with its own call overhead (``benchmarks/bench_estimator.py``
+    measures the update). The filter state
     ``[x(k−1); x_f(k+1); vec z_f(k); f_f(k); β(k)]`` lives in the Function's input buffer;
     :meth:`propose` writes only the output buffers and :meth:`commit` copies the new state
     back, so a rejected sample never touches the state.

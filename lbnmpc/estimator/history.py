@@ -31,9 +31,10 @@ Selection = Literal["min_eig", "rank"]
 def eig_extremes(M: NDArray[np.float64]) -> tuple[float, float]:
     """``(λ_min, λ_max)`` of a small symmetric PSD matrix.
 
-    Closed forms for p = 1 and p = 2 (a call to ``eigvalsh`` costs ~10 µs, more than the
-    rest of an update); ``λ_min = det / λ_max`` for p = 2 keeps relative accuracy when
-    the matrix is ill-conditioned, where ``m − d`` would cancel.
+    Closed forms for p = 1 and p = 2 (a call to ``eigvalsh`` costs more than the rest of
+    an update; ``benchmarks/bench_estimator.py`` measures one); ``λ_min = det / λ_max``
+    for p = 2 keeps relative accuracy when the matrix is ill-conditioned, where ``m − d``
+    would cancel.
     """
     p = M.shape[0]
     if p == 1:

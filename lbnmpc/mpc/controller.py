@@ -277,8 +277,9 @@ class LBNMPC:
     def _build_helpers(self) -> None:
         """CasADi functions for the rollouts and Lemma 1's candidate, built once.
 
-        Python loops over ``plant.step`` cost ~70 µs per call (argument conversion), which
-        dominated a step; one expanded SX call does a whole horizon.
+        Python loops over ``plant.step`` pay CasADi's argument conversion per call, which
+        dominated a step (``benchmarks/bench_mpc.py`` times the step); one expanded SX call
+        does a whole horizon.
         """
         import casadi as ca
 

@@ -27,7 +27,7 @@ class OCPSpec:
     * ``x̄(0) = x̂(0) = x`` (11), ``x̄+ = f(x̄, ũ)`` on the nominal model (12),
       ``x̂+ = f0(x̂, ũ) + z(x̂, ũ) θ̂`` on the learned model (13);
     * cost (10) on the learned trajectory x̂;
-    * ``x̄(k) ∈ X ⊖ C_k``, ``ũ(k) ∈ U ⊖ K C_k`` (14) and ``x̄(N) ∈ Ω`` (15) on the
+    * ``x̄(k) ∈ X ⊖ C_k``, ``ũ(k) ∈ U ⊖ K_tube C_k`` (14) and ``x̄(N) ∈ Ω`` (15) on the
       nominal trajectory.
 
     ``"nmpc"`` keeps only the nominal trajectory (cost and constraints on it, no
@@ -38,7 +38,7 @@ class OCPSpec:
     ----------
     variant : {"lbnmpc", "nmpc", "ampc"}
     tightened : bool
-        Use the stage-wise tightened sets (X ⊖ C_k, U ⊖ K C_k) or the plain X, U.
+        Use the stage-wise tightened sets (X ⊖ C_k, U ⊖ K_tube C_k) or the plain X, U.
     soft : bool or {"terminal", "all"}
         Exact-penalty (L1) slacks: ``"terminal"`` softens only the terminal constraint
         (15) (the state and input constraints stay hard, so the tube guarantee on X and

@@ -11,8 +11,8 @@ and ``iter_count``. All of them
   consistent);
 * evaluate the NLP in SX (``expand``);
 * call CasADi through its buffer interface (preallocated numpy arrays): a plain
-  ``Function.__call__`` converts every numpy argument to a DM, 20–50 µs each, which on a
-  problem this small cost more than the solve itself.
+  ``Function.__call__`` converts every numpy argument to a DM, which on a problem this
+  small cost more than the solve itself (``benchmarks/bench_mpc.py`` times the step).
 
 Names
 -----
@@ -154,8 +154,8 @@ class _Buffered:
     """A CasADi Function called through its buffer interface.
 
     Inputs and outputs live in preallocated numpy arrays (the nonzeros of each
-    argument); a call costs about a microsecond, where ``Function.__call__`` converts
-    every numpy argument to a DM (20–50 µs each — more than the arithmetic here).
+    argument); ``Function.__call__`` instead converts every numpy argument to a DM, which
+    costs more than the arithmetic here (``benchmarks/bench_mpc.py`` times the step).
     """
 
     def __init__(self, fn: ca.Function) -> None:

@@ -6,7 +6,7 @@
 * :func:`reachable_tube` — ``C_k = ⊕_{j<k} A_K^j W``; :func:`mrpi_outer` — ``C_∞``;
 * :func:`error_tube` — the linearization remainder R of the error dynamics (fixed point)
   and the sound tube ``T_k`` of a nonlinear plant;
-* :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K C_k`` per stage.
+* :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K_tube C_k`` per stage.
 """
 
 from .box import Box
