@@ -344,7 +344,8 @@ def _cmd_verify(args: argparse.Namespace) -> int:
                                   n, args.seed + 2)
         Wt = d.W_total
         excess = float(max(np.max(np.maximum(e - Wt.ub, Wt.lb - e)), 0.0))
-        what = "W ⊕ R" if d.remainder is not None else "W (remainder switched off)"
+        what = ("W ⊕ remainder" if d.remainder is not None
+                else "W (remainder switched off)")
         check(f"error dynamics (model error + remainder) in {what}",
               excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
               f"sampled ({n} points, gaps at the vertices of their hull)",

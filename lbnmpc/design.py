@@ -672,7 +672,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     return Design(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=np.asarray(Kt),
                   W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,
                   spec=dict(spec or {}), package_version=__version__,
-                  remainder=et.R if remainder else None, gaps=et.gaps)
+                  remainder=et.remainder if remainder else None, gaps=et.gaps)
 
 
 def _outside_tightened_message(exc: OutsideConstraintError, plant: Plant, tg: Tightening,

@@ -472,7 +472,7 @@ def design_figure(d: Any, dims: tuple[int, int] | None = None) -> str:
 def design_html(d: Any) -> str:
     """The HTML display of a :class:`~lbnmpc.design.Design`.
 
-    Key numbers (N, Ts, α and what binds it, τ, W, R, the tightening at stage N), every
+    Key numbers (N, Ts, α and what binds it, τ, W, the remainder, the tightening at stage N), every
     check with its verdict and label, and a figure of X, the tightened sets and Ω.
 
     Parameters
@@ -504,11 +504,12 @@ def design_html(d: Any) -> str:
                  ", ".join(f"{_label(nm, u)}: {fmt(h)}" for (nm, u), h in
                            zip(sc, half, strict=True))))
     if d.remainder is not None:
-        rows.append(("R half-widths (remainder, " + str(rem.get("label", "?")) + ")",
+        rows.append(("remainder half-widths (" + str(rem.get("label", "?")) + ")",
                      fmt(np.asarray(d.remainder.radius))))
-        rows.append(("share of W ⊕ R taken by R", fmt(rem.get("share"), 3)))
+        rows.append(("share of W ⊕ remainder taken by the remainder",
+                     fmt(rem.get("share"), 3)))
     else:
-        rows.append(("remainder R", "switched off: the paper's ⊕ A_K^j W (sound only for "
+        rows.append(("remainder", "switched off: the paper's ⊕ A_K^j W (sound only for "
                                     "a linear model)"))
     tg = d.tightening
     H = np.asarray(d.X_tight[0].H)

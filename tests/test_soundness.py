@@ -118,11 +118,12 @@ def test_interval_remainder_encloses_the_optimized_one(pend_design):
     opt = bound_remainder(d.plant, A_K, d.K_tube, Xr, Ur, H, method="optimize")
     cert = bound_remainder(d.plant, A_K, d.K_tube, Xr, Ur, H, method="interval")
     assert cert.certified and not opt.certified
-    assert np.all(cert.R.ub >= opt.R.ub) and np.all(cert.R.lb <= opt.R.lb)
+    assert np.all(cert.remainder.ub >= opt.remainder.ub)
+    assert np.all(cert.remainder.lb <= opt.remainder.lb)
     # ... and not absurdly loose: within a factor 2 of the attained extremes
-    assert np.all(cert.R.ub <= 2 * opt.R.ub + 1e-15)
+    assert np.all(cert.remainder.ub <= 2 * opt.remainder.ub + 1e-15)
     # Position row: q+ = q + Ts q̇ is affine, so r is exactly 0 there.
-    assert cert.affine_rows == (0,) and cert.R.ub[0] == 0.0
+    assert cert.affine_rows == (0,) and cert.remainder.ub[0] == 0.0
     # Every sampled remainder lies in the certified box.
     rf = remainder_function(d.plant, A_K, d.K_tube)
     rng = np.random.default_rng(3)
@@ -132,8 +133,8 @@ def test_interval_remainder_encloses_the_optimized_one(pend_design):
     es = rng.uniform(H.lb, H.ub, (n, 2))
     r = np.asarray(rf.map(n)(xs.T, us.T, es.T)).T
     # (the affine row evaluates to ±1e-16 in floating point: 0 in real arithmetic)
-    assert np.all(r <= cert.R.ub + 1e-15) and np.all(r >= cert.R.lb - 1e-15)
-    assert np.all(r[:, 1] <= cert.R.ub[1]) and np.all(r[:, 1] >= cert.R.lb[1])
+    assert np.all(r <= cert.remainder.ub + 1e-15) and np.all(r >= cert.remainder.lb - 1e-15)
+    assert np.all(r[:, 1] <= cert.remainder.ub[1]) and np.all(r[:, 1] >= cert.remainder.lb[1])
 
 
 def test_error_tube_without_remainder_is_the_paper_tube(arm_design):

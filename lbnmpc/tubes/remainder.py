@@ -50,6 +50,7 @@ get exactly 0 (detected structurally).
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -68,23 +69,34 @@ _EPS = np.finfo(float).eps
 _CHUNK = 8192
 
 
+def _deprecated_R(obj: Any, cls: str) -> Box:
+    warnings.warn(f"{cls}.R is deprecated: use {cls}.remainder (R is the input weight "
+                  f"everywhere else in lbnmpc)", DeprecationWarning, stacklevel=3)
+    return obj.remainder
+
+
 class RemainderDivergenceError(ValueError):
     """The remainder fixed point of :func:`error_tube` did not settle.
 
     Attributes
     ----------
     iterations : int
-    R : Box
-        The last remainder bound.
+    remainder : Box
+        The last remainder bound (also as the deprecated ``R``).
     hull : Box
         The last hull of the gaps E_j.
     """
 
-    def __init__(self, message: str, iterations: int, R: Box, hull: Box) -> None:
+    def __init__(self, message: str, iterations: int, remainder: Box, hull: Box) -> None:
         super().__init__(message)
         self.iterations = iterations
-        self.R = R
+        self.remainder = remainder
         self.hull = hull
+
+    @property
+    def R(self) -> Box:
+        """Deprecated alias of :attr:`remainder` (R is the input weight elsewhere)."""
+        return _deprecated_R(self, "RemainderDivergenceError")
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,8 +105,9 @@ class RemainderBound:
 
     Attributes
     ----------
-    R : Box
-        The bound (without margin).
+    remainder : Box
+        The bound (without margin). Formerly ``R`` (deprecated: R is the input weight
+        everywhere else).
     method : {"optimize", "sample", "interval"}
     certified : bool
         True for ``"interval"``: R provably encloses r (outward-rounded interval
@@ -109,7 +122,7 @@ class RemainderBound:
     seconds : float
     """
 
-    R: Box
+    remainder: Box
     method: str
     certified: bool
     sampled_lo: NDArray[np.float64]
@@ -118,6 +131,11 @@ class RemainderBound:
     n_boxes: int
     affine_rows: tuple[int, ...]
     seconds: float
+
+    @property
+    def R(self) -> Box:
+        """Deprecated alias of :attr:`remainder`."""
+        return _deprecated_R(self, "RemainderBound")
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,8 +146,9 @@ class ErrorTube:
     ----------
     W : Box
         Model-error bound the tube starts from (``E_0``).
-    R : Box
-        Remainder bound used (margin included): the fixed point.
+    remainder : Box
+        Remainder bound used (margin included): the fixed point. Formerly ``R``
+        (deprecated: R is the input weight everywhere else).
     gaps : tuple of Zonotope
         ``E_0 .. E_{N−1}``: where the gap between Lemma 1's candidate and the previous
         plan lies at each stage. ``gaps[-1]`` perturbs the terminal stage.
@@ -150,7 +169,7 @@ class ErrorTube:
     """
 
     W: Box
-    R: Box
+    remainder: Box
     gaps: tuple[Zonotope, ...]
     tube: tuple[Zonotope, ...]
     iterations: int
@@ -162,9 +181,14 @@ class ErrorTube:
     seconds: float = 0.0
 
     @property
+    def R(self) -> Box:
+        """Deprecated alias of :attr:`remainder`."""
+        return _deprecated_R(self, "ErrorTube")
+
+    @property
     def W_total(self) -> Box:
-        """``W ⊕ R``: the one-step bound of the error dynamics ``e+ − A_K e``."""
-        return Box(self.W.lb + self.R.lb, self.W.ub + self.R.ub)
+        """``W ⊕ remainder``: the one-step bound of the error dynamics ``e+ − A_K e``."""
+        return Box(self.W.lb + self.remainder.lb, self.W.ub + self.remainder.ub)
 
     @property
     def gap_hull(self) -> Box:
@@ -388,7 +412,8 @@ class _RemainderSearch:
             lo, hi, n_boxes = self.interval(E, lo, hi, rtol)
         lo[self.affine] = 0.0
         hi[self.affine] = 0.0
-        return RemainderBound(R=Box(np.minimum(lo, 0.0), np.maximum(hi, 0.0)), method=method,
+        return RemainderBound(remainder=Box(np.minimum(lo, 0.0), np.maximum(hi, 0.0)),
+                              method=method,
                               certified=method == "interval", sampled_lo=s_lo, sampled_hi=s_hi,
                               n_samples=int(self.xs.shape[0]), n_boxes=int(n_boxes),
                               affine_rows=tuple(self.affine),
@@ -507,7 +532,7 @@ def error_tube(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, W: Box, N: int, 
     zero = Box(np.zeros(nx), np.zeros(nx))
     if not remainder:
         gaps = gap_sets(A_K, W, None, N)
-        return ErrorTube(W=W, R=zero, gaps=gaps, tube=stage_tube(gaps), iterations=0,
+        return ErrorTube(W=W, remainder=zero, gaps=gaps, tube=stage_tube(gaps), iterations=0,
                          history=(), converged=True, remainder_share=np.zeros(nx),
                          bound=None, settings=settings, seconds=time.perf_counter() - t0)
     if method not in ("optimize", "sample", "interval"):
@@ -535,7 +560,7 @@ def error_tube(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, W: Box, N: int, 
                 _divergence_message(it, R_use, H, plant, "the gaps E_j outgrow the region"),
                 it, R_use, H)
         bound = search.bound(H, stage_method, 0.05 if rtol < 0.05 else rtol)
-        b = bound.R
+        b = bound.remainder
         history.append(np.maximum(np.abs(b.lb), np.abs(b.ub)))
         inside = bool(np.all(b.lb >= R_use.lb) and np.all(b.ub <= R_use.ub))
         if inside:
@@ -543,7 +568,8 @@ def error_tube(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, W: Box, N: int, 
                 stage_method = method
                 continue
             share = _share(W, R_use)
-            return ErrorTube(W=W, R=R_use, gaps=gaps, tube=stage_tube(gaps), iterations=it,
+            return ErrorTube(W=W, remainder=R_use, gaps=gaps, tube=stage_tube(gaps),
+                             iterations=it,
                              history=tuple(history), converged=True, remainder_share=share,
                              bound=bound, settings=settings,
                              seconds=time.perf_counter() - t0)
