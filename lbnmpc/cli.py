@@ -345,13 +345,14 @@ def _cmd_verify(args: argparse.Namespace) -> int:
                                   n, args.seed + 2)
         Wt = d.W_total
         excess = float(max(np.max(np.maximum(e - Wt.ub, Wt.lb - e)), 0.0))
-        what = "W ⊕ R" if d.remainder is not None else "W (remainder switched off)"
+        what = ("W ⊕ remainder" if d.remainder is not None
+                else "W (remainder switched off)")
         check(f"error dynamics (model error + remainder) in {what}",
               excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
               f"sampled ({n} points, gaps at the vertices of their hull)",
               f"largest excess {excess:.3g} (0 holds)")
     try:
-        alpha_i = constraint_level(d.P, d.K, X=d.X_tight[d.N], U=d.U_tight[d.N],
+        alpha_i = constraint_level(d.P, d.K_terminal, X=d.X_tight[d.N], U=d.U_tight[d.N],
                                    x_e=d.plant.x_e, u_e=d.plant.u_e)[0]
         inside = d.alpha <= alpha_i * (1 + 1e-9)
     except ValueError:  # x_e on or outside a tightened facet: no ellipsoid fits

@@ -26,6 +26,8 @@ from lbnmpc.terminal import (
 )
 
 Q_ARM = 3000 * np.eye(4)
+#: The paper's τ: these tests check the behaviour at it (the default is default_tau(Q)).
+TAU_PAPER = 1e-6
 R_ARM = np.eye(2)
 PAPER_A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [0, 0, -4.62, 2.59], [0, 0, 10.32, -23.39]])
 PAPER_B = np.array([[0, 0], [0, 0], [0.34, -0.75], [-0.75, 6.78]])
@@ -40,14 +42,14 @@ def arm():
 @pytest.fixture(scope="module")
 def arm_lqr(arm):
     t0 = time.perf_counter()
-    T = design_terminal(arm, Q_ARM, R_ARM)
+    T = design_terminal(arm, Q_ARM, R_ARM, tau=TAU_PAPER)
     T.settings["test_seconds"] = time.perf_counter() - t0
     return T
 
 
 @pytest.fixture(scope="module")
 def arm_lmi(arm):
-    return design_terminal(arm, Q_ARM, R_ARM, method="lmi")
+    return design_terminal(arm, Q_ARM, R_ARM, method="lmi", tau=TAU_PAPER)
 
 
 @pytest.fixture(scope="module")
@@ -262,16 +264,17 @@ def test_continuous_invariance_and_inputs(ca, ca_design):
 def test_lmi_region_at_least_as_large_under_linear_constraints(arm):
     A, B = linearize(arm)
     K = lqr_gain(A, B, Q_ARM, R_ARM)
-    P = terminal_penalty(A, B, K, Q_ARM, R_ARM)
+    P = terminal_penalty(A, B, K, Q_ARM, R_ARM, tau=TAU_PAPER)
     a_lqr, _, _ = constraint_level(P, K, arm.X, arm.U)
     vol_lqr = np.sqrt(np.linalg.det(a_lqr * np.linalg.inv(P)))
-    res = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U)
+    res = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U, tau=TAU_PAPER)
     a_lmi, _, _ = constraint_level(res.P, res.K, arm.X, arm.U)
     vol_lmi = np.sqrt(np.linalg.det(a_lmi * np.linalg.inv(res.P)))
     assert vol_lmi >= vol_lqr
     assert vol_lmi > 1e3 * vol_lqr  # not marginal: the dlqr gain is aggressive
     # with γ fixed to the LQR level, the LQR design is feasible: the SDP can only do better
-    fixed = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U, gamma=a_lqr, decay=0.0)
+    fixed = lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U, gamma=a_lqr, decay=0.0,
+                         tau=TAU_PAPER)
     assert fixed.volume >= vol_lqr * (1 - 1e-6)
 
 
@@ -358,7 +361,7 @@ def test_decrease_alpha_zero_is_an_error(arm):
     # decrease fails at every level, at first order
     A, B = linearize(arm, theta=arm.theta_true)
     K = lqr_gain(A, B, Q_ARM, R_ARM)
-    P = terminal_penalty(A, B, K, Q_ARM, R_ARM)
+    P = terminal_penalty(A, B, K, Q_ARM, R_ARM, tau=TAU_PAPER)
     with pytest.raises(ValueError, match=r"decrease condition \(ii\) fails at every level"):
         terminal_level(arm, P, K, Q_ARM, R_ARM, n_samples=500, n_starts=2)
 
@@ -384,3 +387,116 @@ def test_constraint_level_ellipsoid_touches_and_stays_inside(seed):
     assert np.all(support <= hall * (1 + 1e-12))
     assert np.min(hall - support) <= 1e-9 * np.max(hall)
     assert facet == per[int(np.argmin([v for _, v in per]))][0]
+
+
+# ------------------------------------------------------------------ one τ default
+def test_one_tau_default_everywhere(arm):
+    from lbnmpc.terminal import default_tau
+
+    assert default_tau(Q_ARM) == pytest.approx(0.01 * 3000)
+    assert default_tau(np.diag([1.0, 0.0])) == 1e-6  # singular Q: the fallback
+    assert default_tau([2.0, 4.0]) == pytest.approx(0.02)  # a vector is a diagonal
+    A, B = linearize(arm)
+    K = lqr_gain(A, B, Q_ARM, R_ARM)
+    tau = default_tau(Q_ARM)
+    np.testing.assert_array_equal(terminal_penalty(A, B, K, Q_ARM, R_ARM),
+                                  terminal_penalty(A, B, K, Q_ARM, R_ARM, tau=tau))
+    P = terminal_penalty(A, B, K, Q_ARM, R_ARM)
+    assert lyapunov_residual(A, B, K, Q_ARM, R_ARM, P) < 1e-8
+    assert lyapunov_residual(A, B, K, Q_ARM, R_ARM, P, tau=1e-6) > 1e-6  # τ is used
+    assert lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U).settings["tau"] == tau
+    T = design_terminal(arm, Q_ARM, R_ARM, n_samples=200, n_starts=1)
+    assert T.tau == tau
+    np.testing.assert_array_equal(T.P, P)
+
+
+def test_ipopt_options_is_a_fresh_public_dict():
+    from lbnmpc.terminal import ipopt_options
+
+    a = ipopt_options()
+    a["ipopt.max_iter"] = 1
+    assert ipopt_options()["ipopt.max_iter"] == 200
+    assert ipopt_options(**{"ipopt.max_iter": 5})["ipopt.max_iter"] == 5
+
+
+# ------------------------------------------------------------------ python-control interop
+def test_linearize_as_statespace_carries_dt_and_names(arm, ca):
+    sys = linearize(arm, as_statespace=True)
+    assert isinstance(sys, control.StateSpace)
+    assert sys.dt == arm.Ts and control.isdtime(sys, strict=True)
+    A, B = linearize(arm)
+    np.testing.assert_array_equal(sys.A, A)
+    np.testing.assert_array_equal(sys.B, B)
+    assert sys.state_labels == list(arm.state_names)
+    assert sys.input_labels == list(arm.input_names)
+    sc = linearize(ca, time="continuous", as_statespace=True)
+    assert sc.dt == 0 and control.isctime(sc, strict=True)
+
+
+def test_terminal_functions_accept_a_statespace(arm, ca):
+    from lbnmpc.terminal import closed_loop, unstabilizable_modes
+
+    sys = linearize(arm, as_statespace=True)
+    A, B = linearize(arm)
+    K = lqr_gain(A, B, Q_ARM, R_ARM)
+    np.testing.assert_array_equal(lqr_gain(sys, Q_ARM, R_ARM), K)
+    np.testing.assert_array_equal(lqr_gain(sys, Q=Q_ARM, R=R_ARM), K)
+    np.testing.assert_array_equal(closed_loop(sys, K), A + B @ K)
+    P = terminal_penalty(A, B, K, Q_ARM, R_ARM, tau=1.0)
+    np.testing.assert_array_equal(terminal_penalty(sys, K, Q_ARM, R_ARM, tau=1.0), P)
+    assert lyapunov_residual(sys, K, Q_ARM, R_ARM, P, tau=1.0) < 1e-8
+    assert unstabilizable_modes(sys) == []
+    res = lmi_terminal(sys, Q_ARM, R_ARM, arm.X, arm.U, tau=1.0)
+    np.testing.assert_allclose(res.K, lmi_terminal(A, B, Q_ARM, R_ARM, arm.X, arm.U,
+                                                   tau=1.0).K)
+    # the time base comes from dt: continuous for dt = 0
+    sc = linearize(ca, time="continuous", as_statespace=True)
+    Ac, Bc = linearize(ca, time="continuous")
+    np.testing.assert_allclose(lqr_gain(sc, np.eye(2), np.eye(1)),
+                               lqr_gain(Ac, Bc, np.eye(2), np.eye(1), time="continuous"))
+
+
+def test_statespace_dt_contradicting_time_is_an_error(arm, ca):
+    sys = linearize(arm, as_statespace=True)
+    with pytest.raises(ValueError, match=r"time='continuous' contradicts.*dt = 0\.01"):
+        lqr_gain(sys, Q_ARM, R_ARM, time="continuous")
+    sc = linearize(ca, time="continuous", as_statespace=True)
+    with pytest.raises(ValueError, match=r"time='discrete' contradicts.*dt = 0"):
+        lqr_gain(sc, np.eye(2), np.eye(1), time="discrete")
+    with pytest.raises(ValueError, match="discrete-time design"):
+        lmi_terminal(sc, np.eye(2), np.eye(1), ca.X, ca.U)
+    with pytest.raises(TypeError, match="one positional argument too many"):
+        terminal_penalty(sys, np.zeros((2, 4)), Q_ARM, R_ARM, 1.0)
+
+
+# ------------------------------------------------------------------ issue 13: error messages
+def test_x_e_outside_the_tightened_set_names_it_the_state_bound_offset_and_knobs(arm):
+    from lbnmpc.design import design
+    from lbnmpc.terminal import OutsideConstraintError
+
+    W = Box.symmetric([0, 0, 0.002, 0.01])
+    X = Box(np.array([-np.pi / 2] * 2 + [-0.5, -0.5]), np.array([np.pi / 2] * 2 + [0.5, 0.001]))
+    with pytest.raises(OutsideConstraintError) as info:
+        design(arm.replace(X=X), Q_ARM, R_ARM, 5, W=W, remainder=False, verify=False)
+    msg = str(info.value)
+    assert "outside the tightened set X ⊖ C_5" in msg
+    assert "state q2_dot" in msg and "H[" not in msg and "facet 7" not in msg
+    assert "the original bound X says q2_dot <= 0.001" in msg
+    assert "the tube takes 0.0376989 off it" in msg
+    for knob in ("horizon N", "W_region_x", "Q_tube / R_tube", "theta_box"):
+        assert knob in msg
+    assert info.value.set == "X" and info.value.margin < 0
+    # the same for an input: U ⊖ K_tube C_N, the input by name
+    U = Box(-5 * np.ones(2), np.array([5.0, 1e-3]))
+    with pytest.raises(OutsideConstraintError,
+                       match=r"u_e lies outside the tightened set U ⊖ K_tube C_5 .* input "
+                             r"tau2: the original bound U says tau2 <= 0\.001"):
+        design(arm.replace(U=U), Q_ARM, R_ARM, 5, W=W, remainder=False, verify=False)
+
+
+def test_facets_of_a_tightened_box_are_named_by_state(arm, arm_lqr):
+    # a tightened box is an HPolytope with the box's rows: named "q1 <= ...", not "H[0]·x"
+    X = arm.X.to_hpolytope()
+    _, _, per = constraint_level(arm_lqr.P, arm_lqr.K, X, None, state_names=arm.state_names)
+    assert per[0][0] == f"X: facet 0 (q1 <= {np.pi / 2:.6g})"
+    assert per[4][0] == f"X: facet 4 (q1 >= {-np.pi / 2:.6g})"

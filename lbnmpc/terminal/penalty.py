@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import control
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_weight
-from .linearization import Time, check_time
+from .linearization import Time, require, unpack_system
 from .lqr import closed_loop
+from .options import default_tau
 
 
 def kappa_range(A_K: ArrayLike) -> float:
@@ -16,9 +18,11 @@ def kappa_range(A_K: ArrayLike) -> float:
     return float(-np.max(np.linalg.eigvals(np.asarray(A_K, float)).real))
 
 
-def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                     tau: float = 1e-6, kappa: float | None = None,
-                     time: Time = "discrete") -> NDArray[np.float64]:
+def terminal_penalty(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
+                     K: ArrayLike | None = None, Q: ArrayLike | None = None,
+                     R: ArrayLike | None = None, tau: float | None = None,
+                     kappa: float | None = None, time: Time | None = None
+                     ) -> NDArray[np.float64]:
     """Terminal weight P from the closed-loop Lyapunov equation.
 
     Discrete time, eq. (8) with ``A* = A + B K`` and ``Q* = Q + K'RK``::
@@ -32,21 +36,27 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
     Parameters
     ----------
     A, B, K : array_like
-        Linearization and gain (``u = u_e + K (x − x_e)``).
+        Linearization and terminal gain (sign convention of :mod:`lbnmpc.terminal`:
+        ``u = u_e + K (x − x_e)``). A ``control.StateSpace`` may replace ``A, B``:
+        ``terminal_penalty(sys, K, Q, R, tau=...)``.
     Q, R : array_like
         Stage weights (Q PSD, R PD).
-    tau : float
+    tau : float, optional
         Discrete time only: the strictness margin of eq. (8); must be > 0 so that the
-        nonlinear decrease condition has room near x_e.
+        nonlinear decrease condition has room near x_e. Default
+        :func:`~lbnmpc.terminal.default_tau` ``(Q)``.
     kappa : float
         Continuous time only (required there): the decay margin of Chen–Allgöwer.
-    time : {"discrete", "continuous"}
+    time : {"discrete", "continuous"}, optional
+        Default: from the StateSpace's ``dt`` (an error when they contradict), else
+        discrete.
 
     Returns
     -------
     P : ndarray, symmetric positive definite
     """
-    check_time(time)
+    A, B, (K, Q, R), time = unpack_system(A, B, (K, Q, R), time, ("K", "Q", "R"))
+    require((B, K, Q, R), ("B", "K", "Q", "R"))
     A_K = closed_loop(A, B, K)
     n, m = np.shape(B)
     K = np.asarray(K, float)
@@ -55,6 +65,7 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
     Qs = Q + K.T @ R @ K
     eig = np.linalg.eigvals(A_K)
     if time == "discrete":
+        tau = default_tau(Q) if tau is None else tau
         if not np.isfinite(tau) or tau <= 0:
             raise ValueError(f"tau must be finite and > 0 in eq. (8) (it makes the decrease "
                              f"strict so the nonlinear remainder has room), got {tau!r}")
@@ -88,16 +99,27 @@ def terminal_penalty(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: 
     return P
 
 
-def lyapunov_residual(A: ArrayLike, B: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                      P: ArrayLike, tau: float = 1e-6, kappa: float | None = None,
-                      time: Time = "discrete") -> float:
-    """Max-abs residual of eq. (8) (or its continuous analogue), relative to ``max |P|``."""
+def lyapunov_residual(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
+                      K: ArrayLike | None = None, Q: ArrayLike | None = None,
+                      R: ArrayLike | None = None, P: ArrayLike | None = None,
+                      tau: float | None = None, kappa: float | None = None,
+                      time: Time | None = None) -> float:
+    """Max-abs residual of eq. (8) (or its continuous analogue), relative to ``max |P|``.
+
+    Arguments as in :func:`terminal_penalty` (a ``control.StateSpace`` may replace
+    ``A, B``); ``tau`` defaults to :func:`~lbnmpc.terminal.default_tau` ``(Q)``.
+    """
+    A, B, (K, Q, R, P), time = unpack_system(A, B, (K, Q, R, P), time,
+                                             ("K", "Q", "R", "P"))
+    require((B, K, Q, R, P), ("B", "K", "Q", "R", "P"))
     A_K = closed_loop(A, B, K)
     n, m = np.shape(B)
     K = np.asarray(K, float)
     P = np.asarray(P, float)
-    Qs = as_weight(Q, "Q", n, definite=False) + K.T @ as_weight(R, "R", m, definite=True) @ K
+    Qw = as_weight(Q, "Q", n, definite=False)
+    Qs = Qw + K.T @ as_weight(R, "R", m, definite=True) @ K
     if time == "discrete":
+        tau = default_tau(Qw) if tau is None else tau
         res = A_K.T @ P @ A_K - P + Qs + tau * np.eye(n)
     else:
         Ak = A_K + (kappa or 0.0) * np.eye(n)
