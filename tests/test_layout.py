@@ -55,7 +55,6 @@ UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version"})
 #: this list must shrink to nothing, and the xfail below goes away with it.
 KNOWN_PRIVATE = frozenset({
     ("lbnmpc.mpc.controller", "_Buffered"),
-    ("lbnmpc.terminal.terminal_set", "_IPOPT_OPTS"),
 })
 
 

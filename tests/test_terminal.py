@@ -477,7 +477,9 @@ def test_x_e_outside_the_tightened_set_names_it_the_state_bound_offset_and_knobs
     W = Box.symmetric([0, 0, 0.002, 0.01])
     X = Box(np.array([-np.pi / 2] * 2 + [-0.5, -0.5]), np.array([np.pi / 2] * 2 + [0.5, 0.001]))
     with pytest.raises(OutsideConstraintError) as info:
-        design(arm.replace(X=X), Q_ARM, R_ARM, 5, W=W, remainder=False, verify=False)
+        # the tube weights of the spec (the scale-aware default would take another offset)
+        design(arm.replace(X=X), Q_ARM, R_ARM, 5, W=W, remainder=False, verify=False,
+               Q_tube=np.eye(4), R_tube=10 * np.eye(2))
     msg = str(info.value)
     assert "outside the tightened set X ⊖ C_5" in msg
     assert "state q2_dot" in msg and "H[" not in msg and "facet 7" not in msg
