@@ -493,7 +493,8 @@ def test_x_e_outside_the_tightened_set_names_it_the_state_bound_offset_and_knobs
     with pytest.raises(OutsideConstraintError,
                        match=r"u_e lies outside the tightened set U ⊖ K_tube C_5 .* input "
                              r"tau2: the original bound U says tau2 <= 0\.001"):
-        design(arm.replace(U=U), Q_ARM, R_ARM, 5, W=W, remainder=False, verify=False)
+        design(arm.replace(U=U), Q_ARM, R_ARM, 5, W=W, remainder=False, verify=False,
+               Q_tube=np.eye(4), R_tube=10 * np.eye(2))
 
 
 def test_facets_of_a_tightened_box_are_named_by_state(arm, arm_lqr):
