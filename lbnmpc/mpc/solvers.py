@@ -125,12 +125,13 @@ def _stages(built: BuiltNLP) -> dict[str, Any]:
             "nu": list(built.stage_nu) + [0], "ng": list(built.stage_ng)}
 
 
-def _hpipm_options(built: BuiltNLP) -> dict[str, Any]:
+def _hpipm_options(built: BuiltNLP, manual_structure: bool = True) -> dict[str, Any]:
     # Infinite bounds become ±inf in hpipm's box/general constraints; the default
     # replacement (1e8) makes the interior-point iterations stall near the 1e-8
     # tolerances. 1e4 is far outside every physical bound here (states, inputs O(1),
     # slacks O(10)), and every bound row that large is inactive.
-    return {**_stages(built), "inf": 1e4, "error_on_fail": False,
+    stages = _stages(built) if manual_structure else {}
+    return {**stages, "inf": 1e4, "error_on_fail": False,
             "hpipm": {"mode": "robust", "iter_max": 50, "res_g_max": 1e-8, "res_b_max": 1e-10,
                       "res_d_max": 1e-10, "res_m_max": 1e-10}}
 
@@ -138,6 +139,11 @@ def _hpipm_options(built: BuiltNLP) -> dict[str, Any]:
 def _qp_choice(built: BuiltNLP, qp: str, dense: bool = False) -> tuple[str, dict[str, Any]]:
     if qp == "hpipm" and not dense:
         return "hpipm", _hpipm_options(built)
+    if qp == "piqp":
+        # Sparse proximal interior point (sparse LDLᵀ: linear in N on the banded KKT
+        # system). Tolerances well below the SQP's, so that its steps do not limit it.
+        return "piqp", {"error_on_fail": False,
+                        "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-12, "verbose": False}}
     if qp == "qpoases":
         return "qpoases", {"printLevel": "none", "error_on_fail": False}
     if qp == "qrqp":
@@ -174,6 +180,18 @@ class _Buffered:
         """Read input ``i`` from ``array`` (e.g. another function's output buffer)."""
         self.arg[i] = array
         self.buf.set_arg(i, memoryview(array))
+
+    def rebind(self) -> None:
+        """Point the buffer at the arrays again (a few µs).
+
+        CasADi 3.8's hpipm plugin called through a buffer writes its outputs only on the
+        first call (later calls leave ``res`` untouched, so an SQP would repeat its first
+        step); re-setting the pointers before each call makes it write them.
+        """
+        for i, x in enumerate(self.arg):
+            self.buf.set_arg(i, memoryview(x))
+        for i, x in enumerate(self.res):
+            self.buf.set_res(i, memoryview(x))
 
     def __call__(self) -> None:
         self._call()
@@ -221,6 +239,107 @@ class _Fatrop(_FullNLP):
         st["return_status"] = ("Solve_Succeeded" if st.get("success") else
                                f"fatrop_return_flag_{flag}")
         return st
+
+
+class _SparseSQP:
+    """Gauss–Newton SQP on the full multiple-shooting NLP, one sparse QP per iteration.
+
+    Our own loop (``sqpmethod``'s per-call overhead is several times the QP here): one
+    buffered SX function gives the Gauss–Newton Hessian, the objective gradient, the
+    sparse constraint Jacobian, ``g`` and the Lagrangian gradient; the QP solver reads
+    them straight from its output buffers. Full steps from the warm start; converged when
+    the bound/row violation is at most ``tol_pr`` and the Lagrangian gradient at most
+    ``tol_du`` (``sqpmethod``'s test, same tolerances).
+
+    With ``qp="hpipm"`` the QP solver is HPIPM (Riccati-based interior point: cost linear
+    in N, cubic in the stage size) with CasADi's *automatic* detection of the stage
+    structure. Passing the structure by hand (``N, nx, nu, ng``) made every LBNMPC QP
+    hit hpipm's iteration limit (and gave a wrong step on the nominal one: the plugin
+    expects ``−I`` on ``x_{k+1}`` in the gap rows, the builder writes ``+I``), which is
+    why the former ``sqpmethod`` + hpipm took 5.7 ms on the manipulator's LBNMPC.
+    """
+
+    def __init__(self, built: BuiltNLP, qp: str, fopts: dict[str, Any], tol_pr: float = 1e-8,
+                 tol_du: float = 1e-6, max_iter: int = 50) -> None:
+        assert built.hess_gn is not None
+        nlp = built.nlp
+        w, p = nlp["x"], nlp["p"]
+        self.n_w, self.n_p, self.n_g = built.n_w, built.n_p, int(nlp["g"].shape[0])
+        lam_g = ca.MX.sym("lam_g", self.n_g)
+        H = built.hess_gn(w, p, 1.0, lam_g)
+        J = ca.jacobian(nlp["g"], w)
+        gf = ca.gradient(nlp["f"], w)
+        self.lin = _Buffered(_sx(ca.Function("ssqp_lin", [w, p, lam_g], [
+            H, gf, J, nlp["g"], nlp["f"], gf + ca.mtimes(J.T, lam_g)]), fopts))
+        if qp == "hpipm":
+            plugin, qopts = "hpipm", _hpipm_options(built, manual_structure=False)
+        else:
+            plugin, qopts = _qp_choice(built, qp)
+        fn = self.lin.fn
+        self.qp = _Buffered(ca.conic("ssqp_qp", plugin, {"h": fn.sparsity_out(0),
+                                                       "a": fn.sparsity_out(2)}, qopts))
+        q_in = self.qp.i_in
+        for name, i in (("h", 0), ("g", 1), ("a", 2)):
+            self.qp.link_arg(q_in[name], self.lin.res[i])
+        self.qp.arg[q_in["x0"]][:] = 0.0  # QP steps start at 0; nothing else writes it
+        self.tol_pr, self.tol_du, self.max_iter = float(tol_pr), float(tol_du), int(max_iter)
+        self.cold: Any = None
+        self._stats: dict[str, Any] = {}
+
+    def __call__(self, **args: Any) -> dict[str, Any]:
+        if self.cold is not None and (args.get("lam_g0") is None or args.get("lam_x0") is None):
+            # Cold start, as for the condensed SQP: IPOPT's globalization gets the first
+            # solution, full Gauss–Newton steps take it from there.
+            sol = self.cold(**args)
+            self._stats = self.cold.stats()
+            return sol
+        n_w, n_g = self.n_w, self.n_g
+        w = _vec(args["x0"], n_w).copy()
+        p = _vec(args["p"], self.n_p)
+        lbx, ubx = _vec(args["lbx"], n_w), _vec(args["ubx"], n_w)
+        lbg, ubg = _vec(args["lbg"], n_g), _vec(args["ubg"], n_g)
+        lg, lx = args.get("lam_g0"), args.get("lam_x0")
+        lam_g = np.zeros(n_g) if lg is None else _vec(lg, n_g).copy()
+        lam_x = np.zeros(n_w) if lx is None else _vec(lx, n_w).copy()
+        la, r = self.lin.arg, self.lin.res
+        q, qi, qr, qo = self.qp.arg, self.qp.i_in, self.qp.res, self.qp.i_out
+        it, status, qp_status = 0, "Maximum_Iterations_Exceeded", ""
+        pr = du = np.inf
+        while True:
+            la[0][:], la[1][:], la[2][:] = w, p, lam_g
+            self.lin()
+            g = r[3]
+            pr = max(np.max(lbg - g, initial=0.0), np.max(g - ubg, initial=0.0),
+                     np.max(lbx - w, initial=0.0), np.max(w - ubx, initial=0.0))
+            du = float(np.max(np.abs(r[5] + lam_x), initial=0.0))
+            if pr <= self.tol_pr and du <= self.tol_du:
+                status = "Solve_Succeeded"
+                break
+            if it >= self.max_iter:
+                break
+            q[qi["lba"]][:] = lbg - g
+            q[qi["uba"]][:] = ubg - g
+            q[qi["lbx"]][:] = lbx - w
+            q[qi["ubx"]][:] = ubx - w
+            q[qi["lam_x0"]][:] = lam_x
+            q[qi["lam_a0"]][:] = lam_g
+            self.qp.rebind()  # see _Buffered.rebind: hpipm keeps stale output pointers
+            self.qp()
+            it += 1
+            st = self.qp.buf.stats()
+            if not st.get("success", False):
+                qp_status = str(st.get("return_status"))
+                status = f"QP_Failed ({qp_status})"
+                break
+            w += qr[qo["x"]]
+            lam_g[:] = qr[qo["lam_a"]]
+            lam_x[:] = qr[qo["lam_x"]]
+        self._stats = {"return_status": status, "iter_count": it, "success":
+                       status == "Solve_Succeeded", "pr_inf": pr, "du_inf": du}
+        return {"x": w, "f": float(r[4][0]), "g": g.copy(), "lam_g": lam_g, "lam_x": lam_x}
+
+    def stats(self) -> dict[str, Any]:
+        return self._stats
 
 
 class _Condensed:
@@ -630,6 +749,12 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
                                 max_iter=rti_max_iter, step_tol=rti_step_tol)
             return SolverChoice(name, rti, ok + (RTI_STATUS,), single_iteration=True)
         return SolverChoice(name, full, ok)
+    if name == "sqp-hpipm":
+        sparse = _SparseSQP(built, qp, _jit_options(jit), tol_pr=opts["tol_pr"],
+                            tol_du=opts["tol_du"], max_iter=opts["max_iter"])
+        if cold_start == "ipopt":
+            sparse.cold = make_solver(built, "ipopt").function
+        return SolverChoice(name, sparse, ok)
     if name == "sqp-exact":
         opts["convexify_strategy"] = "regularize"
         opts["max_iter_ls"] = 3
