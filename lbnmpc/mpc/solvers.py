@@ -91,8 +91,15 @@ from numpy.typing import NDArray
 from .builder import BuiltNLP
 
 #: Solver names accepted by :class:`~lbnmpc.mpc.LBNMPC`.
-SOLVERS: tuple[str, ...] = ("ipopt", "sqp", "sqp-qrqp", "sqp-ms", "sqp-hpipm", "sqp-exact",
+SOLVERS: tuple[str, ...] = ("auto", "ipopt", "sqp", "sqp-qrqp", "sqp-ms", "sqp-hpipm", "sqp-exact",
                             "fatrop", "rti", "rti-qrqp", "sqp-codegen")
+
+#: ``solver="auto"`` takes the condensed dense SQP (``"sqp"``) while
+#: ``nx · N · nu`` is at most this, else the sparse SQP with HPIPM (``"sqp-hpipm"``).
+#: Condensing costs about ``N² nu (nx · N · nu)`` (dense state rows, dense Hessian built
+#: in SX), the Riccati QP about ``N (2 nx + nu)³``; ``benchmarks/bench_scale.py`` measures
+#: where they cross (see :func:`auto_solver`).
+AUTO_DENSE_MAX = 400
 
 #: Status reported by a real-time iteration whose QP was solved.
 RTI_STATUS = "RTI_QP_Solved"
@@ -679,6 +686,20 @@ def _jit_options(jit: bool) -> dict[str, Any]:
             "jit_options": {"flags": ["-O2"], "verbose": False}}
 
 
+def auto_solver(built: BuiltNLP) -> str:
+    """The back-end ``solver="auto"`` picks for ``built``: ``"sqp"`` or ``"sqp-hpipm"``.
+
+    ``"sqp"`` (condensed, dense qpOASES QPs) while ``nx · N · nu <= AUTO_DENSE_MAX``,
+    where ``nx`` is the plant's state dimension (the stage-0 state), ``N`` the horizon
+    and ``nu`` the plant's input count (inputs without slacks); ``"sqp-hpipm"`` (sparse,
+    Riccati) above.
+    """
+    N = len(built.stage_nu)
+    nx = int(built.stage_nx[0]) if built.stage_nx else 0
+    nu = int(built.idx_u.shape[1]) if built.idx_u.ndim == 2 else 0
+    return "sqp" if nx * N * nu <= AUTO_DENSE_MAX else "sqp-hpipm"
+
+
 def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | None = None,
                 jit: bool = False) -> SolverChoice:
     """Build the named solver for ``built``.
@@ -696,6 +717,8 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     """
     if name not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
+    if name == "auto":
+        name = auto_solver(built)
     options = dict(options or {})
     base: dict[str, Any] = {"print_time": False, "error_on_fail": False, "expand": True}
     base.update(_jit_options(jit))
