@@ -96,7 +96,10 @@ def fit_exponent(x: list[float], y: list[float]) -> float | None:
 
 def run_case(nx: int, N: int, solvers: tuple[str, ...], steps: int, repeats: int,
              dense_max_nx: int) -> dict:
-    plant, d, wall = make_case(nx, N)
+    try:
+        plant, d, wall = make_case(nx, N)
+    except ValueError as exc:  # e.g. RemainderDivergenceError: no sound tube this long
+        return {"nx": nx, "N": N, "design_error": f"{type(exc).__name__}: {exc}"[:300]}
     stages = {k: float(v) for k, v in d.diagnostics["seconds"].items()}
     ctrls: dict[str, LBNMPC] = {}
     build: dict[str, float] = {}
@@ -251,17 +254,23 @@ def main(argv: list[str] | None = None) -> dict:
     solvers = tuple(a.solvers.split(","))
     load_start = os.getloadavg()
     t_all = time.perf_counter()
-    results = []
+    results: list[dict] = []
+    failed: list[dict] = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # guarantee-loss warnings are in the statuses
         for nx, N in cases:
             r = run_case(nx, N, solvers, a.steps, a.repeats, a.dense_max_nx)
+            if "design_error" in r:
+                print(f"[bench_scale] nx={nx} N={N}: design failed: {r['design_error']}")
+                failed.append(r)
+                continue
             results.append(r)
             print(f"[bench_scale] nx={nx} N={N}: design {r['design_s']:.2f} s, " + ", ".join(
                 f"{s} {e['step_median_ms']:.2f} ms" for s, e in r["solvers"].items()),
                 flush=True)
     out = {"benchmark": "bench_scale", "steps": a.steps, "repeats": a.repeats,
-           "solvers": list(solvers), "cases": results, "exponents": exponents(results),
+           "solvers": list(solvers), "cases": results, "design_failures": failed,
+           "exponents": exponents(results),
            "machine": {"nproc": os.cpu_count(), "platform": platform.platform(),
                        "python": platform.python_version(), "casadi": ca.__version__,
                        "load_start": load_start, "load_end": os.getloadavg(),

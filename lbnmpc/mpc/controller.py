@@ -18,7 +18,7 @@ from ..reference import Reference
 from ..tubes import HPolytope, as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
-from .solvers import SolverChoice, _Buffered, make_solver
+from .solvers import Buffered, SolverChoice, make_solver
 
 #: Weight of the recovery problem's terminal slack relative to its state slacks: the
 #: state constraints get priority over reaching Ω. With equal weights the solver trades
@@ -103,8 +103,11 @@ class LBNMPC:
     variant : {"lbnmpc", "nmpc", "ampc"}
         See :class:`~lbnmpc.mpc.problem.OCPSpec`.
     solver : str
-        One of :data:`lbnmpc.mpc.SOLVERS` ("ipopt" robust default, "sqp" converged
-        Gauss–Newton SQP, "rti" real-time iteration, ...); see
+        One of :data:`lbnmpc.mpc.SOLVERS`: "auto" (default: the condensed "sqp" on
+        small problems, the sparse "sqp-hpipm" on large ones, see
+        :func:`~lbnmpc.mpc.solvers.auto_solver`), "ipopt" (interior point), "sqp"
+        converged Gauss–Newton SQP, "rti" real-time iteration, ...; the experimental
+        ones (:data:`~lbnmpc.mpc.solvers.EXPERIMENTAL`) warn when built. See
         :func:`~lbnmpc.mpc.solvers.make_solver`.
     reference : Reference, optional
         ``x_r(k)``, ``u_r(k)``; defaults to the equilibrium.
@@ -152,7 +155,7 @@ class LBNMPC:
     """
 
     def __init__(self, design: Any, estimator: Estimator | None = None,
-                 variant: str = "lbnmpc", solver: str = "ipopt", *,
+                 variant: str = "lbnmpc", solver: str = "auto", *,
                  reference: Reference | None = None, tightened: bool | None = None,
                  soft: bool | str = False, penalty: float = 1e3, input_cost: str = "deviation",
                  terminal: bool = True, learning: bool = True,
@@ -201,7 +204,7 @@ class LBNMPC:
         self._build_helpers()
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
         self._need = (None if self.built.need_fn is None
-                      else _Buffered(self.built.need_fn.expand()))
+                      else Buffered(self.built.need_fn.expand()))
         with _quiet_c_stdout():  # qpOASES prints its licence banner from C++
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
                                                     jit=jit)
@@ -210,8 +213,8 @@ class LBNMPC:
         self._solved_once = False
         # Built on first need: the NLP's constraint function (to check Lemma 1's
         # candidate) and the recovery problem with its solver.
-        self._g_buf: _Buffered | None = None
-        self._recovery: tuple[BuiltNLP, SolverChoice, _Buffered] | None = None
+        self._g_buf: Buffered | None = None
+        self._recovery: tuple[BuiltNLP, SolverChoice, Buffered] | None = None
         self._recovery_solved_once = False
         self.reset()
 
@@ -297,9 +300,9 @@ class LBNMPC:
         # Lemma 1's candidate and both rollouts of it in one buffered call.
         Uc = ca.horzcat(*cols)
         rn, rl = roll(x, Uc, th)
-        self._guess_buf = _Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th],
+        self._guess_buf = Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th],
                                                 [Uc, rn, rl]).expand())
-        self._roll_buf = _Buffered(roll)
+        self._roll_buf = Buffered(roll)
 
     def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
         rb = self._roll_buf
@@ -368,7 +371,7 @@ class LBNMPC:
         b = self.built
         if self._g_buf is None:
             nlp = b.nlp
-            self._g_buf = _Buffered(_expanded_function("g", [nlp["x"], nlp["p"]], [nlp["g"]]))
+            self._g_buf = Buffered(_expanded_function("g", [nlp["x"], nlp["p"]], [nlp["g"]]))
         w = w0.copy()
         w[b.idx_s_state] = 0.0
         if b.idx_carry is not None:
@@ -379,7 +382,7 @@ class LBNMPC:
         gb()
         return self._violation(w, gb.res[0])
 
-    def _recovery_parts(self) -> tuple[BuiltNLP, SolverChoice, _Buffered]:
+    def _recovery_parts(self) -> tuple[BuiltNLP, SolverChoice, Buffered]:
         """The recovery NLP, its IPOPT solver and its slack-need function, built once.
 
         The main OCP with ``soft="all"`` (state rows and terminal constraint softened by
@@ -397,7 +400,7 @@ class LBNMPC:
             opts = {"ipopt": {"max_iter": 500}}
             with _quiet_c_stdout():
                 solver = make_solver(built, "ipopt", opts)
-            self._recovery = (built, solver, _Buffered(built.need_fn.expand()))
+            self._recovery = (built, solver, Buffered(built.need_fn.expand()))
         return self._recovery
 
     def _solve_recovery(self, x: NDArray, U0: NDArray, Xn0: NDArray, Xl0: NDArray,
@@ -614,7 +617,7 @@ def _expanded_function(name: str, inputs: list, outputs: list) -> Any:
     return ca.Function(name, inputs, outputs).expand()
 
 
-def _fill_guess(b: BuiltNLP, need: _Buffered | None, x: NDArray, U: NDArray, Xn: NDArray,
+def _fill_guess(b: BuiltNLP, need: Buffered | None, x: NDArray, U: NDArray, Xn: NDArray,
                 Xl: NDArray, par: NDArray) -> NDArray:
     """The decision vector of ``b`` for the inputs ``U`` and their rollouts ``Xn``, ``Xl``.
 

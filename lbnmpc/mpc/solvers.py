@@ -16,8 +16,14 @@ and ``iter_count``. All of them
 
 Names
 -----
+Kept (robust on the test problems: IPOPT's solution, no fallbacks on the manipulator's
+soft-terminal LBNMPC run):
+
+``"auto"`` (the controller's default)
+    ``"sqp"`` while ``nx · N · nu <= AUTO_DENSE_MAX``, else ``"sqp-hpipm"``
+    (:func:`auto_solver`; the crossover is measured by ``benchmarks/bench_scale.py``).
 ``"ipopt"``
-    Interior point, exact Hessian (robust default).
+    Interior point, exact Hessian (robust reference).
 ``"sqp"``
     Gauss–Newton SQP (CasADi ``sqpmethod``, full steps) on the *condensed* NLP: the
     states are simulated from the inputs (builder's ``w_of_z``), leaving the N·nu
@@ -26,23 +32,13 @@ Names
     ``H_GN`` of :func:`~lbnmpc.mpc.builder._gauss_newton_hessian`. Iterated to
     convergence (``tol_pr`` 1e-8; ``tol_du`` 1e-6 on the scaled objective, whose slack
     penalty puts gradients at O(1e3)); same minimizer as the full NLP.
-``"sqp-qrqp"``
-    The same with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops most of
-    its cycling on the dense QPs). Slower than qpOASES here and less robust: qrqp still
-    hits its iteration limit on some dense QPs (reported; the controller falls back).
-``"sqp-ms"``, ``"sqp-hpipm"``
-    ``sqpmethod`` on the full multiple-shooting NLP with ``qrqp``, or with ``hpipm`` (the
-    Riccati interior-point QP solver) on the stage structure of the NLP (``N``, ``nx``,
-    ``nu``, ``ng`` from :class:`~lbnmpc.mpc.builder.BuiltNLP`).
-``"sqp-exact"``
-    ``sqpmethod`` + ``qrqp`` with the exact (regularized) Hessian. Diagnostic only: on
-    the manipulator the exact Hessian is strongly indefinite (multiplier × dynamics
-    curvature) and it does not converge.
-``"fatrop"``
-    The structure-exploiting interior-point NLP solver (exact Hessian) on the stage
-    structure. Converges on the nominal NMPC; on the soft-terminal LBNMPC it stalls
-    under heavy inertia regularization near the step where the slack reaches zero, and
-    the controller falls back (reported).
+``"sqp-hpipm"``
+    Gauss–Newton SQP on the full multiple-shooting NLP, our own loop (:class:`_SparseSQP`:
+    one buffered SX linearization and one buffered QP per iteration, full steps, the
+    tolerances of ``"sqp"``), the QPs solved by HPIPM (Riccati interior point: linear in
+    N) with CasADi's automatic detection of the stage structure. Its cost grows with
+    the stage size, not with the dense condensed rows, so it wins on large problems.
+    Cold starts as ``"sqp"``.
 ``"rti"``
     Real-time iteration on the condensed NLP: one Gauss–Newton QP (``qpOASES``) from
     the shifted previous solution; another one (up to ``rti_max_iter`` = 3) only while
@@ -52,6 +48,25 @@ Names
     while an input moves more than that. The first call, and any call without
     multipliers (after a fallback), is solved to convergence by IPOPT (RTI
     initialization), as the cold starts of ``"sqp"`` are.
+
+Experimental (:data:`EXPERIMENTAL`; an :class:`ExperimentalSolverWarning` when built):
+
+``"sqp-qrqp"``
+    The same with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops most of
+    its cycling on the dense QPs). Slower than qpOASES here and less robust: qrqp still
+    hits its iteration limit on some dense QPs (reported; the controller falls back).
+``"sqp-ms"``
+    ``sqpmethod`` on the full multiple-shooting NLP with the sparse ``qrqp`` (it cycles
+    on some QPs with O(1e3) multipliers).
+``"sqp-exact"``
+    ``sqpmethod`` + ``qrqp`` with the exact (regularized) Hessian. Diagnostic only: on
+    the manipulator the exact Hessian is strongly indefinite (multiplier × dynamics
+    curvature) and it does not converge.
+``"fatrop"``
+    The structure-exploiting interior-point NLP solver (exact Hessian) on the stage
+    structure. Converges on the nominal NMPC; on the soft-terminal LBNMPC it stalls
+    under heavy inertia regularization near the step where the slack reaches zero, and
+    the controller falls back (reported).
 ``"rti-qrqp"``
     The same with ``qrqp`` (same caveat: occasional QP failures, reported as fallbacks).
 ``"sqp-codegen"``
@@ -66,7 +81,12 @@ linearization, result map) through the same cache; for the others it sets CasADi
 ``jit`` options (recompiled at every build).
 
 Known traps (issue 6): osqp is not offered (its ADMM accuracy, ~1e-4, is too low for
-the SQP to converge); the nominal trajectory and the slacks carry no curvature, so the
+the SQP to converge); hpipm gets no manual stage structure (``N, nx, nu, ng``: with it
+every LBNMPC QP hit hpipm's iteration limit and the nominal one got a wrong step — the
+plugin wants ``−I`` on ``x_{k+1}``, the builder writes ``+I``; this made the former
+``sqpmethod`` + hpipm 30× slower on the LBNMPC than on the NMPC); buffered hpipm calls
+need their pointers re-set (:meth:`Buffered.rebind`); the nominal trajectory and the
+slacks carry no curvature, so the
 Gauss–Newton Hessian gets a 1e-8 diagonal there; the gap rows are ``x_{k+1} − F`` in
 stage order so that ``fatrop``/``hpipm`` see the OCP structure; ``qrqp`` cycles between
 "dropped/enforced for regularity" on its default 1e-8 dual tolerance when the
@@ -80,6 +100,7 @@ import hashlib
 import os
 import subprocess
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -93,6 +114,17 @@ from .builder import BuiltNLP
 #: Solver names accepted by :class:`~lbnmpc.mpc.LBNMPC`.
 SOLVERS: tuple[str, ...] = ("auto", "ipopt", "sqp", "sqp-qrqp", "sqp-ms", "sqp-hpipm", "sqp-exact",
                             "fatrop", "rti", "rti-qrqp", "sqp-codegen")
+
+#: Back-ends that are not robust on the test problems (fallbacks on the manipulator's
+#: soft-terminal LBNMPC run, or no convergence): kept for comparison and diagnosis, they
+#: emit an :class:`ExperimentalSolverWarning` when built.
+EXPERIMENTAL: tuple[str, ...] = ("sqp-qrqp", "sqp-ms", "sqp-exact", "fatrop", "rti-qrqp",
+                                 "sqp-codegen")
+
+
+class ExperimentalSolverWarning(UserWarning):
+    """A back-end of :data:`EXPERIMENTAL` was built: it may fall back on some steps."""
+
 
 #: ``solver="auto"`` takes the condensed dense SQP (``"sqp"``) while
 #: ``nx · N · nu`` is at most this, else the sparse SQP with HPIPM (``"sqp-hpipm"``).
@@ -163,12 +195,20 @@ def _qp_choice(built: BuiltNLP, qp: str, dense: bool = False) -> tuple[str, dict
     raise ValueError(f"unknown QP solver {qp!r}")
 
 
-class _Buffered:
+class Buffered:
     """A CasADi Function called through its buffer interface.
 
     Inputs and outputs live in preallocated numpy arrays (the nonzeros of each
     argument); a call costs about a microsecond, where ``Function.__call__`` converts
-    every numpy argument to a DM (20–50 µs each — more than the arithmetic here).
+    every numpy argument to a DM (20–50 µs each — more than the arithmetic here). Public
+    because the controller uses it for its own helper functions (rollouts, Lemma 1's
+    candidate, the constraint check).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        The function; ``arg[i]`` / ``res[i]`` hold the nonzeros of its input / output i,
+        ``i_in`` / ``i_out`` map their names to indices.
     """
 
     def __init__(self, fn: ca.Function) -> None:
@@ -201,9 +241,11 @@ class _Buffered:
             self.buf.set_res(i, memoryview(x))
 
     def __call__(self) -> None:
+        """Evaluate: read ``arg``, write ``res``."""
         self._call()
 
     def stats(self) -> dict[str, Any]:
+        """The statistics of the last call (solvers: ``return_status``, ...)."""
         return dict(self.buf.stats())
 
 
@@ -215,7 +257,7 @@ class _FullNLP:
     """A buffered ``nlpsol`` on the full (multiple-shooting) NLP."""
 
     def __init__(self, fn: ca.Function, built: BuiltNLP) -> None:
-        self.b = _Buffered(fn)
+        self.b = Buffered(fn)
         self.n_w, self.n_p, self.n_g = built.n_w, built.n_p, int(built.lbg.size)
 
     def __call__(self, **args: Any) -> dict[str, Any]:
@@ -276,14 +318,14 @@ class _SparseSQP:
         H = built.hess_gn(w, p, 1.0, lam_g)
         J = ca.jacobian(nlp["g"], w)
         gf = ca.gradient(nlp["f"], w)
-        self.lin = _Buffered(_sx(ca.Function("ssqp_lin", [w, p, lam_g], [
+        self.lin = Buffered(_sx(ca.Function("ssqp_lin", [w, p, lam_g], [
             H, gf, J, nlp["g"], nlp["f"], gf + ca.mtimes(J.T, lam_g)]), fopts))
         if qp == "hpipm":
             plugin, qopts = "hpipm", _hpipm_options(built, manual_structure=False)
         else:
             plugin, qopts = _qp_choice(built, qp)
         fn = self.lin.fn
-        self.qp = _Buffered(ca.conic("ssqp_qp", plugin, {"h": fn.sparsity_out(0),
+        self.qp = Buffered(ca.conic("ssqp_qp", plugin, {"h": fn.sparsity_out(0),
                                                        "a": fn.sparsity_out(2)}, qopts))
         q_in = self.qp.i_in
         for name, i in (("h", 0), ("g", 1), ("a", 2)):
@@ -330,7 +372,7 @@ class _SparseSQP:
             q[qi["ubx"]][:] = ubx - w
             q[qi["lam_x0"]][:] = lam_x
             q[qi["lam_a0"]][:] = lam_g
-            self.qp.rebind()  # see _Buffered.rebind: hpipm keeps stale output pointers
+            self.qp.rebind()  # see Buffered.rebind: hpipm keeps stale output pointers
             self.qp()
             it += 1
             st = self.qp.buf.stats()
@@ -409,7 +451,7 @@ class _Condensed:
             lam_x_full[int(j)] = lam_zx[i]
         for i, j in enumerate(self.sb):
             lam_x_full[int(j)] = lam_c[len(self.rows) + i]
-        self.post = _Buffered(_sx(ca.Function(
+        self.post = Buffered(_sx(ca.Function(
             "post", [z, p, lam_c, lam_zx],
             [w, f, g, ca.densify(lam_full), ca.densify(lam_x_full)]), fopts))
         self.lam_c_full = lam_c  # symbols, for subclasses
@@ -455,7 +497,7 @@ class _CondensedSQP:
         for key in ("jit", "compiler", "jit_options"):  # compiled through compile_cached
             self.opts.pop(key, None)
         self.fn = ca.nlpsol(name, "sqpmethod", self.c.nlp, self.opts)
-        self.b = _Buffered(self.fn)
+        self.b = Buffered(self.fn)
         self.n_w, self.n_p = built.n_w, built.n_p
         self.cold: _FullNLP | None = None
         self._stats: dict[str, Any] | None = None
@@ -463,7 +505,7 @@ class _CondensedSQP:
     def use(self, fn: ca.Function) -> None:
         """Solve with ``fn`` (same signature, e.g. the compiled solver) from now on."""
         self.fn = fn
-        self.b = _Buffered(fn)
+        self.b = Buffered(fn)
 
     def solve(self, args: dict[str, Any]) -> tuple[list[NDArray], dict[str, Any]]:
         """``(condensed result buffers, full-space result)`` for nlpsol-style args."""
@@ -517,18 +559,18 @@ class _CondensedRTI:
         z, p = c.nlp["x"], c.nlp["p"]
         lam_c = c.lam_c_full
         J = ca.jacobian(c.nlp["g"], z)
-        self.lin = _Buffered(_sx(ca.Function("rti_lin", [z, p, lam_c], [
+        self.lin = Buffered(_sx(ca.Function("rti_lin", [z, p, lam_c], [
             ca.densify(c.hess_full), ca.gradient(c.nlp["f"], z), J, c.nlp["g"]]), fopts))
-        self.gfun = _Buffered(_sx(ca.Function("rti_g", [z, p], [c.nlp["g"]]), fopts))
+        self.gfun = Buffered(_sx(ca.Function("rti_g", [z, p], [c.nlp["g"]]), fopts))
         plugin, qopts = _qp_choice(built, qp, dense=True)
-        self.qp = _Buffered(ca.conic("rti_qp", plugin, {"h": ca.Sparsity.dense(c.nz, c.nz),
+        self.qp = Buffered(ca.conic("rti_qp", plugin, {"h": ca.Sparsity.dense(c.nz, c.nz),
                                                         "a": J.sparsity()}, qopts))
         # The QP reads H, g, A straight from the linearization's output buffers.
         q_in = self.qp.i_in
         self.qp.link_arg(q_in["h"], self.lin.res[0])
         self.qp.link_arg(q_in["g"], self.lin.res[1])
         self.qp.link_arg(q_in["a"], self.lin.res[2])
-        self.need = _Buffered(c.need) if c.need is not None else None
+        self.need = Buffered(c.need) if c.need is not None else None
         self.qp.arg[q_in["x0"]][:] = 0.0  # QP steps start at 0; nothing else writes it
         self._stats: dict[str, Any] = {}
 
@@ -605,7 +647,7 @@ class _Compiled:
         lam_z = ca.SX.sym("lam_z", z.shape[0])
         grad_l = (ca.gradient(c.nlp["f"], z) + ca.mtimes(ca.jacobian(c.nlp["g"], z).T, lam_c)
                   + lam_z)
-        self.kkt = _Buffered(ca.Function("kkt", [z, p, lam_c, lam_z], [grad_l]))
+        self.kkt = Buffered(ca.Function("kkt", [z, p, lam_c, lam_z], [grad_l]))
         self.tol_pr, self.tol_du = tol_pr, tol_du
         self._stats: dict[str, Any] = {}
 
@@ -719,6 +761,10 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
     if name == "auto":
         name = auto_solver(built)
+    if name in EXPERIMENTAL:
+        warnings.warn(f"solver {name!r} is experimental (not robust on the test problems: "
+                      f"see lbnmpc.mpc.solvers); use 'auto', 'sqp', 'sqp-hpipm', 'rti' or "
+                      f"'ipopt'", ExperimentalSolverWarning, stacklevel=3)
     options = dict(options or {})
     base: dict[str, Any] = {"print_time": False, "error_on_fail": False, "expand": True}
     base.update(_jit_options(jit))
