@@ -3,7 +3,9 @@
 A spec has three tables::
 
     [plant]       name = one of PLANTS (two_link_manipulator, chen_allgower, cart_pole,
-                  quadrotor, cstr), plus that plant's options
+                  quadrotor, cstr), plus that plant's options; or a user plant,
+                  factory = "package.module:function" and options = { ... } (its keyword
+                  arguments; see :mod:`lbnmpc.plant_factory`)
     [design]      N, Q, R, tau, tube_gain, Q_tube, R_tube, W_margin, W_method,
                   W_region_x, W_region_u, terminal_method, verify, verify_samples, seed
     [simulation]  steps, x0, solver, soft, penalty, integrator, seed
@@ -35,6 +37,7 @@ import numpy as np
 from .design import MAX_HORIZON
 from .mpc.solvers import SOLVERS
 from .plant import Plant
+from .plant_factory import FACTORY_KEYS, build_plant, check_options, resolve_factory
 from .plants import cart_pole, chen_allgower, cstr, quadrotor, two_link_manipulator
 
 PLANTS = {
@@ -230,13 +233,17 @@ def _check_finite(table: dict[str, Any], path: str) -> None:
                 raise SpecError(f"{path}.{key}: must be finite, got {val!r}")
 
 
-def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
+def parse_spec(data: dict[str, Any], *, search_dir: str | Path | None = None
+               ) -> dict[str, Any]:
     """Validate a spec dictionary (as read from TOML) and return it normalized.
 
     Parameters
     ----------
     data : dict
         The ``[plant]``, ``[design]`` and ``[simulation]`` tables.
+    search_dir : str or Path, optional
+        Where a user plant's module (``plant.factory``) is looked for when it is not on
+        ``sys.path`` (:func:`load_spec` passes the spec file's folder).
 
     Returns
     -------
@@ -260,8 +267,11 @@ def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
     if "plant" not in data:
         raise SpecError("plant: missing table (with at least name = ...)")
     plant = dict(data["plant"]) if isinstance(data["plant"], dict) else data["plant"]
+    if isinstance(plant, dict) and "factory" in plant:
+        return _parse_user_plant(data, plant, search_dir)
     if not isinstance(plant, dict) or "name" not in plant:
-        raise SpecError("plant.name: missing; choose one of " + ", ".join(PLANTS))
+        raise SpecError("plant.name: missing; choose one of " + ", ".join(PLANTS)
+                        + ' (or name your own: factory = "package.module:function")')
     name = plant.pop("name")
     if name not in PLANTS:
         raise SpecError(f"plant.name: {name!r} is not a built-in plant; choose one of "
@@ -272,6 +282,32 @@ def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
         if key in plant and not (math.isfinite(plant[key]) and plant[key] > 0):
             raise SpecError(f"plant.{key}: must be finite and > 0 (the box is "
                             f"[-{key}, {key}]), got {plant[key]}")
+    design, sim = _parse_design_simulation(data, plant, components)
+    return {"plant": {"name": name, **plant}, "design": design, "simulation": sim}
+
+
+def _parse_user_plant(data: dict[str, Any], plant: dict[str, Any],
+                      search_dir: str | Path | None) -> dict[str, Any]:
+    """:func:`parse_spec` for ``[plant] factory = ...``: the factory resolves and its
+    options fit its signature (it is called by :func:`plant_from_spec`)."""
+    if "name" in plant:
+        raise SpecError("plant.name: give either name (a built-in plant) or factory (your "
+                        "own), not both")
+    # options: check_options says how to write them (a table of keyword arguments).
+    _check_table(plant, "plant", {**FACTORY_KEYS, "options": object})
+    fn = resolve_factory(plant["factory"], "plant.factory", search_dir)
+    plant["options"] = check_options(fn, plant.get("options", {}), plant["factory"],
+                                     "plant.options")
+    # The dimensions of the sets are known once the plant is built (plant_from_spec).
+    design, sim = _parse_design_simulation(data, plant, {"theta": None, "x": None,
+                                                         "u": None})
+    return {"plant": plant, "design": design, "simulation": sim}
+
+
+def _parse_design_simulation(data: dict[str, Any], plant: dict[str, Any],
+                             components: dict[str, Any]
+                             ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ``[design]`` and ``[simulation]`` tables of :func:`parse_spec`."""
     design = _check_table(data.get("design", {}), "design", DESIGN_KEYS)
     if "N" not in design:
         raise SpecError("design.N: missing (the prediction horizon, an integer >= 1)")
@@ -306,7 +342,7 @@ def parse_spec(data: dict[str, Any]) -> dict[str, Any]:
                                            not isinstance(e, bool) for e in v):
             raise SpecError(f"design.{key}: must be a number or a list of numbers (the "
                             f"diagonal), got {v!r}")
-    return {"plant": {"name": name, **plant}, "design": design, "simulation": sim}
+    return design, sim
 
 
 def load_spec(path: str | Path) -> dict[str, Any]:
@@ -335,7 +371,7 @@ def load_spec(path: str | Path) -> dict[str, Any]:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{path}: not valid TOML: {exc}") from exc
-    return parse_spec(data)
+    return parse_spec(data, search_dir=path.resolve().parent)
 
 
 def plant_from_spec(spec: dict[str, Any]) -> Plant:
@@ -349,15 +385,20 @@ def plant_from_spec(spec: dict[str, Any]) -> Plant:
     Returns
     -------
     Plant
-        The built-in plant ``spec["plant"]["name"]`` with the spec's options.
+        The built-in plant ``spec["plant"]["name"]`` with the spec's options, or what
+        the user's ``spec["plant"]["factory"]`` returns for ``**options``.
 
     Raises
     ------
     SpecError
-        When the factory refuses an option, or a set or initial state does not fit the
-        plant's dimensions.
+        When the factory refuses an option (or raises, or returns no Plant), or a set
+        or initial state does not fit the plant's dimensions.
     """
     opts = dict(spec["plant"])
+    if "factory" in opts:
+        plant = build_plant(opts["factory"], opts.get("options", {}), path="plant")
+        _check_dimensions(spec, plant)
+        return plant
     name = opts.pop("name")
     factory = PLANTS[name][0]
     if "theta_box" in opts:
@@ -370,6 +411,12 @@ def plant_from_spec(spec: dict[str, Any]) -> Plant:
         plant = factory(**opts)
     except (TypeError, ValueError) as exc:
         raise SpecError(f"plant: {exc}") from exc
+    _check_dimensions(spec, plant)
+    return plant
+
+
+def _check_dimensions(spec: dict[str, Any], plant: Plant) -> None:
+    """The spec's initial states and W regions fit the plant built from it."""
     sim = spec.get("simulation", {})
     for key in ("x0", "stabilize_x0"):
         if key in sim and len(sim[key]) != plant.nx:
@@ -379,7 +426,6 @@ def plant_from_spec(spec: dict[str, Any]) -> Plant:
     for region, names in (("W_region_x", plant.state_names), ("W_region_u", plant.input_names)):
         if region in design:
             _check_set(design[region], f"design.{region}", tuple(names))
-    return plant
 
 
 def _weight(val: Any) -> Any:

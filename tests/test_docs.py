@@ -125,7 +125,7 @@ def test_cross_references_by_any_public_path_resolve_to_the_canonical_page():
 def parser_keys() -> dict[str, set[str]]:
     from lbnmpc import spec
 
-    groups = {"plant": {"plant.name"}}
+    groups = {"plant": {"plant.name", *(f"plant.{k}" for k in spec.FACTORY_KEYS)}}
     for name, (_factory, keys) in spec.PLANTS.items():
         groups[f"plant: {name}"] = {f"plant.{k}" for k in keys}
     groups["design"] = {f"design.{k}" for k in spec.DESIGN_KEYS}
