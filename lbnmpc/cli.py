@@ -282,13 +282,16 @@ def _cmd_design(args: argparse.Namespace) -> int:
     d = design_from_spec(spec, progress=not args.quiet)
     failed = _failed_checks(d)
     print(d.summary())
+    if d.feasibility is not None:
+        print("\n" + d.feasibility.to_text())
     if failed and not args.allow_failed_checks:
         sys.stdout.flush()
         print(f"error: the design failed {len(failed)} of its checks: {'; '.join(failed)}; "
               f"nothing written (--allow-failed-checks writes it anyway)", file=sys.stderr)
         return EXIT_CHECKS_FAILED
     report.mkdir(parents=True, exist_ok=True)
-    _write_text(report / "design.md", d.summary() + "\n")
+    feas = "" if d.feasibility is None else f"\n```text\n{d.feasibility.to_text()}\n```\n"
+    _write_text(report / "design.md", d.summary() + "\n" + feas)
     dims = (2, 3) if d.plant.nx >= 4 else (0, 1)
     _save_figure(plotting.plot_tightened(d, dims=dims), report / "tightened_sets.png")
     names = d.plant.state_names

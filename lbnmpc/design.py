@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from ._atomic import write_bytes
 from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
+from .feasibility import FeasibilityReport, feasibility_report
 from .plant import Plant
 from .scaling import default_tube_weights
 from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
@@ -161,6 +162,13 @@ class Design:
             return r if isinstance(r, Box) else set_from_dict(r)
 
         return box(w["region_x"]), box(w["region_u"])
+
+    @property
+    def feasibility(self) -> FeasibilityReport | None:
+        """Where the room goes, per bound (:mod:`lbnmpc.feasibility`); None for files
+        written before the report existed."""
+        data = self.diagnostics.get("feasibility")
+        return None if data is None else FeasibilityReport.from_dict(data)
 
     @property
     def X_tight(self) -> tuple[HPolytope, ...]:
@@ -587,6 +595,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     tg = tighten(X_con, U_con, Kt, tube, state_names=plant.state_names,
                  input_names=plant.input_names)
     stage("tube + tightening", t0)
+    lqr_tube = isinstance(tube_gain, str) and tube_gain == "lqr"
+    feasibility = feasibility_report(plant, A, B, Kt, Wset, tg, int(N),
+                                     Q_tube if lqr_tube else None,
+                                     R_tube if lqr_tube else None)
 
     t0 = time.perf_counter()
     # The paper's single K: reuse the gain already computed for the tube.
@@ -625,7 +637,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                                        alpha_shrunk_from=alpha_shrunk_from)
     times["total"] = time.perf_counter() - t_all
     diagnostics = {"W": w_diag, "remainder": rem_diag, "checks": checks, "seconds": times,
-                   "tube_weights": tube_weights,
+                   "tube_weights": tube_weights, "feasibility": feasibility.to_dict(),
                    "level": None if term.level is None else term.level.to_dict()}
     return Design(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=np.asarray(Kt),
                   W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,

@@ -136,7 +136,9 @@ def test_cli_designs_a_user_plant_and_the_design_loads_without_the_module(
         tmp_path, module, capsys):
     out = tmp_path / "d.lbn"
     assert main(["design", str(_spec(tmp_path, module)), "-o", str(out), "--quiet"]) == 0
-    assert "# Design: pendulum" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "# Design: pendulum" in printed
+    assert "<- binding" in printed and "q_dot ≤ 2 [rad/s]" in printed
     sys.modules.pop(module)
     (tmp_path / f"{module}.py").unlink()  # the design file carries the plant itself
     d = Design.load(out)
