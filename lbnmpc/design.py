@@ -396,7 +396,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
            robust_alpha: bool = True,
            verify: bool = True, verify_samples: int = 20000, certify: bool = False,
            seed: int = 0, spec: dict[str, Any] | None = None,
-           progress: bool = False) -> Design:
+           progress: bool = False, discretization: str | None = None,
+           discretization_options: dict[str, Any] | None = None) -> Design:
     """Run the whole offline stage and return a :class:`Design`.
 
     Parameters
@@ -472,6 +473,16 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         The user's settings, stored verbatim in the design.
     progress : bool
         Print one line per stage with its time.
+    discretization : {"rk4", "euler"}, optional
+        Also cover the error of the model's discretization against this integration of
+        the continuous dynamics (``simulate``'s ``integrator``): it is bounded over the W
+        region (:func:`lbnmpc.discretization.bound_discretization`, sampled/optimized,
+        ``W_margin`` on top) and added to the plant's D, so W covers it. The design's
+        plant carries the enlarged D. Default: the model is the plant (the paper's
+        setting).
+    discretization_options : dict, optional
+        Passed to :func:`~lbnmpc.discretization.bound_discretization` (substeps,
+        n_samples, n_starts).
     """
     from . import __version__
 
@@ -515,18 +526,27 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         if plant.theta_box is None and plant.ntheta:
             raise ValueError("the plant has no theta_box: give one (where the true θ may lie) "
                              "or pass W explicitly")
+        if discretization is not None:
+            plant, w_diag["discretization"] = _with_discretization(
+                plant, discretization, W_region_x, W_region_u, W_margin, seed,
+                discretization_options)
         # bound_disturbance normalizes the regions (pairs, polytopes' interval hulls).
         wb = bound_disturbance(plant, X=W_region_x, U=W_region_u, margin=W_margin,
                                method=W_method,
                                n_samples=W_samples, seed=seed)
         Wset = wb.W
-        w_diag = {"method": wb.method, "margin": wb.margin, "certified": bool(wb.certified),
+        w_diag = {**w_diag, "method": wb.method, "margin": wb.margin,
+                  "certified": bool(wb.certified),
                   "raw_lb": wb.raw_bound.lb, "raw_ub": wb.raw_bound.ub,
                   "sampled_max": wb.sampled_max, "n_samples": wb.n_samples,
                   "n_starts": wb.n_starts, "region_x": wb.X, "region_u": wb.U}
     else:
         if not isinstance(W, Box):
             raise TypeError("W must be a Box")
+        if discretization is not None:
+            raise ValueError("discretization= adds its bound to a computed W; with W given "
+                             "explicitly, add lbnmpc.discretization.bound_discretization(...)"
+                             ".D to it yourself")
         Wset, wb = W, None
         w_diag = {"method": "given"}
         # A given W still holds only where its author bounded it: the region, if named,
@@ -643,6 +663,18 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                   W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,
                   spec=dict(spec or {}), package_version=__version__,
                   remainder=et.R if remainder else None, gaps=et.gaps)
+
+
+def _with_discretization(plant: Plant, integrator: str, region_x, region_u, margin: float,
+                         seed: int, options: dict[str, Any] | None
+                         ) -> tuple[Plant, dict[str, Any]]:
+    """The plant with the discretization error bound added to its D, and the report."""
+    from .discretization import bound_discretization
+
+    db = bound_discretization(plant, region_x, region_u, integrator=integrator,
+                              margin=margin, seed=seed, **(options or {}))
+    D = db.D if plant.D is None else Box(plant.D.lb + db.D.lb, plant.D.ub + db.D.ub)
+    return plant.replace(D=D), db.to_dict()
 
 
 def _hull(S: Box | HPolytope) -> Box:

@@ -7,7 +7,8 @@ A spec has three tables::
                   factory = "package.module:function" and options = { ... } (its keyword
                   arguments; see :mod:`lbnmpc.plant_factory`)
     [design]      N, Q, R, tau, tube_gain, Q_tube, R_tube, W_margin, W_method,
-                  W_region_x, W_region_u, terminal_method, verify, verify_samples, seed
+                  W_region_x, W_region_u, terminal_method, verify, verify_samples, seed,
+                  discretization
     [simulation]  steps, x0, solver, soft, penalty, integrator, seed
 
 Every error names the key path (``design.Q``) and what is allowed. ``design.N`` is an
@@ -83,6 +84,7 @@ DESIGN_KEYS: dict[str, type | tuple[type, ...]] = {
     "W_margin": float, "W_method": str, "W_samples": int, "W_region_x": dict,
     "W_region_u": dict, "terminal_method": str, "verify": bool, "verify_samples": int,
     "seed": int, "remainder": bool, "remainder_method": str, "certify": bool,
+    "discretization": str,
 }
 SIMULATION_KEYS: dict[str, type | tuple[type, ...]] = {
     "steps": int, "x0": list, "solver": str, "soft": (bool, str), "penalty": float,
@@ -92,6 +94,7 @@ CHOICES = {
     "design.tube_gain": ("lqr", "terminal", "zero"),
     "design.W_method": ("auto", "optimize", "sample", "interval"),
     "design.terminal_method": ("lqr", "lmi"),
+    "design.discretization": ("rk4", "euler"),
     "simulation.solver": SOLVERS,
     "simulation.soft": (False, True, "terminal", "all"),
     "simulation.integrator": ("model", "rk4", "euler"),
@@ -451,7 +454,8 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
     if isinstance(tube_gain, list):
         tube_gain = np.asarray(tube_gain, float)
     for key in ("tau", "W_margin", "W_method", "W_samples", "terminal_method", "verify",
-                "verify_samples", "seed", "remainder", "remainder_method", "certify"):
+                "verify_samples", "seed", "remainder", "remainder_method", "certify",
+                "discretization"):
         if key in d:
             kwargs[key] = d[key]
     try:
