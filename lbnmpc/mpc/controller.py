@@ -138,6 +138,11 @@ class LBNMPC:
         feasible Lemma-1 candidate. False applies the candidate clipped to U (or the
         local feedback without a previous plan) instead, as earlier versions did; such
         steps are still reported with ``guaranteed=False``.
+    target : LearnedTarget, optional
+        Offset-free learning (:class:`lbnmpc.target.LearnedTarget`): the set point's
+        equilibrium recomputed on the learned model whenever θ̂ moves, used as the
+        reference of the cost; the constraints stay on the nominal model. Excludes
+        ``reference``.
 
     Notes
     -----
@@ -158,7 +163,7 @@ class LBNMPC:
                  terminal: bool = True, learning: bool = True,
                  solver_options: dict[str, Any] | None = None, jit: bool = False,
                  check_tol: float = 1e-6, recovery: bool = True,
-                 constraint_backoff: float | None = None) -> None:
+                 constraint_backoff: float | None = None, target: Any | None = None) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
         self.design = design
@@ -193,6 +198,12 @@ class LBNMPC:
                             "lbnmpc.estimator.ConcurrentLearningEstimator)")
         self.estimator = estimator
         self.learning = learning
+        self.target = target
+        if target is not None:
+            if reference is not None:
+                raise ValueError("give either reference= or target= (a LearnedTarget makes "
+                                 "the reference), not both")
+            reference = target.reference
         if reference is None:
             reference = Reference.constant(plant.x_e, plant.u_e)
         self.reference = self._check_reference(reference)
@@ -224,6 +235,9 @@ class LBNMPC:
         self._xbar_plan: NDArray[np.float64] | None = None
         if self.estimator is not None and hasattr(self.estimator, "reset"):
             self.estimator.reset()
+        if getattr(self, "target", None) is not None:
+            self.target.reset()
+            self.reference = self.target.reference
         self._u_prev: NDArray[np.float64] | None = None
         self._k = 0
         self._guarantee_warned = False
@@ -479,6 +493,8 @@ class LBNMPC:
             else:
                 self.estimator.update(x, self._u_prev)
         theta = self.theta_hat
+        if self.target is not None:  # offset-free: the set point's learned equilibrium
+            self.reference = self.target.update(theta)
         xr, ur = self.reference.window(k, N)
         # vec() of the (nx, N+1) symbol stacks columns, i.e. the rows of xr.
         par = np.concatenate([x, theta, xr.ravel(), ur.ravel()])
