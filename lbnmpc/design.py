@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from ._atomic import write_bytes
 from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
+from .feasibility import FeasibilityReport, feasibility_report
 from .plant import Plant
 from .scaling import default_tube_weights
 from .sets import (
@@ -229,6 +230,13 @@ class Design:
             return r if isinstance(r, Box) else set_from_dict(r)
 
         return box(w["region_x"]), box(w["region_u"])
+
+    @property
+    def feasibility(self) -> FeasibilityReport | None:
+        """Where the room goes, per bound (:mod:`lbnmpc.feasibility`); None for files
+        written before the report existed."""
+        data = self.diagnostics.get("feasibility")
+        return None if data is None else FeasibilityReport.from_dict(data)
 
     @property
     def X_tight(self) -> tuple[HPolytope, ...]:
@@ -459,7 +467,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
            robust_alpha: bool = True,
            verify: bool = True, verify_samples: int = 20000, certify: bool = False,
            seed: int = 0, spec: dict[str, Any] | None = None,
-           progress: bool = False) -> Design:
+           progress: bool = False, discretization: str | None = None,
+           discretization_options: dict[str, Any] | None = None) -> Design:
     """Run the whole offline stage and return a :class:`Design`.
 
     Parameters
@@ -533,6 +542,16 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         The user's settings, stored verbatim in the design.
     progress : bool
         Print one line per stage with its time.
+    discretization : {"rk4", "euler"}, optional
+        Also cover the error of the model's discretization against this integration of
+        the continuous dynamics (``simulate``'s ``integrator``): it is bounded over the W
+        region (:func:`lbnmpc.tubes.bound_discretization`, sampled/optimized,
+        ``W_margin`` on top) and added to the plant's D, so W covers it. The design's
+        plant carries the enlarged D. Default: the model is the plant (the paper's
+        setting).
+    discretization_options : dict, optional
+        Passed to :func:`~lbnmpc.tubes.bound_discretization` (substeps,
+        n_samples, n_starts).
     """
     from ._version import __version__
 
@@ -569,18 +588,27 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         if plant.theta_box is None and plant.ntheta:
             raise ValueError("the plant has no theta_box: give one (where the true θ may lie) "
                              "or pass W explicitly")
+        if discretization is not None:
+            plant, w_diag["discretization"] = _with_discretization(
+                plant, discretization, W_region_x, W_region_u, W_margin, seed,
+                discretization_options)
         # bound_disturbance normalizes the regions (pairs, polytopes' interval hulls).
         wb = bound_disturbance(plant, X=W_region_x, U=W_region_u, margin=W_margin,
                                method=W_method,
                                n_samples=W_samples, seed=seed)
         Wset = wb.W
-        w_diag = {"method": wb.method, "margin": wb.margin, "certified": bool(wb.certified),
+        w_diag = {**w_diag, "method": wb.method, "margin": wb.margin,
+                  "certified": bool(wb.certified),
                   "raw_lb": wb.raw_bound.lb, "raw_ub": wb.raw_bound.ub,
                   "sampled_max": wb.sampled_max, "n_samples": wb.n_samples,
                   "n_starts": wb.n_starts, "region_x": wb.X, "region_u": wb.U}
     else:
         if not isinstance(W, Box):
             raise TypeError("W must be a Box")
+        if discretization is not None:
+            raise ValueError("discretization= adds its bound to a computed W; with W given "
+                             "explicitly, add lbnmpc.tubes.bound_discretization(...)"
+                             ".D to it yourself")
         Wset, wb = W, None
         w_diag = {"method": "given"}
         # A given W still holds only where its author bounded it: the region, if named,
@@ -649,6 +677,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     tg = tighten(X_con, U_con, Kt, tube, state_names=plant.state_names,
                  input_names=plant.input_names)
     stage("tube + tightening", t0)
+    lqr_tube = isinstance(tube_gain, str) and tube_gain == "lqr"
+    feasibility = feasibility_report(plant, A, B, Kt, Wset, tg, int(N),
+                                     Q_tube if lqr_tube else None,
+                                     R_tube if lqr_tube else None)
 
     t0 = time.perf_counter()
     # The paper's single K: reuse the gain already computed for the tube.
@@ -694,7 +726,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                                        alpha_shrunk_from=alpha_shrunk_from)
     times["total"] = time.perf_counter() - t_all
     diagnostics = {"W": w_diag, "remainder": rem_diag, "checks": checks, "seconds": times,
-                   "tube_weights": tube_weights,
+                   "tube_weights": tube_weights, "feasibility": feasibility.to_dict(),
                    "level": None if term.level is None else term.level.to_dict()}
     return Design(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=np.asarray(Kt),
                   W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,
@@ -727,6 +759,18 @@ def _outside_tightened_message(exc: OutsideConstraintError, plant: Plant, tg: Ti
             f"{where} gives {value:.6g} there (room {exc.margin:.6g}): no terminal set fits "
             f"(α = 0). Knobs that shrink the tube's offset: " + "; ".join(KNOBS)
             + f"; or move {where} away from that bound, or relax {orig_name}.")
+
+
+def _with_discretization(plant: Plant, integrator: str, region_x, region_u, margin: float,
+                         seed: int, options: dict[str, Any] | None
+                         ) -> tuple[Plant, dict[str, Any]]:
+    """The plant with the discretization error bound added to its D, and the report."""
+    from .tubes import bound_discretization
+
+    db = bound_discretization(plant, region_x, region_u, integrator=integrator,
+                              margin=margin, seed=seed, **(options or {}))
+    D = db.D if plant.D is None else Box(plant.D.lb + db.D.lb, plant.D.ub + db.D.ub)
+    return plant.replace(D=D), db.to_dict()
 
 
 def _hull(S: Box | HPolytope) -> Box:

@@ -42,7 +42,8 @@ LAYERS: dict[str, int] = {
     "sets": 1,
     "plant": 2,
     "terminal": 3, "tubes": 3, "estimator": 3, "plants": 3, "reference": 3,
-    "design": 4, "scaling": 4,
+    "plant_factory": 3,
+    "design": 4, "scaling": 4, "feasibility": 4,
     "mpc": 5,
     "simulation": 6,
     "plotting": 7, "campaign": 7,
@@ -51,13 +52,6 @@ LAYERS: dict[str, int] = {
     "cli": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
 }
 UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version"})
-#: Private names still imported across modules, being made public on other branches:
-#: this list must shrink to nothing, and the xfail below goes away with it.
-KNOWN_PRIVATE = frozenset({
-    ("lbnmpc.mpc.controller", "_Buffered"),
-})
-
-
 @dataclass(frozen=True)
 class Edge:
     """One import: ``src`` (a module) imports ``dst`` (a module), naming ``name``."""
@@ -210,15 +204,6 @@ def _private_imports() -> set[tuple[str, str]]:
             if e.name and e.name.startswith("_") and not e.name.startswith("__")}
 
 
-def test_no_private_name_imported_from_another_module_but_the_known_ones():
-    """Everything except the three names being fixed on other branches passes now."""
-    bad = sorted(_private_imports() - KNOWN_PRIVATE)
-    assert not bad, bad
-
-
-@pytest.mark.xfail(strict=False, reason="_Buffered (mpc/controller.py), _NormalizedGradient "
-                   "(estimator/baselines.py), _IPOPT_OPTS (terminal/terminal_set.py) are "
-                   "made public on other branches")
 def test_no_private_name_imported_from_another_module():
     bad = sorted(_private_imports())
     assert not bad, bad

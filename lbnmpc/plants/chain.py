@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from ..plant import Plant
-from ..tubes import Box
+from ..sets import Box
 
 
 def pendulum_chain(m: int, Ts: float = 0.05, *, coupling: float = 2.0,

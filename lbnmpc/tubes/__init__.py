@@ -2,7 +2,8 @@
 
 Built on :mod:`lbnmpc.plant` and the geometry of :mod:`lbnmpc.sets`:
 
-* :func:`bound_disturbance` — the model-error box W;
+* :func:`bound_disturbance` — the model-error box W; :func:`bound_discretization` — the
+  Euler model's discretization error, added to W by ``design(..., discretization=...)``;
 * :func:`reachable_tube` — ``C_k = ⊕_{j<k} A_K^j W``; :func:`mrpi_outer` — ``C_∞``;
 * :func:`error_tube` — the linearization remainder R of the error dynamics (fixed point)
   and the sound tube ``T_k`` of a nonlinear plant;
@@ -18,6 +19,7 @@ emits a DeprecationWarning.
 import warnings as _warnings
 
 from .. import sets as _sets
+from .discretization import DiscretizationBound, bound_discretization, integration_error
 from .disturbance import (
     DisturbanceBound,
     DisturbanceValidation,
@@ -59,6 +61,9 @@ def __getattr__(name: str):
 
 
 __all__ = [
+    "DiscretizationBound",
+    "bound_discretization",
+    "integration_error",
     "DisturbanceBound",
     "DisturbanceValidation",
     "EmptyTighteningError",
