@@ -33,8 +33,6 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1] / "lbnmpc"
 
 LAYERS: dict[str, int] = {
