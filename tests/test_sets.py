@@ -535,3 +535,21 @@ print("ok")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env=env, timeout=600)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-3000:]
+
+
+def test_a_planar_zonotope_with_thousands_of_generators_is_tested_exactly_and_fast(
+        monkeypatch):
+    # 2m facets: the exact test is cheap where the LP (m1 x m2 unknowns) ran out of memory
+    import lbnmpc.sets.operations as ops
+
+    def no_lp(*a, **k):
+        raise AssertionError("the LP was used for a planar zonotope")
+
+    monkeypatch.setattr(ops, "_zonotope_in_zonotope_lp", no_lp)
+    rng = np.random.default_rng(3)
+    big = Zonotope(np.zeros(2), rng.normal(size=(2, 2500)))
+    inner = Zonotope(np.zeros(2), 0.5 * big.G[:, :40])
+    outside = Zonotope(np.zeros(2), 1.01 * big.G[:, :2500])
+    assert big.n_facet_combinations() > 2000
+    assert inner.is_subset(big)
+    assert not outside.is_subset(big)

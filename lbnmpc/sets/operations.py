@@ -16,7 +16,7 @@ from .base import ConvexSet, all_finite, operation, same_dim
 from .box import Box
 from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope
-from .zonotope import EXACT_FACET_LIMIT, Zonotope
+from .zonotope import EXACT_FACET_LIMIT, MAX_FACET_COMBINATIONS, Zonotope
 
 #: Zonotope/box vertex enumeration (for containment in an ellipsoid) is exact but
 #: exponential; refuse beyond this many generators.
@@ -299,7 +299,8 @@ def is_subset(A, B, tol: float = 1e-9, method: str = "auto") -> bool:
       (exact; small ``B`` only); ``method="lp"`` is the Sadraddini–Tedrake LP, a
       **sufficient** condition (True is a proof, False may be a false negative);
       ``"auto"`` uses the exact test when ``B`` has at most ``EXACT_FACET_LIMIT`` (2000)
-      generator subsets and the LP otherwise.
+      generator subsets — or, for a planar ``B`` (rank ≤ 2, 2m facets), at most
+      ``MAX_FACET_COMBINATIONS`` — and the LP otherwise.
     * HPolytope/Ellipsoid ⊆ Zonotope: exact via the facets of ``B`` (small ``B`` only).
     * Box/Zonotope ⊆ Ellipsoid: exact, all corners (at most 2^16) in ``B``.
     * HPolytope ⊆ Ellipsoid: exact, all vertices in ``B`` (low-dimensional ``A``).
@@ -318,7 +319,11 @@ def is_subset(A, B, tol: float = 1e-9, method: str = "auto") -> bool:
     if isinstance(B, Box | HPolytope):
         return _within_supports(A, B.to_hpolytope(), tol)
     if isinstance(B, Zonotope):
-        small = B.n_facet_combinations() <= EXACT_FACET_LIMIT
+        # A planar zonotope has only 2m facets (C(m, 1) subsets), so its exact test stays
+        # cheap far beyond the general limit, where the LP's m1 x m2 unknowns do not
+        # (a 2-D mRPI bound with 3000 generators took 10 GB in Clarabel).
+        n_sub = B.n_facet_combinations()
+        small = n_sub <= EXACT_FACET_LIMIT or (B.rank() <= 2 and n_sub <= MAX_FACET_COMBINATIONS)
         if isinstance(A, Box | Zonotope) and (method == "lp" or (method == "auto" and not small)):
             Z1 = A.to_zonotope() if isinstance(A, Box) else A
             return _zonotope_in_zonotope_lp(Z1, B, tol)
