@@ -1,5 +1,5 @@
 """The new built-in plants: each spec designs with the defaults and keeps X and U in a
-closed loop; the CSTR's equilibrium comes from trim."""
+closed loop; the CSTR's equilibrium comes from trim, and its wide window is refused."""
 
 from pathlib import Path
 
@@ -21,7 +21,7 @@ REQUIRED = ("terminal_invariance", "terminal_decrease", "W_covers_samples",
             "error_dynamics_in_W_plus_R", "tightened_nonempty")
 
 
-@pytest.mark.parametrize("name, steps", [("cart_pole", 60), ("quadrotor", 40)])
+@pytest.mark.parametrize("name, steps", [("cart_pole", 60), ("quadrotor", 40), ("cstr", 40)])
 def test_builtin_spec_designs_with_defaults_and_keeps_constraints(name, steps):
     spec = load_spec(EXAMPLES / f"{name}.toml")
     assert not {"tau", "Q_tube", "R_tube", "tube_gain", "W_region_x"} & set(spec["design"])
@@ -50,11 +50,36 @@ def test_cstr_equilibrium_is_trimmed_in_badly_scaled_units():
     np.testing.assert_allclose(p.X.center, p.x_e, rtol=1e-12)
 
 
-def test_cstr_default_design_is_refused_by_the_remainder_with_knobs():
-    """Measured limitation (issue #13): over ±10 K the Arrhenius term's Jacobian changes
-    by a factor 2, and the remainder fixed point diverges; the error names the knobs."""
+def test_cstr_closed_loop_uses_full_cooling_and_keeps_the_window():
+    """Started 2 K above the setpoint (1 K from the window's edge), the first input is
+    full cooling — the input bound binds (margin 0) — and T never leaves the 3 K
+    window; the nominal plan still reaches Ω (no fallback, every step guaranteed)."""
+    spec = load_spec(EXAMPLES / "cstr.toml")
+    spec["design"]["verify"] = False  # designed and verified in the test above
+    d = design_from_spec(spec)
+    plant = d.plant
+    c = LBNMPC(d, estimator=ConcurrentLearningEstimator(plant), soft="terminal",
+               reference=Reference.constant(plant.x_e, plant.u_e))
+    res = simulate(c, np.asarray(spec["simulation"]["stabilize_x0"], float), 40)
+    m = res.metrics()
+    assert m["fallbacks"] == 0 and m["steps_without_guarantee"] == 0
+    assert m["state_violations"] == 0 and m["input_violations"] == 0
+    # The binding constraint: u(0) sits on U's lower bound (maximum cooling).
+    assert res.u[0, 0] == pytest.approx(plant.U.lb[0], abs=1e-3)
+    assert m["min_input_margin"] == pytest.approx(0.0, abs=1e-3)
+    # T starts 1 K below X's upper bound and only falls; C_A keeps >= 0.09 mol/L.
+    assert res.x[:, 1].max() <= plant.X.ub[1] - 1.0 + 1e-9
+    assert m["min_state_margin"] > 0.05
+    # It settles near the setpoint (the nominal target leaves a small offset: θ_true ≠ θ_0).
+    assert abs(res.x[-1, 1] - plant.x_e[1]) < 0.5
+
+
+def test_cstr_wide_window_is_refused_by_the_remainder_with_knobs():
+    """Measured limitation (issue #13): over ±10 K the Arrhenius factor changes by ×2
+    and the remainder fixed point diverges; the error names the knobs. The default
+    window (±3 K, ±0.1 mol/L) designs (above)."""
     from lbnmpc.design import design
 
-    p = cstr()
+    p = cstr(temperature_band=10.0, concentration_band=0.2)
     with pytest.raises(ValueError, match=r"no fixed point.*on T.*Knobs"):
-        design(p, np.diag([1 / 0.2 ** 2, 1 / 10 ** 2]), 1 / 20000 ** 2, 20, verify=False)
+        design(p, np.diag([100.0, 10.0]), 1 / 20000 ** 2, 20, verify=False)
