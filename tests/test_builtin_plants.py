@@ -83,3 +83,21 @@ def test_cstr_wide_window_is_refused_by_the_remainder_with_knobs():
     p = cstr(temperature_band=10.0, concentration_band=0.2)
     with pytest.raises(ValueError, match=r"no fixed point.*on T.*Knobs"):
         design(p, np.diag([100.0, 10.0]), 1 / 20000 ** 2, 20, verify=False)
+
+
+def test_cstr_5K_window_fails_only_by_the_default_tube_gain_choice():
+    """The obstacle of the defaults, pinned (issue #13): at ±5 K the linear-tube shares
+    of lbnmpc.scaling are flat in r (0.28 .. 0.39 over the whole grid, all within SLACK of
+    the least), so the gentlest r = 1e4 is taken (ρ(A_K) = 0.983) and the remainder
+    diverges; the stiffer r = 1 (ρ = 0.959), not admitted by the rule, designs. When the
+    default learns to account for the remainder, the first half of this test flips."""
+    from lbnmpc.design import design
+
+    p = cstr(temperature_band=5.0)
+    Q, R = np.diag([100.0, 10.0]), 1 / 20000 ** 2
+    with pytest.raises(ValueError, match=r"no fixed point"):
+        design(p, Q, R, 20, verify=False)
+    Qb, Rb = np.diag([1 / 0.1 ** 2, 1 / 5 ** 2]), np.array([[1 / 20000 ** 2]])
+    d = design(p, Q, R, 20, Q_tube=Qb, R_tube=Rb, verify=False)
+    assert d.diagnostics["remainder"]["share"].max() < 0.15
+    assert d.alpha > 0

@@ -24,7 +24,8 @@ step, ``(J(x̄) − J(x_e)) e``, grows with the window times the gap e it feeds 
 
 * ``T_e ± 3 K``: the temperature window; at ±3 K the remainder takes 6.6 % of the
   one-step bound ``W ⊕ R`` and the fixed point settles in 4 iterations. At ±5 K
-  (N = 20) the default tube gain diverges (see below); at ±10 K every gain does.
+  (N = 20) the default tube gain (the gentlest r of :mod:`lbnmpc.scaling`, ρ(A_K) =
+  0.983) diverges while a stiffer one (r = 1) designs; at ±10 K every gain fails.
 * ``C_A = 0.5 ± 0.1 mol/L``: ±20 % product quality. The bilinear term ``k(T) C_A``
   makes the C_A range part of the Jacobian's spread too (±0.2 gives a smaller Ω).
 * ``Q_h = Q_e ± 20 kW``: ±0.84 K/s of heating/cooling authority against a runaway
