@@ -57,6 +57,8 @@ from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_
 from .terminal.level import OutsideConstraintError
 from .terminal.options import default_tau
 from .tubes import (
+    EmptyTighteningError,
+    RemainderDivergenceError,
     Tightening,
     bound_disturbance,
     error_tube,
@@ -625,16 +627,24 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     X_con = _intersect(plant.X, w_diag.get("region_x"))
     U_con = _intersect(plant.U, w_diag.get("region_u"))
     tube_weights: dict[str, Any] | None = None
+    stiffer: list[float] = []  # tube-weight factors to retry if the remainder diverges
+    tw = None
     t0 = time.perf_counter()
     if isinstance(tube_gain, str):
         if tube_gain == "lqr":
+            if Q_tube is None and R_tube is None:
+                tw = default_tube_weights(A, B, Wset, int(N), _hull(X_con), _hull(U_con),
+                                          plant.x_e, plant.u_e, plant.state_names,
+                                          plant.input_names)
+                stiffer = sorted((r for r, _ in tw.grid if r < tw.r), reverse=True)[3::4]
             if Q_tube is None or R_tube is None:
                 # Unit-free defaults: Bryson's rule on the room around (x_e, u_e), the
                 # input weight balanced so neither the state nor the input rows lose
                 # most of their room (see lbnmpc.scaling).
-                tw = default_tube_weights(A, B, Wset, int(N), _hull(X_con), _hull(U_con),
-                                          plant.x_e, plant.u_e, plant.state_names,
-                                          plant.input_names)
+                if tw is None:
+                    tw = default_tube_weights(A, B, Wset, int(N), _hull(X_con),
+                                              _hull(U_con), plant.x_e, plant.u_e,
+                                              plant.state_names, plant.input_names)
                 tube_weights = tw.to_dict()
                 both = Q_tube is None and R_tube is None
                 Q_tube = tw.Q_tube if Q_tube is None else Q_tube
@@ -658,9 +668,29 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     t0 = time.perf_counter()
     A_K = A + B @ Kt
     rm = remainder_method or ("interval" if W_method == "interval" else "optimize")
-    et = error_tube(plant, A_K, Kt, Wset, int(N), _hull(X_con), _hull(U_con),
-                    remainder=remainder, method=rm, margin=W_margin, seed=seed,
-                    **(remainder_options or {}))
+    retried: list[dict[str, Any]] = []
+    while True:
+        try:
+            et = error_tube(plant, A_K, Kt, Wset, int(N), _hull(X_con), _hull(U_con),
+                            remainder=remainder, method=rm, margin=W_margin, seed=seed,
+                            **(remainder_options or {}))
+            break
+        except RemainderDivergenceError as exc:
+            # The default weights prefer the gentlest gain that balances the linear tube;
+            # a slow A_K can make the remainder's fixed point diverge where a stiffer
+            # (still default) gain converges, so try those before giving up — a user's
+            # own weights are never changed.
+            if not stiffer:
+                raise
+            r = stiffer.pop(0)
+            retried.append({"r": tube_weights["r"] if not retried else retried[-1]["next_r"],
+                            "error": str(exc).split("\n")[0][:200], "next_r": r})
+            R_tube = r * np.diag(1.0 / tw.rho_u ** 2)
+            Kt = lqr_gain(A, B, Q_tube, R_tube)
+            A_K = A + B @ Kt
+    if retried:
+        tube_weights = {**tube_weights, "r": retried[-1]["next_r"],
+                                "retried_after_divergence": retried}
     tube = et.tube
     hull = et.gap_hull
     rem_diag = {"enabled": bool(remainder), "method": rm if remainder else None,
@@ -674,8 +704,16 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                           f"{et.settings['n_starts']} starts)")}
     stage("remainder fixed point", t0)
     t0 = time.perf_counter()
-    tg = tighten(X_con, U_con, Kt, tube, state_names=plant.state_names,
-                 input_names=plant.input_names)
+    try:
+        tg = tighten(X_con, U_con, Kt, tube, state_names=plant.state_names,
+                     input_names=plant.input_names)
+    except EmptyTighteningError as exc:
+        if retried:  # say why the gain is stiffer than the default's first choice
+            exc.args = (f"{exc.args[0]} (The default tube weights were made stiffer, r = "
+                        f"{retried[0]['r']:.3g} -> {retried[-1]['next_r']:.3g}, because the "
+                        f"remainder fixed point diverged with the gentler gains: the region "
+                        f"of W or N are the knobs that serve both.)", *exc.args[1:])
+        raise
     stage("tube + tightening", t0)
     lqr_tube = isinstance(tube_gain, str) and tube_gain == "lqr"
     feasibility = feasibility_report(plant, A, B, Kt, Wset, tg, int(N),

@@ -76,28 +76,32 @@ def test_cstr_closed_loop_uses_full_cooling_and_keeps_the_window():
 
 def test_cstr_wide_window_is_refused_by_the_remainder_with_knobs():
     """Measured limitation (issue #13): over ±10 K the Arrhenius factor changes by ×2
-    and the remainder fixed point diverges; the error names the knobs. The default
-    window (±3 K, ±0.1 mol/L) designs (above)."""
+    and the remainder fixed point diverges with the default gains; the stiffer gains the
+    default retries make it converge but empty the tightened inputs. The error names the
+    tightened set, the retry and the knobs. The default window (±3 K, ±0.1 mol/L) designs
+    (above)."""
     from lbnmpc.design import design
 
     p = cstr(temperature_band=10.0, concentration_band=0.2)
-    with pytest.raises(ValueError, match=r"no fixed point.*on T.*Knobs"):
+    with pytest.raises(ValueError, match=r"U ⊖ K_tube C_\d+ is empty.*horizon N.*made "
+                                         r"stiffer.*diverged"):
         design(p, np.diag([100.0, 10.0]), 1 / 20000 ** 2, 20, verify=False)
 
 
-def test_cstr_5K_window_fails_only_by_the_default_tube_gain_choice():
-    """The obstacle of the defaults, pinned (issue #13): at ±5 K the linear-tube shares
-    of lbnmpc.scaling are flat in r (0.28 .. 0.39 over the whole grid, all within SLACK of
-    the least), so the gentlest r = 1e4 is taken (ρ(A_K) = 0.983) and the remainder
-    diverges; the stiffer r = 1 (ρ = 0.959), not admitted by the rule, designs. When the
-    default learns to account for the remainder, the first half of this test flips."""
+def test_cstr_5K_window_designs_after_the_default_retries_a_stiffer_tube_gain():
+    """Issue #13: at ±5 K the linear-tube shares of lbnmpc.scaling are flat in r (all
+    within SLACK of the least), so the gentlest r = 1e4 is taken first (ρ(A_K) = 0.983) and
+    the remainder diverges; the default then retries stiffer factors (decades of r) and
+    designs. A user's own tube weights are never retried: they fail as given."""
     from lbnmpc.design import design
 
     p = cstr(temperature_band=5.0)
     Q, R = np.diag([100.0, 10.0]), 1 / 20000 ** 2
+    d = design(p, Q, R, 20, verify=False)
+    tw = d.diagnostics["tube_weights"]
+    tried = tw["retried_after_divergence"]
+    assert tried and tried[0]["r"] > tw["r"] and "no fixed point" in tried[0]["error"]
+    assert d.diagnostics["remainder"]["share"].max() < 0.3 and d.alpha > 0
+    Qb, Rb = np.diag([1 / 0.1 ** 2, 1 / 5 ** 2]), np.array([[1e4 / 20000 ** 2]])
     with pytest.raises(ValueError, match=r"no fixed point"):
-        design(p, Q, R, 20, verify=False)
-    Qb, Rb = np.diag([1 / 0.1 ** 2, 1 / 5 ** 2]), np.array([[1 / 20000 ** 2]])
-    d = design(p, Q, R, 20, Q_tube=Qb, R_tube=Rb, verify=False)
-    assert d.diagnostics["remainder"]["share"].max() < 0.15
-    assert d.alpha > 0
+        design(p, Q, R, 20, Q_tube=Qb, R_tube=Rb, verify=False)

@@ -107,7 +107,14 @@ def test_premise_fails_with_the_remainder_off(pend):
 def test_fixed_point_diverges_with_a_clear_error(pend):
     # Over |q| <= 2.5 the Jacobian changes sign: no tube of this gain contains the gaps.
     with pytest.raises(RemainderDivergenceError, match="W_region_x.*tube gain.*N.*Ts"):
-        design(pend, np.eye(2), 0.1, 10, W_region_x=([-2.5, -3], [2.5, 3]), verify=False)
+        design(pend, np.eye(2), 0.1, 10, W_region_x=([-2.5, -3], [2.5, 3]), R_tube=1.0,
+               verify=False)
+    # The default weights retry stiffer gains (decades of r) and find one that converges;
+    # the premise W ⊕ R is then re-checked like any other design.
+    d = design(pend, np.eye(2), 0.1, 10, W_region_x=([-2.5, -3], [2.5, 3]),
+               verify_samples=3000)
+    assert d.diagnostics["tube_weights"]["retried_after_divergence"]
+    assert d.diagnostics["checks"]["error_dynamics_in_W_plus_R"]["holds"]
 
 
 def test_interval_remainder_encloses_the_optimized_one(pend_design):
