@@ -213,7 +213,7 @@ def _holder_alive(info: dict[str, Any]) -> bool:
 
 
 class CampaignLock:
-    """``out/.lock``: created with O_EXCL, removed by :meth:`release` if still ours."""
+    """``out/.lock``: created with O_EXCL, removed by ``release()`` if still ours."""
 
     def __init__(self, out: Path) -> None:
         self.out, self.path = out, out / LOCK_FILE

@@ -68,6 +68,15 @@ class LearnedTarget:
     tol : float
         θ̂ must move by more than ``tol (1 + |θ̂|)`` (max norm) for a recomputation.
 
+    Attributes
+    ----------
+    x, u : ndarray
+        The target in force (the reference the cost uses).
+    nominal : (ndarray, ndarray)
+        The set point's equilibrium on the nominal model (the target after :meth:`reset`).
+    history : list of TargetUpdate
+        Every recomputation since the last :meth:`reset`, accepted or refused.
+
     Raises
     ------
     ValueError

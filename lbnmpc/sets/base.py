@@ -142,8 +142,8 @@ class ConvexSet:
     def plot(self, ax=None, dims: tuple[int, int] = (0, 1), **kwargs):
         """Draw the 2-D projection onto ``dims`` with matplotlib.
 
-        The polygon comes from :meth:`vertices` (exact for polytopes and zonotopes, an
-        inscribed polygon for ellipsoids). Keyword arguments go to
+        The polygon comes from the subclass's ``vertices(dims)`` (exact for polytopes and
+        zonotopes, an inscribed polygon for ellipsoids). Keyword arguments go to
         ``matplotlib.patches.Polygon`` (defaults: translucent fill, solid edge); a flat
         projection is drawn as a segment or a point. Returns the artist.
         """
