@@ -602,7 +602,8 @@ def build_parser() -> argparse.ArgumentParser:
                    default="tracking", metavar="{tracking,stabilize}",
                    help="the paper's moving reference, or stabilization to x_e "
                    "('regulation' is a deprecated alias of stabilize)")
-    c.add_argument("--solver", choices=SOLVER_CHOICES, default="ipopt", help="NLP solver")
+    c.add_argument("--solver", choices=SOLVER_CHOICES, default="auto",
+                   help="NLP solver (default: auto, as the controller)")
     c.add_argument("--x0-spread", type=_nonneg_float, nargs="+", default=[0.02],
                    help="half-widths of the box around x_r(0) the initial states are drawn "
                    "in (one value, or one per state)")

@@ -787,14 +787,17 @@ def _outside_tightened_message(exc: OutsideConstraintError, plant: Plant, tg: Ti
             "u_e", plant.u_e
         tight, orig_name, kind = f"U ⊖ K_tube C_{N}", "U", "input"
     H_i, h_i, off = S.H[i], float(S.h[i]), float(offs[i])
-    value = float(H_i @ center)
     nz = np.flatnonzero(H_i)
-    who = f"{kind} {names[int(nz[0])]}" if nz.size == 1 else f"{kind} row {i}"
+    if nz.size == 1:  # a bound on one coordinate: say its value, not the row's (-x for >=)
+        j = int(nz[0])
+        who, value = f"{kind} {names[j]}", f"{names[j]} = {float(center[j]):.6g}"
+    else:
+        who, value = f"{kind} row {i}", f"{float(H_i @ center):.6g}"
     pos = "outside" if exc.margin < 0 else "on the boundary of"
     return (f"{where} lies {pos} the tightened set {tight} (stage N = {N}) at {who}: the "
             f"original bound {orig_name} says {row_text(H_i, h_i + off, names)}, the tube "
             f"takes {off:.6g} off it, so {tight} requires {row_text(H_i, h_i, names)}, and "
-            f"{where} gives {value:.6g} there (room {exc.margin:.6g}): no terminal set fits "
+            f"{where} gives {value} there (room {exc.margin:.6g}): no terminal set fits "
             f"(α = 0). Knobs that shrink the tube's offset: " + "; ".join(KNOBS)
             + f"; or move {where} away from that bound, or relax {orig_name}.")
 
@@ -835,9 +838,14 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
         -inv.worst_margin, meaning="1 − max V_f(x+)/α")
     lvl = term.level
     if lvl is not None:
+        # the search accepts a level whose worst value is within vtol·α (rounding of
+        # V_f(x+) − V_f(x)); the margin is measured from that tolerance, so "holds" and
+        # "margin >= 0" say the same thing
+        vtol = float(lvl.settings.get("vtol", 0.0)) * term.alpha
         checks["terminal_decrease"] = _check(
             True, f"sampled ({lvl.n_points} points per level, {lvl.n_starts} starts)",
-            -lvl.worst_value, meaning="−max of the decrease function (ii) on Ω")
+            vtol - lvl.worst_value,
+            meaning="the search's tolerance vtol·α − max of the decrease function (ii) on Ω")
     if certify:
         from .terminal import certify_decrease
 

@@ -539,7 +539,7 @@ def simulate_from_spec(design, scenario: str = "tracking", *, variant: str = "lb
         raise ValueError(f"scenario must be 'tracking' or 'stabilize', got {scenario!r}")
     est = ConcurrentLearningEstimator(plant) if (learning and variant != "nmpc") else None
     c = LBNMPC(design, estimator=est, variant=variant,
-               solver=solver or sim.get("solver", "ipopt"), reference=ref,
+               solver=solver or sim.get("solver", "auto"), reference=ref,
                soft=soft_s if soft is None else soft,
                penalty=float(sim.get("penalty", 1e3)))
     noise_states = ([2, 3] if plant.nx == 4 else None) if noise else None

@@ -381,7 +381,7 @@ SPEC_NOTES: dict[str, str] = {
     "simulation.stabilize_x0": "Initial state of the stabilization scenario, one entry "
                                "per state (default the equilibrium ``x_e``).",
     "simulation.solver": "The online solver, one of :data:`lbnmpc.mpc.SOLVERS` "
-                         "(default \"ipopt\").",
+                         "(default \"auto\", as the controller).",
     "simulation.soft": "Exact-penalty slacks of the tracking scenario: \"terminal\" "
                        "(default; X and U stay hard), \"all\"/true (also X) or false "
                        "(hard). Stabilization always uses the hard problem.",

@@ -23,7 +23,7 @@ from .errors import BackendUnavailableError
 from .records import failure_record
 from .worker import run_safe
 
-__all__ = ["BACKENDS", "Outcome", "Task", "check_backend", "iterate"]
+__all__ = ["BACKENDS", "check_backend", "iterate"]
 
 BACKENDS = ("sequential", "loky", "dask")
 #: What each parallel backend needs installed, and how to get it.

@@ -124,7 +124,7 @@ def _check_run_setup(d: Design, scenario: Any, n_steps: int, estimator: str | No
 
 # --------------------------------------------------------------------------- campaign
 def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int = 0, *,
-             variant: str = "lbnmpc", solver: str = "ipopt", n_steps: int = 300,
+             variant: str = "lbnmpc", solver: str = "auto", n_steps: int = 300,
              scenario: str | Any = "tracking",
              theta_sampler: Callable[[np.random.Generator, Any], Any] | None = None,
              noise_std: float = 0.0, disturbance_scale: float = 0.5,
@@ -146,7 +146,8 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         Run ``i`` uses ``np.random.SeedSequence(seed).spawn(n_runs)[i]``.
     variant : {"lbnmpc", "nmpc", "ampc"}
     solver : str
-        Controller solver (``"ipopt"``; see :data:`lbnmpc.mpc.SOLVERS`).
+        Controller solver (default ``"auto"``, as :class:`~lbnmpc.LBNMPC`; see
+        :data:`lbnmpc.mpc.SOLVERS`).
     n_steps : int
         Closed-loop samples per run.
     scenario : {"tracking", "regulation"} or Reference

@@ -71,7 +71,7 @@ class Trim:
     def apply(self, plant: Plant) -> Plant:
         """``plant`` with ``x_e, u_e`` set to this equilibrium (θ must be its θ0)."""
         if not np.array_equal(self.theta, plant.theta_nominal):
-            raise ValueError("this trim is for θ = {self.theta}, not the plant's θ0 "
+            raise ValueError(f"this trim is for θ = {self.theta}, not the plant's θ0 "
                              f"{plant.theta_nominal}: the design's equilibrium is one of the "
                              "nominal model")
         return plant.replace(x_e=self.x, u_e=self.u)
