@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -187,6 +188,15 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
                          f"controller's design ({data.plant.nx}, {data.plant.nu})")
     if not (np.isfinite(noise_std) and noise_std >= 0):
         raise ValueError(f"noise_std must be finite and >= 0, got {noise_std!r}")
+    design = getattr(controller, "design", None)
+    w_diag = getattr(design, "diagnostics", {}).get("W", {}) if design is not None else {}
+    if integrator != "model" and "discretization" not in w_diag and plant is data.plant:
+        # W bounds the error of the model, not of another integration of the dynamics:
+        # the premise would fail on every step and only the counts would say so.
+        warnings.warn(f"simulating with integrator={integrator!r}, but the design's W covers "
+                      f"only the model's own discretization: the model error will leave W; "
+                      f"design with design(..., discretization={integrator!r}) to include "
+                      f"the integration error", UserWarning, stacklevel=2)
     if reset:
         controller.reset()
     nx, nu = plant.nx, plant.nu

@@ -1,6 +1,8 @@
 """The discretization error as D: bounded over the region, added to W by design(), so a
 loop closed with RK4 keeps the model error inside W — and leaves it without."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -41,7 +43,12 @@ def test_rk4_loop_stays_in_W_only_when_D_includes_the_discretization_error(plant
     counts = {}
     for disc in (None, "rk4"):
         d = design(plant, 1.0, 0.1, 8, discretization=disc, **FAST)
-        r = simulate(LBNMPC(d), [0.4, 0.0], 40, integrator="rk4")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            r = simulate(LBNMPC(d), [0.4, 0.0], 40, integrator="rk4")
+        # simulate says beforehand that W does not cover the integration error
+        said = [w for w in caught if "discretization='rk4'" in str(w.message)]
+        assert bool(said) == (disc is None)
         assert r.meta["steps_outside_W_region"] == 0
         counts[disc] = r.meta["model_error_outside_W"]
     # Without D the angle row of W is 0 and every step with q̈ != 0 leaves it.
