@@ -29,6 +29,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from .._batch import BatchEval
 from .._validate import positive
 from ..plant import Plant
 from ..sets import Box, HPolytope, Zonotope, as_set
@@ -193,20 +194,62 @@ def _as_region(value, default, name: str, dim: int) -> Box:
     return S
 
 
-def _regressor_batch(plant: Plant, xs: NDArray[np.float64], us: NDArray[np.float64]
-                     ) -> NDArray[np.float64]:
-    """``z(x_k, u_k)`` for many samples, shape ``(n, nx, ntheta)``, one mapped call per
-    chunk (CasADi evaluates the whole batch in C)."""
-    n = xs.shape[0]
-    out = np.empty((n, plant.nx, plant.ntheta))
-    fmap = None
-    for a in range(0, n, _CHUNK):
-        b = min(n, a + _CHUNK)
-        if fmap is None or b - a != _CHUNK:
-            fmap = plant.z.map(b - a)
-        Zc = np.asarray(fmap(xs[a:b].T, us[a:b].T), dtype=float)
-        out[a:b] = Zc.reshape(plant.nx, b - a, plant.ntheta).transpose(1, 0, 2)
-    return out
+class _Regressor:
+    """``z(x, u)`` on many samples, kept as its structural nonzeros.
+
+    ``z`` is mostly zero (the chain's row ``q̇_i`` depends on ``θ_i`` only: 12 nonzeros
+    of 288 at nx = 24), so the samples keep only the ``nnz`` entries that can be nonzero,
+    one :class:`~lbnmpc._batch.BatchEval` call for all of them; :meth:`row` rebuilds one
+    row of ``z`` densely, so per-row arithmetic is that of the dense ``(n, nx, ntheta)``
+    array, bit for bit, at ``1/nx`` of its memory and cost.
+    """
+
+    def __init__(self, plant: Plant) -> None:
+        sp = plant.z.sparsity_out(0)
+        self.nx, self.p = plant.nx, plant.ntheta
+        self.rows = np.array(sp.row(), int)
+        self.cols = np.array(sp.get_col(), int)
+        self.live_rows = sorted(set(self.rows.tolist()))
+        self._eval = BatchEval(plant.z, _CHUNK) if plant.ntheta else None
+
+    def nonzeros(self, xs: NDArray[np.float64], us: NDArray[np.float64]
+                 ) -> NDArray[np.float64]:
+        """The nonzeros of ``z(x_k, u_k)``, shape ``(n, nnz)`` (column-major order)."""
+        if self._eval is None:
+            return np.zeros((xs.shape[0], 0))
+        return self._eval(xs, us)[0]
+
+    def dense(self, nz: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The full ``(n, nx, ntheta)`` array of the nonzeros ``nz``."""
+        out = np.zeros((nz.shape[0], self.nx, self.p))
+        out[:, self.rows, self.cols] = nz
+        return out
+
+    def row(self, nz: NDArray[np.float64], i: int) -> NDArray[np.float64]:
+        """Row ``i`` of ``z`` at every sample, shape ``(n, ntheta)``."""
+        out = np.zeros((nz.shape[0], self.p))
+        q = np.flatnonzero(self.rows == i)
+        out[:, self.cols[q]] = nz[:, q]
+        return out
+
+    def along(self, nz: NDArray[np.float64], d: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``d' z`` at every sample, shape ``(n, ntheta)``. For ``d = ±e_i`` this is
+        ``±`` :meth:`row` exactly (as the dense ``einsum`` with the unit vector was)."""
+        live = np.flatnonzero(d)
+        if live.size == 1 and abs(d[live[0]]) == 1.0:
+            return d[live[0]] * self.row(nz, int(live[0]))
+        out = np.zeros((nz.shape[0], self.p))
+        for q in np.flatnonzero(d[self.rows]):
+            out[:, self.cols[q]] += d[self.rows[q]] * nz[:, q]
+        return out
+
+
+def _regressor_batch(plant: Plant, xs: NDArray[np.float64], us: NDArray[np.float64],
+                     reg: _Regressor | None = None) -> NDArray[np.float64]:
+    """``z(x_k, u_k)`` for many samples, shape ``(n, nx, ntheta)``, one batched call (CasADi
+    evaluates the whole batch in C, on numpy buffers)."""
+    reg = _Regressor(plant) if reg is None else reg
+    return reg.dense(reg.nonzeros(xs, us))
 
 
 def _extremes(Z: NDArray[np.float64], dlo: NDArray[np.float64], dhi: NDArray[np.float64]
@@ -309,13 +352,16 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
         bits = rng.random((n_corner, nx + nu)) < 0.5
         xs[:n_corner] = np.where(bits[:, :nx], Xb.lb, Xb.ub)
         us[:n_corner] = np.where(bits[:, nx:], Ub.lb, Ub.ub)
-    Z = _regressor_batch(plant, xs, us) if p else np.zeros((n_samples, nx, 0))
-    lo_s, hi_s = _extremes(Z, dlo, dhi)
-    sampled_lo, sampled_hi = lo_s.min(axis=0), hi_s.max(axis=0)
+    reg = _Regressor(plant)
+    Znz = reg.nonzeros(xs, us)
+    live_rows = reg.live_rows if p else []
+    # Rows of z that are structurally zero have w_i ≡ 0: only the live rows are sampled.
+    sampled_lo, sampled_hi = np.zeros(nx), np.zeros(nx)
+    for i in live_rows:
+        lo_i, hi_i = _extremes(reg.row(Znz, i), dlo, dhi)
+        sampled_lo[i], sampled_hi[i] = lo_i.min(), hi_i.max()
 
-    sp = plant.z.sparsity_out(0)
-    live_rows = sorted(set(sp.row())) if p else []
-    search = _Search(plant, Xb, Ub, dlo, dhi, xs, us, Z, method, n_starts, rng,
+    search = _Search(plant, Xb, Ub, dlo, dhi, xs, us, reg, Znz, method, n_starts, rng,
                      interval_rtol, int(interval_max_boxes))
     lo, hi = np.zeros(nx), np.zeros(nx)
     gap = np.zeros((2, nx)) if method == "interval" else None
@@ -335,7 +381,7 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
         wl, wh = wl + D.lb, wh + D.ub
     Wz, dirs, zlo, zhi = None, None, None, None
     if zonotope and live_rows:
-        dirs = _principal_directions(Z, dlo, dhi, live_rows, nx, rng)
+        dirs = _principal_directions(reg, Znz, dlo, dhi, live_rows, nx, rng)
         zlo, zhi = np.empty(len(dirs)), np.empty(len(dirs))
         for k, d in enumerate(dirs):
             zhi[k] = search.max_along(d)[0]
@@ -355,11 +401,12 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
         zonotope_directions=dirs, zonotope_raw=None if dirs is None else (zlo, zhi))
 
 
-def _principal_directions(Z, dlo, dhi, live_rows, nx, rng) -> NDArray[np.float64]:
+def _principal_directions(reg, Znz, dlo, dhi, live_rows, nx, rng) -> NDArray[np.float64]:
     """Orthonormal directions (rows) spanning the live rows, along the principal axes of
     sampled model errors (Δθ at random vertices of its box, where the extremes are)."""
-    corner = rng.random((Z.shape[0], Z.shape[2])) < 0.5
-    w = np.einsum("kij,kj->ki", Z, np.where(corner, dlo, dhi))[:, live_rows]
+    corner = rng.random((Znz.shape[0], reg.p)) < 0.5
+    th = np.where(corner, dlo, dhi)
+    w = np.stack([np.einsum("kj,kj->k", reg.row(Znz, i), th) for i in live_rows], axis=1)
     w = w - w.mean(axis=0)
     _, vecs = np.linalg.eigh(w.T @ w)
     dirs = np.zeros((len(live_rows), nx))
@@ -371,10 +418,10 @@ class _Search:
     """``max_{x ∈ X, u ∈ U, Δθ} d' z(x, u) Δθ`` for any direction ``d``, by the chosen
     method; the NLP is built once and reused for every direction and start."""
 
-    def __init__(self, plant, Xb, Ub, dlo, dhi, xs, us, Z, method, n_starts, rng, rtol,
-                 max_boxes):
+    def __init__(self, plant, Xb, Ub, dlo, dhi, xs, us, reg, Znz, method, n_starts, rng,
+                 rtol, max_boxes):
         self.plant, self.Xb, self.Ub, self.dlo, self.dhi = plant, Xb, Ub, dlo, dhi
-        self.xs, self.us, self.Z = xs, us, Z
+        self.xs, self.us, self.reg, self.Znz = xs, us, reg, Znz
         self.method, self.n_starts, self.rng = method, n_starts, rng
         self.rtol, self.max_boxes = rtol, max_boxes
         self._nlp = None
@@ -387,7 +434,7 @@ class _Search:
         """Bound of ``max d'w`` and (interval only) its gap to the best attained value."""
         plant = self.plant
         nx, nu, p = plant.nx, plant.nu, plant.ntheta
-        vals = self._value(np.einsum("i,kij->kj", d, self.Z))
+        vals = self._value(self.reg.along(self.Znz, d))
         best = float(vals.max())
         if self.method == "interval":
             if self._deps is None:
@@ -396,7 +443,7 @@ class _Search:
                 [self._deps[i] for i in np.flatnonzero(d)] + [np.zeros(0, int)]))
             bound, attained = _branch_and_bound(plant, d, self.Xb, self.Ub, self.dlo,
                                                 self.dhi, dims, best, self.rtol,
-                                                self.max_boxes)
+                                                self.max_boxes, self.reg)
             return bound, bound - attained
         if self.method != "optimize":
             return best, 0.0
@@ -458,7 +505,7 @@ def _dependencies(plant: Plant) -> list[NDArray[np.int_]]:
 
 def _branch_and_bound(plant: Plant, d: NDArray[np.float64], Xb: Box, Ub: Box, dlo, dhi,
                       dims: NDArray[np.int_], attained: float, rtol: float,
-                      max_boxes: int) -> tuple[float, float]:
+                      max_boxes: int, reg: _Regressor | None = None) -> tuple[float, float]:
     """Certified ``max d'w`` over ``X × U × Θ``, and the best value attained.
 
     On each box, the enclosures of the entries of ``z`` combine into an enclosure of
@@ -500,7 +547,7 @@ def _branch_and_bound(plant: Plant, d: NDArray[np.float64], Xb: Box, Ub: Box, dl
                    * np.maximum(np.abs(cl), np.abs(ch)).sum(axis=0))
             upper = np.nextafter(upper + (rows.size + plant.ntheta + 2) * _EPS * mag, np.inf)
         mid = 0.5 * (lo + hi)
-        Zm = _regressor_batch(plant, mid[:nx].T, mid[nx:].T)
+        Zm = _regressor_batch(plant, mid[:nx].T, mid[nx:].T, reg)
         Zd = np.einsum("i,kij->kj", d, Zm)
         best = max(best, float(_best_value(Zd, dlo, dhi).max()))
         keep = upper > best
