@@ -25,6 +25,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._batch import BatchEval
 from .._validate import as_matrix, as_vector, as_weight, positive
 from ..sets import Box, as_set
 from ..tubes.tightening import row_text
@@ -280,7 +281,8 @@ class _DecreaseSearch:
         self.F = F
         self.rng = np.random.default_rng(seed)
         self.Y = unit_ball_samples(n, n_samples, self.rng)
-        self.Fmap = F.map(self.Y.shape[1])
+        # all samples in one mapped call on numpy buffers, built once for every level
+        self.Fmap = BatchEval(F, self.Y.shape[1])
         self.n_starts = int(n_starts)
         self.vtol = vtol
         y = ca.SX.sym("y", n)
@@ -301,7 +303,7 @@ class _DecreaseSearch:
     def check(self, alpha: float, use_nlp: bool = True
               ) -> tuple[float, NDArray[np.float64]]:
         """Worst value found on ``Ω_alpha`` and where."""
-        vals = np.asarray(self.Fmap(self.points(alpha, self.Y))).ravel()
+        vals = self.Fmap(self.points(alpha, self.Y).T)[0].ravel()
         j = int(np.argmax(vals))
         best_val, best_y = float(vals[j]), self.Y[:, j]
         spread = float(np.max(np.abs(vals)))

@@ -58,6 +58,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._batch import BatchEval
 from .._validate import as_matrix, positive
 from ..plant import Plant
 from ..sets import Box, Zonotope
@@ -256,18 +257,12 @@ class _RemainderSearch:
         self.n_starts = int(n_starts)
         self.max_boxes = int(max_boxes)
         self._nlp = None
-        self._map: dict[int, ca.Function] = {}
+        # One mapped r on numpy buffers for every batch of every iteration (the DM
+        # conversion of 20000 x 24 samples per iteration cost more than evaluating r).
+        self._batch = BatchEval(self.rfun, min(_CHUNK, max(n, 1)))
 
     def _eval(self, xs, us, es) -> NDArray[np.float64]:
-        n = xs.shape[0]
-        out = np.empty((n, self.plant.nx))
-        for a in range(0, n, _CHUNK):
-            b = min(n, a + _CHUNK)
-            fm = self._map.get(b - a)
-            if fm is None:
-                fm = self._map[b - a] = self.rfun.map(b - a)
-            out[a:b] = np.asarray(fm(xs[a:b].T, us[a:b].T, es[a:b].T)).T
-        return out
+        return self._batch(xs, us, es)[0]
 
     def sample(self, E: Box) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Extremes of r over the samples; the gaps at vertices of E (where the
