@@ -296,14 +296,22 @@ class _DecreaseSearch:
                                 {"x": y, "p": ca.vertcat(a, scale), "f": -F(xs) / scale,
                                  "g": ca.dot(y, y)}, ipopt_options())
         self.last_best: NDArray[np.float64] | None = None
+        self.MY: NDArray[np.float64] | None = None
 
-    def points(self, alpha: float, Y: NDArray[np.float64]) -> NDArray[np.float64]:
-        return self.x_e[:, None] + np.sqrt(alpha) * (self.M @ Y)
+    def points(self, alpha: float, Y: NDArray[np.float64],
+               MY: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """``x_e + sqrt(alpha) M Y`` (``MY``: ``M @ Y`` if already known)."""
+        return self.x_e[:, None] + np.sqrt(alpha) * (self.M @ Y if MY is None else MY)
 
     def check(self, alpha: float, use_nlp: bool = True
               ) -> tuple[float, NDArray[np.float64]]:
         """Worst value found on ``Ω_alpha`` and where."""
-        vals = self.Fmap(self.points(alpha, self.Y).T)[0].ravel()
+        if self.MY is None:
+            # M @ Y does not depend on α: one product for every level, not one per level
+            # (a (n, n) x (n, 2000) product wakes all of OpenBLAS's threads, which then
+            # spin beside the IPOPT solves that follow on a loaded 2-core machine).
+            self.MY = self.M @ self.Y
+        vals = self.Fmap(self.points(alpha, self.Y, self.MY).T)[0].ravel()
         j = int(np.argmax(vals))
         best_val, best_y = float(vals[j]), self.Y[:, j]
         spread = float(np.max(np.abs(vals)))
