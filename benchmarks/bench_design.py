@@ -13,14 +13,29 @@ Rows:
   (:func:`lbnmpc.terminal.certify_decrease`), next to the sampled search of α
   measured in the same run;
 * the fixed point alone (sampled/optimized vs interval), with its iterations and the
-  remainder's share of ``W ⊕ R``.
+  remainder's share of ``W ⊕ R``;
+* the scale rows (issue 15): the whole design of the chain of m coupled pendula
+  (:func:`lbnmpc.plants.pendulum_chain`, nx = 2m, ``Q = 10 I``, ``R = I``, N = 10,
+  ``verify=False``) at nx = 12, 16, 24, with the median time of each stage from
+  ``Design.diagnostics["seconds"]`` — target: the whole design ≤ 5 s at nx = 24. Each run
+  is a fresh process (no warm caches). ``--before REV`` measures the same in the same run
+  on the package of git revision ``REV`` (exported with ``git archive``), interleaved run
+  by run with this tree, so both see the same load.
+
+``--scale-only`` runs the scale rows alone.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import summary
@@ -40,11 +55,116 @@ def bench(fn, runs: int):
     return statistics.median(times), min(times), max(times), out
 
 
+#: nx of the scale rows (the chain has nx = 2m).
+SCALE_NX = (12, 16, 24)
+
+
+def scale_worker(nx: int) -> None:
+    """One design of the chain with ``nx`` states; prints its stage times as JSON."""
+    from lbnmpc.design import design
+    from lbnmpc.plants.chain import pendulum_chain
+
+    plant = pendulum_chain(nx // 2)
+    d = design(plant, 10.0 * np.eye(plant.nx), np.eye(plant.nu), 10, verify=False)
+    print(json.dumps({"seconds": d.diagnostics["seconds"], "alpha": d.alpha,
+                      "W_ub": d.W.ub.tolist(), "R_ub": d.remainder.ub.tolist()}))
+
+
+def _export(rev: str, into: str) -> str:
+    """The tree of git revision ``rev`` under ``into`` (``git archive``; no worktree)."""
+    root = Path(__file__).resolve().parents[1]
+    tar = subprocess.run(["git", "-C", str(root), "archive", rev], check=True,
+                         capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", into], input=tar, check=True)
+    return into
+
+
+def scale(runs: int, before: str | None) -> dict:
+    """Stage-time medians per nx for this tree (and ``before``), fresh processes,
+    interleaved run by run."""
+    trees = {"after": str(Path(__file__).resolve().parents[1])}
+    tmp = None
+    if before:
+        tmp = tempfile.TemporaryDirectory()
+        trees = {"before": _export(before, tmp.name), **trees}
+    out: dict = {name: {} for name in trees}
+    try:
+        for nx in SCALE_NX:
+            per: dict = {name: [] for name in trees}
+            for _ in range(runs):
+                for name, path in trees.items():
+                    env = {**os.environ, "PYTHONPATH": path}
+                    # the worker is this file, so "before" runs this tree's measurement
+                    # code on the old package
+                    res = subprocess.run([sys.executable, __file__, "--scale-worker",
+                                          str(nx)], env=env, check=True,
+                                         capture_output=True, text=True, cwd=path)
+                    per[name].append(json.loads(res.stdout.strip().splitlines()[-1]))
+            for name, rs in per.items():
+                stages = rs[0]["seconds"].keys()
+                out[name][nx] = {
+                    "median_s": {k: statistics.median(r["seconds"][k] for r in rs)
+                                 for k in stages},
+                    "total_s": [r["seconds"]["total"] for r in rs],
+                    "alpha": rs[0]["alpha"], "W_ub_max": max(rs[0]["W_ub"]),
+                    "R_ub_max": max(rs[0]["R_ub"])}
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return out
+
+
+def scale_rows(res: dict, runs: int) -> list:
+    """Summary rows of :func:`scale` (target: ≤ 5 s at nx = 24)."""
+    rows = []
+    after = res["after"]
+    for nx in SCALE_NX:
+        med = after[nx]["median_s"]
+        stages = sorted(((v, k) for k, v in med.items() if k != "total"), reverse=True)
+        parts = ", ".join(f"{k} {v:.2f}" for v, k in stages[:3])
+        was = ""
+        if "before" in res:
+            was = f"; before {res['before'][nx]['median_s']['total']:.3g} s"
+        what = (f"whole offline design at nx = {nx} ≤ 5 s (chain, N = 10, median of {runs})"
+                if nx == 24 else f"whole offline design at nx = {nx} (chain, N = 10)")
+        rows.append(summary.row(what, f"{med['total']:.3g} s ({parts}{was})",
+                                "≤ 5 s" if nx == 24 else "—",
+                                med["total"] <= 5.0 if nx == 24 else None))
+    return rows
+
+
+def print_scale(res: dict) -> None:
+    stages = list(res["after"][SCALE_NX[0]]["median_s"])
+    print("| tree | nx | " + " | ".join(stages) + " | α |")
+    print("|---|---|" + "---|" * (len(stages) + 1))
+    for name, per in res.items():
+        for nx, r in per.items():
+            print(f"| {name} | {nx} | " + " | ".join(f"{r['median_s'][k]:.2f}"
+                                                  for k in stages) + f" | {r['alpha']:.6g} |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--out", default=summary.default_out("bench_design"))
+    ap.add_argument("--scale-only", action="store_true",
+                    help="only the scale rows (the chain at nx = 12, 16, 24)")
+    ap.add_argument("--before", metavar="REV",
+                    help="also measure the scale rows on git revision REV, same run")
+    ap.add_argument("--scale-worker", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.scale_worker:
+        scale_worker(args.scale_worker)
+        return
+    load0 = list(os.getloadavg())
+    res = scale(args.runs, args.before)
+    print(f"scale rows, runs per tree: {args.runs}, load at start {load0}\n")
+    print_scale(res)
+    srows = scale_rows(res, args.runs)
+    details = {"runs": args.runs, "scale": res, "load_start": load0}
+    if args.scale_only:
+        summary.write(args.out, "bench_design", srows, details)
+        return
     spec = load_spec("examples/two_link.toml")
     spec_i = {**spec, "design": {**spec["design"], "W_method": "interval"}}
     rows = []
@@ -77,7 +197,7 @@ def main() -> None:
     for name, med, lo, hi, note in rows:
         print(f"| {name} | {med:.3f} | {lo:.3f}–{hi:.3f} | {note} |")
     whole, cert, _, _, search, ii = rows
-    summary.write(args.out, "bench_design", [
+    summary.write(args.out, "bench_design", srows + [
         summary.row("whole offline design, manipulator (W, remainder fixed point, α, checks)",
                     f"{whole[1]:.3g} s median ({whole[2]:.3g}–{whole[3]:.3g})", "< 5 s",
                     whole[1] < 5),
@@ -87,8 +207,8 @@ def main() -> None:
                     f"{search[1]:.3g} s median"),
         summary.row("certificate of (ii) on Ω at the manipulator's α (branch and bound)",
                     f"{ii[1]:.3g} s median ({ii[4]})"),
-    ], {"runs": args.runs, "rows": [dict(zip(("what", "median_s", "min_s", "max_s", "note"),
-                                             r, strict=True)) for r in rows]})
+    ], {**details, "rows": [dict(zip(("what", "median_s", "min_s", "max_s", "note"),
+                                     r, strict=True)) for r in rows]})
 
 
 if __name__ == "__main__":
