@@ -36,7 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1] / "lbnmpc"
 
 LAYERS: dict[str, int] = {
-    "_validate": 0, "_json": 0, "_atomic": 0, "_version": 0,
+    "_validate": 0, "_json": 0, "_atomic": 0, "_version": 0, "_batch": 0,
     "sets": 1,
     "plant": 2,
     "terminal": 3, "tubes": 3, "estimator": 3, "plants": 3, "reference": 3,
@@ -49,7 +49,7 @@ LAYERS: dict[str, int] = {
     "reproduce": 9,
     "cli": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
 }
-UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version"})
+UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch"})
 @dataclass(frozen=True)
 class Edge:
     """One import: ``src`` (a module) imports ``dst`` (a module), naming ``name``."""
