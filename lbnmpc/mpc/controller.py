@@ -19,7 +19,7 @@ from ..reference import Reference
 from ..sets import HPolytope, as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
-from .solvers import Buffered, SolverChoice, make_solver
+from .solvers import Buffered, SingleThreadedBLAS, SolverChoice, make_solver
 
 #: Weight of the recovery problem's terminal slack relative to its state slacks: the
 #: state constraints get priority over reaching Ω. With equal weights the solver trades
@@ -504,7 +504,8 @@ class LBNMPC:
         t0 = time.perf_counter()
         quiet = _quiet_c_stdout() if not self._solved_once else contextlib.nullcontext()
         try:
-            with quiet:
+            # one BLAS thread: the problems are small, and threads on busy cores cost ms
+            with quiet, SingleThreadedBLAS():
                 sol = self.solver.function(**args)
             self._solved_once = True
             stats = self.solver.function.stats()

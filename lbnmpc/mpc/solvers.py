@@ -112,8 +112,9 @@ from numpy.typing import NDArray
 from .builder import BuiltNLP
 
 #: Solver names accepted by :class:`~lbnmpc.mpc.LBNMPC`.
-SOLVERS: tuple[str, ...] = ("auto", "ipopt", "sqp", "sqp-qrqp", "sqp-ms", "sqp-hpipm", "sqp-exact",
-                            "fatrop", "rti", "rti-qrqp", "sqp-codegen")
+SOLVERS: tuple[str, ...] = ("auto", "ipopt", "sqp", "sqp-condensed", "sqp-qrqp", "sqp-ms",
+                            "sqp-hpipm", "sqp-exact", "fatrop", "rti", "rti-qrqp",
+                            "sqp-codegen")
 
 #: Back-ends that are not robust on the test problems (fallbacks on the manipulator's
 #: soft-terminal LBNMPC run, or no convergence): kept for comparison and diagnosis, they
@@ -247,6 +248,67 @@ class Buffered:
     def stats(self) -> dict[str, Any]:
         """The statistics of the last call (solvers: ``return_status``, ...)."""
         return dict(self.buf.stats())
+
+
+
+class SingleThreadedBLAS:
+    """A context manager that runs its block with every loaded OpenBLAS on one thread.
+
+    The online problems are small (matrices of a few hundred rows): OpenBLAS's threads
+    only add synchronization, and on a machine whose cores are busy (2 shared cores in
+    ``benchmarks/bench_scale.py``) a 240 × 120 ``syrk`` took 11 ms instead of 0.1 ms
+    and qpOASES's dense QP 5 ms instead of 0.3 ms. Both numpy's OpenBLAS and CasADi's
+    (qpOASES, IPOPT's MUMPS) are found in ``/proc/self/maps`` once; entering sets their
+    thread count to 1, leaving restores it (a few µs). A no-op where no OpenBLAS is
+    found (other BLAS, other systems).
+    """
+
+    _setters: list[tuple[Any, Any]] | None = None
+
+    @classmethod
+    def _find(cls) -> list[tuple[Any, Any]]:
+        if cls._setters is None:
+            import ctypes
+
+            found: list[tuple[Any, Any]] = []
+            try:
+                with open("/proc/self/maps") as fh:
+                    paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()
+                                    and ln.split()[-1].startswith("/")})
+            except OSError:
+                paths = []
+            for path in paths:
+                try:
+                    lib = ctypes.CDLL(path)
+                except OSError:
+                    continue
+                for pre, suf in (("openblas", ""), ("scipy_openblas", "64_"),
+                                 ("openblas", "64_")):
+                    get = getattr(lib, f"{pre}_get_num_threads{suf}", None)
+                    put = getattr(lib, f"{pre}_set_num_threads{suf}", None)
+                    if get is not None and put is not None:
+                        get.restype = ctypes.c_int
+                        put.argtypes = [ctypes.c_int]
+                        found.append((get, put))
+                        break
+            cls._setters = found
+        return cls._setters
+
+    def __init__(self) -> None:
+        self.setters = self._find()
+        self.saved: list[int] = []
+
+    def __enter__(self) -> SingleThreadedBLAS:
+        self.saved = [get() for get, _ in self.setters]
+        for (_, put), n in zip(self.setters, self.saved, strict=True):
+            if n != 1:
+                put(1)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for (_, put), n in zip(self.setters, self.saved, strict=True):
+            if n != 1:
+                put(n)
 
 
 def _vec(x: Any, n: int) -> NDArray:
@@ -389,6 +451,419 @@ class _SparseSQP:
 
     def stats(self) -> dict[str, Any]:
         return self._stats
+
+
+
+class _NumericCondensedSQP:
+    """Gauss–Newton SQP condensed *numerically* at every iteration (dense QPs in z).
+
+    The free variables are those of the symbolic condensing, ``z = (ũ, slacks)``; every
+    other variable ``y`` (x_0, the nominal and learned trajectories, the last stage's
+    slack carries) is fixed by the x_0 and gap rows and simulated from ``z`` (builder's
+    ``w_of_z``), so each iterate satisfies the dynamics exactly (single shooting). Per
+    iteration:
+
+    1. one buffered SX call at ``w(z)``: ``w``, ``f``, ``∇f``, ``g`` and the sparse
+       ``∂g/∂w`` (linear in N to build and to evaluate, unlike the symbolic condensed
+       Hessian of ``"sqp"``, which takes seconds to build from nx ≈ 16);
+    2. the sensitivities ``S = ∂y/∂z`` by forward substitution through the gap rows,
+       stage by stage (``S_{k+1} = ∓(E_k S_k + F_k)`` with ``E_k``, ``F_k`` the gap rows'
+       Jacobian blocks: ``A_k`` and ``B_k`` of both trajectories), O(N² nx² nu);
+    3. the condensed QP: Hessian ``H_zz + (Lᵀ S)ᵀ(Lᵀ S) + λ_T⁺ (L_Tᵀ S)ᵀ(L_Tᵀ S)`` with
+       ``L Lᵀ`` the (constant) Gauss–Newton Hessian of the cost on ``y`` and ``L_T L_Tᵀ``
+       that of the terminal ellipsoid (a rank-``nx`` update, so the Hessian costs one
+       ``syrk``, not a product with the whole ``S``), gradient ``∇_z f + Sᵀ ∇_y f``, and
+       rows ``J_z + J_y S`` (non-gap rows) and ``S`` (finite bounds on ``y``);
+    4. the dense QP by qpOASES, which CasADi *hot-starts* from the previous working set
+       (the same conic object across iterations and controller steps).
+
+    Both trajectories of the LBNMPC are functions of ``z``: the QP has the ``N nu``
+    inputs and the slacks whatever the number of trajectories. Full steps from the warm
+    start; converged on ``sqpmethod``'s test with the tolerances of ``"sqp"`` (bound
+    and row violation ≤ ``tol_pr``, condensed Lagrangian gradient ≤ ``tol_du``), the
+    same KKT point as the full NLP. Cold starts (no multipliers) go to IPOPT, as for
+    ``"sqp"``.
+    """
+
+    def __init__(self, built: BuiltNLP, qp: str, fopts: dict[str, Any], tol_pr: float = 1e-8,
+                 tol_du: float = 1e-6, max_iter: int = 50, slack_reg: float = 1e-8) -> None:
+        import scipy.sparse as sp
+
+        assert built.w_of_z is not None and built.idx_z is not None
+        assert built.hess_gn is not None and built.idx_g_x0 is not None
+        nlp = built.nlp
+        n_w, n_g = built.n_w, int(built.lbg.size)
+        self.n_w, self.n_p, self.n_g = n_w, built.n_p, n_g
+        self.idx_z = iz = np.asarray(built.idx_z, int)
+        self.nz = nz = iz.size
+        self.tol_pr, self.tol_du, self.max_iter = float(tol_pr), float(tol_du), int(max_iter)
+        # ---- the linearization: one SX function of (z, p), linear in N
+        fg = ca.Function("nc_fg", [nlp["x"], nlp["p"]], [
+            nlp["f"], ca.gradient(nlp["f"], nlp["x"]), nlp["g"],
+            ca.jacobian(nlp["g"], nlp["x"])]).expand()
+        z = ca.SX.sym("z", nz)
+        p = ca.SX.sym("p", built.n_p)
+        w = built.w_of_z(z, p)
+        lin_out = fg(w, p)
+        jsp = fg.sparsity_out(3)
+        jrow, jcol = (np.asarray(v, int) for v in jsp.get_triplet())
+        nnz = jrow.size
+        where = {(int(r), int(c)): i for i, (r, c) in enumerate(zip(jrow, jcol, strict=True))}
+        # ---- the dependent variables y, stage by stage, from the x0 and gap rows
+        is_z = np.zeros(n_w, bool)
+        is_z[iz] = True
+        rows_of = [[] for _ in range(n_g)]
+        for r, c in zip(jrow, jcol, strict=True):
+            rows_of[int(r)].append(int(c))
+        # Values of the constant ±1 entries (gap rows are y_{k+1} − F, σ_N − v, x_0 − x).
+        w0 = np.zeros(n_w)
+        jval = np.asarray(ca.Function("j0", [nlp["x"], nlp["p"]], [
+            ca.jacobian(nlp["g"], nlp["x"])]).expand()(w0, np.zeros(built.n_p)))
+        zpos_of = np.full(n_w, -1)
+        zpos_of[iz] = np.arange(nz)
+        crange: dict[int, tuple[int, int]] = {}  # columns of S a y variable can depend on
+        blocks: list[tuple] = []
+        order: list[int] = []                 # y in stage order
+        pos = np.full(n_w, -1)                # position of a y variable in ``order``
+        stages: list[tuple] = []
+        for k, rows in enumerate([built.idx_g_x0, *built.idx_g_gap]):
+            new, sign = [], []
+            for r in rows:
+                cand = [c for c in rows_of[int(r)] if not is_z[c] and pos[c] < 0
+                        and c not in new]
+                if len(cand) != 1 or abs(abs(jval[int(r), cand[0]]) - 1.0) > 0:
+                    raise ValueError(f"row {r} does not define one dependent variable "
+                                     f"with coefficient ±1 (got {cand})")
+                new.append(cand[0])
+                sign.append(jval[int(r), cand[0]])
+            start = len(order)
+            order.extend(new)
+            pos[new] = np.arange(start, len(order))
+            if k == 0:  # x_0 − x = 0: x_0 is fixed, S = 0
+                for j in range(start, len(order)):
+                    crange[j] = (nz, 0)
+                continue
+            # Split the stage's rows into independent blocks (the nominal and the learned
+            # trajectory do not share variables): each block is one small matmul over
+            # the columns of S its variables can depend on (a prefix: inputs so far).
+            for blk_rows in _row_blocks(rows, rows_of, is_z):
+                newb = [order[start + list(rows).index(r)] for r in blk_rows]
+                prev = sorted({c for r in blk_rows for c in rows_of[int(r)]
+                               if not is_z[c] and c not in new})
+                zc = sorted({int(zpos_of[c]) for r in blk_rows for c in rows_of[int(r)]
+                             if is_z[c]})
+                lo = min([crange[pos[c]][0] for c in prev] + zc + [nz])
+                hi = max([crange[pos[c]][1] for c in prev] + [j + 1 for j in zc] + [0])
+                for c in newb:
+                    crange[pos[c]] = (lo, hi)
+                if hi <= lo:  # depends on nothing free (S stays 0)
+                    continue
+                e_map = np.array([[where.get((int(r), c), nnz) for c in prev]
+                                  for r in blk_rows], int).reshape(len(blk_rows), len(prev))
+                f_map = np.array([[where.get((int(r), int(iz[j])), nnz) for j in zc]
+                                  for r in blk_rows], int).reshape(len(blk_rows), len(zc))
+                sgn = np.array([sign[list(rows).index(r)] for r in blk_rows])
+                blocks.append((pos[newb], pos[prev], lo, hi, np.array(zc, int) - lo,
+                               e_map, f_map, -1.0 / sgn))
+        if len(order) + nz != n_w:
+            raise ValueError("some variables are neither free nor fixed by a gap row")
+        self.y = y = np.array(order, int)
+        self.ny = ny = y.size
+        # prev blocks that are contiguous become slices (no gather in the loop)
+        # Contiguous index sets become slices and the blocks of all stages are gathered
+        # in one call: the loop then runs small matmuls and nothing else.
+        self.blocks = []
+        e_off = f_off = 0
+        for out_pos, prev_pos, lo, hi, zc, e_map, f_map, nsign in blocks:
+            ne, nf = e_map.size, f_map.size
+            self.blocks.append((_as_slice(out_pos), _as_slice(prev_pos), slice(lo, hi),
+                                _as_slice(zc), slice(e_off, e_off + ne), e_map.shape,
+                                slice(f_off, f_off + nf), f_map.shape,
+                                None if np.all(nsign == -1.0) else nsign[:, None]))
+            e_off += ne
+            f_off += nf
+            if not isinstance(self.blocks[-1][0], slice):  # a view is written in place
+                raise ValueError("the dependent variables of a block are not contiguous")
+        self.e_map = np.concatenate([b[5].ravel() for b in blocks] + [np.zeros(0, int)])
+        self.f_map = np.concatenate([b[6].ravel() for b in blocks] + [np.zeros(0, int)])
+        # S_{k+1} = −D⁻¹(E S_k + F): the row signs −D⁻¹ are folded into the gathered blocks
+        self.e_sign = np.concatenate([np.broadcast_to(b[7][:, None], b[5].shape).ravel()
+                                      for b in blocks] + [np.zeros(0)])
+        self.f_sign = np.concatenate([np.broadcast_to(b[7][:, None], b[6].shape).ravel()
+                                      for b in blocks] + [np.zeros(0)])
+        self.Ebuf = np.zeros(self.e_map.size)
+        self.Fbuf = np.zeros(self.f_map.size)
+        self.jpad = np.zeros(nnz + 1)        # Jacobian nonzeros + a trailing structural 0
+        self.S = np.zeros((ny, nz))          # ∂y/∂z
+        # Persistent views, so that the loop over the blocks makes two numpy calls each
+        # (it is bound by the per-call overhead at these sizes, not by the flops).
+        self.steps = []
+        for rows_, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, _ in self.blocks:
+            if (e_shape[1] and not isinstance(prev, slice)) or (
+                    f_shape[1] and not isinstance(zc, slice)):
+                raise ValueError("a block's previous variables or inputs are not contiguous")
+            out = self.S[rows_, cols]
+            self.steps.append((self.Ebuf[e_sl].reshape(e_shape) if e_shape[1] else None,
+                               self.S[prev, cols] if e_shape[1] else None, out,
+                               out[:, zc] if f_shape[1] else None,
+                               self.Fbuf[f_sl].reshape(f_shape) if f_shape[1] else None))
+        # ---- rows kept: all but the x0 and gap rows; finite bounds on y become rows
+        drop = np.zeros(n_g, bool)
+        drop[np.concatenate([built.idx_g_x0, *built.idx_g_gap]).astype(int)] = True
+        self.rows = rows_kept = np.flatnonzero(~drop)
+        self.sb = np.array([j for j in range(ny) if np.isfinite(built.lbx[y[j]])
+                            or np.isfinite(built.ubx[y[j]])], int)
+        nr, nsb = rows_kept.size, self.sb.size
+        self.nc = nc = nr + nsb
+        # The condensed Lagrangian's gradient by reverse AD through the simulation (a few
+        # times the cost of a rollout): the convergence test after a step needs no
+        # condensing, only this.
+        lam_c = ca.SX.sym("lam_c", nc)
+        lag = lin_out[0] + ca.dot(lam_c, ca.vertcat(lin_out[2][rows_kept.tolist()],
+                                                    w[y[self.sb].tolist()]))
+        self.lin = Buffered(_sx(ca.Function("nc_lin", [z, p, lam_c], [
+            w, *lin_out, ca.gradient(lag, z)]), fopts))
+        if self.lin.fn.sparsity_out(4).nnz() != nnz:
+            raise ValueError("the Jacobian's sparsity changed when evaluated at w(z)")
+        sel = np.isin(jrow, rows_kept)
+        rmap = np.full(n_g, -1)
+        rmap[rows_kept] = np.arange(nr)
+        zpos = np.full(n_w, -1)
+        zpos[iz] = np.arange(nz)
+        ent = np.flatnonzero(sel)
+        on_z = is_z[jcol[ent]]
+        # J_y (sparse, rows × y) with its data gathered from the Jacobian's nonzeros
+        ey = ent[~on_z]
+        self.jy_src = ey
+        self.Jy = sp.csr_matrix((np.zeros(ey.size), (rmap[jrow[ey]], pos[jcol[ey]])),
+                                shape=(nr, ny))
+        # csr_matrix sorts its entries: recover the order of ``ey`` in its data
+        probe = sp.csr_matrix((np.arange(1, ey.size + 1, dtype=float),
+                               (rmap[jrow[ey]], pos[jcol[ey]])), shape=(nr, ny))
+        self.jy_perm = ey[probe.data.astype(int) - 1]
+        ez = ent[on_z]
+        self.jz = (rmap[jrow[ez]], zpos[jcol[ez]], ez)
+        # ---- the Gauss–Newton Hessian: constant cost part plus λ_T times the terminal's
+        lam0 = np.zeros(n_g)
+        H0 = np.asarray(ca.densify(built.hess_gn(w0, np.zeros(built.n_p), 1.0, lam0)))
+        Ht = np.zeros_like(H0)
+        self.i_row_term = -1
+        if built.idx_g_terminal is not None:
+            self.i_row_term = int(np.flatnonzero(rows_kept == built.idx_g_terminal)[0])
+            lam1 = lam0.copy()
+            lam1[built.idx_g_terminal] = 1.0
+            Ht = np.asarray(ca.densify(built.hess_gn(w0, np.zeros(built.n_p), 1.0, lam1))) - H0
+        Hzz = H0[np.ix_(iz, iz)].copy()
+        # The trajectories without cost carry a 1e-8 regularization in the full space
+        # (for the sparse QP solvers); condensed, z already has curvature from R, and
+        # the slacks (linear penalty only) get ``slack_reg`` so that the QP is convex.
+        dz = np.diag(Hzz).copy()
+        Hzz[np.diag_indices(nz)] = np.where(dz <= 1e-7, slack_reg, dz)
+        self.Hzz = Hzz
+        if np.any(np.abs(H0[np.ix_(iz, y)]) > 0) or np.any(np.abs(Ht[np.ix_(iz, iz)]) > 0):
+            raise ValueError("the Gauss–Newton Hessian couples inputs and states")
+        L = _psd_factor(sp, H0[np.ix_(y, y)], drop_below=1e-7)
+        # Rows of Lᵀ S at stage k depend on the inputs up to k only (block lower
+        # triangular): sorted by their last nonzero column and summed in a few chunks,
+        # (Lᵀ S)ᵀ(Lᵀ S) skips about half of the zero blocks.
+        last = np.array([max((crange[int(j)][1] for j in L.indices[L.indptr[i]:L.indptr[i + 1]]),
+                             default=0) for i in range(L.shape[0])], int)
+        perm = np.argsort(last, kind="stable")
+        self.L, last = L[perm], last[perm]
+        n_chunks = min(4, max(1, L.shape[0]))
+        edges = np.linspace(0, L.shape[0], n_chunks + 1).astype(int)
+        self.chunks = [(slice(int(a), int(b)), int(last[b - 1])) for a, b in
+                       zip(edges[:-1], edges[1:], strict=True) if b > a and last[b - 1] > 0]
+        self.Lt = _psd_factor(sp, Ht[np.ix_(y, y)], drop_below=0.0)
+        # ---- the dense QP (qpOASES hot-starts from its previous working set)
+        plugin, qopts = _qp_choice(built, qp, dense=True)
+        self.qp = Buffered(ca.conic("nc_qp", plugin, {"h": ca.Sparsity.dense(nz, nz),
+                                                       "a": ca.Sparsity.dense(nc, nz)}, qopts))
+        qi = self.qp.i_in
+        self.qp.arg[qi["x0"]][:] = 0.0
+        # column-major views of the QP's H and A buffers
+        self.Hq = self.qp.arg[qi["h"]].reshape(nz, nz)
+        self.Aq = self.qp.arg[qi["a"]].reshape(nz, nc).T
+        self.lbx, self.ubx = built.lbx, built.ubx
+        self.cold: Any = None
+        self._stats: dict[str, Any] = {}
+
+    def _condense(self) -> None:
+        """The condensed QP's gradient and rows at the last linearization, into the QP."""
+        r = self.lin.res
+        self.jpad[:-1] = r[4]
+        S, jp = self.S, self.jpad
+        np.take(jp, self.e_map, out=self.Ebuf)
+        np.multiply(self.Ebuf, self.e_sign, out=self.Ebuf)
+        np.take(jp, self.f_map, out=self.Fbuf)
+        np.multiply(self.Fbuf, self.f_sign, out=self.Fbuf)
+        for E, prev, out, out_z, F in self.steps:
+            if E is not None:
+                np.matmul(E, prev, out=out)
+            else:
+                out.fill(0.0)
+            if F is not None:
+                np.add(out_z, F, out=out_z)
+        gw = r[2]
+        self.grad = gw[self.idx_z] + S.T @ gw[self.y]
+        q = self.qp.arg
+        qi = self.qp.i_in
+        q[qi["g"]][:] = self.grad
+        nr = self.rows.size
+        self.Jy.data[:] = r[4][self.jy_perm]
+        A = self.Aq
+        A[:nr] = self.Jy @ S
+        jr, jc, je = self.jz
+        np.add.at(A, (jr, jc), r[4][je])
+        A[nr:] = S[self.sb]
+
+    def _hessian(self, lam_a: NDArray) -> None:
+        """The condensed Gauss–Newton Hessian at the last :meth:`_condense`, into the QP."""
+        S, H = self.S, self.Hq
+        F = self.L @ S
+        H[:] = self.Hzz
+        for rows, m in self.chunks:
+            Fc = F[rows, :m]
+            H[:m, :m] += Fc.T @ Fc  # syrk: Fc.T is a view of Fc
+        if self.i_row_term >= 0:
+            # A negative multiplier estimate would make the Hessian indefinite (as in
+            # builder._gauss_newton_hessian).
+            lt = max(float(lam_a[self.i_row_term]), 0.0)
+            if lt > 0:
+                Ft = np.sqrt(lt) * (self.Lt @ S)
+                H += Ft.T @ Ft
+
+    def __call__(self, **args: Any) -> dict[str, Any]:
+        if self.cold is not None and (args.get("lam_g0") is None or args.get("lam_x0") is None):
+            sol = self.cold(**args)  # cold start: IPOPT's globalization, as for "sqp"
+            self._stats = self.cold.stats()
+            return sol
+        n_w, n_g, nr = self.n_w, self.n_g, self.rows.size
+        iz, y, sb = self.idx_z, self.y, self.sb
+        w0 = _vec(args["x0"], n_w)
+        p = _vec(args["p"], self.n_p)
+        lbx, ubx = _vec(args["lbx"], n_w), _vec(args["ubx"], n_w)
+        lbg, ubg = _vec(args["lbg"], n_g), _vec(args["ubg"], n_g)
+        lbz, ubz = lbx[iz], ubx[iz]
+        lbc = np.concatenate([lbg[self.rows], lbx[y[sb]]])
+        ubc = np.concatenate([ubg[self.rows], ubx[y[sb]]])
+        lg, lx = args.get("lam_g0"), args.get("lam_x0")
+        lam_a = np.zeros(self.nc)
+        lam_z = np.zeros(self.nz)
+        if lg is not None and lx is not None:
+            lg, lx = _vec(lg, n_g), _vec(lx, n_w)
+            lam_a[:nr], lam_a[nr:] = lg[self.rows], lx[y[sb]]
+            lam_z[:] = lx[iz]
+        z = w0[iz].copy()
+        la, r = self.lin.arg, self.lin.res
+        q, qi, qr, qo = self.qp.arg, self.qp.i_in, self.qp.res, self.qp.i_out
+        it, status = 0, "Maximum_Iterations_Exceeded"
+        pr = du = np.inf
+        while True:
+            la[0][:], la[1][:], la[2][:] = z, p, lam_a
+            self.lin()
+            w, g = r[0], r[3]
+            c = np.concatenate([g[self.rows], w[y[sb]]])
+            pr = max(np.max(lbc - c, initial=0.0), np.max(c - ubc, initial=0.0),
+                     np.max(lbz - z, initial=0.0), np.max(z - ubz, initial=0.0))
+            du = float(np.max(np.abs(r[5] + lam_z), initial=0.0))
+            if pr <= self.tol_pr and du <= self.tol_du:
+                status = "Solve_Succeeded"
+                break
+            if it >= self.max_iter:
+                break
+            self._condense()
+            self._hessian(lam_a)
+            q[qi["lba"]][:] = lbc - c
+            q[qi["uba"]][:] = ubc - c
+            q[qi["lbx"]][:] = lbz - z
+            q[qi["ubx"]][:] = ubz - z
+            self.qp()
+            it += 1
+            st = self.qp.buf.stats()
+            if not st.get("success", False):
+                status = f"QP_Failed ({st.get('return_status')})"
+                break
+            z = z + qr[qo["x"]]
+            lam_a[:] = qr[qo["lam_a"]]
+            lam_z[:] = qr[qo["lam_x"]]
+        self._stats = {"return_status": status, "iter_count": it,
+                       "success": status == "Solve_Succeeded", "pr_inf": pr, "du_inf": du}
+        lam_g = np.zeros(n_g)
+        lam_g[self.rows] = lam_a[:nr]
+        lam_x = np.zeros(n_w)
+        lam_x[iz] = lam_z
+        lam_x[y[sb]] = lam_a[nr:]
+        return {"x": r[0].copy(), "f": float(r[1][0]), "g": r[3].copy(), "lam_g": lam_g,
+                "lam_x": lam_x}
+
+    def stats(self) -> dict[str, Any]:
+        return self._stats
+
+
+def _row_blocks(rows: NDArray, rows_of: list[list[int]], is_z: NDArray) -> list[list[int]]:
+    """``rows`` grouped into blocks that share no dependent variable (in row order)."""
+    parent = list(range(len(rows)))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    owner: dict[int, int] = {}
+    for i, r in enumerate(rows):
+        for c in rows_of[int(r)]:
+            if is_z[c]:
+                continue
+            if c in owner:
+                parent[find(i)] = find(owner[c])
+            else:
+                owner[c] = i
+    groups: dict[int, list[int]] = {}
+    for i, r in enumerate(rows):
+        groups.setdefault(find(i), []).append(int(r))
+    return sorted(groups.values(), key=lambda g: g[0])
+
+
+def _as_slice(idx: NDArray) -> NDArray | slice:
+    """``idx`` as a slice when it is a contiguous increasing range (cheaper indexing)."""
+    idx = np.asarray(idx, int)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
+def _psd_factor(sp: Any, M: NDArray, drop_below: float) -> Any:
+    """A sparse ``Lᵀ`` (CSR) with ``Lᵀᵀ Lᵀ = M`` for a constant PSD matrix ``M``.
+
+    Block by block (the connected components of ``M``'s pattern: the stages), by an
+    eigendecomposition, so that ``Lᵀ S`` costs the blocks' size, not ``M``'s; eigenvalues
+    at most ``drop_below`` (the full space's 1e-8 regularization) are dropped.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    n = M.shape[0]
+    pat = sp.csr_matrix(np.abs(M) > 0)
+    ncomp, lab = connected_components(pat, directed=False)
+    rows, cols, vals = [], [], []
+    k = 0
+    for c in range(ncomp):
+        idx = np.flatnonzero(lab == c)
+        blk = M[np.ix_(idx, idx)]
+        if not np.any(blk):
+            continue
+        ev, V = np.linalg.eigh(0.5 * (blk + blk.T))
+        if ev.min() < -1e-9 * max(1.0, ev.max()):
+            raise ValueError("the Gauss–Newton Hessian is not positive semidefinite")
+        for e, v in zip(ev, V.T, strict=True):
+            if e > drop_below:
+                nzv = np.flatnonzero(v)
+                rows.extend([k] * nzv.size)
+                cols.extend(idx[nzv].tolist())
+                vals.extend((np.sqrt(e) * v[nzv]).tolist())
+                k += 1
+    return sp.csr_matrix((vals, (rows, cols)), shape=(k, n))
 
 
 class _Condensed:
@@ -789,6 +1264,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     rti_max_iter = int(options.pop("rti_max_iter", 3))
     rti_step_tol = float(options.pop("rti_step_tol", np.inf))
     qp = options.pop("qp", None) or {"sqp": "qpoases", "rti": "qpoases",
+                                     "sqp-condensed": "qpoases",
                                      "sqp-hpipm": "hpipm"}.get(name, "qrqp")
     slack_reg = float(options.pop("slack_reg", 1e-4 if qp == "qrqp" else 0.0))
     plugin, qopts = _qp_choice(built, qp, dense=condensed)
@@ -818,6 +1294,12 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
                                 max_iter=rti_max_iter, step_tol=rti_step_tol)
             return SolverChoice(name, rti, ok + (RTI_STATUS,), single_iteration=True)
         return SolverChoice(name, full, ok)
+    if name == "sqp-condensed":
+        nc = _NumericCondensedSQP(built, qp, _jit_options(jit), tol_pr=opts["tol_pr"],
+                                  tol_du=opts["tol_du"], max_iter=opts["max_iter"])
+        if cold_start == "ipopt":
+            nc.cold = make_solver(built, "ipopt").function
+        return SolverChoice(name, nc, ok)
     if name == "sqp-hpipm":
         sparse = _SparseSQP(built, qp, _jit_options(jit), tol_pr=opts["tol_pr"],
                             tol_du=opts["tol_du"], max_iter=opts["max_iter"])
