@@ -24,7 +24,13 @@ Usage::
 
     python benchmarks/bench_scale.py                # default sweep, a few minutes
     python benchmarks/bench_scale.py --full         # nx = 2..24 x N = 10, 20, 50
-    python benchmarks/bench_scale.py --nx 4,12 --N 10,20 --solvers ipopt,sqp-hpipm
+    python benchmarks/bench_scale.py --targets      # the sizes of issue 15's table
+    python benchmarks/bench_scale.py --nx 4,12 --N 10,20 --solvers ipopt,sqp-condensed
+
+The results file (``--out``, the format of ``benchmarks/summary.py``) ends with one row
+per target of issue 15 for the default ``solver="auto"``: ≥ 5× IPOPT's whole step at
+each size of the issue's table, ≤ 1 ms at nx = 12, N = 20, ≤ 3 ms at nx = 24, N = 10,
+the closed-loop cost within 1e-4 of IPOPT's and no fallbacks.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import summary
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -55,7 +62,9 @@ DEFAULT_CASES = ((2, 10), (4, 10), (8, 10), (12, 10), (16, 10), (24, 10), (4, 20
                  (12, 20))
 FULL_NX = (2, 4, 8, 12, 16, 24)
 FULL_N = (10, 20, 50)
-SOLVERS = ("ipopt", "sqp", "sqp-hpipm", "auto")
+SOLVERS = ("ipopt", "sqp", "sqp-condensed", "sqp-hpipm", "auto")
+#: The sizes of issue 15's table (nx, N): the default solver's targets are checked there.
+TARGET_CASES = ((2, 10), (8, 10), (12, 10), (16, 10), (24, 10), (12, 20))
 
 
 def make_case(nx: int, N: int):
@@ -233,6 +242,8 @@ def print_tables(out: dict) -> None:
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="nx = 2..24 x N = 10, 20, 50")
+    ap.add_argument("--targets", action="store_true",
+                    help="only the sizes of issue 15's table (the targets' rows)")
     ap.add_argument("--nx", default=None, help="comma-separated nx (even), with --N")
     ap.add_argument("--N", default=None, help="comma-separated horizons, with --nx")
     ap.add_argument("--solvers", default=",".join(SOLVERS))
@@ -240,13 +251,16 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--dense-max-nx", type=int, default=12,
                     help="skip the condensed 'sqp' above this nx (seconds to build)")
-    ap.add_argument("--out", default=str(ROOT / "docs" / "results" / "bench_scale.json"))
+    ap.add_argument("--out", default=summary.default_out("bench_scale"))
     ap.add_argument("--figure", default=str(ROOT / "docs" / "figures" / "bench_scale.png"))
     a = ap.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
     if a.nx or a.N:
         nxs = [int(v) for v in (a.nx or "4").split(",")]
         Ns = [int(v) for v in (a.N or "10").split(",")]
         cases = [(nx, N) for nx in nxs for N in Ns]
+    elif a.targets:
+        cases = list(TARGET_CASES)
     elif a.full:
         cases = [(nx, N) for N in FULL_N for nx in FULL_NX]
     else:
@@ -276,12 +290,51 @@ def main(argv: list[str] | None = None) -> dict:
                        "load_start": load_start, "load_end": os.getloadavg(),
                        "wall_s": time.perf_counter() - t_all}}
     print_tables(out)
-    path = Path(a.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=2))
     plot(out, Path(a.figure))
-    print(f"\nwrote {path} and {a.figure}")
+    print(f"\nwrote {a.figure}")
+    rows = summary_rows(out)
+    for r in rows:
+        print(f"| {r['what']} | {r['measured']} | {r['target']} | "
+              f"{'—' if r['holds'] is None else ('yes' if r['holds'] else 'no')} |")
+    summary.write(a.out, "bench_scale", rows, out, argv)
     return out
+
+
+def summary_rows(out: dict, solver: str = "auto") -> list[dict]:
+    """One row per target of issue 15, for ``solver`` (the default), from ``out``."""
+    rows = []
+    by = {(c["nx"], c["N"]): c for c in out["cases"]}
+    timed = [c for c in out["cases"] if solver in c["solvers"] and "ipopt" in c["solvers"]]
+    for nx, N in TARGET_CASES:
+        c = by.get((nx, N))
+        if c is None or solver not in c["solvers"] or "ipopt" not in c["solvers"]:
+            continue
+        e = c["solvers"][solver]
+        rows.append(summary.row(
+            f"whole LBNMPC step vs IPOPT, chain nx = {nx}, N = {N} (`{solver}` → "
+            f"`{c['auto_picks']}`)",
+            f"{e['step_median_ms']:.3g} ms vs {c['solvers']['ipopt']['step_median_ms']:.3g} ms:"
+            f" {e['speedup_vs_ipopt']:.1f}×", "≥ 5×", e["speedup_vs_ipopt"] >= 5))
+    for (nx, N), limit in (((12, 20), 1.0), ((24, 10), 3.0)):
+        c = by.get((nx, N))
+        if c is not None and solver in c["solvers"]:
+            e = c["solvers"][solver]
+            rows.append(summary.row(f"whole LBNMPC step median, chain nx = {nx}, N = {N}",
+                                    f"{e['step_median_ms']:.3g} ms (p95 {e['step_p95_ms']:.3g})",
+                                    f"≤ {limit:g} ms", e["step_median_ms"] <= limit))
+    if timed:
+        worst = max(abs(c["solvers"][solver]["cost_rel_diff_vs_ipopt"]) for c in timed)
+        rows.append(summary.row("closed-loop cost vs IPOPT, every size run",
+                                f"largest relative difference {worst:.1e}", "≤ 1e-4",
+                                worst <= 1e-4))
+        fb = sum(c["solvers"][solver]["fallbacks"] for c in timed)
+        rows.append(summary.row(f"fallbacks of `{solver}` (soft-terminal LBNMPC, every size)",
+                                f"{fb}", "0", fb == 0))
+    m = out["machine"]
+    rows.append(summary.row("load average (1 min) at start → end of the run",
+                            f"{m['load_start'][0]:.2f} → {m['load_end'][0]:.2f} on "
+                            f"{m['nproc']} cores"))
+    return rows
 
 
 if __name__ == "__main__":

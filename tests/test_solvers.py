@@ -46,12 +46,14 @@ def test_solver_names(arm_design, ref):
 
 #: Open (issue 15): on the manipulator (all three problems) hpipm hits its iteration
 #: limit on some QPs (soft terminal: the first warm steps, terminal slack ~600 falling
-#: to 0), so the controller falls back there. "auto" picks "sqp" on this problem.
+#: to 0), so the controller falls back there: "sqp-hpipm" is experimental. "auto" picks
+#: "sqp" on this problem.
 HPIPM_ARM_LBNMPC = pytest.mark.xfail(strict=True, reason="hpipm QP iteration limit on the "
                                      "first warm steps of the arm's soft-terminal LBNMPC")
 CASES = [pytest.param(s, p, marks=HPIPM_ARM_LBNMPC) if s == "sqp-hpipm"
          else (s, p)
-         for s in ("sqp", "rti", "sqp-ms", "sqp-hpipm", "sqp-qrqp", "fatrop")
+         for s in ("sqp", "sqp-condensed", "rti", "sqp-ms", "sqp-hpipm", "sqp-qrqp",
+                   "fatrop")
          for p in ("lbnmpc", "soft_all", "nmpc")
          # fatrop (exact Hessian) stalls where the terminal slack reaches zero in the
          # soft problems: see test_fatrop_failures_are_reported
@@ -93,12 +95,12 @@ def test_rti_with_a_step_tolerance_tracks_the_converged_loop(arm, arm_design, re
 
 def test_learning_run_matches_ipopt(arm, arm_design, ref):
     res = {}
-    for solver in ("ipopt", "sqp", "rti"):
+    for solver in ("ipopt", "sqp", "sqp-condensed", "rti"):
         c = LBNMPC(arm_design, estimator=ConcurrentLearningEstimator(arm), reference=ref,
                    soft="terminal", solver=solver)
         res[solver] = run(c, arm)
         assert not any(h.fallback for h in c.history)
-    for solver in ("sqp", "rti"):
+    for solver in ("sqp", "sqp-condensed", "rti"):
         assert abs(res[solver][1] - res["ipopt"][1]) / res["ipopt"][1] < 1e-3
 
 
@@ -266,7 +268,7 @@ def test_second_plant_cold_start_and_soft():
 
 
 # ------------------------------------------------------------------ issue 15: scale
-KEPT = ("auto", "sqp", "sqp-hpipm", "rti")
+KEPT = ("auto", "sqp", "sqp-condensed", "rti")
 
 
 @pytest.fixture(scope="module")
@@ -290,9 +292,7 @@ def _chain_loop(d, solver, steps=12):
     return c, np.array(U)
 
 
-@pytest.mark.parametrize("solver", [pytest.param(s, marks=HPIPM_ARM_LBNMPC)
-                                    if s == "sqp-hpipm" else s
-                                    for s in KEPT if s != "rti"])
+@pytest.mark.parametrize("solver", [s for s in KEPT if s != "rti"])
 def test_kept_backends_reach_ipopt_on_the_small_problem(arm, arm_design, ref, ipopt_runs,
                                                         solver):
     c = LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal")
@@ -316,14 +316,55 @@ def test_kept_backends_reach_ipopt_on_the_large_problem(chain_design, solver):
 
 
 def test_auto_picks_what_the_rule_says(arm_design, chain_design, ref):
-    from lbnmpc.mpc.solvers import AUTO_DENSE_MAX, auto_solver
+    from lbnmpc.mpc.solvers import AUTO_DENSE_MAX, EXPERIMENTAL, auto_solver
 
     small = LBNMPC(arm_design, reference=ref, soft="terminal")  # the default is "auto"
     assert small.solver.name == auto_solver(small.built) == "sqp"
-    assert 4 * 7 * 2 <= AUTO_DENSE_MAX
+    # the measured crossover (bench_scale / bench_mpc): "sqp" faster on the manipulator
+    # (4 · 7 · 2), "sqp-condensed" from the 2-link chain at N = 10 (4 · 10 · 2) on
+    assert 4 * 7 * 2 <= AUTO_DENSE_MAX < 4 * 10 * 2
     large = LBNMPC(chain_design, soft="terminal", solver="auto")
-    assert 12 * 10 * 6 > AUTO_DENSE_MAX
-    assert large.solver.name == auto_solver(large.built) == "sqp-hpipm"
+    assert large.solver.name == auto_solver(large.built) == "sqp-condensed"
+    assert not {"sqp", "sqp-condensed"} & set(EXPERIMENTAL)
+
+
+def test_numeric_condensing_matches_the_symbolic_one(chain_design):
+    # The same QP data as the symbolic condensing of "sqp" at the same point: the
+    # sensitivities, Hessian (with a terminal multiplier), gradient and rows.
+    from lbnmpc.mpc.solvers import _Condensed
+
+    c = LBNMPC(chain_design, soft="terminal", solver="sqp-condensed")
+    s = c.solver.function
+    b = c.built
+    rng = np.random.default_rng(0)
+    z = 0.3 * rng.standard_normal(s.nz)
+    p = 0.2 * rng.standard_normal(b.n_p)
+    lam = np.zeros(s.nc)
+    lam[s.i_row_term] = 0.7
+    s.lin.arg[0][:], s.lin.arg[1][:], s.lin.arg[2][:] = z, p, lam
+    s.lin()
+    s._condense()
+    s._hessian(lam)
+    sym = _Condensed(b, {})
+    assert np.array_equal(sym.rows, s.rows) and sym.nz == s.nz
+    lam_c = np.concatenate([lam[:s.rows.size], np.zeros(sym.nc - s.rows.size)])
+    H = np.asarray(sym.hess(z, p, 1.0, lam_c))
+    # Regularization only differs: the symbolic one carries the full space's 1e-8 on the
+    # cost-free nominal trajectory (1e-8 · S_nᵀS_n, ~1e-10 here) and 2e-8 on the slack
+    # (σ_N and its carry), the numeric one 1e-8 on the slack and none on the states.
+    u = np.arange(b.idx_u.size)
+    np.testing.assert_allclose(s.Hq[np.ix_(u, u)], H[np.ix_(u, u)], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(s.Hq, H, rtol=0, atol=2e-8)
+    assert np.max(np.abs(H[np.ix_(u, u)])) > 0.1
+    jac = ca.Function("j", [sym.nlp["x"], sym.nlp["p"]], [
+        ca.gradient(sym.nlp["f"], sym.nlp["x"]), ca.jacobian(sym.nlp["g"], sym.nlp["x"])])
+    grad, A = (np.asarray(v) for v in jac(z, p))
+    np.testing.assert_allclose(s.grad, grad.ravel(), rtol=1e-9, atol=1e-9)
+    # rows: the kept g rows, then the bounded states (same order in both)
+    np.testing.assert_allclose(s.Aq[:s.rows.size], A[:s.rows.size], rtol=1e-9, atol=1e-12)
+    assert s.sb.size == sym.sb.size
+    np.testing.assert_allclose(np.sort(s.Aq[s.rows.size:], axis=0),
+                               np.sort(A[s.rows.size:], axis=0), rtol=1e-9, atol=1e-12)
 
 
 def test_hpipm_buffer_writes_every_result(chain_design):

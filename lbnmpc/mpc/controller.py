@@ -107,8 +107,9 @@ class LBNMPC:
     variant : {"lbnmpc", "nmpc", "ampc"}
         See :class:`~lbnmpc.mpc.problem.OCPSpec`.
     solver : str
-        One of :data:`lbnmpc.mpc.SOLVERS`: "auto" (default: the condensed "sqp" on
-        small problems, the sparse "sqp-hpipm" on large ones, see
+        One of :data:`lbnmpc.mpc.SOLVERS`: "auto" (default: the symbolically condensed
+        "sqp" on small problems, the numerically condensed "sqp-condensed" on large
+        ones, see
         :func:`~lbnmpc.mpc.solvers.auto_solver`), "ipopt" (interior point), "sqp"
         converged Gauss–Newton SQP, "rti" real-time iteration, ...; the experimental
         ones (:data:`~lbnmpc.mpc.solvers.EXPERIMENTAL`) warn when built. See

@@ -20,7 +20,7 @@ Kept (robust on the test problems: IPOPT's solution, no fallbacks on the manipul
 soft-terminal LBNMPC run):
 
 ``"auto"`` (the controller's default)
-    ``"sqp"`` while ``nx · N · nu <= AUTO_DENSE_MAX``, else ``"sqp-hpipm"``
+    ``"sqp"`` while ``nx · N · nu <= AUTO_DENSE_MAX``, else ``"sqp-condensed"``
     (:func:`auto_solver`; the crossover is measured by ``benchmarks/bench_scale.py``).
 ``"ipopt"``
     Interior point, exact Hessian (robust reference).
@@ -32,13 +32,16 @@ soft-terminal LBNMPC run):
     ``H_GN`` of :func:`~lbnmpc.mpc.builder._gauss_newton_hessian`. Iterated to
     convergence (``tol_pr`` 1e-8; ``tol_du`` 1e-6 on the scaled objective, whose slack
     penalty puts gradients at O(1e3)); same minimizer as the full NLP.
-``"sqp-hpipm"``
-    Gauss–Newton SQP on the full multiple-shooting NLP, our own loop (:class:`_SparseSQP`:
-    one buffered SX linearization and one buffered QP per iteration, full steps, the
-    tolerances of ``"sqp"``), the QPs solved by HPIPM (Riccati interior point: linear in
-    N) with CasADi's automatic detection of the stage structure. Its cost grows with
-    the stage size, not with the dense condensed rows, so it wins on large problems.
-    Cold starts as ``"sqp"``.
+``"sqp-condensed"``
+    The same Gauss–Newton SQP (same tolerances, same minimizer), condensed
+    *numerically* at every iteration (:class:`_NumericCondensedSQP`): one buffered SX
+    linearization of the single-shooting problem, the sensitivities of both
+    trajectories by forward substitution through the gap rows' Jacobian blocks, the
+    condensed Hessian as one chunked ``syrk`` of the cost's square root, and the dense
+    QP in the inputs and slacks solved by qpOASES hot-started from its previous working
+    set. It builds in well under a second at any size (the symbolic condensing of
+    ``"sqp"`` takes seconds from nx ≈ 16 and its evaluation grows like N³), and the
+    LBNMPC's second trajectory does not enlarge its QP. Cold starts as ``"sqp"``.
 ``"rti"``
     Real-time iteration on the condensed NLP: one Gauss–Newton QP (``qpOASES``) from
     the shifted previous solution; another one (up to ``rti_max_iter`` = 3) only while
@@ -51,8 +54,15 @@ soft-terminal LBNMPC run):
 
 Experimental (:data:`EXPERIMENTAL`; an :class:`ExperimentalSolverWarning` when built):
 
+``"sqp-hpipm"``
+    Gauss–Newton SQP on the full multiple-shooting NLP, our own loop (:class:`_SparseSQP`:
+    one buffered SX linearization and one buffered QP per iteration), the QPs solved by
+    HPIPM with CasADi's automatic detection of the stage structure. Slower than
+    ``"sqp-condensed"`` at every size measured (the LBNMPC doubles its stage state,
+    and each QP takes ms), and hpipm hits its iteration limit on some of the
+    manipulator's soft-terminal LBNMPC QPs (fallbacks).
 ``"sqp-qrqp"``
-    The same with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops most of
+    The ``"sqp"`` with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops most of
     its cycling on the dense QPs). Slower than qpOASES here and less robust: qrqp still
     hits its iteration limit on some dense QPs (reported; the controller falls back).
 ``"sqp-ms"``
@@ -119,20 +129,22 @@ SOLVERS: tuple[str, ...] = ("auto", "ipopt", "sqp", "sqp-condensed", "sqp-qrqp",
 #: Back-ends that are not robust on the test problems (fallbacks on the manipulator's
 #: soft-terminal LBNMPC run, or no convergence): kept for comparison and diagnosis, they
 #: emit an :class:`ExperimentalSolverWarning` when built.
-EXPERIMENTAL: tuple[str, ...] = ("sqp-qrqp", "sqp-ms", "sqp-exact", "fatrop", "rti-qrqp",
-                                 "sqp-codegen")
+EXPERIMENTAL: tuple[str, ...] = ("sqp-hpipm", "sqp-qrqp", "sqp-ms", "sqp-exact", "fatrop",
+                                 "rti-qrqp", "sqp-codegen")
 
 
 class ExperimentalSolverWarning(UserWarning):
     """A back-end of :data:`EXPERIMENTAL` was built: it may fall back on some steps."""
 
 
-#: ``solver="auto"`` takes the condensed dense SQP (``"sqp"``) while
-#: ``nx · N · nu`` is at most this, else the sparse SQP with HPIPM (``"sqp-hpipm"``).
-#: Condensing costs about ``N² nu (nx · N · nu)`` (dense state rows, dense Hessian built
-#: in SX), the Riccati QP about ``N (2 nx + nu)³``; ``benchmarks/bench_scale.py`` measures
-#: where they cross (see :func:`auto_solver`).
-AUTO_DENSE_MAX = 400
+#: ``solver="auto"`` takes the symbolically condensed SQP (``"sqp"``: ``sqpmethod``'s C
+#: loop, the least overhead per iteration) while ``nx · N · nu`` is at most this, else
+#: the numerically condensed one (``"sqp-condensed"``: per-iteration numpy overhead of
+#: ~0.2 ms, but its cost grows like the dense QP, not like the symbolic condensed
+#: Hessian's N³ expression). Measured (whole controller step, same runs): ``"sqp"``
+#: faster on the manipulator (4 · 7 · 2 = 56) and the 1-link chain (2 · 10 · 1 = 20),
+#: ``"sqp-condensed"`` from the 2-link chain at N = 10 (4 · 10 · 2 = 80) on.
+AUTO_DENSE_MAX = 64
 
 #: Status reported by a real-time iteration whose QP was solved.
 RTI_STATUS = "RTI_QP_Solved"
@@ -525,7 +537,6 @@ class _NumericCondensedSQP:
         blocks: list[tuple] = []
         order: list[int] = []                 # y in stage order
         pos = np.full(n_w, -1)                # position of a y variable in ``order``
-        stages: list[tuple] = []
         for k, rows in enumerate([built.idx_g_x0, *built.idx_g_gap]):
             new, sign = [], []
             for r in rows:
@@ -1204,17 +1215,17 @@ def _jit_options(jit: bool) -> dict[str, Any]:
 
 
 def auto_solver(built: BuiltNLP) -> str:
-    """The back-end ``solver="auto"`` picks for ``built``: ``"sqp"`` or ``"sqp-hpipm"``.
+    """The back-end ``solver="auto"`` picks for ``built``: ``"sqp"`` or ``"sqp-condensed"``.
 
-    ``"sqp"`` (condensed, dense qpOASES QPs) while ``nx · N · nu <= AUTO_DENSE_MAX``,
-    where ``nx`` is the plant's state dimension (the stage-0 state), ``N`` the horizon
-    and ``nu`` the plant's input count (inputs without slacks); ``"sqp-hpipm"`` (sparse,
-    Riccati) above.
+    ``"sqp"`` (symbolically condensed) while ``nx · N · nu <= AUTO_DENSE_MAX``, where
+    ``nx`` is the plant's state dimension (the stage-0 state), ``N`` the horizon and
+    ``nu`` the plant's input count (inputs without slacks); ``"sqp-condensed"``
+    (numerically condensed) above.
     """
     N = len(built.stage_nu)
     nx = int(built.stage_nx[0]) if built.stage_nx else 0
     nu = int(built.idx_u.shape[1]) if built.idx_u.ndim == 2 else 0
-    return "sqp" if nx * N * nu <= AUTO_DENSE_MAX else "sqp-hpipm"
+    return "sqp" if nx * N * nu <= AUTO_DENSE_MAX else "sqp-condensed"
 
 
 def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | None = None,
@@ -1238,8 +1249,8 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         name = auto_solver(built)
     if name in EXPERIMENTAL:
         warnings.warn(f"solver {name!r} is experimental (not robust on the test problems: "
-                      f"see lbnmpc.mpc.solvers); use 'auto', 'sqp', 'sqp-hpipm', 'rti' or "
-                      f"'ipopt'", ExperimentalSolverWarning, stacklevel=3)
+                      f"see lbnmpc.mpc.solvers); use 'auto', 'sqp', 'sqp-condensed', 'rti' "
+                      f"or 'ipopt'", ExperimentalSolverWarning, stacklevel=3)
     options = dict(options or {})
     base: dict[str, Any] = {"print_time": False, "error_on_fail": False, "expand": True}
     base.update(_jit_options(jit))
