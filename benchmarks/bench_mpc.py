@@ -65,9 +65,10 @@ from lbnmpc.spec import design_from_spec, load_spec  # noqa: E402
 X0 = np.array([0.5, 0.2, 0.05, 0.1])
 #: Solver options timed; "+jit" = the same with ``jit=True`` (the SX functions generated
 #: as C, compiled once and cached on disk, see ``lbnmpc.mpc.solvers.compile_cached``).
-ALL_SOLVERS = ("ipopt", "sqp", "sqp+jit", "rti", "rti+jit", "fatrop", "sqp-ms", "sqp-hpipm",
-               "sqp-qrqp", "rti-qrqp", "sqp-codegen")
-QUICK_SOLVERS = ("ipopt", "sqp", "sqp+jit", "rti", "rti+jit", "fatrop", "sqp-codegen")
+ALL_SOLVERS = ("ipopt", "auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit", "fatrop",
+               "sqp-ms", "sqp-hpipm", "sqp-qrqp", "rti-qrqp", "sqp-codegen")
+QUICK_SOLVERS = ("ipopt", "auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit", "fatrop",
+                 "sqp-codegen")
 
 
 def load() -> tuple[float, float, float]:
@@ -251,11 +252,12 @@ def summary_rows(out: dict) -> list[dict]:
     rows = []
     lb, nm, dm = out["lbnmpc"], out["nmpc"], out["dompc"]
     ip = lb.get("ipopt")
-    for s in ("auto", "sqp", "sqp+jit", "rti", "rti+jit"):
+    for s in ("auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit"):
         if s not in lb:
             continue
         e = lb[s]
-        target = 0.3 if s.startswith("rti") else 0.6
+        # the default's target is issue 15's (no regression of the manipulator's step)
+        target = 0.3 if s.startswith("rti") else 0.4 if s == "auto" else 0.6
         rel = e["cost_rel_diff_vs_ipopt"]
         vs = (f", {ip['step']['median_ms'] / e['step']['median_ms']:.0f}× faster than "
               f"IPOPT's step" if ip else "")

@@ -629,11 +629,19 @@ class _NumericCondensedSQP:
         # The condensed Lagrangian's gradient by reverse AD through the simulation (a few
         # times the cost of a rollout): the convergence test after a step needs no
         # condensing, only this.
-        lam_c = ca.SX.sym("lam_c", nc)
-        lag = lin_out[0] + ca.dot(lam_c, ca.vertcat(lin_out[2][rows_kept.tolist()],
-                                                    w[y[self.sb].tolist()]))
-        self.lin = Buffered(_sx(ca.Function("nc_lin", [z, p, lam_c], [
-            w, *lin_out, ca.gradient(lag, z)]), fopts))
+        # The same call also gives what needs no condensing, written straight into the
+        # QP's buffers: the condensed gradient and the QP's bounds (reverse AD through
+        # the simulation, a few rollouts' cost), and the convergence test's residuals
+        # (the condensed Lagrangian's gradient and the largest violation).
+        lam_c, lam_z = ca.SX.sym("lam_c", nc), ca.SX.sym("lam_z", nz)
+        lbc, ubc = ca.SX.sym("lbc", nc), ca.SX.sym("ubc", nc)
+        lbz, ubz = ca.SX.sym("lbz", nz), ca.SX.sym("ubz", nz)
+        cz = ca.vertcat(lin_out[2][rows_kept.tolist()], w[y[self.sb].tolist()])
+        lag = lin_out[0] + ca.dot(lam_c, cz)
+        viol = ca.vertcat(lbc - cz, cz - ubc, lbz - z, z - ubz, 0)
+        self.lin = Buffered(_sx(ca.Function("nc_lin", [z, p, lam_c, lam_z, lbc, ubc, lbz, ubz], [
+            w, *lin_out, ca.gradient(lin_out[0], z), lbc - cz, ubc - cz, lbz - z, ubz - z,
+            ca.mmax(viol), ca.norm_inf(ca.gradient(lag, z) + lam_z)]), fopts))
         if self.lin.fn.sparsity_out(4).nnz() != nnz:
             raise ValueError("the Jacobian's sparsity changed when evaluated at w(z)")
         sel = np.isin(jrow, rows_kept)
@@ -695,6 +703,9 @@ class _NumericCondensedSQP:
         # column-major views of the QP's H and A buffers
         self.Hq = self.qp.arg[qi["h"]].reshape(nz, nz)
         self.Aq = self.qp.arg[qi["a"]].reshape(nz, nc).T
+        for i, name in ((5, "g"), (6, "lba"), (7, "uba"), (8, "lbx"), (9, "ubx")):
+            self.qp.link_arg(qi[name], self.lin.res[i])
+        self.grad = self.lin.res[5]
         self.lbx, self.ubx = built.lbx, built.ubx
         self.cold: Any = None
         self._stats: dict[str, Any] = {}
@@ -715,11 +726,6 @@ class _NumericCondensedSQP:
                 out.fill(0.0)
             if F is not None:
                 np.add(out_z, F, out=out_z)
-        gw = r[2]
-        self.grad = gw[self.idx_z] + S.T @ gw[self.y]
-        q = self.qp.arg
-        qi = self.qp.i_in
-        q[qi["g"]][:] = self.grad
         nr = self.rows.size
         self.Jy.data[:] = r[4][self.jy_perm]
         A = self.Aq
@@ -767,28 +773,21 @@ class _NumericCondensedSQP:
             lam_z[:] = lx[iz]
         z = w0[iz].copy()
         la, r = self.lin.arg, self.lin.res
-        q, qi, qr, qo = self.qp.arg, self.qp.i_in, self.qp.res, self.qp.i_out
+        la[1][:], la[4][:], la[5][:], la[6][:], la[7][:] = p, lbc, ubc, lbz, ubz
+        qr, qo = self.qp.res, self.qp.i_out
         it, status = 0, "Maximum_Iterations_Exceeded"
         pr = du = np.inf
         while True:
-            la[0][:], la[1][:], la[2][:] = z, p, lam_a
+            la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
             self.lin()
-            w, g = r[0], r[3]
-            c = np.concatenate([g[self.rows], w[y[sb]]])
-            pr = max(np.max(lbc - c, initial=0.0), np.max(c - ubc, initial=0.0),
-                     np.max(lbz - z, initial=0.0), np.max(z - ubz, initial=0.0))
-            du = float(np.max(np.abs(r[5] + lam_z), initial=0.0))
+            pr, du = float(r[10][0]), float(r[11][0])
             if pr <= self.tol_pr and du <= self.tol_du:
                 status = "Solve_Succeeded"
                 break
-            if it >= self.max_iter:
+            if it >= self.max_iter or not (np.isfinite(pr) and np.isfinite(du)):
                 break
             self._condense()
             self._hessian(lam_a)
-            q[qi["lba"]][:] = lbc - c
-            q[qi["uba"]][:] = ubc - c
-            q[qi["lbx"]][:] = lbz - z
-            q[qi["ubx"]][:] = ubz - z
             self.qp()
             it += 1
             st = self.qp.buf.stats()
