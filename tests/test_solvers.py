@@ -381,3 +381,36 @@ def test_experimental_backends_warn(arm_design, ref):
     assert "fatrop" in EXPERIMENTAL and "sqp" not in EXPERIMENTAL
     with pytest.warns(ExperimentalSolverWarning, match="experimental"):
         LBNMPC(arm_design, reference=ref, solver="sqp-ms", soft="terminal")
+
+
+def test_working_set_qp_accepts_only_optimal_working_sets():
+    # A random strictly convex QP solved by qpOASES; its working set must reproduce the
+    # solution and multipliers, and a wrong working set must be refused.
+    from lbnmpc.mpc.solvers import _working_set_qp
+
+    rng = np.random.default_rng(1)
+    n, m = 8, 6
+    M = rng.standard_normal((n, n))
+    H = M @ M.T + 0.1 * np.eye(n)
+    g = rng.standard_normal(n) * 5
+    A = rng.standard_normal((m, n))
+    lba, uba = -np.ones(m), np.ones(m)
+    lbx, ubx = -0.3 * np.ones(n), 0.3 * np.ones(n)
+    qp = ca.conic("t", "qpoases", {"h": ca.Sparsity.dense(n, n),
+                                   "a": ca.Sparsity.dense(m, n)}, {"printLevel": "none"})
+    sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+    x, la, lx = (np.asarray(sol[k]).ravel() for k in ("x", "lam_a", "lam_x"))
+    la[np.abs(la) < 1e-12], lx[np.abs(lx) < 1e-12] = 0.0, 0.0
+    assert np.count_nonzero(la) + np.count_nonzero(lx) >= 2  # some rows/bounds active
+    got = _working_set_qp(H, g, A, lba, uba, lbx, ubx, la, lx)
+    assert got is not None
+    np.testing.assert_allclose(got[0], x, atol=1e-9)
+    np.testing.assert_allclose(got[1], la, atol=1e-8)
+    np.testing.assert_allclose(got[2], lx, atol=1e-8)
+    # the unconstrained working set is not optimal here (some bound is violated)
+    assert _working_set_qp(H, g, A, lba, uba, lbx, ubx, 0 * la, 0 * lx) is None
+    # nor is the right set with one bound on the wrong side
+    j = int(np.flatnonzero(lx)[0])
+    wrong = lx.copy()
+    wrong[j] = -wrong[j]
+    assert _working_set_qp(H, g, A, lba, uba, lbx, ubx, la, wrong) is None

@@ -37,11 +37,13 @@ soft-terminal LBNMPC run):
     *numerically* at every iteration (:class:`_NumericCondensedSQP`): one buffered SX
     linearization of the single-shooting problem, the sensitivities of both
     trajectories by forward substitution through the gap rows' Jacobian blocks, the
-    condensed Hessian as one chunked ``syrk`` of the cost's square root, and the dense
-    QP in the inputs and slacks solved by qpOASES hot-started from its previous working
-    set. It builds in well under a second at any size (the symbolic condensing of
-    ``"sqp"`` takes seconds from nx ≈ 16 and its evaluation grows like N³), and the
-    LBNMPC's second trajectory does not enlarge its QP. Cold starts as ``"sqp"``.
+    condensed Hessian as a ``syrk`` of the cost's square root times the sensitivities,
+    and the dense QP in the inputs and slacks: first solved on the previous working set
+    (one Cholesky factorization, accepted only if the QP's KKT conditions hold — the
+    usual case on a warm step), else by qpOASES hot-started from its own. It builds in
+    well under a second at any size (the symbolic condensing of ``"sqp"`` takes
+    seconds from nx ≈ 16 and its evaluation grows like N³), and the LBNMPC's second
+    trajectory does not enlarge its QP. Cold starts as ``"sqp"``.
 ``"rti"``
     Real-time iteration on the condensed NLP: one Gauss–Newton QP (``qpOASES``) from
     the shifted previous solution; another one (up to ``rti_max_iter`` = 3) only while
@@ -89,6 +91,10 @@ Experimental (:data:`EXPERIMENTAL`; an :class:`ExperimentalSolverWarning` when b
 ``jit=True`` compiles the SX functions of ``"sqp"``/``"rti"`` (Hessian, Jacobian oracle,
 linearization, result map) through the same cache; for the others it sets CasADi's
 ``jit`` options (recompiled at every build).
+
+The controller runs every solve with OpenBLAS on one thread (:class:`SingleThreadedBLAS`):
+on these small matrices its threads only synchronize, and on busy shared cores that
+made a 240 × 120 product 100× slower and qpOASES's hot start 15× slower.
 
 Known traps (issue 6): osqp is not offered (its ADMM accuracy, ~1e-4, is too low for
 the SQP to converge); hpipm gets no manual stage structure (``N, nx, nu, ng``: with it
@@ -484,10 +490,12 @@ class _NumericCondensedSQP:
     3. the condensed QP: Hessian ``H_zz + (Lᵀ S)ᵀ(Lᵀ S) + λ_T⁺ (L_Tᵀ S)ᵀ(L_Tᵀ S)`` with
        ``L Lᵀ`` the (constant) Gauss–Newton Hessian of the cost on ``y`` and ``L_T L_Tᵀ``
        that of the terminal ellipsoid (a rank-``nx`` update, so the Hessian costs one
-       ``syrk``, not a product with the whole ``S``), gradient ``∇_z f + Sᵀ ∇_y f``, and
-       rows ``J_z + J_y S`` (non-gap rows) and ``S`` (finite bounds on ``y``);
-    4. the dense QP by qpOASES, which CasADi *hot-starts* from the previous working set
-       (the same conic object across iterations and controller steps).
+       ``syrk``, not a product with the whole ``S``), and rows ``J_z + J_y S`` (non-gap
+       rows) and ``S`` (finite bounds on ``y``); the gradient ``∇_z f``, the QP's bounds
+       and the convergence test's residuals come from the call of step 1 (reverse AD);
+    4. the dense QP: on the previous working set by :func:`_working_set_qp` when that
+       is optimal (checked), else by qpOASES, which CasADi *hot-starts* from its
+       previous working set (the same conic object across iterations and steps).
 
     Both trajectories of the LBNMPC are functions of ``z``: the QP has the ``N nu``
     inputs and the slacks whatever the number of trajectories. Full steps from the warm
@@ -707,6 +715,8 @@ class _NumericCondensedSQP:
             self.qp.link_arg(qi[name], self.lin.res[i])
         self.grad = self.lin.res[5]
         self.lbx, self.ubx = built.lbx, built.ubx
+        #: QPs solved from the previous working set (no qpOASES call), over the lifetime
+        self.n_guessed = 0
         self.cold: Any = None
         self._stats: dict[str, Any] = {}
 
@@ -774,6 +784,7 @@ class _NumericCondensedSQP:
         z = w0[iz].copy()
         la, r = self.lin.arg, self.lin.res
         la[1][:], la[4][:], la[5][:], la[6][:], la[7][:] = p, lbc, ubc, lbz, ubz
+        guessed0 = self.n_guessed
         qr, qo = self.qp.res, self.qp.i_out
         it, status = 0, "Maximum_Iterations_Exceeded"
         pr = du = np.inf
@@ -788,8 +799,15 @@ class _NumericCondensedSQP:
                 break
             self._condense()
             self._hessian(lam_a)
-            self.qp()
             it += 1
+            guess = _working_set_qp(self.Hq, r[5], self.Aq, r[6], r[7], r[8], r[9], lam_a,
+                                    lam_z)
+            if guess is not None:  # the previous active set is optimal: no qpOASES call
+                self.n_guessed += 1
+                dz, lam_a[:], lam_z[:] = guess
+                z = z + dz
+                continue
+            self.qp()
             st = self.qp.buf.stats()
             if not st.get("success", False):
                 status = f"QP_Failed ({st.get('return_status')})"
@@ -798,7 +816,8 @@ class _NumericCondensedSQP:
             lam_a[:] = qr[qo["lam_a"]]
             lam_z[:] = qr[qo["lam_x"]]
         self._stats = {"return_status": status, "iter_count": it,
-                       "success": status == "Solve_Succeeded", "pr_inf": pr, "du_inf": du}
+                       "success": status == "Solve_Succeeded", "pr_inf": pr, "du_inf": du,
+                       "qp_from_working_set": self.n_guessed - guessed0}
         lam_g = np.zeros(n_g)
         lam_g[self.rows] = lam_a[:nr]
         lam_x = np.zeros(n_w)
@@ -809,6 +828,77 @@ class _NumericCondensedSQP:
 
     def stats(self) -> dict[str, Any]:
         return self._stats
+
+
+def _working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArray,
+                    lbx: NDArray, ubx: NDArray, lam_a: NDArray, lam_x: NDArray,
+                    tol: float = 1e-9) -> tuple[NDArray, NDArray, NDArray] | None:
+    """The QP's solution if the working set of ``lam_a``, ``lam_x`` is optimal, else None.
+
+    ``min ½ xᵀHx + gᵀx`` s.t. ``lba ≤ Ax ≤ uba``, ``lbx ≤ x ≤ ubx``, with the rows and
+    bounds whose multiplier is nonzero held at the side its sign says (CasADi's sign
+    convention: positive at an upper bound). The equality-constrained problem is solved
+    by a Cholesky factorization of the free variables' Hessian and the Schur complement
+    of the active rows (LAPACK: tens of µs, against a few hundred for qpOASES's
+    hot start, which refactorizes the new Hessian), and the result is accepted only if
+    it satisfies the QP's KKT conditions — every row and bound within ``tol`` and every
+    multiplier of the right sign — so it is the QP's unique minimizer (H ≻ 0 on the free
+    variables); otherwise the caller runs the active-set solver.
+    """
+    from scipy.linalg.lapack import dpotrf, dpotrs
+
+    at_up, at_lo = lam_x > 0, lam_x < 0
+    fixed = np.flatnonzero(at_up | at_lo)
+    x = np.zeros(g.size)
+    x[at_up], x[at_lo] = ubx[at_up], lbx[at_lo]
+    xb = x[fixed]
+    act = np.flatnonzero(lam_a)
+    bw = np.where(lam_a[act] > 0, uba[act], lba[act])
+    if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(bw))):
+        return None
+    # Fixed variables: identity rows and columns (cheaper than extracting the free block)
+    Hm = H.copy()
+    rhs = -g
+    Aw = A[act]
+    if fixed.size:
+        Hb = H[:, fixed]
+        rhs = rhs - Hb @ xb
+        bw = bw - Aw[:, fixed] @ xb
+        Hm[fixed, :] = 0.0
+        Hm[:, fixed] = 0.0
+        Hm[fixed, fixed] = 1.0
+        rhs[fixed] = xb
+        Aw[:, fixed] = 0.0
+    c, info = dpotrf(Hm, lower=1, overwrite_a=1)
+    if info != 0:
+        return None
+    X, info = dpotrs(c, np.column_stack([rhs, Aw.T]), lower=1)
+    if info != 0:
+        return None
+    mu = np.zeros(0)
+    if act.size:
+        try:
+            mu = np.linalg.solve(Aw @ X[:, 1:], Aw @ X[:, 0] - bw)
+        except np.linalg.LinAlgError:
+            return None
+        x = X[:, 0] - X[:, 1:] @ mu
+    else:
+        x = X[:, 0]
+    la = np.zeros(lam_a.size)
+    la[act] = mu
+    lx = np.zeros(g.size)
+    if fixed.size:
+        lx[fixed] = -(H[fixed] @ x + g[fixed] + A[:, fixed].T @ la)
+    ax = A @ x
+    ineq = lba[act] != uba[act]  # an equality row's multiplier may have either sign
+    up = lam_a[act] > 0
+    dual_ok = (np.all(mu[up & ineq] >= -tol) and np.all(mu[~up & ineq] <= tol)
+               and np.all(lx[at_up] >= -tol) and np.all(lx[at_lo] <= tol))
+    primal = max(np.max(lba - ax, initial=0.0), np.max(ax - uba, initial=0.0),
+                 np.max(lbx - x, initial=0.0), np.max(x - ubx, initial=0.0))
+    if not (dual_ok and primal <= tol and np.all(np.isfinite(x))):
+        return None
+    return x, la, lx
 
 
 def _row_blocks(rows: NDArray, rows_of: list[list[int]], is_z: NDArray) -> list[list[int]]:
