@@ -517,15 +517,17 @@ class _NumericCondensedSQP:
         self.idx_z = iz = np.asarray(built.idx_z, int)
         self.nz = nz = iz.size
         self.tol_pr, self.tol_du, self.max_iter = float(tol_pr), float(tol_du), int(max_iter)
-        # ---- the linearization: one SX function of (z, p), linear in N
-        fg = ca.Function("nc_fg", [nlp["x"], nlp["p"]], [
-            nlp["f"], ca.gradient(nlp["f"], nlp["x"]), nlp["g"],
-            ca.jacobian(nlp["g"], nlp["x"])]).expand()
+        # ---- the linearization: SX functions of (z, p) and of w, linear in N
+        fg = ca.Function("nc_fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).expand()
+        # The constraint Jacobian at w(z), evaluated only when a QP follows (not on the
+        # convergence test that ends a solve)
+        self.jac = Buffered(_sx(ca.Function("nc_jac", [nlp["x"], nlp["p"]], [
+            ca.jacobian(nlp["g"], nlp["x"])]), fopts))
         z = ca.SX.sym("z", nz)
         p = ca.SX.sym("p", built.n_p)
         w = built.w_of_z(z, p)
         lin_out = fg(w, p)
-        jsp = fg.sparsity_out(3)
+        jsp = self.jac.fn.sparsity_out(0)
         jrow, jcol = (np.asarray(v, int) for v in jsp.get_triplet())
         nnz = jrow.size
         where = {(int(r), int(c)): i for i, (r, c) in enumerate(zip(jrow, jcol, strict=True))}
@@ -644,14 +646,13 @@ class _NumericCondensedSQP:
         lam_c, lam_z = ca.SX.sym("lam_c", nc), ca.SX.sym("lam_z", nz)
         lbc, ubc = ca.SX.sym("lbc", nc), ca.SX.sym("ubc", nc)
         lbz, ubz = ca.SX.sym("lbz", nz), ca.SX.sym("ubz", nz)
-        cz = ca.vertcat(lin_out[2][rows_kept.tolist()], w[y[self.sb].tolist()])
+        cz = ca.vertcat(lin_out[1][rows_kept.tolist()], w[y[self.sb].tolist()])
         lag = lin_out[0] + ca.dot(lam_c, cz)
         viol = ca.vertcat(lbc - cz, cz - ubc, lbz - z, z - ubz, 0)
         self.lin = Buffered(_sx(ca.Function("nc_lin", [z, p, lam_c, lam_z, lbc, ubc, lbz, ubz], [
             w, *lin_out, ca.gradient(lin_out[0], z), lbc - cz, ubc - cz, lbz - z, ubz - z,
             ca.mmax(viol), ca.norm_inf(ca.gradient(lag, z) + lam_z)]), fopts))
-        if self.lin.fn.sparsity_out(4).nnz() != nnz:
-            raise ValueError("the Jacobian's sparsity changed when evaluated at w(z)")
+        self.jac.link_arg(0, self.lin.res[0])  # J at the simulated w
         sel = np.isin(jrow, rows_kept)
         rmap = np.full(n_g, -1)
         rmap[rows_kept] = np.arange(nr)
@@ -711,10 +712,9 @@ class _NumericCondensedSQP:
         # column-major views of the QP's H and A buffers
         self.Hq = self.qp.arg[qi["h"]].reshape(nz, nz)
         self.Aq = self.qp.arg[qi["a"]].reshape(nz, nc).T
-        for i, name in ((5, "g"), (6, "lba"), (7, "uba"), (8, "lbx"), (9, "ubx")):
+        for i, name in ((3, "g"), (4, "lba"), (5, "uba"), (6, "lbx"), (7, "ubx")):
             self.qp.link_arg(qi[name], self.lin.res[i])
-        self.grad = self.lin.res[5]
-        self.lbx, self.ubx = built.lbx, built.ubx
+        self.grad = self.lin.res[3]
         #: QPs solved from the previous working set (no qpOASES call), over the lifetime
         self.n_guessed = 0
         self.cold: Any = None
@@ -722,8 +722,9 @@ class _NumericCondensedSQP:
 
     def _condense(self) -> None:
         """The condensed QP's gradient and rows at the last linearization, into the QP."""
-        r = self.lin.res
-        self.jpad[:-1] = r[4]
+        self.jac()
+        jv = self.jac.res[0]
+        self.jpad[:-1] = jv
         S, jp = self.S, self.jpad
         np.take(jp, self.e_map, out=self.Ebuf)
         np.multiply(self.Ebuf, self.e_sign, out=self.Ebuf)
@@ -737,11 +738,11 @@ class _NumericCondensedSQP:
             if F is not None:
                 np.add(out_z, F, out=out_z)
         nr = self.rows.size
-        self.Jy.data[:] = r[4][self.jy_perm]
+        self.Jy.data[:] = jv[self.jy_perm]
         A = self.Aq
         A[:nr] = self.Jy @ S
         jr, jc, je = self.jz
-        np.add.at(A, (jr, jc), r[4][je])
+        np.add.at(A, (jr, jc), jv[je])
         A[nr:] = S[self.sb]
 
     def _hessian(self, lam_a: NDArray) -> None:
@@ -784,6 +785,7 @@ class _NumericCondensedSQP:
         z = w0[iz].copy()
         la, r = self.lin.arg, self.lin.res
         la[1][:], la[4][:], la[5][:], la[6][:], la[7][:] = p, lbc, ubc, lbz, ubz
+        self.jac.arg[1][:] = p
         guessed0 = self.n_guessed
         qr, qo = self.qp.res, self.qp.i_out
         it, status = 0, "Maximum_Iterations_Exceeded"
@@ -791,16 +793,19 @@ class _NumericCondensedSQP:
         while True:
             la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
             self.lin()
-            pr, du = float(r[10][0]), float(r[11][0])
+            pr, du = float(r[8][0]), float(r[9][0])
             if pr <= self.tol_pr and du <= self.tol_du:
                 status = "Solve_Succeeded"
                 break
-            if it >= self.max_iter or not (np.isfinite(pr) and np.isfinite(du)):
+            if not (np.isfinite(pr) and np.isfinite(du)):
+                status = "Invalid_Number_Detected"
+                break
+            if it >= self.max_iter:
                 break
             self._condense()
             self._hessian(lam_a)
             it += 1
-            guess = _working_set_qp(self.Hq, r[5], self.Aq, r[6], r[7], r[8], r[9], lam_a,
+            guess = _working_set_qp(self.Hq, r[3], self.Aq, r[4], r[5], r[6], r[7], lam_a,
                                     lam_z)
             if guess is not None:  # the previous active set is optimal: no qpOASES call
                 self.n_guessed += 1
@@ -823,7 +828,7 @@ class _NumericCondensedSQP:
         lam_x = np.zeros(n_w)
         lam_x[iz] = lam_z
         lam_x[y[sb]] = lam_a[nr:]
-        return {"x": r[0].copy(), "f": float(r[1][0]), "g": r[3].copy(), "lam_g": lam_g,
+        return {"x": r[0].copy(), "f": float(r[1][0]), "g": r[2].copy(), "lam_g": lam_g,
                 "lam_x": lam_x}
 
     def stats(self) -> dict[str, Any]:
