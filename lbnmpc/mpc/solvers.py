@@ -652,7 +652,8 @@ class _NumericCondensedSQP:
         self.lin = Buffered(_sx(ca.Function("nc_lin", [z, p, lam_c, lam_z, lbc, ubc, lbz, ubz], [
             w, *lin_out, ca.gradient(lin_out[0], z), lbc - cz, ubc - cz, lbz - z, ubz - z,
             ca.mmax(viol), ca.norm_inf(ca.gradient(lag, z) + lam_z)]), fopts))
-        self.jac.link_arg(0, self.lin.res[0])  # J at the simulated w
+        self.jac.link_arg(0, self.lin.res[0])  # J at the simulated w, same parameters
+        self.jac.link_arg(1, self.lin.arg[1])
         sel = np.isin(jrow, rows_kept)
         rmap = np.full(n_g, -1)
         rmap[rows_kept] = np.arange(nr)
@@ -785,7 +786,6 @@ class _NumericCondensedSQP:
         z = w0[iz].copy()
         la, r = self.lin.arg, self.lin.res
         la[1][:], la[4][:], la[5][:], la[6][:], la[7][:] = p, lbc, ubc, lbz, ubz
-        self.jac.arg[1][:] = p
         guessed0 = self.n_guessed
         qr, qo = self.qp.res, self.qp.i_out
         it, status = 0, "Maximum_Iterations_Exceeded"
