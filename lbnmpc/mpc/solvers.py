@@ -693,8 +693,10 @@ class _NumericCondensedSQP:
             raise ValueError("the Gauss–Newton Hessian couples inputs and states")
         L = _psd_factor(sp, H0[np.ix_(y, y)], drop_below=1e-7)
         # Rows of Lᵀ S at stage k depend on the inputs up to k only (block lower
-        # triangular): sorted by their last nonzero column and summed in a few chunks,
-        # (Lᵀ S)ᵀ(Lᵀ S) skips about half of the zero blocks.
+        # triangular): sorted by their last nonzero column and summed in 4 chunks,
+        # (Lᵀ S)ᵀ(Lᵀ S) skips about half of the zero blocks' flops. Measured at
+        # nx = 12, N = 20 it is no faster than one syrk (per-call overhead; 8 or 12
+        # chunks were slower), so this is a wash at these sizes, kept for longer N.
         last = np.array([max((crange[int(j)][1] for j in L.indices[L.indptr[i]:L.indptr[i + 1]]),
                              default=0) for i in range(L.shape[0])], int)
         perm = np.argsort(last, kind="stable")
