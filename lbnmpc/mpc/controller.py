@@ -19,7 +19,7 @@ from ..reference import Reference
 from ..sets import HPolytope, as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
-from .solvers import Buffered, SolverChoice, make_solver
+from .solvers import Buffered, SingleThreadedBLAS, SolverChoice, make_solver
 from .target import LearnedTarget
 
 #: Weight of the recovery problem's terminal slack relative to its state slacks: the
@@ -108,8 +108,9 @@ class LBNMPC:
     variant : {"lbnmpc", "nmpc", "ampc"}
         See :class:`~lbnmpc.mpc.problem.OCPSpec`.
     solver : str
-        One of :data:`lbnmpc.mpc.SOLVERS`: "auto" (default: the condensed "sqp" on
-        small problems, the sparse "sqp-hpipm" on large ones, see
+        One of :data:`lbnmpc.mpc.SOLVERS`: "auto" (default: the symbolically condensed
+        "sqp" on small problems, the numerically condensed "sqp-condensed" on large
+        ones, see
         :func:`~lbnmpc.mpc.solvers.auto_solver`), "ipopt" (interior point), "sqp"
         converged Gauss–Newton SQP, "rti" real-time iteration, ...; the experimental
         ones (:data:`~lbnmpc.mpc.solvers.EXPERIMENTAL`) warn when built. See
@@ -522,7 +523,8 @@ class LBNMPC:
         t0 = time.perf_counter()
         quiet = _quiet_c_stdout() if not self._solved_once else contextlib.nullcontext()
         try:
-            with quiet:
+            # one BLAS thread: the problems are small, and threads on busy cores cost ms
+            with quiet, SingleThreadedBLAS():
                 sol = self.solver.function(**args)
             self._solved_once = True
             stats = self.solver.function.stats()
