@@ -19,7 +19,7 @@ from ..reference import Reference
 from ..sets import HPolytope, as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
-from .solvers import Buffered, SingleThreadedBLAS, SolverChoice, make_solver
+from .solvers import Buffered, SingleThreadedBLAS, SolverChoice, make_solver, reset_solver
 from .target import LearnedTarget
 
 #: Weight of the recovery problem's terminal slack relative to its state slacks: the
@@ -246,6 +246,8 @@ class LBNMPC:
         """Forget the previous plan, multipliers and step history; reset the estimator."""
         self._lam_g: NDArray[np.float64] | None = None
         self._lam_x: NDArray[np.float64] | None = None
+        if getattr(self, "solver", None) is not None:
+            reset_solver(self.solver.function)
         self._plan: NDArray[np.float64] | None = None
         self._xbar_plan: NDArray[np.float64] | None = None
         if self.estimator is not None and hasattr(self.estimator, "reset"):

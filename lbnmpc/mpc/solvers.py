@@ -259,13 +259,45 @@ class Buffered:
         for i, x in enumerate(self.res):
             self.buf.set_res(i, memoryview(x))
 
+    def renew(self) -> None:
+        """A fresh CasADi memory on the same arrays (what a solver keeps between calls —
+        qpOASES's working set, for one — is forgotten, so a reset run repeats bit for bit).
+        """
+        self.buf, self._call = self.fn.buffer()
+        self.rebind()
+
     def __call__(self) -> None:
         """Evaluate: read ``arg``, write ``res``."""
         self._call()
 
+
+
     def stats(self) -> dict[str, Any]:
         """The statistics of the last call (solvers: ``return_status``, ...)."""
         return dict(self.buf.stats())
+
+
+def reset_solver(solver: Any) -> None:
+    """Forget what ``solver`` (a back-end of :func:`make_solver`) carries between calls.
+
+    Renews the memory of every :class:`Buffered` function it holds, one level into the
+    objects it delegates to (a cold-start IPOPT, a condensation); what a call computes from
+    its arguments alone is unchanged. The controller calls this on ``reset()``.
+    """
+    seen: set[int] = set()
+
+    def visit(obj: Any, depth: int) -> None:
+        if id(obj) in seen or depth > 2:
+            return
+        seen.add(id(obj))
+        if isinstance(obj, Buffered):
+            obj.renew()
+            return
+        for value in getattr(obj, "__dict__", {}).values():
+            if isinstance(value, Buffered) or type(value).__module__ == __name__:
+                visit(value, depth + 1)
+
+    visit(solver, 0)
 
 
 
