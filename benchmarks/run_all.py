@@ -21,13 +21,13 @@ ROOT = HERE.parent
 
 #: name -> extra arguments of the published run
 BENCHMARKS: dict[str, list[str]] = {
-    "bench_design": ["--runs", "5"],
+    "bench_design": ["--runs", "3"],
     "bench_terminal": [],
     "bench_certify": [],
     "bench_tubes": [],
     "bench_estimator": [],
     "bench_mpc": [],
-    "bench_scale": [],
+    "bench_scale": ["--targets"],
     "bench_campaign": [],
 }
 

@@ -263,6 +263,9 @@ class Buffered:
         """A fresh CasADi memory on the same arrays (what a solver keeps between calls —
         qpOASES's working set, for one — is forgotten, so a reset run repeats bit for bit).
         """
+        if "External" in self.fn.class_name():
+            return  # compiled code keeps no solver state between calls; a second memory of
+            # a loaded library is not supported by CasADi's buffer (it crashed)
         self.buf, self._call = self.fn.buffer()
         self.rebind()
 
