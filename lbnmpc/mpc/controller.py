@@ -28,6 +28,9 @@ from .target import LearnedTarget
 #: its plans used state slack 0.77 at once and q̇2 reached −1.40; with 1e-1 … 1e-5 the
 #: state slack stayed 0 and q̇2 ≥ −0.43.
 RECOVERY_TERMINAL_WEIGHT = 1e-3
+#: How many solves after a build or reset run with C stdout silenced (the cold start,
+#: the first warm solve that creates the QP memories, one spare).
+QUIET_SOLVES = 3
 
 
 @contextlib.contextmanager
@@ -233,7 +236,9 @@ class LBNMPC:
                                                     jit=jit)
         self.solver_name = solver
         self._fail_next = 0
-        self._solved_once = False
+        #: solves left with C stdout silenced: a back-end creates its QP memories (and
+        #: qpOASES prints its banner) on its first warm call, after the cold start
+        self._quiet_solves = QUIET_SOLVES
         # Built on first need: the NLP's constraint function (to check Lemma 1's
         # candidate) and the recovery problem with its solver.
         self._g_buf: Buffered | None = None
@@ -247,7 +252,9 @@ class LBNMPC:
         self._lam_g: NDArray[np.float64] | None = None
         self._lam_x: NDArray[np.float64] | None = None
         if getattr(self, "solver", None) is not None:
-            reset_solver(self.solver.function)
+            with _quiet_c_stdout():  # a fresh qpOASES memory prints the banner again
+                reset_solver(self.solver.function)
+            self._quiet_solves = QUIET_SOLVES
         self._plan: NDArray[np.float64] | None = None
         self._xbar_plan: NDArray[np.float64] | None = None
         if self.estimator is not None and hasattr(self.estimator, "reset"):
@@ -523,12 +530,12 @@ class LBNMPC:
             args["lam_g0"] = self._lam_g
             args["lam_x0"] = self._lam_x
         t0 = time.perf_counter()
-        quiet = _quiet_c_stdout() if not self._solved_once else contextlib.nullcontext()
+        quiet = _quiet_c_stdout() if self._quiet_solves > 0 else contextlib.nullcontext()
         try:
             # one BLAS thread: the problems are small, and threads on busy cores cost ms
             with quiet, SingleThreadedBLAS():
                 sol = self.solver.function(**args)
-            self._solved_once = True
+            self._quiet_solves = max(self._quiet_solves - 1, 0)
             stats = self.solver.function.stats()
             status = str(stats.get("return_status", "unknown"))
             iters = int(stats.get("iter_count", -1))
