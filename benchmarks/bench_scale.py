@@ -313,14 +313,14 @@ def summary_rows(out: dict, solver: str = "auto") -> list[dict]:
         rows.append(summary.row(
             f"whole LBNMPC step vs IPOPT, chain nx = {nx}, N = {N} (`{solver}` → "
             f"`{c['auto_picks']}`)",
-            f"{e['step_median_ms']:.3g} ms vs {c['solvers']['ipopt']['step_median_ms']:.3g} ms:"
+            f"{e['step_median_ms']:.3f} ms vs {c['solvers']['ipopt']['step_median_ms']:.3f} ms:"
             f" {e['speedup_vs_ipopt']:.1f}×", "≥ 5×", e["speedup_vs_ipopt"] >= 5))
     for (nx, N), limit in (((12, 20), 1.0), ((24, 10), 3.0)):
         c = by.get((nx, N))
         if c is not None and solver in c["solvers"]:
             e = c["solvers"][solver]
             rows.append(summary.row(f"whole LBNMPC step median, chain nx = {nx}, N = {N}",
-                                    f"{e['step_median_ms']:.3g} ms (p95 {e['step_p95_ms']:.3g})",
+                                    f"{e['step_median_ms']:.3f} ms (p95 {e['step_p95_ms']:.3f})",
                                     f"≤ {limit:g} ms", e["step_median_ms"] <= limit))
     if timed:
         worst = max(abs(c["solvers"][solver]["cost_rel_diff_vs_ipopt"]) for c in timed)

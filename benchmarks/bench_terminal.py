@@ -102,7 +102,8 @@ def main() -> None:
         return f"{med:.3g} s median (min {mn:.3g}); {extra}"
 
     summary.write(args.out, "bench_terminal", [
-        summary.row("terminal design alone (linearize, dlqr, eq. 8, α search), manipulator",
+        summary.row(f"terminal design alone (linearize, dlqr, eq. 8, α search), manipulator, "
+                    f"τ = {tau:g} (the paper's: the longest search)",
                     cell("design_terminal, LQR (full)"), "< 5 s",
                     measured["design_terminal, LQR (full)"][0] < 5),
         summary.row("`verify_invariance`, 10⁵ samples + NLP", cell(

@@ -67,8 +67,12 @@ def write(out: str | os.PathLike, benchmark: str, rows: list[dict[str, Any]],
             continue
         cleaned.append(a)
     command = " ".join(["python", f"benchmarks/{benchmark}.py", *cleaned])
-    data = {"benchmark": benchmark, "command": command, "machine": machine(),
-            "summary": rows, **(details or {})}
+    details = dict(details or {})
+    # a benchmark's own machine record (e.g. the load at its start) is kept, completed
+    own = details.pop("machine", None)
+    data = {**details, "benchmark": benchmark, "command": command,
+            "machine": {**(own if isinstance(own, dict) else {}), **machine()},
+            "summary": rows}
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")

@@ -126,12 +126,19 @@ def at_a_glance() -> str:
             f"{b['runs']} runs violate X or U, {100 * b['share_margin_below_0.01']:.0f} % "
             f"come within 0.01 of X; with W 10 % too small {mut['runs_with_state_violation']}"
             f" / {mut['runs']} leave X | `docs/results/campaign_binding.json` |")
-    for name, pick in (("bench_design", 0), ("bench_mpc", 0)):
+    # the front page's speed numbers: the manipulator's design, the largest design, the
+    # default online step on the manipulator and on the largest chain
+    picks = (("bench_design", "manipulator"), ("bench_design", "nx = 24"),
+             ("bench_mpc", 'solver="auto"'), ("bench_scale", "median, chain nx = 24"))
+    for name, key in picks:
         data = _bench(name)
-        if data is not None and data["summary"]:
-            r = data["summary"][pick]
-            lines.append(f"| {_cell(r['what'])} | {_cell(r['measured'])} | "
-                         f"`docs/results/{name}.json` |")
+        for r in (data or {}).get("summary", []):
+            if key in r["what"]:
+                met = "" if r["holds"] is None else f" (target {r['target']}: " \
+                    f"{_verdict(r['holds'])})"
+                lines.append(f"| {_cell(r['what'])} | {_cell(r['measured'])}{_cell(met)} | "
+                             f"`docs/results/{name}.json` |")
+                break
     return "\n".join(lines) + "\n"
 
 
