@@ -187,6 +187,16 @@ def plot(out: dict, path: Path) -> None:
                 slope = ex[key].get(s)
                 lab = f"{s} (slope {slope:.2f})" if slope is not None else s
                 ax.loglog(*zip(*pts, strict=True), "o-", label=lab)
+        if group:  # ticks at the measured sizes, plain numbers (log ticks overlapped)
+            from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+            ax.set_xticks(sorted({c[key] for c in group}))
+            ys = [c["solvers"][s]["step_median_ms"] for c in group for s in c["solvers"]]
+            ax.set_yticks([t for t in (0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100)
+                           if min(ys) / 1.5 <= t <= max(ys) * 1.5])
+            for axis in (ax.xaxis, ax.yaxis):
+                axis.set_major_formatter(ScalarFormatter())
+                axis.set_minor_formatter(NullFormatter())
         ax.set_xlabel("state dimension nx [-]" if key == "nx" else "horizon N [steps]")
         ax.set_ylabel("controller step, median [ms]")
         ax.set_title(f"online step vs {key} ({fixed} = {val})")
