@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 import warnings
 from pathlib import Path
@@ -80,8 +81,11 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--mutated-runs", type=int, default=200)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", default="campaign_binding")
+    ap.add_argument("--out", default="results/campaign_binding",
+                    help="the campaign's folder (runs.jsonl, figures); results/ is not tracked")
     ap.add_argument("--results", default="docs/results/campaign_binding.json")
+    ap.add_argument("--figure", default="docs/figures/campaign_binding_worst.png",
+                    help="where the worst run's figure is published (with the results)")
     args = ap.parse_args()
     t0 = time.perf_counter()
     plant, d = make_design()
@@ -90,6 +94,10 @@ def main() -> None:
                    disturbance="adversarial", x0_spread=SPREAD, n_jobs=args.jobs,
                    out_dir=Path(args.out) / "lbnmpc", progress=True)
     res.save(Path(args.out) / "lbnmpc")
+    # the published figure comes from this run, like the numbers (it was copied by hand)
+    fig = Path(args.figure)
+    fig.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(Path(args.out) / "lbnmpc" / "worst_trajectory.png", fig)
     recs = res.records
     margins = np.array([r["min_state_margin"] for r in recs])
     s = res.summary

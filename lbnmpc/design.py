@@ -636,7 +636,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                 tw = default_tube_weights(A, B, Wset, int(N), _hull(X_con), _hull(U_con),
                                           plant.x_e, plant.u_e, plant.state_names,
                                           plant.input_names)
-                stiffer = sorted((r for r, _ in tw.grid if r < tw.r), reverse=True)[3::4]
+                stiffer = tw.stiffer()
             if Q_tube is None or R_tube is None:
                 # Unit-free defaults: Bryson's rule on the room around (x_e, u_e), the
                 # input weight balanced so neither the state nor the input rows lose
@@ -685,7 +685,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
             r = stiffer.pop(0)
             retried.append({"r": tube_weights["r"] if not retried else retried[-1]["next_r"],
                             "error": str(exc).split("\n")[0][:200], "next_r": r})
-            R_tube = r * np.diag(1.0 / tw.rho_u ** 2)
+            R_tube = tw.R_at(r)
             Kt = lqr_gain(A, B, Q_tube, R_tube)
             A_K = A + B @ Kt
     if retried:

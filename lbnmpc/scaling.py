@@ -86,6 +86,18 @@ class TubeWeights:
     worst_share: float
     grid: tuple[tuple[float, float], ...]
 
+    def R_at(self, r: float) -> NDArray[np.float64]:
+        """The input weight ``r R_B`` of factor ``r`` (the chosen one is :attr:`R_tube`)."""
+        return r * np.diag(1.0 / self.rho_u ** 2)
+
+    def stiffer(self) -> list[float]:
+        """The factors to retry, decade by decade below the chosen ``r`` (stiffest last),
+        when the chosen gain's tube has no remainder fixed point (see :func:`lbnmpc.design`).
+        """
+        below = sorted((r for r, _ in self.grid if r < self.r), reverse=True)
+        per_decade = max(1, round((len(R_GRID) - 1) / np.log10(R_GRID[-1] / R_GRID[0])))
+        return below[per_decade - 1::per_decade]
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-compatible summary (for the design's diagnostics)."""
         return {"rule": "Bryson on the room around (x_e, u_e), r balanced on the linear tube",

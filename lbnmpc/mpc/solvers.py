@@ -1436,18 +1436,13 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
                                 max_iter=rti_max_iter, step_tol=rti_step_tol)
             return SolverChoice(name, rti, ok + (RTI_STATUS,), single_iteration=True)
         return SolverChoice(name, full, ok)
-    if name == "sqp-condensed":
-        nc = _NumericCondensedSQP(built, qp, _jit_options(jit), tol_pr=opts["tol_pr"],
-                                  tol_du=opts["tol_du"], max_iter=opts["max_iter"])
-        if cold_start == "ipopt":
-            nc.cold = make_solver(built, "ipopt").function
-        return SolverChoice(name, nc, ok)
-    if name == "sqp-hpipm":
-        sparse = _SparseSQP(built, qp, _jit_options(jit), tol_pr=opts["tol_pr"],
+    own_sqp = {"sqp-condensed": _NumericCondensedSQP, "sqp-hpipm": _SparseSQP}
+    if name in own_sqp:
+        sqp = own_sqp[name](built, qp, _jit_options(jit), tol_pr=opts["tol_pr"],
                             tol_du=opts["tol_du"], max_iter=opts["max_iter"])
         if cold_start == "ipopt":
-            sparse.cold = make_solver(built, "ipopt").function
-        return SolverChoice(name, sparse, ok)
+            sqp.cold = make_solver(built, "ipopt").function
+        return SolverChoice(name, sqp, ok)
     if name == "sqp-exact":
         opts["convexify_strategy"] = "regularize"
         opts["max_iter_ls"] = 3
