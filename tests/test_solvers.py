@@ -367,6 +367,33 @@ def test_numeric_condensing_matches_the_symbolic_one(chain_design):
                                np.sort(A[s.rows.size:], axis=0), rtol=1e-9, atol=1e-12)
 
 
+def test_symbolic_qp_data_matches_the_numeric_condensing(chain_design):
+    # "sqp" writes H and A with one SX function; "sqp-condensed" computes them with
+    # numpy. Same point, same terminal multiplier: the same QP (to rounding).
+    s_num = LBNMPC(chain_design, soft="terminal", solver="sqp-condensed").solver.function
+    s_sym = LBNMPC(chain_design, soft="terminal", solver="sqp").solver.function
+    assert s_sym.condensing == "symbolic" and s_num.condensing == "numeric"
+    assert not s_sym.working_set and s_num.working_set
+    rng = np.random.default_rng(1)
+    z = 0.3 * rng.standard_normal(s_num.nz)
+    p = 0.2 * rng.standard_normal(s_num.n_p)
+    for lam_t in (0.0, 0.7, -0.2):  # a negative estimate counts as 0 in both
+        lam = np.zeros(s_num.nc)
+        lam[s_num.i_row_term] = lam_t
+        for s in (s_num, s_sym):
+            s.lin.arg[0][:], s.lin.arg[1][:], s.lin.arg[2][:] = z, p, lam
+            s.lin()
+            s._qp_data(lam)
+        scale = np.max(np.abs(s_num.Hq))
+        np.testing.assert_allclose(s_sym.Hq, s_num.Hq, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(s_sym.Aq, s_num.Aq, rtol=0, atol=1e-12)
+        assert np.array_equal(s_sym.Hq, s_sym.Hq.T)
+    # the symbolic data reach the QP (its h and a buffers are the function's outputs)
+    qi = s_sym.qp.i_in
+    assert np.shares_memory(s_sym.qp.arg[qi["h"]], s_sym.Hq)
+    assert np.shares_memory(s_sym.qp.arg[qi["a"]], s_sym.Aq)
+
+
 def test_hpipm_buffer_writes_every_result(chain_design):
     # CasADi's hpipm plugin behind a buffer wrote its outputs only once: the SQP then
     # repeated its first step and never converged. A fresh problem must converge.

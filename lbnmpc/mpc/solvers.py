@@ -25,13 +25,21 @@ soft-terminal LBNMPC run):
 ``"ipopt"``
     Interior point, exact Hessian (robust reference).
 ``"sqp"``
-    Gauss–Newton SQP (CasADi ``sqpmethod``, full steps) on the *condensed* NLP: the
-    states are simulated from the inputs (builder's ``w_of_z``), leaving the N·nu
-    inputs and the slacks (16–22 variables here), whose dense QPs ``qpOASES`` solves in
-    tens of µs. The Gauss–Newton Hessian is ``J_wᵀ H_GN J_w`` with
-    ``H_GN`` of :func:`~lbnmpc.mpc.builder._gauss_newton_hessian`. Iterated to
-    convergence (``tol_pr`` 1e-8; ``tol_du`` 1e-6 on the scaled objective, whose slack
-    penalty puts gradients at O(1e3)); same minimizer as the full NLP.
+    Gauss–Newton SQP (full steps, our own loop: :class:`_NumericCondensedSQP` with
+    ``condensing="symbolic"``) on the *condensed* NLP: the states are simulated from
+    the inputs (builder's ``w_of_z``), leaving the N·nu inputs and the slacks (16–22
+    variables here), whose dense QPs ``qpOASES`` solves, hot-started, in ~15 µs. The
+    Gauss–Newton Hessian is ``H_zz + (Lᵀ S)ᵀ(Lᵀ S) + λ_T⁺ (L_Tᵀ S)ᵀ(L_Tᵀ S)`` with
+    ``S = ∂y/∂z`` the trajectories' sensitivities and ``L Lᵀ`` the cost's constant
+    Gauss–Newton Hessian (:func:`~lbnmpc.mpc.builder._gauss_newton_hessian`); ``H``
+    and the QP's rows come from *one* SX function written out once (the forward
+    substitution of ``"sqp-condensed"``, symbolically), so an iteration is three
+    buffered calls: linearization, QP data, QP. Iterated to convergence (``tol_pr``
+    1e-8; ``tol_du`` 1e-6 on the scaled objective, whose slack penalty puts gradients
+    at O(1e3)); same minimizer as the full NLP. (Before this change it was CasADi's
+    ``sqpmethod`` on the symbolically condensed NLP: its separate Hessian and
+    Jacobian oracles, 17 000 + 7 000 SX instructions on the manipulator against
+    5 400 + 7 900 now, and its bookkeeping made a solve 0.33 ms instead of 0.21.)
 ``"sqp-condensed"``
     The same Gauss–Newton SQP (same tolerances, same minimizer), condensed
     *numerically* at every iteration (:class:`_NumericCondensedSQP`): one buffered SX
@@ -151,6 +159,10 @@ class ExperimentalSolverWarning(UserWarning):
 #: faster on the manipulator (4 · 7 · 2 = 56) and the 1-link chain (2 · 10 · 1 = 20),
 #: ``"sqp-condensed"`` from the 2-link chain at N = 10 (4 · 10 · 2 = 80) on.
 AUTO_DENSE_MAX = 64
+
+#: SQP iterations after which the condensed SQPs check every QP's status (before, only
+#: a non-finite step is checked; the convergence test judges the iterates).
+QP_STATS_AFTER = 3
 
 #: Status reported by a real-time iteration whose QP was solved.
 RTI_STATUS = "RTI_QP_Solved"
@@ -541,9 +553,17 @@ class _NumericCondensedSQP:
     """
 
     def __init__(self, built: BuiltNLP, qp: str, fopts: dict[str, Any], tol_pr: float = 1e-8,
-                 tol_du: float = 1e-6, max_iter: int = 50, slack_reg: float = 1e-8) -> None:
+                 tol_du: float = 1e-6, max_iter: int = 50, slack_reg: float = 1e-8,
+                 condensing: str = "numeric", working_set: bool | None = None) -> None:
         import scipy.sparse as sp
 
+        if condensing not in ("numeric", "symbolic"):
+            raise ValueError(f"condensing must be 'numeric' or 'symbolic', got {condensing!r}")
+        self.condensing = condensing
+        # The working-set shortcut saves qpOASES's refactorization on large QPs; on the
+        # small ones of the symbolic condensing qpOASES's hot start (~15 µs) is cheaper
+        # than the shortcut's numpy calls (measured on the manipulator: 13 vs ~100 µs).
+        self.working_set = (condensing == "numeric") if working_set is None else working_set
         assert built.w_of_z is not None and built.idx_z is not None
         assert built.hess_gn is not None and built.idx_g_x0 is not None
         nlp = built.nlp
@@ -753,10 +773,89 @@ class _NumericCondensedSQP:
         for i, name in ((3, "g"), (4, "lba"), (5, "uba"), (6, "lbx"), (7, "ubx")):
             self.qp.link_arg(qi[name], self.lin.res[i])
         self.grad = self.lin.res[3]
+        self.qpd: Buffered | None = None
+        if condensing == "symbolic":
+            self._symbolic_qp_data(built, p, w, fopts)
         #: QPs solved from the previous working set (no qpOASES call), over the lifetime
         self.n_guessed = 0
         self.cold: Any = None
         self._stats: dict[str, Any] = {}
+
+    def _symbolic_qp_data(self, built: BuiltNLP, p: Any, w: Any,
+                          fopts: dict[str, Any]) -> None:
+        """The QP's ``H`` and ``A`` as one SX function of ``(z, p, λ_T⁺)`` (``"sqp"``).
+
+        The same arithmetic as :meth:`_condense` and :meth:`_hessian` — the forward
+        substitution through the gap rows' Jacobian blocks, ``Hzz + (Lᵀ S)ᵀ(Lᵀ S) +
+        λ_T⁺ (L_Tᵀ S)ᵀ(L_Tᵀ S)`` with only the lower triangle computed — written out
+        symbolically once, so that an iteration costs one buffered call instead of tens
+        of small numpy calls. The expression grows like N² nx² nu: for small problems
+        (``solver="auto"`` picks this while ``nx · N · nu <= AUTO_DENSE_MAX``). It reads
+        the simulated ``w`` and ``p`` from the linearization's buffers and writes
+        straight into the QP's ``h`` and ``a``.
+        """
+        import scipy.sparse as sp
+
+        nlp = built.nlp
+        jfn = ca.Function("sc_jw", [nlp["x"], nlp["p"]],
+                          [ca.jacobian(nlp["g"], nlp["x"])]).expand()
+        # at the linearization's simulated w (an input: the rollout is not redone here)
+        w_in = ca.SX.sym("w", w.shape[0])
+        J = jfn(w_in, p)
+        if J.sparsity() != self.jac.fn.sparsity_out(0):
+            raise ValueError("the constraint Jacobian's pattern changed under substitution")
+        jpad = ca.vertcat(*[J.nz[i] for i in range(J.nnz())], ca.SX(0))
+        Ev = jpad[self.e_map.tolist()] * ca.DM(self.e_sign)
+        Fv = jpad[self.f_map.tolist()] * ca.DM(self.f_sign)
+        ny, nz = self.ny, self.nz
+
+        def idx(sl: Any, n: int) -> list[int]:
+            return list(range(*sl.indices(n))) if isinstance(sl, slice) else [int(i) for i in sl]
+
+        S = ca.SX(ny, nz)
+        for rows_, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, _ in self.blocks:
+            r, cl = idx(rows_, ny), idx(cols, nz)
+            out = ca.SX(len(r), len(cl))
+            if e_shape[1]:  # numpy's row-major reshape is casadi's reshape transposed
+                E = ca.reshape(Ev[idx(e_sl, Ev.shape[0])], e_shape[1], e_shape[0]).T
+                out = ca.mtimes(E, S[idx(prev, ny), cl])
+            if f_shape[1]:
+                F = ca.reshape(Fv[idx(f_sl, Fv.shape[0])], f_shape[1], f_shape[0]).T
+                zcl = idx(zc, len(cl))
+                out[:, zcl] = out[:, zcl] + F
+            S[r, cl] = out
+        rows, y = self.rows.tolist(), self.y.tolist()
+        Jr = J[rows, :]
+        A = ca.vertcat(Jr[:, self.idx_z.tolist()] + ca.mtimes(Jr[:, y], S), S[self.sb.tolist(), :])
+
+        def gram(M: Any) -> Any:
+            if M.shape[0] == 0:
+                return ca.SX(nz, nz)
+            F = ca.mtimes(ca.DM(sp.csc_matrix(M)), S)
+            return ca.tril(ca.mtimes(F.T, F))  # only the lower triangle is evaluated
+
+        lt = ca.SX.sym("lam_t")
+        Hl = ca.tril(ca.DM(self.Hzz)) + gram(self.L) + lt * gram(self.Lt)
+        H = Hl + ca.tril(Hl, False).T
+        self.qpd = Buffered(_sx(ca.Function("sc_qp", [w_in, p, lt],
+                                            [ca.densify(H), ca.densify(A)]), fopts))
+        self.qpd.link_arg(0, self.lin.res[0])
+        self.qpd.link_arg(1, self.lin.arg[1])
+        qi = self.qp.i_in
+        self.qp.link_arg(qi["h"], self.qpd.res[0])
+        self.qp.link_arg(qi["a"], self.qpd.res[1])
+        self.Hq = self.qpd.res[0].reshape(nz, nz)
+        self.Aq = self.qpd.res[1].reshape(nz, self.nc).T
+
+    def _qp_data(self, lam_a: NDArray) -> None:
+        """The condensed QP's ``H`` and ``A`` at the last linearization, into the QP."""
+        if self.qpd is None:
+            self._condense()
+            self._hessian(lam_a)
+            return
+        self.qpd.arg[2][0] = max(float(lam_a[self.i_row_term]), 0.0) \
+            if self.i_row_term >= 0 else 0.0
+        self.qpd()
 
     def _condense(self) -> None:
         """The condensed QP's gradient and rows at the last linearization, into the QP."""
@@ -839,22 +938,26 @@ class _NumericCondensedSQP:
                 break
             if it >= self.max_iter:
                 break
-            self._condense()
-            self._hessian(lam_a)
+            self._qp_data(lam_a)
             it += 1
             guess = _working_set_qp(self.Hq, r[3], self.Aq, r[4], r[5], r[6], r[7], lam_a,
-                                    lam_z)
+                                    lam_z) if self.working_set else None
             if guess is not None:  # the previous active set is optimal: no qpOASES call
                 self.n_guessed += 1
                 dz, lam_a[:], lam_z[:] = guess
                 z = z + dz
                 continue
             self.qp()
-            st = self.qp.buf.stats()
-            if not st.get("success", False):
-                status = f"QP_Failed ({st.get('return_status')})"
-                break
-            z = z + qr[qo["x"]]
+            dz = qr[qo["x"]]
+            # Reading the QP's statistics costs ~9 µs (a dict built in C++), a tenth of an
+            # iteration here; every iterate faces the SQP's own convergence test anyway, so
+            # they are read only on a non-finite step or once the solve runs long.
+            if it > QP_STATS_AFTER or not np.isfinite(dz).all():
+                st = self.qp.buf.stats()
+                if not st.get("success", False):
+                    status = f"QP_Failed ({st.get('return_status')})"
+                    break
+            z = z + dz
             lam_a[:] = qr[qo["lam_a"]]
             lam_z[:] = qr[qo["lam_x"]]
         self._stats = {"return_status": status, "iter_count": it,
@@ -1398,7 +1501,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
                             "max_iter": 200})
         fn = ca.nlpsol("lbnmpc_fatrop", "fatrop", built.nlp, _merge(opts, options))
         return SolverChoice(name, _Fatrop(fn, built), ("Solve_Succeeded",))
-    condensed = name in ("sqp", "sqp-qrqp", "rti", "rti-qrqp", "sqp-codegen")
+    condensed = name in ("sqp-qrqp", "rti", "rti-qrqp", "sqp-codegen")
     rti_tol = float(options.pop("rti_tol", 1e-5))
     cold_start = options.pop("cold_start", "ipopt")
     if cold_start not in ("ipopt", None):
@@ -1436,10 +1539,12 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
                                 max_iter=rti_max_iter, step_tol=rti_step_tol)
             return SolverChoice(name, rti, ok + (RTI_STATUS,), single_iteration=True)
         return SolverChoice(name, full, ok)
-    own_sqp = {"sqp-condensed": _NumericCondensedSQP, "sqp-hpipm": _SparseSQP}
+    own_sqp = {"sqp": _NumericCondensedSQP, "sqp-condensed": _NumericCondensedSQP,
+               "sqp-hpipm": _SparseSQP}
     if name in own_sqp:
+        extra = {"condensing": "symbolic"} if name == "sqp" else {}
         sqp = own_sqp[name](built, qp, _jit_options(jit), tol_pr=opts["tol_pr"],
-                            tol_du=opts["tol_du"], max_iter=opts["max_iter"])
+                            tol_du=opts["tol_du"], max_iter=opts["max_iter"], **extra)
         if cold_start == "ipopt":
             sqp.cold = make_solver(built, "ipopt").function
         return SolverChoice(name, sqp, ok)
