@@ -65,6 +65,8 @@ class Reference:
         """
         if k < 0:
             raise ValueError(f"reference index k must be >= 0, got {k}")
+        if k + N < self.u.shape[0] and k + N < self.x.shape[0]:  # inside: plain slices
+            return self.x[k:k + N + 1].copy(), self.u[k:k + N].copy()
         ix = np.minimum(np.arange(k, k + N + 1), self.x.shape[0] - 1)
         iu = np.minimum(np.arange(k, k + N), self.u.shape[0] - 1)
         return self.x[ix], self.u[iu]

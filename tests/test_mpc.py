@@ -298,3 +298,34 @@ def test_reported_cost_is_eq10_on_the_learned_plan(arm_design, arm, soft, solver
             for k in range(arm_design.N)) + e[-1] @ arm_design.P @ e[-1]
     assert h.success and h.slack > 0
     assert abs(h.cost - J) <= 1e-8 * J
+
+
+def test_reference_window_inside_and_past_the_end():
+    rng = np.random.default_rng(3)
+    ref = Reference(rng.standard_normal((12, 3)), rng.standard_normal((11, 2)))
+    for k in (0, 3, 4, 5, 9, 20):
+        ix = np.minimum(np.arange(k, k + 8), 11)
+        iu = np.minimum(np.arange(k, k + 7), 10)
+        xr, ur = ref.window(k, 7)
+        assert np.array_equal(xr, ref.x[ix]) and np.array_equal(ur, ref.u[iu])
+        xr[:] = 0.0  # a copy: the reference itself is untouched
+    assert np.all(ref.x[0] != 0.0)
+
+
+def test_residual_check_is_nan_and_inf_safe(arm_design):
+    c = LBNMPC(arm_design, solver="ipopt", soft="terminal")
+    b = c.built
+    w = np.clip(np.zeros(b.n_w), b.lbx, b.ubx)
+    g = np.clip(np.zeros(b.lbg.size), b.lbg, b.ubg)
+    assert c._violation(w, g) == 0.0
+    j = int(np.flatnonzero(np.isfinite(b.ubx))[0])
+    w2 = w.copy()
+    w2[j] = b.ubx[j] + 0.25
+    assert c._violation(w2, g) == pytest.approx(0.25)
+    for bad in (np.nan, np.inf, -np.inf):
+        w3 = w.copy()
+        w3[int(np.flatnonzero(~np.isfinite(b.ubx))[0])] = bad  # even on an unbounded entry
+        assert c._violation(w3, g) == np.inf
+        g3 = g.copy()
+        g3[0] = bad
+        assert c._violation(w, g3) == np.inf

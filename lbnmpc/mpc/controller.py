@@ -199,6 +199,9 @@ class LBNMPC:
                                  and variant == "lbnmpc" else 0.0)
         # X ∩ W region: where the tube's premise holds (stage 0 of the tightening).
         self._X0 = design.X_tight[0]
+        # the rows read on every step (the set's H/h may be computed properties)
+        self._X0_H = np.asarray(self._X0.H, float) if self._X0 is not None else None
+        self._X0_h = np.asarray(self._X0.h, float) if self._X0 is not None else None
         self._K_tube = np.asarray(design.K_tube, float)
         plant = self.data.plant
         if len(self.data.X_stages) < self.data.N + 1 or len(self.data.U_stages) < self.data.N:
@@ -231,6 +234,16 @@ class LBNMPC:
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
         self._need = (None if self.built.need_fn is None
                       else Buffered(self.built.need_fn.expand()))
+        # Index maps read on every step, flattened once (fancy indexing with the 2-D
+        # index arrays costs µs a call); the input bounds of the clips, intersected with
+        # the box hull of U for the fallback plans, built on first use.
+        b = self.built
+        self._iu = b.idx_u.ravel()
+        self._u_shape = b.idx_u.shape
+        self._ixn = b.idx_xn.ravel() if b.idx_xn is not None else None
+        self._ixl = b.idx_xl.ravel() if b.idx_xl is not None else None
+        self._u_lo: NDArray | None = None
+        self._u_hi: NDArray | None = None
         with _quiet_c_stdout():  # qpOASES prints its licence banner from C++
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
                                                     jit=jit)
@@ -391,9 +404,12 @@ class LBNMPC:
     def _violation(self, w: NDArray, g: NDArray, b: BuiltNLP | None = None) -> float:
         """Largest violation of the bounds and constraint rows of ``b`` (the main NLP)."""
         b = self.built if b is None else b
-        v = max(0.0, float(np.max(np.concatenate([g - b.ubg, b.lbg - g, w - b.ubx,
-                                                   b.lbx - w]))))
-        return v if np.isfinite(w).all() and np.isfinite(g).all() else np.inf
+        # A NaN or an infinite entry makes one of these NaN or +inf (inf − inf is NaN).
+        v = max((g - b.ubg).max(initial=-np.inf), (b.lbg - g).max(initial=-np.inf),
+                (w - b.ubx).max(initial=-np.inf), (b.lbx - w).max(initial=-np.inf))
+        if not (np.isfinite(w).all() and np.isfinite(g).all()) or v != v:
+            return np.inf
+        return max(0.0, float(v))
 
     def _candidate_violation(self, w0: NDArray, par: NDArray) -> float:
         """How far Lemma 1's candidate (the warm start ``w0``) is from being feasible.
@@ -554,7 +570,7 @@ class LBNMPC:
         reasons: list[str] = []
         recovery = False
         if self._X0 is not None and self.spec.variant == "lbnmpc" and self.spec.tightened:
-            out = float(np.max(self._X0.H @ x - self._X0.h))
+            out = float((self._X0_H @ x - self._X0_h).max())
             if out > 1e-9:
                 # The premise of the tube: the true state starts in X ∩ (W's region).
                 reasons.append(f"measured state outside X ∩ W region by {out:.3g} (the "
@@ -562,14 +578,15 @@ class LBNMPC:
         if success:
             # Interior-point solutions sit up to ~1e-8 outside their bounds; the actuator
             # gets the plan projected onto the (tightened) input bounds.
-            U = np.clip(w[b.idx_u], b.lbx[b.idx_u], b.ubx[b.idx_u])
+            iu = self._iu
+            U = np.minimum(np.maximum(w[iu], b.lbx[iu]), b.ubx[iu]).reshape(self._u_shape)
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
             # The tracking cost (10): the solver's objective without the slack penalty,
             # unscaled.
             cost = (float(sol["f"]) - float(b.slack_weights @ w[b.idx_s])) / b.scale
-            xn = np.vstack([x, w[b.idx_xn]]) if b.idx_xn is not None else None
-            xl = np.vstack([x, w[b.idx_xl]]) if b.idx_xl is not None else None
+            xn = self._trajectory(x, w, self._ixn)
+            xl = self._trajectory(x, w, self._ixl)
             fallback = False
             s_state = float(np.max(w[b.idx_s_state], initial=0.0))
             if s_state > tol:
@@ -641,12 +658,25 @@ class LBNMPC:
                           "StepInfo.guaranteed.", GuaranteeLostWarning, stacklevel=2)
         return u
 
+    def _trajectory(self, x: NDArray, w: NDArray, idx: NDArray | None) -> NDArray | None:
+        """``x`` followed by the states of ``w`` at the flat indices ``idx``, (N + 1, nx)."""
+        if idx is None:
+            return None
+        out = np.empty(idx.size + x.size)
+        out[:x.size] = x
+        out[x.size:] = w[idx]
+        return out.reshape(-1, x.size)
+
     def _clip_to_U(self, U: NDArray) -> NDArray:
         """Clip a fallback plan into the problem's input bounds and the box hull of U."""
-        b = self.built
-        U = np.clip(U, b.lbx[b.idx_u], b.ubx[b.idx_u])
-        Ub = self.data.plant.U
-        return np.clip(U, Ub.lb, Ub.ub) if hasattr(Ub, "lb") else U
+        if self._u_lo is None:
+            b = self.built
+            lo, hi = b.lbx[b.idx_u], b.ubx[b.idx_u]
+            Ub = self.data.plant.U
+            if hasattr(Ub, "lb"):
+                lo, hi = np.maximum(lo, Ub.lb), np.minimum(hi, Ub.ub)
+            self._u_lo, self._u_hi = lo, hi
+        return np.minimum(np.maximum(U, self._u_lo), self._u_hi)
 
 
 def _expanded_function(name: str, inputs: list, outputs: list) -> Any:
