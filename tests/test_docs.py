@@ -328,3 +328,18 @@ def test_ci_builds_the_docs_with_warnings_as_errors_and_checks_the_wheel():
     assert re.search(r"sphinx .*-W --keep-going", ci)
     assert 'pip install -q -e ".[test,docs]"' in ci
     assert "-m build" in ci and "twine check" in ci and "tar tzf" in ci
+
+
+def test_online_guide_lists_the_experimental_backends_the_code_marks():
+    # The guide once still called sqp-hpipm the large-problem default after it had been
+    # marked experimental: the two lists must agree.
+    from lbnmpc.mpc.solvers import EXPERIMENTAL, SOLVERS
+
+    text = (DOCS / "user-guide" / "online.md").read_text()
+    para = text[text.index("{data}`lbnmpc.mpc.solvers.EXPERIMENTAL`"):]
+    para = para[:para.index("\n\n")]
+    assert set(re.findall(r'`"([a-z-]+)"`', para)) == set(EXPERIMENTAL)
+    default = text[text.index('The controller\'s default is `solver="auto"`'):]
+    default = default[:default.index("\n\n")]
+    named = set(re.findall(r'`"([a-z-]+)"`', default))
+    assert named == set(SOLVERS) - set(EXPERIMENTAL) - {"auto"}, named

@@ -320,9 +320,10 @@ def test_auto_picks_what_the_rule_says(arm_design, chain_design, ref):
 
     small = LBNMPC(arm_design, reference=ref, soft="terminal")  # the default is "auto"
     assert small.solver.name == auto_solver(small.built) == "sqp"
-    # the measured crossover (bench_scale / bench_mpc): "sqp" faster on the manipulator
-    # (4 · 7 · 2), "sqp-condensed" from the 2-link chain at N = 10 (4 · 10 · 2) on
-    assert 4 * 7 * 2 <= AUTO_DENSE_MAX < 4 * 10 * 2
+    # the measured crossover (bench_scale): "sqp" faster on the 2-link chain at N = 20
+    # (4 · 20 · 2) and on the 3-link one at N = 10 (6 · 10 · 3), "sqp-condensed" on the
+    # 2-link chain at N = 30 (4 · 30 · 2); the manipulator is 4 · 7 · 2
+    assert 6 * 10 * 3 <= AUTO_DENSE_MAX < 4 * 30 * 2
     large = LBNMPC(chain_design, soft="terminal", solver="auto")
     assert large.solver.name == auto_solver(large.built) == "sqp-condensed"
     assert not {"sqp", "sqp-condensed"} & set(EXPERIMENTAL)

@@ -72,9 +72,11 @@ Experimental (:data:`EXPERIMENTAL`; an :class:`ExperimentalSolverWarning` when b
     and each QP takes ms), and hpipm hits its iteration limit on some of the
     manipulator's soft-terminal LBNMPC QPs (fallbacks).
 ``"sqp-qrqp"``
-    The ``"sqp"`` with the active-set ``qrqp`` (a proximal 1e-4 on the slacks stops most of
-    its cycling on the dense QPs). Slower than qpOASES here and less robust: qrqp still
-    hits its iteration limit on some dense QPs (reported; the controller falls back).
+    CasADi's ``sqpmethod`` on the symbolically condensed NLP (separate Hessian and
+    Jacobian oracles: what ``"sqp"`` was before) with the active-set ``qrqp`` (a proximal
+    1e-4 on the slacks stops most of its cycling on the dense QPs). Slower than qpOASES
+    here and less robust: qrqp still hits its iteration limit on some dense QPs
+    (reported; the controller falls back).
 ``"sqp-ms"``
     ``sqpmethod`` on the full multiple-shooting NLP with the sparse ``qrqp`` (it cycles
     on some QPs with O(1e3) multipliers).
@@ -96,9 +98,9 @@ Experimental (:data:`EXPERIMENTAL`; an :class:`ExperimentalSolverWarning` when b
     its status comes from our own check of the returned point: the constraint
     residuals and the stationarity of the Lagrangian (see :class:`_Compiled`).
 
-``jit=True`` compiles the SX functions of ``"sqp"``/``"rti"`` (Hessian, Jacobian oracle,
-linearization, result map) through the same cache; for the others it sets CasADi's
-``jit`` options (recompiled at every build).
+``jit=True`` compiles the SX functions of ``"sqp"``, ``"sqp-condensed"`` (linearization,
+QP data or Jacobian) and ``"rti"`` (linearization, result map) through the same cache;
+for the others it sets CasADi's ``jit`` options (recompiled at every build).
 
 The controller runs every solve with OpenBLAS on one thread (:class:`SingleThreadedBLAS`):
 on these small matrices its threads only synchronize, and on busy shared cores that
@@ -151,14 +153,16 @@ class ExperimentalSolverWarning(UserWarning):
     """A back-end of :data:`EXPERIMENTAL` was built: it may fall back on some steps."""
 
 
-#: ``solver="auto"`` takes the symbolically condensed SQP (``"sqp"``: ``sqpmethod``'s C
-#: loop, the least overhead per iteration) while ``nx · N · nu`` is at most this, else
-#: the numerically condensed one (``"sqp-condensed"``: per-iteration numpy overhead of
-#: ~0.2 ms, but its cost grows like the dense QP, not like the symbolic condensed
-#: Hessian's N³ expression). Measured (whole controller step, same runs): ``"sqp"``
-#: faster on the manipulator (4 · 7 · 2 = 56) and the 1-link chain (2 · 10 · 1 = 20),
-#: ``"sqp-condensed"`` from the 2-link chain at N = 10 (4 · 10 · 2 = 80) on.
-AUTO_DENSE_MAX = 64
+#: ``solver="auto"`` takes the symbolically condensed SQP (``"sqp"``: one SX function for
+#: the QP data, the least overhead per iteration) while ``nx · N · nu`` is at most this,
+#: else the numerically condensed one (``"sqp-condensed"``: tens of small numpy calls per
+#: iteration, but its cost grows like the dense QP, not like the symbolic expression's
+#: N² nx² nu). Measured by ``benchmarks/bench_scale.py`` (whole controller step, chain
+#: plant, both in the same run): ``"sqp"`` faster at 2·50·1 = 100 (0.51 vs 0.59 ms),
+#: 4·20·2 = 160 (0.37 vs 0.43) and 6·10·3 = 180 (0.30 vs 0.39), even at 8·10·4 = 320
+#: (0.42 vs 0.43), ``"sqp-condensed"`` faster at 4·30·2 = 240 (0.54 vs 0.72) and
+#: 8·20·4 = 640 (0.67 vs 1.18); the manipulator is 4·7·2 = 56.
+AUTO_DENSE_MAX = 200
 
 #: SQP iterations after which the condensed SQPs check every QP's status (before, only
 #: a non-finite step is checked; the convergence test judges the iterates).
@@ -521,6 +525,9 @@ class _SparseSQP:
 
 class _NumericCondensedSQP:
     """Gauss–Newton SQP condensed *numerically* at every iteration (dense QPs in z).
+
+    With ``condensing="symbolic"`` (``"sqp"``) steps 2–3 below are one SX function written
+    out once (:meth:`_symbolic_qp_data`), and the QPs go straight to qpOASES.
 
     The free variables are those of the symbolic condensing, ``z = (ũ, slacks)``; every
     other variable ``y`` (x_0, the nominal and learned trajectories, the last stage's
