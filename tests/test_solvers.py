@@ -344,8 +344,7 @@ def test_numeric_condensing_matches_the_symbolic_one(chain_design):
     lam[s.i_row_term] = 0.7
     s.lin.arg[0][:], s.lin.arg[1][:], s.lin.arg[2][:] = z, p, lam
     s.lin()
-    s._condense()
-    s._hessian(lam)
+    s._qp_data(lam)
     sym = _Condensed(b, {})
     assert np.array_equal(sym.rows, s.rows) and sym.nz == s.nz
     lam_c = np.concatenate([lam[:s.rows.size], np.zeros(sym.nc - s.rows.size)])

@@ -134,6 +134,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dpotrf, dpotrs
 
 from .builder import BuiltNLP
 
@@ -163,6 +164,10 @@ class ExperimentalSolverWarning(UserWarning):
 #: (0.42 vs 0.43), ``"sqp-condensed"`` faster at 4·30·2 = 240 (0.54 vs 0.72) and
 #: 8·20·4 = 640 (0.67 vs 1.18); the manipulator is 4·7·2 = 56.
 AUTO_DENSE_MAX = 200
+
+#: Largest ``rows × dependent variables`` for which the numeric condensing keeps the
+#: rows' state Jacobian dense (see :class:`_NumericCondensedSQP`).
+DENSE_JY_MAX = 50_000
 
 #: SQP iterations after which the condensed SQPs check every QP's status (before, only
 #: a non-finite step is checked; the convergence test judges the iterates).
@@ -545,8 +550,9 @@ class _NumericCondensedSQP:
        ``L Lᵀ`` the (constant) Gauss–Newton Hessian of the cost on ``y`` and ``L_T L_Tᵀ``
        that of the terminal ellipsoid (a rank-``nx`` update, so the Hessian costs one
        ``syrk``, not a product with the whole ``S``), and rows ``J_z + J_y S`` (non-gap
-       rows) and ``S`` (finite bounds on ``y``); the gradient ``∇_z f``, the QP's bounds
-       and the convergence test's residuals come from the call of step 1 (reverse AD);
+       rows) and ``S`` (finite bounds on ``y``); the QP's bounds and the convergence test's
+       residuals come from the call of step 1, and ``∇_z f = ∇_z L − A_cᵀ λ_c`` from its
+       Lagrangian gradient (one reverse sweep);
     4. the dense QP: on the previous working set by :func:`_working_set_qp` when that
        is optimal (checked), else by qpOASES, which CasADi *hot-starts* from its
        previous working set (the same conic object across iterations and steps).
@@ -681,15 +687,8 @@ class _NumericCondensedSQP:
         # Persistent views, so that the loop over the blocks makes two numpy calls each
         # (it is bound by the per-call overhead at these sizes, not by the flops).
         self.steps = []
-        for rows_, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, _ in self.blocks:
-            if (e_shape[1] and not isinstance(prev, slice)) or (
-                    f_shape[1] and not isinstance(zc, slice)):
-                raise ValueError("a block's previous variables or inputs are not contiguous")
-            out = self.S[rows_, cols]
-            self.steps.append((self.Ebuf[e_sl].reshape(e_shape) if e_shape[1] else None,
-                               self.S[prev, cols] if e_shape[1] else None, out,
-                               out[:, zc] if f_shape[1] else None,
-                               self.Fbuf[f_sl].reshape(f_shape) if f_shape[1] else None))
+        for run in _batched_runs(self.blocks):
+            self.steps.append(self._step_views(run))
         # ---- rows kept: all but the x0 and gap rows; finite bounds on y become rows
         drop = np.zeros(n_g, bool)
         drop[np.concatenate([built.idx_g_x0, *built.idx_g_gap]).astype(int)] = True
@@ -711,9 +710,13 @@ class _NumericCondensedSQP:
         cz = ca.vertcat(lin_out[1][rows_kept.tolist()], w[y[self.sb].tolist()])
         lag = lin_out[0] + ca.dot(lam_c, cz)
         viol = ca.vertcat(lbc - cz, cz - ubc, lbz - z, z - ubz, 0)
+        # One reverse sweep, of the Lagrangian: the QP's ∇f = ∇L − A_cᵀ λ_c is recovered
+        # in :meth:`_qp_data` from the rows the QP needs anyway (a second sweep for ∇f
+        # was a third of this function's instructions).
+        grad_lag = ca.gradient(lag, z)
         self.lin = Buffered(_sx(ca.Function("nc_lin", [z, p, lam_c, lam_z, lbc, ubc, lbz, ubz], [
-            w, *lin_out, ca.gradient(lin_out[0], z), lbc - cz, ubc - cz, lbz - z, ubz - z,
-            ca.mmax(viol), ca.norm_inf(ca.gradient(lag, z) + lam_z)]), fopts))
+            w, *lin_out, grad_lag, lbc - cz, ubc - cz, lbz - z, ubz - z,
+            ca.mmax(viol), ca.norm_inf(grad_lag + lam_z)]), fopts))
         self.jac.link_arg(0, self.lin.res[0])  # J at the simulated w, same parameters
         self.jac.link_arg(1, self.lin.arg[1])
         sel = np.isin(jrow, rows_kept)
@@ -732,6 +735,10 @@ class _NumericCondensedSQP:
         probe = sp.csr_matrix((np.arange(1, ey.size + 1, dtype=float),
                                (rmap[jrow[ey]], pos[jcol[ey]])), shape=(nr, ny))
         self.jy_perm = ey[probe.data.astype(int) - 1]
+        # Few kept rows (the terminal constraint, a few coupled rows): a dense J_y and one
+        # gemm beat scipy's sparse product, whose call overhead was ~30 µs here.
+        self.Jy_dense = (np.zeros((nr, ny)) if nr * ny <= DENSE_JY_MAX else None)
+        self.jy_flat = rmap[jrow[ey]] * ny + pos[jcol[ey]]
         ez = ent[on_z]
         self.jz = (rmap[jrow[ez]], zpos[jcol[ez]], ez)
         # ---- the Gauss–Newton Hessian: constant cost part plus λ_T times the terminal's
@@ -777,9 +784,10 @@ class _NumericCondensedSQP:
         # column-major views of the QP's H and A buffers
         self.Hq = self.qp.arg[qi["h"]].reshape(nz, nz)
         self.Aq = self.qp.arg[qi["a"]].reshape(nz, nc).T
-        for i, name in ((3, "g"), (4, "lba"), (5, "uba"), (6, "lbx"), (7, "ubx")):
+        for i, name in ((4, "lba"), (5, "uba"), (6, "lbx"), (7, "ubx")):
             self.qp.link_arg(qi[name], self.lin.res[i])
-        self.grad = self.lin.res[3]
+        #: the QP's gradient ∇_z f, written by :meth:`_qp_data`
+        self.grad = self.qp.arg[qi["g"]]
         self.qpd: Buffered | None = None
         if condensing == "symbolic":
             self._symbolic_qp_data(built, p, w, fopts)
@@ -787,6 +795,35 @@ class _NumericCondensedSQP:
         self.n_guessed = 0
         self.cold: Any = None
         self._stats: dict[str, Any] = {}
+
+    def _step_views(self, run: list[tuple]) -> tuple:
+        """``(E, S_prev, S_out, S_out[.., inputs], F)`` views for a run of blocks.
+
+        One block gives 2-D views; a run of ``r`` stacked blocks (the nominal and the
+        learned trajectory of a stage: same shapes, adjacent rows and buffers) gives 3-D
+        views of shape ``(r, ...)``, so that one batched ``matmul`` does the run.
+        """
+        S, r = self.S, len(run)
+        rows_, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, _ = run[0]
+        for b in run:
+            if (b[5][1] and not isinstance(b[1], slice)) or (
+                    b[7][1] and not isinstance(b[3], slice)):
+                raise ValueError("a block's previous variables or inputs are not contiguous")
+        if r == 1:
+            out = S[rows_, cols]
+            return (self.Ebuf[e_sl].reshape(e_shape) if e_shape[1] else None,
+                    S[prev, cols] if e_shape[1] else None, out,
+                    out[:, zc] if f_shape[1] else None,
+                    self.Fbuf[f_sl].reshape(f_shape) if f_shape[1] else None)
+        nb, ncols = e_shape[0], cols.stop - cols.start
+        out = _split_rows(S[rows_.start:run[-1][0].stop, cols], r, nb, ncols, S)
+        E = (self.Ebuf[e_sl.start:run[-1][4].stop].reshape(r, *e_shape)
+             if e_shape[1] else None)
+        Sp = (_split_rows(S[prev.start:run[-1][1].stop, cols], r, e_shape[1], ncols, S)
+              if e_shape[1] else None)
+        F = (self.Fbuf[f_sl.start:run[-1][6].stop].reshape(r, *f_shape)
+             if f_shape[1] else None)
+        return E, Sp, out, out[:, :, zc] if f_shape[1] else None, F
 
     def _symbolic_qp_data(self, built: BuiltNLP, p: Any, w: Any,
                           fopts: dict[str, Any]) -> None:
@@ -855,14 +892,19 @@ class _NumericCondensedSQP:
         self.Aq = self.qpd.res[1].reshape(nz, self.nc).T
 
     def _qp_data(self, lam_a: NDArray) -> None:
-        """The condensed QP's ``H`` and ``A`` at the last linearization, into the QP."""
+        """The condensed QP's ``H``, ``A`` and ``g`` at the last linearization, into the QP.
+
+        ``lam_a`` must be the row multipliers the linearization was evaluated with.
+        """
         if self.qpd is None:
             self._condense()
             self._hessian(lam_a)
-            return
-        self.qpd.arg[2][0] = max(float(lam_a[self.i_row_term]), 0.0) \
-            if self.i_row_term >= 0 else 0.0
-        self.qpd()
+        else:
+            self.qpd.arg[2][0] = max(float(lam_a[self.i_row_term]), 0.0) \
+                if self.i_row_term >= 0 else 0.0
+            self.qpd()
+        # ∇f = ∇L − A_cᵀ λ_c (Aq.T is the C-ordered nz × nc buffer: one gemv)
+        np.subtract(self.lin.res[3], self.Aq.T @ lam_a, out=self.grad)
 
     def _condense(self) -> None:
         """The condensed QP's gradient and rows at the last linearization, into the QP."""
@@ -882,9 +924,13 @@ class _NumericCondensedSQP:
             if F is not None:
                 np.add(out_z, F, out=out_z)
         nr = self.rows.size
-        self.Jy.data[:] = jv[self.jy_perm]
         A = self.Aq
-        A[:nr] = self.Jy @ S
+        if self.Jy_dense is not None:
+            self.Jy_dense.flat[self.jy_flat] = jv[self.jy_src]
+            A[:nr] = self.Jy_dense @ S
+        else:
+            self.Jy.data[:] = jv[self.jy_perm]
+            A[:nr] = self.Jy @ S
         jr, jc, je = self.jz
         np.add.at(A, (jr, jc), jv[je])
         A[nr:] = S[self.sb]
@@ -947,8 +993,8 @@ class _NumericCondensedSQP:
                 break
             self._qp_data(lam_a)
             it += 1
-            guess = _working_set_qp(self.Hq, r[3], self.Aq, r[4], r[5], r[6], r[7], lam_a,
-                                    lam_z) if self.working_set else None
+            guess = _working_set_qp(self.Hq, self.grad, self.Aq, r[4], r[5], r[6], r[7],
+                                    lam_a, lam_z) if self.working_set else None
             if guess is not None:  # the previous active set is optimal: no qpOASES call
                 self.n_guessed += 1
                 dz, lam_a[:], lam_z[:] = guess
@@ -997,8 +1043,6 @@ def _working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArr
     multiplier of the right sign — so it is the QP's unique minimizer (H ≻ 0 on the free
     variables); otherwise the caller runs the active-set solver.
     """
-    from scipy.linalg.lapack import dpotrf, dpotrs
-
     at_up, at_lo = lam_x > 0, lam_x < 0
     fixed = np.flatnonzero(at_up | at_lo)
     x = np.zeros(g.size)
@@ -1051,6 +1095,42 @@ def _working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArr
     if not (dual_ok and primal <= tol and np.all(np.isfinite(x))):
         return None
     return x, la, lx
+
+
+def _batched_runs(blocks: list[tuple]) -> list[list[tuple]]:
+    """Consecutive substitution blocks grouped into runs one batched matmul can do.
+
+    Blocks join a run when they have the same shapes, columns and input columns, no row
+    signs, and their output rows, previous rows and gathered buffers follow each other.
+    """
+    runs: list[list[tuple]] = []
+    for b in blocks:
+        if runs and _joins(runs[-1][-1], b):
+            runs[-1].append(b)
+        else:
+            runs.append([b])
+    return runs
+
+
+def _joins(a: tuple, b: tuple) -> bool:
+    """Whether block ``b`` continues block ``a``'s run (see :func:`_batched_runs`)."""
+    sl = (a[0], b[0], a[1], b[1], a[4], b[4], a[6], b[6])
+    if not all(isinstance(x, slice) for x in sl) or a[8] is not None or b[8] is not None:
+        return False
+    if not (isinstance(a[3], slice) and a[3] == b[3] and a[2] == b[2]
+            and a[5] == b[5] and a[7] == b[7] and a[5][1] > 0):
+        return False
+    return (a[0].stop == b[0].start and a[1].stop == b[1].start
+            and a[4].stop == b[4].start and a[6].stop == b[6].start
+            and a[0].stop - a[0].start == a[5][0] and a[1].stop - a[1].start == a[5][1])
+
+
+def _split_rows(view: NDArray, r: int, nrow: int, ncol: int, base: NDArray) -> NDArray:
+    """``view`` (r·nrow × ncol, a strided view of ``base``) as an ``(r, nrow, ncol)`` view."""
+    out = view.reshape(r, nrow, ncol)
+    if not np.shares_memory(out, base):
+        raise ValueError("a batched block is not a view of S")  # reshape copied
+    return out
 
 
 def _row_blocks(rows: NDArray, rows_of: list[list[int]], is_z: NDArray) -> list[list[int]]:
