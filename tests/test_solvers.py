@@ -374,6 +374,9 @@ def test_symbolic_qp_data_matches_the_numeric_condensing(chain_design):
     s_sym = LBNMPC(chain_design, soft="terminal", solver="sqp").solver.function
     assert s_sym.condensing == "symbolic" and s_num.condensing == "numeric"
     assert not s_sym.working_set and s_num.working_set
+    # the numeric one batches a stage's nominal and learned blocks; the symbolic one
+    # writes the blocks out one by one, so the comparison below checks the batching too
+    assert len(s_num.steps) < len(s_num.blocks)
     rng = np.random.default_rng(1)
     z = 0.3 * rng.standard_normal(s_num.nz)
     p = 0.2 * rng.standard_normal(s_num.n_p)
