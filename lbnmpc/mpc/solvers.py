@@ -827,7 +827,7 @@ class _NumericCondensedSQP:
 
     def _symbolic_qp_data(self, built: BuiltNLP, p: Any, w: Any,
                           fopts: dict[str, Any]) -> None:
-        """The QP's ``H`` and ``A`` as one SX function of ``(z, p, λ_T⁺)`` (``"sqp"``).
+        """The QP's ``H`` and ``A`` as one SX function of ``(w, p, λ_T⁺)`` (``"sqp"``).
 
         The same arithmetic as :meth:`_condense` and :meth:`_hessian` — the forward
         substitution through the gap rows' Jacobian blocks, ``Hzz + (Lᵀ S)ᵀ(Lᵀ S) +
