@@ -444,3 +444,43 @@ def test_working_set_qp_accepts_only_optimal_working_sets():
     wrong = lx.copy()
     wrong[j] = -wrong[j]
     assert _working_set_qp(H, g, A, lba, uba, lbx, ubx, la, wrong) is None
+
+
+def test_working_set_qp_recovers_constructed_kkt_points():
+    # QPs built around a known KKT point (active rows, equalities and fixed bounds with
+    # multipliers of the right sign): the shortcut must return that point and multipliers,
+    # and refuse once one multiplier has the wrong sign.
+    from lbnmpc.mpc.solvers import _working_set_qp
+
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        n, m = int(rng.integers(3, 30)), int(rng.integers(1, 20))
+        M = rng.standard_normal((n, n))
+        H = M @ M.T + 0.1 * np.eye(n)
+        A = rng.standard_normal((m, n))
+        x = 0.3 * rng.standard_normal(n)
+        ax = A @ x
+        act = np.zeros(m, bool)
+        act[rng.permutation(m)[:max(1, min(m, n) // 3)]] = True
+        la = np.zeros(m)
+        la[act] = rng.choice([-1.0, 1.0], act.sum()) * (0.1 + rng.random(act.sum()))
+        lba, uba = ax - 1 - rng.random(m), ax + 1 + rng.random(m)
+        lba[act & (la < 0)], uba[act & (la > 0)] = ax[act & (la < 0)], ax[act & (la > 0)]
+        eq = act & (rng.random(m) < 0.3)
+        lba[eq], uba[eq] = ax[eq], ax[eq]
+        fx = rng.random(n) < 0.2
+        lx = np.zeros(n)
+        lx[fx] = rng.choice([-1.0, 1.0], fx.sum()) * (0.1 + rng.random(fx.sum()))
+        lbx, ubx = x - 1 - rng.random(n), x + 1 + rng.random(n)
+        lbx[fx & (lx < 0)], ubx[fx & (lx > 0)] = x[fx & (lx < 0)], x[fx & (lx > 0)]
+        g = -(H @ x + A.T @ la + lx)
+        got = _working_set_qp(H, g, A, lba, uba, lbx, ubx, la, lx)
+        assert got is not None
+        np.testing.assert_allclose(got[0], x, atol=1e-8)
+        np.testing.assert_allclose(got[1], la, atol=1e-8)
+        np.testing.assert_allclose(got[2], lx, atol=1e-8)
+        ineq = np.flatnonzero(act & ~eq)
+        if ineq.size:  # an inequality held at the side its multiplier's sign does not say
+            j = int(ineq[0])
+            g2 = g + 2 * la[j] * A[j]  # the same point, multiplier -la[j]
+            assert _working_set_qp(H, g2, A, lba, uba, lbx, ubx, la, lx) is None

@@ -1050,25 +1050,30 @@ def _working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArr
     xb = x[fixed]
     act = np.flatnonzero(lam_a)
     bw = np.where(lam_a[act] > 0, uba[act], lba[act])
-    if not (np.all(np.isfinite(xb)) and np.all(np.isfinite(bw))):
+    if not (np.isfinite(xb).all() and np.isfinite(bw).all()):
         return None
-    # Fixed variables: identity rows and columns (cheaper than extracting the free block)
-    Hm = H.copy()
-    rhs = -g
+    # Fixed variables: identity rows and columns (cheaper than extracting the free block).
+    # LAPACK works in Fortran order: H is symmetric, so the transposed copy is the same
+    # matrix already in that order, and the right-hand sides are built in it (f2py would
+    # copy C-ordered arrays first).
+    n = g.size
+    Hm = H.copy().T
     Aw = A[act]
+    B = np.empty((n, 1 + act.size), order="F")
+    np.negative(g, out=B[:, 0])
     if fixed.size:
-        Hb = H[:, fixed]
-        rhs = rhs - Hb @ xb
+        B[:, 0] -= H[:, fixed] @ xb
         bw = bw - Aw[:, fixed] @ xb
         Hm[fixed, :] = 0.0
         Hm[:, fixed] = 0.0
         Hm[fixed, fixed] = 1.0
-        rhs[fixed] = xb
+        B[fixed, 0] = xb
         Aw[:, fixed] = 0.0
+    B[:, 1:] = Aw.T
     c, info = dpotrf(Hm, lower=1, overwrite_a=1)
     if info != 0:
         return None
-    X, info = dpotrs(c, np.column_stack([rhs, Aw.T]), lower=1)
+    X, info = dpotrs(c, B, lower=1, overwrite_b=1)
     if info != 0:
         return None
     mu = np.zeros(0)
@@ -1088,11 +1093,13 @@ def _working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArr
     ax = A @ x
     ineq = lba[act] != uba[act]  # an equality row's multiplier may have either sign
     up = lam_a[act] > 0
-    dual_ok = (np.all(mu[up & ineq] >= -tol) and np.all(mu[~up & ineq] <= tol)
-               and np.all(lx[at_up] >= -tol) and np.all(lx[at_lo] <= tol))
-    primal = max(np.max(lba - ax, initial=0.0), np.max(ax - uba, initial=0.0),
-                 np.max(lbx - x, initial=0.0), np.max(x - ubx, initial=0.0))
-    if not (dual_ok and primal <= tol and np.all(np.isfinite(x))):
+    dual_ok = ((mu[up & ineq] >= -tol).all() and (mu[~up & ineq] <= tol).all()
+               and (lx[at_up] >= -tol).all() and (lx[at_lo] <= tol).all())
+    if not dual_ok:
+        return None
+    primal = max((lba - ax).max(initial=0.0), (ax - uba).max(initial=0.0),
+                 (lbx - x).max(initial=0.0), (x - ubx).max(initial=0.0))
+    if not (primal <= tol and np.isfinite(x).all()):
         return None
     return x, la, lx
 
