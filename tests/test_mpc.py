@@ -329,3 +329,22 @@ def test_residual_check_is_nan_and_inf_safe(arm_design):
         g3 = g.copy()
         g3[0] = bad
         assert c._violation(w, g3) == np.inf
+
+
+@pytest.mark.parametrize("soft", ["terminal", "all", False])
+def test_fused_warm_start_equals_the_assembled_one(arm_design, soft):
+    # The candidate's start vector comes out of the guess function itself; it must be the
+    # vector _fill_guess assembles from the same candidate, bit for bit.
+    from lbnmpc.mpc.controller import _fill_guess
+
+    est = ConcurrentLearningEstimator(arm_design.plant)
+    c = LBNMPC(arm_design, estimator=est, solver="sqp", soft=soft)
+    x = arm_design.plant.x_e + np.array([0.05, -0.03, 0.0, 0.02])
+    for k in range(4):
+        u = c.step(x, k)
+        x = arm_design.plant.step(x, u, arm_design.plant.theta_true)
+        theta = c.theta_hat
+        xr, ur = c.reference.window(k + 1, c.data.N)
+        par = np.concatenate([x, theta, xr.ravel(), ur.ravel()])
+        U, Xn, Xl, w0 = c._guess(x, xr, ur, theta, par)
+        assert np.array_equal(w0, _fill_guess(c.built, c._need, x, U, Xn, Xl, par))

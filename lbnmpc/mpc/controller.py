@@ -230,8 +230,8 @@ class LBNMPC:
         self.reference = self._check_reference(reference)
         self.check_tol = float(check_tol)
         self.use_recovery = bool(recovery)
-        self._build_helpers()
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
+        self._build_helpers()
         self._need = (None if self.built.need_fn is None
                       else Buffered(self.built.need_fn.expand()))
         # Index maps read on every step, flattened once (fancy indexing with the 2-D
@@ -346,11 +346,13 @@ class LBNMPC:
             cols.append(uj)
             xb = plant.f_nominal(xb, uj)
         cols.append(ur + ca.mtimes(ca.DM(self.data.K), xb - xr))
-        # Lemma 1's candidate and both rollouts of it in one buffered call.
+        # Lemma 1's candidate, both rollouts of it and the solver's start made of them
+        # (what _fill_guess assembles) in one buffered call.
         Uc = ca.horzcat(*cols)
         rn, rl = roll(x, Uc, th)
-        self._guess_buf = Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th],
-                                                [Uc, rn, rl]).expand())
+        par = ca.SX.sym("p", self.built.n_p)
+        self._guess_buf = Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
+            Uc, rn, rl, _guess_vector(self.built, x, Uc, rn, rl, par)]).expand())
         self._roll_buf = Buffered(roll)
 
     def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
@@ -370,19 +372,21 @@ class LBNMPC:
         and doubles as the fallback plan; without one it is the feed-forward.
         """
         if self._plan is not None:
-            U, Xn, Xl = self._guess(x, xr, ur, theta)
+            U, Xn, Xl, w0 = self._guess(x, xr, ur, theta, par)
             Uc = self._clip_to_U(U)
-            if not np.array_equal(Uc, U):
-                U = Uc
-                Xn, Xl = self._rollouts(x, U, theta)
+            if np.array_equal(Uc, U):
+                return w0, U, Xn, Xl
+            U = Uc
+            Xn, Xl = self._rollouts(x, U, theta)
         else:
             U = self._clip_to_U(ur)
             Xn, Xl = self._rollouts(x, U, theta)
         return _fill_guess(self.built, self._need, x, U, Xn, Xl, par), U, Xn, Xl
 
-    def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray
-               ) -> tuple[NDArray, NDArray, NDArray]:
-        """Lemma 1's feasible candidate and its nominal and learned rollouts, in one call.
+    def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray, par: NDArray
+               ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Lemma 1's feasible candidate, its nominal and learned rollouts and the solver's
+        start made of them (as :func:`_fill_guess` makes it), in one call.
 
         ``ũ_j = ũ*_{j+1} + K_tube (x̄_j − x̄*_{j+1})`` for ``j < N − 1`` along the nominal
         rollout from the measured ``x`` (the correction the tightening ``U ⊖ K_tube C_k``
@@ -397,9 +401,10 @@ class LBNMPC:
         gb.arg[3][:] = xr[N - 1]
         gb.arg[4][:] = ur[N - 1]
         gb.arg[5][:] = theta
+        gb.arg[6][:] = par
         gb()
         return (gb.res[0].reshape(N, nu).copy(), gb.res[1].reshape(N + 1, nx).copy(),
-                gb.res[2].reshape(N + 1, nx).copy())
+                gb.res[2].reshape(N + 1, nx).copy(), gb.res[3].copy())
 
     def _violation(self, w: NDArray, g: NDArray, b: BuiltNLP | None = None) -> float:
         """Largest violation of the bounds and constraint rows of ``b`` (the main NLP)."""
@@ -684,6 +689,37 @@ def _expanded_function(name: str, inputs: list, outputs: list) -> Any:
     import casadi as ca
 
     return ca.Function(name, inputs, outputs).expand()
+
+
+def _guess_vector(b: BuiltNLP, x: Any, U: Any, Xn: Any, Xl: Any, par: Any) -> Any:
+    """:func:`_fill_guess` in SX: ``U`` (nu × N) and the rollouts (nx × (N + 1)) as columns."""
+    import casadi as ca
+
+    w = ca.SX.zeros(b.n_w)
+
+    def cols(M: Any, idx: NDArray) -> list[tuple[int, Any]]:
+        # stage k's variables idx[k] take column k of M
+        return [(int(j), M[i, k]) for k in range(idx.shape[0]) for i, j in enumerate(idx[k])]
+
+    for j, v in cols(U, b.idx_u):
+        w[j] = v
+    if b.idx_xn is not None:
+        for j, v in cols(Xn[:, 1:], b.idx_xn):
+            w[j] = v
+    if b.idx_xl is not None:
+        for j, v in cols(Xl[:, 1:], b.idx_xl):
+            w[j] = v
+    if b.idx_x0 is not None:
+        for i, j in enumerate(b.idx_x0):
+            w[int(j)] = x[i]
+    if b.need_fn is not None:
+        need = b.need_fn(w, par)
+        for i, j in enumerate(b.idx_s):
+            w[int(j)] = 1.01 * need[i]
+    if b.idx_carry is not None:
+        for jc, js in zip(b.idx_carry, b.idx_sigma, strict=True):
+            w[int(jc)] = w[int(js)]
+    return w
 
 
 def _fill_guess(b: BuiltNLP, need: Buffered | None, x: NDArray, U: NDArray, Xn: NDArray,
