@@ -409,10 +409,13 @@ class LBNMPC:
     def _violation(self, w: NDArray, g: NDArray, b: BuiltNLP | None = None) -> float:
         """Largest violation of the bounds and constraint rows of ``b`` (the main NLP)."""
         b = self.built if b is None else b
-        # A NaN or an infinite entry makes one of these NaN or +inf (inf − inf is NaN).
-        v = max((g - b.ubg).max(initial=-np.inf), (b.lbg - g).max(initial=-np.inf),
-                (w - b.ubx).max(initial=-np.inf), (b.lbx - w).max(initial=-np.inf))
-        if not (np.isfinite(w).all() and np.isfinite(g).all()) or v != v:
+        # A NaN entry makes its difference NaN, and a ±inf one makes it +inf or NaN
+        # (inf − inf): no separate finiteness test of w and g is needed. (-inf is an
+        # unbounded side.)
+        parts = ((g - b.ubg).max(initial=-np.inf), (b.lbg - g).max(initial=-np.inf),
+                 (w - b.ubx).max(initial=-np.inf), (b.lbx - w).max(initial=-np.inf))
+        v = max(parts)
+        if v == np.inf or any(t != t for t in parts):
             return np.inf
         return max(0.0, float(v))
 
