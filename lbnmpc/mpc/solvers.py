@@ -251,8 +251,10 @@ class Buffered:
         ``i_in`` / ``i_out`` map their names to indices.
     """
 
-    def __init__(self, fn: ca.Function) -> None:
+    def __init__(self, fn: ca.Function, remake: Any = None) -> None:
         self.fn = fn
+        #: builds an equal Function with fresh memories, for :meth:`renew` (QP solvers)
+        self.remake = remake
         self.arg = [np.zeros(fn.nnz_in(i)) for i in range(fn.n_in())]
         self.res = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
         self.i_in = {fn.name_in(i): i for i in range(fn.n_in())}
@@ -284,7 +286,12 @@ class Buffered:
         """A fresh CasADi memory on the same arrays (what a solver keeps between calls —
         qpOASES's working set, for one — is forgotten, so a reset run repeats bit for bit).
         """
-        if "External" in self.fn.class_name():
+        if self.remake is not None:
+            # A new memory of the same Function is not enough: CasADi hands released
+            # memories out again, so from the third run on qpOASES hot-started from an
+            # earlier run's working set. A new Function has only fresh memories.
+            self.fn = self.remake()
+        elif "External" in self.fn.class_name():
             return  # compiled code keeps no solver state between calls; a second memory of
             # a loaded library is not supported by CasADi's buffer (it crashed)
         self.buf, self._call = self.fn.buffer()
@@ -299,6 +306,15 @@ class Buffered:
     def stats(self) -> dict[str, Any]:
         """The statistics of the last call (solvers: ``return_status``, ...)."""
         return dict(self.buf.stats())
+
+
+def _buffered_conic(name: str, plugin: str, sparsity: dict[str, Any],
+                    opts: dict[str, Any]) -> Buffered:
+    """A buffered ``ca.conic`` that :meth:`Buffered.renew` builds anew (fresh solver state)."""
+    def make() -> ca.Function:
+        return ca.conic(name, plugin, sparsity, opts)
+
+    return Buffered(make(), remake=make)
 
 
 def reset_solver(solver: Any) -> None:
@@ -461,8 +477,8 @@ class _SparseSQP:
         else:
             plugin, qopts = _qp_choice(built, qp)
         fn = self.lin.fn
-        self.qp = Buffered(ca.conic("ssqp_qp", plugin, {"h": fn.sparsity_out(0),
-                                                       "a": fn.sparsity_out(2)}, qopts))
+        self.qp = _buffered_conic("ssqp_qp", plugin, {"h": fn.sparsity_out(0),
+                                                     "a": fn.sparsity_out(2)}, qopts)
         q_in = self.qp.i_in
         for name, i in (("h", 0), ("g", 1), ("a", 2)):
             self.qp.link_arg(q_in[name], self.lin.res[i])
@@ -777,8 +793,8 @@ class _NumericCondensedSQP:
         self.Lt = _psd_factor(sp, Ht[np.ix_(y, y)], drop_below=0.0)
         # ---- the dense QP (qpOASES hot-starts from its previous working set)
         plugin, qopts = _qp_choice(built, qp, dense=True)
-        self.qp = Buffered(ca.conic("nc_qp", plugin, {"h": ca.Sparsity.dense(nz, nz),
-                                                       "a": ca.Sparsity.dense(nc, nz)}, qopts))
+        self.qp = _buffered_conic("nc_qp", plugin, {"h": ca.Sparsity.dense(nz, nz),
+                                                   "a": ca.Sparsity.dense(nc, nz)}, qopts)
         qi = self.qp.i_in
         self.qp.arg[qi["x0"]][:] = 0.0
         # column-major views of the QP's H and A buffers
@@ -984,7 +1000,10 @@ class _NumericCondensedSQP:
             self.lin()
             pr, du = float(r[8][0]), float(r[9][0])
             if pr <= self.tol_pr and du <= self.tol_du:
-                status = "Solve_Succeeded"
+                # CasADi's mmax / norm_inf skip NaN entries (C fmax), so pr and du alone
+                # would pass a point whose states, objective or gradient are NaN.
+                status = ("Solve_Succeeded" if np.isfinite(r[1][0]) and np.isfinite(r[0]).all()
+                          and np.isfinite(r[3]).all() else "Invalid_Number_Detected")
                 break
             if not (np.isfinite(pr) and np.isfinite(du)):
                 status = "Invalid_Number_Detected"
@@ -1013,6 +1032,10 @@ class _NumericCondensedSQP:
             z = z + dz
             lam_a[:] = qr[qo["lam_a"]]
             lam_z[:] = qr[qo["lam_x"]]
+        if status != "Solve_Succeeded" and it:
+            # A QP on NaN data (or a failed one) can leave qpOASES's hot-start state broken:
+            # later QPs then return NaN multipliers with finite steps. Start it afresh.
+            self.qp.renew()
         self._stats = {"return_status": status, "iter_count": it,
                        "success": status == "Solve_Succeeded", "pr_inf": pr, "du_inf": du,
                        "qp_from_working_set": self.n_guessed - guessed0}
@@ -1370,8 +1393,8 @@ class _CondensedRTI:
             ca.densify(c.hess_full), ca.gradient(c.nlp["f"], z), J, c.nlp["g"]]), fopts))
         self.gfun = Buffered(_sx(ca.Function("rti_g", [z, p], [c.nlp["g"]]), fopts))
         plugin, qopts = _qp_choice(built, qp, dense=True)
-        self.qp = Buffered(ca.conic("rti_qp", plugin, {"h": ca.Sparsity.dense(c.nz, c.nz),
-                                                        "a": J.sparsity()}, qopts))
+        self.qp = _buffered_conic("rti_qp", plugin, {"h": ca.Sparsity.dense(c.nz, c.nz),
+                                                    "a": J.sparsity()}, qopts)
         # The QP reads H, g, A straight from the linearization's output buffers.
         q_in = self.qp.i_in
         self.qp.link_arg(q_in["h"], self.lin.res[0])

@@ -1,0 +1,221 @@
+"""Review of the own-loop "sqp" (symbolic QP data) and the faster controller step.
+
+Two bugs found, fixed in lbnmpc/mpc/solvers.py, each with a test here:
+
+* the SQP's convergence test reads ``pr`` and ``du`` from CasADi's ``mmax`` /
+  ``norm_inf``, which skip NaN entries (C ``fmax``): a NaN estimate θ̂ made "sqp" report
+  ``Solve_Succeeded`` with a NaN objective and NaN states (the controller's residual
+  check still refused the point, but the solver's own status was wrong);
+* ``LBNMPC.reset()`` renewed a CasADi memory of the same Function, and CasADi hands
+  released memories out again: from the third run on, qpOASES hot-started from an
+  earlier run's working set and a repeated simulation differed in the last bits.
+
+The other tests document behaviour that holds.
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from lbnmpc.mpc import LBNMPC
+from lbnmpc.mpc.solvers import QP_STATS_AFTER
+from lbnmpc.reference import Reference, paper_reference
+from lbnmpc.simulation import simulate
+
+X0 = np.array([0.5, 0.2, 0.05, 0.1])
+
+
+@pytest.fixture(scope="module")
+def ref(arm, arm_design):
+    return paper_reference(arm, 40, arm_design.N)
+
+
+def _quiet_sim(c, arm, steps):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return simulate(c, X0, steps, plant=arm)
+
+
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed"])
+def test_nan_parameters_are_not_reported_as_converged(arm, arm_design, ref, solver):
+    # Bug: the NaN-blind residuals passed at once ("Solve_Succeeded", f = nan).
+    c = LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal")
+    x = X0.copy()
+    for k in range(3):
+        x = arm.simulate_step(x, c.step(x, k))
+    b, th = c.built, c.theta_hat
+    xr, ur = ref.window(3, arm_design.N)
+    par = np.concatenate([x, np.full_like(th, np.nan), xr.ravel(), ur.ravel()])
+    w0 = c._initial_guess(x, xr, ur, th, par)[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sol = c.solver.function(x0=w0, p=par, lbx=b.lbx, ubx=b.ubx, lbg=b.lbg, ubg=b.ubg,
+                                lam_g0=c._lam_g, lam_x0=c._lam_x)
+    st = c.solver.function.stats()
+    assert not np.isfinite(sol["x"]).all()
+    assert not st["success"] and st["return_status"] != "Solve_Succeeded", st
+    assert st["return_status"] not in c.solver.ok_status
+
+
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed", "rti"])
+def test_repeated_runs_after_reset_repeat_bit_for_bit(arm, arm_design, ref, solver):
+    # Bug: runs 3, 4, ... (after two resets; simulate() resets) differed by ~1e-15 (sqp)
+    # and ~2e-11 (sqp-condensed) from the first: a recycled qpOASES memory.
+    c = LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal")
+    runs = [_quiet_sim(c, arm, 10) for _ in range(4)]
+    for r in runs[1:]:
+        np.testing.assert_array_equal(r.u, runs[0].u)
+        np.testing.assert_array_equal(r.x, runs[0].x)
+    fresh = _quiet_sim(LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal"),
+                       arm, 10)
+    np.testing.assert_array_equal(fresh.u, runs[0].u)
+
+
+def test_reset_with_an_estimator_repeats_bit_for_bit(arm, arm_design, ref):
+    from lbnmpc.estimator import ConcurrentLearningEstimator
+
+    c = LBNMPC(arm_design, estimator=ConcurrentLearningEstimator(arm), reference=ref,
+               solver="sqp", soft="terminal")
+    r1 = _quiet_sim(c, arm, 10)
+    c.reset()
+    r2 = _quiet_sim(c, arm, 10)  # two resets: the case that recycled a memory
+    np.testing.assert_array_equal(r1.u, r2.u)
+
+
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed"])
+def test_impossible_step_fails_in_bounded_iterations_then_recovers(arm_design, ref, solver):
+    # Holds: with the QP statistics skipped for the first QP_STATS_AFTER iterations, an
+    # infeasible QP is still reported (within a few more QPs), the step falls back, and
+    # once the problem is possible again the controller solves it warm.
+    c = LBNMPC(arm_design, reference=ref, solver=solver, soft=False)
+    x = ref.x[0] + 1e-3
+    c.step(x, 0)
+    c.step(x, 1)
+    b = c.built
+    old = b.ubg[b.idx_g_terminal]
+    b.ubg[b.idx_g_terminal] = -2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c.step(x, 2)
+    st = c.solver.function.stats()
+    assert c.last.fallback and not c.last.success
+    assert st["return_status"].startswith("QP_Failed") and not st["success"]
+    assert QP_STATS_AFTER < st["iter_count"] <= 2 * QP_STATS_AFTER
+    assert c.last.solve_time < 2.0
+    b.ubg[b.idx_g_terminal] = old
+    for k in range(3, 8):
+        c.step(x, k)
+        assert c.last.success and not c.last.fallback, c.last.status
+    assert c.history[-1].iterations <= 3  # warm again (not IPOPT's cold start)
+
+
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed"])
+def test_nan_estimate_falls_back_and_the_loop_recovers(arm, arm_design, ref, solver):
+    # Bug: the NaN QPs of that step (their statistics unread for QP_STATS_AFTER
+    # iterations) broke qpOASES's hot-start state; every later warm QP returned NaN
+    # multipliers with a finite step, the NaN-blind test passed ("Solve_Succeeded" after
+    # 3 iterations, whatever the residual) and the controller kept NaN multipliers.
+    class NanOnce:  # θ̂ is NaN at the third update only
+        def __init__(self):
+            self.n = 0
+
+        @property
+        def theta_hat(self):
+            return np.full(2, np.nan) if self.n == 3 else arm.theta_nominal
+
+        def update(self, x, u=None):
+            self.n += 1
+            return self.theta_hat
+
+    c = LBNMPC(arm_design, estimator=NanOnce(), reference=ref, solver=solver,
+               soft="terminal")
+    x = X0.copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for k in range(7):
+            u = c.step(x, k)
+            assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 5 + 1e-9)
+            if c.last.success:
+                assert np.isfinite(c._lam_g).all() and np.isfinite(c._lam_x).all(), k
+            x = arm.simulate_step(x, u)
+    ok = [h.success for h in c.history]
+    assert ok == [True, True, False, True, True, True, True], [h.status for h in c.history]
+    assert "Solve_Succeeded" not in c.history[2].status
+
+
+OPTIONS = [{"variant": "lbnmpc", "soft": "terminal", "terminal": False},
+           {"variant": "ampc", "soft": "terminal"},
+           {"variant": "nmpc", "soft": True},
+           {"variant": "lbnmpc", "soft": "all", "input_cost": "absolute"},
+           {"variant": "nmpc", "soft": False, "terminal": False}]  # no kept row: nr = 0
+
+
+@pytest.mark.parametrize("kw", OPTIONS, ids=lambda kw: "-".join(map(str, kw.values())))
+def test_options_reach_the_same_minimizer(arm, arm_design, ref, kw):
+    # Holds: "sqp" and "sqp-condensed" agree to rounding, and their closed loop costs the
+    # same as IPOPT's (no terminal row: IPOPT's interior point stops ~1e-7 relative
+    # higher and its late-horizon inputs differ by up to 3e-3 on a flat valley).
+    runs = {}
+    for solver in ("ipopt", "sqp", "sqp-condensed"):
+        c = LBNMPC(arm_design, reference=ref, solver=solver, **kw)
+        r = _quiet_sim(c, arm, 12)
+        assert not any(h.fallback for h in c.history), [h.status for h in c.history]
+        runs[solver] = (r.u, float(r.stage_cost.sum()))
+    np.testing.assert_allclose(runs["sqp"][0], runs["sqp-condensed"][0], rtol=0, atol=1e-7)
+    cost0 = runs["ipopt"][1]
+    assert abs(runs["sqp"][1] - cost0) / cost0 < 1e-6
+    assert np.max(np.abs(runs["sqp"][0] - runs["ipopt"][0])) < 1e-3
+
+
+def test_jit_sqp_agrees_with_the_interpreted_one(arm, arm_design, ref, tmp_path,
+                                                  monkeypatch):
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    cj = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal", jit=True)
+    s = cj.solver.function
+    assert s.condensing == "symbolic" and "External" in s.qpd.fn.class_name()
+    assert list(tmp_path.glob("sc_qp_*.so"))
+    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal")
+    rj, r = _quiet_sim(cj, arm, 12), _quiet_sim(c, arm, 12)
+    assert not any(h.fallback for h in cj.history)
+    np.testing.assert_allclose(rj.u, r.u, rtol=0, atol=1e-10)
+    np.testing.assert_array_equal(_quiet_sim(cj, arm, 12).u, rj.u)  # reset: External kept
+
+
+def test_violation_is_nan_and_inf_safe(arm_design, ref):
+    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal")
+    b = c.built
+    w = np.clip(np.zeros(b.n_w), b.lbx, b.ubx)
+    g = np.clip(np.zeros(b.lbg.size), b.lbg, b.ubg)
+    assert c._violation(w, g) == 0.0
+    for arr, i in ((w, 0), (g, 0), (g, -1)):
+        for bad in (np.nan, np.inf, -np.inf):
+            a = arr.copy()
+            a[i] = bad
+            v = c._violation(a, g) if arr is w else c._violation(w, a)
+            assert v == np.inf, (bad, i)
+    g2 = g.copy()
+    g2[b.idx_g_terminal] = b.ubg[b.idx_g_terminal] + 0.25
+    assert c._violation(w, g2) == pytest.approx(0.25)
+
+
+@pytest.mark.parametrize("nu_rows", ["T", "T+1"])
+def test_reference_window_is_the_held_index_formula(nu_rows):
+    rng = np.random.default_rng(3)
+    T = 6
+    x = rng.standard_normal((T + 1, 2))
+    u = rng.standard_normal((T if nu_rows == "T" else T + 1, 1))
+    r = Reference(x, u)
+    for N in (0, 1, 3, T, T + 2):
+        for k in range(T + 4):
+            xr, ur = r.window(k, N)
+            ix = np.minimum(np.arange(k, k + N + 1), x.shape[0] - 1)
+            iu = np.minimum(np.arange(k, k + N), u.shape[0] - 1)
+            np.testing.assert_array_equal(xr, x[ix])
+            np.testing.assert_array_equal(ur, u[iu])
+            assert xr.shape == (N + 1, 2) and ur.shape == (N, 1)
+            # copies, never views of the (read-only) reference
+            assert xr.flags.writeable and ur.flags.writeable
+            assert not np.shares_memory(xr, r.x) and not np.shares_memory(ur, r.u)
+    with pytest.raises(ValueError):
+        r.window(-1, 3)
