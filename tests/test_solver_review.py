@@ -219,3 +219,28 @@ def test_reference_window_is_the_held_index_formula(nu_rows):
             assert not np.shares_memory(xr, r.x) and not np.shares_memory(ur, r.u)
     with pytest.raises(ValueError):
         r.window(-1, 3)
+
+
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed"])
+def test_a_renewed_qp_solver_prints_no_banner(arm_design, ref, solver, capfd):
+    # The QP solver is rebuilt after a failed solve, and every new qpOASES memory prints
+    # its licence banner from C++ to fd 1 (it once broke a campaign's output): the renewal
+    # must be silenced, also after the controller's first quiet solves are used up.
+    c = LBNMPC(arm_design, reference=ref, solver=solver, soft=False)
+    x = ref.x[0] + 1e-3
+    for k in range(5):
+        c.step(x, k)
+    capfd.readouterr()
+    b = c.built
+    old = b.ubg[b.idx_g_terminal]
+    b.ubg[b.idx_g_terminal] = -2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c.step(x, 5)
+    b.ubg[b.idx_g_terminal] = old
+    c.step(x, 6)
+    assert c.history[-2].fallback and not c.history[-1].fallback
+    out = capfd.readouterr().out
+    assert "qpOASES" not in out, out[:300]
+    # nor the failing QPs' own messages (the controller reports the failure itself)
+    assert "ERROR" not in out, out[:300]

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import os
-import sys
 import time
 import warnings
 from typing import Any, Protocol
@@ -19,7 +17,15 @@ from ..reference import Reference
 from ..sets import HPolytope, as_polytope
 from .builder import BuiltNLP, ProblemData, build_nlp
 from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
-from .solvers import Buffered, SingleThreadedBLAS, SolverChoice, make_solver, reset_solver
+from .solvers import (
+    Buffered,
+    SingleThreadedBLAS,
+    SolverChoice,
+    make_solver,
+    quiet_c_stdout,
+    quiet_casadi_stdout,
+    reset_solver,
+)
 from .target import LearnedTarget
 
 #: Weight of the recovery problem's terminal slack relative to its state slacks: the
@@ -31,33 +37,6 @@ RECOVERY_TERMINAL_WEIGHT = 1e-3
 #: How many solves after a build or reset run with C stdout silenced (the cold start,
 #: the first warm solve that creates the QP memories, one spare).
 QUIET_SOLVES = 3
-
-
-@contextlib.contextmanager
-def _quiet_c_stdout():
-    """Silence output written by C/C++ code to the process's stdout (fd 1).
-
-    C++ writes to file descriptor 1 whatever ``sys.stdout`` is (under ipykernel it is a
-    stream on another descriptor, under pytest a capture), so fd 1 itself is redirected.
-    """
-    fd = 1
-    try:
-        os.fstat(fd)
-    except OSError:  # no fd 1 at all (a daemon): nothing to silence
-        yield
-        return
-    for stream in (sys.stdout, sys.__stdout__):
-        with contextlib.suppress(AttributeError, OSError, ValueError):
-            stream.flush()
-    saved = os.dup(fd)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), fd)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, fd)
-        os.close(saved)
 
 
 class Estimator(Protocol):
@@ -244,7 +223,7 @@ class LBNMPC:
         self._ixl = b.idx_xl.ravel() if b.idx_xl is not None else None
         self._u_lo: NDArray | None = None
         self._u_hi: NDArray | None = None
-        with _quiet_c_stdout():  # qpOASES prints its licence banner from C++
+        with quiet_c_stdout():  # qpOASES prints its licence banner from C++
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
                                                     jit=jit)
         self.solver_name = solver
@@ -265,7 +244,7 @@ class LBNMPC:
         self._lam_g: NDArray[np.float64] | None = None
         self._lam_x: NDArray[np.float64] | None = None
         if getattr(self, "solver", None) is not None:
-            with _quiet_c_stdout():  # a fresh qpOASES memory prints the banner again
+            with quiet_c_stdout():  # a fresh qpOASES memory prints the banner again
                 reset_solver(self.solver.function)
             self._quiet_solves = QUIET_SOLVES
         self._plan: NDArray[np.float64] | None = None
@@ -458,7 +437,7 @@ class LBNMPC:
             built = build_nlp(data, spec)
             assert built.need_fn is not None  # soft="all" has a slack at every stage
             opts = {"ipopt": {"max_iter": 500}}
-            with _quiet_c_stdout():
+            with quiet_c_stdout():
                 solver = make_solver(built, "ipopt", opts)
             self._recovery = (built, solver, Buffered(built.need_fn.expand()))
         return self._recovery
@@ -473,7 +452,7 @@ class LBNMPC:
         rb, rs, rneed = self._recovery_parts()
         w0 = _fill_guess(rb, rneed, x, U0, Xn0, Xl0, par)
         t0 = time.perf_counter()
-        quiet = (_quiet_c_stdout() if not self._recovery_solved_once
+        quiet = (quiet_c_stdout() if not self._recovery_solved_once
                  else contextlib.nullcontext())
         try:
             with quiet:
@@ -554,10 +533,10 @@ class LBNMPC:
             args["lam_g0"] = self._lam_g
             args["lam_x0"] = self._lam_x
         t0 = time.perf_counter()
-        quiet = _quiet_c_stdout() if self._quiet_solves > 0 else contextlib.nullcontext()
+        quiet = quiet_c_stdout() if self._quiet_solves > 0 else contextlib.nullcontext()
         try:
             # one BLAS thread: the problems are small, and threads on busy cores cost ms
-            with quiet, SingleThreadedBLAS():
+            with quiet, quiet_casadi_stdout(), SingleThreadedBLAS():
                 sol = self.solver.function(**args)
             self._quiet_solves = max(self._quiet_solves - 1, 0)
             stats = self.solver.function.stats()

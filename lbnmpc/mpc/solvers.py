@@ -122,11 +122,16 @@ hpipm's default replacement of infinite bounds (1e8) stalls its iterations, 1e4 
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import hashlib
+import io
 import os
 import subprocess
+import sys
 import tempfile
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -315,6 +320,68 @@ def _buffered_conic(name: str, plugin: str, sparsity: dict[str, Any],
         return ca.conic(name, plugin, sparsity, opts)
 
     return Buffered(make(), remake=make)
+
+
+@contextlib.contextmanager
+def quiet_c_stdout() -> Iterator[None]:
+    """Silence output written by C/C++ code to the process's stdout (fd 1).
+
+    qpOASES prints its licence banner whenever a solver memory is created (a build, a
+    reset, a QP solver renewed after a failure); CasADi sends it through Python's
+    ``sys.stdout``, which is redirected as well.
+
+    C++ writes to file descriptor 1 whatever ``sys.stdout`` is (under ipykernel it is a
+    stream on another descriptor, under pytest a capture), so fd 1 itself is redirected.
+    The C library's own stdout buffer is flushed on the way in and out: when fd 1 is a
+    file or a pipe, C buffers fully, and text written while silenced would otherwise
+    reach the real stdout at the next flush (a banner showed up in captured output so).
+    """
+    fd = 1
+    try:
+        os.fstat(fd)
+    except OSError:  # no fd 1 at all (a daemon): nothing to silence
+        yield
+        return
+    for stream in (sys.stdout, sys.__stdout__):
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            stream.flush()
+    _c_flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+        # CasADi routes its own C++ output (and qpOASES's, through it) to Python's
+        # sys.stdout, which under pytest or ipykernel is not fd 1: silence that too.
+        with quiet_casadi_stdout():
+            yield
+    finally:
+        sys.stdout.flush()
+        _c_flush()
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
+class _Discard(io.TextIOBase):
+    """A text stream that drops what is written to it."""
+
+    def write(self, text: str) -> int:  # noqa: D102 - io.TextIOBase's
+        return len(text)
+
+
+def quiet_casadi_stdout() -> contextlib.AbstractContextManager:
+    """Drop what CasADi's plugins print through Python's ``sys.stdout`` (µs, per solve).
+
+    qpOASES's messages ("ERROR: Premature homotopy termination ..." on an infeasible
+    QP, its banner) reach Python this way, whatever ``printLevel`` says; the controller
+    reports failures itself.
+    """
+    return contextlib.redirect_stdout(_Discard())
+
+
+def _c_flush() -> None:
+    """``fflush(NULL)``: write out every C stdio buffer (no-op where libc is not found)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).fflush(None)
 
 
 def reset_solver(solver: Any) -> None:
@@ -1035,7 +1102,8 @@ class _NumericCondensedSQP:
         if status != "Solve_Succeeded" and it:
             # A QP on NaN data (or a failed one) can leave qpOASES's hot-start state broken:
             # later QPs then return NaN multipliers with finite steps. Start it afresh.
-            self.qp.renew()
+            with quiet_c_stdout():  # a new qpOASES memory prints its banner
+                self.qp.renew()
         self._stats = {"return_status": status, "iter_count": it,
                        "success": status == "Solve_Succeeded", "pr_inf": pr, "du_inf": du,
                        "qp_from_working_set": self.n_guessed - guessed0}
