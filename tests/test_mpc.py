@@ -348,3 +348,20 @@ def test_fused_warm_start_equals_the_assembled_one(arm_design, soft):
         par = np.concatenate([x, theta, xr.ravel(), ur.ravel()])
         U, Xn, Xl, w0 = c._guess(x, xr, ur, theta, par)
         assert np.array_equal(w0, _fill_guess(c.built, c._need, x, U, Xn, Xl, par))
+
+
+def test_fallback_clip_reads_the_problems_input_bounds_each_time(arm_design):
+    # Bounds edited in place reach the solver; the fallback plan's clip must see them too.
+    c = LBNMPC(arm_design, solver="sqp", soft="terminal")
+    b = c.built
+    U = np.full(b.idx_u.shape, 100.0)
+    before = c._clip_to_U(U)
+    assert np.all(before <= b.ubx[b.idx_u] + 1e-15)
+    saved = b.ubx.copy()
+    try:
+        b.ubx[b.idx_u] = 0.5 * b.ubx[b.idx_u]
+        after = c._clip_to_U(U)
+        np.testing.assert_array_equal(after, np.minimum(before, b.ubx[b.idx_u]))
+        assert np.any(after < before)
+    finally:
+        b.ubx[:] = saved

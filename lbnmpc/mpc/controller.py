@@ -656,13 +656,16 @@ class LBNMPC:
 
     def _clip_to_U(self, U: NDArray) -> NDArray:
         """Clip a fallback plan into the problem's input bounds and the box hull of U."""
+        # The problem's bounds are read every call (edited in place, they must reach the
+        # fallback as they reach the solver); the plant's box hull of U is fixed.
+        b = self.built
+        iu = self._iu
+        U = np.minimum(np.maximum(U, b.lbx[iu].reshape(self._u_shape)),
+                       b.ubx[iu].reshape(self._u_shape))
         if self._u_lo is None:
-            b = self.built
-            lo, hi = b.lbx[b.idx_u], b.ubx[b.idx_u]
             Ub = self.data.plant.U
-            if hasattr(Ub, "lb"):
-                lo, hi = np.maximum(lo, Ub.lb), np.minimum(hi, Ub.ub)
-            self._u_lo, self._u_hi = lo, hi
+            lb, ub = (Ub.lb, Ub.ub) if hasattr(Ub, "lb") else (-np.inf, np.inf)
+            self._u_lo, self._u_hi = np.asarray(lb, float), np.asarray(ub, float)
         return np.minimum(np.maximum(U, self._u_lo), self._u_hi)
 
 
