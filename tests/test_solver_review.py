@@ -244,3 +244,29 @@ def test_a_renewed_qp_solver_prints_no_banner(arm_design, ref, solver, capfd):
     assert "qpOASES" not in out, out[:300]
     # nor the failing QPs' own messages (the controller reports the failure itself)
     assert "ERROR" not in out, out[:300]
+
+
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed"])
+def test_a_converged_solve_reads_its_last_qps_status(arm_design, ref, solver):
+    # The first QP_STATS_AFTER QPs of a solve go unread; the QP whose multipliers a
+    # converged solve returns must still be checked (pr and du cannot see wrong signs).
+    c = LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal")
+    x = ref.x[0] + 1e-3
+    for k in range(3):
+        c.step(x, k)
+    s = c.solver.function
+    s.working_set = False  # every QP through qpOASES
+
+    class FailingStats:
+        def stats(self):
+            return {"success": False, "return_status": "injected"}
+
+    real = s.qp.buf
+    s.qp.buf = FailingStats()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            c.step(x + 1e-3, 3)  # a new point: at least one QP runs
+    finally:
+        s.qp.buf = real
+    assert not c.history[-1].success and "injected" in c.history[-1].status

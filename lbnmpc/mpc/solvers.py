@@ -174,8 +174,10 @@ AUTO_DENSE_MAX = 200
 #: rows' state Jacobian dense (see :class:`_NumericCondensedSQP`).
 DENSE_JY_MAX = 50_000
 
-#: SQP iterations after which the condensed SQPs check every QP's status (before, only
-#: a non-finite step is checked; the convergence test judges the iterates).
+#: SQP iterations after which the condensed SQPs check every QP's status. Before, only a
+#: non-finite step is checked and the convergence test judges the iterates — and the QP
+#: whose multipliers a converged solve returns is always checked (pr and du do not see
+#: the multipliers' signs).
 QP_STATS_AFTER = 3
 
 #: Status reported by a real-time iteration whose QP was solved.
@@ -1062,6 +1064,7 @@ class _NumericCondensedSQP:
         qr, qo = self.qp.res, self.qp.i_out
         it, status = 0, "Maximum_Iterations_Exceeded"
         pr = du = np.inf
+        last_unread = False  # whether the multipliers come from a QP whose status is unread
         while True:
             la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
             self.lin()
@@ -1071,6 +1074,12 @@ class _NumericCondensedSQP:
                 # would pass a point whose states, objective or gradient are NaN.
                 status = ("Solve_Succeeded" if np.isfinite(r[1][0]) and np.isfinite(r[0]).all()
                           and np.isfinite(r[3]).all() else "Invalid_Number_Detected")
+                if status == "Solve_Succeeded" and last_unread:
+                    # pr and du do not see the multipliers' signs: the QP that gave them
+                    # must have succeeded (read once per solve, as sqpmethod would).
+                    st = self.qp.buf.stats()
+                    if not st.get("success", False):
+                        status = f"QP_Failed ({st.get('return_status')})"
                 break
             if not (np.isfinite(pr) and np.isfinite(du)):
                 status = "Invalid_Number_Detected"
@@ -1085,13 +1094,15 @@ class _NumericCondensedSQP:
                 self.n_guessed += 1
                 dz, lam_a[:], lam_z[:] = guess
                 z = z + dz
+                last_unread = False  # the shortcut checked the QP's KKT conditions itself
                 continue
             self.qp()
             dz = qr[qo["x"]]
             # Reading the QP's statistics costs ~9 µs (a dict built in C++), a tenth of an
             # iteration here; every iterate faces the SQP's own convergence test anyway, so
             # they are read only on a non-finite step or once the solve runs long.
-            if it > QP_STATS_AFTER or not np.isfinite(dz).all():
+            last_unread = not (it > QP_STATS_AFTER or not np.isfinite(dz).all())
+            if not last_unread:
                 st = self.qp.buf.stats()
                 if not st.get("success", False):
                     status = f"QP_Failed ({st.get('return_status')})"
