@@ -484,3 +484,45 @@ def test_working_set_qp_recovers_constructed_kkt_points():
             j = int(ineq[0])
             g2 = g + 2 * la[j] * A[j]  # the same point, multiplier -la[j]
             assert _working_set_qp(H, g2, A, lba, uba, lbx, ubx, la, lx) is None
+
+
+def test_working_set_qp_refuses_an_inaccurate_slack_solve():
+    # A slack carries 1e-8 curvature and a 1e3 linear cost: the Schur complement then
+    # loses digits, and the shortcut once returned points 1.5e-5 off the QP's solution
+    # (an active row left inside its bound) that passed its feasibility test. The result
+    # must be the solution to rounding, or None (then qpOASES solves the QP).
+    from lbnmpc.mpc.solvers import _working_set_qp
+
+    rng = np.random.default_rng(0)
+    refused = 0
+    for _ in range(40):
+        n = 6
+        H = np.diag(np.r_[rng.uniform(1, 100, n - 1), 1e-8])
+        a = np.r_[rng.standard_normal(n - 1), -1.0]
+        x = np.r_[rng.standard_normal(n - 1), 600.0]
+        g = -(H @ x + 1e3 * a)  # KKT with the row active, multiplier 1e3
+        uba = np.array([a @ x])
+        got = _working_set_qp(H, g, a[None, :], np.array([-np.inf]), uba, np.full(n, -1e3),
+                              np.full(n, 1e3), np.array([1e3]), np.zeros(n))
+        if got is None:
+            refused += 1
+            continue
+        np.testing.assert_allclose(got[0], x, atol=1e-8)
+        assert abs(a @ got[0] - uba[0]) <= 1e-9
+    assert refused < 40  # the well-conditioned cases still take the shortcut
+
+
+def test_complementarity_measure():
+    from lbnmpc.mpc.solvers import _complementarity
+
+    lo = np.array([-1.0, -np.inf, 0.0, -2.0])   # lb - c
+    up = np.array([1.0, 0.0, 3.0, 0.0])         # ub - c
+    # no multipliers; an upper multiplier at an active upper side; an equality (either sign)
+    assert _complementarity(np.zeros(4), lo, up) == 0.0
+    assert _complementarity(np.array([0.0, 5.0, 0.0, 0.0]), lo, up) == 0.0
+    assert _complementarity(np.array([0.0, 0.0, -2.0, 0.0]), lo, up) == 0.0  # at lb (c = lb)
+    # a positive multiplier on a row 1 below its upper side; scaled by min(|λ|, 1)
+    assert _complementarity(np.array([3.0, 0.0, 0.0, 0.0]), lo, up) == 1.0
+    assert _complementarity(np.array([0.25, 0.0, 0.0, 0.0]), lo, up) == 0.25
+    # a negative multiplier where the lower side is unbounded: infinitely wrong
+    assert _complementarity(np.array([0.0, -1.0, 0.0, 0.0]), lo, up) == np.inf

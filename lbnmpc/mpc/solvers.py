@@ -670,6 +670,9 @@ class _NumericCondensedSQP:
         self.idx_z = iz = np.asarray(built.idx_z, int)
         self.nz = nz = iz.size
         self.tol_pr, self.tol_du, self.max_iter = float(tol_pr), float(tol_du), int(max_iter)
+        #: the largest ``min(|λ|, 1) ·`` distance of a row or bound with a nonzero
+        #: multiplier to its side, at a converged point (see :func:`_complementarity`)
+        self.tol_comp = 1e-6
         # ---- the linearization: SX functions of (z, p) and of w, linear in N
         fg = ca.Function("nc_fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).expand()
         # The constraint Jacobian at w(z), evaluated only when a QP follows (not on the
@@ -1080,7 +1083,13 @@ class _NumericCondensedSQP:
                     st = self.qp.buf.stats()
                     if not st.get("success", False):
                         status = f"QP_Failed ({st.get('return_status')})"
-                break
+                comp = max(_complementarity(lam_a, r[4], r[5]),
+                           _complementarity(lam_z, r[6], r[7]))
+                if status != "Solve_Succeeded" or comp <= self.tol_comp:
+                    break
+                # Stationary and feasible, but a row with a nonzero multiplier is off the
+                # side its sign says (a wrong working set): iterate on.
+                status = "Multipliers_Not_Complementary"
             if not (np.isfinite(pr) and np.isfinite(du)):
                 status = "Invalid_Number_Detected"
                 break
@@ -1201,9 +1210,31 @@ def _working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArr
         return None
     primal = max((lba - ax).max(initial=0.0), (ax - uba).max(initial=0.0),
                  (lbx - x).max(initial=0.0), (x - ubx).max(initial=0.0))
-    if not (primal <= tol and np.isfinite(x).all()):
+    # The working set must also hold: the Schur complement loses digits when H has tiny
+    # entries (the slacks' 1e-8 against their O(1e3) linear cost made an active row end
+    # 1.3e-5 inside its bound on the manipulator), and feasibility alone does not see it.
+    side = np.where(up, uba[act], lba[act])
+    held = np.abs(ax[act] - side).max(initial=0.0)
+    if not (primal <= tol and held <= tol * (1.0 + np.abs(side).max(initial=0.0))
+            and np.isfinite(x).all()):
         return None
     return x, la, lx
+
+
+def _complementarity(lam: NDArray, lo_res: NDArray, up_res: NDArray) -> float:
+    """How far the multipliers ``lam`` are from complementary to their rows or bounds.
+
+    ``lo_res = lb − c`` and ``up_res = ub − c`` at the point; a positive multiplier
+    belongs at the upper side, a negative one at the lower (CasADi's convention). Returns
+    the largest ``min(|λ_i|, 1) · |distance of c_i to that side|`` over the nonzero
+    multipliers: 0 at a KKT point, ``inf`` for a multiplier at an unbounded side.
+    """
+    nz = np.flatnonzero(lam)
+    if nz.size == 0:
+        return 0.0
+    la = lam[nz]
+    dist = np.where(la > 0, up_res[nz], -lo_res[nz])
+    return float((np.minimum(np.abs(la), 1.0) * np.abs(dist)).max())
 
 
 def _batched_runs(blocks: list[tuple]) -> list[list[tuple]]:
