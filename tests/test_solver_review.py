@@ -31,6 +31,18 @@ def ref(arm, arm_design):
     return paper_reference(arm, 40, arm_design.N)
 
 
+def _impossible_step(c, x, k):
+    """Step ``k`` with the hard terminal level at -2 (impossible); returns the old level,
+    which the caller restores."""
+    b = c.built
+    old = b.ubg[b.idx_g_terminal]
+    b.ubg[b.idx_g_terminal] = -2.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c.step(x, k)
+    return old
+
+
 def _quiet_sim(c, arm, steps):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -92,12 +104,8 @@ def test_impossible_step_fails_in_bounded_iterations_then_recovers(arm_design, r
     x = ref.x[0] + 1e-3
     c.step(x, 0)
     c.step(x, 1)
+    old = _impossible_step(c, x, 2)
     b = c.built
-    old = b.ubg[b.idx_g_terminal]
-    b.ubg[b.idx_g_terminal] = -2.0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        c.step(x, 2)
     st = c.solver.function.stats()
     assert c.last.fallback and not c.last.success
     assert st["return_status"].startswith("QP_Failed") and not st["success"]
@@ -110,7 +118,7 @@ def test_impossible_step_fails_in_bounded_iterations_then_recovers(arm_design, r
     assert c.history[-1].iterations <= 3  # warm again (not IPOPT's cold start)
 
 
-@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed"])
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed", "rti"])
 def test_nan_estimate_falls_back_and_the_loop_recovers(arm, arm_design, ref, solver):
     # Bug: the NaN QPs of that step (their statistics unread for QP_STATS_AFTER
     # iterations) broke qpOASES's hot-start state; every later warm QP returned NaN
@@ -232,12 +240,7 @@ def test_a_renewed_qp_solver_prints_no_banner(arm_design, ref, solver, capfd):
         c.step(x, k)
     capfd.readouterr()
     b = c.built
-    old = b.ubg[b.idx_g_terminal]
-    b.ubg[b.idx_g_terminal] = -2.0
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        c.step(x, 5)
-    b.ubg[b.idx_g_terminal] = old
+    b.ubg[b.idx_g_terminal] = _impossible_step(c, x, 5)
     c.step(x, 6)
     assert c.history[-2].fallback and not c.history[-1].fallback
     out = capfd.readouterr().out

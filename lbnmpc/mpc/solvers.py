@@ -386,6 +386,17 @@ def _c_flush() -> None:
         ctypes.CDLL(None).fflush(None)
 
 
+def _renew_quietly(qp: Buffered) -> None:
+    """Rebuild a QP solver after a failed solve, without its banner.
+
+    A QP on NaN data (or a failed one) can leave qpOASES's hot-start state broken: later
+    QPs then returned NaN multipliers with finite steps. A new qpOASES memory prints its
+    licence banner, hence the silencing.
+    """
+    with quiet_c_stdout():
+        qp.renew()
+
+
 def reset_solver(solver: Any) -> None:
     """Forget what ``solver`` (a back-end of :func:`make_solver`) carries between calls.
 
@@ -604,6 +615,8 @@ class _SparseSQP:
             w += qr[qo["x"]]
             lam_g[:] = qr[qo["lam_a"]]
             lam_x[:] = qr[qo["lam_x"]]
+        if status != "Solve_Succeeded" and it:
+            _renew_quietly(self.qp)
         self._stats = {"return_status": status, "iter_count": it, "success":
                        status == "Solve_Succeeded", "pr_inf": pr, "du_inf": du}
         return {"x": w, "f": float(r[4][0]), "g": g.copy(), "lam_g": lam_g, "lam_x": lam_x}
@@ -1120,10 +1133,7 @@ class _NumericCondensedSQP:
             lam_a[:] = qr[qo["lam_a"]]
             lam_z[:] = qr[qo["lam_x"]]
         if status != "Solve_Succeeded" and it:
-            # A QP on NaN data (or a failed one) can leave qpOASES's hot-start state broken:
-            # later QPs then return NaN multipliers with finite steps. Start it afresh.
-            with quiet_c_stdout():  # a new qpOASES memory prints its banner
-                self.qp.renew()
+            _renew_quietly(self.qp)
         self._stats = {"return_status": status, "iter_count": it,
                        "success": status == "Solve_Succeeded", "pr_inf": pr, "du_inf": du,
                        "qp_from_working_set": self.n_guessed - guessed0}
@@ -1547,8 +1557,11 @@ class _CondensedRTI:
             q[qi["lam_a0"]][:] = lam_c
             self.qp()
             st = self.qp.buf.stats()
-            ok = bool(st.get("success", False))
             dz = r[ro["x"]]
+            # qpOASES can report success on NaN data (a NaN θ̂): non-finite output fails
+            ok = bool(st.get("success", False)) and bool(
+                np.isfinite(dz).all() and np.isfinite(r[ro["lam_a"]]).all()
+                and np.isfinite(r[ro["lam_x"]]).all())
             step = float(np.max(np.abs(dz[:self.n_u]), initial=0.0))
             z = z + dz
             lam_c, lam_z = r[ro["lam_a"]].copy(), r[ro["lam_x"]].copy()
@@ -1565,6 +1578,8 @@ class _CondensedRTI:
                        np.max(lbz - z, initial=0.0), np.max(z - ubz, initial=0.0))
             if viol <= self.tol and step <= self.step_tol:
                 break
+        if not ok:
+            _renew_quietly(self.qp)
         self._stats = {"return_status": RTI_STATUS if ok else
                        f"RTI_QP_Failed ({st.get('return_status')})",
                        "iter_count": it, "success": ok, "violation": viol,
