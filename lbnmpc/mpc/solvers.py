@@ -366,7 +366,8 @@ def quiet_c_stdout() -> Iterator[None]:
 class _Discard(io.TextIOBase):
     """A text stream that drops what is written to it."""
 
-    def write(self, text: str) -> int:  # noqa: D102 - io.TextIOBase's
+    def write(self, text: str) -> int:
+        """Drop ``text``; report it written."""
         return len(text)
 
 
