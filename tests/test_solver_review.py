@@ -273,3 +273,15 @@ def test_a_converged_solve_reads_its_last_qps_status(arm_design, ref, solver):
     finally:
         s.qp.buf = real
     assert not c.history[-1].success and "injected" in c.history[-1].status
+
+
+def test_requested_ipopt_output_is_not_swallowed(arm_design, ref, capfd):
+    # Only the QP calls drop CasADi's Python-routed output: IPOPT's iteration log, when a
+    # user asks for it, still shows (after the first quiet solves of a build).
+    c = LBNMPC(arm_design, reference=ref, solver="ipopt", soft="terminal",
+               solver_options={"ipopt": {"print_level": 5}})
+    x = ref.x[0] + 1e-3
+    for k in range(5):
+        c.step(x, k)
+    out = capfd.readouterr().out
+    assert "iter" in out and "objective" in out, out[:300]

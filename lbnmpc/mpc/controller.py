@@ -23,7 +23,6 @@ from .solvers import (
     SolverChoice,
     make_solver,
     quiet_c_stdout,
-    quiet_casadi_stdout,
     reset_solver,
 )
 from .target import LearnedTarget
@@ -536,7 +535,7 @@ class LBNMPC:
         quiet = quiet_c_stdout() if self._quiet_solves > 0 else contextlib.nullcontext()
         try:
             # one BLAS thread: the problems are small, and threads on busy cores cost ms
-            with quiet, quiet_casadi_stdout(), SingleThreadedBLAS():
+            with quiet, SingleThreadedBLAS():
                 sol = self.solver.function(**args)
             self._quiet_solves = max(self._quiet_solves - 1, 0)
             stats = self.solver.function.stats()

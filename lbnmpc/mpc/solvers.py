@@ -372,11 +372,12 @@ class _Discard(io.TextIOBase):
 
 
 def quiet_casadi_stdout() -> contextlib.AbstractContextManager:
-    """Drop what CasADi's plugins print through Python's ``sys.stdout`` (µs, per solve).
+    """Drop what CasADi's plugins print through Python's ``sys.stdout`` (~1 µs).
 
     qpOASES's messages ("ERROR: Premature homotopy termination ..." on an infeasible
-    QP, its banner) reach Python this way, whatever ``printLevel`` says; the controller
-    reports failures itself.
+    QP, its banner) reach Python this way, whatever ``printLevel`` says; the back-ends
+    wrap their own QP calls in this (the controller reports failures itself). NLP
+    solvers (IPOPT's iteration output, when asked for) are not silenced.
     """
     return contextlib.redirect_stdout(_Discard())
 
@@ -606,7 +607,8 @@ class _SparseSQP:
             q[qi["lam_x0"]][:] = lam_x
             q[qi["lam_a0"]][:] = lam_g
             self.qp.rebind()  # see Buffered.rebind: hpipm keeps stale output pointers
-            self.qp()
+            with quiet_casadi_stdout():  # qpOASES's messages (see there)
+                self.qp()
             it += 1
             st = self.qp.buf.stats()
             if not st.get("success", False):
@@ -1119,7 +1121,8 @@ class _NumericCondensedSQP:
                 z = z + dz
                 last_unread = False  # the shortcut checked the QP's KKT conditions itself
                 continue
-            self.qp()
+            with quiet_casadi_stdout():  # qpOASES's messages (see there)
+                self.qp()
             dz = qr[qo["x"]]
             # Reading the QP's statistics costs ~9 µs (a dict built in C++), a tenth of an
             # iteration here; every iterate faces the SQP's own convergence test anyway, so
@@ -1556,7 +1559,8 @@ class _CondensedRTI:
             q[qi["ubx"]][:] = ubz - z
             q[qi["lam_x0"]][:] = lam_z
             q[qi["lam_a0"]][:] = lam_c
-            self.qp()
+            with quiet_casadi_stdout():  # qpOASES's messages (see there)
+                self.qp()
             st = self.qp.buf.stats()
             dz = r[ro["x"]]
             # qpOASES can report success on NaN data (a NaN θ̂): non-finite output fails
