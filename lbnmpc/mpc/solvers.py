@@ -20,12 +20,13 @@ Kept (robust on the test problems: IPOPT's solution, no fallbacks on the manipul
 soft-terminal LBNMPC run):
 
 ``"auto"`` (the controller's default)
-    ``"sqp"`` while ``nx · N · nu <= AUTO_DENSE_MAX``, else ``"sqp-condensed"``
-    (:func:`auto_solver`; the crossover is measured by ``benchmarks/bench_scale.py``).
+    ``"sqp"`` on small problems (``nx · N · nu <= AUTO_DENSE_MAX`` and
+    ``N³ · nu² · nx <= AUTO_GRAM_MAX``), else ``"sqp-condensed"`` (:func:`auto_solver`;
+    the crossover is measured by ``benchmarks/bench_scale.py``).
 ``"ipopt"``
     Interior point, exact Hessian (robust reference).
 ``"sqp"``
-    Gauss–Newton SQP (full steps, our own loop: :class:`_NumericCondensedSQP` with
+    Gauss–Newton SQP (full steps, our own loop: :class:`_CondensedGNSQP` with
     ``condensing="symbolic"``) on the *condensed* NLP: the states are simulated from
     the inputs (builder's ``w_of_z``), leaving the N·nu inputs and the slacks (16–22
     variables here), whose dense QPs ``qpOASES`` solves, hot-started, in ~15 µs. The
@@ -36,21 +37,21 @@ soft-terminal LBNMPC run):
     substitution of ``"sqp-condensed"``, symbolically), so an iteration is three
     buffered calls: linearization, QP data, QP. Iterated to convergence (``tol_pr``
     1e-8; ``tol_du`` 1e-6 on the scaled objective, whose slack penalty puts gradients
-    at O(1e3)); same minimizer as the full NLP. (Before this change it was CasADi's
-    ``sqpmethod`` on the symbolically condensed NLP: its separate Hessian and
-    Jacobian oracles, 17 000 + 7 000 SX instructions on the manipulator against
-    5 400 + 7 900 now, and its bookkeeping made a solve 0.33 ms instead of 0.21.)
+    at O(1e3)); same minimizer as the full NLP. Cheaper than CasADi's ``sqpmethod`` on
+    the same condensed NLP (``"sqp-qrqp"``'s path), whose separate Hessian and Jacobian
+    oracles take 17 000 + 7 000 SX instructions on the manipulator against 5 400 +
+    7 900 here.
 ``"sqp-condensed"``
     The same Gauss–Newton SQP (same tolerances, same minimizer), condensed
-    *numerically* at every iteration (:class:`_NumericCondensedSQP`): one buffered SX
+    *numerically* at every iteration (:class:`_CondensedGNSQP`): one buffered SX
     linearization of the single-shooting problem, the sensitivities of both
     trajectories by forward substitution through the gap rows' Jacobian blocks, the
     condensed Hessian as a ``syrk`` of the cost's square root times the sensitivities,
     and the dense QP in the inputs and slacks: first solved on the previous working set
     (one Cholesky factorization, accepted only if the QP's KKT conditions hold — the
     usual case on a warm step), else by qpOASES hot-started from its own. It builds in
-    well under a second at any size (the symbolic condensing of ``"sqp"`` takes
-    seconds from nx ≈ 16 and its evaluation grows like N³), and the LBNMPC's second
+    well under a second at any size (the symbolic expression of ``"sqp"`` grows like
+    N² nx² nu for the sensitivities and N³ nu² nx for the Hessian), and the LBNMPC's second
     trajectory does not enlarge its QP. Cold starts as ``"sqp"``.
 ``"rti"``
     Real-time iteration on the condensed NLP: one Gauss–Newton QP (``qpOASES``) from
@@ -160,18 +161,23 @@ class ExperimentalSolverWarning(UserWarning):
 
 
 #: ``solver="auto"`` takes the symbolically condensed SQP (``"sqp"``: one SX function for
-#: the QP data, the least overhead per iteration) while ``nx · N · nu`` is at most this,
-#: else the numerically condensed one (``"sqp-condensed"``: tens of small numpy calls per
-#: iteration, but its cost grows like the dense QP, not like the symbolic expression's
-#: N² nx² nu). Measured by ``benchmarks/bench_scale.py`` (whole controller step, chain
-#: plant, both in the same run): ``"sqp"`` faster at 2·50·1 = 100 (0.51 vs 0.59 ms),
-#: 4·20·2 = 160 (0.37 vs 0.43) and 6·10·3 = 180 (0.30 vs 0.39), even at 8·10·4 = 320
-#: (0.42 vs 0.43), ``"sqp-condensed"`` faster at 4·30·2 = 240 (0.54 vs 0.72) and
-#: 8·20·4 = 640 (0.67 vs 1.18); the manipulator is 4·7·2 = 56.
+#: the QP data, the least overhead per iteration) while ``nx · N · nu`` is at most this
+#: and ``N³ · nu² · nx`` at most :data:`AUTO_GRAM_MAX`, else the numerically condensed
+#: one (``"sqp-condensed"``: tens of small numpy calls per iteration, but its cost grows
+#: like the dense QP, not like the symbolic expression: the sensitivities' N² nx² nu and
+#: the Hessian's Gram, N³ nu² nx). Measured by ``benchmarks/bench_scale.py`` (whole
+#: controller step, chain plant, both in the same run): ``"sqp"`` faster at 2·50·1 = 100
+#: (0.51 vs 0.59 ms), 4·20·2 = 160 (0.37 vs 0.43) and 6·10·3 = 180 (0.30 vs 0.39), even at
+#: 8·10·4 = 320 (0.42 vs 0.43); ``"sqp-condensed"`` faster at 4·30·2 = 240 (0.54 vs 0.72),
+#: 8·20·4 = 640 (0.67 vs 1.18) and at 2·100·1 = 200 (0.86 vs 1.78: the Gram, N³ nu² nx =
+#: 2e6); the manipulator is 4·7·2 = 56.
 AUTO_DENSE_MAX = 200
+#: The second bound of ``solver="auto"``'s rule, on ``N³ · nu² · nx`` (the symbolic Gram's
+#: size): 2.5e5 is the 2·50·1 chain, measured faster with ``"sqp"``; 2e6 (2·100·1) was not.
+AUTO_GRAM_MAX = 250_000
 
 #: Largest ``rows × dependent variables`` for which the numeric condensing keeps the
-#: rows' state Jacobian dense (see :class:`_NumericCondensedSQP`).
+#: rows' state Jacobian dense (see :class:`_CondensedGNSQP`).
 DENSE_JY_MAX = 50_000
 
 #: SQP iterations after which the condensed SQPs check every QP's status. Before, only a
@@ -629,41 +635,44 @@ class _SparseSQP:
 
 
 
-class _NumericCondensedSQP:
-    """Gauss–Newton SQP condensed *numerically* at every iteration (dense QPs in z).
+class _CondensedGNSQP:
+    """Gauss–Newton SQP on the condensed NLP (dense QPs in z), our own loop.
 
-    With ``condensing="symbolic"`` (``"sqp"``) steps 2–3 below are one SX function written
-    out once (:meth:`_symbolic_qp_data`), and the QPs go straight to qpOASES.
+    ``condensing="numeric"`` (``"sqp-condensed"``) condenses with numpy at every iteration
+    (steps 2–3 below); ``condensing="symbolic"`` (``"sqp"``) has steps 2–3 written out as
+    one SX function once (:meth:`_symbolic_qp_data`) and sends the QPs straight to
+    qpOASES.
 
-    The free variables are those of the symbolic condensing, ``z = (ũ, slacks)``; every
-    other variable ``y`` (x_0, the nominal and learned trajectories, the last stage's
-    slack carries) is fixed by the x_0 and gap rows and simulated from ``z`` (builder's
-    ``w_of_z``), so each iterate satisfies the dynamics exactly (single shooting). Per
-    iteration:
+    The free variables are ``z = (ũ, slacks)``; every other variable ``y`` (x_0, the
+    nominal and learned trajectories, the last stage's slack carries) is fixed by the x_0
+    and gap rows and simulated from ``z`` (builder's ``w_of_z``), so each iterate
+    satisfies the dynamics exactly (single shooting). Per iteration:
 
-    1. one buffered SX call at ``w(z)``: ``w``, ``f``, ``∇f``, ``g`` and the sparse
-       ``∂g/∂w`` (linear in N to build and to evaluate, unlike the symbolic condensed
-       Hessian of ``"sqp"``, which takes seconds to build from nx ≈ 16);
+    1. one buffered SX call at ``w(z)`` (the linearization ``lin``): ``w``, ``f``, ``g``,
+       the Lagrangian gradient ``∇_z L`` (one reverse sweep), the QP's bounds and the
+       convergence test's residuals; then the sparse ``∂g/∂w`` at that ``w`` (``jac``),
+       linear in N to build and to evaluate;
     2. the sensitivities ``S = ∂y/∂z`` by forward substitution through the gap rows,
        stage by stage (``S_{k+1} = ∓(E_k S_k + F_k)`` with ``E_k``, ``F_k`` the gap rows'
-       Jacobian blocks: ``A_k`` and ``B_k`` of both trajectories), O(N² nx² nu);
+       Jacobian blocks: ``A_k`` and ``B_k`` of both trajectories, one batched matmul per
+       stage), O(N² nx² nu);
     3. the condensed QP: Hessian ``H_zz + (Lᵀ S)ᵀ(Lᵀ S) + λ_T⁺ (L_Tᵀ S)ᵀ(L_Tᵀ S)`` with
        ``L Lᵀ`` the (constant) Gauss–Newton Hessian of the cost on ``y`` and ``L_T L_Tᵀ``
-       that of the terminal ellipsoid (a rank-``nx`` update, so the Hessian costs one
-       ``syrk``, not a product with the whole ``S``), and rows ``J_z + J_y S`` (non-gap
-       rows) and ``S`` (finite bounds on ``y``); the QP's bounds and the convergence test's
-       residuals come from the call of step 1, and ``∇_z f = ∇_z L − A_cᵀ λ_c`` from its
-       Lagrangian gradient (one reverse sweep);
-    4. the dense QP: on the previous working set by :func:`_working_set_qp` when that
-       is optimal (checked), else by qpOASES, which CasADi *hot-starts* from its
-       previous working set (the same conic object across iterations and steps).
+       that of the terminal ellipsoid (a rank-``nx`` update), O(N³ nu² nx); rows
+       ``J_z + J_y S`` (non-gap rows) and ``S`` (finite bounds on ``y``); the gradient
+       ``∇_z f = ∇_z L − A_cᵀ λ_c``;
+    4. the dense QP: with ``working_set`` on the previous working set by
+       :func:`_working_set_qp` when that is optimal (checked), else by qpOASES, which
+       CasADi *hot-starts* from its previous working set (the same conic object across
+       iterations and steps; rebuilt after a failed solve).
 
     Both trajectories of the LBNMPC are functions of ``z``: the QP has the ``N nu``
     inputs and the slacks whatever the number of trajectories. Full steps from the warm
-    start; converged on ``sqpmethod``'s test with the tolerances of ``"sqp"`` (bound
-    and row violation ≤ ``tol_pr``, condensed Lagrangian gradient ≤ ``tol_du``), the
-    same KKT point as the full NLP. Cold starts (no multipliers) go to IPOPT, as for
-    ``"sqp"``.
+    start; converged when bound and row violation ≤ ``tol_pr``, the condensed
+    Lagrangian gradient ≤ ``tol_du`` (``sqpmethod``'s test), everything finite, the
+    multipliers complementary (:func:`_complementarity` ≤ ``tol_comp``) and the QP that
+    gave them successful: the same KKT point as the full NLP. Cold starts (no
+    multipliers) go to IPOPT.
     """
 
     def __init__(self, built: BuiltNLP, qp: str, fopts: dict[str, Any], tol_pr: float = 1e-8,
@@ -937,8 +946,8 @@ class _NumericCondensedSQP:
         substitution through the gap rows' Jacobian blocks, ``Hzz + (Lᵀ S)ᵀ(Lᵀ S) +
         λ_T⁺ (L_Tᵀ S)ᵀ(L_Tᵀ S)`` with only the lower triangle computed — written out
         symbolically once, so that an iteration costs one buffered call instead of tens
-        of small numpy calls. The expression grows like N² nx² nu: for small problems
-        (``solver="auto"`` picks this while ``nx · N · nu <= AUTO_DENSE_MAX``). It reads
+        of small numpy calls. The expression grows like N² nx² nu (sensitivities) and
+        N³ nu² nx (the Gram): for small problems (:func:`auto_solver`). It reads
         the simulated ``w`` and ``p`` from the linearization's buffers and writes
         straight into the QP's ``h`` and ``a``.
         """
@@ -1083,19 +1092,21 @@ class _NumericCondensedSQP:
         qr, qo = self.qp.res, self.qp.i_out
         it, status = 0, "Maximum_Iterations_Exceeded"
         pr = du = np.inf
-        last_unread = False  # whether the multipliers come from a QP whose status is unread
+        qp_unread = False  # whether the multipliers come from a QP whose status is unread
         while True:
+            status = "Maximum_Iterations_Exceeded"  # what this iteration ends as, unless...
             la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
             self.lin()
             pr, du = float(r[8][0]), float(r[9][0])
             if pr <= self.tol_pr and du <= self.tol_du:
                 # CasADi's mmax / norm_inf skip NaN entries (C fmax), so pr and du alone
-                # would pass a point whose states, objective or gradient are NaN.
+                # would pass a point whose states, objective, rows or gradient are NaN.
                 status = ("Solve_Succeeded" if np.isfinite(r[1][0]) and np.isfinite(r[0]).all()
-                          and np.isfinite(r[3]).all() else "Invalid_Number_Detected")
-                if status == "Solve_Succeeded" and last_unread:
+                          and np.isfinite(r[2]).all() and np.isfinite(r[3]).all()
+                          else "Invalid_Number_Detected")
+                if status == "Solve_Succeeded" and qp_unread:
                     # pr and du do not see the multipliers' signs: the QP that gave them
-                    # must have succeeded (read once per solve, as sqpmethod would).
+                    # must have succeeded (read once per solve, the last QP only).
                     st = self.qp.buf.stats()
                     if not st.get("success", False):
                         status = f"QP_Failed ({st.get('return_status')})"
@@ -1119,23 +1130,27 @@ class _NumericCondensedSQP:
                 self.n_guessed += 1
                 dz, lam_a[:], lam_z[:] = guess
                 z = z + dz
-                last_unread = False  # the shortcut checked the QP's KKT conditions itself
+                qp_unread = False  # the shortcut checked the QP's KKT conditions itself
                 continue
             with quiet_casadi_stdout():  # qpOASES's messages (see there)
                 self.qp()
-            dz = qr[qo["x"]]
+            dz, qla, qlx = qr[qo["x"]], qr[qo["lam_a"]], qr[qo["lam_x"]]
+            if not (np.isfinite(dz).all() and np.isfinite(qla).all()
+                    and np.isfinite(qlx).all()):
+                status = "QP_Failed (non-finite output)"
+                break
             # Reading the QP's statistics costs ~9 µs (a dict built in C++), a tenth of an
-            # iteration here; every iterate faces the SQP's own convergence test anyway, so
-            # they are read only on a non-finite step or once the solve runs long.
-            last_unread = not (it > QP_STATS_AFTER or not np.isfinite(dz).all())
-            if not last_unread:
+            # iteration here; every iterate faces the SQP's own convergence test, so they
+            # are read once the solve runs long, and for the QP a converged solve ends on.
+            qp_unread = it <= QP_STATS_AFTER
+            if not qp_unread:
                 st = self.qp.buf.stats()
                 if not st.get("success", False):
                     status = f"QP_Failed ({st.get('return_status')})"
                     break
             z = z + dz
-            lam_a[:] = qr[qo["lam_a"]]
-            lam_z[:] = qr[qo["lam_x"]]
+            lam_a[:] = qla
+            lam_z[:] = qlx
         if status != "Solve_Succeeded" and it:
             _renew_quietly(self.qp)
         self._stats = {"return_status": status, "iter_count": it,
@@ -1698,15 +1713,16 @@ def _jit_options(jit: bool) -> dict[str, Any]:
 def auto_solver(built: BuiltNLP) -> str:
     """The back-end ``solver="auto"`` picks for ``built``: ``"sqp"`` or ``"sqp-condensed"``.
 
-    ``"sqp"`` (symbolically condensed) while ``nx · N · nu <= AUTO_DENSE_MAX``, where
-    ``nx`` is the plant's state dimension (the stage-0 state), ``N`` the horizon and
-    ``nu`` the plant's input count (inputs without slacks); ``"sqp-condensed"``
-    (numerically condensed) above.
+    ``"sqp"`` (symbolically condensed) while ``nx · N · nu <= AUTO_DENSE_MAX`` and
+    ``N³ · nu² · nx <= AUTO_GRAM_MAX``, where ``nx`` is the plant's state dimension (the
+    stage-0 state), ``N`` the horizon and ``nu`` the plant's input count (inputs without
+    slacks); ``"sqp-condensed"`` (numerically condensed) otherwise.
     """
     N = len(built.stage_nu)
     nx = int(built.stage_nx[0]) if built.stage_nx else 0
     nu = int(built.idx_u.shape[1]) if built.idx_u.ndim == 2 else 0
-    return "sqp" if nx * N * nu <= AUTO_DENSE_MAX else "sqp-condensed"
+    small = nx * N * nu <= AUTO_DENSE_MAX and N ** 3 * nu ** 2 * nx <= AUTO_GRAM_MAX
+    return "sqp" if small else "sqp-condensed"
 
 
 def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | None = None,
@@ -1786,7 +1802,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
                                 max_iter=rti_max_iter, step_tol=rti_step_tol)
             return SolverChoice(name, rti, ok + (RTI_STATUS,), single_iteration=True)
         return SolverChoice(name, full, ok)
-    own_sqp = {"sqp": _NumericCondensedSQP, "sqp-condensed": _NumericCondensedSQP,
+    own_sqp = {"sqp": _CondensedGNSQP, "sqp-condensed": _CondensedGNSQP,
                "sqp-hpipm": _SparseSQP}
     if name in own_sqp:
         extra = {"condensing": "symbolic"} if name == "sqp" else {}
