@@ -285,3 +285,17 @@ def test_requested_ipopt_output_is_not_swallowed(arm_design, ref, capfd):
         c.step(x, k)
     out = capfd.readouterr().out
     assert "iter" in out and "objective" in out, out[:300]
+
+
+def test_own_loop_sqps_take_their_options_and_refuse_others(arm_design, ref):
+    # "sqp" used to pass solver_options to sqpmethod; its own loop must honour the ones it
+    # has and refuse the rest rather than drop them.
+    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal",
+               solver_options={"max_iter": 7, "tol_du": 1e-5, "slack_reg": 1e-6})
+    s = c.solver.function
+    assert (s.max_iter, s.tol_du, s.condensing) == (7, 1e-5, "symbolic")
+    assert s.Hzz[-1, -1] == 1e-6  # the slack's regularization
+    for solver in ("sqp", "sqp-condensed"):
+        with pytest.raises(ValueError, match="takes the options"):
+            LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal",
+                   solver_options={"max_itr": 7})

@@ -526,3 +526,19 @@ def test_complementarity_measure():
     assert _complementarity(np.array([0.25, 0.0, 0.0, 0.0]), lo, up) == 0.25
     # a negative multiplier where the lower side is unbounded: infinitely wrong
     assert _complementarity(np.array([0.0, -1.0, 0.0, 0.0]), lo, up) == np.inf
+
+
+def test_batched_substitution_keeps_chains_sequential():
+    # Blocks (rows, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, sign): two blocks of
+    # the same stage (disjoint previous rows) batch; a chain whose second block reads the
+    # first one's output rows must not (a batched matmul would read stale values).
+    from lbnmpc.mpc.solvers import _batched_runs
+
+    def blk(rows, prev, e0, f0):
+        return (slice(*rows), slice(*prev), slice(0, 3), slice(0, 1), slice(e0, e0 + 4),
+                (2, 2), slice(f0, f0 + 2), (2, 1), None)
+
+    pair = [blk((4, 6), (0, 2), 0, 0), blk((6, 8), (2, 4), 4, 2)]
+    assert [len(r) for r in _batched_runs(pair)] == [2]
+    chain = [blk((2, 4), (0, 2), 0, 0), blk((4, 6), (2, 4), 4, 2)]
+    assert [len(r) for r in _batched_runs(chain)] == [1, 1]

@@ -213,8 +213,8 @@ class LBNMPC:
         self._need = (None if self.built.need_fn is None
                       else Buffered(self.built.need_fn.expand()))
         # Index maps read on every step, flattened once (fancy indexing with the 2-D
-        # index arrays costs µs a call); the input bounds of the clips, intersected with
-        # the box hull of U for the fallback plans, built on first use.
+        # index arrays costs µs a call); the plant's box hull of U for the fallback clip,
+        # taken on first use.
         b = self.built
         self._iu = b.idx_u.ravel()
         self._u_shape = b.idx_u.shape
@@ -654,7 +654,11 @@ class LBNMPC:
         return out.reshape(-1, x.size)
 
     def _clip_to_U(self, U: NDArray) -> NDArray:
-        """Clip a fallback plan into the problem's input bounds and the box hull of U."""
+        """Clip a fallback plan into the problem's input bounds and the box hull of U.
+
+        Box bounds only: for a polytopic U (no ``lb``/``ub``) the plan is clipped to the
+        problem's bounds on the inputs, not projected onto U.
+        """
         # The problem's bounds are read every call (edited in place, they must reach the
         # fallback as they reach the solver); the plant's box hull of U is fixed.
         b = self.built

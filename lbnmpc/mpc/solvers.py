@@ -363,7 +363,8 @@ def quiet_c_stdout() -> Iterator[None]:
         with quiet_casadi_stdout():
             yield
     finally:
-        sys.stdout.flush()
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            sys.stdout.flush()
         _c_flush()
         os.dup2(saved, fd)
         os.close(saved)
@@ -771,7 +772,6 @@ class _CondensedGNSQP:
             raise ValueError("some variables are neither free nor fixed by a gap row")
         self.y = y = np.array(order, int)
         self.ny = ny = y.size
-        # prev blocks that are contiguous become slices (no gather in the loop)
         # Contiguous index sets become slices and the blocks of all stages are gathered
         # in one call: the loop then runs small matmuls and nothing else.
         self.blocks = []
@@ -810,13 +810,10 @@ class _CondensedGNSQP:
                             or np.isfinite(built.ubx[y[j]])], int)
         nr, nsb = rows_kept.size, self.sb.size
         self.nc = nc = nr + nsb
-        # The condensed Lagrangian's gradient by reverse AD through the simulation (a few
-        # times the cost of a rollout): the convergence test after a step needs no
-        # condensing, only this.
-        # The same call also gives what needs no condensing, written straight into the
-        # QP's buffers: the condensed gradient and the QP's bounds (reverse AD through
-        # the simulation, a few rollouts' cost), and the convergence test's residuals
-        # (the condensed Lagrangian's gradient and the largest violation).
+        # The linearization gives what needs no condensing: the QP's bounds (its outputs
+        # are the QP's lba/uba/lbx/ubx buffers), the condensed Lagrangian's gradient (one
+        # reverse sweep through the simulation, a few rollouts' cost) and the convergence
+        # test's residuals, so the test after a step needs no condensing.
         lam_c, lam_z = ca.SX.sym("lam_c", nc), ca.SX.sym("lam_z", nz)
         lbc, ubc = ca.SX.sym("lbc", nc), ca.SX.sym("ubc", nc)
         lbz, ubz = ca.SX.sym("lbz", nz), ca.SX.sym("ubz", nz)
@@ -1270,28 +1267,34 @@ def _batched_runs(blocks: list[tuple]) -> list[list[tuple]]:
     """Consecutive substitution blocks grouped into runs one batched matmul can do.
 
     Blocks join a run when they have the same shapes, columns and input columns, no row
-    signs, and their output rows, previous rows and gathered buffers follow each other.
+    signs, their output rows, previous rows and gathered buffers follow each other, and
+    none reads what the run writes (a batched matmul computes all outputs from the inputs
+    before the call, so a chain — stage k+1 from stage k — must stay sequential).
     """
     runs: list[list[tuple]] = []
     for b in blocks:
-        if runs and _joins(runs[-1][-1], b):
+        if runs and _joins(runs[-1], b):
             runs[-1].append(b)
         else:
             runs.append([b])
     return runs
 
 
-def _joins(a: tuple, b: tuple) -> bool:
-    """Whether block ``b`` continues block ``a``'s run (see :func:`_batched_runs`)."""
+def _joins(run: list[tuple], b: tuple) -> bool:
+    """Whether block ``b`` continues ``run`` (see :func:`_batched_runs`)."""
+    a = run[-1]
     sl = (a[0], b[0], a[1], b[1], a[4], b[4], a[6], b[6])
     if not all(isinstance(x, slice) for x in sl) or a[8] is not None or b[8] is not None:
         return False
     if not (isinstance(a[3], slice) and a[3] == b[3] and a[2] == b[2]
             and a[5] == b[5] and a[7] == b[7] and a[5][1] > 0):
         return False
+    out_lo, out_hi = run[0][0].start, b[0].stop
+    reads_run = any(blk[1].start < out_hi and out_lo < blk[1].stop for blk in (*run, b))
     return (a[0].stop == b[0].start and a[1].stop == b[1].start
             and a[4].stop == b[4].start and a[6].stop == b[6].start
-            and a[0].stop - a[0].start == a[5][0] and a[1].stop - a[1].start == a[5][1])
+            and a[0].stop - a[0].start == a[5][0] and a[1].stop - a[1].start == a[5][1]
+            and not reads_run)
 
 
 def _split_rows(view: NDArray, r: int, nrow: int, ncol: int, base: NDArray) -> NDArray:
@@ -1579,9 +1582,9 @@ class _CondensedRTI:
             st = self.qp.buf.stats()
             dz = r[ro["x"]]
             # qpOASES can report success on NaN data (a NaN θ̂): non-finite output fails
-            ok = bool(st.get("success", False)) and bool(
-                np.isfinite(dz).all() and np.isfinite(r[ro["lam_a"]]).all()
-                and np.isfinite(r[ro["lam_x"]]).all())
+            finite = bool(np.isfinite(dz).all() and np.isfinite(r[ro["lam_a"]]).all()
+                          and np.isfinite(r[ro["lam_x"]]).all())
+            ok = bool(st.get("success", False)) and finite
             step = float(np.max(np.abs(dz[:self.n_u]), initial=0.0))
             z = z + dz
             lam_c, lam_z = r[ro["lam_a"]].copy(), r[ro["lam_x"]].copy()
@@ -1600,8 +1603,8 @@ class _CondensedRTI:
                 break
         if not ok:
             _renew_quietly(self.qp)
-        self._stats = {"return_status": RTI_STATUS if ok else
-                       f"RTI_QP_Failed ({st.get('return_status')})",
+        why = st.get("return_status") if finite else "non-finite output"
+        self._stats = {"return_status": RTI_STATUS if ok else f"RTI_QP_Failed ({why})",
                        "iter_count": it, "success": ok, "violation": viol,
                        "last_input_step": step}
         return c.result(z, p, lam_c, lam_z)
@@ -1774,6 +1777,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     qp = options.pop("qp", None) or {"sqp": "qpoases", "rti": "qpoases",
                                      "sqp-condensed": "qpoases",
                                      "sqp-hpipm": "hpipm"}.get(name, "qrqp")
+    slack_given = "slack_reg" in options
     slack_reg = float(options.pop("slack_reg", 1e-4 if qp == "qrqp" else 0.0))
     plugin, qopts = _qp_choice(built, qp, dense=condensed)
     # tol_du is absolute, on the scaled objective: 1e-6 (1e-3 stopped early in the
@@ -1805,9 +1809,25 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     own_sqp = {"sqp": _CondensedGNSQP, "sqp-condensed": _CondensedGNSQP,
                "sqp-hpipm": _SparseSQP}
     if name in own_sqp:
-        extra = {"condensing": "symbolic"} if name == "sqp" else {}
-        sqp = own_sqp[name](built, qp, _jit_options(jit), tol_pr=opts["tol_pr"],
-                            tol_du=opts["tol_du"], max_iter=opts["max_iter"], **extra)
+        # Our own loops take their few options by name; anything else would be dropped
+        # silently, so it is an error (CasADi's sqpmethod raised on unknown keys too).
+        known = ("tol_pr", "tol_du", "max_iter") + (
+            ("working_set",) if own_sqp[name] is _CondensedGNSQP else ())
+        unknown = sorted(set(options) - set(known))
+        if unknown:
+            raise ValueError(f"solver {name!r} takes the options {list(known)} (and qp, "
+                             f"cold_start{', slack_reg' if name != 'sqp-hpipm' else ''}); "
+                             f"got {unknown}")
+        kw: dict[str, Any] = {k: options.get(k, opts.get(k)) for k in known
+                              if k in options or k in opts}
+        if own_sqp[name] is _CondensedGNSQP:
+            if slack_given:
+                kw["slack_reg"] = slack_reg
+            if name == "sqp":
+                kw["condensing"] = "symbolic"
+        elif slack_given:
+            raise ValueError(f"solver {name!r} takes no slack_reg")
+        sqp = own_sqp[name](built, qp, _jit_options(jit), **kw)
         if cold_start == "ipopt":
             sqp.cold = make_solver(built, "ipopt").function
         return SolverChoice(name, sqp, ok)
