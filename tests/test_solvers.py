@@ -326,6 +326,16 @@ def test_auto_picks_what_the_rule_says(arm_design, chain_design, ref):
     assert 6 * 10 * 3 <= AUTO_DENSE_MAX < 4 * 30 * 2
     large = LBNMPC(chain_design, soft="terminal", solver="auto")
     assert large.solver.name == auto_solver(large.built) == "sqp-condensed"
+    # a long horizon on a small plant: nx·N·nu = 200 is small, but the symbolic Gram
+    # (N³·nu²·nx = 2e6) measured twice as slow as the numeric condensing
+    from lbnmpc.mpc.solvers import AUTO_GRAM_MAX
+    from lbnmpc.plants.chain import pendulum_chain
+
+    p = pendulum_chain(1)
+    d = design(p, 10.0 * np.eye(p.nx), np.eye(p.nu), 100, verify=False)
+    long_ = LBNMPC(d, soft="terminal")
+    assert 2 * 100 * 1 <= AUTO_DENSE_MAX and 100 ** 3 * 2 > AUTO_GRAM_MAX >= 50 ** 3 * 2
+    assert long_.solver.name == auto_solver(long_.built) == "sqp-condensed"
     assert not {"sqp", "sqp-condensed"} & set(EXPERIMENTAL)
 
 
