@@ -1,5 +1,8 @@
 """Shared fixtures: the manipulator and the design most tests run on."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -21,3 +24,12 @@ def arm_design(arm):
     # default tube weights are now scale-aware and give another (stronger) K_tube.
     return design(arm, 3000 * np.eye(4), np.eye(2), 7, tau=30.0, W_region_x=REGION,
                   Q_tube=np.eye(4), R_tube=10 * np.eye(2), verify=False)
+
+
+def load_example(name: str):
+    """The script ``examples/<name>.py`` as a module (the result generators are tested)."""
+    path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

@@ -7,21 +7,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def guide():
-    spec = importlib.util.spec_from_file_location(
-        "update_guide_outputs", ROOT / "examples" / "update_guide_outputs.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    from conftest import load_example
+
+    return load_example("update_guide_outputs")
 
 
 def test_the_page_quotes_the_files(guide):

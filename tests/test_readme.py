@@ -50,13 +50,9 @@ def test_binding_campaign_page_matches_its_results_file():
 
 
 def _generator():
-    import importlib.util
+    from conftest import load_example
 
-    spec = importlib.util.spec_from_file_location(
-        "update_readme_results", ROOT / "examples" / "update_readme_results.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_example("update_readme_results")
 
 
 def test_generated_blocks_match_their_files():
