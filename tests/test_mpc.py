@@ -333,9 +333,23 @@ def test_residual_check_is_nan_and_inf_safe(arm_design):
 
 @pytest.mark.parametrize("soft", ["terminal", "all", False])
 def test_fused_warm_start_equals_the_assembled_one(arm_design, soft):
-    # The candidate's start vector comes out of the guess function itself; it must be the
-    # vector _fill_guess assembles from the same candidate, bit for bit.
+    # The candidate's start vector comes out of the guess function itself (and the other
+    # starts out of the fill function, the same SX): it must be the vector assembled by
+    # hand below from the same candidate, bit for bit, and the fill function's too.
     from lbnmpc.mpc.controller import _fill_guess
+
+    def by_hand(b, x, U, Xn, Xl, par):
+        w = np.zeros(b.n_w)
+        w[b.idx_u], w[b.idx_x0] = U, x
+        if b.idx_xn is not None:
+            w[b.idx_xn] = Xn[1:]
+        if b.idx_xl is not None:
+            w[b.idx_xl] = Xl[1:]
+        if b.need_fn is not None:
+            w[b.idx_s] = 1.01 * np.asarray(b.need_fn.expand()(w, par)).ravel()
+        if b.idx_carry is not None:
+            w[b.idx_carry] = w[b.idx_sigma]
+        return w
 
     est = ConcurrentLearningEstimator(arm_design.plant)
     c = LBNMPC(arm_design, estimator=est, solver="sqp", soft=soft)
@@ -347,7 +361,9 @@ def test_fused_warm_start_equals_the_assembled_one(arm_design, soft):
         xr, ur = c.reference.window(k + 1, c.data.N)
         par = np.concatenate([x, theta, xr.ravel(), ur.ravel()])
         U, Xn, Xl, w0 = c._guess(x, xr, ur, theta, par)
-        assert np.array_equal(w0, _fill_guess(c.built, c._need, x, U, Xn, Xl, par))
+        expected = by_hand(c.built, x, U, Xn, Xl, par)
+        assert np.array_equal(w0, expected)
+        assert np.array_equal(_fill_guess(c._fill, x, U, Xn, Xl, par), expected)
 
 
 def test_fallback_clip_reads_the_problems_input_bounds_each_time(arm_design):

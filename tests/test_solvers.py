@@ -552,3 +552,26 @@ def test_batched_substitution_keeps_chains_sequential():
     assert [len(r) for r in _batched_runs(pair)] == [2]
     chain = [blk((2, 4), (0, 2), 0, 0), blk((4, 6), (2, 4), 4, 2)]
     assert [len(r) for r in _batched_runs(chain)] == [1, 1]
+
+
+def test_sparse_and_dense_row_jacobians_give_the_same_qp(chain_design, monkeypatch):
+    # J_y of the kept rows is dense while rows × states <= DENSE_JY_MAX, sparse above:
+    # both paths must write the same QP rows (each forced here).
+    import lbnmpc.mpc.solvers as S
+
+    monkeypatch.setattr(S, "DENSE_JY_MAX", 10**9)
+    dense = LBNMPC(chain_design, soft="all", solver="sqp-condensed").solver.function
+    monkeypatch.setattr(S, "DENSE_JY_MAX", 0)
+    sparse = LBNMPC(chain_design, soft="all", solver="sqp-condensed").solver.function
+    assert dense.Jy_dense is not None and sparse.Jy_dense is None
+    assert dense.rows.size > 1  # soft state rows are kept rows here
+    rng = np.random.default_rng(2)
+    z = 0.3 * rng.standard_normal(dense.nz)
+    p = 0.2 * rng.standard_normal(dense.n_p)
+    lam = np.zeros(dense.nc)
+    for s in (dense, sparse):
+        s.lin.arg[0][:], s.lin.arg[1][:], s.lin.arg[2][:] = z, p, lam
+        s.lin()
+        s._qp_data(lam)
+    np.testing.assert_allclose(sparse.Aq, dense.Aq, rtol=0, atol=1e-12)
+    assert np.max(np.abs(dense.Aq[:dense.rows.size])) > 0.1

@@ -210,18 +210,18 @@ class LBNMPC:
         self.use_recovery = bool(recovery)
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
         self._build_helpers()
-        self._need = (None if self.built.need_fn is None
-                      else Buffered(self.built.need_fn.expand()))
+        self._fill = _fill_function(self.built, self.data.plant.nx, self.data.plant.nu,
+                                    self.data.N)
         # Index maps read on every step, flattened once (fancy indexing with the 2-D
-        # index arrays costs µs a call); the plant's box hull of U for the fallback clip,
-        # taken on first use.
+        # index arrays costs µs a call); the plant's box hull of U for the fallback clip.
         b = self.built
         self._iu = b.idx_u.ravel()
         self._u_shape = b.idx_u.shape
         self._ixn = b.idx_xn.ravel() if b.idx_xn is not None else None
         self._ixl = b.idx_xl.ravel() if b.idx_xl is not None else None
-        self._u_lo: NDArray | None = None
-        self._u_hi: NDArray | None = None
+        Ub = self.data.plant.U
+        self._u_lo = np.asarray(Ub.lb if hasattr(Ub, "lb") else -np.inf, float)
+        self._u_hi = np.asarray(Ub.ub if hasattr(Ub, "ub") else np.inf, float)
         with quiet_c_stdout():  # qpOASES prints its licence banner from C++
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
                                                     jit=jit)
@@ -242,7 +242,7 @@ class LBNMPC:
         """Forget the previous plan, multipliers and step history; reset the estimator."""
         self._lam_g: NDArray[np.float64] | None = None
         self._lam_x: NDArray[np.float64] | None = None
-        if getattr(self, "solver", None) is not None:
+        if getattr(self, "history", None):  # a solver that has solved: forget its state
             with quiet_c_stdout():  # a fresh qpOASES memory prints the banner again
                 reset_solver(self.solver.function)
             self._quiet_solves = QUIET_SOLVES
@@ -325,12 +325,12 @@ class LBNMPC:
             xb = plant.f_nominal(xb, uj)
         cols.append(ur + ca.mtimes(ca.DM(self.data.K), xb - xr))
         # Lemma 1's candidate, both rollouts of it and the solver's start made of them
-        # (what _fill_guess assembles) in one buffered call.
+        # (_start_vector, as the fill function makes it) in one buffered call.
         Uc = ca.horzcat(*cols)
         rn, rl = roll(x, Uc, th)
         par = ca.SX.sym("p", self.built.n_p)
         self._guess_buf = Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
-            Uc, rn, rl, _guess_vector(self.built, x, Uc, rn, rl, par)]).expand())
+            Uc, rn, rl, _start_vector(self.built, x, Uc, rn, rl, par)]).expand())
         self._roll_buf = Buffered(roll)
 
     def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
@@ -359,12 +359,12 @@ class LBNMPC:
         else:
             U = self._clip_to_U(ur)
             Xn, Xl = self._rollouts(x, U, theta)
-        return _fill_guess(self.built, self._need, x, U, Xn, Xl, par), U, Xn, Xl
+        return _fill_guess(self._fill, x, U, Xn, Xl, par), U, Xn, Xl
 
     def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray, par: NDArray
                ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """Lemma 1's feasible candidate, its nominal and learned rollouts and the solver's
-        start made of them (as :func:`_fill_guess` makes it), in one call.
+        start made of them (:func:`_start_vector`), in one call.
 
         ``ũ_j = ũ*_{j+1} + K_tube (x̄_j − x̄*_{j+1})`` for ``j < N − 1`` along the nominal
         rollout from the measured ``x`` (the correction the tightening ``U ⊖ K_tube C_k``
@@ -438,7 +438,8 @@ class LBNMPC:
             opts = {"ipopt": {"max_iter": 500}}
             with quiet_c_stdout():
                 solver = make_solver(built, "ipopt", opts)
-            self._recovery = (built, solver, Buffered(built.need_fn.expand()))
+            self._recovery = (built, solver, _fill_function(built, self.data.plant.nx,
+                                                            self.data.plant.nu, self.data.N))
         return self._recovery
 
     def _solve_recovery(self, x: NDArray, U0: NDArray, Xn0: NDArray, Xl0: NDArray,
@@ -448,8 +449,8 @@ class LBNMPC:
         Returns ``(accepted, status, w, solution, wall time)``; ``accepted`` means IPOPT
         converged and the point passes the residual check.
         """
-        rb, rs, rneed = self._recovery_parts()
-        w0 = _fill_guess(rb, rneed, x, U0, Xn0, Xl0, par)
+        rb, rs, rfill = self._recovery_parts()
+        w0 = _fill_guess(rfill, x, U0, Xn0, Xl0, par)
         t0 = time.perf_counter()
         quiet = (quiet_c_stdout() if not self._recovery_solved_once
                  else contextlib.nullcontext())
@@ -659,16 +660,12 @@ class LBNMPC:
         Box bounds only: for a polytopic U (no ``lb``/``ub``) the plan is clipped to the
         problem's bounds on the inputs, not projected onto U.
         """
-        # The problem's bounds are read every call (edited in place, they must reach the
-        # fallback as they reach the solver); the plant's box hull of U is fixed.
+        # The problem's bounds are read every call: edited in place, they must reach the
+        # fallback as they reach the solver.
         b = self.built
         iu = self._iu
         U = np.minimum(np.maximum(U, b.lbx[iu].reshape(self._u_shape)),
                        b.ubx[iu].reshape(self._u_shape))
-        if self._u_lo is None:
-            Ub = self.data.plant.U
-            lb, ub = (Ub.lb, Ub.ub) if hasattr(Ub, "lb") else (-np.inf, np.inf)
-            self._u_lo, self._u_hi = np.asarray(lb, float), np.asarray(ub, float)
         return np.minimum(np.maximum(U, self._u_lo), self._u_hi)
 
 
@@ -679,8 +676,14 @@ def _expanded_function(name: str, inputs: list, outputs: list) -> Any:
     return ca.Function(name, inputs, outputs).expand()
 
 
-def _guess_vector(b: BuiltNLP, x: Any, U: Any, Xn: Any, Xl: Any, par: Any) -> Any:
-    """:func:`_fill_guess` in SX: ``U`` (nu × N) and the rollouts (nx × (N + 1)) as columns."""
+def _start_vector(b: BuiltNLP, x: Any, U: Any, Xn: Any, Xl: Any, par: Any) -> Any:
+    """The decision vector of ``b`` for the inputs ``U`` and their rollouts (SX).
+
+    ``U`` is nu × N, the rollouts ``Xn``, ``Xl`` nx × (N + 1) (columns are stages). The
+    slacks start at 1.01 times what the point needs — interior-point methods otherwise see
+    a huge initial infeasibility and may declare the (always feasible) soft problem
+    infeasible — and the last stage's slack carries equal the slacks they carry.
+    """
     import casadi as ca
 
     w = ca.SX.zeros(b.n_w)
@@ -710,29 +713,21 @@ def _guess_vector(b: BuiltNLP, x: Any, U: Any, Xn: Any, Xl: Any, par: Any) -> An
     return w
 
 
-def _fill_guess(b: BuiltNLP, need: Buffered | None, x: NDArray, U: NDArray, Xn: NDArray,
-                Xl: NDArray, par: NDArray) -> NDArray:
-    """The decision vector of ``b`` for the inputs ``U`` and their rollouts ``Xn``, ``Xl``.
+def _fill_function(b: BuiltNLP, nx: int, nu: int, N: int) -> Buffered:
+    """:func:`_start_vector` of ``b`` as a buffered function of ``(x, U, Xn, Xl, p)``."""
+    import casadi as ca
 
-    The slacks start at 1.01 times what the point needs (``need`` evaluates that) and the
-    last stage's slack carries equal the slacks they carry.
-    """
-    w = np.zeros(b.n_w)
-    w[b.idx_u] = U
-    if b.idx_xn is not None:
-        w[b.idx_xn] = Xn[1:]
-    if b.idx_xl is not None:
-        w[b.idx_xl] = Xl[1:]
-    if b.idx_x0 is not None:
-        w[b.idx_x0] = x
-    if need is not None:
-        # Start the slacks feasible: interior-point methods otherwise see a huge
-        # initial infeasibility and may declare the (always feasible) soft problem
-        # infeasible.
-        need.arg[0][:] = w
-        need.arg[1][:] = par
-        need()
-        w[b.idx_s] = 1.01 * need.res[0]
-    if b.idx_carry is not None:
-        w[b.idx_carry] = w[b.idx_sigma]
-    return w
+    x, par = ca.SX.sym("x", nx), ca.SX.sym("p", b.n_p)
+    U, Xn, Xl = ca.SX.sym("U", nu, N), ca.SX.sym("Xn", nx, N + 1), ca.SX.sym("Xl", nx, N + 1)
+    return Buffered(ca.Function("fill", [x, U, Xn, Xl, par],
+                                [_start_vector(b, x, U, Xn, Xl, par)]).expand())
+
+
+def _fill_guess(fill: Buffered, x: NDArray, U: NDArray, Xn: NDArray, Xl: NDArray,
+                par: NDArray) -> NDArray:
+    """The start vector (:func:`_start_vector`) for ``U`` (N, nu) and the rollouts
+    (N + 1, nx), by ``fill`` (:func:`_fill_function`): their rows are its columns."""
+    a = fill.arg
+    a[0][:], a[1][:], a[2][:], a[3][:], a[4][:] = x, U.ravel(), Xn.ravel(), Xl.ravel(), par
+    fill()
+    return fill.res[0].copy()

@@ -703,8 +703,9 @@ class _CondensedGNSQP:
         fg = ca.Function("nc_fg", [nlp["x"], nlp["p"]], [nlp["f"], nlp["g"]]).expand()
         # The constraint Jacobian at w(z), evaluated only when a QP follows (not on the
         # convergence test that ends a solve)
+        # (symbolic condensing reads only its sparsity: not compiled then)
         self.jac = Buffered(_sx(ca.Function("nc_jac", [nlp["x"], nlp["p"]], [
-            ca.jacobian(nlp["g"], nlp["x"])]), fopts))
+            ca.jacobian(nlp["g"], nlp["x"])]), fopts if condensing == "numeric" else {}))
         z = ca.SX.sym("z", nz)
         p = ca.SX.sym("p", built.n_p)
         w = built.w_of_z(z, p)
@@ -839,16 +840,17 @@ class _CondensedGNSQP:
         # J_y (sparse, rows × y) with its data gathered from the Jacobian's nonzeros
         ey = ent[~on_z]
         self.jy_src = ey
-        self.Jy = sp.csr_matrix((np.zeros(ey.size), (rmap[jrow[ey]], pos[jcol[ey]])),
-                                shape=(nr, ny))
-        # csr_matrix sorts its entries: recover the order of ``ey`` in its data
-        probe = sp.csr_matrix((np.arange(1, ey.size + 1, dtype=float),
-                               (rmap[jrow[ey]], pos[jcol[ey]])), shape=(nr, ny))
-        self.jy_perm = ey[probe.data.astype(int) - 1]
         # Few kept rows (the terminal constraint, a few coupled rows): a dense J_y and one
         # gemm beat scipy's sparse product, whose call overhead was ~30 µs here.
         self.Jy_dense = (np.zeros((nr, ny)) if nr * ny <= DENSE_JY_MAX else None)
         self.jy_flat = rmap[jrow[ey]] * ny + pos[jcol[ey]]
+        if self.Jy_dense is None:
+            self.Jy = sp.csr_matrix((np.zeros(ey.size), (rmap[jrow[ey]], pos[jcol[ey]])),
+                                    shape=(nr, ny))
+            # csr_matrix sorts its entries: recover the order of ``ey`` in its data
+            probe = sp.csr_matrix((np.arange(1, ey.size + 1, dtype=float),
+                                   (rmap[jrow[ey]], pos[jcol[ey]])), shape=(nr, ny))
+            self.jy_perm = ey[probe.data.astype(int) - 1]
         ez = ent[on_z]
         self.jz = (rmap[jrow[ez]], zpos[jcol[ez]], ez)
         # ---- the Gauss–Newton Hessian: constant cost part plus λ_T times the terminal's
