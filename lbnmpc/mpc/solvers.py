@@ -1012,8 +1012,8 @@ class _CondensedGNSQP:
             self._condense()
             self._hessian(lam_a)
         else:
-            self.qpd.arg[2][0] = max(float(lam_a[self.i_row_term]), 0.0) \
-                if self.i_row_term >= 0 else 0.0
+            lt = float(lam_a[self.i_row_term]) if self.i_row_term >= 0 else 0.0
+            self.qpd.arg[2][0] = lt if lt > 0 else 0.0  # as _hessian: negative or NaN → 0
             self.qpd()
         # ∇f = ∇L − A_cᵀ λ_c (Aq.T is the C-ordered nz × nc buffer: one gemv)
         np.subtract(self.lin.res[3], self.Aq.T @ lam_a, out=self.grad)
