@@ -19,17 +19,16 @@
    invariance of Ω under κ_f, W and ``W ⊕ remainder`` against fresh samples, the robust terminal
    conditions Lemma 1 needs (:mod:`lbnmpc.terminal.robust`).
 
-The file format (``.lbn``) is gzip-compressed JSON: ``{"format": "lbnmpc-design",
-"format_version": 3, "package_version": ..., "spec": ..., ...}``. Floats are written
-with Python's shortest round-trip repr and CasADi functions with
-``Function.serialize``, so ``load(save(d))`` reproduces every number bit for bit.
+The file format (``.lbn``, :mod:`lbnmpc.design_file`) is gzip-compressed JSON that is
+data only: floats in Python's shortest round-trip repr, the plant's functions as
+expression graphs, so ``load(save(d))`` reproduces every number bit for bit and loading
+never runs code from the file; ``Design.load(..., check=True)`` (the default) recomputes
+every derived quantity (:mod:`lbnmpc.integrity`).
 """
 
 from __future__ import annotations
 
 import errno
-import gzip
-import json
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -42,6 +41,11 @@ from numpy.typing import ArrayLike, NDArray
 from ._atomic import write_bytes
 from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
+from .design_file import FORMAT, FORMAT_VERSION, MAX_HORIZON, encode, parse_document, read_document
+
+# Re-exported: their home was this module before lbnmpc.design_file.
+from .design_file import READABLE_VERSIONS as READABLE_VERSIONS
+from .design_file import DesignFileError as DesignFileError
 from .feasibility import FeasibilityReport, feasibility_report
 from .plant import Plant
 from .scaling import default_tube_weights
@@ -66,19 +70,6 @@ from .tubes import (
     tighten,
 )
 from .tubes.tightening import KNOBS, row_text
-
-FORMAT = "lbnmpc-design"
-#: The longest horizon :func:`design` accepts: the tube, the tightened sets and the
-#: NLP grow with N (N = 1000 takes seconds to design; N = 100000 would run for hours).
-MAX_HORIZON = 1000
-FORMAT_VERSION = 3
-#: Older versions still read (version 1 had no remainder: gaps from W alone; versions 1
-#: and 2 stored the tube gain of the tightening as "K", version 3 as "K_tube").
-READABLE_VERSIONS = (1, 2, 3)
-
-
-class DesignFileError(ValueError):
-    """A design file that cannot be read: not gzip, truncated, not JSON, wrong format."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -278,39 +269,27 @@ class Design:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Design:
-        """Inverse of :meth:`to_dict`; checks the format tag and version."""
-        if data.get("format") != FORMAT:
-            raise ValueError(f"not an lbnmpc design file (format tag {data.get('format')!r})")
-        if int(data.get("format_version", -1)) not in READABLE_VERSIONS:
-            raise ValueError(f"design file format version {data.get('format_version')} is "
-                             f"not supported (this lbnmpc reads versions "
-                             f"{list(READABLE_VERSIONS)})")
-        missing = [k for k in ("plant", "Q", "R", "N", "terminal", "K_tube", "W", "tube",
-                               "tightening") if k not in data]
-        if missing:
-            raise ValueError(f"design file is missing the entries {missing}")
-        plant = Plant.from_dict(data["plant"])
-        t = data["tightening"]
-        tightening = Tightening(
-            X=tuple(set_from_dict(d) for d in t["X"]),
-            U=tuple(set_from_dict(d) for d in t["U"]),
-            offsets_x=np.asarray(t["offsets_x"], float),
-            offsets_u=np.asarray(t["offsets_u"], float),
-            margins=np.asarray(t["margins"], float),
-            # Files of format versions 1 and 2 call the tube gain "K".
-            K_tube=np.asarray(t["K_tube"] if "K_tube" in t else t["K"], float))
-        return cls(
-            plant=plant, Q=np.asarray(data["Q"], float), R=np.asarray(data["R"], float),
-            N=int(data["N"]), terminal=TerminalSet.from_dict(data["terminal"]),
-            K_tube=np.asarray(data["K_tube"], float),
-            W=set_from_dict(data["W"]),
-            tube=tuple(set_from_dict(d) for d in data["tube"]), tightening=tightening,
-            diagnostics=data.get("diagnostics", {}), spec=data.get("spec", {}),
-            package_version=data.get("package_version", ""),
-            remainder=(None if data.get("remainder") is None
-                       else set_from_dict(data["remainder"])),
-            gaps=tuple(set_from_dict(d) for d in data.get("gaps", [])))
+    def from_dict(cls, data: dict[str, Any], *, trusted: bool = False) -> Design:
+        """Inverse of :meth:`to_dict`: every field checked
+        (:func:`lbnmpc.design_file.parse_document`), nothing executed.
+
+        Parameters
+        ----------
+        data : dict
+            The document.
+        trusted : bool
+            Accept the CasADi serialized blobs of format 1–3 files (they can run code).
+
+        Returns
+        -------
+        Design
+
+        Raises
+        ------
+        ValueError
+            Naming the field that is missing, of the wrong type, shape or range.
+        """
+        return cls(**parse_document(data, trusted=trusted))
 
     def save(self, path: str | Path) -> Path:
         """Write the design to ``path`` (gzip JSON, conventionally ``.lbn``), atomically.
@@ -333,24 +312,45 @@ class Design:
             When ``path`` is an existing folder.
         OSError
             When the folder cannot be created or written.
+        ValueError
+            When the plant's functions are not made of elementary operations (they could
+            not be stored as data).
+
+        Examples
+        --------
+        >>> import numpy as np, tempfile, pathlib
+        >>> from lbnmpc.plants import pendulum
+        >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False)
+        >>> path = d.save(pathlib.Path(tempfile.mkdtemp()) / "pendulum.lbn")
+        >>> Design.load(path).alpha == d.alpha
+        True
         """
         path = Path(path)
         if path.is_dir():
             raise IsADirectoryError(errno.EISDIR, "is a folder; give a file name such as "
                                     "design.lbn", str(path))
+        data = encode(self.to_dict())
         path.parent.mkdir(parents=True, exist_ok=True)
-        # mtime=0: the bytes depend on the design only.
-        data = gzip.compress(json.dumps(self.to_dict()).encode("utf-8"), mtime=0)
         return write_bytes(path, data)
 
     @classmethod
-    def load(cls, path: str | Path) -> Design:
-        """Read a design written by :meth:`save`.
+    def load(cls, path: str | Path, *, trusted: bool = False, check: bool = True) -> Design:
+        """Read a design written by :meth:`save`; nothing in the file is executed.
 
         Parameters
         ----------
         path : str or Path
             A ``.lbn`` file.
+        trusted : bool
+            Also read files of format 1–3, whose plant is stored as CasADi serialized
+            functions: deserializing those can run code (a ``jit``/``compiler`` option
+            hands a command to the shell; ``external`` loads a library). Only for a file
+            whose author you trust; a :class:`~lbnmpc.plant.model.TrustedCodeWarning`
+            says it happened. Save the design again to get a data-only file.
+        check : bool
+            Recompute every derived quantity from the primary data
+            (:func:`lbnmpc.integrity.recompute`: linearization, gaps, tube, tightening,
+            condition (i)) and refuse a file where one differs beyond rounding.
 
         Returns
         -------
@@ -361,36 +361,27 @@ class Design:
         FileNotFoundError
             When ``path`` does not exist.
         DesignFileError
-            When it is a folder, not gzip, truncated, not JSON, or not a design of a
-            readable format version (the message names the file and what is wrong).
+            When it is a folder, not gzip, truncated, not JSON, not a design of a
+            readable format version, has a field of the wrong type or shape, holds
+            code where data belongs (without ``trusted``), or (``check``) does not
+            recompute. The message names the file and the field.
         """
+        from .integrity import recompute
+
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(errno.ENOENT, "design file does not exist", str(path))
-        if path.is_dir():
-            raise DesignFileError(f"{path} is a folder, not a design file (.lbn)")
+        data = read_document(path)
         try:
-            with gzip.open(path, "rt", encoding="utf-8") as fh:
-                data = json.load(fh)
-        except PermissionError:
-            raise
-        except (OSError, EOFError, ValueError) as exc:
-            # OSError: not gzip (BadGzipFile) or a bit flip (CRC); EOFError: truncated;
-            # ValueError: JSONDecodeError, UnicodeDecodeError.
-            what = ("truncated (the compressed stream ends early)"
-                    if isinstance(exc, EOFError) else str(exc))
-            raise DesignFileError(f"{path} is not a readable lbnmpc design file: "
-                                  f"{what}") from exc
-        if not isinstance(data, dict):
-            raise DesignFileError(f"{path} is not an lbnmpc design file (a JSON "
-                                  f"{type(data).__name__}, not a design document)")
-        try:
-            return cls.from_dict(data)
-        except ValueError as exc:  # from_dict's own checks name what is wrong
-            raise DesignFileError(f"{path}: {exc}") from exc
-        except (KeyError, TypeError, IndexError) as exc:
-            raise DesignFileError(f"{path} is not a valid lbnmpc design file (damaged or "
-                                  f"edited: {type(exc).__name__}: {exc})") from exc
+            d = cls.from_dict(data, trusted=trusted)
+        except (ValueError, TypeError, KeyError, IndexError, OverflowError,
+                RuntimeError) as exc:  # RuntimeError: CasADi refused a built object
+            raise DesignFileError(f"{path}: {' '.join(str(exc).split())}") from None
+        if check:
+            report = recompute(d)
+            if not report.holds:
+                raise DesignFileError(
+                    f"{path}: derived data does not match its recomputation from the "
+                    f"primary data (edited or damaged): {report.first_failure()}")
+        return d
 
     def _repr_html_(self) -> str:
         """Jupyter's rich display: key numbers, the labelled checks and a figure of X, the

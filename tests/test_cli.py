@@ -1,6 +1,7 @@
 """The command line on a small spec: design → verify → simulate, and bad specs."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -30,7 +31,8 @@ def test_design_writes_file_and_report(designed):
 
 def test_verify_passes_and_fails(designed, tmp_path, capsys):
     assert main(["verify", str(designed / "d.lbn"), "--samples", "5000"]) == 0
-    assert "checks passed" in capsys.readouterr().out
+    last = capsys.readouterr().out.splitlines()[-1]
+    assert re.match(r"\d+ of \d+ hold", last), last
     # A deliberately too large α must fail the invariance check with exit code 1.
     from lbnmpc.design import Design
 

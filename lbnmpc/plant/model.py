@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import contextvars
 import inspect
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
@@ -24,8 +25,10 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .. import _fields as F
 from .._validate import as_vector, positive
-from ..sets import Box, HPolytope, as_set, set_from_dict, set_to_dict
+from ..sets import Box, HPolytope, as_set, set_from_doc, set_to_dict
+from .graph import function_from_graph, function_to_graph
 
 Time = Literal["discrete", "continuous"]
 
@@ -471,15 +474,23 @@ class Plant:
 
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-compatible description; CasADi functions are serialized exactly.
+        """A JSON-compatible description: numbers, names and the expression graphs of
+        ``f0``, ``z`` and ``rhs`` (:mod:`lbnmpc.plant.graph`), data that loads without
+        running code.
 
         The unit lists are written only when not empty, so a unitless plant's dictionary
-        is the same as before units existed (and a loaded old file writes back unchanged).
+        is the same as before units existed.
+
+        Raises
+        ------
+        ValueError
+            When a function is not made of elementary operations (an MX function that
+            does not expand to SX, a call of an external library).
         """
         data = {
             "nx": self.nx, "nu": self.nu, "ntheta": self.ntheta, "Ts": self.Ts,
-            "f0": self.f0.serialize(), "z": self.z.serialize(),
-            "rhs": None if self.rhs is None else self.rhs.serialize(),
+            "f0": function_to_graph(self.f0), "z": function_to_graph(self.z),
+            "rhs": None if self.rhs is None else function_to_graph(self.rhs),
             "theta_nominal": self.theta_nominal.tolist(),
             "theta_true": None if self.theta_true is None else self.theta_true.tolist(),
             "theta_box": set_to_dict(self.theta_box), "X": set_to_dict(self.X),
@@ -495,29 +506,116 @@ class Plant:
         return data
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Plant:
-        """Inverse of :meth:`to_dict` (dictionaries written without units load unitless)."""
-        de = ca.Function.deserialize
+    def from_dict(cls, data: dict[str, Any], *, trusted: bool = False,
+                  field: str = "plant") -> Plant:
+        """Inverse of :meth:`to_dict`, every field checked before it is used.
+
+        Parameters
+        ----------
+        data : dict
+            The plant's document.
+        trusted : bool
+            Also accept functions stored as CasADi serialized blobs (design files of
+            format 1–3). ``casadi.Function.deserialize`` can run code — a blob may carry
+            ``jit``/``compiler`` options or name an external library — so do this only
+            for a file whose author you trust; a warning says it happened.
+        field : str
+            Where the document sits (for the messages).
+
+        Returns
+        -------
+        Plant
+
+        Raises
+        ------
+        ValueError
+            (:class:`~lbnmpc._fields.FieldError` or
+            :class:`~lbnmpc.plant.graph.GraphError`) naming the field that is missing,
+            of the wrong type or shape, or a serialized blob without ``trusted``.
+
+        Examples
+        --------
+        >>> from lbnmpc.plants import pendulum
+        >>> p = pendulum()
+        >>> Plant.from_dict(p.to_dict()).step([0.1, 0.0], [0.0]).tolist() == \
+        ...     p.step([0.1, 0.0], [0.0]).tolist()
+        True
+        """
+        d = F.mapping(data, field)
+        need = ("nx", "nu", "ntheta", "Ts", "f0", "z", "rhs", "theta_nominal", "theta_true",
+                "theta_box", "X", "U", "D", "x_e", "u_e", "discretization", "name",
+                "state_names", "input_names", "theta_names")
+        missing = [k for k in need if k not in d]
+        if missing:
+            raise F.FieldError(f"{field}: missing the entries {missing}")
+        nx = F.integer(d["nx"], f"{field}.nx", 1, 100_000)
+        nu = F.integer(d["nu"], f"{field}.nu", 1, 100_000)
+        p = F.integer(d["ntheta"], f"{field}.ntheta", 0, 100_000)
+
+        def fn(key: str) -> ca.Function | None:
+            v = d[key]
+            if v is None and key == "rhs":
+                return None
+            if isinstance(v, str):
+                return _deserialize_trusted(v, f"{field}.{key}", trusted)
+            return function_from_graph(v, f"{field}.{key}")
+
+        def vec(key: str, n: int, optional: bool = False):
+            if optional and d[key] is None:
+                return None
+            return F.array(d[key], f"{field}.{key}", (n,))
+
+        def sset(key: str, n: int):
+            return None if d[key] is None else set_from_doc(d[key], f"{field}.{key}", n)
+
         return cls(
-            nx=int(data["nx"]), nu=int(data["nu"]), ntheta=int(data["ntheta"]), Ts=data["Ts"],
-            f0=de(data["f0"]), z=de(data["z"]),
-            rhs=None if data["rhs"] is None else de(data["rhs"]),
-            theta_nominal=np.array(data["theta_nominal"], float),
-            theta_true=None if data["theta_true"] is None else np.array(data["theta_true"]),
-            theta_box=set_from_dict(data["theta_box"]), X=set_from_dict(data["X"]),
-            U=set_from_dict(data["U"]),
-            D=set_from_dict(data["D"]), x_e=np.array(data["x_e"]), u_e=np.array(data["u_e"]),
-            discretization=data["discretization"], name=data["name"],
-            state_names=tuple(data["state_names"]), input_names=tuple(data["input_names"]),
-            theta_names=tuple(data["theta_names"]),
-            state_units=tuple(data.get("state_units", ())),
-            input_units=tuple(data.get("input_units", ())),
-            theta_units=tuple(data.get("theta_units", ())),
+            nx=nx, nu=nu, ntheta=p,
+            Ts=None if d["Ts"] is None else F.number(d["Ts"], f"{field}.Ts", positive=True),
+            f0=fn("f0"), z=fn("z"), rhs=fn("rhs"),
+            theta_nominal=vec("theta_nominal", p), theta_true=vec("theta_true", p, True),
+            theta_box=sset("theta_box", p), X=sset("X", nx), U=sset("U", nu),
+            D=sset("D", nx), x_e=vec("x_e", nx), u_e=vec("u_e", nu),
+            discretization=F.string(d["discretization"], f"{field}.discretization",
+                                    ("euler", "exact")),
+            name=F.string(d["name"], f"{field}.name"),
+            state_names=F.strings(d["state_names"], f"{field}.state_names", nx),
+            input_names=F.strings(d["input_names"], f"{field}.input_names", nu),
+            theta_names=F.strings(d["theta_names"], f"{field}.theta_names", p),
+            state_units=F.strings(d.get("state_units", []), f"{field}.state_units"),
+            input_units=F.strings(d.get("input_units", []), f"{field}.input_units"),
+            theta_units=F.strings(d.get("theta_units", []), f"{field}.theta_units"),
         )
 
     def __repr__(self) -> str:
         return (f"Plant({self.name!r}, nx={self.nx}, nu={self.nu}, ntheta={self.ntheta}, "
                 f"Ts={self.Ts}, discretization={self.discretization!r})")
+
+
+class UntrustedCodeError(ValueError):
+    """A design file holds a CasADi serialized function (formats 1–3), which can run
+    code when loaded; refused unless the caller says the file is trusted."""
+
+
+def _deserialize_trusted(blob: str, field: str, trusted: bool) -> ca.Function:
+    """``casadi.Function.deserialize`` of an old file's blob, only when ``trusted``."""
+    if not trusted:
+        raise UntrustedCodeError(
+            f"{field}: a CasADi serialized function (design files of format 1-3 store "
+            "the plant so), which can run code when it is loaded (jit/compiler options, "
+            "external libraries); refused. Load it only if you trust the file's author: "
+            "Design.load(path, trusted=True) or the command line's --trust, then save it "
+            "again to get a file that is data only")
+    warnings.warn(f"{field}: deserializing a CasADi function blob (trusted=True): this "
+                  "can run code embedded in the file", TrustedCodeWarning, stacklevel=4)
+    try:
+        return ca.Function.deserialize(blob)
+    except RuntimeError as exc:
+        raise F.FieldError(f"{field}: not a valid CasADi serialized function "
+                           f"({str(exc).strip().splitlines()[-1][:120]})") from None
+
+
+class TrustedCodeWarning(UserWarning):
+    """A design file's CasADi blob was deserialized because the caller trusted it."""
 
 
 def _build(cls: type[Plant], trim: dict[str, Any] | None, **kwargs: Any) -> Plant:

@@ -29,7 +29,7 @@ from .operations import (
     scale,
     translate,
 )
-from .serialize import set_from_dict, set_to_dict
+from .serialize import set_from_dict, set_from_doc, set_to_dict
 from .zonotope import Zonotope
 
 __all__ = [
@@ -46,6 +46,7 @@ __all__ = [
     "pontryagin_difference",
     "scale",
     "set_from_dict",
+    "set_from_doc",
     "set_to_dict",
     "translate",
 ]

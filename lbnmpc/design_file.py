@@ -1,0 +1,216 @@
+"""The design file (``.lbn``): gzip-compressed JSON that is data only.
+
+``{"format": "lbnmpc-design", "format_version": 4, "package_version": ..., "spec": ...,
+"plant": ..., "Q": ..., ...}``. Floats are written with Python's shortest round-trip repr
+and the plant's functions as expression graphs (:mod:`lbnmpc.plant.graph`), so
+``load(save(d))`` reproduces every number bit for bit — and reading a file never
+compiles, imports or executes anything from it.
+
+Trust model: a design file is data. Every field is checked (type, shape, finiteness,
+range) before it is used, with a one-line error naming it; the plant's functions are
+rebuilt by an interpreter over CasADi's elementary operations, so a jit option, a
+compiler command, an external library or an unknown operation cannot be expressed.
+Files of formats 1–3 hold CasADi serialized blobs, which *can* run code when loaded
+(``casadi.Function.deserialize`` honours ``jit``/``compiler`` options and
+``external``); they load only with ``trusted=True`` and a warning. What is derived from
+the primary data (the gaps, the tube, the tightening, the linearization) is recomputed
+by :func:`lbnmpc.integrity.recompute` when loading with ``check=True``.
+"""
+
+from __future__ import annotations
+
+import errno
+import gzip
+import json
+import zlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import _fields as F
+from .plant import Plant
+from .sets import set_from_doc
+from .terminal import TerminalSet
+from .terminal.level import LevelResult
+from .tubes import Tightening
+
+FORMAT = "lbnmpc-design"
+FORMAT_VERSION = 4
+#: Versions still read. 1 had no remainder (gaps from W alone); 1 and 2 stored the tube
+#: gain of the tightening as "K", 3 as "K_tube"; 1–3 stored the plant's functions as
+#: CasADi serialized blobs (read only with ``trusted=True``); 4 as expression graphs.
+READABLE_VERSIONS = (1, 2, 3, 4)
+#: Versions whose plant is stored as CasADi blobs (loading them can run code).
+BLOB_VERSIONS = (1, 2, 3)
+#: The longest horizon :func:`lbnmpc.design.design` accepts and a file may hold.
+MAX_HORIZON = 1000
+#: The largest decompressed document read (a gzip bomb is refused, not inflated).
+MAX_DOCUMENT_BYTES = 512 * 2**20
+
+
+class DesignFileError(ValueError):
+    """A design file that cannot be read: not gzip, truncated, not JSON, wrong format,
+    a field of the wrong type or shape, code where data belongs, or (``check=True``)
+    derived data that does not recompute."""
+
+
+def encode(doc: dict[str, Any]) -> bytes:
+    """The bytes of a design document (gzip JSON; ``mtime=0``: they depend on the design
+    only)."""
+    return gzip.compress(json.dumps(doc).encode("utf-8"), mtime=0)
+
+
+def read_document(path: str | Path) -> dict[str, Any]:
+    """The JSON document of a design file, decompressed (at most
+    :data:`MAX_DOCUMENT_BYTES`) and parsed.
+
+    Raises
+    ------
+    FileNotFoundError
+        When ``path`` does not exist.
+    DesignFileError
+        When it is a folder, not gzip, truncated, too large, not JSON or not an object.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(errno.ENOENT, "design file does not exist", str(path))
+    if path.is_dir():
+        raise DesignFileError(f"{path} is a folder, not a design file (.lbn)")
+    try:
+        with gzip.open(path, "rb") as fh:
+            raw = fh.read(MAX_DOCUMENT_BYTES + 1)
+        if len(raw) > MAX_DOCUMENT_BYTES:
+            raise DesignFileError(f"{path}: decompresses to more than "
+                                  f"{MAX_DOCUMENT_BYTES >> 20} MiB; not a design file")
+        data = json.loads(raw.decode("utf-8"))
+    except PermissionError:
+        raise
+    except (OSError, EOFError, ValueError, zlib.error, RecursionError) as exc:
+        # OSError: not gzip (BadGzipFile) or a bit flip (CRC); EOFError: truncated;
+        # ValueError: JSONDecodeError, UnicodeDecodeError; RecursionError: nesting.
+        if isinstance(exc, DesignFileError):
+            raise
+        what = ("truncated (the compressed stream ends early)"
+                if isinstance(exc, EOFError) else " ".join(str(exc).split())[:200])
+        raise DesignFileError(f"{path} is not a readable lbnmpc design file: "
+                              f"{what or type(exc).__name__}") from None
+    if not isinstance(data, dict):
+        raise DesignFileError(f"{path} is not an lbnmpc design file (a JSON "
+                              f"{type(data).__name__}, not a design document)")
+    return data
+
+
+def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, Any]:
+    """The keyword arguments of :class:`~lbnmpc.design.Design` from its document, every
+    field checked.
+
+    Parameters
+    ----------
+    data : dict
+        The document (:meth:`lbnmpc.design.Design.to_dict`).
+    trusted : bool
+        Accept the CasADi blobs of formats 1–3 (they can run code when loaded).
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    ValueError
+        Naming the field that is missing, of the wrong type, shape or range.
+    """
+    F.mapping(data, "design")
+    if data.get("format") != FORMAT:
+        raise F.FieldError(f"not an lbnmpc design file (format tag {data.get('format')!r})")
+    version = data.get("format_version")
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        raise F.FieldError(f"design file format version {version!r} is not supported "
+                           f"(this lbnmpc reads versions {list(READABLE_VERSIONS)})")
+    missing = [k for k in ("plant", "Q", "R", "N", "terminal", "K_tube", "W", "tube",
+                           "tightening") if k not in data]
+    if missing:
+        raise F.FieldError(f"design file is missing the entries {missing}")
+    plant = Plant.from_dict(data["plant"], trusted=trusted)
+    nx, nu = plant.nx, plant.nu
+    N = F.integer(data["N"], "N", 1, MAX_HORIZON)
+    tube = _list(data["tube"], "tube", N + 1)
+    gaps = data.get("gaps", [])
+    gaps = _list(gaps, "gaps", N if gaps else 0)
+    t = F.mapping(data["tightening"], "tightening")
+    need = {"X", "U", "offsets_x", "offsets_u", "margins"}
+    if not need <= set(t) or not ({"K_tube", "K"} & set(t)):
+        raise F.FieldError(f"tightening: missing the entries "
+                           f"{sorted(need - set(t)) or ['K_tube']}")
+    X = tuple(set_from_doc(d, f"tightening.X[{k}]", nx, ("hpolytope",))
+              for k, d in enumerate(_list(t["X"], "tightening.X", N + 1)))
+    U = tuple(set_from_doc(d, f"tightening.U[{k}]", nu, ("hpolytope",))
+              for k, d in enumerate(_list(t["U"], "tightening.U", N + 1)))
+    mx, mu = X[0].H.shape[0], U[0].H.shape[0]
+    for sets, name, m in ((X, "X", mx), (U, "U", mu)):
+        bad = [k for k, S in enumerate(sets) if S.H.shape[0] != m]
+        if bad:
+            raise F.FieldError(f"tightening.{name}[{bad[0]}]: {sets[bad[0]].H.shape[0]} "
+                               f"rows, stage 0 has {m} (every stage tightens the same rows)")
+    tightening = Tightening(
+        X=X, U=U,
+        offsets_x=F.array(t["offsets_x"], "tightening.offsets_x", (N + 1, mx)),
+        offsets_u=F.array(t["offsets_u"], "tightening.offsets_u", (N + 1, mu)),
+        margins=F.array(t["margins"], "tightening.margins", (N + 1, 2), finite=False),
+        # Files of format versions 1 and 2 call the tube gain "K".
+        K_tube=F.array(t["K_tube"] if "K_tube" in t else t["K"], "tightening.K_tube",
+                       (nu, nx)))
+    remainder = data.get("remainder")
+    return dict(
+        plant=plant, Q=F.array(data["Q"], "Q", (nx, nx)), R=F.array(data["R"], "R", (nu, nu)),
+        N=N, terminal=_terminal(data["terminal"], nx, nu),
+        K_tube=F.array(data["K_tube"], "K_tube", (nu, nx)),
+        W=set_from_doc(data["W"], "W", nx, ("box",)),
+        tube=tuple(set_from_doc(d, f"tube[{k}]", nx, ("zonotope",))
+                   for k, d in enumerate(tube)),
+        tightening=tightening,
+        diagnostics=F.mapping(data.get("diagnostics", {}), "diagnostics"),
+        spec=F.mapping(data.get("spec", {}), "spec"),
+        package_version=F.string(data.get("package_version", ""), "package_version"),
+        remainder=(None if remainder is None
+                   else set_from_doc(remainder, "remainder", nx, ("box",))),
+        gaps=tuple(set_from_doc(d, f"gaps[{k}]", nx, ("zonotope",))
+                   for k, d in enumerate(gaps)))
+
+
+def _list(v: Any, field: str, n: int) -> list[Any]:
+    if not isinstance(v, list):
+        raise F.FieldError(f"{field}: expected a list, got a JSON {type(v).__name__}")
+    if len(v) != n:
+        raise F.FieldError(f"{field}: expected {n} entries (from N), got {len(v)}")
+    return v
+
+
+def _terminal(v: Any, nx: int, nu: int) -> TerminalSet:
+    d = F.mapping(v, "terminal")
+    keys = {"A", "B", "K", "P", "alpha", "x_e", "u_e", "Q", "R", "time", "tau", "kappa",
+            "level", "settings"}
+    if set(d) != keys:
+        raise F.FieldError(f"terminal: expected the entries {sorted(keys)}; missing "
+                           f"{sorted(keys - set(d))}, unknown {sorted(set(d) - keys)}")
+    shapes = {"A": (nx, nx), "B": (nx, nu), "K": (nu, nx), "P": (nx, nx), "x_e": (nx,),
+              "u_e": (nu,), "Q": (nx, nx), "R": (nu, nu)}
+    kw: dict[str, Any] = {k: F.array(d[k], f"terminal.{k}", s) for k, s in shapes.items()}
+    kw["alpha"] = F.number(d["alpha"], "terminal.alpha", positive=True)
+    kw["time"] = F.string(d["time"], "terminal.time", ("discrete", "continuous"))
+    kw["tau"] = F.number(d["tau"], "terminal.tau")
+    kw["kappa"] = None if d["kappa"] is None else F.number(d["kappa"], "terminal.kappa")
+    kw["settings"] = F.mapping(d["settings"], "terminal.settings")
+    level = d["level"]
+    if level is not None:
+        F.mapping(level, "terminal.level")
+        try:
+            level = LevelResult.from_dict(level)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise F.FieldError(f"terminal.level: not a level report ({type(exc).__name__}: "
+                               f"{' '.join(str(exc).split())[:120]})") from None
+        if np.asarray(level.worst_point).shape not in ((nx,), (0,)):
+            raise F.FieldError("terminal.level.worst_point: wrong dimension")
+    kw["level"] = level
+    return TerminalSet(**kw)

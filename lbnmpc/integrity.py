@@ -1,0 +1,250 @@
+"""Integrity by recomputation: a design's derived data computed again from its primary data.
+
+A design file is data anyone can edit, and a gzip CRC is recomputed by anyone. So
+nothing derived is taken on trust: from the primary data — the plant, ``Q``, ``R``, ``N``,
+``W``, the remainder bound, ``K_tube``, the terminal ``K``, ``P``, ``α`` and the region W
+was bounded over — :func:`recompute` derives again
+
+* the linearization ``A, B`` at ``(x_e, u_e)`` (CasADi AD, :func:`~lbnmpc.terminal.linearize`);
+* the gaps ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ R`` and the tube ``T_{k+1} = T_k ⊕ E_k``
+  (:func:`~lbnmpc.tubes.gap_sets`, :func:`~lbnmpc.tubes.stage_tube`, exact zonotopes);
+* the tightened sets ``X ⊖ T_k``, ``U ⊖ K_tube T_k``, their offsets and margins
+  (:func:`~lbnmpc.tubes.tighten`, exact);
+* condition (i) of the terminal set at the stored α, ``Ω ⊆ X ⊖ T_N`` and
+  ``κ_f(Ω) ⊆ U ⊖ K_tube T_N`` (closed form per facet, exact),
+
+and checks the primary data itself (``Q ⪰ 0``, ``R ≻ 0``, ``P ≻ 0`` symmetric; the
+terminal set's equilibrium and weights those of the design). Every comparison allows
+rounding only: ``|a − b| <= RTOL · max(1, |b|)`` entrywise. Every item is labelled
+``exact``: the recomputation is deterministic, no sampling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .sets import Box, HPolytope
+from .terminal import constraint_level, linearize
+from .tubes import gap_sets, stage_tube, tighten
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .design import Design
+
+#: Relative tolerance of a recomputed number against the stored one: rounding only (the
+#: same computation on another BLAS differs in the last digits, a tampered file by more).
+RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class IntegrityItem:
+    """One recomputed quantity.
+
+    Attributes
+    ----------
+    name : str
+        What was recomputed (``"tube T_k"``).
+    holds : bool
+        Stored and recomputed agree to rounding.
+    label : str
+        How it is established (always ``"exact (recomputed)"`` here).
+    detail : str
+        Where they differ first, or what was compared.
+    """
+
+    name: str
+    holds: bool
+    label: str
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class IntegrityReport:
+    """The result of :func:`recompute`.
+
+    Attributes
+    ----------
+    items : tuple of IntegrityItem
+    """
+
+    items: tuple[IntegrityItem, ...]
+
+    @property
+    def holds(self) -> bool:
+        """Every item holds."""
+        return all(i.holds for i in self.items)
+
+    @property
+    def failed(self) -> tuple[IntegrityItem, ...]:
+        """The items that do not hold."""
+        return tuple(i for i in self.items if not i.holds)
+
+    def first_failure(self) -> str:
+        """One line: the first failed item and where it differs ("" when all hold)."""
+        bad = self.failed
+        if not bad:
+            return ""
+        more = f" (and {len(bad) - 1} more: {', '.join(i.name for i in bad[1:])})" \
+            if len(bad) > 1 else ""
+        return f"{bad[0].name}: {bad[0].detail}{more}"
+
+
+class _Mismatch(Exception):
+    """Stored and recomputed differ (internal to :func:`recompute`)."""
+
+
+def _same(stored: Any, new: Any, what: str) -> None:
+    a, b = np.asarray(stored, float), np.asarray(new, float)
+    if a.shape != b.shape:
+        raise _Mismatch(f"{what}: shape {a.shape} stored, {b.shape} recomputed")
+    both_inf = np.isinf(a) & np.isinf(b) & (np.sign(a) == np.sign(b))
+    diff = np.where(both_inf, 0.0, np.abs(a - b))
+    tol = RTOL * np.maximum(1.0, np.where(np.isfinite(b), np.abs(b), 0.0))
+    bad = ~(diff <= tol)
+    if np.any(bad):
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise _Mismatch(f"{what}{list(idx) if idx else ''}: stored {a[idx]!r}, "
+                        f"recomputed {b[idx]!r}")
+
+
+def _item(name: str, fn) -> IntegrityItem:
+    try:
+        detail = fn() or ""
+        return IntegrityItem(name, True, "exact (recomputed)", detail)
+    except _Mismatch as exc:
+        return IntegrityItem(name, False, "exact (recomputed)", str(exc))
+    except ValueError as exc:  # the recomputation itself refuses the primary data
+        return IntegrityItem(name, False, "exact (recomputed)",
+                             f"cannot be recomputed: {' '.join(str(exc).split())[:200]}")
+
+
+def _intersect(S: Box | HPolytope, region: Box | None) -> Box | HPolytope:
+    """``S ∩ region`` as :func:`lbnmpc.design.design` forms it (boxes stay boxes)."""
+    if region is None:
+        return S
+    if isinstance(S, Box):
+        lb, ub = np.maximum(S.lb, region.lb), np.minimum(S.ub, region.ub)
+        if np.any(lb > ub):
+            raise ValueError("the W region does not intersect the constraint set")
+        return Box(lb, ub)
+    R = region.to_hpolytope()
+    return HPolytope(np.vstack([S.H, R.H]), np.concatenate([S.h, R.h]))
+
+
+def recompute(d: Design) -> IntegrityReport:
+    """Recompute every derived quantity of ``d`` from its primary data and compare.
+
+    Parameters
+    ----------
+    d : Design
+
+    Returns
+    -------
+    IntegrityReport
+        One item per quantity; :attr:`IntegrityReport.holds` is the verdict.
+
+    Examples
+    --------
+    >>> from dataclasses import replace
+    >>> import numpy as np
+    >>> from lbnmpc.plants import pendulum
+    >>> from lbnmpc.design import design
+    >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False)
+    >>> recompute(d).holds
+    True
+    >>> from lbnmpc.sets import Zonotope
+    >>> T = d.tube[-1]
+    >>> bad = replace(d, tube=d.tube[:-1] + (Zonotope(T.c, 0.5 * T.G),))
+    >>> recompute(bad).first_failure().split(":")[0]
+    'tube T_k'
+    """
+    plant, term, N = d.plant, d.terminal, d.N
+    items = [_item("primary data", lambda: _primary(d))]
+
+    def lin() -> str:
+        A, B = linearize(plant)
+        _same(term.A, A, "terminal.A")
+        _same(term.B, B, "terminal.B")
+        return "A, B by AD at (x_e, u_e)"
+
+    items.append(_item("linearization A, B", lin))
+    A_K = term.A + term.B @ d.K_tube
+    gaps = gap_sets(A_K, d.W, d.remainder, N)
+
+    def gap_check() -> str:
+        if not d.gaps:  # format 1 stored no gaps: the tube alone is compared
+            return "not stored (format 1)"
+        for k, (Z, Z2) in enumerate(zip(d.gaps, gaps, strict=True)):
+            _same(Z.c, Z2.c, f"gaps[{k}].c")
+            _same(Z.G, Z2.G, f"gaps[{k}].G")
+        return f"E_0..E_{N - 1} from W, A_K = A + B K_tube and the remainder"
+
+    items.append(_item("gaps E_k", gap_check))
+    tube = stage_tube(gaps)
+
+    def tube_check() -> str:
+        if len(d.tube) != len(tube):
+            raise _Mismatch(f"{len(d.tube)} stages stored, N + 1 = {len(tube)} recomputed")
+        for k, (Z, Z2) in enumerate(zip(d.tube, tube, strict=True)):
+            _same(Z.c, Z2.c, f"tube[{k}].c")
+            _same(Z.G, Z2.G, f"tube[{k}].G")
+        return f"T_0..T_{N} = sums of the gaps"
+
+    items.append(_item("tube T_k", tube_check))
+
+    def tightening_check() -> str:
+        region = d.W_region
+        X = _intersect(plant.X, None if region is None else region[0])
+        U = _intersect(plant.U, None if region is None else region[1])
+        tg = tighten(X, U, d.K_tube, tube, state_names=plant.state_names,
+                     input_names=plant.input_names)
+        st = d.tightening
+        _same(st.K_tube, d.K_tube, "tightening.K_tube")
+        for name, a, b in (("X", st.X, tg.X), ("U", st.U, tg.U)):
+            for k, (S, S2) in enumerate(zip(a, b, strict=True)):
+                _same(S.H, S2.H, f"tightening.{name}[{k}].H")
+                _same(S.h, S2.h, f"tightening.{name}[{k}].h")
+        _same(st.offsets_x, tg.offsets_x, "tightening.offsets_x")
+        _same(st.offsets_u, tg.offsets_u, "tightening.offsets_u")
+        _same(st.margins, tg.margins, "tightening.margins")
+        return "X ⊖ T_k and U ⊖ K_tube T_k of the plant's sets ∩ W's region"
+
+    items.append(_item("tightened sets and offsets", tightening_check))
+
+    def level_check() -> str:
+        try:
+            a_i = constraint_level(term.P, term.K, X=d.X_tight[N], U=d.U_tight[N],
+                                   x_e=plant.x_e, u_e=plant.u_e)[0]
+        except ValueError as exc:  # x_e on or outside a tightened facet
+            raise _Mismatch(f"no terminal set fits the stage-N tightened sets "
+                            f"({' '.join(str(exc).split())[:160]})") from None
+        if not term.alpha <= a_i * (1 + RTOL):
+            raise _Mismatch(f"α = {term.alpha!r} exceeds the largest level inside the "
+                            f"stage-N tightened sets, {a_i!r}")
+        return f"α = {term.alpha:.6g} <= {a_i:.6g}"
+
+    items.append(_item("terminal condition (i) at the stored α", level_check))
+    return IntegrityReport(tuple(items))
+
+
+def _primary(d: Design) -> str:
+    """The primary data's own conditions (what nothing recomputes)."""
+    plant, term = d.plant, d.terminal
+    for name, M, strict in (("Q", d.Q, False), ("R", d.R, True), ("terminal.P", term.P, True)):
+        _same(M, M.T, f"{name} (symmetric)")
+        lam = float(np.linalg.eigvalsh(0.5 * (M + M.T)).min())
+        if lam < 0 or (strict and lam <= 0):
+            raise _Mismatch(f"{name}: smallest eigenvalue {lam:.3g}, must be "
+                            f"{'> 0' if strict else '>= 0'}")
+    _same(term.Q, d.Q, "terminal.Q (the design's Q)")
+    _same(term.R, d.R, "terminal.R (the design's R)")
+    _same(term.x_e, plant.x_e, "terminal.x_e (the plant's x_e)")
+    _same(term.u_e, plant.u_e, "terminal.u_e (the plant's u_e)")
+    if plant.X is None or plant.U is None:
+        raise _Mismatch("the plant has no X or U")
+    if term.time != "discrete":
+        raise _Mismatch(f"terminal.time is {term.time!r}; a design's terminal set is "
+                        "discrete")
+    return "Q ⪰ 0, R ≻ 0, P ≻ 0 symmetric; terminal weights and equilibrium the design's"
