@@ -23,8 +23,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
-
 from ._atomic import OutputPathError, atomic_path, check_output_dir, check_output_file
 from ._atomic import write_text as _write_text
 from .mpc.solvers import SOLVERS as SOLVER_CHOICES
@@ -78,6 +76,13 @@ SIMULATE_EPILOG = (
     "(no feasible plan of the tightened problem, or a state slack used) are counted in "
     "metrics.json "
     "(steps_without_guarantee) and announced by a one-line warning on stderr.")
+
+
+#: Help of ``--trust`` (verify, simulate, campaign).
+TRUST_HELP = ("also read a design file of format 1-3, whose plant is stored as CasADi "
+              "serialized functions: loading those can run code (compiler options, external "
+              "libraries), so only for a file whose author you trust; save it again to get "
+              "a data-only file")
 
 
 class UsageError(ValueError):
@@ -309,79 +314,21 @@ def _cmd_design(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------- verify
 def _cmd_verify(args: argparse.Namespace) -> int:
+    """Recompute the design's derived data and re-test its premises (:mod:`lbnmpc.verify`);
+    one line per check, the last line counts what holds. Exit 1 when an integrity or a
+    premise check fails; the robust terminal conditions are a property of the design,
+    counted and printed, not a failure of the file."""
     from .design import Design
-    from .sets import Box
-    from .terminal import constraint_level, robust_terminal
-    from .tubes import sample_error_dynamics, sample_model_errors
+    from .verify import verify_design
 
-    d = Design.load(args.design)
-    n = args.samples
-    results: list[tuple[str, bool, str]] = []
-
-    def check(name: str, holds: bool, label: str, detail: str = "") -> None:
-        results.append((name, holds, label))
-        extra = f"; {detail}" if detail else ""
-        print(f"{name}: {'pass' if holds else 'FAIL'} — {label}{extra}")
-
-    inv = d.terminal.verify_invariance(d.plant, n_samples=n, seed=args.seed,
-                                       U=d.U_tight[d.N])
-    # Printed with the convention of every margin: >= 0 holds (the report stores
-    # V_f(x+)/α − 1, <= 0 holds).
-    check("terminal invariance (nominal, under κ_f)", inv.passed,
-          f"sampled ({inv.n_samples} points, {inv.n_starts} NLP starts)",
-          f"smallest margin 1 − V_f(x+)/α = {-inv.worst_margin:.3g} (>= 0 holds)")
-    region = d.W_region
-    if region is not None and d.plant.ntheta:
-        w = sample_model_errors(d.plant, region[0], region[1], d.plant.theta_box, d.plant.D,
-                                n, args.seed + 1)
-        check("W covers the model error", bool(np.all(d.W.contains(w, tol=1e-12))),
-              f"sampled ({n} points)")
-    else:
-        print("W covers the model error: skipped (W was given explicitly, or the plant "
-              "has no θ)")
-    if d.gaps and region is not None:
-        Xr = Box(np.maximum(region[0].lb, d.plant.X.interval_hull().lb),
-                 np.minimum(region[0].ub, d.plant.X.interval_hull().ub))
-        H = Box(np.min([Z.interval_hull().lb for Z in d.gaps], axis=0),
-                np.max([Z.interval_hull().ub for Z in d.gaps], axis=0))
-        e = sample_error_dynamics(d.plant, d.A + d.B @ d.K_tube, d.K_tube, Xr, region[1], H,
-                                  n, args.seed + 2)
-        Wt = d.W_total
-        excess = float(max(np.max(np.maximum(e - Wt.ub, Wt.lb - e)), 0.0))
-        what = ("W ⊕ remainder" if d.remainder is not None
-                else "W (remainder switched off)")
-        check(f"error dynamics (model error + remainder) in {what}",
-              excess <= 1e-12 * max(1.0, float(np.abs(Wt.ub).max())),
-              f"sampled ({n} points, gaps at the vertices of their hull)",
-              f"largest excess {excess:.3g} (0 holds)")
-    try:
-        alpha_i = constraint_level(d.P, d.K_terminal, X=d.X_tight[d.N], U=d.U_tight[d.N],
-                                   x_e=d.plant.x_e, u_e=d.plant.u_e)[0]
-        inside = d.alpha <= alpha_i * (1 + 1e-9)
-    except ValueError:  # x_e on or outside a tightened facet: no ellipsoid fits
-        inside = False
-    check("terminal set inside the stage-N tightened sets (Ω ⊆ X ⊖ T_N, "
-          "K_terminal Ω ⊆ U ⊖ K_tube T_N)", inside, "exact (closed form per facet)")
-    if d.gaps and d.terminal.time == "discrete":
-        rob = robust_terminal(d.plant, d.terminal, d.gaps[-1], d.X_tight[d.N - 1],
-                              d.U_tight[d.N - 1], seed=args.seed)
-        # Reported, not a failure of the file: the design records whether it held.
-        print(f"robust terminal conditions of Lemma 1: {'pass' if rob.holds else 'no'} — "
-              f"{rob.label}")
-    empty = [k for k, S in enumerate(d.X_tight) if S.is_empty()]
-    empty += [k for k, S in enumerate(d.U_tight) if S.is_empty()]
-    check("tightened sets non-empty", not empty,
-          "exact (per facet / LP)", "" if not empty else f"empty at stages {empty}")
-    # T_{k+1} = T_k ⊕ E_k contains T_k exactly when 0 ∈ E_k (exact membership test).
-    if d.gaps:
-        nested = all(bool(Z.contains(np.zeros(d.plant.nx), tol=1e-12)) for Z in d.gaps)
-        check("tube nested T_k ⊆ T_(k+1) (0 ∈ E_k)", nested, "exact")
-    failures = [name for name, ok, _ in results if not ok]
-    if failures:
-        print("FAILED: " + ", ".join(failures))
-        return 1
-    print(f"all {len(results)} checks passed (labels say which are exact and which sampled)")
-    return 0
+    # check=False: the recomputation is the first block of checks below, printed item
+    # by item instead of refusing the file at its first difference.
+    d = Design.load(args.design, trusted=args.trust, check=False)
+    report = verify_design(d, samples=args.samples, seed=args.seed)
+    for c in report.checks:
+        print(c.line())
+    print(report.last_line())
+    return 0 if report.file_holds else 1
 
 
 # --------------------------------------------------------------------------- simulate
@@ -419,7 +366,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from .spec import simulate_from_spec
 
     scenario = _scenario(args.scenario)
-    d = Design.load(args.design)
+    d = Design.load(args.design, trusted=args.trust)
     plant = d.plant
     if scenario == "tracking" and plant.nx != 4:
         raise UsageError(f"--scenario tracking is the manipulator's reference; use "
@@ -484,7 +431,7 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     if scenario == "stabilize":  # the library's name (kept: resumable folders compare it)
         scenario = "regulation"
     out = check_output_dir(args.out, "--out")
-    d = Design.load(args.design)
+    d = Design.load(args.design, trusted=args.trust)
     spread = args.x0_spread if len(args.x0_spread) > 1 else args.x0_spread[0]
     try:
         res = campaign_mod.campaign(
@@ -551,6 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "error (bad option or design file). Margins are printed with the "
                            "convention >= 0 holds."))
     v.add_argument("design", help="design file (.lbn)")
+    v.add_argument("--trust", action="store_true", help=TRUST_HELP)
     v.add_argument("--samples", type=_POSITIVE, default=20000,
                    help="samples per sampled check, >= 1")
     v.add_argument("--seed", type=_NONNEG, default=0, help="random seed, >= 0")
@@ -559,6 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="closed loop of a design, with plots and metrics",
                        epilog=_para(SIMULATE_EPILOG))
     s.add_argument("design", help="design file (.lbn)")
+    s.add_argument("--trust", action="store_true", help=TRUST_HELP)
     s.add_argument("--scenario", choices=("tracking", "stabilize", *SCENARIO_ALIASES),
                    default="tracking", metavar="{tracking,stabilize}",
                    help="the paper's moving reference, or stabilization to x_e "
@@ -591,6 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "interrupted: the finished runs are saved in --out and the same "
                            "command resumes."))
     c.add_argument("design", help="design file (.lbn)")
+    c.add_argument("--trust", action="store_true", help=TRUST_HELP)
     c.add_argument("--runs", type=_POSITIVE, default=100, help="number of closed loops")
     c.add_argument("--jobs", type=_jobs, default=1,
                    help="local worker processes (-1: one per CPU)")
