@@ -77,16 +77,23 @@ def array(v: Any, field: str, shape: tuple[int | None, ...], *, finite: bool = T
     A ragged list, a string or a bool inside, a wrong shape or (``finite``) a NaN or an
     infinity is refused.
     """
-    if not _numeric_lists(v, len(shape)):
+    try:
+        # dtype=object keeps the JSON values as they are (a float array would turn "1.5"
+        # and True into numbers); a ragged list stays a list element and is caught below.
+        o = np.array(v, dtype=object)
+    except ValueError:
+        raise FieldError(f"{field}: ragged nested lists (rows of different lengths)") \
+            from None
+    if o.size == 0 and o.ndim < len(shape) and isinstance(v, list):
+        o = o.reshape(tuple(0 if s is None else s for s in shape))
+    kinds = set(map(type, o.ravel().tolist()))
+    if o.ndim != len(shape) or not kinds <= {int, float}:
         raise FieldError(f"{field}: expected {len(shape)}-dimensional nested lists of "
                          f"numbers, got {_what(v)}")
     try:
-        a = np.array(v, dtype=float)
-    except (ValueError, TypeError):
-        raise FieldError(f"{field}: ragged nested lists (rows of different lengths)") \
-            from None
-    if a.size == 0 and a.ndim < len(shape):
-        a = a.reshape(tuple(0 if s is None else s for s in shape))
+        a = o.astype(float)
+    except OverflowError:
+        raise FieldError(f"{field}: a number too large for a float") from None
     if a.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, a.shape,
                                                                            strict=True)):
         want = tuple("*" if s is None else s for s in shape)
@@ -94,9 +101,3 @@ def array(v: Any, field: str, shape: tuple[int | None, ...], *, finite: bool = T
     if finite and not np.all(np.isfinite(a)):
         raise FieldError(f"{field}: contains NaN or infinity")
     return a
-
-
-def _numeric_lists(v: Any, depth: int) -> bool:
-    if depth == 0:
-        return not isinstance(v, bool) and isinstance(v, int | float)
-    return isinstance(v, list) and all(_numeric_lists(e, depth - 1) for e in v)
