@@ -16,8 +16,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
-__all__ = ["OutputPathError", "atomic_path", "check_output_dir", "check_output_file",
-           "write_bytes", "write_text"]
+__all__ = ["OutputPathError", "atomic_dir", "atomic_path", "check_output_dir",
+           "check_output_file", "write_bytes", "write_text"]
 
 
 class OutputPathError(OSError):
@@ -63,6 +63,54 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
             tmp.unlink()
         with suppress(OSError):
             tmpdir.rmdir()
+
+
+@contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary folder for the folder ``path``; on success move its files there.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The destination folder; it may exist (files of the same names are replaced,
+        others are kept) or not (its parent must then exist, or is created).
+
+    Yields
+    ------
+    Path
+        ``<parent>/.lbnmpc-<random>.tmp``, a fresh hidden folder next to ``path`` on the
+        same file system. The caller writes its files there.
+
+    Notes
+    -----
+    When the body raises (or is interrupted: Ctrl-C), the temporary folder is removed
+    and ``path`` is left as it was — no mix of new and old files. On success a missing
+    ``path`` is the temporary folder renamed (one atomic step); an existing one gets
+    each entry moved in with :func:`os.replace` (a sub-folder of the same name is
+    replaced whole), in sorted order.
+    """
+    import shutil
+
+    dest = Path(path)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmpdir = dest.parent / f".lbnmpc-{secrets.token_hex(6)}.tmp"
+    tmpdir.mkdir()
+    try:
+        yield tmpdir
+        if not dest.exists():
+            os.replace(tmpdir, dest)
+            return
+        for entry in sorted(tmpdir.iterdir()):
+            target = dest / entry.name
+            if entry.is_dir() and target.is_dir():
+                old = dest / f".lbnmpc-{secrets.token_hex(6)}.old"
+                os.replace(target, old)
+                os.replace(entry, target)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(entry, target)
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> Path:

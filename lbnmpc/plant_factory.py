@@ -217,7 +217,9 @@ def build_plant(text: str, options: dict[str, Any] | None = None, *,
         raise _spec_error(f"{path}.options: {text}(**options) raised "
                           f"{type(exc).__name__}: {exc}") from exc
     if not isinstance(plant, Plant):
-        raise _spec_error(f"{path}.factory: {text} returned a {type(plant).__name__}, not "
+        kind = type(plant).__name__
+        article = "an" if kind[:1].lower() in "aeiou" else "a"
+        raise _spec_error(f"{path}.factory: {text} returned {article} {kind}, not "
                           f"a lbnmpc.Plant (build one with Plant.from_continuous or "
                           f"Plant.from_discrete and return it)")
     return plant

@@ -122,6 +122,55 @@ def reference_from_function(plant: Plant, fn: Callable[[float], ArrayLike], n_st
     return Reference(xr, ur)
 
 
+#: The built-in plants the paper's reference (:func:`paper_reference`) is made for, by
+#: :attr:`Plant.name <lbnmpc.plant.Plant.name>`: its joint angles (±0.5 rad) and rates
+#: (±0.25 rad/s) mean something only for the two-link manipulator of Section 4. Every
+#: other plant (the cart-pole also has four states) has no reference to track: use
+#: stabilization to ``x_e``, or pass a :class:`Reference` of your own.
+PAPER_REFERENCE_PLANTS = frozenset({"two_link_manipulator"})
+
+
+def _paper_states(t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``x_d(t)`` of Section 4 at the times ``t`` [s], shape ``(len(t), 4)``."""
+    return np.stack([0.5 * np.sin(0.5 * t), 0.5 * np.cos(0.5 * t),
+                     0.25 * np.cos(0.5 * t), -0.25 * np.sin(0.5 * t)], axis=1)
+
+
+def paper_reference_problem(plant: Plant) -> str | None:
+    """Why the paper's reference does not apply to ``plant``, or None when it does.
+
+    The decision is explicit: the plant's name is in :data:`PAPER_REFERENCE_PLANTS`, it
+    has four states and a sampling period, and one period of the reference (4π s)
+    lies in its state set X (a manipulator built with ``position_limit = 0.3`` cannot
+    follow ±0.5 rad).
+
+    Parameters
+    ----------
+    plant : Plant
+
+    Returns
+    -------
+    str or None
+        A sentence naming the plant and the reason.
+    """
+    if plant.name not in PAPER_REFERENCE_PLANTS:
+        return (f"the paper's reference is the two-link manipulator's, and plant "
+                f"{plant.name!r} has none")
+    if plant.nx != 4 or plant.Ts is None:
+        return (f"the paper's reference needs the manipulator's 4 states and a sampling "
+                f"period; plant {plant.name!r} has nx = {plant.nx}, Ts = {plant.Ts}")
+    if plant.X is not None:
+        t = np.arange(0.0, 4 * np.pi, plant.Ts)
+        inside = np.asarray(plant.X.contains(_paper_states(t), tol=1e-12), bool)
+        if not np.all(inside):
+            k = int(np.flatnonzero(~inside)[0])
+            return (f"the paper's reference leaves the state set X of plant "
+                    f"{plant.name!r} (at t = {t[k]:.3g} s: x_r = "
+                    f"{np.round(_paper_states(t[k:k + 1])[0], 3).tolist()}); its positions "
+                    f"reach ±0.5 rad and its rates ±0.25 rad/s")
+    return None
+
+
 def paper_reference(plant: Plant, n_steps: int, horizon: int = 0) -> Reference:
     """The manipulator reference of Section 4 with ``t = k Ts`` in seconds.
 
@@ -133,7 +182,6 @@ def paper_reference(plant: Plant, n_steps: int, horizon: int = 0) -> Reference:
         raise ValueError("paper_reference is the 4-state manipulator reference")
 
     def xd(t: float) -> NDArray[np.float64]:
-        return np.array([0.5 * np.sin(0.5 * t), 0.5 * np.cos(0.5 * t),
-                         0.25 * np.cos(0.5 * t), -0.25 * np.sin(0.5 * t)])
+        return _paper_states(np.array([t], float))[0]
 
     return reference_from_function(plant, xd, n_steps, horizon)

@@ -11,9 +11,17 @@ from typing import Any
 import numpy as np
 
 from . import plotting
-from ._atomic import atomic_path, check_output_dir, write_text
+from ._atomic import atomic_dir, atomic_path, check_output_dir, write_text
+from .plant_factory import SpecError
+from .reference import PAPER_REFERENCE_PLANTS, paper_reference_problem
 from .simulation import SimulationResult
-from .spec import default_spec_path, design_from_spec, load_spec, simulate_from_spec
+from .spec import (
+    default_spec_path,
+    design_from_spec,
+    load_spec,
+    plant_from_spec,
+    simulate_from_spec,
+)
 from .terminal import reference_decrease
 
 #: The transient: the first 2 s of a run (the paper's x0 is far from the reference; the
@@ -83,21 +91,32 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
     OutputPathError
         When ``out`` cannot be a writable folder (checked before any work).
     SpecError
-        When the spec is refused.
+        When the spec is refused, or its plant is not the paper's manipulator (or X does
+        not hold the paper's reference).
 
     Notes
     -----
-    Every file is written atomically (a temporary file in ``out`` moved onto its name),
-    so an interrupted run leaves complete files only.
+    Every file is written to a temporary folder next to ``out`` and moved into ``out``
+    at the end (:func:`lbnmpc._atomic.atomic_dir`), so an interrupted run (Ctrl-C)
+    leaves ``out`` as it was: no figures of one run beside the claims of another.
     """
     if steps is not None and (isinstance(steps, bool)
                               or not isinstance(steps, int | np.integer) or steps < 1):
         raise ValueError(f"steps must be an integer >= 1 (samples per run), got {steps!r}")
     out = check_output_dir(out)
     spec = load_spec(spec_path or default_spec_path())
+    _check_paper_spec(spec)
+    # Everything goes to a temporary folder next to ``out``, moved in at the end: an
+    # interrupted run leaves ``out`` as it was (no figures without their claims).
+    with atomic_dir(out) as tmp:
+        return _experiments(tmp, spec, steps, progress)
+
+
+def _experiments(out: Path, spec: dict[str, Any], steps: int | None,
+                 progress: bool) -> dict[str, Any]:
+    """The body of :func:`reproduce`, writing into the (temporary) folder ``out``."""
     t0 = time.perf_counter()
     design = design_from_spec(spec, progress=progress)
-    out.mkdir(parents=True, exist_ok=True)
     design.save(out / "design.lbn")
     write_text(out / "design.md", design.summary() + "\n")
     _save_figure(plotting.plot_tightened(design, title="Tightened state sets and tube "
@@ -174,6 +193,30 @@ def reproduce(out: str | Path, spec_path: str | Path | None = None, steps: int |
     write_text(out / "claims.md", claims_markdown(claims, metrics))
     say(claims_markdown(claims, metrics))
     return summary
+
+
+def _check_paper_spec(spec: dict[str, Any]) -> None:
+    """Refuse a spec the paper's experiments (:func:`reproduce`) do not
+    apply to: its plant must be a built-in one of
+    :data:`lbnmpc.reference.PAPER_REFERENCE_PLANTS` whose X holds the reference.
+
+    Raises
+    ------
+    SpecError
+        Naming ``plant.name`` (or ``plant.factory``) and the reason.
+    """
+    name = spec["plant"].get("name")
+    want = ", ".join(sorted(PAPER_REFERENCE_PLANTS))
+    if name not in PAPER_REFERENCE_PLANTS:
+        what = (f"plant.name = {name!r}" if name is not None else
+                f"plant.factory = {spec['plant'].get('factory')!r}")
+        raise SpecError(f"{what}: the paper's experiments and claims (Section 4) are about "
+                        f"the two-link manipulator; use a spec with [plant] name = "
+                        f"{want!r} (the default spec, or examples/two_link.toml)")
+    problem = paper_reference_problem(plant_from_spec(spec))
+    if problem is not None:
+        raise SpecError(f"plant: {problem}; the paper's experiments track it (widen "
+                        f"plant.position_limit / plant.velocity_limit)")
 
 
 def _save_figure(fig, path: Path) -> None:
@@ -277,19 +320,16 @@ def _claims(design, R: dict[str, SimulationResult], m: dict[str, dict[str, Any]]
         val7 = (f"position RMSE: noise-free {pr['lbnmpc']:.2e}, σ = 1e-3: "
                 f"{pr['noise1']:.2e}, σ = 3e-3: {pr['noise3']:.2e}")
         hold7 = max(pr["noise1"], pr["noise3"]) <= 2 * pr["lbnmpc"]
-        thn = R["noise3"].theta_hat[-1]
-        reln = np.abs(thn - tt) / np.abs(tt)
-        val7b = (f"θ̂ at the end with σ = 3e-3: {np.round(thn, 3).tolist()} (true "
-                 f"{np.round(tt, 3).tolist()}; relative errors {np.round(reln, 3).tolist()})")
+        val7b, hold7b = _estimates_under_noise(R, tt)
     else:
         val7 = val7b = ""
-        hold7, reln = False, np.zeros(1)
+        hold7 = hold7b = False
     add("Fig. 7", "Position tracking stays good under velocity noise σ = 1e-3, 3e-3",
         "position RMSE with noise at most 2x the noise-free RMSE (a factor 2: 'stays good' "
         "but not 'unchanged')", ss, val7, hold7, has_ss)
     add("(ours)", "The estimates stay near the true values under velocity noise",
-        "relative errors below 10 % at the end with σ = 3e-3", ss, val7b,
-        bool(np.all(reln < 0.1)), has_ss)
+        "relative errors below 10 % at the end at every noise level of Fig. 7 (σ = 1e-3 "
+        "and σ = 3e-3)", ss, val7b, hold7b, has_ss)
     # Fig. 8: stabilization from the paper's x0 with the soft terminal rule.
     st = R["stabilize"]
     ms = m["stabilize"]
@@ -373,6 +413,25 @@ def _claims(design, R: dict[str, SimulationResult], m: dict[str, dict[str, Any]]
         "sample (a heuristic either way: the proof covers a fixed equilibrium)",
         f"k = 0..{T - 1}", val_ref, ref["first_failure"] is None, ok_ref)
     return c
+
+
+#: The noisy runs of Fig. 7 and their σ: the estimates claim is judged at each.
+NOISE_RUNS = (("noise1", "1e-3"), ("noise3", "3e-3"))
+
+
+def _estimates_under_noise(R: dict[str, SimulationResult], theta_true: np.ndarray
+                           ) -> tuple[str, bool]:
+    """``(value, holds)``: every noisy run of :data:`NOISE_RUNS` ends with all relative
+    estimation errors below 10 %."""
+    parts, holds = [], True
+    for key, sigma in NOISE_RUNS:
+        th = R[key].theta_hat[-1]
+        rel = np.abs(th - theta_true) / np.abs(theta_true)
+        holds = holds and bool(np.all(rel < 0.1))
+        parts.append(f"σ = {sigma}: θ̂ = {np.round(th, 3).tolist()}, relative errors "
+                     f"{np.round(rel, 3).tolist()}")
+    return (f"at the end, {'; '.join(parts)} (true {np.round(theta_true, 3).tolist()})",
+            holds)
 
 
 def claims_markdown(claims: list[Claim], metrics: dict[str, dict[str, Any]]) -> str:

@@ -338,6 +338,10 @@ def _parse_design_simulation(data: dict[str, Any], plant: dict[str, Any],
     for key in ("verify_samples", "W_samples"):
         if key in design and design[key] < 1:
             raise SpecError(f"design.{key}: must be >= 1, got {design[key]}")
+    for table, where in ((design, "design"), (sim, "simulation")):
+        if "seed" in table and table["seed"] < 0:
+            raise SpecError(f"{where}.seed: must be an integer >= 0 (a random seed), got "
+                            f"{table['seed']}")
     for key in ("tau", "W_margin"):
         if key in design and not design[key] >= 0:
             raise SpecError(f"design.{key}: must be >= 0, got {design[key]}")
@@ -376,6 +380,10 @@ def load_spec(path: str | Path) -> dict[str, Any]:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{path}: not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:  # tomllib decodes the bytes as UTF-8 first
+        raise SpecError(f"{path}: not a TOML spec: byte {exc.start} is not UTF-8 text "
+                        f"({exc.reason}); give a TOML text file such as "
+                        f"examples/two_link.toml") from exc
     return parse_spec(data, search_dir=path.resolve().parent)
 
 
@@ -443,6 +451,7 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
 
     plant = plant_from_spec(spec)
     d = dict(spec["design"])
+    check_design_resources(d, plant)
     kwargs: dict[str, Any] = {}
     for key, n in (("Q_tube", plant.nx), ("R_tube", plant.nu)):
         if key in d:
@@ -467,6 +476,20 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
         raise
     except ValueError as exc:
         raise SpecError(f"design: {_spec_hint(str(exc), d)}") from exc
+
+
+def check_design_resources(d: dict[str, Any], plant: Plant) -> None:
+    """Refuse a ``[design]`` table whose design would not fit in the available memory
+    (:func:`lbnmpc.resources.check_design_memory`); the :class:`SpecError` names the key
+    (``design.N``, ``design.verify_samples``, ``design.W_samples``) and the estimate."""
+    from .resources import ResourceError, check_design_memory
+
+    samples = {f"design.{k}": int(d.get(k, 20000)) for k in ("verify_samples", "W_samples")}
+    try:
+        check_design_memory(int(d["N"]), plant.nx, plant.nu, plant.ntheta, samples,
+                            "design.N")
+    except ResourceError as exc:
+        raise SpecError(str(exc)) from None
 
 
 def _spec_hint(msg: str, design: dict[str, Any]) -> str:
@@ -503,8 +526,10 @@ def simulate_from_spec(design, scenario: str = "tracking", *, variant: str = "lb
         Its ``spec["simulation"]`` supplies x0 / stabilize_x0, steps, solver, soft,
         penalty, integrator and seed; the arguments here override them.
     scenario : {"tracking", "stabilize"}
-        The paper's moving reference (manipulator only), or stabilization to ``x_e``
-        with the hard terminal constraint.
+        The paper's moving reference (only for the plants of
+        :data:`lbnmpc.reference.PAPER_REFERENCE_PLANTS` whose X holds it, see
+        :func:`lbnmpc.reference.paper_reference_problem`; a ``ValueError`` otherwise),
+        or stabilization to ``x_e`` with the hard terminal constraint.
     variant : {"lbnmpc", "nmpc", "ampc"}
     learning : bool
         Attach a concurrent-learning estimator (never for "nmpc").
@@ -520,16 +545,28 @@ def simulate_from_spec(design, scenario: str = "tracking", *, variant: str = "lb
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    ValueError
+        An unknown scenario, or "tracking" for a plant without the paper's reference;
+        a :class:`~lbnmpc.resources.ResourceError` when building the controller would
+        need more memory than is available (estimated from N, nx, nu).
     """
     from .estimator import ConcurrentLearningEstimator
     from .mpc import LBNMPC
-    from .reference import Reference, paper_reference
+    from .reference import Reference, paper_reference, paper_reference_problem
+    from .resources import check_memory, controller_memory_estimate
     from .simulation import simulate
 
     sim = design.spec.get("simulation", {})
     plant = design.plant
     T = int(steps if steps is not None else sim.get("steps", 1500))
     if scenario == "tracking":
+        problem = paper_reference_problem(plant)
+        if problem is not None:
+            raise ValueError(f"scenario 'tracking' is not available: {problem}; use "
+                             f"scenario 'stabilize'")
         ref = paper_reference(plant, T, design.N)
         x0_s, soft_s = sim.get("x0", [0.5, 0.2, 0.05, 0.1]), sim.get("soft", "terminal")
     elif scenario == "stabilize":
@@ -537,6 +574,9 @@ def simulate_from_spec(design, scenario: str = "tracking", *, variant: str = "lb
         x0_s, soft_s = sim.get("stabilize_x0", list(plant.x_e)), False
     else:
         raise ValueError(f"scenario must be 'tracking' or 'stabilize', got {scenario!r}")
+    check_memory(controller_memory_estimate(design.N, plant.nx, plant.nu),
+                 f"the controller of the design with N = {design.N} at nx = {plant.nx}, "
+                 f"nu = {plant.nu}", "use a design with a smaller N")
     est = ConcurrentLearningEstimator(plant) if (learning and variant != "nmpc") else None
     c = LBNMPC(design, estimator=est, variant=variant,
                solver=solver or sim.get("solver", "auto"), reference=ref,

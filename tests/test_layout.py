@@ -47,9 +47,10 @@ LAYERS: dict[str, int] = {
     "plotting": 7, "campaign": 7,
     "display": 8, "spec": 8,
     "reproduce": 9,
-    "cli": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
+    "cli": 10, "_cli_io": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
+    "resources": 0,
 }
-UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch"})
+UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch", "resources"})
 @dataclass(frozen=True)
 class Edge:
     """One import: ``src`` (a module) imports ``dst`` (a module), naming ``name``."""

@@ -100,6 +100,12 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _labels(stored: Any, default: list[str]) -> list[str]:
+    """Stored names or units as strings; ``default`` when absent or of another length."""
+    values = [] if stored is None else [str(v) for v in np.asarray(stored).ravel()]
+    return values if len(values) == len(default) else default
+
+
 def _strip_timing(rec: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in rec.items() if k != TIMING_KEY}
 
@@ -125,6 +131,10 @@ class CampaignResult:
         The failed runs' records (``"failed": true``, ``error_type``, ``error_message``,
         ``traceback``; no metrics), sorted by index; not in ``records``. A call with the
         same ``out_dir`` retries them.
+    beyond : list of dict
+        Records saved in ``out_dir`` by an earlier, larger call (index >= this call's
+        ``n_runs``): not in the statistics, but kept — :meth:`save` writes them back to
+        ``runs.jsonl``, so no saved run is ever dropped.
     """
 
     records: list[dict[str, Any]]
@@ -133,6 +143,7 @@ class CampaignResult:
     out_dir: Path | None = None
     config: dict[str, Any] = field(default_factory=dict)
     failures: list[dict[str, Any]] = field(default_factory=list)
+    beyond: list[dict[str, Any]] = field(default_factory=list)
 
     def outcomes(self) -> list[dict[str, Any]]:
         """The records without their timing: identical across backends and workers."""
@@ -148,6 +159,10 @@ class CampaignResult:
         if fail_lines:
             fail_lines = ["", f"## Failed runs ({len(failed)}; retried by the next call with "
                               f"the same out_dir)", "", *fail_lines]
+        if s.get("n_beyond"):
+            fail_lines += ["", f"{s['n_beyond']} more runs (index >= {s['n_requested']}) are "
+                               f"saved in {RUNS_FILE} and kept; they are not in these "
+                               f"statistics."]
         if not s.get("n_runs"):
             return "\n".join(["# Campaign", "", "no successful runs", *fail_lines]) + "\n"
         tc = s["total_cost"]
@@ -204,13 +219,14 @@ class CampaignResult:
         """Write ``summary.md``, ``summary.json``, ``runs.jsonl`` and the figures.
 
         ``runs.jsonl`` is replaced atomically (written to a temporary file first) by the
-        successful and the failed records, one line per run sorted by index.
+        successful, the failed and the :attr:`beyond` records, one line per run sorted
+        by index.
         """
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
+        every = self.records + self.failures + self.beyond
         write_text(out / RUNS_FILE, "".join(
-            json.dumps(r) + "\n"
-            for r in sorted(self.records + self.failures, key=lambda r: r["index"])))
+            json.dumps(r) + "\n" for r in sorted(every, key=lambda r: r["index"])))
         (out / "summary.md").write_text(self.to_markdown(), encoding="utf-8")
         (out / "summary.json").write_text(
             json.dumps({"summary": self.summary, "config": self.config}, indent=2),
@@ -258,10 +274,12 @@ class CampaignResult:
         nx, nu = x.shape[1], u.shape[1]
         # Files written before the names (or units) were stored fall back to x_i, u_i
         # (unitless).
-        sn = [str(v) for v in w.get("state_names", [f"x{i + 1}" for i in range(nx)])]
-        un = [str(v) for v in w.get("input_names", [f"u{j + 1}" for j in range(nu)])]
-        su = [str(v) for v in w.get("state_units", [""] * nx)]
-        uu = [str(v) for v in w.get("input_units", [""] * nu)]
+        # A plant without units (Plant.from_continuous without state_units, as in the
+        # README's pendulum) stores empty arrays: unitless axes.
+        sn = _labels(w.get("state_names"), [f"x{i + 1}" for i in range(nx)])
+        un = _labels(w.get("input_names"), [f"u{j + 1}" for j in range(nu)])
+        su = _labels(w.get("state_units"), [""] * nx)
+        uu = _labels(w.get("input_units"), [""] * nu)
         fig = Figure(figsize=(10, 2.2 * ((nx + nu + 1) // 2)), layout="constrained")
         for i in range(nx + nu):
             ax = fig.add_subplot((nx + nu + 1) // 2, 2, i + 1)

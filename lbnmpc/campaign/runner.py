@@ -18,6 +18,14 @@ from numpy.typing import NDArray
 
 from .._json import to_jsonable
 from ..design import Design
+from ..resources import (
+    campaign_disk_estimate,
+    campaign_memory_estimate,
+    check_disk,
+    check_memory,
+    controller_memory_estimate,
+    worker_count,
+)
 from .backends import BACKENDS, Task, check_backend, iterate
 from .errors import CampaignInterrupted, CampaignWriteError, FailedRunsWarning
 from .records import is_failed
@@ -122,6 +130,23 @@ def _check_run_setup(d: Design, scenario: Any, n_steps: int, estimator: str | No
 
 
 
+def _check_resources(d: Design, n_runs: int, n_steps: int, n_workers: int,
+                     out: Path | None) -> None:
+    """Disk space for the output and memory for the records and the workers'
+    controllers, estimated before anything starts (:mod:`lbnmpc.resources`)."""
+    p = d.plant
+    what = f"n_runs = {n_runs} (n_steps = {n_steps}, nx = {p.nx}, nu = {p.nu})"
+    if out is not None:
+        check_disk(campaign_disk_estimate(n_runs, n_steps, p.nx, p.nu, p.ntheta), out,
+                   f"a campaign of {what}", "lower n_runs, free space or use another "
+                   "out_dir")
+    need = (campaign_memory_estimate(n_runs, p.nx, p.nu, p.ntheta)
+            + n_workers * controller_memory_estimate(d.N, p.nx, p.nu))
+    check_memory(need, f"a campaign of {what} on {n_workers} workers, each building the "
+                 f"controller of N = {d.N}", "lower n_runs (or split the campaign), n_jobs "
+                 "or use a design with a smaller N")
+
+
 # --------------------------------------------------------------------------- campaign
 def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int = 0, *,
              variant: str = "lbnmpc", solver: str = "auto", n_steps: int = 300,
@@ -179,7 +204,9 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         joblib's process pool, the calling process, or Dask distributed. Default "loky",
         or "dask" when a ``scheduler`` is given.
     n_jobs : int
-        Worker processes (loky; and a local Dask cluster when ``scheduler`` is None).
+        Worker processes (loky; and a local Dask cluster when ``scheduler`` is None),
+        capped at ``min(n_jobs, n_runs, CPUs)`` (:func:`lbnmpc.resources.worker_count`;
+        the summary's ``n_jobs`` is the number used); -1: one per CPU.
     scheduler : str, Client or cluster, optional
         Dask scheduler address (``"tcp://host:8786"``), an existing ``Client`` or a
         cluster object; None with ``backend="dask"`` starts a ``LocalCluster``. Workers
@@ -201,9 +228,14 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
     ValueError
         A bad option, found before anything is written: among others an ``x0_spread``
         that is not one number or ``nx`` non-negative ones, a ``scenario`` the plant has no
-        reference for (``"tracking"`` is the 4-state manipulator's), a controller that
-        cannot be built with these settings, a ``theta_sampler`` a parallel backend cannot
-        pickle; or an ``out_dir`` holding another campaign's saved runs.
+        reference for (``"tracking"``: see
+        :func:`lbnmpc.reference.paper_reference_problem`), a controller that cannot be
+        built with these settings, a ``theta_sampler`` a parallel backend cannot pickle;
+        or an ``out_dir`` holding another campaign's saved runs.
+    ResourceError
+        A ``ValueError``: the estimated output does not fit in the free disk space of
+        ``out_dir``, or the records and the workers' controllers not in the available
+        memory (:mod:`lbnmpc.resources`); checked before anything starts.
     BackendUnavailableError
         The backend's package is missing (an ``ImportError`` and a ``ValueError``).
     CampaignLockedError
@@ -259,6 +291,9 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
     payload, sha = design_payload(design)
     d = get_design(payload)
     spread = _check_spread(x0_spread, d.plant.nx)
+    if backend != "sequential" and scheduler is None:  # local workers: no idle ones
+        n_jobs = worker_count(n_jobs, max(n_runs, 1))
+    _check_resources(d, n_runs, n_steps, 1 if backend == "sequential" else n_jobs, out)
     opts = dict({"soft": "terminal"} if controller_options is None else controller_options)
     _check_run_setup(d, scenario, n_steps, estimator, variant, solver, opts, disturbance,
                      integrator)
@@ -285,6 +320,7 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
     lock: CampaignLock | None = None
     store: RunStore | None = None
     records: dict[int, dict[str, Any]] = {}
+    beyond: list[dict[str, Any]] = []
     try:
         saved: dict[int, dict[str, Any]] = {}
         if out is not None:
@@ -293,6 +329,9 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
             lock.acquire()
             saved, write_meta = prepare_out_dir(out, meta)
             store = RunStore(out, meta, write_meta, n_runs)
+            # Runs of an earlier, larger call are kept on disk (never dropped), but are
+            # not part of this call's statistics.
+            beyond = [saved[i] for i in sorted(saved) if i >= n_runs]
             saved = {i: r for i, r in saved.items() if i < n_runs}
         done = {i: r for i, r in saved.items() if not is_failed(r)}
         n_retried = len(saved) - len(done)
@@ -309,12 +348,14 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
         summary.update({"n_computed": len(tasks), "n_resumed": n_resumed,
                         "n_retried": n_retried, "wall_s": wall,
                         "runs_per_s": len(tasks) / wall if tasks and wall > 0 else math.nan,
-                        "backend": backend, "n_jobs": n_jobs, "seed": seed})
+                        "backend": backend, "n_jobs": n_jobs, "seed": seed,
+                        "n_requested": n_runs, "n_beyond": len(beyond)})
         if recs:
             worst = _worst_trajectory(d, payload, config, summary["worst_state_run"], worst,
                                       children, theta_sampler, scen_obj)
         result = CampaignResult(records=recs, summary=summary, worst=worst, out_dir=out,
-                                config=dict(config, seed=seed), failures=failures)
+                                config=dict(config, seed=seed), failures=failures,
+                                beyond=beyond)
         if out is not None:
             try:
                 result.save(out)
@@ -393,12 +434,15 @@ def _worst_trajectory(d: Design, payload: tuple[str, str], config: dict[str, Any
                           f"({type(exc).__name__}: {exc}); no worst_trajectory files",
                           RuntimeWarning, stacklevel=3)
             return None
-    X, U = d.plant.X.interval_hull(), d.plant.U.interval_hull()
+    plant = d.plant
+    X, U = plant.X.interval_hull(), plant.U.interval_hull()
+    # A plant without units (the README's Plant.from_continuous) has empty tuples: one
+    # empty unit per state and input, so the arrays match the names.
     return dict(worst, X_lb=X.lb, X_ub=X.ub, U_lb=U.lb, U_ub=U.ub,
-                state_names=np.array(d.plant.state_names),
-                input_names=np.array(d.plant.input_names),
-                state_units=np.array(d.plant.state_units),
-                input_units=np.array(d.plant.input_units))
+                state_names=np.array(plant.state_names),
+                input_names=np.array(plant.input_names),
+                state_units=np.array(plant.state_units or ("",) * plant.nx),
+                input_units=np.array(plant.input_units or ("",) * plant.nu))
 
 
 def _worse(a: dict[str, Any], b: dict[str, Any]) -> bool:

@@ -27,8 +27,8 @@ from ..sets import Box
 from .records import TIMING_KEY, failure_record, seed_json
 
 __all__ = ["DISTURBANCES", "ESTIMATORS", "INTEGRATORS", "SCENARIOS", "design_payload",
-           "extra_disturbance_box", "get_design", "make_estimator", "reference_for",
-           "run_one", "run_safe", "uniform_theta"]
+           "extra_disturbance_box", "get_design", "interrupted_by", "make_estimator",
+           "reference_for", "run_one", "run_safe", "uniform_theta"]
 
 DISTURBANCES = ("uniform", "adversarial")
 SCENARIOS = ("tracking", "regulation")
@@ -116,12 +116,15 @@ def uniform_theta(rng: np.random.Generator, plant: Any) -> NDArray[np.float64]:
 
 def reference_for(design: Design, scenario: Any, n_steps: int):
     """The :class:`~lbnmpc.reference.Reference` of ``scenario`` (a name or a Reference)."""
-    from ..reference import Reference, paper_reference
+    from ..reference import Reference, paper_reference, paper_reference_problem
 
     plant = design.plant
     if isinstance(scenario, Reference):
         return scenario
     if scenario == "tracking":
+        problem = paper_reference_problem(plant)
+        if problem is not None:
+            raise ValueError(problem)
         return paper_reference(plant, n_steps, design.N)
     if scenario == "regulation":
         return Reference.constant(plant.x_e, plant.u_e)
@@ -223,10 +226,27 @@ def run_safe(payload: tuple[str, str], config: dict[str, Any], index: int,
               ) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """:func:`run_one`, with an exception turned into a failed record (see the module).
 
-    ``KeyboardInterrupt`` and ``SystemExit`` are not caught.
+    ``KeyboardInterrupt`` and ``SystemExit`` are not caught, nor an exception caused by
+    a ``KeyboardInterrupt`` (:func:`interrupted_by`; re-raised as one).
     """
     t0 = time.perf_counter()
     try:
         return run_one(payload, config, index, seed_seq, theta_sampler, scenario, trajectory)
     except Exception as exc:  # noqa: BLE001 - any error of one run is that run's failure
+        if interrupted_by(exc):  # Ctrl-C inside CasADi: not this run's failure
+            raise KeyboardInterrupt from exc
         return failure_record(index, seed_seq, config, exc, time.perf_counter() - t0), None
+
+
+def interrupted_by(exc: BaseException) -> bool:
+    """Is ``exc`` a Ctrl-C in disguise? CasADi turns a ``KeyboardInterrupt`` raised in
+    its callbacks (or a SIGINT during IPOPT) into a ``SystemError`` (or a
+    ``RuntimeError``) whose cause or context is the ``KeyboardInterrupt``."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
