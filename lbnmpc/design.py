@@ -57,8 +57,15 @@ from .sets import (
     set_from_dict,
     set_to_dict,
 )
-from .terminal import TerminalSet, design_terminal, linearize, lqr_gain, robust_terminal
-from .terminal.level import OutsideConstraintError
+from .terminal import (
+    TerminalSet,
+    constraint_level,
+    design_terminal,
+    linearize,
+    lqr_gain,
+    robust_terminal,
+)
+from .terminal.level import OutsideConstraintError, check_decrease
 from .terminal.options import default_tau
 from .tubes import (
     EmptyTighteningError,
@@ -67,6 +74,7 @@ from .tubes import (
     bound_disturbance,
     error_tube,
     sample_error_dynamics,
+    sample_remainder,
     tighten,
 )
 from .tubes.tightening import KNOBS, row_text
@@ -747,7 +755,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         checks = _verify(plant, term, wb, et, tg, A_K, Kt, X_con, U_con, int(N),
                          verify_samples, seed, certify)
         stage("verification", t0)
-    checks["robust_terminal"] = _check(rob.holds, rob.label, rob.alpha - rob.alpha_needed,
+    checks["robust_terminal"] = _check(rob.holds, rob.label, rob.margin,
                                        alpha=rob.alpha, alpha_needed=rob.alpha_needed,
                                        epsilon=rob.epsilon,
                                        beta=rob.beta, sampled_worst=rob.sampled_worst,
@@ -815,7 +823,9 @@ def _check(holds: bool, label: str, margin: float | None = None, **extra: Any
            ) -> dict[str, Any]:
     """One labelled check. ``margin`` follows the one convention of the package: ``>= 0``
     holds (the room left), ``< 0`` fails (by how much)."""
-    return {"holds": bool(holds), "label": label,
+    # One convention: a negative margin never goes with "holds".
+    holds = bool(holds) and (margin is None or float(margin) >= 0)
+    return {"holds": holds, "label": label,
             "margin": None if margin is None else float(margin), **extra}
 
 
@@ -827,24 +837,36 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
     checks["terminal_invariance"] = _check(
         inv.passed, f"sampled ({inv.n_samples} points, {inv.n_starts} starts)",
         -inv.worst_margin, meaning="1 − max V_f(x+)/α")
+    # (i) and (ii) at the final α, with fresh samples: whatever changed α after the level
+    # search (the robust shrink, an edit) is checked, not the search's own record.
+    try:
+        a_i = float(constraint_level(term.P, term.K, X=tg.X[N], U=tg.U[N], x_e=plant.x_e,
+                                     u_e=plant.u_e)[0])
+    except ValueError:  # x_e on or outside a tightened facet
+        a_i = 0.0
+    checks["terminal_constraints"] = _check(
+        term.alpha <= a_i, "exact (closed form per facet)", a_i - term.alpha,
+        meaning="(i): largest level inside X ⊖ T_N, U ⊖ K_tube T_N, minus α")
     lvl = term.level
-    if lvl is not None:
-        # the search accepts a level whose worst value is within vtol·α (rounding of
-        # V_f(x+) − V_f(x)); the margin is measured from that tolerance, so "holds" and
-        # "margin >= 0" say the same thing
-        vtol = float(lvl.settings.get("vtol", 0.0)) * term.alpha
-        checks["terminal_decrease"] = _check(
-            True, f"sampled ({lvl.n_points} points per level, {lvl.n_starts} starts)",
-            vtol - lvl.worst_value,
-            meaning="the search's tolerance vtol·α − max of the decrease function (ii) on Ω")
+    vrel = 1e-14 if lvl is None else float(lvl.settings.get("vtol", 1e-14))
+    n_dec = min(n, 20000)
+    ok, worst, _ = check_decrease(plant, term.P, term.K, term.Q, term.R, term.alpha,
+                                  plant.x_e, plant.u_e, n_samples=n_dec, seed=seed + 3,
+                                  vtol=vrel)
+    # the search's tolerance vtol·α (rounding of V_f(x+) − V_f(x)) is where the margin is
+    # measured from, so "holds" and "margin >= 0" say the same thing
+    checks["terminal_decrease"] = _check(
+        ok, f"sampled ({n_dec} points + NLP starts, at the final α)",
+        vrel * term.alpha - worst,
+        meaning="vtol·α − max of the decrease function (ii) on Ω")
     if certify:
         from .terminal import certify_decrease
 
         cert = certify_decrease(plant, term.P, term.K, term.Q, term.R, term.alpha,
                                 term.x_e, term.u_e)
         checks["terminal_decrease_certificate"] = _check(
-            cert.certified, cert.label, -cert.worst_upper_bound, seconds=cert.seconds,
-            meaning="−(certified upper bound of the decrease function on Ω)")
+            cert.certified, cert.label, cert.margin, seconds=cert.seconds,
+            meaning="tol − (largest bound of the decrease function on Ω)")
     if wb is not None:
         val = wb.validate(plant, n=n, seed=seed + 1)
         checks["W_covers_samples"] = _check(val.all_inside, f"sampled ({val.n} points)",
@@ -865,6 +887,16 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
     checks["error_dynamics_in_W_plus_R"] = _check(
         excess == 0.0, f"sampled ({n} points, gaps at vertices)", 0.0 - excess,
         meaning="−(largest excess of a sample over W ⊕ remainder)")
+    if et.remainder is not None and np.any(et.remainder.ub > et.remainder.lb):
+        # The proof uses r ∈ R on its own; W's margin must not hide an R that is too small.
+        r = sample_remainder(plant, A_K, Kt, _hull(X_con), _hull(U_con), et.gap_hull, n,
+                             seed + 4)
+        R = et.remainder
+        ex = float(max(np.max(np.maximum(r - R.ub, R.lb - r)), 0.0))
+        ex = ex if ex > 1e-12 * max(1.0, float(np.abs(R.ub).max())) else 0.0
+        checks["remainder_in_R"] = _check(
+            ex == 0.0, f"sampled ({n} points, gaps at vertices)", 0.0 - ex,
+            meaning="−(largest excess of a remainder sample over R)")
     margins = np.asarray(tg.margins)
     checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
                                           float(margins.min()),

@@ -17,8 +17,9 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 #: Checks every built-in spec must pass. robust_terminal (Lemma 1 for every w in W) is
 #: reported, not required: it fails for these plants as for the paper's manipulator.
-REQUIRED = ("terminal_invariance", "terminal_decrease", "W_covers_samples",
-            "error_dynamics_in_W_plus_R", "tightened_nonempty")
+REQUIRED = ("terminal_invariance", "terminal_constraints", "terminal_decrease",
+            "W_covers_samples", "error_dynamics_in_W_plus_R", "remainder_in_R",
+            "tightened_nonempty")
 
 
 @pytest.mark.parametrize("name, steps", [("cart_pole", 60), ("quadrotor", 40), ("cstr", 40)])

@@ -164,6 +164,18 @@ class DecreaseCertificate:
     settings: dict[str, Any] = field(default_factory=dict)
 
     @property
+    def margin(self) -> float:
+        """``tol`` minus the largest bound of F known anywhere (certified boxes, open
+        boxes, a counterexample): ``>= 0`` exactly when :attr:`certified`."""
+        worst = max([self.worst_upper_bound]
+                    + [v for v in (self.worst_open_bound, self.counterexample_value)
+                       if v is not None])
+        m = float(self.tol - worst) if np.isfinite(worst) else float(self.tol)
+        if self.certified:
+            return max(m, 0.0)
+        return min(m, -np.finfo(float).tiny)
+
+    @property
     def n_boxes_certified(self) -> int:
         """Boxes certified by any of the three tests."""
         return (self.n_boxes_certified_by_value + self.n_boxes_certified_by_hessian

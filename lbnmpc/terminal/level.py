@@ -141,16 +141,24 @@ def _facet_names(S, names: tuple[str, ...], what: str) -> list[str]:
             for i in range(S.n_facets)]
 
 
+#: Relative amount by which :func:`constraint_level` shrinks each facet's level: Ω then
+#: lies strictly inside the facet in real arithmetic, by far more than the rounding of
+#: the closed form, so a check with outward rounding (the robust terminal conditions'
+#: (iv), whose state rows coincide with (i) in real arithmetic) confirms it instead of
+#: deciding a touching facet by the last bit.
+ROUNDING_ROOM = 1e-9
+
+
 def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
                      x_e: ArrayLike | None = None, u_e: ArrayLike | None = None, *,
                      state_names: tuple[str, ...] = (), input_names: tuple[str, ...] = ()
                      ) -> tuple[float, str | None, tuple[tuple[str, float], ...]]:
     """Largest α with ``Ω_α ⊆ X`` and ``u_e + K (Ω_α − x_e) ⊆ U`` — condition (i), exact.
 
-    Per facet ``H_i x <= h_i``: ``α <= (h_i − H_i x_e)² / (H_i P⁻¹ H_i')``; for U the
-    direction is ``G_i K``. ``K`` is the terminal gain (sign convention of
-    :mod:`lbnmpc.terminal`); for the tube MPC, X and U are the tightened sets
-    ``X ⊖ C_N`` and ``U ⊖ K_tube C_N``.
+    Per facet ``H_i x <= h_i``: ``α <= (h_i − H_i x_e)² / (H_i P⁻¹ H_i')``, times
+    ``1 −`` :data:`ROUNDING_ROOM`; for U the direction is ``G_i K``. ``K`` is the terminal
+    gain (sign convention of :mod:`lbnmpc.terminal`); for the tube MPC, X and U are the
+    tightened sets ``X ⊖ C_N`` and ``U ⊖ K_tube C_N``.
 
     Returns
     -------
@@ -199,7 +207,8 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
                     f"(margin h_i − H_i {where} = {margin[i]:.6g}): no ellipsoid around x_e "
                     f"fits, α = 0. Move the equilibrium into the interior or relax {what}",
                     what, i, fnames[i], float(margin[i]))
-            out.append((fnames[i], float(np.inf) if flat else float(margin[i] ** 2 / spread[i])))
+            out.append((fnames[i], float(np.inf) if flat
+                        else float(margin[i] ** 2 / spread[i]) * (1.0 - ROUNDING_ROOM)))
     if not out:
         return float(np.inf), None, ()
     i = int(np.argmin([a for _, a in out]))

@@ -46,6 +46,8 @@ from ..sets import Zonotope, as_set
 from .level import check_decrease, unit_ball_samples
 
 _VERTEX_LIMIT = 16  # generators up to which max ||e||_P is taken over all sign vectors
+#: Largest ``V_f(x+)/α − 1`` of a direct sample still read as "inside Ω" (rounding).
+SAMPLED_TOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -94,7 +96,21 @@ class RobustTerminalReport:
     @property
     def holds_sampled(self) -> bool:
         """(iii) held on every direct sample and (iv) holds: evidence only."""
-        return self.sampled_worst <= 1e-12 and min(self.input_margin, self.state_margin) >= 0
+        return (self.sampled_worst <= SAMPLED_TOL
+                and min(self.input_margin, self.state_margin) >= 0)
+
+    @property
+    def margin(self) -> float:
+        """The smallest of the conditions' margins, each ``>= 0`` exactly when it holds:
+        ``(α − α_needed)/α``, the facet margins of (iv), ``SAMPLED_TOL − sampled_worst``
+        and, when (ii) fails on Ω_β, ``−`` its worst value. ``margin >= 0`` iff
+        :attr:`holds`."""
+        parts = [(self.alpha - self.alpha_needed) / self.alpha, self.input_margin,
+                 self.state_margin, SAMPLED_TOL - self.sampled_worst]
+        if not self.decrease_holds_at_beta:
+            parts.append(-max(abs(self.decrease_worst_at_beta), np.finfo(float).tiny))
+        m = float(min(parts))
+        return m if self.holds else min(m, -np.finfo(float).tiny)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain floats (JSON-compatible)."""
@@ -119,11 +135,20 @@ def max_p_norm(E: Zonotope, P: NDArray[np.float64]) -> tuple[float, bool]:
 
 def _facet_margin(S, center, D, Pinv, alpha: float, E: Zonotope, what: str, dim: int
                   ) -> float:
+    """Smallest ``h − H c − sqrt(α) ||D'H_i||_{P⁻¹} − h_E(D'H_i)`` over the facets, rounded
+    outward: each term's floating-point error is bounded by a few ulps of the magnitudes
+    summed, and that bound is subtracted, so a margin >= 0 holds in real arithmetic too
+    (a facet that touches Ω ⊕ E to rounding fails instead of passing by luck)."""
     Hp = as_set(S, what, dim).to_hpolytope()
     HD = Hp.H @ D
     spread = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", HD, Pinv, HD), 0.0))
-    return float(np.min(Hp.h - Hp.H @ center - np.sqrt(alpha) * spread
-                        - np.atleast_1d(E.support(HD))))
+    Hc = Hp.H @ center
+    sup = np.atleast_1d(E.support(HD))
+    terms = np.abs(Hp.h) + np.abs(Hc) + np.sqrt(alpha) * spread + np.abs(sup)
+    # The products and sums above carry n + 4 roundings each; the support and the
+    # quadratic form a few more: 8 (n + 4) ulps of the magnitudes covers them.
+    rounding = 8.0 * (dim + 4) * np.finfo(float).eps * terms
+    return float(np.min(Hp.h - Hc - np.sqrt(alpha) * spread - sup - rounding))
 
 
 def robust_terminal(plant, terminal, E_last: Zonotope, X_prev, U_prev, *,
@@ -197,6 +222,11 @@ def robust_terminal(plant, terminal, E_last: Zonotope, X_prev, U_prev, *,
         reasons.append(f"κ_f(Ω ⊕ E_(N−1)) leaves U ⊖ K_tube T_(N−1) by {-in_margin:.3g}")
     if st_margin < 0:
         reasons.append(f"Ω ⊕ E_(N−1) leaves X ⊖ T_(N−1) by {-st_margin:.3g}")
+    if sampled > SAMPLED_TOL:
+        # A point the contraction bound claims is covered, seen leaving Ω: the bound's
+        # premise (the decrease on Ω_β) is wrong somewhere, whatever it says.
+        reasons.append(f"a direct sample leaves Ω: max V_f(x+)/α − 1 = {sampled:.3g} > 0 "
+                       f"over y ∈ ∂Ω, e at vertices of E_(N−1)")
     holds = not reasons
     label = how if holds else "fails: " + reasons[0]
     return RobustTerminalReport(

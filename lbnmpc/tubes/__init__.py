@@ -38,6 +38,7 @@ from .remainder import (
     gap_sets,
     remainder_function,
     sample_error_dynamics,
+    sample_remainder,
     stage_tube,
 )
 from .tightening import EmptyTighteningError, Tightening, tighten
@@ -81,6 +82,7 @@ __all__ = [
     "reachable_tube",
     "remainder_function",
     "sample_error_dynamics",
+    "sample_remainder",
     "sample_model_errors",
     "stage_tube",
     "tighten",

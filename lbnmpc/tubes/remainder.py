@@ -340,6 +340,9 @@ class _RemainderSearch:
             return out_lo, out_hi, 0
         dims = np.flatnonzero(ub0 > lb0)
         a_lo, a_hi = lo_att.copy(), hi_att.copy()
+        # The enclosures of the boxes pruned so far (within rtol of the attained values):
+        # r may still reach them there, so they stay part of the result.
+        d_lo, d_hi = np.full(nx, np.inf), np.full(nx, -np.inf)
         while True:
             xl = np.nextafter(lo[:nx] + elo[:, None], -np.inf)
             xh = np.nextafter(hi[:nx] + ehi[:, None], np.inf)
@@ -369,9 +372,12 @@ class _RemainderSearch:
                           (a_lo[i] - blo[i]) / max(tol_i, 1e-300))
             done = gap <= 1.0 or not keep.any() or dims.size == 0
             if done or 2 * int(keep.sum()) > self.max_boxes:
-                out_lo[live] = np.minimum(blo[live], a_lo[live])
-                out_hi[live] = np.maximum(bhi[live], a_hi[live])
+                out_lo[live] = np.minimum(np.minimum(blo[live], a_lo[live]), d_lo[live])
+                out_hi[live] = np.maximum(np.maximum(bhi[live], a_hi[live]), d_hi[live])
                 return out_lo, out_hi, B
+            if not keep.all():
+                d_lo = np.minimum(d_lo, plo[~keep].min(axis=0))
+                d_hi = np.maximum(d_hi, phi[~keep].max(axis=0))
             # Attained values at the box centres (the gap at random vertices of E) raise
             # the pruning thresholds as the boxes shrink.
             self._tighten_attained(0.5 * (lo + hi), E, a_lo, a_hi)
@@ -596,6 +602,40 @@ def _divergence_message(it: int, R: Box, H: Box, plant, why: str) -> str:
 
 
 
+def sample_remainder(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Box, U: Box,
+                     E: Box, n: int, seed: int = 0) -> NDArray[np.float64]:
+    """Fresh samples of the remainder alone, ``r(x̄, ū, e)``, shape ``(n, nx)``: ``x̄`` in
+    X, ``ū`` in U (a quarter at their corners), ``e`` in the box E (half at its vertices).
+
+    A sound bound R has every sample in it — checked on its own, since the proof uses
+    ``r ∈ R`` and W's margin would hide a too-small R in ``w + r ∈ W ⊕ R``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.plants import pendulum
+    >>> from lbnmpc.sets import Box
+    >>> p = pendulum()
+    >>> A, B = p.jacobians()
+    >>> K = np.array([[-1.0, -1.0]])
+    >>> r = sample_remainder(p, A + B @ K, K, p.X.interval_hull(), p.U.interval_hull(),
+    ...                      Box([-0.1, -0.1], [0.1, 0.1]), 100)
+    >>> r.shape
+    (100, 2)
+    """
+    rng = np.random.default_rng(seed)
+    nx, nu = plant.nx, plant.nu
+    xs = rng.uniform(X.lb, X.ub, (n, nx))
+    us = rng.uniform(U.lb, U.ub, (n, nu))
+    k = n // 4
+    xs[:k] = np.where(rng.random((k, nx)) < 0.5, X.lb, X.ub)
+    us[:k] = np.where(rng.random((k, nu)) < 0.5, U.lb, U.ub)
+    es = rng.uniform(E.lb, E.ub, (n, nx))
+    es[: n // 2] = np.where(rng.random((n // 2, nx)) < 0.5, E.lb, E.ub)
+    F = remainder_function(plant, A_K, K_tube).map(n)
+    return np.asarray(F(xs.T, us.T, es.T)).T
+
+
 def sample_error_dynamics(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Box, U: Box,
                           E: Box, n: int, seed: int = 0, *, theta_box: Box | None = None
                           ) -> NDArray[np.float64]:
@@ -640,5 +680,5 @@ def sample_error_dynamics(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Bo
 
 __all__ = ["ErrorTube", "RemainderBound", "RemainderDivergenceError", "bound_remainder",
            "error_tube", "gap_hull", "gap_sets", "remainder_function",
-           "sample_error_dynamics",
+           "sample_error_dynamics", "sample_remainder",
            "stage_tube"]
