@@ -2,7 +2,8 @@
 
 Run after the commands that write ``docs/results/`` (``lbnmpc reproduce --out
 docs/results/reproduce``, the manipulator campaigns, ``python
-examples/campaign_binding.py``, ``python benchmarks/run_all.py``):
+examples/campaign_binding.py``, ``python examples/guarantee_table.py``, ``python
+benchmarks/run_all.py``):
 ``python examples/update_readme_results.py``. Every table between a pair of markers
 ``<!-- name:begin (generated: do not edit) -->`` … ``<!-- name:end -->`` is rewritten from
 its file; ``tests/test_readme.py`` fails whenever a page differs from what this script
@@ -22,7 +23,8 @@ RESULTS = ROOT / "docs" / "results"
 BLOCKS = {"reproduce-claims": RESULTS / "reproduce" / "claims.md",
           "campaign-manipulator": RESULTS / "campaign_manipulator" / "table.md",
           "performance": RESULTS / "performance_table.md",
-          "at-a-glance": RESULTS / "at_a_glance.md"}
+          "at-a-glance": RESULTS / "at_a_glance.md",
+          "guarantee": RESULTS / "guarantee.md"}
 
 #: the pages that hold generated blocks (each block may appear in several)
 PAGES = (ROOT / "README.md", ROOT / "docs" / "measured-results.md",
@@ -126,6 +128,18 @@ def at_a_glance() -> str:
             f"{b['runs']} runs violate X or U, {100 * b['share_margin_below_0.01']:.0f} % "
             f"come within 0.01 of X; with W 10 % too small {mut['runs_with_state_violation']}"
             f" / {mut['runs']} leave X | `docs/results/campaign_binding.json` |")
+    gua = RESULTS / "guarantee.json"
+    if gua.exists():
+        g = json.loads(gua.read_text())
+        rows = g["rows"]
+        n_rob = sum(r["robust_terminal"] for r in rows)
+        lines.append(
+            f"| what the shipped designs establish (`python examples/guarantee_table.py`) "
+            f"| premises hold on {sum(r['checks_hold'] == r['checks'] for r in rows)} of "
+            f"{len(rows)} designs (sampled with the defaults: "
+            f"{len({c for r in rows for c in r['by_kind'].get('sampled', [])})} kinds of "
+            f"check); Lemma 1's terminal step (recursive feasibility) holds on {n_rob} of "
+            f"{len(rows)} | `docs/results/guarantee.json` |")
     # the front page's speed numbers: the manipulator's design, the largest design, the
     # default online step on the manipulator and on the largest chain
     picks = (("bench_design", "manipulator"), ("bench_design", "nx = 24"),

@@ -1,7 +1,10 @@
 """The README's commands and example are the real ones."""
 
+import json
 import re
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
@@ -107,3 +110,19 @@ def test_theory_W_halfwidth_matches_the_reproduce_summary():
     d = json.loads((ROOT / "docs" / "results" / "reproduce" / "summary.json").read_text())
     w = d["design"]["W_halfwidths"][3]
     assert f"W's half-width on q̇2, {w:.2g} rad/s" in THEORY
+
+
+def test_guarantee_table_matches_a_fresh_design():
+    """The README's guarantee table is what the code establishes today: the README's
+    pendulum (the cheapest row) designed afresh gives the stored row."""
+    from conftest import load_example
+
+    mod = load_example("guarantee_table")
+    stored = json.loads((ROOT / "docs" / "results" / "guarantee.json").read_text())
+    old = next(r for r in stored["rows"] if r["design"] == "the README's pendulum")
+    new = json.loads(json.dumps(mod.row("the README's pendulum", mod.readme_pendulum())))
+    for key in ("checks_hold", "checks", "failed", "by_kind", "robust_terminal", "N"):
+        assert new[key] == old[key], (key, new[key], old[key])
+    assert new["alpha"] == pytest.approx(old["alpha"], rel=1e-6)
+    assert (ROOT / "docs" / "results" / "guarantee.md").read_text().startswith(
+        mod.table(stored["rows"]))

@@ -1,0 +1,110 @@
+"""What the shipped designs establish: every check of every shipped spec, by label.
+
+Designs each spec of ``examples/*.toml`` and the README's pendulum with the defaults and
+writes ``docs/results/guarantee.json`` and ``docs/results/guarantee.md``: per design, which
+checks hold and how each is established (exact, certified, sampled), and whether Lemma 1's
+terminal step (the robust terminal conditions: recursive feasibility) holds, with its
+binding number. The README's guarantee sentence and table are filled from this file by
+``python examples/update_readme_results.py``; ``tests/test_readme.py`` fails when they
+differ. Run: ``python examples/guarantee_table.py`` (about a minute on 2 cores).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "docs" / "results"
+SPECS = ("two_link", "cart_pole", "quadrotor", "cstr")
+
+
+def readme_pendulum():
+    """The README's 20-line example, designed as there."""
+    from lbnmpc import Plant
+    from lbnmpc.design import design
+
+    plant = Plant.from_continuous(
+        lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
+        ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
+        X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
+    return design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]))
+
+
+def kind(label: str) -> str:
+    """``exact``, ``certified`` or ``sampled`` from a check's label."""
+    low = label.lower()
+    for k in ("exact", "certified", "sampled"):
+        if low.startswith(k) or f"({k}" in low:
+            return k
+    return "sampled" if "sampled" in low else ("certified" if "certified" in low else
+                                                "exact" if "exact" in low else "other")
+
+
+def row(name: str, d) -> dict:
+    checks = d.diagnostics["checks"]
+    rob = checks["robust_terminal"]
+    premises = {k: v for k, v in checks.items() if k != "robust_terminal"}
+    by_kind: dict[str, list[str]] = {}
+    for k, v in premises.items():
+        by_kind.setdefault(kind(v["label"]), []).append(k)
+    return {"design": name, "plant": d.plant.name, "N": d.N,
+            "checks_hold": sum(bool(v["holds"]) for v in premises.values()),
+            "checks": len(premises), "failed": [k for k, v in premises.items()
+                                                if not v["holds"]],
+            "by_kind": by_kind, "robust_terminal": bool(rob["holds"]),
+            "robust_label": rob["label"], "alpha": rob.get("alpha"),
+            "alpha_needed": rob.get("alpha_needed")}
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| design | premise checks hold | exact | certified | sampled | Lemma 1's "
+             "terminal step (recursive feasibility) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        k = r["by_kind"]
+        rob = ("holds" if r["robust_terminal"] else
+               f"**no**: α = {r['alpha']:.4g}, the contraction bound needs "
+               f"{r['alpha_needed']:.4g}")
+        lines.append(f"| {r['design']} (N = {r['N']}) | {r['checks_hold']} of {r['checks']} "
+                     f"| {len(k.get('exact', []))} | {len(k.get('certified', []))} | "
+                     f"{len(k.get('sampled', []))} | {rob} |")
+    return "\n".join(lines) + "\n"
+
+
+def sentence(rows: list[dict]) -> str:
+    n_rob = sum(r["robust_terminal"] for r in rows)
+    sampled = sorted({c for r in rows for c in r["by_kind"].get("sampled", [])})
+    return (f"On the {len(rows)} shipped designs every premise check holds in "
+            f"{sum(r['checks_hold'] == r['checks'] for r in rows)} of {len(rows)}; the "
+            f"checks {', '.join(f'`{c}`' for c in sampled)} are sampled, not certified, "
+            f"with the defaults; Lemma 1's terminal step (recursive feasibility) holds on "
+            f"{n_rob} of {len(rows)}. Where it does not, the constraints are met while the "
+            f"online problem stays feasible, and a step without a feasible tightened plan "
+            f"is reported, never silent.")
+
+
+def main() -> None:
+    from lbnmpc.spec import design_from_spec, load_spec
+
+    t0 = time.perf_counter()
+    rows = []
+    for name in SPECS:
+        d = design_from_spec(load_spec(ROOT / "examples" / f"{name}.toml"))
+        rows.append(row(f"`examples/{name}.toml`", d))
+        print(f"{name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    rows.append(row("the README's pendulum", readme_pendulum()))
+    text = sentence(rows)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "guarantee.json").write_text(json.dumps(
+        {"command": "python examples/guarantee_table.py", "rows": rows, "sentence": text,
+         "seconds": time.perf_counter() - t0}, indent=2) + "\n")
+    (OUT / "guarantee.md").write_text(table(rows) + "\n" + text + "\n")
+    print(table(rows) + "\n" + text)
+
+
+if __name__ == "__main__":
+    main()
