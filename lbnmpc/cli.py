@@ -14,17 +14,35 @@ import json
 import math
 import os
 import re
+import signal
 import sys
 import textwrap
-import time
 import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
-from ._atomic import OutputPathError, atomic_path, check_output_dir, check_output_file
+from ._atomic import (
+    atomic_dir,
+    atomic_path,
+    check_output_dir,
+    check_output_file,
+)
 from ._atomic import write_text as _write_text
+from ._cli_io import (
+    SIGNALS,
+    UsageError,
+    capped_jobs,
+    cli_words,
+    on_signal,
+    one_line_warnings,
+    progress_for_logs,
+    raise_interrupt,
+    terminated,
+    user_error,
+)
+from ._cli_io import PlainProgress as _PlainProgress  # noqa: F401 - tested by this name
+from ._version import __version__
 from .mpc.solvers import SOLVERS as SOLVER_CHOICES
 
 #: Exit code of a user error (bad option, spec, design file or output path).
@@ -35,6 +53,8 @@ EXIT_VIOLATED = 3
 EXIT_CHECKS_FAILED = 4
 #: Exit code after Ctrl-C (128 + SIGINT, the shell's convention).
 EXIT_INTERRUPTED = 130
+#: Exit code after SIGTERM (128 + SIGTERM), which stops a command as Ctrl-C does.
+EXIT_TERMINATED = 143
 #: Exit code when stdout was closed early (``lbnmpc verify d.lbn | head``): 128 + SIGPIPE.
 EXIT_BROKEN_PIPE = 141
 
@@ -62,6 +82,7 @@ exit codes (every subcommand):
        (--allow-failed-checks writes it and exits 0)
   130  interrupted (Ctrl-C); `campaign`: the finished runs are saved, rerun the same
        command to resume
+  143  terminated (SIGTERM, e.g. `kill` or a batch scheduler): handled as Ctrl-C
   141  stdout was closed early (e.g. `lbnmpc verify design.lbn | head`)
 
 Output paths are checked before any long computation; files are written atomically
@@ -85,10 +106,6 @@ TRUST_HELP = ("also read a design file of format 1-3, whose plant is stored as C
               "a data-only file")
 
 
-class UsageError(ValueError):
-    """A user error found by the command line itself (exit code 2, one line)."""
-
-
 # --------------------------------------------------------------------------- parsing
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the epilog's layout and appends ``(default: ...)`` to every option with
@@ -97,7 +114,8 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         default = action.default
-        if ("%(default)" in text or not action.option_strings or default is None
+        if ("%(default)" in text or "(default:" in text or not action.option_strings
+                or default is None
                 or default is False or default is argparse.SUPPRESS):
             return text
         shown = " ".join(map(str, default)) if isinstance(default, list | tuple) \
@@ -194,69 +212,6 @@ def _save_figure(fig, path: Path) -> Path:
     return path
 
 
-class _PlainProgress:
-    """A stand-in for a non-terminal stderr: ``\\r``-redrawn progress lines collapse.
-
-    A terminal shows only the text after the last carriage return of a line; a log
-    file keeps every redraw. This stream writes what a terminal would end up showing:
-    each progress line once, when it is finished (its newline), plus — for a long
-    stage — its current state at most every ``interval`` seconds.
-    """
-
-    def __init__(self, stream: TextIO, interval: float = 60.0) -> None:
-        self._stream = stream
-        self._line = ""
-        self._interval = interval
-        self._last = time.monotonic()
-
-    def write(self, text: str) -> int:
-        for part in re.split(r"(\r\n|\r|\n)", text):
-            if part in ("\n", "\r\n"):
-                self._stream.write(self._line + "\n")
-                self._line = ""
-            elif part == "\r":
-                now = time.monotonic()
-                if self._line.strip() and now - self._last >= self._interval:
-                    self._stream.write(self._line + "\n")
-                    self._last = now
-                self._line = ""
-            else:
-                self._line += part
-        return len(text)
-
-    def flush(self) -> None:
-        self._stream.flush()
-
-    def close_line(self) -> None:
-        """Write a pending unfinished line (at the end of the command)."""
-        if self._line:
-            self._stream.write(self._line + "\n")
-            self._line = ""
-        self._stream.flush()
-
-    def isatty(self) -> bool:
-        return False
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._stream, name)
-
-
-@contextmanager
-def _progress_for_logs() -> Iterator[None]:
-    """On a non-terminal stderr, collapse ``\\r`` progress into plain lines."""
-    original = sys.stderr
-    if original is None or original.isatty():
-        yield
-        return
-    plain = _PlainProgress(original)
-    sys.stderr = plain
-    try:
-        yield
-    finally:
-        sys.stderr = original
-        plain.close_line()
-
-
 # --------------------------------------------------------------------------- design
 def _failed_checks(d) -> list[str]:
     """The design's own checks that failed, as ``name (label, margin m)``; the reported
@@ -294,16 +249,21 @@ def _cmd_design(args: argparse.Namespace) -> int:
         print(f"error: the design failed {len(failed)} of its checks: {'; '.join(failed)}; "
               f"nothing written (--allow-failed-checks writes it anyway)", file=sys.stderr)
         return EXIT_CHECKS_FAILED
-    report.mkdir(parents=True, exist_ok=True)
-    feas = "" if d.feasibility is None else f"\n```text\n{d.feasibility.to_text()}\n```\n"
-    _write_text(report / "design.md", d.summary() + "\n" + feas)
-    dims = (2, 3) if d.plant.nx >= 4 else (0, 1)
-    _save_figure(plotting.plot_tightened(d, dims=dims), report / "tightened_sets.png")
-    names = d.plant.state_names
-    _save_figure(plotting.plot_terminal_region(d, None, (0, 1),
-                                               f"Ω in ({names[0]}, {names[1]})"),
-                 report / f"terminal_{names[0]}_{names[1]}.png")
-    d.save(out)  # last: a design file exists only with its report
+    # Report and design go to temporary names next to their targets and are moved
+    # there at the end, the report first: a Ctrl-C leaves both as they were (never a
+    # new report beside an old design file), and a design file exists only with its
+    # report.
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out) as tmp_out, atomic_dir(report) as tmp_report:
+        feas = "" if d.feasibility is None else f"\n```text\n{d.feasibility.to_text()}\n```\n"
+        _write_text(tmp_report / "design.md", d.summary() + "\n" + feas)
+        dims = (2, 3) if d.plant.nx >= 4 else (0, 1)
+        _save_figure(plotting.plot_tightened(d, dims=dims), tmp_report / "tightened_sets.png")
+        names = d.plant.state_names
+        _save_figure(plotting.plot_terminal_region(d, None, (0, 1),
+                                                   f"Ω in ({names[0]}, {names[1]})"),
+                     tmp_report / f"terminal_{names[0]}_{names[1]}.png")
+        d.save(tmp_out)
     print(f"\nwrote {out} and {report}/")
     if failed:
         sys.stdout.flush()
@@ -363,14 +323,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from . import plotting
     from .design import Design
     from .mpc import GuaranteeLostWarning
+    from .reference import paper_reference_problem
     from .spec import simulate_from_spec
 
     scenario = _scenario(args.scenario)
     d = Design.load(args.design, trusted=args.trust)
     plant = d.plant
-    if scenario == "tracking" and plant.nx != 4:
-        raise UsageError(f"--scenario tracking is the manipulator's reference; use "
-                         f"--scenario stabilize for {plant.name}")
+    problem = paper_reference_problem(plant) if scenario == "tracking" else None
+    if problem is not None:
+        raise UsageError(f"--scenario tracking: {problem}; use --scenario stabilize")
     out = check_output_dir(args.out, "--out")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", GuaranteeLostWarning)  # reported below, one line
@@ -433,12 +394,18 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, "--out")
     d = Design.load(args.design, trusted=args.trust)
     spread = args.x0_spread if len(args.x0_spread) > 1 else args.x0_spread[0]
+    jobs = args.jobs
+    if not args.scheduler:
+        jobs = capped_jobs(args.jobs, args.runs)
     try:
-        res = campaign_mod.campaign(
-            d, args.runs, seed=args.seed, variant=args.controller, n_jobs=args.jobs,
-            backend="dask" if args.scheduler else "loky", scheduler=args.scheduler,
-            out_dir=out, n_steps=args.steps, scenario=scenario, solver=args.solver,
-            x0_spread=spread)
+        with warnings.catch_warnings():
+            # Failed runs get the one warning line below, not the library's warning too.
+            warnings.simplefilter("ignore", campaign_mod.FailedRunsWarning)
+            res = campaign_mod.campaign(
+                d, args.runs, seed=args.seed, variant=args.controller, n_jobs=jobs,
+                backend="dask" if args.scheduler else "loky", scheduler=args.scheduler,
+                out_dir=out, n_steps=args.steps, scenario=scenario, solver=args.solver,
+                x0_spread=spread)
     except KeyboardInterrupt as exc:
         n = getattr(exc, "n_saved", None)  # a CampaignInterrupted carries the count
         if n is None:  # interrupted before the campaign's handler: count what is on disk
@@ -446,9 +413,9 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
         sys.stdout.flush()
         print(f"interrupted: {n} of {args.runs} runs saved in {out}; rerun the same command "
               f"to resume", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted_code()
     except ValueError as exc:  # the campaign's option checks (before anything is written)
-        raise UsageError(f"campaign: {exc}") from exc
+        raise UsageError(f"campaign: {cli_words(str(exc))}") from exc
     except campaign_mod.CampaignLockedError as exc:
         raise UsageError(str(exc)) from exc
     print(res.to_markdown())
@@ -461,7 +428,16 @@ def _cmd_campaign(args: argparse.Namespace) -> int:
     if s.get("n_failed"):
         print(f"warning: {s['n_failed']} runs failed (listed in {out}/summary.md); rerun "
               f"the same command to retry them", file=sys.stderr)
+    if s.get("n_beyond"):
+        print(f"note: {s['n_beyond']} more runs (index >= {args.runs}) are saved in "
+              f"{out}/runs.jsonl and kept; this report covers --runs {args.runs}",
+              file=sys.stderr)
     return 0
+
+
+def _interrupted_code() -> int:
+    """128 + the signal that stopped the command: 143 after SIGTERM, else 130."""
+    return EXIT_TERMINATED if terminated() else EXIT_INTERRUPTED
 
 
 # --------------------------------------------------------------------------- parser
@@ -472,6 +448,8 @@ def build_parser() -> argparse.ArgumentParser:
             "Learning-based nonlinear MPC with convex tubes: offline design from a TOML "
             "spec, verification, closed-loop simulation, the paper's experiments."),
         epilog=EXIT_CODES_EPILOG)
+    p.add_argument("--version", action="version", version=f"lbnmpc {__version__}",
+                   help="print the package version and exit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     d = sub.add_parser("design", help="run the offline stage of a spec into a design file",
@@ -563,47 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-# --------------------------------------------------------------------------- errors
-_PACKAGE_DIR = Path(__file__).resolve().parent
-
-
-def _raised_by_lbnmpc(exc: BaseException) -> bool:
-    """Was ``exc`` raised by lbnmpc's own code (an argument check), not by a library
-    it calls (numpy's 'negative dimensions are not allowed' is a missing check: a bug)?"""
-    tb = exc.__traceback__
-    if tb is None:
-        return False
-    while tb.tb_next is not None:
-        tb = tb.tb_next
-    try:
-        return Path(tb.tb_frame.f_code.co_filename).resolve().is_relative_to(_PACKAGE_DIR)
-    except (OSError, ValueError):
-        return False
-
-
-def _user_error(exc: BaseException, args: argparse.Namespace | None) -> str | None:
-    """The one-line message of a user error, or None for an internal error."""
-    from .design import DesignFileError
-    from .spec import SpecError
-
-    if isinstance(exc, SpecError):
-        msg = str(exc)
-        spec = getattr(args, "spec", None)
-        if spec is not None and str(spec) not in msg:
-            msg = f"spec {spec}: {msg}"
-        return msg
-    if isinstance(exc, UsageError | DesignFileError | OutputPathError):
-        return str(exc)
-    if isinstance(exc, OSError):  # the file system: missing, permissions, full disk, ...
-        if exc.filename is not None:
-            where = f"{exc.filename}" + (f" -> {exc.filename2}" if exc.filename2 else "")
-            return f"{where}: {exc.strerror or exc}"
-        return exc.strerror if exc.errno is not None and exc.strerror else str(exc)
-    if isinstance(exc, ValueError) and _raised_by_lbnmpc(exc):
-        return str(exc)
-    return None
-
-
+# --------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``lbnmpc`` command.
 
@@ -617,30 +555,44 @@ def main(argv: list[str] | None = None) -> int:
     int
         The exit code (see :data:`EXIT_CODES_EPILOG`): a user error is one line
         ``error: ...`` on stderr and 2; an internal error propagates with its
-        traceback (exit code 1).
+        traceback (exit code 1). Ctrl-C gives 130 (also when CasADi wraps it in a
+        ``SystemError``), SIGTERM 143: while the command runs, a SIGTERM handler raises
+        ``KeyboardInterrupt`` (a campaign saves its runs); the previous handler is
+        restored on return. Warnings are one line each.
     """
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:  # --help (0) or a one-line argument error (2)
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    SIGNALS.clear()
+    old_term = on_signal(signal.SIGTERM, raise_interrupt)
     try:
-        with _progress_for_logs():
+        with progress_for_logs(), one_line_warnings():
             return int(args.func(args))
     except KeyboardInterrupt:
         sys.stdout.flush()
         print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return _interrupted_code()
     except BrokenPipeError:  # stdout closed early (``| head``): not an error to report
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes it
         return EXIT_BROKEN_PIPE
     except Exception as exc:
-        msg = _user_error(exc, args)
+        from .campaign.worker import interrupted_by
+
+        if interrupted_by(exc):  # CasADi turned the Ctrl-C into a SystemError
+            sys.stdout.flush()
+            print("interrupted", file=sys.stderr)
+            return _interrupted_code()
+        msg = user_error(exc, getattr(args, "spec", None))
         if msg is None or os.environ.get(TRACEBACK_ENV) == "1":
             raise
         sys.stdout.flush()
         print("error: " + " ".join(msg.split()), file=sys.stderr)
         return EXIT_USAGE
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -414,7 +414,7 @@ def test_campaign_option_and_lock_errors_are_user_errors(designed, tmp_path, cap
 
     monkeypatch.setattr(cm, "campaign", bad_option)
     _one_error(capsys, main(["campaign", str(designed), "--out", str(out)]),
-               "campaign: x0_spread must have 1 or 4 entries")
+               "campaign: --x0-spread must have 1 or 4 entries")
     def locked(design, n_runs, **kw):
         o = Path(kw["out_dir"])
         raise cm.CampaignLockedError(o, o / ".lock", {"pid": 4242, "host": "h"})
