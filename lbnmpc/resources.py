@@ -129,11 +129,11 @@ def sample_memory_estimate(n_samples: int, nx: int, nu: int, ntheta: int) -> flo
 def design_memory_estimate(N: int, nx: int, nu: int) -> float:
     """Bytes the offline design of horizon ``N`` adds beyond the sampled checks.
 
-    The per-stage tube sets, tightened constraints and their certificates:
-    ``O(N (nx + nu)²)`` floats, plus ~20 MB at any size; calibrated on the chain of
-    pendula, see :data:`DESIGN_BYTES_PER_STAGE`.
+    The tube sets, tightened constraints and their certificates of every stage, each
+    growing with the stage: ``O(N² (nx + nu)²)``, plus ~20 MB at any size; calibrated
+    on the chain of pendula, see :data:`DESIGN_BYTES_PER_STAGE`.
     """
-    return 2.0e7 + DESIGN_BYTES_PER_STAGE * N * (nx + nu) ** 2
+    return 2.0e7 + DESIGN_BYTES_PER_STAGE * N ** 2 * (nx + nu) ** 2
 
 
 def check_design_memory(N: int, nx: int, nu: int, ntheta: int, samples: dict[str, int],
@@ -173,9 +173,9 @@ def controller_memory_estimate(N: int, nx: int, nu: int) -> float:
     return 1.0e7 + CONTROLLER_BYTES_PER_NODE * N ** 2 * nx * (nx + nu)
 
 
-#: Bytes per stage and per (nx + nu)² of the design (peak RSS of the chain of pendula:
-#: 2.8-5.1 kB at nx = 4..12, N = 20..80).
-DESIGN_BYTES_PER_STAGE = 6.0e3
+#: Bytes per N² (nx + nu)² of the design (peak RSS of the chain of pendula: 29-38 B at
+#: nx = 4..24, N = 40, 80; N 40 -> 80 at nx = 24 took 60 -> 263 MB, the N² growth).
+DESIGN_BYTES_PER_STAGE = 40.0
 #: Bytes per N² nx (nx + nu) of building the controller (peak RSS of the chain of
 #: pendula: 423-447 B at nx = 4, 8 and N = 40, 80; the N² growth measured).
 CONTROLLER_BYTES_PER_NODE = 500.0

@@ -276,8 +276,9 @@ def test_4_design_and_controller_memory_name_N_and_nx(pendulum, tmp_path, capsys
                              "2", "--out", str(tmp_path / "sim")]),
                "the controller of the design with N = 10 at nx = 2", "of memory")
     # The case, N = 1000 at nx = 24 (OOM-killed at 18 GB): estimated above it.
-    from lbnmpc.resources import controller_memory_estimate
+    from lbnmpc.resources import controller_memory_estimate, design_memory_estimate
 
+    assert design_memory_estimate(1000, 24, 12) > 18 * 2 ** 30
     assert controller_memory_estimate(1000, 24, 12) > 18 * 2 ** 30
 
 
