@@ -24,7 +24,7 @@ def _what(v: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def integer(v: Any, field: str, low: int | None = None, high: int | None = None) -> int:
+def read_int(v: Any, field: str, low: int | None = None, high: int | None = None) -> int:
     """An integer (not a bool, not a float) in ``[low, high]``."""
     if isinstance(v, bool) or not isinstance(v, int):
         raise FieldError(f"{field}: expected an integer, got {_what(v)}")
@@ -33,7 +33,7 @@ def integer(v: Any, field: str, low: int | None = None, high: int | None = None)
     return v
 
 
-def number(v: Any, field: str, *, finite: bool = True, positive: bool = False) -> float:
+def read_number(v: Any, field: str, *, finite: bool = True, positive: bool = False) -> float:
     """A float (a JSON number; a bool is refused)."""
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise FieldError(f"{field}: expected a number, got {_what(v)}")
@@ -45,7 +45,7 @@ def number(v: Any, field: str, *, finite: bool = True, positive: bool = False) -
     return x
 
 
-def string(v: Any, field: str, choices: tuple[str, ...] | None = None) -> str:
+def read_string(v: Any, field: str, choices: tuple[str, ...] | None = None) -> str:
     """A string, optionally one of ``choices``."""
     if not isinstance(v, str):
         raise FieldError(f"{field}: expected a string, got {_what(v)}")
@@ -54,7 +54,7 @@ def string(v: Any, field: str, choices: tuple[str, ...] | None = None) -> str:
     return v
 
 
-def strings(v: Any, field: str, n: int | None = None) -> tuple[str, ...]:
+def read_strings(v: Any, field: str, n: int | None = None) -> tuple[str, ...]:
     """A list of strings (of length ``n`` when given)."""
     if not isinstance(v, list) or not all(isinstance(s, str) for s in v):
         raise FieldError(f"{field}: expected a list of strings, got {_what(v)}")
@@ -63,14 +63,14 @@ def strings(v: Any, field: str, n: int | None = None) -> tuple[str, ...]:
     return tuple(v)
 
 
-def mapping(v: Any, field: str) -> dict[str, Any]:
+def read_mapping(v: Any, field: str) -> dict[str, Any]:
     """A JSON object."""
     if not isinstance(v, dict):
         raise FieldError(f"{field}: expected a JSON object, got {_what(v)}")
     return v
 
 
-def array(v: Any, field: str, shape: tuple[int | None, ...], *, finite: bool = True
+def read_array(v: Any, field: str, shape: tuple[int | None, ...], *, finite: bool = True
           ) -> NDArray[np.float64]:
     """A float array of ``shape`` (None: any length along that axis) from nested lists.
 

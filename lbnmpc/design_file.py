@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _fields as F
+from ._fields import FieldError, read_array, read_int, read_mapping, read_number, read_string
 from .plant import Plant
 from .sets import set_from_doc
 from .terminal import TerminalSet
@@ -121,27 +121,27 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
     ValueError
         Naming the field that is missing, of the wrong type, shape or range.
     """
-    F.mapping(data, "design")
+    read_mapping(data, "design")
     if data.get("format") != FORMAT:
-        raise F.FieldError(f"not an lbnmpc design file (format tag {data.get('format')!r})")
+        raise FieldError(f"not an lbnmpc design file (format tag {data.get('format')!r})")
     version = data.get("format_version")
     if isinstance(version, bool) or version not in READABLE_VERSIONS:
-        raise F.FieldError(f"design file format version {version!r} is not supported "
+        raise FieldError(f"design file format version {version!r} is not supported "
                            f"(this lbnmpc reads versions {list(READABLE_VERSIONS)})")
     missing = [k for k in ("plant", "Q", "R", "N", "terminal", "K_tube", "W", "tube",
                            "tightening") if k not in data]
     if missing:
-        raise F.FieldError(f"design file is missing the entries {missing}")
+        raise FieldError(f"design file is missing the entries {missing}")
     plant = Plant.from_dict(data["plant"], trusted=trusted)
     nx, nu = plant.nx, plant.nu
-    N = F.integer(data["N"], "N", 1, MAX_HORIZON)
+    N = read_int(data["N"], "N", 1, MAX_HORIZON)
     tube = _list(data["tube"], "tube", N + 1)
     gaps = data.get("gaps", [])
     gaps = _list(gaps, "gaps", N if gaps else 0)
-    t = F.mapping(data["tightening"], "tightening")
+    t = read_mapping(data["tightening"], "tightening")
     need = {"X", "U", "offsets_x", "offsets_u", "margins"}
     if not need <= set(t) or not ({"K_tube", "K"} & set(t)):
-        raise F.FieldError(f"tightening: missing the entries "
+        raise FieldError(f"tightening: missing the entries "
                            f"{sorted(need - set(t)) or ['K_tube']}")
     X = tuple(set_from_doc(d, f"tightening.X[{k}]", nx, ("hpolytope",))
               for k, d in enumerate(_list(t["X"], "tightening.X", N + 1)))
@@ -151,28 +151,28 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
     for sets, name, m in ((X, "X", mx), (U, "U", mu)):
         bad = [k for k, S in enumerate(sets) if S.H.shape[0] != m]
         if bad:
-            raise F.FieldError(f"tightening.{name}[{bad[0]}]: {sets[bad[0]].H.shape[0]} "
+            raise FieldError(f"tightening.{name}[{bad[0]}]: {sets[bad[0]].H.shape[0]} "
                                f"rows, stage 0 has {m} (every stage tightens the same rows)")
     tightening = Tightening(
         X=X, U=U,
-        offsets_x=F.array(t["offsets_x"], "tightening.offsets_x", (N + 1, mx)),
-        offsets_u=F.array(t["offsets_u"], "tightening.offsets_u", (N + 1, mu)),
-        margins=F.array(t["margins"], "tightening.margins", (N + 1, 2), finite=False),
+        offsets_x=read_array(t["offsets_x"], "tightening.offsets_x", (N + 1, mx)),
+        offsets_u=read_array(t["offsets_u"], "tightening.offsets_u", (N + 1, mu)),
+        margins=read_array(t["margins"], "tightening.margins", (N + 1, 2), finite=False),
         # Files of format versions 1 and 2 call the tube gain "K".
-        K_tube=F.array(t["K_tube"] if "K_tube" in t else t["K"], "tightening.K_tube",
+        K_tube=read_array(t["K_tube"] if "K_tube" in t else t["K"], "tightening.K_tube",
                        (nu, nx)))
     remainder = data.get("remainder")
     return dict(
-        plant=plant, Q=F.array(data["Q"], "Q", (nx, nx)), R=F.array(data["R"], "R", (nu, nu)),
+        plant=plant, Q=read_array(data["Q"], "Q", (nx, nx)), R=read_array(data["R"], "R", (nu, nu)),
         N=N, terminal=_terminal(data["terminal"], nx, nu),
-        K_tube=F.array(data["K_tube"], "K_tube", (nu, nx)),
+        K_tube=read_array(data["K_tube"], "K_tube", (nu, nx)),
         W=set_from_doc(data["W"], "W", nx, ("box",)),
         tube=tuple(set_from_doc(d, f"tube[{k}]", nx, ("zonotope",))
                    for k, d in enumerate(tube)),
         tightening=tightening,
-        diagnostics=F.mapping(data.get("diagnostics", {}), "diagnostics"),
-        spec=F.mapping(data.get("spec", {}), "spec"),
-        package_version=F.string(data.get("package_version", ""), "package_version"),
+        diagnostics=read_mapping(data.get("diagnostics", {}), "diagnostics"),
+        spec=read_mapping(data.get("spec", {}), "spec"),
+        package_version=read_string(data.get("package_version", ""), "package_version"),
         remainder=(None if remainder is None
                    else set_from_doc(remainder, "remainder", nx, ("box",))),
         gaps=tuple(set_from_doc(d, f"gaps[{k}]", nx, ("zonotope",))
@@ -181,36 +181,36 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
 
 def _list(v: Any, field: str, n: int) -> list[Any]:
     if not isinstance(v, list):
-        raise F.FieldError(f"{field}: expected a list, got a JSON {type(v).__name__}")
+        raise FieldError(f"{field}: expected a list, got a JSON {type(v).__name__}")
     if len(v) != n:
-        raise F.FieldError(f"{field}: expected {n} entries (from N), got {len(v)}")
+        raise FieldError(f"{field}: expected {n} entries (from N), got {len(v)}")
     return v
 
 
 def _terminal(v: Any, nx: int, nu: int) -> TerminalSet:
-    d = F.mapping(v, "terminal")
+    d = read_mapping(v, "terminal")
     keys = {"A", "B", "K", "P", "alpha", "x_e", "u_e", "Q", "R", "time", "tau", "kappa",
             "level", "settings"}
     if set(d) != keys:
-        raise F.FieldError(f"terminal: expected the entries {sorted(keys)}; missing "
+        raise FieldError(f"terminal: expected the entries {sorted(keys)}; missing "
                            f"{sorted(keys - set(d))}, unknown {sorted(set(d) - keys)}")
     shapes = {"A": (nx, nx), "B": (nx, nu), "K": (nu, nx), "P": (nx, nx), "x_e": (nx,),
               "u_e": (nu,), "Q": (nx, nx), "R": (nu, nu)}
-    kw: dict[str, Any] = {k: F.array(d[k], f"terminal.{k}", s) for k, s in shapes.items()}
-    kw["alpha"] = F.number(d["alpha"], "terminal.alpha", positive=True)
-    kw["time"] = F.string(d["time"], "terminal.time", ("discrete", "continuous"))
-    kw["tau"] = F.number(d["tau"], "terminal.tau")
-    kw["kappa"] = None if d["kappa"] is None else F.number(d["kappa"], "terminal.kappa")
-    kw["settings"] = F.mapping(d["settings"], "terminal.settings")
+    kw: dict[str, Any] = {k: read_array(d[k], f"terminal.{k}", s) for k, s in shapes.items()}
+    kw["alpha"] = read_number(d["alpha"], "terminal.alpha", positive=True)
+    kw["time"] = read_string(d["time"], "terminal.time", ("discrete", "continuous"))
+    kw["tau"] = read_number(d["tau"], "terminal.tau")
+    kw["kappa"] = None if d["kappa"] is None else read_number(d["kappa"], "terminal.kappa")
+    kw["settings"] = read_mapping(d["settings"], "terminal.settings")
     level = d["level"]
     if level is not None:
-        F.mapping(level, "terminal.level")
+        read_mapping(level, "terminal.level")
         try:
             level = LevelResult.from_dict(level)
         except (TypeError, ValueError, KeyError) as exc:
-            raise F.FieldError(f"terminal.level: not a level report ({type(exc).__name__}: "
+            raise FieldError(f"terminal.level: not a level report ({type(exc).__name__}: "
                                f"{' '.join(str(exc).split())[:120]})") from None
         if np.asarray(level.worst_point).shape not in ((nx,), (0,)):
-            raise F.FieldError("terminal.level.worst_point: wrong dimension")
+            raise FieldError("terminal.level.worst_point: wrong dimension")
     kw["level"] = level
     return TerminalSet(**kw)

@@ -22,16 +22,13 @@ rounding only: ``|a − b| <= RTOL · max(1, |b|)`` entrywise. Every item is lab
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from .sets import Box, HPolytope
 from .terminal import constraint_level, linearize
 from .tubes import gap_sets, stage_tube, tighten
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .design import Design
 
 #: Relative tolerance of a recomputed number against the stored one: rounding only (the
 #: same computation on another BLAS differs in the last digits, a tampered file by more).
@@ -133,12 +130,14 @@ def _intersect(S: Box | HPolytope, region: Box | None) -> Box | HPolytope:
     return HPolytope(np.vstack([S.H, R.H]), np.concatenate([S.h, R.h]))
 
 
-def recompute(d: Design) -> IntegrityReport:
+def recompute(d: Any) -> IntegrityReport:
     """Recompute every derived quantity of ``d`` from its primary data and compare.
 
     Parameters
     ----------
-    d : Design
+    d : lbnmpc.Design
+        (Typed loosely: :meth:`lbnmpc.Design.load` calls this, so this module cannot
+        import :mod:`lbnmpc.design`.)
 
     Returns
     -------
@@ -229,7 +228,7 @@ def recompute(d: Design) -> IntegrityReport:
     return IntegrityReport(tuple(items))
 
 
-def _primary(d: Design) -> str:
+def _primary(d: Any) -> str:
     """The primary data's own conditions (what nothing recomputes)."""
     plant, term = d.plant, d.terminal
     for name, M, strict in (("Q", d.Q, False), ("R", d.R, True), ("terminal.P", term.P, True)):

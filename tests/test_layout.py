@@ -36,12 +36,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1] / "lbnmpc"
 
 LAYERS: dict[str, int] = {
-    "_validate": 0, "_json": 0, "_atomic": 0, "_version": 0, "_batch": 0,
+    "_validate": 0, "_json": 0, "_atomic": 0, "_version": 0, "_batch": 0, "_fields": 0,
     "sets": 1,
     "plant": 2,
     "terminal": 3, "tubes": 3, "estimator": 3, "plants": 3, "reference": 3,
     "plant_factory": 3,
-    "design": 4, "scaling": 4, "feasibility": 4,
+    "design": 4, "design_file": 4, "integrity": 4, "verify": 4, "scaling": 4,
+    "feasibility": 4,
     "mpc": 5,
     "simulation": 6,
     "plotting": 7, "campaign": 7,
@@ -50,7 +51,8 @@ LAYERS: dict[str, int] = {
     "cli": 10, "_cli_io": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
     "resources": 0,
 }
-UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch", "resources"})
+UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch", "_fields",
+                       "resources"})
 @dataclass(frozen=True)
 class Edge:
     """One import: ``src`` (a module) imports ``dst`` (a module), naming ``name``."""

@@ -25,7 +25,15 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .. import _fields as F
+from .._fields import (
+    FieldError,
+    read_array,
+    read_int,
+    read_mapping,
+    read_number,
+    read_string,
+    read_strings,
+)
 from .._validate import as_vector, positive
 from ..sets import Box, HPolytope, as_set, set_from_doc, set_to_dict
 from .graph import function_from_graph, function_to_graph
@@ -541,16 +549,16 @@ class Plant:
         ...     p.step([0.1, 0.0], [0.0]).tolist()
         True
         """
-        d = F.mapping(data, field)
+        d = read_mapping(data, field)
         need = ("nx", "nu", "ntheta", "Ts", "f0", "z", "rhs", "theta_nominal", "theta_true",
                 "theta_box", "X", "U", "D", "x_e", "u_e", "discretization", "name",
                 "state_names", "input_names", "theta_names")
         missing = [k for k in need if k not in d]
         if missing:
-            raise F.FieldError(f"{field}: missing the entries {missing}")
-        nx = F.integer(d["nx"], f"{field}.nx", 1, 100_000)
-        nu = F.integer(d["nu"], f"{field}.nu", 1, 100_000)
-        p = F.integer(d["ntheta"], f"{field}.ntheta", 0, 100_000)
+            raise FieldError(f"{field}: missing the entries {missing}")
+        nx = read_int(d["nx"], f"{field}.nx", 1, 100_000)
+        nu = read_int(d["nu"], f"{field}.nu", 1, 100_000)
+        p = read_int(d["ntheta"], f"{field}.ntheta", 0, 100_000)
 
         def fn(key: str) -> ca.Function | None:
             v = d[key]
@@ -563,27 +571,27 @@ class Plant:
         def vec(key: str, n: int, optional: bool = False):
             if optional and d[key] is None:
                 return None
-            return F.array(d[key], f"{field}.{key}", (n,))
+            return read_array(d[key], f"{field}.{key}", (n,))
 
         def sset(key: str, n: int):
             return None if d[key] is None else set_from_doc(d[key], f"{field}.{key}", n)
 
         return cls(
             nx=nx, nu=nu, ntheta=p,
-            Ts=None if d["Ts"] is None else F.number(d["Ts"], f"{field}.Ts", positive=True),
+            Ts=None if d["Ts"] is None else read_number(d["Ts"], f"{field}.Ts", positive=True),
             f0=fn("f0"), z=fn("z"), rhs=fn("rhs"),
             theta_nominal=vec("theta_nominal", p), theta_true=vec("theta_true", p, True),
             theta_box=sset("theta_box", p), X=sset("X", nx), U=sset("U", nu),
             D=sset("D", nx), x_e=vec("x_e", nx), u_e=vec("u_e", nu),
-            discretization=F.string(d["discretization"], f"{field}.discretization",
+            discretization=read_string(d["discretization"], f"{field}.discretization",
                                     ("euler", "exact")),
-            name=F.string(d["name"], f"{field}.name"),
-            state_names=F.strings(d["state_names"], f"{field}.state_names", nx),
-            input_names=F.strings(d["input_names"], f"{field}.input_names", nu),
-            theta_names=F.strings(d["theta_names"], f"{field}.theta_names", p),
-            state_units=F.strings(d.get("state_units", []), f"{field}.state_units"),
-            input_units=F.strings(d.get("input_units", []), f"{field}.input_units"),
-            theta_units=F.strings(d.get("theta_units", []), f"{field}.theta_units"),
+            name=read_string(d["name"], f"{field}.name"),
+            state_names=read_strings(d["state_names"], f"{field}.state_names", nx),
+            input_names=read_strings(d["input_names"], f"{field}.input_names", nu),
+            theta_names=read_strings(d["theta_names"], f"{field}.theta_names", p),
+            state_units=read_strings(d.get("state_units", []), f"{field}.state_units"),
+            input_units=read_strings(d.get("input_units", []), f"{field}.input_units"),
+            theta_units=read_strings(d.get("theta_units", []), f"{field}.theta_units"),
         )
 
     def __repr__(self) -> str:
@@ -610,7 +618,7 @@ def _deserialize_trusted(blob: str, field: str, trusted: bool) -> ca.Function:
     try:
         return ca.Function.deserialize(blob)
     except RuntimeError as exc:
-        raise F.FieldError(f"{field}: not a valid CasADi serialized function "
+        raise FieldError(f"{field}: not a valid CasADi serialized function "
                            f"({str(exc).strip().splitlines()[-1][:120]})") from None
 
 

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import _fields as F
+from .._fields import FieldError, read_array, read_int, read_mapping
 from .._json import register
 from .box import Box
 from .hpolytope import HPolytope
@@ -73,30 +73,30 @@ def set_from_doc(d: Any, field: str, dim: int | None = None,
     >>> set_from_doc({"kind": "box", "lb": [0.0], "ub": [1.0]}, "W", 1).ub.tolist()
     [1.0]
     """
-    F.mapping(d, field)
+    read_mapping(d, field)
     kind = d.get("kind")
     if kind not in kinds:
-        raise F.FieldError(f"{field}.kind: expected one of {list(kinds)}, got {kind!r}")
+        raise FieldError(f"{field}.kind: expected one of {list(kinds)}, got {kind!r}")
     want = {"box": {"kind", "lb", "ub"}, "hpolytope": {"kind", "H", "h"},
             "zonotope": {"kind", "c", "G", "m"}}[kind]
     if set(d) != want:
-        raise F.FieldError(f"{field}: a {kind} has the entries {sorted(want)}, got "
+        raise FieldError(f"{field}: a {kind} has the entries {sorted(want)}, got "
                            f"{sorted(d)}")
     try:
         if kind == "box":
-            lb = F.array(d["lb"], f"{field}.lb", (dim,))
-            return Box(lb, F.array(d["ub"], f"{field}.ub", (lb.shape[0],)))
+            lb = read_array(d["lb"], f"{field}.lb", (dim,))
+            return Box(lb, read_array(d["ub"], f"{field}.ub", (lb.shape[0],)))
         if kind == "hpolytope":
-            H = F.array(d["H"], f"{field}.H", (None, dim))
-            return HPolytope(H, F.array(d["h"], f"{field}.h", (H.shape[0],)))
-        c = F.array(d["c"], f"{field}.c", (dim,))
-        m = F.integer(d["m"], f"{field}.m", 0, 10_000_000)
-        G = F.array(d["G"], f"{field}.G", (c.shape[0], m)) if m else np.zeros((c.shape[0], 0))
+            H = read_array(d["H"], f"{field}.H", (None, dim))
+            return HPolytope(H, read_array(d["h"], f"{field}.h", (H.shape[0],)))
+        c = read_array(d["c"], f"{field}.c", (dim,))
+        m = read_int(d["m"], f"{field}.m", 0, 10_000_000)
+        G = read_array(d["G"], f"{field}.G", (c.shape[0], m)) if m else np.zeros((c.shape[0], 0))
         return Zonotope(c, G)
-    except F.FieldError:
+    except FieldError:
         raise
     except ValueError as exc:  # the set's own checks (lb > ub, a zero row of H)
-        raise F.FieldError(f"{field}: {exc}") from None
+        raise FieldError(f"{field}: {exc}") from None
 
 
 # to_jsonable (lbnmpc._json, a leaf module that must not import the sets) encodes the
