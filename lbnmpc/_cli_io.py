@@ -8,6 +8,8 @@
   a command as Ctrl-C does (a campaign saves its runs);
 * :func:`user_error`: the one-line message of a user error (None: an internal error,
   which keeps its traceback);
+* :func:`factory_note`: the line that says which module a spec's ``factory`` imports,
+  printed before the spec is loaded (a spec with a factory runs code);
 * :func:`cli_words`: a library message in the command line's terms (``--runs``, not
   ``n_runs``); :func:`capped_jobs`: the local workers worth starting.
 """
@@ -18,6 +20,7 @@ import re
 import signal
 import sys
 import time
+import tomllib
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -27,7 +30,7 @@ from typing import Any, TextIO
 from ._atomic import OutputPathError
 
 __all__ = ["CLI_NAMES", "CLI_VALUES", "SIGNALS", "PlainProgress", "UsageError",
-           "capped_jobs", "cli_words", "on_signal", "one_line_warnings",
+           "capped_jobs", "cli_words", "factory_note", "on_signal", "one_line_warnings",
            "progress_for_logs", "raise_interrupt", "raised_by_lbnmpc", "terminated",
            "user_error"]
 
@@ -135,6 +138,46 @@ def one_line_warnings() -> Iterator[None]:
     with warnings.catch_warnings():
         warnings.showwarning = show
         yield
+
+
+def factory_note(spec_path: str | Path | None, stream: TextIO | None = None) -> str | None:
+    """Say which module a spec's ``[plant] factory`` imports, before anything imports it.
+
+    A spec that names its own plant runs that module's code when it is loaded (see
+    docs/security.md); the line makes that visible in the terminal and in logs. Only
+    the TOML text is read here: a spec that does not parse gets its one-line error from
+    :func:`lbnmpc.spec.load_spec` afterwards.
+
+    Parameters
+    ----------
+    spec_path : str, Path or None
+        The spec file (None: no spec, no line).
+    stream : text stream, optional
+        Where the line goes (default ``sys.stderr``).
+
+    Returns
+    -------
+    str or None
+        The line written, or None when the spec names no factory.
+    """
+    if spec_path is None:
+        return None
+    try:
+        data = tomllib.loads(Path(spec_path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return None
+    plant = data.get("plant")
+    factory = plant.get("factory") if isinstance(plant, dict) else None
+    if not isinstance(factory, str):
+        return None
+    module = factory.split(":", 1)[0].strip() or factory
+    line = (f"note: importing {module} (plant.factory of {spec_path}): a spec with a "
+            f"factory runs that module's code")
+    out = stream if stream is not None else sys.stderr
+    if out is not None:
+        out.write(line + "\n")
+        out.flush()
+    return line
 
 
 # --------------------------------------------------------------------------- errors

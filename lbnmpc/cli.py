@@ -34,6 +34,7 @@ from ._cli_io import (
     UsageError,
     capped_jobs,
     cli_words,
+    factory_note,
     on_signal,
     one_line_warnings,
     progress_for_logs,
@@ -106,7 +107,7 @@ TRUST_HELP = ("also read a design file of format 1-3, whose plant is stored as C
               "a data-only file")
 
 
-# --------------------------------------------------------------------------- parsing
+# --------------------------------------------------------------------------- parsing and output
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the epilog's layout and appends ``(default: ...)`` to every option with
     a meaningful default."""
@@ -202,7 +203,6 @@ def _scenario(name: str) -> str:
     return name
 
 
-# --------------------------------------------------------------------------- output
 def _save_figure(fig, path: Path) -> Path:
     """:func:`lbnmpc.plotting.save`, atomically (temporary name, then renamed)."""
     from . import plotting
@@ -235,6 +235,7 @@ def _cmd_design(args: argparse.Namespace) -> int:
     from . import plotting
     from .spec import design_from_spec, load_spec
 
+    factory_note(args.spec)
     spec = load_spec(args.spec)
     out = check_output_file(args.output, "-o/--output")
     report = Path(args.report) if args.report else out.with_name(out.stem + "_report")
@@ -373,8 +374,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- reproduce
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .reproduce import reproduce
-
     check_output_dir(args.out, "--out")
+    factory_note(args.spec)
     reproduce(args.out, args.spec, steps=args.steps, progress=True)
     print(f"figures and claims.md written to {args.out}/")
     return 0

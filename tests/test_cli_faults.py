@@ -493,3 +493,23 @@ def test_8_estimates_claim_is_judged_at_every_noise_level(pendulum, monkeypatch,
     assert "10 %" in claim.criterion  # the threshold is unchanged
     assert "σ = 1e-3: θ̂" in claim.value and "σ = 3e-3: θ̂" in claim.value
     assert claim.holds is holds
+
+
+# --------------------------------------------------------------------------- security
+def test_a_factory_spec_says_which_module_it_imports_before_importing_it(tmp_path, capsys):
+    """docs/security.md: a spec with a factory runs code, and the CLI says so first."""
+    (tmp_path / "noisy_plant.py").write_text(
+        "import sys\nsys.stderr.write('MODULE CODE RAN\\n')\n\ndef make():\n    return 3\n")
+    spec = _spec(tmp_path, '[plant]\nfactory = "noisy_plant:make"\n\n[design]\nN = 5\n')
+    rc = main(["design", str(spec), "-o", str(tmp_path / "d.lbn")])
+    err = capsys.readouterr().err
+    assert rc == 2
+    note = f"note: importing noisy_plant (plant.factory of {spec}): a spec with a factory"
+    assert note in err and "MODULE CODE RAN" in err, err
+    assert err.index(note) < err.index("MODULE CODE RAN"), err
+
+
+def test_a_builtin_plant_spec_prints_no_import_note(tmp_path, capsys):
+    spec = _spec(tmp_path, SMALL)
+    main(["design", str(spec), "-o", str(tmp_path / "d.lbn")])
+    assert "note: importing" not in capsys.readouterr().err
