@@ -64,6 +64,7 @@ from .terminal import (
     linearize,
     lqr_gain,
     robust_terminal,
+    robust_terminal_polytope,
 )
 from .terminal.level import OutsideConstraintError, check_decrease
 from .terminal.options import default_tau
@@ -78,6 +79,9 @@ from .tubes import (
     tighten,
 )
 from .tubes.tightening import KNOBS, row_text
+
+#: The choices of ``design(terminal_set=...)``.
+TERMINAL_SETS = ("auto", "ellipsoid", "polytope")
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,6 +117,10 @@ class Design:
         off).
     gaps : tuple of Zonotope
         ``E_0 .. E_{N−1}``: where Lemma 1's candidate may deviate from the shifted plan.
+    terminal_polytope : HPolytope or None
+        The terminal constraint when it is the robust invariant polytope of
+        :func:`~lbnmpc.terminal.robust_terminal_polytope` (``design(terminal_set=...)``);
+        None: the ellipsoid ``Ω = {V_f <= α}`` is the terminal constraint.
     """
 
     plant: Plant
@@ -129,6 +137,7 @@ class Design:
     package_version: str = ""
     remainder: Box | None = None
     gaps: tuple[Zonotope, ...] = ()
+    terminal_polytope: HPolytope | None = None
 
     @property
     def W_total(self) -> Box:
@@ -274,6 +283,8 @@ class Design:
             "diagnostics": to_jsonable(self.diagnostics),
             "remainder": None if self.remainder is None else set_to_dict(self.remainder),
             "gaps": [set_to_dict(Z) for Z in self.gaps],
+            "terminal_polytope": (None if self.terminal_polytope is None
+                                  else set_to_dict(self.terminal_polytope)),
         }
 
     @classmethod
@@ -465,7 +476,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
            remainder: bool = True, remainder_method: str | None = None,
            remainder_options: dict[str, Any] | None = None,
            terminal_method: str = "lqr", level_options: dict[str, Any] | None = None,
-           robust_alpha: bool = True,
+           robust_alpha: bool = True, terminal_set: str = "auto",
            verify: bool = True, verify_samples: int = 20000, certify: bool = False,
            seed: int = 0, spec: dict[str, Any] | None = None,
            progress: bool = False, discretization: str | None = None,
@@ -530,6 +541,15 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         the level ``(sqrt α + ε)²``, shrink α to ``(sqrt α − ε)²`` if that makes them
         hold (reported in the ``robust_terminal`` check). They are always checked and
         reported.
+    terminal_set : {"auto", "ellipsoid", "polytope"}
+        The terminal constraint. ``"ellipsoid"``: the paper's ``Ω = {V_f <= α}``, its
+        robust terminal step checked by the contraction bound. ``"polytope"``: the
+        maximal robust positively invariant polytope of Lemma 1's terminal step
+        (:func:`~lbnmpc.terminal.robust_terminal_polytope`: certified by construction,
+        the decrease (ii) sampled on it), the ellipsoid kept when no such polytope
+        exists. ``"auto"`` (default): the ellipsoid when its robust terminal check
+        holds, else the polytope when one exists; the ``robust_terminal`` check says
+        which set was chosen and why.
     verify : bool
         Run the invariance check and the W validation and store them.
     verify_samples : int
@@ -748,6 +768,15 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
             if rob2.holds:
                 alpha_shrunk_from, term, rob = term.alpha, cand, rob2
     stage("terminal K, P, alpha", t0)
+    poly = None
+    if terminal_set not in TERMINAL_SETS:
+        raise ValueError(f"terminal_set must be one of {', '.join(TERMINAL_SETS)}, got "
+                         f"{terminal_set!r}")
+    if terminal_set == "polytope" or (terminal_set == "auto" and not rob.holds):
+        t0 = time.perf_counter()
+        poly = robust_terminal_polytope(plant, term, et.gaps[-1], tg.X[N], tg.X[N - 1],
+                                        tg.U[N - 1], seed=seed)
+        stage("robust terminal polytope", t0)
 
     checks: dict[str, Any] = {}
     if verify:
@@ -755,20 +784,32 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         checks = _verify(plant, term, wb, et, tg, A_K, Kt, X_con, U_con, int(N),
                          verify_samples, seed, certify)
         stage("verification", t0)
-    checks["robust_terminal"] = _check(rob.holds, rob.label, rob.margin,
-                                       alpha=rob.alpha, alpha_needed=rob.alpha_needed,
-                                       epsilon=rob.epsilon,
-                                       beta=rob.beta, sampled_worst=rob.sampled_worst,
-                                       input_margin=rob.input_margin,
-                                       alpha_shrunk_from=alpha_shrunk_from)
+    ellipsoid = dict(alpha=rob.alpha, alpha_needed=rob.alpha_needed, epsilon=rob.epsilon,
+                     beta=rob.beta, sampled_worst=rob.sampled_worst,
+                     input_margin=rob.input_margin, alpha_shrunk_from=alpha_shrunk_from)
+    use_poly = poly is not None and poly.holds
+    if use_poly:
+        checks["robust_terminal"] = _check(
+            True, f"{poly.label}; terminal set: the polytope"
+            + ("" if rob.holds else f" (the ellipsoid {rob.label})"), poly.margin,
+            terminal_set="polytope", ellipsoid_label=rob.label, **ellipsoid)
+        checks["terminal_decrease_polytope"] = _check(
+            poly.decrease_holds, f"sampled ({poly.decrease_samples} hit-and-run points of "
+            f"the terminal polytope)", -poly.decrease_worst)
+    else:
+        why = "" if poly is None else f"; no robust terminal polytope: {poly.label}"
+        checks["robust_terminal"] = _check(rob.holds, rob.label + why, rob.margin,
+                                           terminal_set="ellipsoid", **ellipsoid)
     times["total"] = time.perf_counter() - t_all
     diagnostics = {"W": w_diag, "remainder": rem_diag, "checks": checks, "seconds": times,
                    "tube_weights": tube_weights, "feasibility": feasibility.to_dict(),
-                   "level": None if term.level is None else term.level.to_dict()}
+                   "level": None if term.level is None else term.level.to_dict(),
+                   "terminal_polytope": None if poly is None else poly.to_dict()}
     return Design(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=np.asarray(Kt),
                   W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,
                   spec=dict(spec or {}), package_version=__version__,
-                  remainder=et.remainder if remainder else None, gaps=et.gaps)
+                  remainder=et.remainder if remainder else None, gaps=et.gaps,
+                  terminal_polytope=poly.polytope() if use_poly else None)
 
 
 def _outside_tightened_message(exc: OutsideConstraintError, plant: Plant, tg: Tightening,

@@ -162,6 +162,7 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
         K_tube=read_array(t["K_tube"] if "K_tube" in t else t["K"], "tightening.K_tube",
                        (nu, nx)))
     remainder = data.get("remainder")
+    tpoly = data.get("terminal_polytope")
     return dict(
         plant=plant, Q=read_array(data["Q"], "Q", (nx, nx)), R=read_array(data["R"], "R", (nu, nu)),
         N=N, terminal=_terminal(data["terminal"], nx, nu),
@@ -176,7 +177,9 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
         remainder=(None if remainder is None
                    else set_from_doc(remainder, "remainder", nx, ("box",))),
         gaps=tuple(set_from_doc(d, f"gaps[{k}]", nx, ("zonotope",))
-                   for k, d in enumerate(gaps)))
+                   for k, d in enumerate(gaps)),
+        terminal_polytope=(None if tpoly is None else
+                           set_from_doc(tpoly, "terminal_polytope", nx, ("hpolytope",))))
 
 
 def _list(v: Any, field: str, n: int) -> list[Any]:

@@ -49,6 +49,11 @@ class ProblemData:
     U_stages: tuple[HPolytope, ...]  # k = 0..N-1
     X: HPolytope
     U: HPolytope
+    #: The terminal constraint when it is a polytope (``Design.terminal_polytope``), in
+    #: place of the ellipsoid ``{(x − x_r)' P (x − x_r) <= α}``; translated by
+    #: ``x_r(N) − x_e`` along a reference, as the ellipsoid is.
+    terminal_polytope: HPolytope | None = None
+    x_e: NDArray[np.float64] | None = None
 
 
 @dataclass
@@ -261,16 +266,25 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         if k == N and spec.terminal:
             xk = xn_syms[N] if con_nominal else xl_syms[N]
             e = xk - xr[:, N]
-            # Normalized (level 1) so its multiplier does not scale with 1/α.
-            term = ca.bilin(ca.DM(data.P / data.alpha), e, e) - 1.0
-            row = term
+            T = data.terminal_polytope
+            if T is None:
+                # Normalized (level 1) so its multiplier does not scale with 1/α.
+                term = ca.bilin(ca.DM(data.P / data.alpha), e, e) - 1.0
+                row = term
+            else:  # linear rows, scaled to unit norm: H (e + x_e) - h <= 0
+                norms = np.linalg.norm(T.H, axis=1)
+                x_e = np.zeros(nx) if data.x_e is None else data.x_e
+                row = (ca.mtimes(ca.DM(T.H / norms[:, None]), e)
+                       - ca.DM((T.h - T.H @ x_e) / norms))
             if s_t is not None:
-                need.append(ca.fmax(0, term))
+                need.append(ca.fmax(0, ca.mmax(row)))
                 s_syms.append(s_t)
                 s_idx.append(i_t)
                 s_state.append(False)
-                row = term - s_t
-            rows.append((row, np.array([-np.inf]), np.array([0.0]), "terminal"))
+                row = row - s_t
+            n_t = row.shape[0]
+            rows.append((row, np.full(n_t, -np.inf), np.zeros(n_t),
+                         "terminal" if T is None else "terminal rows"))
         # ---- X_{k+1} and the gap rows, which precede c_k in g
         if k < N:
             gaps = []

@@ -59,6 +59,7 @@ def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
     """
     plant = design.plant
     X_stages = tuple(design.X_tight)
+    T = design.terminal_polytope
     if backoff > 0:
         X_stages = X_stages[:1] + tuple(
             HPolytope(S.H, S.h - backoff * np.linalg.norm(S.H, axis=1)) for S in X_stages[1:])
@@ -68,6 +69,9 @@ def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
         K=np.asarray(design.K_terminal, float), X_stages=X_stages,
         U_stages=tuple(design.U_tight),
         X=as_polytope(plant.X, "plant.X", plant.nx), U=as_polytope(plant.U, "plant.U", plant.nu),
+        terminal_polytope=(None if T is None else
+                           HPolytope(T.H, T.h - backoff * np.linalg.norm(T.H, axis=1))),
+        x_e=np.asarray(plant.x_e, float),
     )
 
 

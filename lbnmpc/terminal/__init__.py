@@ -38,6 +38,13 @@ from .lmi import LmiResult, lmi_terminal
 from .lqr import closed_loop, lqr_gain, unstabilizable_modes
 from .options import TAU_FALLBACK, TAU_FRACTION, default_tau, ipopt_options
 from .penalty import kappa_range, lyapunov_residual, terminal_penalty
+from .polytopic import (
+    PolytopicTerminal,
+    invariance_margin,
+    maximal_rpi,
+    robust_terminal_polytope,
+    terminal_remainder,
+)
 from .robust import RobustTerminalReport, max_p_norm, reference_decrease, robust_terminal
 from .terminal_set import InvarianceReport, TerminalSet, design_terminal
 
@@ -45,7 +52,8 @@ __all__ = ["DecreaseCertificate", "certify_decrease", "certify_terminal",
            "InvarianceReport", "LevelResult", "OutsideConstraintError", "LmiResult",
            "RobustTerminalReport", "TerminalSet",
            "check_decrease", "closed_loop", "max_p_norm", "reference_decrease",
-           "robust_terminal",
+           "robust_terminal", "PolytopicTerminal", "robust_terminal_polytope",
+           "terminal_remainder", "invariance_margin", "maximal_rpi",
            "constraint_level", "decrease_function", "default_tau", "design_terminal",
            "ipopt_options", "kappa_range", "TAU_FALLBACK", "TAU_FRACTION",
            "linearize", "lmi_terminal", "lqr_gain", "lyapunov_residual", "terminal_level",

@@ -1,0 +1,215 @@
+"""The robust terminal polytope (Lemma 1's terminal step by set computation).
+
+Invariance is tested independently of the module's LPs: points of O (hit-and-run) plus
+gaps e at vertices of E_(N−1) are stepped with the nominal model under κ_f, and the
+successor must lie in O while the candidate's stage N−1 meets its tightened constraints.
+Three mutants are caught (seen failing): the perturbation dropped and O enlarged by 10 %
+by the sampled test, the finite-determination index cut by one by the certified
+invariance margin (the sliver it leaves in is below the samples' resolution)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lbnmpc import Design, Plant
+from lbnmpc.design import design
+from lbnmpc.mpc import LBNMPC
+from lbnmpc.sets import Zonotope
+from lbnmpc.terminal import (
+    invariance_margin,
+    maximal_rpi,
+    robust_terminal_polytope,
+    terminal_remainder,
+)
+
+
+def _readme_pendulum() -> Plant:
+    return Plant.from_continuous(
+        lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
+        ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
+        X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
+
+
+@pytest.fixture(scope="module")
+def pend():
+    """The README's pendulum: its ellipsoid fails the robust terminal step (α 2.74 vs the
+    6.07 the contraction bound needs), so ``terminal_set="auto"`` takes the polytope."""
+    return design(_readme_pendulum(), Q=np.eye(2), R=0.1, N=10,
+                  W_region_x=([-1, -1], [1, 1]))
+
+
+def _points(H, h, n, seed=0):
+    rng = np.random.default_rng(seed)
+    from lbnmpc.sets import HPolytope
+
+    y = HPolytope(H, h).chebyshev_center()[0]
+    out = []
+    for _ in range(n):
+        d = rng.standard_normal(y.size)
+        d /= np.linalg.norm(d)
+        Hd, s = H @ d, h - H @ y
+        with np.errstate(divide="ignore"):
+            t = s / Hd
+        y = y + rng.uniform(np.max(t[Hd < 0]), np.min(t[Hd > 0])) * d
+        out.append(y.copy())
+    return np.array(out)
+
+
+def _vertices(E: Zonotope, n, seed=1):
+    rng = np.random.default_rng(seed)
+    signs = rng.choice([-1.0, 1.0], size=(n, E.G.shape[1]))
+    return E.c + signs @ E.G.T
+
+
+def _worst_step(d, H, h, n=3000) -> float:
+    """Largest violation of Lemma 1's terminal step over sampled y ∈ O and e ∈ vert E:
+    ``H x+ − h`` of the successor and the stage-(N−1) tightened rows of x = y + e."""
+    N, plant, term = d.N, d.plant, d.terminal
+    from lbnmpc.sets import HPolytope
+
+    # Interior points and every vertex of O, each with gaps at vertices of E_(N−1):
+    # the linear part's worst case is at a vertex of O ⊕ E.
+    V = HPolytope(H, h).vertices()
+    Y = np.vstack([_points(H, h, n), np.repeat(V, 200, axis=0)])
+    Ev = _vertices(d.gaps[-1], Y.shape[0])
+    X = Y + Ev
+    U = np.array([term.feedback(x) for x in X])
+    Xn = np.asarray(plant.f_nominal(X.T, U.T)).T
+    Xp, Up = d.X_tight[N - 1], d.U_tight[N - 1]
+    return float(max(np.max(Xn @ H.T - h), np.max(X @ Xp.H.T - Xp.h),
+                     np.max(U @ Up.H.T - Up.h), np.max(Xn @ d.X_tight[N].H.T - d.X_tight[N].h)))
+
+
+def test_auto_takes_the_polytope_when_the_ellipsoid_fails(pend):
+    rob = pend.diagnostics["checks"]["robust_terminal"]
+    assert rob["holds"] and rob["terminal_set"] == "polytope", rob
+    assert rob["label"].startswith("certified (maximal RPI polytope")
+    assert "the contraction needs" in rob["ellipsoid_label"]
+    assert pend.terminal_polytope is not None
+    assert pend.diagnostics["checks"]["terminal_decrease_polytope"]["holds"]
+    info = pend.diagnostics["terminal_polytope"]
+    assert info["index"] >= 1 and info["n_rows"] == pend.terminal_polytope.n_facets
+
+
+def test_the_terminal_step_holds_on_samples(pend):
+    T = pend.terminal_polytope
+    assert _worst_step(pend, T.H, T.h) <= 1e-12
+
+
+@pytest.fixture(scope="module")
+def maximal(pend):
+    """O in the whole constraint set (box scale 1): its rows touch the stage-(N−1)
+    constraints, so a larger set cannot be invariant (the design's pick, box scale
+    0.35, is smaller because (ii) fails on this one)."""
+    d, N = pend, pend.N
+    O = robust_terminal_polytope(d.plant, d.terminal, d.gaps[-1], d.X_tight[N],
+                                 d.X_tight[N - 1], d.U_tight[N - 1], scales=(1.0,))
+    assert O.holds and not O.decrease_holds
+    return O
+
+
+def test_the_maximal_set_holds_on_samples(pend, maximal):
+    assert _worst_step(pend, maximal.H, maximal.h) <= 1e-12
+
+
+def test_mutant_enlarged_by_ten_percent_fails(pend, maximal):
+    O, x_e = maximal, pend.plant.x_e
+    h_big = O.h + 0.1 * (O.h - O.H @ x_e)
+    assert _worst_step(pend, O.H, h_big) > 1e-6
+
+
+def test_mutant_without_the_perturbation_fails(pend):
+    d, N = pend, pend.N
+    zero = Zonotope(np.zeros(2), np.zeros((2, 0)))
+    O = robust_terminal_polytope(d.plant, d.terminal, zero, d.X_tight[N], d.X_tight[N - 1],
+                                 d.U_tight[N - 1])
+    assert O.holds  # a set exists for w = 0 ...
+    assert _worst_step(d, O.H, O.h) > 1e-6  # ... but the candidate's last step leaves it
+
+
+def test_mutant_with_the_index_cut_by_one_fails(pend, maximal):
+    d, N, O = pend, pend.N, maximal
+    assert O.index >= 2
+    cut = robust_terminal_polytope(d.plant, d.terminal, d.gaps[-1], d.X_tight[N],
+                                   d.X_tight[N - 1], d.U_tight[N - 1], max_index=O.index - 1,
+                                   scales=(1.0,))
+    assert not cut.holds and "not determined" in cut.label
+    # The rows of O_(k*-1) themselves (the same recursion, stopped one step early).
+    x_e, E, Phi = d.plant.x_e, d.gaps[-1], O.remainder
+    A_K = d.A + d.B @ d.K_terminal
+    D = Zonotope(A_K @ E.c + 0.5 * (Phi.lb + Phi.ub),
+                 np.hstack([A_K @ E.G, np.diag(0.5 * (Phi.ub - Phi.lb))]))
+    Hu = d.U_tight[N - 1].H @ d.K_terminal
+    supp = lambda Z, A: A @ Z.c + np.abs(A @ Z.G).sum(1)  # noqa: E731
+    Hz = np.vstack([d.X_tight[N].H, d.X_tight[N - 1].H, Hu, np.eye(2), -np.eye(2)])
+    hz = np.concatenate([
+        d.X_tight[N].h - d.X_tight[N].H @ x_e,
+        d.X_tight[N - 1].h - d.X_tight[N - 1].H @ x_e - supp(E, d.X_tight[N - 1].H),
+        d.U_tight[N - 1].h - d.U_tight[N - 1].H @ d.plant.u_e - supp(E, Hu),
+        O.box.ub - x_e, x_e - O.box.lb])
+    status, H, h, k = maximal_rpi(Hz, hz, A_K, D, max_index=O.index + 1)
+    assert status == "ok" and k == O.index and h.size == O.n_rows  # the same recursion
+    status, H, h, k = maximal_rpi(Hz, hz, A_K, D, max_index=O.index - 1)
+    assert status.startswith("not determined") and k == O.index - 1
+    # Caught by the certified check, not by samples of the true dynamics: the last rows
+    # remove a sliver (its sampled worst is -2e-9) that D's bound makes unsafe.
+    bound = np.maximum(np.abs(O.box.lb - x_e), np.abs(O.box.ub - x_e))
+    assert invariance_margin(O.H, O.h - O.H @ x_e, A_K, D, bound) >= 0
+    assert invariance_margin(H, h, A_K, D, bound) < 0
+
+
+def test_remainder_bound_covers_samples(pend):
+    d = pend
+    A_K = d.A + d.B @ d.K_terminal
+    x_e, u_e = d.plant.x_e, d.plant.u_e
+    from lbnmpc.sets import Box
+
+    region = Box(x_e - 0.8, x_e + 0.8)
+    Phi = terminal_remainder(d.plant, d.K_terminal, x_e, u_e, A_K, region)
+    X = np.random.default_rng(3).uniform(region.lb, region.ub, size=(5000, 2))
+    U = (u_e + (X - x_e) @ d.K_terminal.T)
+    phi = np.asarray(d.plant.f_nominal(X.T, U.T)).T - x_e - (X - x_e) @ A_K.T
+    assert np.all(phi >= Phi.lb) and np.all(phi <= Phi.ub)
+    assert np.max(Phi.ub - Phi.lb) < 4 * np.max(phi.max(0) - phi.min(0)) + 1e-9
+
+
+def test_the_polytope_is_saved_and_the_controller_uses_it(pend, tmp_path):
+    path = tmp_path / "p.lbn"
+    pend.save(path)
+    d = Design.load(path)
+    assert np.array_equal(d.terminal_polytope.H, pend.terminal_polytope.H)
+    ctrl = LBNMPC(d, solver="ipopt")
+    ctrl.step(np.array([0.4, -0.3]), 0)
+    assert ctrl.last.success
+    xN = ctrl.last.x_nominal[-1]
+    T = d.terminal_polytope
+    assert np.max(T.H @ xN - T.h) <= 1e-6
+
+
+def test_recursive_feasibility_in_closed_loop_under_adversarial_theta(pend):
+    """θ picked each step at the end of Θ that pushes q toward its bound, from starts
+    near the edge of the feasible set: every step solves the hard-constrained problem,
+    keeps the guarantee, and the state stays in X."""
+    d = pend
+    rng = np.random.default_rng(7)
+    starts = [rng.uniform([-1.0, -1.0], [1.0, 1.0]) for _ in range(40)]
+    lo, hi = d.plant.theta_box.lb, d.plant.theta_box.ub
+    n_steps = n_runs = 0
+    for x0 in starts:
+        ctrl = LBNMPC(d, solver="ipopt", learning=False)
+        ctrl.step(x0, 0)
+        if not ctrl.last.success:
+            continue  # not a feasible start
+        n_runs += 1
+        x = x0.copy()
+        for k in range(30):
+            u = ctrl.step(x, k)
+            assert ctrl.last.success and ctrl.last.guaranteed, (x0, k, ctrl.last.status)
+            n_steps += 1
+            # -th * q̇ pushes q̇ (hence q) outward when q̇ has the sign of q.
+            th = hi if x[1] * np.sign(x[0] or 1) > 0 else lo
+            x = np.asarray(d.plant.f_learned(x, u, th)).ravel()
+            assert np.all(x >= d.plant.X.lb - 1e-9) and np.all(x <= d.plant.X.ub + 1e-9)
+    assert n_runs >= 5, n_runs
+    assert n_steps == 30 * n_runs
