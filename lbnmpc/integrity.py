@@ -12,11 +12,13 @@ was bounded over — :func:`recompute` derives again
   (:func:`~lbnmpc.tubes.tighten`, exact);
 * condition (i) of the terminal set at the stored α, ``Ω ⊆ X ⊖ T_N`` and
   ``κ_f(Ω) ⊆ U ⊖ K_tube T_N`` (closed form per facet, exact),
+* a stored terminal polytope's robust invariance, re-certified from its rows and box
+  (:func:`~lbnmpc.terminal.check_terminal_polytope`; labelled certified, not exact),
 
 and checks the primary data itself (``Q ⪰ 0``, ``R ≻ 0``, ``P ≻ 0`` symmetric; the
 terminal set's equilibrium and weights those of the design). Every comparison allows
-rounding only: ``|a − b| <= RTOL · max(1, |b|)`` entrywise. Every item is labelled
-``exact``: the recomputation is deterministic, no sampling.
+rounding only: ``|a − b| <= RTOL · max(1, |b|)`` entrywise. Every item but the terminal
+polytope's is labelled ``exact``: the recomputation is deterministic, no sampling.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from .sets import Box, HPolytope
-from .terminal import constraint_level, linearize
+from .terminal import check_terminal_polytope, constraint_level, linearize
 from .tubes import gap_sets, stage_tube, tighten
 
 #: Relative tolerance of a recomputed number against the stored one: rounding only (the
@@ -46,7 +48,8 @@ class IntegrityItem:
     holds : bool
         Stored and recomputed agree to rounding.
     label : str
-        How it is established (always ``"exact (recomputed)"`` here).
+        How it is established: ``"exact (recomputed)"``, or ``"certified (LP duality,
+        interval)"`` for a terminal polytope.
     detail : str
         Where they differ first, or what was compared.
     """
@@ -225,7 +228,28 @@ def recompute(d: Any) -> IntegrityReport:
         return f"α = {term.alpha:.6g} <= {a_i:.6g}"
 
     items.append(_item("terminal condition (i) at the stored α", level_check))
+    if getattr(d, "terminal_polytope", None) is not None:
+        items.append(_polytope_item(d))
     return IntegrityReport(tuple(items))
+
+
+def _polytope_item(d: Any) -> IntegrityItem:
+    """The stored terminal polytope re-certified from its rows and box alone."""
+    name, label = "terminal polytope (robust invariance)", "certified (LP duality, interval)"
+    N = d.N
+    try:
+        info = d.diagnostics["terminal_polytope"]["box"]
+        box = Box(np.asarray(info["lower"], float), np.asarray(info["upper"], float))
+        if box.dim != d.plant.nx:
+            raise ValueError(f"its box has dimension {box.dim}, the plant {d.plant.nx}")
+        m, what = check_terminal_polytope(d.plant, d.terminal, d.gaps[-1], d.X_tight[N],
+                                          d.X_tight[N - 1], d.U_tight[N - 1],
+                                          d.terminal_polytope, box)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        return IntegrityItem(name, False, label, f"cannot be checked: "
+                             f"{' '.join(str(exc).split())[:200]}")
+    detail = f"smallest room {m:.3g} ({what})"
+    return IntegrityItem(name, bool(m >= 0), label, detail)
 
 
 def _primary(d: Any) -> str:

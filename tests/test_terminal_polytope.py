@@ -213,3 +213,18 @@ def test_recursive_feasibility_in_closed_loop_under_adversarial_theta(pend):
             assert np.all(x >= d.plant.X.lb - 1e-9) and np.all(x <= d.plant.X.ub + 1e-9)
     assert n_runs >= 5, n_runs
     assert n_steps == 30 * n_runs
+
+
+def test_a_tampered_polytope_is_caught_by_the_integrity_check(pend):
+    from lbnmpc.integrity import recompute
+
+    ok = recompute(pend)
+    item = [i for i in ok.items if i.name.startswith("terminal polytope")]
+    assert len(item) == 1 and item[0].holds, item
+    doc = pend.to_dict()
+    x_e = pend.plant.x_e
+    T = pend.terminal_polytope
+    doc["terminal_polytope"]["h"] = (T.h + 0.1 * (T.h - T.H @ x_e)).tolist()
+    bad = recompute(Design.from_dict(doc))
+    item = [i for i in bad.items if i.name.startswith("terminal polytope")][0]
+    assert not item.holds and "room" in item.detail, item

@@ -40,6 +40,7 @@ from .options import TAU_FALLBACK, TAU_FRACTION, default_tau, ipopt_options
 from .penalty import kappa_range, lyapunov_residual, terminal_penalty
 from .polytopic import (
     PolytopicTerminal,
+    check_terminal_polytope,
     invariance_margin,
     maximal_rpi,
     robust_terminal_polytope,
@@ -54,6 +55,7 @@ __all__ = ["DecreaseCertificate", "certify_decrease", "certify_terminal",
            "check_decrease", "closed_loop", "max_p_norm", "reference_decrease",
            "robust_terminal", "PolytopicTerminal", "robust_terminal_polytope",
            "terminal_remainder", "invariance_margin", "maximal_rpi",
+           "check_terminal_polytope",
            "constraint_level", "decrease_function", "default_tau", "design_terminal",
            "ipopt_options", "kappa_range", "TAU_FALLBACK", "TAU_FRACTION",
            "linearize", "lmi_terminal", "lqr_gain", "lyapunov_residual", "terminal_level",

@@ -34,7 +34,8 @@ What is certified
   ``O ⊆ B`` — a bound that holds whatever the LP solver's accuracy (it is only as tight
   as its answer). Row ``j`` of the recursion is tightened by ``j PAD`` (relative), so
   every row keeps a room of ``PAD`` against its successor; a row is redundant within
-  ``PAD / 2``, so the set keeps at least ``PAD / 2`` for the rounding of the check.
+  ``PAD / 2``, and ``Z``'s own rows are tightened by ``PAD / 2``, so the set keeps at
+  least ``PAD / 2`` in every condition for the rounding of the check.
 * The decrease (ii) of the terminal cost on ``O`` is *sampled* (hit-and-run points).
 
 The set is given up ("fails: …") when ``O`` is empty, when ``j`` exceeds
@@ -289,7 +290,8 @@ def maximal_rpi(Hz: NDArray, hz: NDArray, A_K: NDArray, D: Zonotope, max_index: 
     >>> status, k
     ('ok', 0)
     """
-    H, h = Hz.copy(), hz.copy()
+    # Z's own rows with PAD / 2 of room too, so that O ⊆ Z is decided with room to spare.
+    H, h = Hz.copy(), hz - 0.5 * PAD * (1.0 + np.abs(hz))
     Hj, slack = Hz.copy(), np.zeros_like(hz)
     hull = _box_hull(H, h)
     if hull is None:
@@ -486,3 +488,72 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     return PolytopicTerminal(False, f"fails: {why} (box scales {', '.join(map(str, scales))})",
                              *empty, j, -np.inf, scales[-1], box, Phi,
                              seconds=time.perf_counter() - t0, attempts=attempts)
+
+
+def check_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
+                            X_prev: HPolytope, U_prev: HPolytope, O: HPolytope,
+                            box: Box) -> tuple[float, str]:
+    """Re-establish, for a given polytope, what :func:`robust_terminal_polytope` certified.
+
+    For a stored terminal set (a design file): ``O ⊆ box``, ``O ⊆ Z`` (the rows of the
+    module docstring) and ``A_K O ⊕ D ⊆ O`` with ``Φ`` recomputed over ``box ⊕ E_{N−1}``,
+    each by LP duality — nothing taken from the file but the rows and the box.
+
+    Parameters
+    ----------
+    plant, terminal, E_last, X_N, X_prev, U_prev
+        As for :func:`robust_terminal_polytope`.
+    O : HPolytope
+        The set to check (plant coordinates).
+    box : Box
+        The box its remainder bound is taken over.
+
+    Returns
+    -------
+    margin : float
+        The smallest normalized room of the three conditions (``>= 0``: all hold).
+    what : str
+        The condition with the smallest room.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import Plant, design
+    >>> plant = Plant.from_continuous(
+    ...     lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1,
+    ...     Ts=0.05, ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]),
+    ...     X=([-1, -2], [1, 2]), U=([-2], [2]))
+    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]))
+    >>> box = Box(*[np.array(d.diagnostics["terminal_polytope"]["box"][k])
+    ...             for k in ("lower", "upper")])
+    >>> m, _ = check_terminal_polytope(plant, d.terminal, d.gaps[-1], d.X_tight[10],
+    ...                                d.X_tight[9], d.U_tight[9], d.terminal_polytope, box)
+    >>> bool(m >= 0)
+    True
+    """
+    A_K = terminal.A + terminal.B @ terminal.K
+    x_e, u_e, K = np.asarray(terminal.x_e, float), np.asarray(terminal.u_e, float), terminal.K
+    H, h = O.H, O.h - O.H @ x_e
+    blo, bhi = box.lb - x_e, box.ub - x_e
+    bound = np.maximum(np.abs(blo), np.abs(bhi))
+    Hu = U_prev.H @ K
+    n = plant.nx
+    eye = np.eye(n)
+    Hz = np.vstack([X_N.H, X_prev.H, Hu, eye, -eye])
+    hz = np.concatenate([X_N.h - X_N.H @ x_e,
+                         X_prev.h - X_prev.H @ x_e - _support(E_last, X_prev.H),
+                         U_prev.h - U_prev.H @ u_e - _support(E_last, Hu), bhi, -blo])
+    worst, what = np.inf, "O inside its box and the constraint set"
+    for a, b in zip(Hz, hz, strict=True):
+        status, val = _certified_max(a, H, h, bound)
+        room = -np.inf if status else (b - val) / (1 + abs(b))
+        worst = min(worst, room)
+    e_hull = E_last.interval_hull()
+    Phi = terminal_remainder(plant, K, x_e, u_e, A_K,
+                             Box(box.lb + e_hull.lb, box.ub + e_hull.ub))
+    D = Zonotope(A_K @ E_last.c + 0.5 * (Phi.lb + Phi.ub),
+                 np.hstack([A_K @ E_last.G, np.diag(0.5 * (Phi.ub - Phi.lb))]))
+    m_inv = invariance_margin(H, h, A_K, D, bound)
+    if m_inv < worst:
+        worst, what = m_inv, "A_K O ⊕ D inside O"
+    return float(worst), what
