@@ -58,7 +58,9 @@ def row(name: str, d) -> dict:
                                                 if not v["holds"]],
             "by_kind": by_kind, "robust_terminal": bool(rob["holds"]),
             "robust_label": rob["label"], "alpha": rob.get("alpha"),
-            "alpha_needed": rob.get("alpha_needed")}
+            "alpha_needed": rob.get("alpha_needed"),
+            "terminal_set": rob.get("terminal_set", "ellipsoid"),
+            "polytope": d.diagnostics.get("terminal_polytope")}
 
 
 def table(rows: list[dict]) -> str:
@@ -66,9 +68,20 @@ def table(rows: list[dict]) -> str:
              "terminal step (recursive feasibility) |", "|---|---|---|---|---|---|"]
     for r in rows:
         k = r["by_kind"]
-        rob = ("holds" if r["robust_terminal"] else
-               f"**no**: α = {r['alpha']:.4g}, the contraction bound needs "
-               f"{r['alpha_needed']:.4g}")
+        poly = r.get("polytope") or {}
+        if r["robust_terminal"] and r["terminal_set"] == "polytope":
+            rob = (f"holds, certified: robust invariant polytope ({poly['n_rows']} rows, "
+                   f"index {poly['index']}); the ellipsoid's α = {r['alpha']:.4g} vs "
+                   f"{r['alpha_needed']:.4g} needed")
+        elif r["robust_terminal"]:
+            rob = "holds (ellipsoid)"
+        else:
+            att = poly.get("attempts") or []
+            outcomes = ", ".join(sorted({a["outcome"] for a in att}))
+            tried = (f"; no robust polytope ({outcomes} at box scales {att[0]['scale']:g}–"
+                     f"{att[-1]['scale']:g})" if att else "")
+            rob = (f"**no**: α = {r['alpha']:.4g}, the contraction bound needs "
+                   f"{r['alpha_needed']:.4g}{tried}")
         lines.append(f"| {r['design']} (N = {r['N']}) | {r['checks_hold']} of {r['checks']} "
                      f"| {len(k.get('exact', []))} | {len(k.get('certified', []))} | "
                      f"{len(k.get('sampled', []))} | {rob} |")
@@ -77,14 +90,16 @@ def table(rows: list[dict]) -> str:
 
 def sentence(rows: list[dict]) -> str:
     n_rob = sum(r["robust_terminal"] for r in rows)
+    n_poly = sum(r["robust_terminal"] and r["terminal_set"] == "polytope" for r in rows)
     sampled = sorted({c for r in rows for c in r["by_kind"].get("sampled", [])})
     return (f"On the {len(rows)} shipped designs every premise check holds in "
             f"{sum(r['checks_hold'] == r['checks'] for r in rows)} of {len(rows)}; the "
             f"checks {', '.join(f'`{c}`' for c in sampled)} are sampled, not certified, "
             f"with the defaults; Lemma 1's terminal step (recursive feasibility) holds on "
-            f"{n_rob} of {len(rows)}. Where it does not, the constraints are met while the "
-            f"online problem stays feasible, and a step without a feasible tightened plan "
-            f"is reported, never silent.")
+            f"{n_rob} of {len(rows)} ({n_poly} by a certified robust invariant terminal "
+            f"polytope, `terminal_set = \"auto\"`). Where it does not, the constraints are "
+            f"met while the online problem stays feasible, and a step without a feasible "
+            f"tightened plan is reported, never silent.")
 
 
 def main() -> None:

@@ -256,7 +256,8 @@ def _box_hull(H: NDArray, h: NDArray) -> tuple[NDArray, NDArray] | None:
 
 # --------------------------------------------------------------------------- O_inf
 def maximal_rpi(Hz: NDArray, hz: NDArray, A_K: NDArray, D: Zonotope, max_index: int = 200,
-                max_rows: int = 2000) -> tuple[str, NDArray, NDArray, int]:
+                max_rows: int = 2000, deadline: float = np.inf
+                ) -> tuple[str, NDArray, NDArray, int]:
     """The maximal RPI set of ``y+ = A_K y + d, d ∈ D`` in ``{Hz y <= hz}`` (recursion).
 
     Parameters
@@ -269,6 +270,8 @@ def maximal_rpi(Hz: NDArray, hz: NDArray, A_K: NDArray, D: Zonotope, max_index: 
         The disturbance set.
     max_index, max_rows : int
         Limits: the recursion gives up beyond them.
+    deadline : float
+        ``time.perf_counter()`` value after which it gives up.
 
     Returns
     -------
@@ -321,6 +324,8 @@ def maximal_rpi(Hz: NDArray, hz: NDArray, A_K: NDArray, D: Zonotope, max_index: 
         h = np.concatenate([h, [b for _, b in new]])
         if h.size > max_rows:
             return f"more than {max_rows} rows", H, h, j
+        if time.perf_counter() > deadline:
+            return "time budget spent", H, h, j
         hull = _box_hull(H, h)
         if hull is None:
             return "empty", H, h, j
@@ -388,7 +393,7 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
                              X_prev: HPolytope, U_prev: HPolytope, *,
                              scales: tuple[float, ...] = SCALES, max_index: int = 200,
                              max_rows: int = 2000, n_decrease: int = 2000,
-                             seed: int = 0) -> PolytopicTerminal:
+                             seed: int = 0, max_seconds: float = 5.0) -> PolytopicTerminal:
     """The maximal robust positively invariant terminal set of Lemma 1's terminal step.
 
     Parameters
@@ -408,6 +413,8 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
         Hit-and-run samples of (ii) on ``O``.
     seed : int
         Seed of the samples.
+    max_seconds : float
+        Time budget of the whole search (it gives up, saying so, beyond it).
 
     Returns
     -------
@@ -443,7 +450,11 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     last = ("no constraint set (the tightened constraints and E_(N−1) leave no room)",
             Box(x_e, x_e), Box(np.zeros(n), np.zeros(n)), 0)
     best: PolytopicTerminal | None = None
+    deadline = t0 + float(max_seconds)
     for s in scales if hull is not None else ():
+        if time.perf_counter() > deadline:
+            last = ("time budget spent", *last[1:])
+            break
         blo, bhi = s * hull[0], s * hull[1]
         region = Box(x_e + blo + e_hull.lb, x_e + bhi + e_hull.ub)
         Phi = terminal_remainder(plant, K, x_e, u_e, A_K, region)
@@ -452,7 +463,7 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
         eye = np.eye(n)
         Hz = np.vstack([Hs, eye, -eye])
         hz = np.concatenate([hs, bhi, -blo])
-        status, H, h, j = maximal_rpi(Hz, hz, A_K, D, max_index, max_rows)
+        status, H, h, j = maximal_rpi(Hz, hz, A_K, D, max_index, max_rows, deadline)
         attempts.append({"scale": s, "outcome": status, "index": j, "rows": int(h.size),
                          "remainder_width": float(np.max(Phi.ub - Phi.lb))})
         box = Box(x_e + blo, x_e + bhi)
@@ -485,7 +496,8 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     if best is not None:
         return replace(best, seconds=time.perf_counter() - t0, attempts=attempts)
     why, box, Phi, j = last
-    return PolytopicTerminal(False, f"fails: {why} (box scales {', '.join(map(str, scales))})",
+    tried = ", ".join(f"{a['scale']:g}" for a in attempts) or "none"
+    return PolytopicTerminal(False, f"fails: {why} (box scales tried: {tried})",
                              *empty, j, -np.inf, scales[-1], box, Phi,
                              seconds=time.perf_counter() - t0, attempts=attempts)
 
