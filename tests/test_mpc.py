@@ -47,12 +47,14 @@ def test_design_round_trip_is_exact(arm_design, tmp_path):
 def test_design_file_of_version_2_still_loads(arm_design, tmp_path):
     # Versions 1 and 2 stored the tube gain of the tightening as "K".
     doc = arm_design.to_dict()
-    assert doc["format_version"] == 3 and "K" not in doc["tightening"]
+    assert doc["format_version"] == 4 and "K" not in doc["tightening"]
     doc["format_version"] = 2
     doc["tightening"]["K"] = doc["tightening"].pop("K_tube")
     path = tmp_path / "old.lbn"
     path.write_bytes(gzip.compress(json.dumps(doc).encode()))
-    back = Design.load(path)
+    with warnings.catch_warnings():  # a version-2 file is read only when trusted
+        warnings.simplefilter("ignore")
+        back = Design.load(path, trusted=True)
     np.testing.assert_array_equal(back.tightening.K_tube, arm_design.K_tube)
     np.testing.assert_array_equal(back.K_terminal, arm_design.K_terminal)
 

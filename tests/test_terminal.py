@@ -185,7 +185,8 @@ def test_constraint_level_closed_form_against_hpolytope():
     Pinv = np.linalg.inv(P)
     want = min(1.0 / (np.array([1, 1]) @ Pinv @ np.array([1, 1])),
                0.25 / (K @ Pinv @ K.T).item())
-    assert a == pytest.approx(want, rel=1e-12)
+    # constraint_level keeps ROUNDING_ROOM (relative 1e-9) off the closed form.
+    assert want * (1 - 2e-9) <= a <= want
     # U binds (0.25/(K P⁻¹ K') < 1/(1' P⁻¹ 1)); both U facets tie, the first one is named
     assert facet == "U: u1 <= 0.5"
     assert dict(per)[facet] == a

@@ -134,12 +134,15 @@ class PolytopicTerminal:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-compatible summary (the rows are stored by the design file, not here)."""
+        def num(v: float) -> float | None:  # JSON has no inf or NaN (None: no number)
+            return float(v) if np.isfinite(v) else None
+
         return {"holds": self.holds, "label": self.label, "index": self.index,
-                "n_rows": self.n_rows, "margin": self.margin, "scale": self.scale,
+                "n_rows": self.n_rows, "margin": num(self.margin), "scale": self.scale,
                 "box": {"lower": self.box.lb.tolist(), "upper": self.box.ub.tolist()},
                 "remainder": {"lower": self.remainder.lb.tolist(),
                               "upper": self.remainder.ub.tolist()},
-                "decrease_worst": self.decrease_worst,
+                "decrease_worst": num(self.decrease_worst),
                 "decrease_samples": self.decrease_samples,
                 "decrease_label": f"sampled ({self.decrease_samples} hit-and-run points)",
                 "seconds": self.seconds, "attempts": self.attempts}
@@ -464,15 +467,16 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
         Hz = np.vstack([Hs, eye, -eye])
         hz = np.concatenate([hs, bhi, -blo])
         status, H, h, j = maximal_rpi(Hz, hz, A_K, D, max_index, max_rows, deadline)
+        width = float(np.max(Phi.ub - Phi.lb))
         attempts.append({"scale": s, "outcome": status, "index": j, "rows": int(h.size),
-                         "remainder_width": float(np.max(Phi.ub - Phi.lb))})
+                         "remainder_width": width if np.isfinite(width) else None})
         box = Box(x_e + blo, x_e + bhi)
         if status != "ok":
             last = (status, box, Phi, j)
             continue
         bound = np.maximum(np.abs(blo), np.abs(bhi))
         margin = invariance_margin(H, h, A_K, D, bound)
-        attempts[-1]["margin"] = margin
+        attempts[-1]["margin"] = margin if np.isfinite(margin) else None
         if margin < 0:
             last = (f"invariance margin {margin:.3g} < 0", box, Phi, j)
             continue
@@ -483,7 +487,7 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
         pts = _hit_and_run(Hx, hx, start, n_decrease, np.random.default_rng(seed))
         vals = np.asarray(F(pts.T)).ravel() if n_decrease else np.zeros(0)
         worst = float(np.max(vals)) if vals.size else float("nan")
-        attempts[-1]["decrease_worst"] = worst
+        attempts[-1]["decrease_worst"] = worst if np.isfinite(worst) else None
         label = (f"certified (maximal RPI polytope, {hx.size} rows, finitely determined "
                  f"at index {j}; box scale {s:g}; remainder by interval mean-value form; "
                  f"invariance by LP duality, margin {margin:.3g})")
