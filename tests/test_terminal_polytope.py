@@ -3,9 +3,9 @@
 Invariance is tested independently of the module's LPs: points of O (hit-and-run) plus
 gaps e at vertices of E_(N−1) are stepped with the nominal model under κ_f, and the
 successor must lie in O while the candidate's stage N−1 meets its tightened constraints.
-Three mutants are caught (seen failing): the perturbation dropped and O enlarged by 10 %
-by the sampled test, the finite-determination index cut by one by the certified
-invariance margin (the sliver it leaves in is below the samples' resolution)."""
+Three mutants — the perturbation dropped, O enlarged by 10 %, the finite-determination
+index cut by one — are each caught by the same sampled test (seen failing); the last
+also by the certified invariance margin."""
 
 from __future__ import annotations
 
@@ -152,8 +152,9 @@ def test_mutant_with_the_index_cut_by_one_fails(pend, maximal):
     assert status == "ok" and k == O.index and h.size == O.n_rows  # the same recursion
     status, H, h, k = maximal_rpi(Hz, hz, A_K, D, max_index=O.index - 1)
     assert status.startswith("not determined") and k == O.index - 1
-    # Caught by the certified check, not by samples of the true dynamics: the last rows
-    # remove a sliver (its sampled worst is -2e-9) that D's bound makes unsafe.
+    # Caught by both: the samples of the true dynamics (measured worst +1.3e-3) and the
+    # certified margin.
+    assert _worst_step(d, H, h + H @ x_e) > 1e-6
     bound = np.maximum(np.abs(O.box.lb - x_e), np.abs(O.box.ub - x_e))
     assert invariance_margin(O.H, O.h - O.H @ x_e, A_K, D, bound) >= 0
     assert invariance_margin(H, h, A_K, D, bound) < 0
