@@ -131,7 +131,7 @@ def design_memory_estimate(N: int, nx: int, nu: int) -> float:
 
     The tube sets, tightened constraints and their certificates of every stage, each
     growing with the stage: ``O(N² (nx + nu)²)``, plus ~20 MB at any size; calibrated
-    on the chain of pendula, see :data:`DESIGN_BYTES_PER_STAGE`.
+    on the chain of pendula, see ``DESIGN_BYTES_PER_STAGE``.
     """
     return 2.0e7 + DESIGN_BYTES_PER_STAGE * N ** 2 * (nx + nu) ** 2
 
@@ -168,7 +168,7 @@ def controller_memory_estimate(N: int, nx: int, nu: int) -> float:
 
     The condensed symbolic problem has ``O(N² nx (nx + nu))`` expression nodes (the
     states of every stage depend on every earlier input); calibrated on the chain of
-    pendula, see :data:`CONTROLLER_BYTES_PER_NODE`.
+    pendula, see ``CONTROLLER_BYTES_PER_NODE``.
     """
     return 1.0e7 + CONTROLLER_BYTES_PER_NODE * N ** 2 * nx * (nx + nu)
 

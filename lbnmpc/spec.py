@@ -12,7 +12,7 @@ A spec has three tables::
     [simulation]  steps, x0, solver, soft, penalty, integrator, seed
 
 Every error names the key path (``design.Q``) and what is allowed. ``design.N`` is an
-integer (a bool is refused) in ``1 .. 1000`` (:data:`lbnmpc.design.MAX_HORIZON`); every
+integer (a bool is refused) in ``1 .. 1000`` (``lbnmpc.design_file.MAX_HORIZON``); every
 number must be finite (TOML's ``inf`` and ``nan`` are refused).
 
 Sets (``plant.theta_box``, ``design.W_region_x``, ``design.W_region_u``) have one form,

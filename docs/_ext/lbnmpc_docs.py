@@ -355,7 +355,7 @@ SPEC_NOTES: dict[str, str] = {
                      "(``options = { Ts = 0.05 }``); every key must be one of its "
                      "parameters and every required parameter must be given.",
     "design.N": "The prediction horizon (required), an integer from 1 to "
-                ":data:`lbnmpc.design.MAX_HORIZON`.",
+                "``lbnmpc.design_file.MAX_HORIZON``.",
     "design.Q": "Stage weight on the state: a number (times the identity) or the list of "
                 "the diagonal. Default 1.0.",
     "design.R": "Stage weight on the input: a number (times the identity) or the list of "

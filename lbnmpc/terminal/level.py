@@ -156,7 +156,7 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
     """Largest α with ``Ω_α ⊆ X`` and ``u_e + K (Ω_α − x_e) ⊆ U`` — condition (i), exact.
 
     Per facet ``H_i x <= h_i``: ``α <= (h_i − H_i x_e)² / (H_i P⁻¹ H_i')``, times
-    ``1 −`` :data:`ROUNDING_ROOM`; for U the direction is ``G_i K``. ``K`` is the terminal
+    ``1 −`` ``ROUNDING_ROOM``; for U the direction is ``G_i K``. ``K`` is the terminal
     gain (sign convention of :mod:`lbnmpc.terminal`); for the tube MPC, X and U are the
     tightened sets ``X ⊖ C_N`` and ``U ⊖ K_tube C_N``.
 
