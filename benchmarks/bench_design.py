@@ -14,6 +14,9 @@ Rows:
   measured in the same run;
 * the fixed point alone (sampled/optimized vs interval), with its iterations and the
   remainder's share of ``W ⊕ R``;
+* the robust terminal polytope (:func:`lbnmpc.terminal.robust_terminal_polytope`) of
+  the manipulator (no set exists: the search's time until it says so) and of the
+  README's pendulum (the set exists);
 * the scale rows (issue 15): the whole design of the chain of m coupled pendula
   (:func:`lbnmpc.plants.pendulum_chain`, nx = 2m, ``Q = 10 I``, ``R = I``, N = 10,
   ``verify=False``) at nx = 12, 16, 24, with the median time of each stage from
@@ -143,6 +146,18 @@ def print_scale(res: dict) -> None:
                                                   for k in stages) + f" | {r['alpha']:.6g} |")
 
 
+def readme_pendulum():
+    """The README's 20-line pendulum design (its ellipsoid fails Lemma 1's terminal step)."""
+    from lbnmpc import Plant
+    from lbnmpc.design import design
+
+    plant = Plant.from_continuous(
+        lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
+        ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
+        X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
+    return design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
@@ -191,12 +206,27 @@ def main() -> None:
                                                        t.x_e, t.u_e), args.runs)
     rows.append(("(ii) certificate at α (branch and bound)", med, lo, hi,
                  f"{cert.label}, {cert.n_boxes_processed} boxes"))
+    from lbnmpc.terminal import robust_terminal_polytope
+
+    def polytope(dd):
+        return robust_terminal_polytope(dd.plant, dd.terminal, dd.gaps[-1],
+                                        dd.X_tight[dd.N], dd.X_tight[dd.N - 1],
+                                        dd.U_tight[dd.N - 1])
+
+    med_p, lo_p, hi_p, O = bench(lambda: polytope(d), args.runs)
+    rows_extra = [("robust terminal polytope (manipulator)", med_p, lo_p, hi_p,
+                   f"{O.label[:60]}")]
+    dp = readme_pendulum()
+    med_p, lo_p, hi_p, O = bench(lambda: polytope(dp), args.runs)
+    rows_extra.append(("robust terminal polytope (README pendulum)", med_p, lo_p, hi_p,
+                       f"holds {O.holds}, {O.n_rows} rows, index {O.index}"))
     print(f"runs per row: {args.runs}\n")
     print("| what | median [s] | min–max [s] | note |")
     print("|---|---|---|---|")
-    for name, med, lo, hi, note in rows:
+    for name, med, lo, hi, note in rows + rows_extra:
         print(f"| {name} | {med:.3f} | {lo:.3f}–{hi:.3f} | {note} |")
     whole, cert, _, _, search, ii = rows
+    pm, pp = rows_extra
     summary.write(args.out, "bench_design", srows + [
         summary.row("whole offline design, manipulator (W, remainder fixed point, α, checks)",
                     f"{whole[1]:.3g} s median ({whole[2]:.3g}–{whole[3]:.3g})", "< 5 s",
@@ -207,8 +237,12 @@ def main() -> None:
                     f"{search[1]:.3g} s median"),
         summary.row("certificate of (ii) on Ω at the manipulator's α (branch and bound)",
                     f"{ii[1]:.3g} s median ({ii[4]})"),
+        summary.row("robust terminal polytope, README pendulum (set computation)",
+                    f"{pp[1]:.3g} s median ({pp[4]})"),
+        summary.row("robust terminal polytope, manipulator (no set exists)",
+                    f"{pm[1]:.3g} s median ({pm[4]})"),
     ], {**details, "rows": [dict(zip(("what", "median_s", "min_s", "max_s", "note"),
-                                     r, strict=True)) for r in rows]})
+                                     r, strict=True)) for r in rows + rows_extra]})
 
 
 if __name__ == "__main__":

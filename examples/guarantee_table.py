@@ -4,9 +4,11 @@ Designs each spec of ``examples/*.toml`` and the README's pendulum with the defa
 writes ``docs/results/guarantee.json`` and ``docs/results/guarantee.md``: per design, which
 checks hold and how each is established (exact, certified, sampled), and whether Lemma 1's
 terminal step (the robust terminal conditions: recursive feasibility) holds, with its
-binding number. The README's guarantee sentence and table are filled from this file by
-``python examples/update_readme_results.py``; ``tests/test_readme.py`` fails when they
-differ. Run: ``python examples/guarantee_table.py`` (about a minute on 2 cores).
+binding number; where it fails, re-designs with Θ shrunk around θ0 (``knob_search``) say
+which smallest change of that knob makes it hold. The README's guarantee sentence and
+table are filled from this file by ``python examples/update_readme_results.py``;
+``tests/test_readme.py`` fails when they differ. Run: ``python examples/guarantee_table.py``
+(about three minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -82,6 +84,16 @@ def table(rows: list[dict]) -> str:
                      f"{att[-1]['scale']:g})" if att else "")
             rob = (f"**no**: α = {r['alpha']:.4g}, the contraction bound needs "
                    f"{r['alpha_needed']:.4g}{tried}")
+            kn = r.get("knobs") or []
+            ok = [k for k in kn if k["holds"]]
+            if ok:
+                rob += (f"; holds (certified polytope) with Θ shrunk to "
+                        f"{ok[0]['theta_factor']:g}× its width around θ0 (re-designed)")
+            elif kn:
+                factors = ", ".join(f"{k['theta_factor']:g}" for k in kn)
+                rob += (f"; not with Θ shrunk to {factors}× its width "
+                        f"(re-designed; at {kn[-1]['theta_factor']:g}: "
+                        f"{(kn[-1].get('polytope') or kn[-1]['label'])[:90]})")
         lines.append(f"| {r['design']} (N = {r['N']}) | {r['checks_hold']} of {r['checks']} "
                      f"| {len(k.get('exact', []))} | {len(k.get('certified', []))} | "
                      f"{len(k.get('sampled', []))} | {rob} |")
@@ -102,14 +114,59 @@ def sentence(rows: list[dict]) -> str:
             f"tightened plan is reported, never silent.")
 
 
+#: The knob tried where Lemma 1's terminal step fails, smallest change first: the width of
+#: Θ around θ0 (the model error W scales with it), by these factors.
+THETA_FACTORS = (0.5, 0.25, 0.1)
+
+
+def knob_search(spec: dict) -> list[dict]:
+    """Re-design with Θ shrunk around θ0 until the robust terminal step holds (the
+    polytope tried whatever nx). One entry per re-design: factor, holds, W's largest
+    half-width, seconds, the robust check's label."""
+    import copy
+
+    from lbnmpc.spec import design_from_spec
+
+    tb = spec["plant"]["theta_box"]
+    th0 = np.atleast_1d(np.asarray(spec["plant"]["theta_nominal"], float))
+    lo, hi = np.asarray(tb["lower"], float), np.asarray(tb["upper"], float)
+    out = []
+    for f in THETA_FACTORS:
+        s = copy.deepcopy(spec)
+        nl, nh = th0 - f * (th0 - lo), th0 + f * (hi - th0)
+        mid = (nl + nh) / 2
+        s["plant"]["theta_box"] = {"lower": nl.tolist(), "upper": nh.tolist()}
+        s["plant"]["theta_true"] = mid.tolist() if mid.size > 1 else float(mid[0])
+        s["design"]["terminal_set"] = "polytope"
+        t0 = time.perf_counter()
+        try:
+            d = design_from_spec(s)
+        except ValueError as exc:
+            out.append({"theta_factor": f, "holds": False, "seconds": time.perf_counter() - t0,
+                        "label": f"design fails: {' '.join(str(exc).split())[:160]}"})
+            continue
+        rob = d.diagnostics["checks"]["robust_terminal"]
+        out.append({"theta_factor": f, "holds": bool(rob["holds"]),
+                    "terminal_set": rob.get("terminal_set"),
+                    "W_max_half_width": float(np.max((d.W.ub - d.W.lb) / 2)),
+                    "seconds": time.perf_counter() - t0, "label": rob["label"],
+                    "polytope": (d.diagnostics.get("terminal_polytope") or {}).get("label")})
+        if rob["holds"]:
+            break
+    return out
+
+
 def main() -> None:
     from lbnmpc.spec import design_from_spec, load_spec
 
     t0 = time.perf_counter()
     rows = []
     for name in SPECS:
-        d = design_from_spec(load_spec(ROOT / "examples" / f"{name}.toml"))
+        spec = load_spec(ROOT / "examples" / f"{name}.toml")
+        d = design_from_spec(spec)
         rows.append(row(f"`examples/{name}.toml`", d))
+        if not rows[-1]["robust_terminal"]:
+            rows[-1]["knobs"] = knob_search(spec)
         print(f"{name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     rows.append(row("the README's pendulum", readme_pendulum()))
     text = sentence(rows)

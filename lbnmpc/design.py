@@ -82,6 +82,9 @@ from .tubes.tightening import KNOBS, row_text
 
 #: The choices of ``design(terminal_set=...)``.
 TERMINAL_SETS = ("auto", "ellipsoid", "polytope")
+#: Largest state dimension for which ``terminal_set="auto"`` tries the polytope (its LPs
+#: grow with nx: the quadrotor, nx = 12, spends the 5 s budget and finds none).
+AUTO_POLYTOPE_MAX_NX = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -548,8 +551,9 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         (:func:`~lbnmpc.terminal.robust_terminal_polytope`: certified by construction,
         the decrease (ii) sampled on it), the ellipsoid kept when no such polytope
         exists. ``"auto"`` (default): the ellipsoid when its robust terminal check
-        holds, else the polytope when one exists; the ``robust_terminal`` check says
-        which set was chosen and why.
+        holds, else the polytope when one exists (tried up to nx = 8,
+        ``AUTO_POLYTOPE_MAX_NX``); the ``robust_terminal`` check says which set was
+        chosen and why.
     verify : bool
         Run the invariance check and the W validation and store them.
     verify_samples : int
@@ -772,7 +776,9 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     if terminal_set not in TERMINAL_SETS:
         raise ValueError(f"terminal_set must be one of {', '.join(TERMINAL_SETS)}, got "
                          f"{terminal_set!r}")
-    if terminal_set == "polytope" or (terminal_set == "auto" and not rob.holds):
+    skipped = (terminal_set == "auto" and not rob.holds and plant.nx > AUTO_POLYTOPE_MAX_NX)
+    if terminal_set == "polytope" or (terminal_set == "auto" and not rob.holds
+                                      and not skipped):
         t0 = time.perf_counter()
         poly = robust_terminal_polytope(plant, term, et.gaps[-1], tg.X[N], tg.X[N - 1],
                                         tg.U[N - 1], seed=seed)
@@ -797,7 +803,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
             poly.decrease_holds, f"sampled ({poly.decrease_samples} hit-and-run points of "
             f"the terminal polytope)", -poly.decrease_worst)
     else:
-        why = "" if poly is None else f"; no robust terminal polytope: {poly.label}"
+        why = ("" if poly is None and not skipped else
+               f"; the robust terminal polytope not tried (nx = {plant.nx} > "
+               f"{AUTO_POLYTOPE_MAX_NX}: pass terminal_set='polytope' to try it)"
+               if poly is None else f"; no robust terminal polytope: {poly.label}")
         checks["robust_terminal"] = _check(rob.holds, rob.label + why, rob.margin,
                                            terminal_set="ellipsoid", **ellipsoid)
     times["total"] = time.perf_counter() - t_all

@@ -257,6 +257,18 @@ def _box_hull(H: NDArray, h: NDArray) -> tuple[NDArray, NDArray] | None:
     return lo, hi
 
 
+def _constraint_rows(terminal, E_last: Zonotope, X_N: HPolytope, X_prev: HPolytope,
+                     U_prev: HPolytope) -> tuple[NDArray, NDArray]:
+    """``Z`` without the box, in deviation coordinates: ``X ⊖ T_N``, then
+    ``y ⊕ E_{N−1} ⊆ X ⊖ T_{N−1}`` and ``κ_f(y ⊕ E_{N−1}) ⊆ U ⊖ K_tube T_{N−1}``."""
+    x_e, u_e = np.asarray(terminal.x_e, float), np.asarray(terminal.u_e, float)
+    Hu = U_prev.H @ terminal.K
+    return (np.vstack([X_N.H, X_prev.H, Hu]),
+            np.concatenate([X_N.h - X_N.H @ x_e,
+                            X_prev.h - X_prev.H @ x_e - _support(E_last, X_prev.H),
+                            U_prev.h - U_prev.H @ u_e - _support(E_last, Hu)]))
+
+
 # --------------------------------------------------------------------------- O_inf
 def maximal_rpi(Hz: NDArray, hz: NDArray, A_K: NDArray, D: Zonotope, max_index: int = 200,
                 max_rows: int = 2000, deadline: float = np.inf
@@ -440,11 +452,7 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     t0 = time.perf_counter()
     A_K = terminal.A + terminal.B @ terminal.K
     x_e, u_e, K = np.asarray(terminal.x_e, float), np.asarray(terminal.u_e, float), terminal.K
-    Hu = U_prev.H @ K
-    Hs = np.vstack([X_N.H, X_prev.H, Hu])
-    hs = np.concatenate([X_N.h - X_N.H @ x_e,
-                         X_prev.h - X_prev.H @ x_e - _support(E_last, X_prev.H),
-                         U_prev.h - U_prev.H @ u_e - _support(E_last, Hu)])
+    Hs, hs = _constraint_rows(terminal, E_last, X_N, X_prev, U_prev)
     n = plant.nx
     empty = (np.zeros((0, n)), np.zeros(0))
     hull = _box_hull(Hs, hs)
@@ -552,13 +560,9 @@ def check_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     H, h = O.H, O.h - O.H @ x_e
     blo, bhi = box.lb - x_e, box.ub - x_e
     bound = np.maximum(np.abs(blo), np.abs(bhi))
-    Hu = U_prev.H @ K
-    n = plant.nx
-    eye = np.eye(n)
-    Hz = np.vstack([X_N.H, X_prev.H, Hu, eye, -eye])
-    hz = np.concatenate([X_N.h - X_N.H @ x_e,
-                         X_prev.h - X_prev.H @ x_e - _support(E_last, X_prev.H),
-                         U_prev.h - U_prev.H @ u_e - _support(E_last, Hu), bhi, -blo])
+    Hs, hs = _constraint_rows(terminal, E_last, X_N, X_prev, U_prev)
+    eye = np.eye(plant.nx)
+    Hz, hz = np.vstack([Hs, eye, -eye]), np.concatenate([hs, bhi, -blo])
     worst, what = np.inf, "O inside its box and the constraint set"
     for a, b in zip(Hz, hz, strict=True):
         status, val = _certified_max(a, H, h, bound)
