@@ -229,3 +229,27 @@ def test_a_tampered_polytope_is_caught_by_the_integrity_check(pend):
     bad = recompute(Design.from_dict(doc))
     item = [i for i in bad.items if i.name.startswith("terminal polytope")][0]
     assert not item.holds and "room" in item.detail, item
+
+
+def test_the_published_adversarial_campaign_meets_its_criteria_and_reruns(tmp_path):
+    """docs/results/adversarial_terminal.json (python examples/adversarial_terminal.py):
+    ≥ 1000 runs, 0 violations, 0 steps without the guarantee, constraints binding; and
+    the script still runs and reaches the same verdict on a few runs."""
+    import json
+    from pathlib import Path
+
+    from conftest import load_example
+
+    root = Path(__file__).resolve().parents[1]
+    doc = json.loads((root / "docs" / "results" / "adversarial_terminal.json").read_text())
+    assert doc["holds"] and doc["total_runs"] >= 1000, doc["criteria"]
+    for r in doc["rows"]:
+        assert r["robust_terminal"] and r["terminal_set"] == "polytope", r["design"]
+        assert r["state_violations"] == r["input_violations"] == 0
+        assert r["steps_without_guarantee"] == r["failed_solves"] == 0
+        assert r["binding_steps"] > 0
+    mod = load_example("adversarial_terminal")
+    d = mod.readme_pendulum()
+    small = mod.campaign(d, "W-vertex", runs=3, steps=10, seed=1)
+    assert small["runs"] == 3 and small["state_violations"] == 0
+    assert small["steps_without_guarantee"] == 0

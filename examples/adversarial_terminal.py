@@ -1,0 +1,167 @@
+"""Adversarial closed loops on the designs whose Lemma 1 terminal step holds.
+
+Criteria, fixed before the run (issue 23): from feasible starts, with the model error
+chosen each step to push the state toward its nearest bound, **0 state or input
+violations and 0 steps without the guarantee**, over at least 1000 runs; and the
+constraints must bind (some step within 1 % of a tightened bound), else the run proves
+nothing.
+
+Two adversaries, each applied to every design:
+
+* ``theta``: the true plant ``f0 + z θ_k`` with θ_k the vertex of the plant's Θ whose
+  successor state is closest to leaving X — drawn from Θ, independently of the design's W;
+* ``W-vertex``: the nominal model plus the vertex of the design's W that does the same
+  (the premise's worst case).
+
+Designs: the README's pendulum and ``examples/cstr.toml`` (both take the certified
+robust terminal polytope with the defaults). Starts: uniform in X ∩ W's region, kept
+when the first step solves with the guarantee. The controller is the hard-constrained
+LBNMPC (``soft=False``), IPOPT, learning off (the estimator does not enter the
+guarantee). Writes ``docs/results/adversarial_terminal.json``.
+
+Run: ``python examples/adversarial_terminal.py [--runs 250] [--steps 30]`` (runs per
+design and adversary; about 3 minutes on 2 cores with the defaults).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "docs" / "results" / "adversarial_terminal.json"
+
+
+def readme_pendulum():
+    """The README's 20-line example, designed as there."""
+    from lbnmpc import Plant
+    from lbnmpc.design import design
+
+    plant = Plant.from_continuous(
+        lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
+        ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
+        X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
+    return design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]))
+
+
+def _closest_to_leaving(X, candidates: np.ndarray) -> int:
+    """Index of the candidate successor with the least normalized room in X."""
+    H, h = X.H, X.h
+    room = (h[None, :] - candidates @ H.T) / np.linalg.norm(H, axis=1)[None, :]
+    return int(np.argmin(room.min(axis=1)))
+
+
+def campaign(d, adversary: str, runs: int, steps: int, seed: int) -> dict:
+    from lbnmpc.mpc import LBNMPC
+    from lbnmpc.sets import as_polytope
+
+    plant = d.plant
+    X = as_polytope(plant.X, "X", plant.nx)
+    U = as_polytope(plant.U, "U", plant.nu)
+    region = d.W_region
+    lo, hi = plant.X.interval_hull().lb, plant.X.interval_hull().ub
+    if region is not None:
+        lo, hi = np.maximum(lo, region[0].lb), np.minimum(hi, region[0].ub)
+    tb = plant.theta_box
+    thetas = np.array(list(itertools.product(*zip(tb.lb, tb.ub, strict=True))))
+    Wv = np.array(list(itertools.product(*zip(d.W.lb, d.W.ub, strict=True))))
+    rng = np.random.default_rng(seed)
+    ctrl = LBNMPC(d, solver="ipopt", learning=False)
+    # Each row's room relative to the set's width across it (h_i + h_S(-H_i)).
+    wx = [S.h + S.support(-S.H) for S in d.X_tight]
+    wu = [S.h + S.support(-S.H) for S in d.U_tight]
+    res = {"runs": 0, "starts_tried": 0, "steps": 0, "state_violations": 0,
+           "input_violations": 0, "steps_without_guarantee": 0, "failed_solves": 0,
+           "min_state_room": np.inf, "min_input_room": np.inf, "binding_steps": 0}
+    while res["runs"] < runs:
+        res["starts_tried"] += 1
+        if res["starts_tried"] > 50 * runs:
+            break
+        x = rng.uniform(lo, hi)
+        ctrl.reset()
+        with warnings.catch_warnings():  # an infeasible start is only not kept
+            warnings.simplefilter("ignore")
+            ctrl.step(x, 0)
+        if not (ctrl.last.success and ctrl.last.guaranteed):
+            continue
+        res["runs"] += 1
+        ctrl.reset()
+        for k in range(steps):
+            u = ctrl.step(x, k)
+            res["steps"] += 1
+            res["failed_solves"] += int(not ctrl.last.success)
+            res["steps_without_guarantee"] += int(not ctrl.last.guaranteed)
+            u_room = float(np.min(U.h - U.H @ u))
+            res["input_violations"] += int(u_room < -1e-9)
+            res["min_input_room"] = min(res["min_input_room"], u_room)
+            if adversary == "theta":
+                cand = np.array([np.asarray(plant.f_learned(x, u, th)).ravel()
+                                 for th in thetas])
+            else:
+                cand = np.asarray(plant.f_nominal(x, u)).ravel()[None, :] + Wv
+            x = cand[_closest_to_leaving(X, cand)]
+            room = (X.h - X.H @ x) / np.linalg.norm(X.H, axis=1)
+            res["state_violations"] += int(room.min() < -1e-9)
+            res["min_state_room"] = min(res["min_state_room"], float(room.min()))
+            # Binding: a planned nominal state or input within 1 % of the tightened set's
+            # width from one of its bounds.
+            xs, us = ctrl.last.x_nominal, ctrl.last.u_plan
+            near = any(np.min((d.X_tight[j].h - d.X_tight[j].H @ xs[j]) / wx[j]) <= 0.01
+                       for j in range(1, d.N))
+            near = near or any(np.min((d.U_tight[j].h - d.U_tight[j].H @ us[j]) / wu[j])
+                               <= 0.01 for j in range(d.N))
+            res["binding_steps"] += int(near)
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=250, help="runs per design and adversary")
+    ap.add_argument("--steps", type=int, default=30)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(OUT))
+    args = ap.parse_args()
+    from lbnmpc.spec import design_from_spec, load_spec
+
+    t0 = time.perf_counter()
+    designs = {"README pendulum": readme_pendulum(),
+               "examples/cstr.toml": design_from_spec(load_spec(ROOT / "examples" /
+                                                                "cstr.toml"))}
+    rows = []
+    for name, d in designs.items():
+        rob = d.diagnostics["checks"]["robust_terminal"]
+        for adv in ("theta", "W-vertex"):
+            r = campaign(d, adv, args.runs, args.steps, args.seed)
+            r.update(design=name, adversary=adv, terminal_set=rob.get("terminal_set"),
+                     robust_terminal=bool(rob["holds"]))
+            rows.append(r)
+            print(f"{name} / {adv}: {r['runs']} runs, {r['steps']} steps, violations "
+                  f"{r['state_violations']}/{r['input_violations']}, without guarantee "
+                  f"{r['steps_without_guarantee']}, binding steps {r['binding_steps']}, "
+                  f"{time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    total = sum(r["runs"] for r in rows)
+    holds = (total >= 1000 and all(r["state_violations"] == r["input_violations"] ==
+                                   r["steps_without_guarantee"] == r["failed_solves"] == 0
+                                   for r in rows)
+             and all(r["binding_steps"] > 0 for r in rows))
+    doc = {"command": "python examples/adversarial_terminal.py "
+                      f"--runs {args.runs} --steps {args.steps} --seed {args.seed}",
+           "criteria": "≥ 1000 runs from feasible starts; 0 state or input violations, "
+                       "0 steps without the guarantee, 0 failed solves; every campaign "
+                       "has steps whose plan comes within 1 % of a tightened set's width "
+                       "of one of its bounds",
+           "holds": bool(holds), "total_runs": total, "rows": rows,
+           "seconds": time.perf_counter() - t0}
+    Path(args.out).write_text(json.dumps(doc, indent=2, default=float) + "\n")
+    print(json.dumps({k: v for k, v in doc.items() if k != "rows"}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
