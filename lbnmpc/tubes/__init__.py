@@ -8,6 +8,10 @@ Built on :mod:`lbnmpc.plant` and the geometry of :mod:`lbnmpc.sets`:
 * :func:`error_tube` — the linearization remainder R of the error dynamics (fixed point)
   and the sound tube ``T_k`` of a nonlinear plant;
 * :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K_tube C_k`` per stage;
+* :func:`contraction_tube` — a contraction (incremental-Lyapunov) metric ``P_δ, K_δ, ρ``
+  from the plant's certified Jacobian hull (:func:`jacobian_hull`) and the scalar tube it
+  gives, with its sampled premise test :func:`sample_contraction` (not yet a
+  ``design(...)`` option);
 * :mod:`lbnmpc.tubes.interval` — outward-rounded interval arithmetic for certificates.
 
 The set classes and operations (``Box``, ``Zonotope``, ``HPolytope``, ``Ellipsoid``,
@@ -19,6 +23,15 @@ emits a DeprecationWarning.
 import warnings as _warnings
 
 from .. import sets as _sets
+from .contraction import (
+    ContractionInfeasibleError,
+    ContractionTube,
+    JacobianHull,
+    contraction_tube,
+    jacobian_hull,
+    sample_contraction,
+    vertex_rate,
+)
 from .discretization import DiscretizationBound, bound_discretization, integration_error
 from .disturbance import (
     DisturbanceBound,
@@ -62,6 +75,13 @@ def __getattr__(name: str):
 
 
 __all__ = [
+    "ContractionInfeasibleError",
+    "ContractionTube",
+    "JacobianHull",
+    "contraction_tube",
+    "jacobian_hull",
+    "sample_contraction",
+    "vertex_rate",
     "DiscretizationBound",
     "bound_discretization",
     "integration_error",

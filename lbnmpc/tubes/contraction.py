@@ -1,0 +1,409 @@
+"""A contraction (incremental-Lyapunov) tube from the plant's own Jacobian hull.
+
+For a plant whose Jacobian varies much over the operating window the remainder fixed point
+of :mod:`lbnmpc.tubes.remainder` diverges; one quadratic incremental Lyapunov function
+``V_δ(x, z) = |x − z|²_{P_δ}`` with a gain ``K_δ`` replaces it (Bayer, Bürger & Allgöwer,
+ECC 2013; Köhler, Soloperto, Müller & Allgöwer, IEEE TAC 66(2), 2021). If every closed-loop
+Jacobian ``A(ξ) + B(ξ) K_δ`` over the region satisfies
+
+    (A + B K_δ)' P_δ (A + B K_δ) ⪯ ρ² P_δ,
+
+then for any two states of the region and inputs ``u_x = u_z + K_δ (x − z)``
+
+    |f(x, u_x) − f(z, u_z)|_{P_δ} <= ρ |x − z|_{P_δ}
+
+(mean-value theorem along the segment: the averaged Jacobian lies in the hull, and the
+set of matrices with ``M' P M ⪯ ρ² P`` is convex). With the model error
+``|w|_{P_δ} <= w̄`` the true state stays within ``s_k`` of the nominal one,
+``s_{k+1} = ρ s_k + w̄``, ``s_0 = 0``, and a facet ``h'x <= b`` tightens by
+``s_k sqrt(h' P_δ⁻¹ h)`` (an input facet ``g'u <= c`` by ``s_k sqrt(g' K P⁻¹ K' g)``).
+
+The hull
+--------
+Each entry of ``∂f/∂x`` and ``∂f/∂u`` (nominal model) is enclosed over the region by
+outward-rounded interval arithmetic (:mod:`lbnmpc.tubes.interval`) on sub-boxes, the union
+of their intervals taken: **certified**. The vertices are the corners of the entrywise
+interval box of the entries that vary (``2^m``, capped by ``max_vertices``): a superset
+of every Jacobian in the region, so the LMIs at them imply the condition everywhere.
+
+The LMIs
+--------
+In ``E = P_δ⁻¹``, ``Y = K_δ E``, for a fixed ρ (scaled coordinates: every state and input
+divided by the half-width of its range, for conditioning):
+
+* ``[[ρ² E, (A_i E + B_i Y)'], [A_i E + B_i Y, E]] ⪰ 0`` at every vertex;
+* ``[[1, w_v'], [w_v, E]] ⪰ 0`` at every vertex of W (so ``w̄ <= 1``);
+* ``h_j' E h_j <= γ r_j²`` per state facet, ``[[γ c_j², g_j' Y], [Y' g_j, E]] ⪰ 0`` per
+  input facet (``r_j, c_j`` the room of the facet at the equilibrium);
+
+minimize γ. The share of a facet's room the tube takes at stage N is then at most
+``sqrt(γ) (1 − ρ^N) / (1 − ρ)``; ρ is chosen on a grid to minimize it. cvxpy + Clarabel.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from ..plant import Plant
+from ..sets import Box, HPolytope, as_polytope
+from .interval import interval_eval
+
+#: ρ tried by :func:`contraction_tube` (largest share of the room wins the least).
+RHO_GRID = (0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
+#: Most hull vertices accepted (2^m for m varying entries).
+MAX_VERTICES = 1024
+
+
+class ContractionInfeasibleError(ValueError):
+    """No ρ of the grid admits a contraction metric over the region (the message names
+    the knobs: the region, ρ, the uncertain directions)."""
+
+
+@dataclass(frozen=True, eq=False)
+class JacobianHull:
+    """Vertices of an enclosure of the plant's Jacobians over a region.
+
+    Attributes
+    ----------
+    A, B : ndarray, shapes (V, nx, nx), (V, nx, nu)
+        The vertices (corners of the entrywise interval box of ``∂f/∂x``, ``∂f/∂u``).
+    A_lo, A_hi, B_lo, B_hi : ndarray
+        The certified entrywise enclosures.
+    varying : int
+        Entries whose enclosure is not a point (``V = 2^varying``).
+    label : str
+        How it is established.
+    """
+
+    A: NDArray[np.float64]
+    B: NDArray[np.float64]
+    A_lo: NDArray[np.float64]
+    A_hi: NDArray[np.float64]
+    B_lo: NDArray[np.float64]
+    B_hi: NDArray[np.float64]
+    varying: int
+    label: str
+
+    @property
+    def n_vertices(self) -> int:
+        """Number of vertices."""
+        return int(self.A.shape[0])
+
+
+def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
+                  max_vertices: int = MAX_VERTICES) -> JacobianHull:
+    """Certified enclosure of ``∂f/∂x``, ``∂f/∂u`` (nominal model) over ``X × U``, and its
+    vertices.
+
+    Parameters
+    ----------
+    plant : Plant
+    X, U : Box
+        The region of states and inputs.
+    splits : int
+        Sub-intervals per coordinate the Jacobian depends on (at most 4096 sub-boxes).
+    max_vertices : int
+        Refuse hulls with more vertices.
+
+    Returns
+    -------
+    JacobianHull
+
+    Raises
+    ------
+    ContractionInfeasibleError
+        When the hull has more than ``max_vertices`` vertices.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.plants import pendulum
+    >>> from lbnmpc.sets import Box
+    >>> p = pendulum()
+    >>> hull = jacobian_hull(p, Box(np.array([-2.5, -3.0]), np.array([2.5, 3.0])), p.U)
+    >>> hull.n_vertices, hull.label.startswith("certified")
+    (2, True)
+    """
+    nx, nu = plant.nx, plant.nu
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    f = plant.f_nominal(x, u)
+    Ja = ca.densify(ca.jacobian(f, x))
+    Jb = ca.densify(ca.jacobian(f, u))
+    v = ca.vertcat(x, u)
+    J = ca.vertcat(ca.vec(Ja), ca.vec(Jb))
+    dep = np.array([ca.depends_on(J, v[i]) for i in range(nx + nu)], bool)
+    lo_v = np.concatenate([X.lb, U.lb])
+    hi_v = np.concatenate([X.ub, U.ub])
+    n_dep = int(dep.sum())
+    per = np.ones(nx + nu, int)
+    if n_dep:
+        per[dep] = max(1, min(int(splits), int(np.floor(4096 ** (1.0 / n_dep) + 1e-9))))
+    edges = [np.linspace(lo_v[i], hi_v[i], per[i] + 1) for i in range(nx + nu)]
+    idx = np.stack(np.meshgrid(*[np.arange(p) for p in per], indexing="ij"), -1).reshape(
+        -1, nx + nu)
+    blo = np.array([[edges[i][k[i]] for i in range(nx + nu)] for k in idx]).T
+    bhi = np.array([[edges[i][k[i] + 1] for i in range(nx + nu)] for k in idx]).T
+    fn = ca.Function("J", [x, u], [J])
+    (jlo, jhi), = interval_eval(fn, [blo[:nx], blo[nx:]], [bhi[:nx], bhi[nx:]])
+    jlo, jhi = jlo.min(axis=1), jhi.max(axis=1)
+    if not (np.all(np.isfinite(jlo)) and np.all(np.isfinite(jhi))):
+        raise ContractionInfeasibleError("the Jacobian is unbounded over the region "
+                                         "(a division by a range containing 0?)")
+    na = nx * nx
+    A_lo, A_hi = jlo[:na].reshape(nx, nx, order="F"), jhi[:na].reshape(nx, nx, order="F")
+    B_lo, B_hi = jlo[na:].reshape(nx, nu, order="F"), jhi[na:].reshape(nx, nu, order="F")
+    var = np.flatnonzero(jhi > jlo)
+    if 2 ** var.size > max_vertices:
+        raise ContractionInfeasibleError(
+            f"the Jacobian hull has 2^{var.size} vertices (more than {max_vertices}): "
+            f"{var.size} entries vary over the region; shrink the region or raise "
+            f"max_vertices")
+    mid = 0.5 * (jlo + jhi)
+    As, Bs = [], []
+    for corner in itertools.product((0, 1), repeat=var.size):
+        e = mid.copy()
+        e[var] = np.where(np.array(corner, bool), jhi[var], jlo[var])
+        As.append(e[:na].reshape(nx, nx, order="F"))
+        Bs.append(e[na:].reshape(nx, nu, order="F"))
+    return JacobianHull(np.array(As), np.array(Bs), A_lo, A_hi, B_lo, B_hi, int(var.size),
+                        f"certified (interval enclosure of each entry over "
+                        f"{idx.shape[0]} sub-boxes; 2^{var.size} vertices)")
+
+
+@dataclass(frozen=True, eq=False)
+class ContractionTube:
+    """Result of :func:`contraction_tube`.
+
+    Attributes
+    ----------
+    P : ndarray
+        ``P_δ`` (plant coordinates).
+    K : ndarray
+        ``K_δ`` (``u = ū + K_δ (x − x̄)``).
+    rho : float
+        Contraction rate: the P-norm of the closed loop at the hull's vertices,
+        recomputed from P and K (:func:`vertex_rate`), not the solver's.
+    wbar : float
+        ``max_{w ∈ W} |w|_{P_δ}`` (exact: the vertices of W).
+    s : ndarray, shape (N+1,)
+        ``s_k = w̄ (1 − ρ^k) / (1 − ρ)``.
+    c_x, c_u : ndarray
+        ``sqrt(h_j' P⁻¹ h_j)`` per state facet, ``sqrt(g_j' K P⁻¹ K' g_j)`` per input facet.
+    share : float
+        Largest share of a facet's room at the equilibrium taken at stage N.
+    hull : JacobianHull
+    tried : list of dict
+        Per ρ of the grid: feasible, share.
+    seconds : float
+    rho_lmi : float
+        The grid value the LMIs were solved for.
+    """
+
+    P: NDArray[np.float64]
+    K: NDArray[np.float64]
+    rho: float
+    wbar: float
+    s: NDArray[np.float64]
+    c_x: NDArray[np.float64]
+    c_u: NDArray[np.float64]
+    share: float
+    hull: JacobianHull
+    tried: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+    rho_lmi: float = float("nan")
+
+    def tightened(self, X: HPolytope, U: HPolytope) -> tuple[tuple[HPolytope, ...],
+                                                             tuple[HPolytope, ...]]:
+        """``X ⊖ s_k`` and ``U ⊖ s_k`` per stage (exact for this tube: per facet)."""
+        Xs = tuple(HPolytope(X.H, X.h - self.c_x * sk) for sk in self.s)
+        Us = tuple(HPolytope(U.H, U.h - self.c_u * sk) for sk in self.s)
+        return Xs, Us
+
+
+def _lmi(As, Bs, Wv, Hx, rx, Hu, ru, rho):
+    import cvxpy as cp
+
+    n, m = As.shape[1], Bs.shape[2]
+    E = cp.Variable((n, n), symmetric=True)
+    Y = cp.Variable((m, n))
+    g = cp.Variable(nonneg=True)
+    cons = [E >> 1e-9 * np.eye(n)]
+    for A, B in zip(As, Bs, strict=True):
+        M = A @ E + B @ Y
+        cons.append(cp.bmat([[rho ** 2 * E, M.T], [M, E]]) >> 0)
+    for w in Wv:
+        cons.append(cp.bmat([[np.ones((1, 1)), w[None, :]], [w[:, None], E]]) >> 0)
+    for h, r in zip(Hx, rx, strict=True):
+        cons.append(h @ E @ h <= g * r ** 2)
+    for q, r in zip(Hu, ru, strict=True):
+        row = (q @ Y)[None, :]
+        cons.append(cp.bmat([[cp.reshape(g * r ** 2, (1, 1), order="F"), row],
+                             [row.T, E]]) >> 0)
+    prob = cp.Problem(cp.Minimize(g), cons)
+    try:
+        prob.solve(solver="CLARABEL")
+    except cp.error.SolverError:
+        return None
+    if prob.status not in ("optimal", "optimal_inaccurate") or E.value is None:
+        return None
+    return E.value, Y.value, float(g.value)
+
+
+def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
+                     rho_grid: tuple[float, ...] = RHO_GRID,
+                     hull: JacobianHull | None = None) -> ContractionTube:
+    """A contraction metric ``P_δ, K_δ, ρ`` over ``X × U`` and the tube it gives.
+
+    Parameters
+    ----------
+    plant : Plant
+    W : Box
+        Bound of the one-step model error.
+    N : int
+        Horizon (the share is taken at stage N).
+    X, U : Box, optional
+        The region (default the plant's X and U; boxes).
+    rho_grid : tuple of float
+        Rates tried.
+    hull : JacobianHull, optional
+        Precomputed (default :func:`jacobian_hull` over ``X × U``).
+
+    Returns
+    -------
+    ContractionTube
+
+    Raises
+    ------
+    ContractionInfeasibleError
+        When no ρ of the grid is feasible.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.plants import pendulum
+    >>> from lbnmpc.sets import Box
+    >>> from lbnmpc.tubes import bound_disturbance
+    >>> p = pendulum()
+    >>> X = Box(np.array([-2.5, -3.0]), np.array([2.5, 3.0]))
+    >>> t = contraction_tube(p, bound_disturbance(p, X, p.U).W, 10, X, p.U)
+    >>> bool(0 < t.rho < 1 and t.share < 1)
+    True
+    """
+    t0 = time.perf_counter()
+    X = plant.X if X is None else X
+    U = plant.U if U is None else U
+    if not isinstance(X, Box) or not isinstance(U, Box):
+        raise TypeError("contraction_tube needs box regions X and U")
+    hull = jacobian_hull(plant, X, U) if hull is None else hull
+    sx = 0.5 * (X.ub - X.lb)
+    su = 0.5 * (U.ub - U.lb)
+    Sx, Su = np.diag(sx), np.diag(su)
+    Sxi = np.diag(1 / sx)
+    # Scaled coordinates: x = Sx x~, u = Su u~: A~ = Sx⁻¹ A Sx, B~ = Sx⁻¹ B Su.
+    As = np.einsum("ij,vjk,kl->vil", Sxi, hull.A, Sx)
+    Bs = np.einsum("ij,vjk,kl->vil", Sxi, hull.B, Su)
+    wl, wu = W.lb / sx, W.ub / sx
+    Wv = np.array(list(itertools.product(*zip(wl, wu, strict=True))))
+    Wv = np.unique(Wv, axis=0)
+    Xp, Up = as_polytope(X, "X", plant.nx), as_polytope(U, "U", plant.nu)
+    Hx = Xp.H @ Sx
+    rx = Xp.h - Xp.H @ plant.x_e
+    Hu = Up.H @ Su
+    ru = Up.h - Up.H @ plant.u_e
+    if np.any(rx <= 0) or np.any(ru <= 0):
+        raise ContractionInfeasibleError("the equilibrium is not inside the region")
+    best = None
+    tried = []
+    for rho in rho_grid:
+        sol = _lmi(As, Bs, Wv, Hx, rx, Hu, ru, rho)
+        if sol is None:
+            tried.append({"rho": rho, "feasible": False})
+            continue
+        E, Y, g = sol
+        share = float(np.sqrt(g) * (1 - rho ** N) / (1 - rho))
+        tried.append({"rho": rho, "feasible": True, "share": share})
+        if best is None or share < best[0]:
+            best = (share, rho, E, Y)
+    if best is None:
+        raise ContractionInfeasibleError(
+            f"no contraction metric over the region for ρ in {list(rho_grid)} "
+            f"({hull.n_vertices} Jacobian vertices, {hull.varying} varying entries): "
+            f"shrink the region (W_region_x / W_region_u) or the uncertain directions")
+    share, rho_lmi, E, Y = best
+    Et = Sx @ E @ Sx                 # P_δ⁻¹ in plant coordinates
+    P = np.linalg.inv(Et)
+    P = 0.5 * (P + P.T)
+    K = Su @ Y @ np.linalg.inv(E) @ Sxi
+    # The solver meets the LMIs only to its tolerance: ρ is recomputed from P and K at
+    # every vertex (the P-norm of A_i + B_i K), with a relative 1e-9 for the eigenvalue.
+    rho = vertex_rate(hull, P, K) * (1 + 1e-9)
+    Wv_x = Wv * sx
+    wbar = float(np.sqrt(np.max(np.einsum("vi,ij,vj->v", Wv_x, P, Wv_x))))
+    s = wbar * (1 - rho ** np.arange(N + 1)) / (1 - rho)
+    c_x = np.sqrt(np.einsum("ji,ik,jk->j", Xp.H, Et, Xp.H))
+    KE = K @ Et @ K.T
+    c_u = np.sqrt(np.einsum("ji,ik,jk->j", Up.H, KE, Up.H))
+    share = float(max(np.max(c_x * s[-1] / rx), np.max(c_u * s[-1] / ru)))
+    return ContractionTube(P, K, float(rho), wbar, s, c_x, c_u, share, hull, tried,
+                           time.perf_counter() - t0, float(rho_lmi))
+
+
+def vertex_rate(hull: JacobianHull, P: NDArray[np.float64], K: NDArray[np.float64]) -> float:
+    """``max_i |A_i + B_i K|_P`` over the hull's vertices (the induced P-norm: the square
+    root of the largest eigenvalue of ``P^{-1/2} M' P M P^{-1/2}``), the rate the tube
+    can claim for this P and K over the whole hull (the norm is convex in M)."""
+    L = np.linalg.cholesky(P)        # P = L L'
+    Li = np.linalg.inv(L)
+    worst = 0.0
+    for A, B in zip(hull.A, hull.B, strict=True):
+        M = L.T @ (A + B @ K) @ Li.T   # |M x|_P / |x|_P = ||L' M L'^{-1} y|| / ||y||
+        worst = max(worst, float(np.linalg.norm(M, 2)))
+    return worst
+
+
+def sample_contraction(plant: Plant, tube: ContractionTube, X: Box, U: Box,
+                       n_samples: int = 20000, seed: int = 0) -> float:
+    """Largest ``|f(x, u_x) − f(z, u_z)|_P / (ρ |x − z|_P)`` over sampled pairs of the
+    region (``u_x = u_z + K_δ (x − z)`` kept in U): ``<= 1`` is what the tube needs
+    (sampled, independent of the hull and the LMIs).
+
+    Parameters
+    ----------
+    plant : Plant
+    tube : ContractionTube
+    X, U : Box
+        The region the pairs are drawn from.
+    n_samples : int
+        Pairs drawn (half of them close: the local rate is what the hull bounds).
+    seed : int
+
+    Returns
+    -------
+    float
+        The largest ratio (``> 1``: the claimed contraction fails at a sampled pair).
+    """
+    rng = np.random.default_rng(seed)
+    n = n_samples
+    z = rng.uniform(X.lb, X.ub, size=(n, plant.nx))
+    x = rng.uniform(X.lb, X.ub, size=(n, plant.nx))
+    # Pairs near each other too: the local rate is what the Jacobian condition bounds.
+    near = rng.uniform(size=n) < 0.5
+    x[near] = np.clip(z[near] + 1e-3 * (x[near] - z[near]), X.lb, X.ub)
+    uz = rng.uniform(U.lb, U.ub, size=(n, plant.nu))
+    ux = uz + (x - z) @ tube.K.T
+    ok = np.all((ux >= U.lb) & (ux <= U.ub), axis=1)
+    x, z, ux, uz = x[ok], z[ok], ux[ok], uz[ok]
+    fx = np.asarray(plant.f_nominal(x.T, ux.T)).T
+    fz = np.asarray(plant.f_nominal(z.T, uz.T)).T
+    d0, d1 = x - z, fx - fz
+    num = np.sqrt(np.einsum("vi,ij,vj->v", d1, tube.P, d1))
+    den = tube.rho * np.sqrt(np.einsum("vi,ij,vj->v", d0, tube.P, d0))
+    keep = den > 0
+    return float(np.max(num[keep] / den[keep]))
