@@ -54,7 +54,7 @@ from .sets import (
     HPolytope,
     Zonotope,
     as_set,
-    set_from_dict,
+    set_from_doc,
     set_to_dict,
 )
 from .terminal import (
@@ -236,13 +236,17 @@ class Design:
     def W_region(self) -> tuple[Box, Box] | None:
         """The state and input boxes W was bounded over (None for a given W)."""
         w = self.diagnostics.get("W", {})
-        if "region_x" not in w:
+        if not isinstance(w, dict) or "region_x" not in w:
             return None
 
-        def box(r) -> Box:
-            return r if isinstance(r, Box) else set_from_dict(r)
+        # The diagnostics come from a file like everything else: read them as data
+        # (a ValueError naming the field, never a KeyError).
+        def box(key: str, dim: int) -> Box:
+            r = w.get(key)
+            return r if isinstance(r, Box) else set_from_doc(r, f"diagnostics.W.{key}",
+                                                             dim, ("box",))
 
-        return box(w["region_x"]), box(w["region_u"])
+        return box("region_x", self.plant.nx), box("region_u", self.plant.nu)
 
     @property
     def feasibility(self) -> FeasibilityReport | None:

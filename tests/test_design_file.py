@@ -338,3 +338,16 @@ def test_fuzz_document_mutations_are_one_line_or_recompute(pend, tmp_path):
         assert recompute(d).holds
         loaded += 1
     assert loaded < 400
+
+
+def test_a_mangled_W_region_in_the_diagnostics_is_a_one_line_error(pend, tmp_path):
+    """Found by the document fuzz ("lb" -> "2b" in diagnostics.W.region_x): the region the
+    recomputation reads is data like the rest, checked, not a KeyError."""
+    doc = pend.to_dict()
+    region = doc["diagnostics"]["W"]["region_x"]
+    region["2b"] = region.pop("lb")
+    path = tmp_path / "m.lbn"
+    path.write_bytes(gzip.compress(json.dumps(doc).encode(), mtime=0))
+    with pytest.raises(DesignFileError) as info:
+        Design.load(path)
+    assert "\n" not in str(info.value) and "region_x" in str(info.value)

@@ -1,7 +1,7 @@
 """The notebooks as a reader gets them: stored clean, figures shown, no fixed paths.
 
-nbmake (``--nbmake`` in pyproject's addopts, ``notebooks`` in testpaths) executes every
-notebook as a test. This file checks what nbmake does not:
+Each notebook is executed once, here (it used to run a second time under nbmake: ~100 s
+of the suite for nothing new). A cell that raises fails the execution test. Besides:
 
 * each notebook is stored without outputs or execution counts;
 * no notebook selects a non-interactive backend (``matplotlib.use``, ``switch_backend``,
