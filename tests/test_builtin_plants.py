@@ -22,6 +22,7 @@ REQUIRED = ("terminal_invariance", "terminal_constraints", "terminal_decrease",
             "tightened_nonempty")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, steps", [("cart_pole", 60), ("quadrotor", 40), ("cstr", 40)])
 def test_builtin_spec_designs_with_defaults_and_keeps_constraints(name, steps):
     spec = load_spec(EXAMPLES / f"{name}.toml")

@@ -15,6 +15,9 @@ from lbnmpc.campaign import CampaignResult, campaign, extra_disturbance_box
 from lbnmpc.design import design
 from lbnmpc.plants import two_link_manipulator
 
+#: Run by .ci/run in its second step; the README's test command skips them.
+pytestmark = pytest.mark.slow
+
 STEPS = 40
 RUNS = 4
 

@@ -37,6 +37,9 @@ from lbnmpc.campaign import (
 from lbnmpc.design import design
 from lbnmpc.plants import pendulum
 
+#: Run by .ci/run in its second step; the README's test command skips them.
+pytestmark = pytest.mark.slow
+
 RUNS = 6
 BASE = dict(seed=5, n_steps=10, scenario="regulation", backend="sequential", progress=False)
 

@@ -99,6 +99,7 @@ def test_help_runs():
     assert "--controller" in out and "--noise" in out
 
 
+@pytest.mark.slow
 def test_second_plant_through_the_cli(tmp_path, capsys):
     spec = tmp_path / "ca.toml"
     spec.write_text('[plant]\nname = "chen_allgower"\n[design]\nN = 10\nQ = 0.5\nR = 1.0\n'

@@ -205,6 +205,7 @@ def test_3_verify_refuses_non_positive_samples(designed, capsys, n):
 
 
 # --------------------------------------------------------------------------- 4
+@pytest.mark.slow
 def test_4_design_with_failed_checks_exits_4_and_writes_nothing(tmp_path, capsys):
     spec = _spec(tmp_path, "weak.toml", W_method='"sample"', W_samples="3", W_margin="0.0")
     out = tmp_path / "weak.lbn"

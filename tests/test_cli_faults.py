@@ -136,6 +136,7 @@ def test_1_ctrl_c_inside_casadi_exits_130(tmp_path, capsys, monkeypatch):
 
 
 # --------------------------------------------------------------------------- 2
+@pytest.mark.slow
 def test_2_campaign_report_of_the_readme_pendulum(pendulum, tmp_path, capsys):
     out = tmp_path / "c"
     rc = main(["campaign", str(pendulum), "--runs", "2", "--steps", "5", "--scenario",

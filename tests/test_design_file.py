@@ -283,6 +283,7 @@ def test_intact_design_verifies_and_counts(pend, tmp_path, capsys):
 
 
 # --------------------------------------------------------------------------- fuzzing
+@pytest.mark.slow
 def test_fuzz_byte_mutations_are_one_line_or_verify(pend, tmp_path, capsys):
     """1000 byte-level mutations of a valid file: each is a one-line error (exit 2), or it
     loads and verify accepts it because it recomputes equal (exit 0)."""

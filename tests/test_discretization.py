@@ -39,6 +39,7 @@ def test_bound_holds_on_fresh_samples_and_matches_the_taylor_term(plant):
     assert db.label.startswith("sampled/optimized")
 
 
+@pytest.mark.slow
 def test_rk4_loop_stays_in_W_only_when_D_includes_the_discretization_error(plant):
     counts = {}
     for disc in (None, "rk4"):

@@ -57,6 +57,7 @@ def test_binding_row_has_the_least_share_of_room_left(sound):
     assert f"binding: {rep.binding.label}" in text
 
 
+@pytest.mark.slow
 def test_knobs_agree_with_redesigns(plant, linear):
     rep = linear.feasibility
     tg = linear.tightening

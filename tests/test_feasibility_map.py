@@ -6,6 +6,9 @@ from pathlib import Path
 
 import pytest
 
+#: Run by .ci/run in its second step; the README's test command skips them.
+pytestmark = pytest.mark.slow
+
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "feasibility_map.py"
 
 FIELDS = {"Ts", "N", "scenario", "status", "alpha", "steps", "simulated_s",

@@ -22,6 +22,9 @@ from lbnmpc.reference import Reference
 from lbnmpc.simulation import simulate
 from lbnmpc.spec import design_from_spec, parse_spec
 
+#: Run by .ci/run in its second step; the README's test command skips them.
+pytestmark = pytest.mark.slow
+
 X0 = np.array([0.5, 0.2, 0.05, 0.1])
 T = 60
 SPEC = Path(__file__).resolve().parents[1] / "examples" / "two_link.toml"

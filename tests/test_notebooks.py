@@ -92,6 +92,7 @@ def test_path_patterns():
     assert not NON_INTERACTIVE.search("%matplotlib inline")
 
 
+@pytest.mark.slow
 def test_executed_notebook_shows_figures(notebook, tmp_path, monkeypatch):
     path, nb = notebook
     monkeypatch.setenv("MPLBACKEND", "Agg")  # as in CI

@@ -3,9 +3,12 @@ judges nothing."""
 
 import json
 
+import pytest
+
 from lbnmpc.reproduce import reproduce
 
 
+@pytest.mark.slow
 def test_short_run_marks_every_claim_not_evaluated(tmp_path):
     summary = reproduce(tmp_path, steps=5, progress=False)
     claims = summary["claims"]

@@ -506,6 +506,7 @@ def test_old_tubes_modules_warn_and_alias_the_sets_modules(module):
         assert getattr(old, name) is getattr(new, name)
 
 
+@pytest.mark.slow
 def test_library_itself_triggers_no_deprecation_warning():
     """A fresh interpreter: import lbnmpc, design the arm, save/load; no lbnmpc warning."""
     import os

@@ -21,6 +21,9 @@ from lbnmpc.tubes import (
     sample_error_dynamics,
 )
 
+#: Run by .ci/run in its second step; the README's test command skips them.
+pytestmark = pytest.mark.slow
+
 #: The pendulum over |q| <= 1.5 rad: cos q falls to 0.07 there, so the remainder is first
 #: order in the error and takes about a quarter of W ⊕ R.
 PEND_REGION = ([-1.5, -3.0], [1.5, 3.0])

@@ -188,6 +188,7 @@ def test_the_polytope_is_saved_and_the_controller_uses_it(pend, tmp_path):
     assert np.max(T.H @ xN - T.h) <= 1e-6
 
 
+@pytest.mark.slow
 def test_recursive_feasibility_in_closed_loop_under_adversarial_theta(pend):
     """θ picked each step at the end of Θ that pushes q toward its bound, from starts
     near the edge of the feasible set: every step solves the hard-constrained problem,

@@ -18,6 +18,7 @@ def readme_pendulum(u_e: float) -> Plant:
         theta_true=[0.4], X=([-1, -2], [1, 2]), U=([-2], [2]), u_e=[u_e])
 
 
+@pytest.mark.slow
 def test_readme_pendulum_with_u_e_1e8_designs_as_with_0():
     exact, near = readme_pendulum(0.0), readme_pendulum(1e-8)
     assert exact.equilibrium_polish is None
