@@ -46,6 +46,14 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMEXPR_NUM_THREADS")
 
 
+def _worker_ignores_sigint() -> None:
+    """loky worker initializer: Ctrl-C (SIGINT to the process group) is the parent's to
+    handle — it saves the finished runs and kills the workers. A worker interrupted
+    between two tasks would otherwise print a traceback from multiprocessing's bootstrap
+    (seen in 1 of 4 CI runs of test_sigint_to_a_loky_campaign)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _loky_executor(n_jobs: int) -> Any:
     """joblib's reusable loky pool (a new one if the previous one broke)."""
     from joblib.externals.loky import cpu_count, get_reusable_executor
@@ -54,7 +62,8 @@ def _loky_executor(n_jobs: int) -> Any:
     env = {v: os.environ.get(v, default) for v in _THREAD_VARS}
     if "ENABLE_IPC" not in os.environ:
         env["ENABLE_IPC"] = "1"
-    return get_reusable_executor(max_workers=n_jobs, timeout=300, env=env)
+    return get_reusable_executor(max_workers=n_jobs, timeout=300, env=env,
+                                 initializer=_worker_ignores_sigint)
 
 
 def _collect(fut: Future, task: Task, config: dict[str, Any]) -> Outcome | None:
