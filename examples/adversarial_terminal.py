@@ -9,7 +9,8 @@ nothing.
 Two adversaries, each applied to every design:
 
 * ``theta``: the true plant ``f0 + z θ_k`` with θ_k the vertex of the plant's Θ whose
-  successor state is closest to leaving X — drawn from Θ, independently of the design's W;
+  successor state is closest to leaving X — drawn from Θ, independently of the design's W
+  (every realized model error is checked against W: a W computed too small is counted);
 * ``W-vertex``: the nominal model plus the vertex of the design's W that does the same
   (the premise's worst case).
 
@@ -37,18 +38,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "results" / "adversarial_terminal.json"
-
-
-def readme_pendulum():
-    """The README's 20-line example, designed as there."""
-    from lbnmpc import Plant
-    from lbnmpc.design import design
-
-    plant = Plant.from_continuous(
-        lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
-        ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
-        X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
-    return design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from guarantee_table import readme_pendulum  # noqa: E402 - the README's design, one copy
 
 
 def _closest_to_leaving(X, candidates: np.ndarray) -> int:
@@ -79,7 +70,8 @@ def campaign(d, adversary: str, runs: int, steps: int, seed: int) -> dict:
     wu = [S.h + S.support(-S.H) for S in d.U_tight]
     res = {"runs": 0, "starts_tried": 0, "steps": 0, "state_violations": 0,
            "input_violations": 0, "steps_without_guarantee": 0, "failed_solves": 0,
-           "min_state_room": np.inf, "min_input_room": np.inf, "binding_steps": 0}
+           "min_state_room": np.inf, "min_input_room": np.inf, "binding_steps": 0,
+           "model_error_outside_W": 0}
     while res["runs"] < runs:
         res["starts_tried"] += 1
         if res["starts_tried"] > 50 * runs:
@@ -106,7 +98,13 @@ def campaign(d, adversary: str, runs: int, steps: int, seed: int) -> dict:
                                  for th in thetas])
             else:
                 cand = np.asarray(plant.f_nominal(x, u)).ravel()[None, :] + Wv
+            x_nom = np.asarray(plant.f_nominal(x, u)).ravel()
             x = cand[_closest_to_leaving(X, cand)]
+            # The premise along the trajectory: the realized model error inside the
+            # design's W (a W computed too small is caught here, not by the state).
+            w = x - x_nom
+            res["model_error_outside_W"] += int(np.any(w < d.W.lb - 1e-12)
+                                                or np.any(w > d.W.ub + 1e-12))
             room = (X.h - X.H @ x) / np.linalg.norm(X.H, axis=1)
             res["state_violations"] += int(room.min() < -1e-9)
             res["min_state_room"] = min(res["min_state_room"], float(room.min()))
@@ -148,13 +146,14 @@ def main() -> None:
                   f"{time.perf_counter() - t0:.0f} s", file=sys.stderr)
     total = sum(r["runs"] for r in rows)
     holds = (total >= 1000 and all(r["state_violations"] == r["input_violations"] ==
-                                   r["steps_without_guarantee"] == r["failed_solves"] == 0
-                                   for r in rows)
+                                   r["steps_without_guarantee"] == r["failed_solves"] ==
+                                   r["model_error_outside_W"] == 0 for r in rows)
              and all(r["binding_steps"] > 0 for r in rows))
     doc = {"command": "python examples/adversarial_terminal.py "
                       f"--runs {args.runs} --steps {args.steps} --seed {args.seed}",
            "criteria": "≥ 1000 runs from feasible starts; 0 state or input violations, "
-                       "0 steps without the guarantee, 0 failed solves; every campaign "
+                       "0 steps without the guarantee, 0 failed solves, 0 realized model "
+                       "errors outside the design's W; every campaign "
                        "has steps whose plan comes within 1 % of a tightened set's width "
                        "of one of its bounds",
            "holds": bool(holds), "total_runs": total, "rows": rows,

@@ -54,6 +54,7 @@ from .sets import (
     HPolytope,
     Zonotope,
     as_set,
+    intersect_box,
     set_from_doc,
     set_to_dict,
 )
@@ -462,19 +463,6 @@ class Design:
         return "\n".join(lines)
 
 
-def _intersect(S: Box | HPolytope, region: Box | None) -> Box | HPolytope:
-    """``S ∩ region`` (exact); boxes stay boxes."""
-    if region is None:
-        return S
-    if isinstance(S, Box):
-        lb, ub = np.maximum(S.lb, region.lb), np.minimum(S.ub, region.ub)
-        if np.any(lb > ub):
-            raise ValueError("the W region does not intersect the constraint set")
-        return Box(lb, ub)
-    R = region.to_hpolytope()
-    return HPolytope(np.vstack([S.H, R.H]), np.concatenate([S.h, R.h]))
-
-
 def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | None = None,
            tube_gain: str | ArrayLike = "lqr", Q_tube: ArrayLike | None = None,
            R_tube: ArrayLike | None = None, W: Box | None = None,
@@ -651,8 +639,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     # W holds only on the region it was bounded over; making that region part of the
     # constraints lets the tube keep the true state there, so the guarantee's premise is
     # enforced rather than assumed.
-    X_con = _intersect(plant.X, w_diag.get("region_x"))
-    U_con = _intersect(plant.U, w_diag.get("region_u"))
+    X_con = intersect_box(plant.X, w_diag.get("region_x"))
+    U_con = intersect_box(plant.U, w_diag.get("region_u"))
     tube_weights: dict[str, Any] | None = None
     stiffer: list[float] = []  # tube-weight factors to retry if the remainder diverges
     tw = None

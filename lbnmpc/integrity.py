@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .sets import Box, HPolytope
+from .sets import Box, intersect_box
 from .terminal import check_terminal_polytope, constraint_level, linearize
 from .tubes import gap_sets, stage_tube, tighten
 
@@ -120,19 +120,6 @@ def _item(name: str, fn) -> IntegrityItem:
                              f"cannot be recomputed: {' '.join(str(exc).split())[:200]}")
 
 
-def _intersect(S: Box | HPolytope, region: Box | None) -> Box | HPolytope:
-    """``S ∩ region`` as :func:`lbnmpc.design.design` forms it (boxes stay boxes)."""
-    if region is None:
-        return S
-    if isinstance(S, Box):
-        lb, ub = np.maximum(S.lb, region.lb), np.minimum(S.ub, region.ub)
-        if np.any(lb > ub):
-            raise ValueError("the W region does not intersect the constraint set")
-        return Box(lb, ub)
-    R = region.to_hpolytope()
-    return HPolytope(np.vstack([S.H, R.H]), np.concatenate([S.h, R.h]))
-
-
 def recompute(d: Any) -> IntegrityReport:
     """Recompute every derived quantity of ``d`` from its primary data and compare.
 
@@ -198,8 +185,8 @@ def recompute(d: Any) -> IntegrityReport:
 
     def tightening_check() -> str:
         region = d.W_region
-        X = _intersect(plant.X, None if region is None else region[0])
-        U = _intersect(plant.U, None if region is None else region[1])
+        X = intersect_box(plant.X, None if region is None else region[0])
+        U = intersect_box(plant.U, None if region is None else region[1])
         tg = tighten(X, U, d.K_tube, tube, state_names=plant.state_names,
                      input_names=plant.input_names)
         st = d.tightening

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lbnmpc import Design, Plant
+from lbnmpc import Design
 from lbnmpc.design import design
 from lbnmpc.mpc import LBNMPC
 from lbnmpc.sets import Zonotope
@@ -24,19 +24,14 @@ from lbnmpc.terminal import (
 )
 
 
-def _readme_pendulum() -> Plant:
-    return Plant.from_continuous(
-        lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
-        ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
-        X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
-
-
 @pytest.fixture(scope="module")
 def pend():
-    """The README's pendulum: its ellipsoid fails the robust terminal step (α 2.74 vs the
-    6.07 the contraction bound needs), so ``terminal_set="auto"`` takes the polytope."""
-    return design(_readme_pendulum(), Q=np.eye(2), R=0.1, N=10,
-                  W_region_x=([-1, -1], [1, 1]))
+    """The README's pendulum (examples/guarantee_table.readme_pendulum): its ellipsoid
+    fails the robust terminal step (α 2.74 vs the 6.07 the contraction bound needs), so
+    ``terminal_set="auto"`` takes the polytope."""
+    from conftest import load_example
+
+    return load_example("guarantee_table").readme_pendulum()
 
 
 def _points(H, h, n, seed=0):
@@ -248,9 +243,31 @@ def test_the_published_adversarial_campaign_meets_its_criteria_and_reruns(tmp_pa
         assert r["robust_terminal"] and r["terminal_set"] == "polytope", r["design"]
         assert r["state_violations"] == r["input_violations"] == 0
         assert r["steps_without_guarantee"] == r["failed_solves"] == 0
+        assert r["model_error_outside_W"] == 0
         assert r["binding_steps"] > 0
     mod = load_example("adversarial_terminal")
     d = mod.readme_pendulum()
     small = mod.campaign(d, "W-vertex", runs=3, steps=10, seed=1)
     assert small["runs"] == 3 and small["state_violations"] == 0
     assert small["steps_without_guarantee"] == 0
+
+
+@pytest.mark.slow
+def test_the_adversarial_campaign_catches_a_W_computed_too_small():
+    """The mutant: the README pendulum designed with W x 0.2. Its closed loops stay in X
+    and keep the controller's guarantee flag (measured: 0 and 0 over 40 runs), so only
+    the campaign's premise count catches it: realized model errors outside W (40 steps
+    in 40 runs measured; with W x 0.5 none — the closed loops use under half of W, which
+    the design's sampled W_covers_samples check, not a closed loop, catches)."""
+    from conftest import load_example
+
+    from lbnmpc.sets import Box
+
+    mod = load_example("adversarial_terminal")
+    d0 = mod.readme_pendulum()
+    d = design(d0.plant, Q=np.eye(2), R=0.1, N=10, W=Box(0.2 * d0.W.lb, 0.2 * d0.W.ub),
+               W_region_x=([-1, -1], [1, 1]))
+    r = mod.campaign(d, "theta", runs=40, steps=30, seed=0)
+    assert r["model_error_outside_W"] > 0
+    good = mod.campaign(d0, "theta", runs=10, steps=30, seed=0)
+    assert good["model_error_outside_W"] == 0

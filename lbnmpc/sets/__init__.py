@@ -22,6 +22,7 @@ from .box import Box
 from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope, as_polytope, as_set
 from .operations import (
+    intersect_box,
     is_subset,
     linear_map,
     minkowski_sum,
@@ -40,6 +41,7 @@ __all__ = [
     "Zonotope",
     "as_polytope",
     "as_set",
+    "intersect_box",
     "is_subset",
     "linear_map",
     "minkowski_sum",

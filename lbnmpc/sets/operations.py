@@ -337,3 +337,39 @@ def is_subset(A, B, tol: float = 1e-9, method: str = "auto") -> bool:
         A = A.to_zonotope()
     verts = _zonotope_vertices_nd(A) if isinstance(A, Zonotope) else A.vertices_nd()
     return bool(np.all(B.contains(verts, tol=tol * max(1.0, B.alpha))))
+
+
+def intersect_box(S, region):
+    """``S ∩ region`` for a Box or HPolytope ``S`` and a Box ``region`` (exact); a box
+    stays a box, a polytope gains the box's rows. ``region=None`` returns ``S``.
+
+    Parameters
+    ----------
+    S : Box or HPolytope
+    region : Box or None
+
+    Returns
+    -------
+    Box or HPolytope
+
+    Raises
+    ------
+    ValueError
+        When two boxes do not intersect.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Box
+    >>> intersect_box(Box(-np.ones(2), np.ones(2)), Box(np.zeros(2), 2 * np.ones(2))).lb
+    array([0., 0.])
+    """
+    if region is None:
+        return S
+    if isinstance(S, Box):
+        lb, ub = np.maximum(S.lb, region.lb), np.minimum(S.ub, region.ub)
+        if np.any(lb > ub):
+            raise ValueError("the W region does not intersect the constraint set")
+        return Box(lb, ub)
+    R = region.to_hpolytope()
+    return HPolytope(np.vstack([S.H, R.H]), np.concatenate([S.h, R.h]))
