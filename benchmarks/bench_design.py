@@ -146,18 +146,6 @@ def print_scale(res: dict) -> None:
                                                   for k in stages) + f" | {r['alpha']:.6g} |")
 
 
-def readme_pendulum():
-    """The README's 20-line pendulum design (its ellipsoid fails Lemma 1's terminal step)."""
-    from lbnmpc import Plant
-    from lbnmpc.design import design
-
-    plant = Plant.from_continuous(
-        lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
-        ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
-        X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
-    return design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
@@ -216,6 +204,9 @@ def main() -> None:
     med_p, lo_p, hi_p, O = bench(lambda: polytope(d), args.runs)
     rows_extra = [("robust terminal polytope (manipulator)", med_p, lo_p, hi_p,
                    f"{O.label[:60]}")]
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    from guarantee_table import readme_pendulum  # the README's design, one copy
+
     dp = readme_pendulum()
     med_p, lo_p, hi_p, O = bench(lambda: polytope(dp), args.runs)
     rows_extra.append(("robust terminal polytope (README pendulum)", med_p, lo_p, hi_p,
@@ -238,9 +229,9 @@ def main() -> None:
         summary.row("certificate of (ii) on Ω at the manipulator's α (branch and bound)",
                     f"{ii[1]:.3g} s median ({ii[4]})"),
         summary.row("robust terminal polytope, README pendulum (set computation)",
-                    f"{pp[1]:.3g} s median ({pp[4]})"),
+                    f"{pp[1]:.3g} s median, max {pp[3]:.3g} s of {args.runs} ({pp[4]})"),
         summary.row("robust terminal polytope, manipulator (no set exists)",
-                    f"{pm[1]:.3g} s median ({pm[4]})"),
+                    f"{pm[1]:.3g} s median, max {pm[3]:.3g} s of {args.runs} ({pm[4]})"),
     ], {**details, "rows": [dict(zip(("what", "median_s", "min_s", "max_s", "note"),
                                      r, strict=True)) for r in rows + rows_extra]})
 

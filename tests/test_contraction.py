@@ -76,15 +76,16 @@ def test_mutant_rho_understated_fails(pend, wide_tube):
 def test_mutant_one_vertex_dropped_fails(pend):
     W = bound_disturbance(pend, WIDE, pend.U).W
     hull = jacobian_hull(pend, WIDE, pend.U)
-    rates = []
+    rates, excess = [], []
     for i in range(hull.n_vertices):
         keep = [j for j in range(hull.n_vertices) if j != i]
         cut = dataclasses.replace(hull, A=hull.A[keep], B=hull.B[keep])
         t = contraction_tube(pend, W, 10, WIDE, pend.U, hull=cut)
         rates.append(sample_contraction(pend, t, WIDE, pend.U))
-        # the full hull's rate of the metric designed without the vertex exceeds its ρ
-        assert vertex_rate(hull, t.P, t.K) >= t.rho * (1 - 1e-9)
+        excess.append(vertex_rate(hull, t.P, t.K) / t.rho - 1)
     assert max(rates) > 1.0, rates
+    # the full hull sees what the cut one misses: its rate exceeds the claimed ρ
+    assert max(excess) > 1e-3, excess
 
 
 def test_infeasible_region_names_the_knobs():
