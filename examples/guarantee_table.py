@@ -25,8 +25,9 @@ OUT = ROOT / "docs" / "results"
 SPECS = ("two_link", "cart_pole", "quadrotor", "cstr")
 
 
-def readme_pendulum():
-    """The README's 20-line example, designed as there."""
+def readme_pendulum(**options):
+    """The README's 20-line example, designed as there (``options`` go to ``design``:
+    ``tube="remainder"`` gives the remainder tube and its terminal polytope)."""
     from lbnmpc import Plant
     from lbnmpc.design import design
 
@@ -34,7 +35,7 @@ def readme_pendulum():
         lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
         ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
         X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
-    return design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]))
+    return design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]), **options)
 
 
 def kind(label: str) -> str:
@@ -75,6 +76,9 @@ def table(rows: list[dict]) -> str:
             rob = (f"holds, certified: robust invariant polytope ({poly['n_rows']} rows, "
                    f"index {poly['index']}); the ellipsoid's α = {r['alpha']:.4g} vs "
                    f"{r['alpha_needed']:.4g} needed")
+        elif r["robust_terminal"] and r["terminal_set"] == "contraction":
+            rob = ("holds, certified: the contraction tube's own terminal set (its metric's "
+                   "ellipsoid, robust and (ii) by the Jacobian hull)")
         elif r["robust_terminal"]:
             rob = "holds (ellipsoid)"
         else:
@@ -103,13 +107,15 @@ def table(rows: list[dict]) -> str:
 def sentence(rows: list[dict]) -> str:
     n_rob = sum(r["robust_terminal"] for r in rows)
     n_poly = sum(r["robust_terminal"] and r["terminal_set"] == "polytope" for r in rows)
+    n_ct = sum(r["robust_terminal"] and r["terminal_set"] == "contraction" for r in rows)
     sampled = sorted({c for r in rows for c in r["by_kind"].get("sampled", [])})
     return (f"On the {len(rows)} shipped designs every premise check holds in "
             f"{sum(r['checks_hold'] == r['checks'] for r in rows)} of {len(rows)}; the "
             f"checks {', '.join(f'`{c}`' for c in sampled)} are sampled, not certified, "
             f"with the defaults; Lemma 1's terminal step (recursive feasibility) holds on "
             f"{n_rob} of {len(rows)} ({n_poly} by a certified robust invariant terminal "
-            f"polytope, `terminal_set = \"auto\"`). Where it does not, the constraints are "
+            f"polytope, `terminal_set = \"auto\"`; {n_ct} by the contraction tube's own "
+            f"terminal set, `tube = \"auto\"`). Where it does not, the constraints are "
             f"met while the online problem stays feasible, and a step without a feasible "
             f"tightened plan is reported, never silent.")
 

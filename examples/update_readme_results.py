@@ -24,7 +24,8 @@ BLOCKS = {"reproduce-claims": RESULTS / "reproduce" / "claims.md",
           "campaign-manipulator": RESULTS / "campaign_manipulator" / "table.md",
           "performance": RESULTS / "performance_table.md",
           "at-a-glance": RESULTS / "at_a_glance.md",
-          "guarantee": RESULTS / "guarantee.md"}
+          "guarantee": RESULTS / "guarantee.md",
+          "tubes": RESULTS / "tubes.md"}
 
 #: the pages that hold generated blocks (each block may appear in several)
 PAGES = (ROOT / "README.md", ROOT / "docs" / "measured-results.md",

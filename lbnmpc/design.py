@@ -31,7 +31,7 @@ from __future__ import annotations
 import errno
 import time
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,14 +41,22 @@ from numpy.typing import ArrayLike, NDArray
 from ._atomic import write_bytes
 from ._json import to_jsonable
 from ._validate import as_matrix, as_weight
-from .design_file import FORMAT, FORMAT_VERSION, MAX_HORIZON, encode, parse_document, read_document
+from .checks import labelled_check as _check
+from .design_file import (
+    FORMAT,
+    FORMAT_VERSION,
+    MAX_HORIZON,
+    contraction_to_doc,
+    encode,
+    parse_document,
+    read_document,
+)
 
 # Re-exported: their home was this module before lbnmpc.design_file.
 from .design_file import READABLE_VERSIONS as READABLE_VERSIONS
 from .design_file import DesignFileError as DesignFileError
 from .feasibility import FeasibilityReport, feasibility_report
 from .plant import Plant
-from .scaling import default_tube_weights
 from .sets import (
     Box,
     HPolytope,
@@ -61,31 +69,24 @@ from .sets import (
 from .terminal import (
     TerminalSet,
     constraint_level,
-    design_terminal,
     linearize,
-    lqr_gain,
-    robust_terminal,
-    robust_terminal_polytope,
 )
-from .terminal.level import OutsideConstraintError, check_decrease
+from .terminal.level import check_decrease
 from .terminal.options import default_tau
+
+# Re-exported: their home was this module before lbnmpc.terminal_choice.
+from .terminal_choice import AUTO_POLYTOPE_MAX_NX as AUTO_POLYTOPE_MAX_NX
+from .terminal_choice import TERMINAL_SETS as TERMINAL_SETS
+from .terminal_choice import choose_terminal
+from .tube_choice import TUBE_GAINS, TUBES, TubeResult, choose_tube, contraction_checks
 from .tubes import (
-    EmptyTighteningError,
-    RemainderDivergenceError,
     Tightening,
     bound_disturbance,
-    error_tube,
     sample_error_dynamics,
     sample_remainder,
     tighten,
 )
-from .tubes.tightening import KNOBS, row_text
-
-#: The choices of ``design(terminal_set=...)``.
-TERMINAL_SETS = ("auto", "ellipsoid", "polytope")
-#: Largest state dimension for which ``terminal_set="auto"`` tries the polytope (its LPs
-#: grow with nx: the quadrotor, nx = 12, spends the 5 s budget and finds none).
-AUTO_POLYTOPE_MAX_NX = 8
+from .tubes.contraction import ContractionMetric
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,6 +126,10 @@ class Design:
         The terminal constraint when it is the robust invariant polytope of
         :func:`~lbnmpc.terminal.robust_terminal_polytope` (``design(terminal_set=...)``);
         None: the ellipsoid ``Ω = {V_f <= α}`` is the terminal constraint.
+    contraction : ContractionMetric or None
+        The contraction tube's ``P_δ``, ρ, ``w̄`` and Jacobian hull
+        (``design(tube="contraction")``; then ``K_tube = K_δ``, the tube is
+        ``{e : |e|_{P_δ} <= s_k}``); None: the remainder tube.
     """
 
     plant: Plant
@@ -142,6 +147,7 @@ class Design:
     remainder: Box | None = None
     gaps: tuple[Zonotope, ...] = ()
     terminal_polytope: HPolytope | None = None
+    contraction: ContractionMetric | None = None
 
     @property
     def W_total(self) -> Box:
@@ -293,6 +299,8 @@ class Design:
             "gaps": [set_to_dict(Z) for Z in self.gaps],
             "terminal_polytope": (None if self.terminal_polytope is None
                                   else set_to_dict(self.terminal_polytope)),
+            "contraction": (None if self.contraction is None
+                            else contraction_to_doc(self.contraction)),
         }
 
     @classmethod
@@ -440,9 +448,26 @@ class Design:
                 f"({rem.get('label', '?')}; {rem.get('iterations', '?')} fixed-point "
                 f"iterations; share of W ⊕ remainder "
                 f"{np.round(rem.get('share', []), 3).tolist()})")
+        elif self.contraction is not None:
+            m = self.contraction
+            lines.append(f"* tube: contraction, |x − x̄|_P <= s_k with ρ = {m.rho:.6g}, "
+                         f"w̄ = {m.wbar:.6g}, s_N = {m.radii(self.N)[-1]:.6g} "
+                         f"({m.hull.label})")
         else:
             lines.append("* remainder: switched off — the tube is the paper's ⊕ A_K^j W, "
                          "sound only for a linear model")
+        tube_rep = self.diagnostics.get("tube")
+        if isinstance(tube_rep, dict) and "candidates" in tube_rep:
+            parts = []
+            for name, c in tube_rep["candidates"].items():
+                if isinstance(c, dict) and c.get("exists"):
+                    parts.append(f"{name} keeps {100 * c['left_share']:.1f} % "
+                                 f"({c['seconds']:.2f} s)")
+                elif isinstance(c, dict):
+                    parts.append(f"{name}: none ({str(c.get('error', ''))[:80]})")
+            lines.append(f"* tube choice ({tube_rep.get('requested')}): "
+                         f"{tube_rep.get('kind')} — {tube_rep.get('reason')}; "
+                         + "; ".join(parts))
         lines += [
             f"* tightening offsets at stage N (state rows) = "
             f"{np.round(np.asarray(tg.offsets_x)[-1], 6).tolist()}",
@@ -471,7 +496,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
            remainder: bool = True, remainder_method: str | None = None,
            remainder_options: dict[str, Any] | None = None,
            terminal_method: str = "lqr", level_options: dict[str, Any] | None = None,
-           robust_alpha: bool = True, terminal_set: str = "auto",
+           robust_alpha: bool = True, terminal_set: str = "auto", tube: str = "auto",
+           contraction_options: dict[str, Any] | None = None,
            verify: bool = True, verify_samples: int = 20000, certify: bool = False,
            seed: int = 0, spec: dict[str, Any] | None = None,
            progress: bool = False, discretization: str | None = None,
@@ -493,10 +519,22 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         the dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude (on
         the manipulator: α = 8e-5 at τ = 1e-6 versus 269 at τ = 30, where the input
         constraint binds instead).
+    tube : {"auto", "remainder", "contraction"}
+        The tube (:mod:`lbnmpc.tube_choice`). ``"remainder"``: the linear error dynamics
+        ``A + B K_tube`` with a certified or optimized bound of the linearization
+        remainder (a fixed point; it diverges where the Jacobian varies much).
+        ``"contraction"``: an incremental Lyapunov function ``|x − z|_{P_δ}`` contracting
+        by ρ at every vertex of the certified Jacobian hull over the region (LMIs,
+        cvxpy + Clarabel); ``K_tube = K_δ`` from the LMIs, ``tube_gain`` and the tube
+        weights unused. ``"auto"`` (default): both (the contraction tube when its hull
+        has at most 64 vertices), the one leaving more of the binding bound's room at
+        stage N kept; ``diagnostics["tube"]`` says what was tried and why.
+    contraction_options : dict, optional
+        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``).
     tube_gain : {"lqr", "terminal", "zero"} or array_like
-        ``K_tube``: "lqr" = dlqr with ``Q_tube``, ``R_tube``; "terminal" = the terminal
-        gain (the paper's single K); "zero" = open-loop tube (valid only for a
-        Schur-stable A); or a matrix.
+        ``K_tube`` of the remainder tube: "lqr" = dlqr with ``Q_tube``, ``R_tube``;
+        "terminal" = the terminal gain (the paper's single K); "zero" = open-loop tube
+        (valid only for a Schur-stable A); or a matrix.
     Q_tube, R_tube : array_like, optional
         Weights of the "lqr" tube gain. Default (both omitted): unit-free, from the
         constraint sets (:func:`lbnmpc.scaling.default_tube_weights`): Bryson's rule
@@ -583,9 +621,14 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         raise ValueError("the plant needs state and input sets X and U for a design; build "
                          "it with X=..., U=...")
     nx, nu = plant.nx, plant.nu
-    if isinstance(tube_gain, str) and tube_gain not in ("lqr", "terminal", "zero"):
+    if isinstance(tube_gain, str) and tube_gain not in TUBE_GAINS:
         raise ValueError(f"tube_gain must be 'lqr', 'terminal', 'zero' or a matrix, got "
                          f"{tube_gain!r}")
+    if tube not in TUBES:
+        raise ValueError(f"tube must be one of {', '.join(TUBES)}, got {tube!r}")
+    if terminal_set not in TERMINAL_SETS:
+        raise ValueError(f"terminal_set must be one of {', '.join(TERMINAL_SETS)}, got "
+                         f"{terminal_set!r}")
     Qm = as_weight(Q, "Q", nx, definite=False)
     Rm = as_weight(R, "R", nu, definite=True)
     if tau is None:
@@ -641,206 +684,47 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     # enforced rather than assumed.
     X_con = intersect_box(plant.X, w_diag.get("region_x"))
     U_con = intersect_box(plant.U, w_diag.get("region_u"))
-    tube_weights: dict[str, Any] | None = None
-    stiffer: list[float] = []  # tube-weight factors to retry if the remainder diverges
-    tw = None
     t0 = time.perf_counter()
-    if isinstance(tube_gain, str):
-        if tube_gain == "lqr":
-            if Q_tube is None and R_tube is None:
-                tw = default_tube_weights(A, B, Wset, int(N), _hull(X_con), _hull(U_con),
-                                          plant.x_e, plant.u_e, plant.state_names,
-                                          plant.input_names)
-                stiffer = tw.stiffer()
-            if Q_tube is None or R_tube is None:
-                # Unit-free defaults: Bryson's rule on the room around (x_e, u_e), the
-                # input weight balanced so neither the state nor the input rows lose
-                # most of their room (see lbnmpc.scaling).
-                if tw is None:
-                    tw = default_tube_weights(A, B, Wset, int(N), _hull(X_con),
-                                              _hull(U_con), plant.x_e, plant.u_e,
-                                              plant.state_names, plant.input_names)
-                tube_weights = tw.to_dict()
-                both = Q_tube is None and R_tube is None
-                Q_tube = tw.Q_tube if Q_tube is None else Q_tube
-                R_tube = (tw.R_tube if both else tw.R_tube / tw.r) if R_tube is None \
-                    else R_tube
-            Kt = lqr_gain(A, B, Q_tube, R_tube)
-        elif tube_gain == "terminal":
-            Kt = lqr_gain(A, B, Qm, Rm)
-        elif tube_gain == "zero":
-            Kt = np.zeros((nu, nx))
-            rho = float(np.max(np.abs(np.linalg.eigvals(A))))
-            if rho >= 1:
-                raise ValueError(f"tube_gain='zero' needs a Schur-stable A (spectral radius "
-                                 f"{rho:.4g} >= 1); use 'lqr'")
-        else:
-            raise ValueError(f"tube_gain must be 'lqr', 'terminal', 'zero' or a matrix, got "
-                             f"{tube_gain!r}")
-    else:
-        Kt = as_matrix(tube_gain, "tube_gain", (nu, nx))
-    stage("linearize + tube gain", t0)
-    t0 = time.perf_counter()
-    A_K = A + B @ Kt
     rm = remainder_method or ("interval" if W_method == "interval" else "optimize")
-    retried: list[dict[str, Any]] = []
-    while True:
-        try:
-            et = error_tube(plant, A_K, Kt, Wset, int(N), _hull(X_con), _hull(U_con),
+    tr, tube_report = choose_tube(
+        tube, plant, A, B, Wset, int(N), X_con, U_con,
+        remainder_args=dict(tube_gain=tube_gain, Q_tube=Q_tube, R_tube=R_tube, Q=Qm, R=Rm,
                             remainder=remainder, method=rm, margin=W_margin, seed=seed,
-                            **(remainder_options or {}))
-            break
-        except RemainderDivergenceError as exc:
-            # The default weights prefer the gentlest gain that balances the linear tube;
-            # a slow A_K can make the remainder's fixed point diverge where a stiffer
-            # (still default) gain converges, so try those before giving up — a user's
-            # own weights are never changed.
-            if not stiffer:
-                raise
-            r = stiffer.pop(0)
-            retried.append({"r": tube_weights["r"] if not retried else retried[-1]["next_r"],
-                            "error": str(exc).split("\n")[0][:200], "next_r": r})
-            R_tube = tw.R_at(r)
-            Kt = lqr_gain(A, B, Q_tube, R_tube)
-            A_K = A + B @ Kt
-    if retried:
-        tube_weights = {**tube_weights, "r": retried[-1]["next_r"],
-                                "retried_after_divergence": retried}
-    tube = et.tube
-    hull = et.gap_hull
-    rem_diag = {"enabled": bool(remainder), "method": rm if remainder else None,
-                "certified": bool(et.certified), "iterations": et.iterations,
-                "share": et.remainder_share, "history": list(et.history),
-                "gap_hull_lb": hull.lb, "gap_hull_ub": hull.ub,
-                "seconds": et.seconds,
-                "label": ("switched off" if not remainder else
-                          "certified (interval, mean-value form)" if et.certified else
-                          f"sampled/optimized ({et.settings['n_samples']} samples, "
-                          f"{et.settings['n_starts']} starts)")}
-    stage("remainder fixed point", t0)
-    t0 = time.perf_counter()
-    try:
-        tg = tighten(X_con, U_con, Kt, tube, state_names=plant.state_names,
-                     input_names=plant.input_names)
-    except EmptyTighteningError as exc:
-        if retried:  # say why the gain is stiffer than the default's first choice
-            exc.args = (f"{exc.args[0]} (The default tube weights were made stiffer, r = "
-                        f"{retried[0]['r']:.3g} -> {retried[-1]['next_r']:.3g}, because the "
-                        f"remainder fixed point diverged with the gentler gains: the region "
-                        f"of W or N are the knobs that serve both.)", *exc.args[1:])
-        raise
-    stage("tube + tightening", t0)
-    lqr_tube = isinstance(tube_gain, str) and tube_gain == "lqr"
-    feasibility = feasibility_report(plant, A, B, Kt, Wset, tg, int(N),
-                                     Q_tube if lqr_tube else None,
-                                     R_tube if lqr_tube else None)
+                            options=remainder_options),
+        contraction_options=contraction_options)
+    Kt, tg = tr.K_tube, tr.tightening
+    A_K = A + B @ Kt
+    stage(f"tube ({tr.kind}) + tightening", t0)
+    feasibility = feasibility_report(plant, A, B, Kt, Wset, tg, int(N), tr.Q_tube,
+                                     tr.R_tube)
 
     t0 = time.perf_counter()
-    # The paper's single K: reuse the gain already computed for the tube.
-    K_term = Kt if (isinstance(tube_gain, str) and tube_gain == "terminal"
-                    and terminal_method == "lqr") else None
-    try:
-        term = design_terminal(plant, Qm, Rm, X=tg.X[N], U=tg.U[N], K=K_term, tau=tau,
-                               method=terminal_method, **(level_options or {"seed": seed}))
-    except OutsideConstraintError as exc:
-        # The sets handed over are the stage-N tightened ones: say so, with the user's
-        # own bound and what the tube took off it, instead of "relax X".
-        raise OutsideConstraintError(_outside_tightened_message(exc, plant, tg, int(N)),
-                                     exc.set, exc.facet, exc.facet_name,
-                                     exc.margin) from exc
-    # Lemma 1 for every w ∈ W: the robust terminal conditions (iii)-(iv). When only (ii)
-    # on the larger level β = (sqrt α + ε)² fails, the level sqrt α − ε (where (ii) was
-    # verified) may still meet them: shrink α to it only if that makes them hold.
-    rob = robust_terminal(plant, term, et.gaps[-1], tg.X[N - 1], tg.U[N - 1], seed=seed,
-                          certify=certify)
-    alpha_shrunk_from = None
-    if not rob.holds and robust_alpha and rob.epsilon < np.sqrt(term.alpha):
-        a_new = float((np.sqrt(term.alpha) - rob.epsilon) ** 2)
-        if rob.alpha_needed <= a_new and rob.input_margin >= 0 and rob.state_margin >= 0:
-            cand = replace(term, alpha=a_new,
-                           settings={**term.settings, "alpha_robust_from": term.alpha})
-            rob2 = robust_terminal(plant, cand, et.gaps[-1], tg.X[N - 1], tg.U[N - 1],
-                                   seed=seed, certify=certify)
-            if rob2.holds:
-                alpha_shrunk_from, term, rob = term.alpha, cand, rob2
-    stage("terminal K, P, alpha", t0)
-    poly = None
-    if terminal_set not in TERMINAL_SETS:
-        raise ValueError(f"terminal_set must be one of {', '.join(TERMINAL_SETS)}, got "
-                         f"{terminal_set!r}")
-    skipped = (terminal_set == "auto" and not rob.holds and plant.nx > AUTO_POLYTOPE_MAX_NX)
-    if terminal_set == "polytope" or (terminal_set == "auto" and not rob.holds
-                                      and not skipped):
-        t0 = time.perf_counter()
-        poly = robust_terminal_polytope(plant, term, et.gaps[-1], tg.X[N], tg.X[N - 1],
-                                        tg.U[N - 1], seed=seed)
-        stage("robust terminal polytope", t0)
-
+    tc = choose_terminal(plant, tr, Qm, Rm, int(N), tau=tau, method=terminal_method,
+                         level_options=level_options, seed=seed, certify=certify,
+                         robust_alpha=robust_alpha, terminal_set=terminal_set,
+                         single_gain=(isinstance(tube_gain, str) and tube_gain == "terminal"))
+    term, poly = tc.terminal, tc.polytope
+    stage(f"terminal ({tc.kind})", t0)
     checks: dict[str, Any] = {}
     if verify:
         t0 = time.perf_counter()
-        checks = _verify(plant, term, wb, et, tg, A_K, Kt, X_con, U_con, int(N),
-                         verify_samples, seed, certify)
+        checks = _verify(plant, term, wb, tr, A_K, X_con, U_con, int(N), verify_samples,
+                         seed, certify)
         stage("verification", t0)
-    ellipsoid = dict(alpha=rob.alpha, alpha_needed=rob.alpha_needed, epsilon=rob.epsilon,
-                     beta=rob.beta, sampled_worst=rob.sampled_worst,
-                     input_margin=rob.input_margin, alpha_shrunk_from=alpha_shrunk_from)
-    use_poly = poly is not None and poly.holds
-    if use_poly:
-        checks["robust_terminal"] = _check(
-            True, f"{poly.label}; terminal set: the polytope"
-            + ("" if rob.holds else f" (the ellipsoid {rob.label})"), poly.margin,
-            terminal_set="polytope", ellipsoid_label=rob.label, **ellipsoid)
-        checks["terminal_decrease_polytope"] = _check(
-            poly.decrease_holds, f"sampled ({poly.decrease_samples} hit-and-run points of "
-            f"the terminal polytope)", -poly.decrease_worst)
-    else:
-        why = ("" if poly is None and not skipped else
-               f"; the robust terminal polytope not tried (nx = {plant.nx} > "
-               f"{AUTO_POLYTOPE_MAX_NX}: pass terminal_set='polytope' to try it)"
-               if poly is None else f"; no robust terminal polytope: {poly.label}")
-        checks["robust_terminal"] = _check(rob.holds, rob.label + why, rob.margin,
-                                           terminal_set="ellipsoid", **ellipsoid)
+    checks.update(tc.checks)
     times["total"] = time.perf_counter() - t_all
-    diagnostics = {"W": w_diag, "remainder": rem_diag, "checks": checks, "seconds": times,
-                   "tube_weights": tube_weights, "feasibility": feasibility.to_dict(),
+    diagnostics = {"W": w_diag, **tr.diagnostics, "tube": tube_report, "checks": checks,
+                   "seconds": times, "tube_weights": tr.tube_weights,
+                   "feasibility": feasibility.to_dict(),
                    "level": None if term.level is None else term.level.to_dict(),
-                   "terminal_polytope": None if poly is None else poly.to_dict()}
+                   "terminal_polytope": None if poly is None else poly.to_dict(),
+                   "terminal": tc.report}
     return Design(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=np.asarray(Kt),
-                  W=Wset, tube=tube, tightening=tg, diagnostics=diagnostics,
+                  W=Wset, tube=tr.tube, tightening=tg, diagnostics=diagnostics,
                   spec=dict(spec or {}), package_version=__version__,
-                  remainder=et.remainder if remainder else None, gaps=et.gaps,
-                  terminal_polytope=poly.polytope() if use_poly else None)
-
-
-def _outside_tightened_message(exc: OutsideConstraintError, plant: Plant, tg: Tightening,
-                               N: int) -> str:
-    """The message of an equilibrium outside a stage-N tightened set, in the user's terms:
-    the tightened set, the state or input by name, the original bound, the tube's
-    offset and the knobs that move it."""
-    i = exc.facet
-    if exc.set == "X":
-        S, offs, names, where, center = tg.X[N], tg.offsets_x[N], plant.state_names, \
-            "x_e", plant.x_e
-        tight, orig_name, kind = f"X ⊖ C_{N}", "X", "state"
-    else:
-        S, offs, names, where, center = tg.U[N], tg.offsets_u[N], plant.input_names, \
-            "u_e", plant.u_e
-        tight, orig_name, kind = f"U ⊖ K_tube C_{N}", "U", "input"
-    H_i, h_i, off = S.H[i], float(S.h[i]), float(offs[i])
-    nz = np.flatnonzero(H_i)
-    if nz.size == 1:  # a bound on one coordinate: say its value, not the row's (-x for >=)
-        j = int(nz[0])
-        who, value = f"{kind} {names[j]}", f"{names[j]} = {float(center[j]):.6g}"
-    else:
-        who, value = f"{kind} row {i}", f"{float(H_i @ center):.6g}"
-    pos = "outside" if exc.margin < 0 else "on the boundary of"
-    return (f"{where} lies {pos} the tightened set {tight} (stage N = {N}) at {who}: the "
-            f"original bound {orig_name} says {row_text(H_i, h_i + off, names)}, the tube "
-            f"takes {off:.6g} off it, so {tight} requires {row_text(H_i, h_i, names)}, and "
-            f"{where} gives {value} there (room {exc.margin:.6g}): no terminal set fits "
-            f"(α = 0). Knobs that shrink the tube's offset: " + "; ".join(KNOBS)
-            + f"; or move {where} away from that bound, or relax {orig_name}.")
+                  remainder=tr.remainder, gaps=tr.gaps,
+                  terminal_polytope=tc.polytope_set,
+                  contraction=tr.metric)
 
 
 def _with_discretization(plant: Plant, integrator: str, region_x, region_u, margin: float,
@@ -861,20 +745,11 @@ def _hull(S: Box | HPolytope) -> Box:
     return S if isinstance(S, Box) else S.interval_hull()
 
 
-def _check(holds: bool, label: str, margin: float | None = None, **extra: Any
-           ) -> dict[str, Any]:
-    """One labelled check. ``margin`` follows the one convention of the package: ``>= 0``
-    holds (the room left), ``< 0`` fails (by how much)."""
-    # One convention: a negative margin never goes with "holds".
-    holds = bool(holds) and (margin is None or float(margin) >= 0)
-    return {"holds": holds, "label": label,
-            "margin": None if margin is None else float(margin), **extra}
-
-
-def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
-            N: int, n: int, seed: int, certify: bool) -> dict[str, Any]:
+def _verify(plant: Plant, term, wb, tr: TubeResult, A_K, X_con, U_con, N: int, n: int,
+            seed: int, certify: bool) -> dict[str, Any]:
     """Every check of the design, each labelled exact / certified / sampled."""
     checks: dict[str, Any] = {}
+    tg, Kt = tr.tightening, tr.K_tube
     inv = term.verify_invariance(plant, n_samples=n, seed=seed, U=tg.U[N])
     checks["terminal_invariance"] = _check(
         inv.passed, f"sampled ({inv.n_samples} points, {inv.n_starts} starts)",
@@ -917,6 +792,23 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
         checks["W_bound"] = _check(
             True, "certified (interval arithmetic, outward rounding)" if wb.certified
             else f"sampled/optimized ({wb.n_samples} samples, {wb.n_starts} starts)")
+    if tr.metric is not None:
+        checks.update(contraction_checks(plant, tr.metric, Kt, _hull(X_con), _hull(U_con),
+                                         wb.W if wb else None, n, seed + 2))
+    else:
+        checks.update(_remainder_checks(plant, tr.error_tube, A_K, Kt, X_con, U_con, n,
+                                        seed))
+    margins = np.asarray(tg.margins)
+    checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
+                                          float(margins.min()),
+                                          meaning="smallest room left in a tightened set")
+    return checks
+
+
+def _remainder_checks(plant: Plant, et, A_K, Kt, X_con, U_con, n: int, seed: int
+                      ) -> dict[str, Any]:
+    """The sampled premises of the remainder tube."""
+    checks: dict[str, Any] = {}
     # The premise of the sound tube: one-step errors of the error dynamics (model error
     # plus remainder) with the gap at the vertices of its hull lie in W ⊕ remainder.
     Wt = et.W_total
@@ -939,8 +831,4 @@ def _verify(plant: Plant, term, wb, et, tg: Tightening, A_K, Kt, X_con, U_con,
         checks["remainder_in_R"] = _check(
             ex == 0.0, f"sampled ({n} points, gaps at vertices)", 0.0 - ex,
             meaning="−(largest excess of a remainder sample over R)")
-    margins = np.asarray(tg.margins)
-    checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
-                                          float(margins.min()),
-                                          meaning="smallest room left in a tightened set")
     return checks

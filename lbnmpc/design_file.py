@@ -34,13 +34,15 @@ from .sets import set_from_doc
 from .terminal import TerminalSet
 from .terminal.level import LevelResult
 from .tubes import Tightening
+from .tubes.contraction import ContractionMetric, hull_from_bounds
 
 FORMAT = "lbnmpc-design"
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 #: Versions still read. 1 had no remainder (gaps from W alone); 1 and 2 stored the tube
 #: gain of the tightening as "K", 3 as "K_tube"; 1–3 stored the plant's functions as
-#: CasADi serialized blobs (read only with ``trusted=True``); 4 as expression graphs.
-READABLE_VERSIONS = (1, 2, 3, 4)
+#: CasADi serialized blobs (read only with ``trusted=True``); 4 as expression graphs; 5
+#: adds the contraction tube (ellipsoidal T_k and its metric).
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
 #: Versions whose plant is stored as CasADi blobs (loading them can run code).
 BLOB_VERSIONS = (1, 2, 3)
 #: The longest horizon :func:`lbnmpc.design.design` accepts and a file may hold.
@@ -163,12 +165,16 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
                        (nu, nx)))
     remainder = data.get("remainder")
     tpoly = data.get("terminal_polytope")
+    metric = data.get("contraction")
+    metric = None if metric is None else contraction_from_doc(metric, nx, nu)
+    # A contraction tube's T_k are ellipsoids (T_0 = {0} a point zonotope).
+    tube_kinds = ("zonotope",) if metric is None else ("zonotope", "ellipsoid")
     return dict(
         plant=plant, Q=read_array(data["Q"], "Q", (nx, nx)), R=read_array(data["R"], "R", (nu, nu)),
         N=N, terminal=_terminal(data["terminal"], nx, nu),
         K_tube=read_array(data["K_tube"], "K_tube", (nu, nx)),
         W=set_from_doc(data["W"], "W", nx, ("box",)),
-        tube=tuple(set_from_doc(d, f"tube[{k}]", nx, ("zonotope",))
+        tube=tuple(set_from_doc(d, f"tube[{k}]", nx, tube_kinds)
                    for k, d in enumerate(tube)),
         tightening=tightening,
         diagnostics=read_mapping(data.get("diagnostics", {}), "diagnostics"),
@@ -179,7 +185,48 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
         gaps=tuple(set_from_doc(d, f"gaps[{k}]", nx, ("zonotope",))
                    for k, d in enumerate(gaps)),
         terminal_polytope=(None if tpoly is None else
-                           set_from_doc(tpoly, "terminal_polytope", nx, ("hpolytope",))))
+                           set_from_doc(tpoly, "terminal_polytope", nx, ("hpolytope",))),
+        contraction=metric)
+
+
+def contraction_to_doc(m: ContractionMetric) -> dict[str, Any]:
+    """The document of a contraction metric (the hull as its entrywise bounds)."""
+    h = m.hull
+    return {"P": m.P.tolist(), "rho": float(m.rho), "wbar": float(m.wbar),
+            "hull": {"A_lo": h.A_lo.tolist(), "A_hi": h.A_hi.tolist(),
+                     "B_lo": h.B_lo.tolist(), "B_hi": h.B_hi.tolist(), "label": h.label}}
+
+
+def contraction_from_doc(v: Any, nx: int, nu: int) -> ContractionMetric:
+    """Inverse of :func:`contraction_to_doc`, every field checked (the hull's vertices
+    are rebuilt from the bounds; at most :data:`~lbnmpc.tubes.contraction.MAX_VERTICES`).
+    """
+    d = read_mapping(v, "contraction")
+    keys = {"P", "rho", "wbar", "hull"}
+    if set(d) != keys:
+        raise FieldError(f"contraction: expected the entries {sorted(keys)}, got "
+                         f"{sorted(d)}")
+    P = read_array(d["P"], "contraction.P", (nx, nx))
+    rho = read_number(d["rho"], "contraction.rho", positive=True)
+    wbar = read_number(d["wbar"], "contraction.wbar")
+    if not rho < 1 or wbar < 0:
+        raise FieldError(f"contraction: expected 0 < rho < 1 and wbar >= 0, got rho = "
+                         f"{rho!r}, wbar = {wbar!r}")
+    h = read_mapping(d["hull"], "contraction.hull")
+    hk = {"A_lo", "A_hi", "B_lo", "B_hi", "label"}
+    if set(h) != hk:
+        raise FieldError(f"contraction.hull: expected the entries {sorted(hk)}, got "
+                         f"{sorted(h)}")
+    b = {k: read_array(h[k], f"contraction.hull.{k}", (nx, nx) if k[0] == "A" else (nx, nu))
+         for k in ("A_lo", "A_hi", "B_lo", "B_hi")}
+    if np.any(b["A_lo"] > b["A_hi"]) or np.any(b["B_lo"] > b["B_hi"]):
+        raise FieldError("contraction.hull: a lower bound above its upper bound")
+    try:
+        hull = hull_from_bounds(b["A_lo"], b["A_hi"], b["B_lo"], b["B_hi"],
+                                read_string(h["label"], "contraction.hull.label"))
+        return ContractionMetric(P, rho, wbar, hull)
+    except ValueError as exc:
+        raise FieldError(f"contraction.hull: {exc}") from None
 
 
 def _list(v: Any, field: str, n: int) -> list[Any]:

@@ -211,6 +211,10 @@ def design_html(d: Any) -> str:
                      fmt(np.asarray(d.remainder.radius))))
         rows.append(("share of W ⊕ remainder taken by the remainder",
                      fmt(rem.get("share"), 3)))
+    elif d.contraction is not None:
+        m = d.contraction
+        rows.append(("tube", f"contraction: |e|_P <= s_k, ρ = {fmt(m.rho)}, w̄ = "
+                             f"{fmt(m.wbar)} ({m.hull.label})"))
     else:
         rows.append(("remainder", "switched off: the paper's ⊕ A_K^j W (sound only for "
                                     "a linear model)"))

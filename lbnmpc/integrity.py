@@ -8,6 +8,9 @@ was bounded over — :func:`recompute` derives again
 * the linearization ``A, B`` at ``(x_e, u_e)`` (CasADi AD, :func:`~lbnmpc.terminal.linearize`);
 * the gaps ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ R`` and the tube ``T_{k+1} = T_k ⊕ E_k``
   (:func:`~lbnmpc.tubes.gap_sets`, :func:`~lbnmpc.tubes.stage_tube`, exact zonotopes);
+  for a contraction tube, the metric re-established (the Jacobian hull recomputed from
+  the plant, ρ and ``w̄`` at its and W's vertices; labelled certified) and the ellipsoids
+  ``T_k = {|e|_{P_δ} <= s_k}`` and the gaps from ρ, ``w̄``, ``P_δ``;
 * the tightened sets ``X ⊖ T_k``, ``U ⊖ K_tube T_k``, their offsets and margins
   (:func:`~lbnmpc.tubes.tighten`, exact);
 * condition (i) of the terminal set at the stored α, ``Ω ⊆ X ⊖ T_N`` and
@@ -28,9 +31,15 @@ from typing import Any
 
 import numpy as np
 
-from .sets import Box, intersect_box
-from .terminal import check_terminal_polytope, constraint_level, linearize
+from .sets import Box, Ellipsoid, intersect_box
+from .terminal import (
+    check_contraction_terminal,
+    check_terminal_polytope,
+    constraint_level,
+    linearize,
+)
 from .tubes import gap_sets, stage_tube, tighten
+from .tubes.contraction import MAX_VERTICES, jacobian_hull, metric_size, vertex_rate
 
 #: Relative tolerance of a recomputed number against the stored one: rounding only (the
 #: same computation on another BLAS differs in the last digits, a tampered file by more).
@@ -140,7 +149,7 @@ def recompute(d: Any) -> IntegrityReport:
     >>> import numpy as np
     >>> from lbnmpc.plants import pendulum
     >>> from lbnmpc.design import design
-    >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False)
+    >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False, tube="remainder")
     >>> recompute(d).holds
     True
     >>> from lbnmpc.sets import Zonotope
@@ -160,7 +169,21 @@ def recompute(d: Any) -> IntegrityReport:
 
     items.append(_item("linearization A, B", lin))
     A_K = term.A + term.B @ d.K_tube
-    gaps = gap_sets(A_K, d.W, d.remainder, N)
+    try:
+        region = d.W_region
+    except ValueError as exc:  # the region is data too: a mangled one fails an item
+        region = None
+        items.append(IntegrityItem("W's region (diagnostics.W)", False, "exact (recomputed)",
+                                   f"cannot be read: {' '.join(str(exc).split())[:200]}"))
+    X = intersect_box(plant.X, None if region is None else region[0])
+    U = intersect_box(plant.U, None if region is None else region[1])
+    metric = getattr(d, "contraction", None)
+    if metric is not None:
+        items.append(_metric_item(d, X, U))
+        tube, gaps = metric.stage_sets(N)
+    else:
+        gaps = gap_sets(A_K, d.W, d.remainder, N)
+        tube = stage_tube(gaps)
 
     def gap_check() -> str:
         if not d.gaps:  # format 1 stored no gaps: the tube alone is compared
@@ -168,25 +191,30 @@ def recompute(d: Any) -> IntegrityReport:
         for k, (Z, Z2) in enumerate(zip(d.gaps, gaps, strict=True)):
             _same(Z.c, Z2.c, f"gaps[{k}].c")
             _same(Z.G, Z2.G, f"gaps[{k}].G")
-        return f"E_0..E_{N - 1} from W, A_K = A + B K_tube and the remainder"
+        return (f"E_0..E_{N - 1} from W, A_K = A + B K_tube and the remainder"
+                if metric is None else f"E_0..E_{N - 1} from ρ, w̄ and P_δ")
 
     items.append(_item("gaps E_k", gap_check))
-    tube = stage_tube(gaps)
 
     def tube_check() -> str:
         if len(d.tube) != len(tube):
             raise _Mismatch(f"{len(d.tube)} stages stored, N + 1 = {len(tube)} recomputed")
         for k, (Z, Z2) in enumerate(zip(d.tube, tube, strict=True)):
+            if type(Z) is not type(Z2):
+                raise _Mismatch(f"tube[{k}]: a {type(Z).__name__} stored, a "
+                                f"{type(Z2).__name__} recomputed")
             _same(Z.c, Z2.c, f"tube[{k}].c")
-            _same(Z.G, Z2.G, f"tube[{k}].G")
-        return f"T_0..T_{N} = sums of the gaps"
+            if isinstance(Z2, Ellipsoid):
+                _same(Z.P, Z2.P, f"tube[{k}].P")
+                _same(Z.alpha, Z2.alpha, f"tube[{k}].alpha")
+            else:
+                _same(Z.G, Z2.G, f"tube[{k}].G")
+        return (f"T_0..T_{N} = sums of the gaps" if metric is None else
+                "T_k = {|e|_P <= s_k}, s_(k+1) = s_k + ρ^k w̄")
 
     items.append(_item("tube T_k", tube_check))
 
     def tightening_check() -> str:
-        region = d.W_region
-        X = intersect_box(plant.X, None if region is None else region[0])
-        U = intersect_box(plant.U, None if region is None else region[1])
         tg = tighten(X, U, d.K_tube, tube, state_names=plant.state_names,
                      input_names=plant.input_names)
         st = d.tightening
@@ -215,9 +243,58 @@ def recompute(d: Any) -> IntegrityReport:
         return f"α = {term.alpha:.6g} <= {a_i:.6g}"
 
     items.append(_item("terminal condition (i) at the stored α", level_check))
+    if metric is not None and term.settings.get("method") == "contraction":
+
+        def ct_check() -> str:
+            m, what = check_contraction_terminal(term, metric.P, d.K_tube, metric.rho,
+                                                 metric.wbar, N, d.X_tight[N], d.U_tight[N],
+                                                 d.X_tight[N - 1], d.U_tight[N - 1])
+            if not m >= 0:
+                raise _Mismatch(f"the contraction terminal set fails {what} (relative "
+                                f"margin {m:.3g})")
+            return f"smallest relative margin {m:.3g} ({what})"
+
+        items.append(_item("terminal step of Lemma 1 (contraction metric)", ct_check))
     if getattr(d, "terminal_polytope", None) is not None:
         items.append(_polytope_item(d))
     return IntegrityReport(tuple(items))
+
+
+def _metric_item(d: Any, X: Any, U: Any) -> IntegrityItem:
+    """The contraction metric re-established from the plant: the Jacobian hull over the
+    region recomputed (certified interval enclosure) inside the stored one, the stored ρ
+    at least the P-norm of ``A_i + B_i K_tube`` at every stored vertex, and ``w̄`` at least
+    ``max_{w ∈ W} |w|_P`` (W's vertices)."""
+    name = "contraction metric (ρ, w̄, Jacobian hull)"
+    label = "certified (interval hull recomputed; vertex norms)"
+    m = d.contraction
+    try:
+        Xb = X if isinstance(X, Box) else X.interval_hull()
+        Ub = U if isinstance(U, Box) else U.interval_hull()
+        h = jacobian_hull(d.plant, Xb, Ub, max_vertices=max(MAX_VERTICES,
+                                                             m.hull.n_vertices))
+        old = m.hull
+        for what, lo, hi, lo0, hi0 in (("A", h.A_lo, h.A_hi, old.A_lo, old.A_hi),
+                                       ("B", h.B_lo, h.B_hi, old.B_lo, old.B_hi)):
+            if np.any(lo < lo0) or np.any(hi > hi0):
+                idx = tuple(int(i) for i in np.argwhere((lo < lo0) | (hi > hi0))[0])
+                return IntegrityItem(name, False, label,
+                                     f"the recomputed hull of {what}{list(idx)} "
+                                     f"[{lo[idx]!r}, {hi[idx]!r}] is not inside the stored "
+                                     f"[{lo0[idx]!r}, {hi0[idx]!r}]")
+        rate = vertex_rate(old, m.P, d.K_tube)
+        if rate > m.rho:
+            return IntegrityItem(name, False, label, f"ρ = {m.rho!r} stored, the vertices "
+                                 f"give {rate!r}")
+        size = metric_size(d.W, m.P)
+        if size > m.wbar:
+            return IntegrityItem(name, False, label, f"w̄ = {m.wbar!r} stored, W's "
+                                 f"vertices give {size!r}")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        return IntegrityItem(name, False, label, f"cannot be checked: "
+                             f"{' '.join(str(exc).split())[:200]}")
+    return IntegrityItem(name, True, label, f"ρ = {m.rho:.6g} >= {rate:.6g}, w̄ = "
+                         f"{m.wbar:.6g} >= {size:.6g}, {old.n_vertices} vertices")
 
 
 def _polytope_item(d: Any) -> IntegrityItem:

@@ -131,9 +131,10 @@ def _plane_labels(ax, plant: Any, dims: tuple[int, int]) -> list[tuple[str, str]
 
 
 def _tube_name(design, k: int | None = None) -> str:
-    """The tube's symbol, T (the sound tube) or C (the paper's, without the remainder),
-    with the subscript ``k`` when given ("T₃")."""
-    sym = "C" if design.remainder is None else "T"
+    """The tube's symbol, T (a sound tube: the remainder's or the contraction's) or C
+    (the paper's, without the remainder), with the subscript ``k`` when given ("T₃")."""
+    sound = design.remainder is not None or getattr(design, "contraction", None) is not None
+    sym = "T" if sound else "C"
     return sym if k is None else sym + str(int(k)).translate(_SUB)
 
 

@@ -90,7 +90,7 @@ DESIGN_KEYS: dict[str, type | tuple[type, ...]] = {
     "W_margin": float, "W_method": str, "W_samples": int, "W_region_x": dict,
     "W_region_u": dict, "terminal_method": str, "verify": bool, "verify_samples": int,
     "seed": int, "remainder": bool, "remainder_method": str, "certify": bool,
-    "discretization": str, "terminal_set": str,
+    "discretization": str, "terminal_set": str, "tube": str,
 }
 SIMULATION_KEYS: dict[str, type | tuple[type, ...]] = {
     "steps": int, "x0": list, "solver": str, "soft": (bool, str), "penalty": float,
@@ -101,6 +101,7 @@ CHOICES = {
     "design.W_method": ("auto", "optimize", "sample", "interval"),
     "design.terminal_method": ("lqr", "lmi"),
     "design.terminal_set": ("auto", "ellipsoid", "polytope"),
+    "design.tube": ("auto", "remainder", "contraction"),
     "design.discretization": ("rk4", "euler"),
     "simulation.solver": SOLVERS,
     "simulation.soft": (False, True, "terminal", "all"),
@@ -467,7 +468,7 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
         tube_gain = np.asarray(tube_gain, float)
     for key in ("tau", "W_margin", "W_method", "W_samples", "terminal_method", "verify",
                 "verify_samples", "seed", "remainder", "remainder_method", "certify",
-                "discretization", "terminal_set"):
+                "discretization", "terminal_set", "tube"):
         if key in d:
             kwargs[key] = d[key]
     try:

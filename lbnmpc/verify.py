@@ -7,8 +7,9 @@
   condition (i) at the stored α — a tampered or damaged file fails here;
 * **premises** (sampled with fresh points): invariance of Ω under κ_f, the decrease
   condition (ii) at the stored α, W against model errors drawn over its region, the
-  error dynamics against ``W ⊕ remainder``; and, exact, the tightened sets non-empty and
-  the tube nested;
+  error dynamics against ``W ⊕ remainder`` (a contraction tube: the incremental
+  contraction on pairs of the region); and, exact, the tightened sets non-empty and the
+  tube nested;
 * **property**: the robust terminal conditions of Lemma 1 (recursive feasibility), which
   the shipped designs do not all meet; counted in the last line, printed as ``no``.
 
@@ -25,9 +26,9 @@ import numpy as np
 
 from .integrity import recompute
 from .sets import Box
-from .terminal import robust_terminal
+from .terminal import check_contraction_terminal, robust_terminal
 from .terminal.level import check_decrease
-from .tubes import sample_error_dynamics, sample_model_errors
+from .tubes import sample_contraction, sample_error_dynamics, sample_model_errors
 
 if TYPE_CHECKING:  # pragma: no cover
     from .design import Design
@@ -155,7 +156,20 @@ def verify_design(d: Design, *, samples: int = 20000, seed: int = 0) -> VerifyRe
     else:
         add("W covers the model error", None, "skipped",
             "W was given explicitly, or the plant has no θ")
-    if d.gaps and region is not None:
+    metric = d.contraction
+    if metric is not None:
+        Xh = plant.X.interval_hull()
+        Uh = plant.U.interval_hull()
+        Xr = Xh if region is None else Box(np.maximum(region[0].lb, Xh.lb),
+                                           np.minimum(region[0].ub, Xh.ub))
+        Ur = Uh if region is None else Box(np.maximum(region[1].lb, Uh.lb),
+                                           np.minimum(region[1].ub, Uh.ub))
+        ratio = sample_contraction(plant, metric, Xr, Ur, n_samples=n, seed=seed + 2,
+                                   K=d.K_tube)
+        add("incremental contraction |f(x,u_x) − f(z,u_z)|_P <= ρ |x − z|_P", ratio <= 1.0,
+            f"sampled ({n} pairs of the region, half of them close)",
+            f"largest ratio {ratio:.6g} (<= 1 holds)")
+    elif d.gaps and region is not None:
         Xh = plant.X.interval_hull()
         Xr = Box(np.maximum(region[0].lb, Xh.lb), np.minimum(region[0].ub, Xh.ub))
         H = Box(np.min([Z.interval_hull().lb for Z in d.gaps], axis=0),
@@ -177,9 +191,18 @@ def verify_design(d: Design, *, samples: int = 20000, seed: int = 0) -> VerifyRe
         # T_{k+1} = T_k ⊕ E_k contains T_k exactly when 0 ∈ E_k.
         nested = all(bool(Z.contains(np.zeros(plant.nx), tol=1e-12)) for Z in d.gaps)
         add("tube nested T_k ⊆ T_(k+1) (0 ∈ E_k)", nested, "exact")
-        rob = robust_terminal(plant, term, d.gaps[-1], d.X_tight[N - 1], d.U_tight[N - 1],
-                              seed=seed)
-        add("robust terminal conditions of Lemma 1", bool(rob.holds), rob.label,
-            f"α = {rob.alpha:.4g}, α needed {rob.alpha_needed:.4g} (recursive feasibility "
-            "is established only when this holds)", kind="property")
+        if metric is not None and term.settings.get("method") == "contraction":
+            m, what = check_contraction_terminal(term, metric.P, d.K_tube, metric.rho,
+                                                 metric.wbar, N, d.X_tight[N], d.U_tight[N],
+                                                 d.X_tight[N - 1], d.U_tight[N - 1])
+            add("robust terminal conditions of Lemma 1", m >= 0,
+                "certified (the terminal set of the contraction metric; its facets exact)",
+                f"smallest relative margin {m:.3g} ({what}; recursive feasibility is "
+                "established only when this holds)", kind="property")
+        else:
+            rob = robust_terminal(plant, term, d.gaps[-1], d.X_tight[N - 1],
+                                  d.U_tight[N - 1], seed=seed)
+            add("robust terminal conditions of Lemma 1", bool(rob.holds), rob.label,
+                f"α = {rob.alpha:.4g}, α needed {rob.alpha_needed:.4g} (recursive "
+                "feasibility is established only when this holds)", kind="property")
     return VerifyReport(tuple(checks))

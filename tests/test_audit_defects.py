@@ -22,12 +22,14 @@ from lbnmpc.tubes import ErrorTube
 
 # The modules themselves (lbnmpc.design the attribute is the function of that name).
 design_mod = importlib.import_module("lbnmpc.design")
+terminal_mod = importlib.import_module("lbnmpc.terminal_choice")
 robust_mod = importlib.import_module("lbnmpc.terminal.robust")
 
 
 @pytest.fixture(scope="module")
 def pend():
-    return design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify_samples=2000)
+    # The remainder tube and the LQR ellipsoid: what the audit examined.
+    return design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify_samples=2000, tube="remainder")
 
 
 def test_robust_holds_never_contradicts_its_own_direct_samples(arm_design, monkeypatch):
@@ -43,14 +45,14 @@ def test_robust_holds_never_contradicts_its_own_direct_samples(arm_design, monke
 
 
 def test_alpha_changed_after_the_level_search_fails_a_terminal_check(monkeypatch):
-    real = design_mod.design_terminal
+    real = terminal_mod.design_terminal
 
     def inflated(*args, **kwargs):
         t = real(*args, **kwargs)
         return replace(t, alpha=1.5 * t.alpha)
 
-    monkeypatch.setattr(design_mod, "design_terminal", inflated)
-    d = design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify_samples=2000)
+    monkeypatch.setattr(terminal_mod, "design_terminal", inflated)
+    d = design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify_samples=2000, tube="remainder")
     ch = d.diagnostics["checks"]
     assert not (ch["terminal_decrease"]["holds"] and ch["terminal_constraints"]["holds"]), \
         d.summary()
@@ -58,15 +60,15 @@ def test_alpha_changed_after_the_level_search_fails_a_terminal_check(monkeypatch
 
 
 def test_alpha_beyond_condition_i_fails_the_exact_check(monkeypatch):
-    real = design_mod.design_terminal
+    real = terminal_mod.design_terminal
 
     def inflated(*args, **kwargs):
         t = real(*args, **kwargs)
         return replace(t, alpha=100 * t.alpha)
 
-    monkeypatch.setattr(design_mod, "design_terminal", inflated)
-    monkeypatch.setattr(design_mod, "robust_terminal", lambda *a, **k: _no_robust())
-    d = design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify_samples=500)
+    monkeypatch.setattr(terminal_mod, "design_terminal", inflated)
+    monkeypatch.setattr(terminal_mod, "robust_terminal", lambda *a, **k: _no_robust())
+    d = design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify_samples=500, tube="remainder")
     c = d.diagnostics["checks"]["terminal_constraints"]
     assert not c["holds"] and c["margin"] < 0 and c["label"].startswith("exact")
 
@@ -93,8 +95,7 @@ def test_remainder_check_tests_r_in_R_alone(pend):
     et = ErrorTube(W=d.W, remainder=small, gaps=d.gaps, tube=d.tube, iterations=1,
                    history=(), converged=True, remainder_share=np.zeros(2), bound=None)
     # A remainder bounded to 0.97 of the (tight, optimized) bound is exceeded somewhere.
-    checks = design_mod._verify(plant, d.terminal, None, et, d.tightening, A_K, d.K_tube,
-                                X_con, U_con, d.N, 20000, 0, False)
+    checks = design_mod._remainder_checks(plant, et, A_K, d.K_tube, X_con, U_con, 20000, 0)
     assert checks["error_dynamics_in_W_plus_R"]["holds"]
     assert not checks["remainder_in_R"]["holds"] and checks["remainder_in_R"]["margin"] < 0
 

@@ -99,11 +99,26 @@ def test_cstr_5K_window_designs_after_the_default_retries_a_stiffer_tube_gain():
 
     p = cstr(temperature_band=5.0)
     Q, R = np.diag([100.0, 10.0]), 1 / 20000 ** 2
-    d = design(p, Q, R, 20, verify=False)
+    d = design(p, Q, R, 20, verify=False, tube="remainder")
     tw = d.diagnostics["tube_weights"]
     tried = tw["retried_after_divergence"]
     assert tried and tried[0]["r"] > tw["r"] and "no fixed point" in tried[0]["error"]
     assert d.diagnostics["remainder"]["share"].max() < 0.3 and d.alpha > 0
     Qb, Rb = np.diag([1 / 0.1 ** 2, 1 / 5 ** 2]), np.array([[1e4 / 20000 ** 2]])
     with pytest.raises(ValueError, match=r"no fixed point"):
-        design(p, Q, R, 20, Q_tube=Qb, R_tube=Rb, verify=False)
+        design(p, Q, R, 20, Q_tube=Qb, R_tube=Rb, verify=False, tube="remainder")
+
+
+def test_cstr_5K_window_designs_without_a_retry_by_default():
+    """Issue 24: with tube="auto" (the default) the ±5 K window designs at the first
+    attempt — the contraction tube, where the remainder's fixed point diverges at the
+    default gain — and the report names both candidates."""
+    from lbnmpc.design import design
+
+    d = design(cstr(temperature_band=5.0), np.diag([100.0, 10.0]), 1 / 20000 ** 2, 20,
+               verify=False)
+    rep = d.diagnostics["tube"]
+    assert rep["kind"] == "contraction" and d.contraction is not None
+    assert not rep["candidates"]["remainder"]["exists"]
+    assert "no fixed point" in rep["candidates"]["remainder"]["error"]
+    assert 0 < rep["candidates"]["contraction"]["left_share"] < 1

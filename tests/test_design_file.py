@@ -34,8 +34,17 @@ from lbnmpc.plants import pendulum
 
 @pytest.fixture(scope="module")
 def pend():
-    """A small design: the built-in pendulum, N = 6 (about a second)."""
-    return design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify=False)
+    """A small design: the built-in pendulum, N = 6 (about a second), the remainder tube
+    (its gaps and remainder are what these tamperings edit)."""
+    return design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify=False, tube="remainder")
+
+
+@pytest.fixture(scope="module")
+def pend_ct():
+    """The same with the contraction tube and its terminal set."""
+    d = design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify=False, tube="contraction")
+    assert d.terminal.settings["method"] == "contraction"
+    return d
 
 
 @pytest.fixture(scope="module")
@@ -269,6 +278,63 @@ def test_tampered_design_fails(doc, tmp_path, capsys, what, needle):
         else:  # derived data: Design.load's own recomputation refuses the file too
             with pytest.raises(DesignFileError, match="does not match its recomputation"):
                 Design.load(path)
+
+
+def _tampered_ct(doc: dict, what: str) -> dict:
+    d = copy.deepcopy(doc)
+    c = d["contraction"]
+    if what == "rho understated":
+        c["rho"] *= 0.9
+    elif what == "wbar understated":
+        c["wbar"] *= 0.5
+    elif what == "hull shrunk":
+        c["hull"]["A_lo"] = c["hull"]["A_hi"]
+    elif what == "ellipsoid tube shrunk":
+        d["tube"][-1]["alpha"] *= 0.5
+    elif what == "terminal radius x 1.2":
+        d["terminal"]["alpha"] *= 1.44
+    elif what == "tube of zonotopes":
+        d["contraction"] = None
+    else:  # pragma: no cover
+        raise AssertionError(what)
+    return d
+
+
+@pytest.mark.parametrize("what, needle", [
+    ("rho understated", "contraction metric"),
+    ("wbar understated", "contraction metric"),
+    ("hull shrunk", "contraction metric"),
+    ("ellipsoid tube shrunk", "tube T_k"),
+    ("terminal radius x 1.2", "terminal step of Lemma 1 (contraction metric)"),
+    ("tube of zonotopes", "tube[1].kind"),
+])
+def test_tampered_contraction_design_fails(pend_ct, tmp_path, capsys, what, needle):
+    doc = json.loads(json.dumps(pend_ct.to_dict()))
+    path = _write(tmp_path, _tampered_ct(doc, what))
+    rc = main(["verify", str(path), "--samples", "20"])
+    out, err = capsys.readouterr()
+    if rc == 2:
+        lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+        assert len(lines) == 1 and needle in lines[0], err
+    else:
+        assert rc == 1, out + err
+        fails = [ln for ln in out.splitlines() if ": FAIL" in ln]
+        assert any(ln.startswith(needle) for ln in fails), out
+        with pytest.raises(DesignFileError, match="does not match its recomputation"):
+            Design.load(path)
+
+
+def test_intact_contraction_design_round_trips_and_verifies(pend_ct, tmp_path, capsys):
+    path = pend_ct.save(tmp_path / "ct.lbn")
+    d = Design.load(path)
+    assert d.contraction.rho == pend_ct.contraction.rho
+    assert np.array_equal(d.contraction.hull.A, pend_ct.contraction.hull.A)
+    assert np.array_equal(d.tightening.X[-1].h, pend_ct.tightening.X[-1].h)
+    rc = main(["verify", str(path), "--samples", "200"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "robust terminal conditions of Lemma 1: pass" in out, out
+    assert out.splitlines()[-1].startswith(f"{out.count(': pass')} of "), out
 
 
 def test_intact_design_verifies_and_counts(pend, tmp_path, capsys):

@@ -87,8 +87,12 @@ def test_design_shows_alpha_N_and_labelled_checks(pend_design):
         assert name in text and c["label"] in text
     assert "exact" in text and "sampled" in text
     assert "✓ holds" in text
-    # the pendulum's robust terminal condition fails, and the display says so
-    assert not checks["robust_terminal"]["holds"] and "✗ FAILS" in text
+    # a failing check is shown as failing: the remainder tube's robust terminal condition
+    # fails on this pendulum (the default's contraction tube meets it)
+    bad = design(pendulum(angle_limit=1.5), np.eye(2), 0.1, 10, R_tube=1.0,
+                 verify_samples=500, tube="remainder")
+    assert not bad.diagnostics["checks"]["robust_terminal"]["holds"]
+    assert "✗ FAILS" in _text(bad._repr_html_())
     assert "heuristic" in text                       # the tracking terminal set
     # The figure itself (not only the check table) shows X, the tightened sets and Ω.
     svg = re.search(r"<svg.*?</svg>", html, flags=re.S).group(0)

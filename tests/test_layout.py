@@ -42,16 +42,16 @@ LAYERS: dict[str, int] = {
     "terminal": 3, "tubes": 3, "estimator": 3, "plants": 3, "reference": 3,
     "plant_factory": 3,
     "design": 4, "design_file": 4, "integrity": 4, "verify": 4, "scaling": 4,
-    "feasibility": 4,
+    "feasibility": 4, "tube_choice": 4, "terminal_choice": 4,
     "mpc": 5,
     "simulation": 6,
     "plotting": 7, "campaign": 7,
     "display": 8, "spec": 8,
     "reproduce": 9,
     "cli": 10, "_cli_io": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
-    "resources": 0,
+    "resources": 0, "checks": 0,
 }
-UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch", "_fields",
+UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch", "_fields", "checks",
                        "resources"})
 @dataclass(frozen=True)
 class Edge:

@@ -31,7 +31,7 @@ def pend():
     ``terminal_set="auto"`` takes the polytope."""
     from conftest import load_example
 
-    return load_example("guarantee_table").readme_pendulum()
+    return load_example("guarantee_table").readme_pendulum(tube="remainder")
 
 
 def _points(H, h, n, seed=0):
@@ -246,7 +246,7 @@ def test_the_published_adversarial_campaign_meets_its_criteria_and_reruns(tmp_pa
         assert r["model_error_outside_W"] == 0
         assert r["binding_steps"] > 0
     mod = load_example("adversarial_terminal")
-    d = mod.readme_pendulum()
+    d = mod.readme_pendulum(tube="remainder")
     small = mod.campaign(d, "W-vertex", runs=3, steps=10, seed=1)
     assert small["runs"] == 3 and small["state_violations"] == 0
     assert small["steps_without_guarantee"] == 0
@@ -264,7 +264,7 @@ def test_the_adversarial_campaign_catches_a_W_computed_too_small():
     from lbnmpc.sets import Box
 
     mod = load_example("adversarial_terminal")
-    d0 = mod.readme_pendulum()
+    d0 = mod.readme_pendulum(tube="remainder")
     d = design(d0.plant, Q=np.eye(2), R=0.1, N=10, W=Box(0.2 * d0.W.lb, 0.2 * d0.W.ub),
                W_region_x=([-1, -1], [1, 1]))
     r = mod.campaign(d, "theta", runs=40, steps=30, seed=0)

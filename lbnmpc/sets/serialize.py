@@ -6,15 +6,17 @@ from typing import Any
 
 import numpy as np
 
-from .._fields import FieldError, read_array, read_int, read_mapping
+from .._fields import FieldError, read_array, read_int, read_mapping, read_number
 from .._json import register
 from .box import Box
+from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope
 from .zonotope import Zonotope
 
 
-def set_to_dict(S: Box | HPolytope | Zonotope | None) -> dict[str, Any] | None:
-    """``{"kind": "box"|"hpolytope"|"zonotope", ...}`` for a set (None stays None)."""
+def set_to_dict(S: Box | HPolytope | Zonotope | Ellipsoid | None) -> dict[str, Any] | None:
+    """``{"kind": "box"|"hpolytope"|"zonotope"|"ellipsoid", ...}`` for a set (None stays
+    None)."""
     if S is None:
         return None
     if isinstance(S, Box):
@@ -24,6 +26,9 @@ def set_to_dict(S: Box | HPolytope | Zonotope | None) -> dict[str, Any] | None:
     if isinstance(S, Zonotope):
         G = np.asarray(S.G)
         return {"kind": "zonotope", "c": S.c.tolist(), "G": G.tolist(), "m": int(G.shape[1])}
+    if isinstance(S, Ellipsoid):
+        return {"kind": "ellipsoid", "P": S.P.tolist(), "alpha": float(S.alpha),
+                "c": S.c.tolist()}
     raise TypeError(f"cannot serialize a {type(S).__name__}")
 
 
@@ -39,6 +44,9 @@ def set_from_dict(d: dict[str, Any] | None) -> Box | HPolytope | Zonotope | None
     if kind == "zonotope":
         c = np.asarray(d["c"], float)
         return Zonotope(c, np.asarray(d["G"], float).reshape(c.shape[0], int(d["m"])))
+    if kind == "ellipsoid":
+        return Ellipsoid(np.asarray(d["P"], float), float(d["alpha"]),
+                         np.asarray(d["c"], float))
     raise ValueError(f"unknown set kind {kind!r}")
 
 
@@ -78,7 +86,8 @@ def set_from_doc(d: Any, field: str, dim: int | None = None,
     if kind not in kinds:
         raise FieldError(f"{field}.kind: expected one of {list(kinds)}, got {kind!r}")
     want = {"box": {"kind", "lb", "ub"}, "hpolytope": {"kind", "H", "h"},
-            "zonotope": {"kind", "c", "G", "m"}}[kind]
+            "zonotope": {"kind", "c", "G", "m"}, "ellipsoid": {"kind", "P", "alpha", "c"}
+            }[kind]
     if set(d) != want:
         raise FieldError(f"{field}: a {kind} has the entries {sorted(want)}, got "
                            f"{sorted(d)}")
@@ -89,6 +98,12 @@ def set_from_doc(d: Any, field: str, dim: int | None = None,
         if kind == "hpolytope":
             H = read_array(d["H"], f"{field}.H", (None, dim))
             return HPolytope(H, read_array(d["h"], f"{field}.h", (H.shape[0],)))
+        if kind == "ellipsoid":
+            c = read_array(d["c"], f"{field}.c", (dim,))
+            n = c.shape[0]
+            P = read_array(d["P"], f"{field}.P", (n, n))
+            alpha = read_number(d["alpha"], f"{field}.alpha", positive=True)
+            return Ellipsoid(P, alpha, c)
         c = read_array(d["c"], f"{field}.c", (dim,))
         m = read_int(d["m"], f"{field}.m", 0, 10_000_000)
         G = read_array(d["G"], f"{field}.G", (c.shape[0], m)) if m else np.zeros((c.shape[0], 0))
@@ -101,6 +116,6 @@ def set_from_doc(d: Any, field: str, dim: int | None = None,
 
 # to_jsonable (lbnmpc._json, a leaf module that must not import the sets) encodes the
 # serializable set types through this registration.
-for _cls in (Box, HPolytope, Zonotope):
+for _cls in (Box, HPolytope, Zonotope, Ellipsoid):
     register(_cls, set_to_dict)
 del _cls

@@ -25,6 +25,11 @@ The functions taking ``A, B`` (:func:`lqr_gain`, :func:`terminal_penalty`,
 """
 
 from .certify import DecreaseCertificate, certify_decrease, certify_terminal
+from .contraction_terminal import (
+    ContractionTerminal,
+    check_contraction_terminal,
+    contraction_terminal,
+)
 from .level import (
     LevelResult,
     OutsideConstraintError,
@@ -55,7 +60,8 @@ __all__ = ["DecreaseCertificate", "certify_decrease", "certify_terminal",
            "check_decrease", "closed_loop", "max_p_norm", "reference_decrease",
            "robust_terminal", "PolytopicTerminal", "robust_terminal_polytope",
            "terminal_remainder", "invariance_margin", "maximal_rpi",
-           "check_terminal_polytope",
+           "check_terminal_polytope", "ContractionTerminal", "contraction_terminal",
+           "check_contraction_terminal",
            "constraint_level", "decrease_function", "default_tau", "design_terminal",
            "ipopt_options", "kappa_range", "TAU_FALLBACK", "TAU_FRACTION",
            "linearize", "lmi_terminal", "lqr_gain", "lyapunov_residual", "terminal_level",

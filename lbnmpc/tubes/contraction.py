@@ -37,13 +37,19 @@ divided by the half-width of its range, for conditioning):
   input facet (``r_j, c_j`` the room of the facet at the equilibrium);
 
 minimize γ. The share of a facet's room the tube takes at stage N is then at most
-``sqrt(γ) (1 − ρ^N) / (1 − ρ)``; ρ is chosen on a grid to minimize it. cvxpy + Clarabel.
+``sqrt(γ) (1 − ρ^N) / (1 − ρ)``, and the infinite tube's ``sqrt(γ) / (1 − ρ)``. ρ is
+chosen on a grid (from the top down to the first infeasible value): the least share at
+stage N among the rates whose infinite tube takes at most :data:`TERMINAL_SHARE` of the
+room (those leave a robust terminal set in the metric's own shape,
+:func:`lbnmpc.terminal.contraction_terminal`), else the least share at stage N.
+cvxpy + Clarabel.
 """
 
 from __future__ import annotations
 
 import itertools
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,11 +58,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..plant import Plant
-from ..sets import Box, HPolytope, as_polytope
+from ..sets import Box, Ellipsoid, HPolytope, Zonotope, as_polytope
 from .interval import interval_eval
 
 #: ρ tried by :func:`contraction_tube` (largest share of the room wins the least).
 RHO_GRID = (0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
+#: Largest share of a bound's room the infinite tube ``s_∞ = w̄ / (1 − ρ)`` may take for
+#: ρ to be preferred (it leaves a robust terminal set of the metric's own shape).
+TERMINAL_SHARE = 0.9
+#: Most varying Jacobian entries for which the hull is the convex hull of the sub-boxes'
+#: union (Qhull in that dimension); beyond, the corners of the entrywise box.
+CELL_COVER_MAX_ENTRIES = 5
 #: Most hull vertices accepted (2^m for m varying entries).
 MAX_VERTICES = 1024
 
@@ -98,7 +110,7 @@ class JacobianHull:
 
 
 def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
-                  max_vertices: int = MAX_VERTICES) -> JacobianHull:
+                  max_vertices: int = MAX_VERTICES, cover: str = "cells") -> JacobianHull:
     """Certified enclosure of ``∂f/∂x``, ``∂f/∂u`` (nominal model) over ``X × U``, and its
     vertices.
 
@@ -111,6 +123,12 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
         Sub-intervals per coordinate the Jacobian depends on (at most 4096 sub-boxes).
     max_vertices : int
         Refuse hulls with more vertices.
+    cover : {"cells", "box"}
+        ``"cells"`` (default): the convex hull of the union of the sub-boxes' entrywise
+        boxes (its extreme points by Qhull; tighter where the entries vary together, as
+        functions of a few states: a subset of the box), falling back to ``"box"`` when
+        Qhull fails or it has more than ``max_vertices``; ``"box"``: the corners of the
+        one entrywise box (``2^m``).
 
     Returns
     -------
@@ -151,14 +169,110 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
     blo = np.array([[edges[i][k[i]] for i in range(nx + nu)] for k in idx]).T
     bhi = np.array([[edges[i][k[i] + 1] for i in range(nx + nu)] for k in idx]).T
     fn = ca.Function("J", [x, u], [J])
-    (jlo, jhi), = interval_eval(fn, [blo[:nx], blo[nx:]], [bhi[:nx], bhi[nx:]])
-    jlo, jhi = jlo.min(axis=1), jhi.max(axis=1)
+    (clo, chi), = interval_eval(fn, [blo[:nx], blo[nx:]], [bhi[:nx], bhi[nx:]])
+    jlo, jhi = clo.min(axis=1), chi.max(axis=1)
     if not (np.all(np.isfinite(jlo)) and np.all(np.isfinite(jhi))):
         raise ContractionInfeasibleError("the Jacobian is unbounded over the region "
                                          "(a division by a range containing 0?)")
     na = nx * nx
     A_lo, A_hi = jlo[:na].reshape(nx, nx, order="F"), jhi[:na].reshape(nx, nx, order="F")
     B_lo, B_hi = jlo[na:].reshape(nx, nu, order="F"), jhi[na:].reshape(nx, nu, order="F")
+    cells = idx.shape[0]
+    n_var = int(np.count_nonzero(jhi > jlo))
+    if 2 ** n_var > max_vertices and n_var > CELL_COVER_MAX_ENTRIES:
+        raise ContractionInfeasibleError(
+            f"the Jacobian hull has 2^{n_var} vertices (more than {max_vertices}): "
+            f"{n_var} entries vary over the region; shrink the region or raise "
+            f"max_vertices")
+    if cover == "cells" and cells > 1:
+        hull = _cell_cover(clo, chi, A_lo, A_hi, B_lo, B_hi, max_vertices,
+                           f"certified (interval enclosure of each entry on {cells} "
+                           f"sub-boxes; the convex hull of their union, {{n}} vertices)")
+        if hull is not None:
+            return hull
+    return hull_from_bounds(A_lo, A_hi, B_lo, B_hi,
+                            f"certified (interval enclosure of each entry over "
+                            f"{cells} sub-boxes; 2^{{varying}} vertices)",
+                            max_vertices=max_vertices)
+
+
+def _cell_cover(clo, chi, A_lo, A_hi, B_lo, B_hi, max_vertices, label):
+    """The extreme points of the union of the sub-boxes' Jacobian boxes (their convex
+    hull contains every Jacobian of the region, since each lies in its sub-box's box).
+    None when Qhull cannot (a degenerate cloud) or the cover has too many vertices: the
+    caller falls back to the entrywise box."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    nx, nu = A_lo.shape[0], B_lo.shape[1]
+    na = nx * nx
+    var = np.flatnonzero(chi.max(axis=1) > clo.min(axis=1))
+    m = var.size
+    # Qhull's cost grows steeply with the dimension: the cover is for a few varying
+    # entries (the CSTR's 4), the box beyond.
+    if m == 0 or m > CELL_COVER_MAX_ENTRIES or 2 ** m * clo.shape[1] > 2 ** 16:
+        return None
+    corners = np.array(list(itertools.product((0, 1), repeat=m)), bool)
+    lo_c, hi_c = clo[var].T, chi[var].T                  # (cells, m)
+    pts = np.where(corners[None, :, :], hi_c[:, None, :], lo_c[:, None, :]).reshape(-1, m)
+    pts = np.unique(pts, axis=0)
+    if m == 1:
+        keep = pts[[int(np.argmin(pts[:, 0])), int(np.argmax(pts[:, 0]))]]
+    else:
+        try:
+            keep = pts[ConvexHull(pts).vertices]
+        except (QhullError, ValueError):
+            return None
+    if keep.shape[0] > max_vertices:
+        return None
+    base = 0.5 * (np.concatenate([A_lo.ravel(order="F"), B_lo.ravel(order="F")])
+                  + np.concatenate([A_hi.ravel(order="F"), B_hi.ravel(order="F")]))
+    As, Bs = [], []
+    for point in keep:
+        e = base.copy()
+        e[var] = point
+        As.append(e[:na].reshape(nx, nx, order="F"))
+        Bs.append(e[na:].reshape(nx, nu, order="F"))
+    return JacobianHull(np.array(As), np.array(Bs), A_lo, A_hi, B_lo, B_hi, int(m),
+                        label.replace("{n}", str(keep.shape[0])))
+
+
+def hull_from_bounds(A_lo: NDArray[np.float64], A_hi: NDArray[np.float64],
+                     B_lo: NDArray[np.float64], B_hi: NDArray[np.float64], label: str, *,
+                     max_vertices: int = MAX_VERTICES) -> JacobianHull:
+    """The :class:`JacobianHull` of entrywise bounds: its vertices are the corners of the
+    interval box of the entries that vary (the others at their value).
+
+    Parameters
+    ----------
+    A_lo, A_hi : ndarray, shape (nx, nx)
+    B_lo, B_hi : ndarray, shape (nx, nu)
+    label : str
+        How the bounds are established; ``{varying}`` is replaced by the number of
+        varying entries.
+    max_vertices : int
+        Refuse hulls with more vertices.
+
+    Returns
+    -------
+    JacobianHull
+
+    Raises
+    ------
+    ContractionInfeasibleError
+        When the hull has more than ``max_vertices`` vertices.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> h = hull_from_bounds(np.array([[0.9]]), np.array([[1.1]]), np.array([[1.0]]),
+    ...                      np.array([[1.0]]), "given")
+    >>> h.n_vertices, h.A[:, 0, 0].tolist()
+    (2, [0.9, 1.1])
+    """
+    nx, nu = A_lo.shape[0], B_lo.shape[1]
+    na = nx * nx
+    jlo = np.concatenate([A_lo.ravel(order="F"), B_lo.ravel(order="F")])
+    jhi = np.concatenate([A_hi.ravel(order="F"), B_hi.ravel(order="F")])
     var = np.flatnonzero(jhi > jlo)
     if 2 ** var.size > max_vertices:
         raise ContractionInfeasibleError(
@@ -173,8 +287,7 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
         As.append(e[:na].reshape(nx, nx, order="F"))
         Bs.append(e[na:].reshape(nx, nu, order="F"))
     return JacobianHull(np.array(As), np.array(Bs), A_lo, A_hi, B_lo, B_hi, int(var.size),
-                        f"certified (interval enclosure of each entry over "
-                        f"{idx.shape[0]} sub-boxes; 2^{var.size} vertices)")
+                        label.replace("{varying}", str(var.size)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,18 +339,78 @@ class ContractionTube:
         Us = tuple(HPolytope(U.H, U.h - self.c_u * sk) for sk in self.s)
         return Xs, Us
 
+    @property
+    def metric(self) -> ContractionMetric:
+        """The primary data (what a design stores and recomputes the tube from)."""
+        return ContractionMetric(self.P, self.rho, self.wbar, self.hull)
 
-def _lmi(As, Bs, Wv, Hx, rx, Hu, ru, rho):
+
+@dataclass(frozen=True, eq=False)
+class ContractionMetric:
+    """What a contraction tube is made of: ``P_δ``, the rate ρ, the model error's size
+    ``w̄`` in the ``P_δ`` norm and the Jacobian hull they hold over (the gain ``K_δ`` is
+    the design's ``K_tube``).
+
+    Everything else is derived: the radii ``s_k`` and the stage sets
+    (:meth:`stage_sets`).
+
+    Attributes
+    ----------
+    P : ndarray, shape (nx, nx)
+    rho : float
+    wbar : float
+    hull : JacobianHull
+    """
+
+    P: NDArray[np.float64]
+    rho: float
+    wbar: float
+    hull: JacobianHull
+
+    def radii(self, N: int) -> NDArray[np.float64]:
+        """``s_k = w̄ (1 − ρ^k) / (1 − ρ)``, ``k = 0..N`` (summed term by term, so
+        ``s_{k+1} = s_k + ρ^k w̄`` holds as computed)."""
+        steps = self.wbar * self.rho ** np.arange(N)
+        return np.concatenate([[0.0], np.cumsum(steps)])
+
+    def stage_sets(self, N: int) -> tuple[tuple[Ellipsoid | Zonotope, ...],
+                                          tuple[Zonotope, ...]]:
+        """The tube ``T_k = {e : |e|_P <= s_k}`` (exact ellipsoids; ``T_0 = {0}``) and the
+        gaps ``E_j ⊇ {e : |e|_P <= ρ^j w̄}`` as boxes (outer: the ellipsoid's interval
+        hull, rounded outward) for the terminal step's disturbance.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> h = hull_from_bounds(np.eye(1), np.eye(1), np.eye(1), np.eye(1), "given")
+        >>> tube, gaps = ContractionMetric(np.eye(1), 0.5, 0.1, h).stage_sets(2)
+        >>> round(float(tube[2].support(np.array([1.0]))), 9), round(float(gaps[1].G[0, 0]), 9)
+        (0.15, 0.05)
+        """
+        nx = self.P.shape[0]
+        s = self.radii(N)
+        half = np.sqrt(np.diag(np.linalg.inv(self.P))) * (1 + 1e-12)
+        zero = Zonotope.point(np.zeros(nx))
+        tube = tuple(Ellipsoid(self.P, float(sk) ** 2) if sk > 0 else zero for sk in s)
+        gaps = tuple(Zonotope(np.zeros(nx), np.diag(half * self.wbar * self.rho ** j))
+                     for j in range(N))
+        return tube, gaps
+
+
+def _lmi(As, Bs, Wv, Hx, rx, Hu, ru):
+    """The LMI problem, built once with ρ² a parameter (cvxpy compiles it once); the
+    returned function solves it for one ρ: ``(E, Y, γ)`` or None."""
     import cvxpy as cp
 
     n, m = As.shape[1], Bs.shape[2]
     E = cp.Variable((n, n), symmetric=True)
     Y = cp.Variable((m, n))
     g = cp.Variable(nonneg=True)
+    rho2 = cp.Parameter(nonneg=True)
     cons = [E >> 1e-9 * np.eye(n)]
     for A, B in zip(As, Bs, strict=True):
         M = A @ E + B @ Y
-        cons.append(cp.bmat([[rho ** 2 * E, M.T], [M, E]]) >> 0)
+        cons.append(cp.bmat([[rho2 * E, M.T], [M, E]]) >> 0)
     for w in Wv:
         cons.append(cp.bmat([[np.ones((1, 1)), w[None, :]], [w[:, None], E]]) >> 0)
     for h, r in zip(Hx, rx, strict=True):
@@ -247,13 +420,22 @@ def _lmi(As, Bs, Wv, Hx, rx, Hu, ru, rho):
         cons.append(cp.bmat([[cp.reshape(g * r ** 2, (1, 1), order="F"), row],
                              [row.T, E]]) >> 0)
     prob = cp.Problem(cp.Minimize(g), cons)
-    try:
-        prob.solve(solver="CLARABEL")
-    except cp.error.SolverError:
-        return None
-    if prob.status not in ("optimal", "optimal_inaccurate") or E.value is None:
-        return None
-    return E.value, Y.value, float(g.value)
+
+    def solve(rho: float):
+        rho2.value = float(rho) ** 2
+        try:
+            with warnings.catch_warnings():
+                # "optimal_inaccurate" is accepted: ρ and w̄ are recomputed from the
+                # returned P and K, so the solver's accuracy cannot make the tube unsound.
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver="CLARABEL")
+        except cp.error.SolverError:
+            return None
+        if prob.status not in ("optimal", "optimal_inaccurate") or E.value is None:
+            return None
+        return E.value, Y.value, float(g.value)
+
+    return solve
 
 
 def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
@@ -309,9 +491,7 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     # Scaled coordinates: x = Sx x~, u = Su u~: A~ = Sx⁻¹ A Sx, B~ = Sx⁻¹ B Su.
     As = np.einsum("ij,vjk,kl->vil", Sxi, hull.A, Sx)
     Bs = np.einsum("ij,vjk,kl->vil", Sxi, hull.B, Su)
-    wl, wu = W.lb / sx, W.ub / sx
-    Wv = np.array(list(itertools.product(*zip(wl, wu, strict=True))))
-    Wv = np.unique(Wv, axis=0)
+    Wv = box_vertices(W) / sx
     Xp, Up = as_polytope(X, "X", plant.nx), as_polytope(U, "U", plant.nu)
     Hx = Xp.H @ Sx
     rx = Xp.h - Xp.H @ plant.x_e
@@ -319,18 +499,28 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     ru = Up.h - Up.H @ plant.u_e
     if np.any(rx <= 0) or np.any(ru <= 0):
         raise ContractionInfeasibleError("the equilibrium is not inside the region")
-    best = None
     tried = []
-    for rho in rho_grid:
-        sol = _lmi(As, Bs, Wv, Hx, rx, Hu, ru, rho)
+    # Feasibility is monotone in ρ (a larger ρ relaxes the vertex LMIs): from the top of
+    # the grid down, stop at the first infeasible ρ.
+    solve = _lmi(As, Bs, Wv, Hx, rx, Hu, ru)
+    for rho in sorted(rho_grid, reverse=True):
+        sol = solve(rho)
         if sol is None:
             tried.append({"rho": rho, "feasible": False})
-            continue
+            break
         E, Y, g = sol
-        share = float(np.sqrt(g) * (1 - rho ** N) / (1 - rho))
-        tried.append({"rho": rho, "feasible": True, "share": share})
-        if best is None or share < best[0]:
-            best = (share, rho, E, Y)
+        tried.append({"rho": rho, "feasible": True,
+                      "share": float(np.sqrt(g) * (1 - rho ** N) / (1 - rho)),
+                      "share_inf": float(np.sqrt(g) / (1 - rho)), "sol": (E, Y)})
+    feasible = [t for t in tried if t["feasible"]]
+    # The least share at stage N among the rates whose infinite tube fits with room to
+    # spare (then the metric also gives a robust terminal set, see
+    # lbnmpc.terminal.contraction_terminal); else the least share at stage N.
+    pool = [t for t in feasible if t["share_inf"] <= TERMINAL_SHARE] or feasible
+    pick = min(pool, key=lambda t: t["share"]) if pool else None
+    best = None if pick is None else (pick["share"], pick["rho"], *pick["sol"])
+    for t in feasible:
+        del t["sol"]
     if best is None:
         raise ContractionInfeasibleError(
             f"no contraction metric over the region for ρ in {list(rho_grid)} "
@@ -344,15 +534,47 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     # The solver meets the LMIs only to its tolerance: ρ is recomputed from P and K at
     # every vertex (the P-norm of A_i + B_i K), with a relative 1e-9 for the eigenvalue.
     rho = vertex_rate(hull, P, K) * (1 + 1e-9)
-    Wv_x = Wv * sx
-    wbar = float(np.sqrt(np.max(np.einsum("vi,ij,vj->v", Wv_x, P, Wv_x))))
-    s = wbar * (1 - rho ** np.arange(N + 1)) / (1 - rho)
+    wbar = metric_size(W, P)
+    s = ContractionMetric(P, float(rho), wbar, hull).radii(N)
     c_x = np.sqrt(np.einsum("ji,ik,jk->j", Xp.H, Et, Xp.H))
     KE = K @ Et @ K.T
     c_u = np.sqrt(np.einsum("ji,ik,jk->j", Up.H, KE, Up.H))
     share = float(max(np.max(c_x * s[-1] / rx), np.max(c_u * s[-1] / ru)))
     return ContractionTube(P, K, float(rho), wbar, s, c_x, c_u, share, hull, tried,
                            time.perf_counter() - t0, float(rho_lmi))
+
+
+def box_vertices(W: Box, max_vertices: int = 2 ** 14) -> NDArray[np.float64]:
+    """The vertices of a box (only the coordinates of positive width vary).
+
+    Raises
+    ------
+    ContractionInfeasibleError
+        With more than ``max_vertices`` vertices.
+    """
+    var = np.flatnonzero(W.ub > W.lb)
+    if 2 ** var.size > max_vertices:
+        raise ContractionInfeasibleError(
+            f"W has 2^{var.size} vertices (more than {max_vertices}): {var.size} "
+            f"uncertain directions")
+    V = np.tile(W.lb, (2 ** var.size, 1))
+    for r, corner in enumerate(itertools.product((0, 1), repeat=var.size)):
+        V[r, var] = np.where(np.array(corner, bool), W.ub[var], W.lb[var])
+    return V
+
+
+def metric_size(W: Box, P: NDArray[np.float64]) -> float:
+    """``max_{w ∈ W} |w|_P`` — exact: a convex function's maximum over a box is at a
+    vertex (rounded up by a relative 1e-12).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> round(metric_size(Box(np.array([-1.0, 0.0]), np.array([1.0, 0.0])), 4 * np.eye(2)), 9)
+    2.0
+    """
+    V = box_vertices(W)
+    return float(np.sqrt(np.max(np.einsum("vi,ij,vj->v", V, P, V)))) * (1 + 1e-12)
 
 
 def vertex_rate(hull: JacobianHull, P: NDArray[np.float64], K: NDArray[np.float64]) -> float:
@@ -368,8 +590,9 @@ def vertex_rate(hull: JacobianHull, P: NDArray[np.float64], K: NDArray[np.float6
     return worst
 
 
-def sample_contraction(plant: Plant, tube: ContractionTube, X: Box, U: Box,
-                       n_samples: int = 20000, seed: int = 0) -> float:
+def sample_contraction(plant: Plant, tube: ContractionTube | ContractionMetric, X: Box,
+                       U: Box, n_samples: int = 20000, seed: int = 0, *,
+                       K: NDArray[np.float64] | None = None) -> float:
     """Largest ``|f(x, u_x) − f(z, u_z)|_P / (ρ |x − z|_P)`` over sampled pairs of the
     region (``u_x = u_z + K_δ (x − z)`` kept in U): ``<= 1`` is what the tube needs
     (sampled, independent of the hull and the LMIs).
@@ -377,12 +600,15 @@ def sample_contraction(plant: Plant, tube: ContractionTube, X: Box, U: Box,
     Parameters
     ----------
     plant : Plant
-    tube : ContractionTube
+    tube : ContractionTube or ContractionMetric
+        ``P_δ`` and ρ (and ``K_δ`` from a ContractionTube).
     X, U : Box
         The region the pairs are drawn from.
     n_samples : int
         Pairs drawn (half of them close: the local rate is what the hull bounds).
     seed : int
+    K : ndarray, optional
+        ``K_δ`` (default ``tube.K``; a ContractionMetric needs it: the design's K_tube).
 
     Returns
     -------
@@ -397,7 +623,8 @@ def sample_contraction(plant: Plant, tube: ContractionTube, X: Box, U: Box,
     near = rng.uniform(size=n) < 0.5
     x[near] = np.clip(z[near] + 1e-3 * (x[near] - z[near]), X.lb, X.ub)
     uz = rng.uniform(U.lb, U.ub, size=(n, plant.nu))
-    ux = uz + (x - z) @ tube.K.T
+    K = tube.K if K is None else np.asarray(K, float)
+    ux = uz + (x - z) @ K.T
     ok = np.all((ux >= U.lb) & (ux <= U.ub), axis=1)
     x, z, ux, uz = x[ok], z[ok], ux[ok], uz[ok]
     fx = np.asarray(plant.f_nominal(x.T, ux.T)).T

@@ -1,0 +1,211 @@
+"""The design's terminal ingredients: the contraction metric's, the LQR ellipsoid, or the
+robust polytope — and the check of Lemma 1's terminal step that says which.
+
+* **contraction** (:func:`~lbnmpc.terminal.contraction_terminal`, with a contraction
+  tube): ``Ω = {|x − x_e|_{P_δ} <= r}``, ``κ_f = u_e + K_δ (x − x_e)``,
+  ``V_f = λ |x − x_e|²_{P_δ}``; robust invariance for the candidate's last step and the
+  decrease (ii) certified by the tube's own Jacobian hull. Used whenever it exists
+  (``terminal_set`` "auto" or "ellipsoid").
+* **ellipsoid**: the paper's LQR ``K``, Lyapunov ``P`` and level α
+  (:func:`~lbnmpc.terminal.design_terminal`), Lemma 1's terminal step checked by the
+  contraction bound of :func:`~lbnmpc.terminal.robust_terminal` (α shrunk when that makes
+  it hold and ``robust_alpha``).
+* **polytope**: the maximal robust positively invariant polytope of the terminal step
+  (:func:`~lbnmpc.terminal.robust_terminal_polytope`), tried when the ellipsoid's check
+  fails (``terminal_set="auto"``, up to nx = :data:`AUTO_POLYTOPE_MAX_NX`) or always
+  (``"polytope"``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .checks import labelled_check as _check
+from .plant import Plant
+from .sets import HPolytope
+from .terminal import (
+    ContractionTerminal,
+    TerminalSet,
+    contraction_terminal,
+    design_terminal,
+    robust_terminal,
+    robust_terminal_polytope,
+)
+from .terminal.level import OutsideConstraintError
+from .tube_choice import TubeResult
+from .tubes import Tightening
+from .tubes.tightening import KNOBS, row_text
+
+#: The choices of ``design(terminal_set=...)``.
+TERMINAL_SETS = ("auto", "ellipsoid", "polytope")
+#: Largest state dimension for which ``terminal_set="auto"`` tries the polytope (its LPs
+#: grow with nx: the quadrotor, nx = 12, spends the 5 s budget and finds none).
+AUTO_POLYTOPE_MAX_NX = 8
+
+
+@dataclass(frozen=True, eq=False)
+class TerminalChoice:
+    """Result of :func:`choose_terminal`.
+
+    Attributes
+    ----------
+    kind : {"contraction", "ellipsoid", "polytope"}
+        Which terminal constraint the OCP gets.
+    terminal : TerminalSet
+        The terminal cost, feedback and (for "contraction"/"ellipsoid") set.
+    polytope : PolytopicTerminal or None
+        The robust polytope's report when one was computed.
+    polytope_set : HPolytope or None
+        The terminal constraint when ``kind == "polytope"``.
+    checks : dict
+        ``robust_terminal`` (and ``terminal_decrease_polytope``), labelled.
+    report : dict
+        What was tried (the contraction terminal's numbers).
+    """
+
+    kind: str
+    terminal: TerminalSet
+    polytope: Any = None
+    polytope_set: HPolytope | None = None
+    checks: dict[str, Any] = field(default_factory=dict)
+    report: dict[str, Any] = field(default_factory=dict)
+
+
+def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
+                    R: NDArray[np.float64], N: int, *, tau: float, method: str,
+                    level_options: dict[str, Any] | None, seed: int, certify: bool,
+                    robust_alpha: bool, terminal_set: str, single_gain: bool
+                    ) -> TerminalChoice:
+    """The terminal ingredients for the tube ``tr`` (module docstring).
+
+    Parameters
+    ----------
+    plant : Plant
+    tr : TubeResult
+        The design's tube and tightening.
+    Q, R : ndarray
+        Stage weights.
+    N : int
+    tau, method, level_options, seed, certify, robust_alpha, terminal_set
+        As in :func:`lbnmpc.design.design`.
+    single_gain : bool
+        ``tube_gain="terminal"``: the remainder tube's gain is the terminal LQR gain
+        (the paper's single K), reused.
+
+    Returns
+    -------
+    TerminalChoice
+    """
+    if terminal_set not in TERMINAL_SETS:
+        raise ValueError(f"terminal_set must be one of {', '.join(TERMINAL_SETS)}, got "
+                         f"{terminal_set!r}")
+    tg = tr.tightening
+    report: dict[str, Any] = {}
+    ct: ContractionTerminal | None = None
+    if tr.metric is not None and terminal_set != "polytope":
+        m = tr.metric
+        A, B = _linearization(plant)
+        ct = contraction_terminal(A, B, m.P, tr.K_tube, m.rho, m.wbar, N, Q, R,
+                                  plant.x_e, plant.u_e, tg.X[N], tg.U[N], tg.X[N - 1],
+                                  tg.U[N - 1], tau=tau, hull_label=m.hull.label)
+        report["contraction"] = ct.to_dict()
+        if ct.holds:
+            check = _check(True, ct.label + "; terminal set: the ellipsoid of the contraction "
+                           "metric", ct.margin, terminal_set="contraction",
+                           **{k: v for k, v in ct.to_dict().items()
+                              if k not in ("holds", "label", "margin")})
+            return TerminalChoice("contraction", ct.terminal,
+                                  checks={"robust_terminal": check}, report=report)
+    K_term = tr.K_tube if (tr.kind == "remainder" and single_gain and method == "lqr") \
+        else None
+    try:
+        term = design_terminal(plant, Q, R, X=tg.X[N], U=tg.U[N], K=K_term, tau=tau,
+                               method=method, **(level_options or {"seed": seed}))
+    except OutsideConstraintError as exc:
+        # The sets handed over are the stage-N tightened ones: say so, with the user's
+        # own bound and what the tube took off it, instead of "relax X".
+        raise OutsideConstraintError(_outside_tightened_message(exc, plant, tg, N),
+                                     exc.set, exc.facet, exc.facet_name,
+                                     exc.margin) from exc
+    # Lemma 1 for every w ∈ W: the robust terminal conditions (iii)-(iv). When only (ii)
+    # on the larger level β = (sqrt α + ε)² fails, the level sqrt α − ε (where (ii) was
+    # verified) may still meet them: shrink α to it only if that makes them hold.
+    rob = robust_terminal(plant, term, tr.gaps[-1], tg.X[N - 1], tg.U[N - 1], seed=seed,
+                          certify=certify)
+    alpha_shrunk_from = None
+    if not rob.holds and robust_alpha and rob.epsilon < np.sqrt(term.alpha):
+        a_new = float((np.sqrt(term.alpha) - rob.epsilon) ** 2)
+        if rob.alpha_needed <= a_new and rob.input_margin >= 0 and rob.state_margin >= 0:
+            cand = replace(term, alpha=a_new,
+                           settings={**term.settings, "alpha_robust_from": term.alpha})
+            rob2 = robust_terminal(plant, cand, tr.gaps[-1], tg.X[N - 1], tg.U[N - 1],
+                                   seed=seed, certify=certify)
+            if rob2.holds:
+                alpha_shrunk_from, term, rob = term.alpha, cand, rob2
+    poly = None
+    skipped = (terminal_set == "auto" and not rob.holds and plant.nx > AUTO_POLYTOPE_MAX_NX)
+    if terminal_set == "polytope" or (terminal_set == "auto" and not rob.holds
+                                      and not skipped):
+        poly = robust_terminal_polytope(plant, term, tr.gaps[-1], tg.X[N], tg.X[N - 1],
+                                        tg.U[N - 1], seed=seed)
+    ellipsoid = dict(alpha=rob.alpha, alpha_needed=rob.alpha_needed, epsilon=rob.epsilon,
+                     beta=rob.beta, sampled_worst=rob.sampled_worst,
+                     input_margin=rob.input_margin, alpha_shrunk_from=alpha_shrunk_from)
+    not_ct = "" if ct is None else f"; the terminal set of the contraction metric {ct.label}"
+    checks: dict[str, Any] = {}
+    if poly is not None and poly.holds:
+        checks["robust_terminal"] = _check(
+            True, f"{poly.label}; terminal set: the polytope"
+            + ("" if rob.holds else f" (the ellipsoid {rob.label})") + not_ct, poly.margin,
+            terminal_set="polytope", ellipsoid_label=rob.label, **ellipsoid)
+        checks["terminal_decrease_polytope"] = _check(
+            poly.decrease_holds, f"sampled ({poly.decrease_samples} hit-and-run points of "
+            f"the terminal polytope)", -poly.decrease_worst)
+        return TerminalChoice("polytope", term, poly, poly.polytope(), checks, report)
+    why = ("" if poly is None and not skipped else
+           f"; the robust terminal polytope not tried (nx = {plant.nx} > "
+           f"{AUTO_POLYTOPE_MAX_NX}: pass terminal_set='polytope' to try it)"
+           if poly is None else f"; no robust terminal polytope: {poly.label}")
+    checks["robust_terminal"] = _check(rob.holds, rob.label + why + not_ct, rob.margin,
+                                       terminal_set="ellipsoid", **ellipsoid)
+    return TerminalChoice("ellipsoid", term, poly, None, checks, report)
+
+
+def _linearization(plant: Plant) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    from .terminal import linearize
+
+    return linearize(plant)
+
+
+def _outside_tightened_message(exc: OutsideConstraintError, plant: Plant, tg: Tightening,
+                               N: int) -> str:
+    """The message of an equilibrium outside a stage-N tightened set, in the user's terms:
+    the tightened set, the state or input by name, the original bound, the tube's
+    offset and the knobs that move it."""
+    i = exc.facet
+    if exc.set == "X":
+        S, offs, names, where, center = tg.X[N], tg.offsets_x[N], plant.state_names, \
+            "x_e", plant.x_e
+        tight, orig_name, kind = f"X ⊖ C_{N}", "X", "state"
+    else:
+        S, offs, names, where, center = tg.U[N], tg.offsets_u[N], plant.input_names, \
+            "u_e", plant.u_e
+        tight, orig_name, kind = f"U ⊖ K_tube C_{N}", "U", "input"
+    H_i, h_i, off = S.H[i], float(S.h[i]), float(offs[i])
+    nz = np.flatnonzero(H_i)
+    if nz.size == 1:  # a bound on one coordinate: say its value, not the row's (-x for >=)
+        j = int(nz[0])
+        who, value = f"{kind} {names[j]}", f"{names[j]} = {float(center[j]):.6g}"
+    else:
+        who, value = f"{kind} row {i}", f"{float(H_i @ center):.6g}"
+    pos = "outside" if exc.margin < 0 else "on the boundary of"
+    return (f"{where} lies {pos} the tightened set {tight} (stage N = {N}) at {who}: the "
+            f"original bound {orig_name} says {row_text(H_i, h_i + off, names)}, the tube "
+            f"takes {off:.6g} off it, so {tight} requires {row_text(H_i, h_i, names)}, and "
+            f"{where} gives {value} there (room {exc.margin:.6g}): no terminal set fits "
+            f"(α = 0). Knobs that shrink the tube's offset: " + "; ".join(KNOBS)
+            + f"; or move {where} away from that bound, or relax {orig_name}.")

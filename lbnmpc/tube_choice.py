@@ -1,0 +1,417 @@
+"""The design's tube: the remainder tube, the contraction tube, or both and the roomier.
+
+Two sound tubes bound where the true state may be around the nominal plan:
+
+* **remainder** (:mod:`lbnmpc.tubes.remainder`): the linear error dynamics
+  ``A_K = A + B K_tube`` with the model error W and a box bound of the linearization
+  remainder over the gaps, found by a fixed point. Tight where the Jacobian varies
+  little; the fixed point diverges where it varies much. Its default gain (the LQR of
+  :func:`lbnmpc.scaling.default_tube_weights`) is made stiffer and retried when it does.
+* **contraction** (:mod:`lbnmpc.tubes.contraction`): one incremental Lyapunov function
+  ``|x − z|_{P_δ}`` that contracts by ρ for every Jacobian of the certified hull over
+  the region; the tube is ``|e|_{P_δ} <= s_k``, ``s_{k+1} = ρ s_k + w̄`` (Köhler,
+  Soloperto, Müller & Allgöwer, IEEE TAC 2021). Its gain ``K_δ`` comes from the LMIs.
+
+``"auto"`` designs both (the remainder at the default gain, without the retries; the
+contraction tube when its hull has at most :data:`AUTO_CONTRACTION_MAX_VERTICES`
+vertices and its LMIs are small, :data:`AUTO_CONTRACTION_MAX_COST`) and keeps the one
+that leaves the larger share of the binding bound's room at stage N; when neither
+exists it falls back to the remainder's retries. What was tried, each one's share and
+time, and why one was picked go to ``diagnostics["tube"]``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .checks import labelled_check
+from .plant import Plant
+from .scaling import default_tube_weights
+from .sets import Box, HPolytope
+from .terminal import lqr_gain
+from .tubes import (
+    EmptyTighteningError,
+    RemainderDivergenceError,
+    Tightening,
+    error_tube,
+    tighten,
+)
+from .tubes.contraction import (
+    MAX_VERTICES,
+    ContractionInfeasibleError,
+    ContractionMetric,
+    contraction_tube,
+    jacobian_hull,
+    metric_size,
+    sample_contraction,
+    vertex_rate,
+)
+
+#: The choices of ``design(tube=...)``.
+TUBES = ("auto", "remainder", "contraction")
+#: Most Jacobian-hull vertices for which ``tube="auto"`` tries the contraction tube (its
+#: LMIs grow with them: the cart-pole's 256 take 5 s to be refused).
+AUTO_CONTRACTION_MAX_VERTICES = 64
+#: Largest LMI size ``vertices × (2 nx)³`` for which ``tube="auto"`` tries the contraction
+#: tube: a chain of 6 pendula (nx = 12, 64 vertices: 884 736) takes 30–45 s per ρ in
+#: Clarabel; the CSTR (16 vertices, nx = 2: 1 024) 0.03 s.
+AUTO_CONTRACTION_MAX_COST = 50_000
+#: The tube gains ``design(tube_gain=...)`` names.
+TUBE_GAINS = ("lqr", "terminal", "zero")
+
+
+@dataclass(frozen=True, eq=False)
+class TubeResult:
+    """One tube, ready for the design.
+
+    Attributes
+    ----------
+    kind : {"remainder", "contraction"}
+    K_tube : ndarray, shape (nu, nx)
+        The tube (ancillary) gain, ``u = ū + K_tube (x − x̄)``.
+    tube : tuple of sets
+        ``T_0 .. T_N`` (zonotopes for the remainder tube; ellipsoids for the contraction
+        tube, ``T_0 = {0}``).
+    gaps : tuple of Zonotope
+        ``E_0 .. E_{N−1}``: where Lemma 1's candidate may deviate from the shifted plan
+        (for the contraction tube: boxes around the exact ellipsoids, outer).
+    tightening : Tightening
+    remainder : Box or None
+        The remainder bound (remainder tube only).
+    metric : ContractionMetric or None
+        The contraction tube's primary data.
+    diagnostics : dict
+        ``"remainder"`` (the remainder tube's report, or why it is not used) and
+        ``"contraction"`` (the metric's report) entries.
+    tube_weights : dict or None
+        The default tube weights used (remainder tube with the default gain).
+    Q_tube, R_tube : ndarray or None
+        The LQR weights of the gain (for the feasibility report's knobs).
+    error_tube : object or None
+        The remainder tube's :class:`~lbnmpc.tubes.ErrorTube` (its premise is sampled
+        by the design's checks).
+    seconds : float
+    """
+
+    kind: str
+    K_tube: NDArray[np.float64]
+    tube: tuple[Any, ...]
+    gaps: tuple[Any, ...]
+    tightening: Tightening
+    remainder: Box | None = None
+    metric: ContractionMetric | None = None
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    tube_weights: dict[str, Any] | None = None
+    Q_tube: NDArray[np.float64] | None = None
+    R_tube: NDArray[np.float64] | None = None
+    error_tube: Any = None
+    seconds: float = 0.0
+
+
+def left_share(plant: Plant, tg: Tightening) -> float:
+    """The smallest share of a bound's room (from ``x_e``, ``u_e``) left at stage N
+    (exact; the rooms are the tightening's stage-0 rows).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.plants import pendulum
+    >>> from lbnmpc.tubes import tighten
+    >>> from lbnmpc.sets import Box
+    >>> p = pendulum()
+    >>> tg = tighten(p.X, p.U, np.zeros((1, 2)), [Box(-0.1 * np.ones(2), 0.1 * np.ones(2))])
+    >>> round(left_share(p, tg), 4)   # q in [-1.5, 1.5]... the nearest bound keeps 1 - 0.1/room
+    0.95
+    """
+    rows = []
+    for S0, SN, c in ((tg.X[0], tg.X[-1], plant.x_e), (tg.U[0], tg.U[-1], plant.u_e)):
+        room = S0.h - S0.H @ c
+        rows.append((SN.h - SN.H @ c) / room)
+    return float(np.min(np.concatenate(rows)))
+
+
+def remainder_tube(plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64], W: Box,
+                   N: int, X_con: Box | HPolytope, U_con: Box | HPolytope, *,
+                   tube_gain: Any, Q_tube: Any, R_tube: Any, Q: NDArray[np.float64],
+                   R: NDArray[np.float64], remainder: bool, method: str, margin: float,
+                   seed: int, options: dict[str, Any] | None, retry: bool = True
+                   ) -> TubeResult:
+    """The remainder tube with its gain (the default LQR retried stiffer when the fixed
+    point diverges and ``retry``), and its tightening.
+
+    Raises
+    ------
+    RemainderDivergenceError, EmptyTighteningError
+    """
+    from ._validate import as_matrix
+
+    t0 = time.perf_counter()
+    nx, nu = plant.nx, plant.nu
+    tube_weights: dict[str, Any] | None = None
+    stiffer: list[float] = []
+    tw = None
+    lqr = isinstance(tube_gain, str) and tube_gain == "lqr"
+    if isinstance(tube_gain, str):
+        if tube_gain == "lqr":
+            if Q_tube is None or R_tube is None:
+                # Unit-free defaults: Bryson's rule on the room around (x_e, u_e), the
+                # input weight balanced so neither the state nor the input rows lose
+                # most of their room (see lbnmpc.scaling).
+                tw = default_tube_weights(A, B, W, int(N), _hull(X_con), _hull(U_con),
+                                          plant.x_e, plant.u_e, plant.state_names,
+                                          plant.input_names)
+                both = Q_tube is None and R_tube is None
+                if both:
+                    stiffer = tw.stiffer()
+                tube_weights = tw.to_dict()
+                Q_tube = tw.Q_tube if Q_tube is None else Q_tube
+                R_tube = (tw.R_tube if both else tw.R_tube / tw.r) if R_tube is None \
+                    else R_tube
+            Kt = lqr_gain(A, B, Q_tube, R_tube)
+        elif tube_gain == "terminal":
+            Kt = lqr_gain(A, B, Q, R)
+        elif tube_gain == "zero":
+            Kt = np.zeros((nu, nx))
+            rho = float(np.max(np.abs(np.linalg.eigvals(A))))
+            if rho >= 1:
+                raise ValueError(f"tube_gain='zero' needs a Schur-stable A (spectral radius "
+                                 f"{rho:.4g} >= 1); use 'lqr'")
+        else:
+            raise ValueError(f"tube_gain must be one of {', '.join(TUBE_GAINS)} or a "
+                             f"matrix, got {tube_gain!r}")
+    else:
+        Kt = as_matrix(tube_gain, "tube_gain", (nu, nx))
+    if not retry:
+        stiffer = []
+    retried: list[dict[str, Any]] = []
+    while True:
+        try:
+            et = error_tube(plant, A + B @ Kt, Kt, W, int(N), _hull(X_con), _hull(U_con),
+                            remainder=remainder, method=method, margin=margin, seed=seed,
+                            **(options or {}))
+            break
+        except RemainderDivergenceError as exc:
+            # The default weights prefer the gentlest gain that balances the linear tube;
+            # a slow A_K can make the remainder's fixed point diverge where a stiffer
+            # (still default) gain converges, so try those before giving up — a user's
+            # own weights are never changed.
+            if not stiffer:
+                raise
+            r = stiffer.pop(0)
+            retried.append({"r": tube_weights["r"] if not retried else retried[-1]["next_r"],
+                            "error": str(exc).split("\n")[0][:200], "next_r": r})
+            R_tube = tw.R_at(r)
+            Kt = lqr_gain(A, B, Q_tube, R_tube)
+    if retried:
+        tube_weights = {**tube_weights, "r": retried[-1]["next_r"],
+                        "retried_after_divergence": retried}
+    hull = et.gap_hull
+    rem_diag = {"enabled": bool(remainder), "method": method if remainder else None,
+                "certified": bool(et.certified), "iterations": et.iterations,
+                "share": et.remainder_share, "history": list(et.history),
+                "gap_hull_lb": hull.lb, "gap_hull_ub": hull.ub, "seconds": et.seconds,
+                "label": ("switched off" if not remainder else
+                          "certified (interval, mean-value form)" if et.certified else
+                          f"sampled/optimized ({et.settings['n_samples']} samples, "
+                          f"{et.settings['n_starts']} starts)")}
+    try:
+        tg = tighten(X_con, U_con, Kt, et.tube, state_names=plant.state_names,
+                     input_names=plant.input_names)
+    except EmptyTighteningError as exc:
+        if retried:  # say why the gain is stiffer than the default's first choice
+            exc.args = (f"{exc.args[0]} (The default tube weights were made stiffer, r = "
+                        f"{retried[0]['r']:.3g} -> {retried[-1]['next_r']:.3g}, because the "
+                        f"remainder fixed point diverged with the gentler gains: the region "
+                        f"of W or N are the knobs that serve both.)", *exc.args[1:])
+        raise
+    return TubeResult("remainder", np.asarray(Kt, float), et.tube, et.gaps, tg,
+                      remainder=et.remainder if remainder else None,
+                      diagnostics={"remainder": rem_diag}, tube_weights=tube_weights,
+                      Q_tube=np.asarray(Q_tube, float) if lqr else None,
+                      R_tube=np.asarray(R_tube, float) if lqr else None, error_tube=et,
+                      seconds=time.perf_counter() - t0)
+
+
+def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope,
+                            U_con: Box | HPolytope, *, max_vertices: int = MAX_VERTICES,
+                            max_cost: float = np.inf,
+                            options: dict[str, Any] | None = None) -> TubeResult:
+    """The contraction tube over ``X_con × U_con`` (their interval hulls: a larger region
+    keeps the hull valid) and its tightening ``X ⊖ s_k``, ``U ⊖ K_δ s_k`` (exact per
+    facet: the ellipsoids' support values).
+
+    Raises
+    ------
+    ContractionInfeasibleError, EmptyTighteningError
+    """
+    t0 = time.perf_counter()
+    Xb, Ub = _hull(X_con), _hull(U_con)
+    hull = jacobian_hull(plant, Xb, Ub, max_vertices=max_vertices)
+    cost = hull.n_vertices * (2 * plant.nx) ** 3
+    if cost > max_cost:
+        raise ContractionInfeasibleError(
+            f"not tried: the LMIs' size {hull.n_vertices} vertices × (2 nx)³ = {cost} "
+            f"exceeds {max_cost:.0f} (pass tube='contraction' to solve them anyway)")
+    ct = contraction_tube(plant, W, int(N), Xb, Ub, hull=hull, **(options or {}))
+    metric = ct.metric
+    tube, gaps = metric.stage_sets(int(N))
+    tg = tighten(X_con, U_con, ct.K, tube, state_names=plant.state_names,
+                 input_names=plant.input_names)
+    diag = {"rho": ct.rho, "rho_lmi": ct.rho_lmi, "wbar": ct.wbar, "share": ct.share,
+            "tried": ct.tried, "hull_label": hull.label, "hull_vertices": hull.n_vertices,
+            "seconds": ct.seconds,
+            "label": f"contraction metric: LMIs at the vertices of a {hull.label} hull, "
+                     f"ρ recomputed from P and K at every vertex"}
+    return TubeResult("contraction", np.asarray(ct.K, float), tube, gaps, tg, metric=metric,
+                      diagnostics={"remainder": {"enabled": False, "label":
+                                                 "not used (contraction tube)"},
+                                   "contraction": diag},
+                      seconds=time.perf_counter() - t0)
+
+
+def choose_tube(kind: str, plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64],
+                W: Box, N: int, X_con: Box | HPolytope, U_con: Box | HPolytope, *,
+                remainder_args: dict[str, Any],
+                contraction_options: dict[str, Any] | None = None
+                ) -> tuple[TubeResult, dict[str, Any]]:
+    """The tube ``design(tube=kind)`` uses and the report of the choice.
+
+    Parameters
+    ----------
+    kind : {"auto", "remainder", "contraction"}
+    plant, A, B, W, N, X_con, U_con
+        The design's plant, linearization, model-error bound, horizon and constraint
+        sets (the plant's ∩ W's region).
+    remainder_args : dict
+        Keywords of :func:`remainder_tube` (gain, weights, remainder settings).
+    contraction_options : dict, optional
+        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``).
+
+    Returns
+    -------
+    TubeResult, dict
+        The tube and ``{"kind", "requested", "candidates", "reason"}``.
+    """
+    if kind not in TUBES:
+        raise ValueError(f"tube must be one of {', '.join(TUBES)}, got {kind!r}")
+    report: dict[str, Any] = {"requested": kind, "candidates": {}}
+    if kind == "remainder":
+        res = remainder_tube(plant, A, B, W, N, X_con, U_con, **remainder_args)
+        report["candidates"]["remainder"] = _entry(plant, res)
+        report.update(kind="remainder", reason="requested")
+        return res, report
+    if kind == "contraction":
+        res = contraction_tube_result(plant, W, N, X_con, U_con,
+                                      options=contraction_options)
+        report["candidates"]["contraction"] = _entry(plant, res)
+        report.update(kind="contraction", reason="requested")
+        return res, report
+    found: dict[str, TubeResult] = {}
+    for name in ("remainder", "contraction"):
+        t0 = time.perf_counter()
+        try:
+            if name == "remainder":
+                res = remainder_tube(plant, A, B, W, N, X_con, U_con,
+                                     **{**remainder_args, "retry": False})
+            else:
+                res = contraction_tube_result(plant, W, N, X_con, U_con,
+                                              max_vertices=AUTO_CONTRACTION_MAX_VERTICES,
+                                              max_cost=AUTO_CONTRACTION_MAX_COST,
+                                              options=contraction_options)
+            found[name] = res
+            report["candidates"][name] = _entry(plant, res)
+        except (RemainderDivergenceError, ContractionInfeasibleError,
+                EmptyTighteningError) as exc:
+            report["candidates"][name] = {
+                "exists": False, "seconds": time.perf_counter() - t0,
+                "error": " ".join(str(exc).split())[:300]}
+    if found:
+        best = max(found, key=lambda n: report["candidates"][n]["left_share"])
+        others = [n for n in found if n != best]
+        reason = (f"leaves {100 * report['candidates'][best]['left_share']:.1f} % of the "
+                  f"binding bound's room at stage N"
+                  + (f" (the {others[0]} tube "
+                     f"{100 * report['candidates'][others[0]]['left_share']:.1f} %)"
+                     if others else " (the only one of the two that exists)"))
+        report.update(kind=best, reason=reason)
+        return found[best], report
+    # Neither at the first attempt: the remainder tube's stiffer default gains.
+    res = remainder_tube(plant, A, B, W, N, X_con, U_con, **remainder_args)
+    report["candidates"]["remainder"] = {**_entry(plant, res),
+                                         "first_attempt": report["candidates"]["remainder"]}
+    report.update(kind="remainder", reason="neither tube existed at the first attempt; the "
+                  "remainder tube's stiffer default gains")
+    return res, report
+
+
+def contraction_checks(plant: Plant, metric: ContractionMetric, K: NDArray[np.float64],
+                       X: Box, U: Box, W: Box | None, n: int, seed: int
+                       ) -> dict[str, dict[str, Any]]:
+    """The contraction tube's premises, each labelled.
+
+    * ``contraction_rate`` (certified): the hull recomputed from the plant over
+      ``X × U`` encloses the stored one, and ``max_i |A_i + B_i K|_P <= ρ`` at its
+      vertices;
+    * ``contraction_sampled`` (sampled): ``|f(x, u_x) − f(z, u_z)|_P <= ρ |x − z|_P`` on
+      ``n`` pairs of the region, independent of the hull and the LMIs;
+    * ``W_in_metric`` (exact): ``max_{w ∈ W} |w|_P <= w̄`` at W's vertices.
+
+    Parameters
+    ----------
+    plant : Plant
+    metric : ContractionMetric
+    K : ndarray
+        The tube gain ``K_δ``.
+    X, U : Box
+        The region (the plant's sets ∩ W's region, interval hulls).
+    W : Box or None
+        The model-error bound (None: not checked here).
+    n : int
+        Sampled pairs.
+    seed : int
+
+    Returns
+    -------
+    dict
+    """
+    out: dict[str, dict[str, Any]] = {}
+    try:
+        hull = jacobian_hull(plant, X, U, max_vertices=max(MAX_VERTICES,
+                                                            metric.hull.n_vertices))
+        old = metric.hull
+        inside = bool(np.all(hull.A_lo >= old.A_lo) and np.all(hull.A_hi <= old.A_hi)
+                      and np.all(hull.B_lo >= old.B_lo) and np.all(hull.B_hi <= old.B_hi))
+        rate = vertex_rate(metric.hull, metric.P, K)
+        out["contraction_rate"] = labelled_check(
+            inside, f"{metric.hull.label}; the P-norm of A_i + B_i K_tube at every vertex "
+            f"(recomputed hull {'inside' if inside else 'NOT inside'} the stored one)",
+            metric.rho - rate, meaning="ρ − max_i |A_i + B_i K|_P")
+    except ContractionInfeasibleError as exc:
+        out["contraction_rate"] = labelled_check(False, f"certified: cannot recompute the "
+                                                 f"hull ({exc})", None)
+    ratio = sample_contraction(plant, metric, X, U, n_samples=n, seed=seed, K=K)
+    out["contraction_sampled"] = labelled_check(
+        ratio <= 1.0, f"sampled ({n} pairs of the region, half of them close)", 1.0 - ratio,
+        meaning="1 − max |f(x,u_x) − f(z,u_z)|_P / (ρ |x − z|_P)")
+    if W is not None:
+        size = metric_size(W, metric.P)
+        out["W_in_metric"] = labelled_check(
+            size <= metric.wbar, "exact (the vertices of W)", metric.wbar - size,
+            meaning="w̄ − max_{w ∈ W} |w|_P")
+    return out
+
+
+def _entry(plant: Plant, res: TubeResult) -> dict[str, Any]:
+    return {"exists": True, "left_share": left_share(plant, res.tightening),
+            "seconds": res.seconds}
+
+
+def _hull(S: Box | HPolytope) -> Box:
+    """The interval hull (exact for a box, outer for a polytope: a larger region keeps
+    the remainder bound and the Jacobian hull valid)."""
+    return S if isinstance(S, Box) else S.interval_hull()
