@@ -14,14 +14,16 @@ Two adversaries, each applied to every design:
 * ``W-vertex``: the nominal model plus the vertex of the design's W that does the same
   (the premise's worst case).
 
-Designs: the README's pendulum and ``examples/cstr.toml`` (both take the certified
-robust terminal polytope with the defaults). Starts: uniform in X ∩ W's region, kept
+Designs: the README's pendulum with the remainder tube (it takes the certified robust
+terminal polytope), the README's pendulum with the defaults (the contraction tube and its
+own terminal set, certified by the Jacobian hull; issue 24) and ``examples/cstr.toml``
+(the terminal polytope). Starts: uniform in X ∩ W's region, kept
 when the first step solves with the guarantee. The controller is the hard-constrained
 LBNMPC (``soft=False``), IPOPT, learning off (the estimator does not enter the
 guarantee). Writes ``docs/results/adversarial_terminal.json``.
 
 Run: ``python examples/adversarial_terminal.py [--runs 250] [--steps 30]`` (runs per
-design and adversary; about 3 minutes on 2 cores with the defaults).
+design and adversary; about 5 minutes on 2 cores with the defaults).
 """
 
 from __future__ import annotations
@@ -129,7 +131,10 @@ def main() -> None:
     from lbnmpc.spec import design_from_spec, load_spec
 
     t0 = time.perf_counter()
-    designs = {"README pendulum": readme_pendulum(),
+    designs = {"README pendulum (remainder tube, terminal polytope)":
+               readme_pendulum(tube="remainder"),
+               "README pendulum (default: contraction tube, its terminal set)":
+               readme_pendulum(),
                "examples/cstr.toml": design_from_spec(load_spec(ROOT / "examples" /
                                                                 "cstr.toml"))}
     rows = []

@@ -37,7 +37,7 @@ def cases():
         spec = load_spec(ROOT / "examples" / f"{name}.toml")
         out.append((f"`examples/{name}.toml`", spec))
     wide = pendulum().replace(X=Box(np.array([-2.5, -3.0]), np.array([2.5, 3.0])))
-    out.append(("pendulum, |q| <= 2.5", (wide, dict(Q=np.eye(2), R=0.1, N=10))))
+    out.append(("pendulum, q in ±2.5 rad", (wide, dict(Q=np.eye(2), R=0.1, N=10))))
     for band in (5.0, 10.0):
         out.append((f"CSTR, ±{band:g} K", (cstr(temperature_band=band),
                                            dict(Q=np.diag([100.0, 10.0]),

@@ -530,7 +530,9 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         has at most 64 vertices), the one leaving more of the binding bound's room at
         stage N kept; ``diagnostics["tube"]`` says what was tried and why.
     contraction_options : dict, optional
-        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``).
+        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``), and the size
+        limits ``max_vertices`` (of the Jacobian hull) and ``max_cost`` (vertices ×
+        (2 nx)³, the LMIs' size; default 1024 and 200 000, "auto" 64 and 50 000).
     tube_gain : {"lqr", "terminal", "zero"} or array_like
         ``K_tube`` of the remainder tube: "lqr" = dlqr with ``Q_tube``, ``R_tube``;
         "terminal" = the terminal gain (the paper's single K); "zero" = open-loop tube

@@ -61,6 +61,10 @@ AUTO_CONTRACTION_MAX_VERTICES = 64
 #: tube: a chain of 6 pendula (nx = 12, 64 vertices: 884 736) takes 30–45 s per ρ in
 #: Clarabel; the CSTR (16 vertices, nx = 2: 1 024) 0.03 s.
 AUTO_CONTRACTION_MAX_COST = 50_000
+#: The same limit for ``tube="contraction"`` (raise it with
+#: ``contraction_options={"max_cost": ...}``): the two-link manipulator's 1024 vertices
+#: (524 288) take minutes per ρ; the cart-pole's 256 (131 072) 5 s.
+MAX_COST = 200_000
 #: The tube gains ``design(tube_gain=...)`` names.
 TUBE_GAINS = ("lqr", "terminal", "zero")
 
@@ -239,7 +243,7 @@ def remainder_tube(plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64],
 
 def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope,
                             U_con: Box | HPolytope, *, max_vertices: int = MAX_VERTICES,
-                            max_cost: float = np.inf,
+                            max_cost: float = MAX_COST,
                             options: dict[str, Any] | None = None) -> TubeResult:
     """The contraction tube over ``X_con × U_con`` (their interval hulls: a larger region
     keeps the hull valid) and its tightening ``X ⊖ s_k``, ``U ⊖ K_δ s_k`` (exact per
@@ -250,14 +254,19 @@ def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope
     ContractionInfeasibleError, EmptyTighteningError
     """
     t0 = time.perf_counter()
+    options = dict(options or {})
+    # The size limits may come with the options (design(contraction_options=...)).
+    max_vertices = int(options.pop("max_vertices", max_vertices))
+    max_cost = float(options.pop("max_cost", max_cost))
     Xb, Ub = _hull(X_con), _hull(U_con)
     hull = jacobian_hull(plant, Xb, Ub, max_vertices=max_vertices)
     cost = hull.n_vertices * (2 * plant.nx) ** 3
     if cost > max_cost:
         raise ContractionInfeasibleError(
             f"not tried: the LMIs' size {hull.n_vertices} vertices × (2 nx)³ = {cost} "
-            f"exceeds {max_cost:.0f} (pass tube='contraction' to solve them anyway)")
-    ct = contraction_tube(plant, W, int(N), Xb, Ub, hull=hull, **(options or {}))
+            f"exceeds {max_cost:.0f} (design(contraction_options={{'max_cost': ...}}) "
+            f"solves them anyway; shrink the region to need fewer vertices)")
+    ct = contraction_tube(plant, W, int(N), Xb, Ub, hull=hull, **options)
     metric = ct.metric
     tube, gaps = metric.stage_sets(int(N))
     tg = tighten(X_con, U_con, ct.K, tube, state_names=plant.state_names,

@@ -240,7 +240,8 @@ def test_the_published_adversarial_campaign_meets_its_criteria_and_reruns(tmp_pa
     doc = json.loads((root / "docs" / "results" / "adversarial_terminal.json").read_text())
     assert doc["holds"] and doc["total_runs"] >= 1000, doc["criteria"]
     for r in doc["rows"]:
-        assert r["robust_terminal"] and r["terminal_set"] == "polytope", r["design"]
+        assert r["robust_terminal"] and r["terminal_set"] in ("polytope", "contraction"), \
+            r["design"]
         assert r["state_violations"] == r["input_violations"] == 0
         assert r["steps_without_guarantee"] == r["failed_solves"] == 0
         assert r["model_error_outside_W"] == 0
