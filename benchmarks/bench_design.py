@@ -207,7 +207,7 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
     from guarantee_table import readme_pendulum  # the README's design, one copy
 
-    dp = readme_pendulum()
+    dp = readme_pendulum(tube="remainder")  # the remainder tube: its terminal polytope
     med_p, lo_p, hi_p, O = bench(lambda: polytope(dp), args.runs)
     rows_extra.append(("robust terminal polytope (README pendulum)", med_p, lo_p, hi_p,
                        f"holds {O.holds}, {O.n_rows} rows, index {O.index}"))

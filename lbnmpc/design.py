@@ -1,4 +1,5 @@
-"""The offline stage end to end, and its frozen, serializable result :class:`Design`.
+"""The offline stage end to end; its frozen, serializable result :class:`Design` lives in
+:mod:`lbnmpc.design_record` (importable from here).
 
 ``design(plant, Q, R, N)`` runs, in order:
 
@@ -28,46 +29,31 @@ every derived quantity (:mod:`lbnmpc.integrity`).
 
 from __future__ import annotations
 
-import errno
 import time
-import warnings
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-from ._atomic import write_bytes
-from ._json import to_jsonable
-from ._validate import as_matrix, as_weight
+from ._validate import as_weight
 from .checks import labelled_check as _check
 from .design_file import (
-    FORMAT,
-    FORMAT_VERSION,
     MAX_HORIZON,
-    contraction_to_doc,
-    encode,
-    parse_document,
-    read_document,
 )
 
 # Re-exported: their home was this module before lbnmpc.design_file.
 from .design_file import READABLE_VERSIONS as READABLE_VERSIONS
 from .design_file import DesignFileError as DesignFileError
-from .feasibility import FeasibilityReport, feasibility_report
+from .design_record import Design
+from .feasibility import feasibility_report
 from .plant import Plant
 from .sets import (
     Box,
     HPolytope,
-    Zonotope,
     as_set,
     intersect_box,
-    set_from_doc,
-    set_to_dict,
 )
 from .terminal import (
-    TerminalSet,
     constraint_level,
     linearize,
 )
@@ -80,412 +66,10 @@ from .terminal_choice import TERMINAL_SETS as TERMINAL_SETS
 from .terminal_choice import choose_terminal
 from .tube_choice import TUBE_GAINS, TUBES, TubeResult, choose_tube, contraction_checks
 from .tubes import (
-    Tightening,
     bound_disturbance,
     sample_error_dynamics,
     sample_remainder,
-    tighten,
 )
-from .tubes.contraction import ContractionMetric
-
-
-@dataclass(frozen=True, eq=False)
-class Design:
-    """Everything the offline stage computed; the online controller reads only this.
-
-    Attributes
-    ----------
-    plant : Plant
-    Q, R : ndarray
-        Stage weights of the cost (10) (``R`` is the input weight; the remainder bound is
-        :attr:`remainder`).
-    N : int
-        Prediction horizon.
-    terminal : TerminalSet
-        ``A, B`` (discrete Jacobians at the equilibrium), the terminal gain
-        (``terminal.K``, also :attr:`K_terminal`), ``P``, ``α``.
-    K_tube : ndarray, shape (nu, nx)
-        Gain of the error dynamics ``A_K = A + B K_tube`` the tube is built with.
-    W : Box
-        Bound of the one-step model error (the premise about the true plant).
-    tube : tuple of Zonotope
-        ``T_0 .. T_N``, the tightening sets (the paper's ``C_k`` without the remainder).
-    tightening : Tightening
-        ``X ⊖ T_k`` and ``U ⊖ K_tube T_k`` for ``k = 0..N``.
-    diagnostics : dict
-        JSON-compatible reports (W bound, terminal level, invariance, timings).
-    spec : dict
-        The settings the design was made with (e.g. the TOML spec), for traceability.
-    package_version : str
-    remainder : Box or None
-        Bound of the linearization remainder of the error dynamics (None: switched
-        off).
-    gaps : tuple of Zonotope
-        ``E_0 .. E_{N−1}``: where Lemma 1's candidate may deviate from the shifted plan.
-    terminal_polytope : HPolytope or None
-        The terminal constraint when it is the robust invariant polytope of
-        :func:`~lbnmpc.terminal.robust_terminal_polytope` (``design(terminal_set=...)``);
-        None: the ellipsoid ``Ω = {V_f <= α}`` is the terminal constraint.
-    contraction : ContractionMetric or None
-        The contraction tube's ``P_δ``, ρ, ``w̄`` and Jacobian hull
-        (``design(tube="contraction")``; then ``K_tube = K_δ``, the tube is
-        ``{e : |e|_{P_δ} <= s_k}``); None: the remainder tube.
-    """
-
-    plant: Plant
-    Q: NDArray[np.float64]
-    R: NDArray[np.float64]
-    N: int
-    terminal: TerminalSet
-    K_tube: NDArray[np.float64]
-    W: Box
-    tube: tuple[Zonotope, ...]
-    tightening: Tightening
-    diagnostics: dict[str, Any] = field(default_factory=dict)
-    spec: dict[str, Any] = field(default_factory=dict)
-    package_version: str = ""
-    remainder: Box | None = None
-    gaps: tuple[Zonotope, ...] = ()
-    terminal_polytope: HPolytope | None = None
-    contraction: ContractionMetric | None = None
-
-    @property
-    def W_total(self) -> Box:
-        """``W ⊕ remainder``: the bound of the one-step error of the error dynamics."""
-        if self.remainder is None:
-            return self.W
-        return Box(self.W.lb + self.remainder.lb, self.W.ub + self.remainder.ub)
-
-    @classmethod
-    def without_tube(cls, plant: Plant, Q: ArrayLike, R: ArrayLike, N: int,
-                     P: ArrayLike, K_terminal: ArrayLike, alpha: float = 1.0) -> Design:
-        """A design with no model error: tube ``{0}``, ``K_tube = 0``, the plant's X and
-        U at every stage, and the given terminal ingredients (not verified).
-
-        For a nominal NMPC (a peer's problem in a benchmark, a test) run by
-        :class:`~lbnmpc.mpc.LBNMPC`, which accepts only a Design. Nothing of the tube
-        MPC's guarantee carries over: W is ``{0}`` by assumption.
-
-        Parameters
-        ----------
-        plant : Plant
-            Needs X and U.
-        Q, R : array_like
-            Stage weights.
-        N : int
-            Horizon.
-        P : array_like
-            Terminal weight.
-        K_terminal : array_like, shape (nu, nx)
-            Terminal gain (sign convention of :mod:`lbnmpc.terminal`).
-        alpha : float
-            Level of Ω.
-
-        Returns
-        -------
-        Design
-        """
-        if plant.X is None or plant.U is None:
-            raise ValueError("Design.without_tube needs a plant with X and U")
-        nx, nu = plant.nx, plant.nu
-        Qm = as_weight(Q, "Q", nx, definite=False)
-        Rm = as_weight(R, "R", nu, definite=True)
-        Kf = as_matrix(K_terminal, "K_terminal", (nu, nx))
-        A, B = linearize(plant)
-        term = TerminalSet(A=A, B=B, K=Kf, P=as_matrix(P, "P", (nx, nx)), alpha=alpha,
-                           x_e=plant.x_e, u_e=plant.u_e, Q=Qm, R=Rm, time="discrete",
-                           tau=0.0, kappa=None, level=None,
-                           settings={"method": "given (Design.without_tube)"})
-        zero = Zonotope.point(np.zeros(nx))
-        tube = (zero,) * (int(N) + 1)
-        Kt = np.zeros((nu, nx))
-        tg = tighten(plant.X, plant.U, Kt, tube, state_names=plant.state_names,
-                     input_names=plant.input_names)
-        return cls(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=Kt,
-                   W=Box(np.zeros(nx), np.zeros(nx)), tube=tube, tightening=tg,
-                   diagnostics={"W": {"method": "zero (Design.without_tube)"}},
-                   gaps=(zero,) * int(N))
-
-    # Convenience views used by the controller.
-    @property
-    def A(self) -> NDArray[np.float64]:
-        """Discrete-time Jacobian ∂f/∂x at the equilibrium."""
-        return self.terminal.A
-
-    @property
-    def B(self) -> NDArray[np.float64]:
-        """Discrete-time Jacobian ∂f/∂u at the equilibrium."""
-        return self.terminal.B
-
-    @property
-    def K_terminal(self) -> NDArray[np.float64]:
-        """Terminal gain, ``κ_f(x) = u_e + K_terminal (x − x_e)`` (not :attr:`K_tube`)."""
-        return self.terminal.K
-
-    @property
-    def K(self) -> NDArray[np.float64]:
-        """Deprecated alias of :attr:`K_terminal` (kept for one release)."""
-        warnings.warn("Design.K is deprecated: use Design.K_terminal (the terminal gain; "
-                      "the tube gain is Design.K_tube)", DeprecationWarning, stacklevel=2)
-        return self.terminal.K
-
-    @property
-    def P(self) -> NDArray[np.float64]:
-        """Terminal weight (eq. 8)."""
-        return self.terminal.P
-
-    @property
-    def alpha(self) -> float:
-        """Terminal level (eq. 9)."""
-        return float(self.terminal.alpha)
-
-    @property
-    def W_region(self) -> tuple[Box, Box] | None:
-        """The state and input boxes W was bounded over (None for a given W)."""
-        w = self.diagnostics.get("W", {})
-        if not isinstance(w, dict) or "region_x" not in w:
-            return None
-
-        # The diagnostics come from a file like everything else: read them as data
-        # (a ValueError naming the field, never a KeyError).
-        def box(key: str, dim: int) -> Box:
-            r = w.get(key)
-            return r if isinstance(r, Box) else set_from_doc(r, f"diagnostics.W.{key}",
-                                                             dim, ("box",))
-
-        return box("region_x", self.plant.nx), box("region_u", self.plant.nu)
-
-    @property
-    def feasibility(self) -> FeasibilityReport | None:
-        """Where the room goes, per bound (:mod:`lbnmpc.feasibility`); None for files
-        written before the report existed."""
-        data = self.diagnostics.get("feasibility")
-        return None if data is None else FeasibilityReport.from_dict(data)
-
-    @property
-    def X_tight(self) -> tuple[HPolytope, ...]:
-        """``X ⊖ C_k``, k = 0..N."""
-        return self.tightening.X
-
-    @property
-    def U_tight(self) -> tuple[HPolytope, ...]:
-        """``U ⊖ K_tube C_k``, k = 0..N."""
-        return self.tightening.U
-
-    # ------------------------------------------------------------------ persistence
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON document written by :meth:`save`."""
-        tg = self.tightening
-        return {
-            "format": FORMAT, "format_version": FORMAT_VERSION,
-            "package_version": self.package_version,
-            "spec": self.spec,
-            "plant": self.plant.to_dict(),
-            "Q": self.Q.tolist(), "R": self.R.tolist(), "N": self.N,
-            "terminal": self.terminal.to_dict(),
-            "K_tube": self.K_tube.tolist(),
-            "W": set_to_dict(self.W),
-            "tube": [set_to_dict(Z) for Z in self.tube],
-            "tightening": {
-                "X": [set_to_dict(S) for S in tg.X],
-                "U": [set_to_dict(S) for S in tg.U],
-                "offsets_x": np.asarray(tg.offsets_x).tolist(),
-                "offsets_u": np.asarray(tg.offsets_u).tolist(),
-                "margins": np.asarray(tg.margins).tolist(),
-                "K_tube": np.asarray(tg.K_tube).tolist(),
-            },
-            "diagnostics": to_jsonable(self.diagnostics),
-            "remainder": None if self.remainder is None else set_to_dict(self.remainder),
-            "gaps": [set_to_dict(Z) for Z in self.gaps],
-            "terminal_polytope": (None if self.terminal_polytope is None
-                                  else set_to_dict(self.terminal_polytope)),
-            "contraction": (None if self.contraction is None
-                            else contraction_to_doc(self.contraction)),
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any], *, trusted: bool = False) -> Design:
-        """Inverse of :meth:`to_dict`: every field checked
-        (:func:`lbnmpc.design_file.parse_document`), nothing executed.
-
-        Parameters
-        ----------
-        data : dict
-            The document.
-        trusted : bool
-            Accept the CasADi serialized blobs of format 1–3 files (they can run code).
-
-        Returns
-        -------
-        Design
-
-        Raises
-        ------
-        ValueError
-            Naming the field that is missing, of the wrong type, shape or range.
-        """
-        return cls(**parse_document(data, trusted=trusted))
-
-    def save(self, path: str | Path) -> Path:
-        """Write the design to ``path`` (gzip JSON, conventionally ``.lbn``), atomically.
-
-        Parameters
-        ----------
-        path : str or Path
-            The file; its folder is created if missing. The document is written to a
-            temporary file in that folder and moved onto ``path`` with :func:`os.replace`,
-            so ``path`` is either the old file or the complete new one, never a part.
-
-        Returns
-        -------
-        Path
-            ``path``.
-
-        Raises
-        ------
-        IsADirectoryError
-            When ``path`` is an existing folder.
-        OSError
-            When the folder cannot be created or written.
-        ValueError
-            When the plant's functions are not made of elementary operations (they could
-            not be stored as data).
-
-        Examples
-        --------
-        >>> import numpy as np, tempfile, pathlib
-        >>> from lbnmpc.plants import pendulum
-        >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False)
-        >>> path = d.save(pathlib.Path(tempfile.mkdtemp()) / "pendulum.lbn")
-        >>> Design.load(path).alpha == d.alpha
-        True
-        """
-        path = Path(path)
-        if path.is_dir():
-            raise IsADirectoryError(errno.EISDIR, "is a folder; give a file name such as "
-                                    "design.lbn", str(path))
-        data = encode(self.to_dict())
-        path.parent.mkdir(parents=True, exist_ok=True)
-        return write_bytes(path, data)
-
-    @classmethod
-    def load(cls, path: str | Path, *, trusted: bool = False, check: bool = True) -> Design:
-        """Read a design written by :meth:`save`; nothing in the file is executed.
-
-        Parameters
-        ----------
-        path : str or Path
-            A ``.lbn`` file.
-        trusted : bool
-            Also read files of format 1–3, whose plant is stored as CasADi serialized
-            functions: deserializing those can run code (a ``jit``/``compiler`` option
-            hands a command to the shell; ``external`` loads a library). Only for a file
-            whose author you trust; a :class:`~lbnmpc.plant.model.TrustedCodeWarning`
-            says it happened. Save the design again to get a data-only file.
-        check : bool
-            Recompute every derived quantity from the primary data
-            (:func:`lbnmpc.integrity.recompute`: linearization, gaps, tube, tightening,
-            condition (i)) and refuse a file where one differs beyond rounding.
-
-        Returns
-        -------
-        Design
-
-        Raises
-        ------
-        FileNotFoundError
-            When ``path`` does not exist.
-        DesignFileError
-            When it is a folder, not gzip, truncated, not JSON, not a design of a
-            readable format version, has a field of the wrong type or shape, holds
-            code where data belongs (without ``trusted``), or (``check``) does not
-            recompute. The message names the file and the field.
-        """
-        from .integrity import recompute
-
-        path = Path(path)
-        data = read_document(path)
-        try:
-            d = cls.from_dict(data, trusted=trusted)
-        except (ValueError, TypeError, KeyError, IndexError, OverflowError,
-                RuntimeError) as exc:  # RuntimeError: CasADi refused a built object
-            raise DesignFileError(f"{path}: {' '.join(str(exc).split())}") from None
-        if check:
-            report = recompute(d)
-            if not report.holds:
-                raise DesignFileError(
-                    f"{path}: derived data does not match its recomputation from the "
-                    f"primary data (edited or damaged): {report.first_failure()}")
-        return d
-
-    def _repr_html_(self) -> str:
-        """Jupyter's rich display: key numbers, the labelled checks and a figure of X, the
-        tightened sets and Ω (see :func:`lbnmpc.display.design_html`); ``repr`` is
-        unchanged."""
-        from .display import design_html
-
-        return design_html(self)
-
-    def summary(self) -> str:
-        """A short human-readable summary (markdown)."""
-        tg = self.tightening
-        lines = [
-            f"# Design: {self.plant.name}",
-            "",
-            f"* N = {self.N}, Ts = {self.plant.Ts}, Q = diag{np.diag(self.Q).tolist()}, "
-            f"R = diag{np.diag(self.R).tolist()}",
-            f"* terminal: α = {self.alpha:.6g}, eigenvalues of P = "
-            f"{np.round(np.linalg.eigvalsh(self.P), 4).tolist()}",
-            f"* terminal gain K_terminal = {np.round(self.K_terminal, 4).tolist()}",
-            f"* tube gain K_tube = {np.round(self.K_tube, 4).tolist()}",
-            f"* W (model error) half-widths = {np.round(self.W.radius, 6).tolist()} "
-            f"(center {np.round(self.W.center, 6).tolist()})",
-        ]
-        rem = self.diagnostics.get("remainder", {})
-        if self.remainder is not None:
-            lines.append(
-                f"* remainder half-widths = {np.round(self.remainder.radius, 6).tolist()} "
-                f"({rem.get('label', '?')}; {rem.get('iterations', '?')} fixed-point "
-                f"iterations; share of W ⊕ remainder "
-                f"{np.round(rem.get('share', []), 3).tolist()})")
-        elif self.contraction is not None:
-            m = self.contraction
-            lines.append(f"* tube: contraction, |x − x̄|_P <= s_k with ρ = {m.rho:.6g}, "
-                         f"w̄ = {m.wbar:.6g}, s_N = {m.radii(self.N)[-1]:.6g} "
-                         f"({m.hull.label})")
-        else:
-            lines.append("* remainder: switched off — the tube is the paper's ⊕ A_K^j W, "
-                         "sound only for a linear model")
-        tube_rep = self.diagnostics.get("tube")
-        if isinstance(tube_rep, dict) and "candidates" in tube_rep:
-            parts = []
-            for name, c in tube_rep["candidates"].items():
-                if isinstance(c, dict) and c.get("exists"):
-                    parts.append(f"{name} keeps {100 * c['left_share']:.1f} % "
-                                 f"({c['seconds']:.2f} s)")
-                elif isinstance(c, dict):
-                    parts.append(f"{name}: none ({str(c.get('error', ''))[:80]})")
-            lines.append(f"* tube choice ({tube_rep.get('requested')}): "
-                         f"{tube_rep.get('kind')} — {tube_rep.get('reason')}; "
-                         + "; ".join(parts))
-        lines += [
-            f"* tightening offsets at stage N (state rows) = "
-            f"{np.round(np.asarray(tg.offsets_x)[-1], 6).tolist()}",
-            f"* tightening offsets at stage N (input rows) = "
-            f"{np.round(np.asarray(tg.offsets_u)[-1], 6).tolist()}",
-        ]
-        for key, val in self.diagnostics.get("checks", {}).items():
-            if isinstance(val, dict):
-                verdict = "holds" if val.get("holds") else "FAILS"
-                value = val.get("margin")
-                vtxt = "" if value is None else f", margin {value:.4g} (>= 0 holds)"
-                lines.append(f"* check {key}: {verdict} — {val.get('label', '?')}{vtxt}")
-            else:  # files written before checks carried labels
-                lines.append(f"* check {key}: {val} (unlabelled)")
-        lines.append("* tracking terminal set (Ω translated to x_r(k)): heuristic — not "
-                     "covered by the proof; `lbnmpc.terminal.reference_decrease` checks (ii) "
-                     "along a reference (sampled)")
-        return "\n".join(lines)
 
 
 def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | None = None,

@@ -34,7 +34,8 @@ from .sets import set_from_doc
 from .terminal import TerminalSet
 from .terminal.level import LevelResult
 from .tubes import Tightening
-from .tubes.contraction import ContractionMetric, hull_from_bounds
+from .tubes.contraction import ContractionMetric
+from .tubes.jacobian_hull import hull_from_bounds
 
 FORMAT = "lbnmpc-design"
 FORMAT_VERSION = 5

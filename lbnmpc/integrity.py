@@ -39,7 +39,8 @@ from .terminal import (
     linearize,
 )
 from .tubes import gap_sets, stage_tube, tighten
-from .tubes.contraction import MAX_VERTICES, jacobian_hull, metric_size, vertex_rate
+from .tubes.contraction import metric_size, vertex_rate
+from .tubes.jacobian_hull import MAX_VERTICES, jacobian_hull
 
 #: Relative tolerance of a recomputed number against the stored one: rounding only (the
 #: same computation on another BLAS differs in the last digits, a tampered file by more).

@@ -116,6 +116,7 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
         if ct.holds:
             check = _check(True, ct.label + "; terminal set: the ellipsoid of the contraction "
                            "metric", ct.margin, terminal_set="contraction",
+                           alpha=ct.terminal.alpha,
                            **{k: v for k, v in ct.to_dict().items()
                               if k not in ("holds", "label", "margin")})
             return TerminalChoice("contraction", ct.terminal,

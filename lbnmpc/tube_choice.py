@@ -42,15 +42,13 @@ from .tubes import (
     tighten,
 )
 from .tubes.contraction import (
-    MAX_VERTICES,
-    ContractionInfeasibleError,
     ContractionMetric,
     contraction_tube,
-    jacobian_hull,
     metric_size,
     sample_contraction,
     vertex_rate,
 )
+from .tubes.jacobian_hull import MAX_VERTICES, ContractionInfeasibleError, jacobian_hull
 
 #: The choices of ``design(tube=...)``.
 TUBES = ("auto", "remainder", "contraction")

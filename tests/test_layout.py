@@ -41,7 +41,7 @@ LAYERS: dict[str, int] = {
     "plant": 2,
     "terminal": 3, "tubes": 3, "estimator": 3, "plants": 3, "reference": 3,
     "plant_factory": 3,
-    "design": 4, "design_file": 4, "integrity": 4, "verify": 4, "scaling": 4,
+    "design": 4, "design_record": 4, "design_file": 4, "integrity": 4, "verify": 4, "scaling": 4,
     "feasibility": 4, "tube_choice": 4, "terminal_choice": 4,
     "mpc": 5,
     "simulation": 6,

@@ -10,8 +10,8 @@ Built on :mod:`lbnmpc.plant` and the geometry of :mod:`lbnmpc.sets`:
 * :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K_tube C_k`` per stage;
 * :func:`contraction_tube` — a contraction (incremental-Lyapunov) metric ``P_δ, K_δ, ρ``
   from the plant's certified Jacobian hull (:func:`jacobian_hull`) and the scalar tube it
-  gives, with its sampled premise test :func:`sample_contraction` (not yet a
-  ``design(...)`` option);
+  gives, with its sampled premise test :func:`sample_contraction` (the design's
+  ``tube="contraction"``, chosen by ``tube="auto"``: :mod:`lbnmpc.tube_choice`);
 * :mod:`lbnmpc.tubes.interval` — outward-rounded interval arithmetic for certificates.
 
 The set classes and operations (``Box``, ``Zonotope``, ``HPolytope``, ``Ellipsoid``,
@@ -24,11 +24,10 @@ import warnings as _warnings
 
 from .. import sets as _sets
 from .contraction import (
-    ContractionInfeasibleError,
+    ContractionMetric,
     ContractionTube,
-    JacobianHull,
     contraction_tube,
-    jacobian_hull,
+    metric_size,
     sample_contraction,
     vertex_rate,
 )
@@ -39,6 +38,7 @@ from .disturbance import (
     bound_disturbance,
     sample_model_errors,
 )
+from .jacobian_hull import ContractionInfeasibleError, JacobianHull, hull_from_bounds, jacobian_hull
 from .mrpi import MRPIBound, mrpi_outer
 from .reachability import reachable_tube
 from .remainder import (
@@ -82,6 +82,9 @@ __all__ = [
     "jacobian_hull",
     "sample_contraction",
     "vertex_rate",
+    "ContractionMetric",
+    "metric_size",
+    "hull_from_bounds",
     "DiscretizationBound",
     "bound_discretization",
     "integration_error",
