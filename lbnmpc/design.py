@@ -108,15 +108,19 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         ``A + B K_tube`` with a certified or optimized bound of the linearization
         remainder (a fixed point; it diverges where the Jacobian varies much).
         ``"contraction"``: an incremental Lyapunov function ``|x − z|_{P_δ}`` contracting
-        by ρ at every vertex of the certified Jacobian hull over the region (LMIs,
-        cvxpy + Clarabel); ``K_tube = K_δ`` from the LMIs, ``tube_gain`` and the tube
-        weights unused. ``"auto"`` (default): both (the contraction tube when its hull
-        has at most 64 vertices), the one leaving more of the binding bound's room at
-        stage N kept; ``diagnostics["tube"]`` says what was tried and why.
+        by ρ for every Jacobian of the certified hull over the region (LMIs at the
+        hull's vertices, or the S-procedure over its interval box when they are too
+        many; cvxpy + Clarabel); ``K_tube = K_δ`` from the LMIs, ``tube_gain`` and the
+        tube weights unused. ``"auto"`` (default): both (the contraction tube's vertex
+        LMIs up to 64 vertices, the S-procedure up to size 40), the one leaving more of
+        the binding bound's room at stage N kept; ``diagnostics["tube"]`` says what was
+        tried and why.
     contraction_options : dict, optional
-        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``), and the size
-        limits ``max_vertices`` (of the Jacobian hull) and ``max_cost`` (vertices ×
-        (2 nx)³, the LMIs' size; default 1024 and 200 000, "auto" 64 and 50 000).
+        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``); ``form``
+        (``"auto"``, ``"vertices"``, ``"interval"``) and the size limits
+        ``max_vertices`` (of the Jacobian hull), ``max_cost`` (vertices × (2 nx)³, the
+        vertex LMIs' size) and ``max_size`` (``2 nx + m``, the S-procedure LMI's);
+        defaults 1024, 200 000 and 80, "auto" 64, 50 000 and 40.
     tube_gain : {"lqr", "terminal", "zero"} or array_like
         ``K_tube`` of the remainder tube: "lqr" = dlqr with ``Q_tube``, ``R_tube``;
         "terminal" = the terminal gain (the paper's single K); "zero" = open-loop tube

@@ -35,7 +35,7 @@ from .terminal import TerminalSet
 from .terminal.level import LevelResult
 from .tubes import Tightening
 from .tubes.contraction import ContractionMetric
-from .tubes.jacobian_hull import hull_from_bounds
+from .tubes.jacobian_hull import hull_from_bounds, interval_hull
 
 FORMAT = "lbnmpc-design"
 FORMAT_VERSION = 5
@@ -194,16 +194,20 @@ def contraction_to_doc(m: ContractionMetric) -> dict[str, Any]:
     """The document of a contraction metric (the hull as its entrywise bounds)."""
     h = m.hull
     return {"P": m.P.tolist(), "rho": float(m.rho), "wbar": float(m.wbar),
+            "multipliers": None if m.multipliers is None else m.multipliers.tolist(),
             "hull": {"A_lo": h.A_lo.tolist(), "A_hi": h.A_hi.tolist(),
-                     "B_lo": h.B_lo.tolist(), "B_hi": h.B_hi.tolist(), "label": h.label}}
+                     "B_lo": h.B_lo.tolist(), "B_hi": h.B_hi.tolist(), "label": h.label,
+                     "form": h.form}}
 
 
 def contraction_from_doc(v: Any, nx: int, nu: int) -> ContractionMetric:
     """Inverse of :func:`contraction_to_doc`, every field checked (the hull's vertices
-    are rebuilt from the bounds; at most :data:`~lbnmpc.tubes.contraction.MAX_VERTICES`).
+    are rebuilt from the bounds, at most :data:`~lbnmpc.tubes.contraction.MAX_VERTICES`;
+    integrity re-establishes the rate at the vertices recomputed from the plant, or over
+    the interval box with the stored multipliers).
     """
     d = read_mapping(v, "contraction")
-    keys = {"P", "rho", "wbar", "hull"}
+    keys = {"P", "rho", "wbar", "hull", "multipliers"}
     if set(d) != keys:
         raise FieldError(f"contraction: expected the entries {sorted(keys)}, got "
                          f"{sorted(d)}")
@@ -214,7 +218,7 @@ def contraction_from_doc(v: Any, nx: int, nu: int) -> ContractionMetric:
         raise FieldError(f"contraction: expected 0 < rho < 1 and wbar >= 0, got rho = "
                          f"{rho!r}, wbar = {wbar!r}")
     h = read_mapping(d["hull"], "contraction.hull")
-    hk = {"A_lo", "A_hi", "B_lo", "B_hi", "label"}
+    hk = {"A_lo", "A_hi", "B_lo", "B_hi", "label", "form"}
     if set(h) != hk:
         raise FieldError(f"contraction.hull: expected the entries {sorted(hk)}, got "
                          f"{sorted(h)}")
@@ -222,10 +226,26 @@ def contraction_from_doc(v: Any, nx: int, nu: int) -> ContractionMetric:
          for k in ("A_lo", "A_hi", "B_lo", "B_hi")}
     if np.any(b["A_lo"] > b["A_hi"]) or np.any(b["B_lo"] > b["B_hi"]):
         raise FieldError("contraction.hull: a lower bound above its upper bound")
+    form = read_string(h["form"], "contraction.hull.form")
+    if form not in ("vertices", "interval"):
+        raise FieldError(f"contraction.hull.form: expected 'vertices' or 'interval', got "
+                         f"{form!r}")
+    n_var = int(np.count_nonzero(b["A_hi"] > b["A_lo"])
+                + np.count_nonzero(b["B_hi"] > b["B_lo"]))
+    lam = None
+    if form == "interval":
+        lam = read_array(d["multipliers"], "contraction.multipliers", (n_var,))
+        if not np.all(lam > 0):
+            raise FieldError("contraction.multipliers: expected positive numbers")
+    elif d["multipliers"] is not None:
+        raise FieldError("contraction.multipliers: expected null for a hull given by its "
+                         "vertices")
+    label = read_string(h["label"], "contraction.hull.label")
     try:
-        hull = hull_from_bounds(b["A_lo"], b["A_hi"], b["B_lo"], b["B_hi"],
-                                read_string(h["label"], "contraction.hull.label"))
-        return ContractionMetric(P, rho, wbar, hull)
+        hull = (interval_hull(b["A_lo"], b["A_hi"], b["B_lo"], b["B_hi"], label)
+                if form == "interval" else
+                hull_from_bounds(b["A_lo"], b["A_hi"], b["B_lo"], b["B_hi"], label))
+        return ContractionMetric(P, rho, wbar, hull, lam)
     except ValueError as exc:
         raise FieldError(f"contraction.hull: {exc}") from None
 

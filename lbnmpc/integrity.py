@@ -39,8 +39,7 @@ from .terminal import (
     linearize,
 )
 from .tubes import gap_sets, stage_tube, tighten
-from .tubes.contraction import metric_size, vertex_rate
-from .tubes.jacobian_hull import MAX_VERTICES, jacobian_hull
+from .tubes.contraction import metric_size, recertify_rate
 
 #: Relative tolerance of a recomputed number against the stored one: rounding only (the
 #: same computation on another BLAS differs in the last digits, a tampered file by more).
@@ -264,16 +263,17 @@ def recompute(d: Any) -> IntegrityReport:
 def _metric_item(d: Any, X: Any, U: Any) -> IntegrityItem:
     """The contraction metric re-established from the plant: the Jacobian hull over the
     region recomputed (certified interval enclosure) inside the stored one, the stored ρ
-    at least the P-norm of ``A_i + B_i K_tube`` at every stored vertex, and ``w̄`` at least
+    at least the rate :func:`~lbnmpc.tubes.contraction.recertify_rate` certifies (the
+    P-norm of ``A_i + B_i K_tube`` at every recomputed vertex, or the S-procedure's bound
+    with the stored multipliers), and ``w̄`` at least
     ``max_{w ∈ W} |w|_P`` (W's vertices)."""
     name = "contraction metric (ρ, w̄, Jacobian hull)"
-    label = "certified (interval hull recomputed; vertex norms)"
+    label = "certified (interval hull recomputed; vertex norms or S-procedure multipliers)"
     m = d.contraction
     try:
         Xb = X if isinstance(X, Box) else X.interval_hull()
         Ub = U if isinstance(U, Box) else U.interval_hull()
-        h = jacobian_hull(d.plant, Xb, Ub, max_vertices=max(MAX_VERTICES,
-                                                             m.hull.n_vertices))
+        _, rate, _, h = recertify_rate(d.plant, m, d.K_tube, Xb, Ub)
         old = m.hull
         for what, lo, hi, lo0, hi0 in (("A", h.A_lo, h.A_hi, old.A_lo, old.A_hi),
                                        ("B", h.B_lo, h.B_hi, old.B_lo, old.B_hi)):
@@ -283,10 +283,10 @@ def _metric_item(d: Any, X: Any, U: Any) -> IntegrityItem:
                                      f"the recomputed hull of {what}{list(idx)} "
                                      f"[{lo[idx]!r}, {hi[idx]!r}] is not inside the stored "
                                      f"[{lo0[idx]!r}, {hi0[idx]!r}]")
-        rate = vertex_rate(old, m.P, d.K_tube)
-        if rate > m.rho:
-            return IntegrityItem(name, False, label, f"ρ = {m.rho!r} stored, the vertices "
-                                 f"give {rate!r}")
+        if not rate <= m.rho:
+            return IntegrityItem(name, False, label, f"ρ = {m.rho!r} stored, the "
+                                 f"{'multipliers' if old.form == 'interval' else 'vertices'}"
+                                 f" give {rate!r}")
         size = metric_size(d.W, m.P)
         if size > m.wbar:
             return IntegrityItem(name, False, label, f"w̄ = {m.wbar!r} stored, W's "
@@ -294,8 +294,10 @@ def _metric_item(d: Any, X: Any, U: Any) -> IntegrityItem:
     except (ValueError, np.linalg.LinAlgError) as exc:
         return IntegrityItem(name, False, label, f"cannot be checked: "
                              f"{' '.join(str(exc).split())[:200]}")
+    how = ("the S-procedure's multipliers over the stored box" if old.form == "interval"
+           else f"{h.n_vertices} recomputed vertices")
     return IntegrityItem(name, True, label, f"ρ = {m.rho:.6g} >= {rate:.6g}, w̄ = "
-                         f"{m.wbar:.6g} >= {size:.6g}, {old.n_vertices} vertices")
+                         f"{m.wbar:.6g} >= {size:.6g}, {how}")
 
 
 def _polytope_item(d: Any) -> IntegrityItem:

@@ -45,10 +45,15 @@ from .tubes.contraction import (
     ContractionMetric,
     contraction_tube,
     metric_size,
+    recertify_rate,
     sample_contraction,
-    vertex_rate,
 )
-from .tubes.jacobian_hull import MAX_VERTICES, ContractionInfeasibleError, jacobian_hull
+from .tubes.jacobian_hull import (
+    MAX_VERTICES,
+    ContractionInfeasibleError,
+    interval_hull,
+    jacobian_hull,
+)
 
 #: The choices of ``design(tube=...)``.
 TUBES = ("auto", "remainder", "contraction")
@@ -63,6 +68,16 @@ AUTO_CONTRACTION_MAX_COST = 50_000
 #: ``contraction_options={"max_cost": ...}``): the two-link manipulator's 1024 vertices
 #: (524 288) take minutes per ρ; the cart-pole's 256 (131 072) 5 s.
 MAX_COST = 200_000
+#: Largest S-procedure LMI (``2 nx + m`` for m varying Jacobian entries) ``tube="auto"``
+#: solves: the chain of 6 pendula (nx = 12, m = 6: 30) takes 0.2 s per ρ in Clarabel.
+AUTO_INTERVAL_MAX_SIZE = 40
+#: The same limit for ``tube="contraction"`` (``contraction_options={"max_size": ...}``):
+#: the chain of 12 pendula (nx = 24, m = 12: 60) takes 4 s per ρ.
+INTERVAL_MAX_SIZE = 80
+#: ``contraction_options={"form": ...}``: ``"auto"`` the vertex LMIs within the size
+#: limits, else the S-procedure over the hull's interval box (one LMI of size
+#: ``2 nx + m``); or either one forced.
+HULL_FORMS = ("auto", "vertices", "interval")
 #: The tube gains ``design(tube_gain=...)`` names.
 TUBE_GAINS = ("lqr", "terminal", "zero")
 
@@ -241,7 +256,7 @@ def remainder_tube(plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64],
 
 def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope,
                             U_con: Box | HPolytope, *, max_vertices: int = MAX_VERTICES,
-                            max_cost: float = MAX_COST,
+                            max_cost: float = MAX_COST, max_size: int = INTERVAL_MAX_SIZE,
                             options: dict[str, Any] | None = None) -> TubeResult:
     """The contraction tube over ``X_con × U_con`` (their interval hulls: a larger region
     keeps the hull valid) and its tightening ``X ⊖ s_k``, ``U ⊖ K_δ s_k`` (exact per
@@ -256,14 +271,33 @@ def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope
     # The size limits may come with the options (design(contraction_options=...)).
     max_vertices = int(options.pop("max_vertices", max_vertices))
     max_cost = float(options.pop("max_cost", max_cost))
+    max_size = int(options.pop("max_size", max_size))
+    form = options.pop("form", "auto")
+    if form not in HULL_FORMS:
+        raise ValueError(f"contraction_options['form'] must be one of "
+                         f"{', '.join(HULL_FORMS)}, got {form!r}")
     Xb, Ub = _hull(X_con), _hull(U_con)
-    hull = jacobian_hull(plant, Xb, Ub, max_vertices=max_vertices)
+    hull = jacobian_hull(plant, Xb, Ub, max_vertices=max_vertices,
+                         interval=form != "vertices")
     cost = hull.n_vertices * (2 * plant.nx) ** 3
-    if cost > max_cost:
+    if form == "interval" or (hull.form == "vertices" and cost > max_cost
+                              and form == "auto"):
+        # Too many vertex LMIs: the one S-procedure LMI over the hull's interval box.
+        hull = interval_hull(hull.A_lo, hull.A_hi, hull.B_lo, hull.B_hi,
+                             hull.label.split(";")[0] + "; the box of its {varying} "
+                             "varying entries)")
+    if hull.form == "interval" and 2 * plant.nx + hull.varying > max_size:
+        raise ContractionInfeasibleError(
+            f"not tried: the S-procedure LMI's size 2 nx + {hull.varying} varying entries = "
+            f"{2 * plant.nx + hull.varying} exceeds {max_size} "
+            f"(design(contraction_options={{'max_size': ...}}) solves it anyway; shrink "
+            f"the region to make fewer Jacobian entries vary)")
+    if hull.form == "vertices" and cost > max_cost:
         raise ContractionInfeasibleError(
             f"not tried: the LMIs' size {hull.n_vertices} vertices × (2 nx)³ = {cost} "
             f"exceeds {max_cost:.0f} (design(contraction_options={{'max_cost': ...}}) "
-            f"solves them anyway; shrink the region to need fewer vertices)")
+            f"solves them anyway, {{'form': 'interval'}} uses the S-procedure over the "
+            f"hull's box; shrink the region to need fewer vertices)")
     ct = contraction_tube(plant, W, int(N), Xb, Ub, hull=hull, **options)
     metric = ct.metric
     tube, gaps = metric.stage_sets(int(N))
@@ -271,9 +305,12 @@ def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope
                  input_names=plant.input_names)
     diag = {"rho": ct.rho, "rho_lmi": ct.rho_lmi, "wbar": ct.wbar, "share": ct.share,
             "tried": ct.tried, "hull_label": hull.label, "hull_vertices": hull.n_vertices,
-            "seconds": ct.seconds,
-            "label": f"contraction metric: LMIs at the vertices of a {hull.label} hull, "
-                     f"ρ recomputed from P and K at every vertex"}
+            "hull_form": hull.form, "seconds": ct.seconds,
+            "label": (f"contraction metric: LMIs at the vertices of a {hull.label} hull, "
+                      f"ρ recomputed from P and K at every vertex"
+                      if hull.form == "vertices" else
+                      f"contraction metric: the S-procedure over a {hull.label} hull "
+                      f"(diagonal multipliers), ρ recomputed from P, K and the multipliers")}
     return TubeResult("contraction", np.asarray(ct.K, float), tube, gaps, tg, metric=metric,
                       diagnostics={"remainder": {"enabled": False, "label":
                                                  "not used (contraction tube)"},
@@ -329,6 +366,7 @@ def choose_tube(kind: str, plant: Plant, A: NDArray[np.float64], B: NDArray[np.f
                 res = contraction_tube_result(plant, W, N, X_con, U_con,
                                               max_vertices=AUTO_CONTRACTION_MAX_VERTICES,
                                               max_cost=AUTO_CONTRACTION_MAX_COST,
+                                              max_size=AUTO_INTERVAL_MAX_SIZE,
                                               options=contraction_options)
             found[name] = res
             report["candidates"][name] = _entry(plant, res)
@@ -388,16 +426,9 @@ def contraction_checks(plant: Plant, metric: ContractionMetric, K: NDArray[np.fl
     """
     out: dict[str, dict[str, Any]] = {}
     try:
-        hull = jacobian_hull(plant, X, U, max_vertices=max(MAX_VERTICES,
-                                                            metric.hull.n_vertices))
-        old = metric.hull
-        inside = bool(np.all(hull.A_lo >= old.A_lo) and np.all(hull.A_hi <= old.A_hi)
-                      and np.all(hull.B_lo >= old.B_lo) and np.all(hull.B_hi <= old.B_hi))
-        rate = vertex_rate(metric.hull, metric.P, K)
+        inside, rate, detail, _ = recertify_rate(plant, metric, K, X, U)
         out["contraction_rate"] = labelled_check(
-            inside, f"{metric.hull.label}; the P-norm of A_i + B_i K_tube at every vertex "
-            f"(recomputed hull {'inside' if inside else 'NOT inside'} the stored one)",
-            metric.rho - rate, meaning="ρ − max_i |A_i + B_i K|_P")
+            inside, detail, metric.rho - rate, meaning="ρ − the certified rate of P, K")
     except ContractionInfeasibleError as exc:
         out["contraction_rate"] = labelled_check(False, f"certified: cannot recompute the "
                                                  f"hull ({exc})", None)

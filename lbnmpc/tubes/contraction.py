@@ -21,24 +21,27 @@ set of matrices with ``M' P M ⪯ ρ² P`` is convex). With the model error
 The hull
 --------
 Each entry of ``∂f/∂x`` and ``∂f/∂u`` (nominal model) is enclosed over the region by
-outward-rounded interval arithmetic (:mod:`lbnmpc.tubes.interval`) on sub-boxes, the union
-of their intervals taken: **certified**. The vertices are the corners of the entrywise
-interval box of the entries that vary (``2^m``, capped by ``max_vertices``): a superset
-of every Jacobian in the region, so the LMIs at them imply the condition everywhere.
+outward-rounded interval arithmetic (:mod:`lbnmpc.tubes.jacobian_hull`): **certified**.
+Its vertices (the extreme points of the sub-boxes' union, or the corners of the entrywise
+box) are a superset of every Jacobian in the region, so the LMIs at them imply the
+condition everywhere; where they are too many, the hull is the entrywise box itself and
+the LMI the S-procedure over it (:mod:`lbnmpc.tubes.contraction_lmi`).
 
 The LMIs
 --------
 In ``E = P_δ⁻¹``, ``Y = K_δ E``, for a fixed ρ (scaled coordinates: every state and input
-divided by the half-width of its range, for conditioning):
+divided by the half-width of its range, W normalized to unit size, for conditioning):
 
-* ``[[ρ² E, (A_i E + B_i Y)'], [A_i E + B_i Y, E]] ⪰ 0`` at every vertex;
-* ``[[1, w_v'], [w_v, E]] ⪰ 0`` at every vertex of W (so ``w̄ <= 1``);
+* ``[[ρ² E, (A_i E + B_i Y)'], [A_i E + B_i Y, E]] ⪰ 0`` at every vertex (or the
+  S-procedure LMI over the box, with diagonal multipliers Λ);
+* ``|w|_{E⁻¹} <= 1`` for every w of W (its vertices, or the S-procedure over its box);
 * ``h_j' E h_j <= γ r_j²`` per state facet, ``[[γ c_j², g_j' Y], [Y' g_j, E]] ⪰ 0`` per
   input facet (``r_j, c_j`` the room of the facet at the equilibrium);
 
 minimize γ. The share of a facet's room the tube takes at stage N is then at most
 ``sqrt(γ) (1 − ρ^N) / (1 − ρ)``, and the infinite tube's ``sqrt(γ) / (1 − ρ)``. ρ is
-chosen on a grid (from the top down to the first infeasible value): the least share at
+chosen on a grid (from the top down to the first infeasible value, or the first whose
+shares at N and at infinity both exceed ones already found): the least share at
 stage N among the rates whose infinite tube takes at most :data:`TERMINAL_SHARE` of the
 room (those leave a robust terminal set in the metric's own shape,
 :func:`lbnmpc.terminal.contraction_terminal`), else the least share at stage N.
@@ -47,9 +50,7 @@ cvxpy + Clarabel.
 
 from __future__ import annotations
 
-import itertools
 import time
-import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -58,6 +59,8 @@ from numpy.typing import NDArray
 
 from ..plant import Plant
 from ..sets import Box, Ellipsoid, HPolytope, Zonotope, as_polytope
+from .contraction_lmi import box_vertices as box_vertices
+from .contraction_lmi import contraction_lmi, interval_rate
 
 # Re-exported: the hull's home was this module before lbnmpc.tubes.jacobian_hull.
 from .jacobian_hull import CELL_COVER_MAX_ENTRIES as CELL_COVER_MAX_ENTRIES
@@ -99,6 +102,9 @@ class ContractionTube:
     seconds : float
     rho_lmi : float
         The grid value the LMIs were solved for.
+    multipliers : ndarray or None
+        The S-procedure's Λ (interval-form hull; the certificate of ρ with P and K,
+        :func:`certified_rate`); None at the vertices.
     """
 
     P: NDArray[np.float64]
@@ -113,6 +119,7 @@ class ContractionTube:
     tried: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
     rho_lmi: float = float("nan")
+    multipliers: NDArray[np.float64] | None = None
 
     def tightened(self, X: HPolytope, U: HPolytope) -> tuple[tuple[HPolytope, ...],
                                                              tuple[HPolytope, ...]]:
@@ -124,7 +131,7 @@ class ContractionTube:
     @property
     def metric(self) -> ContractionMetric:
         """The primary data (what a design stores and recomputes the tube from)."""
-        return ContractionMetric(self.P, self.rho, self.wbar, self.hull)
+        return ContractionMetric(self.P, self.rho, self.wbar, self.hull, self.multipliers)
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,12 +149,16 @@ class ContractionMetric:
     rho : float
     wbar : float
     hull : JacobianHull
+    multipliers : ndarray or None
+        The S-procedure's Λ for an interval-form hull (with P and ``K_δ`` the certificate
+        of ρ, :func:`certified_rate`); None for a hull given by its vertices.
     """
 
     P: NDArray[np.float64]
     rho: float
     wbar: float
     hull: JacobianHull
+    multipliers: NDArray[np.float64] | None = None
 
     def radii(self, N: int) -> NDArray[np.float64]:
         """``s_k = w̄ (1 − ρ^k) / (1 − ρ)``, ``k = 0..N`` (summed term by term, so
@@ -177,47 +188,6 @@ class ContractionMetric:
         gaps = tuple(Zonotope(np.zeros(nx), np.diag(half * self.wbar * self.rho ** j))
                      for j in range(N))
         return tube, gaps
-
-
-def _lmi(As, Bs, Wv, Hx, rx, Hu, ru):
-    """The LMI problem, built once with ρ² a parameter (cvxpy compiles it once); the
-    returned function solves it for one ρ: ``(E, Y, γ)`` or None."""
-    import cvxpy as cp
-
-    n, m = As.shape[1], Bs.shape[2]
-    E = cp.Variable((n, n), symmetric=True)
-    Y = cp.Variable((m, n))
-    g = cp.Variable(nonneg=True)
-    rho2 = cp.Parameter(nonneg=True)
-    cons = [E >> 1e-9 * np.eye(n)]
-    for A, B in zip(As, Bs, strict=True):
-        M = A @ E + B @ Y
-        cons.append(cp.bmat([[rho2 * E, M.T], [M, E]]) >> 0)
-    for w in Wv:
-        cons.append(cp.bmat([[np.ones((1, 1)), w[None, :]], [w[:, None], E]]) >> 0)
-    for h, r in zip(Hx, rx, strict=True):
-        cons.append(h @ E @ h <= g * r ** 2)
-    for q, r in zip(Hu, ru, strict=True):
-        row = (q @ Y)[None, :]
-        cons.append(cp.bmat([[cp.reshape(g * r ** 2, (1, 1), order="F"), row],
-                             [row.T, E]]) >> 0)
-    prob = cp.Problem(cp.Minimize(g), cons)
-
-    def solve(rho: float):
-        rho2.value = float(rho) ** 2
-        try:
-            with warnings.catch_warnings():
-                # "optimal_inaccurate" is accepted: ρ and w̄ are recomputed from the
-                # returned P and K, so the solver's accuracy cannot make the tube unsound.
-                warnings.simplefilter("ignore", UserWarning)
-                prob.solve(solver="CLARABEL")
-        except cp.error.SolverError:
-            return None
-        if prob.status not in ("optimal", "optimal_inaccurate") or E.value is None:
-            return None
-        return E.value, Y.value, float(g.value)
-
-    return solve
 
 
 def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
@@ -270,10 +240,6 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     su = 0.5 * (U.ub - U.lb)
     Sx, Su = np.diag(sx), np.diag(su)
     Sxi = np.diag(1 / sx)
-    # Scaled coordinates: x = Sx x~, u = Su u~: A~ = Sx⁻¹ A Sx, B~ = Sx⁻¹ B Su.
-    As = np.einsum("ij,vjk,kl->vil", Sxi, hull.A, Sx)
-    Bs = np.einsum("ij,vjk,kl->vil", Sxi, hull.B, Su)
-    Wv = box_vertices(W) / sx
     Xp, Up = as_polytope(X, "X", plant.nx), as_polytope(U, "U", plant.nu)
     Hx = Xp.H @ Sx
     rx = Xp.h - Xp.H @ plant.x_e
@@ -283,17 +249,24 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
         raise ContractionInfeasibleError("the equilibrium is not inside the region")
     tried = []
     # Feasibility is monotone in ρ (a larger ρ relaxes the vertex LMIs): from the top of
-    # the grid down, stop at the first infeasible ρ.
-    solve = _lmi(As, Bs, Wv, Hx, rx, Hu, ru)
+    # the grid down, stop at the first infeasible ρ (or once past the best one).
+    solve = contraction_lmi(hull, W, Sx, Su, Hx, rx, Hu, ru)
     for rho in sorted(rho_grid, reverse=True):
         sol = solve(rho)
         if sol is None:
             tried.append({"rho": rho, "feasible": False})
             break
-        E, Y, g = sol
-        tried.append({"rho": rho, "feasible": True,
-                      "share": float(np.sqrt(g) * (1 - rho ** N) / (1 - rho)),
-                      "share_inf": float(np.sqrt(g) / (1 - rho)), "sol": (E, Y)})
+        E, Y, g, lam = sol
+        share_n = float(np.sqrt(g) * (1 - rho ** N) / (1 - rho))
+        share_i = float(np.sqrt(g) / (1 - rho))
+        seen = [t for t in tried if t["feasible"]]
+        tried.append({"rho": rho, "feasible": True, "share": share_n,
+                      "share_inf": share_i, "sol": (E, Y, lam)})
+        if seen and share_n > min(t["share"] for t in seen) and share_i > min(
+                t["share_inf"] for t in seen):
+            # Past the best rates: both shares grow from here down (near infeasibility
+            # the solves also get slow: the chain of 12 pendula's took 30 s each).
+            break
     feasible = [t for t in tried if t["feasible"]]
     # The least share at stage N among the rates whose infinite tube fits with room to
     # spare (then the metric also gives a robust terminal set, see
@@ -308,41 +281,28 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
             f"no contraction metric over the region for ρ in {list(rho_grid)} "
             f"({hull.n_vertices} Jacobian vertices, {hull.varying} varying entries): "
             f"shrink the region (W_region_x / W_region_u) or the uncertain directions")
-    share, rho_lmi, E, Y = best
+    share, rho_lmi, E, Y, lam = best
     Et = Sx @ E @ Sx                 # P_δ⁻¹ in plant coordinates
     P = np.linalg.inv(Et)
     P = 0.5 * (P + P.T)
     K = Su @ Y @ np.linalg.inv(E) @ Sxi
     # The solver meets the LMIs only to its tolerance: ρ is recomputed from P and K at
-    # every vertex (the P-norm of A_i + B_i K), with a relative 1e-9 for the eigenvalue.
-    rho = vertex_rate(hull, P, K) * (1 + 1e-9)
+    # every vertex (the P-norm of A_i + B_i K) or from P, K and Λ over the interval box,
+    # with a relative 1e-9 for the eigenvalue.
+    rho = certified_rate(hull, P, K, lam) * (1 + 1e-9)
+    if not rho < 1:
+        raise ContractionInfeasibleError(
+            f"the LMIs' solution certifies no contraction (rate {rho:.6g} recomputed "
+            f"from P and K, the solver's {rho_lmi}): shrink the region or the uncertain "
+            f"directions")
     wbar = metric_size(W, P)
-    s = ContractionMetric(P, float(rho), wbar, hull).radii(N)
+    s = ContractionMetric(P, float(rho), wbar, hull, lam).radii(N)
     c_x = np.sqrt(np.einsum("ji,ik,jk->j", Xp.H, Et, Xp.H))
     KE = K @ Et @ K.T
     c_u = np.sqrt(np.einsum("ji,ik,jk->j", Up.H, KE, Up.H))
     share = float(max(np.max(c_x * s[-1] / rx), np.max(c_u * s[-1] / ru)))
     return ContractionTube(P, K, float(rho), wbar, s, c_x, c_u, share, hull, tried,
-                           time.perf_counter() - t0, float(rho_lmi))
-
-
-def box_vertices(W: Box, max_vertices: int = 2 ** 14) -> NDArray[np.float64]:
-    """The vertices of a box (only the coordinates of positive width vary).
-
-    Raises
-    ------
-    ContractionInfeasibleError
-        With more than ``max_vertices`` vertices.
-    """
-    var = np.flatnonzero(W.ub > W.lb)
-    if 2 ** var.size > max_vertices:
-        raise ContractionInfeasibleError(
-            f"W has 2^{var.size} vertices (more than {max_vertices}): {var.size} "
-            f"uncertain directions")
-    V = np.tile(W.lb, (2 ** var.size, 1))
-    for r, corner in enumerate(itertools.product((0, 1), repeat=var.size)):
-        V[r, var] = np.where(np.array(corner, bool), W.ub[var], W.lb[var])
-    return V
+                           time.perf_counter() - t0, float(rho_lmi), lam)
 
 
 def metric_size(W: Box, P: NDArray[np.float64]) -> float:
@@ -370,6 +330,70 @@ def vertex_rate(hull: JacobianHull, P: NDArray[np.float64], K: NDArray[np.float6
         M = L.T @ (A + B @ K) @ Li.T   # |M x|_P / |x|_P = ||L' M L'^{-1} y|| / ||y||
         worst = max(worst, float(np.linalg.norm(M, 2)))
     return worst
+
+
+def certified_rate(hull: JacobianHull, P: NDArray[np.float64], K: NDArray[np.float64],
+                   multipliers: NDArray[np.float64] | None = None) -> float:
+    """The contraction rate ``P, K`` certify over the hull: :func:`vertex_rate` at the
+    vertices, or :func:`~lbnmpc.tubes.contraction_lmi.interval_rate` with the
+    S-procedure's multipliers over the interval box (``inf`` without them).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> h = hull_from_bounds(np.array([[0.4]]), np.array([[0.6]]), np.zeros((1, 1)),
+    ...                      np.zeros((1, 1)), "given")
+    >>> certified_rate(h, np.eye(1), np.zeros((1, 1)))
+    0.6
+    """
+    if hull.form == "vertices":
+        return vertex_rate(hull, P, K)
+    if multipliers is None:
+        return float("inf")
+    return interval_rate(hull, P, K, multipliers)
+
+
+def recertify_rate(plant: Plant, metric: ContractionMetric, K: NDArray[np.float64],
+                   X: Box, U: Box) -> tuple[bool, float, str, JacobianHull]:
+    """The metric's rate re-established from the plant: the Jacobian hull recomputed over
+    ``X × U`` (certified interval enclosure) must lie inside the stored bounds, and the
+    rate is taken at the *recomputed* hull's vertices (vertex form: whatever was stored
+    cannot vouch for itself) or over the stored interval box with the stored multipliers
+    (interval form: it contains the recomputed one).
+
+    Returns
+    -------
+    inside : bool
+        The recomputed enclosure lies inside the stored one.
+    rate : float
+        The certified rate (compare with ``metric.rho``).
+    detail : str
+        What was done.
+    fresh : JacobianHull
+        The recomputed hull.
+
+    Raises
+    ------
+    ContractionInfeasibleError
+        When the hull cannot be recomputed (unbounded Jacobian, too many vertices).
+    """
+    old = metric.hull
+    if old.form == "interval":
+        fresh = jacobian_hull(plant, X, U, max_vertices=1, interval=True)
+    else:
+        fresh = jacobian_hull(plant, X, U, max_vertices=max(MAX_VERTICES, old.n_vertices))
+    inside = bool(np.all(fresh.A_lo >= old.A_lo) and np.all(fresh.A_hi <= old.A_hi)
+                  and np.all(fresh.B_lo >= old.B_lo) and np.all(fresh.B_hi <= old.B_hi))
+    if old.form == "interval":
+        rate = certified_rate(old, metric.P, K, metric.multipliers)
+        detail = (f"{old.label}; the S-procedure's bound with the stored multipliers over "
+                  f"the stored box")
+    else:
+        rate = vertex_rate(fresh, metric.P, K)
+        detail = (f"{fresh.label}; the P-norm of A_i + B_i K_tube at every vertex of the "
+                  f"recomputed hull")
+    return inside, rate, (f"{detail} (recomputed enclosure "
+                          f"{'inside' if inside else 'NOT inside'} the stored one)"), fresh
 
 
 def sample_contraction(plant: Plant, tube: ContractionTube | ContractionMetric, X: Box,

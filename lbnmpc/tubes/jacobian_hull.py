@@ -44,9 +44,13 @@ class JacobianHull:
     A_lo, A_hi, B_lo, B_hi : ndarray
         The certified entrywise enclosures.
     varying : int
-        Entries whose enclosure is not a point (``V = 2^varying``).
+        Entries whose enclosure is not a point (``V = 2^varying`` for the box's corners).
     label : str
         How it is established.
+    form : {"vertices", "interval"}
+        ``"vertices"``: A and B hold the vertices; ``"interval"``: none are enumerated
+        (too many), the hull is the entrywise box itself and the contraction LMI is the
+        S-procedure over it (:mod:`lbnmpc.tubes.contraction_lmi`).
     """
 
     A: NDArray[np.float64]
@@ -57,15 +61,17 @@ class JacobianHull:
     B_hi: NDArray[np.float64]
     varying: int
     label: str
+    form: str = "vertices"
 
     @property
     def n_vertices(self) -> int:
-        """Number of vertices."""
+        """Number of vertices (0 for the interval form)."""
         return int(self.A.shape[0])
 
 
 def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
-                  max_vertices: int = MAX_VERTICES, cover: str = "cells") -> JacobianHull:
+                  max_vertices: int = MAX_VERTICES, cover: str = "cells",
+                  interval: bool = False) -> JacobianHull:
     """Certified enclosure of ``∂f/∂x``, ``∂f/∂u`` (nominal model) over ``X × U``, and its
     vertices.
 
@@ -84,6 +90,9 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
         functions of a few states: a subset of the box), falling back to ``"box"`` when
         Qhull fails or it has more than ``max_vertices``; ``"box"``: the corners of the
         one entrywise box (``2^m``).
+    interval : bool
+        With more than ``max_vertices`` vertices return the entrywise box in the
+        interval form (:func:`interval_hull`) instead of raising.
 
     Returns
     -------
@@ -119,7 +128,8 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
     if n_dep:
         per[dep] = max(1, min(int(splits), int(np.floor(4096 ** (1.0 / n_dep) + 1e-9))))
     edges = [np.linspace(lo_v[i], hi_v[i], per[i] + 1) for i in range(nx + nu)]
-    idx = np.stack(np.meshgrid(*[np.arange(p) for p in per], indexing="ij"), -1).reshape(
+    # itertools, not meshgrid: numpy arrays have at most 32 axes (a chain has nx + nu 36).
+    idx = np.array(list(itertools.product(*[range(p) for p in per])), int).reshape(
         -1, nx + nu)
     blo = np.array([[edges[i][k[i]] for i in range(nx + nu)] for k in idx]).T
     bhi = np.array([[edges[i][k[i] + 1] for i in range(nx + nu)] for k in idx]).T
@@ -135,6 +145,11 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
     cells = idx.shape[0]
     n_var = int(np.count_nonzero(jhi > jlo))
     if 2 ** n_var > max_vertices and n_var > CELL_COVER_MAX_ENTRIES:
+        if interval:
+            return interval_hull(A_lo, A_hi, B_lo, B_hi,
+                                 f"certified (interval enclosure of each entry over "
+                                 f"{cells} sub-boxes; the box of its {{varying}} varying "
+                                 f"entries)")
         raise ContractionInfeasibleError(
             f"the Jacobian hull has 2^{n_var} vertices (more than {max_vertices}): "
             f"{n_var} entries vary over the region; shrink the region or raise "
@@ -145,6 +160,10 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
                            f"sub-boxes; the convex hull of their union, {{n}} vertices)")
         if hull is not None:
             return hull
+    if interval and 2 ** n_var > max_vertices:
+        return interval_hull(A_lo, A_hi, B_lo, B_hi,
+                             f"certified (interval enclosure of each entry over {cells} "
+                             f"sub-boxes; the box of its {{varying}} varying entries)")
     return hull_from_bounds(A_lo, A_hi, B_lo, B_hi,
                             f"certified (interval enclosure of each entry over "
                             f"{cells} sub-boxes; 2^{{varying}} vertices)",
@@ -243,3 +262,36 @@ def hull_from_bounds(A_lo: NDArray[np.float64], A_hi: NDArray[np.float64],
         Bs.append(e[na:].reshape(nx, nu, order="F"))
     return JacobianHull(np.array(As), np.array(Bs), A_lo, A_hi, B_lo, B_hi, int(var.size),
                         label.replace("{varying}", str(var.size)))
+
+
+def interval_hull(A_lo: NDArray[np.float64], A_hi: NDArray[np.float64],
+                  B_lo: NDArray[np.float64], B_hi: NDArray[np.float64],
+                  label: str) -> JacobianHull:
+    """The :class:`JacobianHull` of entrywise bounds in the interval form: no vertices
+    enumerated (any number of varying entries); the contraction LMI over it is the
+    S-procedure of :mod:`lbnmpc.tubes.contraction_lmi`.
+
+    Parameters
+    ----------
+    A_lo, A_hi : ndarray, shape (nx, nx)
+    B_lo, B_hi : ndarray, shape (nx, nu)
+    label : str
+        How the bounds are established; ``{varying}`` is replaced by the number of
+        varying entries.
+
+    Returns
+    -------
+    JacobianHull
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> h = interval_hull(np.array([[0.9]]), np.array([[1.1]]), np.ones((1, 1)),
+    ...                   np.ones((1, 1)), "given")
+    >>> h.form, h.n_vertices, h.varying
+    ('interval', 0, 1)
+    """
+    nx, nu = A_lo.shape[0], B_lo.shape[1]
+    n_var = int(np.count_nonzero(A_hi > A_lo) + np.count_nonzero(B_hi > B_lo))
+    return JacobianHull(np.zeros((0, nx, nx)), np.zeros((0, nx, nu)), A_lo, A_hi, B_lo,
+                        B_hi, n_var, label.replace("{varying}", str(n_var)), "interval")
