@@ -120,7 +120,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         (``"auto"``, ``"vertices"``, ``"interval"``) and the size limits
         ``max_vertices`` (of the Jacobian hull), ``max_cost`` (vertices × (2 nx)³, the
         vertex LMIs' size) and ``max_size`` (``2 nx + m``, the S-procedure LMI's);
-        defaults 1024, 200 000 and 80, "auto" 64, 50 000 and 40.
+        defaults 1024, 200 000 and 80, "auto" 64, 50 000 and 40. ``terminal_radius``
+        in [0, 1] places the contraction terminal set's radius between the smallest
+        robust one (0: the most room for a reference to move, see
+        :meth:`Design.tracking_check`) and the largest (1, default).
     tube_gain : {"lqr", "terminal", "zero"} or array_like
         ``K_tube`` of the remainder tube: "lqr" = dlqr with ``Q_tube``, ``R_tube``;
         "terminal" = the terminal gain (the paper's single K); "zero" = open-loop tube
@@ -275,6 +278,9 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     X_con = intersect_box(plant.X, w_diag.get("region_x"))
     U_con = intersect_box(plant.U, w_diag.get("region_u"))
     t0 = time.perf_counter()
+    contraction_options = dict(contraction_options or {})
+    # Not the tube's: where the contraction terminal set's radius lies in [r_min, r_max].
+    terminal_radius = float(contraction_options.pop("terminal_radius", 1.0))
     rm = remainder_method or ("interval" if W_method == "interval" else "optimize")
     tr, tube_report = choose_tube(
         tube, plant, A, B, Wset, int(N), X_con, U_con,
@@ -292,7 +298,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     tc = choose_terminal(plant, tr, Qm, Rm, int(N), tau=tau, method=terminal_method,
                          level_options=level_options, seed=seed, certify=certify,
                          robust_alpha=robust_alpha, terminal_set=terminal_set,
-                         single_gain=(isinstance(tube_gain, str) and tube_gain == "terminal"))
+                         single_gain=(isinstance(tube_gain, str) and tube_gain == "terminal"),
+                         terminal_radius=terminal_radius)
     term, poly = tc.terminal, tc.polytope
     stage(f"terminal ({tc.kind})", t0)
     checks: dict[str, Any] = {}

@@ -231,6 +231,46 @@ class Design:
         """``U ⊖ K_tube C_k``, k = 0..N."""
         return self.tightening.U
 
+    def tracking_check(self, reference: Any, steps: int) -> dict[str, Any]:
+        """Lemma 1's terminal step along ``reference`` for ``steps`` closed-loop steps,
+        with the contraction terminal set translated to it (certified;
+        :func:`lbnmpc.terminal.contraction_terminal.tracking_terminal_check`).
+
+        Parameters
+        ----------
+        reference : Reference
+            What the controller tracks (its terminal stages ``x_r(k + N)``,
+            ``k = 0..steps``, are checked; beyond its end it holds its last value).
+        steps : int
+            Closed-loop steps.
+
+        Returns
+        -------
+        dict
+            As :func:`~lbnmpc.terminal.contraction_terminal.tracking_terminal_check`.
+
+        Raises
+        ------
+        ValueError
+            When the design has no contraction terminal set (the LQR ellipsoid and the
+            polytope are designed for the equilibrium only: their translation along a
+            reference is a heuristic).
+        """
+        from .terminal.contraction_terminal import tracking_terminal_check
+
+        if self.contraction is None or self.terminal.settings.get("method") != "contraction":
+            raise ValueError("tracking_check needs the contraction tube's terminal set "
+                             "(design(tube='contraction') where its infinite tube fits); "
+                             f"this design's terminal set is "
+                             f"{self.terminal.settings.get('method')!r}")
+        N = self.N
+        xr, ur = reference.window(0, N + int(steps) + 1)
+        m = self.contraction
+        return tracking_terminal_check(
+            self.terminal, m.P, self.K_tube, m.rho, m.wbar, N, self.X_tight[N],
+            self.U_tight[N], self.X_tight[N - 1], self.U_tight[N - 1],
+            self.plant.f_nominal, xr[N:N + int(steps) + 2], ur[N:N + int(steps) + 1])
+
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:
         """The JSON document written by :meth:`save`."""
@@ -441,7 +481,12 @@ class Design:
                 lines.append(f"* check {key}: {verdict} — {val.get('label', '?')}{vtxt}")
             else:  # files written before checks carried labels
                 lines.append(f"* check {key}: {val} (unlabelled)")
-        lines.append("* tracking terminal set (Ω translated to x_r(k)): heuristic — not "
-                     "covered by the proof; `lbnmpc.terminal.reference_decrease` checks (ii) "
-                     "along a reference (sampled)")
+        if self.terminal.settings.get("method") == "contraction":
+            lines.append("* tracking terminal set (Ω translated to x_r(k)): the contraction "
+                         "metric's, reference-generic — `Design.tracking_check(reference, "
+                         "steps)` certifies Lemma 1's terminal step along a reference")
+        else:
+            lines.append("* tracking terminal set (Ω translated to x_r(k)): heuristic — not "
+                         "covered by the proof; `lbnmpc.terminal.reference_decrease` checks "
+                         "(ii) along a reference (sampled)")
         return "\n".join(lines)

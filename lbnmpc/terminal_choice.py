@@ -78,8 +78,8 @@ class TerminalChoice:
 def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
                     R: NDArray[np.float64], N: int, *, tau: float, method: str,
                     level_options: dict[str, Any] | None, seed: int, certify: bool,
-                    robust_alpha: bool, terminal_set: str, single_gain: bool
-                    ) -> TerminalChoice:
+                    robust_alpha: bool, terminal_set: str, single_gain: bool,
+                    terminal_radius: float = 1.0) -> TerminalChoice:
     """The terminal ingredients for the tube ``tr`` (module docstring).
 
     Parameters
@@ -111,7 +111,8 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
         A, B = _linearization(plant)
         ct = contraction_terminal(A, B, m.P, tr.K_tube, m.rho, m.wbar, N, Q, R,
                                   plant.x_e, plant.u_e, tg.X[N], tg.U[N], tg.X[N - 1],
-                                  tg.U[N - 1], tau=tau, hull_label=m.hull.label)
+                                  tg.U[N - 1], tau=tau, hull_label=m.hull.label,
+                                  radius=terminal_radius)
         report["contraction"] = ct.to_dict()
         if ct.holds:
             check = _check(True, ct.label + "; terminal set: the ellipsoid of the contraction "

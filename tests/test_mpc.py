@@ -361,7 +361,7 @@ def test_fused_warm_start_equals_the_assembled_one(arm_design, soft):
         x = arm_design.plant.step(x, u, arm_design.plant.theta_true)
         theta = c.theta_hat
         xr, ur = c.reference.window(k + 1, c.data.N)
-        par = np.concatenate([x, theta, xr.ravel(), ur.ravel()])
+        par = c.parameters(x, theta, xr, ur, xr[-1])
         U, Xn, Xl, w0 = c._guess(x, xr, ur, theta, par)
         expected = by_hand(c.built, x, U, Xn, Xl, par)
         assert np.array_equal(w0, expected)

@@ -58,7 +58,7 @@ def test_nan_parameters_are_not_reported_as_converged(arm, arm_design, ref, solv
         x = arm.simulate_step(x, c.step(x, k))
     b, th = c.built, c.theta_hat
     xr, ur = ref.window(3, arm_design.N)
-    par = np.concatenate([x, np.full_like(th, np.nan), xr.ravel(), ur.ravel()])
+    par = c.parameters(x, np.full_like(th, np.nan), xr, ur, xr[-1])
     w0 = c._initial_guess(x, xr, ur, th, par)[0]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

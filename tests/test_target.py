@@ -56,12 +56,32 @@ def test_learned_target_removes_the_offset_the_nominal_target_leaves(d):
     assert d.U_tight[-1].contains(c.target.u)
 
 
-def test_with_the_nominal_terminal_constraint_the_offset_stays(d):
-    # Recorded limitation: the terminal constraint holds the *nominal* plan, which shares
-    # the inputs, near Ω; with the learned u_r the nominal plan drifts (θ0 < θ), so the
-    # optimizer settles at a compromise. Measured: 0.044 rad (nominal target: 0.052).
+def test_with_the_terminal_constraint_the_learned_target_removes_the_offset(d):
+    """Issue 23's criterion: offset < 0.005 rad with the terminal constraint on. The
+    terminal set is centered where the nominal plan ends when the loop rests at the
+    target (the nominal model N steps from it under its input); centered at the target
+    itself, as before, the loop settled at a compromise: 0.044 rad (nominal target:
+    0.052); at the nominal equilibrium of the target's input, 0.072 rad."""
+    learned, c = _offset(d, target=True, terminal=True)
+    assert learned < 0.005, learned                          # measured 8e-6
+    tgt = c.target
+    xc = tgt.x.copy()
+    for _ in range(d.N):
+        xc = np.asarray(d.plant.f_nominal(xc, tgt.u)).ravel()
+    np.testing.assert_allclose(tgt.center_x, xc, atol=1e-12)
+    assert tgt.center_x[0] > SETPOINT + 0.05                 # not the target: θ0 < θ
+    # at rest the plan is the target's input and the nominal plan ends at the center
+    last = c.history[-1]
+    np.testing.assert_allclose(last.u_plan[:, 0], tgt.u[0], atol=1e-3)
+    np.testing.assert_allclose(last.x_nominal[-1], tgt.center_x, atol=1e-3)
+
+
+def test_mutant_terminal_set_at_the_target_keeps_the_offset(d, monkeypatch):
+    """The old centering (the target itself) brings the offset back: the test above can
+    fail."""
+    monkeypatch.setattr(LearnedTarget, "center", property(lambda self: self.reference))
     learned, _ = _offset(d, target=True, terminal=True)
-    assert learned > 0.02
+    assert learned > 0.02, learned
 
 
 def test_target_refuses_an_equilibrium_outside_the_tightened_sets(d):

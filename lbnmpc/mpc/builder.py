@@ -182,7 +182,10 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     theta = ca.MX.sym("theta", p)
     xr = ca.MX.sym("x_ref", nx, N + 1)
     ur = ca.MX.sym("u_ref", nu, N)
-    par = ca.vertcat(xm, theta, ca.vec(xr), ca.vec(ur))
+    # The terminal set's center: x_r(N) for a reference, the nominal-model equilibrium of
+    # the target's input for a learned target (LBNMPC supplies it; lbnmpc.mpc.target).
+    xt = ca.MX.sym("x_term", nx)
+    par = ca.vertcat(xm, theta, ca.vec(xr), ca.vec(ur), xt)
 
     X_st = data.X_stages if spec.tightened else (data.X,) * (N + 1)
     U_st = data.U_stages if spec.tightened else (data.U,) * N
@@ -265,7 +268,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
                 L.ubx_set(idx, xbnd[1])
         if k == N and spec.terminal:
             xk = xn_syms[N] if con_nominal else xl_syms[N]
-            e = xk - xr[:, N]
+            e = xk - xt
             T = data.terminal_polytope
             if T is None:
                 # Normalized (level 1) so its multiplier does not scale with 1/α.

@@ -337,6 +337,23 @@ class LBNMPC:
             Uc, rn, rl, _start_vector(self.built, x, Uc, rn, rl, par)]).expand())
         self._roll_buf = Buffered(roll)
 
+    def _center_window(self, k: int) -> tuple[NDArray, NDArray]:
+        """The terminal set's centers and feedback inputs over the horizon: the
+        reference's, or with a learned target and the terminal constraint the target's
+        nominal-model center (:attr:`LearnedTarget.center`): the nominal plan settles at
+        the nominal equilibrium of the target's input, not at the target itself."""
+        if self.target is not None and self.spec.terminal:
+            return self.target.center.window(k, self.data.N)
+        return self.reference.window(k, self.data.N)
+
+    @staticmethod
+    def parameters(x: NDArray, theta: NDArray, xr: NDArray, ur: NDArray,
+                   x_term: NDArray) -> NDArray:
+        """The NLP's parameter vector: the measured state, θ̂, the reference window
+        (``vec`` of the (nx, N+1) symbol stacks columns, i.e. the rows of ``xr``) and the
+        terminal set's center."""
+        return np.concatenate([x, theta, xr.ravel(), ur.ravel(), x_term])
+
     def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
         rb = self._roll_buf
         rb.arg[0][:] = x
@@ -373,7 +390,8 @@ class LBNMPC:
         ``ũ_j = ũ*_{j+1} + K_tube (x̄_j − x̄*_{j+1})`` for ``j < N − 1`` along the nominal
         rollout from the measured ``x`` (the correction the tightening ``U ⊖ K_tube C_k``
         was built to absorb), and the terminal feedback
-        ``ũ_{N−1} = u_r(N−1) + K (x̄_{N−1} − x_r(N−1))``.
+        ``ũ_{N−1} = u_c(N−1) + K (x̄_{N−1} − x_c(N−1))`` about the terminal set's center
+        ``(x_c, u_c)`` (:meth:`_center_window`; the reference unless a learned target).
         """
         gb = self._guess_buf
         N, nx, nu = self.data.N, self.data.plant.nx, self.data.plant.nu
@@ -528,9 +546,9 @@ class LBNMPC:
         if self.target is not None:  # offset-free: the set point's learned equilibrium
             self.reference = self.target.update(theta)
         xr, ur = self.reference.window(k, N)
-        # vec() of the (nx, N+1) symbol stacks columns, i.e. the rows of xr.
-        par = np.concatenate([x, theta, xr.ravel(), ur.ravel()])
-        w0, U0, Xn0, Xl0 = self._initial_guess(x, xr, ur, theta, par)
+        xc, uc = self._center_window(k)
+        par = self.parameters(x, theta, xr, ur, xc[N])
+        w0, U0, Xn0, Xl0 = self._initial_guess(x, xc, uc, theta, par)
         args: dict[str, Any] = {"x0": w0, "p": par, "lbx": b.lbx, "ubx": b.ubx,
                                 "lbg": b.lbg, "ubg": b.ubg}
         if self._lam_g is not None:
@@ -619,7 +637,7 @@ class LBNMPC:
                         U, xn, xl = U0, Xn0, Xl0  # already clipped to U
                         what = "Lemma 1 candidate clipped to U"
                     else:
-                        U = self._clip_to_U(np.tile(ur[0] + self.data.K @ (x - xr[0]),
+                        U = self._clip_to_U(np.tile(uc[0] + self.data.K @ (x - xc[0]),
                                                     (N, 1)))
                         xn, xl = self._rollouts(x, U, theta)
                         what = "local feedback"

@@ -14,6 +14,17 @@ The target is kept inside the strictest tightened sets (stage N: ``X ⊖ T_N``,
 ``U ⊖ K_tube T_N``); a learned equilibrium outside them, or a trim that fails, is refused
 and the previous target kept, recorded in :attr:`LearnedTarget.history`.
 
+With the terminal constraint, its center is not the target but :attr:`LearnedTarget.center`:
+the state the *nominal* model reaches N steps from the target under the target's input
+``u_s``. When the loop rests at the target (the true and learned states at ``x_s``, the
+plan ``u_s`` throughout), the nominal plan — which shares the inputs and starts at the
+measured state — ends exactly there, so the resting loop is a solution of the problem
+and no offset remains. A terminal set centered at the target instead pins the nominal
+plan near it and the loop at a compromise (an offset of 0.044 rad on the pendulum of
+``tests/test_target.py``; 0.072 rad with the nominal equilibrium of ``u_s`` as the
+center, which the nominal plan only approaches). A center outside ``X ⊖ T_N`` refuses
+the update.
+
 Use it through the controller: ``LBNMPC(design, estimator, target=LearnedTarget(design,
 x={"q": 0.5}))``.
 """
@@ -74,6 +85,10 @@ class LearnedTarget:
         The target in force (the reference the cost uses).
     nominal : (ndarray, ndarray)
         The set point's equilibrium on the nominal model (the target after :meth:`reset`).
+    center_x, center_u : ndarray
+        The terminal set's center: the nominal model N steps from the target under its
+        input (``center_u = u``; the target itself after :meth:`reset`, an equilibrium
+        of the nominal model).
     history : list of TargetUpdate
         Every recomputation since the last :meth:`reset`, accepted or refused.
 
@@ -113,9 +128,18 @@ class LearnedTarget:
             return f"u = {np.round(u, 6).tolist()} lies outside the stage-N set U ⊖ K_tube T_N"
         return ""
 
+    def _center(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The nominal model's state N steps from the target under its input: where the
+        nominal plan ends when the loop rests at the target."""
+        xc = np.asarray(x, float)
+        for _ in range(int(self.design.N)):
+            xc = np.asarray(self.plant.f_nominal(xc, u), float).ravel()
+        return xc
+
     def reset(self) -> None:
         """Back to the nominal equilibrium; forget the history."""
         self.x, self.u = (v.copy() for v in self.nominal)
+        self.center_x, self.center_u = (v.copy() for v in self.nominal)
         self._theta: NDArray[np.float64] | None = None
         self.history: list[TargetUpdate] = []
 
@@ -123,6 +147,12 @@ class LearnedTarget:
     def reference(self) -> Reference:
         """The target in force, as a set-point reference."""
         return Reference.constant(self.x, self.u)
+
+    @property
+    def center(self) -> Reference:
+        """The terminal set's center (``center_x``, ``center_u``) as a set-point
+        reference."""
+        return Reference.constant(self.center_x, self.center_u)
 
     def update(self, theta: ArrayLike) -> Reference:
         """The reference for θ̂: recomputed when θ̂ has moved, else the current one.
@@ -149,9 +179,16 @@ class LearnedTarget:
                                              f"no learned equilibrium: {exc}"))
             return self.reference
         why = self._outside(t.x, t.u)
+        if not why:
+            cx = self._center(t.x, t.u)
+            if not self._X.contains(cx, tol=1e-12):
+                why = (f"the terminal center x = {np.round(cx, 6).tolist()} (the nominal "
+                       f"model N steps from the target under its input) lies outside the "
+                       f"stage-N set X ⊖ T_N")
         if why:
             self.history.append(TargetUpdate(th, self.x.copy(), self.u.copy(), False, why))
             return self.reference
+        self.center_x, self.center_u = cx, t.u.copy()
         self.x, self.u = t.x.copy(), t.u.copy()
         self.history.append(TargetUpdate(th, self.x.copy(), self.u.copy(), True, ""))
         return self.reference

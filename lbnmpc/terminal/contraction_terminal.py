@@ -23,8 +23,8 @@ it lies within ``r + e`` of ``x_e`` and its successor within ``ρ (r + e)``:
 
 (b) and (c) are exact per facet (``H_j x_e + (r + e) sqrt(H_j P⁻¹ H_j') <= h_j``); the
 largest r they allow is ``r_max`` and the design takes ``r = r_max`` when
-``r_max >= r_min``: ``s_N + r_min = w̄ / (1 − ρ)``, so the set exists exactly when the
-infinite tube fits.
+``r_max >= r_min`` (or, for tracking, a smaller r: ``radius``):
+``s_N + r_min = w̄ / (1 − ρ)``, so the set exists exactly when the infinite tube fits.
 
 **The decrease (ii)**, ``V_f(x⁺) − V_f(x) + |x − x_e|²_Q + |κ_f(x) − u_e|²_R <= 0``, follows
 from the contraction: ``V_f(x⁺) − V_f(x) <= −λ (1 − ρ²) |x − x_e|²_{P_δ}``, so
@@ -116,7 +116,8 @@ def contraction_terminal(A: NDArray[np.float64], B: NDArray[np.float64],
                          x_e: NDArray[np.float64], u_e: NDArray[np.float64],
                          X_N: HPolytope, U_N: HPolytope, X_prev: HPolytope,
                          U_prev: HPolytope, *, tau: float = 0.0,
-                         hull_label: str = "the tube's Jacobian hull") -> ContractionTerminal:
+                         hull_label: str = "the tube's Jacobian hull",
+                         radius: float = 1.0) -> ContractionTerminal:
     """The terminal set, feedback and cost of a contraction metric (module docstring).
 
     Parameters
@@ -137,6 +138,10 @@ def contraction_terminal(A: NDArray[np.float64], B: NDArray[np.float64],
         Stored in the terminal set (τ of eq. (8)); the decrease here needs none.
     hull_label : str
         How the contraction is established (for the label).
+    radius : float
+        Where r lies in ``[r_min, r_max]``: 1 (default) the largest Ω, for regulation;
+        0 the smallest robust one, which leaves a reference the most room to move
+        (:func:`tracking_terminal_check`).
 
     Returns
     -------
@@ -165,9 +170,14 @@ def contraction_terminal(A: NDArray[np.float64], B: NDArray[np.float64],
     M = Li @ (np.asarray(Q, float) + K.T @ np.asarray(R, float) @ K) @ Li.T
     lam = float(np.linalg.eigvalsh(0.5 * (M + M.T)).max()) / (1.0 - float(rho) ** 2)
     lam = max(lam, 1e-12) * LAMBDA_SAFETY
+    if not 0.0 <= float(radius) <= 1.0:
+        raise ValueError(f"radius must be in [0, 1] (0: r_min, room for a reference to "
+                         f"move; 1: r_max, the largest Ω), got {radius!r}")
     # r a little inside r_max: a file stores α = λ r², and r recomputed from it must
-    # still meet the facets after rounding.
-    r = float(r_max) * (1.0 - R_INSIDE)
+    # still meet the facets after rounding (and a little above r_min for (a)).
+    r_hi = float(r_max) * (1.0 - R_INSIDE)
+    r_lo = min(r_min * (1.0 + R_INSIDE), r_hi)
+    r = r_lo + float(radius) * (r_hi - r_lo) if np.isfinite(r_max) else r_hi
     holds = bool(np.isfinite(r_max) and r >= r_min and r > 0)
     margin = float((r - r_min) / r) if np.isfinite(r_max) and r > 0 else -1.0
     if holds:
@@ -223,3 +233,105 @@ def check_contraction_terminal(term: TerminalSet, P_delta: NDArray[np.float64],
                                                                                    1e-300)
     what = min(margins, key=margins.get)
     return float(margins[what]), what
+
+
+def tracking_terminal_check(term: TerminalSet, P_delta: NDArray[np.float64],
+                            K: NDArray[np.float64], rho: float, wbar: float, N: int,
+                            X_N: HPolytope, U_N: HPolytope, X_prev: HPolytope,
+                            U_prev: HPolytope, f_nominal: Any,
+                            x_ref: NDArray[np.float64], u_ref: NDArray[np.float64]
+                            ) -> dict[str, Any]:
+    """Lemma 1's terminal step along a reference, for the contraction terminal set
+    translated to it: ``Ω_j = {|x − x_r(j)|_{P_δ} <= r}``, ``κ_f(x, j) = u_r(j) +
+    K_δ (x − x_r(j))`` (reference-generic terminal ingredients: the metric contracts
+    between any two points of the region, not only towards ``x_e``; Köhler, Müller &
+    Allgöwer, IEEE TAC 2020).
+
+    At time k the terminal constraint is ``Ω_{k+N}``. Lemma 1's candidate at ``k + 1``
+    has its stage-(N−1) state within ``r + e`` of ``x_r(j)``, ``j = k + N``,
+    ``e = ρ^{N−1} w̄``, and its last state within ``ρ (r + e) + d_j`` of ``x_r(j + 1)``,
+    where ``d_j = |x_r(j+1) − f_nom(x_r(j), u_r(j))|_{P_δ}`` is the reference's own
+    inconsistency with the nominal model. So the step holds for every w when, at every j:
+
+        (a) ``ρ (r + e) + d_j <= r``;
+        (b) ``{|x − x_r(j)| <= r + e} ⊆ X ⊖ T_{N−1}``, ``κ_f`` of it ``⊆ U ⊖ K_δ T_{N−1}``;
+        (c) ``Ω_j ⊆ X ⊖ T_N``, ``κ_f(Ω_j) ⊆ U ⊖ K_δ T_N``.
+
+    (b), (c) are exact per facet, (a) and the contraction are certified by the metric's
+    hull (``x_r(j)``, ``u_r(j)`` must lie in the region: (b) implies it). The decrease (ii)
+    along the reference, ``V_f(x⁺, j+1) − V_f(x, j) + ℓ <= 0`` with ``V_f = λ |x −
+    x_r|²_{P_δ}``, holds exactly where ``d_j = 0`` (the λ of the regulation case); where
+    ``d_j > 0`` the increase is at most ``λ (2 ρ r d_j + d_j²)`` (reported, not a
+    failure of the terminal step).
+
+    Parameters
+    ----------
+    term : TerminalSet
+        The contraction terminal set (``P = λ P_δ``, ``α = λ r²``).
+    P_delta, K, rho, wbar, N
+        The metric, ``K_δ``, the rate, the model error's size, the horizon.
+    X_N, U_N, X_prev, U_prev : HPolytope
+        The stage-N and stage-(N−1) tightened sets.
+    f_nominal : callable
+        ``f_nom(x, u)`` (CasADi function of the plant).
+    x_ref, u_ref : ndarray, shapes (J+1, nx), (J, nu)
+        The reference at the terminal stages checked (``x_r(j)``, ``j = N .. N+J``).
+
+    Returns
+    -------
+    dict
+        ``holds``, ``label``, ``margin`` (the smallest relative margin; ``>= 0`` holds),
+        ``worst_step`` (index into ``u_ref``), ``binding``, ``d_max``,
+        ``exact_decrease_steps`` (steps with ``d_j = 0`` to rounding) and ``steps``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Box
+    >>> from lbnmpc.design import design
+    >>> from lbnmpc.plants import pendulum
+    >>> from lbnmpc.reference import Reference
+    >>> p = pendulum().replace(X=Box(np.array([-2.5, -3.0]), np.array([2.5, 3.0])))
+    >>> d = design(p, np.eye(2), 0.1, 10, verify=False, tube="contraction")
+    >>> d.tracking_check(Reference.constant(p.x_e, p.u_e), 5)["holds"]
+    True
+    """
+    x_ref = np.asarray(x_ref, float)
+    u_ref = np.asarray(u_ref, float)
+    steps = u_ref.shape[0]
+    if x_ref.shape[0] != steps + 1:
+        raise ValueError(f"x_ref needs one row more than u_ref, got {x_ref.shape[0]} and "
+                         f"{steps}")
+    P_delta = 0.5 * (np.asarray(P_delta, float) + np.asarray(P_delta, float).T)
+    lam = float(term.P[0, 0] / P_delta[0, 0])
+    r = float(np.sqrt(term.alpha / lam))
+    e = float(wbar) * float(rho) ** (int(N) - 1)
+    fx = np.asarray(f_nominal(x_ref[:-1].T, u_ref.T), float).T
+    dev = x_ref[1:] - fx
+    d = np.sqrt(np.maximum(np.einsum("ji,ik,jk->j", dev, P_delta, dev), 0.0))
+    L = np.linalg.cholesky(P_delta)
+    Li = np.linalg.inv(L)
+    M = Li @ (term.Q + K.T @ term.R @ K) @ Li.T
+    need = float(np.linalg.eigvalsh(0.5 * (M + M.T)).max())
+    dec = (lam * (1 - rho ** 2) - need) / max(need, 1e-300)
+    worst, worst_j, binding = np.inf, 0, ""
+    for j in range(steps):
+        margins = {"(a) ρ (r + e) + d_j ≤ r": (r - rho * (r + e) - d[j]) / r,
+                   "decrease λ (1 − ρ²) ≥ λ_max": dec}
+        for tag, c_x, c_u, sets in (
+                ("(b)", x_ref[j], u_ref[j], ((X_prev, e, "state", "X ⊖ T_(N−1)"),
+                                             (U_prev, e, "input", "U ⊖ K T_(N−1)"))),
+                ("(c)", x_ref[j], u_ref[j], ((X_N, 0.0, "state", "X ⊖ T_N"),
+                                             (U_N, 0.0, "input", "U ⊖ K T_N")))):
+            r_max, where = _radius_limits(P_delta, K, c_x, c_u, sets)
+            margins[f"{tag} facets ({where})"] = (r_max - r) / max(r, 1e-300)
+        what = min(margins, key=margins.get)
+        if margins[what] < worst:
+            worst, worst_j, binding = float(margins[what]), j, what
+    scale = np.sqrt(np.einsum("ji,ik,jk->j", x_ref[1:], P_delta, x_ref[1:]))
+    exact = int(np.count_nonzero(d <= 1e-12 * np.maximum(1.0, scale)))
+    return {"holds": bool(steps > 0 and worst >= 0), "margin": worst,
+            "worst_step": worst_j, "binding": binding, "d_max": float(d.max(initial=0.0)),
+            "exact_decrease_steps": exact, "steps": steps,
+            "label": "certified (the contraction metric's hull; (b), (c) exact per facet; "
+                     "d_j evaluated in floating point)"}
