@@ -6,10 +6,12 @@ Data flows one way: :class:`Plant` → ``terminal`` / ``tubes`` → :class:`Desi
 
 from ._version import __version__
 from .design import Design, design
+from .gains import from_control_gain
 from .mpc import LBNMPC
 from .plant import Plant, Trim, TrimError, trim
 from .reference import Reference, paper_reference
 from .simulation import SimulationResult, simulate
 
 __all__ = ["LBNMPC", "Design", "Plant", "Reference", "SimulationResult", "__version__",
-           "Trim", "TrimError", "design", "paper_reference", "simulate", "trim"]
+           "Trim", "TrimError", "design", "from_control_gain", "paper_reference", "simulate",
+           "trim"]

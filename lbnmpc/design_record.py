@@ -29,6 +29,7 @@ from .design_file import (
     read_document,
 )
 from .feasibility import FeasibilityReport
+from .gains import as_gain
 from .plant import Plant
 from .sets import (
     Box,
@@ -117,7 +118,8 @@ class Design:
 
     @classmethod
     def without_tube(cls, plant: Plant, Q: ArrayLike, R: ArrayLike, N: int,
-                     P: ArrayLike, K_terminal: ArrayLike, alpha: float = 1.0) -> Design:
+                     P: ArrayLike, K_terminal: ArrayLike, alpha: float = 1.0, *,
+                     convention: str = "lbnmpc") -> Design:
         """A design with no model error: tube ``{0}``, ``K_tube = 0``, the plant's X and
         U at every stage, and the given terminal ingredients (not verified).
 
@@ -136,9 +138,11 @@ class Design:
         P : array_like
             Terminal weight.
         K_terminal : array_like, shape (nu, nx)
-            Terminal gain (sign convention of :mod:`lbnmpc.terminal`).
+            Terminal gain, ``u = u_e + K (x − x_e)`` (checked: :mod:`lbnmpc.gains`).
         alpha : float
             Level of Ω.
+        convention : {"lbnmpc", "control"}
+            ``"control"``: ``K_terminal`` is python-control's (``u = −K x``), negated.
 
         Returns
         -------
@@ -149,8 +153,8 @@ class Design:
         nx, nu = plant.nx, plant.nu
         Qm = as_weight(Q, "Q", nx, definite=False)
         Rm = as_weight(R, "R", nu, definite=True)
-        Kf = as_matrix(K_terminal, "K_terminal", (nu, nx))
         A, B = linearize(plant)
+        Kf = as_gain(K_terminal, "K_terminal", A, B, convention=convention)
         term = TerminalSet(A=A, B=B, K=Kf, P=as_matrix(P, "P", (nx, nx)), alpha=alpha,
                            x_e=plant.x_e, u_e=plant.u_e, Q=Qm, R=Rm, time="discrete",
                            tau=0.0, kappa=None, level=None,

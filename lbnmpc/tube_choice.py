@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .checks import labelled_check
+from .gains import as_gain
 from .plant import Plant
 from .scaling import default_tube_weights
 from .sets import Box, HPolytope
@@ -165,8 +166,6 @@ def remainder_tube(plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64],
     ------
     RemainderDivergenceError, EmptyTighteningError
     """
-    from ._validate import as_matrix
-
     t0 = time.perf_counter()
     nx, nu = plant.nx, plant.nu
     tube_weights: dict[str, Any] | None = None
@@ -202,7 +201,7 @@ def remainder_tube(plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64],
             raise ValueError(f"tube_gain must be one of {', '.join(TUBE_GAINS)} or a "
                              f"matrix, got {tube_gain!r}")
     else:
-        Kt = as_matrix(tube_gain, "tube_gain", (nu, nx))
+        Kt = as_gain(tube_gain, "tube_gain", A, B)
     if not retry:
         stiffer = []
     retried: list[dict[str, Any]] = []

@@ -49,10 +49,10 @@ LAYERS: dict[str, int] = {
     "display": 8, "spec": 8,
     "reproduce": 9,
     "cli": 10, "_cli_io": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
-    "resources": 0, "checks": 0,
+    "resources": 0, "checks": 0, "gains": 0,
 }
 UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch", "_fields", "checks",
-                       "resources"})
+                       "resources", "gains"})
 @dataclass(frozen=True)
 class Edge:
     """One import: ``src`` (a module) imports ``dst`` (a module), naming ``name``."""

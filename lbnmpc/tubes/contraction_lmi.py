@@ -60,7 +60,7 @@ def lft_data(hull: JacobianHull) -> tuple[NDArray[np.float64], ...]:
     >>> h = interval_hull(np.array([[0.5]]), np.array([[1.5]]), np.ones((1, 1)),
     ...                   np.ones((1, 1)), "given")
     >>> A0, B0, L, Cx, Cu = lft_data(h)
-    >>> float(A0[0, 0]), float((L @ Cx)[0, 0])
+    >>> round(float(A0[0, 0]), 12), round(float((L @ Cx)[0, 0]), 12)
     (1.0, 0.5)
     """
     nx, nu = hull.A_lo.shape[0], hull.B_lo.shape[1]
@@ -97,8 +97,10 @@ def interval_rate(hull: JacobianHull, P: NDArray[np.float64], K: NDArray[np.floa
     >>> from lbnmpc.tubes.jacobian_hull import interval_hull
     >>> h = interval_hull(np.array([[0.4]]), np.array([[0.6]]), np.zeros((1, 1)),
     ...                   np.zeros((1, 1)), "given")
-    >>> bool(0.6 <= interval_rate(h, np.eye(1), np.zeros((1, 1)), np.array([0.2])) < 0.7)
-    True
+    >>> round(interval_rate(h, np.eye(1), np.zeros((1, 1)), np.array([5 / 3])), 9)
+    0.6
+    >>> round(interval_rate(h, np.eye(1), np.zeros((1, 1)), np.array([0.2])), 4)  # loose Λ
+    0.869
     """
     A0, B0, L, Cx, Cu = lft_data(hull)
     lam = np.asarray(multipliers, float).ravel()
