@@ -12,8 +12,8 @@ import pytest
 
 from lbnmpc import Design, design, from_control_gain
 from lbnmpc.gains import as_gain
-from lbnmpc.terminal import linearize
 from lbnmpc.plants import pendulum
+from lbnmpc.terminal import linearize
 
 
 @pytest.fixture(scope="module")
