@@ -114,7 +114,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         tube weights unused. ``"auto"`` (default): both (the contraction tube's vertex
         LMIs up to 64 vertices, the S-procedure up to size 40), the one leaving more of
         the binding bound's room at stage N kept; ``diagnostics["tube"]`` says what was
-        tried and why.
+        tried and why. With ``Q_tube``, ``R_tube`` or a ``tube_gain`` other than "lqr"
+        given, "auto" is the remainder tube (they are its settings).
     contraction_options : dict, optional
         Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``); ``form``
         (``"auto"``, ``"vertices"``, ``"interval"``) and the size limits

@@ -16,7 +16,9 @@ Two sound tubes bound where the true state may be around the nominal plan:
 contraction tube when its hull has at most :data:`AUTO_CONTRACTION_MAX_VERTICES`
 vertices and its LMIs are small, :data:`AUTO_CONTRACTION_MAX_COST`) and keeps the one
 that leaves the larger share of the binding bound's room at stage N; when neither
-exists it falls back to the remainder's retries. What was tried, each one's share and
+exists it falls back to the remainder's retries. Given tube weights (``Q_tube``,
+``R_tube``) or a tube gain other than the default make ``"auto"`` the remainder tube
+(the contraction tube would ignore them). What was tried, each one's share and
 time, and why one was picked go to ``diagnostics["tube"]``.
 """
 
@@ -347,6 +349,18 @@ def choose_tube(kind: str, plant: Plant, A: NDArray[np.float64], B: NDArray[np.f
         res = remainder_tube(plant, A, B, W, N, X_con, U_con, **remainder_args)
         report["candidates"]["remainder"] = _entry(plant, res)
         report.update(kind="remainder", reason="requested")
+        return res, report
+    gain = remainder_args.get("tube_gain", "lqr")
+    if kind == "auto" and (remainder_args.get("Q_tube") is not None
+                           or remainder_args.get("R_tube") is not None
+                           or not (isinstance(gain, str) and gain == "lqr")):
+        # Tube weights or a tube gain belong to the remainder tube: "auto" does not
+        # silently drop them for a contraction tube that would ignore them.
+        res = remainder_tube(plant, A, B, W, N, X_con, U_con, **remainder_args)
+        report["candidates"]["remainder"] = _entry(plant, res)
+        report.update(kind="remainder", reason="tube weights or a tube gain were given: "
+                      "they are the remainder tube's (pass tube='contraction' for the "
+                      "other)")
         return res, report
     if kind == "contraction":
         res = contraction_tube_result(plant, W, N, X_con, U_con,

@@ -115,7 +115,7 @@ def test_fixed_point_diverges_with_a_clear_error(pend):
     # The default weights retry stiffer gains (decades of r) and find one that converges;
     # the premise W ⊕ R is then re-checked like any other design.
     d = design(pend, np.eye(2), 0.1, 10, W_region_x=([-2.5, -3], [2.5, 3]),
-               verify_samples=3000)
+               verify_samples=3000, tube="remainder")
     assert d.diagnostics["tube_weights"]["retried_after_divergence"]
     assert d.diagnostics["checks"]["error_dynamics_in_W_plus_R"]["holds"]
 
