@@ -100,9 +100,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         τ of eq. (8), > 0. Default :func:`~lbnmpc.terminal.default_tau` ``(Q)`` =
         ``0.01 λ_min(Q)`` (or 1e-6 for a singular Q), as in every terminal function: the
         decrease condition (ii) needs the slack τ|x|² to dominate the cubic remainder of
-        the dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude (on
-        the manipulator: α = 8e-5 at τ = 1e-6 versus 269 at τ = 30, where the input
-        constraint binds instead).
+        the dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude on the
+        manipulator, where with the default the input constraint binds instead.
     tube : {"auto", "remainder", "contraction"}
         The tube (:mod:`lbnmpc.tube_choice`). ``"remainder"``: the linear error dynamics
         ``A + B K_tube`` with a certified or optimized bound of the linearization
@@ -201,6 +200,36 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     discretization_options : dict, optional
         Passed to :func:`~lbnmpc.tubes.bound_discretization` (substeps,
         n_samples, n_starts).
+
+    Returns
+    -------
+    Design
+        Frozen; every check labelled in ``diagnostics["checks"]`` (exact, certified or
+        sampled), :meth:`Design.summary` for a reader, :meth:`Design.save` for a file.
+
+    Raises
+    ------
+    ValueError
+        A bad argument (the message names it and what is allowed).
+    lbnmpc.tubes.RemainderDivergenceError
+        The remainder tube's fixed point diverges at every gain tried (the message names
+        the knobs: W's region, the tube gain, N, Ts).
+    lbnmpc.tubes.EmptyTighteningError
+        A tightened set is empty at some stage (the message names the stage, the bound
+        and how much is missing).
+    lbnmpc.tubes.contraction.ContractionInfeasibleError
+        ``tube="contraction"`` without a metric over the region (the knobs: the region,
+        ρ, the uncertain directions).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.plants import pendulum
+    >>> d = design(pendulum(), np.eye(2), 0.1, 10, verify=False)
+    >>> d.N, d.diagnostics["tube"]["kind"] in ("remainder", "contraction")
+    (10, True)
+    >>> bool(d.X_tight[-1].contains(d.plant.x_e))    # room left at stage N
+    True
     """
     from ._version import __version__
 

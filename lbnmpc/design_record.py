@@ -357,6 +357,7 @@ class Design:
         Examples
         --------
         >>> import numpy as np, tempfile, pathlib
+        >>> from lbnmpc.design import design
         >>> from lbnmpc.plants import pendulum
         >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False)
         >>> path = d.save(pathlib.Path(tempfile.mkdtemp()) / "pendulum.lbn")

@@ -144,9 +144,10 @@ def left_share(plant: Plant, tg: Tightening) -> float:
     >>> from lbnmpc.tubes import tighten
     >>> from lbnmpc.sets import Box
     >>> p = pendulum()
-    >>> tg = tighten(p.X, p.U, np.zeros((1, 2)), [Box(-0.1 * np.ones(2), 0.1 * np.ones(2))])
-    >>> round(left_share(p, tg), 4)   # q in [-1.5, 1.5]... the nearest bound keeps 1 - 0.1/room
-    0.95
+    >>> T0, TN = Box(np.zeros(2), np.zeros(2)), Box(-0.1 * np.ones(2), 0.1 * np.ones(2))
+    >>> tg = tighten(p.X, p.U, np.zeros((1, 2)), [T0, TN])
+    >>> round(left_share(p, tg), 4)   # |q| <= 2.5: the angle rows keep 1 − 0.1 / 2.5
+    0.96
     """
     rows = []
     for S0, SN, c in ((tg.X[0], tg.X[-1], plant.x_e), (tg.U[0], tg.U[-1], plant.u_e)):

@@ -3,9 +3,6 @@ returns K for u = −K x, lbnmpc's gains are u = u_e + K (x − x_e)."""
 
 from __future__ import annotations
 
-import doctest
-import importlib
-
 import control
 import numpy as np
 import pytest
@@ -58,9 +55,3 @@ def test_no_false_refusal():
     np.testing.assert_array_equal(as_gain([[0.1]], "K", A2, B), [[0.1]])
 
 
-@pytest.mark.parametrize("module", ["lbnmpc.gains", "lbnmpc.tubes.contraction_lmi",
-                                    "lbnmpc.tubes.jacobian_hull"])
-def test_the_examples_run(module):
-    """The Examples sections of the modules this issue added run (doctest)."""
-    res = doctest.testmod(importlib.import_module(module), optionflags=doctest.ELLIPSIS)
-    assert res.failed == 0 and res.attempted > 0, res

@@ -663,8 +663,8 @@ class Plant:
         --------
         >>> from lbnmpc.plants import pendulum
         >>> p = pendulum()
-        >>> Plant.from_dict(p.to_dict()).step([0.1, 0.0], [0.0]).tolist() == \
-        ...     p.step([0.1, 0.0], [0.0]).tolist()
+        >>> q = Plant.from_dict(p.to_dict())
+        >>> q.step([0.1, 0.0], [0.0]).tolist() == p.step([0.1, 0.0], [0.0]).tolist()
         True
         """
         d = read_mapping(data, field)
