@@ -260,13 +260,16 @@ def test_sigint_to_a_loky_campaign(pend_design, tmp_path, reference):
     pytest.importorskip("joblib")
     path = pend_design.save(tmp_path / "d.lbn")
     out = tmp_path / "c"
-    n = 40
+    # Enough work that the campaign is still running when the signal comes: 40 runs of
+    # 60 steps took 0.9 s after the workers' start-up, so the signal often came after
+    # the last run (exit 0) — 400 runs of 200 steps take ~30 s of work.
+    n = 400
     script = (
         "import sys\n"
         "from lbnmpc.campaign import campaign, CampaignInterrupted\n"
         "if __name__ == '__main__':\n"
         "    try:\n"
-        f"        campaign({str(path)!r}, {n}, seed=5, n_steps=60, scenario='regulation',\n"
+        f"        campaign({str(path)!r}, {n}, seed=5, n_steps=200, scenario='regulation',\n"
         f"                 backend='loky', n_jobs=2, out_dir={str(out)!r}, progress=False)\n"
         "    except CampaignInterrupted as e:\n"
         "        print('SAVED', e.n_saved, flush=True)\n"
