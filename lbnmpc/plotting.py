@@ -179,6 +179,7 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
     fig, axes = _figure(nx, 1, figsize=(8, 1.7 * nx + 0.9), sharex=True)
     axes = axes[:, 0]
     many = len(results) + (baseline is not None) > 1
+    drawn: list[bool] = []
     for i, ax in enumerate(axes):
         ys = [(r.x[:, i] - r.x_ref[:, i]) if errors else r.x[:, i] for r in results]
         # Smoother curves on top (higher zorder) of rougher ones.
@@ -200,6 +201,7 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
             ref_label = "set point x_e" if _constant_reference(first) else "reference x_r"
             ax.plot(first.t, first.x_ref[:, i], color="0.25", ls=(0, (4, 2)), lw=0.9,
                     zorder=3.1, label=ref_label)
+            _state_bounds(ax, plant, i, ys, drawn)
         name, unit = coords[i]
         dn = display_name(name)
         ax.set_ylabel(f"{dn} − {dn},r [{unit}]" if errors and unit else
@@ -208,6 +210,30 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
     axes[-1].set_xlabel(_time_label(plant))
     _figure_legend(fig, axes[0], title)
     return fig
+
+
+def _state_bounds(ax: Any, plant: Any, i: int, ys: list, drawn: list[bool]) -> None:
+    """The bounds of X on coordinate ``i`` (its interval hull): drawn when they are near
+    the curves (within half their range), else named in the corner — a bound far off
+    would squash the curves it is meant to be read against."""
+    if plant is None or getattr(plant, "X", None) is None or not ys:
+        return
+    hull = plant.X.interval_hull()
+    lo, hi = float(hull.lb[i]), float(hull.ub[i])
+    y0 = min(float(np.nanmin(y)) for y in ys)
+    y1 = max(float(np.nanmax(y)) for y in ys)
+    span = max(y1 - y0, 1e-12)
+    far = []
+    for b in (lo, hi):
+        if np.isfinite(b) and y0 - 0.5 * span <= b <= y1 + 0.5 * span:
+            ax.axhline(b, color="k", ls=":", lw=1.0, zorder=1.5,
+                       label=None if drawn else "bound of X")
+            drawn.append(True)
+        elif np.isfinite(b):
+            far.append(f"{b:.3g}")
+    if far:
+        ax.text(0.995, 0.03, "X: " + " / ".join(far) + " (off scale)", fontsize=8,
+                color="0.3", ha="right", va="bottom", transform=ax.transAxes)
 
 
 def plot_inputs(results: Sequence[SimulationResult], u_max: float | None = None,
@@ -472,8 +498,9 @@ def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int]
     region = design.W_region
     if region is not None:
         # Wide and light, beneath the others: visible where X ∩ region coincides with it.
-        region[0].plot(left, dims=dims, fill=False, edgecolor="0.8", lw=4.0, zorder=0.5,
-                       label="W region")
+        # a wide grey band under the sets: visible where X ∩ W region's own edge covers it
+        region[0].plot(left, dims=dims, fill=False, edgecolor="0.6", lw=6.0, zorder=0.5,
+                       alpha=0.6, label="W region")
     for i, k in enumerate(stages):
         color = f"C{i % 10}"
         design.X_tight[k].plot(left, dims=dims, fill=False, edgecolor=color, alpha=1.0,
@@ -489,7 +516,7 @@ def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int]
     right.set_ylabel(dev[1])
     for ax in (left, right):
         # Outside, right of each panel: the sets fill the plane.
-        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        ax.legend(fontsize=8.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)

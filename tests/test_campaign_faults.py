@@ -265,9 +265,14 @@ def test_sigint_to_a_loky_campaign(pend_design, tmp_path, reference):
     # the last run (exit 0) — 400 runs of 200 steps take ~30 s of work.
     n = 400
     script = (
-        "import sys\n"
+        "import signal, sys\n"
         "from lbnmpc.campaign import campaign, CampaignInterrupted\n"
         "if __name__ == '__main__':\n"
+        # A terminal's Ctrl-C semantics even when the test runner was started in the
+        # background (nohup, `&` in a script): there SIGINT is inherited as ignored and
+        # Python installs no KeyboardInterrupt handler — the campaign then ran to the end
+        # and exited 0 (seen in a CI run started that way).
+        "    signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         "    try:\n"
         f"        campaign({str(path)!r}, {n}, seed=5, n_steps=200, scenario='regulation',\n"
         f"                 backend='loky', n_jobs=2, out_dir={str(out)!r}, progress=False)\n"
