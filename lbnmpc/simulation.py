@@ -25,6 +25,48 @@ class SimulationResult:
     controller's :attr:`StepInfo.guaranteed <lbnmpc.mpc.StepInfo.guaranteed>` (False:
     no tube guarantee at step k, the reason in ``guarantee_reasons[k]``), ``recovery[k]``
     whether step k solved the controller's recovery problem.
+
+    Attributes
+    ----------
+    label : str
+        The run's name in plots and tables.
+    t : ndarray, shape (T + 1,)
+        Time [s] (the sample index when the plant has no Ts).
+    x : ndarray, shape (T + 1, nx)
+        The true state (what the plant did, noise-free).
+    u : ndarray, shape (T, nu)
+        The applied inputs.
+    x_ref, u_ref : ndarray, shapes (T + 1, nx), (T, nu)
+        The reference (or the learned target) at each sample.
+    theta_hat : ndarray, shape (T + 1, ntheta)
+        The estimate after each update.
+    theta_true : ndarray, shape (ntheta,)
+        The true θ of the simulated plant.
+    stage_cost : ndarray, shape (T,)
+        ``|x(k) − x_r(k)|²_Q + |u(k) − u_r(k)|²_R`` of the true state.
+    optimal_cost : ndarray, shape (T,)
+        The controller's optimal value at each step (NaN when it did not solve).
+    solve_time : ndarray, shape (T,)
+        Wall time of each controller step's solve [s].
+    iterations : ndarray of int, shape (T,)
+        Solver iterations per step.
+    fallback : ndarray of bool, shape (T,)
+        The step applied Lemma 1's candidate, the recovery plan or a local feedback
+        instead of the main problem's solution.
+    slack : ndarray, shape (T,)
+        The largest slack the step used (0 when the hard problem was feasible).
+    state_margin, input_margin : ndarray, shapes (T + 1,), (T,)
+        As above (negative: violated).
+    x_nominal_pred : ndarray, shape (T, N + 1, nx)
+        The nominal plan of each step.
+    guaranteed, recovery : ndarray of bool, shape (T,)
+        As above.
+    statuses, guarantee_reasons : tuple of str
+        The solver's status and, where ``guaranteed`` is False, why, per step.
+    meta : dict
+        The run's settings (variant, solver, noise, integrator, seed) and the realized
+        model error against W (``model_error_outside_W``, ``max_w_excess``,
+        ``w_utilization``, ``steps_outside_W_region``).
     """
 
     label: str
@@ -86,10 +128,31 @@ class SimulationResult:
     def metrics(self) -> dict[str, Any]:
         """Summary numbers (JSON-compatible).
 
-        Besides cost, tracking error, constraint violations of the true state and input
-        and solver statistics: ``steps_without_guarantee`` and
-        ``first_step_without_guarantee`` (see :attr:`guaranteed`), and
-        ``recovery_steps``, the steps that solved the recovery problem.
+        Returns
+        -------
+        dict
+            ``label``, ``steps`` (T); ``tracking_rmse`` (per state, of ``x − x_r``);
+            ``total_cost`` (sum of ``stage_cost``); ``state_violations``,
+            ``input_violations`` (samples with a margin below −1e-9) and
+            ``min_state_margin``, ``min_input_margin``; ``fallbacks``, ``max_slack``,
+            ``first_hard_feasible_step`` (:meth:`first_hard_feasible_step`);
+            ``steps_without_guarantee``, ``first_step_without_guarantee`` (see
+            :attr:`guaranteed`), ``recovery_steps``; the solve times in ms after the
+            first step — ``solve_time_median_ms``, ``_p95_ms``, ``_p99_ms``,
+            ``_max_ms`` — and the first (cold) step's ``solve_time_first_ms``;
+            ``final_estimation_error`` (``|θ̂(T) − θ|`` per parameter); and the
+            realized model error against W from :attr:`meta`.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.design import design
+        >>> from lbnmpc.mpc import LBNMPC
+        >>> from lbnmpc.plants import pendulum
+        >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+        >>> m = simulate(LBNMPC(d), [0.2, 0.0], 20).metrics()
+        >>> m["steps"], m["state_violations"], m["steps_without_guarantee"]
+        (20, 0, 0)
         """
         e = self.x[: self.n_steps] - self.x_ref[: self.n_steps]
         st = self.solve_time[1:] if self.n_steps > 1 else self.solve_time
@@ -112,7 +175,9 @@ class SimulationResult:
             "recovery_steps": int(np.sum(self.recovery)),
             "solve_time_median_ms": float(1e3 * np.median(st)),
             "solve_time_p95_ms": float(1e3 * np.percentile(st, 95)),
+            "solve_time_p99_ms": float(1e3 * np.percentile(st, 99)),
             "solve_time_max_ms": float(1e3 * np.max(st)),
+            "solve_time_first_ms": float(1e3 * self.solve_time[0]),
             "final_estimation_error": est_err,
             "model_error_outside_W": self.meta.get("model_error_outside_W"),
             "max_w_excess": self.meta.get("max_w_excess"),
