@@ -117,7 +117,8 @@ class Plant:
     theta_true : ndarray or None
         The true θ, used only when simulating.
     X, U : Box or HPolytope or None
-        State and input constraint sets.
+        State and input constraint sets; the constructors also take a ``(lower, upper)``
+        pair of sequences for a box (``X=([-1, -2], [1, 2])``).
     D : Box or None
         Additive disturbance set for ``d``, beyond the parametric error.
     x_e, u_e : ndarray
