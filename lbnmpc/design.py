@@ -44,6 +44,8 @@ from .design_file import (
 # Re-exported: their home was this module before lbnmpc.design_file.
 from .design_file import READABLE_VERSIONS as READABLE_VERSIONS
 from .design_file import DesignFileError as DesignFileError
+from .design_options import TerminalOptions, TubeOptions, VerifyOptions, WOptions
+from .design_options import resolve as resolve_options
 from .design_record import Design
 from .feasibility import feasibility_report
 from .plant import Plant
@@ -72,20 +74,12 @@ from .tubes import (
 )
 
 
-def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | None = None,
-           tube_gain: str | ArrayLike = "lqr", Q_tube: ArrayLike | None = None,
-           R_tube: ArrayLike | None = None, W: Box | None = None,
-           W_region_x: Box | tuple | None = None, W_region_u: Box | tuple | None = None,
-           W_margin: float = 0.05, W_method: str = "auto", W_samples: int = 20000,
-           remainder: bool = True, remainder_method: str | None = None,
-           remainder_options: dict[str, Any] | None = None,
-           terminal_method: str = "lqr", level_options: dict[str, Any] | None = None,
-           robust_alpha: bool = True, terminal_set: str = "auto", tube: str = "auto",
-           contraction_options: dict[str, Any] | None = None,
-           verify: bool = True, verify_samples: int = 20000, certify: bool = False,
-           seed: int = 0, spec: dict[str, Any] | None = None,
-           progress: bool = False, discretization: str | None = None,
-           discretization_options: dict[str, Any] | None = None) -> Design:
+def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
+           W: Box | WOptions | None = None, tube: str | TubeOptions = "auto",
+           terminal: TerminalOptions | None = None,
+           verification: VerifyOptions | bool | None = None, seed: int = 0,
+           spec: dict[str, Any] | None = None, progress: bool = False,
+           **legacy: Any) -> Design:
     """Run the whole offline stage and return a :class:`Design`.
 
     Parameters
@@ -96,110 +90,30 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         Stage weights (scalars and vectors become diagonals).
     N : int
         Horizon, ``1 <= N <= MAX_HORIZON`` (1000); a bool is refused.
-    tau : float, optional
-        τ of eq. (8), > 0. Default :func:`~lbnmpc.terminal.default_tau` ``(Q)`` =
-        ``0.01 λ_min(Q)`` (or 1e-6 for a singular Q), as in every terminal function: the
-        decrease condition (ii) needs the slack τ|x|² to dominate the cubic remainder of
-        the dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude on the
-        manipulator, where with the default the input constraint binds instead.
-    tube : {"auto", "remainder", "contraction"}
-        The tube (:mod:`lbnmpc.tube_choice`). ``"remainder"``: the linear error dynamics
-        ``A + B K_tube`` with a certified or optimized bound of the linearization
-        remainder (a fixed point; it diverges where the Jacobian varies much).
-        ``"contraction"``: an incremental Lyapunov function ``|x − z|_{P_δ}`` contracting
-        by ρ for every Jacobian of the certified hull over the region (LMIs at the
-        hull's vertices, or the S-procedure over its interval box when they are too
-        many; cvxpy + Clarabel); ``K_tube = K_δ`` from the LMIs, ``tube_gain`` and the
-        tube weights unused. ``"auto"`` (default): both (the contraction tube's vertex
-        LMIs up to 64 vertices, the S-procedure up to size 40), the one leaving more of
-        the binding bound's room at stage N kept; ``diagnostics["tube"]`` says what was
-        tried and why. With ``Q_tube``, ``R_tube`` or a ``tube_gain`` other than "lqr"
-        given, "auto" is the remainder tube (they are its settings).
-    contraction_options : dict, optional
-        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``); ``form``
-        (``"auto"``, ``"vertices"``, ``"interval"``) and the size limits
-        ``max_vertices`` (of the Jacobian hull), ``max_cost`` (vertices × (2 nx)³, the
-        vertex LMIs' size) and ``max_size`` (``2 nx + m``, the S-procedure LMI's);
-        defaults 1024, 200 000 and 80, "auto" 64, 50 000 and 40. ``terminal_radius``
-        in [0, 1] places the contraction terminal set's radius between the smallest
-        robust one (0: the most room for a reference to move, see
-        :meth:`Design.tracking_check`) and the largest (1, default).
-    tube_gain : {"lqr", "terminal", "zero"} or array_like
-        ``K_tube`` of the remainder tube: "lqr" = dlqr with ``Q_tube``, ``R_tube``;
-        "terminal" = the terminal gain (the paper's single K); "zero" = open-loop tube
-        (valid only for a Schur-stable A); or a matrix.
-    Q_tube, R_tube : array_like, optional
-        Weights of the "lqr" tube gain. Default (both omitted): unit-free, from the
-        constraint sets (:func:`lbnmpc.scaling.default_tube_weights`): Bryson's rule
-        ``Q_B = diag(1/ρ_x²)``, ``R_B = diag(1/ρ_u²)`` with ``ρ`` the room between
-        ``x_e``/``u_e`` and the nearer bound of X/U (W's region), and ``R_tube = r R_B``
-        with r on a log grid balancing the state and the input tightening (the largest
-        share of room any row loses to the linear tube at stage N, minimized; reported
-        in ``diagnostics["tube_weights"]``). Only one given: the other is Bryson's.
-        (Before: ``I`` and ``10 I``, unit-dependent; on the manipulator the new default
-        gives α = 226.8 instead of 150.3, and the row that loses most room to the stage-N
-        tube (q2_dot) loses 35 % instead of 57 %.)
-    W : Box, optional
-        Use this model-error bound instead of computing it.
-    W_region_x, W_region_u : Box or (lower, upper), optional
-        The region W is bounded over (default ``plant.X``, ``plant.U``). This is the main
-        knob: the model error grows with the velocities the loop visits. The region is
-        intersected with X (U) before tightening, so the controller keeps the true state
-        inside the region where W is valid.
-    W_margin, W_method, W_samples
-        Passed to :func:`~lbnmpc.tubes.bound_disturbance`.
-    remainder : bool
-        Bound the linearization remainder of the error dynamics and build the sound
-        tube (default). False gives the paper's ``⊕ A_K^j W``, sound only for a model
-        linear in ``(x, u)``: for comparison and tests, not for a nonlinear plant.
-    remainder_method : {"optimize", "sample", "interval"}, optional
-        How the remainder is bounded; default "interval" (certified) when
-        ``W_method="interval"``, else "optimize". ``W_margin`` is its safety margin too.
-    remainder_options : dict, optional
-        Passed to :func:`~lbnmpc.tubes.error_tube` (rtol, max_iter, n_samples, ...).
-    terminal_method : {"lqr", "lmi"}
-        LQR + Lyapunov (the paper) or the LMI design of K and P.
-    level_options : dict, optional
-        Passed to :func:`~lbnmpc.terminal.terminal_level` (samples, starts, ...).
-    robust_alpha : bool
-        When the robust terminal conditions of Lemma 1
-        (:func:`~lbnmpc.terminal.robust_terminal`) fail only because (ii) is unknown on
-        the level ``(sqrt α + ε)²``, shrink α to ``(sqrt α − ε)²`` if that makes them
-        hold (reported in the ``robust_terminal`` check). They are always checked and
-        reported.
-    terminal_set : {"auto", "ellipsoid", "polytope"}
-        The terminal constraint. ``"ellipsoid"``: the paper's ``Ω = {V_f <= α}``, its
-        robust terminal step checked by the contraction bound. ``"polytope"``: the
-        maximal robust positively invariant polytope of Lemma 1's terminal step
-        (:func:`~lbnmpc.terminal.robust_terminal_polytope`: certified by construction,
-        the decrease (ii) sampled on it), the ellipsoid kept when no such polytope
-        exists. ``"auto"`` (default): the ellipsoid when its robust terminal check
-        holds, else the polytope when one exists (tried up to nx = 8,
-        ``AUTO_POLYTOPE_MAX_NX``); the ``robust_terminal`` check says which set was
-        chosen and why.
-    verify : bool
-        Run the invariance check and the W validation and store them.
-    verify_samples : int
-        Samples for the sampled checks.
-    certify : bool
-        Also certify the decrease condition (ii) on Ω (and on the robust level β) by
-        branch and bound on interval arithmetic (:func:`~lbnmpc.terminal.certify_decrease`).
+    W : Box or WOptions, optional
+        The model-error bound: given (a Box), or how to find it
+        (:class:`~lbnmpc.design_options.WOptions`: region, margin, method, samples, the
+        discretization error). Default ``WOptions()``.
+    tube : {"auto", "remainder", "contraction"} or TubeOptions
+        The tube and its settings (:class:`~lbnmpc.design_options.TubeOptions`: kind,
+        gain, weights, the remainder bound's and the contraction metric's options); a
+        string is the kind. Default ``"auto"``.
+    terminal : TerminalOptions, optional
+        The terminal ingredients (:class:`~lbnmpc.design_options.TerminalOptions`:
+        method, τ, the level search, the robust α, the set's shape).
+    verification : bool or VerifyOptions, optional
+        The design-time checks (:class:`~lbnmpc.design_options.VerifyOptions`: on/off,
+        samples, certificates); a bool switches them.
     seed : int
         Seed of every random step (reproducible designs).
     spec : dict, optional
         The user's settings, stored verbatim in the design.
     progress : bool
         Print one line per stage with its time.
-    discretization : {"rk4", "euler"}, optional
-        Also cover the error of the model's discretization against this integration of
-        the continuous dynamics (``simulate``'s ``integrator``): it is bounded over the W
-        region (:func:`lbnmpc.tubes.bound_discretization`, sampled/optimized,
-        ``W_margin`` on top) and added to the plant's D, so W covers it. The design's
-        plant carries the enlarged D. Default: the model is the plant (the paper's
-        setting).
-    discretization_options : dict, optional
-        Passed to :func:`~lbnmpc.tubes.bound_discretization` (substeps,
-        n_samples, n_starts).
+    **legacy
+        The flat keywords of earlier releases (``W_margin=``, ``tube_gain=``,
+        ``verify_samples=``, …; :data:`lbnmpc.design_options.LEGACY` maps each to its
+        field): still accepted for one release, with a ``DeprecationWarning``.
 
     Returns
     -------
@@ -221,6 +135,109 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
         ``tube="contraction"`` without a metric over the region (the knobs: the region,
         ρ, the uncertain directions).
 
+    Notes
+    -----
+    The knobs in detail, by field of the option objects:
+
+    TerminalOptions.tau (was ``tau=``)
+        τ of eq. (8), > 0. Default :func:`~lbnmpc.terminal.default_tau` ``(Q)`` =
+        ``0.01 λ_min(Q)`` (or 1e-6 for a singular Q), as in every terminal function: the
+        decrease condition (ii) needs the slack τ|x|² to dominate the cubic remainder of
+        the dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude on the
+        manipulator, where with the default the input constraint binds instead.
+    TubeOptions.kind (``tube="..."`` is short for it)
+        The tube (:mod:`lbnmpc.tube_choice`). ``"remainder"``: the linear error dynamics
+        ``A + B K_tube`` with a certified or optimized bound of the linearization
+        remainder (a fixed point; it diverges where the Jacobian varies much).
+        ``"contraction"``: an incremental Lyapunov function ``|x − z|_{P_δ}`` contracting
+        by ρ for every Jacobian of the certified hull over the region (LMIs at the
+        hull's vertices, or the S-procedure over its interval box when they are too
+        many; cvxpy + Clarabel); ``K_tube = K_δ`` from the LMIs, ``tube_gain`` and the
+        tube weights unused. ``"auto"`` (default): both (the contraction tube's vertex
+        LMIs up to 64 vertices, the S-procedure up to size 40), the one leaving more of
+        the binding bound's room at stage N kept; ``diagnostics["tube"]`` says what was
+        tried and why. With ``Q_tube``, ``R_tube`` or a ``tube_gain`` other than "lqr"
+        given, "auto" is the remainder tube (they are its settings).
+    TubeOptions.contraction (was ``contraction_options=``)
+        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``); ``form``
+        (``"auto"``, ``"vertices"``, ``"interval"``) and the size limits
+        ``max_vertices`` (of the Jacobian hull), ``max_cost`` (vertices × (2 nx)³, the
+        vertex LMIs' size) and ``max_size`` (``2 nx + m``, the S-procedure LMI's);
+        defaults 1024, 200 000 and 80, "auto" 64, 50 000 and 40. ``terminal_radius``
+        in [0, 1] places the contraction terminal set's radius between the smallest
+        robust one (0: the most room for a reference to move, see
+        :meth:`Design.tracking_check`) and the largest (1, default).
+    TubeOptions.gain (was ``tube_gain=``)
+        ``K_tube`` of the remainder tube: "lqr" = dlqr with ``Q_tube``, ``R_tube``;
+        "terminal" = the terminal gain (the paper's single K); "zero" = open-loop tube
+        (valid only for a Schur-stable A); or a matrix.
+    TubeOptions.Q_tube, TubeOptions.R_tube (were ``Q_tube=``, ``R_tube=``)
+        Weights of the "lqr" tube gain. Default (both omitted): unit-free, from the
+        constraint sets (:func:`lbnmpc.scaling.default_tube_weights`): Bryson's rule
+        ``Q_B = diag(1/ρ_x²)``, ``R_B = diag(1/ρ_u²)`` with ``ρ`` the room between
+        ``x_e``/``u_e`` and the nearer bound of X/U (W's region), and ``R_tube = r R_B``
+        with r on a log grid balancing the state and the input tightening (the largest
+        share of room any row loses to the linear tube at stage N, minimized; reported
+        in ``diagnostics["tube_weights"]``). Only one given: the other is Bryson's.
+        (Before: ``I`` and ``10 I``, unit-dependent; on the manipulator the new default
+        gives α = 226.8 instead of 150.3, and the row that loses most room to the stage-N
+        tube (q2_dot) loses 35 % instead of 57 %.)
+    WOptions.bound (``W=Box`` is short for it)
+        Use this model-error bound instead of computing it.
+    WOptions.region_x, WOptions.region_u (were ``W_region_x=``, ``W_region_u=``)
+        The region W is bounded over (default ``plant.X``, ``plant.U``). This is the main
+        knob: the model error grows with the velocities the loop visits. The region is
+        intersected with X (U) before tightening, so the controller keeps the true state
+        inside the region where W is valid.
+    WOptions.margin, WOptions.method, WOptions.samples (were ``W_margin=`` …)
+        Passed to :func:`~lbnmpc.tubes.bound_disturbance`.
+    TubeOptions.remainder (was ``remainder=``)
+        Bound the linearization remainder of the error dynamics and build the sound
+        tube (default). False gives the paper's ``⊕ A_K^j W``, sound only for a model
+        linear in ``(x, u)``: for comparison and tests, not for a nonlinear plant.
+    TubeOptions.remainder_method (was ``remainder_method=``)
+        How the remainder is bounded; default "interval" (certified) when
+        ``W_method="interval"``, else "optimize". ``W_margin`` is its safety margin too.
+    TubeOptions.remainder_options (was ``remainder_options=``)
+        Passed to :func:`~lbnmpc.tubes.error_tube` (rtol, max_iter, n_samples, ...).
+    TerminalOptions.method (was ``terminal_method=``)
+        LQR + Lyapunov (the paper) or the LMI design of K and P.
+    TerminalOptions.level_options (was ``level_options=``)
+        Passed to :func:`~lbnmpc.terminal.terminal_level` (samples, starts, ...).
+    TerminalOptions.robust_alpha (was ``robust_alpha=``)
+        When the robust terminal conditions of Lemma 1
+        (:func:`~lbnmpc.terminal.robust_terminal`) fail only because (ii) is unknown on
+        the level ``(sqrt α + ε)²``, shrink α to ``(sqrt α − ε)²`` if that makes them
+        hold (reported in the ``robust_terminal`` check). They are always checked and
+        reported.
+    TerminalOptions.set (was ``terminal_set=``)
+        The terminal constraint. ``"ellipsoid"``: the paper's ``Ω = {V_f <= α}``, its
+        robust terminal step checked by the contraction bound. ``"polytope"``: the
+        maximal robust positively invariant polytope of Lemma 1's terminal step
+        (:func:`~lbnmpc.terminal.robust_terminal_polytope`: certified by construction,
+        the decrease (ii) sampled on it), the ellipsoid kept when no such polytope
+        exists. ``"auto"`` (default): the ellipsoid when its robust terminal check
+        holds, else the polytope when one exists (tried up to nx = 8,
+        ``AUTO_POLYTOPE_MAX_NX``); the ``robust_terminal`` check says which set was
+        chosen and why.
+    VerifyOptions.verify (was ``verify=``)
+        Run the invariance check and the W validation and store them.
+    VerifyOptions.samples (was ``verify_samples=``)
+        Samples for the sampled checks.
+    VerifyOptions.certify (was ``certify=``)
+        Also certify the decrease condition (ii) on Ω (and on the robust level β) by
+        branch and bound on interval arithmetic (:func:`~lbnmpc.terminal.certify_decrease`).
+    WOptions.discretization (was ``discretization=``)
+        Also cover the error of the model's discretization against this integration of
+        the continuous dynamics (``simulate``'s ``integrator``): it is bounded over the W
+        region (:func:`lbnmpc.tubes.bound_discretization`, sampled/optimized,
+        ``W_margin`` on top) and added to the plant's D, so W covers it. The design's
+        plant carries the enlarged D. Default: the model is the plant (the paper's
+        setting).
+    WOptions.discretization_options (was ``discretization_options=``)
+        Passed to :func:`~lbnmpc.tubes.bound_discretization` (substeps,
+        n_samples, n_starts).
+
     Examples
     --------
     >>> import numpy as np
@@ -232,6 +249,18 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
     True
     """
     from ._version import __version__
+
+    opts = resolve_options(W, tube, terminal, verification, legacy)
+    wo, to, te, vo = opts.W, opts.tube, opts.terminal, opts.verification
+    W, W_region_x, W_region_u = wo.bound, wo.region_x, wo.region_u
+    W_margin, W_method, W_samples = wo.margin, wo.method, wo.samples
+    discretization, discretization_options = wo.discretization, wo.discretization_options
+    tube, tube_gain, Q_tube, R_tube = to.kind, to.gain, to.Q_tube, to.R_tube
+    remainder, remainder_method = to.remainder, to.remainder_method
+    remainder_options, contraction_options = to.remainder_options, to.contraction
+    terminal_method, tau, level_options = te.method, te.tau, te.level_options
+    robust_alpha, terminal_set = te.robust_alpha, te.set
+    verify, verify_samples, certify = vo.verify, vo.samples, vo.certify
 
     if not isinstance(plant, Plant):
         raise TypeError(f"plant must be a lbnmpc.Plant, got {type(plant).__name__}")
@@ -345,7 +374,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *, tau: float | Non
                    "feasibility": feasibility.to_dict(),
                    "level": None if term.level is None else term.level.to_dict(),
                    "terminal_polytope": None if poly is None else poly.to_dict(),
-                   "terminal": tc.report}
+                   "terminal": tc.report, "options": opts.to_dict(),
+                   "options_summary": opts.summary_lines()}
     return Design(plant=plant, Q=Qm, R=Rm, N=int(N), terminal=term, K_tube=np.asarray(Kt),
                   W=Wset, tube=tr.tube, tightening=tg, diagnostics=diagnostics,
                   spec=dict(spec or {}), package_version=__version__,

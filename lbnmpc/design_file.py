@@ -202,7 +202,7 @@ def contraction_to_doc(m: ContractionMetric) -> dict[str, Any]:
 
 def contraction_from_doc(v: Any, nx: int, nu: int) -> ContractionMetric:
     """Inverse of :func:`contraction_to_doc`, every field checked (the hull's vertices
-    are rebuilt from the bounds, at most :data:`~lbnmpc.tubes.contraction.MAX_VERTICES`;
+    are rebuilt from the bounds, at most :data:`~lbnmpc.tubes.jacobian_hull.MAX_VERTICES`;
     integrity re-establishes the rate at the vertices recomputed from the plant, or over
     the interval box with the stored multipliers).
     """

@@ -445,6 +445,9 @@ class Design:
             f"* W (model error) half-widths = {np.round(self.W.radius, 6).tolist()} "
             f"(center {np.round(self.W.center, 6).tolist()})",
         ]
+        if self.diagnostics.get("options_summary"):
+            lines.append("* options (changed from the defaults): "
+                         + "; ".join(self.diagnostics["options_summary"]))
         rem = self.diagnostics.get("remainder", {})
         if self.remainder is not None:
             lines.append(

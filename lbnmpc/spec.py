@@ -454,26 +454,42 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
     plant = plant_from_spec(spec)
     d = dict(spec["design"])
     check_design_resources(d, plant)
-    kwargs: dict[str, Any] = {}
+    from .design_options import TerminalOptions, TubeOptions, VerifyOptions, WOptions
+
+    kw: dict[str, Any] = {}
     for key, n in (("Q_tube", plant.nx), ("R_tube", plant.nu)):
         if key in d:
             v = d[key]
-            kwargs[key] = np.diag(np.asarray(v, float)) if isinstance(v, list) \
+            kw[key] = np.diag(np.asarray(v, float)) if isinstance(v, list) \
                 else float(v) * np.eye(n)
     for key in ("W_region_x", "W_region_u"):
         if key in d:
-            kwargs[key] = (np.asarray(d[key]["lower"], float), np.asarray(d[key]["upper"], float))
+            kw[key] = (np.asarray(d[key]["lower"], float), np.asarray(d[key]["upper"], float))
     tube_gain = d.get("tube_gain", "lqr")
     if isinstance(tube_gain, list):
         tube_gain = np.asarray(tube_gain, float)
     for key in ("tau", "W_margin", "W_method", "W_samples", "terminal_method", "verify",
-                "verify_samples", "seed", "remainder", "remainder_method", "certify",
+                "verify_samples", "remainder", "remainder_method", "certify",
                 "discretization", "terminal_set", "tube"):
         if key in d:
-            kwargs[key] = d[key]
+            kw[key] = d[key]
+    # The spec's flat keys are the option objects' fields (lbnmpc.design_options).
+    groups: dict[str, dict[str, Any]] = {"W": {}, "tube": {}, "terminal": {},
+                                         "verification": {}}
+    from .design_options import LEGACY
+    for key, v in kw.items():
+        if key == "tube":
+            groups["tube"]["kind"] = v
+        else:
+            g, f = LEGACY[key]
+            groups[g][f] = v
+    groups["tube"]["gain"] = tube_gain
     try:
         return design(plant, _weight(d.get("Q", 1.0)), _weight(d.get("R", 1.0)), int(d["N"]),
-                      tube_gain=tube_gain, spec=spec, progress=progress, **kwargs)
+                      W=WOptions(**groups["W"]), tube=TubeOptions(**groups["tube"]),
+                      terminal=TerminalOptions(**groups["terminal"]),
+                      verification=VerifyOptions(**groups["verification"]),
+                      seed=int(d.get("seed", 0)), spec=spec, progress=progress)
     except SpecError:
         raise
     except ValueError as exc:

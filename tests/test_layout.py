@@ -42,7 +42,7 @@ LAYERS: dict[str, int] = {
     "terminal": 3, "tubes": 3, "estimator": 3, "plants": 3, "reference": 3,
     "plant_factory": 3,
     "design": 4, "design_record": 4, "design_file": 4, "integrity": 4, "verify": 4, "scaling": 4,
-    "feasibility": 4, "tube_choice": 4, "terminal_choice": 4,
+    "feasibility": 4, "tube_choice": 4, "terminal_choice": 4, "design_options": 4,
     "mpc": 5,
     "simulation": 6,
     "plotting": 7, "campaign": 7,

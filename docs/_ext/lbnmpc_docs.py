@@ -23,6 +23,7 @@ fail the build with ``nitpicky``).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import importlib.util
 import inspect
@@ -405,14 +406,16 @@ def _type_text(path: str, want: Any) -> str:
     return " or ".join(_TYPE_NAMES.get(t, t.__name__) for t in types)
 
 
-def docstring_parameters(obj: Any) -> dict[str, str]:
-    """``{name: description}`` of the numpydoc ``Parameters`` section of ``obj``.
+def docstring_parameters(obj: Any, section: str = "Parameters") -> dict[str, str]:
+    """``{name: description}`` of the numpydoc ``Parameters`` (or another such) section
+    of ``obj``.
 
     A grouped entry (``Q, R : array_like``) gives every name the same text. No Sphinx or
     numpydoc needed (the tests use it too).
     """
     doc = inspect.getdoc(obj) or ""
-    m = re.search(r"^Parameters\n-+\n(.*?)(?=^\S[^\n]*\n-+\n|\Z)", doc, flags=re.S | re.M)
+    m = re.search(rf"^{section}\n-+\n(.*?)(?=^\S[^\n]*\n-+\n|\Z)", doc,
+                  flags=re.S | re.M)
     if not m:
         return {}
     out: dict[str, str] = {}
@@ -503,6 +506,20 @@ def spec_keys() -> dict[str, list[SpecKey]]:
             ", ".join(_default_text(c) for c in choices) if choices else "",
             default, desc, src))
 
+    def add_field(group: str, path: str, want: Any, cls: type, field: str) -> None:
+        accepted.add(path)
+        desc = SPEC_NOTES.get(path) or docstring_parameters(cls, "Attributes").get(field, "")
+        if not desc:
+            problems.append(f"{path}: no description (document attribute {field!r} of "
+                            f"{cls.__qualname__} or add it to SPEC_NOTES)")
+        dflt = {f.name: f.default for f in dataclasses.fields(cls)}.get(field)
+        default = (_set_default(dflt) if path in spec.SET_KEYS else _default_text(dflt))
+        choices = spec.CHOICES.get(path)
+        groups.setdefault(group, []).append(SpecKey(
+            path, _type_text(path, want),
+            ", ".join(_default_text(c) for c in choices) if choices else "",
+            default, desc, f":class:`{cls.__module__}.{cls.__qualname__}` ``{field}``"))
+
     groups["plant"] = [SpecKey("plant.name", "string",
                                ", ".join(f'"{n}"' for n in spec.PLANTS), "(required)",
                                SPEC_NOTES["plant.name"], "")]
@@ -514,8 +531,17 @@ def spec_keys() -> dict[str, list[SpecKey]]:
     for name, (factory, keys) in spec.PLANTS.items():
         for key, want in keys.items():
             add(f"plant: {name}", f"plant.{key}", want, factory, key)
+    from lbnmpc import design_options as opts
+
     for key, want in spec.DESIGN_KEYS.items():
-        add("design", f"design.{key}", want, design, key)
+        # The flat spec keys are fields of design()'s option objects.
+        g, f = ("tube", "kind") if key == "tube" else opts.LEGACY.get(key, (None, None))
+        if g is None:
+            add("design", f"design.{key}", want, design, key)
+        else:
+            cls = {"W": opts.WOptions, "tube": opts.TubeOptions,
+                   "terminal": opts.TerminalOptions, "verification": opts.VerifyOptions}[g]
+            add_field("design", f"design.{key}", want, cls, f)
     for key, want in spec.SIMULATION_KEYS.items():
         add("simulation", f"simulation.{key}", want, None, None)
     stale = sorted(set(SPEC_NOTES) - accepted)
