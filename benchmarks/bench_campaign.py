@@ -25,14 +25,16 @@ import summary
 
 from lbnmpc.campaign import campaign
 from lbnmpc.design import design
+from lbnmpc.design_options import TerminalOptions, WOptions
 from lbnmpc.plants import two_link_manipulator
 
 
 def make_design():
     p = two_link_manipulator()
-    return design(p, 3000 * np.eye(4), np.eye(2), 7, tau=30,
-                  W_region_x=([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2),
-                  verify=False)
+    return design(p, 3000 * np.eye(4), np.eye(2), 7, terminal=TerminalOptions(tau=30),
+                  W=WOptions(region_x=([-np.pi / 2] * 2 + [-0.5] * 2,
+                                       [np.pi / 2] * 2 + [0.5] * 2)),
+                  verification=False)
 
 
 def main() -> None:

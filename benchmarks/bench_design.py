@@ -68,6 +68,7 @@ def scale_worker(nx: int) -> None:
     from lbnmpc.plants.chain import pendulum_chain
 
     plant = pendulum_chain(nx // 2)
+    # The flat keyword on purpose: this worker also runs on older trees (--before).
     d = design(plant, 10.0 * np.eye(plant.nx), np.eye(plant.nu), 10, verify=False)
     print(json.dumps({"seconds": d.diagnostics["seconds"], "alpha": d.alpha,
                       "W_ub": d.W.ub.tolist(), "R_ub": d.remainder.ub.tolist()}))

@@ -36,6 +36,7 @@ import numpy as np
 
 from lbnmpc.campaign import campaign
 from lbnmpc.design import design
+from lbnmpc.design_options import TubeOptions, VerifyOptions, WOptions
 from lbnmpc.mpc import LBNMPC, GuaranteeLostWarning
 from lbnmpc.plants import boundary_reference, pendulum
 from lbnmpc.sets import Box
@@ -49,8 +50,9 @@ BINDING = 0.01
 def make_design(W: Box | None = None):
     """The scenario's plant and design (``W`` to override the model-error bound)."""
     plant = pendulum(angle_limit=1.5)
-    kw = {} if W is None else {"W": W, "W_region_x": (plant.X.lb, plant.X.ub)}
-    return plant, design(plant, np.eye(2), 0.1, 10, R_tube=1.0, verify_samples=5000, **kw)
+    w = WOptions() if W is None else WOptions(bound=W, region_x=(plant.X.lb, plant.X.ub))
+    return plant, design(plant, np.eye(2), 0.1, 10, W=w, tube=TubeOptions(R_tube=1.0),
+                         verification=VerifyOptions(samples=5000))
 
 
 def mutated_runs(d_true, n: int, seed: int = 1) -> dict:

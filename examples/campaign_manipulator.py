@@ -35,14 +35,16 @@ import numpy as np
 
 from lbnmpc.campaign import campaign
 from lbnmpc.design import design
+from lbnmpc.design_options import TerminalOptions, WOptions
 from lbnmpc.plants import two_link_manipulator
 
 
 def make_design(velocity_limit: float = 1.0):
     p = two_link_manipulator(velocity_limit=velocity_limit)
-    return design(p, 3000 * np.eye(4), np.eye(2), 7, tau=30,
-                  W_region_x=([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2),
-                  verify=False)
+    return design(p, 3000 * np.eye(4), np.eye(2), 7, terminal=TerminalOptions(tau=30),
+                  W=WOptions(region_x=([-np.pi / 2] * 2 + [-0.5] * 2,
+                                       [np.pi / 2] * 2 + [0.5] * 2)),
+                  verification=False)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -30,12 +30,14 @@ def readme_pendulum(**options):
     ``tube="remainder"`` gives the remainder tube and its terminal polytope)."""
     from lbnmpc import Plant
     from lbnmpc.design import design
+    from lbnmpc.design_options import WOptions
 
     plant = Plant.from_continuous(
         lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
         ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
         X=([-1, -2], [1, 2]), U=([-2], [2]), name="README pendulum")
-    return design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]), **options)
+    return design(plant, Q=np.eye(2), R=0.1, N=10, W=WOptions(region_x=([-1, -1], [1, 1])),
+                  **options)
 
 
 def kind(label: str) -> str:

@@ -75,7 +75,7 @@ def one(name: str, case, tube: str) -> dict:
                 d = design_from_spec(spec)
             else:
                 plant, kw = case
-                d = design(plant, tube=tube, verify=False, **kw)
+                d = design(plant, tube=tube, verification=False, **kw)
     except ValueError as exc:
         return {"tube": tube, "designs": False, "seconds": time.perf_counter() - t0,
                 "error": " ".join(str(exc).split())[:240]}
