@@ -454,36 +454,22 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
     plant = plant_from_spec(spec)
     d = dict(spec["design"])
     check_design_resources(d, plant)
-    from .design_options import TerminalOptions, TubeOptions, VerifyOptions, WOptions
+    from .design_options import LEGACY, TerminalOptions, TubeOptions, VerifyOptions, WOptions
 
-    kw: dict[str, Any] = {}
-    for key, n in (("Q_tube", plant.nx), ("R_tube", plant.nu)):
-        if key in d:
-            v = d[key]
-            kw[key] = np.diag(np.asarray(v, float)) if isinstance(v, list) \
-                else float(v) * np.eye(n)
-    for key in ("W_region_x", "W_region_u"):
-        if key in d:
-            kw[key] = (np.asarray(d[key]["lower"], float), np.asarray(d[key]["upper"], float))
-    tube_gain = d.get("tube_gain", "lqr")
-    if isinstance(tube_gain, list):
-        tube_gain = np.asarray(tube_gain, float)
-    for key in ("tau", "W_margin", "W_method", "W_samples", "terminal_method", "verify",
-                "verify_samples", "remainder", "remainder_method", "certify",
-                "discretization", "terminal_set", "tube"):
-        if key in d:
-            kw[key] = d[key]
     # The spec's flat keys are the option objects' fields (lbnmpc.design_options).
     groups: dict[str, dict[str, Any]] = {"W": {}, "tube": {}, "terminal": {},
                                          "verification": {}}
-    from .design_options import LEGACY
-    for key, v in kw.items():
-        if key == "tube":
-            groups["tube"]["kind"] = v
-        else:
-            g, f = LEGACY[key]
+    for key, v in d.items():
+        if key in ("Q_tube", "R_tube"):
+            n = plant.nx if key == "Q_tube" else plant.nu
+            v = np.diag(np.asarray(v, float)) if isinstance(v, list) else float(v) * np.eye(n)
+        elif key in ("W_region_x", "W_region_u"):
+            v = (np.asarray(v["lower"], float), np.asarray(v["upper"], float))
+        elif key == "tube_gain" and isinstance(v, list):
+            v = np.asarray(v, float)
+        g, f = ("tube", "kind") if key == "tube" else LEGACY.get(key, (None, None))
+        if g is not None:
             groups[g][f] = v
-    groups["tube"]["gain"] = tube_gain
     try:
         return design(plant, _weight(d.get("Q", 1.0)), _weight(d.get("R", 1.0)), int(d["N"]),
                       W=WOptions(**groups["W"]), tube=TubeOptions(**groups["tube"]),

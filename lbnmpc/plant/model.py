@@ -36,6 +36,7 @@ from .._fields import (
 )
 from .._validate import as_vector, positive
 from ..sets import Box, HPolytope, as_set, set_from_doc, set_to_dict
+from . import control_io as _control_io
 from .graph import function_from_graph, function_to_graph
 
 Time = Literal["discrete", "continuous"]
@@ -366,123 +367,9 @@ class Plant:
         return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z,
                       discretization="exact", **kwargs)
 
-    @classmethod
-    def from_statespace(cls, sys: Any, *, Ts: float | None = None, **kwargs: Any) -> Plant:
-        """A plant from a python-control ``StateSpace`` (``x+ = A x + B u``; no θ).
-
-        A continuous-time system is discretized exactly for piecewise-constant inputs
-        (zero-order hold) with ``Ts``; a discrete one keeps its ``dt``. The state and
-        input labels become ``state_names``/``input_names`` (unless given). The
-        equilibrium is the origin unless ``x_e``, ``u_e`` are given. Round trip:
-        ``linearize(plant, as_statespace=True)`` gives the same A and B back.
-
-        Parameters
-        ----------
-        sys : control.StateSpace
-        Ts : float, optional
-            Sampling period (needed for a continuous-time system).
-        **kwargs
-            The remaining :class:`Plant` attributes (X, U, name, ...).
-
-        Returns
-        -------
-        Plant
-
-        Raises
-        ------
-        TypeError, ValueError
-            Not a state-space system; a continuous one without ``Ts``; a discrete one
-            whose ``dt`` disagrees with ``Ts``.
-
-        Examples
-        --------
-        >>> import control
-        >>> sys = control.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], [[1.0, 0.0]], 0,
-        ...                  states=["q", "q_dot"], inputs=["u"])
-        >>> p = Plant.from_statespace(sys, Ts=0.1, X=([-1, -1], [1, 1]), U=([-1], [1]))
-        >>> p.state_names, round(float(p.step([0.0, 1.0], [0.0])[0]), 6)
-        (('q', 'q_dot'), 0.1)
-        """
-        from .control_io import statespace_parts
-
-        parts = statespace_parts(sys, Ts)
-        A, B = ca.DM(parts["A"]), ca.DM(parts["B"])
-        kwargs.setdefault("state_names", parts["state_names"])
-        kwargs.setdefault("input_names", parts["input_names"])
-        kwargs.setdefault("name", "statespace")
-        kwargs.setdefault("x_e", np.zeros(parts["nx"]))
-        kwargs.setdefault("u_e", np.zeros(parts["nu"]))
-        return cls.from_discrete(lambda x, u: ca.mtimes(A, x) + ca.mtimes(B, u),
-                                 parts["nx"], parts["nu"], Ts=parts["Ts"], **kwargs)
-
-    @classmethod
-    def from_iosys(cls, sys: Any, *, Ts: float | None = None, theta: tuple[str, ...] = (),
-                   params: dict[str, Any] | None = None, **kwargs: Any) -> Plant:
-        """A plant from a python-control ``NonlinearIOSystem`` (its ``updfcn``).
-
-        Continuous time (``dt = 0``): ``updfcn`` is ``dx/dt`` and the model its Euler step
-        with ``Ts`` (:meth:`from_continuous`); discrete: ``updfcn`` is the step (its own
-        ``dt``). ``updfcn`` is called once on CasADi symbols (numpy functions such as
-        ``np.sin`` work on them). The entries of ``params`` named in ``theta`` become the
-        uncertain parameters (nominal θ0 = their values; the dynamics must be affine in
-        them); the rest stay fixed. Labels carry over as in :meth:`from_statespace`.
-
-        Parameters
-        ----------
-        sys : control.NonlinearIOSystem
-        Ts : float, optional
-            Sampling period (needed for a continuous-time system).
-        theta : tuple of str
-            Names of ``params`` entries that are uncertain.
-        params : dict, optional
-            Overrides of the system's ``params``.
-        **kwargs
-            The remaining :class:`Plant` attributes (theta_box, X, U, x_e, u_e, ...).
-
-        Returns
-        -------
-        Plant
-
-        Raises
-        ------
-        TypeError, ValueError
-            Not an I/O system; a continuous one without ``Ts``; a ``theta`` name not in
-            the params; dynamics not affine in θ.
-
-        Examples
-        --------
-        >>> import control, numpy as np
-        >>> def upd(t, x, u, params):
-        ...     return [x[1], -params["g"] * np.sin(x[0]) + u[0]]
-        >>> sys = control.nlsys(upd, None, states=["q", "q_dot"], inputs=["u"],
-        ...                     params={"g": 9.81})
-        >>> p = Plant.from_iosys(sys, Ts=0.05, theta=("g",), theta_box=([9.0], [10.5]),
-        ...                      X=([-1, -3], [1, 3]), U=([-5], [5]))
-        >>> p.ntheta, p.theta_names, p.theta_nominal.tolist()
-        (1, ('g',), [9.81])
-        """
-        from .control_io import iosys_parts
-
-        parts = iosys_parts(sys, theta, params)
-        kwargs.setdefault("state_names", parts["state_names"])
-        kwargs.setdefault("input_names", parts["input_names"])
-        kwargs.setdefault("name", str(getattr(sys, "name", "") or "iosys"))
-        nth = len(parts["theta_names"])
-        if nth:
-            kwargs.setdefault("theta_names", parts["theta_names"])
-            kwargs.setdefault("theta_nominal", parts["theta_nominal"])
-        fn = parts["fn"]
-        if parts["dt"] == 0.0:
-            if Ts is None:
-                raise ValueError("a continuous-time system needs Ts > 0 (the sampling "
-                                 "period of the model's Euler step)")
-            return cls.from_continuous(lambda x, u, th: fn(x, u, th), parts["nx"],
-                                       parts["nu"], Ts, nth, **kwargs)
-        if Ts is not None and not np.isclose(Ts, parts["dt"], rtol=1e-12, atol=0.0):
-            raise ValueError(f"Ts = {Ts!r} disagrees with the discrete system's dt = "
-                             f"{parts['dt']!r}")
-        return cls.from_discrete(lambda x, u, th: fn(x, u, th), parts["nx"], parts["nu"],
-                                 nth, Ts=parts["dt"], **kwargs)
+    # python-control systems (lbnmpc.plant.control_io holds them; no control import).
+    from_statespace = classmethod(_control_io.from_statespace)
+    from_iosys = classmethod(_control_io.from_iosys)
 
     def replace(self, **changes: Any) -> Plant:
         """A copy with some attributes changed (validated again)."""
