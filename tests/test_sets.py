@@ -522,8 +522,10 @@ with warnings.catch_warnings(record=True) as caught:
     import lbnmpc
     from lbnmpc.plants import two_link_manipulator
     region = ([-np.pi / 2] * 2 + [-0.5] * 2, [np.pi / 2] * 2 + [0.5] * 2)
-    d = lbnmpc.design(two_link_manipulator(), 3000 * np.eye(4), np.eye(2), 3, tau=30.0,
-                      W_region_x=region, verify=False, W_samples=2000)
+    from lbnmpc.design_options import TerminalOptions, WOptions
+    d = lbnmpc.design(two_link_manipulator(), 3000 * np.eye(4), np.eye(2), 3,
+                      terminal=TerminalOptions(tau=30.0),
+                      W=WOptions(region_x=region, samples=2000), verification=False)
     d.summary()
     import lbnmpc.cli, lbnmpc.campaign, lbnmpc.reproduce, lbnmpc.display, lbnmpc.plotting
 ours = [w for w in caught if issubclass(w.category, DeprecationWarning)
