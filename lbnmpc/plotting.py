@@ -232,7 +232,8 @@ def _state_bounds(ax: Any, plant: Any, i: int, ys: list, drawn: list[bool]) -> N
         elif np.isfinite(b):
             far.append(f"{b:.3g}")
     if far:
-        ax.text(0.995, 0.03, "X: " + " / ".join(far) + " (off scale)", fontsize=8,
+        # above the panel's top right corner, clear of the curves
+        ax.text(1.0, 1.01, "bounds of X: " + " / ".join(far) + " (off scale)", fontsize=8,
                 color="0.3", ha="right", va="bottom", transform=ax.transAxes)
 
 
