@@ -114,7 +114,7 @@ def from_statespace(cls: Any, sys: Any, *, Ts: float | None = None, **kwargs: An
     Ts : float, optional
         Sampling period (needed for a continuous-time system).
     **kwargs
-        The remaining :class:`Plant` attributes (X, U, name, ...).
+        The remaining :class:`~lbnmpc.plant.model.Plant` attributes (X, U, name, ...).
 
     Returns
     -------
@@ -151,11 +151,12 @@ def from_iosys(cls: Any, sys: Any, *, Ts: float | None = None, theta: tuple[str,
     """A plant from a python-control ``NonlinearIOSystem`` (its ``updfcn``).
 
     Continuous time (``dt = 0``): ``updfcn`` is ``dx/dt`` and the model its Euler step
-    with ``Ts`` (:meth:`from_continuous`); discrete: ``updfcn`` is the step (its own
-    ``dt``). ``updfcn`` is called once on CasADi symbols (numpy functions such as
-    ``np.sin`` work on them). The entries of ``params`` named in ``theta`` become the
-    uncertain parameters (nominal θ0 = their values; the dynamics must be affine in
-    them); the rest stay fixed. Labels carry over as in :meth:`from_statespace`.
+    with ``Ts`` (:meth:`~lbnmpc.plant.model.Plant.from_continuous`); discrete:
+    ``updfcn`` is the step (its own ``dt``). ``updfcn`` is called once on CasADi
+    symbols (numpy functions such as ``np.sin`` work on them). The entries of
+    ``params`` named in ``theta`` become the uncertain parameters (nominal θ0 = their
+    values; the dynamics must be affine in them); the rest stay fixed. Labels carry
+    over as in :func:`from_statespace`.
 
     Parameters
     ----------
@@ -167,7 +168,8 @@ def from_iosys(cls: Any, sys: Any, *, Ts: float | None = None, theta: tuple[str,
     params : dict, optional
         Overrides of the system's ``params``.
     **kwargs
-        The remaining :class:`Plant` attributes (theta_box, X, U, x_e, u_e, ...).
+        The remaining :class:`~lbnmpc.plant.model.Plant` attributes (theta_box, X, U, x_e,
+        u_e, ...).
 
     Returns
     -------
