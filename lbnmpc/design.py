@@ -66,7 +66,7 @@ from .terminal.options import default_tau
 from .terminal_choice import AUTO_POLYTOPE_MAX_NX as AUTO_POLYTOPE_MAX_NX
 from .terminal_choice import TERMINAL_SETS as TERMINAL_SETS
 from .terminal_choice import choose_terminal
-from .tube_choice import TUBE_GAINS, TUBES, TubeResult, choose_tube, contraction_checks
+from .tube_choice import TubeResult, choose_tube, contraction_checks
 from .tubes import (
     bound_disturbance,
     sample_error_dynamics,
@@ -273,14 +273,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
         raise ValueError("the plant needs state and input sets X and U for a design; build "
                          "it with X=..., U=...")
     nx, nu = plant.nx, plant.nu
-    if isinstance(tube_gain, str) and tube_gain not in TUBE_GAINS:
-        raise ValueError(f"tube_gain must be 'lqr', 'terminal', 'zero' or a matrix, got "
-                         f"{tube_gain!r}")
-    if tube not in TUBES:
-        raise ValueError(f"tube must be one of {', '.join(TUBES)}, got {tube!r}")
-    if terminal_set not in TERMINAL_SETS:
-        raise ValueError(f"terminal_set must be one of {', '.join(TERMINAL_SETS)}, got "
-                         f"{terminal_set!r}")
+    # tube, tube_gain, terminal_set: validated once, by the option objects
     Qm = as_weight(Q, "Q", nx, definite=False)
     Rm = as_weight(R, "R", nu, definite=True)
     if tau is None:

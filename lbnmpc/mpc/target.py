@@ -138,21 +138,29 @@ class LearnedTarget:
 
     def reset(self) -> None:
         """Back to the nominal equilibrium; forget the history."""
-        self.x, self.u = (v.copy() for v in self.nominal)
-        self.center_x, self.center_u = (v.copy() for v in self.nominal)
+        self._set(*self.nominal, self.nominal[0])
         self._theta: NDArray[np.float64] | None = None
         self.history: list[TargetUpdate] = []
+
+    def _set(self, x: NDArray[np.float64], u: NDArray[np.float64],
+             center_x: NDArray[np.float64]) -> None:
+        """The target and its terminal center, and their references (made once per
+        change, not per controller step)."""
+        self.x, self.u = x.copy(), u.copy()
+        self.center_x, self.center_u = center_x.copy(), u.copy()
+        self._reference = Reference.constant(self.x, self.u)
+        self._center_ref = Reference.constant(self.center_x, self.center_u)
 
     @property
     def reference(self) -> Reference:
         """The target in force, as a set-point reference."""
-        return Reference.constant(self.x, self.u)
+        return self._reference
 
     @property
     def center(self) -> Reference:
         """The terminal set's center (``center_x``, ``center_u``) as a set-point
         reference."""
-        return Reference.constant(self.center_x, self.center_u)
+        return self._center_ref
 
     def update(self, theta: ArrayLike) -> Reference:
         """The reference for θ̂: recomputed when θ̂ has moved, else the current one.
@@ -188,7 +196,6 @@ class LearnedTarget:
         if why:
             self.history.append(TargetUpdate(th, self.x.copy(), self.u.copy(), False, why))
             return self.reference
-        self.center_x, self.center_u = cx, t.u.copy()
-        self.x, self.u = t.x.copy(), t.u.copy()
+        self._set(t.x, t.u, cx)
         self.history.append(TargetUpdate(th, self.x.copy(), self.u.copy(), True, ""))
         return self.reference

@@ -32,6 +32,13 @@ def _dt(sys: Any) -> float:
     return float(dt)
 
 
+def _carry_labels(kwargs: dict[str, Any], parts: dict[str, Any], name: str) -> None:
+    """The system's labels and name as the plant's, unless the caller gave them."""
+    kwargs.setdefault("state_names", parts["state_names"])
+    kwargs.setdefault("input_names", parts["input_names"])
+    kwargs.setdefault("name", name)
+
+
 def statespace_parts(sys: Any, Ts: float | None) -> dict[str, Any]:
     """``A_d``, ``B_d``, Ts and the names of a (continuous or discrete) state-space system.
 
@@ -138,9 +145,7 @@ def from_statespace(cls: Any, sys: Any, *, Ts: float | None = None, **kwargs: An
     """
     parts = statespace_parts(sys, Ts)
     A, B = ca.DM(parts["A"]), ca.DM(parts["B"])
-    kwargs.setdefault("state_names", parts["state_names"])
-    kwargs.setdefault("input_names", parts["input_names"])
-    kwargs.setdefault("name", "statespace")
+    _carry_labels(kwargs, parts, "statespace")
     kwargs.setdefault("x_e", np.zeros(parts["nx"]))
     kwargs.setdefault("u_e", np.zeros(parts["nu"]))
     return cls.from_discrete(lambda x, u: ca.mtimes(A, x) + ca.mtimes(B, u),
@@ -195,9 +200,7 @@ def from_iosys(cls: Any, sys: Any, *, Ts: float | None = None, theta: tuple[str,
     (1, ('g',), [9.81])
     """
     parts = iosys_parts(sys, theta, params)
-    kwargs.setdefault("state_names", parts["state_names"])
-    kwargs.setdefault("input_names", parts["input_names"])
-    kwargs.setdefault("name", str(getattr(sys, "name", "") or "iosys"))
+    _carry_labels(kwargs, parts, str(getattr(sys, "name", "") or "iosys"))
     nth = len(parts["theta_names"])
     if nth:
         kwargs.setdefault("theta_names", parts["theta_names"])

@@ -165,7 +165,8 @@ def _unsigned(H, r):
     rows, rooms = [], []
     for h, room in zip(H, r, strict=True):
         j = int(np.flatnonzero(h)[0]) if np.any(h) else 0
-        key = (h if h[j] >= 0 else -h).round(12).tobytes()
+        # + 0.0: −0.0 and 0.0 have different bytes
+        key = ((h if h[j] >= 0 else -h).round(12) + 0.0).tobytes()
         if key in keep:
             rooms[keep[key]] = min(rooms[keep[key]], room)
         else:

@@ -144,12 +144,7 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
     B_lo, B_hi = jlo[na:].reshape(nx, nu, order="F"), jhi[na:].reshape(nx, nu, order="F")
     cells = idx.shape[0]
     n_var = int(np.count_nonzero(jhi > jlo))
-    if 2 ** n_var > max_vertices and n_var > CELL_COVER_MAX_ENTRIES:
-        if interval:
-            return interval_hull(A_lo, A_hi, B_lo, B_hi,
-                                 f"certified (interval enclosure of each entry over "
-                                 f"{cells} sub-boxes; the box of its {{varying}} varying "
-                                 f"entries)")
+    if 2 ** n_var > max_vertices and n_var > CELL_COVER_MAX_ENTRIES and not interval:
         raise ContractionInfeasibleError(
             f"the Jacobian hull has 2^{n_var} vertices (more than {max_vertices}): "
             f"{n_var} entries vary over the region; shrink the region or raise "
