@@ -26,7 +26,8 @@ BLOCKS = {"reproduce-claims": RESULTS / "reproduce" / "claims.md",
           "at-a-glance": RESULTS / "at_a_glance.md",
           "guarantee": RESULTS / "guarantee.md",
           "tubes": RESULTS / "tubes.md",
-          "terminal-knobs": RESULTS / "terminal_knobs.md"}
+          "terminal-knobs": RESULTS / "terminal_knobs.md",
+          "rpi-tube": RESULTS / "rpi_tube.md"}
 
 #: the pages that hold generated blocks (each block may appear in several)
 PAGES = (ROOT / "README.md", ROOT / "docs" / "measured-results.md",

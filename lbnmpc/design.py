@@ -146,7 +146,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
         the dynamics, so a τ near 0 (the paper's) shrinks α by orders of magnitude on the
         manipulator, where with the default the input constraint binds instead.
     TubeOptions.kind (``tube="..."`` is short for it)
-        The tube (:mod:`lbnmpc.tube_choice`). ``"remainder"``: the linear error dynamics
+        The tube (:mod:`lbnmpc.tube_choice`). ``"rpi"``: the tube-MPC initial constraint
+        (:mod:`lbnmpc.tube_rpi`): the nominal plan starts anywhere with ``x − x̄(0) ∈ E``,
+        E robust invariant, every stage tightened by E, Lemma 1's terminal step from the
+        nominal invariance of Ω. ``"remainder"``: the linear error dynamics
         ``A + B K_tube`` with a certified or optimized bound of the linearization
         remainder (a fixed point; it diverges where the Jacobian varies much).
         ``"contraction"``: an incremental Lyapunov function ``|x − z|_{P_δ}`` contracting
@@ -374,7 +377,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
                   spec=dict(spec or {}), package_version=__version__,
                   remainder=tr.remainder, gaps=tr.gaps,
                   terminal_polytope=tc.polytope_set,
-                  contraction=tr.metric)
+                  contraction=tr.metric,
+                  initial_set=None if tr.rpi is None else tr.rpi.set)
 
 
 def _with_discretization(plant: Plant, integrator: str, region_x, region_u, margin: float,

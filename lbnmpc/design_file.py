@@ -168,6 +168,7 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
     tpoly = data.get("terminal_polytope")
     metric = data.get("contraction")
     metric = None if metric is None else contraction_from_doc(metric, nx, nu)
+    init = data.get("initial_set")
     # A contraction tube's T_k are ellipsoids (T_0 = {0} a point zonotope).
     tube_kinds = ("zonotope",) if metric is None else ("zonotope", "ellipsoid")
     return dict(
@@ -187,7 +188,9 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
                    for k, d in enumerate(gaps)),
         terminal_polytope=(None if tpoly is None else
                            set_from_doc(tpoly, "terminal_polytope", nx, ("hpolytope",))),
-        contraction=metric)
+        contraction=metric,
+        initial_set=(None if init is None else
+                     set_from_doc(init, "initial_set", nx, ("zonotope",))))
 
 
 def contraction_to_doc(m: ContractionMetric) -> dict[str, Any]:

@@ -128,8 +128,9 @@ class TubeOptions:
 
     Attributes
     ----------
-    kind : {"auto", "remainder", "contraction"}
-        :mod:`lbnmpc.tube_choice` ("auto": both, the roomier kept).
+    kind : {"auto", "remainder", "contraction", "rpi"}
+        :mod:`lbnmpc.tube_choice` ("auto": remainder and contraction, the roomier kept;
+        "rpi": the tube-MPC initial constraint, :mod:`lbnmpc.tube_rpi`).
     gain : {"lqr", "terminal", "zero"} or array_like
         ``K_tube`` of the remainder tube (a matrix in lbnmpc's sign convention,
         :mod:`lbnmpc.gains`).

@@ -90,6 +90,11 @@ class Design:
         The contraction tube's ``P_δ``, ρ, ``w̄`` and Jacobian hull
         (``design(tube="contraction")``; then ``K_tube = K_δ``, the tube is
         ``{e : |e|_{P_δ} <= s_k}``); None: the remainder tube.
+    initial_set : Zonotope or None
+        The robust invariant error set ``E`` of the tube-MPC initial constraint
+        (``design(tube="rpi")``, :mod:`lbnmpc.tube_rpi`): the controller chooses
+        ``x̄(0)`` with ``x − x̄(0) ∈ E``; every ``T_k`` is ``E``. None: the paper's
+        re-initialization ``x̄(0) = x``.
     """
 
     plant: Plant
@@ -108,6 +113,7 @@ class Design:
     gaps: tuple[Zonotope, ...] = ()
     terminal_polytope: HPolytope | None = None
     contraction: ContractionMetric | None = None
+    initial_set: Zonotope | None = None
 
     @property
     def W_total(self) -> Box:
@@ -304,6 +310,8 @@ class Design:
                                   else set_to_dict(self.terminal_polytope)),
             "contraction": (None if self.contraction is None
                             else contraction_to_doc(self.contraction)),
+            "initial_set": (None if self.initial_set is None
+                            else set_to_dict(self.initial_set)),
         }
 
     @classmethod

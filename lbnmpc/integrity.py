@@ -178,9 +178,14 @@ def recompute(d: Any) -> IntegrityReport:
     X = intersect_box(plant.X, None if region is None else region[0])
     U = intersect_box(plant.U, None if region is None else region[1])
     metric = getattr(d, "contraction", None)
+    init = getattr(d, "initial_set", None)
     if metric is not None:
         items.append(_metric_item(d, X, U))
         tube, gaps = metric.stage_sets(N)
+    elif init is not None:
+        items.append(_item("invariant error set E (tube-MPC initial constraint)",
+                           lambda: _rpi_check(d, A_K, X, U)))
+        tube, gaps = (init,) * (N + 1), (init,) * N
     else:
         gaps = gap_sets(A_K, d.W, d.remainder, N)
         tube = stage_tube(gaps)
@@ -191,8 +196,9 @@ def recompute(d: Any) -> IntegrityReport:
         for k, (Z, Z2) in enumerate(zip(d.gaps, gaps, strict=True)):
             _same(Z.c, Z2.c, f"gaps[{k}].c")
             _same(Z.G, Z2.G, f"gaps[{k}].G")
-        return (f"E_0..E_{N - 1} from W, A_K = A + B K_tube and the remainder"
-                if metric is None else f"E_0..E_{N - 1} from ρ, w̄ and P_δ")
+        return (f"E_0..E_{N - 1} from ρ, w̄ and P_δ" if metric is not None else
+                "every E_k is the invariant set E" if init is not None else
+                f"E_0..E_{N - 1} from W, A_K = A + B K_tube and the remainder")
 
     items.append(_item("gaps E_k", gap_check))
 
@@ -209,8 +215,9 @@ def recompute(d: Any) -> IntegrityReport:
                 _same(Z.alpha, Z2.alpha, f"tube[{k}].alpha")
             else:
                 _same(Z.G, Z2.G, f"tube[{k}].G")
-        return (f"T_0..T_{N} = sums of the gaps" if metric is None else
-                "T_k = {|e|_P <= s_k}, s_(k+1) = s_k + ρ^k w̄")
+        return ("T_k = {|e|_P <= s_k}, s_(k+1) = s_k + ρ^k w̄" if metric is not None else
+                "every T_k is the invariant set E" if init is not None else
+                f"T_0..T_{N} = sums of the gaps")
 
     items.append(_item("tube T_k", tube_check))
 
@@ -338,3 +345,20 @@ def _primary(d: Any) -> str:
         raise _Mismatch(f"terminal.time is {term.time!r}; a design's terminal set is "
                         "discrete")
     return "Q ⪰ 0, R ≻ 0, P ≻ 0 symmetric; terminal weights and equilibrium the design's"
+
+
+def _rpi_check(d: Any, A_K: Any, X: Any, U: Any) -> str:
+    """E recomputed from A_K, W ⊕ remainder and K_tube (bit for bit), and its invariance."""
+    from .tubes.rpi import rpi_set
+
+    hull = [S if isinstance(S, Box) else S.interval_hull() for S in (X, U)]
+    rs = rpi_set(A_K, d.W_total, d.K_tube, hull[0], hull[1], d.plant.x_e, d.plant.u_e)
+    E = d.initial_set
+    if E.G.shape != rs.set.G.shape:
+        raise _Mismatch(f"initial_set: {E.G.shape[1]} generators stored, "
+                        f"{rs.set.G.shape[1]} recomputed")
+    _same(E.c, rs.set.c, "initial_set.c")
+    _same(E.G, rs.set.G, "initial_set.G")
+    if not rs.margin >= 0:
+        raise _Mismatch(f"E is not invariant (margin {rs.margin:.3g})")
+    return (f"A_K E ⊕ W ⊕ R ⊆ E, exact (closed-form supports), margin {rs.margin:.3g}")

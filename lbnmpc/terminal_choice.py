@@ -133,6 +133,8 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
         raise OutsideConstraintError(_outside_tightened_message(exc, plant, tg, N),
                                      exc.set, exc.facet, exc.facet_name,
                                      exc.margin) from exc
+    if tr.kind == "rpi":
+        return _rpi_terminal(plant, tr, term, seed, certify)
     # Lemma 1 for every w ∈ W: the robust terminal conditions (iii)-(iv). When only (ii)
     # on the larger level β = (sqrt α + ε)² fails, the level sqrt α − ε (where (ii) was
     # verified) may still meet them: shrink α to it only if that makes them hold.
@@ -175,6 +177,36 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
     checks["robust_terminal"] = _check(rob.holds, rob.label + why + not_ct, rob.margin,
                                        terminal_set="ellipsoid", **ellipsoid)
     return TerminalChoice("ellipsoid", term, poly, None, checks, report)
+
+
+def _rpi_terminal(plant: Plant, tr: TubeResult, term: TerminalSet, seed: int,
+                  certify: bool) -> TerminalChoice:
+    """Lemma 1's terminal step under the tube-MPC initial constraint (:mod:`lbnmpc.tube_rpi`):
+    ``E`` robust invariant (exact) and Ω nominally invariant inside the tightened sets —
+    (i) by the level's construction, invariance by the decrease (ii) at the final α."""
+    from .terminal import certify_decrease, check_decrease
+
+    rs = tr.rpi
+    vrel = 1e-14 if term.level is None else float(term.level.settings.get("vtol", 1e-14))
+    ok, worst, _ = check_decrease(plant, term.P, term.K, term.Q, term.R, term.alpha,
+                                  plant.x_e, plant.u_e, n_samples=20000, seed=seed + 5,
+                                  vtol=vrel)
+    dec_margin, dec_label = vrel * term.alpha - worst, "sampled (20000 points + NLP starts)"
+    if certify:
+        cert = certify_decrease(plant, term.P, term.K, term.Q, term.R, term.alpha,
+                                term.x_e, term.u_e)
+        if cert.certified:
+            ok, dec_margin, dec_label = True, cert.margin, cert.label
+    holds = bool(ok and rs.margin >= 0)
+    label = (f"tube-MPC initial constraint (Mayne et al. 2005): E robust invariant (exact, "
+             f"closed-form supports, {rs.set.n_generators} generators, k = {rs.steps}), so "
+             f"Lemma 1's terminal step needs Ω nominally invariant in X ⊖ E, U ⊖ K_tube E: "
+             f"(i) exact, (ii) {dec_label}")
+    check = _check(holds, label, float(min(rs.margin, dec_margin)), terminal_set="ellipsoid",
+                   alpha=term.alpha, alpha_needed=None, rpi_margin=rs.margin,
+                   decrease_margin=float(dec_margin))
+    return TerminalChoice("ellipsoid", term, None, None, {"robust_terminal": check},
+                          {"rpi": rs.to_dict()})
 
 
 def _linearization(plant: Plant) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -37,6 +37,7 @@ from .plant import Plant
 from .scaling import default_tube_weights
 from .sets import Box, HPolytope
 from .terminal import lqr_gain
+from .tube_rpi import rpi_tube_result
 from .tubes import (
     EmptyTighteningError,
     RemainderDivergenceError,
@@ -59,7 +60,7 @@ from .tubes.jacobian_hull import (
 )
 
 #: The choices of ``design(tube=...)``.
-TUBES = ("auto", "remainder", "contraction")
+TUBES = ("auto", "remainder", "contraction", "rpi")
 #: Most Jacobian-hull vertices for which ``tube="auto"`` tries the contraction tube (its
 #: LMIs grow with them: the cart-pole's 256 take 5 s to be refused).
 AUTO_CONTRACTION_MAX_VERTICES = 64
@@ -91,7 +92,9 @@ class TubeResult:
 
     Attributes
     ----------
-    kind : {"remainder", "contraction"}
+    kind : {"remainder", "contraction", "rpi"}
+        ``"rpi"``: the tube-MPC initial constraint with the invariant error set
+        :attr:`rpi` (:mod:`lbnmpc.tube_rpi`).
     K_tube : ndarray, shape (nu, nx)
         The tube (ancillary) gain, ``u = ū + K_tube (x − x̄)``.
     tube : tuple of sets
@@ -131,6 +134,8 @@ class TubeResult:
     R_tube: NDArray[np.float64] | None = None
     error_tube: Any = None
     seconds: float = 0.0
+    #: The invariant error set of ``kind="rpi"`` (:class:`~lbnmpc.tubes.rpi.RPISet`).
+    rpi: Any = None
 
 
 def left_share(plant: Plant, tg: Tightening) -> float:
@@ -363,6 +368,13 @@ def choose_tube(kind: str, plant: Plant, A: NDArray[np.float64], B: NDArray[np.f
                       "they are the remainder tube's (pass tube='contraction' for the "
                       "other)")
         return res, report
+    if kind == "rpi":
+        # RPIInfeasibleError (a ValueError) names the knobs itself.
+        res = TubeResult(**rpi_tube_result(plant, A, B, W, N, X_con, U_con,
+                                           **remainder_args))
+        report["candidates"]["rpi"] = _entry(plant, res)
+        report.update(kind="rpi", reason="requested")
+        return res, report
     if kind == "contraction":
         res = contraction_tube_result(plant, W, N, X_con, U_con,
                                       options=contraction_options)
@@ -459,8 +471,10 @@ def contraction_checks(plant: Plant, metric: ContractionMetric, K: NDArray[np.fl
 
 
 def _entry(plant: Plant, res: TubeResult) -> dict[str, Any]:
-    return {"exists": True, "left_share": left_share(plant, res.tightening),
-            "seconds": res.seconds}
+    # the RPI tube tightens stage 0 too: its share is measured against X, U themselves
+    share = (1.0 - res.rpi.lost) if res.rpi is not None else left_share(plant,
+                                                                         res.tightening)
+    return {"exists": True, "left_share": share, "seconds": res.seconds}
 
 
 def _hull(S: Box | HPolytope) -> Box:

@@ -181,10 +181,18 @@ class LBNMPC:
                                  and variant == "lbnmpc" else 0.0)
         # X ∩ W region: where the tube's premise holds (stage 0 of the tightening).
         self._X0 = design.X_tight[0]
+        if getattr(design, "initial_set", None) is not None and self._X0 is not None:
+            # every T_k is E, stage 0 included: the premise is on X ∩ W region itself
+            self._X0 = type(self._X0)(self._X0.H, self._X0.h
+                                      + np.asarray(design.tightening.offsets_x[0], float))
         # the rows read on every step (the set's H/h may be computed properties)
         self._X0_H = np.asarray(self._X0.H, float) if self._X0 is not None else None
         self._X0_h = np.asarray(self._X0.h, float) if self._X0 is not None else None
         self._K_tube = np.asarray(design.K_tube, float)
+        # The tube-MPC initial constraint (design(tube="rpi")): x − x̄(0) ∈ E.
+        self._E = getattr(design, "initial_set", None)
+        self._zero_in_E = (self._E is not None
+                           and bool(self._E.contains(np.zeros(self._E.dim), tol=1e-12)))
         plant = self.data.plant
         if len(self.data.X_stages) < self.data.N + 1 or len(self.data.U_stages) < self.data.N:
             raise ValueError(
@@ -547,39 +555,49 @@ class LBNMPC:
             self.reference = self.target.update(theta)
         xr, ur = self.reference.window(k, N)
         xc, uc = self._center_window(k)
-        par = self.parameters(x, theta, xr, ur, xc[N])
-        w0, U0, Xn0, Xl0 = self._initial_guess(x, xc, uc, theta, par)
-        args: dict[str, Any] = {"x0": w0, "p": par, "lbx": b.lbx, "ubx": b.ubx,
-                                "lbg": b.lbg, "ubg": b.ubg}
-        if self._lam_g is not None:
-            args["lam_g0"] = self._lam_g
-            args["lam_x0"] = self._lam_x
-        t0 = time.perf_counter()
-        quiet = quiet_c_stdout() if self._quiet_solves > 0 else contextlib.nullcontext()
-        try:
-            # one BLAS thread: the problems are small, and threads on busy cores cost ms
-            with quiet, SingleThreadedBLAS():
-                sol = self.solver.function(**args)
-            self._quiet_solves = max(self._quiet_solves - 1, 0)
-            stats = self.solver.function.stats()
-            status = str(stats.get("return_status", "unknown"))
-            iters = int(stats.get("iter_count", -1))
-            w = np.asarray(sol["x"]).ravel()
-            g = np.asarray(sol["g"]).ravel()
-        except RuntimeError as exc:  # CasADi raises on evaluation errors (NaN in model)
-            status, iters, w, g, sol = f"exception: {exc}", -1, w0 * np.nan, b.lbg * np.nan, None
-        solve_time = time.perf_counter() - t0
-        viol = self._violation(w, g)
-        tol = self.check_tol * (100.0 if self.solver.single_iteration else 1.0)
-        success = (status in self.solver.ok_status) and viol <= tol
-        if self._fail_next > 0:
-            self._fail_next -= 1
-            success, status = False, f"injected failure ({status})"
-        slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
+        x_meas = x
         reasons: list[str] = []
+        starts = self._starts(x_meas, reasons)
+        solve_time = 0.0
+        tol = self.check_tol * (100.0 if self.solver.single_iteration else 1.0)
+        for x in starts:
+            par = self.parameters(x, theta, xr, ur, xc[N])
+            w0, U0, Xn0, Xl0 = self._initial_guess(x, xc, uc, theta, par)
+            args: dict[str, Any] = {"x0": w0, "p": par, "lbx": b.lbx, "ubx": b.ubx,
+                                    "lbg": b.lbg, "ubg": b.ubg}
+            if self._lam_g is not None:
+                args["lam_g0"] = self._lam_g
+                args["lam_x0"] = self._lam_x
+            t0 = time.perf_counter()
+            quiet = quiet_c_stdout() if self._quiet_solves > 0 else contextlib.nullcontext()
+            try:
+                # one BLAS thread: the problems are small, and threads on busy cores cost ms
+                with quiet, SingleThreadedBLAS():
+                    sol = self.solver.function(**args)
+                self._quiet_solves = max(self._quiet_solves - 1, 0)
+                stats = self.solver.function.stats()
+                status = str(stats.get("return_status", "unknown"))
+                iters = int(stats.get("iter_count", -1))
+                w = np.asarray(sol["x"]).ravel()
+                g = np.asarray(sol["g"]).ravel()
+            except RuntimeError as exc:  # CasADi raises on evaluation errors (NaN in model)
+                status, iters, w, g, sol = (f"exception: {exc}", -1, w0 * np.nan,
+                                            b.lbg * np.nan, None)
+            solve_time += time.perf_counter() - t0
+            viol = self._violation(w, g)
+            success = (status in self.solver.ok_status) and viol <= tol
+            if self._fail_next > 0:
+                self._fail_next -= 1
+                success, status = False, f"injected failure ({status})"
+            slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
+            if success and float(np.max(w[b.idx_s_state], initial=0.0)) <= tol:
+                break
+        if len(starts) > 1 and x is not starts[0]:
+            status = f"{status} (tube-MPC start: the previous plan's x̄(1))"
         recovery = False
         if self._X0 is not None and self.spec.variant == "lbnmpc" and self.spec.tightened:
-            out = float((self._X0_H @ x - self._X0_h).max())
+            out = float((self._X0_H @ (x_meas if self._E is not None else x)
+                         - self._X0_h).max())
             if out > 1e-9:
                 # The premise of the tube: the true state starts in X ∩ (W's region).
                 reasons.append(f"measured state outside X ∩ W region by {out:.3g} (the "
@@ -608,6 +626,12 @@ class LBNMPC:
             # The warm start already is Lemma 1's candidate; keep it only if it is
             # feasible (Lemma 1 assumes a feasible previous plan and W's premise).
             cand = np.inf if self._plan is None else self._candidate_violation(w0, par)
+            if cand > tol and x is not x_meas:
+                # no plan from the tube-MPC start either: recover from the measurement
+                x = x_meas
+                par = self.parameters(x, theta, xr, ur, xc[N])
+                w0, U0, Xn0, Xl0 = self._initial_guess(x, xc, uc, theta, par)
+                cand = self._candidate_violation(w0, par)
             if cand <= tol:
                 U, xn, xl = U0, Xn0, Xl0
                 status = f"fallback: shifted plan ({status})"
@@ -653,6 +677,8 @@ class LBNMPC:
         self._plan = U
         self._xbar_plan = xl if self.spec.constrained_trajectory == "learned" else xn
         u = U[0].copy()
+        if x is not x_meas:  # tube-MPC start: the ancillary feedback on x − x̄(0) ∈ E
+            u = u + self._K_tube @ (x_meas - x)
         self._u_prev = u
         self._k = k + 1
         self.history.append(StepInfo(
@@ -666,6 +692,27 @@ class LBNMPC:
                           f"{reason}. Later steps are not warned about again; see "
                           "StepInfo.guaranteed.", GuaranteeLostWarning, stacklevel=2)
         return u
+
+    def _starts(self, x: NDArray, reasons: list[str]) -> list[NDArray]:
+        """Where the nominal plan may start: ``x̄(0) = x`` (the paper's), and with the
+        tube-MPC initial constraint (``design(tube="rpi")``) the previous plan's
+        ``x̄*(1)`` when ``x − x̄*(1) ∈ E`` — the start Lemma 1's candidate (the shifted
+        plan) is feasible from. Tried in this order; ``x`` itself only when ``0 ∈ E``."""
+        if self._E is None or not (self.spec.variant == "lbnmpc" and self.spec.tightened):
+            return [x]
+        starts = [x] if self._zero_in_E else []
+        if self._xbar_plan is not None:
+            prev = self._xbar_plan[1]
+            if bool(self._E.contains(x - prev, tol=1e-9)):
+                starts.append(prev)
+            elif not starts:
+                reasons.append("x − x̄*(1) outside the invariant error set E (the model "
+                               "error exceeded W ⊕ R)")
+        if not starts:
+            starts = [x]
+            if self._xbar_plan is None:
+                reasons.append("0 is not in E: the tube-MPC start needs a previous plan")
+        return starts
 
     def _trajectory(self, x: NDArray, w: NDArray, idx: NDArray | None) -> NDArray | None:
         """``x`` followed by the states of ``w`` at the flat indices ``idx``, (N + 1, nx)."""

@@ -1,0 +1,121 @@
+"""The tube-MPC initial constraint (design(tube="rpi")): the invariant error set E, the
+design's Lemma 1 terminal step, the file round trip and a closed loop that binds.
+
+Criteria fixed before the run: E's invariance holds on sampled points and vertices of W,
+and a 10 % smaller E fails it (the check can fail); the README pendulum's robust terminal
+check holds with tube="rpi"; a tampered E fails the file's integrity check; from a
+feasible start, 150 steps with θ chosen each step to push q̇ outward keep every step
+guaranteed, X and U hold, and the tightened input bound binds (within 1 %).
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lbnmpc.integrity import recompute
+from lbnmpc.sets import Box, Zonotope
+from lbnmpc.tubes.rpi import invariance_margin, rpi_set
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+
+
+def _escapes(A, E: Zonotope, W: Box) -> int:
+    """E's vertices pushed one step with W's vertices: how many leave E (LP membership;
+    for a polytope the vertices decide invariance)."""
+    pts = E.vertices()
+    corners = np.array([[a, b] for a in (W.lb[0], W.ub[0]) for b in (W.lb[1], W.ub[1])])
+    out = 0
+    for p in pts:
+        for w in corners:
+            out += not bool(E.contains(A @ p + w, tol=1e-9))
+    return out
+
+
+def test_rpi_set_invariant_and_shrunk_set_is_not():
+    A = np.array([[0.95, 0.12], [-0.1, 0.93]])          # a complex pair
+    W = Box([-0.02, -0.05], [0.03, 0.05])               # not centered
+    r = rpi_set(A, W, np.zeros((1, 2)), Box([-5, -5], [5, 5]), Box([-1], [1]), [0, 0], [0])
+    assert r.margin >= 0
+    assert r.steps > 0                                   # the summed set, near the mRPI
+    assert _escapes(A, r.set, W) == 0
+    assert _escapes(A, Zonotope(r.set.c, 0.9 * r.set.G), W) > 0
+    assert _escapes(A, r.base, W) == 0                   # the eigen-block set E_0
+    small = Zonotope(r.base.c, 0.9 * r.base.G)
+    assert invariance_margin(A, small, W, r.facets.H) < 0
+    assert _escapes(A, small, W) > 0
+
+
+@pytest.fixture(scope="module")
+def rpi_design():
+    from guarantee_table import readme_pendulum
+
+    from lbnmpc.design_options import TubeOptions
+
+    return readme_pendulum(tube=TubeOptions(kind="rpi"))
+
+
+def test_design_robust_terminal_holds(rpi_design):
+    d = rpi_design
+    rob = d.diagnostics["checks"]["robust_terminal"]
+    assert rob["holds"] and rob["label"].startswith("tube-MPC initial constraint")
+    assert all(v["holds"] for v in d.diagnostics["checks"].values())
+    assert d.initial_set is not None and d.tube[0] is d.initial_set
+
+
+def test_file_round_trip_and_tampered_E(rpi_design, tmp_path):
+    from lbnmpc import Design
+
+    path = rpi_design.save(tmp_path / "p.lbn")
+    d2 = Design.load(path)
+    np.testing.assert_array_equal(d2.initial_set.G, rpi_design.initial_set.G)
+    assert recompute(d2).holds
+    E = d2.initial_set
+    bad = replace(d2, initial_set=Zonotope(E.c, 0.9 * E.G))
+    assert not recompute(bad).holds
+
+
+def test_adversarial_closed_loop_binds(rpi_design):
+    from lbnmpc.mpc import LBNMPC
+
+    d = rpi_design
+    p = d.plant
+    lo, hi = p.theta_box.lb, p.theta_box.ub
+    c = LBNMPC(d)
+    x = np.array([0.3, 0.3])
+    xs, us = [x], []
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a lost guarantee warns: fail on it
+        for _ in range(150):
+            u = c.step(x)
+            th = lo if x[1] >= 0 else hi                # least damping along q̇
+            x = np.asarray(p.step(x, u, th)).ravel()
+            xs.append(x)
+            us.append(u)
+    X, U = np.array(xs), np.array(us)
+    assert all(h.guaranteed for h in c.history)
+    assert np.all(np.abs(X[:, 0]) <= 1) and np.all(np.abs(X[:, 1]) <= 1)
+    assert np.all(np.abs(U) <= 2)
+    u_tight = float(d.U_tight[0].h.max())
+    assert np.abs(U).max() >= 0.99 * u_tight            # the tightened input bound binds
+
+
+def test_tube_start_used_after_the_measured_start_fails(rpi_design):
+    from lbnmpc.mpc import LBNMPC
+
+    d = rpi_design
+    c = LBNMPC(d)
+    x = np.array([0.3, 0.3])
+    c.step(x)
+    prev = c._xbar_plan[1].copy()
+    e = d.initial_set.c + d.initial_set.G @ np.full(d.initial_set.G.shape[1], 0.5)
+    starts = c._starts(prev + e, [])
+    assert len(starts) == 2 and starts[1] is not None
+    np.testing.assert_array_equal(starts[1], prev)
+    far = prev + 10 * np.abs(d.initial_set.G).sum(axis=1)
+    assert len(c._starts(far, [])) == 1
