@@ -65,7 +65,8 @@ def row(name: str, d) -> dict:
             "robust_label": rob["label"], "alpha": rob.get("alpha"),
             "alpha_needed": rob.get("alpha_needed"),
             "terminal_set": rob.get("terminal_set", "ellipsoid"),
-            "polytope": d.diagnostics.get("terminal_polytope")}
+            "polytope": d.diagnostics.get("terminal_polytope"),
+            "rpi": d.diagnostics.get("tube", {}).get("candidates", {}).get("rpi")}
 
 
 def table(rows: list[dict]) -> str:
@@ -88,6 +89,15 @@ def table(rows: list[dict]) -> str:
             outcomes = ", ".join(sorted({a["outcome"] for a in att}))
             tried = (f"; no robust polytope ({outcomes} at box scales {att[0]['scale']:g}–"
                      f"{att[-1]['scale']:g})" if att else "")
+            rpi = r.get("rpi") or {}
+            if rpi and not rpi.get("exists", True):
+                why = rpi["error"].removeprefix("design: ").removeprefix("tube='rpi': ")
+                tried += f"; tube-MPC initial constraint (tube='rpi'): {why[:110]}"
+            elif rpi and rpi.get("robust_terminal"):
+                tried += (f"; holds with the tube-MPC initial constraint (tube='rpi', "
+                          f"re-designed: {100 * rpi['left_share']:.1f} % of the room left)")
+            elif rpi:
+                tried += "; tube-MPC initial constraint (tube='rpi'): its terminal step fails"
             rob = (f"**no**: α = {r['alpha']:.4g}, the contraction bound needs "
                    f"{r['alpha_needed']:.4g}{tried}")
             kn = r.get("knobs") or []
@@ -118,8 +128,8 @@ def sentence(rows: list[dict]) -> str:
             f"{n_rob} of {len(rows)} ({n_poly} by a certified robust invariant terminal "
             f"polytope, `terminal_set = \"auto\"`; {n_ct} by the contraction tube's own "
             f"terminal set, `tube = \"auto\"`). Where it does not, the constraints are "
-            f"met while the online problem stays feasible, and a step without a feasible "
-            f"tightened plan is reported, never silent.")
+            "met while the online problem stays feasible, and a step without a feasible "
+            "tightened plan is reported, never silent.")
 
 
 #: The knob tried where Lemma 1's terminal step fails, smallest change first: the width of

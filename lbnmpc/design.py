@@ -66,7 +66,8 @@ from .terminal.options import default_tau
 from .terminal_choice import AUTO_POLYTOPE_MAX_NX as AUTO_POLYTOPE_MAX_NX
 from .terminal_choice import TERMINAL_SETS as TERMINAL_SETS
 from .terminal_choice import choose_terminal
-from .tube_choice import TubeResult, choose_tube, contraction_checks
+from .tube_choice import TubeResult, choose_tube, contraction_checks, tube_entry
+from .tube_rpi import rpi_tube_result
 from .tubes import (
     bound_disturbance,
     sample_error_dynamics,
@@ -350,11 +351,25 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
                                      tr.R_tube)
 
     t0 = time.perf_counter()
-    tc = choose_terminal(plant, tr, Qm, Rm, int(N), tau=tau, method=terminal_method,
-                         level_options=level_options, seed=seed, certify=certify,
-                         robust_alpha=robust_alpha, terminal_set=terminal_set,
-                         single_gain=(isinstance(tube_gain, str) and tube_gain == "terminal"),
-                         terminal_radius=terminal_radius)
+    terminal_kw = dict(tau=tau, method=terminal_method, level_options=level_options,
+                       seed=seed, certify=certify, robust_alpha=robust_alpha,
+                       terminal_set=terminal_set,
+                       single_gain=(isinstance(tube_gain, str) and tube_gain == "terminal"),
+                       terminal_radius=terminal_radius)
+    tc = choose_terminal(plant, tr, Qm, Rm, int(N), **terminal_kw)
+    default_gain = (isinstance(tube_gain, str) and tube_gain == "lqr" and Q_tube is None
+                    and R_tube is None)
+    rob = tc.checks["robust_terminal"]
+    if tube == "auto" and default_gain and remainder and not rob["holds"]:
+        # Lemma 1's terminal step fails with the paper's re-initialization. The tube-MPC
+        # initial constraint needs only Ω's nominal invariance (lbnmpc.tube_rpi), but it
+        # tightens every stage by E — a smaller feasible set from the start — so it is
+        # not taken silently: the re-design's outcome is the knob the check names.
+        alt = _rpi_alternative(plant, A, B, Wset, int(N), X_con, U_con, Qm, Rm,
+                               dict(remainder=remainder, method=rm, margin=W_margin,
+                                    seed=seed, options=remainder_options), terminal_kw,
+                               tube_report)
+        rob["label"] += f"; {alt}"
     term, poly = tc.terminal, tc.polytope
     stage(f"terminal ({tc.kind})", t0)
     checks: dict[str, Any] = {}
@@ -379,6 +394,34 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
                   terminal_polytope=tc.polytope_set,
                   contraction=tr.metric,
                   initial_set=None if tr.rpi is None else tr.rpi.set)
+
+
+def _rpi_alternative(plant: Plant, A, B, W: Box, N: int, X_con, U_con, Q, R,
+                     remainder_args: dict[str, Any], terminal_kw: dict[str, Any],
+                     report: dict[str, Any]) -> str:
+    """Re-design with ``tube="rpi"``: whether it makes Lemma 1's terminal step hold, as
+    a sentence for the robust check's label; the attempt goes into ``report`` (the tube
+    choice's candidates)."""
+    t0 = time.perf_counter()
+    try:
+        tr = TubeResult(**rpi_tube_result(plant, A, B, W, N, X_con, U_con, tube_gain="lqr",
+                                          Q_tube=None, R_tube=None, Q=Q, R=R,
+                                          **remainder_args))
+        tc = choose_terminal(plant, tr, Q, R, N, **terminal_kw)
+    except ValueError as exc:  # no invariant E, divergence, empty tightening, no Ω
+        why = " ".join(str(exc).split())
+        report["candidates"]["rpi"] = {"exists": False, "seconds": time.perf_counter() - t0,
+                                       "error": why[:300]}
+        return f"not with tube='rpi' (re-designed: {why.removeprefix('design: ')[:140]})"
+    entry = tube_entry(plant, tr)
+    holds = bool(tc.checks["robust_terminal"]["holds"])
+    entry["robust_terminal"] = holds
+    report["candidates"]["rpi"] = entry
+    if not holds:
+        return "not with tube='rpi' (re-designed: its terminal step fails too)"
+    return (f"holds with tube='rpi' (re-designed: the tube-MPC initial constraint, E robust "
+            f"invariant; {100 * entry['left_share']:.1f} % of the binding bound's room "
+            f"left at every stage, against the whole room at stage 0 here)")
 
 
 def _with_discretization(plant: Plant, integrator: str, region_x, region_u, margin: float,

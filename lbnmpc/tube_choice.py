@@ -470,6 +470,12 @@ def contraction_checks(plant: Plant, metric: ContractionMetric, K: NDArray[np.fl
     return out
 
 
+def tube_entry(plant: Plant, res: TubeResult) -> dict[str, Any]:
+    """The tube choice's record of one candidate: exists, its share of the binding
+    bound's room left (exact), its seconds."""
+    return _entry(plant, res)
+
+
 def _entry(plant: Plant, res: TubeResult) -> dict[str, Any]:
     # the RPI tube tightens stage 0 too: its share is measured against X, U themselves
     share = (1.0 - res.rpi.lost) if res.rpi is not None else left_share(plant,

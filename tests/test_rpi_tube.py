@@ -119,3 +119,27 @@ def test_tube_start_used_after_the_measured_start_fails(rpi_design):
     np.testing.assert_array_equal(starts[1], prev)
     far = prev + 10 * np.abs(d.initial_set.G).sum(axis=1)
     assert len(c._starts(far, [])) == 1
+
+
+def test_auto_names_rpi_as_the_knob_when_lemma1_fails():
+    """tube="auto": the remainder tube's terminal step fails; the design re-designs with
+    tube="rpi", says in the robust check's label that it holds there, and keeps its own
+    tube (the RPI tube tightens every stage: a smaller feasible set from the start)."""
+    from lbnmpc import Plant
+    from lbnmpc.design import design
+    from lbnmpc.design_options import TubeOptions, WOptions
+
+    plant = Plant.from_continuous(
+        lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1, Ts=0.05,
+        ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
+        X=([-1, -2], [1, 2]), U=([-2], [2]))
+    region = WOptions(region_x=([-1, -2], [1, 2]))
+    d = design(plant, Q=np.eye(2), R=0.1, N=20, W=region)
+    rep = d.diagnostics["tube"]
+    rob = d.diagnostics["checks"]["robust_terminal"]
+    assert rep["kind"] == "remainder" and not rob["holds"] and d.initial_set is None
+    assert rep["candidates"]["rpi"]["robust_terminal"]
+    assert "holds with tube='rpi'" in rob["label"]
+    # the knob, measured: the re-design with it holds
+    d2 = design(plant, Q=np.eye(2), R=0.1, N=20, W=region, tube=TubeOptions(kind="rpi"))
+    assert d2.diagnostics["checks"]["robust_terminal"]["holds"]
