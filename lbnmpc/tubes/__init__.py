@@ -6,7 +6,8 @@ Built on :mod:`lbnmpc.plant` and the geometry of :mod:`lbnmpc.sets`:
   Euler model's discretization error, added to W by ``design(..., discretization=...)``;
 * :func:`reachable_tube` — ``C_k = ⊕_{j<k} A_K^j W``; :func:`mrpi_outer` — ``C_∞``;
 * :func:`error_tube` — the linearization remainder R of the error dynamics (fixed point)
-  and the sound tube ``T_k`` of a nonlinear plant;
+  and the sound tube ``T_k`` of a nonlinear plant; :func:`bound_remainder` — the bound of
+  R over one region (:mod:`lbnmpc.tubes.remainder_bound`);
 * :func:`tighten` — ``X ⊖ C_k`` and ``U ⊖ K_tube C_k`` per stage;
 * :func:`contraction_tube` — a contraction (incremental-Lyapunov) metric ``P_δ, K_δ, ρ``
   from the plant's certified Jacobian hull (:func:`jacobian_hull`) and the scalar tube it
