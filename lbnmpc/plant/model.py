@@ -9,15 +9,15 @@ in θ. Every other module consumes a :class:`Plant`:
   safety guarantees (tubes, terminal set);
 * the learned model ``f0 + z θ̂`` carries the cost (θ̂ from an estimator);
 * the true model ``f0 + z θ_true (+ d)`` is used only by simulation.
+
+Reading the user's function as ``f0 + z θ`` is :mod:`lbnmpc.plant.affine`; the plant as
+data (:meth:`Plant.to_dict`, :meth:`Plant.from_dict`) is :mod:`lbnmpc.plant.persistence`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import contextvars
-import inspect
-import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -25,19 +25,11 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._fields import (
-    FieldError,
-    read_array,
-    read_int,
-    read_mapping,
-    read_number,
-    read_string,
-    read_strings,
-)
 from .._validate import as_vector, positive
-from ..sets import Box, HPolytope, as_set, set_from_doc, set_to_dict
+from ..sets import Box, HPolytope, as_set
 from . import control_io as _control_io
-from .graph import function_from_graph, function_to_graph
+from .affine import call_user, check_sizes, split_affine
+from .persistence import TrustedCodeWarning, UntrustedCodeError, plant_fields, plant_to_dict
 
 Time = Literal["discrete", "continuous"]
 
@@ -45,51 +37,6 @@ _EQ_TOL = 1e-8
 #: Set while a plant is built only to be trimmed (``trim=`` of the constructors): its
 #: x_e/u_e are a guess, replaced by the trim before the plant is returned.
 _TRIMMING: contextvars.ContextVar[bool] = contextvars.ContextVar("_TRIMMING", default=False)
-
-
-def _check_sizes(nx: Any, nu: Any, ntheta: Any) -> None:
-    """Reject bad dimensions before any CasADi symbol is made from them."""
-    for name, v, low in (("nx", nx, 1), ("nu", nu, 1), ("ntheta", ntheta, 0)):
-        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
-            raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
-
-
-@contextlib.contextmanager
-def _casadi_aware_numpy() -> Iterator[None]:
-    """Let a user's ``np.sin(x[0])`` on CasADi symbols mean ``casadi.sin`` while it runs.
-
-    CasADi >= 3.8 warns about its legacy numpy dispatch (issue #2959) and offers an opt-in
-    mode; it is a process-wide option, so it is set for the call only and restored.
-    """
-    opts = ca.GlobalOptions
-    if not (hasattr(opts, "setNumpyMode") and hasattr(opts, "getNumpyMode")):
-        yield
-        return
-    old = opts.getNumpyMode()
-    opts.setNumpyMode(1)
-    try:
-        yield
-    finally:
-        opts.setNumpyMode(old)
-
-
-def _call_user(fn: Callable[..., Any], x, u, theta, ntheta: int, what: str):
-    """Call ``fn(x, u)`` or ``fn(x, u, theta)`` depending on its signature."""
-    try:
-        n_args = len(inspect.signature(fn).parameters)
-    except (TypeError, ValueError):
-        n_args = 3 if ntheta else 2
-    if n_args < 3 and ntheta:
-        raise TypeError(f"{what} takes (x, u) but ntheta={ntheta}: it must take (x, u, theta)")
-    with _casadi_aware_numpy():
-        out = fn(x, u, theta) if n_args >= 3 else fn(x, u)
-    if isinstance(out, list | tuple):
-        out = ca.vertcat(*out)
-    try:
-        out = ca.SX(out)
-    except NotImplementedError as exc:
-        raise TypeError(f"{what} must return a CasADi expression or a list of them") from exc
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -333,17 +280,17 @@ class Plant:
             input_units, theta_units).
         """
         Ts = positive(Ts, "Ts")
-        _check_sizes(nx, nu, ntheta)
+        check_sizes(nx, nu, ntheta)
         if method != "euler":
             raise ValueError(f"method must be 'euler' (the only θ-affine scheme), got {method!r}")
         x = ca.SX.sym("x", nx)
         u = ca.SX.sym("u", nu)
         th = ca.SX.sym("theta", ntheta)
-        xdot = _call_user(rhs, x, u, th, ntheta, "rhs")
+        xdot = call_user(rhs, x, u, th, ntheta, "rhs")
         if xdot.shape != (nx, 1):
             raise ValueError(f"rhs must return {nx} derivatives, got shape {xdot.shape}")
         rhs_fn = ca.Function("rhs", [x, u, th], [xdot], ["x", "u", "theta"], ["xdot"])
-        f0, z = _split_affine(x + Ts * xdot, x, u, th, "rhs")
+        f0, z = split_affine(x + Ts * xdot, x, u, th, "rhs")
         return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, rhs=rhs_fn,
                       discretization="euler", **kwargs)
 
@@ -356,14 +303,14 @@ class Plant:
         ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords
         (``trim=`` included).
         """
-        _check_sizes(nx, nu, ntheta)
+        check_sizes(nx, nu, ntheta)
         x = ca.SX.sym("x", nx)
         u = ca.SX.sym("u", nu)
         th = ca.SX.sym("theta", ntheta)
-        nxt = _call_user(step, x, u, th, ntheta, "step")
+        nxt = call_user(step, x, u, th, ntheta, "step")
         if nxt.shape != (nx, 1):
             raise ValueError(f"step must return {nx} next states, got shape {nxt.shape}")
-        f0, z = _split_affine(nxt, x, u, th, "step")
+        f0, z = split_affine(nxt, x, u, th, "step")
         return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z,
                       discretization="exact", **kwargs)
 
@@ -501,23 +448,7 @@ class Plant:
             When a function is not made of elementary operations (an MX function that
             does not expand to SX, a call of an external library).
         """
-        data = {
-            "nx": self.nx, "nu": self.nu, "ntheta": self.ntheta, "Ts": self.Ts,
-            "f0": function_to_graph(self.f0), "z": function_to_graph(self.z),
-            "rhs": None if self.rhs is None else function_to_graph(self.rhs),
-            "theta_nominal": self.theta_nominal.tolist(),
-            "theta_true": None if self.theta_true is None else self.theta_true.tolist(),
-            "theta_box": set_to_dict(self.theta_box), "X": set_to_dict(self.X),
-            "U": set_to_dict(self.U),
-            "D": set_to_dict(self.D), "x_e": self.x_e.tolist(), "u_e": self.u_e.tolist(),
-            "discretization": self.discretization, "name": self.name,
-            "state_names": list(self.state_names), "input_names": list(self.input_names),
-            "theta_names": list(self.theta_names),
-        }
-        for attr in ("state_units", "input_units", "theta_units"):
-            if getattr(self, attr):
-                data[attr] = list(getattr(self, attr))
-        return data
+        return plant_to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, trusted: bool = False,
@@ -555,81 +486,11 @@ class Plant:
         >>> q.step([0.1, 0.0], [0.0]).tolist() == p.step([0.1, 0.0], [0.0]).tolist()
         True
         """
-        d = read_mapping(data, field)
-        need = ("nx", "nu", "ntheta", "Ts", "f0", "z", "rhs", "theta_nominal", "theta_true",
-                "theta_box", "X", "U", "D", "x_e", "u_e", "discretization", "name",
-                "state_names", "input_names", "theta_names")
-        missing = [k for k in need if k not in d]
-        if missing:
-            raise FieldError(f"{field}: missing the entries {missing}")
-        nx = read_int(d["nx"], f"{field}.nx", 1, 100_000)
-        nu = read_int(d["nu"], f"{field}.nu", 1, 100_000)
-        p = read_int(d["ntheta"], f"{field}.ntheta", 0, 100_000)
-
-        def fn(key: str) -> ca.Function | None:
-            v = d[key]
-            if v is None and key == "rhs":
-                return None
-            if isinstance(v, str):
-                return _deserialize_trusted(v, f"{field}.{key}", trusted)
-            return function_from_graph(v, f"{field}.{key}")
-
-        def vec(key: str, n: int, optional: bool = False):
-            if optional and d[key] is None:
-                return None
-            return read_array(d[key], f"{field}.{key}", (n,))
-
-        def sset(key: str, n: int):
-            return None if d[key] is None else set_from_doc(d[key], f"{field}.{key}", n)
-
-        return cls(
-            nx=nx, nu=nu, ntheta=p,
-            Ts=None if d["Ts"] is None else read_number(d["Ts"], f"{field}.Ts", positive=True),
-            f0=fn("f0"), z=fn("z"), rhs=fn("rhs"),
-            theta_nominal=vec("theta_nominal", p), theta_true=vec("theta_true", p, True),
-            theta_box=sset("theta_box", p), X=sset("X", nx), U=sset("U", nu),
-            D=sset("D", nx), x_e=vec("x_e", nx), u_e=vec("u_e", nu),
-            discretization=read_string(d["discretization"], f"{field}.discretization",
-                                    ("euler", "exact")),
-            name=read_string(d["name"], f"{field}.name"),
-            state_names=read_strings(d["state_names"], f"{field}.state_names", nx),
-            input_names=read_strings(d["input_names"], f"{field}.input_names", nu),
-            theta_names=read_strings(d["theta_names"], f"{field}.theta_names", p),
-            state_units=read_strings(d.get("state_units", []), f"{field}.state_units"),
-            input_units=read_strings(d.get("input_units", []), f"{field}.input_units"),
-            theta_units=read_strings(d.get("theta_units", []), f"{field}.theta_units"),
-        )
+        return cls(**plant_fields(data, trusted=trusted, field=field))
 
     def __repr__(self) -> str:
         return (f"Plant({self.name!r}, nx={self.nx}, nu={self.nu}, ntheta={self.ntheta}, "
                 f"Ts={self.Ts}, discretization={self.discretization!r})")
-
-
-class UntrustedCodeError(ValueError):
-    """A design file holds a CasADi serialized function (formats 1–3), which can run
-    code when loaded; refused unless the caller says the file is trusted."""
-
-
-def _deserialize_trusted(blob: str, field: str, trusted: bool) -> ca.Function:
-    """``casadi.Function.deserialize`` of an old file's blob, only when ``trusted``."""
-    if not trusted:
-        raise UntrustedCodeError(
-            f"{field}: a CasADi serialized function (design files of format 1-3 store "
-            "the plant so), which can run code when it is loaded (jit/compiler options, "
-            "external libraries); refused. Load it only if you trust the file's author: "
-            "Design.load(path, trusted=True) or the command line's --trust, then save it "
-            "again to get a file that is data only")
-    warnings.warn(f"{field}: deserializing a CasADi function blob (trusted=True): this "
-                  "can run code embedded in the file", TrustedCodeWarning, stacklevel=4)
-    try:
-        return ca.Function.deserialize(blob)
-    except RuntimeError as exc:
-        raise FieldError(f"{field}: not a valid CasADi serialized function "
-                           f"({str(exc).strip().splitlines()[-1][:120]})") from None
-
-
-class TrustedCodeWarning(UserWarning):
-    """A design file's CasADi blob was deserialized because the caller trusted it."""
 
 
 def _build(cls: type[Plant], trim: dict[str, Any] | None, **kwargs: Any) -> Plant:
@@ -647,36 +508,4 @@ def _build(cls: type[Plant], trim: dict[str, Any] | None, **kwargs: Any) -> Plan
     return rough.replace(x_e=t.x, u_e=t.u)
 
 
-def _split_affine(expr: ca.SX, x: ca.SX, u: ca.SX, th: ca.SX, what: str
-                  ) -> tuple[ca.Function, ca.Function]:
-    """Split ``expr(x, u, θ)`` into ``f0(x, u)`` and ``z(x, u)``; reject non-affine θ."""
-    nx = x.shape[0]
-    p = th.shape[0]
-    if p == 0:
-        z = ca.SX(nx, 0)
-        f0 = expr
-    else:
-        z = ca.jacobian(expr, th)
-        if ca.depends_on(z, th):
-            deps = [j for j in range(p) if ca.depends_on(z, th[j])]
-            raise ValueError(
-                f"{what} is not affine in theta: ∂/∂theta still depends on theta"
-                f"{deps}; write the model as f0(x, u) + z(x, u) theta (e.g. use 1/m as the "
-                f"parameter instead of m)")
-        f0 = ca.substitute(expr, th, ca.SX.zeros(p))
-        # AD sees through if_else/sign branches as piecewise constant; compare numerically
-        # too, so a model whose θ-dependence switches is caught.
-        full = ca.Function("full", [x, u, th], [expr])
-        split = ca.Function("split", [x, u, th], [f0 + ca.mtimes(z, th)])
-        rng = np.random.default_rng(12345)
-        for _ in range(8):
-            args = (rng.uniform(-1, 1, nx), rng.uniform(-1, 1, u.shape[0]),
-                    rng.normal(0, 3, p))
-            a, b = np.asarray(full(*args)).ravel(), np.asarray(split(*args)).ravel()
-            if np.all(np.isfinite(a)) and not np.allclose(a, b, rtol=1e-9, atol=1e-9):
-                raise ValueError(f"{what} is not affine in theta: f0 + z theta differs from "
-                                 f"the model by {np.abs(a - b).max():.3g} at a test point "
-                                 "(a branch on theta, e.g. if_else or sign?)")
-    return (ca.Function("f0", [x, u], [f0], ["x", "u"], ["x_next"]),
-            ca.Function("z", [x, u], [z], ["x", "u"], ["z"]))
-
+__all__ = ["Plant", "TrustedCodeWarning", "UntrustedCodeError"]
