@@ -432,9 +432,9 @@ class Design:
 
     def _repr_html_(self) -> str:
         """Jupyter's rich display: key numbers, the labelled checks and a figure of X, the
-        tightened sets and Ω (see :func:`lbnmpc.display.design_html`); ``repr`` is
+        tightened sets and Ω (see :func:`lbnmpc.design_display.design_html`); ``repr`` is
         unchanged."""
-        from .display import design_html
+        from .design_display import design_html
 
         return design_html(self)
 

@@ -4,7 +4,9 @@ Every axis is labelled "name [unit]" from the plant's ``state_names`` / ``state_
 (``input_*``, ``theta_*`` likewise; a coordinate without a unit gets no bracket), time
 axes "t [s]". Pass ``plant=`` to the closed-loop plots for the units: a
 :class:`~lbnmpc.simulation.SimulationResult` carries only the state names. Names are
-shown with :func:`display_name` (``q1_dot`` as q̇1, ``tau1`` as τ1).
+shown with :func:`display_name` (``q1_dot`` as q̇1, ``tau1`` as τ1); it, :func:`axis_label`
+and :func:`coordinates` live in :mod:`lbnmpc.plant.names` (the HTML displays use them too)
+and :func:`stage_set_labels` in :mod:`lbnmpc.design_display`, all importable from here.
 
 The module also holds the markdown helpers of the reports (:func:`md_escape`,
 :func:`markdown_table`), which escape ``|`` in cell text.
@@ -20,79 +22,15 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from .design_display import stage_set_labels, tube_name
+from .plant.names import axis_label, coordinates, display_name
 from .simulation import SimulationResult
 
-#: Spelled-out Greek letters that :func:`display_name` renders as symbols.
-_GREEK = {
-    "alpha": "α", "beta": "β", "gamma": "γ", "delta": "δ", "epsilon": "ε", "zeta": "ζ",
-    "eta": "η", "theta": "θ", "kappa": "κ", "lambda": "λ", "mu": "μ", "nu": "ν",
-    "xi": "ξ", "pi": "π", "rho": "ρ", "sigma": "σ", "tau": "τ", "phi": "φ", "chi": "χ",
-    "psi": "ψ", "omega": "ω",
-}
-_NAME = re.compile(r"(?P<base>[A-Za-z]+)(?P<sep>_?)(?P<index>\d*)(?:_(?P<dots>d{1,2})ot)?")
-_SUB = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
 #: Line styles cycled over the closed loops of one figure.
 _STYLES = ("-", "--", "-.", ":")
 
 
 # ---------------------------------------------------------------------- names and units
-def display_name(name: str) -> str:
-    """A coordinate name as it is shown on a figure.
-
-    ``"q1_dot"`` → "q̇1", ``"q_ddot"`` → "q̈", ``"tau1"`` → "τ1", ``"mu"`` → "μ"; a name
-    of another form (e.g. ``"damping"``, ``"x1"``) is returned unchanged.
-
-    Parameters
-    ----------
-    name : str
-        A plant's state, input or parameter name.
-
-    Returns
-    -------
-    str
-    """
-    m = _NAME.fullmatch(str(name))
-    if m is None:
-        return str(name)
-    base = _GREEK.get(m["base"], m["base"])
-    if m["dots"]:
-        base += "\u0307" if m["dots"] == "d" else "\u0308"  # combining dot / diaeresis
-    return base + m["index"]
-
-
-def axis_label(name: str, unit: str = "") -> str:
-    """``"name [unit]"`` with the display name; no bracket for an empty unit.
-
-    Parameters
-    ----------
-    name : str
-        Coordinate name (shown with :func:`display_name`).
-    unit : str
-        Its unit, "" for unitless.
-
-    Returns
-    -------
-    str
-    """
-    return f"{display_name(name)} [{unit}]" if unit else display_name(name)
-
-
-def coordinates(kind: str, n: int, plant: Any = None, results: Sequence[SimulationResult] = (),
-            names: Sequence[str] = ()) -> list[tuple[str, str]]:
-    """``(name, unit)`` of the ``n`` states / inputs / parameters (``kind``).
-
-    Names come from ``names``, then the plant, then the first result's ``meta`` (its
-    ``{kind}_names`` / ``{kind}_units``), then ``x1..``/``u1..``/``theta1..``.
-    """
-    prefix = {"state": "x", "input": "u", "theta": "theta"}[kind]
-    meta = results[0].meta if results else {}
-    nm = list(names) or list(getattr(plant, f"{kind}_names", ()) or ()) \
-        or list(meta.get(f"{kind}_names", ()))
-    un = list(getattr(plant, f"{kind}_units", ()) or ()) or list(meta.get(f"{kind}_units", ()))
-    return [(str(nm[i]) if i < len(nm) else f"{prefix}{i + 1}",
-             str(un[i]) if i < len(un) else "") for i in range(n)]
-
-
 def _time_label(plant: Any = None) -> str:
     """"t [s]" (or "k [samples]" for a plant without a sampling period)."""
     return "k [samples]" if plant is not None and plant.Ts is None else "t [s]"
@@ -128,14 +66,6 @@ def _plane_labels(ax, plant: Any, dims: tuple[int, int]) -> list[tuple[str, str]
     ax.set_xlabel(axis_label(*pair[0]))
     ax.set_ylabel(axis_label(*pair[1]))
     return pair
-
-
-def _tube_name(design, k: int | None = None) -> str:
-    """The tube's symbol, T (a sound tube: the remainder's or the contraction's) or C
-    (the paper's, without the remainder), with the subscript ``k`` when given ("T₃")."""
-    sound = design.remainder is not None or getattr(design, "contraction", None) is not None
-    sym = "T" if sound else "C"
-    return sym if k is None else sym + str(int(k)).translate(_SUB)
 
 
 def _constant_reference(r: SimulationResult) -> bool:
@@ -441,29 +371,6 @@ def plot_terminal_region(design, result: SimulationResult | None = None,
     return fig
 
 
-def stage_set_labels(design, stages: Iterable[int]) -> dict[int, str]:
-    """Legend labels of the tightened state sets ``design.X_tight[k]``.
-
-    The design tightens ``X ∩ W region`` when W was bounded over a region (the region
-    joins the constraints), else ``X``; the stage-0 set is that set itself (T_0 = {0}).
-    The tube is named T_k (the sound tube), or C_k (the paper's) without the remainder.
-
-    Parameters
-    ----------
-    design : Design
-    stages : iterable of int
-
-    Returns
-    -------
-    dict
-        Stage → label, e.g. ``{0: "X ∩ W region", 3: "(X ∩ W region) ⊖ T₃"}``.
-    """
-    base = "X ∩ W region" if design.W_region is not None else "X"
-    inner = f"({base})" if "∩" in base else base
-    return {int(k): base if int(k) == 0 else f"{inner} ⊖ {_tube_name(design, k)}"
-            for k in stages}
-
-
 def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int] | None = None,
                    title: str = "") -> Figure:
     """The tightened state sets (left) and the tube sections (right) in a 2-D plane.
@@ -508,9 +415,9 @@ def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int]
                                lw=1.2, label=labels[k])
         if k > 0:
             design.tube[k].plot(right, dims=dims, fill=False, edgecolor=color, alpha=1.0,
-                                lw=1.2, label=_tube_name(design, k))
+                                lw=1.2, label=tube_name(design, k))
     left.set_title("tightened state sets")
-    right.set_title(f"tube sections ${_tube_name(design)}_k$ (deviation from the nominal plan)")
+    right.set_title(f"tube sections ${tube_name(design)}_k$ (deviation from the nominal plan)")
     dev = [f"Δ{display_name(n)}" + (f" [{u}]" if u else "") for n, u in
            _plane_labels(left, plant, dims)]
     right.set_xlabel(dev[0])
@@ -572,3 +479,8 @@ def markdown_table(header: Sequence[Any], rows: Iterable[Sequence[Any]]) -> str:
             raise ValueError(f"a row has {len(row)} cells, the header {len(header)}")
         lines.append("| " + " | ".join(md_escape(c) for c in row) + " |")
     return "\n".join(lines)
+
+
+__all__ = ["axis_label", "coordinates", "display_name", "markdown_table", "md_escape",
+           "plot_cost", "plot_estimates", "plot_inputs", "plot_terminal_region",
+           "plot_tightened", "plot_tracking", "save", "stage_set_labels"]

@@ -119,9 +119,9 @@ class SimulationResult:
     def _repr_html_(self) -> str:
         """Jupyter's rich display: the key metrics and a figure of the state margin.
 
-        See :func:`lbnmpc.display.simulation_html`; ``repr`` is unchanged.
+        See :func:`lbnmpc.simulation_display.simulation_html`; ``repr`` is unchanged.
         """
-        from .display import simulation_html
+        from .simulation_display import simulation_html
 
         return simulation_html(self)
 

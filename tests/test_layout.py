@@ -12,18 +12,18 @@ above (names are the top-level modules and packages of ``lbnmpc``):
 1. ``sets`` — the geometry
 2. ``plant``
 3. ``terminal``, ``tubes``, ``estimator``, ``plants``, ``reference``
-4. ``design``
+4. ``design`` (and ``design_display``, the design's HTML display)
 5. ``mpc``
-6. ``simulation``
+6. ``simulation`` (and ``simulation_display``)
 7. ``plotting`` (figures of simulation results), ``campaign``
-8. ``display`` (tables and figures of designs, closed loops, campaigns), ``spec``
+8. ``display`` (gathers the tables and figures of designs, closed loops, campaigns),
+   ``spec``
 9. ``reproduce``
 10. ``cli`` and the package facade ``lbnmpc/__init__.py``
 
-One documented exception: a ``_repr_html_`` method may import :mod:`lbnmpc.display`
-lazily — IPython's display protocol wants the method on the class, the HTML is built
-above it. Such an edge is skipped by the layer and cycle checks and must sit in a function
-named ``_repr_html_``.
+No exceptions: a class's ``_repr_html_`` (IPython's display protocol wants the method on
+the class) builds its HTML in the class's own layer (``sets.html``, ``design_display``,
+``simulation_display``, ``campaign.display``); :mod:`lbnmpc.display` only gathers them.
 """
 
 from __future__ import annotations
@@ -43,9 +43,9 @@ LAYERS: dict[str, int] = {
     "plant_factory": 3,
     "design": 4, "design_record": 4, "design_file": 4, "integrity": 4, "verify": 4, "scaling": 4,
     "feasibility": 4, "tube_choice": 4, "tube_rpi": 4, "terminal_choice": 4,
-    "design_options": 4,
+    "design_options": 4, "design_display": 4,
     "mpc": 5,
-    "simulation": 6,
+    "simulation": 6, "simulation_display": 6,
     "plotting": 7, "campaign": 7,
     "display": 8, "spec": 8,
     "reproduce": 9,
@@ -126,10 +126,6 @@ def unit(module: str) -> str:
     return parts[1] if len(parts) > 1 else ""
 
 
-def exempt(e: Edge) -> bool:
-    return e.function == "_repr_html_" and e.dst == "lbnmpc.display"
-
-
 def test_every_unit_has_a_layer():
     units = {unit(m) for m in MODULES}
     assert units <= set(LAYERS), f"add to LAYERS: {sorted(units - set(LAYERS))}"
@@ -156,7 +152,7 @@ def test_plant_imports_only_sets():
 
 def test_no_import_goes_up_a_layer():
     bad = [f"{e.where} (layer {LAYERS[unit(e.src)]} → {LAYERS[unit(e.dst)]})" for e in EDGES
-           if not exempt(e) and LAYERS[unit(e.dst)] > LAYERS[unit(e.src)]]
+           if LAYERS[unit(e.dst)] > LAYERS[unit(e.src)]]
     assert not bad, "\n".join(bad)
 
 
@@ -164,7 +160,7 @@ def test_no_cycle_between_files_of_different_packages():
     """No cycle of imports (between files) that leaves a package and comes back."""
     graph: dict[str, set[str]] = defaultdict(set)
     for e in EDGES:
-        if not exempt(e) and e.src != e.dst:
+        if e.src != e.dst:
             graph[e.src].add(e.dst)
     # Strongly connected components (Tarjan); a component spanning two units is a cycle
     # across packages (a package's __init__ importing its own modules is fine).

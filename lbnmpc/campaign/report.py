@@ -328,7 +328,7 @@ class CampaignResult:
 
     def _repr_html_(self) -> str:
         """Jupyter's rich display: the summary's key numbers (see
-        :func:`lbnmpc.display.campaign_html`); ``repr`` is unchanged."""
-        from ..display import campaign_html
+        :func:`lbnmpc.campaign.display.campaign_html`); ``repr`` is unchanged."""
+        from .display import campaign_html
 
         return campaign_html(self)

@@ -1,9 +1,11 @@
 """HTML and SVG displays of sets for Jupyter, with no plotting backend.
 
 ``ConvexSet._repr_html_`` builds its display here, so the geometry package draws itself
-without importing anything above it; :mod:`lbnmpc.display` reuses the same table and
-figure builders (:func:`table`, :func:`svg_figure`, :func:`fmt`) for designs, closed loops
-and campaigns. A 2-D set is drawn exactly (an inscribed 200-gon for an ellipsoid).
+without importing anything above it; the displays of designs, closed loops and
+campaigns (:mod:`lbnmpc.design_display`, :mod:`lbnmpc.simulation_display`,
+:mod:`lbnmpc.campaign.display`, gathered in :mod:`lbnmpc.display`) reuse the same table
+and figure builders (:func:`table`, :func:`svg_figure`, :func:`fmt`). A 2-D set is drawn
+exactly (an inscribed 200-gon for an ellipsoid).
 """
 
 from __future__ import annotations
