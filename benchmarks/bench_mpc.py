@@ -19,9 +19,9 @@ Timing: the wall time of the solver call (``StepInfo.solve_time``; for do-mpc th
 ``--repeats`` runs (runs of different solvers interleaved, so load drift hits all).
 We also report our whole ``LBNMPC.step`` (warm start, solve, checks). The closed-loop
 cost is ``Σ_j |x_j − x_d(j Ts)|²_Q + |u_j|²_R`` (the do-mpc peer's metric), compared
-with IPOPT's. The failure check builds the compiled solver (``sqp-codegen``), makes the
-problem impossible (terminal ellipsoid level −2 < min = −1 on a hard terminal) and
-checks that our residual check reports it and the controller falls back; and that an
+with IPOPT's. The failure check builds the compiled core (``"sqp"`` with ``jit=True``),
+makes the problem impossible (terminal ellipsoid level −2 < min = −1 on a hard terminal)
+and checks that the solve is reported failed and the controller falls back; and that an
 injected failure does the same.
 
 Usage::
@@ -58,17 +58,14 @@ from mpc_peers.dompc_manipulator import run_dompc, silenced  # noqa: E402
 from lbnmpc.design import Design  # noqa: E402
 from lbnmpc.estimator import ConcurrentLearningEstimator  # noqa: E402
 from lbnmpc.mpc import LBNMPC  # noqa: E402
-from lbnmpc.mpc.solvers import CODEGEN_OK  # noqa: E402
 from lbnmpc.reference import Reference, paper_reference  # noqa: E402
 from lbnmpc.spec import design_from_spec, load_spec  # noqa: E402
 
 X0 = np.array([0.5, 0.2, 0.05, 0.1])
 #: Solver options timed; "+jit" = the same with ``jit=True`` (the SX functions generated
 #: as C, compiled once and cached on disk, see ``lbnmpc.mpc.solvers.compile_cached``).
-ALL_SOLVERS = ("ipopt", "auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit", "fatrop",
-               "sqp-ms", "sqp-hpipm", "sqp-qrqp", "rti-qrqp", "sqp-codegen")
-QUICK_SOLVERS = ("ipopt", "auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit", "fatrop",
-                 "sqp-codegen")
+ALL_SOLVERS = ("ipopt", "auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit")
+QUICK_SOLVERS = ALL_SOLVERS
 
 
 def load() -> tuple[float, float, float]:
@@ -129,9 +126,9 @@ def closed_loop(c: LBNMPC, steps: int, prob) -> dict:
 
 
 def failure_check(design, ref: Reference) -> dict:
-    """The compiled solver on an impossible problem, and an injected failure."""
+    """The compiled core on an impossible problem, and an injected failure."""
     out: dict = {}
-    c = LBNMPC(design, reference=ref, solver="sqp-codegen", soft=False)
+    c = LBNMPC(design, reference=ref, solver="sqp", soft=False, jit=True)
     b = c.built
     x = ref.x[0] + 0.001  # next to the reference: the hard terminal problem is feasible
     c.step(x, 0)
@@ -145,7 +142,7 @@ def failure_check(design, ref: Reference) -> dict:
     last = c.last
     out["impossible_step"] = {"status": last.status, "fallback": last.fallback,
                               "constraint_violation": last.constraint_violation}
-    out["impossible_detected"] = bool(last.fallback and CODEGEN_OK not in last.status)
+    out["impossible_detected"] = bool(last.fallback and not last.success)
     c.inject_failure(1)
     c.step(x, 2)
     out["injected_step"] = {"status": c.last.status, "fallback": c.last.fallback}
@@ -232,7 +229,7 @@ def main(argv: list[str] | None = None) -> dict:
                 "closed_loop_cost"]
         results[kind][s] = entry
 
-    fail = failure_check(d_l, ref_l) if "sqp-codegen" in solvers else None
+    fail = failure_check(d_l, ref_l) if "sqp+jit" in solvers else None
     out = {
         "benchmark": "bench_mpc", "steps": steps, "repeats": repeats, "N": N, "Ts": Ts,
         "solvers": list(solvers), "lbnmpc": results["lbnmpc"], "nmpc": results["nmpc"],
@@ -316,7 +313,7 @@ def print_tables(out: dict) -> None:
                   f"{dm['n_failed']} failed | {dm['closed_loop_cost']:.6g} | — | 1.0x |")
     f = out["failure_check"]
     if f:
-        print("\n## compiled solver (sqp-codegen) failure detection\n")
+        print("\n## compiled core (sqp, jit=True) failure detection\n")
         print("| case | status | fallback |")
         print("|---|---|---|")
         for key in ("feasible_step", "impossible_step", "injected_step", "after_injected"):

@@ -62,7 +62,7 @@ DEFAULT_CASES = ((2, 10), (4, 10), (8, 10), (12, 10), (16, 10), (24, 10), (4, 20
                  (12, 20))
 FULL_NX = (2, 4, 8, 12, 16, 24)
 FULL_N = (10, 20, 50)
-SOLVERS = ("ipopt", "sqp", "sqp-condensed", "sqp-hpipm", "auto")
+SOLVERS = ("ipopt", "sqp", "sqp-condensed", "auto")
 #: The sizes of issue 15's table (nx, N): the default solver's targets are checked there.
 TARGET_CASES = ((2, 10), (8, 10), (12, 10), (16, 10), (24, 10), (12, 20))
 

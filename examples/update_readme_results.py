@@ -27,7 +27,8 @@ BLOCKS = {"reproduce-claims": RESULTS / "reproduce" / "claims.md",
           "guarantee": RESULTS / "guarantee.md",
           "tubes": RESULTS / "tubes.md",
           "terminal-knobs": RESULTS / "terminal_knobs.md",
-          "rpi-tube": RESULTS / "rpi_tube.md"}
+          "rpi-tube": RESULTS / "rpi_tube.md",
+          "solver-table": RESULTS / "solver_table.md"}
 
 #: the pages that hold generated blocks (each block may appear in several)
 PAGES = (ROOT / "README.md", ROOT / "docs" / "measured-results.md",

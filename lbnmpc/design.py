@@ -412,7 +412,8 @@ def _rpi_alternative(plant: Plant, A, B, W: Box, N: int, X_con, U_con, Q, R,
         why = " ".join(str(exc).split())
         report["candidates"]["rpi"] = {"exists": False, "seconds": time.perf_counter() - t0,
                                        "error": why[:300]}
-        return f"not with tube='rpi' (re-designed: {why.removeprefix('design: ')[:140]})"
+        why = why.removeprefix("design: ").removeprefix("tube='rpi': ")
+        return f"not with tube='rpi' (re-designed: {why[:200]})"
     entry = tube_entry(plant, tr)
     holds = bool(tc.checks["robust_terminal"]["holds"])
     entry["robust_terminal"] = holds

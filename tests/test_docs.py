@@ -330,16 +330,15 @@ def test_ci_builds_the_docs_with_warnings_as_errors_and_checks_the_wheel():
     assert "-m build" in ci and "twine check" in ci and "tar tzf" in ci
 
 
-def test_online_guide_lists_the_experimental_backends_the_code_marks():
+def test_online_guide_names_the_kept_backends_the_code_has():
     # The guide once still called sqp-hpipm the large-problem default after it had been
-    # marked experimental: the two lists must agree.
-    from lbnmpc.mpc.solvers import EXPERIMENTAL, SOLVERS
+    # marked experimental: the guide's names must be the code's.
+    from lbnmpc.mpc.solvers import REMOVED, SOLVERS
 
     text = (DOCS / "user-guide" / "online.md").read_text()
-    para = text[text.index("{data}`lbnmpc.mpc.solvers.EXPERIMENTAL`"):]
-    para = para[:para.index("\n\n")]
-    assert set(re.findall(r'`"([a-z-]+)"`', para)) == set(EXPERIMENTAL)
     default = text[text.index('The controller\'s default is `solver="auto"`'):]
     default = default[:default.index("\n\n")]
     named = set(re.findall(r'`"([a-z-]+)"`', default))
-    assert named == set(SOLVERS) - set(EXPERIMENTAL) - {"auto"}, named
+    assert named == set(SOLVERS) - {"auto"}, named
+    assert not set(re.findall(r'`"([a-z-]+)"`', text)) & set(REMOVED)
+

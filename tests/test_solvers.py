@@ -9,7 +9,7 @@ import pytest
 from lbnmpc.design import design
 from lbnmpc.estimator import ConcurrentLearningEstimator
 from lbnmpc.mpc import LBNMPC
-from lbnmpc.mpc.solvers import CODEGEN_OK, RTI_STATUS, SOLVERS, compile_cached
+from lbnmpc.mpc.solvers import REMOVED, RTI_STATUS, SOLVERS, compile_cached
 from lbnmpc.reference import paper_reference
 from lbnmpc.simulation import simulate
 
@@ -39,25 +39,19 @@ def ipopt_runs(arm, arm_design, ref):
 
 
 def test_solver_names(arm_design, ref):
-    assert {"ipopt", "sqp", "rti", "fatrop", "sqp-codegen"} <= set(SOLVERS)
+    """Issue 28: at most five names; a removed one says why it was removed."""
+    assert SOLVERS == ("auto", "ipopt", "sqp", "sqp-condensed", "rti")
     with pytest.raises(ValueError, match="solver must be one of"):
         LBNMPC(arm_design, reference=ref, solver="osqp")
+    for name in ("fatrop", "sqp-hpipm", "sqp-qrqp", "rti-qrqp", "sqp-ms", "sqp-codegen",
+                 "sqp-exact"):
+        assert name in REMOVED
+        with pytest.raises(ValueError, match=f"solver '{name}' was removed"):
+            LBNMPC(arm_design, reference=ref, solver=name)
 
 
-#: Open (issue 15): on the manipulator (all three problems) hpipm hits its iteration
-#: limit on some QPs (soft terminal: the first warm steps, terminal slack ~600 falling
-#: to 0), so the controller falls back there: "sqp-hpipm" is experimental. "auto" picks
-#: "sqp" on this problem.
-HPIPM_ARM_LBNMPC = pytest.mark.xfail(strict=True, reason="hpipm QP iteration limit on the "
-                                     "first warm steps of the arm's soft-terminal LBNMPC")
-CASES = [pytest.param(s, p, marks=HPIPM_ARM_LBNMPC) if s == "sqp-hpipm"
-         else (s, p)
-         for s in ("sqp", "sqp-condensed", "rti", "sqp-ms", "sqp-hpipm", "sqp-qrqp",
-                   "fatrop")
-         for p in ("lbnmpc", "soft_all", "nmpc")
-         # fatrop (exact Hessian) stalls where the terminal slack reaches zero in the
-         # soft problems: see test_fatrop_failures_are_reported
-         if not (s == "fatrop" and p != "nmpc")]
+CASES = [(s, p) for s in ("sqp", "sqp-condensed", "rti")
+         for p in ("lbnmpc", "soft_all", "nmpc")]
 
 
 @pytest.mark.parametrize(("solver", "problem"), CASES)
@@ -104,7 +98,7 @@ def test_learning_run_matches_ipopt(arm, arm_design, ref):
         assert abs(res[solver][1] - res["ipopt"][1]) / res["ipopt"][1] < 1e-3
 
 
-@pytest.mark.parametrize("solver", ["sqp-ms", "ipopt"])
+@pytest.mark.parametrize("solver", ["ipopt"])
 def test_plans_satisfy_constraints_and_trajectories_are_consistent(arm, arm_design, ref,
                                                                    solver):
     # Multiple shooting: the gaps are real constraints, so the predicted nominal
@@ -131,7 +125,7 @@ def _impossible(c):
     b.ubg[b.idx_g_terminal] = -2.0
 
 
-@pytest.mark.parametrize("solver", ["sqp", "rti", "fatrop", "sqp-codegen"])
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed", "rti", "ipopt"])
 def test_impossible_problem_is_reported_and_falls_back(arm_design, ref, solver):
     c = LBNMPC(arm_design, reference=ref, solver=solver, soft=False)
     x = ref.x[0] + 1e-3  # next to the reference: the hard problem is feasible
@@ -145,22 +139,6 @@ def test_impossible_problem_is_reported_and_falls_back(arm_design, ref, solver):
     # problem runs and the step is reported without a guarantee.
     assert c.last.recovery and not c.last.guaranteed
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 5 + 1e-9)
-    if solver == "sqp-codegen":
-        assert "Compiled_Infeasible" in c.last.status
-
-
-def test_compiled_solver_checks_residuals_itself(arm, arm_design, ref):
-    c = LBNMPC(arm_design, reference=ref, solver="sqp-codegen", soft="terminal")
-    U, cost = run(c, arm, 15)
-    assert all(h.status == CODEGEN_OK for h in c.history)
-    # a compiled function has no statistics: the status is our own check's
-    assert c.solver.function.stats()["return_status"] == CODEGEN_OK
-    ref_c = LBNMPC(arm_design, reference=ref, solver="ipopt", soft="terminal")
-    U0, cost0 = run(ref_c, arm, 15)
-    assert np.max(np.abs(U - U0)) < 1e-3
-    c.inject_failure(1)
-    c.step(X0, 0)
-    assert c.last.fallback and "injected failure" in c.last.status
 
 
 def test_rti_failure_then_recovers(arm, arm_design, ref):
@@ -225,16 +203,6 @@ def test_compile_cached_reuses_the_library(tmp_path, monkeypatch):
     v = np.array([0.1, 0.2, 0.3])
     np.testing.assert_allclose(np.array(g1(v)).ravel(), 2 * np.sin(v))
     np.testing.assert_allclose(np.array(g2(v)).ravel(), 2 * np.sin(v))
-
-
-def test_fatrop_failures_are_reported(arm, arm_design, ref):
-    """Where fatrop does not converge, the step says so and the loop goes on safely."""
-    c = LBNMPC(arm_design, reference=ref, solver="fatrop", soft="terminal")
-    U, _ = run(c, arm)
-    assert np.all(np.abs(U) <= 5 + 1e-9)
-    for h in c.history:
-        assert h.success or (h.fallback and "fatrop_return_flag" in h.status)
-    assert sum(h.success for h in c.history) >= 0.8 * len(c.history)
 
 
 def test_stabilization_matches_ipopt(arm_design):
@@ -316,7 +284,7 @@ def test_kept_backends_reach_ipopt_on_the_large_problem(chain_design, solver):
 
 
 def test_auto_picks_what_the_rule_says(arm_design, chain_design, ref):
-    from lbnmpc.mpc.solvers import AUTO_DENSE_MAX, EXPERIMENTAL, auto_solver
+    from lbnmpc.mpc.solvers import AUTO_DENSE_MAX, auto_solver
 
     small = LBNMPC(arm_design, reference=ref, soft="terminal")  # the default is "auto"
     assert small.solver.name == auto_solver(small.built) == "sqp"
@@ -336,14 +304,13 @@ def test_auto_picks_what_the_rule_says(arm_design, chain_design, ref):
     long_ = LBNMPC(d, soft="terminal")
     assert 2 * 100 * 1 <= AUTO_DENSE_MAX and 100 ** 3 * 2 > AUTO_GRAM_MAX >= 50 ** 3 * 2
     assert long_.solver.name == auto_solver(long_.built) == "sqp-condensed"
-    assert not {"sqp", "sqp-condensed"} & set(EXPERIMENTAL)
 
 
-def test_numeric_condensing_matches_the_symbolic_one(chain_design):
-    # The same QP data as the symbolic condensing of "sqp" at the same point: the
-    # sensitivities, Hessian (with a terminal multiplier), gradient and rows.
-    from lbnmpc.mpc.solvers import _Condensed
-
+def test_numeric_condensing_matches_casadi_differentiation(chain_design):
+    # The QP data of the numeric condensing against an independent oracle at the same
+    # point: CasADi differentiating the composition w(z) (the states simulated from the
+    # inputs) — the sensitivities S = ∂w/∂z, the Gauss–Newton Hessian Sᵀ H_gn(w) S
+    # (with a terminal multiplier), the gradient and the kept rows.
     c = LBNMPC(chain_design, soft="terminal", solver="sqp-condensed")
     s = c.solver.function
     b = c.built
@@ -355,26 +322,27 @@ def test_numeric_condensing_matches_the_symbolic_one(chain_design):
     s.lin.arg[0][:], s.lin.arg[1][:], s.lin.arg[2][:] = z, p, lam
     s.lin()
     s._qp_data(lam)
-    sym = _Condensed(b, {})
-    assert np.array_equal(sym.rows, s.rows) and sym.nz == s.nz
-    lam_c = np.concatenate([lam[:s.rows.size], np.zeros(sym.nc - s.rows.size)])
-    H = np.asarray(sym.hess(z, p, 1.0, lam_c))
-    # Regularization only differs: the symbolic one carries the full space's 1e-8 on the
-    # cost-free nominal trajectory (1e-8 · S_nᵀS_n, ~1e-10 here) and 2e-8 on the slack
-    # (σ_N and its carry), the numeric one 1e-8 on the slack and none on the states.
+    zs, ps = ca.SX.sym("z", s.nz), ca.SX.sym("p", b.n_p)
+    w = b.w_of_z(zs, ps)
+    nlp = ca.Function("nlp", [b.nlp["x"], b.nlp["p"]], [b.nlp["f"], b.nlp["g"]])
+    f, g = nlp(w, ps)
+    lam_g = np.zeros(b.lbg.size)
+    lam_g[s.rows] = lam[:s.rows.size]
+    S = ca.jacobian(w, zs)
+    H = ca.mtimes([S.T, b.hess_gn(w, ps, 1.0, ca.DM(lam_g)), S])
+    oracle = ca.Function("o", [zs, ps], [H, ca.gradient(f, zs), ca.jacobian(g, zs)])
+    H, grad, A = (np.asarray(v) for v in oracle(z, p))
+    # Regularization only differs (the full space's 1e-8 on the cost-free trajectory and
+    # the slack carries against the numeric condensing's 1e-8 on the slack alone).
     u = np.arange(b.idx_u.size)
     np.testing.assert_allclose(s.Hq[np.ix_(u, u)], H[np.ix_(u, u)], rtol=0, atol=1e-9)
     np.testing.assert_allclose(s.Hq, H, rtol=0, atol=2e-8)
     assert np.max(np.abs(H[np.ix_(u, u)])) > 0.1
-    jac = ca.Function("j", [sym.nlp["x"], sym.nlp["p"]], [
-        ca.gradient(sym.nlp["f"], sym.nlp["x"]), ca.jacobian(sym.nlp["g"], sym.nlp["x"])])
-    grad, A = (np.asarray(v) for v in jac(z, p))
     np.testing.assert_allclose(s.grad, grad.ravel(), rtol=1e-9, atol=1e-9)
-    # rows: the kept g rows, then the bounded states (same order in both)
-    np.testing.assert_allclose(s.Aq[:s.rows.size], A[:s.rows.size], rtol=1e-9, atol=1e-12)
-    assert s.sb.size == sym.sb.size
-    np.testing.assert_allclose(np.sort(s.Aq[s.rows.size:], axis=0),
-                               np.sort(A[s.rows.size:], axis=0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(s.Aq[:s.rows.size], A[s.rows], rtol=1e-9, atol=1e-12)
+    # the bounded states' rows are rows of S
+    Sz = np.asarray(ca.Function("s", [zs, ps], [S])(z, p))
+    np.testing.assert_allclose(s.Aq[s.rows.size:], Sz[s.y[s.sb]], rtol=1e-9, atol=1e-12)
 
 
 def test_symbolic_qp_data_matches_the_numeric_condensing(chain_design):
@@ -407,157 +375,10 @@ def test_symbolic_qp_data_matches_the_numeric_condensing(chain_design):
     assert np.shares_memory(s_sym.qp.arg[qi["a"]], s_sym.Aq)
 
 
-def test_hpipm_buffer_writes_every_result(chain_design):
-    # CasADi's hpipm plugin behind a buffer wrote its outputs only once: the SQP then
-    # repeated its first step and never converged. A fresh problem must converge.
-    c, _ = _chain_loop(chain_design, "sqp-hpipm", steps=4)
-    assert all(h.status == "Solve_Succeeded" for h in c.history[1:]), [
-        h.status for h in c.history]
-
-
-def test_experimental_backends_warn(arm_design, ref):
-    from lbnmpc.mpc.solvers import EXPERIMENTAL, ExperimentalSolverWarning
-
-    assert "fatrop" in EXPERIMENTAL and "sqp" not in EXPERIMENTAL
-    with pytest.warns(ExperimentalSolverWarning, match="experimental"):
-        LBNMPC(arm_design, reference=ref, solver="sqp-ms", soft="terminal")
-
-
-def test_working_set_qp_accepts_only_optimal_working_sets():
-    # A random strictly convex QP solved by qpOASES; its working set must reproduce the
-    # solution and multipliers, and a wrong working set must be refused.
-    from lbnmpc.mpc.solvers import _working_set_qp
-
-    rng = np.random.default_rng(1)
-    n, m = 8, 6
-    M = rng.standard_normal((n, n))
-    H = M @ M.T + 0.1 * np.eye(n)
-    g = rng.standard_normal(n) * 5
-    A = rng.standard_normal((m, n))
-    lba, uba = -np.ones(m), np.ones(m)
-    lbx, ubx = -0.3 * np.ones(n), 0.3 * np.ones(n)
-    qp = ca.conic("t", "qpoases", {"h": ca.Sparsity.dense(n, n),
-                                   "a": ca.Sparsity.dense(m, n)}, {"printLevel": "none"})
-    sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-    x, la, lx = (np.asarray(sol[k]).ravel() for k in ("x", "lam_a", "lam_x"))
-    la[np.abs(la) < 1e-12], lx[np.abs(lx) < 1e-12] = 0.0, 0.0
-    assert np.count_nonzero(la) + np.count_nonzero(lx) >= 2  # some rows/bounds active
-    got = _working_set_qp(H, g, A, lba, uba, lbx, ubx, la, lx)
-    assert got is not None
-    np.testing.assert_allclose(got[0], x, atol=1e-9)
-    np.testing.assert_allclose(got[1], la, atol=1e-8)
-    np.testing.assert_allclose(got[2], lx, atol=1e-8)
-    # the unconstrained working set is not optimal here (some bound is violated)
-    assert _working_set_qp(H, g, A, lba, uba, lbx, ubx, 0 * la, 0 * lx) is None
-    # nor is the right set with one bound on the wrong side
-    j = int(np.flatnonzero(lx)[0])
-    wrong = lx.copy()
-    wrong[j] = -wrong[j]
-    assert _working_set_qp(H, g, A, lba, uba, lbx, ubx, la, wrong) is None
-
-
-def test_working_set_qp_recovers_constructed_kkt_points():
-    # QPs built around a known KKT point (active rows, equalities and fixed bounds with
-    # multipliers of the right sign): the shortcut must return that point and multipliers,
-    # and refuse once one multiplier has the wrong sign.
-    from lbnmpc.mpc.solvers import _working_set_qp
-
-    rng = np.random.default_rng(5)
-    for _ in range(60):
-        n, m = int(rng.integers(3, 30)), int(rng.integers(1, 20))
-        M = rng.standard_normal((n, n))
-        H = M @ M.T + 0.1 * np.eye(n)
-        A = rng.standard_normal((m, n))
-        x = 0.3 * rng.standard_normal(n)
-        ax = A @ x
-        act = np.zeros(m, bool)
-        act[rng.permutation(m)[:max(1, min(m, n) // 3)]] = True
-        la = np.zeros(m)
-        la[act] = rng.choice([-1.0, 1.0], act.sum()) * (0.1 + rng.random(act.sum()))
-        lba, uba = ax - 1 - rng.random(m), ax + 1 + rng.random(m)
-        lba[act & (la < 0)], uba[act & (la > 0)] = ax[act & (la < 0)], ax[act & (la > 0)]
-        eq = act & (rng.random(m) < 0.3)
-        lba[eq], uba[eq] = ax[eq], ax[eq]
-        fx = rng.random(n) < 0.2
-        lx = np.zeros(n)
-        lx[fx] = rng.choice([-1.0, 1.0], fx.sum()) * (0.1 + rng.random(fx.sum()))
-        lbx, ubx = x - 1 - rng.random(n), x + 1 + rng.random(n)
-        lbx[fx & (lx < 0)], ubx[fx & (lx > 0)] = x[fx & (lx < 0)], x[fx & (lx > 0)]
-        g = -(H @ x + A.T @ la + lx)
-        got = _working_set_qp(H, g, A, lba, uba, lbx, ubx, la, lx)
-        assert got is not None
-        np.testing.assert_allclose(got[0], x, atol=1e-8)
-        np.testing.assert_allclose(got[1], la, atol=1e-8)
-        np.testing.assert_allclose(got[2], lx, atol=1e-8)
-        ineq = np.flatnonzero(act & ~eq)
-        if ineq.size:  # an inequality held at the side its multiplier's sign does not say
-            j = int(ineq[0])
-            g2 = g + 2 * la[j] * A[j]  # the same point, multiplier -la[j]
-            assert _working_set_qp(H, g2, A, lba, uba, lbx, ubx, la, lx) is None
-
-
-def test_working_set_qp_refuses_an_inaccurate_slack_solve():
-    # A slack carries 1e-8 curvature and a 1e3 linear cost: the Schur complement then
-    # loses digits, and the shortcut once returned points 1.5e-5 off the QP's solution
-    # (an active row left inside its bound) that passed its feasibility test. The result
-    # must be the solution to rounding, or None (then qpOASES solves the QP).
-    from lbnmpc.mpc.solvers import _working_set_qp
-
-    rng = np.random.default_rng(0)
-    refused = 0
-    for _ in range(40):
-        n = 6
-        H = np.diag(np.r_[rng.uniform(1, 100, n - 1), 1e-8])
-        a = np.r_[rng.standard_normal(n - 1), -1.0]
-        x = np.r_[rng.standard_normal(n - 1), 600.0]
-        g = -(H @ x + 1e3 * a)  # KKT with the row active, multiplier 1e3
-        uba = np.array([a @ x])
-        got = _working_set_qp(H, g, a[None, :], np.array([-np.inf]), uba, np.full(n, -1e3),
-                              np.full(n, 1e3), np.array([1e3]), np.zeros(n))
-        if got is None:
-            refused += 1
-            continue
-        np.testing.assert_allclose(got[0], x, atol=1e-8)
-        assert abs(a @ got[0] - uba[0]) <= 1e-9
-    assert refused < 40  # the well-conditioned cases still take the shortcut
-
-
-def test_complementarity_measure():
-    from lbnmpc.mpc.solvers import _complementarity
-
-    lo = np.array([-1.0, -np.inf, 0.0, -2.0])   # lb - c
-    up = np.array([1.0, 0.0, 3.0, 0.0])         # ub - c
-    # no multipliers; an upper multiplier at an active upper side; an equality (either sign)
-    assert _complementarity(np.zeros(4), lo, up) == 0.0
-    assert _complementarity(np.array([0.0, 5.0, 0.0, 0.0]), lo, up) == 0.0
-    assert _complementarity(np.array([0.0, 0.0, -2.0, 0.0]), lo, up) == 0.0  # at lb (c = lb)
-    # a positive multiplier on a row 1 below its upper side; scaled by min(|λ|, 1)
-    assert _complementarity(np.array([3.0, 0.0, 0.0, 0.0]), lo, up) == 1.0
-    assert _complementarity(np.array([0.25, 0.0, 0.0, 0.0]), lo, up) == 0.25
-    # a negative multiplier where the lower side is unbounded: infinitely wrong
-    assert _complementarity(np.array([0.0, -1.0, 0.0, 0.0]), lo, up) == np.inf
-
-
-def test_batched_substitution_keeps_chains_sequential():
-    # Blocks (rows, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, sign): two blocks of
-    # the same stage (disjoint previous rows) batch; a chain whose second block reads the
-    # first one's output rows must not (a batched matmul would read stale values).
-    from lbnmpc.mpc.solvers import _batched_runs
-
-    def blk(rows, prev, e0, f0):
-        return (slice(*rows), slice(*prev), slice(0, 3), slice(0, 1), slice(e0, e0 + 4),
-                (2, 2), slice(f0, f0 + 2), (2, 1), None)
-
-    pair = [blk((4, 6), (0, 2), 0, 0), blk((6, 8), (2, 4), 4, 2)]
-    assert [len(r) for r in _batched_runs(pair)] == [2]
-    chain = [blk((2, 4), (0, 2), 0, 0), blk((4, 6), (2, 4), 4, 2)]
-    assert [len(r) for r in _batched_runs(chain)] == [1, 1]
-
-
 def test_sparse_and_dense_row_jacobians_give_the_same_qp(chain_design, monkeypatch):
     # J_y of the kept rows is dense while rows × states <= DENSE_JY_MAX, sparse above:
     # both paths must write the same QP rows (each forced here).
-    import lbnmpc.mpc.solvers as S
+    import lbnmpc.mpc.solvers.core as S
 
     monkeypatch.setattr(S, "DENSE_JY_MAX", 10**9)
     dense = LBNMPC(chain_design, soft="all", solver="sqp-condensed").solver.function

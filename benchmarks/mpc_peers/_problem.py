@@ -110,6 +110,7 @@ def time_stats(t: np.ndarray) -> dict:
     return {"first_step_ms": float(t[0]),
             "median_ms": float(np.median(rest)),
             "p95_ms": float(np.percentile(rest, 95)),
+            "p99_ms": float(np.percentile(rest, 99)),
             "max_ms": float(np.max(rest)),
             "mean_ms": float(np.mean(rest)),
             "n_timed": int(len(rest))}

@@ -97,9 +97,8 @@ class LBNMPC:
         "sqp" on small problems, the numerically condensed "sqp-condensed" on large
         ones, see
         :func:`~lbnmpc.mpc.solvers.auto_solver`), "ipopt" (interior point), "sqp"
-        converged Gauss–Newton SQP, "rti" real-time iteration, ...; the experimental
-        ones (:data:`~lbnmpc.mpc.solvers.EXPERIMENTAL`) warn when built. See
-        :func:`~lbnmpc.mpc.solvers.make_solver`.
+        and "sqp-condensed" (the converged Gauss–Newton SQP), "rti" (real-time
+        iteration on the same core). See :func:`~lbnmpc.mpc.solvers.make_solver`.
     reference : Reference, optional
         ``x_r(k)``, ``u_r(k)``; defaults to the equilibrium.
     tightened : bool, optional

@@ -1,0 +1,75 @@
+"""Generated C for the back-ends' SX functions, compiled once and cached on disk.
+
+Only code this package generates is compiled; the cache directory is the user's
+(``$LBNMPC_CACHE``, else ``$XDG_CACHE_HOME/lbnmpc`` or ``~/.cache/lbnmpc``), keyed by a hash
+of the generated source, the flags and the CasADi version.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+
+
+def cache_dir() -> Path:
+    """Where compiled solvers are cached (``$LBNMPC_CACHE`` or ``~/.cache/lbnmpc``)."""
+    root = os.environ.get("LBNMPC_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "lbnmpc")
+    path = Path(root)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def compile_cached(fn: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
+    """``fn`` generated as C, compiled to a shared library, cached by the code's hash.
+
+    The first call generates and compiles (seconds); later calls with the same function
+    (same generated code, same flags, same CasADi version) load the cached library.
+    """
+    with tempfile.TemporaryDirectory() as tmp:
+        cname = f"{fn.name()}.c"
+        cg = ca.CodeGenerator(cname, {"with_header": False})
+        cg.add(fn)
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            cg.generate()
+        finally:
+            os.chdir(cwd)
+        code = Path(tmp, cname).read_bytes()
+    key = hashlib.sha256(code + " ".join(flags).encode() + ca.__version__.encode()
+                         ).hexdigest()[:16]
+    lib = cache_dir() / f"{fn.name()}_{key}.so"
+    if not lib.exists():
+        src = cache_dir() / f"{fn.name()}_{key}.c"
+        src.write_bytes(code)
+        cc = os.environ.get("CC", "gcc")
+        tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp")
+        subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(tmp_lib), "-lm"],
+                       check=True, capture_output=True)
+        os.replace(tmp_lib, lib)  # atomic: concurrent builders never see a partial file
+    return ca.external(fn.name(), str(lib))
+
+
+def jit_options(jit: bool) -> dict[str, Any]:
+    """The function options that ask :func:`sx` to compile (empty: interpreted)."""
+    if not jit:
+        return {}
+    return {"jit": True, "compiler": "shell",
+            "jit_options": {"flags": ["-O2"], "verbose": False}}
+
+
+def sx(fn: ca.Function, fopts: dict[str, Any]) -> ca.Function:
+    """``fn`` expanded to SX; with ``fopts`` (jit requested) generated as C, compiled and
+    cached by :func:`compile_cached` (seconds once, milliseconds on later builds)."""
+    fx = fn.expand()
+    if not fopts:
+        return fx
+    flags = tuple(fopts.get("jit_options", {}).get("flags", ["-O2"]))
+    return compile_cached(fx, flags)

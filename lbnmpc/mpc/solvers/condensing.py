@@ -1,0 +1,116 @@
+"""Helpers of the numeric condensing: the sensitivities' block structure, and the square
+roots of the constant Gauss–Newton Hessians."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+def batched_runs(blocks: list[tuple]) -> list[list[tuple]]:
+    """Consecutive substitution blocks grouped into runs one batched matmul can do.
+
+    Blocks join a run when they have the same shapes, columns and input columns, no row
+    signs, their output rows, previous rows and gathered buffers follow each other, and
+    none reads what the run writes (a batched matmul computes all outputs from the inputs
+    before the call, so a chain — stage k+1 from stage k — must stay sequential).
+    """
+    runs: list[list[tuple]] = []
+    for b in blocks:
+        if runs and joins(runs[-1], b):
+            runs[-1].append(b)
+        else:
+            runs.append([b])
+    return runs
+
+
+def joins(run: list[tuple], b: tuple) -> bool:
+    """Whether block ``b`` continues ``run`` (see :func:`batched_runs`)."""
+    a = run[-1]
+    sl = (a[0], b[0], a[1], b[1], a[4], b[4], a[6], b[6])
+    if not all(isinstance(x, slice) for x in sl) or a[8] is not None or b[8] is not None:
+        return False
+    if not (isinstance(a[3], slice) and a[3] == b[3] and a[2] == b[2]
+            and a[5] == b[5] and a[7] == b[7] and a[5][1] > 0):
+        return False
+    out_lo, out_hi = run[0][0].start, b[0].stop
+    reads_run = any(blk[1].start < out_hi and out_lo < blk[1].stop for blk in (*run, b))
+    return (a[0].stop == b[0].start and a[1].stop == b[1].start
+            and a[4].stop == b[4].start and a[6].stop == b[6].start
+            and a[0].stop - a[0].start == a[5][0] and a[1].stop - a[1].start == a[5][1]
+            and not reads_run)
+
+
+def split_rows(view: NDArray, r: int, nrow: int, ncol: int, base: NDArray) -> NDArray:
+    """``view`` (r·nrow × ncol, a strided view of ``base``) as an ``(r, nrow, ncol)`` view."""
+    out = view.reshape(r, nrow, ncol)
+    if not np.shares_memory(out, base):
+        raise ValueError("a batched block is not a view of S")  # reshape copied
+    return out
+
+
+def row_blocks(rows: NDArray, rows_of: list[list[int]], is_z: NDArray) -> list[list[int]]:
+    """``rows`` grouped into blocks that share no dependent variable (in row order)."""
+    parent = list(range(len(rows)))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    owner: dict[int, int] = {}
+    for i, r in enumerate(rows):
+        for c in rows_of[int(r)]:
+            if is_z[c]:
+                continue
+            if c in owner:
+                parent[find(i)] = find(owner[c])
+            else:
+                owner[c] = i
+    groups: dict[int, list[int]] = {}
+    for i, r in enumerate(rows):
+        groups.setdefault(find(i), []).append(int(r))
+    return sorted(groups.values(), key=lambda g: g[0])
+
+
+def as_slice(idx: NDArray) -> NDArray | slice:
+    """``idx`` as a slice when it is a contiguous increasing range (cheaper indexing)."""
+    idx = np.asarray(idx, int)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
+def psd_factor(sp: Any, M: NDArray, drop_below: float) -> Any:
+    """A sparse ``Lᵀ`` (CSR) with ``Lᵀᵀ Lᵀ = M`` for a constant PSD matrix ``M``.
+
+    Block by block (the connected components of ``M``'s pattern: the stages), by an
+    eigendecomposition, so that ``Lᵀ S`` costs the blocks' size, not ``M``'s; eigenvalues
+    at most ``drop_below`` (the full space's 1e-8 regularization) are dropped.
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    n = M.shape[0]
+    pat = sp.csr_matrix(np.abs(M) > 0)
+    ncomp, lab = connected_components(pat, directed=False)
+    rows, cols, vals = [], [], []
+    k = 0
+    for c in range(ncomp):
+        idx = np.flatnonzero(lab == c)
+        blk = M[np.ix_(idx, idx)]
+        if not np.any(blk):
+            continue
+        ev, V = np.linalg.eigh(0.5 * (blk + blk.T))
+        if ev.min() < -1e-9 * max(1.0, ev.max()):
+            raise ValueError("the Gauss–Newton Hessian is not positive semidefinite")
+        for e, v in zip(ev, V.T, strict=True):
+            if e > drop_below:
+                nzv = np.flatnonzero(v)
+                rows.extend([k] * nzv.size)
+                cols.extend(idx[nzv].tolist())
+                vals.extend((np.sqrt(e) * v[nzv]).tolist())
+                k += 1
+    return sp.csr_matrix((vals, (rows, cols)), shape=(k, n))
