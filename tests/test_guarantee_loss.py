@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import lbnmpc.mpc.controller as controller_mod
+import lbnmpc.mpc.recovery as recovery_mod
 from lbnmpc.cli import EXIT_VIOLATED, main
 from lbnmpc.estimator import ConcurrentLearningEstimator
 from lbnmpc.mpc import LBNMPC, GuaranteeLostWarning
@@ -140,7 +141,9 @@ def test_recovery_solver_is_built_once(arm_design, monkeypatch):
         builds.append(spec)
         return real(data, spec)
 
+    # the main NLP is built by the controller, the recovery NLP by lbnmpc.mpc.recovery
     monkeypatch.setattr(controller_mod, "build_nlp", spy)
+    monkeypatch.setattr(recovery_mod, "build_nlp", spy)
     c = _stabilize(arm_design)
     assert len(builds) == 1 and c.recovery_solver is None  # only the main NLP so far
     solvers = []

@@ -338,7 +338,7 @@ def test_fused_warm_start_equals_the_assembled_one(arm_design, soft):
     # The candidate's start vector comes out of the guess function itself (and the other
     # starts out of the fill function, the same SX): it must be the vector assembled by
     # hand below from the same candidate, bit for bit, and the fill function's too.
-    from lbnmpc.mpc.controller import _fill_guess
+    from lbnmpc.mpc.warmstart import fill_guess as _fill_guess
 
     def by_hand(b, x, U, Xn, Xl, par):
         w = np.zeros(b.n_w)

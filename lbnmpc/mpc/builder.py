@@ -29,8 +29,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from ..design_record import Design
 from ..plant import Plant
-from ..sets import HPolytope
+from ..sets import HPolytope, as_polytope
 from .problem import OCPSpec
 
 
@@ -54,6 +55,32 @@ class ProblemData:
     #: ``x_r(N) − x_e`` along a reference, as the ellipsoid is.
     terminal_polytope: HPolytope | None = None
     x_e: NDArray[np.float64] | None = None
+
+
+def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
+    """The numbers the OCP needs, taken from a :class:`~lbnmpc.Design`.
+
+    ``backoff`` moves every tightened state facet of stages ``k >= 1`` inward by that
+    much (times the row norm): a solver returns points that meet its constraints only
+    up to its tolerance, and without a back-off a plan on a tightened bound plus the
+    worst model error would leave X by that residual.
+    """
+    plant = design.plant
+    X_stages = tuple(design.X_tight)
+    T = design.terminal_polytope
+    if backoff > 0:
+        X_stages = X_stages[:1] + tuple(
+            HPolytope(S.H, S.h - backoff * np.linalg.norm(S.H, axis=1)) for S in X_stages[1:])
+    return ProblemData(
+        plant=plant, Q=np.asarray(design.Q, float), R=np.asarray(design.R, float),
+        N=int(design.N), P=np.asarray(design.P, float), alpha=float(design.alpha),
+        K=np.asarray(design.K_terminal, float), X_stages=X_stages,
+        U_stages=tuple(design.U_tight),
+        X=as_polytope(plant.X, "plant.X", plant.nx), U=as_polytope(plant.U, "plant.U", plant.nu),
+        terminal_polytope=(None if T is None else
+                           HPolytope(T.H, T.h - backoff * np.linalg.norm(T.H, axis=1))),
+        x_e=np.asarray(plant.x_e, float),
+    )
 
 
 @dataclass

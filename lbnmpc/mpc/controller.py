@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import time
 import warnings
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -14,9 +13,10 @@ from numpy.typing import ArrayLike, NDArray
 from .._validate import as_vector
 from ..design import Design
 from ..reference import Reference
-from ..sets import HPolytope, as_polytope
-from .builder import BuiltNLP, ProblemData, build_nlp
-from .problem import VARIANTS, GuaranteeLostWarning, OCPSpec, StepInfo
+from .builder import BuiltNLP, build_nlp, problem_data
+from .problem import VARIANTS, Estimator, GuaranteeLostWarning, OCPSpec, StepInfo
+from .recovery import RECOVERY_TERMINAL_WEIGHT as RECOVERY_TERMINAL_WEIGHT
+from .recovery import Recovery
 from .solvers import (
     Buffered,
     SingleThreadedBLAS,
@@ -26,53 +26,11 @@ from .solvers import (
     reset_solver,
 )
 from .target import LearnedTarget
+from .warmstart import Candidate, expanded_function, fill_function, fill_guess, violation
 
-#: Weight of the recovery problem's terminal slack relative to its state slacks: the
-#: state constraints get priority over reaching Ω. With equal weights the solver trades
-#: violations of X for progress towards Ω: from the paper's x0 with the hard terminal set
-#: its plans used state slack 0.77 at once and q̇2 reached −1.40; with 1e-1 … 1e-5 the
-#: state slack stayed 0 and q̇2 ≥ −0.43.
-RECOVERY_TERMINAL_WEIGHT = 1e-3
 #: How many solves after a build or reset run with C stdout silenced (the cold start,
 #: the first warm solve that creates the QP memories, one spare).
 QUIET_SOLVES = 3
-
-
-class Estimator(Protocol):
-    """What the controller needs of a parameter estimator."""
-
-    @property
-    def theta_hat(self) -> NDArray[np.float64]:
-        """The current estimate θ̂."""
-
-    def update(self, x: ArrayLike, u: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Take ``x(k)`` and the input ``u(k−1)`` held since the last call (None first)."""
-
-
-def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
-    """The numbers the OCP needs, taken from a :class:`~lbnmpc.Design`.
-
-    ``backoff`` moves every tightened state facet of stages ``k >= 1`` inward by that
-    much (times the row norm): a solver returns points that meet its constraints only
-    up to its tolerance, and without a back-off a plan on a tightened bound plus the
-    worst model error would leave X by that residual.
-    """
-    plant = design.plant
-    X_stages = tuple(design.X_tight)
-    T = design.terminal_polytope
-    if backoff > 0:
-        X_stages = X_stages[:1] + tuple(
-            HPolytope(S.H, S.h - backoff * np.linalg.norm(S.H, axis=1)) for S in X_stages[1:])
-    return ProblemData(
-        plant=plant, Q=np.asarray(design.Q, float), R=np.asarray(design.R, float),
-        N=int(design.N), P=np.asarray(design.P, float), alpha=float(design.alpha),
-        K=np.asarray(design.K_terminal, float), X_stages=X_stages,
-        U_stages=tuple(design.U_tight),
-        X=as_polytope(plant.X, "plant.X", plant.nx), U=as_polytope(plant.U, "plant.U", plant.nu),
-        terminal_polytope=(None if T is None else
-                           HPolytope(T.H, T.h - backoff * np.linalg.norm(T.H, axis=1))),
-        x_e=np.asarray(plant.x_e, float),
-    )
 
 
 class LBNMPC:
@@ -221,8 +179,8 @@ class LBNMPC:
         self.use_recovery = bool(recovery)
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
         self._build_helpers()
-        self._fill = _fill_function(self.built, self.data.plant.nx, self.data.plant.nu,
-                                    self.data.N)
+        self._fill = fill_function(self.built, self.data.plant.nx, self.data.plant.nu,
+                                   self.data.N)
         # Index maps read on every step, flattened once (fancy indexing with the 2-D
         # index arrays costs µs a call); the plant's box hull of U for the fallback clip.
         b = self.built
@@ -244,8 +202,7 @@ class LBNMPC:
         # Built on first need: the NLP's constraint function (to check Lemma 1's
         # candidate) and the recovery problem with its solver.
         self._g_buf: Buffered | None = None
-        self._recovery: tuple[BuiltNLP, SolverChoice, Buffered] | None = None
-        self._recovery_solved_once = False
+        self._recovery = Recovery(self.data, self.spec, self.check_tol)
         self.reset()
 
     # ---------------------------------------------------------------- state
@@ -302,47 +259,14 @@ class LBNMPC:
     @property
     def recovery_solver(self) -> SolverChoice | None:
         """The IPOPT solver of the recovery problem (None until a step first needed it)."""
-        return None if self._recovery is None else self._recovery[1]
+        return self._recovery.solver
 
     # ---------------------------------------------------------------- helpers
     def _build_helpers(self) -> None:
-        """CasADi functions for the rollouts and Lemma 1's candidate, built once.
-
-        Python loops over ``plant.step`` pay CasADi's argument conversion per call, which
-        dominated a step (``benchmarks/bench_mpc.py`` times the step); one expanded SX call
-        does a whole horizon.
-        """
-        import casadi as ca
-
-        plant = self.data.plant
-        nx, nu, N = plant.nx, plant.nu, self.data.N
-        x = ca.SX.sym("x", nx)
-        U = ca.SX.sym("U", nu, N)
-        th = ca.SX.sym("theta", plant.ntheta)
-        xn, xl = [x], [x]
-        for j in range(N):
-            xn.append(plant.f_nominal(xn[-1], U[:, j]))
-            xl.append(plant.f_learned(xl[-1], U[:, j], th))
-        roll = ca.Function("rollout", [x, U, th],
-                           [ca.horzcat(*xn), ca.horzcat(*xl)]).expand()
-        Up = ca.SX.sym("U_prev", nu, N)
-        Xp = ca.SX.sym("X_prev", nx, N + 1)
-        xr = ca.SX.sym("x_ref", nx)
-        ur = ca.SX.sym("u_ref", nu)
-        cols, xb = [], x
-        for j in range(N - 1):
-            uj = Up[:, j + 1] + ca.mtimes(ca.DM(self._K_tube), xb - Xp[:, j + 1])
-            cols.append(uj)
-            xb = plant.f_nominal(xb, uj)
-        cols.append(ur + ca.mtimes(ca.DM(self.data.K), xb - xr))
-        # Lemma 1's candidate, both rollouts of it and the solver's start made of them
-        # (_start_vector, as the fill function makes it) in one buffered call.
-        Uc = ca.horzcat(*cols)
-        rn, rl = roll(x, Uc, th)
-        par = ca.SX.sym("p", self.built.n_p)
-        self._guess_buf = Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
-            Uc, rn, rl, _start_vector(self.built, x, Uc, rn, rl, par)]).expand())
-        self._roll_buf = Buffered(roll)
+        """The rollouts and Lemma 1's candidate as CasADi functions, built once
+        (:class:`~lbnmpc.mpc.warmstart.Candidate`)."""
+        self._cand = Candidate(self.built, self.data.plant, self.data.N, self._K_tube,
+                               self.data.K)
 
     def _center_window(self, k: int) -> tuple[NDArray, NDArray]:
         """The terminal set's centers and feedback inputs over the horizon: the
@@ -362,13 +286,7 @@ class LBNMPC:
         return np.concatenate([x, theta, xr.ravel(), ur.ravel(), x_term])
 
     def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
-        rb = self._roll_buf
-        rb.arg[0][:] = x
-        rb.arg[1][:] = U.ravel()
-        rb.arg[2][:] = theta
-        rb()
-        nx = self.data.plant.nx
-        return rb.res[0].reshape(-1, nx).copy(), rb.res[1].reshape(-1, nx).copy()
+        return self._cand.rollouts(x, U, theta)
 
     def _initial_guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray,
                        par: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -387,44 +305,18 @@ class LBNMPC:
         else:
             U = self._clip_to_U(ur)
             Xn, Xl = self._rollouts(x, U, theta)
-        return _fill_guess(self._fill, x, U, Xn, Xl, par), U, Xn, Xl
+        return fill_guess(self._fill, x, U, Xn, Xl, par), U, Xn, Xl
 
     def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray, par: NDArray
                ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """Lemma 1's feasible candidate, its nominal and learned rollouts and the solver's
-        start made of them (:func:`_start_vector`), in one call.
-
-        ``ũ_j = ũ*_{j+1} + K_tube (x̄_j − x̄*_{j+1})`` for ``j < N − 1`` along the nominal
-        rollout from the measured ``x`` (the correction the tightening ``U ⊖ K_tube C_k``
-        was built to absorb), and the terminal feedback
-        ``ũ_{N−1} = u_c(N−1) + K (x̄_{N−1} − x_c(N−1))`` about the terminal set's center
-        ``(x_c, u_c)`` (:meth:`_center_window`; the reference unless a learned target).
-        """
-        gb = self._guess_buf
-        N, nx, nu = self.data.N, self.data.plant.nx, self.data.plant.nu
-        gb.arg[0][:] = x
-        gb.arg[1][:] = self._plan.ravel()
-        gb.arg[2][:] = self._xbar_plan.ravel()
-        gb.arg[3][:] = xr[N - 1]
-        gb.arg[4][:] = ur[N - 1]
-        gb.arg[5][:] = theta
-        gb.arg[6][:] = par
-        gb()
-        return (gb.res[0].reshape(N, nu).copy(), gb.res[1].reshape(N + 1, nx).copy(),
-                gb.res[2].reshape(N + 1, nx).copy(), gb.res[3].copy())
+        """Lemma 1's candidate from the previous plan (:meth:`Candidate.guess`)."""
+        N = self.data.N
+        return self._cand.guess(x, self._plan, self._xbar_plan, xr[N - 1], ur[N - 1], theta,
+                                par)
 
     def _violation(self, w: NDArray, g: NDArray, b: BuiltNLP | None = None) -> float:
         """Largest violation of the bounds and constraint rows of ``b`` (the main NLP)."""
-        b = self.built if b is None else b
-        # A NaN entry makes its difference NaN, and a ±inf one makes it +inf or NaN
-        # (inf − inf): no separate finiteness test of w and g is needed. (-inf is an
-        # unbounded side.)
-        parts = ((g - b.ubg).max(initial=-np.inf), (b.lbg - g).max(initial=-np.inf),
-                 (w - b.ubx).max(initial=-np.inf), (b.lbx - w).max(initial=-np.inf))
-        v = max(parts)
-        if v == np.inf or any(t != t for t in parts):
-            return np.inf
-        return max(0.0, float(v))
+        return violation(w, g, self.built if b is None else b)
 
     def _candidate_violation(self, w0: NDArray, par: NDArray) -> float:
         """How far Lemma 1's candidate (the warm start ``w0``) is from being feasible.
@@ -438,7 +330,7 @@ class LBNMPC:
         b = self.built
         if self._g_buf is None:
             nlp = b.nlp
-            self._g_buf = Buffered(_expanded_function("g", [nlp["x"], nlp["p"]], [nlp["g"]]))
+            self._g_buf = Buffered(expanded_function("g", [nlp["x"], nlp["p"]], [nlp["g"]]))
         w = w0.copy()
         w[b.idx_s_state] = 0.0
         if b.idx_carry is not None:
@@ -450,52 +342,13 @@ class LBNMPC:
         return self._violation(w, gb.res[0])
 
     def _recovery_parts(self) -> tuple[BuiltNLP, SolverChoice, Buffered]:
-        """The recovery NLP, its IPOPT solver and its slack-need function, built once.
-
-        The main OCP with ``soft="all"`` (state rows and terminal constraint softened by
-        the same L1 penalty) and the inputs bounded by the plant's U instead of the
-        tightened ``U ⊖ K C_k`` (the actuator's limit, the most authority there is to get
-        back). Always feasible when U is non-empty.
-        """
-        if self._recovery is None:
-            spec = dataclasses.replace(
-                self.spec, soft="all",
-                terminal_penalty=self.spec.penalty * RECOVERY_TERMINAL_WEIGHT)
-            data = dataclasses.replace(self.data, U_stages=(self.data.U,) * self.data.N)
-            built = build_nlp(data, spec)
-            assert built.need_fn is not None  # soft="all" has a slack at every stage
-            opts = {"ipopt": {"max_iter": 500}}
-            with quiet_c_stdout():
-                solver = make_solver(built, "ipopt", opts)
-            self._recovery = (built, solver, _fill_function(built, self.data.plant.nx,
-                                                            self.data.plant.nu, self.data.N))
-        return self._recovery
+        """The recovery NLP, its IPOPT solver and its start function, built once
+        (:class:`~lbnmpc.mpc.recovery.Recovery`)."""
+        return self._recovery.parts()
 
     def _solve_recovery(self, x: NDArray, U0: NDArray, Xn0: NDArray, Xl0: NDArray,
                         par: NDArray) -> tuple[bool, str, NDArray, Any, float]:
-        """Solve the recovery problem from the candidate ``U0``.
-
-        Returns ``(accepted, status, w, solution, wall time)``; ``accepted`` means IPOPT
-        converged and the point passes the residual check.
-        """
-        rb, rs, rfill = self._recovery_parts()
-        w0 = _fill_guess(rfill, x, U0, Xn0, Xl0, par)
-        t0 = time.perf_counter()
-        quiet = (quiet_c_stdout() if not self._recovery_solved_once
-                 else contextlib.nullcontext())
-        try:
-            with quiet:
-                sol = rs.function(x0=w0, p=par, lbx=rb.lbx, ubx=rb.ubx, lbg=rb.lbg,
-                                  ubg=rb.ubg)
-            self._recovery_solved_once = True
-            status = str(rs.function.stats().get("return_status", "unknown"))
-            w = np.asarray(sol["x"]).ravel()
-            g = np.asarray(sol["g"]).ravel()
-        except RuntimeError as exc:
-            status, w, g, sol = f"exception: {exc}", w0 * np.nan, rb.lbg * np.nan, None
-        elapsed = time.perf_counter() - t0
-        ok = status in rs.ok_status and self._violation(w, g, rb) <= self.check_tol
-        return ok, status, w, sol, elapsed
+        return self._recovery.solve(x, U0, Xn0, Xl0, par)
 
     # ---------------------------------------------------------------- the step
     def step(self, x: ArrayLike, k: int | None = None) -> NDArray[np.float64]:
@@ -735,67 +588,3 @@ class LBNMPC:
         U = np.minimum(np.maximum(U, b.lbx[iu].reshape(self._u_shape)),
                        b.ubx[iu].reshape(self._u_shape))
         return np.minimum(np.maximum(U, self._u_lo), self._u_hi)
-
-
-def _expanded_function(name: str, inputs: list, outputs: list) -> Any:
-    """An expanded (SX) CasADi Function of MX expressions."""
-    import casadi as ca
-
-    return ca.Function(name, inputs, outputs).expand()
-
-
-def _start_vector(b: BuiltNLP, x: Any, U: Any, Xn: Any, Xl: Any, par: Any) -> Any:
-    """The decision vector of ``b`` for the inputs ``U`` and their rollouts (SX).
-
-    ``U`` is nu × N, the rollouts ``Xn``, ``Xl`` nx × (N + 1) (columns are stages). The
-    slacks start at 1.01 times what the point needs — interior-point methods otherwise see
-    a huge initial infeasibility and may declare the (always feasible) soft problem
-    infeasible — and the last stage's slack carries equal the slacks they carry.
-    """
-    import casadi as ca
-
-    w = ca.SX.zeros(b.n_w)
-
-    def cols(M: Any, idx: NDArray) -> list[tuple[int, Any]]:
-        # stage k's variables idx[k] take column k of M
-        return [(int(j), M[i, k]) for k in range(idx.shape[0]) for i, j in enumerate(idx[k])]
-
-    for j, v in cols(U, b.idx_u):
-        w[j] = v
-    if b.idx_xn is not None:
-        for j, v in cols(Xn[:, 1:], b.idx_xn):
-            w[j] = v
-    if b.idx_xl is not None:
-        for j, v in cols(Xl[:, 1:], b.idx_xl):
-            w[j] = v
-    if b.idx_x0 is not None:
-        for i, j in enumerate(b.idx_x0):
-            w[int(j)] = x[i]
-    if b.need_fn is not None:
-        need = b.need_fn(w, par)
-        for i, j in enumerate(b.idx_s):
-            w[int(j)] = 1.01 * need[i]
-    if b.idx_carry is not None:
-        for jc, js in zip(b.idx_carry, b.idx_sigma, strict=True):
-            w[int(jc)] = w[int(js)]
-    return w
-
-
-def _fill_function(b: BuiltNLP, nx: int, nu: int, N: int) -> Buffered:
-    """:func:`_start_vector` of ``b`` as a buffered function of ``(x, U, Xn, Xl, p)``."""
-    import casadi as ca
-
-    x, par = ca.SX.sym("x", nx), ca.SX.sym("p", b.n_p)
-    U, Xn, Xl = ca.SX.sym("U", nu, N), ca.SX.sym("Xn", nx, N + 1), ca.SX.sym("Xl", nx, N + 1)
-    return Buffered(ca.Function("fill", [x, U, Xn, Xl, par],
-                                [_start_vector(b, x, U, Xn, Xl, par)]).expand())
-
-
-def _fill_guess(fill: Buffered, x: NDArray, U: NDArray, Xn: NDArray, Xl: NDArray,
-                par: NDArray) -> NDArray:
-    """The start vector (:func:`_start_vector`) for ``U`` (N, nu) and the rollouts
-    (N + 1, nx), by ``fill`` (:func:`_fill_function`): their rows are its columns."""
-    a = fill.arg
-    a[0][:], a[1][:], a[2][:], a[3][:], a[4][:] = x, U.ravel(), Xn.ravel(), Xl.ravel(), par
-    fill()
-    return fill.res[0].copy()

@@ -8,10 +8,10 @@ it into one CasADi NLP, built once.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 Variant = Literal["lbnmpc", "nmpc", "ampc"]
 
@@ -185,3 +185,14 @@ class StepInfo:
     guaranteed: bool = True
     guarantee_reason: str = ""
     recovery: bool = False
+
+
+class Estimator(Protocol):
+    """What the controller needs of a parameter estimator."""
+
+    @property
+    def theta_hat(self) -> NDArray[np.float64]:
+        """The current estimate θ̂."""
+
+    def update(self, x: ArrayLike, u: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Take ``x(k)`` and the input ``u(k−1)`` held since the last call (None first)."""

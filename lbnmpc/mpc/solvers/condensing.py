@@ -114,3 +114,33 @@ def psd_factor(sp: Any, M: NDArray, drop_below: float) -> Any:
                 vals.extend((np.sqrt(e) * v[nzv]).tolist())
                 k += 1
     return sp.csr_matrix((vals, (rows, cols)), shape=(k, n))
+
+
+def step_views(S: NDArray, Ebuf: NDArray, Fbuf: NDArray, run: list[tuple]) -> tuple:
+    """``(E, S_prev, S_out, S_out[.., inputs], F)`` views for a run of blocks.
+
+    One block gives 2-D views; a run of ``r`` stacked blocks (the nominal and the
+    learned trajectory of a stage: same shapes, adjacent rows and buffers) gives 3-D
+    views of shape ``(r, ...)``, so that one batched ``matmul`` does the run.
+    """
+    r = len(run)
+    rows_, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, _ = run[0]
+    for b in run:
+        if (b[5][1] and not isinstance(b[1], slice)) or (
+                b[7][1] and not isinstance(b[3], slice)):
+            raise ValueError("a block's previous variables or inputs are not contiguous")
+    if r == 1:
+        out = S[rows_, cols]
+        return (Ebuf[e_sl].reshape(e_shape) if e_shape[1] else None,
+                S[prev, cols] if e_shape[1] else None, out,
+                out[:, zc] if f_shape[1] else None,
+                Fbuf[f_sl].reshape(f_shape) if f_shape[1] else None)
+    nb, ncols = e_shape[0], cols.stop - cols.start
+    out = split_rows(S[rows_.start:run[-1][0].stop, cols], r, nb, ncols, S)
+    E = (Ebuf[e_sl.start:run[-1][4].stop].reshape(r, *e_shape)
+         if e_shape[1] else None)
+    Sp = (split_rows(S[prev.start:run[-1][1].stop, cols], r, e_shape[1], ncols, S)
+          if e_shape[1] else None)
+    F = (Fbuf[f_sl.start:run[-1][6].stop].reshape(r, *f_shape)
+         if f_shape[1] else None)
+    return E, Sp, out, out[:, :, zc] if f_shape[1] else None, F

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from ..builder import BuiltNLP
 from .buffered import Buffered, buffered_conic, renew_quietly, vec
 from .compile import sx
-from .condensing import as_slice, batched_runs, psd_factor, row_blocks, split_rows
+from .condensing import as_slice, batched_runs, psd_factor, row_blocks, step_views
 from .process import quiet_casadi_stdout
 from .qp import complementarity, qp_choice, working_set_qp
 
@@ -209,7 +209,7 @@ class GaussNewtonSQP:
         # (it is bound by the per-call overhead at these sizes, not by the flops).
         self.steps = []
         for run in batched_runs(self.blocks):
-            self.steps.append(self._step_views(run))
+            self.steps.append(step_views(self.S, self.Ebuf, self.Fbuf, run))
         # ---- rows kept: all but the x0 and gap rows; finite bounds on y become rows
         drop = np.zeros(n_g, bool)
         drop[np.concatenate([built.idx_g_x0, *built.idx_g_gap]).astype(int)] = True
@@ -322,35 +322,6 @@ class GaussNewtonSQP:
             self.need = Buffered(sx(ca.Function("rti_need", [zs, ps], [
                 built.need_fn(built.w_of_z(zs, ps), ps)]), fopts))
             self.slack_pos = np.arange(built.idx_u.size, built.idx_u.size + built.idx_s.size)
-
-    def _step_views(self, run: list[tuple]) -> tuple:
-        """``(E, S_prev, S_out, S_out[.., inputs], F)`` views for a run of blocks.
-
-        One block gives 2-D views; a run of ``r`` stacked blocks (the nominal and the
-        learned trajectory of a stage: same shapes, adjacent rows and buffers) gives 3-D
-        views of shape ``(r, ...)``, so that one batched ``matmul`` does the run.
-        """
-        S, r = self.S, len(run)
-        rows_, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, _ = run[0]
-        for b in run:
-            if (b[5][1] and not isinstance(b[1], slice)) or (
-                    b[7][1] and not isinstance(b[3], slice)):
-                raise ValueError("a block's previous variables or inputs are not contiguous")
-        if r == 1:
-            out = S[rows_, cols]
-            return (self.Ebuf[e_sl].reshape(e_shape) if e_shape[1] else None,
-                    S[prev, cols] if e_shape[1] else None, out,
-                    out[:, zc] if f_shape[1] else None,
-                    self.Fbuf[f_sl].reshape(f_shape) if f_shape[1] else None)
-        nb, ncols = e_shape[0], cols.stop - cols.start
-        out = split_rows(S[rows_.start:run[-1][0].stop, cols], r, nb, ncols, S)
-        E = (self.Ebuf[e_sl.start:run[-1][4].stop].reshape(r, *e_shape)
-             if e_shape[1] else None)
-        Sp = (split_rows(S[prev.start:run[-1][1].stop, cols], r, e_shape[1], ncols, S)
-              if e_shape[1] else None)
-        F = (self.Fbuf[f_sl.start:run[-1][6].stop].reshape(r, *f_shape)
-             if f_shape[1] else None)
-        return E, Sp, out, out[:, :, zc] if f_shape[1] else None, F
 
     def _symbolic_qp_data(self, built: BuiltNLP, p: Any, w: Any,
                           fopts: dict[str, Any]) -> None:
