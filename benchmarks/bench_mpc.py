@@ -64,7 +64,9 @@ from lbnmpc.spec import design_from_spec, load_spec  # noqa: E402
 X0 = np.array([0.5, 0.2, 0.05, 0.1])
 #: Solver options timed; "+jit" = the same with ``jit=True`` (the SX functions generated
 #: as C, compiled once and cached on disk, see ``lbnmpc.mpc.solvers.compile_cached``).
-ALL_SOLVERS = ("ipopt", "auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit")
+#: "+core": the cold first step by the core itself (``cold_start="core"``) instead of IPOPT.
+ALL_SOLVERS = ("ipopt", "auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit",
+               "rti+jit+core")
 QUICK_SOLVERS = ALL_SOLVERS
 
 
@@ -86,14 +88,15 @@ def nmpc_design(N: int, Ts: float):
 
 
 def make_controller(kind: str, solver: str, design, ref: Reference) -> LBNMPC:
-    name, _, flag = solver.partition("+")
-    jit = flag == "jit"
+    name, *flags = solver.split("+")
+    jit = "jit" in flags
+    opts = {"cold_start": "core"} if "core" in flags else None
     if kind == "lbnmpc":
         est = ConcurrentLearningEstimator(design.plant)
         return LBNMPC(design, estimator=est, reference=ref, soft="terminal", solver=name,
-                      jit=jit)
+                      jit=jit, solver_options=opts)
     return LBNMPC(design, variant="nmpc", reference=ref, solver=name, terminal=False,
-                  input_cost="absolute", jit=jit)
+                  input_cost="absolute", jit=jit, solver_options=opts)
 
 
 def closed_loop(c: LBNMPC, steps: int, prob) -> dict:
@@ -106,18 +109,20 @@ def closed_loop(c: LBNMPC, steps: int, prob) -> dict:
     us = np.zeros((steps, p.nu))
     xs[0] = X0
     t_step = np.zeros(steps)
+    t_loop = np.zeros(steps)
     for k in range(steps):
         t0 = time.perf_counter()
         us[k] = c.step(xs[k], k)
-        t_step[k] = time.perf_counter() - t0
+        t1 = time.perf_counter()
         xs[k + 1] = p.step(xs[k], us[k], p.theta_true)
+        t_step[k], t_loop[k] = t1 - t0, time.perf_counter() - t0
     h = c.history
     statuses: dict[str, int] = {}
     for i in h:
         key = i.status.split(" (")[0][:60]
         statuses[key] = statuses.get(key, 0) + 1
     fallback_statuses = [(i.k, i.status) for i in h if i.fallback][:10]
-    return {"solve": np.array([i.solve_time for i in h]), "step": t_step,
+    return {"solve": np.array([i.solve_time for i in h]), "step": t_step, "loop": t_loop,
             "fallback_statuses": fallback_statuses,
             "iterations": [i.iterations for i in h],
             "fallbacks": int(sum(i.fallback for i in h)),
@@ -209,7 +214,7 @@ def main(argv: list[str] | None = None) -> dict:
         base = runs.get((kind, "ipopt"))
         cost = float(np.median([r["cost"] for r in rs]))
         base_cost = float(np.median([r["cost"] for r in base])) if base else float("nan")
-        entry = {"solve": med(rs, "solve"), "step": med(rs, "step"),
+        entry = {"solve": med(rs, "solve"), "step": med(rs, "step"), "loop": med(rs, "loop"),
                  "iterations_median": float(np.median(np.concatenate(
                      [r["iterations"] for r in rs]))),
                  "fallbacks": int(max(r["fallbacks"] for r in rs)),
@@ -249,12 +254,14 @@ def summary_rows(out: dict) -> list[dict]:
     rows = []
     lb, nm, dm = out["lbnmpc"], out["nmpc"], out["dompc"]
     ip = lb.get("ipopt")
-    for s in ("auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit"):
+    for s in ("auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit", "rti+jit+core"):
         if s not in lb:
             continue
         e = lb[s]
         # the default's target is issue 15's (no regression of the manipulator's step)
         target = 0.3 if s.startswith("rti") else 0.4 if s == "auto" else 0.6
+        if s not in ("auto", "sqp", "sqp+jit", "sqp-condensed", "rti", "rti+jit"):
+            continue  # the issue-26 configuration has its own row below
         rel = e["cost_rel_diff_vs_ipopt"]
         vs = (f", {ip['step']['median_ms'] / e['step']['median_ms']:.0f}× faster than "
               f"IPOPT's step" if ip else "")
@@ -265,6 +272,18 @@ def summary_rows(out: dict) -> list[dict]:
             + ("" if rel is None else f"; cost {rel:+.1e} vs IPOPT")
             + f"; {e['fallbacks']} fallbacks",
             f"< {target} ms", e["step"]["median_ms"] < target))
+    fast = lb.get("rti+jit+core")
+    if fast:
+        st = fast["step"]
+        ok = (st["median_ms"] <= 0.1 and st["p99_ms"] <= 3 * st["median_ms"]
+              and st["first_step_ms"] <= 10 * st["median_ms"])
+        rows.append(summary.row(
+            "whole controller step, LBNMPC `rti` + jit + cold start by the core (issue 26)",
+            f"median {st['median_ms']:.3g} ms, p99 {st['p99_ms']:.3g} ms "
+            f"({st['p99_ms'] / st['median_ms']:.1f}× median), cold first step "
+            f"{st['first_step_ms']:.3g} ms ({st['first_step_ms'] / st['median_ms']:.1f}× "
+            f"median); closed-loop iteration (step + plant) {fast['loop']['median_ms']:.3g} ms",
+            "median ≤ 0.1 ms, p99 ≤ 3× median, cold ≤ 10× median", ok))
     if ip:
         rows.append(summary.row("whole controller step, LBNMPC with IPOPT",
                                 f"{ip['step']['median_ms']:.3g} ms median"))

@@ -41,13 +41,17 @@ def render(mpc: dict, scale: dict) -> str:
     anyone = [s for s in names if s.split("+")[0] not in ("ipopt", "auto")]
     for kind, label in (("lbnmpc", "manipulator LBNMPC"), ("nmpc", "do-mpc's NMPC")):
         res = mpc[kind]
-        for metric, what in (("median_ms", "median"), ("p99_ms", "p99")):
+        for metric, what in (("median_ms", "median"), ("p99_ms", "p99"),
+                             ("first_step_ms", "cold first")):
             for pool, how in ((anyone, "step"), (converged, "converged step")):
                 best = fastest(res, pool, metric)
                 if best is not None:
+                    flags = best.split("+")[1:]
+                    how_run = " with " + ", ".join(
+                        {"jit": "jit", "core": "cold start by the core"}[f] for f in flags
+                    ) if flags else ""
                     wins[best.split("+")[0]].append(
-                        f"{what} {how}, {label} ({res[best]['step'][metric]:.3g} ms"
-                        f"{' with jit' if best.endswith('+jit') else ''})")
+                        f"{what} {how}, {label} ({res[best]['step'][metric]:.3g} ms{how_run})")
     for case in scale["cases"]:
         res = {s: v for s, v in case["solvers"].items()
                if s in ("sqp", "sqp-condensed") and v.get("fallbacks", 0) == 0}
@@ -62,8 +66,10 @@ def render(mpc: dict, scale: dict) -> str:
         a, b = mpc["lbnmpc"][s], mpc["nmpc"][s]
         st, sn = a["step"], b["step"]
         base = s.split("+")[0]
-        if s.endswith("+jit"):
-            won = f"(`{base}` with `jit=True`: see its row)"
+        if "+" in s:
+            won = f"(`{base}` with " + ", ".join(
+                {"jit": "`jit=True`", "core": "`cold_start=\"core\"`"}[f]
+                for f in s.split("+")[1:]) + ": see its row)"
         elif s == "ipopt":
             won = "the reference (exact Hessian; the cold start of every other back-end)"
         elif s == "auto":
@@ -81,7 +87,9 @@ def render(mpc: dict, scale: dict) -> str:
               f"{m['load_start'][0]:.2f} → {m['load_end'][0]:.2f}) and `{scale['command']}`. "
               f"`rti` is one QP a step (cost +{mpc['lbnmpc']['rti']['cost_rel_diff_vs_ipopt']:.1e} "
               f"vs IPOPT on the LBNMPC run); the converged back-ends reach IPOPT's solution. "
-              f"The cold first step is IPOPT's cold start for every back-end. A back-end "
+              f"The cold first step is IPOPT's cold start unless `+core` (`cold_start=\"core\"`: "
+              f"the core from the terminal controller's rollout, IPOPT only if that does not "
+              f"converge). A back-end "
               f"fastest nowhere is removed (issue 28's rule; the removed ones and their "
               f"numbers: `lbnmpc.mpc.solvers.REMOVED`)."]
     return "\n".join(lines) + "\n"

@@ -396,3 +396,34 @@ def test_sparse_and_dense_row_jacobians_give_the_same_qp(chain_design, monkeypat
         s._qp_data(lam)
     np.testing.assert_allclose(sparse.Aq, dense.Aq, rtol=0, atol=1e-12)
     assert np.max(np.abs(dense.Aq[:dense.rows.size])) > 0.1
+
+
+def test_cold_start_by_the_core_is_cheap_and_matches_ipopt_on_the_arm(arm, arm_design, ref,
+                                                                      ipopt_runs):
+    """Issue 26: cold_start="core" solves the first step with the core from the terminal
+    controller's rollout (4 full steps on the arm) instead of IPOPT, same closed loop."""
+    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal",
+               solver_options={"cold_start": "core"})
+    U, cost = run(c, arm)
+    first = c.history[0]
+    assert first.success and first.iterations <= 10
+    U0, cost0 = ipopt_runs["lbnmpc"]
+    assert np.max(np.abs(U - U0)) < 1e-3 and abs(cost - cost0) / cost0 < 1e-4
+
+
+def test_cold_start_by_the_core_can_find_a_worse_local_minimum():
+    """A "no", kept (why COLD_START stays "ipopt"): on Chen–Allgöwer's soft problem the
+    core's cold start converges to another KKT point, and the closed loop costs more."""
+    from lbnmpc.mpc.solvers import COLD_START
+    from lbnmpc.plants import chen_allgower
+
+    assert COLD_START == "ipopt"
+    p = chen_allgower()
+    d = design(p, 0.5 * np.eye(2), np.eye(1), 10, tau=0.5, verify=False,
+               W_region_x=([-0.5, -0.5], [0.5, 0.5]), W_region_u=([-1.0], [1.0]),
+               remainder=False)
+    costs = {}
+    for cold in ("ipopt", "core"):
+        c = LBNMPC(d, solver="sqp", soft=True, solver_options={"cold_start": cold})
+        costs[cold] = float(simulate(c, [0.2, -0.2], 30).stage_cost.sum())
+    assert costs["core"] > 1.2 * costs["ipopt"]  # measured 2.74 vs 1.72

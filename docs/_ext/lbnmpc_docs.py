@@ -63,6 +63,11 @@ def public_modules() -> list[str]:
             for s in sorted(pkgutil.iter_modules(sub.__path__), key=lambda m: m.name):
                 if not s.name.startswith("_") and not _deprecated_alias(f"{name}.{s.name}"):
                     inner.append(f"{name}.{s.name}")
+                    if s.ispkg:  # a package inside a subpackage (lbnmpc.mpc.solvers)
+                        deep = importlib.import_module(f"{name}.{s.name}")
+                        inner.extend(f"{name}.{s.name}.{t.name}" for t in sorted(
+                            pkgutil.iter_modules(deep.__path__), key=lambda m: m.name)
+                            if not t.name.startswith("_"))
         else:
             modules.append(name)
     return [PACKAGE, *subpackages, *modules, *inner]

@@ -303,7 +303,10 @@ class LBNMPC:
             U = Uc
             Xn, Xl = self._rollouts(x, U, theta)
         else:
-            U = self._clip_to_U(ur)
+            b = self.built
+            lo = np.maximum(b.lbx[self._iu].reshape(self._u_shape), self._u_lo)
+            hi = np.minimum(b.ubx[self._iu].reshape(self._u_shape), self._u_hi)
+            U = self._cand.feedback(x, xr, ur, lo, hi)
             Xn, Xl = self._rollouts(x, U, theta)
         return fill_guess(self._fill, x, U, Xn, Xl, par), U, Xn, Xl
 

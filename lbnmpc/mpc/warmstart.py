@@ -64,6 +64,18 @@ class Candidate:
         self.guess_buf = Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
             Uc, rn, rl, start_vector(built, x, Uc, rn, rl, par)]).expand())
         self.roll_buf = Buffered(roll)
+        # Without a previous plan: the terminal controller's closed loop on the nominal
+        # model about the centers (x_c, u_c), clipped to the input bounds.
+        Xc, Ucs = ca.SX.sym("Xc", nx, N), ca.SX.sym("Uc", nu, N)
+        lo, hi = ca.SX.sym("lo", nu, N), ca.SX.sym("hi", nu, N)
+        cols, xb = [], x
+        for j in range(N):
+            uj = ca.fmin(ca.fmax(Ucs[:, j] + ca.mtimes(ca.DM(K_terminal), xb - Xc[:, j]),
+                                 lo[:, j]), hi[:, j])
+            cols.append(uj)
+            xb = plant.f_nominal(xb, uj)
+        self.feedback_buf = Buffered(ca.Function("feedback", [x, Xc, Ucs, lo, hi],
+                                                 [ca.horzcat(*cols)]).expand())
 
     def rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
         """The nominal and learned rollouts (N + 1, nx) of the inputs ``U`` (N, nu)."""
@@ -73,6 +85,20 @@ class Candidate:
         rb.arg[2][:] = theta
         rb()
         return (rb.res[0].reshape(-1, self.nx).copy(), rb.res[1].reshape(-1, self.nx).copy())
+
+    def feedback(self, x: NDArray, xc: NDArray, uc: NDArray, lo: NDArray, hi: NDArray
+                 ) -> NDArray:
+        """The inputs (N, nu) of the terminal controller ``u_c + K (x̄ − x_c)`` along the
+        nominal model from ``x``, each clipped to ``[lo, hi]`` (N, nu): the warm start
+        when there is no previous plan."""
+        fb = self.feedback_buf
+        fb.arg[0][:] = x
+        fb.arg[1][:] = xc[:self.N].ravel()
+        fb.arg[2][:] = uc[:self.N].ravel()
+        fb.arg[3][:] = lo.ravel()
+        fb.arg[4][:] = hi.ravel()
+        fb()
+        return fb.res[0].reshape(self.N, self.nu).copy()
 
     def guess(self, x: NDArray, plan: NDArray, xbar_plan: NDArray, xc: NDArray, uc: NDArray,
               theta: NDArray, par: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:

@@ -5,7 +5,7 @@
 out; :mod:`lbnmpc.tubes.remainder` explains why the sound tube needs a box ``R ∋ r`` and
 iterates this bound to its fixed point over the gaps ``E_j``. Here: a box enclosing r over
 ``x̄ ∈ X, ū ∈ U, e ∈ E`` for one gap box E (:func:`bound_remainder`), the search that
-computes it (:class:`RemainderSearch`, reused across the fixed-point iterations), and
+computes it (``RemainderSearch``, reused across the fixed-point iterations), and
 fresh samples of r alone (:func:`sample_remainder`).
 
 Methods for the bound of r (per component and side):

@@ -4,16 +4,21 @@ Every back-end is returned as a :class:`SolverChoice` whose ``function`` is call
 a CasADi ``nlpsol`` (keyword arguments ``x0, p, lbx, ubx, lbg, ubg, lam_x0, lam_g0``;
 result dict with ``x, f, g, lam_x, lam_g``) and has ``stats()`` with ``return_status``
 and ``iter_count``. All of them take the initial guess as given, evaluate the NLP in SX
-(``expand``) and call CasADi through its buffer interface (:mod:`.buffered`).
+(``expand``) and call CasADi through its buffer interface
+(:mod:`lbnmpc.mpc.solvers.buffered`).
 
 The package (issue 28: one core instead of twelve names):
 
-* :mod:`.core` — :class:`~.core.GaussNewtonSQP`, the one Gauss–Newton SQP: linearization,
-  condensing (symbolic or numeric), the dense QP (:mod:`.qp`), full steps, convergence and
-  residual checks; ``"sqp"``, ``"sqp-condensed"`` and ``"rti"`` are its three settings;
-* :mod:`.ipopt` — IPOPT on the full NLP (the reference and the cold start);
-* :mod:`.process` (C stdout silencing, single-threaded BLAS), :mod:`.buffered`,
-  :mod:`.compile` (generated C, cached on disk), :mod:`.condensing`, :mod:`.options`.
+* :mod:`lbnmpc.mpc.solvers.core` — ``GaussNewtonSQP``, the one Gauss–Newton SQP:
+  linearization, condensing (symbolic or numeric), the dense QP
+  (:mod:`lbnmpc.mpc.solvers.qp`), full steps, convergence and residual checks;
+  ``"sqp"``, ``"sqp-condensed"`` and ``"rti"`` are its three settings;
+* :mod:`lbnmpc.mpc.solvers.ipopt` — IPOPT on the full NLP (the reference and the cold
+  start);
+* :mod:`lbnmpc.mpc.solvers.process` (C stdout silencing, single-threaded BLAS),
+  :mod:`lbnmpc.mpc.solvers.buffered`, :mod:`lbnmpc.mpc.solvers.compile` (generated C,
+  cached on disk), :mod:`lbnmpc.mpc.solvers.condensing`,
+  :mod:`lbnmpc.mpc.solvers.options`.
 
 Names (:data:`SOLVERS`)
 -----------------------
@@ -68,8 +73,9 @@ from .core import DENSE_JY_MAX, QP_STATS_AFTER, RTI_STATUS, GaussNewtonSQP
 from .ipopt import IPOPT_OK, ipopt_solver
 from .process import SingleThreadedBLAS, quiet_c_stdout, quiet_casadi_stdout
 
-__all__ = ["AUTO_DENSE_MAX", "AUTO_GRAM_MAX", "DENSE_JY_MAX", "QP_STATS_AFTER", "REMOVED",
-           "RTI_STATUS", "SOLVERS", "Buffered", "SingleThreadedBLAS", "SolverChoice",
+__all__ = ["AUTO_DENSE_MAX", "AUTO_GRAM_MAX", "COLD_MAX_ITER", "COLD_START", "DENSE_JY_MAX",
+           "QP_STATS_AFTER", "REMOVED", "RTI_STATUS", "SOLVERS", "Buffered",
+           "SingleThreadedBLAS", "SolverChoice",
            "auto_solver", "cache_dir", "compile_cached", "make_solver", "quiet_c_stdout",
            "quiet_casadi_stdout", "reset_solver"]
 
@@ -98,6 +104,14 @@ REMOVED: dict[str, str] = {
     "sqp-exact": "diagnostic only: the exact Hessian is strongly indefinite on the "
                  "manipulator and it did not converge",
 }
+
+#: How the core's cold calls (no multipliers: the first step, after a fallback) start:
+#: ``"core"`` runs the core itself from the warm start for at most :data:`COLD_MAX_ITER`
+#: full steps and hands over to IPOPT when that does not converge; ``"ipopt"`` goes to
+#: IPOPT at once; None never does.
+COLD_START = "ipopt"
+#: Full Gauss–Newton steps a ``cold_start="core"`` call takes before IPOPT.
+COLD_MAX_ITER = 20
 
 #: ``solver="auto"`` takes the symbolically condensed SQP (``"sqp"``: one SX function for
 #: the QP data, the least overhead per iteration) while ``nx · N · nu`` is at most this
@@ -157,8 +171,8 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         For ``"ipopt"``: CasADi nlpsol options merged over the defaults. For the core
         (``"sqp"``, ``"sqp-condensed"``, ``"rti"``): ``tol_pr``, ``tol_du``, ``max_iter``,
         ``working_set``, ``slack_reg``, ``qp`` ("qpoases" or "qrqp"), ``cold_start``
-        ("ipopt" or None), and for ``"rti"`` ``rti_tol``, ``rti_max_iter``,
-        ``rti_step_tol``.
+        ("core", "ipopt" or None: :data:`COLD_START`), ``cold_max_iter``, and for
+        ``"rti"`` ``rti_tol``, ``rti_max_iter``, ``rti_step_tol``.
     jit : bool
         Generate C code for the core's functions and compile it (needs a C compiler).
 
@@ -194,9 +208,10 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
             base.update({"jit": True, "compiler": "shell",
                          "jit_options": {"flags": ["-O2"], "verbose": False}})
         return SolverChoice(name, ipopt_solver(built, base, options), IPOPT_OK)
-    cold_start = options.pop("cold_start", "ipopt")
-    if cold_start not in ("ipopt", None):
-        raise ValueError(f"cold_start must be 'ipopt' or None, got {cold_start!r}")
+    cold_start = options.pop("cold_start", COLD_START)
+    if cold_start not in ("core", "ipopt", None):
+        raise ValueError(f"cold_start must be 'core', 'ipopt' or None, got {cold_start!r}")
+    cold_max_iter = int(options.pop("cold_max_iter", COLD_MAX_ITER))
     qp = options.pop("qp", "qpoases")
     if qp not in ("qpoases", "qrqp"):
         raise ValueError(f"qp must be 'qpoases' or 'qrqp' (the core's QPs are dense), got "
@@ -206,7 +221,8 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         known += ["rti_tol", "rti_max_iter", "rti_step_tol"]
     unknown = sorted(set(options) - set(known))
     if unknown:
-        raise ValueError(f"solver {name!r} takes the options {known} (and qp, cold_start); "
+        raise ValueError(f"solver {name!r} takes the options {known} (and qp, cold_start, "
+                         f"cold_max_iter); "
                          f"got {unknown}")
     kw: dict[str, Any] = {"tol_pr": 1e-8, "tol_du": 1e-6, "max_iter": 50, **options}
     if name == "rti":
@@ -214,8 +230,9 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
         condensing = "symbolic" if auto_solver(built) == "sqp" else "numeric"
     else:
         condensing = "symbolic" if name == "sqp" else "numeric"
-    sqp = GaussNewtonSQP(built, qp, jit_options(jit), condensing=condensing, **kw)
-    if cold_start == "ipopt":
+    sqp = GaussNewtonSQP(built, qp, jit_options(jit), condensing=condensing,
+                         cold_max_iter=cold_max_iter if cold_start == "core" else 0, **kw)
+    if cold_start in ("core", "ipopt"):
         sqp.cold = make_solver(built, "ipopt").function
     # A step below min_step_size at a point that passes the controller's own residual
     # check is converged in practice.

@@ -19,7 +19,7 @@ from .process import quiet_casadi_stdout
 from .qp import complementarity, qp_choice, working_set_qp
 
 #: Largest ``rows × dependent variables`` for which the numeric condensing keeps the
-#: rows' state Jacobian dense (see :class:`GaussNewtonSQP`).
+#: rows' state Jacobian dense (see :class:`~lbnmpc.mpc.solvers.core.GaussNewtonSQP`).
 DENSE_JY_MAX = 50_000
 
 #: SQP iterations after which the core checks every QP's status. Before, only a
@@ -77,7 +77,7 @@ class GaussNewtonSQP:
                  tol_du: float = 1e-6, max_iter: int = 50, slack_reg: float = 1e-8,
                  condensing: str = "numeric", working_set: bool | None = None,
                  rti: bool = False, rti_tol: float = 1e-5, rti_max_iter: int = 3,
-                 rti_step_tol: float = np.inf) -> None:
+                 rti_step_tol: float = np.inf, cold_max_iter: int = 0) -> None:
         import scipy.sparse as sp
 
         #: Real-time iteration: stop after the first QP whose new point meets the rows
@@ -313,6 +313,9 @@ class GaussNewtonSQP:
         #: QPs solved from the previous working set (no qpOASES call), over the lifetime
         self.n_guessed = 0
         self.cold: Any = None
+        #: Full steps a cold call (no multipliers) takes itself before handing over to
+        #: :attr:`cold` (IPOPT); 0: straight to IPOPT.
+        self.cold_max_iter = int(cold_max_iter)
         self._stats: dict[str, Any] = {}
         # RTI: softened rows the nonlinearity pushes past their bounds after a step get
         # the slack they need (the state of the art of RTI with exact-penalty slacks).
@@ -450,10 +453,22 @@ class GaussNewtonSQP:
                 H += Ft.T @ Ft
 
     def __call__(self, **args: Any) -> dict[str, Any]:
-        if self.cold is not None and (args.get("lam_g0") is None or args.get("lam_x0") is None):
-            sol = self.cold(**args)  # cold start: IPOPT's globalization, as for "sqp"
-            self._stats = self.cold.stats()
+        if args.get("lam_g0") is None or args.get("lam_x0") is None:
+            # Cold (no multipliers): the core itself from the given start, at most
+            # cold_max_iter full steps, then IPOPT's globalization if that did not converge.
+            if self.cold_max_iter > 0 or self.cold is None:
+                sol = self._solve(args, self.cold_max_iter if self.cold is not None
+                                  else self.max_iter, rti=False)
+                if self.cold is None or self._stats["return_status"] == "Solve_Succeeded":
+                    self._stats["cold"] = "core"
+                    return sol
+            sol = self.cold(**args)
+            self._stats = {**self.cold.stats(), "cold": "ipopt"}
             return sol
+        return self._solve(args, self.max_iter, rti=self.rti)
+
+    def _solve(self, args: dict[str, Any], max_iter: int, rti: bool) -> dict[str, Any]:
+        """The loop (class docstring) from ``args`` (multipliers zero where absent)."""
         n_w, n_g, nr = self.n_w, self.n_g, self.rows.size
         iz, y, sb = self.idx_z, self.y, self.sb
         w0 = vec(args["x0"], n_w)
@@ -484,7 +499,7 @@ class GaussNewtonSQP:
             la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
             self.lin()
             pr, du = float(r[8][0]), float(r[9][0])
-            if self.rti and it and (it >= self.rti_max_iter or (
+            if rti and it and (it >= self.rti_max_iter or (
                     pr <= self.rti_tol and last_step <= self.rti_step_tol)):
                 finite = (np.isfinite(pr) and np.isfinite(r[1][0])
                           and np.isfinite(r[0]).all() and np.isfinite(r[2]).all())
@@ -516,7 +531,7 @@ class GaussNewtonSQP:
             if not (np.isfinite(pr) and np.isfinite(du)):
                 status = "Invalid_Number_Detected"
                 break
-            if it >= self.max_iter:
+            if it >= max_iter:
                 break
             self._qp_data(lam_a)
             it += 1
@@ -573,4 +588,5 @@ class GaussNewtonSQP:
         return z
 
     def stats(self) -> dict[str, Any]:
+        """The last call's ``return_status``, ``iter_count``, residuals and cold path."""
         return self._stats

@@ -37,6 +37,7 @@ class FullNLP:
                 "lam_x": r[3].copy(), "lam_g": r[4].copy()}
 
     def stats(self) -> dict[str, Any]:
+        """IPOPT's statistics of the last call."""
         return self.b.stats()
 
 

@@ -10,7 +10,7 @@ def merge_options(opts: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]
     out = dict(opts)
     for key, val in extra.items():
         # Plugin option dicts merge; a replaced QP solver takes its own options whole.
-        if key in ("ipopt", "fatrop") and isinstance(val, dict) and key in out:
+        if key == "ipopt" and isinstance(val, dict) and key in out:
             out[key] = dict(out[key], **val)
         elif key == "qpsol_options" and isinstance(val, dict) and "qpsol" not in extra:
             out[key] = dict(out.get(key, {}), **val)

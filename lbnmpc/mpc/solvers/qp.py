@@ -22,6 +22,7 @@ def qrqp_options() -> dict[str, Any]:
 
 
 def qp_choice(built: BuiltNLP, qp: str, dense: bool = False) -> tuple[str, dict[str, Any]]:
+    """The CasADi conic plugin and its options for the QP solver named ``qp``."""
     if qp == "qpoases":
         return "qpoases", {"printLevel": "none", "error_on_fail": False}
     if qp == "qrqp":
