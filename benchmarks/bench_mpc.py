@@ -89,7 +89,8 @@ def nmpc_design(N: int, Ts: float):
 
 def make_controller(kind: str, solver: str, design, ref: Reference) -> LBNMPC:
     name, *flags = solver.split("+")
-    jit = "jit" in flags
+    # "auto" is the default as users meet it: compiled where a C compiler exists
+    jit = True if "jit" in flags else (None if name == "auto" else False)
     opts = {"cold_start": "core"} if "core" in flags else None
     if kind == "lbnmpc":
         est = ConcurrentLearningEstimator(design.plant)

@@ -1,10 +1,17 @@
 """Shared fixtures: the manipulator and the design most tests run on."""
 
 import importlib.util
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+# The controller compiles its solver core by default (issue 26). The suite runs the
+# interpreted core unless LBNMPC_JIT is set: on a cold compile cache the README's test
+# command took 176 s compiled against 92 s interpreted (2 cores). The compiled default
+# is covered by tests/test_compile_default.py and the jit tests of test_solver_review.
+os.environ.setdefault("LBNMPC_JIT", "0")
 
 from lbnmpc.design import design
 from lbnmpc.plants import two_link_manipulator

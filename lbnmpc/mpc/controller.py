@@ -25,6 +25,7 @@ from .solvers import (
     quiet_c_stdout,
     reset_solver,
 )
+from .solvers.compile import resolve_jit
 from .target import LearnedTarget
 from .warmstart import Candidate, expanded_function, fill_function, fill_guess, violation
 
@@ -74,8 +75,15 @@ class LBNMPC:
         Pass θ̂ from the estimator; False freezes θ̂ = θ0 even with an estimator.
     solver_options : dict, optional
         Extra CasADi options.
-    jit : bool
-        Compile generated C code for the NLP functions.
+    jit : bool, optional
+        Compile the solver core's functions as generated C (cached on disk by the hash of
+        the generated source, :func:`~lbnmpc.mpc.solvers.cache_dir`; only code lbnmpc
+        generates is compiled). None (default): ``$LBNMPC_JIT`` ("0"/"1") if set, else
+        whenever a C compiler is found (:func:`~lbnmpc.mpc.solvers.compile.resolve_jit`);
+        a failed build falls back to the interpreted functions with one
+        :class:`~lbnmpc.mpc.solvers.compile.CompileFallbackWarning`. The first build of a
+        design compiles (about a second for the manipulator), later ones load the cache.
+        IPOPT is not compiled unless ``jit=True``.
     check_tol : float
         Largest constraint residual accepted in a returned solution; solutions beyond it
         are treated as failures whatever the solver says.
@@ -112,7 +120,7 @@ class LBNMPC:
                  reference: Reference | None = None, tightened: bool | None = None,
                  soft: bool | str = False, penalty: float = 1e3, input_cost: str = "deviation",
                  terminal: bool = True, learning: bool = True,
-                 solver_options: dict[str, Any] | None = None, jit: bool = False,
+                 solver_options: dict[str, Any] | None = None, jit: bool | None = None,
                  check_tol: float = 1e-6, recovery: bool = True,
                  constraint_backoff: float | None = None, target: LearnedTarget | None = None
                  ) -> None:
@@ -193,7 +201,8 @@ class LBNMPC:
         self._u_hi = np.asarray(Ub.ub if hasattr(Ub, "ub") else np.inf, float)
         with quiet_c_stdout():  # qpOASES prints its licence banner from C++
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
-                                                    jit=jit)
+                                                    jit=resolve_jit(jit)
+                                                    if solver != "ipopt" else bool(jit))
         self.solver_name = solver
         self._fail_next = 0
         #: solves left with C stdout silenced: a back-end creates its QP memories (and

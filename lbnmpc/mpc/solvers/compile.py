@@ -9,12 +9,49 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
 import casadi as ca
+
+#: Free space the cache directory must have before a library is compiled into it.
+MIN_FREE_BYTES = 64 * 2**20
+
+
+class CompileFallbackWarning(UserWarning):
+    """Compiling failed (no C compiler, a failed build, a full disk): the interpreted
+    functions are used instead, with the same results, slower."""
+
+
+def compiler() -> str | None:
+    """The C compiler the cache would use (``$CC``, else ``gcc``, else ``cc``), or None."""
+    for cand in (os.environ.get("CC"), "gcc", "cc"):
+        if cand and shutil.which(cand):
+            return cand
+    return None
+
+
+def resolve_jit(jit: bool | None) -> bool:
+    """Whether to compile: ``jit`` when given; else ``$LBNMPC_JIT`` ("0"/"1"); else
+    (the default, "auto") whenever a C compiler is found.
+
+    Examples
+    --------
+    >>> resolve_jit(False)
+    False
+    """
+    if jit is not None:
+        return bool(jit)
+    env = os.environ.get("LBNMPC_JIT", "auto").strip().lower()
+    if env in ("0", "false", "no", "off"):
+        return False
+    if env in ("1", "true", "yes", "on"):
+        return True
+    return compiler() is not None
 
 
 def cache_dir() -> Path:
@@ -47,9 +84,16 @@ def compile_cached(fn: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
                          ).hexdigest()[:16]
     lib = cache_dir() / f"{fn.name()}_{key}.so"
     if not lib.exists():
+        free = shutil.disk_usage(cache_dir()).free
+        if free < MIN_FREE_BYTES:
+            raise OSError(f"the compiled-solver cache {cache_dir()} has {free / 2**20:.0f} MB "
+                          f"free (< {MIN_FREE_BYTES // 2**20} MB): clear it or set "
+                          f"$LBNMPC_CACHE")
+        cc = compiler()
+        if cc is None:
+            raise OSError("no C compiler found ($CC, gcc, cc)")
         src = cache_dir() / f"{fn.name()}_{key}.c"
         src.write_bytes(code)
-        cc = os.environ.get("CC", "gcc")
         tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp")
         subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(tmp_lib), "-lm"],
                        check=True, capture_output=True)
@@ -72,4 +116,15 @@ def sx(fn: ca.Function, fopts: dict[str, Any]) -> ca.Function:
     if not fopts:
         return fx
     flags = tuple(fopts.get("jit_options", {}).get("flags", ["-O2"]))
-    return compile_cached(fx, flags)
+    try:
+        return compile_cached(fx, flags)
+    except (OSError, subprocess.CalledProcessError, RuntimeError) as exc:
+        # One message for every function of a build (the default warning filter then
+        # shows it once): the reason, not the file names.
+        why = (f"the compiler exited with status {exc.returncode}"
+               if isinstance(exc, subprocess.CalledProcessError) else
+               " ".join(str(exc).split())[:200])
+        warnings.warn(f"compiling the solver core failed ({why}); using the interpreted "
+                      f"functions (same results, slower). Set LBNMPC_JIT=0 to skip "
+                      f"compiling.", CompileFallbackWarning, stacklevel=3)
+        return fx

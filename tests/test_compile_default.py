@@ -1,0 +1,66 @@
+"""The compiled-by-default solver core (issue 26): compiled where a C compiler exists,
+the interpreted functions with one warning where it does not, the same results."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from lbnmpc.mpc import LBNMPC
+from lbnmpc.mpc.solvers.compile import CompileFallbackWarning, compiler, resolve_jit
+
+
+def _external(c: LBNMPC) -> bool:
+    return "External" in c.solver.function.lin.fn.class_name()
+
+
+def test_resolve_jit(monkeypatch):
+    monkeypatch.setenv("LBNMPC_JIT", "auto")
+    assert resolve_jit(None) is (compiler() is not None)
+    monkeypatch.setenv("LBNMPC_JIT", "0")
+    assert resolve_jit(None) is False and resolve_jit(True) is True
+    monkeypatch.setenv("LBNMPC_JIT", "1")
+    assert resolve_jit(None) is True and resolve_jit(False) is False
+    monkeypatch.setenv("LBNMPC_JIT", "auto")
+    monkeypatch.setenv("CC", "no-such-compiler")
+    monkeypatch.setenv("PATH", "/nonexistent")
+    assert compiler() is None and resolve_jit(None) is False
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler on this machine")
+def test_default_compiles_and_matches_the_interpreted_core(arm_design, monkeypatch, tmp_path):
+    monkeypatch.setenv("LBNMPC_JIT", "auto")
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    c = LBNMPC(arm_design)  # solver="auto", jit=None: compiled
+    i = LBNMPC(arm_design, jit=False)
+    assert _external(c) and not _external(i)
+    assert list(tmp_path.glob("*.so"))
+    x = np.array([0.05, -0.02, 0.0, 0.1])
+    for k in range(5):
+        u, ui = c.step(x, k), i.step(x, k)
+        np.testing.assert_allclose(u, ui, atol=1e-8)
+        x = arm_design.plant.simulate_step(x, u)
+
+
+def test_a_failed_build_falls_back_with_one_warning(arm_design, monkeypatch, tmp_path):
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")
+    with pytest.warns(CompileFallbackWarning, match="interpreted"):
+        c = LBNMPC(arm_design, jit=True)
+    assert not _external(c)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CompileFallbackWarning)
+        x = np.array([0.05, -0.02, 0.0, 0.1])
+        assert np.all(np.isfinite(c.step(x, 0)))
+
+
+def test_the_fallback_notice_is_one_message(arm_design, monkeypatch, tmp_path):
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", "false")
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("default")
+        LBNMPC(arm_design, jit=True)
+    msgs = {str(w.message) for w in got if w.category is CompileFallbackWarning}
+    assert len(msgs) == 1
