@@ -27,6 +27,7 @@ BENCHMARKS: dict[str, list[str]] = {
     "bench_tubes": [],
     "bench_estimator": [],
     "bench_mpc": [],
+    "bench_loop": [],
     "bench_scale": ["--targets"],
     "bench_campaign": [],
 }

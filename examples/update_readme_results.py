@@ -36,7 +36,7 @@ PAGES = (ROOT / "README.md", ROOT / "docs" / "measured-results.md",
 
 #: the benchmarks in the order of the speed table
 BENCHMARKS = ("bench_design", "bench_terminal", "bench_certify", "bench_tubes",
-              "bench_estimator", "bench_mpc", "bench_scale", "bench_campaign")
+              "bench_estimator", "bench_mpc", "bench_loop", "bench_scale", "bench_campaign")
 
 
 def campaign_table() -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import time
 import warnings
 from dataclasses import dataclass, field
 from typing import Any
@@ -67,6 +68,10 @@ class SimulationResult:
         The run's settings (variant, solver, noise, integrator, seed) and the realized
         model error against W (``model_error_outside_W``, ``max_w_excess``,
         ``w_utilization``, ``steps_outside_W_region``).
+    loop_time : ndarray, shape (T,)
+        Wall time of each closed-loop iteration [s]: the controller's whole step (the
+        estimator's update, the warm start, the solve, the checks) and the plant's step,
+        as a user's loop meets it (empty for results built by hand).
     """
 
     label: str
@@ -91,6 +96,7 @@ class SimulationResult:
     statuses: tuple[str, ...] = ()
     guarantee_reasons: tuple[str, ...] = ()
     meta: dict[str, Any] = field(default_factory=dict)
+    loop_time: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_steps(self) -> int:
@@ -125,6 +131,9 @@ class SimulationResult:
 
         return simulation_html(self)
 
+    def _loop_metrics(self) -> dict[str, float]:
+        return _loop_stats(np.asarray(self.loop_time, float))
+
     def metrics(self) -> dict[str, Any]:
         """Summary numbers (JSON-compatible).
 
@@ -139,7 +148,9 @@ class SimulationResult:
             ``steps_without_guarantee``, ``first_step_without_guarantee`` (see
             :attr:`guaranteed`), ``recovery_steps``; the solve times in ms after the
             first step — ``solve_time_median_ms``, ``_p95_ms``, ``_p99_ms``,
-            ``_max_ms`` — and the first (cold) step's ``solve_time_first_ms``;
+            ``_max_ms`` — and the first (cold) step's ``solve_time_first_ms``; the same
+            five of the whole closed-loop iteration (:attr:`loop_time`),
+            ``loop_time_median_ms`` … ``loop_time_first_ms``, when it was timed;
             ``final_estimation_error`` (``|θ̂(T) − θ|`` per parameter); and the
             realized model error against W from :attr:`meta`.
 
@@ -178,12 +189,25 @@ class SimulationResult:
             "solve_time_p99_ms": float(1e3 * np.percentile(st, 99)),
             "solve_time_max_ms": float(1e3 * np.max(st)),
             "solve_time_first_ms": float(1e3 * self.solve_time[0]),
+            **self._loop_metrics(),
             "final_estimation_error": est_err,
             "model_error_outside_W": self.meta.get("model_error_outside_W"),
             "max_w_excess": self.meta.get("max_w_excess"),
             "w_utilization": self.meta.get("w_utilization"),
             "steps_outside_W_region": self.meta.get("steps_outside_W_region"),
         }
+
+
+def _loop_stats(t: NDArray) -> dict[str, float]:
+    """Median, p95, p99, max of the steps after the first, and the first, in ms."""
+    if t.size == 0:
+        return {}
+    rest = t[1:] if t.size > 1 else t
+    return {"loop_time_median_ms": float(1e3 * np.median(rest)),
+            "loop_time_p95_ms": float(1e3 * np.percentile(rest, 95)),
+            "loop_time_p99_ms": float(1e3 * np.percentile(rest, 99)),
+            "loop_time_max_ms": float(1e3 * np.max(rest)),
+            "loop_time_first_ms": float(1e3 * t[0])}
 
 
 def _margin(S, pts: NDArray) -> NDArray:
@@ -285,12 +309,14 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     U = as_polytope(plant.U, "plant.U", nu)
     theta_true = (plant.theta_true if plant.theta_true is not None else plant.theta_nominal)
     xs, us, th = [x], [], []
+    loop = np.zeros(T)
     Q, R = data.Q, data.R
     stage = np.zeros(T)
     ref = controller.reference
     xr_all, ur_all = ref.window(0, T)
     bar = max(T // 20, 1)
     for k in range(T):
+        t_start = time.perf_counter()
         y = x.copy()
         if noise_std > 0:
             y[noise_idx] += rng.normal(0.0, noise_std, noise_idx.size)
@@ -305,6 +331,7 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
             dk = None if disturbance is None else dist[k]
         x = plant.simulate_step(x, u, theta=theta_true, integrator=integrator,
                                 substeps=substeps, d=dk)
+        loop[k] = time.perf_counter() - t_start
         xs.append(x)
         us.append(u)
         if progress and (k % bar == 0 or k == T - 1):
@@ -337,7 +364,7 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         recovery=np.array([bool(getattr(h, "recovery", False)) for h in hist], bool),
         statuses=tuple(h.status for h in hist),
         guarantee_reasons=tuple(str(getattr(h, "guarantee_reason", "")) for h in hist),
-        meta=info,
+        meta=info, loop_time=loop,
     )
 
 

@@ -375,6 +375,137 @@ def test_symbolic_qp_data_matches_the_numeric_condensing(chain_design):
     assert np.shares_memory(s_sym.qp.arg[qi["a"]], s_sym.Aq)
 
 
+def test_working_set_qp_accepts_only_optimal_working_sets():
+    # A random strictly convex QP solved by qpOASES; its working set must reproduce the
+    # solution and multipliers, and a wrong working set must be refused.
+    from lbnmpc.mpc.solvers.qp import working_set_qp
+
+    rng = np.random.default_rng(1)
+    n, m = 8, 6
+    M = rng.standard_normal((n, n))
+    H = M @ M.T + 0.1 * np.eye(n)
+    g = rng.standard_normal(n) * 5
+    A = rng.standard_normal((m, n))
+    lba, uba = -np.ones(m), np.ones(m)
+    lbx, ubx = -0.3 * np.ones(n), 0.3 * np.ones(n)
+    qp = ca.conic("t", "qpoases", {"h": ca.Sparsity.dense(n, n),
+                                   "a": ca.Sparsity.dense(m, n)}, {"printLevel": "none"})
+    sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+    x, la, lx = (np.asarray(sol[k]).ravel() for k in ("x", "lam_a", "lam_x"))
+    la[np.abs(la) < 1e-12], lx[np.abs(lx) < 1e-12] = 0.0, 0.0
+    assert np.count_nonzero(la) + np.count_nonzero(lx) >= 2  # some rows/bounds active
+    got = working_set_qp(H, g, A, lba, uba, lbx, ubx, la, lx)
+    assert got is not None
+    np.testing.assert_allclose(got[0], x, atol=1e-9)
+    np.testing.assert_allclose(got[1], la, atol=1e-8)
+    np.testing.assert_allclose(got[2], lx, atol=1e-8)
+    # the unconstrained working set is not optimal here (some bound is violated)
+    assert working_set_qp(H, g, A, lba, uba, lbx, ubx, 0 * la, 0 * lx) is None
+    # nor is the right set with one bound on the wrong side
+    j = int(np.flatnonzero(lx)[0])
+    wrong = lx.copy()
+    wrong[j] = -wrong[j]
+    assert working_set_qp(H, g, A, lba, uba, lbx, ubx, la, wrong) is None
+
+
+def test_working_set_qp_recovers_constructed_kkt_points():
+    # QPs built around a known KKT point (active rows, equalities and fixed bounds with
+    # multipliers of the right sign): the shortcut must return that point and multipliers,
+    # and refuse once one multiplier has the wrong sign.
+    from lbnmpc.mpc.solvers.qp import working_set_qp
+
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        n, m = int(rng.integers(3, 30)), int(rng.integers(1, 20))
+        M = rng.standard_normal((n, n))
+        H = M @ M.T + 0.1 * np.eye(n)
+        A = rng.standard_normal((m, n))
+        x = 0.3 * rng.standard_normal(n)
+        ax = A @ x
+        act = np.zeros(m, bool)
+        act[rng.permutation(m)[:max(1, min(m, n) // 3)]] = True
+        la = np.zeros(m)
+        la[act] = rng.choice([-1.0, 1.0], act.sum()) * (0.1 + rng.random(act.sum()))
+        lba, uba = ax - 1 - rng.random(m), ax + 1 + rng.random(m)
+        lba[act & (la < 0)], uba[act & (la > 0)] = ax[act & (la < 0)], ax[act & (la > 0)]
+        eq = act & (rng.random(m) < 0.3)
+        lba[eq], uba[eq] = ax[eq], ax[eq]
+        fx = rng.random(n) < 0.2
+        lx = np.zeros(n)
+        lx[fx] = rng.choice([-1.0, 1.0], fx.sum()) * (0.1 + rng.random(fx.sum()))
+        lbx, ubx = x - 1 - rng.random(n), x + 1 + rng.random(n)
+        lbx[fx & (lx < 0)], ubx[fx & (lx > 0)] = x[fx & (lx < 0)], x[fx & (lx > 0)]
+        g = -(H @ x + A.T @ la + lx)
+        got = working_set_qp(H, g, A, lba, uba, lbx, ubx, la, lx)
+        assert got is not None
+        np.testing.assert_allclose(got[0], x, atol=1e-8)
+        np.testing.assert_allclose(got[1], la, atol=1e-8)
+        np.testing.assert_allclose(got[2], lx, atol=1e-8)
+        ineq = np.flatnonzero(act & ~eq)
+        if ineq.size:  # an inequality held at the side its multiplier's sign does not say
+            j = int(ineq[0])
+            g2 = g + 2 * la[j] * A[j]  # the same point, multiplier -la[j]
+            assert working_set_qp(H, g2, A, lba, uba, lbx, ubx, la, lx) is None
+
+
+def test_working_set_qp_refuses_an_inaccurate_slack_solve():
+    # A slack carries 1e-8 curvature and a 1e3 linear cost: the Schur complement then
+    # loses digits, and the shortcut once returned points 1.5e-5 off the QP's solution
+    # (an active row left inside its bound) that passed its feasibility test. The result
+    # must be the solution to rounding, or None (then qpOASES solves the QP).
+    from lbnmpc.mpc.solvers.qp import working_set_qp
+
+    rng = np.random.default_rng(0)
+    refused = 0
+    for _ in range(40):
+        n = 6
+        H = np.diag(np.r_[rng.uniform(1, 100, n - 1), 1e-8])
+        a = np.r_[rng.standard_normal(n - 1), -1.0]
+        x = np.r_[rng.standard_normal(n - 1), 600.0]
+        g = -(H @ x + 1e3 * a)  # KKT with the row active, multiplier 1e3
+        uba = np.array([a @ x])
+        got = working_set_qp(H, g, a[None, :], np.array([-np.inf]), uba, np.full(n, -1e3),
+                              np.full(n, 1e3), np.array([1e3]), np.zeros(n))
+        if got is None:
+            refused += 1
+            continue
+        np.testing.assert_allclose(got[0], x, atol=1e-8)
+        assert abs(a @ got[0] - uba[0]) <= 1e-9
+    assert refused < 40  # the well-conditioned cases still take the shortcut
+
+
+def test_complementarity_measure():
+    from lbnmpc.mpc.solvers.qp import complementarity
+
+    lo = np.array([-1.0, -np.inf, 0.0, -2.0])   # lb - c
+    up = np.array([1.0, 0.0, 3.0, 0.0])         # ub - c
+    # no multipliers; an upper multiplier at an active upper side; an equality (either sign)
+    assert complementarity(np.zeros(4), lo, up) == 0.0
+    assert complementarity(np.array([0.0, 5.0, 0.0, 0.0]), lo, up) == 0.0
+    assert complementarity(np.array([0.0, 0.0, -2.0, 0.0]), lo, up) == 0.0  # at lb (c = lb)
+    # a positive multiplier on a row 1 below its upper side; scaled by min(|λ|, 1)
+    assert complementarity(np.array([3.0, 0.0, 0.0, 0.0]), lo, up) == 1.0
+    assert complementarity(np.array([0.25, 0.0, 0.0, 0.0]), lo, up) == 0.25
+    # a negative multiplier where the lower side is unbounded: infinitely wrong
+    assert complementarity(np.array([0.0, -1.0, 0.0, 0.0]), lo, up) == np.inf
+
+
+def test_batched_substitution_keeps_chains_sequential():
+    # Blocks (rows, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, sign): two blocks of
+    # the same stage (disjoint previous rows) batch; a chain whose second block reads the
+    # first one's output rows must not (a batched matmul would read stale values).
+    from lbnmpc.mpc.solvers.condensing import batched_runs
+
+    def blk(rows, prev, e0, f0):
+        return (slice(*rows), slice(*prev), slice(0, 3), slice(0, 1), slice(e0, e0 + 4),
+                (2, 2), slice(f0, f0 + 2), (2, 1), None)
+
+    pair = [blk((4, 6), (0, 2), 0, 0), blk((6, 8), (2, 4), 4, 2)]
+    assert [len(r) for r in batched_runs(pair)] == [2]
+    chain = [blk((2, 4), (0, 2), 0, 0), blk((4, 6), (2, 4), 4, 2)]
+    assert [len(r) for r in batched_runs(chain)] == [1, 1]
+
+
 def test_sparse_and_dense_row_jacobians_give_the_same_qp(chain_design, monkeypatch):
     # J_y of the kept rows is dense while rows × states <= DENSE_JY_MAX, sparse above:
     # both paths must write the same QP rows (each forced here).
@@ -427,3 +558,27 @@ def test_cold_start_by_the_core_can_find_a_worse_local_minimum():
         c = LBNMPC(d, solver="sqp", soft=True, solver_options={"cold_start": cold})
         costs[cold] = float(simulate(c, [0.2, -0.2], 30).stage_cost.sum())
     assert costs["core"] > 1.2 * costs["ipopt"]  # measured 2.74 vs 1.72
+
+
+def test_the_first_warm_step_after_ipopt_uses_the_working_set(chain_design, monkeypatch):
+    """Issue 26: an interior-point solution's multipliers are never exactly zero; below
+    ACTIVE_TOL of the largest they count as inactive, so the first warm step after the
+    cold IPOPT solve guesses the active set (every QP from the working set on the chain
+    nx = 12) instead of handing qpOASES a cold start (0.6 s on nx = 48, N = 20)."""
+    import lbnmpc.mpc.solvers.core as core
+
+    p = chain_design.plant
+    m = p.nx // 2
+    x0 = np.concatenate([0.3 * np.cos(np.arange(m)), np.zeros(m)])
+    used = {}
+    default = core.ACTIVE_TOL
+    for tol in (default, 0.0):
+        monkeypatch.setattr(core, "ACTIVE_TOL", tol)
+        c = LBNMPC(chain_design, soft="terminal", solver="sqp-condensed")
+        c.step(x0, 0)
+        c.step(np.asarray(p.step(x0, c.last.u, p.theta_true)).ravel(), 1)
+        st = c.solver.function.stats()
+        used[tol] = (st["qp_from_working_set"], c.last.iterations)
+    n_ws, n_it = used[default]
+    assert n_ws == n_it
+    assert used[0.0][0] < used[0.0][1]  # the mutant: every multiplier counted active

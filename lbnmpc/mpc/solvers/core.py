@@ -28,6 +28,9 @@ DENSE_JY_MAX = 50_000
 #: the multipliers' signs).
 QP_STATS_AFTER = 3
 
+#: Relative size below which a warm start's multiplier counts as inactive.
+ACTIVE_TOL = 1e-7
+
 #: Status of a real-time iteration (``rti=True``) that stopped after its QPs with the
 #: rows and bounds met to ``rti_tol``.
 RTI_STATUS = "RTI_QP_Solved"
@@ -485,6 +488,13 @@ class GaussNewtonSQP:
             lg, lx = vec(lg, n_g), vec(lx, n_w)
             lam_a[:nr], lam_a[nr:] = lg[self.rows], lx[y[sb]]
             lam_z[:] = lx[iz]
+            # Multipliers of an interior-point solution (the cold start's) are never
+            # exactly zero: below ACTIVE_TOL of the largest they are inactive, so the
+            # working-set shortcut guesses the active set, not every row (on the chain
+            # nx = 48, N = 20 the first warm step took 638 ms in qpOASES's cold start).
+            for lam in (lam_a, lam_z):
+                big = float(np.max(np.abs(lam), initial=0.0))
+                lam[np.abs(lam) <= ACTIVE_TOL * max(big, 1.0)] = 0.0
         z = w0[iz].copy()
         la, r = self.lin.arg, self.lin.res
         la[1][:], la[4][:], la[5][:], la[6][:], la[7][:] = p, lbc, ubc, lbz, ubz
