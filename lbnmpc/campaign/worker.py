@@ -192,7 +192,7 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
                          noise_std=float(config["noise_std"]), seed=noise_seed,
                          integrator=config["integrator"], label=f"run {index}")
         m = r.metrics()
-        timing = {k: m.pop(k) for k in list(m) if k.startswith("solve_time")}
+        timing = {k: m.pop(k) for k in list(m) if k.startswith(("solve_time", "loop_time"))}
         m.pop("label", None)
         timing["wall_s"] = time.perf_counter() - t_wall
         timing["cpu_s"] = time.process_time() - t_cpu

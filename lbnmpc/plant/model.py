@@ -349,7 +349,38 @@ class Plant:
         x = as_vector(x, "x", self.nx)
         u = as_vector(u, "u", self.nu)
         th = self.theta_nominal if theta is None else as_vector(theta, "theta", self.ntheta)
-        return np.asarray(self.f_learned(x, u, th)).ravel()
+        return self._numeric_step(x, u, th)
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the numeric step's buffer (C pointers) is rebuilt on first use, not pickled
+        state = dict(self.__dict__)
+        state.pop("_step_buffer", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    def _numeric_step(self, x: NDArray, u: NDArray, th: NDArray) -> NDArray[np.float64]:
+        """``f_learned`` at numbers through its buffer interface (built on first use): a
+        plain call converts each argument to a DM, 40–80 µs on a 16-state chain, more
+        than the whole estimator update in a closed loop."""
+        buf = self.__dict__.get("_step_buffer")
+        if buf is None:
+            fn = self.f_learned
+            fn = fn.expand() if fn.is_a("MXFunction") else fn
+            args = [np.zeros(fn.nnz_in(i)) for i in range(3)]
+            out = np.zeros(fn.nnz_out(0))
+            b, call = fn.buffer()
+            for i, a in enumerate(args):
+                b.set_arg(i, memoryview(a))
+            b.set_res(0, memoryview(out))
+            # the Function and its buffer object must outlive the arrays' views
+            buf = (args, out, call, b, fn)
+            object.__setattr__(self, "_step_buffer", buf)
+        args, out, call = buf[:3]
+        args[0][:], args[1][:], args[2][:] = x, u, th
+        call()
+        return out.copy()
 
     def regressor(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
         """``z(x, u)`` as an ``(nx, ntheta)`` array."""
@@ -385,7 +416,7 @@ class Plant:
             theta = self.theta_true if self.theta_true is not None else self.theta_nominal
         th = as_vector(theta, "theta", self.ntheta)
         if integrator == "model":
-            nxt = np.asarray(self.f_learned(x, u, th)).ravel()
+            nxt = self._numeric_step(x, u, th)
         elif integrator in ("rk4", "euler"):
             if self.rhs is None or self.Ts is None:
                 raise ValueError("integrator='rk4'/'euler' needs a plant built with "
