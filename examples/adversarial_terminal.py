@@ -17,7 +17,10 @@ Two adversaries, each applied to every design:
 Designs: the README's pendulum with the remainder tube (it takes the certified robust
 terminal polytope), the README's pendulum with the defaults (the contraction tube and its
 own terminal set, certified by the Jacobian hull; issue 24) and ``examples/cstr.toml``
-(the terminal polytope). Starts: uniform in X ∩ W's region, kept
+(the terminal polytope); and the same two with ``tube="rpi"`` (the tube-MPC initial
+constraint: E robust invariant, the terminal step from Ω's nominal invariance; the
+controller may start the nominal plan at the previous plan's x̄*(1)). ``--designs``
+picks designs by a word of their names. Starts: uniform in X ∩ W's region, kept
 when the first step solves with the guarantee. The controller is the hard-constrained
 LBNMPC (``soft=False``), IPOPT, learning off (the estimator does not enter the
 guarantee). Writes ``docs/results/adversarial_terminal.json``.
@@ -127,16 +130,29 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--designs", default="", help="only designs whose name contains this")
     args = ap.parse_args()
     from lbnmpc.spec import design_from_spec, load_spec
 
     t0 = time.perf_counter()
-    designs = {"README pendulum (remainder tube, terminal polytope)":
-               readme_pendulum(tube="remainder"),
-               "README pendulum (default: contraction tube, its terminal set)":
-               readme_pendulum(),
-               "examples/cstr.toml": design_from_spec(load_spec(ROOT / "examples" /
-                                                                "cstr.toml"))}
+    from lbnmpc.design_options import TubeOptions
+
+    def cstr(**design):
+        spec = load_spec(ROOT / "examples" / "cstr.toml")
+        spec["design"].update(design)
+        for key in ("Q_tube", "R_tube", "tube_gain") if design else ():
+            spec["design"].pop(key, None)  # the remainder tube's weights
+        return design_from_spec(spec)
+
+    makers = {"README pendulum (remainder tube, terminal polytope)":
+              lambda: readme_pendulum(tube="remainder"),
+              "README pendulum (default: contraction tube, its terminal set)":
+              readme_pendulum,
+              "examples/cstr.toml": cstr,
+              "README pendulum (tube='rpi': the tube-MPC initial constraint)":
+              lambda: readme_pendulum(tube=TubeOptions(kind="rpi")),
+              "examples/cstr.toml with tube='rpi'": lambda: cstr(tube="rpi")}
+    designs = {n: f() for n, f in makers.items() if args.designs in n}
     rows = []
     for name, d in designs.items():
         rob = d.diagnostics["checks"]["robust_terminal"]
@@ -155,7 +171,8 @@ def main() -> None:
                                    r["model_error_outside_W"] == 0 for r in rows)
              and all(r["binding_steps"] > 0 for r in rows))
     doc = {"command": "python examples/adversarial_terminal.py "
-                      f"--runs {args.runs} --steps {args.steps} --seed {args.seed}",
+                      f"--runs {args.runs} --steps {args.steps} --seed {args.seed}"
+                      + (f" --designs {args.designs}" if args.designs else ""),
            "criteria": "≥ 1000 runs from feasible starts; 0 state or input violations, "
                        "0 steps without the guarantee, 0 failed solves, 0 realized model "
                        "errors outside the design's W; every campaign "

@@ -143,3 +143,25 @@ def test_auto_names_rpi_as_the_knob_when_lemma1_fails():
     # the knob, measured: the re-design with it holds
     d2 = design(plant, Q=np.eye(2), R=0.1, N=20, W=region, tube=TubeOptions(kind="rpi"))
     assert d2.diagnostics["checks"]["robust_terminal"]["holds"]
+
+
+def test_the_published_adversarial_campaign_on_the_rpi_designs(rpi_design):
+    """docs/results/adversarial_rpi.json (python examples/adversarial_terminal.py --designs
+    rpi): ≥ 1000 runs from feasible starts with θ_k or W's vertex picked each step to push
+    the state out, 0 violations, 0 steps without the guarantee, constraints binding; and
+    the campaign still reaches that verdict on a few runs of the pendulum."""
+    import json
+
+    from conftest import load_example
+
+    root = Path(__file__).resolve().parents[1]
+    doc = json.loads((root / "docs" / "results" / "adversarial_rpi.json").read_text())
+    assert doc["holds"] and doc["total_runs"] >= 1000, doc["criteria"]
+    for r in doc["rows"]:
+        assert "rpi" in r["design"] and r["robust_terminal"]
+        assert r["state_violations"] == r["input_violations"] == 0
+        assert r["steps_without_guarantee"] == r["failed_solves"] == 0
+        assert r["model_error_outside_W"] == 0 and r["binding_steps"] > 0
+    mod = load_example("adversarial_terminal")
+    r = mod.campaign(rpi_design, "theta", 4, 20, 1)
+    assert r["runs"] == 4 and r["state_violations"] == r["steps_without_guarantee"] == 0
