@@ -100,6 +100,12 @@ class WOptions:
         Also cover the model's discretization error against this integration.
     discretization_options : dict, optional
         Passed to :func:`lbnmpc.tubes.bound_discretization`.
+
+    Examples
+    --------
+    >>> from lbnmpc.design_options import WOptions
+    >>> WOptions(region_x=([-1, -1], [1, 1]), margin=0.1).margin
+    0.1
     """
 
     bound: Box | None = None
@@ -145,6 +151,16 @@ class TubeOptions:
     contraction : dict, optional
         The contraction metric's options (``rho_grid``, ``form``, ``max_vertices``,
         ``max_cost``, ``max_size``, ``terminal_radius``).
+
+    Examples
+    --------
+    >>> from lbnmpc.design_options import TubeOptions
+    >>> TubeOptions(kind="rpi").kind
+    'rpi'
+    >>> TubeOptions(kind="fast")
+    Traceback (most recent call last):
+    ...
+    ValueError: ...
     """
 
     kind: str = "auto"

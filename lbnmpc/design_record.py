@@ -95,6 +95,20 @@ class Design:
         (``design(tube="rpi")``, :mod:`lbnmpc.tube_rpi`): the controller chooses
         ``x̄(0)`` with ``x − x̄(0) ∈ E``; every ``T_k`` is ``E``. None: the paper's
         re-initialization ``x̄(0) = x``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import Design, design
+    >>> from lbnmpc.plants import pendulum
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> d.N, d.K_tube.shape, len(d.X_tight)
+    (8, (1, 2), 9)
+    >>> import tempfile, pathlib
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "pendulum.lbn"
+    >>> back = Design.load(d.save(path))           # recomputed and checked on load
+    >>> bool(np.array_equal(back.P, d.P))
+    True
     """
 
     plant: Plant

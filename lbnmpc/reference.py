@@ -18,6 +18,15 @@ class Reference:
     """A sampled reference: states ``x[k]`` (k = 0..T) and inputs ``u[k]`` (k = 0..T−1).
 
     Beyond its end a reference holds its last value, so a horizon may look past it.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import Reference
+    >>> ref = Reference.constant([0.5, 0.0], [0.0])
+    >>> xr, ur = ref.window(3, 4)                  # stages 3..7 of the state, 3..6 of u
+    >>> xr.shape, ur.shape
+    ((5, 2), (4, 1))
     """
 
     x: NDArray[np.float64]
@@ -177,6 +186,14 @@ def paper_reference(plant: Plant, n_steps: int, horizon: int = 0) -> Reference:
     ``x_d(t) = [0.5 sin 0.5t, 0.5 cos 0.5t, 0.25 cos 0.5t, −0.25 sin 0.5t]``: the
     velocities are the derivatives of the positions only when t is in seconds (the
     paper writes ``k``).
+
+    Examples
+    --------
+    >>> from lbnmpc import paper_reference
+    >>> from lbnmpc.plants import two_link_manipulator
+    >>> ref = paper_reference(two_link_manipulator(), 100, 7)
+    >>> ref.x.shape[1], ref.u.shape[1]
+    (4, 2)
     """
     if plant.nx != 4:
         raise ValueError("paper_reference is the 4-state manipulator reference")

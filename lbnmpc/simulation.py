@@ -72,6 +72,16 @@ class SimulationResult:
         Wall time of each closed-loop iteration [s]: the controller's whole step (the
         estimator's update, the warm start, the solve, the checks) and the plant's step,
         as a user's loop meets it (empty for results built by hand).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import LBNMPC, design, simulate
+    >>> from lbnmpc.plants import pendulum
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> r = simulate(LBNMPC(d, jit=False), [0.2, 0.0], 20)
+    >>> r.x.shape, r.u.shape, bool(r.guaranteed.all())
+    ((21, 2), (20, 1), True)
     """
 
     label: str
@@ -267,6 +277,17 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     -----
     GuaranteeLostWarning
         From the controller, the first time a step of the run has no guarantee.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import LBNMPC, design, simulate
+    >>> from lbnmpc.plants import pendulum
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> r = simulate(LBNMPC(d, jit=False), [0.2, 0.0], 30, integrator="rk4")
+    >>> m = r.metrics()
+    >>> m["state_violations"], m["steps_without_guarantee"]
+    (0, 0)
     """
     data = controller.data
     plant = data.plant if plant is None else plant

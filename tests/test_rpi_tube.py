@@ -165,3 +165,24 @@ def test_the_published_adversarial_campaign_on_the_rpi_designs(rpi_design):
     mod = load_example("adversarial_terminal")
     r = mod.campaign(rpi_design, "theta", 4, 20, 1)
     assert r["runs"] == 4 and r["state_violations"] == r["steps_without_guarantee"] == 0
+
+
+def test_the_campaign_catches_an_rpi_design_with_W_too_small(rpi_design):
+    """The mutant: the pendulum's rpi design with W × 0.2 (so E too small). Its closed
+    loops stay in X (the controller mostly re-plans from x), so the campaign's premise
+    count catches it: realized model errors outside W (117 of 1200 steps measured)."""
+    from conftest import load_example
+
+    from lbnmpc.design import design
+    from lbnmpc.design_options import TubeOptions
+    from lbnmpc.sets import Box
+
+    mod = load_example("adversarial_terminal")
+    d0 = rpi_design
+    d = design(d0.plant, Q=np.eye(2), R=0.1, N=10, W=Box(0.2 * d0.W.lb, 0.2 * d0.W.ub),
+               tube=TubeOptions(kind="rpi"))
+    assert d.initial_set is not None
+    r = mod.campaign(d, "theta", runs=10, steps=30, seed=0)
+    assert r["model_error_outside_W"] > 0
+    good = mod.campaign(d0, "theta", runs=10, steps=30, seed=0)
+    assert good["model_error_outside_W"] == 0

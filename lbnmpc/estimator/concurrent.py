@@ -175,6 +175,22 @@ class ConcurrentLearningEstimator(NormalizedGradientEstimator):
     that passes an exact eigenvector screen. User callables take the (slower) numpy path.
     The cost of one update, both paths, is measured by ``benchmarks/bench_estimator.py``
     (timings are machine-specific, so they live there and in its results, not here).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.estimator import ConcurrentLearningEstimator
+    >>> from lbnmpc.plants import pendulum
+    >>> p = pendulum()
+    >>> est = ConcurrentLearningEstimator(p)
+    >>> x = np.array([0.3, 0.0])
+    >>> _ = est.update(x)                          # the first call: x(0) only
+    >>> for k in range(200):
+    ...     u = np.array([np.sin(0.3 * k)])
+    ...     x = p.step(x, u, p.theta_true)
+    ...     _ = est.update(x, u)
+    >>> bool(np.allclose(est.theta_hat, p.theta_true, atol=1e-3))
+    True
     """
 
     def __init__(self, plant=None, mu: float = 0.2, k_I: float = 1.0, capacity: int = 20,

@@ -113,6 +113,17 @@ class LBNMPC:
     in the plant's U, solved by IPOPT (built on first need, once per controller). Such a
     step has ``StepInfo.guaranteed = False`` and the first one after each :meth:`reset`
     emits a :class:`~lbnmpc.mpc.GuaranteeLostWarning`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import LBNMPC, design
+    >>> from lbnmpc.plants import pendulum
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> ctrl = LBNMPC(d, solver="sqp", jit=False)
+    >>> u = ctrl.step(np.array([0.2, 0.0]))
+    >>> u.shape, ctrl.last.guaranteed
+    ((1,), True)
     """
 
     def __init__(self, design: Design, estimator: Estimator | None = None,

@@ -97,6 +97,20 @@ class LearnedTarget:
     ValueError
         When the set point's nominal equilibrium does not exist or lies outside the
         tightened sets (the message names the trim's complaint or the sets).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import LBNMPC, design
+    >>> from lbnmpc.estimator import ConcurrentLearningEstimator
+    >>> from lbnmpc.mpc import LearnedTarget
+    >>> from lbnmpc.plants import pendulum
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> tgt = LearnedTarget(d, x={0: 0.2})          # q = 0.2 rad on the learned model
+    >>> ctrl = LBNMPC(d, ConcurrentLearningEstimator(d.plant), target=tgt, jit=False)
+    >>> u = ctrl.step(np.array([0.0, 0.0]))
+    >>> round(float(tgt.x[0]), 6)
+    0.2
     """
 
     def __init__(self, design: Any, x: Mapping[Any, float] | ArrayLike | None = None,

@@ -232,6 +232,14 @@ def trim(plant: Plant, x: Mapping[Any, float] | ArrayLike | None = None,
         Jacobian is singular at the solution (the equilibrium is not unique: the message
         names the components to fix), or when no equilibrium has the fixed values (the
         residual stays above the rounding level: free another component or change them).
+
+    Examples
+    --------
+    >>> from lbnmpc import trim
+    >>> from lbnmpc.plants import pendulum
+    >>> t = trim(pendulum(), x={0: 0.3})           # hold q = 0.3 rad: solve for q̇ and u
+    >>> round(float(t.x[1]), 9), bool(abs(t.u[0]) > 0)
+    (0.0, True)
     """
     nx, nu = plant.nx, plant.nu
     th = plant.theta_nominal if theta is None else as_vector(theta, "theta", plant.ntheta)

@@ -81,6 +81,19 @@ class Plant:
         Units of the coordinates, e.g. ``("rad", "rad/s")``, used by the plots' axis
         labels as "name [unit]". Empty (the default) means unitless; otherwise one entry
         per coordinate, ``""`` for a unitless one.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import Plant
+    >>> p = Plant.from_continuous(
+    ...     lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1,
+    ...     Ts=0.05, ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]),
+    ...     X=([-1, -2], [1, 2]), U=([-2], [2]))
+    >>> p.nx, p.nu, p.ntheta
+    (2, 1, 1)
+    >>> p.step([0.1, 0.0], [0.0]).round(5).tolist()
+    [0.1, -0.00499]
     """
 
     nx: int

@@ -25,6 +25,15 @@ class Box(ConvexSet):
     lb, ub : array_like
         Lower and upper bounds of equal length; ``lb <= ub`` elementwise. A box with
         ``lb == ub`` in some coordinate is flat there but not empty.
+
+    Examples
+    --------
+    >>> from lbnmpc.sets import Box
+    >>> B = Box([-1.0, -2.0], [1.0, 2.0])
+    >>> B.center.tolist(), float(B.support([1.0, 1.0]))
+    ([0.0, 0.0], 3.0)
+    >>> bool(B.contains([0.5, -1.5])), bool(B.contains([1.5, 0.0]))
+    (True, False)
     """
 
     lb: NDArray[np.float64]

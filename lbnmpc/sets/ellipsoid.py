@@ -30,6 +30,14 @@ class Ellipsoid(ConvexSet):
     -----
     Never empty. Support function, membership, interval hull, containment in a
     polytope and linear maps by invertible matrices are exact closed forms.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Ellipsoid
+    >>> E = Ellipsoid(np.diag([1.0, 4.0]), 1.0, np.zeros(2))   # x'Px <= 1
+    >>> round(float(E.support([0.0, 1.0])), 12)
+    0.5
     """
 
     P: NDArray[np.float64]

@@ -20,6 +20,16 @@ class HPolytope(ConvexSet):
     Rows of ``H`` are not normalized, so support computations and tightening are
     exact in the user's own units. Boundedness is not assumed at construction; the
     operations that need it say so and check it.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import HPolytope
+    >>> P = HPolytope(np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.array([1.0, 0.0, 0.0]))
+    >>> round(float(P.support([1.0, 0.0])), 9)     # one LP: the vertex (1, 0)
+    1.0
+    >>> bool(P.contains([0.2, 0.2])), bool(P.contains([0.8, 0.8]))
+    (True, False)
     """
 
     H: NDArray[np.float64]

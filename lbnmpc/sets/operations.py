@@ -68,6 +68,14 @@ def linear_map(M: ArrayLike, S):
 
     A singular or non-square map of an ellipsoid or H-polytope raises ValueError
     (the image is not representable exactly in the same form).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Box, linear_map
+    >>> Z = linear_map(np.array([[1.0, 1.0]]), Box([-1, -1], [1, 1]))
+    >>> Z.interval_hull().lb.tolist(), Z.interval_hull().ub.tolist()
+    ([-2.0], [2.0])
     """
     if not _is_set(S):
         raise TypeError(f"linear_map needs a set as second argument, got {type(S).__name__}")
@@ -145,6 +153,13 @@ def minkowski_sum(S1, S2):
     concatenated, centers added); any set + vector → the translated set (same type).
     Other pairs (H-polytopes, ellipsoids) raise TypeError: their exact sums are not
     representable cheaply; convert to zonotopes (or bound them) first.
+
+    Examples
+    --------
+    >>> from lbnmpc.sets import Box, minkowski_sum
+    >>> S = minkowski_sum(Box([-1, -1], [1, 1]), Box([0, 0], [1, 2]))
+    >>> S.interval_hull().ub.tolist()
+    [2.0, 3.0]
     """
     if not _is_set(S1):
         S1, S2 = S2, S1
@@ -197,6 +212,13 @@ def pontryagin_difference(P, S):
     ValueError and a zonotope with too many generator subsets raises ValueError from
     :meth:`Zonotope.to_hpolytope` (reduce it first — an outer approximation of the
     minuend, so the difference would no longer be exact).
+
+    Examples
+    --------
+    >>> from lbnmpc.sets import Box, pontryagin_difference
+    >>> D = pontryagin_difference(Box([-1, -1], [1, 1]), Box([-0.25, -0.5], [0.25, 0.5]))
+    >>> D.interval_hull().ub.tolist()
+    [0.75, 0.5]
     """
     if isinstance(P, Ellipsoid) or not _is_set(P):
         raise TypeError(f"pontryagin_difference needs a Box, Zonotope or HPolytope minuend, "
@@ -307,6 +329,12 @@ def is_subset(A, B, tol: float = 1e-9, method: str = "auto") -> bool:
     * Ellipsoid ⊆ Ellipsoid: exact by the S-lemma (a one-variable SDP).
 
     ``tol`` is a relative slack on the support comparisons.
+
+    Examples
+    --------
+    >>> from lbnmpc.sets import Box, is_subset
+    >>> bool(is_subset(Box([0, 0], [1, 1]), Box([-1, -1], [2, 2])))
+    True
     """
     if not (_is_set(A) and _is_set(B)):
         raise TypeError(f"is_subset needs two sets, got {type(A).__name__} and "

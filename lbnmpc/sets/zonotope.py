@@ -51,6 +51,16 @@ class Zonotope(ConvexSet):
     Never empty. ``support``, ``interval_hull``, linear maps and Minkowski sums are
     exact closed forms; ``contains`` and facet enumeration are exact but cost more
     (see their docstrings).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Zonotope
+    >>> Z = Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]]))
+    >>> float(Z.support([1.0, 0.0])), Z.interval_hull().ub.tolist()
+    (1.5, [1.5, 1.0])
+    >>> (np.eye(2) * 2 @ Z).G.tolist()              # a linear map, exact
+    [[2.0, 1.0], [0.0, 2.0]]
     """
 
     c: NDArray[np.float64]
