@@ -67,7 +67,7 @@ from .terminal_choice import AUTO_POLYTOPE_MAX_NX as AUTO_POLYTOPE_MAX_NX
 from .terminal_choice import TERMINAL_SETS as TERMINAL_SETS
 from .terminal_choice import choose_terminal
 from .tube_choice import TubeResult, choose_tube, contraction_checks, tube_entry
-from .tube_rpi import rpi_tube_result
+from .tube_rpi import rpi_tube_result, shrunk_box
 from .tubes import (
     bound_disturbance,
     sample_error_dynamics,
@@ -494,8 +494,11 @@ def _verify(plant: Plant, term, wb, tr: TubeResult, A_K, X_con, U_con, N: int, n
         checks.update(contraction_checks(plant, tr.metric, Kt, _hull(X_con), _hull(U_con),
                                          wb.W if wb else None, n, seed + 2))
     else:
-        checks.update(_remainder_checks(plant, tr.error_tube, A_K, Kt, X_con, U_con, n,
-                                        seed))
+        Xr, Ur = X_con, U_con
+        if tr.rpi is not None:  # the RPI tube bounds r where the plan may be: X ⊖ E, U ⊖ K E
+            Xr = shrunk_box(_hull(X_con), tr.rpi.set)
+            Ur = shrunk_box(_hull(U_con), Kt @ tr.rpi.set)
+        checks.update(_remainder_checks(plant, tr.error_tube, A_K, Kt, Xr, Ur, n, seed))
     margins = np.asarray(tg.margins)
     checks["tightened_nonempty"] = _check(bool(np.all(margins >= 0)), "exact",
                                           float(margins.min()),

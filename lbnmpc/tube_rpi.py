@@ -43,6 +43,16 @@ def _hull(S: Box | HPolytope) -> Box:
     return S if isinstance(S, Box) else S.interval_hull()
 
 
+def shrunk_box(S: Box, Z: Any) -> Box | None:
+    """``S ⊖ Z`` for a box ``S`` and a zonotope ``Z`` (exact: a box again), or None if
+    empty."""
+    h = np.abs(Z.G).sum(axis=1)
+    lo, hi = S.lb - Z.c + h, S.ub - Z.c - h
+    if np.any(lo > hi):
+        return None
+    return Box(lo, hi)
+
+
 def _rooms(S: Box, c: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.maximum(np.minimum(S.ub - c, c - S.lb), 1e-12)
 
@@ -118,7 +128,15 @@ def rpi_tube_result(plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64]
                 f"smaller W (Θ, the W region), the tube weights", it, R_use, H)
         if not remainder:
             break
-        bound = bound_remainder(plant, A_K, Kt, Xb, Ub, H, method=method,
+        # Where the nominal plan may be: x̄(k) ∈ X ⊖ E, ũ(k) ∈ U ⊖ K_tube E (the
+        # tightening, exact for boxes; a start x̄(0) = x has e = 0 and r = 0) — the
+        # remainder needs bounding only there, not over all of X and U.
+        Xn, Un = shrunk_box(Xb, rs.set), shrunk_box(Ub, Kt @ rs.set)
+        if Xn is None or Un is None:
+            raise RemainderDivergenceError(
+                f"tube='rpi': X ⊖ E or U ⊖ K_tube E is empty at iteration {it}; knobs: a "
+                f"smaller W (Θ, the W region), the tube weights", it, R_use, H)
+        bound = bound_remainder(plant, A_K, Kt, Xn, Un, H, method=method,
                                 n_samples=n_samples, seed=seed)
         b = bound.remainder
         history.append(np.maximum(np.abs(b.lb), np.abs(b.ub)))

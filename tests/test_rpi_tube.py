@@ -186,3 +186,27 @@ def test_the_campaign_catches_an_rpi_design_with_W_too_small(rpi_design):
     assert r["model_error_outside_W"] > 0
     good = mod.campaign(d0, "theta", runs=10, steps=30, seed=0)
     assert good["model_error_outside_W"] == 0
+
+
+def test_the_remainder_is_bounded_where_the_plan_may_be(rpi_design):
+    """R of the RPI tube bounds r over x̄ ∈ X ⊖ E, ū ∈ U ⊖ K E (where the tightening keeps
+    the plan; a start x̄(0) = x has e = 0, r = 0) — tighter than over all of X, U. The
+    premise check samples that region and holds; sampled over all of X (the wrong region)
+    the same R is exceeded, so the check's region is not vacuous."""
+    from lbnmpc.tube_rpi import shrunk_box
+    from lbnmpc.tubes import sample_remainder
+
+    d = rpi_design
+    E = d.initial_set
+    A_K = d.A + d.B @ d.K_tube
+    X = d.W_region[0] if d.W_region else d.plant.X
+    Xb = Box(np.maximum(X.lb, d.plant.X.lb), np.minimum(X.ub, d.plant.X.ub))
+    Ub = d.plant.U
+    R = d.remainder
+    Eh = E.interval_hull()
+    inside = sample_remainder(d.plant, A_K, d.K_tube, shrunk_box(Xb, E),
+                              shrunk_box(Ub, d.K_tube @ E), Eh, 4000, seed=3)
+    assert np.all(inside <= R.ub + 1e-12) and np.all(inside >= R.lb - 1e-12)
+    assert d.diagnostics["checks"]["remainder_in_R"]["holds"]
+    whole = sample_remainder(d.plant, A_K, d.K_tube, Xb, Ub, Eh, 4000, seed=3)
+    assert np.any(whole > R.ub + 1e-12) or np.any(whole < R.lb - 1e-12)
