@@ -174,6 +174,16 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
         (a ValueError) When x_e (or u_e) lies outside or on the boundary of a facet that
         restricts the ellipsoid: α would be 0. The message names the facet by the
         state's or input's name.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Box
+    >>> from lbnmpc.terminal import constraint_level
+    >>> alpha, facet, _ = constraint_level(np.eye(2), np.zeros((1, 2)),
+    ...                                     X=Box([-1, -2], [1, 2]), U=Box([-1], [1]))
+    >>> round(float(alpha), 6)      # the largest x'x <= α inside X: 1 (rounded inward)
+    1.0
     """
     P = as_matrix(P, "P")
     n = P.shape[0]

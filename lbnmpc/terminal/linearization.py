@@ -119,6 +119,14 @@ def linearize(plant, x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
     A : ndarray, shape (nx, nx)
     B : ndarray, shape (nx, nu)
         or, with ``as_statespace=True``, one ``control.StateSpace``.
+
+    Examples
+    --------
+    >>> from lbnmpc.plants import pendulum
+    >>> from lbnmpc.terminal import linearize
+    >>> A, B = linearize(pendulum())               # by CasADi AD at (x_e, u_e), eq. (7)
+    >>> A.shape, B.shape
+    ((2, 2), (2, 1))
     """
     A, B = plant.jacobians(x_e, u_e, theta, time=time)
     if not as_statespace:

@@ -97,6 +97,15 @@ def lqr_gain(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
         Wrong shapes, Q not PSD, R not PD, (A, B) not stabilizable (the offending mode is
         named), or a Riccati equation without a stabilizing solution (e.g. an unstable
         mode unobservable through Q).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.terminal import lqr_gain
+    >>> A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])
+    >>> K = lqr_gain(A, B, np.eye(2), np.eye(1))    # u = K x: A + B K is Schur-stable
+    >>> bool(np.max(np.abs(np.linalg.eigvals(A + B @ K))) < 1)
+    True
     """
     A, B, (Q, R), time = unpack_system(A, B, (Q, R), time, ("Q", "R"))
     require((B, Q, R), ("B", "Q", "R"))

@@ -288,6 +288,16 @@ def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
     Returns
     -------
     TerminalSet
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.plants import pendulum
+    >>> from lbnmpc.terminal import design_terminal
+    >>> p = pendulum()
+    >>> term = design_terminal(p, np.eye(2), 0.1 * np.eye(1), X=p.X, U=p.U)
+    >>> term.P.shape, term.alpha > 0
+    ((2, 2), True)
     """
     check_time(time)
     t0 = _time.perf_counter()

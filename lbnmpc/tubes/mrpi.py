@@ -101,6 +101,15 @@ def mrpi_outer(A_K: ArrayLike, W, eps: float = 1e-5, reduce_order: float | None 
     -------
     MRPIBound
         The outer bound (exact zonotope), ``s``, ``eps``, the error bound and a reduced copy.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Box
+    >>> from lbnmpc.tubes import mrpi_outer
+    >>> m = mrpi_outer(0.5 * np.eye(2), Box([-0.1, -0.1], [0.1, 0.1]))
+    >>> m.certified_rpi, round(float(m.set.support([1.0, 0.0])), 4)   # 0.1 / (1 − 0.5)
+    (True, 0.2)
     """
     t0 = time.perf_counter()
     eps = positive(eps, "eps")

@@ -172,6 +172,15 @@ def reachable_tube(A_K: ArrayLike, W, N: int, reduce_order: float | None = None
     ReachableTube
         A sequence of ``N + 1`` :class:`Zonotope` (indexable, ``len``, iterable); the
         ``C_k`` share one generator array and are built on first access.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Box
+    >>> from lbnmpc.tubes import reachable_tube
+    >>> C = reachable_tube(0.5 * np.eye(2), Box([-0.1, -0.1], [0.1, 0.1]), 3)
+    >>> [round(float(Ck.support([1.0, 0.0])), 6) for Ck in C]   # 0, 0.1, 0.15, 0.175
+    [0.0, 0.1, 0.15, 0.175]
     """
     if type(W) is Box:
         c, G = W._center_generators()

@@ -223,6 +223,16 @@ def tighten(X, U, K_tube: ArrayLike | None = None, tube: Sequence | None = None,
     EmptyTighteningError
         At the first stage whose tightened state or input set is empty; exact per
         coordinate for boxes, by an LP (``HPolytope.chebyshev_center``) otherwise.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Box
+    >>> from lbnmpc.tubes import reachable_tube, tighten
+    >>> C = reachable_tube(0.5 * np.eye(2), Box([-0.1, -0.1], [0.1, 0.1]), 2)
+    >>> tg = tighten(Box([-1, -1], [1, 1]), Box([-1], [1]), np.array([[-0.5, 0.0]]), C)
+    >>> tg.X[2].h.round(6).tolist()                 # every facet moved in by 0.15
+    [0.85, 0.85, 0.85, 0.85]
     """
     if K is not None:
         if K_tube is not None:
