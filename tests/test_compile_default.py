@@ -64,3 +64,20 @@ def test_the_fallback_notice_is_one_message(arm_design, monkeypatch, tmp_path):
         LBNMPC(arm_design, jit=True)
     msgs = {str(w.message) for w in got if w.category is CompileFallbackWarning}
     assert len(msgs) == 1
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler on this machine")
+def test_a_design_read_from_a_file_is_not_compiled_unless_asked(arm_design, monkeypatch,
+                                                                tmp_path):
+    """Data files are data: the default compiles a design built in code, never one loaded
+    from a file (its graphs came from the file); jit=True, said in code, still does."""
+    from lbnmpc import Design
+
+    monkeypatch.setenv("LBNMPC_JIT", "auto")
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path / "cache"))
+    loaded = Design.load(arm_design.save(tmp_path / "arm.lbn"))
+    assert loaded.plant.from_data and not arm_design.plant.from_data
+    assert loaded.plant.replace(name="copy").from_data
+    assert _external(LBNMPC(arm_design))            # built in code: compiled
+    assert not _external(LBNMPC(loaded))            # read from a file: interpreted
+    assert _external(LBNMPC(loaded, jit=True))      # asked for in code: compiled

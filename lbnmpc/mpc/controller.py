@@ -79,7 +79,9 @@ class LBNMPC:
         Compile the solver core's functions as generated C (cached on disk by the hash of
         the generated source, :func:`~lbnmpc.mpc.solvers.cache_dir`; only code lbnmpc
         generates is compiled). None (default): ``$LBNMPC_JIT`` ("0"/"1") if set, else
-        whenever a C compiler is found (:func:`~lbnmpc.mpc.solvers.compile.resolve_jit`);
+        whenever a C compiler is found (:func:`~lbnmpc.mpc.solvers.compile.resolve_jit`),
+        except for a plant read from a file (:attr:`lbnmpc.Plant.from_data`: only
+        ``jit=True`` compiles code generated from a file's expression graphs);
         a failed build falls back to the interpreted functions with one
         :class:`~lbnmpc.mpc.solvers.compile.CompileFallbackWarning`. The first build of a
         design compiles (about a second for the manipulator), later ones load the cache.
@@ -211,9 +213,11 @@ class LBNMPC:
         self._u_lo = np.asarray(Ub.lb if hasattr(Ub, "lb") else -np.inf, float)
         self._u_hi = np.asarray(Ub.ub if hasattr(Ub, "ub") else np.inf, float)
         with quiet_c_stdout():  # qpOASES prints its licence banner from C++
+            # A plant read from a file is compiled only when asked: data files are data.
+            auto = resolve_jit(jit) and not (jit is None and design.plant.from_data)
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
-                                                    jit=resolve_jit(jit)
-                                                    if solver != "ipopt" else bool(jit))
+                                                    jit=auto if solver != "ipopt"
+                                                    else bool(jit))
         self.solver_name = solver
         self._fail_next = 0
         #: solves left with C stdout silenced: a back-end creates its QP memories (and

@@ -332,8 +332,19 @@ class Plant:
     from_iosys = classmethod(_control_io.from_iosys)
 
     def replace(self, **changes: Any) -> Plant:
-        """A copy with some attributes changed (validated again)."""
-        return replace(self, **changes)
+        """A copy with some attributes changed (validated again); a plant read from a
+        document stays marked so (:attr:`from_data`)."""
+        out = replace(self, **changes)
+        if self.from_data:
+            object.__setattr__(out, "_from_data", True)
+        return out
+
+    @property
+    def from_data(self) -> bool:
+        """True for a plant read from a document (:meth:`from_dict`, a design file): its
+        functions came from a file, so nothing generated from them is compiled unless
+        asked for (``LBNMPC(..., jit=True)``; data files are data)."""
+        return bool(self.__dict__.get("_from_data", False))
 
     # ------------------------------------------------------------------ models
     @property
@@ -530,7 +541,9 @@ class Plant:
         >>> q.step([0.1, 0.0], [0.0]).tolist() == p.step([0.1, 0.0], [0.0]).tolist()
         True
         """
-        return cls(**plant_fields(data, trusted=trusted, field=field))
+        plant = cls(**plant_fields(data, trusted=trusted, field=field))
+        object.__setattr__(plant, "_from_data", True)
+        return plant
 
     def __repr__(self) -> str:
         return (f"Plant({self.name!r}, nx={self.nx}, nu={self.nu}, ntheta={self.ntheta}, "
