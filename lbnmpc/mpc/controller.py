@@ -27,7 +27,13 @@ from .solvers import (
 )
 from .solvers.compile import resolve_jit
 from .target import LearnedTarget
-from .warmstart import Candidate, expanded_function, fill_function, fill_guess, violation
+from .warmstart import (
+    Candidate,
+    fill_function,
+    fill_guess,
+    tube_starts,
+    violation,
+)
 
 #: How many solves after a build or reset run with C stdout silenced (the cold start,
 #: the first warm solve that creates the QP memories, one spare).
@@ -225,7 +231,6 @@ class LBNMPC:
         self._quiet_solves = QUIET_SOLVES
         # Built on first need: the NLP's constraint function (to check Lemma 1's
         # candidate) and the recovery problem with its solver.
-        self._g_buf: Buffered | None = None
         self._recovery = Recovery(self.data, self.spec, self.check_tol)
         self.reset()
 
@@ -346,27 +351,9 @@ class LBNMPC:
         return violation(w, g, self.built if b is None else b)
 
     def _candidate_violation(self, w0: NDArray, par: NDArray) -> float:
-        """How far Lemma 1's candidate (the warm start ``w0``) is from being feasible.
-
-        The NLP's constraint function is evaluated at ``w0`` with the *state* slacks set to
-        zero (the terminal slack, when the main problem has one, keeps the value it
-        needs), so the tightened state rows, the input rows and bounds, the hard terminal
-        constraint and the gap rows are all checked as hard constraints, with the
-        residual measure of :meth:`_violation`.
-        """
-        b = self.built
-        if self._g_buf is None:
-            nlp = b.nlp
-            self._g_buf = Buffered(expanded_function("g", [nlp["x"], nlp["p"]], [nlp["g"]]))
-        w = w0.copy()
-        w[b.idx_s_state] = 0.0
-        if b.idx_carry is not None:
-            w[b.idx_carry] = w[b.idx_sigma]
-        gb = self._g_buf
-        gb.arg[0][:] = w
-        gb.arg[1][:] = par
-        gb()
-        return self._violation(w, gb.res[0])
+        """How far Lemma 1's candidate (the warm start ``w0``) is from being feasible
+        (:meth:`Candidate.violation`)."""
+        return self._cand.violation(self.built, w0, par)
 
     def _recovery_parts(self) -> tuple[BuiltNLP, SolverChoice, Buffered]:
         """The recovery NLP, its IPOPT solver and its start function, built once
@@ -436,7 +423,8 @@ class LBNMPC:
         xc, uc = self._center_window(k)
         x_meas = x
         reasons: list[str] = []
-        starts = self._starts(x_meas, reasons)
+        # lazily: x − x̄*(1) ∈ E (an LP) is asked only when the start at x fails
+        starts = self._start_iter(x_meas, reasons)
         solve_time = 0.0
         tol = self.check_tol * (100.0 if self.solver.single_iteration else 1.0)
         for x in starts:
@@ -471,7 +459,7 @@ class LBNMPC:
             slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
             if success and float(np.max(w[b.idx_s_state], initial=0.0)) <= tol:
                 break
-        if len(starts) > 1 and x is not starts[0]:
+        if x is not x_meas:
             status = f"{status} (tube-MPC start: the previous plan's x̄(1))"
         recovery = False
         if self._X0 is not None and self.spec.variant == "lbnmpc" and self.spec.tightened:
@@ -573,25 +561,14 @@ class LBNMPC:
         return u
 
     def _starts(self, x: NDArray, reasons: list[str]) -> list[NDArray]:
-        """Where the nominal plan may start: ``x̄(0) = x`` (the paper's), and with the
-        tube-MPC initial constraint (``design(tube="rpi")``) the previous plan's
-        ``x̄*(1)`` when ``x − x̄*(1) ∈ E`` — the start Lemma 1's candidate (the shifted
-        plan) is feasible from. Tried in this order; ``x`` itself only when ``0 ∈ E``."""
-        if self._E is None or not (self.spec.variant == "lbnmpc" and self.spec.tightened):
-            return [x]
-        starts = [x] if self._zero_in_E else []
-        if self._xbar_plan is not None:
-            prev = self._xbar_plan[1]
-            if bool(self._E.contains(x - prev, tol=1e-9)):
-                starts.append(prev)
-            elif not starts:
-                reasons.append("x − x̄*(1) outside the invariant error set E (the model "
-                               "error exceeded W ⊕ R)")
-        if not starts:
-            starts = [x]
-            if self._xbar_plan is None:
-                reasons.append("0 is not in E: the tube-MPC start needs a previous plan")
-        return starts
+        """Where the nominal plan may start (:func:`~lbnmpc.mpc.warmstart.tube_starts`),
+        all of them at once."""
+        return list(self._start_iter(x, reasons))
+
+    def _start_iter(self, x: NDArray, reasons: list[str]):
+        on = self._E is not None and self.spec.variant == "lbnmpc" and self.spec.tightened
+        prev = None if self._xbar_plan is None else self._xbar_plan[1]
+        return tube_starts(x, self._E if on else None, self._zero_in_E, prev, reasons)
 
     def _trajectory(self, x: NDArray, w: NDArray, idx: NDArray | None) -> NDArray | None:
         """``x`` followed by the states of ``w`` at the flat indices ``idx``, (N + 1, nx)."""

@@ -8,6 +8,7 @@ whole horizon.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -77,6 +78,30 @@ class Candidate:
         self.feedback_buf = Buffered(ca.Function("feedback", [x, Xc, Ucs, lo, hi],
                                                  [ca.horzcat(*cols)]).expand())
 
+    def violation(self, built: BuiltNLP, w0: NDArray, par: NDArray) -> float:
+        """How far Lemma 1's candidate (the start vector ``w0``) is from being feasible.
+
+        The NLP's constraint function is evaluated at ``w0`` with the *state* slacks set
+        to zero (the terminal slack, when the main problem has one, keeps the value it
+        needs), so the tightened state rows, the input rows and bounds, the hard terminal
+        constraint and the gap rows are all checked as hard constraints, with the
+        residual measure of :func:`violation` (the module's). The constraint function is
+        built on first need.
+        """
+        gb = self.__dict__.get("g_buf")
+        if gb is None:
+            nlp = built.nlp
+            gb = self.g_buf = Buffered(expanded_function("g", [nlp["x"], nlp["p"]],
+                                                         [nlp["g"]]))
+        w = w0.copy()
+        w[built.idx_s_state] = 0.0
+        if built.idx_carry is not None:
+            w[built.idx_carry] = w[built.idx_sigma]
+        gb.arg[0][:] = w
+        gb.arg[1][:] = par
+        gb()
+        return violation(w, gb.res[0], built)
+
     def rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
         """The nominal and learned rollouts (N + 1, nx) of the inputs ``U`` (N, nu)."""
         rb = self.roll_buf
@@ -122,6 +147,28 @@ class Candidate:
         gb()
         return (gb.res[0].reshape(N, nu).copy(), gb.res[1].reshape(N + 1, nx).copy(),
                 gb.res[2].reshape(N + 1, nx).copy(), gb.res[3].copy())
+
+
+def tube_starts(x: NDArray, E: Any, zero_in_E: bool, prev: NDArray | None,
+                reasons: list[str]) -> Iterator[NDArray]:
+    """Where the nominal plan may start, in the order to try: ``x̄(0) = x`` (the paper's;
+    with the tube-MPC initial constraint ``E``, only when ``0 ∈ E``), then the previous
+    plan's ``x̄*(1)`` when ``x − x̄*(1) ∈ E`` — the start Lemma 1's candidate (the shifted
+    plan) is feasible from. ``E`` None: ``x`` alone. A generator, so the membership LP
+    runs only when the start at ``x`` was not enough; why no start is admissible goes to
+    ``reasons``."""
+    if E is None:
+        yield x
+        return
+    if zero_in_E:
+        yield x
+    if prev is not None and bool(E.contains(x - prev, tol=1e-9)):
+        yield prev
+    elif not zero_in_E:
+        reasons.append("x − x̄*(1) outside the invariant error set E (the model error "
+                       "exceeded W ⊕ R)" if prev is not None else
+                       "0 is not in E: the tube-MPC start needs a previous plan")
+        yield x
 
 
 def violation(w: NDArray, g: NDArray, b: BuiltNLP) -> float:

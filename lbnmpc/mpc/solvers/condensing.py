@@ -144,3 +144,29 @@ def step_views(S: NDArray, Ebuf: NDArray, Fbuf: NDArray, run: list[tuple]) -> tu
     F = (Fbuf[f_sl.start:run[-1][6].stop].reshape(r, *f_shape)
          if f_shape[1] else None)
     return E, Sp, out, out[:, :, zc] if f_shape[1] else None, F
+
+
+def slack_need(built: Any, fopts: dict[str, Any]) -> tuple[Any, NDArray] | None:
+    """The slack each softened row needs, as a buffered function of the condensed
+    variables ``z`` and the parameters, and the slacks' positions in ``z`` (after the
+    inputs, in ``idx_s``'s order); None without softened rows."""
+    import casadi as ca
+
+    from .buffered import Buffered
+    from .compile import sx
+
+    if built.need_fn is None or not built.idx_s.size:
+        return None
+    zs, ps = ca.SX.sym("z", built.idx_z.size), ca.SX.sym("p", built.n_p)
+    need = Buffered(sx(ca.Function("rti_need", [zs, ps],
+                                   [built.need_fn(built.w_of_z(zs, ps), ps)]), fopts))
+    return need, np.arange(built.idx_u.size, built.idx_u.size + built.idx_s.size)
+
+
+def raise_slacks(need: tuple[Any, NDArray], z: NDArray, p: NDArray) -> NDArray:
+    """``z`` with each slack raised to what :func:`slack_need` says it needs, in place."""
+    fn, pos = need
+    fn.arg[0][:], fn.arg[1][:] = z, p
+    fn()
+    z[pos] = np.maximum(z[pos], fn.res[0])
+    return z

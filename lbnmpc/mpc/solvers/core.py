@@ -14,9 +14,17 @@ from numpy.typing import NDArray
 from ..builder import BuiltNLP
 from .buffered import Buffered, buffered_conic, renew_quietly, vec
 from .compile import sx
-from .condensing import as_slice, batched_runs, psd_factor, row_blocks, step_views
+from .condensing import (
+    as_slice,
+    batched_runs,
+    psd_factor,
+    raise_slacks,
+    row_blocks,
+    slack_need,
+    step_views,
+)
 from .process import quiet_casadi_stdout
-from .qp import complementarity, qp_choice, working_set_qp
+from .qp import complementarity, qp_choice, working_set_qp, zero_inactive
 
 #: Largest ``rows × dependent variables`` for which the numeric condensing keeps the
 #: rows' state Jacobian dense (see :class:`~lbnmpc.mpc.solvers.core.GaussNewtonSQP`).
@@ -28,7 +36,9 @@ DENSE_JY_MAX = 50_000
 #: the multipliers' signs).
 QP_STATS_AFTER = 3
 
-#: Relative size below which a warm start's multiplier counts as inactive.
+#: Relative size below which a multiplier of the cold (IPOPT) solution counts as inactive
+#: at the next warm start, so the working-set shortcut guesses the active set, not every
+#: row (on the chain nx = 48, N = 20 that step took 638 ms in qpOASES, then 22 ms).
 ACTIVE_TOL = 1e-7
 
 #: Status of a real-time iteration (``rti=True``) that stopped after its QPs with the
@@ -319,15 +329,10 @@ class GaussNewtonSQP:
         #: Full steps a cold call (no multipliers) takes itself before handing over to
         #: :attr:`cold` (IPOPT); 0: straight to IPOPT.
         self.cold_max_iter = int(cold_max_iter)
+        self._after_cold = False
         self._stats: dict[str, Any] = {}
-        # RTI: softened rows the nonlinearity pushes past their bounds after a step get
-        # the slack they need (the state of the art of RTI with exact-penalty slacks).
-        self.need = None
-        if self.rti and built.need_fn is not None and built.idx_s.size:
-            zs, ps = ca.SX.sym("z", nz), ca.SX.sym("p", built.n_p)
-            self.need = Buffered(sx(ca.Function("rti_need", [zs, ps], [
-                built.need_fn(built.w_of_z(zs, ps), ps)]), fopts))
-            self.slack_pos = np.arange(built.idx_u.size, built.idx_u.size + built.idx_s.size)
+        # RTI: softened rows the nonlinearity pushes past their bounds get their slack
+        self.need = slack_need(built, fopts) if self.rti else None
 
     def _symbolic_qp_data(self, built: BuiltNLP, p: Any, w: Any,
                           fopts: dict[str, Any]) -> None:
@@ -466,6 +471,7 @@ class GaussNewtonSQP:
                     self._stats["cold"] = "core"
                     return sol
             sol = self.cold(**args)
+            self._after_cold = True
             self._stats = {**self.cold.stats(), "cold": "ipopt"}
             return sol
         return self._solve(args, self.max_iter, rti=self.rti)
@@ -488,13 +494,10 @@ class GaussNewtonSQP:
             lg, lx = vec(lg, n_g), vec(lx, n_w)
             lam_a[:nr], lam_a[nr:] = lg[self.rows], lx[y[sb]]
             lam_z[:] = lx[iz]
-            # Multipliers of an interior-point solution (the cold start's) are never
-            # exactly zero: below ACTIVE_TOL of the largest they are inactive, so the
-            # working-set shortcut guesses the active set, not every row (on the chain
-            # nx = 48, N = 20 the first warm step took 638 ms in qpOASES's cold start).
-            for lam in (lam_a, lam_z):
-                big = float(np.max(np.abs(lam), initial=0.0))
-                lam[np.abs(lam) <= ACTIVE_TOL * max(big, 1.0)] = 0.0
+            if self._after_cold:  # IPOPT's multipliers: never exactly zero
+                zero_inactive(lam_a, ACTIVE_TOL)
+                zero_inactive(lam_z, ACTIVE_TOL)
+            self._after_cold = False
         z = w0[iz].copy()
         la, r = self.lin.arg, self.lin.res
         la[1][:], la[4][:], la[5][:], la[6][:], la[7][:] = p, lbc, ubc, lbz, ubz
@@ -590,12 +593,7 @@ class GaussNewtonSQP:
 
     def _with_slacks(self, z: NDArray, p: NDArray) -> NDArray:
         """RTI: raise each slack to what its softened rows need at ``z`` (else ``z``)."""
-        if self.need is None:
-            return z
-        self.need.arg[0][:], self.need.arg[1][:] = z, p
-        self.need()
-        z[self.slack_pos] = np.maximum(z[self.slack_pos], self.need.res[0])
-        return z
+        return z if self.need is None else raise_slacks(self.need, z, p)
 
     def stats(self) -> dict[str, Any]:
         """The last call's ``return_status``, ``iter_count``, residuals and cold path."""

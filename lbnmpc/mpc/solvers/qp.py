@@ -117,6 +117,13 @@ def working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArra
     return x, la, lx
 
 
+def zero_inactive(lam: NDArray, tol: float) -> None:
+    """Set the multipliers at most ``tol`` times the largest (or 1) to zero, in place: an
+    interior-point solution's inactive multipliers are small, never zero."""
+    big = float(np.max(np.abs(lam), initial=0.0))
+    lam[np.abs(lam) <= tol * max(big, 1.0)] = 0.0
+
+
 def complementarity(lam: NDArray, lo_res: NDArray, up_res: NDArray) -> float:
     """How far the multipliers ``lam`` are from complementary to their rows or bounds.
 
