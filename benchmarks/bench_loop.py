@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from lbnmpc.design import design  # noqa: E402
+from lbnmpc.design_options import VerifyOptions  # noqa: E402
 from lbnmpc.estimator import ConcurrentLearningEstimator  # noqa: E402
 from lbnmpc.mpc import LBNMPC  # noqa: E402
 from lbnmpc.mpc.problem import GuaranteeLostWarning  # noqa: E402
@@ -67,7 +68,8 @@ def stats(t: np.ndarray) -> dict[str, float]:
 def run_case(nx: int, N: int, names: tuple[str, ...], steps: int, repeats: int) -> dict:
     plant = pendulum_chain(nx // 2)
     t0 = time.perf_counter()
-    d = design(plant, 10.0 * np.eye(plant.nx), np.eye(plant.nu), N, verify=False)
+    d = design(plant, 10.0 * np.eye(plant.nx), np.eye(plant.nu), N,
+               verification=VerifyOptions(verify=False))
     design_s = time.perf_counter() - t0
     m = nx // 2
     x0 = np.concatenate([0.3 * np.cos(np.arange(m)), np.zeros(m)])

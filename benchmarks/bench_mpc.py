@@ -269,7 +269,9 @@ def summary_rows(out: dict) -> list[dict]:
         rows.append(summary.row(
             f"whole controller step, LBNMPC `solver=\"{s}\"` (warm start, Lemma-1 "
             "candidate, solve, residual check)",
-            f"{e['step']['median_ms']:.3g} ms median (solve {e['solve']['median_ms']:.3g} ms){vs}"
+            f"{e['step']['median_ms']:.3g} ms median (p95 {e['step']['p95_ms']:.3g}, p99 "
+            f"{e['step']['p99_ms']:.3g}, max {e['step']['max_ms']:.3g}, cold "
+            f"{e['step']['first_step_ms']:.3g}; solve {e['solve']['median_ms']:.3g} ms){vs}"
             + ("" if rel is None else f"; cost {rel:+.1e} vs IPOPT")
             + f"; {e['fallbacks']} fallbacks",
             f"< {target} ms", e["step"]["median_ms"] < target))
@@ -286,16 +288,22 @@ def summary_rows(out: dict) -> list[dict]:
             f"median); closed-loop iteration (step + plant) {fast['loop']['median_ms']:.3g} ms",
             "median ≤ 0.1 ms, p99 ≤ 3× median, cold ≤ 10× median", ok))
     if ip:
+        st = ip["step"]
         rows.append(summary.row("whole controller step, LBNMPC with IPOPT",
-                                f"{ip['step']['median_ms']:.3g} ms median"))
+                                f"{st['median_ms']:.3g} ms median (p95 {st['p95_ms']:.3g}, "
+                                f"p99 {st['p99_ms']:.3g}, max {st['max_ms']:.3g}, cold "
+                                f"{st['first_step_ms']:.3g})"))
     best = min((nm[s] for s in nm if s != "ipopt"), key=lambda e: e["solve"]["median_ms"],
                default=None)
     if best is not None:
         name = next(s for s in nm if nm[s] is best)
         rows.append(summary.row(
             f"nominal NMPC solve vs do-mpc {dm['version']} (IPOPT), same run",
-            f"`{name}` {best['solve']['median_ms']:.3g} ms vs do-mpc "
-            f"{dm['timing']['median_ms']:.3g} ms: {best['speedup_vs_dompc']:.0f}×",
+            f"`{name}` {best['solve']['median_ms']:.3g} ms (p95 {best['solve']['p95_ms']:.3g}, "
+            f"p99 {best['solve']['p99_ms']:.3g}, max {best['solve']['max_ms']:.3g}, cold "
+            f"{best['solve']['first_step_ms']:.3g}) vs do-mpc "
+            f"{dm['timing']['median_ms']:.3g} ms (p95 {dm['timing']['p95_ms']:.3g}, max "
+            f"{dm['timing']['max_ms']:.3g}): {best['speedup_vs_dompc']:.0f}×",
             "≥ 10×", best["speedup_vs_dompc"] >= 10))
     return rows
 
