@@ -8,10 +8,10 @@ from ._version import __version__
 from .design import Design, design
 from .gains import from_control_gain
 from .mpc import LBNMPC
-from .plant import Plant, Trim, TrimError, trim
+from .plant import PathConstraints, Plant, Trim, TrimError, trim
 from .reference import Reference, paper_reference
 from .simulation import SimulationResult, simulate
 
-__all__ = ["LBNMPC", "Design", "Plant", "Reference", "SimulationResult", "__version__",
-           "Trim", "TrimError", "design", "from_control_gain", "paper_reference", "simulate",
-           "trim"]
+__all__ = ["LBNMPC", "Design", "PathConstraints", "Plant", "Reference", "SimulationResult",
+           "__version__", "Trim", "TrimError", "design", "from_control_gain", "paper_reference",
+           "simulate", "trim"]

@@ -46,6 +46,7 @@ from .design_file import READABLE_VERSIONS as READABLE_VERSIONS
 from .design_file import DesignFileError as DesignFileError
 from .design_options import TerminalOptions, TubeOptions, VerifyOptions, WOptions
 from .design_options import resolve as resolve_options
+from .design_path import path_checks, tighten_path, with_terminal_rows
 from .design_record import Design
 from .feasibility import feasibility_report
 from .plant import Plant
@@ -347,8 +348,12 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
     Kt, tg = tr.K_tube, tr.tightening
     A_K = A + B @ Kt
     stage(f"tube ({tr.kind}) + tightening", t0)
+    # The nonlinear path constraints: certified offsets over the tube's gaps, and the
+    # rows that imply them on the terminal set (the terminal design sees those).
+    pt = tighten_path(plant, tr, _hull(X_con), _hull(U_con))
+    tr_term = with_terminal_rows(plant, tr, pt)
     feasibility = feasibility_report(plant, A, B, Kt, Wset, tg, int(N), tr.Q_tube,
-                                     tr.R_tube)
+                                     tr.R_tube, path=pt)
 
     t0 = time.perf_counter()
     terminal_kw = dict(tau=tau, method=terminal_method, level_options=level_options,
@@ -356,7 +361,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
                        terminal_set=terminal_set,
                        single_gain=(isinstance(tube_gain, str) and tube_gain == "terminal"),
                        terminal_radius=terminal_radius)
-    tc = choose_terminal(plant, tr, Qm, Rm, int(N), **terminal_kw)
+    tc = choose_terminal(plant, tr_term, Qm, Rm, int(N), **terminal_kw)
     default_gain = (isinstance(tube_gain, str) and tube_gain == "lqr" and Q_tube is None
                     and R_tube is None)
     rob = tc.checks["robust_terminal"]
@@ -375,8 +380,10 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
     checks: dict[str, Any] = {}
     if verify:
         t0 = time.perf_counter()
-        checks = _verify(plant, term, wb, tr, A_K, X_con, U_con, int(N), verify_samples,
+        checks = _verify(plant, term, wb, tr_term, A_K, X_con, U_con, int(N), verify_samples,
                          seed, certify)
+        if pt is not None:
+            checks.update(path_checks(plant, pt, tr, verify_samples, seed + 5))
         stage("verification", t0)
     checks.update(tc.checks)
     times["total"] = time.perf_counter() - t_all
@@ -393,7 +400,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
                   remainder=tr.remainder, gaps=tr.gaps,
                   terminal_polytope=tc.polytope_set,
                   contraction=tr.metric,
-                  initial_set=None if tr.rpi is None else tr.rpi.set)
+                  initial_set=None if tr.rpi is None else tr.rpi.set,
+                  path_tightening=pt)
 
 
 def _rpi_alternative(plant: Plant, A, B, W: Box, N: int, X_con, U_con, Q, R,

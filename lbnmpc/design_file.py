@@ -36,14 +36,16 @@ from .terminal.level import LevelResult
 from .tubes import Tightening
 from .tubes.contraction import ContractionMetric
 from .tubes.jacobian_hull import hull_from_bounds, interval_hull
+from .tubes.path import PathTightening, path_tightening_from_dict
 
 FORMAT = "lbnmpc-design"
-FORMAT_VERSION = 5
+FORMAT_VERSION = 6
 #: Versions still read. 1 had no remainder (gaps from W alone); 1 and 2 stored the tube
 #: gain of the tightening as "K", 3 as "K_tube"; 1–3 stored the plant's functions as
 #: CasADi serialized blobs (read only with ``trusted=True``); 4 as expression graphs; 5
-#: adds the contraction tube (ellipsoidal T_k and its metric).
-READABLE_VERSIONS = (1, 2, 3, 4, 5)
+#: adds the contraction tube (ellipsoidal T_k and its metric); 6 the plant's nonlinear
+#: path constraints and their tightening (a reader of 5 would drop them silently).
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6)
 #: Versions whose plant is stored as CasADi blobs (loading them can run code).
 BLOB_VERSIONS = (1, 2, 3)
 #: The longest horizon :func:`lbnmpc.design.design` accepts and a file may hold.
@@ -190,7 +192,19 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
                            set_from_doc(tpoly, "terminal_polytope", nx, ("hpolytope",))),
         contraction=metric,
         initial_set=(None if init is None else
-                     set_from_doc(init, "initial_set", nx, ("zonotope",))))
+                     set_from_doc(init, "initial_set", nx, ("zonotope",))),
+        path_tightening=_path(data.get("path_tightening"), plant, N))
+
+
+def _path(v: Any, plant: Plant, N: int) -> PathTightening | None:
+    """The path constraints' tightening, present exactly when the plant has some."""
+    pc = plant.constraints
+    if (v is None) != (pc is None):
+        raise FieldError("path_tightening: present without the plant's constraints, or "
+                         "missing although the plant has constraints")
+    if v is None:
+        return None
+    return path_tightening_from_dict(v, N, pc.m, plant.nx + plant.nu)
 
 
 def contraction_to_doc(m: ContractionMetric) -> dict[str, Any]:

@@ -47,6 +47,7 @@ from .tubes import (
     tighten,
 )
 from .tubes.contraction import ContractionMetric
+from .tubes.path import PathTightening
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,6 +96,10 @@ class Design:
         (``design(tube="rpi")``, :mod:`lbnmpc.tube_rpi`): the controller chooses
         ``x̄(0)`` with ``x − x̄(0) ∈ E``; every ``T_k`` is ``E``. None: the paper's
         re-initialization ``x̄(0) = x``.
+    path_tightening : PathTightening or None
+        The certified offsets ``c_k`` of the plant's nonlinear path constraints
+        (:mod:`lbnmpc.tubes.path`): the plan meets ``g(x̄_k, ū_k) + c_k <= 0``. None: the
+        plant has none.
 
     Examples
     --------
@@ -128,6 +133,7 @@ class Design:
     terminal_polytope: HPolytope | None = None
     contraction: ContractionMetric | None = None
     initial_set: Zonotope | None = None
+    path_tightening: PathTightening | None = None
 
     @property
     def W_total(self) -> Box:
@@ -326,6 +332,8 @@ class Design:
                             else contraction_to_doc(self.contraction)),
             "initial_set": (None if self.initial_set is None
                             else set_to_dict(self.initial_set)),
+            **({} if self.path_tightening is None
+               else {"path_tightening": self.path_tightening.to_dict()}),
         }
 
     @classmethod

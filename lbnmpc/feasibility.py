@@ -42,7 +42,7 @@ class BoundRoom:
 
     Attributes
     ----------
-    kind : {"state", "input"}
+    kind : {"state", "input", "path"}
     label : str
         ``"q ≤ 2.5"`` for a box row (by name), ``"X row 3"`` otherwise.
     component : str or None
@@ -58,7 +58,8 @@ class BoundRoom:
     offsets : tuple of float
         ``h_{T_k}(H_i)`` for ``k = 0..N``, from the design's tightening.
     linear_offset : float
-        The stage-N offset of the linear tube ``⊕_{j<N} A_K^j W``.
+        The stage-N offset of the linear tube ``⊕_{j<N} A_K^j W`` (for a path row: its
+        certified offset ``c_N``).
     w_shares : tuple of float
         Share of the linear offset's width part due to each component of W (sums to 1
         when the row is tightened at all).
@@ -162,10 +163,15 @@ class FeasibilityReport:
             src = ("-" if top is None else
                    f"{self.w_names[top]} ({100 * r.w_shares[top]:.0f} %)")
             mark = "  <- binding" if r is b else ""
+            # a path row has only the horizon knob (its offsets are not a linear tube's)
+            kv = dict(r.knobs)
+            cells = [f"{kv[k]:+11.3g}" if k in kv else f"{'·':>11s}" for k in knob_names]
+            if r.kind == "path":
+                src = "(nonlinear: certified bound of g over the gaps)"
             lines.append(
                 f"{label:<24s} {r.room:10.4g} {r.offsets[mid]:10.4g} {r.offsets[-1]:10.4g} "
                 f"{r.left:10.4g} {100 * r.left_share:5.1f}% {r.linear_offset:10.4g} "
-                + " ".join(f"{v:+11.3g}" for _, v in r.knobs) + f"  {src}{mark}")
+                + " ".join(cells) + f"  {src}{mark}")
         lines.append(f"binding: {b.label} ({b.kind}) keeps {100 * b.left_share:.1f} % of "
                      f"its room at stage N; "
                      + "; ".join(f"{k}: {v:+.3g}" for k, v in b.knobs))
@@ -197,7 +203,8 @@ def _linear_offsets(A_K: NDArray[np.float64], K: NDArray[np.float64], c: NDArray
 def feasibility_report(plant: Any, A: NDArray[np.float64], B: NDArray[np.float64],
                        K_tube: NDArray[np.float64], W: Any, tightening: Any, N: int,
                        Q_tube: NDArray[np.float64] | None = None,
-                       R_tube: NDArray[np.float64] | None = None) -> FeasibilityReport:
+                       R_tube: NDArray[np.float64] | None = None, *,
+                       path: Any = None) -> FeasibilityReport:
     """The report of a design (see the module docstring).
 
     Parameters
@@ -217,6 +224,9 @@ def feasibility_report(plant: Any, A: NDArray[np.float64], B: NDArray[np.float64
     Q_tube, R_tube : ndarray, optional
         The LQR weights ``K_tube`` came from; without them the tube-weight knobs are
         left out (a gain given as a matrix, or the terminal gain).
+    path : PathTightening, optional
+        The nonlinear path constraints' tightening (:mod:`lbnmpc.tubes.path`): one row
+        each (kind ``"path"``), room ``−g(x_e, u_e)``, offsets ``c_k``, the horizon knob.
 
     Returns
     -------
@@ -278,4 +288,11 @@ def feasibility_report(plant: Any, A: NDArray[np.float64], B: NDArray[np.float64
                 center=ctr, room=room, offsets=tuple(float(v) for v in offs[:, g]),
                 linear_offset=float(lin[g]), w_shares=shares,
                 knobs=tuple((k, float(v[g])) for k, v in knobs)))
+    for i, name in enumerate(() if path is None else path.names):
+        c = np.asarray(path.offsets[:, i], float)
+        rows.append(BoundRoom(
+            kind="path", label=f"{name} ≤ 0", component=None, unit="",
+            bound=0.0, center=float(path.g_e[i]), room=float(-path.g_e[i]),
+            offsets=tuple(float(v) for v in c), linear_offset=float(c[-1]), w_shares=(),
+            knobs=(("N-1", float(c[-1] - c[-2])),) if N > 1 else ()))
     return FeasibilityReport(N=int(N), rows=tuple(rows), w_names=tuple(plant.state_names))

@@ -40,6 +40,7 @@ from .terminal import (
 )
 from .tubes import gap_sets, stage_tube, tighten
 from .tubes.contraction import metric_size, recertify_rate
+from .tubes.path import path_tightening
 
 #: Relative tolerance of a recomputed number against the stored one: rounding only (the
 #: same computation on another BLAS differs in the last digits, a tampered file by more).
@@ -264,7 +265,36 @@ def recompute(d: Any) -> IntegrityReport:
         items.append(_item("terminal step of Lemma 1 (contraction metric)", ct_check))
     if getattr(d, "terminal_polytope", None) is not None:
         items.append(_polytope_item(d))
+    if plant.constraints is not None or getattr(d, "path_tightening", None) is not None:
+        items.append(_item("path constraints' offsets c_k",
+                           lambda: _path_check(d, X, U, gaps, init is not None)))
     return IntegrityReport(tuple(items))
+
+
+def _path_check(d: Any, X: Any, U: Any, gaps: Any, constant: bool) -> str:
+    """The nonlinear path constraints' tightening recomputed from the plant and the
+    tube's gaps, compared bit for bit."""
+    pt = d.path_tightening
+    if pt is None or d.plant.constraints is None:
+        raise _Mismatch("path constraints without their tightening (or the reverse)")
+    hx = X if isinstance(X, Box) else X.interval_hull()
+    hu = U if isinstance(U, Box) else U.interval_hull()
+    new = path_tightening(d.plant, d.K_tube, gaps, hx, hu, constant=constant)
+    for name in ("offsets", "J_lo", "J_hi", "box_lb", "box_ub", "g_e"):
+        _same(getattr(pt, name), getattr(new, name), f"path_tightening.{name}")
+    if pt.names != new.names or pt.constant != new.constant:
+        raise _Mismatch("path_tightening: names or the constant flag differ")
+    term = d.terminal
+    rows = pt.terminal_rows(d.plant.nx, d.plant.x_e, d.plant.u_e, d.N)
+    if getattr(d, "terminal_polytope", None) is None:
+        # Ω inside the rows that imply g(x, κ_f(x)) + c_N <= 0 (exact support per row)
+        v = rows.H @ term.x_e + np.sqrt(term.alpha * np.einsum(
+            "ij,ij->i", rows.H, np.linalg.solve(term.P, rows.H.T).T))
+        if not np.all(v <= rows.h + RTOL * np.maximum(1.0, np.abs(rows.h))):
+            raise _Mismatch(f"Ω leaves the path constraints' terminal rows (by "
+                            f"{float(np.max(v - rows.h)):.3g})")
+    return (f"c_0..c_{d.N} of {len(pt.names)} rows from the gaps (certified); Ω inside "
+            f"their terminal rows")
 
 
 def _metric_item(d: Any, X: Any, U: Any) -> IntegrityItem:

@@ -58,6 +58,9 @@ class SimulationResult:
         The largest slack the step used (0 when the hard problem was feasible).
     state_margin, input_margin : ndarray, shapes (T + 1,), (T,)
         As above (negative: violated).
+    path_margin : ndarray, shape (T,) or (0,)
+        ``min_i −g_i(x(k), u(k))`` over the plant's nonlinear path constraints
+        (negative: violated); empty for a plant without them.
     x_nominal_pred : ndarray, shape (T, N + 1, nx)
         The nominal plan of each step.
     guaranteed, recovery : ndarray of bool, shape (T,)
@@ -107,6 +110,7 @@ class SimulationResult:
     guarantee_reasons: tuple[str, ...] = ()
     meta: dict[str, Any] = field(default_factory=dict)
     loop_time: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    path_margin: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
     @property
     def n_steps(self) -> int:
@@ -162,7 +166,9 @@ class SimulationResult:
             five of the whole closed-loop iteration (:attr:`loop_time`),
             ``loop_time_median_ms`` … ``loop_time_first_ms``, when it was timed;
             ``final_estimation_error`` (``|θ̂(T) − θ|`` per parameter); and the
-            realized model error against W from :attr:`meta`.
+            realized model error against W from :attr:`meta`; for a plant with
+            path constraints ``path_violations`` and ``min_path_margin``
+            (:attr:`path_margin`).
 
         Examples
         --------
@@ -205,6 +211,9 @@ class SimulationResult:
             "max_w_excess": self.meta.get("max_w_excess"),
             "w_utilization": self.meta.get("w_utilization"),
             "steps_outside_W_region": self.meta.get("steps_outside_W_region"),
+            **({} if self.path_margin.size == 0 else {
+                "path_violations": int(np.sum(self.path_margin < -1e-9)),
+                "min_path_margin": float(np.min(self.path_margin))}),
         }
 
 
@@ -364,6 +373,7 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     xs_a = np.array(xs)
     us_a = np.array(us)
     premise = _premise(getattr(controller, "design", None), data.plant, xs_a, us_a)
+    pc = data.plant.constraints if data.plant.constraints is not None else plant.constraints
     info = {"variant": controller.spec.variant, "solver": controller.solver_name,
             "noise_std": noise_std, "integrator": integrator, "seed": seed,
             "state_names": list(plant.state_names), **premise, **(meta or {})}
@@ -386,6 +396,8 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         statuses=tuple(h.status for h in hist),
         guarantee_reasons=tuple(str(getattr(h, "guarantee_reason", "")) for h in hist),
         meta=info, loop_time=loop,
+        path_margin=(np.zeros(0) if pc is None
+                     else -pc.evaluate(xs_a[:-1], us_a).max(axis=1)),
     )
 
 
@@ -415,7 +427,9 @@ def adversarial_disturbance(design: Any, plant: Plant | None = None, *,
     At each step it makes the *total* one-step model error ``x(k+1) − f(x(k), u(k))``
     the vertex of W (``design.W``) that pushes the state towards the facet of X the
     nominal successor is closest to (largest ``H_i x+ − h_i``; the vertex maximizing
-    ``H_i (I + A + A²) w``, since a velocity error reaches a position a step later): a
+    ``H_i (I + A + A²) w``, since a velocity error reaches a position a step later), or
+    the plant's path constraint row when it is closer (by ``g_j / |∂g_j/∂x|`` at the
+    successor; the direction ``∂g_j/∂x (I + A + A²)``): a
     worst case the guarantee must survive, inside its premise (the total error stays in
     W). With
     ``theta`` (the true θ) the disturbance is ``d = w* − z(x, u)(θ − θ0)``, so that the
@@ -438,10 +452,26 @@ def adversarial_disturbance(design: Any, plant: Plant | None = None, *,
     A = np.asarray(design.A, float)
     prop = Xh.H @ (np.eye(p.nx) + A + A @ A)
 
+    pc = p.constraints
+    if pc is not None:  # path rows: their x-gradient at the successor is the normal
+        import casadi as ca
+
+        xs, us = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu)
+        gx = ca.Function("gx", [xs, us], [pc.g(xs, us), ca.jacobian(pc.g(xs, us), xs)])
+
     def policy(k: int, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
         xn = np.asarray(p.f_nominal(x, u), float).ravel()
-        i = int(np.argmax(Xh.H @ xn - Xh.h))
-        w = np.where(prop[i] >= 0, W.ub, W.lb)
+        act = Xh.H @ xn - Xh.h
+        i = int(np.argmax(act))
+        direction = prop[i]
+        if pc is not None:
+            gv, J = (np.asarray(a, float) for a in gx(xn, u))
+            gv = gv.ravel()
+            jn = np.maximum(np.linalg.norm(J, axis=1), 1e-300)
+            j = int(np.argmax(gv / jn))
+            if gv[j] / jn[j] > act[i] / np.linalg.norm(Xh.H[i]):
+                direction = J[j] @ (np.eye(p.nx) + A + A @ A)
+        w = np.where(direction >= 0, W.ub, W.lb)
         param = p.regressor(x, u) @ dth if p.ntheta else np.zeros(p.nx)
         return w - param
 

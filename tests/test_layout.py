@@ -43,7 +43,7 @@ LAYERS: dict[str, int] = {
     "plant_factory": 3,
     "design": 4, "design_record": 4, "design_file": 4, "integrity": 4, "verify": 4, "scaling": 4,
     "feasibility": 4, "tube_choice": 4, "tube_rpi": 4, "terminal_choice": 4,
-    "design_options": 4, "design_display": 4,
+    "design_options": 4, "design_display": 4, "design_path": 4,
     "mpc": 5,
     "simulation": 6, "simulation_display": 6,
     "plotting": 7, "campaign": 7,

@@ -55,6 +55,9 @@ class ProblemData:
     #: ``x_r(N) − x_e`` along a reference, as the ellipsoid is.
     terminal_polytope: HPolytope | None = None
     x_e: NDArray[np.float64] | None = None
+    #: The plant's path constraints ``g(x, u) <= 0`` and their offsets ``c_k`` (N + 1, m)
+    #: (:mod:`lbnmpc.tubes.path`): stage k's plan meets ``g(x̄_k, ū_k) + c_k <= 0``.
+    path_offsets: NDArray[np.float64] | None = None
 
 
 def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
@@ -80,6 +83,8 @@ def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
         terminal_polytope=(None if T is None else
                            HPolytope(T.H, T.h - backoff * np.linalg.norm(T.H, axis=1))),
         x_e=np.asarray(plant.x_e, float),
+        path_offsets=(None if design.path_tightening is None
+                      else np.asarray(design.path_tightening.offsets, float)),
     )
 
 
@@ -217,6 +222,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     X_st = data.X_stages if spec.tightened else (data.X,) * (N + 1)
     U_st = data.U_stages if spec.tightened else (data.U,) * N
     f_nom, f_lrn = plant.f_nominal, plant.f_learned
+    path_u = None if plant.constraints is None else plant.constraints.depends_on_u
     inf = np.full(nx, np.inf)
     L = _Layout()
 
@@ -293,6 +299,20 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
                 idx = (idx_xn if con_nominal else idx_xl)[k - 1]
                 L.lbx_set(idx, xbnd[0])
                 L.ubx_set(idx, xbnd[1])
+        if k < N and plant.constraints is not None:
+            # Path rows of x alone are fixed at the measured stage 0 (the tube keeps
+            # them); rows with u are imposed there too.
+            keep = np.flatnonzero(np.ones(plant.constraints.m, bool) if k else path_u)
+            if keep.size:
+                xk = xn_syms[k] if con_nominal else xl_syms[k]
+                c = (np.zeros(plant.constraints.m) if data.path_offsets is None
+                     or not spec.tightened else data.path_offsets[k])
+                row = plant.constraints.g(xk, uk)[keep.tolist()]
+                ub = -c[keep]
+                if s_k is not None and k >= 1:
+                    need[-1] = ca.fmax(need[-1], ca.mmax(row - ca.DM(ub)))
+                    row = row - s_k
+                rows.append((row, np.full(keep.size, -np.inf), ub, "path"))
         if k == N and spec.terminal:
             xk = xn_syms[N] if con_nominal else xl_syms[N]
             e = xk - xt

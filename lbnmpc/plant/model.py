@@ -29,6 +29,7 @@ from .._validate import as_vector, positive
 from ..sets import Box, HPolytope, as_set
 from . import control_io as _control_io
 from .affine import call_user, check_sizes, split_affine
+from .path import PathConstraints, as_path_constraints
 from .persistence import TrustedCodeWarning, UntrustedCodeError, plant_fields, plant_to_dict
 
 Time = Literal["discrete", "continuous"]
@@ -81,6 +82,10 @@ class Plant:
         Units of the coordinates, e.g. ``("rad", "rad/s")``, used by the plots' axis
         labels as "name [unit]". Empty (the default) means unitless; otherwise one entry
         per coordinate, ``""`` for a unitless one.
+    constraints : PathConstraints or None
+        Nonlinear path constraints ``g(x, u) <= 0`` beside X and U
+        (:class:`~lbnmpc.plant.path.PathConstraints`, or a function ``g(x, u)``),
+        tightened over the tube by the design; strictly satisfied at ``(x_e, u_e)``.
 
     Examples
     --------
@@ -119,6 +124,7 @@ class Plant:
     state_units: tuple[str, ...] = ()
     input_units: tuple[str, ...] = ()
     theta_units: tuple[str, ...] = ()
+    constraints: PathConstraints | None = None
 
     # ------------------------------------------------------------------ construction
     def __post_init__(self) -> None:
@@ -184,6 +190,15 @@ class Plant:
         self._check_functions()
         self._build_models()
         self._check_equilibrium()
+        object.__setattr__(self, "constraints", as_path_constraints(self.constraints, nx, nu))
+        if self.constraints is not None and not _TRIMMING.get():
+            g_e = self.constraints.evaluate(self.x_e, self.u_e)
+            bad = np.flatnonzero(~(g_e < 0))
+            if bad.size:
+                i = int(bad[0])
+                raise ValueError(f"constraint {self.constraints.names[i]!r} is not strictly "
+                                 f"satisfied at the equilibrium (g = {g_e[i]:.6g} at x_e, "
+                                 f"u_e; it must be < 0): no tube fits around x_e")
 
     def _check_functions(self) -> None:
         nx, nu, p = self.nx, self.nu, self.ntheta

@@ -26,6 +26,7 @@ from .._fields import (
 )
 from ..sets import set_from_doc, set_to_dict
 from .graph import function_from_graph, function_to_graph
+from .path import PathConstraints
 
 if TYPE_CHECKING:
     from .model import Plant
@@ -49,6 +50,9 @@ def plant_to_dict(plant: Plant) -> dict[str, Any]:
     for attr in ("state_units", "input_units", "theta_units"):
         if getattr(plant, attr):
             data[attr] = list(getattr(plant, attr))
+    if plant.constraints is not None:  # written only when present: older documents match
+        data["constraints"] = {"g": function_to_graph(plant.constraints.g),
+                               "names": list(plant.constraints.names)}
     return data
 
 
@@ -100,7 +104,22 @@ def plant_fields(data: dict[str, Any], *, trusted: bool = False, field: str = "p
         state_units=read_strings(d.get("state_units", []), f"{field}.state_units"),
         input_units=read_strings(d.get("input_units", []), f"{field}.input_units"),
         theta_units=read_strings(d.get("theta_units", []), f"{field}.theta_units"),
+        constraints=_constraints(d.get("constraints"), f"{field}.constraints"),
     )
+
+
+def _constraints(v: Any, field: str) -> PathConstraints | None:
+    """The path constraints' document (a graph and names), checked."""
+    if v is None:
+        return None
+    c = read_mapping(v, field)
+    if set(c) != {"g", "names"}:
+        raise FieldError(f"{field}: expected the entries ['g', 'names'], got {sorted(c)}")
+    g = function_from_graph(c["g"], f"{field}.g")
+    try:
+        return PathConstraints(g, read_strings(c["names"], f"{field}.names"))
+    except (TypeError, ValueError) as exc:
+        raise FieldError(f"{field}: {exc}") from None
 
 
 class UntrustedCodeError(ValueError):

@@ -14,7 +14,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..plant import Plant
+from ..plant import PathConstraints, Plant
 from ..sets import Box
 
 
@@ -22,8 +22,8 @@ def cart_pole(Ts: float = 0.02, theta_nominal: float = 0.1, *, theta_true: float
               theta_box: tuple[float, float] = (0.0, 0.3), cart_mass: float = 0.5,
               pole_mass: float = 0.2, pole_length: float = 0.3,
               position_limit: float = 1.0, angle_limit: float = 0.3,
-              speed_limit: float = 1.5, rate_limit: float = 2.0, force_limit: float = 5.0
-              ) -> Plant:
+              speed_limit: float = 1.5, rate_limit: float = 2.0, force_limit: float = 5.0,
+              load_limit: float | None = None) -> Plant:
     """The cart-pole, Euler-discretized with ``Ts``; θ = (b,) the rail friction.
 
     States ``(p, phi, p_dot, phi_dot)`` [m, rad, m/s, rad/s], input the force ``F`` [N],
@@ -50,6 +50,18 @@ def cart_pole(Ts: float = 0.02, theta_nominal: float = 0.1, *, theta_true: float
         the remainder grow with them).
     force_limit : float
         |F| <= this [N]: about 1.4 g of the whole rig's weight.
+    load_limit : float, optional
+        |p + l sin φ| <= this [m]: the load's horizontal position inside a track (or a
+        wall on either side), a nonlinear path constraint (rows ``load_right``,
+        ``load_left``; :class:`~lbnmpc.plant.path.PathConstraints`). Default: none.
+
+    Examples
+    --------
+    >>> p = cart_pole(load_limit=0.5)
+    >>> p.nx, p.constraints.names
+    (4, ('load_right', 'load_left'))
+    >>> p.constraints.evaluate([0.2, 0.1, 0.0, 0.0], [0.0]).round(4).tolist()
+    [-0.27, -0.73]
     """
     M, m, ln, g = float(cart_mass), float(pole_mass), float(pole_length), 9.81
 
@@ -59,6 +71,18 @@ def cart_pole(Ts: float = 0.02, theta_nominal: float = 0.1, *, theta_true: float
         phidd = (g * s - c * pdd) / ln
         return ca.vertcat(x[2], x[3], pdd, phidd)
 
+    constraints = None
+    if load_limit is not None:
+        L = float(load_limit)
+        if not L > 0:
+            raise ValueError(f"load_limit must be > 0 (a half-width in m), got {load_limit!r}")
+
+        def load(x, u):
+            pos = x[0] + ln * ca.sin(x[1])
+            return [pos - L, -pos - L]
+
+        constraints = PathConstraints.from_callable(load, 4, 1,
+                                                    names=("load_right", "load_left"))
     lim = np.array([position_limit, angle_limit, speed_limit, rate_limit], float)
     return Plant.from_continuous(
         rhs, nx=4, nu=1, Ts=Ts, ntheta=1, theta_nominal=np.array([theta_nominal], float),
@@ -67,4 +91,4 @@ def cart_pole(Ts: float = 0.02, theta_nominal: float = 0.1, *, theta_true: float
         X=Box(-lim, lim), U=Box(np.array([-force_limit]), np.array([force_limit])),
         name="cart_pole", state_names=("p", "phi", "p_dot", "phi_dot"),
         input_names=("F",), theta_names=("b",), state_units=("m", "rad", "m/s", "rad/s"),
-        input_units=("N",), theta_units=("N·s/m",))
+        input_units=("N",), theta_units=("N·s/m",), constraints=constraints)

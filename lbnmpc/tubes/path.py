@@ -1,0 +1,392 @@
+"""Tightening of nonlinear path constraints ``g(x, u) <= 0`` over the tube.
+
+The true state and input of stage k lie in ``(x̄_k, ū_k) + M T_k`` with ``M = [I; K_tube]``
+(the tube's sections ``T_k``). For a row ``g_i``, the mean-value theorem on the segment
+from ``(x̄, ū)`` to ``(x̄ + e, ū + K_tube e)`` gives
+
+``g_i(x̄ + e, ū + K e) − g_i(x̄, ū) = J_i(ξ) M e``,  ``J_i(ξ) ∈ [J_lo, J_hi]``,
+
+where ``[J_lo, J_hi]`` is a certified interval enclosure of ``∂g_i/∂(x, u)`` over the box
+``B = hull(X) × hull(U)`` (both ends of the segment lie in the convex constraint sets, so
+ξ does). With ``J_c`` the enclosure's center and ``r`` its radius, the increment over a
+set ``S = c + G [−1, 1]^q`` is at most
+
+``β_i(S) = J_c M c + ‖J_c M G‖_1 + r · |M S|_max``   (``|M S|_max`` per coordinate),
+
+rounded upward (certified). The tightening of stage k is cumulative over the tube's gaps
+``E_j`` (where Lemma 1's candidate may deviate from the shifted plan):
+``c_k = Σ_{j<k} β(E_j)``, so ``c_{k+1} = c_k + β(E_k)`` and the shifted plan meets the
+rows of the stage before — recursive feasibility holds for these rows as for the linear
+ones, whose support offsets are additive the same way. For the tube-MPC initial
+constraint (``tube="rpi"``) every stage, stage 0 included, is tightened by ``β(E)``.
+
+Terminal step: with the terminal controller ``κ_f``, Ω must lie where
+``g(x, κ_f(x)) + c_N <= 0`` (and, for the candidate's last step,
+``g + c_{N−1} <= 0`` on ``Ω ⊕ E_{N−1}``). Both are implied by linear rows in x,
+:meth:`PathTightening.terminal_rows`,
+
+``J_c,x (x − x_e) <= −g(x_e, u_e) − c_k − r · D − max_{u ∈ hull U} J_c,u (u − u_e)``,
+
+valid for every x in hull(X) and every input in hull(U) (``D`` the box's largest
+deviation from ``(x_e, u_e)`` per coordinate): added to the stage-N and stage-(N−1)
+tightened state sets the terminal design sees, they make condition (i) and Lemma 1's
+terminal step cover the path constraints too. Exact for a row linear in x alone (its
+Jacobian constant), conservative otherwise by the Jacobian's spread.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from ..plant import Plant
+from ..sets import Box, HPolytope, Zonotope
+from .interval import interval_eval, round_up
+
+#: Machine epsilon; the dot products' rounding error is bounded by Higham's γ_n.
+_EPS = float(np.finfo(float).eps)
+
+
+class PathTighteningError(ValueError):
+    """A nonlinear path constraint leaves no room at some stage: the tube's bound of g's
+    increment exceeds ``−g(x_e, u_e)``. The message names the row, its room at the
+    equilibrium and what the tube takes at stage N.
+
+    Attributes
+    ----------
+    row : str
+        The constraint's name.
+    shortfall : float
+        How much room is missing.
+    """
+
+    def __init__(self, message: str, row: str, shortfall: float):
+        super().__init__(message)
+        self.row = row
+        self.shortfall = shortfall
+
+
+@dataclass(frozen=True, eq=False)
+class PathTightening:
+    """The tightening of a plant's path constraints ``g(x, u) <= 0`` (:func:`path_tightening`).
+
+    Attributes
+    ----------
+    names : tuple of str
+        The rows.
+    offsets : ndarray, shape (N + 1, m)
+        ``c_k``: stage k's plan must meet ``g(x̄_k, ū_k) + c_k <= 0``. Certified.
+    J_lo, J_hi : ndarray, shape (m, nx + nu)
+        The certified enclosure of ``∂g/∂(x, u)`` over the box B.
+    box_lb, box_ub : ndarray, shape (nx + nu,)
+        The box B = hull(X) × hull(U) the enclosure holds on.
+    g_e : ndarray, shape (m,)
+        ``g(x_e, u_e)`` (negative: the room at the equilibrium).
+    constant : bool
+        True for the tube-MPC initial constraint (every stage by the invariant set).
+    label : str
+        How the offsets were found (certified, with the number of sub-boxes).
+    """
+
+    names: tuple[str, ...]
+    offsets: NDArray[np.float64]
+    J_lo: NDArray[np.float64]
+    J_hi: NDArray[np.float64]
+    box_lb: NDArray[np.float64]
+    box_ub: NDArray[np.float64]
+    g_e: NDArray[np.float64]
+    constant: bool = False
+    label: str = ""
+
+    @property
+    def m(self) -> int:
+        """The number of rows."""
+        return len(self.names)
+
+    def left_share(self) -> NDArray[np.float64]:
+        """Per row, the share of the equilibrium's room ``−g(x_e, u_e)`` left at stage N
+        (``1 − c_N / (−g_e)``); negative when the tube takes more than there is."""
+        return 1.0 - self.offsets[-1] / (-self.g_e)
+
+    def terminal_rows(self, nx: int, x_e: NDArray[np.float64], u_e: NDArray[np.float64],
+                      stage: int) -> HPolytope:
+        """Linear rows in x that imply ``g(x, u) + c_stage <= 0`` for every x in hull(X)
+        and every u in hull(U) (the module docstring's terminal rows); sound, not exact.
+
+        Parameters
+        ----------
+        nx : int
+            State dimension.
+        x_e, u_e : ndarray
+            The equilibrium.
+        stage : int
+            Which offset ``c_stage``.
+
+        Returns
+        -------
+        HPolytope
+            ``m`` rows ``H x <= h``.
+        """
+        Jc = 0.5 * (self.J_lo + self.J_hi)
+        rad = round_up(np.maximum(self.J_hi - Jc, Jc - self.J_lo))
+        ctr = np.concatenate([x_e, u_e])
+        D = np.maximum(np.abs(self.box_ub - ctr), np.abs(self.box_lb - ctr))
+        ulo, uhi = self.box_lb[nx:] - u_e, self.box_ub[nx:] - u_e
+        Ju = Jc[:, nx:]
+        u_part = np.sum(np.maximum(Ju * ulo, Ju * uhi), axis=1)
+        slack = _up_sum(rad * D) + u_part
+        h = -self.g_e - self.offsets[stage] - slack
+        Hx = Jc[:, :nx]
+        # Rounding of the sums above and of H x_e: pulled in by γ_n of their magnitudes.
+        n = nx + D.size + 2
+        h = h - 2 * n * _EPS * (np.abs(self.g_e) + np.abs(self.offsets[stage]) + np.abs(slack)
+                                + np.abs(Hx) @ np.abs(x_e))
+        return HPolytope(Hx, h + Hx @ x_e)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-compatible document (numbers in shortest round-trip repr)."""
+        return {"names": list(self.names), "offsets": self.offsets.tolist(),
+                "J_lo": self.J_lo.tolist(), "J_hi": self.J_hi.tolist(),
+                "box_lb": self.box_lb.tolist(), "box_ub": self.box_ub.tolist(),
+                "g_e": self.g_e.tolist(), "constant": bool(self.constant),
+                "label": self.label}
+
+
+def _as_zonotope(S: Any) -> Zonotope:
+    """A Box (or Zonotope) as a Zonotope (exact)."""
+    if isinstance(S, Zonotope):
+        return S
+    if isinstance(S, Box):
+        r = 0.5 * (S.ub - S.lb)
+        keep = r > 0
+        return Zonotope(0.5 * (S.ub + S.lb), np.diag(r)[:, keep])
+    raise TypeError(f"a tube gap must be a Zonotope or a Box, got {type(S).__name__}")
+
+
+def _up_sum(terms: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row sums of non-negative ``terms`` rounded upward (Higham's γ_n bound)."""
+    terms = np.asarray(terms, float)
+    n = terms.shape[-1]
+    s = terms.sum(axis=-1)
+    return s + 2 * n * _EPS * s + 1e-300
+
+
+def jacobian_enclosure(g: ca.Function, lb: NDArray[np.float64], ub: NDArray[np.float64],
+                       nx: int, *, splits: int = 4) -> tuple[NDArray, NDArray, int]:
+    """Certified ``[J_lo, J_hi]`` of ``∂g/∂(x, u)`` over the box ``[lb, ub]``.
+
+    The box is split into ``splits`` sub-intervals along every coordinate the Jacobian
+    depends on (at most 4096 sub-boxes), each enclosed by interval arithmetic
+    (:func:`~lbnmpc.tubes.interval.interval_eval`), and the hull of their enclosures taken.
+
+    Returns
+    -------
+    J_lo, J_hi : ndarray, shape (m, nx + nu)
+    cells : int
+        The number of sub-boxes.
+
+    Raises
+    ------
+    ValueError
+        When the enclosure is unbounded (a division by a range containing 0).
+    """
+    nv = lb.size
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nv - nx)
+    v = ca.vertcat(x, u)
+    J = ca.densify(ca.jacobian(g(x, u), v))
+    m = J.shape[0]
+    dep = np.array([ca.depends_on(J, v[i]) for i in range(nv)], bool)
+    per = np.ones(nv, int)
+    n_dep = int(dep.sum())
+    if n_dep:
+        per[dep] = max(1, min(int(splits), int(np.floor(4096 ** (1.0 / n_dep) + 1e-9))))
+    edges = [np.linspace(lb[i], ub[i], per[i] + 1) for i in range(nv)]
+    grids = np.meshgrid(*[np.arange(p) for p in per], indexing="ij") if nv <= 32 else None
+    if grids is None:  # numpy arrays have at most 32 axes
+        import itertools
+
+        idx = np.array(list(itertools.product(*[range(p) for p in per])), int)
+    else:
+        idx = np.stack([g_.ravel() for g_ in grids], axis=1)
+    blo = np.array([edges[i][idx[:, i]] for i in range(nv)])
+    bhi = np.array([edges[i][idx[:, i] + 1] for i in range(nv)])
+    fn = ca.Function("Jg", [x, u], [ca.vec(J)])
+    (clo, chi), = interval_eval(fn, [blo[:nx], blo[nx:]], [bhi[:nx], bhi[nx:]])
+    jlo, jhi = clo.min(axis=1), chi.max(axis=1)
+    if not (np.all(np.isfinite(jlo)) and np.all(np.isfinite(jhi))):
+        raise ValueError("the path constraints' Jacobian is unbounded over the constraint "
+                         "box (a division by a range containing 0?): bound X and U")
+    return (jlo.reshape(m, nv, order="F"), jhi.reshape(m, nv, order="F"), int(idx.shape[0]))
+
+
+def increment_bound(J_lo: NDArray, J_hi: NDArray, M: NDArray, S: Any) -> NDArray[np.float64]:
+    """``β(S)``: a certified upper bound of ``J M e`` over ``J ∈ [J_lo, J_hi]`` (per row)
+    and ``e ∈ S`` (a Zonotope or Box), rounded upward.
+
+    Parameters
+    ----------
+    J_lo, J_hi : ndarray, shape (m, nv)
+    M : ndarray, shape (nv, nx)
+        ``[I; K_tube]``.
+    S : Zonotope or Box
+
+    Returns
+    -------
+    ndarray, shape (m,)
+    """
+    Z = _as_zonotope(S)
+    c = M @ Z.c
+    G = M @ Z.G
+    Jc = 0.5 * (J_lo + J_hi)
+    rad = round_up(np.maximum(J_hi - Jc, Jc - J_lo))
+    span = np.abs(c) + np.abs(G).sum(axis=1)
+    span = span + 2 * (G.shape[1] + M.shape[1] + 1) * _EPS * span  # rounding of M, sums
+    lin = Jc @ c + np.abs(Jc @ G).sum(axis=1)
+    mag = np.abs(Jc) @ span
+    return lin + _up_sum(rad * span) + 4 * (span.size + 2) * _EPS * mag + 1e-300
+
+
+def path_tightening(plant: Plant, K_tube: NDArray[np.float64], gaps: Sequence[Any],
+                    X: Box, U: Box, *, constant: bool = False, splits: int = 4
+                    ) -> PathTightening:
+    """The certified tightening of ``plant.constraints`` over a tube.
+
+    Parameters
+    ----------
+    plant : Plant
+        With ``constraints`` (:class:`~lbnmpc.plant.path.PathConstraints`).
+    K_tube : ndarray, shape (nu, nx)
+        The tube gain.
+    gaps : sequence of Zonotope or Box
+        ``E_0 .. E_{N−1}`` of the tube (``TubeResult.gaps``).
+    X, U : Box
+        The hulls of the constraint sets the plan and the true state lie in.
+    constant : bool
+        The tube-MPC initial constraint: every stage by ``β(E_0)``.
+    splits : int
+        Sub-intervals per coordinate for the Jacobian enclosure.
+
+    Returns
+    -------
+    PathTightening
+
+    Raises
+    ------
+    PathTighteningError
+        When a row has no room left at stage N.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.plants import cart_pole
+    >>> from lbnmpc.sets import Box
+    >>> p = cart_pole(load_limit=0.5)
+    >>> E = Box(-0.001 * np.ones(4), 0.001 * np.ones(4))
+    >>> pt = path_tightening(p, np.zeros((1, 4)), [E, E], p.X, p.U)
+    >>> pt.offsets.shape, bool(np.all(pt.offsets[0] == 0))
+    ((3, 2), True)
+    >>> bool(np.all(pt.offsets[2] > pt.offsets[1]))
+    True
+    """
+    pc = plant.constraints
+    if pc is None:
+        raise ValueError("the plant has no path constraints")
+    nx = plant.nx
+    lb = np.concatenate([X.lb, U.lb])
+    ub = np.concatenate([X.ub, U.ub])
+    if not (np.all(np.isfinite(lb)) and np.all(np.isfinite(ub))):
+        raise ValueError("path constraints need bounded X and U (the Jacobian of g is "
+                         "enclosed over their box)")
+    J_lo, J_hi, cells = jacobian_enclosure(pc.g, lb, ub, nx, splits=splits)
+    M = np.vstack([np.eye(nx), np.asarray(K_tube, float)])
+    N = len(gaps)
+    if constant:
+        b = increment_bound(J_lo, J_hi, M, gaps[0])
+        offsets = np.tile(b, (N + 1, 1))
+    else:
+        offsets = np.zeros((N + 1, pc.m))
+        for k, E in enumerate(gaps):
+            offsets[k + 1] = round_up(offsets[k] + increment_bound(J_lo, J_hi, M, E))
+    g_e = pc.evaluate(plant.x_e, plant.u_e)
+    pt = PathTightening(
+        names=pc.names, offsets=offsets, J_lo=J_lo, J_hi=J_hi, box_lb=lb, box_ub=ub,
+        g_e=g_e, constant=constant,
+        label=f"certified (interval enclosure of ∂g over {cells} sub-boxes, mean-value "
+              f"bound over each gap, outward rounding)")
+    share = pt.left_share()
+    i = int(np.argmin(share))
+    if not share[i] > 0:
+        raise PathTighteningError(
+            f"the path constraint {pc.names[i]!r} has room {-g_e[i]:.6g} at the "
+            f"equilibrium (g(x_e, u_e) = {g_e[i]:.6g}) but the tube takes {offsets[-1, i]:.6g} "
+            f"off it by stage N = {N}: no plan fits. Knobs: a shorter N, a smaller W "
+            f"(W_region_x / W_region_u, theta_box), a gentler tube gain, or relax the "
+            f"constraint", pc.names[i], float(offsets[-1, i] + g_e[i]))
+    return pt
+
+
+def path_tightening_from_dict(v: Any, N: int, m: int, nv: int) -> PathTightening:
+    """Inverse of :meth:`PathTightening.to_dict`, every field checked."""
+    from .._fields import read_array, read_mapping, read_string, read_strings
+
+    d = read_mapping(v, "path_tightening")
+    keys = {"names", "offsets", "J_lo", "J_hi", "box_lb", "box_ub", "g_e", "constant",
+            "label"}
+    if set(d) != keys:
+        from .._fields import FieldError
+
+        raise FieldError(f"path_tightening: expected the entries {sorted(keys)}, got "
+                         f"{sorted(d)}")
+    if not isinstance(d["constant"], bool):
+        from .._fields import FieldError
+
+        raise FieldError("path_tightening.constant: expected true or false")
+    return PathTightening(
+        names=read_strings(d["names"], "path_tightening.names", m),
+        offsets=read_array(d["offsets"], "path_tightening.offsets", (N + 1, m)),
+        J_lo=read_array(d["J_lo"], "path_tightening.J_lo", (m, nv)),
+        J_hi=read_array(d["J_hi"], "path_tightening.J_hi", (m, nv)),
+        box_lb=read_array(d["box_lb"], "path_tightening.box_lb", (nv,)),
+        box_ub=read_array(d["box_ub"], "path_tightening.box_ub", (nv,)),
+        g_e=read_array(d["g_e"], "path_tightening.g_e", (m,)),
+        constant=d["constant"], label=read_string(d["label"], "path_tightening.label"))
+
+
+def sample_path_increments(plant: Plant, pt: PathTightening, K_tube: NDArray[np.float64],
+                           gaps: Sequence[Any], n: int, seed: int) -> float:
+    """The largest excess of a sampled increment ``g(x̄ + e, ū + K e) − g(x̄, ū)`` over
+    its bound (``β(E_k)`` = ``c_{k+1} − c_k``, or ``c`` for a constant tightening), with
+    ``(x̄, ū)`` uniform in the box B, ``e`` at random vertices of a random gap, pairs with
+    an end outside B skipped (the bound is claimed on B). Sampled, for the design's
+    checks; <= 0 holds."""
+    rng = np.random.default_rng(seed)
+    pc = plant.constraints
+    nx = plant.nx
+    K = np.asarray(K_tube, float)
+    lb, ub = pt.box_lb, pt.box_ub
+    v = lb + (ub - lb) * rng.random((n, lb.size))
+    k = rng.integers(0, len(gaps), n)
+    e = np.zeros((n, nx))
+    for j, E in enumerate(gaps):
+        Z = _as_zonotope(E)
+        sel = np.flatnonzero(k == j)
+        if sel.size:
+            s = rng.choice([-1.0, 1.0], size=(sel.size, Z.G.shape[1]))
+            e[sel] = Z.c + s @ Z.G.T
+    v2 = v + np.hstack([e, e @ K.T])
+    ok = np.all((v2 >= lb) & (v2 <= ub), axis=1)
+    v, v2, k = v[ok], v2[ok], k[ok]
+    if not v.shape[0]:
+        return -np.inf
+    inc = pc.evaluate(v2[:, :nx], v2[:, nx:]) - pc.evaluate(v[:, :nx], v[:, nx:])
+    bound = pt.offsets[0][None, :] if pt.constant else (pt.offsets[k + 1] - pt.offsets[k])
+    return float(np.max(inc - bound))
+
+
+__all__ = ["PathTightening", "PathTighteningError", "increment_bound", "jacobian_enclosure",
+           "path_tightening", "path_tightening_from_dict", "sample_path_increments"]
