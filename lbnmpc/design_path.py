@@ -6,9 +6,9 @@ Three steps, between the tube and the terminal ingredients of :func:`lbnmpc.desi
 1. :func:`tighten_path` — the certified offsets ``c_k`` over the tube's gaps
    (:func:`lbnmpc.tubes.path.path_tightening`);
 2. :func:`with_terminal_rows` — the tube result the terminal design sees: the stage-N and
-   stage-(N−1) tightened state sets with the linear rows that imply the path
-   constraints there for the terminal controller, so condition (i) and Lemma 1's
-   terminal step (the ellipsoid's check, the robust polytope's recursion) cover them;
+   stage-(N−1) tightened state and input sets with the linear rows that imply the path
+   constraints there, so condition (i) and Lemma 1's terminal step (the ellipsoid's
+   check, the robust polytope's recursion) cover them for any terminal gain;
 3. :func:`path_checks` — the design's checks: the enclosure (certified), the increments
    against fresh samples (sampled), the room left at stage N (exact).
 """
@@ -24,7 +24,12 @@ from .checks import labelled_check
 from .plant import Plant
 from .sets import Box, HPolytope
 from .tube_choice import TubeResult
-from .tubes.path import PathTightening, path_tightening, sample_path_increments
+from .tubes.path import (
+    PathTightening,
+    choose_terminal_scale,
+    path_tightening,
+    sample_path_increments,
+)
 
 
 def tighten_path(plant: Plant, tr: TubeResult, X: Box, U: Box) -> PathTightening | None:
@@ -49,23 +54,31 @@ def tighten_path(plant: Plant, tr: TubeResult, X: Box, U: Box) -> PathTightening
     """
     if plant.constraints is None:
         return None
-    return path_tightening(plant, tr.K_tube, tr.gaps, X, U, constant=tr.kind == "rpi")
+    pt = path_tightening(plant, tr.K_tube, tr.gaps, X, U, constant=tr.kind == "rpi")
+    s = choose_terminal_scale(pt, plant.constraints.g, plant.nx, plant.x_e, plant.u_e)
+    return replace(pt, terminal_scale=s)
 
 
 def with_terminal_rows(plant: Plant, tr: TubeResult, pt: PathTightening | None
                        ) -> TubeResult:
-    """``tr`` with the path constraints' terminal rows added to the tightened state sets
-    of stages N − 1 and N (for the terminal design only; the design keeps ``tr``)."""
+    """``tr`` with the path constraints' terminal rows (state rows and input rows,
+    :meth:`~lbnmpc.tubes.path.PathTightening.terminal_rows`) added to the tightened sets
+    of stages N − 1 and N, for the terminal design only (the design keeps ``tr``)."""
     if pt is None:
         return tr
     tg = tr.tightening
     N = len(tg.X) - 1
-    X = list(tg.X)
+    X, U = list(tg.X), list(tg.U)
     for k in (N - 1, N):
-        rows = pt.terminal_rows(plant.nx, plant.x_e, plant.u_e, k)
-        X[k] = HPolytope(np.vstack([tg.X[k].H, rows.H]), np.concatenate([tg.X[k].h, rows.h]))
-    off = np.hstack([tg.offsets_x, pt.offsets])  # the rows' "offsets": c_k (messages)
-    return replace(tr, tightening=replace(tg, X=tuple(X), offsets_x=off))
+        rx, ru = pt.terminal_rows(plant.constraints.g, plant.nx, plant.x_e, plant.u_e, k)
+        X[k] = HPolytope(np.vstack([tg.X[k].H, rx.H]), np.concatenate([tg.X[k].h, rx.h]))
+        U[k] = HPolytope(np.vstack([tg.U[k].H, ru.H]), np.concatenate([tg.U[k].h, ru.h]))
+    # the added rows' "offsets" (the terminal design's messages quote them): 0 here
+    nx_add, nu_add = X[N].H.shape[0] - tg.X[N].H.shape[0], U[N].H.shape[0] - tg.U[N].H.shape[0]
+    return replace(tr, tightening=replace(
+        tg, X=tuple(X), U=tuple(U),
+        offsets_x=np.hstack([tg.offsets_x, np.zeros((N + 1, nx_add))]),
+        offsets_u=np.hstack([tg.offsets_u, np.zeros((N + 1, nu_add))])))
 
 
 def path_checks(plant: Plant, pt: PathTightening, tr: TubeResult, n: int, seed: int

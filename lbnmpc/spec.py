@@ -58,7 +58,7 @@ PLANTS = {
         "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": dict,
         "cart_mass": float, "pole_mass": float, "pole_length": float,
         "position_limit": float, "angle_limit": float, "speed_limit": float,
-        "rate_limit": float, "force_limit": float}),
+        "rate_limit": float, "force_limit": float, "load_limit": float}),
     "quadrotor": (quadrotor, {
         "Ts": float, "theta_nominal": float, "theta_true": float, "theta_box": dict,
         "position_limit": float, "tilt_limit": float, "yaw_limit": float,
@@ -82,7 +82,7 @@ SET_KEYS: dict[str, str] = {
 LIMIT_KEYS = ("position_limit", "velocity_limit", "torque_limit", "state_limit",
               "input_limit", "angle_limit", "speed_limit", "rate_limit", "force_limit",
               "tilt_limit", "yaw_limit", "thrust_margin", "concentration_band",
-              "temperature_band", "heat_band")
+              "temperature_band", "heat_band", "load_limit")
 
 DESIGN_KEYS: dict[str, type | tuple[type, ...]] = {
     "N": int, "Q": (float, list), "R": (float, list), "tau": float,

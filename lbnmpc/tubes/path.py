@@ -22,16 +22,16 @@ constraint (``tube="rpi"``) every stage, stage 0 included, is tightened by ``β(
 
 Terminal step: with the terminal controller ``κ_f``, Ω must lie where
 ``g(x, κ_f(x)) + c_N <= 0`` (and, for the candidate's last step,
-``g + c_{N−1} <= 0`` on ``Ω ⊕ E_{N−1}``). Both are implied by linear rows in x,
-:meth:`PathTightening.terminal_rows`,
+``g + c_{N−1} <= 0`` on ``Ω ⊕ E_{N−1}``). Both are implied by linear rows,
+:meth:`PathTightening.terminal_rows`: with ``b = −g(x_e, u_e) − c_k − r · D`` (``D`` the
+box's largest deviation from ``(x_e, u_e)`` per coordinate),
 
-``J_c,x (x − x_e) <= −g(x_e, u_e) − c_k − r · D − max_{u ∈ hull U} J_c,u (u − u_e)``,
+``J_c,x (x − x_e) <= λ b``  and  ``J_c,u (u − u_e) <= (1 − λ) b``,
 
-valid for every x in hull(X) and every input in hull(U) (``D`` the box's largest
-deviation from ``(x_e, u_e)`` per coordinate): added to the stage-N and stage-(N−1)
-tightened state sets the terminal design sees, they make condition (i) and Lemma 1's
-terminal step cover the path constraints too. Exact for a row linear in x alone (its
-Jacobian constant), conservative otherwise by the Jacobian's spread.
+valid for every point of B; added to the stage-N and stage-(N−1) tightened state and
+input sets the terminal design sees, they make condition (i) and Lemma 1's terminal step
+cover the path constraints too, for any terminal gain. Exact for a row linear in x alone
+(its Jacobian constant), conservative otherwise by the Jacobian's spread and the split λ.
 """
 
 from __future__ import annotations
@@ -91,6 +91,9 @@ class PathTightening:
         True for the tube-MPC initial constraint (every stage by the invariant set).
     label : str
         How the offsets were found (certified, with the number of sub-boxes).
+    terminal_scale : float
+        The terminal box ``v_e + s (B − v_e)`` the terminal rows hold on
+        (:meth:`terminal_rows`; chosen by :func:`choose_terminal_scale`).
     """
 
     names: tuple[str, ...]
@@ -102,6 +105,7 @@ class PathTightening:
     g_e: NDArray[np.float64]
     constant: bool = False
     label: str = ""
+    terminal_scale: float = 1.0
 
     @property
     def m(self) -> int:
@@ -113,40 +117,95 @@ class PathTightening:
         (``1 − c_N / (−g_e)``); negative when the tube takes more than there is."""
         return 1.0 - self.offsets[-1] / (-self.g_e)
 
-    def terminal_rows(self, nx: int, x_e: NDArray[np.float64], u_e: NDArray[np.float64],
-                      stage: int) -> HPolytope:
-        """Linear rows in x that imply ``g(x, u) + c_stage <= 0`` for every x in hull(X)
-        and every u in hull(U) (the module docstring's terminal rows); sound, not exact.
+    def terminal_rows(self, g: ca.Function, nx: int, x_e: NDArray[np.float64],
+                      u_e: NDArray[np.float64], stage: int, scale: float | None = None
+                      ) -> tuple[HPolytope, HPolytope]:
+        """Linear state rows and input rows that together imply ``g(x, u) + c_stage <= 0``
+        on the terminal box ``B_s = v_e + s (B − v_e)`` (sound, not exact); the box's own
+        bounds are among the rows, so a set inside them stays where they hold.
+
+        With ``b = −g(x_e, u_e) − c_stage − r · D`` the room left after the Jacobian's
+        spread, ``J_c (v − v_e) <= b`` implies the row; it is split into a state row
+        ``J_c,x (x − x_e) <= λ b`` and an input row ``J_c,u (u − u_e) <= (1 − λ) b`` with
+        λ = 1 for a row of x alone, 0 for a row of u alone and ½ for a mixed one — linear
+        rows the terminal design knows how to keep (condition (i) for X and U, the robust
+        step, the polytope's recursion), without knowing the terminal gain.
 
         Parameters
         ----------
+        g : casadi.Function
+            The plant's ``constraints.g`` (its Jacobian is enclosed over ``B_s``).
         nx : int
             State dimension.
         x_e, u_e : ndarray
             The equilibrium.
         stage : int
             Which offset ``c_stage``.
+        scale : float, optional
+            ``s`` in (0, 1]; default :attr:`terminal_scale`.
 
         Returns
         -------
-        HPolytope
-            ``m`` rows ``H x <= h``.
+        (HPolytope, HPolytope)
+            The state rows ``H x <= h`` and the input rows ``G u <= g``, each without
+            rows whose normal is zero.
+
+        Raises
+        ------
+        PathTighteningError
+            When ``b < 0`` for a row: no state and input meet it there.
         """
-        Jc = 0.5 * (self.J_lo + self.J_hi)
-        rad = round_up(np.maximum(self.J_hi - Jc, Jc - self.J_lo))
+        s = self.terminal_scale if scale is None else float(scale)
         ctr = np.concatenate([x_e, u_e])
-        D = np.maximum(np.abs(self.box_ub - ctr), np.abs(self.box_lb - ctr))
-        ulo, uhi = self.box_lb[nx:] - u_e, self.box_ub[nx:] - u_e
-        Ju = Jc[:, nx:]
-        u_part = np.sum(np.maximum(Ju * ulo, Ju * uhi), axis=1)
-        slack = _up_sum(rad * D) + u_part
-        h = -self.g_e - self.offsets[stage] - slack
-        Hx = Jc[:, :nx]
-        # Rounding of the sums above and of H x_e: pulled in by γ_n of their magnitudes.
-        n = nx + D.size + 2
-        h = h - 2 * n * _EPS * (np.abs(self.g_e) + np.abs(self.offsets[stage]) + np.abs(slack)
-                                + np.abs(Hx) @ np.abs(x_e))
-        return HPolytope(Hx, h + Hx @ x_e)
+        lb, ub = self.terminal_box(ctr, s)
+        J_lo, J_hi = (self.J_lo, self.J_hi) if s == 1.0 else \
+            jacobian_enclosure(g, lb, ub, nx)[:2]
+        Jc = 0.5 * (J_lo + J_hi)
+        rad = round_up(np.maximum(J_hi - Jc, Jc - J_lo))
+        D = np.maximum(np.abs(ub - ctr), np.abs(lb - ctr))
+        spread = _up_sum(rad * D)
+        b = -self.g_e - self.offsets[stage] - spread
+        Hx, Hu = Jc[:, :nx], Jc[:, nx:]
+        # Rounding of the sums above and of H v_e: pulled in by γ_n of their magnitudes.
+        n = D.size + 2
+        b = b - 2 * n * _EPS * (np.abs(self.g_e) + np.abs(self.offsets[stage]) + spread
+                                + np.abs(Jc) @ np.abs(ctr))
+        bad = np.flatnonzero(b < 0)
+        if bad.size:
+            i = int(bad[0])
+            raise PathTighteningError(
+                f"the path constraint {self.names[i]!r} cannot be kept on a terminal set at "
+                f"stage {stage}: after the tube's offset {self.offsets[stage, i]:.6g} and the "
+                f"Jacobian's spread over the constraint box ({spread[i]:.6g}) it lacks "
+                f"{-b[i]:.6g} of its room {-self.g_e[i]:.6g} at the equilibrium (a smaller "
+                f"X/U or W region, a shorter N)", self.names[i], float(-b[i]))
+        has_x, has_u = np.any(Hx != 0, axis=1), np.any(Hu != 0, axis=1)
+        lam = np.where(has_x & has_u, 0.5, np.where(has_x, 1.0, 0.0))
+        # λ b and (1 − λ) b are exact for λ in {0, ½, 1}
+        rows_x = HPolytope(Hx[has_x], (lam * b)[has_x] + Hx[has_x] @ x_e) if has_x.any() \
+            else HPolytope(np.zeros((0, nx)), np.zeros(0))
+        nu = Hu.shape[1]
+        rows_u = HPolytope(Hu[has_u], ((1 - lam) * b)[has_u] + Hu[has_u] @ u_e) \
+            if has_u.any() else HPolytope(np.zeros((0, nu)), np.zeros(0))
+        if s < 1.0:  # the box B_s itself: the rows hold only inside it
+            Ix, Iu = np.eye(nx), np.eye(nu)
+            rows_x = HPolytope(np.vstack([rows_x.H, Ix, -Ix]),
+                               np.concatenate([rows_x.h, ub[:nx], -lb[:nx]]))
+            rows_u = HPolytope(np.vstack([rows_u.H, Iu, -Iu]),
+                               np.concatenate([rows_u.h, ub[nx:], -lb[nx:]]))
+        return rows_x, rows_u
+
+    def terminal_box(self, v_e: NDArray[np.float64], scale: float
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``v_e + s (B − v_e)``: the box B shrunk toward ``v_e = (x_e, u_e)`` (inside B,
+        the ends rounded inward)."""
+        if not 0 < scale <= 1:
+            raise ValueError(f"scale must be in (0, 1], got {scale!r}")
+        if scale == 1.0:
+            return self.box_lb.copy(), self.box_ub.copy()
+        lb = v_e + scale * (self.box_lb - v_e)
+        ub = v_e + scale * (self.box_ub - v_e)
+        return np.maximum(round_up(lb), self.box_lb), np.minimum(-round_up(-ub), self.box_ub)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-compatible document (numbers in shortest round-trip repr)."""
@@ -154,7 +213,7 @@ class PathTightening:
                 "J_lo": self.J_lo.tolist(), "J_hi": self.J_hi.tolist(),
                 "box_lb": self.box_lb.tolist(), "box_ub": self.box_ub.tolist(),
                 "g_e": self.g_e.tolist(), "constant": bool(self.constant),
-                "label": self.label}
+                "label": self.label, "terminal_scale": self.terminal_scale}
 
 
 def _as_zonotope(S: Any) -> Zonotope:
@@ -330,13 +389,48 @@ def path_tightening(plant: Plant, K_tube: NDArray[np.float64], gaps: Sequence[An
     return pt
 
 
+#: Terminal box scales tried by :func:`choose_terminal_scale`, largest first.
+TERMINAL_SCALES = (1.0, 0.5, 0.25, 0.125, 0.0625)
+
+
+def choose_terminal_scale(pt: PathTightening, g: ca.Function, nx: int,
+                          x_e: NDArray[np.float64], u_e: NDArray[np.float64]) -> float:
+    """The terminal box scale s: the largest of :data:`TERMINAL_SCALES` maximizing
+    ``min(s, min_i b_i(s) / room_i)`` at stage N — the terminal set is limited by the box
+    (∝ s) or by the rows' room b(s) after the Jacobian's spread over the box, whichever
+    is smaller (a heuristic balance; every choice is sound). 1.0 when no scale leaves
+    room (:meth:`PathTightening.terminal_rows` then names the row)."""
+    N = pt.offsets.shape[0] - 1
+    best, best_s = -np.inf, 1.0
+    for s in TERMINAL_SCALES:
+        try:
+            pt.terminal_rows(g, nx, x_e, u_e, N, scale=s)  # raises where no room is left
+        except PathTighteningError:
+            continue
+        score = min(s, _room_share(pt, g, nx, x_e, u_e, s))
+        if score > best:
+            best, best_s = score, s
+    return best_s
+
+
+def _room_share(pt: PathTightening, g: ca.Function, nx: int, x_e, u_e, s: float) -> float:
+    """``min_i b_i(s) / room_i`` at stage N (see :func:`choose_terminal_scale`)."""
+    ctr = np.concatenate([x_e, u_e])
+    lb, ub = pt.terminal_box(ctr, s)
+    J_lo, J_hi = jacobian_enclosure(g, lb, ub, nx)[:2]
+    rad = 0.5 * (J_hi - J_lo)
+    D = np.maximum(np.abs(ub - ctr), np.abs(lb - ctr))
+    b = -pt.g_e - pt.offsets[-1] - np.sum(rad * D, axis=1)
+    return float(np.min(b / (-pt.g_e)))
+
+
 def path_tightening_from_dict(v: Any, N: int, m: int, nv: int) -> PathTightening:
     """Inverse of :meth:`PathTightening.to_dict`, every field checked."""
     from .._fields import read_array, read_mapping, read_string, read_strings
 
     d = read_mapping(v, "path_tightening")
     keys = {"names", "offsets", "J_lo", "J_hi", "box_lb", "box_ub", "g_e", "constant",
-            "label"}
+            "label", "terminal_scale"}
     if set(d) != keys:
         from .._fields import FieldError
 
@@ -354,7 +448,18 @@ def path_tightening_from_dict(v: Any, N: int, m: int, nv: int) -> PathTightening
         box_lb=read_array(d["box_lb"], "path_tightening.box_lb", (nv,)),
         box_ub=read_array(d["box_ub"], "path_tightening.box_ub", (nv,)),
         g_e=read_array(d["g_e"], "path_tightening.g_e", (m,)),
-        constant=d["constant"], label=read_string(d["label"], "path_tightening.label"))
+        constant=d["constant"], label=read_string(d["label"], "path_tightening.label"),
+        terminal_scale=_scale(d["terminal_scale"]))
+
+
+def _scale(v: Any) -> float:
+    """A terminal box scale from a document: one of :data:`TERMINAL_SCALES`."""
+    from .._fields import FieldError
+
+    if isinstance(v, bool) or v not in TERMINAL_SCALES:
+        raise FieldError(f"path_tightening.terminal_scale: expected one of "
+                         f"{list(TERMINAL_SCALES)}, got {v!r}")
+    return float(v)
 
 
 def sample_path_increments(plant: Plant, pt: PathTightening, K_tube: NDArray[np.float64],
@@ -388,5 +493,6 @@ def sample_path_increments(plant: Plant, pt: PathTightening, K_tube: NDArray[np.
     return float(np.max(inc - bound))
 
 
-__all__ = ["PathTightening", "PathTighteningError", "increment_bound", "jacobian_enclosure",
+__all__ = ["TERMINAL_SCALES", "PathTightening", "PathTighteningError", "choose_terminal_scale",
+           "increment_bound", "jacobian_enclosure",
            "path_tightening", "path_tightening_from_dict", "sample_path_increments"]
