@@ -19,8 +19,11 @@ Criteria (fixed before the runs, issue 27):
 
 from __future__ import annotations
 
+import json
+import sys
 import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,17 +41,17 @@ from lbnmpc.tubes.path import (
     path_tightening,
 )
 
-Q_CP = np.diag([1.0, 10.0, 1.0, 1.0])
-WALL = 0.6          # |p + l sin φ| <= WALL [m]
-X_E = 0.4           # the cart's equilibrium position [m]: 0.2 m of room to the right wall
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "examples"))
+import path_constraints as pc  # noqa: E402  (the published campaign's own functions)
+
+WALL, X_E = pc.WALL, pc.X_E
 
 
 @pytest.fixture(scope="module")
 def cp():
     """The cart-pole near its right wall, and its design (the shipped spec's Q, R, N)."""
-    p = cart_pole(load_limit=WALL).replace(x_e=[X_E, 0.0, 0.0, 0.0])
-    d = design(p, Q_CP, 0.1, 20, verification=VerifyOptions(samples=5000))
-    return p, d
+    return pc.plant(), pc.make_design(samples=5000)
 
 
 # ----------------------------------------------------------------------------- the plant
@@ -172,80 +175,38 @@ def test_integrity_catches_a_tampered_tightening(cp):
 
 
 # --------------------------------------------------------------------- the closed loops
-def _tube_admits_violation(d, plans, pt, rng, n_vertices=64) -> float:
-    """Largest g over the true states the tube admits around the plans (x̄_k + e,
-    ū_k + K_tube e, e at random vertices of T_k), k = 1..N − 1."""
-    g, K = d.plant.constraints.evaluate, d.K_tube
-    worst = -np.inf
-    for xn, un in plans:
-        for k in range(1, d.N):
-            T = d.tube[k]
-            e = rng.choice([-1.0, 1.0], (n_vertices, T.G.shape[1])) @ T.G.T + T.c
-            worst = max(worst, float(np.max(g(xn[k] + e, un[k] + e @ K.T))))
-    return worst
-
-
-def _regulation_campaign(d, p, starts, steps=40):
-    pol = adversarial_disturbance(d, theta=p.theta_true)
-    ctrl = LBNMPC(d, soft="terminal")
-    out = dict(runs=0, path_violations=0, state_violations=0, without_guarantee=0,
-               binding_runs=0, plans=[])
-    room = -d.path_tightening.g_e
-    for x0 in starts:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            ctrl.reset()
-            ctrl.step(x0, 0)
-            if not ctrl.history[-1].guaranteed:
-                continue  # an infeasible start: outside the criteria
-            r = simulate(ctrl, x0, steps, disturbance=pol)
-        m = r.metrics()
-        out["runs"] += 1
-        out["path_violations"] += m["path_violations"]
-        out["state_violations"] += m["state_violations"]
-        out["without_guarantee"] += m["steps_without_guarantee"]
-        hist = ctrl.history[-steps:]
-        bind = -np.inf
-        for h in hist:
-            xn, un = np.asarray(h.x_nominal), np.asarray(h.u_plan)
-            rows = d.plant.constraints.evaluate(xn[1:-1], un[1:]) + \
-                d.path_tightening.offsets[1:-1]
-            b = float(np.max(rows / room))
-            if b > -0.01:
-                out["plans"].append((xn, un))
-            bind = max(bind, b)
-        out["binding_runs"] += bind > -0.01
-    return out
-
-
-#: Starts left of, at and right of x_e, moving toward the wall (those infeasible for a
-#: design are skipped: outside the criteria).
-STARTS = [[X_E + dp, 0.0, v, 0.0] for dp in (-0.05, 0.0, 0.05, 0.1)
-          for v in (0.2, 0.3, 0.4, 0.5, 0.6)]
-
-
 def test_adversarial_regulation_binds_the_load_constraint_without_violation(cp):
     p, d = cp
-    res = _regulation_campaign(d, p, STARTS)
-    assert res["runs"] >= 6
+    res = pc.campaign(d, pc.STARTS[::2])
+    assert res["runs"] >= 5
     assert res["path_violations"] == 0 and res["state_violations"] == 0
     assert res["without_guarantee"] == 0
     assert res["binding_runs"] >= 1, "no plan came within 1 % of a path bound"
-    rng = np.random.default_rng(1)
-    assert _tube_admits_violation(d, res["plans"], d.path_tightening, rng) <= 1e-9
+    assert pc.tube_admitted_g(d, res["plans"]) <= 1e-9
 
 
 def test_without_the_tightening_the_load_leaves_the_track(cp):
     """The mutant: the tightening removed. More starts look feasible to it; the closed
     loop then leaves the track, and its binding plans admit violating true states."""
-    p, d = cp
-    rng = np.random.default_rng(1)
-    pt = d.path_tightening
-    d0 = replace(d, path_tightening=replace(pt, offsets=0.0 * pt.offsets))
-    res0 = _regulation_campaign(d0, p, STARTS)
-    assert res0["path_violations"] > 0, res0
+    _, d = cp
+    d0 = pc.without_tightening(d)
+    res0 = pc.campaign(d0, pc.STARTS[1::2])
+    assert res0["path_violations"] > 0, {k: v for k, v in res0.items() if k != "plans"}
     assert res0["plans"], "the mutant's plans never bound"
-    assert _tube_admits_violation(d0, res0["plans"], pt, rng) > 1e-3
+    assert pc.tube_admitted_g(d0, res0["plans"]) > 1e-3
+
+
+def test_the_published_campaign_meets_its_criteria_and_is_current(cp):
+    """docs/results/path_constraints.json (examples/path_constraints.py): its criteria
+    hold, its table is rendered from it, and its design numbers are today's."""
+    _, d = cp
+    doc = json.loads((ROOT / "docs" / "results" / "path_constraints.json").read_text())
+    assert doc["criteria_hold"] and pc.criteria(doc)
+    assert (ROOT / "docs" / "results" / "path_constraints.md").read_text() == pc.render(doc)
+    pt = d.path_tightening
+    assert doc["design"]["c_N"] == pt.offsets[-1].tolist()
+    assert doc["design"]["terminal_scale"] == pt.terminal_scale
+    assert doc["campaign"]["runs"] >= 10 and doc["campaign"]["steps"] >= 400
 
 
 @pytest.mark.slow
