@@ -15,7 +15,8 @@ above (names are the top-level modules and packages of ``lbnmpc``):
 4. ``design`` (and ``design_display``, the design's HTML display)
 5. ``mpc``
 6. ``simulation`` (and ``simulation_display``)
-7. ``plotting`` (figures of simulation results), ``campaign``
+7. ``plotting`` (figures of simulation results), ``campaign``, ``testing`` (assertions,
+   strategies and the pytest plugin for a user's tests of a design)
 8. ``display`` (gathers the tables and figures of designs, closed loops, campaigns),
    ``spec``
 9. ``reproduce``
@@ -46,7 +47,7 @@ LAYERS: dict[str, int] = {
     "design_options": 4, "design_display": 4,
     "mpc": 5,
     "simulation": 6, "simulation_display": 6,
-    "plotting": 7, "campaign": 7,
+    "plotting": 7, "campaign": 7, "testing": 7,
     "display": 8, "spec": 8,
     "reproduce": 9,
     "cli": 10, "_cli_io": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
