@@ -64,8 +64,8 @@ def test_every_assertion_holds_on_the_shipped_designs(readme, readme_remainder):
 
 
 def test_W_shrunk_10_percent_fails_at_a_point_that_really_leaves_W(readme):
-    # Breaking the sampler (θ never at Θ's corners, or a region smaller than W's) or the
-    # comparison would let this pass; the point is re-evaluated from the message itself.
+    # Comparing against a wider box than W lets this pass (seen); the point is
+    # re-evaluated from the message itself, so a message naming another point fails it.
     small = replace(readme, W=Box(0.9 * readme.W.lb, 0.9 * readme.W.ub))
     with pytest.raises(AssertionError) as exc:
         lt.assert_error_in_W(small, samples=2000, seed=3)
@@ -79,6 +79,14 @@ def test_W_shrunk_10_percent_fails_at_a_point_that_really_leaves_W(readme):
                    - p.f_nominal(nums["x"], nums["u"])).ravel()
     room = np.minimum(small.W.ub - w, w - small.W.lb)
     assert margin < 0 and np.isclose(room.min(), margin, rtol=1e-4, atol=1e-9)
+
+
+def test_the_model_error_is_sampled_where_it_is_extreme(readme):
+    # W (5 % margin) shrunk 6 % is 1.3 % short of the largest model error, reached at a
+    # corner of Θ: drawing θ uniformly only (no corners) passes this (seen, seed 3).
+    small = replace(readme, W=Box(0.94 * readme.W.lb, 0.94 * readme.W.ub))
+    with pytest.raises(AssertionError, match="θ = \\[0.5\\]"):
+        lt.assert_error_in_W(small, samples=1000, seed=3)
 
 
 def test_assert_terminal_invariant_fails_on_a_too_large_alpha(readme):
@@ -110,7 +118,8 @@ def test_assert_terminal_invariant_finds_the_counterexample_of_ii(readme_remaind
 def test_assert_remainder_in_R_checks_R_alone(readme, readme_remainder):
     d = readme_remainder
     half = replace(d, remainder=Box(0.5 * d.remainder.lb, 0.5 * d.remainder.ub))
-    # W ⊕ R of `half` could still hold where W has room: r ∈ R alone must fail.
+    # W ⊕ R of `half` still holds where W has room: r ∈ R alone must fail (comparing r
+    # with W ⊕ R instead passes this, seen).
     with pytest.raises(AssertionError, match=r"remainder in R: FAILS(?s:.*)r = \["):
         lt.assert_remainder_in_R(half, samples=2000)
     with pytest.raises(ValueError, match="no remainder bound R \\(the contraction tube\\)"):
@@ -120,7 +129,7 @@ def test_assert_remainder_in_R_checks_R_alone(readme, readme_remainder):
 @pytest.mark.parametrize("which", ["readme", "readme_remainder"])
 def test_assert_tube_contains_fails_on_a_thinner_tube(which, request):
     # Each kind of section (ellipsoids of the contraction tube, zonotopes of the remainder
-    # tube) is checked; with the membership test dropped this passes.
+    # tube) is checked; measuring the room of 0 instead of the error passes this (seen).
     d = request.getfixturevalue(which)
     thin = replace(d, tube=tuple(0.9 * T for T in d.tube))
     with pytest.raises(AssertionError, match=r"outside T_\d+ \(its room -"):
