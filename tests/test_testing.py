@@ -327,3 +327,15 @@ def test_design_path_reads_the_option_then_the_environment(tmp_path):
         design_path(None, {"LBNMPC_DESIGN": str(tmp_path / "missing.lbn")})
     with pytest.raises(pytest.UsageError, match="from --lbnmpc-design\\) is not a file"):
         design_path(str(tmp_path), {})
+
+
+def test_the_guide_quotes_what_the_assertions_print_today():
+    # docs/user-guide/testing.md includes these files; a changed message or margin fails
+    # here until `python examples/testing_messages.py` is re-run.
+    from conftest import load_example
+
+    mod = load_example("testing_messages")
+    for name, text in mod.outputs().items():
+        assert (ROOT / "docs" / "results" / "guide" / name).read_text(encoding="utf-8") == text
+    page = (ROOT / "docs" / "user-guide" / "testing.md").read_text(encoding="utf-8")
+    assert all(f"results/guide/{name}" in page for name in mod.outputs())

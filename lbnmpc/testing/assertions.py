@@ -190,7 +190,8 @@ def assert_terminal_invariant(design: Design | str | Path, *, samples: int = 500
         cert = certify_decrease(plant, term.P, term.K, term.Q, term.R, term.alpha,
                                 term.x_e, term.u_e)
         name = "terminal decrease (ii) on Ω, proven"
-        label = f"certified (branch and bound, {cert.n_boxes_processed} boxes)"
+        nb = cert.n_boxes_processed
+        label = f"certified (branch and bound, {nb} box{'es' if nb != 1 else ''})"
         if cert.certified:
             held.append(Outcome(name, label, cert.margin, "tol − largest bound of F on Ω"))
         else:
