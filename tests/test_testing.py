@@ -132,7 +132,7 @@ def test_assert_tube_contains_fails_on_a_thinner_tube(which, request):
     # tube) is checked; measuring the room of 0 instead of the error passes this (seen).
     d = request.getfixturevalue(which)
     thin = replace(d, tube=tuple(0.9 * T for T in d.tube))
-    with pytest.raises(AssertionError, match=r"outside T_\d+ \(its room -"):
+    with pytest.raises(AssertionError, match=r"outside T_\d+ \(relative room 1 − γ = -"):
         lt.assert_tube_contains(thin, trajectories=100)
 
 

@@ -18,24 +18,33 @@ from numpy.typing import NDArray
 from ..design_record import Design
 from ..sets import Box, Ellipsoid, HPolytope, Zonotope
 from .base import Outcome, as_design, count, failure, vec
+from .strategies import gauge
 
 
 def section_room(T, e: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Room of the rows of ``e`` in the cross-section ``T`` (``>= 0`` inside).
+    """Relative room of the rows of ``e`` in the cross-section ``T``: ``1 − γ``, with ``γ``
+    the gauge of ``e − c`` in ``T − c`` (``γ <= 1`` inside; ``1 − γ`` is the fraction of
+    the section left in the direction of ``e``).
 
-    A zonotope, box or polytope: the smallest ``h_i − H_i e`` over its facets (unit
-    normals for a zonotope, so in the state's units); an ellipsoid
-    ``{(e − c)' P (e − c) <= α}``: ``sqrt(α) − |e − c|_P`` (in the metric's units). A flat
-    zonotope (lower rank): ``+inf`` for a point on it, negative off it.
+    An ellipsoid ``{(e − c)' P (e − c) <= α}``: ``γ = |e − c|_P / sqrt(α)``; a zonotope or
+    box: ``γ = max_i H_i (e − c) / (h_i − H_i c)`` over its facets, or, where facet
+    enumeration is too costly, ``min s`` with ``G ξ = e − c``, ``|ξ| <= s`` (one LP per
+    point). A flat section (lower rank; a point) has no room to report: ``+inf`` on it
+    (to 1e-12), negative off it.
 
     Parameters
     ----------
-    T : Zonotope, Box, HPolytope or Ellipsoid
+    T : Zonotope, Box or Ellipsoid
     e : ndarray, shape (m, n)
 
     Returns
     -------
     ndarray, shape (m,)
+
+    Raises
+    ------
+    TypeError
+        For another kind of set.
 
     Examples
     --------
@@ -47,20 +56,28 @@ def section_room(T, e: NDArray[np.float64]) -> NDArray[np.float64]:
     e = np.atleast_2d(np.asarray(e, float))
     if isinstance(T, Ellipsoid):
         z = e - T.c
-        return np.sqrt(T.alpha) - np.sqrt(np.einsum("ij,jk,ik->i", z, T.P, z))
-    if isinstance(T, Zonotope) and T.n_generators == 0:
-        return -np.abs(e - T.c).max(axis=1)
-    H = T.to_hpolytope() if isinstance(T, Zonotope | Box) else T
-    if not isinstance(H, HPolytope):
-        raise TypeError(f"a tube cross-section must be a Zonotope, Box, HPolytope or "
-                        f"Ellipsoid, got {type(T).__name__}")
-    room = np.min(H.h - e @ H.H.T, axis=1)
-    if isinstance(T, Zonotope) and T.rank() < T.dim:
-        # A flat section (the first stage under a flat W) has no room to report: the
-        # points on it up to rounding count as +inf, the margin comes from later stages.
-        inside = np.asarray(T.contains(e, tol=1e-12), dtype=bool).reshape(-1)
-        room = np.where(inside, np.inf, np.minimum(room, -np.finfo(float).tiny))
-    return room
+        return 1.0 - np.sqrt(np.einsum("ij,jk,ik->i", z, T.P, z) / T.alpha)
+    if isinstance(T, Box):
+        T = T.to_zonotope()
+    if not isinstance(T, Zonotope):
+        raise TypeError(f"a tube cross-section must be a Zonotope, Box or Ellipsoid, got "
+                        f"{type(T).__name__}")
+    z = e - T.c
+    if T.n_generators == 0 or T.rank() < T.dim:
+        # e.g. the first stage under a flat W: on the section up to rounding there is no
+        # room to report (the margin comes from later stages); off it, the LP's gauge.
+        on = (np.asarray(T.contains(e, tol=1e-12), dtype=bool).reshape(-1)
+              if T.n_generators else np.all(np.abs(z) <= 1e-12, axis=1))
+        room = np.full(len(e), np.inf)
+        for i in np.flatnonzero(~on):
+            g = gauge(T, z[i], T.c) if T.n_generators else np.inf
+            room[i] = min(1.0 - g, -np.finfo(float).tiny)
+        return room
+    try:
+        H = T.to_hpolytope()
+    except ValueError:  # too many generator subsets: the LP per point
+        return np.array([1.0 - gauge(T, zi, T.c) for zi in z])
+    return 1.0 - np.max((z @ H.H.T) / (H.h - H.H @ T.c), axis=1)
 
 
 def _inside(S: HPolytope | Box, pts: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -171,14 +188,13 @@ def assert_tube_contains(design: Design | str | Path, *, trajectories: int = 200
     name = "tube contains the error trajectories"
     label = f"sampled ({n} trajectories, {checked} errors, seed {seed}; membership exact)"
     margin, where = worst
-    T = d.tube[1] if N else None
-    scale = 1.0 if T is None else max(1.0, float(np.abs(T.interval_hull().ub).max()))
-    if where is None or margin >= -1e-9 * scale:
+    if where is None or margin >= -1e-9:  # relative room: rounding only
         return (Outcome(name, label, max(0.0, margin if np.isfinite(margin) else 0.0),
-                        "smallest room of an error in its section T_k"),)
+                        "least relative room 1 − γ of an error in its section T_k"),)
     k, xb, ub, e, w = where
     raise AssertionError(failure(name, label, margin, [
-        f"stage k = {k}: e = x − x̄ = {vec(e)} outside T_{k} (its room {margin:.6g})",
+        f"stage k = {k}: e = x − x̄ = {vec(e)} outside T_{k} (relative room 1 − γ = "
+        f"{margin:.6g})",
         f"plan x̄_{k} = {vec(xb)} after ū_{k - 1} = {vec(ub)}; last model error w = {vec(w)}"],
         "x̄_j ∈ X ⊖ T_j, ū_j ∈ U ⊖ K_tube T_j (j < k), x+ = f(x, ū + K_tube (x − x̄)) + w "
         "with w at vertices of W ⇒ x_k − x̄_k ∈ T_k"))
