@@ -339,3 +339,19 @@ def test_the_guide_quotes_what_the_assertions_print_today():
         assert (ROOT / "docs" / "results" / "guide" / name).read_text(encoding="utf-8") == text
     page = (ROOT / "docs" / "user-guide" / "testing.md").read_text(encoding="utf-8")
     assert all(f"results/guide/{name}" in page for name in mod.outputs())
+
+
+def test_section_room_is_the_relative_gauge_by_facets_and_by_lp():
+    # 14 copies of I/14 in 4-D is the unit box with 56 generators: too many for facet
+    # enumeration, so the LP path runs; both paths must give 1 − max |e_i|.
+    from lbnmpc.testing.tube_check import section_room
+
+    many = Zonotope(np.zeros(4), np.hstack([np.eye(4) / 14] * 14))
+    with pytest.raises(ValueError, match="generator subsets"):
+        many.to_hpolytope()
+    e = np.array([[0.5, -0.2, 0.1, 0.0], [0.0, 0.0, -1.25, 0.3]])
+    expected = 1 - np.abs(e).max(axis=1)
+    assert np.allclose(section_room(many, e), expected, atol=1e-8)
+    assert np.allclose(section_room(Box(-np.ones(4), np.ones(4)), e), expected)
+    assert np.allclose(section_room(Ellipsoid(np.eye(4), 4.0), e),
+                       1 - np.linalg.norm(e, axis=1) / 2)
