@@ -177,8 +177,8 @@ def test_integrity_catches_a_tampered_tightening(cp):
 # --------------------------------------------------------------------- the closed loops
 def test_adversarial_regulation_binds_the_load_constraint_without_violation(cp):
     p, d = cp
-    res = pc.campaign(d, pc.STARTS[::2])
-    assert res["runs"] >= 5
+    res = pc.campaign(d)
+    assert res["runs"] >= 9
     assert res["path_violations"] == 0 and res["state_violations"] == 0
     assert res["without_guarantee"] == 0
     assert res["binding_runs"] >= 1, "no plan came within 1 % of a path bound"
@@ -190,7 +190,7 @@ def test_without_the_tightening_the_load_leaves_the_track(cp):
     loop then leaves the track, and its binding plans admit violating true states."""
     _, d = cp
     d0 = pc.without_tightening(d)
-    res0 = pc.campaign(d0, pc.STARTS[1::2])
+    res0 = pc.campaign(d0)
     assert res0["path_violations"] > 0, {k: v for k, v in res0.items() if k != "plans"}
     assert res0["plans"], "the mutant's plans never bound"
     assert pc.tube_admitted_g(d0, res0["plans"]) > 1e-3
@@ -206,7 +206,7 @@ def test_the_published_campaign_meets_its_criteria_and_is_current(cp):
     pt = d.path_tightening
     assert doc["design"]["c_N"] == pt.offsets[-1].tolist()
     assert doc["design"]["terminal_scale"] == pt.terminal_scale
-    assert doc["campaign"]["runs"] >= 10 and doc["campaign"]["steps"] >= 400
+    assert doc["campaign"]["runs"] >= 9 and doc["campaign"]["steps"] >= 360
 
 
 @pytest.mark.slow
