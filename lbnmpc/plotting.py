@@ -44,8 +44,14 @@ def _figure(nrows: int = 1, ncols: int = 1, figsize=(8, 4), **kw):
 
 
 def _figure_legend(fig: Figure, ax, title: str = "") -> None:
-    """One legend below the axes with every curve of ``ax`` (the curves shared by all)."""
+    """One legend below the axes with every curve of ``ax`` (the curves shared by all),
+    and the curves named on the other axes only (a bound drawn on some panels)."""
     handles, labels = ax.get_legend_handles_labels()
+    for other in fig.axes:
+        for h, lab in zip(*other.get_legend_handles_labels(), strict=True):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
     if handles:
         fig.legend(handles, labels, loc="outside lower center", ncol=min(len(labels), 3),
                    fontsize=8, frameon=False)
@@ -74,7 +80,9 @@ def _constant_reference(r: SimulationResult) -> bool:
 
 # ---------------------------------------------------------------------- closed loops
 def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: bool = False,
-                  *, plant: Any = None, baseline: SimulationResult | None = None) -> Figure:
+                  *, plant: Any = None, baseline: SimulationResult | None = None,
+                  zoom_after: float | None = None,
+                  cost_after: float | None = None) -> Figure:
     """States (or tracking errors ``x − x_r``) of several closed loops, with the reference.
 
     Parameters
@@ -86,10 +94,18 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
     errors : bool
         Plot ``x − x_r`` instead of ``x`` and the reference.
     plant : Plant, optional
-        Supplies the state names and units of the axis labels.
+        Supplies the state names and units of the axis labels, and X: its bounds are
+        drawn (for errors, the bounds of ``X − x_r(t)``) where they are near the curves,
+        else named above the panel.
     baseline : SimulationResult, optional
         A reference run (e.g. noise-free) drawn in black on top of the others, labelled
         "<label> (baseline)".
+    zoom_after : float, optional
+        Add a right column with the same curves from this time on, the y axis scaled to
+        them (a start-up transient squashes small differences on the full axis).
+    cost_after : float, optional
+        Add a bottom panel with the cumulative realized stage cost Σ ℓ of each run from
+        this time on (differences too small to see in the states show there).
 
     Returns
     -------
@@ -99,6 +115,17 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
     -----
     With several curves, smoother ones are drawn above rougher ones and every curve is
     slightly transparent with its own line style, so a noisy run cannot hide a clean one.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import LBNMPC, design, simulate
+    >>> from lbnmpc.plants import pendulum
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> r = simulate(LBNMPC(d, jit=False), [0.2, 0.0], 20)
+    >>> fig = plot_tracking([r], "decay", plant=d.plant, zoom_after=0.1, cost_after=0.1)
+    >>> len(fig.axes)  # two states in two columns, and the cost panel
+    5
     """
     results = list(results)
     if not results and baseline is None:
@@ -106,11 +133,11 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
     first = results[0] if results else baseline
     nx = first.x.shape[1]
     coords = coordinates("state", nx, plant, [first])
-    fig, axes = _figure(nx, 1, figsize=(8, 1.7 * nx + 0.9), sharex=True)
-    axes = axes[:, 0]
+    left, right, cost_ax = _tracking_axes(nx, zoom_after is not None, cost_after is not None)
+    fig = left[0].figure
     many = len(results) + (baseline is not None) > 1
     drawn: list[bool] = []
-    for i, ax in enumerate(axes):
+    for i, ax in enumerate(left):
         ys = [(r.x[:, i] - r.x_ref[:, i]) if errors else r.x[:, i] for r in results]
         # Smoother curves on top (higher zorder) of rougher ones.
         order = np.argsort([-_roughness(y) for y in ys], kind="stable")
@@ -118,52 +145,131 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
         # With a baseline the others are wide translucent bands under its thin black line,
         # so neither hides the other.
         lw, alpha = (2.2, 0.55) if baseline is not None else (1.1, 0.8 if many else 1.0)
-        for j, (r, y) in enumerate(zip(results, ys, strict=True)):
-            ax.plot(r.t, y, color=f"C{j % 10}", ls=_STYLES[j % len(_STYLES)], lw=lw,
-                    alpha=alpha, zorder=z[j], label=r.label)
+        yb = None
         if baseline is not None:
             yb = baseline.x[:, i] - baseline.x_ref[:, i] if errors else baseline.x[:, i]
-            ax.plot(baseline.t, yb, color="k", lw=0.9, zorder=3.0,
-                    label=f"{baseline.label} (baseline)")
-        if errors:
-            ax.axhline(0.0, color="0.6", lw=0.6, zorder=1.0)
-        else:
-            ref_label = "set point x_e" if _constant_reference(first) else "reference x_r"
-            ax.plot(first.t, first.x_ref[:, i], color="0.25", ls=(0, (4, 2)), lw=0.9,
-                    zorder=3.1, label=ref_label)
-            _state_bounds(ax, plant, i, ys, drawn)
+        for col, a in enumerate([ax] + ([right[i]] if right else [])):
+            # The zoom column repeats the curves unlabelled: the legend names them once.
+            tag = "_" if col else ""
+            for j, (r, y) in enumerate(zip(results, ys, strict=True)):
+                a.plot(r.t, y, color=f"C{j % 10}", ls=_STYLES[j % len(_STYLES)], lw=lw,
+                       alpha=alpha, zorder=z[j], label=tag + r.label)
+            if yb is not None:
+                a.plot(baseline.t, yb, color="k", lw=0.9, zorder=3.0,
+                       label=f"{tag}{baseline.label} (baseline)")
+            if errors:
+                a.axhline(0.0, color="0.6", lw=0.6, zorder=1.0)
+            else:
+                ref_label = "set point x_e" if _constant_reference(first) else "reference x_r"
+                a.plot(first.t, first.x_ref[:, i], color="0.25", ls=(0, (4, 2)), lw=0.9,
+                       zorder=3.1, label=tag + ref_label)
+            a.grid(alpha=0.3)
+        _state_bounds(ax, plant, i, ys + ([] if yb is None else [yb]), drawn,
+                      first.x_ref[:, i] if errors else None, first.t)
         name, unit = coords[i]
         dn = display_name(name)
-        ax.set_ylabel(f"{dn} − {dn},r [{unit}]" if errors and unit else
-                      f"{dn} − {dn},r" if errors else axis_label(name, unit))
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel(_time_label(plant))
-    _figure_legend(fig, axes[0], title)
+        ylabel = (f"{dn} − {dn},r [{unit}]" if errors and unit else
+                  f"{dn} − {dn},r" if errors else axis_label(name, unit))
+        ax.set_ylabel(ylabel)
+        if right:
+            _zoom(right[i], ys + ([] if yb is None else [yb]), first.t, float(zoom_after))
+            right[i].set_ylabel(ylabel)
+    if right:
+        right[0].set_title(f"zoom: t ≥ {zoom_after:g} s", fontsize=9)
+        right[-1].set_xlabel(_time_label(plant))
+    if cost_ax is not None:
+        _cumulative_cost(cost_ax, results + ([baseline] if baseline is not None else []),
+                         float(cost_after))
+        cost_ax.set_xlabel(_time_label(plant))
+    else:
+        left[-1].set_xlabel(_time_label(plant))
+    _figure_legend(fig, left[0], title)
     return fig
 
 
-def _state_bounds(ax: Any, plant: Any, i: int, ys: list, drawn: list[bool]) -> None:
-    """The bounds of X on coordinate ``i`` (its interval hull): drawn when they are near
-    the curves (within half their range), else named in the corner — a bound far off
-    would squash the curves it is meant to be read against."""
+def _tracking_axes(nx: int, zoom: bool, cost: bool):
+    """The axes of :func:`plot_tracking`: a column of ``nx`` panels sharing the time axis,
+    a zoom column beside it, and a cost panel below both."""
+    rows = nx + cost
+    fig = Figure(figsize=(13 if zoom else 8, 1.7 * rows + 0.9), layout="constrained")
+    gs = fig.add_gridspec(rows, 1 + zoom, width_ratios=[1.6, 1] if zoom else None)
+    left = [fig.add_subplot(gs[0, 0])]
+    left += [fig.add_subplot(gs[i, 0], sharex=left[0]) for i in range(1, nx)]
+    right = []
+    if zoom:
+        right = [fig.add_subplot(gs[0, 1])]
+        right += [fig.add_subplot(gs[i, 1], sharex=right[0]) for i in range(1, nx)]
+    for a in left[:-1] + right[:-1]:
+        a.tick_params(labelbottom=False)
+    cost_ax = fig.add_subplot(gs[nx, :], sharex=left[0]) if cost else None
+    if cost:
+        left[-1].tick_params(labelbottom=False)
+    return left, right, cost_ax
+
+
+def _zoom(ax: Any, ys: list, t: np.ndarray, t0: float) -> None:
+    """Limit ``ax`` to ``t ≥ t0`` and the range the curves take there."""
+    k = t >= t0
+    if not k.any():
+        raise ValueError(f"zoom_after = {t0:g} s is after the end of the run "
+                         f"(t ≤ {t[-1]:g} s); pass a time inside the run")
+    lo = min(float(np.nanmin(y[k[:len(y)]])) for y in ys)
+    hi = max(float(np.nanmax(y[k[:len(y)]])) for y in ys)
+    pad = 0.08 * max(hi - lo, 1e-12)
+    ax.set_xlim(t0, float(t[-1]))
+    ax.set_ylim(lo - pad, hi + pad)
+
+
+def _cumulative_cost(ax: Any, runs: list, t0: float) -> None:
+    """Σ ℓ of each run from ``t0`` on: the realized cost a claim "x % lower" compares."""
+    for j, r in enumerate(runs):
+        k = r.t[:-1] >= t0
+        if not k.any():
+            raise ValueError(f"cost_after = {t0:g} s is after the end of the run; pass a "
+                             "time inside the run")
+        c = np.cumsum(r.stage_cost[k])
+        ax.plot(r.t[:-1][k], c, color=f"C{j % 10}", ls=_STYLES[j % len(_STYLES)], lw=1.4,
+                label="_" + r.label)
+        ax.annotate(f"{c[-1]:.4g}", (r.t[:-1][k][-1], c[-1]), xytext=(3, 0),
+                    textcoords="offset points", fontsize=8, color=f"C{j % 10}",
+                    va="center")
+    ax.set_ylabel(f"Σ ℓ from t = {t0:g} s [–]")
+    ax.set_title(f"cumulative realized stage cost after t = {t0:g} s (end values at the right)",
+                 fontsize=9)
+    ax.grid(alpha=0.3)
+
+
+def _state_bounds(ax: Any, plant: Any, i: int, ys: list, drawn: list[bool],
+                  shift: np.ndarray | None = None, t: np.ndarray | None = None) -> None:
+    """The bounds of X on coordinate ``i`` (its interval hull), minus ``shift(t)`` (the
+    reference, for errors): drawn when they come within 3 times the curves' range, else
+    named above the panel — a bound far off would squash the curves read against it."""
     if plant is None or getattr(plant, "X", None) is None or not ys:
         return
     hull = plant.X.interval_hull()
-    lo, hi = float(hull.lb[i]), float(hull.ub[i])
     y0 = min(float(np.nanmin(y)) for y in ys)
     y1 = max(float(np.nanmax(y)) for y in ys)
     span = max(y1 - y0, 1e-12)
     far = []
-    for b in (lo, hi):
-        if np.isfinite(b) and y0 - 0.5 * span <= b <= y1 + 0.5 * span:
-            ax.axhline(b, color="k", ls=":", lw=1.0, zorder=1.5,
-                       label=None if drawn else "bound of X")
+    what = "X − x_r" if shift is not None else "X"
+    for b in (float(hull.lb[i]), float(hull.ub[i])):
+        if not np.isfinite(b):
+            continue
+        line = b - shift if shift is not None else np.array([b])
+        near = float(np.min(line)) <= y1 + 3 * span and float(np.max(line)) >= y0 - 3 * span
+        if near:
+            label = None if drawn else f"bound of {what}"
+            if shift is None:
+                ax.axhline(b, color="r", ls=":", lw=1.1, zorder=1.5, label=label)
+            else:
+                ax.plot(t, line, color="r", ls=":", lw=1.1, zorder=1.5, label=label)
             drawn.append(True)
-        elif np.isfinite(b):
+        else:
             far.append(f"{b:.3g}")
     if far:
-        # above the panel's top right corner, clear of the curves
-        ax.text(1.0, 1.01, "bounds of X: " + " / ".join(far) + " (off scale)", fontsize=8,
+        off = f"{what} off scale (X: {' / '.join(far)})" if shift is not None else \
+            f"X: {' / '.join(far)} (off scale)"
+        ax.text(1.0, 1.01, "bounds of " + off, fontsize=8,
                 color="0.3", ha="right", va="bottom", transform=ax.transAxes)
 
 

@@ -146,11 +146,16 @@ def _experiments(out: Path, spec: dict[str, Any], steps: int | None,
     say(f"[reproduce] {'stabilization':<24s} {time.perf_counter() - t:6.1f} s")
 
     R = runs
+    # The zoom and the cost after the transient, for a run that outlasts it (a short test
+    # run has no steady state to show).
+    after = TRANSIENT_S if R["lbnmpc"].t[-1] > TRANSIENT_S else None
     figs = {
         "fig2_tracking.png": plotting.plot_tracking(
-            [R["nolearn"], R["lbnmpc"]], "Fig. 2: tracking with/without learning", plant=plant),
+            [R["nolearn"], R["lbnmpc"]], "Fig. 2: tracking with/without learning", plant=plant,
+            cost_after=after),
         "fig3_errors.png": plotting.plot_tracking(
-            [R["nolearn"], R["lbnmpc"]], "Fig. 3: tracking errors", errors=True, plant=plant),
+            [R["nolearn"], R["lbnmpc"]], "Fig. 3: tracking errors", errors=True, plant=plant,
+            zoom_after=after),
         "fig4_estimates.png": plotting.plot_estimates(
             [R["lbnmpc"]], title="Fig. 4: estimates of p5, p7", plant=plant),
         "fig5_inputs.png": plotting.plot_inputs([R["lbnmpc"]], title="Fig. 5: inputs",
@@ -159,13 +164,13 @@ def _experiments(out: Path, spec: dict[str, Any], steps: int | None,
                                             plant=plant),
         "fig7_noise.png": plotting.plot_tracking(
             [R["noise1"], R["noise3"]], "Fig. 7: tracking errors under velocity noise",
-            errors=True, plant=plant, baseline=R["lbnmpc"]),
+            errors=True, plant=plant, baseline=R["lbnmpc"], zoom_after=after),
         "fig8_stabilization.png": plotting.plot_terminal_region(
             design, R["stabilize"], (0, 2),
             "Fig. 8: stabilization from the paper's x0 and Ω (q1, q̇1)"),
         "fig9_comparison.png": plotting.plot_tracking(
             [R["lbnmpc"], R["ampc"], R["nmpc"]], "Fig. 9: LBNMPC vs AMPC vs NMPC",
-            errors=True, plant=plant),
+            errors=True, plant=plant, zoom_after=after),
         "fig10_cost.png": plotting.plot_cost(
             [R["lbnmpc"], R["ampc"], R["nmpc"]], "Fig. 10: realized stage cost",
             optimal=False, plant=plant),

@@ -293,3 +293,62 @@ def test_terminal_region_curves_lie_on_the_boundary_of_omega(arm_design, arm_fig
             S = T.alpha * np.linalg.inv(T.P)[np.ix_(dims, dims)]
             np.testing.assert_allclose(np.einsum("ki,ij,kj->k", prj, np.linalg.inv(S), prj),
                                        1.0, rtol=1e-9)
+
+
+# ---------------------------------------------------------------------- issue 27: the point shows
+def _bound_lines(ax):
+    """The lines of X's bounds on ``ax`` (red, dotted)."""
+    return [ln for ln in ax.get_lines() if ln.get_color() == "r" and ln.get_linestyle() == ":"]
+
+
+def test_tracking_draws_the_bounds_of_x(arm_runs, arm_design):
+    """X's bounds are lines on the state panels (q̇ ∈ [−1, 1] is near the curves), and the
+    legend names them even though the first panel (q1, bound far off) has none; fails if
+    the bounds are not drawn or the legend takes the first panel's curves only."""
+    fig = plotting.plot_tracking([arm_runs["track"]], plant=arm_design.plant)
+    levels = {round(float(y), 9) for ax in fig.axes[2:4] for ln in _bound_lines(ax)
+              for y in ln.get_ydata()}
+    assert {-1.0, 1.0} <= levels
+    assert "bound of X" in _all_legend_texts(fig)
+
+
+def test_error_panels_draw_x_minus_the_reference(arm_runs, arm_design):
+    """For errors the bound is x_max − x_r(t), a curve; fails if X is drawn unshifted."""
+    r = arm_runs["track"]
+    fig = plotting.plot_tracking([r], errors=True, plant=arm_design.plant)
+    ax = fig.axes[3]                                         # q̇2: X is ±1 rad/s
+    ys = [ln.get_ydata() for ln in _bound_lines(ax)]
+    want = np.array([-1.0 - r.x_ref[:, 3], 1.0 - r.x_ref[:, 3]])
+    assert len(ys) == 2 and all(any(np.allclose(y, w) for y in ys) for w in want)
+
+
+def test_zoom_column_scales_to_the_curves_after_the_transient(arm_runs, arm_design):
+    """The right column starts at zoom_after and its y range is the curves' range there
+    (far narrower than the transient's); fails if the zoom keeps the full axis."""
+    r = arm_runs["track"]
+    t0 = float(r.t[10])
+    fig = plotting.plot_tracking([r], errors=True, plant=arm_design.plant, zoom_after=t0)
+    left, right = fig.axes[:4], fig.axes[4:8]
+    for i, ax in enumerate(right):
+        e = (r.x[:, i] - r.x_ref[:, i])[r.t >= t0]
+        lo, hi = ax.get_ylim()
+        assert ax.get_xlim()[0] == pytest.approx(t0)
+        assert lo <= e.min() and hi >= e.max()
+        assert hi - lo <= 1.2 * (e.max() - e.min()) + 1e-9
+        assert hi - lo < np.ptp(left[i].get_ylim())
+    assert "zoom" in right[0].get_title()
+    with pytest.raises(ValueError, match="zoom_after.*after the end"):
+        plotting.plot_tracking([r], zoom_after=1e3)
+
+
+def test_cost_panel_ends_at_the_summed_stage_cost(arm_runs, arm_design):
+    """The bottom panel is Σ ℓ from cost_after on, per run: its end values are the sums a
+    "x % lower cost" claim compares; fails if it sums from 0 or plots ℓ itself."""
+    a, b = arm_runs["nolearn"], arm_runs["track"]
+    t0 = float(a.t[5])
+    fig = plotting.plot_tracking([a, b], plant=arm_design.plant, cost_after=t0)
+    cost = fig.axes[-1]
+    ends = sorted(ln.get_ydata()[-1] for ln in cost.get_lines())
+    want = sorted(float(np.sum(r.stage_cost[r.t[:-1] >= t0])) for r in (a, b))
+    np.testing.assert_allclose(ends, want, rtol=1e-12)
+    assert "Σ ℓ" in cost.get_ylabel() and UNIT.search(cost.get_ylabel())

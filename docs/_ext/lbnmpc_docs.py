@@ -745,14 +745,17 @@ FIGURE_CAPTIONS = {
                            "(`python examples/feasibility_map.py`).",
     "campaign_binding_worst.png": "The worst of the 1000 runs of the campaign in which the "
                                   "constraints bind (`python examples/campaign_binding.py`).",
-    "fig2_tracking.png": "`lbnmpc reproduce`: tracking (the paper's Fig. 2).",
-    "fig3_errors.png": "Tracking errors (Fig. 3).",
+    "fig2_tracking.png": "`lbnmpc reproduce`: tracking (the paper's Fig. 2), with the "
+                         "cumulative stage cost after the transient.",
+    "fig3_errors.png": "Tracking errors (Fig. 3); right: zoom after the transient.",
     "fig4_estimates.png": "The estimates of p5, p7 (Fig. 4).",
     "fig5_inputs.png": "The inputs and U (Fig. 5).",
     "fig6_cost.png": "The optimal cost V_N (Fig. 6).",
-    "fig7_noise.png": "Tracking under velocity noise (Fig. 7).",
+    "fig7_noise.png": "Tracking under velocity noise (Fig. 7); right: zoom after the "
+                      "transient.",
     "fig8_stabilization.png": "Stabilization from the paper's x0 (Fig. 8).",
-    "fig9_comparison.png": "LBNMPC, AMPC and NMPC (Fig. 9).",
+    "fig9_comparison.png": "LBNMPC, AMPC and NMPC (Fig. 9); right: zoom after the "
+                           "transient.",
     "fig10_cost.png": "Realized costs of LBNMPC, AMPC and NMPC (Fig. 10).",
     "tightened_sets.png": "The tightened state sets and the tube sections of the design.",
 }
