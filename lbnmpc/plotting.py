@@ -164,7 +164,9 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
                 a.plot(first.t, first.x_ref[:, i], color="0.25", ls=(0, (4, 2)), lw=0.9,
                        zorder=3.1, label=tag + ref_label)
             a.grid(alpha=0.3)
-        _state_bounds(ax, plant, i, ys + ([] if yb is None else [yb]), drawn,
+        # the reference belongs to the drawn range: the axis holds it anyway
+        _state_bounds(ax, plant, i, ys + ([] if yb is None else [yb])
+                      + ([] if errors else [first.x_ref[:, i]]), drawn,
                       first.x_ref[:, i] if errors else None, first.t)
         name, unit = coords[i]
         dn = display_name(name)
