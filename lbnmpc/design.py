@@ -62,6 +62,7 @@ from .terminal import (
 )
 from .terminal.level import check_decrease
 from .terminal.options import default_tau
+from .terminal.stage_cost import as_stage_cost, check_decrease_with_cost
 
 # Re-exported: their home was this module before lbnmpc.terminal_choice.
 from .terminal_choice import AUTO_POLYTOPE_MAX_NX as AUTO_POLYTOPE_MAX_NX
@@ -81,7 +82,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
            terminal: TerminalOptions | None = None,
            verification: VerifyOptions | bool | None = None, seed: int = 0,
            spec: dict[str, Any] | None = None, progress: bool = False,
-           **legacy: Any) -> Design:
+           stage_cost: Any = None, **legacy: Any) -> Design:
     """Run the whole offline stage and return a :class:`Design`.
 
     Parameters
@@ -112,6 +113,12 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
         The user's settings, stored verbatim in the design.
     progress : bool
         Print one line per stage with its time.
+    stage_cost : callable or casadi.Function, optional
+        An extra stage cost ``ℓ(x, u)`` (CasADi expressions, ≥ 0, zero at the
+        equilibrium) the controller adds to the quadratic one. Safety does not depend on
+        the cost; condition (ii) with the whole cost is checked on Ω (sampled, check
+        ``terminal_decrease_stage_cost``), and the controller solves with IPOPT
+        (:mod:`lbnmpc.terminal.stage_cost`).
     **legacy
         The flat keywords of earlier releases (``W_margin=``, ``tube_gain=``,
         ``verify_samples=``, …; :data:`lbnmpc.design_options.LEGACY` maps each to its
@@ -386,6 +393,13 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
             checks.update(path_checks(plant, pt, tr, verify_samples, seed + 5))
         stage("verification", t0)
     checks.update(tc.checks)
+    ell = None if stage_cost is None else as_stage_cost(stage_cost, nx, nu)
+    if ell is not None:
+        dec = check_decrease_with_cost(plant, term.P, term.K, term.Q, term.R, term.alpha, ell,
+                                       n=min(verify_samples, 20000), seed=seed + 6)
+        checks["terminal_decrease_stage_cost"] = _check(
+            dec["holds"], dec["label"], dec["margin"],
+            meaning="vtol·α − max of (ii) with the whole stage cost on Ω")
     times["total"] = time.perf_counter() - t_all
     diagnostics = {"W": w_diag, **tr.diagnostics, "tube": tube_report, "checks": checks,
                    "seconds": times, "tube_weights": tr.tube_weights,
@@ -401,7 +415,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
                   terminal_polytope=tc.polytope_set,
                   contraction=tr.metric,
                   initial_set=None if tr.rpi is None else tr.rpi.set,
-                  path_tightening=pt)
+                  path_tightening=pt, stage_cost=ell)
 
 
 def _rpi_alternative(plant: Plant, A, B, W: Box, N: int, X_con, U_con, Q, R,

@@ -30,6 +30,7 @@ import numpy as np
 
 from ._fields import FieldError, read_array, read_int, read_mapping, read_number, read_string
 from .plant import Plant
+from .plant.graph import function_from_graph
 from .sets import set_from_doc
 from .terminal import TerminalSet
 from .terminal.level import LevelResult
@@ -193,7 +194,20 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
         contraction=metric,
         initial_set=(None if init is None else
                      set_from_doc(init, "initial_set", nx, ("zonotope",))),
-        path_tightening=_path(data.get("path_tightening"), plant, N))
+        path_tightening=_path(data.get("path_tightening"), plant, N),
+        stage_cost=_stage_cost(data.get("stage_cost"), nx, nu))
+
+
+def _stage_cost(v: Any, nx: int, nu: int) -> Any:
+    """The extra stage cost's expression graph (data), checked."""
+    if v is None:
+        return None
+    fn = function_from_graph(v, "stage_cost")
+    if fn.n_in() != 2 or fn.size_in(0) != (nx, 1) or fn.size_in(1) != (nu, 1) \
+            or fn.n_out() != 1 or fn.size_out(0) != (1, 1):
+        raise FieldError(f"stage_cost: expected a function of (x: {nx}, u: {nu}) returning a "
+                         f"scalar")
+    return fn
 
 
 def _path(v: Any, plant: Plant, N: int) -> PathTightening | None:

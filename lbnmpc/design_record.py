@@ -31,6 +31,7 @@ from .design_file import (
 from .feasibility import FeasibilityReport
 from .gains import as_gain
 from .plant import Plant
+from .plant.graph import function_to_graph
 from .sets import (
     Box,
     HPolytope,
@@ -100,6 +101,10 @@ class Design:
         The certified offsets ``c_k`` of the plant's nonlinear path constraints
         (:mod:`lbnmpc.tubes.path`): the plan meets ``g(x̄_k, ū_k) + c_k <= 0``. None: the
         plant has none.
+    stage_cost : casadi.Function or None
+        An extra stage cost ``ℓ(x, u)`` the controller adds to the quadratic one
+        (:mod:`lbnmpc.terminal.stage_cost`: what the theory covers); stored as an
+        expression graph. None: the quadratic cost alone.
 
     Examples
     --------
@@ -134,6 +139,7 @@ class Design:
     contraction: ContractionMetric | None = None
     initial_set: Zonotope | None = None
     path_tightening: PathTightening | None = None
+    stage_cost: Any = None
 
     @property
     def W_total(self) -> Box:
@@ -334,6 +340,8 @@ class Design:
                             else set_to_dict(self.initial_set)),
             **({} if self.path_tightening is None
                else {"path_tightening": self.path_tightening.to_dict()}),
+            **({} if self.stage_cost is None
+               else {"stage_cost": function_to_graph(self.stage_cost)}),
         }
 
     @classmethod

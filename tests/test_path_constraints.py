@@ -245,3 +245,16 @@ def test_a_mixed_constraint_is_imposed_at_stage_zero_by_every_solver():
         assert abs(u[0]) <= 3.0 - 0.3 * x0[1] ** 2 + 1e-6
         assert abs(u[0]) > 1.0  # the envelope binds: the plan wants to brake hard
     assert us[0] == pytest.approx(us[1], abs=1e-5)
+
+
+def test_the_guide_example_runs_and_matches_the_built_in_load_limit():
+    page = (ROOT / "docs" / "user-guide" / "your-plant.md").read_text()
+    section = page.split("### Nonlinear path constraints", 1)[1]
+    code = section.split("```python\n", 1)[1].split("\n```", 1)[0]
+    ns: dict = {}
+    exec(compile(code, "your-plant.md", "exec"), ns)
+    built_in = cart_pole(load_limit=0.6).constraints
+    x, u = np.array([0.3, 0.2, 0.0, 0.0]), np.array([0.0])
+    assert ns["plant"].constraints.names == built_in.names
+    np.testing.assert_allclose(ns["plant"].constraints.evaluate(x, u),
+                               built_in.evaluate(x, u), rtol=1e-15)

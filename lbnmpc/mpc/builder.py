@@ -58,6 +58,8 @@ class ProblemData:
     #: The plant's path constraints ``g(x, u) <= 0`` and their offsets ``c_k`` (N + 1, m)
     #: (:mod:`lbnmpc.tubes.path`): stage k's plan meets ``g(x̄_k, ū_k) + c_k <= 0``.
     path_offsets: NDArray[np.float64] | None = None
+    #: An extra stage cost ``ℓ(x, u)`` (``Design.stage_cost``) on the cost trajectory.
+    stage_cost: ca.Function | None = None
 
 
 def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
@@ -85,6 +87,7 @@ def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
         x_e=np.asarray(plant.x_e, float),
         path_offsets=(None if design.path_tightening is None
                       else np.asarray(design.path_tightening.offsets, float)),
+        stage_cost=getattr(design, "stage_cost", None),
     )
 
 
@@ -133,6 +136,9 @@ class BuiltNLP:
     #: The L1 weight of each slack, in the order of ``idx_s``: the spec's ``penalty`` for
     #: state rows, its ``terminal_penalty`` (default the same) for the terminal one.
     slack_weights: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    #: False with an extra stage cost: the Gauss–Newton cores' constant Hessian is wrong
+    #: then, and only IPOPT (exact Hessian) solves it.
+    quadratic_cost: bool = True
 
 
 def _axis_bounds(poly: HPolytope) -> tuple[NDArray, NDArray] | None:
@@ -371,6 +377,9 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         cost = cost + ca.bilin(Q, e, e) + ca.bilin(R, du, du)
     eN = x_cost[N] - xr[:, N]
     cost = cost + ca.bilin(P, eN, eN)
+    # The extra stage cost stays out of `cost`, whose Hessian is taken as constant.
+    extra = sum((data.stage_cost(x_cost[k], u_syms[k]) for k in range(N)), ca.MX(0)) \
+        if data.stage_cost is not None else 0
     w = ca.vertcat(*L.w)
     # The paper's weights (Q = 3000 I, P ~ 1e5) put multipliers near 1e10 in the SQP
     # subproblems; scaling the objective to unit-size weights keeps them O(1) without
@@ -379,7 +388,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     s_all = ca.vertcat(*s_syms) if s_syms else ca.MX(0, 1)
     t_pen = spec.penalty if spec.terminal_penalty is None else spec.terminal_penalty
     s_w = np.array([spec.penalty if st else t_pen for st in s_state], float)
-    f = scale * cost + (ca.dot(ca.DM(s_w), s_all) if s_syms else 0)
+    f = scale * (cost + extra) + (ca.dot(ca.DM(s_w), s_all) if s_syms else 0)
     gg = ca.vertcat(*L.g)
     idx_s = np.concatenate(s_idx) if s_idx else np.zeros(0, int)
     built = BuiltNLP(
@@ -395,6 +404,7 @@ def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
         idx_s_state=np.array([int(i[0]) for i, st in zip(s_idx, s_state, strict=True) if st],
                              int),
         slack_weights=s_w,
+        quadratic_cost=data.stage_cost is None,
     )
     built.idx_z, built.w_of_z = _condensing_map(built, data)
     built.hess_gn = _gauss_newton_hessian(built, scale * cost, term, w, par, gg.shape[0])

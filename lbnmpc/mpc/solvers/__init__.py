@@ -199,6 +199,12 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
                          f"of {SOLVERS}")
     if name not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {name!r}")
+    if not built.quadratic_cost:  # an extra stage cost ℓ: the cores' Hessian is constant
+        if name not in ("auto", "ipopt"):
+            raise ValueError(f"solver {name!r} assumes a quadratic cost (its Gauss–Newton "
+                             f"Hessian is constant); the design has an extra stage cost: use "
+                             f"solver='ipopt' (or 'auto', which picks it)")
+        name = "ipopt"
     if name == "auto":
         name = auto_solver(built)
     options = dict(options or {})
