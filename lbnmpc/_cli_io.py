@@ -262,3 +262,28 @@ def capped_jobs(jobs: int, runs: int) -> int:
         print(f"note: --jobs {jobs} capped to {n} worker processes (at most one per run, "
               f"--runs {runs}, and per CPU, {worker_count(-1, 1 << 30)})", file=sys.stderr)
     return n
+
+
+def guarantee_line(r: Any, m: dict, exit_violated: int) -> str | None:
+    """The one-line stderr warning of a run without the guarantee or with violations (of
+    X, U or the plant's path constraints)."""
+    n_bad, sv, iv = m["steps_without_guarantee"], m["state_violations"], m["input_violations"]
+    pv = m.get("path_violations", 0)
+    if not (n_bad or sv or iv or pv):
+        return None
+    parts = []
+    if n_bad:
+        k0 = m["first_step_without_guarantee"]
+        why = r.guarantee_reasons[k0] if k0 < len(r.guarantee_reasons) else ""
+        parts.append(f"no tube guarantee on {n_bad} of {m['steps']} steps (first at k = {k0}"
+                     + (f": {why})" if why else ")"))
+    if sv or iv or pv:
+        parts.append(f"true state outside X at {sv} samples (smallest margin "
+                     f"{m['min_state_margin']:.3g}), input outside U at {iv}"
+                     + (f", a path constraint violated at {pv} (smallest margin "
+                        f"{m['min_path_margin']:.3g})" if pv else "")
+                     + f"; exit code {exit_violated}")
+    else:
+        parts.append("X and U were not violated" if "path_violations" not in m else
+                     "X, U and the path constraints were not violated")
+    return "warning: " + "; ".join(parts)

@@ -35,6 +35,7 @@ from ._cli_io import (
     capped_jobs,
     cli_words,
     factory_note,
+    guarantee_line,
     on_signal,
     one_line_warnings,
     progress_for_logs,
@@ -293,26 +294,6 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- simulate
-def _guarantee_line(r, m: dict) -> str | None:
-    """The one-line stderr warning of a run without the guarantee or with violations."""
-    n_bad, sv, iv = m["steps_without_guarantee"], m["state_violations"], m["input_violations"]
-    if not (n_bad or sv or iv):
-        return None
-    parts = []
-    if n_bad:
-        k0 = m["first_step_without_guarantee"]
-        why = r.guarantee_reasons[k0] if k0 < len(r.guarantee_reasons) else ""
-        parts.append(f"no tube guarantee on {n_bad} of {m['steps']} steps (first at k = {k0}"
-                     + (f": {why})" if why else ")"))
-    if sv or iv:
-        parts.append(f"true state outside X at {sv} samples (smallest margin "
-                     f"{m['min_state_margin']:.3g}), input outside U at {iv}; exit code "
-                     f"{EXIT_VIOLATED}")
-    else:
-        parts.append("X and U were not violated")
-    return "warning: " + "; ".join(parts)
-
-
 def _cmd_simulate(args: argparse.Namespace) -> int:
     """Run one closed loop; exit 3 when the true state or input violated X or U.
 
@@ -364,11 +345,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     print(table)
     print(f"wrote metrics.json, metrics.md and {len(figures)} plots "
           f"({', '.join(figures)}) to {out}/")
-    line = _guarantee_line(r, m)
+    line = guarantee_line(r, m, EXIT_VIOLATED)
     if line is not None:
         sys.stdout.flush()
         print(line, file=sys.stderr)
-    return EXIT_VIOLATED if (m["state_violations"] or m["input_violations"]) else 0
+    return EXIT_VIOLATED if (m["state_violations"] or m["input_violations"]
+                             or m.get("path_violations")) else 0
 
 
 # --------------------------------------------------------------------------- reproduce

@@ -258,3 +258,15 @@ def test_the_guide_example_runs_and_matches_the_built_in_load_limit():
     assert ns["plant"].constraints.names == built_in.names
     np.testing.assert_allclose(ns["plant"].constraints.evaluate(x, u),
                                built_in.evaluate(x, u), rtol=1e-15)
+
+
+def test_the_cli_warning_and_exit_code_count_path_violations():
+    from lbnmpc._cli_io import guarantee_line
+
+    m = {"steps_without_guarantee": 0, "state_violations": 0, "input_violations": 0,
+         "path_violations": 3, "min_path_margin": -0.01, "min_state_margin": 0.2,
+         "steps": 50}
+    line = guarantee_line(None, m, 3)
+    assert "a path constraint violated at 3" in line and line.endswith("exit code 3")
+    ok = dict(m, path_violations=0)
+    assert guarantee_line(None, ok, 3) is None
