@@ -129,7 +129,22 @@ class ConvexSet:
         return _OPERATIONS["scale"](-1.0, self)
 
     def is_subset(self, other, tol: float = 1e-9, method: str = "auto") -> bool:
-        """Whether ``self ⊆ other``; see :func:`lbnmpc.sets.is_subset` for exactness."""
+        """Whether ``self ⊆ other``; see :func:`lbnmpc.sets.is_subset` for exactness.
+
+        Parameters
+        ----------
+        other : ConvexSet
+            The candidate superset.
+        tol : float, optional
+            Relative slack on the support comparisons.
+        method : {"auto", "exact", "lp"}, optional
+            How a zonotope superset is tested (see :func:`lbnmpc.sets.is_subset`).
+
+        Returns
+        -------
+        bool
+            Whether ``self ⊆ other``.
+        """
         return _OPERATIONS["is_subset"](self, other, tol=tol, method=method)
 
     def _repr_html_(self) -> str:
@@ -146,6 +161,20 @@ class ConvexSet:
         zonotopes, an inscribed polygon for ellipsoids). Keyword arguments go to
         ``matplotlib.patches.Polygon`` (defaults: translucent fill, solid edge); a flat
         projection is drawn as a segment or a point. Returns the artist.
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Where to draw (default the current axes).
+        dims : tuple of int, optional
+            The two coordinates to project onto.
+        **kwargs
+            Passed to ``matplotlib.patches.Polygon`` (or to ``plot`` for a flat projection).
+
+        Returns
+        -------
+        matplotlib.artist.Artist
+            The drawn patch or line.
         """
         import matplotlib.pyplot as plt
         from matplotlib.patches import Polygon

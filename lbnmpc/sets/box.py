@@ -64,7 +64,20 @@ class Box(ConvexSet):
 
     @classmethod
     def symmetric(cls, half_widths: ArrayLike, center: ArrayLike | None = None) -> Box:
-        """The box ``center ± half_widths``."""
+        """The box ``center ± half_widths``.
+
+        Parameters
+        ----------
+        half_widths : array_like
+            Non-negative half-widths, one per coordinate.
+        center : array_like, optional
+            The center (default the origin).
+
+        Returns
+        -------
+        Box
+            ``center ± half_widths``.
+        """
         r = as_vector(half_widths, "half_widths")
         if np.any(r < 0):
             raise ValueError("half_widths must be >= 0")
@@ -87,32 +100,80 @@ class Box(ConvexSet):
         return 0.5 * (self.ub - self.lb)
 
     def is_empty(self) -> bool:
-        """A validated box is never empty."""
+        """A validated box is never empty.
+
+        Returns
+        -------
+        bool
+            Always False.
+        """
         return False
 
     def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
-        """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact."""
+        """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact.
+
+        Parameters
+        ----------
+        points : array_like
+            One point, shape ``(n,)``, or many, shape ``(k, n)``.
+        tol : float, optional
+            Absolute slack on every bound.
+
+        Returns
+        -------
+        bool or ndarray of bool
+            Membership of the point, or one flag per row.
+        """
         p, single = base.points(points, self.dim)
         inside = np.all((p >= self.lb - tol) & (p <= self.ub + tol), axis=1)
         return bool(inside[0]) if single else inside
 
     def support(self, directions: ArrayLike) -> NDArray[np.float64] | float:
-        """Support function ``max_{x in box} d'x`` for one or many directions (rows). Exact."""
+        """Support function ``max_{x in box} d'x`` for one or many directions (rows). Exact.
+
+        Parameters
+        ----------
+        directions : array_like
+            One direction ``(n,)`` or many as rows ``(k, n)``.
+
+        Returns
+        -------
+        float or ndarray
+            ``max_{x in box} d'x`` per direction.
+        """
         d, single = base.directions(directions, self.dim)
         val = d @ self.center + np.abs(d) @ self.radius
         return float(val[0]) if single else val
 
     def to_hpolytope(self):
-        """The same set as an :class:`HPolytope` with ``2 n`` facets. Exact."""
+        """The same set as an :class:`HPolytope` with ``2 n`` facets. Exact.
+
+        Returns
+        -------
+        HPolytope
+            The box's ``2 n`` facets.
+        """
         eye = np.eye(self.dim)
         return set_class("HPolytope")(np.vstack([eye, -eye]), np.concatenate([self.ub, -self.lb]))
 
     def interval_hull(self) -> Box:
-        """The box itself."""
+        """The box itself.
+
+        Returns
+        -------
+        Box
+            ``self``.
+        """
         return self
 
     def to_zonotope(self):
-        """The same set as a :class:`Zonotope` with one generator per non-flat axis. Exact."""
+        """The same set as a :class:`Zonotope` with one generator per non-flat axis. Exact.
+
+        Returns
+        -------
+        Zonotope
+            Center ``c`` and one generator per non-flat axis.
+        """
         c, G = self._center_generators()
         return set_class("Zonotope")._trusted(c, G)  # type: ignore[attr-defined]
 
@@ -138,7 +199,18 @@ class Box(ConvexSet):
         return c, G
 
     def vertices(self, dims: tuple[int, int] = (0, 1)) -> NDArray[np.float64]:
-        """Corners of the projection onto ``dims``, counter-clockwise. Exact."""
+        """Corners of the projection onto ``dims``, counter-clockwise. Exact.
+
+        Parameters
+        ----------
+        dims : tuple of int, optional
+            The two coordinates to project onto.
+
+        Returns
+        -------
+        ndarray
+            The corners as rows, counter-clockwise.
+        """
         i, j = check_dims(dims, self.dim)
         lo, hi = self.lb[[i, j]], self.ub[[i, j]]
         return hull_2d(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]],

@@ -75,25 +75,61 @@ class Ellipsoid(ConvexSet):
         return self._Q  # type: ignore[attr-defined]
 
     def is_empty(self) -> bool:
-        """An ellipsoid with ``α > 0`` is never empty."""
+        """An ellipsoid with ``α > 0`` is never empty.
+
+        Returns
+        -------
+        bool
+            Always False.
+        """
         return False
 
     def support(self, d: ArrayLike) -> NDArray[np.float64] | float:
-        """Support function ``h(d) = d'c + sqrt(α d' P⁻¹ d)`` per row of ``d``. Exact."""
+        """Support function ``h(d) = d'c + sqrt(α d' P⁻¹ d)`` per row of ``d``. Exact.
+
+        Parameters
+        ----------
+        d : array_like
+            One direction ``(n,)`` or many as rows ``(k, n)``.
+
+        Returns
+        -------
+        float or ndarray
+            ``h(d)`` per direction.
+        """
         D, single = base.directions(d, self.dim)
         quad = np.einsum("ij,jk,ik->i", D, self.shape_matrix, D)
         val = D @ self.c + np.sqrt(np.maximum(quad, 0.0))
         return float(val[0]) if single else val
 
     def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
-        """Membership of one point or many (rows): ``(x-c)'P(x-c) <= α + tol``. Exact."""
+        """Membership of one point or many (rows): ``(x-c)'P(x-c) <= α + tol``. Exact.
+
+        Parameters
+        ----------
+        points : array_like
+            One point ``(n,)`` or many as rows ``(k, n)``.
+        tol : float, optional
+            Absolute slack on the level ``α``.
+
+        Returns
+        -------
+        bool or ndarray of bool
+            Membership of the point, or one flag per row.
+        """
         X, single = base.points(points, self.dim)
         e = X - self.c
         inside = np.einsum("ij,jk,ik->i", e, self.P, e) <= self.alpha + tol
         return bool(inside[0]) if single else inside
 
     def interval_hull(self) -> Box:
-        """The smallest box containing the ellipsoid: ``c ± sqrt(diag(α P⁻¹))``. Exact."""
+        """The smallest box containing the ellipsoid: ``c ± sqrt(diag(α P⁻¹))``. Exact.
+
+        Returns
+        -------
+        Box
+            ``c ± sqrt(diag(α P⁻¹))``.
+        """
         r = np.sqrt(np.diag(self.shape_matrix))
         return Box(self.c - r, self.c + r)
 
@@ -103,6 +139,18 @@ class Ellipsoid(ConvexSet):
 
         The projection is the ellipse with shape matrix ``(α P⁻¹)[dims, dims]`` (exact);
         the polygon through these points is an inner approximation of it.
+
+        Parameters
+        ----------
+        dims : tuple of int, optional
+            The two coordinates to project onto.
+        n_points : int, optional
+            How many boundary points.
+
+        Returns
+        -------
+        ndarray
+            ``(n_points, 2)`` points on the projection's boundary (an inscribed polygon).
         """
         i, j = check_dims(dims, self.dim)
         S = self.shape_matrix[np.ix_([i, j], [i, j])]

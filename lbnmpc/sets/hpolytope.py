@@ -21,6 +21,13 @@ class HPolytope(ConvexSet):
     exact in the user's own units. Boundedness is not assumed at construction; the
     operations that need it say so and check it.
 
+    Parameters
+    ----------
+    H : ndarray
+        Facet normals as rows, shape ``(m, n)``.
+    h : ndarray
+        Offsets, shape ``(m,)``.
+
     Examples
     --------
     >>> import numpy as np
@@ -69,7 +76,20 @@ class HPolytope(ConvexSet):
         return int(self.H.shape[0])
 
     def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
-        """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact."""
+        """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact.
+
+        Parameters
+        ----------
+        points : array_like
+            One point ``(n,)`` or many as rows ``(k, n)``.
+        tol : float, optional
+            Absolute slack on every facet.
+
+        Returns
+        -------
+        bool or ndarray of bool
+            Membership of the point, or one flag per row.
+        """
         p, single = base.points(points, self.dim)
         inside = np.all(p @ self.H.T <= self.h + tol, axis=1)
         return bool(inside[0]) if single else inside
@@ -82,6 +102,16 @@ class HPolytope(ConvexSet):
         """Support function ``max_{H x <= h} d'x``, one LP per direction (exact).
 
         Returns ``+inf`` in directions of unboundedness and ``-inf`` for an empty set.
+
+        Parameters
+        ----------
+        directions : array_like
+            One direction ``(n,)`` or many as rows ``(k, n)``.
+
+        Returns
+        -------
+        float or ndarray
+            ``max_{H x <= h} d'x`` per direction (``inf`` where unbounded).
         """
         d, single = base.directions(directions, self.dim)
         out = np.empty(d.shape[0])
@@ -98,18 +128,36 @@ class HPolytope(ConvexSet):
         return float(out[0]) if single else out
 
     def is_empty(self) -> bool:
-        """Whether no point satisfies ``H x <= h`` (one LP, exact up to LP tolerance)."""
+        """Whether no point satisfies ``H x <= h`` (one LP, exact up to LP tolerance).
+
+        Returns
+        -------
+        bool
+            Whether the set is empty.
+        """
         res = linprog(np.zeros(self.dim), A_ub=self.H, b_ub=self.h,
                       bounds=[(None, None)] * self.dim, method="highs")
         return res.status == 2
 
     def is_bounded(self) -> bool:
-        """Whether the set is bounded (support finite along ± every axis)."""
+        """Whether the set is bounded (support finite along ± every axis).
+
+        Returns
+        -------
+        bool
+            Whether every axis support is finite.
+        """
         eye = np.eye(self.dim)
         return bool(np.all(np.isfinite(self.support(np.vstack([eye, -eye])))))
 
     def interval_hull(self) -> Box:
-        """The smallest box containing the set (2 n LPs, exact). Requires boundedness."""
+        """The smallest box containing the set (2 n LPs, exact). Requires boundedness.
+
+        Returns
+        -------
+        Box
+            The smallest box containing the set.
+        """
         eye = np.eye(self.dim)
         s = self.support(np.vstack([eye, -eye]))
         if not np.all(np.isfinite(s)):
@@ -117,11 +165,28 @@ class HPolytope(ConvexSet):
         return Box(-s[self.dim:], s[: self.dim])
 
     def to_hpolytope(self) -> HPolytope:
-        """The polytope itself."""
+        """The polytope itself.
+
+        Returns
+        -------
+        HPolytope
+            ``self``.
+        """
         return self
 
     def require_bounded(self, what: str) -> None:
-        """Raise a ValueError naming ``what`` if the set is empty or unbounded."""
+        """Raise a ValueError naming ``what`` if the set is empty or unbounded.
+
+        Parameters
+        ----------
+        what : str
+            The name of the set in the message.
+
+        Raises
+        ------
+        ValueError
+            If the set is empty or unbounded.
+        """
         if self.is_empty():
             raise ValueError(f"{what} needs a non-empty HPolytope, but H x <= h is infeasible")
         if not self.is_bounded():
@@ -142,6 +207,13 @@ class HPolytope(ConvexSet):
         The radius is negative when the set is empty (then it is the smallest uniform
         relaxation, in units of ``||H_i||``, that would make it non-empty) and ``inf`` when
         the set contains arbitrarily large balls.
+
+        Returns
+        -------
+        center : ndarray
+            The ball's center.
+        radius : float
+            Its radius.
         """
         res = self._chebyshev_lp()
         if res.status == 3:
@@ -168,6 +240,16 @@ class HPolytope(ConvexSet):
         The projection of a polytope is a polygon; it is found from LPs in the outward
         normals of its current edges until every edge is certified (a few LPs per vertex).
         Requires a bounded, non-empty polytope.
+
+        Parameters
+        ----------
+        dims : tuple of int, optional
+            The two coordinates to project onto.
+
+        Returns
+        -------
+        ndarray
+            The vertices as rows, counter-clockwise.
         """
         i, j = check_dims(dims, self.dim)
         # The support LPs themselves detect emptiness and unboundedness (in the projected
@@ -183,7 +265,13 @@ class HPolytope(ConvexSet):
 
     def vertices_nd(self) -> NDArray[np.float64]:
         """All vertices in the full dimension (scipy's halfspace intersection, exact up to
-        floating point). For small, bounded, full-dimensional polytopes only."""
+        floating point). For small, bounded, full-dimensional polytopes only.
+
+        Returns
+        -------
+        ndarray
+            The vertices as rows, shape ``(k, n)``.
+        """
         from scipy.spatial import HalfspaceIntersection
 
         self.require_bounded("vertices_nd")
@@ -206,6 +294,27 @@ def as_set(value, name: str, dim: int) -> Box | HPolytope:
     Accepts a :class:`Box`, an :class:`HPolytope` or a ``(lower, upper)`` pair (scalars
     broadcast to ``dim``); the pair becomes a :class:`Box`. Raises with ``name`` in the
     message on a wrong type or dimension.
+
+    Parameters
+    ----------
+    value : Box, HPolytope or tuple
+        The set, or a ``(lower, upper)`` pair.
+    name : str
+        The set's name in error messages.
+    dim : int
+        The required dimension.
+
+    Returns
+    -------
+    Box or HPolytope
+        The set (a pair becomes a Box).
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is of another type.
+    ValueError
+        If its dimension is not ``dim`` or the bounds are invalid.
     """
     if isinstance(value, tuple | list) and len(value) == 2:
         lo = np.asarray(value[0], float)
@@ -223,5 +332,25 @@ def as_set(value, name: str, dim: int) -> Box | HPolytope:
 
 
 def as_polytope(value, name: str, dim: int) -> HPolytope:
-    """Like :func:`as_set` but always returns the H-form (exact conversion)."""
+    """Like :func:`as_set` but always returns the H-form (exact conversion).
+
+    Parameters
+    ----------
+    value : Box, HPolytope or tuple
+        The set, or a ``(lower, upper)`` pair.
+    name : str
+        The set's name in error messages.
+    dim : int
+        The required dimension.
+
+    Returns
+    -------
+    HPolytope
+        The set in H-form.
+
+    Raises
+    ------
+    TypeError, ValueError
+        As :func:`as_set`.
+    """
     return as_set(value, name, dim).to_hpolytope()

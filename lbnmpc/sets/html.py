@@ -62,7 +62,18 @@ def fmt(value: Any, digits: int = 4) -> str:
 
 
 def escape(text: Any) -> str:
-    """``text`` as HTML-escaped ``str`` (quotes too)."""
+    """``text`` as HTML-escaped ``str`` (quotes too).
+
+    Parameters
+    ----------
+    text : object
+        Anything; ``str(text)`` is escaped.
+
+    Returns
+    -------
+    str
+        The escaped text.
+    """
     return html.escape(str(text), quote=True)
 
 
@@ -98,19 +109,54 @@ def table(rows: Iterable[Sequence[Any]], header: Sequence[str] | None = None,
 
 
 def block(title: str, *parts: str) -> str:
-    """One display: the shared style, a bold ``title``, then ``parts`` (HTML)."""
+    """One display: the shared style, a bold ``title``, then ``parts`` (HTML).
+
+    Parameters
+    ----------
+    title : str
+        The title (escaped).
+    *parts : str
+        HTML fragments, in order.
+
+    Returns
+    -------
+    str
+        The HTML.
+    """
     return (f'<div class="lbn-display">{STYLE}<strong>{escape(title)}</strong>'
             + "".join(parts) + "</div>")
 
 
 def note(text: str) -> str:
-    """A grey note line (``text`` escaped)."""
+    """A grey note line (``text`` escaped).
+
+    Parameters
+    ----------
+    text : str
+        The note.
+
+    Returns
+    -------
+    str
+        The HTML line.
+    """
     return f'<div class="lbn-note">{escape(text)}</div>'
 
 
 # ---------------------------------------------------------------------- SVG
 def tick_labels(lo: float, hi: float) -> tuple[str, str]:
-    """The axis-range labels of a figure: ``lo`` and ``hi`` to 3 significant digits."""
+    """The axis-range labels of a figure: ``lo`` and ``hi`` to 3 significant digits.
+
+    Parameters
+    ----------
+    lo, hi : float
+        The axis range.
+
+    Returns
+    -------
+    tuple of str
+        The two labels.
+    """
     return f"{lo:.3g}", f"{hi:.3g}"
 
 

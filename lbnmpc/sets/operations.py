@@ -69,6 +69,23 @@ def linear_map(M: ArrayLike, S):
     A singular or non-square map of an ellipsoid or H-polytope raises ValueError
     (the image is not representable exactly in the same form).
 
+    Parameters
+    ----------
+    M : array_like
+        The matrix, shape ``(p, n)``.
+    S : ConvexSet
+        The set, of dimension ``n``.
+
+    Returns
+    -------
+    Zonotope, Ellipsoid or HPolytope
+        The image, exact.
+
+    Raises
+    ------
+    ValueError
+        For a singular or non-square ``M`` on an ellipsoid or H-polytope.
+
     Examples
     --------
     >>> import numpy as np
@@ -99,6 +116,18 @@ def scale(a: float, S):
     """``a S`` for a scalar ``a``. Exact; keeps the representation (a box stays a box).
 
     ``a = 0`` maps an ellipsoid or H-polytope to a point, returned as a Zonotope.
+
+    Parameters
+    ----------
+    a : float
+        The scalar.
+    S : ConvexSet
+        The set.
+
+    Returns
+    -------
+    ConvexSet
+        ``a S``, of the type of ``S``.
     """
     a = float(a)
     if not np.isfinite(a):
@@ -135,6 +164,22 @@ def translate(S, v, sign: float = 1.0, op: str = "translate"):
     ``S - v`` is ``translate(S, v, -1)``: a zonotope minus a vector stays a zonotope
     (no facet enumeration), an ellipsoid stays an ellipsoid. ``op`` names the operation
     in error messages.
+
+    Parameters
+    ----------
+    S : ConvexSet
+        The set.
+    v : array_like
+        The vector, of the set's dimension.
+    sign : float, optional
+        ``-1`` subtracts ``v``.
+    op : str, optional
+        The operation's name in error messages.
+
+    Returns
+    -------
+    ConvexSet
+        ``S + sign·v``, of the type of ``S``.
     """
     if not _is_set(S):
         raise TypeError(f"{op} needs a set, got {type(S).__name__}")
@@ -153,6 +198,16 @@ def minkowski_sum(S1, S2):
     concatenated, centers added); any set + vector → the translated set (same type).
     Other pairs (H-polytopes, ellipsoids) raise TypeError: their exact sums are not
     representable cheaply; convert to zonotopes (or bound them) first.
+
+    Parameters
+    ----------
+    S1, S2 : ConvexSet or array_like
+        The sets (a vector translates).
+
+    Returns
+    -------
+    ConvexSet
+        ``S1 ⊕ S2``.
 
     Examples
     --------
@@ -212,6 +267,18 @@ def pontryagin_difference(P, S):
     ValueError and a zonotope with too many generator subsets raises ValueError from
     :meth:`Zonotope.to_hpolytope` (reduce it first — an outer approximation of the
     minuend, so the difference would no longer be exact).
+
+    Parameters
+    ----------
+    P : Box or HPolytope
+        The minuend.
+    S : ConvexSet
+        The subtrahend.
+
+    Returns
+    -------
+    HPolytope
+        ``P ⊖ S`` (possibly empty).
 
     Examples
     --------
@@ -329,6 +396,25 @@ def is_subset(A, B, tol: float = 1e-9, method: str = "auto") -> bool:
     * Ellipsoid ⊆ Ellipsoid: exact by the S-lemma (a one-variable SDP).
 
     ``tol`` is a relative slack on the support comparisons.
+
+    Parameters
+    ----------
+    A, B : ConvexSet
+        The sets, of equal dimension.
+    tol : float, optional
+        Relative slack on the support comparisons.
+    method : {"auto", "exact", "lp"}, optional
+        How a zonotope ``B`` is tested (see above).
+
+    Returns
+    -------
+    bool
+        Whether ``A ⊆ B`` (for ``method="lp"`` False may be a false negative).
+
+    Raises
+    ------
+    TypeError
+        If ``A`` or ``B`` is not a set, or the pair has no test.
 
     Examples
     --------

@@ -16,7 +16,18 @@ from .zonotope import Zonotope
 
 def set_to_dict(S: Box | HPolytope | Zonotope | Ellipsoid | None) -> dict[str, Any] | None:
     """``{"kind": "box"|"hpolytope"|"zonotope"|"ellipsoid", ...}`` for a set (None stays
-    None)."""
+    None).
+
+    Parameters
+    ----------
+    S : Box, HPolytope, Zonotope, Ellipsoid or None
+        The set.
+
+    Returns
+    -------
+    dict or None
+        The JSON-compatible document.
+    """
     if S is None:
         return None
     if isinstance(S, Box):
@@ -33,7 +44,18 @@ def set_to_dict(S: Box | HPolytope | Zonotope | Ellipsoid | None) -> dict[str, A
 
 
 def set_from_dict(d: dict[str, Any] | None) -> Box | HPolytope | Zonotope | None:
-    """Inverse of :func:`set_to_dict`."""
+    """Inverse of :func:`set_to_dict`.
+
+    Parameters
+    ----------
+    d : dict or None
+        A document of :func:`set_to_dict`.
+
+    Returns
+    -------
+    Box, HPolytope, Zonotope, Ellipsoid or None
+        The set.
+    """
     if d is None:
         return None
     kind = d.get("kind")

@@ -106,7 +106,18 @@ class Zonotope(ConvexSet):
 
     @classmethod
     def point(cls, c: ArrayLike) -> Zonotope:
-        """The single point ``{c}`` (no generators)."""
+        """The single point ``{c}`` (no generators).
+
+        Parameters
+        ----------
+        c : array_like
+            The point.
+
+        Returns
+        -------
+        Zonotope
+            ``{c}``, with an ``(n, 0)`` generator matrix.
+        """
         c = as_vector(c, "c")
         return cls(c, np.zeros((c.shape[0], 0)))
 
@@ -127,22 +138,51 @@ class Zonotope(ConvexSet):
         return self.n_generators / self.dim
 
     def is_empty(self) -> bool:
-        """A zonotope is never empty (it contains its center)."""
+        """A zonotope is never empty (it contains its center).
+
+        Returns
+        -------
+        bool
+            Always False.
+        """
         return False
 
     def support(self, d: ArrayLike) -> NDArray[np.float64] | float:
-        """Support function ``h(d) = d'c + ||G' d||_1``, one value per row of ``d``. Exact."""
+        """Support function ``h(d) = d'c + ||G' d||_1``, one value per row of ``d``. Exact.
+
+        Parameters
+        ----------
+        d : array_like
+            One direction ``(n,)`` or many as rows ``(k, n)``.
+
+        Returns
+        -------
+        float or ndarray
+            ``h(d)`` per direction.
+        """
         D, single = base.directions(d, self.dim)
         val = D @ self.c + np.abs(D @ self.G).sum(axis=1)
         return float(val[0]) if single else val
 
     def interval_hull(self) -> Box:
-        """The smallest box containing the zonotope: ``c ± Σ_j |g_j|``. Exact."""
+        """The smallest box containing the zonotope: ``c ± Σ_j |g_j|``. Exact.
+
+        Returns
+        -------
+        Box
+            ``c ± Σ_j |g_j|``.
+        """
         r = np.abs(self.G).sum(axis=1)
         return Box(self.c - r, self.c + r)
 
     def rank(self) -> int:
-        """Dimension of the affine hull (rank of ``G``)."""
+        """Dimension of the affine hull (rank of ``G``).
+
+        Returns
+        -------
+        int
+            ``rank(G)``.
+        """
         if self.n_generators == 0:
             return 0
         return int(np.linalg.matrix_rank(self.G))
@@ -165,6 +205,11 @@ class Zonotope(ConvexSet):
             ``"pca"``: the same split, but the rest is boxed in the principal axes of
             its generators (tighter for elongated remainders). ``"box"``: the interval
             hull of the whole zonotope (as ``n`` diagonal generators).
+
+        Returns
+        -------
+        Zonotope
+            The reduced zonotope, a superset of this one.
         """
         order = float(order)
         if not np.isfinite(order) or order < 1:
@@ -214,7 +259,13 @@ class Zonotope(ConvexSet):
 
     # ------------------------------------------------------------------ H-form, membership
     def n_facet_combinations(self) -> int:
-        """How many generator subsets facet enumeration would visit."""
+        """How many generator subsets facet enumeration would visit.
+
+        Returns
+        -------
+        int
+            The number of generator subsets.
+        """
         m = int(np.count_nonzero(np.any(self.G != 0, axis=0)))
         return _n_subsets(m, self.rank())
 
@@ -226,6 +277,11 @@ class Zonotope(ConvexSet):
         for small zonotopes (raises beyond ``MAX_FACET_COMBINATIONS``; reduce first). A
         flat zonotope (``rank G < n``) also gets the equalities of its affine hull, as
         pairs of inequalities.
+
+        Returns
+        -------
+        HPolytope
+            The zonotope's facets.
         """
         cached = getattr(self, "_hrep", None)
         if cached is not None:
@@ -285,6 +341,18 @@ class Zonotope(ConvexSet):
         Uses the halfspace form when facet enumeration is cheap (``tol`` is then a
         Euclidean slack: normals are unit vectors), otherwise one LP per point
         (``G ξ = p - c``, ``|ξ| <= 1 + tol``).
+
+        Parameters
+        ----------
+        points : array_like
+            One point ``(n,)`` or many as rows ``(k, n)``.
+        tol : float, optional
+            Slack on the membership test.
+
+        Returns
+        -------
+        bool or ndarray of bool
+            Membership of the point, or one flag per row.
         """
         P, single = base.points(points, self.dim)
         if (getattr(self, "_hrep", None) is not None
@@ -307,6 +375,16 @@ class Zonotope(ConvexSet):
         The projection is a 2-D zonotope: orient the projected generators into the upper
         half-plane, sort them by angle and walk ``c - Σg``, adding ``2 g`` in that order,
         then subtracting it.
+
+        Parameters
+        ----------
+        dims : tuple of int, optional
+            The two coordinates to project onto.
+
+        Returns
+        -------
+        ndarray
+            The vertices as rows, counter-clockwise.
         """
         i, j = check_dims(dims, self.dim)
         c = self.c[[i, j]]
