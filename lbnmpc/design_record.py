@@ -297,7 +297,13 @@ class Design:
 
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:
-        """The JSON document written by :meth:`save`."""
+        """The JSON document written by :meth:`save`.
+
+        Returns
+        -------
+        dict
+            The JSON-compatible document.
+        """
         tg = self.tightening
         return {
             "format": FORMAT, "format_version": FORMAT_VERSION,
@@ -453,7 +459,13 @@ class Design:
         return design_html(self)
 
     def summary(self) -> str:
-        """A short human-readable summary (markdown)."""
+        """A short human-readable summary (markdown).
+
+        Returns
+        -------
+        str
+            Markdown.
+        """
         tg = self.tightening
         lines = [
             f"# Design: {self.plant.name}",

@@ -36,6 +36,16 @@ GAIN_CONVENTIONS = ("lbnmpc", "control")
 def from_control_gain(K: ArrayLike) -> NDArray[np.float64]:
     """python-control's gain (``u = −K x``) in lbnmpc's convention: ``−K``.
 
+    Parameters
+    ----------
+    K : array_like
+        A gain of python-control (``lqr``, ``dlqr``, ``place``), shape ``(nu, nx)``.
+
+    Returns
+    -------
+    ndarray
+        ``−K``, for ``u = u_e + K (x − x_e)``.
+
     Examples
     --------
     >>> from_control_gain([[1.0, 2.0]]).tolist()

@@ -19,6 +19,13 @@ class Reference:
 
     Beyond its end a reference holds its last value, so a horizon may look past it.
 
+    Parameters
+    ----------
+    x : ndarray
+        States, shape ``(T + 1, nx)``.
+    u : ndarray
+        Inputs, shape ``(T, nu)``.
+
     Examples
     --------
     >>> import numpy as np
@@ -82,7 +89,20 @@ class Reference:
 
     @classmethod
     def constant(cls, x_r: ArrayLike, u_r: ArrayLike) -> Reference:
-        """A set-point reference."""
+        """A set-point reference.
+
+        Parameters
+        ----------
+        x_r : array_like
+            The state set point.
+        u_r : array_like
+            The input that holds it.
+
+        Returns
+        -------
+        Reference
+            A reference that stays at ``(x_r, u_r)``.
+        """
         x_r = as_vector(x_r, "x_r")
         u_r = as_vector(u_r, "u_r")
         return cls(x_r[None, :], u_r[None, :])
@@ -186,6 +206,20 @@ def paper_reference(plant: Plant, n_steps: int, horizon: int = 0) -> Reference:
     ``x_d(t) = [0.5 sin 0.5t, 0.5 cos 0.5t, 0.25 cos 0.5t, −0.25 sin 0.5t]``: the
     velocities are the derivatives of the positions only when t is in seconds (the
     paper writes ``k``).
+
+    Parameters
+    ----------
+    plant : Plant
+        The two-link manipulator (:func:`paper_reference_problem` says why another is not).
+    n_steps : int
+        Samples of the closed loop.
+    horizon : int, optional
+        Extra samples past ``n_steps`` (the controller's last windows look ahead ``N``).
+
+    Returns
+    -------
+    Reference
+        Samples ``k = 0..n_steps + horizon``.
 
     Examples
     --------

@@ -114,7 +114,18 @@ class SimulationResult:
         return int(self.u.shape[0])
 
     def first_hard_feasible_step(self, tol: float = 1e-6) -> int | None:
-        """First k from which every later step needed no slack (None if never)."""
+        """First k from which every later step needed no slack (None if never).
+
+        Parameters
+        ----------
+        tol : float, optional
+            Largest slack that counts as none.
+
+        Returns
+        -------
+        int or None
+            The step, or None when a slack or fallback step came in the last sample.
+        """
         bad = np.flatnonzero((self.slack > tol) | self.fallback)
         if bad.size == 0:
             return 0
@@ -263,6 +274,8 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         identical runs.
     meta : dict, optional
         Extra entries for :attr:`SimulationResult.meta`.
+    substeps : int
+        Sub-steps of the ``"rk4"`` / ``"euler"`` integrators per sample.
 
     Returns
     -------

@@ -52,6 +52,11 @@ def _as_box(value: Any, p: int) -> Box:
 class EstimatorBase:
     """Common machinery; subclasses implement :meth:`_learn`.
 
+    Parameters
+    ----------
+    plant, mu, theta0, project, regressor, f0, ntheta, nx, nu, filter_init, keep_history
+        As in :class:`~lbnmpc.estimator.ConcurrentLearningEstimator`.
+
     Notes
     -----
     Timing convention of :meth:`update`: call ``est.update(x(0))`` once with the first
@@ -167,6 +172,11 @@ class EstimatorBase:
         """An independent deep copy (own filters, stack, history and CasADi buffers).
 
         The plant and user callables are shared, not copied: they are immutable inputs.
+
+        Returns
+        -------
+        EstimatorBase
+            The copy, of the same class.
         """
         return _copy.deepcopy(self)
 
@@ -211,7 +221,18 @@ class EstimatorBase:
         return self._reg.beta.copy()
 
     def prediction_residual(self, theta: ArrayLike | None = None) -> NDArray[np.float64]:
-        """``β(k) − z_f(k) θ`` at θ (default θ̂): the filtered one-step prediction error."""
+        """``β(k) − z_f(k) θ`` at θ (default θ̂): the filtered one-step prediction error.
+
+        Parameters
+        ----------
+        theta : array_like, optional
+            The parameters to test (default θ̂).
+
+        Returns
+        -------
+        ndarray
+            The residual, shape ``(nx,)``.
+        """
         th = self._theta if theta is None else as_vector(theta, "theta", self.ntheta)
         return self._reg.beta - self._reg.zf @ th
 
@@ -320,6 +341,22 @@ def steps_to_relative_error(history: ArrayLike, theta_true: ArrayLike, tol: floa
 
     ``reference`` defaults to the first row of ``history`` (θ0). Returns None if the
     history never settles below the tolerance.
+
+    Parameters
+    ----------
+    history : array_like
+        Estimates θ̂(k) as rows.
+    theta_true : array_like
+        The true θ.
+    tol : float, optional
+        The relative error to reach.
+    reference : array_like, optional
+        ``θ_ref``, the start of the error scale (default ``history[0]``).
+
+    Returns
+    -------
+    int or None
+        The first such k, or None if the error never stays below.
     """
     h = np.asarray(history, float)
     th = np.asarray(theta_true, float)

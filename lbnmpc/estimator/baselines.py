@@ -27,6 +27,33 @@ class GradientEstimator(NormalizedGradientEstimator):
     as :class:`~lbnmpc.estimator.ConcurrentLearningEstimator`, so the two differ only by
     the stack. Parameters are those of the concurrent-learning estimator without the
     stack settings.
+
+    Parameters
+    ----------
+    plant : Plant, optional
+        Supplies ``f0``, ``z``, θ0 and Θ; optional when ``regressor`` is given.
+    mu : float
+        Filter coefficient μ, in (0, 1).
+    k_I : float
+        Adaptation gain, in (0, 2).
+    lambda_rule : {"scale_invariant", "paper"}
+        ``λ_Z = eps + λ_max(Z)`` (default) or ``1 + λ_max(Z)``.
+    eps : float
+        The offset of the scale-invariant rule.
+    theta0, project, regressor, f0, ntheta, nx, nu, filter_init, keep_history
+        As in :class:`~lbnmpc.estimator.ConcurrentLearningEstimator`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.estimator import GradientEstimator
+    >>> est = GradientEstimator(regressor=lambda x, u: np.array([[u[0]]]), nx=1, nu=1,
+    ...                         theta0=[0.0], project=False)
+    >>> _ = est.update(np.array([0.0]))
+    >>> for _ in range(40):
+    ...     _ = est.update(np.array([2.0]), np.array([1.0]))
+    >>> round(float(est.theta_hat[0]), 3)
+    2.0
     """
 
     def __init__(self, plant=None, mu: float = 0.2, k_I: float = 1.0,
@@ -64,7 +91,8 @@ class RLSEstimator(EstimatorBase):
         λ in (0, 1]; 1 means no forgetting. Default 0.98.
     delta : float
         Prior information δ > 0 (``R(0) = δ I``); keep it well below ``|z_f|²``.
-    Other parameters as in :class:`~lbnmpc.estimator.ConcurrentLearningEstimator`.
+    plant, mu, theta0, project, regressor, f0, ntheta, nx, nu, filter_init, keep_history
+        As in :class:`~lbnmpc.estimator.ConcurrentLearningEstimator`.
     """
 
     def __init__(self, plant=None, mu: float = 0.2, forgetting: float = 0.98,

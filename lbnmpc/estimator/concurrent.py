@@ -58,6 +58,11 @@ class NormalizedGradientEstimator(EstimatorBase):
     Holds the gain ``k_I``, the ``λ_Z`` rule and the contraction bound shared by
     :class:`ConcurrentLearningEstimator` (``Z`` with the history stack) and
     :class:`~lbnmpc.estimator.GradientEstimator` (``Z = z_f'z_f``). Not used directly.
+
+    Parameters
+    ----------
+    plant, mu, theta0, project, regressor, f0, ntheta, nx, nu, filter_init, keep_history
+        As in :class:`~lbnmpc.estimator.ConcurrentLearningEstimator`.
     """
 
     def _init_gain(self, k_I: float, lambda_rule: str, eps: float) -> None:

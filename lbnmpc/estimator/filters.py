@@ -267,6 +267,13 @@ class NumpyRegression:
     Same interface as :class:`FusedRegression`: :meth:`start`, a pure :meth:`propose`
     returning ``(z_f, β, G = z_f'z_f, g = z_f'β, d2, zz)`` (``d2``, ``zz`` — novelty data —
     are None here: the stack computes them), and :meth:`commit`.
+
+    Parameters
+    ----------
+    evaluator : ModelEvaluator
+        Evaluates ``f0`` and ``z``.
+    filt : RegressionFilter
+        The filters.
     """
 
     fused = False
@@ -377,6 +384,15 @@ class FusedRegression:
     λ_max(Z)`` (closed-form eigenvalues, so p ≤ 2 only), projected on ``[lb, ub]``, uses the
     stack sums ``S, b`` last given to :meth:`set_stack`; the caller must use it only when the
     stack did not change during the sample (else it recomputes in numpy).
+
+    Parameters
+    ----------
+    plant : Plant
+        The model.
+    mu : float
+        Filter coefficient μ.
+    init : {"matched", "zero"}
+        The filter start (see :class:`RegressionFilter`).
     """
 
     fused = True

@@ -35,6 +35,16 @@ def eig_extremes(M: NDArray[np.float64]) -> tuple[float, float]:
     an update; ``benchmarks/bench_estimator.py`` measures one); ``λ_min = det / λ_max``
     for p = 2 keeps relative accuracy when the matrix is ill-conditioned, where ``m − d``
     would cancel.
+
+    Parameters
+    ----------
+    M : ndarray
+        A symmetric PSD matrix, shape ``(p, p)``.
+
+    Returns
+    -------
+    tuple of float
+        ``(λ_min, λ_max)``.
     """
     p = M.shape[0]
     if p == 1:
@@ -52,7 +62,18 @@ def eig_extremes(M: NDArray[np.float64]) -> tuple[float, float]:
 
 
 def batched_lambda_min(Ms: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``λ_min`` of each matrix in a ``(q, p, p)`` stack; vectorized closed form for p ≤ 2."""
+    """``λ_min`` of each matrix in a ``(q, p, p)`` stack; vectorized closed form for p ≤ 2.
+
+    Parameters
+    ----------
+    Ms : ndarray
+        Symmetric matrices, shape ``(q, p, p)``.
+
+    Returns
+    -------
+    ndarray
+        ``λ_min`` of each, shape ``(q,)``.
+    """
     p = Ms.shape[-1]
     if p == 1:
         return Ms[:, 0, 0].copy()
@@ -203,7 +224,18 @@ class HistoryStack:
         return self._Z[:self.size].copy(), self._B[:self.size].copy()
 
     def relative_fit_error(self, theta: NDArray[np.float64]) -> float:
-        """``sqrt(Σ ||β_i − z_f(t_i) θ||² / Σ ||β_i||²)`` from the running sums (O(p²))."""
+        """``sqrt(Σ ||β_i − z_f(t_i) θ||² / Σ ||β_i||²)`` from the running sums (O(p²)).
+
+        Parameters
+        ----------
+        theta : ndarray
+            The parameters to test.
+
+        Returns
+        -------
+        float
+            The relative residual of the stack at ``theta``.
+        """
         if self.bb <= 0:
             return 0.0
         r2 = self.bb - 2.0 * float(theta @ self.b) + float(theta @ self.S @ theta)
@@ -241,6 +273,22 @@ class HistoryStack:
         (``z_last`` the most recently recorded point) may be passed when the caller already
         has them, and ``vGv = ||z_f v||²`` with ``v`` = :attr:`screen_vector`; the arrays
         are copied, never kept.
+
+        Parameters
+        ----------
+        zf : ndarray
+            The filtered regressor ``z_f``, shape ``(nx, p)``.
+        beta : ndarray
+            The filtered target β, shape ``(nx,)``.
+        G, g, d2, zz, vGv : optional
+            The precomputed quantities above.
+        t : int, optional
+            The sample index recorded with the pair.
+
+        Returns
+        -------
+        bool
+            Whether the pair entered the stack.
         """
         if self._frozen or not self._novel(zf, d2, zz):
             return False

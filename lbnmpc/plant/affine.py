@@ -20,7 +20,18 @@ import numpy as np
 
 
 def check_sizes(nx: Any, nu: Any, ntheta: Any) -> None:
-    """Reject bad dimensions before any CasADi symbol is made from them."""
+    """Reject bad dimensions before any CasADi symbol is made from them.
+
+    Parameters
+    ----------
+    nx, nu, ntheta : int
+        The dimensions (``nx, nu >= 1``, ``ntheta >= 0``).
+
+    Raises
+    ------
+    ValueError
+        If a dimension is not an integer in its range.
+    """
     for name, v, low in (("nx", nx, 1), ("nu", nu, 1), ("ntheta", ntheta, 0)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
@@ -47,7 +58,24 @@ def _casadi_aware_numpy() -> Iterator[None]:
 
 def call_user(fn: Callable[..., Any], x, u, theta, ntheta: int, what: str):
     """Call ``fn(x, u)`` or ``fn(x, u, theta)`` depending on its signature, on CasADi
-    symbols, as one SX column (``what`` names ``fn`` in the messages)."""
+    symbols, as one SX column (``what`` names ``fn`` in the messages).
+
+    Parameters
+    ----------
+    fn : callable
+        The user's ``fn(x, u)`` or ``fn(x, u, theta)``.
+    x, u, theta : casadi.SX
+        The symbols.
+    ntheta : int
+        Number of parameters (``fn(x, u)`` is allowed only for 0).
+    what : str
+        ``fn``'s name in error messages.
+
+    Returns
+    -------
+    casadi.SX
+        The result as one column.
+    """
     try:
         n_args = len(inspect.signature(fn).parameters)
     except (TypeError, ValueError):
@@ -67,7 +95,27 @@ def call_user(fn: Callable[..., Any], x, u, theta, ntheta: int, what: str):
 
 def split_affine(expr: ca.SX, x: ca.SX, u: ca.SX, th: ca.SX, what: str
                   ) -> tuple[ca.Function, ca.Function]:
-    """Split ``expr(x, u, θ)`` into ``f0(x, u)`` and ``z(x, u)``; reject non-affine θ."""
+    """Split ``expr(x, u, θ)`` into ``f0(x, u)`` and ``z(x, u)``; reject non-affine θ.
+
+    Parameters
+    ----------
+    expr : casadi.SX
+        The expression.
+    x, u, th : casadi.SX
+        Its symbols.
+    what : str
+        The expression's name in error messages.
+
+    Returns
+    -------
+    f0, z : casadi.Function
+        ``f0(x, u)`` and ``z(x, u)``.
+
+    Raises
+    ------
+    ValueError
+        If ``expr`` is not affine in ``th``.
+    """
     nx = x.shape[0]
     p = th.shape[0]
     if p == 0:

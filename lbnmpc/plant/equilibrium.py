@@ -69,7 +69,23 @@ class Trim:
     free: tuple[str, ...]
 
     def apply(self, plant: Plant) -> Plant:
-        """``plant`` with ``x_e, u_e`` set to this equilibrium (θ must be its θ0)."""
+        """``plant`` with ``x_e, u_e`` set to this equilibrium (θ must be its θ0).
+
+        Parameters
+        ----------
+        plant : Plant
+            A plant whose θ0 is this trim's θ.
+
+        Returns
+        -------
+        Plant
+            ``plant.replace(x_e=..., u_e=...)``.
+
+        Raises
+        ------
+        ValueError
+            If the plant's θ0 differs from this trim's θ.
+        """
         if not np.array_equal(self.theta, plant.theta_nominal):
             raise ValueError(f"this trim is for θ = {self.theta}, not the plant's θ0 "
                              f"{plant.theta_nominal}: the design's equilibrium is one of the "
@@ -304,7 +320,22 @@ def trim(plant: Plant, x: Mapping[Any, float] | ArrayLike | None = None,
 
 def residual(plant: Plant, x: ArrayLike, u: ArrayLike) -> tuple[NDArray[np.float64],
                                                                   NDArray[np.float64]]:
-    """``f(x, u, θ0) − x`` and the machine-precision tolerance of each entry."""
+    """``f(x, u, θ0) − x`` and the machine-precision tolerance of each entry.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (its θ0 is used).
+    x, u : array_like
+        The candidate equilibrium.
+
+    Returns
+    -------
+    residual : ndarray
+        ``f(x, u, θ0) − x``.
+    tolerance : ndarray
+        The machine-precision tolerance of each entry.
+    """
     xv = np.asarray(x, float)
     r = np.asarray(plant.f_nominal(xv, np.asarray(u, float)), float).ravel() - xv
     s = _scales(plant.X, xv)
@@ -317,6 +348,16 @@ def polish_equilibrium(plant: Plant) -> Trim:
     First ``u_e`` alone with ``x_e`` held (the user's setpoint stays exactly as written);
     when no input holds that ``x_e`` exactly, ``x_e`` and ``u_e`` together, by the
     smallest (scaled) correction.
+
+    Parameters
+    ----------
+    plant : Plant
+        A plant whose ``(x_e, u_e)`` is nearly an equilibrium at θ0.
+
+    Returns
+    -------
+    Trim
+        The polished equilibrium.
 
     Raises
     ------

@@ -313,8 +313,14 @@ class Plant:
                       **kwargs: Any) -> Plant:
         """Build a plant from a discrete-time step ``x+ = step(x, u[, theta])``.
 
-        ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords
-        (``trim=`` included).
+        Parameters
+        ----------
+        step : callable
+            ``step(x, u[, theta])`` on CasADi symbols: the next state, affine in ``theta``.
+        nx, nu, ntheta : int
+            Dimensions.
+        Ts, trim, **kwargs
+            As in :meth:`from_continuous` (``Ts`` optional here).
         """
         check_sizes(nx, nu, ntheta)
         x = ca.SX.sym("x", nx)
@@ -333,7 +339,13 @@ class Plant:
 
     def replace(self, **changes: Any) -> Plant:
         """A copy with some attributes changed (validated again); a plant read from a
-        document stays marked so (:attr:`from_data`)."""
+        document stays marked so (:attr:`from_data`).
+
+        Parameters
+        ----------
+        **changes
+            The attributes to change and their values.
+        """
         out = replace(self, **changes)
         if self.from_data:
             object.__setattr__(out, "_from_data", True)
@@ -369,7 +381,13 @@ class Plant:
 
     def step(self, x: ArrayLike, u: ArrayLike, theta: ArrayLike | None = None
              ) -> NDArray[np.float64]:
-        """One numeric model step ``f0(x, u) + z(x, u) θ`` (θ defaults to θ0)."""
+        """One numeric model step ``f0(x, u) + z(x, u) θ`` (θ defaults to θ0).
+
+        Parameters
+        ----------
+        x, u, theta : array_like
+            State, input and (optional) parameters.
+        """
         x = as_vector(x, "x", self.nx)
         u = as_vector(u, "u", self.nu)
         th = self.theta_nominal if theta is None else as_vector(theta, "theta", self.ntheta)
@@ -407,7 +425,13 @@ class Plant:
         return out.copy()
 
     def regressor(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """``z(x, u)`` as an ``(nx, ntheta)`` array."""
+        """``z(x, u)`` as an ``(nx, ntheta)`` array.
+
+        Parameters
+        ----------
+        x, u : array_like
+            State and input.
+        """
         x = as_vector(x, "x", self.nx)
         u = as_vector(u, "u", self.nu)
         return np.asarray(self.z(x, u)).reshape(self.nx, self.ntheta, order="F") \
@@ -474,6 +498,12 @@ class Plant:
         Defaults: the equilibrium ``(x_e, u_e)`` and ``θ0``. ``time="continuous"`` returns
         ``∂rhs/∂x, ∂rhs/∂u`` of the continuous-time dynamics (plants built with
         :meth:`from_continuous` only).
+
+        Parameters
+        ----------
+        x, u, theta : array_like, optional
+            The point; ``time`` picks the discrete or the continuous model.
+        time : {"discrete", "continuous"}
         """
         x = self.x_e if x is None else as_vector(x, "x", self.nx)
         u = self.u_e if u is None else as_vector(u, "u", self.nu)

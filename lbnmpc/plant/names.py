@@ -72,6 +72,24 @@ def coordinates(kind: str, n: int, plant: Any = None, results: Sequence[Any] = (
 
     Names come from ``names``, then the plant, then the first result's ``meta`` (its
     ``{kind}_names`` / ``{kind}_units``), then ``x1..``/``u1..``/``theta1..``.
+
+    Parameters
+    ----------
+    kind : {"state", "input", "theta"}
+        Which coordinates.
+    n : int
+        How many.
+    plant : Plant, optional
+        Supplies the names and units.
+    results : sequence, optional
+        Results whose first ``meta`` supplies names and units the plant has not.
+    names : sequence of str, optional
+        Names that override the plant's.
+
+    Returns
+    -------
+    list of tuple of str
+        ``(name, unit)`` per coordinate.
     """
     prefix = {"state": "x", "input": "u", "theta": "theta"}[kind]
     meta = results[0].meta if results else {}

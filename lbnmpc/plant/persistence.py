@@ -32,7 +32,18 @@ if TYPE_CHECKING:
 
 
 def plant_to_dict(plant: Plant) -> dict[str, Any]:
-    """The document of :meth:`Plant.to_dict <lbnmpc.plant.model.Plant.to_dict>`."""
+    """The document of :meth:`Plant.to_dict <lbnmpc.plant.model.Plant.to_dict>`.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+
+    Returns
+    -------
+    dict
+        The JSON-compatible document.
+    """
     data = {
         "nx": plant.nx, "nu": plant.nu, "ntheta": plant.ntheta, "Ts": plant.Ts,
         "f0": function_to_graph(plant.f0), "z": function_to_graph(plant.z),
@@ -56,7 +67,22 @@ def plant_fields(data: dict[str, Any], *, trusted: bool = False, field: str = "p
                  ) -> dict[str, Any]:
     """The :class:`~lbnmpc.plant.model.Plant` keywords a document of
     :func:`plant_to_dict` holds, every field checked (see
-    :meth:`Plant.from_dict <lbnmpc.plant.model.Plant.from_dict>`)."""
+    :meth:`Plant.from_dict <lbnmpc.plant.model.Plant.from_dict>`).
+
+    Parameters
+    ----------
+    data : dict
+        The document.
+    trusted : bool, optional
+        Accept an old file's serialized CasADi functions (they run code when loaded).
+    field : str, optional
+        The document's name in error messages.
+
+    Returns
+    -------
+    dict
+        Keyword arguments of :class:`~lbnmpc.plant.model.Plant`.
+    """
     d = read_mapping(data, field)
     need = ("nx", "nu", "ntheta", "Ts", "f0", "z", "rhs", "theta_nominal", "theta_true",
             "theta_box", "X", "U", "D", "x_e", "u_e", "discretization", "name",

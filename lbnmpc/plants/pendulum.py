@@ -62,6 +62,22 @@ def boundary_reference(plant: Plant, n_steps: int, horizon: int = 0, *, amplitud
     (3.2) of the reference exceed X, so the optimizer keeps the plan on the tightened
     bounds at every swing: the scenario in which the tube, not slack, keeps the state in
     X. Starts at rest at the origin.
+
+    Parameters
+    ----------
+    plant : Plant
+        The pendulum (or a plant with its two states).
+    n_steps : int
+        Samples of the closed loop.
+    horizon : int, optional
+        Extra samples past ``n_steps``.
+    amplitude, omega, ramp : float, optional
+        Peak angle, frequency [rad/s] and ramp-up time [s].
+
+    Returns
+    -------
+    Reference
+        Samples ``k = 0..n_steps + horizon``.
     """
     from ..reference import reference_from_function
 
