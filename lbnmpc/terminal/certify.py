@@ -194,7 +194,12 @@ class DecreaseCertificate:
         return f"not certified (budget: {self.open_boxes} boxes open)"
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain lists and floats (JSON-compatible)."""
+        """Plain lists and floats (JSON-compatible).
+
+        Returns
+        -------
+        dict
+        """
         d = asdict(self)
         if self.counterexample is not None:
             d["counterexample"] = np.asarray(self.counterexample).tolist()

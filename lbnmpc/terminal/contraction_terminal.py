@@ -84,7 +84,12 @@ class ContractionTerminal:
     label: str
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain numbers (without the terminal set)."""
+        """Plain numbers (without the terminal set).
+
+        Returns
+        -------
+        dict
+        """
         return {"holds": self.holds, "r": self.r, "r_min": self.r_min, "r_max": self.r_max,
                 "lambda": self.lam, "binding": self.binding, "margin": self.margin,
                 "label": self.label}
@@ -205,6 +210,19 @@ def check_contraction_terminal(term: TerminalSet, P_delta: NDArray[np.float64],
                                U_prev: HPolytope) -> tuple[float, str]:
     """Re-check a stored contraction terminal set from its own numbers: ``P = λ P_δ``,
     ``K = K_δ``, (a)–(c) at ``r = sqrt(α / λ)`` and ``λ (1 − ρ²) P_δ ⪰ Q + K' R K``.
+
+    Parameters
+    ----------
+    term : TerminalSet
+        The stored terminal set.
+    P_delta, K : ndarray
+        The contraction metric and gain.
+    rho, wbar : float
+        Contraction rate and disturbance radius.
+    N : int
+        The horizon.
+    X_N, U_N, X_prev, U_prev : HPolytope
+        The sets conditions (a)–(c) are checked against (as stored by the design).
 
     Returns
     -------

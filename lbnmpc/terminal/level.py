@@ -70,6 +70,8 @@ class LevelResult:
         Of those, levels where the multistart NLP ran too (the others: samples only).
     time : str
     kappa : float or None
+    settings : dict
+        The search settings used.
     """
 
     alpha: float
@@ -90,7 +92,12 @@ class LevelResult:
     settings: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain lists and floats (JSON-compatible)."""
+        """Plain lists and floats (JSON-compatible).
+
+        Returns
+        -------
+        dict
+        """
         d = asdict(self)
         d["worst_point"] = np.asarray(self.worst_point).tolist()
         d["facet_alphas"] = [[name, float(a)] for name, a in self.facet_alphas]
@@ -98,7 +105,17 @@ class LevelResult:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LevelResult:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        data : dict
+            A document of :meth:`to_dict`.
+
+        Returns
+        -------
+        LevelResult
+        """
         d = dict(data)
         d["worst_point"] = np.asarray(d["worst_point"], float)
         d["facet_alphas"] = tuple((str(n), float(a)) for n, a in d["facet_alphas"])
@@ -119,6 +136,8 @@ class OutsideConstraintError(ValueError):
         The row written with the state or input names.
     margin : float
         ``h_i − H_i x_e`` (or ``− H_i u_e``): <= 0.
+    message : str
+        The explanation (``str(error)``).
     """
 
     def __init__(self, message: str, set: str, facet: int, facet_name: str,
@@ -159,6 +178,15 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
     ``1 −`` ``ROUNDING_ROOM``; for U the direction is ``G_i K``. ``K`` is the terminal
     gain (sign convention of :mod:`lbnmpc.terminal`); for the tube MPC, X and U are the
     tightened sets ``X ⊖ C_N`` and ``U ⊖ K_tube C_N``.
+
+    Parameters
+    ----------
+    P, K : array_like
+        Terminal weight and feedback.
+    X, U, x_e, u_e : optional
+        State and input sets (Box or HPolytope) and the equilibrium (default zeros).
+    state_names, input_names : tuple of str
+        Names for the facets in messages.
 
     Returns
     -------
@@ -236,6 +264,21 @@ def decrease_function(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayL
     ``l = ||x − x_e||²_Q + ||κ_f(x) − u_e||²_R``;
     continuous: ``(x − x_e)' P φ(x) − κ (x − x_e)' P (x − x_e)``,
     ``φ(x) = rhs(x, κ_f(x), θ0) − A_K (x − x_e)``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The nominal model.
+    P, K, Q, R : array_like
+        Terminal cost, feedback and stage weights.
+    x_e, u_e : array_like, optional
+        The equilibrium (default the plant's).
+    time, kappa : optional
+        The condition (``"discrete"`` or ``"continuous"``) and its decay rate κ.
+
+    Returns
+    -------
+    casadi.Function
     """
     check_time(time)
     n, m = plant.nx, plant.nu
@@ -271,6 +314,16 @@ def unit_ball_samples(n: int, n_samples: int, rng: np.random.Generator) -> NDArr
 
     The principal axes ``±e_i`` are always included: in the whitened coordinates used
     here they are the ellipsoid's axes, where polynomial remainders tend to peak.
+
+    Parameters
+    ----------
+    n, n_samples, rng
+        Dimension, number of points and the ``numpy.random.Generator``.
+
+    Returns
+    -------
+    ndarray
+        Shape ``(n, n_samples)``.
     """
     axes = np.hstack([np.eye(n), -np.eye(n)])
     k = max(0, n_samples - 2 * n)
@@ -370,6 +423,15 @@ def check_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
     ``True`` is evidence — no violation found among ``n_samples`` points and
     ``n_starts`` IPOPT starts —, not a certificate (see
     :func:`lbnmpc.terminal.certify_decrease` for that).
+
+    Parameters
+    ----------
+    plant, P, K, Q, R, x_e, u_e
+        As in :func:`decrease_function`.
+    level : float
+        The level α of ``Ω_level``.
+    n_samples, n_starts, seed, vtol
+        Sampled points, IPOPT starts, random seed, relative tolerance on the value.
 
     Returns
     -------

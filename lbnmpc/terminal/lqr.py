@@ -137,7 +137,20 @@ def lqr_gain(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
 
 def closed_loop(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
                 K: ArrayLike | None = None) -> NDArray[np.float64]:
-    """``A_K = A + B K`` with shapes checked (``closed_loop(sys, K)`` for a StateSpace)."""
+    """``A_K = A + B K`` with shapes checked (``closed_loop(sys, K)`` for a StateSpace).
+
+    Parameters
+    ----------
+    A : array_like or control.StateSpace
+        The state matrix, or a system carrying A and B.
+    B, K : array_like, optional
+        Input matrix and gain (``closed_loop(sys, K)``: K in the second place).
+
+    Returns
+    -------
+    ndarray
+        ``A + B K``.
+    """
     A, B, (K,), _ = unpack_system(A, B, (K,), None, ("K",))
     require((B, K), ("B", "K"))
     A, B = check_pair(A, B)

@@ -14,7 +14,17 @@ from .options import default_tau
 
 
 def kappa_range(A_K: ArrayLike) -> float:
-    """Supremum of admissible κ in continuous time: ``−max Re λ(A_K)`` (κ in [0, this))."""
+    """Supremum of admissible κ in continuous time: ``−max Re λ(A_K)`` (κ in [0, this)).
+
+    Parameters
+    ----------
+    A_K : array_like
+        The continuous closed-loop matrix.
+
+    Returns
+    -------
+    float
+    """
     return float(-np.max(np.linalg.eigvals(np.asarray(A_K, float)).real))
 
 
@@ -108,6 +118,21 @@ def lyapunov_residual(A: ArrayLike | control.StateSpace, B: ArrayLike | None = N
 
     Arguments as in :func:`terminal_penalty` (a ``control.StateSpace`` may replace
     ``A, B``); ``tau`` defaults to :func:`~lbnmpc.terminal.default_tau` ``(Q)``.
+
+    Parameters
+    ----------
+    A : array_like or control.StateSpace
+        The state matrix, or a system carrying A and B.
+    B, K, Q, R, P : array_like
+        Input matrix, gain, weights and the solution to test.
+    tau, kappa : float, optional
+        The scalings of eq. (8) / its continuous analogue.
+    time : {"discrete", "continuous"}, optional
+        Which equation.
+
+    Returns
+    -------
+    float
     """
     A, B, (K, Q, R, P), time = unpack_system(A, B, (K, Q, R, P), time,
                                              ("K", "Q", "R", "P"))

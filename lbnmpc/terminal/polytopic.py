@@ -127,13 +127,23 @@ class PolytopicTerminal:
         return bool(self.decrease_samples > 0 and self.decrease_worst <= 0.0)
 
     def polytope(self) -> HPolytope:
-        """``O`` as an :class:`~lbnmpc.sets.HPolytope`."""
+        """``O`` as an :class:`~lbnmpc.sets.HPolytope`.
+
+        Returns
+        -------
+        HPolytope
+        """
         if not self.holds:
             raise ValueError(f"no terminal polytope: {self.label}")
         return HPolytope(self.H, self.h)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-compatible summary (the rows are stored by the design file, not here)."""
+        """JSON-compatible summary (the rows are stored by the design file, not here).
+
+        Returns
+        -------
+        dict
+        """
         def num(v: float) -> float | None:  # JSON has no inf or NaN (None: no number)
             return float(v) if np.isfinite(v) else None
 

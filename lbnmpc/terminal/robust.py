@@ -113,7 +113,12 @@ class RobustTerminalReport:
         return m if self.holds else min(m, -np.finfo(float).tiny)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain floats (JSON-compatible)."""
+        """Plain floats (JSON-compatible).
+
+        Returns
+        -------
+        dict
+        """
         return asdict(self)
 
 
@@ -122,6 +127,20 @@ def max_p_norm(E: Zonotope, P: NDArray[np.float64]) -> tuple[float, bool]:
 
     A convex function peaks at a vertex: with at most 16 generators every sign vector
     is tried (exact); beyond, ``||P^½ c|| + Σ ||P^½ g_i||`` (an outer bound).
+
+    Parameters
+    ----------
+    E : Zonotope
+        The set.
+    P : ndarray
+        The weight.
+
+    Returns
+    -------
+    value : float
+        ``max_{e ∈ E} ||e||_P`` (an upper bound when not exact).
+    exact : bool
+        Whether it is exact.
     """
     L = np.linalg.cholesky(P)
     c, G = L.T @ E.c, L.T @ E.G

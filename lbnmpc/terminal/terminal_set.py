@@ -59,7 +59,12 @@ class InvarianceReport:
     seconds: float
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain lists and floats."""
+        """Plain lists and floats.
+
+        Returns
+        -------
+        dict
+        """
         d = asdict(self)
         d["worst_point"] = np.asarray(self.worst_point).tolist()
         return d
@@ -75,6 +80,27 @@ class TerminalSet:
     ``κ_f(x) = u_e + K (x − x_e)`` (paper eqs. (5), (8), (9)).
 
     Build with :func:`design_terminal`. Read-only; ``dataclasses.replace`` makes variants.
+
+    Attributes
+    ----------
+    A, B : ndarray
+        The linearization the set is designed on.
+    K, P : ndarray
+        Terminal feedback and cost weight.
+    alpha : float
+        The level α of Ω.
+    x_e, u_e : ndarray
+        The equilibrium.
+    Q, R : ndarray
+        Stage weights.
+    time : str
+        "discrete" or "continuous": which Lyapunov equation gave P.
+    tau, kappa : float
+        The Lyapunov scaling τ and (continuous) decay κ.
+    level : LevelResult or None
+        How α was found.
+    settings : dict
+        The design settings used.
     """
 
     A: NDArray[np.float64]
@@ -105,7 +131,17 @@ class TerminalSet:
         return int(self.P.shape[0])
 
     def value(self, x: ArrayLike) -> NDArray[np.float64] | float:
-        """``V_f(x)`` for one point ``(n,)`` or many ``(k, n)``."""
+        """``V_f(x)`` for one point ``(n,)`` or many ``(k, n)``.
+
+        Parameters
+        ----------
+        x : array_like
+            One point ``(n,)`` or many as rows.
+
+        Returns
+        -------
+        float or ndarray
+        """
         p = np.asarray(x, dtype=float)
         single = p.ndim == 1
         d = np.atleast_2d(p) - self.x_e
@@ -115,21 +151,53 @@ class TerminalSet:
         return float(v[0]) if single else v
 
     def contains(self, x: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
-        """``V_f(x) <= α (1 + tol)`` for one point or many (rows)."""
+        """``V_f(x) <= α (1 + tol)`` for one point or many (rows).
+
+        Parameters
+        ----------
+        x : array_like
+            One point ``(n,)`` or many as rows.
+        tol : float, optional
+            Relative slack on α.
+
+        Returns
+        -------
+        bool or ndarray of bool
+        """
         v = self.value(x)
         return v <= self.alpha * (1.0 + tol)
 
     def feedback(self, x: ArrayLike) -> NDArray[np.float64]:
-        """``κ_f(x) = u_e + K (x − x_e)`` (rows for many points)."""
+        """``κ_f(x) = u_e + K (x − x_e)`` (rows for many points).
+
+        Parameters
+        ----------
+        x : array_like
+            One point ``(n,)`` or many as rows.
+
+        Returns
+        -------
+        ndarray
+        """
         p = np.asarray(x, dtype=float)
         return self.u_e + (p - self.x_e) @ self.K.T
 
     def ellipsoid_halfwidths(self) -> NDArray[np.float64]:
-        """Per-coordinate extent of Ω around x_e: ``sqrt(α (P⁻¹)_ii)``."""
+        """Per-coordinate extent of Ω around x_e: ``sqrt(α (P⁻¹)_ii)``.
+
+        Returns
+        -------
+        ndarray
+        """
         return np.sqrt(self.alpha * np.diag(np.linalg.inv(self.P)))
 
     def volume(self) -> float:
-        """``det(α P⁻¹)^½``: Ω's volume up to the unit-ball constant."""
+        """``det(α P⁻¹)^½``: Ω's volume up to the unit-ball constant.
+
+        Returns
+        -------
+        float
+        """
         sign, ld = np.linalg.slogdet(self.P)
         return float(np.exp(0.5 * (self.nx * np.log(self.alpha) - ld)))
 
@@ -228,7 +296,12 @@ class TerminalSet:
 
     # -------------------------------------------------------------- persistence
     def to_dict(self) -> dict[str, Any]:
-        """Plain lists and floats (JSON-compatible); :meth:`from_dict` inverts it."""
+        """Plain lists and floats (JSON-compatible); :meth:`from_dict` inverts it.
+
+        Returns
+        -------
+        dict
+        """
         return {"A": _mat(self.A), "B": _mat(self.B), "K": _mat(self.K), "P": _mat(self.P),
                 "alpha": float(self.alpha), "x_e": _mat(self.x_e), "u_e": _mat(self.u_e),
                 "Q": _mat(self.Q), "R": _mat(self.R), "time": self.time,
@@ -238,7 +311,17 @@ class TerminalSet:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TerminalSet:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`.
+
+        Parameters
+        ----------
+        data : dict
+            A document of :meth:`to_dict`.
+
+        Returns
+        -------
+        TerminalSet
+        """
         d = dict(data)
         for k in ("A", "B", "K", "P", "x_e", "u_e", "Q", "R"):
             d[k] = np.asarray(d[k], float)
@@ -246,7 +329,17 @@ class TerminalSet:
         return cls(**d)
 
     def with_alpha(self, alpha: float) -> TerminalSet:
-        """A copy with another level (e.g. to probe a deliberately too large α)."""
+        """A copy with another level (e.g. to probe a deliberately too large α).
+
+        Parameters
+        ----------
+        alpha : float
+            The new level.
+
+        Returns
+        -------
+        TerminalSet
+        """
         return replace(self, alpha=float(alpha), level=None,
                        settings={**self.settings, "alpha_overridden": True})
 
