@@ -13,7 +13,8 @@ The rule, over ``__all__`` of ``lbnmpc`` and of every public subpackage and modu
   Names of a ``Parameters`` section must be in the signature; an ``Attributes`` section
   may also list properties and derived attributes, so its names are not checked.
   A class whose ``__init__`` comes from outside the package (``Exception``, ``object``)
-  has no parameters of its own to document.
+  has no parameters of its own to document. A dataclass field may instead be documented
+  by an attribute docstring (a string literal after it, which autodoc renders).
 * a function that returns a value (a return annotation other than ``None``, or a
   ``return <value>`` in its source) has a ``Returns`` or ``Yields`` section.
 
@@ -142,6 +143,20 @@ def own_init(cls) -> bool:
     return owner.__module__.split(".")[0] == cls.__module__.split(".")[0]
 
 
+def attribute_docstrings(cls) -> set[str]:
+    """Fields of ``cls`` followed by a string literal (an attribute docstring, which
+    autodoc renders as the field's documentation)."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError):
+        return set()
+    body = tree.body[0].body
+    return {a.target.id for a, b in zip(body, body[1:], strict=False)
+            if isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name)
+            and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
+            and isinstance(b.value.value, str)}
+
+
 def parameter_problems(package: str) -> list[str]:
     """Every undocumented parameter and every documented name not in the signature."""
     problems = []
@@ -159,7 +174,7 @@ def parameter_problems(package: str) -> list[str]:
             params = section_names(obj.__doc__, PARAM_SECTIONS)
             init_doc = vars(obj).get("__init__").__doc__ if "__init__" in vars(obj) else None
             params |= section_names(init_doc, PARAM_SECTIONS)
-            attrs = section_names(obj.__doc__, ("Attributes",))
+            attrs = section_names(obj.__doc__, ("Attributes",)) | attribute_docstrings(obj)
             for n in names:
                 if n not in params | attrs:
                     problems.append(f"{path}: parameter {n!r} undocumented")
@@ -331,6 +346,8 @@ class D:
 
     a: int
     b: int
+    c: int = 0
+    """Documented by its attribute docstring."""
 '''
 
 

@@ -123,7 +123,18 @@ class ContractionTube:
 
     def tightened(self, X: HPolytope, U: HPolytope) -> tuple[tuple[HPolytope, ...],
                                                              tuple[HPolytope, ...]]:
-        """``X ⊖ s_k`` and ``U ⊖ s_k`` per stage (exact for this tube: per facet)."""
+        """``X ⊖ s_k`` and ``U ⊖ s_k`` per stage (exact for this tube: per facet).
+
+        Parameters
+        ----------
+        X, U : HPolytope
+            State and input sets.
+
+        Returns
+        -------
+        tuple of tuple of HPolytope
+            The tightened state sets and input sets, ``k = 0..N``.
+        """
         Xs = tuple(HPolytope(X.H, X.h - self.c_x * sk) for sk in self.s)
         Us = tuple(HPolytope(U.H, U.h - self.c_u * sk) for sk in self.s)
         return Xs, Us
@@ -162,7 +173,18 @@ class ContractionMetric:
 
     def radii(self, N: int) -> NDArray[np.float64]:
         """``s_k = w̄ (1 − ρ^k) / (1 − ρ)``, ``k = 0..N`` (summed term by term, so
-        ``s_{k+1} = s_k + ρ^k w̄`` holds as computed)."""
+        ``s_{k+1} = s_k + ρ^k w̄`` holds as computed).
+
+        Parameters
+        ----------
+        N : int
+            The horizon.
+
+        Returns
+        -------
+        ndarray
+            ``s_0 .. s_N``.
+        """
         steps = self.wbar * self.rho ** np.arange(N)
         return np.concatenate([[0.0], np.cumsum(steps)])
 
@@ -171,6 +193,18 @@ class ContractionMetric:
         """The tube ``T_k = {e : |e|_P <= s_k}`` (exact ellipsoids; ``T_0 = {0}``) and the
         gaps ``E_j ⊇ {e : |e|_P <= ρ^j w̄}`` as boxes (outer: the ellipsoid's interval
         hull, rounded outward) for the terminal step's disturbance.
+
+        Parameters
+        ----------
+        N : int
+            The horizon.
+
+        Returns
+        -------
+        tubes : tuple of Ellipsoid or Zonotope
+            ``T_0 .. T_N``.
+        gaps : tuple of Zonotope
+            ``E_0 .. E_{N−1}``.
 
         Examples
         --------
@@ -309,6 +343,17 @@ def metric_size(W: Box, P: NDArray[np.float64]) -> float:
     """``max_{w ∈ W} |w|_P`` — exact: a convex function's maximum over a box is at a
     vertex (rounded up by a relative 1e-12).
 
+    Parameters
+    ----------
+    W : Box
+        The disturbance set.
+    P : ndarray
+        The metric.
+
+    Returns
+    -------
+    float
+
     Examples
     --------
     >>> import numpy as np
@@ -322,7 +367,19 @@ def metric_size(W: Box, P: NDArray[np.float64]) -> float:
 def vertex_rate(hull: JacobianHull, P: NDArray[np.float64], K: NDArray[np.float64]) -> float:
     """``max_i |A_i + B_i K|_P`` over the hull's vertices (the induced P-norm: the square
     root of the largest eigenvalue of ``P^{-1/2} M' P M P^{-1/2}``), the rate the tube
-    can claim for this P and K over the whole hull (the norm is convex in M)."""
+    can claim for this P and K over the whole hull (the norm is convex in M).
+
+    Parameters
+    ----------
+    hull : JacobianHull
+        The Jacobian hull ``{(A_i, B_i)}``.
+    P, K : ndarray
+        The metric and the gain.
+
+    Returns
+    -------
+    float
+    """
     L = np.linalg.cholesky(P)        # P = L L'
     Li = np.linalg.inv(L)
     worst = 0.0

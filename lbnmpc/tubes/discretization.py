@@ -80,7 +80,12 @@ class DiscretizationBound:
     label: str
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-compatible summary (stored in ``Design.diagnostics["discretization"]``)."""
+        """JSON-compatible summary (stored in ``Design.diagnostics["discretization"]``).
+
+        Returns
+        -------
+        dict
+        """
         return {"integrator": self.integrator, "substeps": self.substeps,
                 "margin": self.margin, "D_lb": self.D.lb.tolist(),
                 "D_ub": self.D.ub.tolist(), "raw_lb": self.raw.lb.tolist(),

@@ -141,7 +141,19 @@ class DisturbanceBound:
 
     def validate(self, plant: Plant, n: int = 10000, seed: int = 1) -> DisturbanceValidation:
         """Sample ``x ∈ X``, ``u ∈ U``, ``θ ∈ Θ``, ``d ∈ D`` afresh and check every
-        ``w = z(x,u)(θ-θ0) + d`` lies in W (and in ``W_zonotope``)."""
+        ``w = z(x,u)(θ-θ0) + d`` lies in W (and in ``W_zonotope``).
+
+        Parameters
+        ----------
+        plant : Plant
+            The plant the bound is for.
+        n, seed : int
+            Samples and random seed.
+
+        Returns
+        -------
+        DisturbanceValidation
+        """
         n = int(n)
         w = sample_model_errors(plant, self.X, self.U, self.theta_box, self.D, n, seed)
         excess = np.maximum(w - self.W.ub, self.W.lb - w).max(axis=1)
@@ -166,6 +178,21 @@ def sample_model_errors(plant: Plant, X: Box, U: Box, theta_box: Box, D: Box | N
 
     ``x``, ``u``, ``d`` uniform in their boxes; θ uniform in Θ for half the samples and
     at random corners of Θ (where the affine error is extreme) for the other half.
+
+    Parameters
+    ----------
+    plant : Plant
+        The model.
+    X, U, theta_box : Box
+        Where x, u and θ are drawn.
+    D : Box or None
+        Where d is drawn (None: d = 0).
+    n, seed : int
+        Samples and random seed.
+
+    Returns
+    -------
+    ndarray
     """
     rng = np.random.default_rng(seed)
     xs = rng.uniform(X.lb, X.ub, (n, plant.nx))

@@ -69,6 +69,8 @@ class RemainderDivergenceError(ValueError):
         The last remainder bound (also as the deprecated ``R``).
     hull : Box
         The last hull of the gaps E_j.
+    message : str
+        The explanation (``str(error)``).
     """
 
     def __init__(self, message: str, iterations: int, remainder: Box, hull: Box) -> None:
@@ -148,13 +150,39 @@ class ErrorTube:
 
 
 def gap_hull(gaps) -> Box:
-    """Interval hull of ``∪_j E_j`` (exact: the union of the exact hulls)."""
+    """Interval hull of ``∪_j E_j`` (exact: the union of the exact hulls).
+
+    Parameters
+    ----------
+    gaps : sequence of Zonotope
+        The sets ``E_j``.
+
+    Returns
+    -------
+    Box
+    """
     his = [Z.interval_hull() for Z in gaps]
     return Box(np.min([h.lb for h in his], axis=0), np.max([h.ub for h in his], axis=0))
 
 
 def gap_sets(A_K: ArrayLike, W, R: Box | None, N: int) -> tuple[Zonotope, ...]:
-    """``E_0 .. E_{N−1}`` with ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ R`` (exact zonotopes)."""
+    """``E_0 .. E_{N−1}`` with ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ R`` (exact zonotopes).
+
+    Parameters
+    ----------
+    A_K : array_like
+        The closed-loop error matrix.
+    W : Box or Zonotope
+        The disturbance set ``E_0``.
+    R : Box or None
+        The remainder bound (None: no remainder).
+    N : int
+        How many sets.
+
+    Returns
+    -------
+    tuple of Zonotope
+    """
     Wz = W.to_zonotope() if isinstance(W, Box) else W
     A = np.asarray(A_K, float)
     E = [Wz]
@@ -167,7 +195,18 @@ def gap_sets(A_K: ArrayLike, W, R: Box | None, N: int) -> tuple[Zonotope, ...]:
 
 
 def stage_tube(gaps) -> tuple[Zonotope, ...]:
-    """``T_0 = {0}``, ``T_{k+1} = T_k ⊕ E_k`` (exact zonotopes)."""
+    """``T_0 = {0}``, ``T_{k+1} = T_k ⊕ E_k`` (exact zonotopes).
+
+    Parameters
+    ----------
+    gaps : sequence of Zonotope
+        The sets ``E_k``.
+
+    Returns
+    -------
+    tuple of Zonotope
+        ``T_0 .. T_N``.
+    """
     n = gaps[0].dim
     T = [Zonotope.point(np.zeros(n))]
     for Ek in gaps:
@@ -309,6 +348,23 @@ def sample_error_dynamics(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Bo
     true state and input ``x̄ + e``, ``ū + K_tube e`` stay in X, U where that leaves room
     (else the sample is clipped into X, U). A sound design has every sample in
     ``W ⊕ R`` (:attr:`ErrorTube.W_total`).
+
+    Parameters
+    ----------
+    plant : Plant
+        The true model's source (θ in Θ, d in D).
+    A_K, K_tube : array_like
+        The closed-loop error matrix and the tube gain.
+    X, U, E : Box
+        State, input and error boxes.
+    n, seed : int
+        Samples and random seed.
+    theta_box : Box, optional
+        Θ (default the plant's).
+
+    Returns
+    -------
+    ndarray
     """
     rng = np.random.default_rng(seed)
     nx, nu, p = plant.nx, plant.nu, plant.ntheta

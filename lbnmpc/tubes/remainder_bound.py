@@ -92,7 +92,19 @@ class RemainderBound:
 
 def remainder_function(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike) -> ca.Function:
     """``r(x̄, ū, e) = f(x̄ + e, ū + K_tube e) − f(x̄, ū) − A_K e`` as a CasADi Function
-    (f the nominal model)."""
+    (f the nominal model).
+
+    Parameters
+    ----------
+    plant : Plant
+        The nominal model.
+    A_K, K_tube : array_like
+        The closed-loop error matrix and the tube gain.
+
+    Returns
+    -------
+    casadi.Function
+    """
     nx, nu = plant.nx, plant.nu
     A_K = as_matrix(A_K, "A_K", (nx, nx))
     K_tube = as_matrix(K_tube, "K_tube", (nu, nx))
@@ -349,6 +361,21 @@ def sample_remainder(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Box, U:
 
     A sound bound R has every sample in it — checked on its own, since the proof uses
     ``r ∈ R`` and W's margin would hide a too-small R in ``w + r ∈ W ⊕ R``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The nominal model.
+    A_K, K_tube : array_like
+        The closed-loop error matrix and the tube gain.
+    X, U, E : Box
+        State, input and error boxes.
+    n, seed : int
+        Samples and random seed.
+
+    Returns
+    -------
+    ndarray
 
     Examples
     --------

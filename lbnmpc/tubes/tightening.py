@@ -79,6 +79,8 @@ class EmptyTighteningError(ValueError):
         otherwise the Euclidean slack (negative Chebyshev radius) that is missing.
     constraints : tuple of str
         The offending coordinates/rows, by name where known.
+    message : str
+        The explanation (``str(error)``).
     """
 
     def __init__(self, message: str, kind: str, stage: int, shortfall: float,
