@@ -33,7 +33,18 @@ _SUBSCRIPTS = str.maketrans("0123456789", "₀₁₂₃₄₅₆₇₈₉")
 
 
 def verdict(holds: bool | None) -> str:
-    """``holds`` / ``FAILS`` (or ``—`` for None) as coloured HTML."""
+    """``holds`` / ``FAILS`` (or ``—`` for None) as coloured HTML.
+
+    Parameters
+    ----------
+    holds : bool or None
+        The check's outcome (None: not run).
+
+    Returns
+    -------
+    str
+        HTML.
+    """
     if holds is None:
         return "—"
     return ('<span class="lbn-ok">✓ holds</span>' if holds

@@ -432,7 +432,20 @@ def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int]
 
 
 def save(fig, path: str | Path) -> Path:
-    """Save a figure as PNG (110 dpi); the parent folder is created."""
+    """Save a figure as PNG (110 dpi); the parent folder is created.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path
+        The PNG file.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -45,7 +45,17 @@ class ResourceError(ValueError):
 
 
 def format_bytes(n: float) -> str:
-    """``n`` bytes as ``"1.5 GB"`` (powers of 1024, one decimal)."""
+    """``n`` bytes as ``"1.5 GB"`` (powers of 1024, one decimal).
+
+    Parameters
+    ----------
+    n : float
+        Bytes.
+
+    Returns
+    -------
+    str
+    """
     for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
         if abs(n) < 1024 or unit == "PB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
@@ -58,6 +68,11 @@ def available_memory() -> int | None:
 
     ``MemAvailable`` of ``/proc/meminfo`` (Linux); else the free physical pages of
     ``os.sysconf``; None when neither can be read.
+
+    Returns
+    -------
+    int or None
+        Bytes, None when the system cannot say.
     """
     try:
         with open("/proc/meminfo", encoding="ascii") as fh:
@@ -73,7 +88,18 @@ def available_memory() -> int | None:
 
 
 def free_disk(path: str | os.PathLike) -> int | None:
-    """Free bytes on the file system ``path`` is (or would be created) on, or None."""
+    """Free bytes on the file system ``path`` is (or would be created) on, or None.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A path (it need not exist yet).
+
+    Returns
+    -------
+    int or None
+        Bytes, None when the file system cannot say.
+    """
     p = Path(path).absolute()
     while not p.exists() and p != p.parent:
         p = p.parent
@@ -110,6 +136,15 @@ def check_memory(need: float, what: str, fix: str) -> None:
 def check_disk(need: float, path: str | os.PathLike, what: str, fix: str) -> None:
     """Refuse when ``need`` bytes exceed the free space of ``path``'s file system.
 
+    Parameters
+    ----------
+    need : float
+        Bytes to be written.
+    path : str or os.PathLike
+        Where.
+    what, fix : str
+        What needs the space and how to need less, for the message.
+
     Raises
     ------
     ResourceError
@@ -122,7 +157,20 @@ def check_disk(need: float, path: str | os.PathLike, what: str, fix: str) -> Non
 
 
 def sample_memory_estimate(n_samples: int, nx: int, nu: int, ntheta: int) -> float:
-    """Bytes of a sampled check over ``n_samples`` points of (x, u, θ)."""
+    """Bytes of a sampled check over ``n_samples`` points of (x, u, θ).
+
+    Parameters
+    ----------
+    n_samples : int
+        Sampled points.
+    nx, nu, ntheta : int
+        The plant's dimensions.
+
+    Returns
+    -------
+    float
+        Bytes.
+    """
     return float(n_samples) * 8 * (2 * nx + nu + ntheta) * SAMPLE_COPIES
 
 
@@ -132,6 +180,18 @@ def design_memory_estimate(N: int, nx: int, nu: int) -> float:
     The tube sets, tightened constraints and their certificates of every stage, each
     growing with the stage: ``O(N² (nx + nu)²)``, plus ~20 MB at any size; calibrated
     on the chain of pendula, see ``DESIGN_BYTES_PER_STAGE``.
+
+    Parameters
+    ----------
+    N : int
+        The horizon.
+    nx, nu : int
+        The plant's dimensions.
+
+    Returns
+    -------
+    float
+        Bytes.
     """
     return 2.0e7 + DESIGN_BYTES_PER_STAGE * N ** 2 * (nx + nu) ** 2
 
@@ -169,6 +229,18 @@ def controller_memory_estimate(N: int, nx: int, nu: int) -> float:
     The condensed symbolic problem has ``O(N² nx (nx + nu))`` expression nodes (the
     states of every stage depend on every earlier input); calibrated on the chain of
     pendula, see ``CONTROLLER_BYTES_PER_NODE``.
+
+    Parameters
+    ----------
+    N : int
+        The horizon.
+    nx, nu : int
+        The plant's dimensions.
+
+    Returns
+    -------
+    float
+        Bytes.
     """
     return 1.0e7 + CONTROLLER_BYTES_PER_NODE * N ** 2 * nx * (nx + nu)
 
@@ -190,13 +262,39 @@ def campaign_record_bytes(nx: int, nu: int, ntheta: int) -> int:
 def campaign_disk_estimate(n_runs: int, n_steps: int, nx: int, nu: int,
                            ntheta: int) -> float:
     """Bytes a campaign writes: ``runs.jsonl`` twice (the final rewrite goes to a
-    temporary file first), the worst run's trajectory and the report."""
+    temporary file first), the worst run's trajectory and the report.
+
+    Parameters
+    ----------
+    n_runs, n_steps : int
+        Runs and samples per run.
+    nx, nu, ntheta : int
+        The plant's dimensions.
+
+    Returns
+    -------
+    float
+        Bytes.
+    """
     traj = 8.0 * (n_steps + 1) * (3 * nx + 2 * nu + ntheta + 3)
     return 2.0 * n_runs * campaign_record_bytes(nx, nu, ntheta) + traj + REPORT_BYTES
 
 
 def campaign_memory_estimate(n_runs: int, nx: int, nu: int, ntheta: int) -> float:
-    """Bytes the calling process of a campaign holds for ``n_runs`` records."""
+    """Bytes the calling process of a campaign holds for ``n_runs`` records.
+
+    Parameters
+    ----------
+    n_runs : int
+        Runs.
+    nx, nu, ntheta : int
+        The plant's dimensions.
+
+    Returns
+    -------
+    float
+        Bytes.
+    """
     per_run = RECORD_MEMORY_FACTOR * campaign_record_bytes(nx, nu, ntheta)
     return float(n_runs) * (per_run + RUN_OVERHEAD_BYTES)
 
@@ -206,6 +304,17 @@ def worker_count(n_jobs: int, n_tasks: int) -> int:
 
     ``n_jobs = -1`` means one per CPU. The CPUs are those this process may run on
     (``os.sched_getaffinity``), else ``os.cpu_count()``.
+
+    Parameters
+    ----------
+    n_jobs : int
+        Workers asked for (``-1``: all CPUs).
+    n_tasks : int
+        Tasks to run.
+
+    Returns
+    -------
+    int
     """
     try:
         cpus = len(os.sched_getaffinity(0))

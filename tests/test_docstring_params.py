@@ -31,7 +31,6 @@ import pkgutil
 import re
 import textwrap
 
-
 #: Exempt from a check ("parameters", "returns" or "both"), each with its reason (at most
 #: 10). A key is a public path, or ``Class.*`` for the public methods of a class.
 _CAP = " is at the 600-line cap of tests/test_layout.py; the sections would exceed it"

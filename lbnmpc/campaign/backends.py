@@ -225,7 +225,20 @@ def _iter_dask(payload, config, tasks, sampler, scenario, n_jobs, scheduler
 
 
 def check_backend(backend: str, sampler: Any, scenario: Any) -> None:
-    """The backend's package importable, and what it ships to workers picklable."""
+    """The backend's package importable, and what it ships to workers picklable.
+
+    Parameters
+    ----------
+    backend : str
+        The backend's name.
+    sampler, scenario : object
+        What is shipped to the workers.
+
+    Raises
+    ------
+    BackendUnavailableError
+        If the backend's package is missing.
+    """
     import importlib
 
     if backend not in _BACKEND_NEEDS:

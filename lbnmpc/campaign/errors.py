@@ -14,6 +14,17 @@ class BackendUnavailableError(ImportError, ValueError):
 
     An ``ImportError`` (what is missing) and a ``ValueError`` (a bad option: choose
     another backend). ``backend`` names the backend, ``name`` the missing module.
+
+    Parameters
+    ----------
+    backend : str
+        The backend asked for.
+    module : str
+        The missing module (``name`` of the ImportError).
+    extra : str
+        The package extra that provides it.
+    install : str
+        The command that installs it.
     """
 
     def __init__(self, backend: str, module: str, extra: str, install: str) -> None:
@@ -24,6 +35,11 @@ class BackendUnavailableError(ImportError, ValueError):
 
 class CampaignLockedError(RuntimeError):
     """Another campaign holds ``out_dir``'s lock file.
+
+    Parameters
+    ----------
+    info : dict or None
+        What the lock file says (``pid``, ``host``, ``started``), None if unreadable.
 
     Attributes
     ----------
@@ -85,6 +101,11 @@ class CampaignWriteError(OSError):
 
     ``errno``/``strerror`` are those of the failed write. The runs saved before it stay
     valid: free the space and rerun the same call to resume.
+
+    Parameters
+    ----------
+    cause : OSError
+        The failed write's error (its ``errno`` and ``strerror`` are taken over).
 
     Attributes
     ----------

@@ -18,13 +18,41 @@ TIMING_KEY = "timing"
 
 
 def seed_json(seed_seq: np.random.SeedSequence) -> dict[str, Any]:
-    """A run's seed as stored in its record (success or failure alike)."""
+    """A run's seed as stored in its record (success or failure alike).
+
+    Parameters
+    ----------
+    seed_seq : numpy.random.SeedSequence
+        The run's seed.
+
+    Returns
+    -------
+    dict
+    """
     return {"entropy": to_jsonable(seed_seq.entropy), "spawn_key": list(seed_seq.spawn_key)}
 
 
 def failure_record(index: int, seed_seq: np.random.SeedSequence, config: dict[str, Any],
                     exc: BaseException, wall_s: float = math.nan) -> dict[str, Any]:
-    """The record of run ``index`` that raised ``exc`` (no metrics; retried on resume)."""
+    """The record of run ``index`` that raised ``exc`` (no metrics; retried on resume).
+
+    Parameters
+    ----------
+    index : int
+        The run's index.
+    seed_seq : numpy.random.SeedSequence
+        Its seed.
+    config : dict
+        The campaign's settings.
+    exc : BaseException
+        What the run raised.
+    wall_s : float, optional
+        Wall time until it raised.
+
+    Returns
+    -------
+    dict
+    """
     tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
     return to_jsonable({
         "index": int(index),
@@ -39,5 +67,15 @@ def failure_record(index: int, seed_seq: np.random.SeedSequence, config: dict[st
 
 
 def is_failed(rec: dict[str, Any]) -> bool:
-    """Is ``rec`` the record of a run that raised (``"failed": true``)?"""
+    """Is ``rec`` the record of a run that raised (``"failed": true``)?
+
+    Parameters
+    ----------
+    rec : dict
+        A run record.
+
+    Returns
+    -------
+    bool
+    """
     return bool(rec.get("failed", False))

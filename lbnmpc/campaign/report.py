@@ -48,6 +48,15 @@ def summarize(records: list[dict[str, Any]]) -> dict[str, Any]:
     Failed records (``"failed": true``) are not in the statistics: ``n_runs`` counts the
     successful runs, ``n_failed``, ``failed_runs`` (indices) and ``failures`` (index, error
     type and message of each) the failed ones.
+
+    Parameters
+    ----------
+    records : list of dict
+        Run records.
+
+    Returns
+    -------
+    dict
     """
     failed = [r for r in records if is_failed(r)]
     records = [r for r in records if not is_failed(r)]
@@ -146,11 +155,21 @@ class CampaignResult:
     beyond: list[dict[str, Any]] = field(default_factory=list)
 
     def outcomes(self) -> list[dict[str, Any]]:
-        """The records without their timing: identical across backends and workers."""
+        """The records without their timing: identical across backends and workers.
+
+        Returns
+        -------
+        list of dict
+        """
         return [_strip_timing(r) for r in self.records]
 
     def to_markdown(self) -> str:
-        """The summary as a markdown table."""
+        """The summary as a markdown table.
+
+        Returns
+        -------
+        str
+        """
         s = self.summary
         c = self.config or s.get("config", {})
         failed = s.get("failures", [])
@@ -221,6 +240,16 @@ class CampaignResult:
         ``runs.jsonl`` is replaced atomically (written to a temporary file first) by the
         successful, the failed and the :attr:`beyond` records, one line per run sorted
         by index.
+
+        Parameters
+        ----------
+        directory : str or os.PathLike
+            The folder (created if missing).
+
+        Returns
+        -------
+        Path
+            The folder.
         """
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
@@ -307,7 +336,17 @@ class CampaignResult:
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> CampaignResult:
-        """Read a campaign directory (``runs.jsonl`` and, if present, the worst run)."""
+        """Read a campaign directory (``runs.jsonl`` and, if present, the worst run).
+
+        Parameters
+        ----------
+        directory : str or os.PathLike
+            A folder written by :meth:`save` or by :func:`run_campaign`.
+
+        Returns
+        -------
+        CampaignResult
+        """
         d = Path(directory)
         runs = read_runs(d / RUNS_FILE)
         meta = json.loads((d / META_FILE).read_text()) if (d / META_FILE).exists() else {}

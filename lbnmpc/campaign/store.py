@@ -29,7 +29,17 @@ LOCK_FILE = ".lock"
 
 def read_runs(path: Path) -> dict[int, dict[str, Any]]:
     """Records of ``runs.jsonl`` by index: the first successful line of an index, else its
-    last failed one; cut or unreadable lines are skipped."""
+    last failed one; cut or unreadable lines are skipped.
+
+    Parameters
+    ----------
+    path : Path
+        ``runs.jsonl``.
+
+    Returns
+    -------
+    dict
+    """
     out: dict[int, dict[str, Any]] = {}
     if not path.exists():
         return out
@@ -68,7 +78,15 @@ def saved_runs(out_dir: str | os.PathLike, n_runs: int | None = None) -> int:
 
 
 def append_record(fh: Any, line: str) -> None:
-    """Append one line to ``runs.jsonl`` and push it to the disk (the write under test)."""
+    """Append one line to ``runs.jsonl`` and push it to the disk (the write under test).
+
+    Parameters
+    ----------
+    fh : file
+        ``runs.jsonl`` opened for appending.
+    line : str
+        One JSON line.
+    """
     fh.write(line)
     fh.flush()
     os.fsync(fh.fileno())
@@ -93,6 +111,20 @@ def prepare_out_dir(out: Path, meta: dict[str, Any]
 
     A folder holding another campaign's ``campaign.json`` is refused, unless none of its
     runs succeeded (nothing to lose): it is then free, its failed lines are discarded.
+
+    Parameters
+    ----------
+    out : Path
+        The campaign's folder.
+    meta : dict
+        The campaign's description.
+
+    Returns
+    -------
+    records : dict
+        Saved records by index.
+    write_meta : bool
+        Whether ``campaign.json`` is to be written.
     """
     meta = json.loads(json.dumps(meta))  # compare JSON forms (tuples → lists)
     mpath, runs = out / META_FILE, out / RUNS_FILE
@@ -121,7 +153,19 @@ def prepare_out_dir(out: Path, meta: dict[str, Any]
 
 
 class RunStore:
-    """Appends records to ``out/runs.jsonl``; writes ``campaign.json`` with the first one."""
+    """Appends records to ``out/runs.jsonl``; writes ``campaign.json`` with the first one.
+
+    Parameters
+    ----------
+    out : Path
+        The campaign's folder.
+    meta : dict
+        The campaign's description (``campaign.json``).
+    write_meta : bool
+        Whether ``campaign.json`` is still to be written.
+    n_runs : int
+        Runs of the campaign.
+    """
 
     def __init__(self, out: Path, meta: dict[str, Any], write_meta: bool, n_runs: int) -> None:
         self.out, self.path, self.n_runs = out, out / RUNS_FILE, n_runs
@@ -130,13 +174,23 @@ class RunStore:
 
     def count(self) -> tuple[int, int]:
         """``(successful, failed)`` runs of this campaign on disk (read back: exact even
-        when a Ctrl-C or a failed write came in the middle of an append)."""
+        when a Ctrl-C or a failed write came in the middle of an append).
+
+        Returns
+        -------
+        successful, failed : int
+        """
         saved = [r for i, r in read_runs(self.path).items() if i < self.n_runs]
         n_failed = sum(is_failed(r) for r in saved)
         return len(saved) - n_failed, n_failed
 
     def append(self, rec: dict[str, Any]) -> None:
         """Append ``rec`` as one line (``campaign.json`` first, with the first record).
+
+        Parameters
+        ----------
+        rec : dict
+            A run record.
 
         Raises
         ------
@@ -213,7 +267,13 @@ def _holder_alive(info: dict[str, Any]) -> bool:
 
 
 class CampaignLock:
-    """``out/.lock``: created with O_EXCL, removed by ``release()`` if still ours."""
+    """``out/.lock``: created with O_EXCL, removed by ``release()`` if still ours.
+
+    Parameters
+    ----------
+    out : Path
+        The campaign's folder.
+    """
 
     def __init__(self, out: Path) -> None:
         self.out, self.path = out, out / LOCK_FILE

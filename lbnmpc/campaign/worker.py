@@ -51,7 +51,20 @@ def _design_hash(data: dict[str, Any]) -> str:
 
 
 def design_payload(design: Design | dict | str | os.PathLike) -> tuple[tuple[str, str], str]:
-    """``((kind, value), sha256)`` of the design: its JSON text, or a file path."""
+    """``((kind, value), sha256)`` of the design: its JSON text, or a file path.
+
+    Parameters
+    ----------
+    design : Design, dict, str or os.PathLike
+        The design, its document, or its file.
+
+    Returns
+    -------
+    payload : tuple of str
+        ``(kind, value)``.
+    sha256 : str
+        The design's hash.
+    """
     if isinstance(design, str | os.PathLike):
         path = Path(design).resolve()
         return ("path", str(path)), _design_hash(Design.load(path).to_dict())
@@ -73,7 +86,17 @@ _RUN_LOCK = threading.Lock()
 
 
 def get_design(payload: tuple[str, str]) -> Design:
-    """The design of ``payload`` (see :func:`design_payload`), rebuilt once per process."""
+    """The design of ``payload`` (see :func:`design_payload`), rebuilt once per process.
+
+    Parameters
+    ----------
+    payload : tuple of str
+        From :func:`design_payload`.
+
+    Returns
+    -------
+    Design
+    """
     kind, value = payload
     key = (kind, hashlib.sha256(value.encode()).hexdigest())
     with _CACHE_LOCK:
@@ -93,6 +116,15 @@ def extra_disturbance_box(design: Design) -> Box:
     ``z(x,u)(θ − θ0)`` over θ in the box and the W region (before margin and D): any
     ``d`` in it keeps ``z(θ − θ0) + d`` inside W. For a design made with an explicit W
     (no raw bound stored) it is the plant's D, or ``{0}``.
+
+    Parameters
+    ----------
+    design : Design
+        The design whose W and parametric bound are compared.
+
+    Returns
+    -------
+    Box
     """
     W = design.W
     wd = design.diagnostics.get("W", {}) if isinstance(design.diagnostics, dict) else {}
@@ -108,14 +140,40 @@ def extra_disturbance_box(design: Design) -> Box:
 
 # --------------------------------------------------------------------------- one run
 def uniform_theta(rng: np.random.Generator, plant: Any) -> NDArray[np.float64]:
-    """Default θ sampler: uniform in ``plant.theta_box`` (θ0 when there is none)."""
+    """Default θ sampler: uniform in ``plant.theta_box`` (θ0 when there is none).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The run's random source.
+    plant : Plant
+        The plant.
+
+    Returns
+    -------
+    ndarray
+    """
     if plant.theta_box is None:
         return np.asarray(plant.theta_nominal, float).copy()
     return rng.uniform(plant.theta_box.lb, plant.theta_box.ub)
 
 
 def reference_for(design: Design, scenario: Any, n_steps: int):
-    """The :class:`~lbnmpc.reference.Reference` of ``scenario`` (a name or a Reference)."""
+    """The :class:`~lbnmpc.reference.Reference` of ``scenario`` (a name or a Reference).
+
+    Parameters
+    ----------
+    design : Design
+        The design (its plant and horizon).
+    scenario : str or Reference
+        A scenario name or a reference.
+    n_steps : int
+        Samples of the closed loop.
+
+    Returns
+    -------
+    Reference
+    """
     from ..reference import Reference, paper_reference, paper_reference_problem
 
     plant = design.plant
@@ -132,7 +190,19 @@ def reference_for(design: Design, scenario: Any, n_steps: int):
 
 
 def make_estimator(name: str | None, plant: Any):
-    """A fresh estimator named in :data:`ESTIMATORS` for ``plant`` (None: no estimator)."""
+    """A fresh estimator named in :data:`ESTIMATORS` for ``plant`` (None: no estimator).
+
+    Parameters
+    ----------
+    name : str or None
+        A key of :data:`ESTIMATORS`.
+    plant : Plant
+        The plant.
+
+    Returns
+    -------
+    EstimatorBase or None
+    """
     from ..estimator import ConcurrentLearningEstimator, GradientEstimator, RLSEstimator
 
     if name is None:
@@ -159,6 +229,30 @@ def run_one(payload: tuple[str, str], config: dict[str, Any], index: int,
     run would flood a campaign's stderr): the record counts the steps without the tube
     guarantee instead (``steps_without_guarantee``, ``first_step_without_guarantee``),
     and :func:`summarize` aggregates them.
+
+    Parameters
+    ----------
+    payload : tuple of str
+        From :func:`design_payload`.
+    config : dict
+        The campaign's settings (``n_steps``, ``scenario``, estimator, noise, ...).
+    index : int
+        The run's index.
+    seed_seq : numpy.random.SeedSequence
+        The run's seed.
+    theta_sampler : callable, optional
+        ``theta_sampler(rng, plant) -> θ`` (default :func:`uniform_theta`).
+    scenario : str or Reference, optional
+        Overrides ``config["scenario"]``.
+    trajectory : bool
+        Return the trajectory as well.
+
+    Returns
+    -------
+    record : dict
+        The run's JSON-compatible record.
+    trajectory : dict or None
+        Its states and inputs (None unless asked for).
     """
     from ..mpc import LBNMPC, GuaranteeLostWarning
     from ..simulation import adversarial_disturbance, simulate
@@ -228,6 +322,17 @@ def run_safe(payload: tuple[str, str], config: dict[str, Any], index: int,
 
     ``KeyboardInterrupt`` and ``SystemExit`` are not caught, nor an exception caused by
     a ``KeyboardInterrupt`` (:func:`interrupted_by`; re-raised as one).
+
+    Parameters
+    ----------
+    payload, config, index, seed_seq, theta_sampler, scenario, trajectory
+        As in :func:`run_one`.
+
+    Returns
+    -------
+    record : dict
+        The run's record (a failed one if it raised).
+    trajectory : dict or None
     """
     t0 = time.perf_counter()
     try:
@@ -241,7 +346,17 @@ def run_safe(payload: tuple[str, str], config: dict[str, Any], index: int,
 def interrupted_by(exc: BaseException) -> bool:
     """Is ``exc`` a Ctrl-C in disguise? CasADi turns a ``KeyboardInterrupt`` raised in
     its callbacks (or a SIGINT during IPOPT) into a ``SystemError`` (or a
-    ``RuntimeError``) whose cause or context is the ``KeyboardInterrupt``."""
+    ``RuntimeError``) whose cause or context is the ``KeyboardInterrupt``.
+
+    Parameters
+    ----------
+    exc : BaseException
+        What a run raised.
+
+    Returns
+    -------
+    bool
+    """
     seen: set[int] = set()
     e: BaseException | None = exc
     while e is not None and id(e) not in seen:

@@ -64,6 +64,17 @@ def problem_data(design: Design, backoff: float = 0.0) -> ProblemData:
     much (times the row norm): a solver returns points that meet its constraints only
     up to its tolerance, and without a back-off a plan on a tightened bound plus the
     worst model error would leave X by that residual.
+
+    Parameters
+    ----------
+    design : Design
+        The offline design.
+    backoff : float, optional
+        The inward move of the tightened state facets (see above).
+
+    Returns
+    -------
+    ProblemData
     """
     plant = design.plant
     X_stages = tuple(design.X_tight)

@@ -50,6 +50,10 @@ def cart_pole(Ts: float = 0.02, theta_nominal: float = 0.1, *, theta_true: float
         the remainder grow with them).
     force_limit : float
         |F| <= this [N]: about 1.4 g of the whole rig's weight.
+
+    Returns
+    -------
+    Plant
     """
     M, m, ln, g = float(cart_mass), float(pole_mass), float(pole_length), 9.81
 

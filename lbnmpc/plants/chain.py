@@ -43,6 +43,10 @@ def pendulum_chain(m: int, Ts: float = 0.05, *, coupling: float = 2.0,
         ``|u_i| <= input_limit`` [rad/s²].
     g_over_l : float
         ``g / l`` [1/s²].
+
+    Returns
+    -------
+    Plant
     """
     if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
         raise ValueError(f"m must be an integer >= 1, got {m!r}")

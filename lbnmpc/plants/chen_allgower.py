@@ -37,6 +37,10 @@ def chen_allgower(Ts: float = 0.1, theta_nominal: float = 0.5, *,
         Interval of μ.
     state_limit, input_limit : float
         Box limits |x_i| ≤ state_limit and |u| ≤ input_limit (theirs: |u| ≤ 2).
+
+    Returns
+    -------
+    Plant
     """
     return Plant.from_continuous(
         chen_allgower_rhs, nx=2, nu=1, Ts=Ts, ntheta=1,

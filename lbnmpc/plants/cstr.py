@@ -79,6 +79,10 @@ def cstr(Ts: float = 1.0, theta_nominal: float = 1 / 60, *,
     heat_band : float
         U = ``Q_e ± heat_band`` [W]: the heater/cooler's authority around the operating
         heat flow.
+
+    Returns
+    -------
+    Plant
     """
     q_over_V, CAf, Tf, E_R, Tref = 1 / 60, 1.0, 350.0, 8750.0, 350.0
     dH_rhoCp = 5e4 / 239.0          # (−ΔH)/(ρ c_p) [K·L/mol]

@@ -68,6 +68,10 @@ def two_link_manipulator(Ts: float = 0.01, theta_nominal: Sequence[float] = (0.6
         error z(x)(θ − θ0) grows with |q̇2|, so this choice scales W directly.
     torque_limit : float
         |τ1|, |τ2| ≤ this [N·m]; the paper's U = [−5, 5]².
+
+    Returns
+    -------
+    Plant
     """
     if theta_box is not None and not isinstance(theta_box, Box):
         theta_box = Box(np.asarray(theta_box[0], float), np.asarray(theta_box[1], float))

@@ -38,6 +38,10 @@ def pendulum(Ts: float = 0.05, theta_nominal: float = 0.35, *, theta_true: float
         ``|u| <= input_limit`` [rad/s²] (torque per inertia).
     g_over_l : float
         ``g / l`` [1/s²].
+
+    Returns
+    -------
+    Plant
     """
     def rhs(x, u, th):
         return ca.vertcat(x[1], -g_over_l * ca.sin(x[0]) - th[0] * x[1] + u[0])

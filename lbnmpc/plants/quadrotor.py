@@ -49,6 +49,10 @@ def quadrotor(Ts: float = 0.02, theta_nominal: float = 0.1, *, theta_true: float
         a_T in [g − this, g + this] [m/s²]: the motors' authority around hover.
     torque_limit : float
         |torque per inertia| <= this [rad/s²].
+
+    Returns
+    -------
+    Plant
     """
     def rhs(x, u, th):
         phi, tht, psi = x[3], x[4], x[5]

@@ -132,7 +132,19 @@ AUTO_GRAM_MAX = 250_000
 
 @dataclass(frozen=True)
 class SolverChoice:
-    """A built solver and how to read its status."""
+    """A built solver and how to read its status.
+
+    Attributes
+    ----------
+    name : str
+        The back-end's name.
+    function : object
+        The built solver.
+    ok_status : tuple of str
+        The return statuses that count as solved.
+    single_iteration : bool
+        Real-time iteration: one QP per step, judged by our own residual check.
+    """
 
     name: str
     function: Any
@@ -148,6 +160,15 @@ def auto_solver(built: BuiltNLP) -> str:
     ``N³ · nu² · nx <= AUTO_GRAM_MAX``, where ``nx`` is the plant's state dimension (the
     stage-0 state), ``N`` the horizon and ``nu`` the plant's input count (inputs without
     slacks); ``"sqp-condensed"`` (numerically condensed) otherwise.
+
+    Parameters
+    ----------
+    built : BuiltNLP
+        The built problem.
+
+    Returns
+    -------
+    str
     """
     N = len(built.stage_nu)
     nx = int(built.stage_nx[0]) if built.stage_nx else 0

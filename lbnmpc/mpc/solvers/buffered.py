@@ -32,6 +32,8 @@ class Buffered:
     fn : casadi.Function
         The function; ``arg[i]`` / ``res[i]`` hold the nonzeros of its input / output i,
         ``i_in`` / ``i_out`` map their names to indices.
+    remake : callable, optional
+        Builds an equal Function with fresh memories, for :meth:`renew` (QP solvers).
     """
 
     def __init__(self, fn: ca.Function, remake: Any = None) -> None:
@@ -49,7 +51,15 @@ class Buffered:
             self.buf.set_res(i, memoryview(x))
 
     def link_arg(self, i: int, array: NDArray) -> None:
-        """Read input ``i`` from ``array`` (e.g. another function's output buffer)."""
+        """Read input ``i`` from ``array`` (e.g. another function's output buffer).
+
+        Parameters
+        ----------
+        i : int
+            The input's index.
+        array : ndarray
+            The array to read it from (kept, not copied).
+        """
         self.arg[i] = array
         self.buf.set_arg(i, memoryview(array))
 
@@ -87,7 +97,12 @@ class Buffered:
 
 
     def stats(self) -> dict[str, Any]:
-        """The statistics of the last call (solvers: ``return_status``, ...)."""
+        """The statistics of the last call (solvers: ``return_status``, ...).
+
+        Returns
+        -------
+        dict
+        """
         return dict(self.buf.stats())
 
 
@@ -117,6 +132,11 @@ def reset_solver(solver: Any) -> None:
     Renews the memory of every :class:`Buffered` function it holds, one level into the
     objects it delegates to (a cold-start IPOPT, a condensation); what a call computes from
     its arguments alone is unchanged. The controller calls this on ``reset()``.
+
+    Parameters
+    ----------
+    solver : object
+        A back-end of :func:`make_solver`.
     """
     seen: set[int] = set()
 

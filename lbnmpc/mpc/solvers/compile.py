@@ -55,7 +55,12 @@ def resolve_jit(jit: bool | None) -> bool:
 
 
 def cache_dir() -> Path:
-    """Where compiled solvers are cached (``$LBNMPC_CACHE`` or ``~/.cache/lbnmpc``)."""
+    """Where compiled solvers are cached (``$LBNMPC_CACHE`` or ``~/.cache/lbnmpc``).
+
+    Returns
+    -------
+    Path
+    """
     root = os.environ.get("LBNMPC_CACHE") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "lbnmpc")
     path = Path(root)
@@ -68,6 +73,18 @@ def compile_cached(fn: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
 
     The first call generates and compiles (seconds); later calls with the same function
     (same generated code, same flags, same CasADi version) load the cached library.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        The function to compile.
+    flags : tuple of str, optional
+        Compiler flags.
+
+    Returns
+    -------
+    casadi.Function
+        The compiled function (loaded from the cache when there).
     """
     with tempfile.TemporaryDirectory() as tmp:
         cname = f"{fn.name()}.c"

@@ -29,6 +29,11 @@ def quiet_c_stdout() -> Iterator[None]:
     The C library's own stdout buffer is flushed on the way in and out: when fd 1 is a
     file or a pipe, C buffers fully, and text written while silenced would otherwise
     reach the real stdout at the next flush (a banner showed up in captured output so).
+
+    Returns
+    -------
+    contextlib.AbstractContextManager
+        Silences fd 1 while the ``with`` block runs.
     """
     fd = 1
     try:
@@ -71,6 +76,10 @@ def quiet_casadi_stdout() -> contextlib.AbstractContextManager:
     QP, its banner) reach Python this way, whatever ``printLevel`` says; the back-ends
     wrap their own QP calls in this (the controller reports failures itself). NLP
     solvers (IPOPT's iteration output, when asked for) are not silenced.
+
+    Returns
+    -------
+    contextlib.AbstractContextManager
     """
     return contextlib.redirect_stdout(_Discard())
 
