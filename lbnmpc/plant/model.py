@@ -217,14 +217,9 @@ class Plant:
                 "jac_c", [x, u, th], [ca.jacobian(r, x), ca.jacobian(r, u)]))
 
     def _check_equilibrium(self) -> None:
-        """Accept an exact equilibrium, Newton-polish a nearly-right one, refuse the rest.
-
-        A residual of 1e-10 would make the terminal decrease condition fail near x_e at
-        every level (it is checked to 1e-14 α), so a residual above the rounding level but
-        within ``_EQ_TOL`` is polished by :func:`lbnmpc.plant.polish_equilibrium` (u_e
-        first, x_e held) and the polished point replaces the user's; what was changed is
-        kept in :attr:`equilibrium_polish`.
-        """
+        """Accept an exact equilibrium, Newton-polish a nearly-right one (within ``_EQ_TOL``;
+        a 1e-10 residual fails the terminal decrease near x_e, checked to 1e-14 α), refuse the
+        rest; the changes are kept in :attr:`equilibrium_polish`."""
         from .equilibrium import TrimError, polish_equilibrium, residual
 
         object.__setattr__(self, "_polish", None)
@@ -257,9 +252,8 @@ class Plant:
 
     @property
     def equilibrium_polish(self) -> dict[str, Any] | None:
-        """What the Plant changed to make ``(x_e, u_e)`` an equilibrium to machine
-        precision (the given point, its residual, the corrections), or None when the given
-        point was exact."""
+        """What the Plant changed to make ``(x_e, u_e)`` an equilibrium to machine precision
+        (the given point, its residual, the corrections), or None when it was exact."""
         return self._polish  # type: ignore[attr-defined]
 
     @classmethod
@@ -288,9 +282,13 @@ class Plant:
             ``x_guess=...``): the plant's equilibrium is found by trim instead of given, so
             a plant whose equilibrium is not known in closed form can be built at all.
         **kwargs
-            The remaining :class:`Plant` attributes (theta_nominal, theta_box, theta_true,
-            X, U, D, x_e, u_e, name, state_names, input_names, theta_names, state_units,
-            input_units, theta_units).
+            The remaining :class:`Plant` attributes (``theta_nominal``, ``X``, ``U``, ...).
+
+        Examples
+        --------
+        >>> p = Plant.from_continuous(lambda x, u: [x[1], u[0]], nx=2, nu=1, Ts=0.1)
+        >>> p.step([0.0, 1.0], [2.0]).tolist()
+        [0.1, 1.2]
         """
         Ts = positive(Ts, "Ts")
         check_sizes(nx, nu, ntheta)
@@ -321,6 +319,13 @@ class Plant:
             Dimensions.
         Ts, trim, **kwargs
             As in :meth:`from_continuous` (``Ts`` optional here).
+
+        Examples
+        --------
+        >>> p = Plant.from_discrete(lambda x, u, th: [x[0] + th[0] * u[0]], nx=1, nu=1,
+        ...                         ntheta=1, theta_nominal=[0.5])
+        >>> p.step([1.0], [2.0]).tolist()
+        [2.0]
         """
         check_sizes(nx, nu, ntheta)
         x = ca.SX.sym("x", nx)
@@ -451,10 +456,9 @@ class Plant:
         d : array_like, optional
             Additive disturbance added after the step.
         integrator : {"model", "rk4", "euler"}
-            "model" takes the model's own step (the paper's setting: the Euler system
-            (49) is the plant). "rk4"/"euler" integrate the continuous-time dynamics with
-            ``substeps`` sub-steps over ``Ts`` — more accurate than the model, so the
-            difference is model error that W must cover.
+            "model" takes the model's own step (the paper's setting: the Euler system (49)
+            is the plant). "rk4"/"euler" integrate the continuous-time dynamics with
+            ``substeps`` sub-steps over ``Ts``: the difference is model error W must cover.
         substeps : int
             Sub-steps for the integrators.
         """
@@ -545,10 +549,8 @@ class Plant:
         data : dict
             The plant's document.
         trusted : bool
-            Also accept functions stored as CasADi serialized blobs (design files of
-            format 1–3). ``casadi.Function.deserialize`` can run code — a blob may carry
-            ``jit``/``compiler`` options or name an external library — so do this only
-            for a file whose author you trust; a warning says it happened.
+            Also accept CasADi serialized blobs (design files of format 1–3): deserializing
+            can run code (``jit`` options, external libraries), so only for a trusted file.
         field : str
             Where the document sits (for the messages).
 
