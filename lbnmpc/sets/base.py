@@ -144,6 +144,13 @@ class ConvexSet:
         -------
         bool
             Whether ``self ⊆ other``.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box, Ellipsoid
+        >>> import numpy as np
+        >>> Box([-0.5, -0.5], [0.5, 0.5]).is_subset(Ellipsoid(np.eye(2), 1.0, np.zeros(2)))
+        True
         """
         return _OPERATIONS["is_subset"](self, other, tol=tol, method=method)
 
@@ -175,6 +182,16 @@ class ConvexSet:
         -------
         matplotlib.artist.Artist
             The drawn patch or line.
+
+        Examples
+        --------
+        >>> import matplotlib.pyplot as plt
+        >>> from lbnmpc.sets import Box
+        >>> fig, ax = plt.subplots()
+        >>> patch = Box([0.0, 0.0], [1.0, 2.0]).plot(ax, color="C0")
+        >>> type(patch).__name__
+        'Polygon'
+        >>> plt.close(fig)
         """
         import matplotlib.pyplot as plt
         from matplotlib.patches import Polygon

@@ -77,6 +77,12 @@ class Box(ConvexSet):
         -------
         Box
             ``center ± half_widths``.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> Box.symmetric([1.0, 0.5], center=[2.0, 0.0]).lb.tolist()
+        [1.0, -0.5]
         """
         r = as_vector(half_widths, "half_widths")
         if np.any(r < 0):
@@ -106,6 +112,12 @@ class Box(ConvexSet):
         -------
         bool
             Always False.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> Box([0.0], [0.0]).is_empty()
+        False
         """
         return False
 
@@ -123,6 +135,15 @@ class Box(ConvexSet):
         -------
         bool or ndarray of bool
             Membership of the point, or one flag per row.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> B = Box([-1.0, 0.0], [1.0, 2.0])
+        >>> B.contains([0.0, 1.0])
+        True
+        >>> B.contains([[0.0, 1.0], [2.0, 1.0]]).tolist()
+        [True, False]
         """
         p, single = base.points(points, self.dim)
         inside = np.all((p >= self.lb - tol) & (p <= self.ub + tol), axis=1)
@@ -140,6 +161,12 @@ class Box(ConvexSet):
         -------
         float or ndarray
             ``max_{x in box} d'x`` per direction.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> Box([-1.0, 0.0], [1.0, 2.0]).support([1.0, 1.0])
+        3.0
         """
         d, single = base.directions(directions, self.dim)
         val = d @ self.center + np.abs(d) @ self.radius
@@ -152,6 +179,13 @@ class Box(ConvexSet):
         -------
         HPolytope
             The box's ``2 n`` facets.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> P = Box([0.0, 0.0], [1.0, 2.0]).to_hpolytope()
+        >>> P.H.shape, bool(P.contains([1.0, 2.0]))
+        ((4, 2), True)
         """
         eye = np.eye(self.dim)
         return set_class("HPolytope")(np.vstack([eye, -eye]), np.concatenate([self.ub, -self.lb]))
@@ -163,6 +197,13 @@ class Box(ConvexSet):
         -------
         Box
             ``self``.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> B = Box([0.0], [1.0])
+        >>> B.interval_hull() is B
+        True
         """
         return self
 
@@ -173,6 +214,13 @@ class Box(ConvexSet):
         -------
         Zonotope
             Center ``c`` and one generator per non-flat axis.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> Z = Box([0.0, 0.0], [1.0, 2.0]).to_zonotope()
+        >>> Z.c.tolist(), Z.G.tolist()
+        ([0.5, 1.0], [[0.5, 0.0], [0.0, 1.0]])
         """
         c, G = self._center_generators()
         return set_class("Zonotope")._trusted(c, G)  # type: ignore[attr-defined]
@@ -210,6 +258,12 @@ class Box(ConvexSet):
         -------
         ndarray
             The corners as rows, counter-clockwise.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> Box([0.0, 0.0], [1.0, 2.0]).vertices().tolist()
+        [[0.0, 0.0], [1.0, 0.0], [1.0, 2.0], [0.0, 2.0]]
         """
         i, j = check_dims(dims, self.dim)
         lo, hi = self.lb[[i, j]], self.ub[[i, j]]

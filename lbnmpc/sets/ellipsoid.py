@@ -81,6 +81,13 @@ class Ellipsoid(ConvexSet):
         -------
         bool
             Always False.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Ellipsoid
+        >>> Ellipsoid(np.eye(2), 1.0, np.zeros(2)).is_empty()
+        False
         """
         return False
 
@@ -96,6 +103,14 @@ class Ellipsoid(ConvexSet):
         -------
         float or ndarray
             ``h(d)`` per direction.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Ellipsoid
+        >>> E = Ellipsoid(np.diag([1.0, 4.0]), 1.0, np.zeros(2))
+        >>> E.support([[1.0, 0.0], [0.0, 1.0]]).tolist()
+        [1.0, 0.5]
         """
         D, single = base.directions(d, self.dim)
         quad = np.einsum("ij,jk,ik->i", D, self.shape_matrix, D)
@@ -116,6 +131,14 @@ class Ellipsoid(ConvexSet):
         -------
         bool or ndarray of bool
             Membership of the point, or one flag per row.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Ellipsoid
+        >>> E = Ellipsoid(np.diag([1.0, 4.0]), 1.0, np.zeros(2))
+        >>> E.contains([[0.0, 0.5], [0.0, 0.6]]).tolist()
+        [True, False]
         """
         X, single = base.points(points, self.dim)
         e = X - self.c
@@ -129,6 +152,13 @@ class Ellipsoid(ConvexSet):
         -------
         Box
             ``c ± sqrt(diag(α P⁻¹))``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Ellipsoid
+        >>> Ellipsoid(np.diag([1.0, 4.0]), 1.0, np.zeros(2)).interval_hull().ub.tolist()
+        [1.0, 0.5]
         """
         r = np.sqrt(np.diag(self.shape_matrix))
         return Box(self.c - r, self.c + r)
@@ -151,6 +181,13 @@ class Ellipsoid(ConvexSet):
         -------
         ndarray
             ``(n_points, 2)`` points on the projection's boundary (an inscribed polygon).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Ellipsoid
+        >>> Ellipsoid(np.eye(2), 1.0, np.zeros(2)).vertices(n_points=8).shape
+        (8, 2)
         """
         i, j = check_dims(dims, self.dim)
         S = self.shape_matrix[np.ix_([i, j], [i, j])]

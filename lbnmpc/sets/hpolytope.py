@@ -32,7 +32,8 @@ class HPolytope(ConvexSet):
     --------
     >>> import numpy as np
     >>> from lbnmpc.sets import HPolytope
-    >>> P = HPolytope(np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.array([1.0, 0.0, 0.0]))
+    >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
     >>> round(float(P.support([1.0, 0.0])), 9)     # one LP: the vertex (1, 0)
     1.0
     >>> bool(P.contains([0.2, 0.2])), bool(P.contains([0.8, 0.8]))
@@ -89,6 +90,15 @@ class HPolytope(ConvexSet):
         -------
         bool or ndarray of bool
             Membership of the point, or one flag per row.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
+        >>> P.contains([[0.2, 0.2], [0.8, 0.8]]).tolist()
+        [True, False]
         """
         p, single = base.points(points, self.dim)
         inside = np.all(p @ self.H.T <= self.h + tol, axis=1)
@@ -112,6 +122,15 @@ class HPolytope(ConvexSet):
         -------
         float or ndarray
             ``max_{H x <= h} d'x`` per direction (``inf`` where unbounded).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
+        >>> np.round(P.support([[1.0, 0.0], [1.0, 1.0]]), 9).tolist()
+        [1.0, 1.0]
         """
         d, single = base.directions(directions, self.dim)
         out = np.empty(d.shape[0])
@@ -134,6 +153,13 @@ class HPolytope(ConvexSet):
         -------
         bool
             Whether the set is empty.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> HPolytope(np.array([[1.0], [-1.0]]), np.array([0.0, -1.0])).is_empty()
+        True
         """
         res = linprog(np.zeros(self.dim), A_ub=self.H, b_ub=self.h,
                       bounds=[(None, None)] * self.dim, method="highs")
@@ -146,6 +172,13 @@ class HPolytope(ConvexSet):
         -------
         bool
             Whether every axis support is finite.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> HPolytope(np.array([[1.0, 0.0]]), np.array([1.0])).is_bounded()
+        False
         """
         eye = np.eye(self.dim)
         return bool(np.all(np.isfinite(self.support(np.vstack([eye, -eye])))))
@@ -157,6 +190,15 @@ class HPolytope(ConvexSet):
         -------
         Box
             The smallest box containing the set.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
+        >>> np.round(P.interval_hull().ub, 9).tolist()
+        [1.0, 1.0]
         """
         eye = np.eye(self.dim)
         s = self.support(np.vstack([eye, -eye]))
@@ -171,6 +213,13 @@ class HPolytope(ConvexSet):
         -------
         HPolytope
             ``self``.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> P = Box([0.0], [1.0]).to_hpolytope()
+        >>> P.to_hpolytope() is P
+        True
         """
         return self
 
@@ -214,6 +263,13 @@ class HPolytope(ConvexSet):
             The ball's center.
         radius : float
             Its radius.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> c, r = Box([0.0, 0.0], [2.0, 1.0]).to_hpolytope().chebyshev_center()
+        >>> round(float(r), 9)
+        0.5
         """
         res = self._chebyshev_lp()
         if res.status == 3:
@@ -250,6 +306,15 @@ class HPolytope(ConvexSet):
         -------
         ndarray
             The vertices as rows, counter-clockwise.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
+        >>> (np.round(P.vertices(), 9) + 0.0).tolist()     # + 0.0: no -0.0
+        [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
         """
         i, j = check_dims(dims, self.dim)
         # The support LPs themselves detect emptiness and unboundedness (in the projected

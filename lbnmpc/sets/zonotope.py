@@ -117,6 +117,12 @@ class Zonotope(ConvexSet):
         -------
         Zonotope
             ``{c}``, with an ``(n, 0)`` generator matrix.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope.point([1.0, 2.0]).G.shape
+        (2, 0)
         """
         c = as_vector(c, "c")
         return cls(c, np.zeros((c.shape[0], 0)))
@@ -144,6 +150,13 @@ class Zonotope(ConvexSet):
         -------
         bool
             Always False.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope.point([0.0]).is_empty()
+        False
         """
         return False
 
@@ -159,6 +172,14 @@ class Zonotope(ConvexSet):
         -------
         float or ndarray
             ``h(d)`` per direction.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Z = Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]]))
+        >>> Z.support([[1.0, 0.0], [1.0, 1.0]]).tolist()
+        [1.5, 2.5]
         """
         D, single = base.directions(d, self.dim)
         val = D @ self.c + np.abs(D @ self.G).sum(axis=1)
@@ -171,6 +192,13 @@ class Zonotope(ConvexSet):
         -------
         Box
             ``c ± Σ_j |g_j|``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]])).interval_hull().ub.tolist()
+        [1.5, 1.0]
         """
         r = np.abs(self.G).sum(axis=1)
         return Box(self.c - r, self.c + r)
@@ -182,6 +210,13 @@ class Zonotope(ConvexSet):
         -------
         int
             ``rank(G)``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope(np.zeros(2), np.array([[1.0, 2.0], [1.0, 2.0]])).rank()
+        1
         """
         if self.n_generators == 0:
             return 0
@@ -210,6 +245,15 @@ class Zonotope(ConvexSet):
         -------
         Zonotope
             The reduced zonotope, a superset of this one.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Z = Zonotope(np.zeros(2), np.array([[1.0, 0.5, 0.2, 0.1], [0.0, 1.0, 0.1, 0.3]]))
+        >>> R = Z.reduce(1)
+        >>> R.G.shape[1], bool(Z.is_subset(R))
+        (2, True)
         """
         order = float(order)
         if not np.isfinite(order) or order < 1:
@@ -282,6 +326,14 @@ class Zonotope(ConvexSet):
         -------
         HPolytope
             The zonotope's facets.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> P = Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]])).to_hpolytope()
+        >>> P.H.shape, bool(P.contains([1.5, 1.0], tol=1e-9))
+        ((4, 2), True)
         """
         cached = getattr(self, "_hrep", None)
         if cached is not None:
@@ -353,6 +405,14 @@ class Zonotope(ConvexSet):
         -------
         bool or ndarray of bool
             Membership of the point, or one flag per row.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Z = Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]]))
+        >>> Z.contains([[1.5, 1.0], [1.5, -1.0]]).tolist()
+        [True, False]
         """
         P, single = base.points(points, self.dim)
         if (getattr(self, "_hrep", None) is not None
@@ -385,6 +445,13 @@ class Zonotope(ConvexSet):
         -------
         ndarray
             The vertices as rows, counter-clockwise.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]])).vertices().tolist()
+        [[-1.5, -1.0], [0.5, -1.0], [1.5, 1.0], [-0.5, 1.0]]
         """
         i, j = check_dims(dims, self.dim)
         c = self.c[[i, j]]
