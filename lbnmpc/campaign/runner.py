@@ -246,6 +246,18 @@ def campaign(design: Design | dict | str | os.PathLike, n_runs: int, seed: int =
     CampaignWriteError
         A write to ``out_dir`` failed (an ``OSError``, e.g. a full disk); the runs saved
         before it stay valid and the same call resumes.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import design
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> from lbnmpc.plants import pendulum
+    >>> d = design(pendulum(), np.eye(2), 0.1, 10, verification=VerifyOptions(verify=False))
+    >>> from lbnmpc.campaign import campaign
+    >>> r = campaign(d, 2, n_steps=5, scenario="regulation", backend="sequential", progress=False)
+    >>> len(r.records), r.summary["state_violations"], r.summary["n_failed"]
+    (2, 0, 0)
     """
     from ..mpc import SOLVERS, VARIANTS
     from ..reference import Reference

@@ -74,6 +74,23 @@ class EstimatorBase:
 
     The θ̂ returned by ``update(x(k), u(k−1))`` uses every measurement up to ``x(k)``; it
     is the one to use when computing ``u(k)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.estimator import EstimatorBase, RLSEstimator
+    >>> est = RLSEstimator(regressor=lambda x, u: np.array([[u[0]]]), nx=1, nu=1,
+    ...                    theta0=[0.0], project=False)
+    >>> isinstance(est, EstimatorBase)
+    True
+    >>> _ = est.update(np.array([0.0]))
+    >>> for _ in range(40):
+    ...     _ = est.update(np.array([2.0]), np.array([1.0]))
+    >>> round(float(est.theta_hat[0]), 3), est.history.shape
+    (2.0, (41, 1))
+    >>> est.reset()
+    >>> est.theta_hat.tolist()
+    [0.0]
     """
 
     #: set by subclasses that cannot report a contraction bound
@@ -357,6 +374,14 @@ def steps_to_relative_error(history: ArrayLike, theta_true: ArrayLike, tol: floa
     -------
     int or None
         The first such k, or None if the error never stays below.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.estimator import steps_to_relative_error
+    >>> history = np.array([[0.0], [0.5], [0.9], [0.995], [0.999]])
+    >>> steps_to_relative_error(history, [1.0], tol=0.01)
+    3
     """
     h = np.asarray(history, float)
     th = np.asarray(theta_true, float)

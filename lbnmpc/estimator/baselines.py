@@ -93,6 +93,22 @@ class RLSEstimator(EstimatorBase):
         Prior information δ > 0 (``R(0) = δ I``); keep it well below ``|z_f|²``.
     plant, mu, theta0, project, regressor, f0, ntheta, nx, nu, filter_init, keep_history
         As in :class:`~lbnmpc.estimator.ConcurrentLearningEstimator`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.estimator import RLSEstimator
+    >>> from lbnmpc.plants import pendulum
+    >>> p = pendulum()
+    >>> est = RLSEstimator(p, forgetting=0.99)
+    >>> x = np.array([0.3, 0.0])
+    >>> _ = est.update(x)
+    >>> for k in range(200):
+    ...     u = np.array([np.sin(0.1 * k)])
+    ...     x = p.simulate_step(x, u)
+    ...     _ = est.update(x, u)
+    >>> bool(np.allclose(est.theta_hat, p.theta_true, atol=1e-3))
+    True
     """
 
     def __init__(self, plant=None, mu: float = 0.2, forgetting: float = 0.98,

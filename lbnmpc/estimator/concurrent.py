@@ -63,6 +63,15 @@ class NormalizedGradientEstimator(EstimatorBase):
     ----------
     plant, mu, theta0, project, regressor, f0, ntheta, nx, nu, filter_init, keep_history
         As in :class:`~lbnmpc.estimator.ConcurrentLearningEstimator`.
+
+    Examples
+    --------
+    >>> from lbnmpc.estimator import (ConcurrentLearningEstimator, GradientEstimator,
+    ...                               NormalizedGradientEstimator)
+    >>> issubclass(ConcurrentLearningEstimator, NormalizedGradientEstimator)
+    True
+    >>> issubclass(GradientEstimator, NormalizedGradientEstimator)
+    True
     """
 
     def _init_gain(self, k_I: float, lambda_rule: str, eps: float) -> None:

@@ -117,6 +117,20 @@ class HistoryStack:
     rank_tol : float
         An eigenvalue of ``S`` counts towards the rank when it exceeds
         ``rank_tol · λ_max(S)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.estimator import HistoryStack
+    >>> stack = HistoryStack(nx=2, ntheta=1, capacity=3)
+    >>> theta = np.array([0.5])
+    >>> for z in ([1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [2.0, 0.0]):
+    ...     zf = np.array(z).reshape(2, 1)
+    ...     _ = stack.consider(zf, zf @ theta)
+    >>> stack.size
+    3
+    >>> round(stack.relative_fit_error(theta), 12)
+    0.0
     """
 
     def __init__(self, nx: int, ntheta: int, capacity: int = 20,
