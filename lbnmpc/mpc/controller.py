@@ -126,12 +126,15 @@ class LBNMPC:
     --------
     >>> import numpy as np
     >>> from lbnmpc import LBNMPC, design
+    >>> from lbnmpc.design_options import VerifyOptions
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
     >>> ctrl = LBNMPC(d, solver="sqp", jit=False)
     >>> u = ctrl.step(np.array([0.2, 0.0]))
-    >>> u.shape, ctrl.last.guaranteed
-    ((1,), True)
+    >>> u.shape, ctrl.last.guaranteed, len(ctrl.history)
+    ((1,), True, 1)
+    >>> ctrl.reset(); len(ctrl.history)               # a new run: plan and history forgotten
+    0
     """
 
     def __init__(self, design: Design, estimator: Estimator | None = None,
