@@ -246,7 +246,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
     --------
     >>> import numpy as np
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 10, verify=False)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), np.eye(2), 0.1, 10, verification=VerifyOptions(verify=False))
     >>> d.N, d.diagnostics["tube"]["kind"] in ("remainder", "contraction")
     (10, True)
     >>> bool(d.X_tight[-1].contains(d.plant.x_e))    # room left at stage N

@@ -101,7 +101,8 @@ class Design:
     >>> import numpy as np
     >>> from lbnmpc import Design, design
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
     >>> d.N, d.K_tube.shape, len(d.X_tight)
     (8, (1, 2), 9)
     >>> import tempfile, pathlib
@@ -387,7 +388,9 @@ class Design:
         >>> import numpy as np, tempfile, pathlib
         >>> from lbnmpc.design import design
         >>> from lbnmpc.plants import pendulum
-        >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False)
+        >>> from lbnmpc.design_options import VerifyOptions
+        >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5,
+        ...            verification=VerifyOptions(verify=False))
         >>> path = d.save(pathlib.Path(tempfile.mkdtemp()) / "pendulum.lbn")
         >>> Design.load(path).alpha == d.alpha
         True

@@ -149,7 +149,9 @@ def recompute(d: Any) -> IntegrityReport:
     >>> import numpy as np
     >>> from lbnmpc.plants import pendulum
     >>> from lbnmpc.design import design
-    >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False, tube="remainder")
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5,
+    ...            verification=VerifyOptions(verify=False), tube="remainder")
     >>> recompute(d).holds
     True
     >>> from lbnmpc.sets import Zonotope

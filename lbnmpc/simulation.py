@@ -78,7 +78,8 @@ class SimulationResult:
     >>> import numpy as np
     >>> from lbnmpc import LBNMPC, design, simulate
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
     >>> r = simulate(LBNMPC(d, jit=False), [0.2, 0.0], 20)
     >>> r.x.shape, r.u.shape, bool(r.guaranteed.all())
     ((21, 2), (20, 1), True)
@@ -181,7 +182,8 @@ class SimulationResult:
         >>> from lbnmpc.design import design
         >>> from lbnmpc.mpc import LBNMPC
         >>> from lbnmpc.plants import pendulum
-        >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+        >>> from lbnmpc.design_options import VerifyOptions
+        >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
         >>> m = simulate(LBNMPC(d), [0.2, 0.0], 20).metrics()
         >>> m["steps"], m["state_violations"], m["steps_without_guarantee"]
         (20, 0, 0)
@@ -296,7 +298,8 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     >>> import numpy as np
     >>> from lbnmpc import LBNMPC, design, simulate
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
     >>> r = simulate(LBNMPC(d, jit=False), [0.2, 0.0], 30, integrator="rk4")
     >>> m = r.metrics()
     >>> m["state_violations"], m["steps_without_guarantee"]

@@ -118,8 +118,10 @@ def verify_design(d: Design, *, samples: int = 20000, seed: int = 0) -> VerifyRe
     >>> import numpy as np
     >>> from lbnmpc.plants import pendulum
     >>> from lbnmpc.design import design
-    >>> rep = verify_design(design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False),
-    ...                     samples=200)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5,
+    ...            verification=VerifyOptions(verify=False))
+    >>> rep = verify_design(d, samples=200)
     >>> rep.file_holds
     True
     """

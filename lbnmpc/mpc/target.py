@@ -105,7 +105,8 @@ class LearnedTarget:
     >>> from lbnmpc.estimator import ConcurrentLearningEstimator
     >>> from lbnmpc.mpc import LearnedTarget
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
     >>> tgt = LearnedTarget(d, x={0: 0.2})          # q = 0.2 rad on the learned model
     >>> ctrl = LBNMPC(d, ConcurrentLearningEstimator(d.plant), target=tgt, jit=False)
     >>> u = ctrl.step(np.array([0.0, 0.0]))

@@ -188,7 +188,7 @@ class ConvexSet:
         >>> import matplotlib.pyplot as plt
         >>> from lbnmpc.sets import Box
         >>> fig, ax = plt.subplots()
-        >>> patch = Box([0.0, 0.0], [1.0, 2.0]).plot(ax, color="C0")
+        >>> patch = Box([0.0, 0.0], [1.0, 2.0]).plot(ax, facecolor="C0")
         >>> type(patch).__name__
         'Polygon'
         >>> plt.close(fig)

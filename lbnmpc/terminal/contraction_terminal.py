@@ -310,7 +310,9 @@ def tracking_terminal_check(term: TerminalSet, P_delta: NDArray[np.float64],
     >>> from lbnmpc.plants import pendulum
     >>> from lbnmpc.reference import Reference
     >>> p = pendulum().replace(X=Box(np.array([-2.5, -3.0]), np.array([2.5, 3.0])))
-    >>> d = design(p, np.eye(2), 0.1, 10, verify=False, tube="contraction")
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(p, np.eye(2), 0.1, 10, verification=VerifyOptions(verify=False),
+    ...            tube="contraction")
     >>> d.tracking_check(Reference.constant(p.x_e, p.u_e), 5)["holds"]
     True
     """

@@ -453,8 +453,9 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     ...     lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1,
     ...     Ts=0.05, ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]),
     ...     X=([-1, -2], [1, 2]), U=([-2], [2]))
-    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]),
-    ...            tube="remainder", terminal_set="polytope")
+    >>> from lbnmpc.design_options import TerminalOptions, WOptions
+    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W=WOptions(region_x=([-1, -1], [1, 1])),
+    ...            tube="remainder", terminal=TerminalOptions(set="polytope"))
     >>> O = robust_terminal_polytope(plant, d.terminal, d.gaps[-1], d.X_tight[10],
     ...                              d.X_tight[9], d.U_tight[9])
     >>> O.holds, O.index >= 1
@@ -558,8 +559,9 @@ def check_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     ...     lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1,
     ...     Ts=0.05, ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]),
     ...     X=([-1, -2], [1, 2]), U=([-2], [2]))
-    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]),
-    ...            tube="remainder", terminal_set="polytope")
+    >>> from lbnmpc.design_options import TerminalOptions, WOptions
+    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W=WOptions(region_x=([-1, -1], [1, 1])),
+    ...            tube="remainder", terminal=TerminalOptions(set="polytope"))
     >>> box = Box(*[np.array(d.diagnostics["terminal_polytope"]["box"][k])
     ...             for k in ("lower", "upper")])
     >>> m, _ = check_terminal_polytope(plant, d.terminal, d.gaps[-1], d.X_tight[10],
