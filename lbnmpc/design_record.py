@@ -168,6 +168,11 @@ class Design:
         Returns
         -------
         Design
+
+        Raises
+        ------
+        ValueError
+            If the plant has no X or U.
         """
         if plant.X is None or plant.U is None:
             raise ValueError("Design.without_tube needs a plant with X and U")

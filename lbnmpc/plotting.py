@@ -95,6 +95,11 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
     -------
     matplotlib.figure.Figure
 
+    Raises
+    ------
+    ValueError
+        If ``results`` is empty.
+
     Notes
     -----
     With several curves, smoother ones are drawn above rougher ones and every curve is
@@ -233,6 +238,11 @@ def plot_estimates(results: Sequence[SimulationResult], names: Sequence[str] = (
     -------
     matplotlib.figure.Figure
         The legends name every estimate and the true values ("p5 true = 1.1").
+
+    Raises
+    ------
+    ValueError
+        If the plant has no parameters.
     """
     results = list(results)
     p = results[0].theta_hat.shape[1]
@@ -482,6 +492,11 @@ def markdown_table(header: Sequence[Any], rows: Iterable[Sequence[Any]]) -> str:
     -------
     str
         The table's lines joined with newlines (no trailing newline).
+
+    Raises
+    ------
+    ValueError
+        If a row's length differs from the header's.
     """
     header = list(header)
     lines = ["| " + " | ".join(md_escape(h) for h in header) + " |",

@@ -78,6 +78,11 @@ class Reference:
             ``x_r(k) .. x_r(k + N)``, the last sample held past the end.
         u_r : ndarray, shape (N, nu)
             ``u_r(k) .. u_r(k + N − 1)``.
+
+        Raises
+        ------
+        ValueError
+            If ``k < 0``.
         """
         if k < 0:
             raise ValueError(f"reference index k must be >= 0, got {k}")
@@ -220,6 +225,11 @@ def paper_reference(plant: Plant, n_steps: int, horizon: int = 0) -> Reference:
     -------
     Reference
         Samples ``k = 0..n_steps + horizon``.
+
+    Raises
+    ------
+    ValueError
+        If the plant is not the 4-state manipulator (see :func:`paper_reference_problem`).
 
     Examples
     --------

@@ -288,6 +288,14 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         over (``steps_outside_W_region``), and records the steps without the tube
         guarantee (``guaranteed``, ``metrics()["steps_without_guarantee"]``).
 
+    Raises
+    ------
+    TypeError
+        If ``plant`` is not a Plant or ``n_steps`` not an integer.
+    ValueError
+        If the true plant's dimensions differ from the design's, ``n_steps < 1``, or
+        ``noise_std``, ``noise_states`` or ``disturbance`` are invalid.
+
     Warns
     -----
     GuaranteeLostWarning

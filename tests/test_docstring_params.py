@@ -16,7 +16,8 @@ The rule, over ``__all__`` of ``lbnmpc`` and of every public subpackage and modu
   has no parameters of its own to document. A dataclass field may instead be documented
   by an attribute docstring (a string literal after it, which autodoc renders).
 * a function that returns a value (a return annotation other than ``None``, or a
-  ``return <value>`` in its source) has a ``Returns`` or ``Yields`` section.
+  ``return <value>`` in its source) has a ``Returns`` or ``Yields`` section; one with a
+  ``raise SomeError(...)`` in its own body has a ``Raises`` section.
 
 The parser is our own (no numpydoc: the README's test command installs only ``.[test]``).
 """
@@ -31,29 +32,31 @@ import pkgutil
 import re
 import textwrap
 
-#: Exempt from a check ("parameters", "returns" or "both"), each with its reason (at most
-#: 10). A key is a public path, or ``Class.*`` for the public methods of a class.
+#: Exempt from some checks ("parameters", "returns", "raises"), each with its reason (at
+#: most 10). A key is a public path, or ``Class.*`` for the public methods of a class.
 _CAP = " is at the 600-line cap of tests/test_layout.py; the sections would exceed it"
-EXCEPTIONS: dict[str, tuple[str, str]] = {
-    "lbnmpc.LBNMPC.parameters": ("both", "mpc/controller.py" + _CAP),
-    "lbnmpc.LBNMPC.set_reference": ("parameters", "mpc/controller.py" + _CAP),
-    "lbnmpc.LBNMPC.inject_failure": ("parameters", "mpc/controller.py" + _CAP),
-    "lbnmpc.Plant.*": ("returns", "plant/model.py" + _CAP + " (each summary says what "
-                                  "the method returns)"),
-    "lbnmpc.estimator.FusedRegression.*": ("both", "estimator/filters.py" + _CAP
+_ALL = ("parameters", "returns", "raises")
+EXCEPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
+    "lbnmpc.LBNMPC.parameters": (_ALL, "mpc/controller.py" + _CAP),
+    "lbnmpc.LBNMPC.set_reference": (("parameters",), "mpc/controller.py" + _CAP),
+    "lbnmpc.LBNMPC.inject_failure": (("parameters",), "mpc/controller.py" + _CAP),
+    "lbnmpc.Plant.*": (("returns", "raises"), "plant/model.py" + _CAP + " (each summary "
+                       "says what the method returns; its Parameters are checked)"),
+    "lbnmpc.estimator.FusedRegression.*": (_ALL, "estimator/filters.py" + _CAP
                                            + " (internal machinery of the estimators)"),
-    "lbnmpc.estimator.NumpyRegression.*": ("both", "estimator/filters.py" + _CAP
+    "lbnmpc.estimator.NumpyRegression.*": (_ALL, "estimator/filters.py" + _CAP
                                            + " (the same interface as FusedRegression)"),
-    "lbnmpc.estimator.RegressionFilter.*": ("both", "estimator/filters.py" + _CAP),
-    "lbnmpc.estimator.ModelEvaluator.*": ("both", "estimator/filters.py" + _CAP),
+    "lbnmpc.estimator.RegressionFilter.*": (_ALL, "estimator/filters.py" + _CAP),
+    "lbnmpc.estimator.ModelEvaluator.*": (_ALL, "estimator/filters.py" + _CAP),
+    "lbnmpc.terminal.decrease_function": (("raises",), "terminal/level.py" + _CAP),
 }
 
 
 def exempt(path: str, check: str) -> bool:
-    """Whether ``path`` is exempt from ``check`` ("parameters" or "returns")."""
+    """Whether ``path`` is exempt from ``check`` ("parameters", "returns" or "raises")."""
     owner = path.rsplit(".", 1)[0] + ".*"
-    return any(key in EXCEPTIONS and EXCEPTIONS[key][0] in (check, "both")
-               for key in (path, owner))
+    return any(key in EXCEPTIONS and check in EXCEPTIONS[key][0] for key in (path, owner))
+
 
 PARAM_SECTIONS = ("Parameters", "Other Parameters")
 
@@ -238,6 +241,37 @@ def returns_problems(package: str) -> list[str]:
     return problems
 
 
+def raises_directly(func) -> bool:
+    """A ``raise SomeError(...)`` in the function's own body (not a bare re-raise, not in
+    a nested function)."""
+    try:
+        fn = ast.parse(textwrap.dedent(inspect.getsource(func))).body[0]
+    except (OSError, TypeError):
+        return False
+    nested = ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda | ast.ClassDef
+    todo = list(ast.iter_child_nodes(fn))
+    while todo:
+        node = todo.pop()
+        if isinstance(node, ast.Raise) and node.exc is not None:
+            return True
+        if not isinstance(node, nested):
+            todo.extend(ast.iter_child_nodes(node))
+    return False
+
+
+def raises_problems(package: str) -> list[str]:
+    """Public functions and methods that raise but have no Raises section."""
+    problems = []
+    for path, obj, _owner in public_api(package):
+        if exempt(path, "raises") or inspect.isclass(obj):
+            continue
+        func = inspect.unwrap(obj)
+        if inspect.isfunction(func) and raises_directly(func) \
+                and "Raises" not in sections(inspect.getdoc(obj)):
+            problems.append(f"{path}: raises, no Raises section")
+    return problems
+
+
 # ----------------------------------------------------------------------------- tests
 def test_every_public_parameter_is_documented_and_every_documented_one_exists():
     problems = parameter_problems("lbnmpc")
@@ -249,11 +283,16 @@ def test_every_public_function_that_returns_a_value_has_a_returns_section():
     assert not problems, f"{len(problems)} problems:\n" + "\n".join(problems)
 
 
+def test_every_public_function_that_raises_has_a_raises_section():
+    problems = raises_problems("lbnmpc")
+    assert not problems, f"{len(problems)} problems:\n" + "\n".join(problems)
+
+
 def test_the_exceptions_are_few_each_with_a_reason_and_each_needed():
     assert len(EXCEPTIONS) <= 10
     paths = {p for p, _obj, _owner in public_api("lbnmpc")}
     for key, (check, reason) in EXCEPTIONS.items():
-        assert check in ("parameters", "returns", "both") and reason.strip(), key
+        assert set(check) <= set(_ALL) and reason.strip(), key
         # a stale key (a renamed object) would exempt nothing and hide nothing
         assert key in paths or any(p.startswith(key[:-1]) for p in paths), key
 
@@ -282,7 +321,7 @@ def test_the_parser_reads_grouped_names_and_star_args():
 FAKE = '''"""A fake package."""
 from dataclasses import dataclass
 
-__all__ = ["C", "D", "f", "g", "h"]
+__all__ = ["C", "D", "f", "g", "h", "r"]
 
 
 def f(x, y, *args, **kwargs):
@@ -313,6 +352,21 @@ def g(x):
 def h():
     """Nothing to document: returns None."""
     return None
+
+
+def r(x):
+    """Raises without saying.
+
+    Parameters
+    ----------
+    x : int
+        One.
+    """
+    if x:
+        raise ValueError("x")
+
+    def inner():
+        raise TypeError("not r's own")
 
 
 class C:
@@ -352,7 +406,7 @@ class D:
 
 def test_the_meta_test_catches_an_undocumented_parameter(tmp_path, monkeypatch):
     """The meta-test fails on a fake package: removing the signature loop (or the
-    documented-name loop, or the Returns check) makes this test fail."""
+    documented-name loop, the Returns or the Raises check) makes this test fail."""
     (tmp_path / "fakedocpkg").mkdir()
     (tmp_path / "fakedocpkg" / "__init__.py").write_text(FAKE)
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -364,3 +418,4 @@ def test_the_meta_test_catches_an_undocumented_parameter(tmp_path, monkeypatch):
         "fakedocpkg.f: documents 'z', not a parameter",
     ]
     assert returns_problems("fakedocpkg") == ["fakedocpkg.g: returns a value, no Returns section"]
+    assert raises_problems("fakedocpkg") == ["fakedocpkg.r: raises, no Raises section"]

@@ -284,6 +284,11 @@ def iterate(backend: str, payload: tuple[str, str], config: dict[str, Any],
     iterator of (dict, dict or None)
         ``(record, trajectory)`` per run; a failed run's record has ``"failed": true``.
         Close it to stop the workers early.
+
+    Raises
+    ------
+    ValueError
+        If ``backend`` is not one of :data:`BACKENDS`.
     """
     if backend == "sequential" or not tasks:
         return _iter_sequential(payload, config, tasks, sampler, scenario)

@@ -125,6 +125,11 @@ def prepare_out_dir(out: Path, meta: dict[str, Any]
         Saved records by index.
     write_meta : bool
         Whether ``campaign.json`` is to be written.
+
+    Raises
+    ------
+    ValueError
+        If ``out`` holds the runs of a different campaign.
     """
     meta = json.loads(json.dumps(meta))  # compare JSON forms (tuples → lists)
     mpath, runs = out / META_FILE, out / RUNS_FILE

@@ -64,6 +64,11 @@ def design_payload(design: Design | dict | str | os.PathLike) -> tuple[tuple[str
         ``(kind, value)``.
     sha256 : str
         The design's hash.
+
+    Raises
+    ------
+    TypeError
+        If ``design`` is none of these.
     """
     if isinstance(design, str | os.PathLike):
         path = Path(design).resolve()
@@ -173,6 +178,11 @@ def reference_for(design: Design, scenario: Any, n_steps: int):
     Returns
     -------
     Reference
+
+    Raises
+    ------
+    ValueError
+        If the scenario is unknown or the plant has no reference for it.
     """
     from ..reference import Reference, paper_reference, paper_reference_problem
 
@@ -202,6 +212,11 @@ def make_estimator(name: str | None, plant: Any):
     Returns
     -------
     EstimatorBase or None
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not in :data:`ESTIMATORS`.
     """
     from ..estimator import ConcurrentLearningEstimator, GradientEstimator, RLSEstimator
 
@@ -333,6 +348,11 @@ def run_safe(payload: tuple[str, str], config: dict[str, Any], index: int,
     record : dict
         The run's record (a failed one if it raised).
     trajectory : dict or None
+
+    Raises
+    ------
+    KeyboardInterrupt
+        When the run's exception was a Ctrl-C in disguise (:func:`interrupted_by`).
     """
     t0 = time.perf_counter()
     try:

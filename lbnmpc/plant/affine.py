@@ -75,6 +75,11 @@ def call_user(fn: Callable[..., Any], x, u, theta, ntheta: int, what: str):
     -------
     casadi.SX
         The result as one column.
+
+    Raises
+    ------
+    TypeError
+        If ``fn`` takes ``(x, u)`` although ``ntheta > 0``, or returns no expression.
     """
     try:
         n_args = len(inspect.signature(fn).parameters)

@@ -82,6 +82,11 @@ def plant_fields(data: dict[str, Any], *, trusted: bool = False, field: str = "p
     -------
     dict
         Keyword arguments of :class:`~lbnmpc.plant.model.Plant`.
+
+    Raises
+    ------
+    ValueError
+        (:class:`~lbnmpc._fields.FieldError`) naming a missing or invalid field.
     """
     d = read_mapping(data, field)
     need = ("nx", "nu", "ntheta", "Ts", "f0", "z", "rhs", "theta_nominal", "theta_true",

@@ -47,6 +47,11 @@ def pendulum_chain(m: int, Ts: float = 0.05, *, coupling: float = 2.0,
     Returns
     -------
     Plant
+
+    Raises
+    ------
+    ValueError
+        If ``m`` is not an integer >= 1.
     """
     if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
         raise ValueError(f"m must be an integer >= 1, got {m!r}")

@@ -78,6 +78,11 @@ class Box(ConvexSet):
         Box
             ``center ± half_widths``.
 
+        Raises
+        ------
+        ValueError
+            If a half-width is negative.
+
         Examples
         --------
         >>> from lbnmpc.sets import Box

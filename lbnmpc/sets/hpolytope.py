@@ -123,6 +123,11 @@ class HPolytope(ConvexSet):
         float or ndarray
             ``max_{H x <= h} d'x`` per direction (``inf`` where unbounded).
 
+        Raises
+        ------
+        RuntimeError
+            If an LP fails (other than by unboundedness).
+
         Examples
         --------
         >>> import numpy as np
@@ -190,6 +195,11 @@ class HPolytope(ConvexSet):
         -------
         Box
             The smallest box containing the set.
+
+        Raises
+        ------
+        ValueError
+            If the set is empty or unbounded.
 
         Examples
         --------
@@ -264,6 +274,11 @@ class HPolytope(ConvexSet):
         radius : float
             Its radius.
 
+        Raises
+        ------
+        RuntimeError
+            If the LP fails.
+
         Examples
         --------
         >>> from lbnmpc.sets import Box
@@ -336,6 +351,11 @@ class HPolytope(ConvexSet):
         -------
         ndarray
             The vertices as rows, shape ``(k, n)``.
+
+        Raises
+        ------
+        ValueError
+            If the polytope is flat.
         """
         from scipy.spatial import HalfspaceIntersection
 

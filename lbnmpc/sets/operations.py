@@ -128,6 +128,13 @@ def scale(a: float, S):
     -------
     ConvexSet
         ``a S``, of the type of ``S``.
+
+    Raises
+    ------
+    ValueError
+        If ``a`` is not finite.
+    TypeError
+        If ``S`` is not a set.
     """
     a = float(a)
     if not np.isfinite(a):
@@ -180,6 +187,11 @@ def translate(S, v, sign: float = 1.0, op: str = "translate"):
     -------
     ConvexSet
         ``S + sign·v``, of the type of ``S``.
+
+    Raises
+    ------
+    TypeError
+        If ``S`` is not a set or ``v`` not a vector of its dimension.
     """
     if not _is_set(S):
         raise TypeError(f"{op} needs a set, got {type(S).__name__}")
@@ -208,6 +220,11 @@ def minkowski_sum(S1, S2):
     -------
     ConvexSet
         ``S1 ⊕ S2``.
+
+    Raises
+    ------
+    TypeError
+        If neither operand is a set, or the pair has no exact sum.
 
     Examples
     --------
@@ -279,6 +296,13 @@ def pontryagin_difference(P, S):
     -------
     HPolytope
         ``P ⊖ S`` (possibly empty).
+
+    Raises
+    ------
+    TypeError
+        If ``P`` or ``S`` is of an unsupported type.
+    ValueError
+        If ``S`` is empty or unbounded.
 
     Examples
     --------

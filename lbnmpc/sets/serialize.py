@@ -27,6 +27,11 @@ def set_to_dict(S: Box | HPolytope | Zonotope | Ellipsoid | None) -> dict[str, A
     -------
     dict or None
         The JSON-compatible document.
+
+    Raises
+    ------
+    TypeError
+        If ``S`` is not one of these sets.
     """
     if S is None:
         return None
@@ -55,6 +60,11 @@ def set_from_dict(d: dict[str, Any] | None) -> Box | HPolytope | Zonotope | None
     -------
     Box, HPolytope, Zonotope, Ellipsoid or None
         The set.
+
+    Raises
+    ------
+    ValueError
+        If the kind is unknown.
     """
     if d is None:
         return None

@@ -246,6 +246,11 @@ class Zonotope(ConvexSet):
         Zonotope
             The reduced zonotope, a superset of this one.
 
+        Raises
+        ------
+        ValueError
+            If ``order < 1`` or ``method`` is unknown.
+
         Examples
         --------
         >>> import numpy as np
@@ -326,6 +331,11 @@ class Zonotope(ConvexSet):
         -------
         HPolytope
             The zonotope's facets.
+
+        Raises
+        ------
+        ValueError
+            If facet enumeration would visit too many generator subsets.
 
         Examples
         --------

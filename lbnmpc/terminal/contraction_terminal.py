@@ -152,6 +152,11 @@ def contraction_terminal(A: NDArray[np.float64], B: NDArray[np.float64],
     -------
     ContractionTerminal
 
+    Raises
+    ------
+    ValueError
+        If ``radius`` is not in [0, 1].
+
     Examples
     --------
     >>> import numpy as np

@@ -148,6 +148,12 @@ def lmi_terminal(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
     Returns
     -------
     LmiResult
+
+    Raises
+    ------
+    ValueError
+        For a continuous-time system, a ``decay`` outside [0, 1), an unstabilizable (A, B),
+        no X and no U, or an LMI without a usable solution (increase ``volume_slack``).
     """
     A, B, (Q, R, X, U, x_e, u_e), time = unpack_system(
         A, B, (Q, R, X, U, x_e, u_e), None, ("Q", "R", "X", "U", "x_e", "u_e"))

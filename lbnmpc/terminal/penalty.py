@@ -64,6 +64,12 @@ def terminal_penalty(A: ArrayLike | control.StateSpace, B: ArrayLike | None = No
     Returns
     -------
     P : ndarray, symmetric positive definite
+
+    Raises
+    ------
+    ValueError
+        If ``tau`` is not positive, A + B K is not stable, ``kappa`` is missing or out of
+        range (continuous time), or the solution P is not positive definite.
     """
     A, B, (K, Q, R), time = unpack_system(A, B, (K, Q, R), time, ("K", "Q", "R"))
     require((B, K, Q, R), ("B", "K", "Q", "R"))

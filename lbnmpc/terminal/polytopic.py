@@ -132,6 +132,11 @@ class PolytopicTerminal:
         Returns
         -------
         HPolytope
+
+        Raises
+        ------
+        ValueError
+            If no terminal polytope was found.
         """
         if not self.holds:
             raise ValueError(f"no terminal polytope: {self.label}")

@@ -194,6 +194,11 @@ def robust_terminal(plant, terminal, E_last: Zonotope, X_prev, U_prev, *,
     Returns
     -------
     RobustTerminalReport
+
+    Raises
+    ------
+    ValueError
+        For a continuous-time terminal set.
     """
     if terminal.time != "discrete":
         raise ValueError("robust_terminal is implemented for discrete-time terminal sets")

@@ -141,6 +141,11 @@ class TerminalSet:
         Returns
         -------
         float or ndarray
+
+        Raises
+        ------
+        ValueError
+            If ``x`` has the wrong number of columns.
         """
         p = np.asarray(x, dtype=float)
         single = p.ndim == 1
@@ -231,6 +236,11 @@ class TerminalSet:
         Returns
         -------
         InvarianceReport
+
+        Raises
+        ------
+        ValueError
+            If the plant's dimension differs from the set's.
         """
         t0 = _time.perf_counter()
         n = self.nx
@@ -381,6 +391,11 @@ def design_terminal(plant, Q: ArrayLike, R: ArrayLike, *, X=None, U=None,
     Returns
     -------
     TerminalSet
+
+    Raises
+    ------
+    ValueError
+        If ``method`` is unknown, or ``"lmi"`` with continuous time.
 
     Examples
     --------

@@ -111,6 +111,11 @@ def integration_error(plant: Plant, integrator: str = "rk4", substeps: int = 10
     -------
     casadi.Function
         ``(x, u, θ) -> e``.
+
+    Raises
+    ------
+    ValueError
+        If ``integrator`` or ``substeps`` is invalid, or the plant has no ``rhs``.
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
@@ -178,6 +183,11 @@ def bound_discretization(plant: Plant, X: Any = None, U: Any = None, theta_box: 
     DiscretizationBound
         Sampled/optimized evidence, not a certificate; validate with fresh samples if in
         doubt.
+
+    Raises
+    ------
+    ValueError
+        If ``n_samples`` or ``n_starts`` is below 1.
     """
     t0 = time.perf_counter()
     margin = positive(margin, "margin", allow_zero=True)

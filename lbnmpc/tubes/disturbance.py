@@ -345,6 +345,11 @@ def bound_disturbance(plant: Plant, X=None, U=None, theta_box=None, margin: floa
         sampled/optimized, not a certificate (see :meth:`DisturbanceBound.validate`);
         with "interval" it is certified (``certified=True``), margin on top.
 
+    Raises
+    ------
+    ValueError, TypeError
+        A bad ``method``, ``n_samples``, ``n_starts`` or ``theta_box`` (none, or not a box).
+
     Notes
     -----
     Components whose row of ``z`` is structurally zero (no dependence on θ, e.g.

@@ -102,6 +102,12 @@ def mrpi_outer(A_K: ArrayLike, W, eps: float = 1e-5, reduce_order: float | None 
     MRPIBound
         The outer bound (exact zonotope), ``s``, ``eps``, the error bound and a reduced copy.
 
+    Raises
+    ------
+    ValueError
+        If ``eps`` is not in (0, 1), ``A_K`` is not Schur stable, ``W`` is a point or flat,
+        or no ``s <= max_terms`` reaches ``eps``.
+
     Examples
     --------
     >>> import numpy as np

@@ -173,6 +173,11 @@ def reachable_tube(A_K: ArrayLike, W, N: int, reduce_order: float | None = None
         A sequence of ``N + 1`` :class:`Zonotope` (indexable, ``len``, iterable); the
         ``C_k`` share one generator array and are built on first access.
 
+    Raises
+    ------
+    ValueError
+        If ``N`` is not a non-negative integer.
+
     Examples
     --------
     >>> import numpy as np

@@ -347,6 +347,11 @@ def bound_remainder(plant: Plant, A_K: ArrayLike, K_tube: ArrayLike, X: Box, U: 
     Returns
     -------
     RemainderBound
+
+    Raises
+    ------
+    ValueError
+        If ``method`` is unknown.
     """
     if method not in ("optimize", "sample", "interval"):
         raise ValueError(f"method must be 'optimize', 'sample' or 'interval', got {method!r}")

@@ -85,6 +85,11 @@ def compile_cached(fn: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
     -------
     casadi.Function
         The compiled function (loaded from the cache when there).
+
+    Raises
+    ------
+    OSError
+        If no C compiler is found or the cache's disk is nearly full.
     """
     with tempfile.TemporaryDirectory() as tmp:
         cname = f"{fn.name()}.c"
