@@ -341,7 +341,7 @@ class CampaignResult:
         Parameters
         ----------
         directory : str or os.PathLike
-            A folder written by :meth:`save` or by :func:`run_campaign`.
+            A folder written by :meth:`save` or by :func:`~lbnmpc.campaign.campaign`.
 
         Returns
         -------
