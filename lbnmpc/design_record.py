@@ -111,7 +111,8 @@ class Design:
     >>> import numpy as np
     >>> from lbnmpc import Design, design
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
     >>> d.N, d.K_tube.shape, len(d.X_tight)
     (8, (1, 2), 9)
     >>> import tempfile, pathlib
@@ -179,6 +180,11 @@ class Design:
         Returns
         -------
         Design
+
+        Raises
+        ------
+        ValueError
+            If the plant has no X or U.
         """
         if plant.X is None or plant.U is None:
             raise ValueError("Design.without_tube needs a plant with X and U")
@@ -309,7 +315,13 @@ class Design:
 
     # ------------------------------------------------------------------ persistence
     def to_dict(self) -> dict[str, Any]:
-        """The JSON document written by :meth:`save`."""
+        """The JSON document written by :meth:`save`.
+
+        Returns
+        -------
+        dict
+            The JSON-compatible document.
+        """
         tg = self.tightening
         return {
             "format": FORMAT, "format_version": FORMAT_VERSION,
@@ -397,7 +409,9 @@ class Design:
         >>> import numpy as np, tempfile, pathlib
         >>> from lbnmpc.design import design
         >>> from lbnmpc.plants import pendulum
-        >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5, verify=False)
+        >>> from lbnmpc.design_options import VerifyOptions
+        >>> d = design(pendulum(), Q=np.eye(2), R=0.1, N=5,
+        ...            verification=VerifyOptions(verify=False))
         >>> path = d.save(pathlib.Path(tempfile.mkdtemp()) / "pendulum.lbn")
         >>> Design.load(path).alpha == d.alpha
         True
@@ -469,7 +483,13 @@ class Design:
         return design_html(self)
 
     def summary(self) -> str:
-        """A short human-readable summary (markdown)."""
+        """A short human-readable summary (markdown).
+
+        Returns
+        -------
+        str
+            Markdown.
+        """
         tg = self.tightening
         lines = [
             f"# Design: {self.plant.name}",

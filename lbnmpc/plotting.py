@@ -111,6 +111,11 @@ def plot_tracking(results: Sequence[SimulationResult], title: str = "", errors: 
     -------
     matplotlib.figure.Figure
 
+    Raises
+    ------
+    ValueError
+        If ``results`` is empty.
+
     Notes
     -----
     With several curves, smoother ones are drawn above rougher ones and every curve is
@@ -341,6 +346,11 @@ def plot_estimates(results: Sequence[SimulationResult], names: Sequence[str] = (
     -------
     matplotlib.figure.Figure
         The legends name every estimate and the true values ("p5 true = 1.1").
+
+    Raises
+    ------
+    ValueError
+        If the plant has no parameters.
     """
     results = list(results)
     p = results[0].theta_hat.shape[1]
@@ -540,7 +550,20 @@ def plot_tightened(design, dims: tuple[int, int] = (2, 3), stages: Sequence[int]
 
 
 def save(fig, path: str | Path) -> Path:
-    """Save a figure as PNG (110 dpi); the parent folder is created."""
+    """Save a figure as PNG (110 dpi); the parent folder is created.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        The figure.
+    path : str or Path
+        The PNG file.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -577,6 +600,11 @@ def markdown_table(header: Sequence[Any], rows: Iterable[Sequence[Any]]) -> str:
     -------
     str
         The table's lines joined with newlines (no trailing newline).
+
+    Raises
+    ------
+    ValueError
+        If a row's length differs from the header's.
     """
     header = list(header)
     lines = ["| " + " | ".join(md_escape(h) for h in header) + " |",

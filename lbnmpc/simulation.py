@@ -81,7 +81,8 @@ class SimulationResult:
     >>> import numpy as np
     >>> from lbnmpc import LBNMPC, design, simulate
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
     >>> r = simulate(LBNMPC(d, jit=False), [0.2, 0.0], 20)
     >>> r.x.shape, r.u.shape, bool(r.guaranteed.all())
     ((21, 2), (20, 1), True)
@@ -118,7 +119,18 @@ class SimulationResult:
         return int(self.u.shape[0])
 
     def first_hard_feasible_step(self, tol: float = 1e-6) -> int | None:
-        """First k from which every later step needed no slack (None if never)."""
+        """First k from which every later step needed no slack (None if never).
+
+        Parameters
+        ----------
+        tol : float, optional
+            Largest slack that counts as none.
+
+        Returns
+        -------
+        int or None
+            The step, or None when a slack or fallback step came in the last sample.
+        """
         bad = np.flatnonzero((self.slack > tol) | self.fallback)
         if bad.size == 0:
             return 0
@@ -176,7 +188,8 @@ class SimulationResult:
         >>> from lbnmpc.design import design
         >>> from lbnmpc.mpc import LBNMPC
         >>> from lbnmpc.plants import pendulum
-        >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+        >>> from lbnmpc.design_options import VerifyOptions
+        >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
         >>> m = simulate(LBNMPC(d), [0.2, 0.0], 20).metrics()
         >>> m["steps"], m["state_violations"], m["steps_without_guarantee"]
         (20, 0, 0)
@@ -272,6 +285,8 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         identical runs.
     meta : dict, optional
         Extra entries for :attr:`SimulationResult.meta`.
+    substeps : int
+        Sub-steps of the ``"rk4"`` / ``"euler"`` integrators per sample.
 
     Returns
     -------
@@ -281,6 +296,14 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
         (``model_error_outside_W``) and the true state against the region W was bounded
         over (``steps_outside_W_region``), and records the steps without the tube
         guarantee (``guaranteed``, ``metrics()["steps_without_guarantee"]``).
+
+    Raises
+    ------
+    TypeError
+        If ``plant`` is not a Plant or ``n_steps`` not an integer.
+    ValueError
+        If the true plant's dimensions differ from the design's, ``n_steps < 1``, or
+        ``noise_std``, ``noise_states`` or ``disturbance`` are invalid.
 
     Warns
     -----
@@ -292,7 +315,8 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     >>> import numpy as np
     >>> from lbnmpc import LBNMPC, design, simulate
     >>> from lbnmpc.plants import pendulum
-    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verify=False)
+    >>> from lbnmpc.design_options import VerifyOptions
+    >>> d = design(pendulum(), np.eye(2), 0.1, 8, verification=VerifyOptions(verify=False))
     >>> r = simulate(LBNMPC(d, jit=False), [0.2, 0.0], 30, integrator="rk4")
     >>> m = r.metrics()
     >>> m["state_violations"], m["steps_without_guarantee"]

@@ -225,7 +225,20 @@ def _iter_dask(payload, config, tasks, sampler, scenario, n_jobs, scheduler
 
 
 def check_backend(backend: str, sampler: Any, scenario: Any) -> None:
-    """The backend's package importable, and what it ships to workers picklable."""
+    """The backend's package importable, and what it ships to workers picklable.
+
+    Parameters
+    ----------
+    backend : str
+        The backend's name.
+    sampler, scenario : object
+        What is shipped to the workers.
+
+    Raises
+    ------
+    BackendUnavailableError
+        If the backend's package is missing.
+    """
     import importlib
 
     if backend not in _BACKEND_NEEDS:
@@ -271,6 +284,11 @@ def iterate(backend: str, payload: tuple[str, str], config: dict[str, Any],
     iterator of (dict, dict or None)
         ``(record, trajectory)`` per run; a failed run's record has ``"failed": true``.
         Close it to stop the workers early.
+
+    Raises
+    ------
+    ValueError
+        If ``backend`` is not one of :data:`BACKENDS`.
     """
     if backend == "sequential" or not tasks:
         return _iter_sequential(payload, config, tasks, sampler, scenario)

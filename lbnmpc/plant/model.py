@@ -232,14 +232,9 @@ class Plant:
                 "jac_c", [x, u, th], [ca.jacobian(r, x), ca.jacobian(r, u)]))
 
     def _check_equilibrium(self) -> None:
-        """Accept an exact equilibrium, Newton-polish a nearly-right one, refuse the rest.
-
-        A residual of 1e-10 would make the terminal decrease condition fail near x_e at
-        every level (it is checked to 1e-14 α), so a residual above the rounding level but
-        within ``_EQ_TOL`` is polished by :func:`lbnmpc.plant.polish_equilibrium` (u_e
-        first, x_e held) and the polished point replaces the user's; what was changed is
-        kept in :attr:`equilibrium_polish`.
-        """
+        """Accept an exact equilibrium, Newton-polish a nearly-right one (within ``_EQ_TOL``;
+        a 1e-10 residual fails the terminal decrease near x_e, checked to 1e-14 α), refuse the
+        rest; the changes are kept in :attr:`equilibrium_polish`."""
         from .equilibrium import TrimError, polish_equilibrium, residual
 
         object.__setattr__(self, "_polish", None)
@@ -272,9 +267,8 @@ class Plant:
 
     @property
     def equilibrium_polish(self) -> dict[str, Any] | None:
-        """What the Plant changed to make ``(x_e, u_e)`` an equilibrium to machine
-        precision (the given point, its residual, the corrections), or None when the given
-        point was exact."""
+        """What the Plant changed to make ``(x_e, u_e)`` an equilibrium to machine precision
+        (the given point, its residual, the corrections), or None when it was exact."""
         return self._polish  # type: ignore[attr-defined]
 
     @classmethod
@@ -303,9 +297,13 @@ class Plant:
             ``x_guess=...``): the plant's equilibrium is found by trim instead of given, so
             a plant whose equilibrium is not known in closed form can be built at all.
         **kwargs
-            The remaining :class:`Plant` attributes (theta_nominal, theta_box, theta_true,
-            X, U, D, x_e, u_e, name, state_names, input_names, theta_names, state_units,
-            input_units, theta_units).
+            The remaining :class:`Plant` attributes (``theta_nominal``, ``X``, ``U``, ...).
+
+        Examples
+        --------
+        >>> p = Plant.from_continuous(lambda x, u: [x[1], u[0]], nx=2, nu=1, Ts=0.1)
+        >>> p.step([0.0, 1.0], [2.0]).tolist()
+        [0.1, 1.2]
         """
         Ts = positive(Ts, "Ts")
         check_sizes(nx, nu, ntheta)
@@ -328,8 +326,21 @@ class Plant:
                       **kwargs: Any) -> Plant:
         """Build a plant from a discrete-time step ``x+ = step(x, u[, theta])``.
 
-        ``step`` must be affine in ``theta``; see :meth:`from_continuous` for the keywords
-        (``trim=`` included).
+        Parameters
+        ----------
+        step : callable
+            ``step(x, u[, theta])`` on CasADi symbols: the next state, affine in ``theta``.
+        nx, nu, ntheta : int
+            Dimensions.
+        Ts, trim, **kwargs
+            As in :meth:`from_continuous` (``Ts`` optional here).
+
+        Examples
+        --------
+        >>> p = Plant.from_discrete(lambda x, u, th: [x[0] + th[0] * u[0]], nx=1, nu=1,
+        ...                         ntheta=1, theta_nominal=[0.5])
+        >>> p.step([1.0], [2.0]).tolist()
+        [2.0]
         """
         check_sizes(nx, nu, ntheta)
         x = ca.SX.sym("x", nx)
@@ -348,7 +359,13 @@ class Plant:
 
     def replace(self, **changes: Any) -> Plant:
         """A copy with some attributes changed (validated again); a plant read from a
-        document stays marked so (:attr:`from_data`)."""
+        document stays marked so (:attr:`from_data`).
+
+        Parameters
+        ----------
+        **changes
+            The attributes to change and their values.
+        """
         out = replace(self, **changes)
         if self.from_data:
             object.__setattr__(out, "_from_data", True)
@@ -384,7 +401,13 @@ class Plant:
 
     def step(self, x: ArrayLike, u: ArrayLike, theta: ArrayLike | None = None
              ) -> NDArray[np.float64]:
-        """One numeric model step ``f0(x, u) + z(x, u) θ`` (θ defaults to θ0)."""
+        """One numeric model step ``f0(x, u) + z(x, u) θ`` (θ defaults to θ0).
+
+        Parameters
+        ----------
+        x, u, theta : array_like
+            State, input and (optional) parameters.
+        """
         x = as_vector(x, "x", self.nx)
         u = as_vector(u, "u", self.nu)
         th = self.theta_nominal if theta is None else as_vector(theta, "theta", self.ntheta)
@@ -422,7 +445,13 @@ class Plant:
         return out.copy()
 
     def regressor(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """``z(x, u)`` as an ``(nx, ntheta)`` array."""
+        """``z(x, u)`` as an ``(nx, ntheta)`` array.
+
+        Parameters
+        ----------
+        x, u : array_like
+            State and input.
+        """
         x = as_vector(x, "x", self.nx)
         u = as_vector(u, "u", self.nu)
         return np.asarray(self.z(x, u)).reshape(self.nx, self.ntheta, order="F") \
@@ -442,10 +471,9 @@ class Plant:
         d : array_like, optional
             Additive disturbance added after the step.
         integrator : {"model", "rk4", "euler"}
-            "model" takes the model's own step (the paper's setting: the Euler system
-            (49) is the plant). "rk4"/"euler" integrate the continuous-time dynamics with
-            ``substeps`` sub-steps over ``Ts`` — more accurate than the model, so the
-            difference is model error that W must cover.
+            "model" takes the model's own step (the paper's setting: the Euler system (49)
+            is the plant). "rk4"/"euler" integrate the continuous-time dynamics with
+            ``substeps`` sub-steps over ``Ts``: the difference is model error W must cover.
         substeps : int
             Sub-steps for the integrators.
         """
@@ -489,6 +517,12 @@ class Plant:
         Defaults: the equilibrium ``(x_e, u_e)`` and ``θ0``. ``time="continuous"`` returns
         ``∂rhs/∂x, ∂rhs/∂u`` of the continuous-time dynamics (plants built with
         :meth:`from_continuous` only).
+
+        Parameters
+        ----------
+        x, u, theta : array_like, optional
+            The point; ``time`` picks the discrete or the continuous model.
+        time : {"discrete", "continuous"}
         """
         x = self.x_e if x is None else as_vector(x, "x", self.nx)
         u = self.u_e if u is None else as_vector(u, "u", self.nu)
@@ -530,10 +564,8 @@ class Plant:
         data : dict
             The plant's document.
         trusted : bool
-            Also accept functions stored as CasADi serialized blobs (design files of
-            format 1–3). ``casadi.Function.deserialize`` can run code — a blob may carry
-            ``jit``/``compiler`` options or name an external library — so do this only
-            for a file whose author you trust; a warning says it happened.
+            Also accept CasADi serialized blobs (design files of format 1–3): deserializing
+            can run code (``jit`` options, external libraries), so only for a trusted file.
         field : str
             Where the document sits (for the messages).
 

@@ -55,6 +55,15 @@ def cart_pole(Ts: float = 0.02, theta_nominal: float = 0.1, *, theta_true: float
         wall on either side), a nonlinear path constraint (rows ``load_right``,
         ``load_left``; :class:`~lbnmpc.plant.path.PathConstraints`). Default: none.
 
+    Returns
+    -------
+    Plant
+
+    Raises
+    ------
+    ValueError
+        A ``load_limit`` that is not positive.
+
     Examples
     --------
     >>> p = cart_pole(load_limit=0.5)

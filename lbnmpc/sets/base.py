@@ -129,7 +129,29 @@ class ConvexSet:
         return _OPERATIONS["scale"](-1.0, self)
 
     def is_subset(self, other, tol: float = 1e-9, method: str = "auto") -> bool:
-        """Whether ``self ⊆ other``; see :func:`lbnmpc.sets.is_subset` for exactness."""
+        """Whether ``self ⊆ other``; see :func:`lbnmpc.sets.is_subset` for exactness.
+
+        Parameters
+        ----------
+        other : ConvexSet
+            The candidate superset.
+        tol : float, optional
+            Relative slack on the support comparisons.
+        method : {"auto", "exact", "lp"}, optional
+            How a zonotope superset is tested (see :func:`lbnmpc.sets.is_subset`).
+
+        Returns
+        -------
+        bool
+            Whether ``self ⊆ other``.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box, Ellipsoid
+        >>> import numpy as np
+        >>> Box([-0.5, -0.5], [0.5, 0.5]).is_subset(Ellipsoid(np.eye(2), 1.0, np.zeros(2)))
+        True
+        """
         return _OPERATIONS["is_subset"](self, other, tol=tol, method=method)
 
     def _repr_html_(self) -> str:
@@ -146,6 +168,30 @@ class ConvexSet:
         zonotopes, an inscribed polygon for ellipsoids). Keyword arguments go to
         ``matplotlib.patches.Polygon`` (defaults: translucent fill, solid edge); a flat
         projection is drawn as a segment or a point. Returns the artist.
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Where to draw (default the current axes).
+        dims : tuple of int, optional
+            The two coordinates to project onto.
+        **kwargs
+            Passed to ``matplotlib.patches.Polygon`` (or to ``plot`` for a flat projection).
+
+        Returns
+        -------
+        matplotlib.artist.Artist
+            The drawn patch or line.
+
+        Examples
+        --------
+        >>> import matplotlib.pyplot as plt
+        >>> from lbnmpc.sets import Box
+        >>> fig, ax = plt.subplots()
+        >>> patch = Box([0.0, 0.0], [1.0, 2.0]).plot(ax, facecolor="C0")
+        >>> type(patch).__name__
+        'Polygon'
+        >>> plt.close(fig)
         """
         import matplotlib.pyplot as plt
         from matplotlib.patches import Polygon

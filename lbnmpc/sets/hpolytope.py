@@ -21,11 +21,19 @@ class HPolytope(ConvexSet):
     exact in the user's own units. Boundedness is not assumed at construction; the
     operations that need it say so and check it.
 
+    Parameters
+    ----------
+    H : ndarray
+        Facet normals as rows, shape ``(m, n)``.
+    h : ndarray
+        Offsets, shape ``(m,)``.
+
     Examples
     --------
     >>> import numpy as np
     >>> from lbnmpc.sets import HPolytope
-    >>> P = HPolytope(np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]]), np.array([1.0, 0.0, 0.0]))
+    >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
     >>> round(float(P.support([1.0, 0.0])), 9)     # one LP: the vertex (1, 0)
     1.0
     >>> bool(P.contains([0.2, 0.2])), bool(P.contains([0.8, 0.8]))
@@ -69,7 +77,29 @@ class HPolytope(ConvexSet):
         return int(self.H.shape[0])
 
     def contains(self, points: ArrayLike, tol: float = 0.0) -> NDArray[np.bool_] | bool:
-        """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact."""
+        """Membership of one point (shape ``(n,)``) or many (shape ``(k, n)``). Exact.
+
+        Parameters
+        ----------
+        points : array_like
+            One point ``(n,)`` or many as rows ``(k, n)``.
+        tol : float, optional
+            Absolute slack on every facet.
+
+        Returns
+        -------
+        bool or ndarray of bool
+            Membership of the point, or one flag per row.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
+        >>> P.contains([[0.2, 0.2], [0.8, 0.8]]).tolist()
+        [True, False]
+        """
         p, single = base.points(points, self.dim)
         inside = np.all(p @ self.H.T <= self.h + tol, axis=1)
         return bool(inside[0]) if single else inside
@@ -82,6 +112,30 @@ class HPolytope(ConvexSet):
         """Support function ``max_{H x <= h} d'x``, one LP per direction (exact).
 
         Returns ``+inf`` in directions of unboundedness and ``-inf`` for an empty set.
+
+        Parameters
+        ----------
+        directions : array_like
+            One direction ``(n,)`` or many as rows ``(k, n)``.
+
+        Returns
+        -------
+        float or ndarray
+            ``max_{H x <= h} d'x`` per direction (``inf`` where unbounded).
+
+        Raises
+        ------
+        RuntimeError
+            If an LP fails (other than by unboundedness).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
+        >>> np.round(P.support([[1.0, 0.0], [1.0, 1.0]]), 9).tolist()
+        [1.0, 1.0]
         """
         d, single = base.directions(directions, self.dim)
         out = np.empty(d.shape[0])
@@ -98,18 +152,64 @@ class HPolytope(ConvexSet):
         return float(out[0]) if single else out
 
     def is_empty(self) -> bool:
-        """Whether no point satisfies ``H x <= h`` (one LP, exact up to LP tolerance)."""
+        """Whether no point satisfies ``H x <= h`` (one LP, exact up to LP tolerance).
+
+        Returns
+        -------
+        bool
+            Whether the set is empty.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> HPolytope(np.array([[1.0], [-1.0]]), np.array([0.0, -1.0])).is_empty()
+        True
+        """
         res = linprog(np.zeros(self.dim), A_ub=self.H, b_ub=self.h,
                       bounds=[(None, None)] * self.dim, method="highs")
         return res.status == 2
 
     def is_bounded(self) -> bool:
-        """Whether the set is bounded (support finite along ± every axis)."""
+        """Whether the set is bounded (support finite along ± every axis).
+
+        Returns
+        -------
+        bool
+            Whether every axis support is finite.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> HPolytope(np.array([[1.0, 0.0]]), np.array([1.0])).is_bounded()
+        False
+        """
         eye = np.eye(self.dim)
         return bool(np.all(np.isfinite(self.support(np.vstack([eye, -eye])))))
 
     def interval_hull(self) -> Box:
-        """The smallest box containing the set (2 n LPs, exact). Requires boundedness."""
+        """The smallest box containing the set (2 n LPs, exact). Requires boundedness.
+
+        Returns
+        -------
+        Box
+            The smallest box containing the set.
+
+        Raises
+        ------
+        ValueError
+            If the set is empty or unbounded.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
+        >>> np.round(P.interval_hull().ub, 9).tolist()
+        [1.0, 1.0]
+        """
         eye = np.eye(self.dim)
         s = self.support(np.vstack([eye, -eye]))
         if not np.all(np.isfinite(s)):
@@ -117,11 +217,35 @@ class HPolytope(ConvexSet):
         return Box(-s[self.dim:], s[: self.dim])
 
     def to_hpolytope(self) -> HPolytope:
-        """The polytope itself."""
+        """The polytope itself.
+
+        Returns
+        -------
+        HPolytope
+            ``self``.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> P = Box([0.0], [1.0]).to_hpolytope()
+        >>> P.to_hpolytope() is P
+        True
+        """
         return self
 
     def require_bounded(self, what: str) -> None:
-        """Raise a ValueError naming ``what`` if the set is empty or unbounded."""
+        """Raise a ValueError naming ``what`` if the set is empty or unbounded.
+
+        Parameters
+        ----------
+        what : str
+            The name of the set in the message.
+
+        Raises
+        ------
+        ValueError
+            If the set is empty or unbounded.
+        """
         if self.is_empty():
             raise ValueError(f"{what} needs a non-empty HPolytope, but H x <= h is infeasible")
         if not self.is_bounded():
@@ -142,6 +266,25 @@ class HPolytope(ConvexSet):
         The radius is negative when the set is empty (then it is the smallest uniform
         relaxation, in units of ``||H_i||``, that would make it non-empty) and ``inf`` when
         the set contains arbitrarily large balls.
+
+        Returns
+        -------
+        center : ndarray
+            The ball's center.
+        radius : float
+            Its radius.
+
+        Raises
+        ------
+        RuntimeError
+            If the LP fails.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Box
+        >>> c, r = Box([0.0, 0.0], [2.0, 1.0]).to_hpolytope().chebyshev_center()
+        >>> round(float(r), 9)
+        0.5
         """
         res = self._chebyshev_lp()
         if res.status == 3:
@@ -168,6 +311,25 @@ class HPolytope(ConvexSet):
         The projection of a polytope is a polygon; it is found from LPs in the outward
         normals of its current edges until every edge is certified (a few LPs per vertex).
         Requires a bounded, non-empty polytope.
+
+        Parameters
+        ----------
+        dims : tuple of int, optional
+            The two coordinates to project onto.
+
+        Returns
+        -------
+        ndarray
+            The vertices as rows, counter-clockwise.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import HPolytope
+        >>> H = np.array([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+        >>> P = HPolytope(H, np.array([1.0, 0.0, 0.0]))        # the triangle x, y >= 0, x + y <= 1
+        >>> (np.round(P.vertices(), 9) + 0.0).tolist()     # + 0.0: no -0.0
+        [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
         """
         i, j = check_dims(dims, self.dim)
         # The support LPs themselves detect emptiness and unboundedness (in the projected
@@ -183,7 +345,18 @@ class HPolytope(ConvexSet):
 
     def vertices_nd(self) -> NDArray[np.float64]:
         """All vertices in the full dimension (scipy's halfspace intersection, exact up to
-        floating point). For small, bounded, full-dimensional polytopes only."""
+        floating point). For small, bounded, full-dimensional polytopes only.
+
+        Returns
+        -------
+        ndarray
+            The vertices as rows, shape ``(k, n)``.
+
+        Raises
+        ------
+        ValueError
+            If the polytope is flat.
+        """
         from scipy.spatial import HalfspaceIntersection
 
         self.require_bounded("vertices_nd")
@@ -206,6 +379,27 @@ def as_set(value, name: str, dim: int) -> Box | HPolytope:
     Accepts a :class:`Box`, an :class:`HPolytope` or a ``(lower, upper)`` pair (scalars
     broadcast to ``dim``); the pair becomes a :class:`Box`. Raises with ``name`` in the
     message on a wrong type or dimension.
+
+    Parameters
+    ----------
+    value : Box, HPolytope or tuple
+        The set, or a ``(lower, upper)`` pair.
+    name : str
+        The set's name in error messages.
+    dim : int
+        The required dimension.
+
+    Returns
+    -------
+    Box or HPolytope
+        The set (a pair becomes a Box).
+
+    Raises
+    ------
+    TypeError
+        If ``value`` is of another type.
+    ValueError
+        If its dimension is not ``dim`` or the bounds are invalid.
     """
     if isinstance(value, tuple | list) and len(value) == 2:
         lo = np.asarray(value[0], float)
@@ -223,5 +417,25 @@ def as_set(value, name: str, dim: int) -> Box | HPolytope:
 
 
 def as_polytope(value, name: str, dim: int) -> HPolytope:
-    """Like :func:`as_set` but always returns the H-form (exact conversion)."""
+    """Like :func:`as_set` but always returns the H-form (exact conversion).
+
+    Parameters
+    ----------
+    value : Box, HPolytope or tuple
+        The set, or a ``(lower, upper)`` pair.
+    name : str
+        The set's name in error messages.
+    dim : int
+        The required dimension.
+
+    Returns
+    -------
+    HPolytope
+        The set in H-form.
+
+    Raises
+    ------
+    TypeError, ValueError
+        As :func:`as_set`.
+    """
     return as_set(value, name, dim).to_hpolytope()

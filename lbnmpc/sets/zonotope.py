@@ -106,7 +106,24 @@ class Zonotope(ConvexSet):
 
     @classmethod
     def point(cls, c: ArrayLike) -> Zonotope:
-        """The single point ``{c}`` (no generators)."""
+        """The single point ``{c}`` (no generators).
+
+        Parameters
+        ----------
+        c : array_like
+            The point.
+
+        Returns
+        -------
+        Zonotope
+            ``{c}``, with an ``(n, 0)`` generator matrix.
+
+        Examples
+        --------
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope.point([1.0, 2.0]).G.shape
+        (2, 0)
+        """
         c = as_vector(c, "c")
         return cls(c, np.zeros((c.shape[0], 0)))
 
@@ -127,22 +144,80 @@ class Zonotope(ConvexSet):
         return self.n_generators / self.dim
 
     def is_empty(self) -> bool:
-        """A zonotope is never empty (it contains its center)."""
+        """A zonotope is never empty (it contains its center).
+
+        Returns
+        -------
+        bool
+            Always False.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope.point([0.0]).is_empty()
+        False
+        """
         return False
 
     def support(self, d: ArrayLike) -> NDArray[np.float64] | float:
-        """Support function ``h(d) = d'c + ||G' d||_1``, one value per row of ``d``. Exact."""
+        """Support function ``h(d) = d'c + ||G' d||_1``, one value per row of ``d``. Exact.
+
+        Parameters
+        ----------
+        d : array_like
+            One direction ``(n,)`` or many as rows ``(k, n)``.
+
+        Returns
+        -------
+        float or ndarray
+            ``h(d)`` per direction.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Z = Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]]))
+        >>> Z.support([[1.0, 0.0], [1.0, 1.0]]).tolist()
+        [1.5, 2.5]
+        """
         D, single = base.directions(d, self.dim)
         val = D @ self.c + np.abs(D @ self.G).sum(axis=1)
         return float(val[0]) if single else val
 
     def interval_hull(self) -> Box:
-        """The smallest box containing the zonotope: ``c ± Σ_j |g_j|``. Exact."""
+        """The smallest box containing the zonotope: ``c ± Σ_j |g_j|``. Exact.
+
+        Returns
+        -------
+        Box
+            ``c ± Σ_j |g_j|``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]])).interval_hull().ub.tolist()
+        [1.5, 1.0]
+        """
         r = np.abs(self.G).sum(axis=1)
         return Box(self.c - r, self.c + r)
 
     def rank(self) -> int:
-        """Dimension of the affine hull (rank of ``G``)."""
+        """Dimension of the affine hull (rank of ``G``).
+
+        Returns
+        -------
+        int
+            ``rank(G)``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope(np.zeros(2), np.array([[1.0, 2.0], [1.0, 2.0]])).rank()
+        1
+        """
         if self.n_generators == 0:
             return 0
         return int(np.linalg.matrix_rank(self.G))
@@ -165,6 +240,25 @@ class Zonotope(ConvexSet):
             ``"pca"``: the same split, but the rest is boxed in the principal axes of
             its generators (tighter for elongated remainders). ``"box"``: the interval
             hull of the whole zonotope (as ``n`` diagonal generators).
+
+        Returns
+        -------
+        Zonotope
+            The reduced zonotope, a superset of this one.
+
+        Raises
+        ------
+        ValueError
+            If ``order < 1`` or ``method`` is unknown.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Z = Zonotope(np.zeros(2), np.array([[1.0, 0.5, 0.2, 0.1], [0.0, 1.0, 0.1, 0.3]]))
+        >>> R = Z.reduce(1)
+        >>> R.G.shape[1], bool(Z.is_subset(R))
+        (2, True)
         """
         order = float(order)
         if not np.isfinite(order) or order < 1:
@@ -214,7 +308,13 @@ class Zonotope(ConvexSet):
 
     # ------------------------------------------------------------------ H-form, membership
     def n_facet_combinations(self) -> int:
-        """How many generator subsets facet enumeration would visit."""
+        """How many generator subsets facet enumeration would visit.
+
+        Returns
+        -------
+        int
+            The number of generator subsets.
+        """
         m = int(np.count_nonzero(np.any(self.G != 0, axis=0)))
         return _n_subsets(m, self.rank())
 
@@ -226,6 +326,24 @@ class Zonotope(ConvexSet):
         for small zonotopes (raises beyond ``MAX_FACET_COMBINATIONS``; reduce first). A
         flat zonotope (``rank G < n``) also gets the equalities of its affine hull, as
         pairs of inequalities.
+
+        Returns
+        -------
+        HPolytope
+            The zonotope's facets.
+
+        Raises
+        ------
+        ValueError
+            If facet enumeration would visit too many generator subsets.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> P = Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]])).to_hpolytope()
+        >>> P.H.shape, bool(P.contains([1.5, 1.0], tol=1e-9))
+        ((4, 2), True)
         """
         cached = getattr(self, "_hrep", None)
         if cached is not None:
@@ -285,6 +403,26 @@ class Zonotope(ConvexSet):
         Uses the halfspace form when facet enumeration is cheap (``tol`` is then a
         Euclidean slack: normals are unit vectors), otherwise one LP per point
         (``G ξ = p - c``, ``|ξ| <= 1 + tol``).
+
+        Parameters
+        ----------
+        points : array_like
+            One point ``(n,)`` or many as rows ``(k, n)``.
+        tol : float, optional
+            Slack on the membership test.
+
+        Returns
+        -------
+        bool or ndarray of bool
+            Membership of the point, or one flag per row.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Z = Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]]))
+        >>> Z.contains([[1.5, 1.0], [1.5, -1.0]]).tolist()
+        [True, False]
         """
         P, single = base.points(points, self.dim)
         if (getattr(self, "_hrep", None) is not None
@@ -307,6 +445,23 @@ class Zonotope(ConvexSet):
         The projection is a 2-D zonotope: orient the projected generators into the upper
         half-plane, sort them by angle and walk ``c - Σg``, adding ``2 g`` in that order,
         then subtracting it.
+
+        Parameters
+        ----------
+        dims : tuple of int, optional
+            The two coordinates to project onto.
+
+        Returns
+        -------
+        ndarray
+            The vertices as rows, counter-clockwise.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc.sets import Zonotope
+        >>> Zonotope(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]])).vertices().tolist()
+        [[-1.5, -1.0], [0.5, -1.0], [1.5, 1.0], [-0.5, 1.0]]
         """
         i, j = check_dims(dims, self.dim)
         c = self.c[[i, j]]

@@ -127,13 +127,28 @@ class PolytopicTerminal:
         return bool(self.decrease_samples > 0 and self.decrease_worst <= 0.0)
 
     def polytope(self) -> HPolytope:
-        """``O`` as an :class:`~lbnmpc.sets.HPolytope`."""
+        """``O`` as an :class:`~lbnmpc.sets.HPolytope`.
+
+        Returns
+        -------
+        HPolytope
+
+        Raises
+        ------
+        ValueError
+            If no terminal polytope was found.
+        """
         if not self.holds:
             raise ValueError(f"no terminal polytope: {self.label}")
         return HPolytope(self.H, self.h)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-compatible summary (the rows are stored by the design file, not here)."""
+        """JSON-compatible summary (the rows are stored by the design file, not here).
+
+        Returns
+        -------
+        dict
+        """
         def num(v: float) -> float | None:  # JSON has no inf or NaN (None: no number)
             return float(v) if np.isfinite(v) else None
 
@@ -443,8 +458,9 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     ...     lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1,
     ...     Ts=0.05, ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]),
     ...     X=([-1, -2], [1, 2]), U=([-2], [2]))
-    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]),
-    ...            tube="remainder", terminal_set="polytope")
+    >>> from lbnmpc.design_options import TerminalOptions, WOptions
+    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W=WOptions(region_x=([-1, -1], [1, 1])),
+    ...            tube="remainder", terminal=TerminalOptions(set="polytope"))
     >>> O = robust_terminal_polytope(plant, d.terminal, d.gaps[-1], d.X_tight[10],
     ...                              d.X_tight[9], d.U_tight[9])
     >>> O.holds, O.index >= 1
@@ -548,8 +564,9 @@ def check_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     ...     lambda x, u, th: [x[1], -np.sin(x[0]) - th[0] * x[1] + u[0]], nx=2, nu=1,
     ...     Ts=0.05, ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]),
     ...     X=([-1, -2], [1, 2]), U=([-2], [2]))
-    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W_region_x=([-1, -1], [1, 1]),
-    ...            tube="remainder", terminal_set="polytope")
+    >>> from lbnmpc.design_options import TerminalOptions, WOptions
+    >>> d = design(plant, Q=np.eye(2), R=0.1, N=10, W=WOptions(region_x=([-1, -1], [1, 1])),
+    ...            tube="remainder", terminal=TerminalOptions(set="polytope"))
     >>> box = Box(*[np.array(d.diagnostics["terminal_polytope"]["box"][k])
     ...             for k in ("lower", "upper")])
     >>> m, _ = check_terminal_polytope(plant, d.terminal, d.gaps[-1], d.X_tight[10],

@@ -80,7 +80,12 @@ class DiscretizationBound:
     label: str
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-compatible summary (stored in ``Design.diagnostics["discretization"]``)."""
+        """JSON-compatible summary (stored in ``Design.diagnostics["discretization"]``).
+
+        Returns
+        -------
+        dict
+        """
         return {"integrator": self.integrator, "substeps": self.substeps,
                 "margin": self.margin, "D_lb": self.D.lb.tolist(),
                 "D_ub": self.D.ub.tolist(), "raw_lb": self.raw.lb.tolist(),
@@ -106,6 +111,11 @@ def integration_error(plant: Plant, integrator: str = "rk4", substeps: int = 10
     -------
     casadi.Function
         ``(x, u, θ) -> e``.
+
+    Raises
+    ------
+    ValueError
+        If ``integrator`` or ``substeps`` is invalid, or the plant has no ``rhs``.
     """
     if integrator not in INTEGRATORS:
         raise ValueError(f"integrator must be one of {INTEGRATORS}, got {integrator!r}")
@@ -173,6 +183,11 @@ def bound_discretization(plant: Plant, X: Any = None, U: Any = None, theta_box: 
     DiscretizationBound
         Sampled/optimized evidence, not a certificate; validate with fresh samples if in
         doubt.
+
+    Raises
+    ------
+    ValueError
+        If ``n_samples`` or ``n_starts`` is below 1.
     """
     t0 = time.perf_counter()
     margin = positive(margin, "margin", allow_zero=True)
