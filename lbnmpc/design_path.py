@@ -63,7 +63,19 @@ def with_terminal_rows(plant: Plant, tr: TubeResult, pt: PathTightening | None
                        ) -> TubeResult:
     """``tr`` with the path constraints' terminal rows (state rows and input rows,
     :meth:`~lbnmpc.tubes.path.PathTightening.terminal_rows`) added to the tightened sets
-    of stages N − 1 and N, for the terminal design only (the design keeps ``tr``)."""
+    of stages N − 1 and N, for the terminal design only (the design keeps ``tr``).
+
+    Parameters
+    ----------
+    plant : Plant
+    tr : TubeResult
+    pt : PathTightening or None
+        None: ``tr`` unchanged.
+
+    Returns
+    -------
+    TubeResult
+    """
     if pt is None:
         return tr
     tg = tr.tightening
@@ -83,7 +95,24 @@ def with_terminal_rows(plant: Plant, tr: TubeResult, pt: PathTightening | None
 
 def path_checks(plant: Plant, pt: PathTightening, tr: TubeResult, n: int, seed: int
                 ) -> dict[str, Any]:
-    """The design's checks of the path constraints' tightening, each labelled."""
+    """The design's checks of the path constraints' tightening, each labelled.
+
+    Parameters
+    ----------
+    plant : Plant
+    pt : PathTightening
+    tr : TubeResult
+        The tube (its gain and gaps).
+    n : int
+        Samples of the sampled check.
+    seed : int
+
+    Returns
+    -------
+    dict
+        ``path_tightening`` (certified: the share of the room left at stage N) and
+        ``path_increments_sampled``.
+    """
     share = pt.left_share()
     i = int(np.argmin(share))
     out = {"path_tightening": labelled_check(

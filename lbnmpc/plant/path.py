@@ -124,8 +124,18 @@ class PathConstraints:
         return np.array([bool(ca.depends_on(gx[i], u)) for i in range(self.m)], bool)
 
     def evaluate(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """``g(x, u)``, shape ``(m,)``; with ``x`` of shape ``(T, nx)`` and ``u``
-        ``(T, nu)``, shape ``(T, m)``."""
+        """``g(x, u)`` at one point or at many.
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,) or (T, nx)
+        u : array_like, shape (nu,) or (T, nu)
+
+        Returns
+        -------
+        ndarray
+            Shape ``(m,)``, or ``(T, m)`` for T points.
+        """
         x = np.asarray(x, float)
         u = np.asarray(u, float)
         if x.ndim == 1:
@@ -135,8 +145,26 @@ class PathConstraints:
 
 
 def as_path_constraints(value: Any, nx: int, nu: int) -> PathConstraints | None:
-    """``value`` (None, a :class:`PathConstraints` or a callable ``fn(x, u)``) as
-    :class:`PathConstraints` of the plant's dimensions."""
+    """``value`` as :class:`PathConstraints` of the plant's dimensions.
+
+    Parameters
+    ----------
+    value : None, PathConstraints, casadi.Function or callable
+        A callable is ``fn(x, u)`` on CasADi symbols.
+    nx, nu : int
+        The plant's dimensions.
+
+    Returns
+    -------
+    PathConstraints or None
+
+    Raises
+    ------
+    TypeError
+        For anything else.
+    ValueError
+        When the dimensions differ from the plant's.
+    """
     if value is None:
         return None
     if not isinstance(value, PathConstraints):

@@ -57,6 +57,12 @@ class PathTighteningError(ValueError):
     increment exceeds ``−g(x_e, u_e)``. The message names the row, its room at the
     equilibrium and what the tube takes at stage N.
 
+    Parameters
+    ----------
+    message : str
+    row : str
+    shortfall : float
+
     Attributes
     ----------
     row : str
@@ -113,8 +119,13 @@ class PathTightening:
         return len(self.names)
 
     def left_share(self) -> NDArray[np.float64]:
-        """Per row, the share of the equilibrium's room ``−g(x_e, u_e)`` left at stage N
-        (``1 − c_N / (−g_e)``); negative when the tube takes more than there is."""
+        """Per row, the share of the equilibrium's room ``−g(x_e, u_e)`` left at stage N.
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            ``1 − c_N / (−g_e)``; negative when the tube takes more than there is.
+        """
         return 1.0 - self.offsets[-1] / (-self.g_e)
 
     def terminal_rows(self, g: ca.Function, nx: int, x_e: NDArray[np.float64],
@@ -197,8 +208,25 @@ class PathTightening:
 
     def terminal_box(self, v_e: NDArray[np.float64], scale: float
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``v_e + s (B − v_e)``: the box B shrunk toward ``v_e = (x_e, u_e)`` (inside B,
-        the ends rounded inward)."""
+        """``v_e + s (B − v_e)``: the box B shrunk toward ``v_e = (x_e, u_e)``.
+
+        Parameters
+        ----------
+        v_e : ndarray, shape (nx + nu,)
+            ``(x_e, u_e)``.
+        scale : float
+            ``s`` in (0, 1].
+
+        Returns
+        -------
+        (ndarray, ndarray)
+            Its lower and upper ends (inside B, rounded inward).
+
+        Raises
+        ------
+        ValueError
+            For a scale outside (0, 1].
+        """
         if not 0 < scale <= 1:
             raise ValueError(f"scale must be in (0, 1], got {scale!r}")
         if scale == 1.0:
@@ -208,7 +236,13 @@ class PathTightening:
         return np.maximum(round_up(lb), self.box_lb), np.minimum(-round_up(-ub), self.box_ub)
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-compatible document (numbers in shortest round-trip repr)."""
+        """A JSON-compatible document (numbers in shortest round-trip repr).
+
+        Returns
+        -------
+        dict
+            Inverted by :func:`path_tightening_from_dict`.
+        """
         return {"names": list(self.names), "offsets": self.offsets.tolist(),
                 "J_lo": self.J_lo.tolist(), "J_hi": self.J_hi.tolist(),
                 "box_lb": self.box_lb.tolist(), "box_ub": self.box_ub.tolist(),
@@ -242,6 +276,17 @@ def jacobian_enclosure(g: ca.Function, lb: NDArray[np.float64], ub: NDArray[np.f
     The box is split into ``splits`` sub-intervals along every coordinate the Jacobian
     depends on (at most 4096 sub-boxes), each enclosed by interval arithmetic
     (:func:`~lbnmpc.tubes.interval.interval_eval`), and the hull of their enclosures taken.
+
+    Parameters
+    ----------
+    g : casadi.Function
+        ``g(x, u)``.
+    lb, ub : ndarray, shape (nx + nu,)
+        The box.
+    nx : int
+        State dimension (the rest of the box is u).
+    splits : int
+        Sub-intervals per coordinate.
 
     Returns
     -------
@@ -399,7 +444,21 @@ def choose_terminal_scale(pt: PathTightening, g: ca.Function, nx: int,
     ``min(s, min_i b_i(s) / room_i)`` at stage N — the terminal set is limited by the box
     (∝ s) or by the rows' room b(s) after the Jacobian's spread over the box, whichever
     is smaller (a heuristic balance; every choice is sound). 1.0 when no scale leaves
-    room (:meth:`PathTightening.terminal_rows` then names the row)."""
+    room (:meth:`PathTightening.terminal_rows` then names the row).
+
+    Parameters
+    ----------
+    pt : PathTightening
+    g : casadi.Function
+        The plant's ``constraints.g``.
+    nx : int
+    x_e, u_e : ndarray
+        The equilibrium.
+
+    Returns
+    -------
+    float
+    """
     N = pt.offsets.shape[0] - 1
     best, best_s = -np.inf, 1.0
     for s in TERMINAL_SCALES:
@@ -425,7 +484,29 @@ def _room_share(pt: PathTightening, g: ca.Function, nx: int, x_e, u_e, s: float)
 
 
 def path_tightening_from_dict(v: Any, N: int, m: int, nv: int) -> PathTightening:
-    """Inverse of :meth:`PathTightening.to_dict`, every field checked."""
+    """Inverse of :meth:`PathTightening.to_dict`, every field checked.
+
+    Parameters
+    ----------
+    v : dict
+        The document.
+    N : int
+        Horizon (offsets have N + 1 rows).
+    m : int
+        Rows of g.
+    nv : int
+        ``nx + nu``.
+
+    Returns
+    -------
+    PathTightening
+
+    Raises
+    ------
+    ValueError
+        (:class:`~lbnmpc._fields.FieldError`) naming the entry that is missing, of the
+        wrong type or shape.
+    """
     from .._fields import read_array, read_mapping, read_string, read_strings
 
     d = read_mapping(v, "path_tightening")
@@ -468,7 +549,23 @@ def sample_path_increments(plant: Plant, pt: PathTightening, K_tube: NDArray[np.
     its bound (``β(E_k)`` = ``c_{k+1} − c_k``, or ``c`` for a constant tightening), with
     ``(x̄, ū)`` uniform in the box B, ``e`` at random vertices of a random gap, pairs with
     an end outside B skipped (the bound is claimed on B). Sampled, for the design's
-    checks; <= 0 holds."""
+    checks.
+
+    Parameters
+    ----------
+    plant : Plant
+    pt : PathTightening
+    K_tube : ndarray
+    gaps : sequence of Zonotope or Box
+    n : int
+        Samples.
+    seed : int
+
+    Returns
+    -------
+    float
+        The largest excess (<= 0: the bound holds on every sample; −inf without one).
+    """
     rng = np.random.default_rng(seed)
     pc = plant.constraints
     nx = plant.nx
