@@ -14,8 +14,7 @@ The module also holds the markdown helpers of the reports (:func:`md_escape`,
 
 from __future__ import annotations
 
-import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +22,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .design_display import stage_set_labels, tube_name
+from .markdown import markdown_table, md_escape
 from .plant.names import axis_label, coordinates, display_name
 from .simulation import SimulationResult
 
@@ -568,53 +568,6 @@ def save(fig, path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return path
-
-
-# ---------------------------------------------------------------------- markdown
-def md_escape(text: Any) -> str:
-    """Cell text safe inside a markdown table: ``|`` escaped, line breaks as spaces.
-
-    Parameters
-    ----------
-    text : any
-        Converted with ``str``.
-
-    Returns
-    -------
-    str
-    """
-    return re.sub(r"\s*[\r\n]+\s*", " ", str(text)).replace("|", r"\|")
-
-
-def markdown_table(header: Sequence[Any], rows: Iterable[Sequence[Any]]) -> str:
-    """A markdown table with every cell escaped by :func:`md_escape`.
-
-    Parameters
-    ----------
-    header : sequence
-        Column titles.
-    rows : iterable of sequences
-        One sequence of cells per row, as long as ``header``.
-
-    Returns
-    -------
-    str
-        The table's lines joined with newlines (no trailing newline).
-
-    Raises
-    ------
-    ValueError
-        If a row's length differs from the header's.
-    """
-    header = list(header)
-    lines = ["| " + " | ".join(md_escape(h) for h in header) + " |",
-             "|" + "---|" * len(header)]
-    for row in rows:
-        row = list(row)
-        if len(row) != len(header):
-            raise ValueError(f"a row has {len(row)} cells, the header {len(header)}")
-        lines.append("| " + " | ".join(md_escape(c) for c in row) + " |")
-    return "\n".join(lines)
 
 
 __all__ = ["axis_label", "coordinates", "display_name", "markdown_table", "md_escape",

@@ -40,8 +40,6 @@ EXCEPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
     "lbnmpc.LBNMPC.parameters": (_ALL, "mpc/controller.py" + _CAP),
     "lbnmpc.LBNMPC.set_reference": (("parameters",), "mpc/controller.py" + _CAP),
     "lbnmpc.LBNMPC.inject_failure": (("parameters",), "mpc/controller.py" + _CAP),
-    "lbnmpc.Plant.*": (("returns", "raises"), "plant/model.py" + _CAP + " (each summary "
-                       "says what the method returns; its Parameters are checked)"),
     "lbnmpc.estimator.FusedRegression.*": (_ALL, "estimator/filters.py" + _CAP
                                            + " (internal machinery of the estimators)"),
     "lbnmpc.estimator.NumpyRegression.*": (_ALL, "estimator/filters.py" + _CAP

@@ -51,9 +51,10 @@ LAYERS: dict[str, int] = {
     "display": 8, "spec": 8,
     "reproduce": 9,
     "cli": 10, "_cli_io": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
-    "resources": 0, "checks": 0, "gains": 0,
+    "resources": 0, "checks": 0, "gains": 0, "markdown": 0,
 }
 UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch", "_fields", "checks",
+                       "markdown",
                        "resources", "gains"})
 @dataclass(frozen=True)
 class Edge:
@@ -206,3 +207,13 @@ def _private_imports() -> set[tuple[str, str]]:
 def test_no_private_name_imported_from_another_module():
     bad = sorted(_private_imports())
     assert not bad, bad
+
+
+#: The most lines a module may have (the project's style: small modules, one idea each).
+MAX_LINES = 600
+
+
+def test_every_module_is_at_most_600_lines():
+    long = {m: n for m, p in MODULES.items()
+            if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_LINES}
+    assert not long, f"modules over {MAX_LINES} lines (split them by idea): {long}"

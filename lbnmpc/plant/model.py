@@ -16,8 +16,6 @@ data (:meth:`Plant.to_dict`, :meth:`Plant.from_dict`) is :mod:`lbnmpc.plant.pers
 
 from __future__ import annotations
 
-import contextvars
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -27,17 +25,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector, positive
 from ..sets import Box, HPolytope, as_set
+from . import constructors as _constructors
 from . import control_io as _control_io
-from .affine import call_user, check_sizes, split_affine
 from .path import PathConstraints, as_path_constraints
 from .persistence import TrustedCodeWarning, UntrustedCodeError, plant_fields, plant_to_dict
 
 Time = Literal["discrete", "continuous"]
 
 _EQ_TOL = 1e-8
-#: Set while a plant is built only to be trimmed (``trim=`` of the constructors): its
-#: x_e/u_e are a guess, replaced by the trim before the plant is returned.
-_TRIMMING: contextvars.ContextVar[bool] = contextvars.ContextVar("_TRIMMING", default=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,7 +186,7 @@ class Plant:
         self._build_models()
         self._check_equilibrium()
         object.__setattr__(self, "constraints", as_path_constraints(self.constraints, nx, nu))
-        if self.constraints is not None and not _TRIMMING.get():
+        if self.constraints is not None and not _constructors.TRIMMING.get():
             g_e = self.constraints.evaluate(self.x_e, self.u_e)
             bad = np.flatnonzero(~(g_e < 0))
             if bad.size:
@@ -238,7 +233,7 @@ class Plant:
         from .equilibrium import TrimError, polish_equilibrium, residual
 
         object.__setattr__(self, "_polish", None)
-        if _TRIMMING.get():
+        if _constructors.TRIMMING.get():
             return
         r, tol = residual(self, self.x_e, self.u_e)
         if np.all(np.abs(r) <= tol):
@@ -271,87 +266,9 @@ class Plant:
         (the given point, its residual, the corrections), or None when it was exact."""
         return self._polish  # type: ignore[attr-defined]
 
-    @classmethod
-    def from_continuous(cls, rhs: Callable[..., Any], nx: int, nu: int, Ts: float,
-                        ntheta: int = 0, *, method: Literal["euler"] = "euler",
-                        trim: dict[str, Any] | None = None, **kwargs: Any) -> Plant:
-        """Build a plant from continuous-time dynamics ``dx/dt = rhs(x, u[, theta])``.
-
-        The model is the explicit Euler step ``x + Ts rhs(x, u, θ)`` (the paper's eq. 49),
-        which keeps the θ-affine form; simulate the true plant more accurately with
-        :meth:`simulate_step` (``integrator="rk4"``), the difference then being model error.
-
-        Parameters
-        ----------
-        rhs : callable
-            ``rhs(x, u)`` or ``rhs(x, u, theta)`` on CasADi SX symbols, returning the
-            time derivative (an expression or a list of them), affine in ``theta``.
-        nx, nu, ntheta : int
-            Dimensions.
-        Ts : float
-            Sampling period, > 0.
-        method : {"euler"}
-            Discretization of the model. Only Euler preserves affinity in θ.
-        trim : dict, optional
-            Keyword arguments of :func:`lbnmpc.trim` (``x={"T": 350.0}``, ``u=...``,
-            ``x_guess=...``): the plant's equilibrium is found by trim instead of given, so
-            a plant whose equilibrium is not known in closed form can be built at all.
-        **kwargs
-            The remaining :class:`Plant` attributes (``theta_nominal``, ``X``, ``U``, ...).
-
-        Examples
-        --------
-        >>> p = Plant.from_continuous(lambda x, u: [x[1], u[0]], nx=2, nu=1, Ts=0.1)
-        >>> p.step([0.0, 1.0], [2.0]).tolist()
-        [0.1, 1.2]
-        """
-        Ts = positive(Ts, "Ts")
-        check_sizes(nx, nu, ntheta)
-        if method != "euler":
-            raise ValueError(f"method must be 'euler' (the only θ-affine scheme), got {method!r}")
-        x = ca.SX.sym("x", nx)
-        u = ca.SX.sym("u", nu)
-        th = ca.SX.sym("theta", ntheta)
-        xdot = call_user(rhs, x, u, th, ntheta, "rhs")
-        if xdot.shape != (nx, 1):
-            raise ValueError(f"rhs must return {nx} derivatives, got shape {xdot.shape}")
-        rhs_fn = ca.Function("rhs", [x, u, th], [xdot], ["x", "u", "theta"], ["xdot"])
-        f0, z = split_affine(x + Ts * xdot, x, u, th, "rhs")
-        return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z, rhs=rhs_fn,
-                      discretization="euler", **kwargs)
-
-    @classmethod
-    def from_discrete(cls, step: Callable[..., Any], nx: int, nu: int, ntheta: int = 0, *,
-                      Ts: float | None = None, trim: dict[str, Any] | None = None,
-                      **kwargs: Any) -> Plant:
-        """Build a plant from a discrete-time step ``x+ = step(x, u[, theta])``.
-
-        Parameters
-        ----------
-        step : callable
-            ``step(x, u[, theta])`` on CasADi symbols: the next state, affine in ``theta``.
-        nx, nu, ntheta : int
-            Dimensions.
-        Ts, trim, **kwargs
-            As in :meth:`from_continuous` (``Ts`` optional here).
-
-        Examples
-        --------
-        >>> p = Plant.from_discrete(lambda x, u, th: [x[0] + th[0] * u[0]], nx=1, nu=1,
-        ...                         ntheta=1, theta_nominal=[0.5])
-        >>> p.step([1.0], [2.0]).tolist()
-        [2.0]
-        """
-        check_sizes(nx, nu, ntheta)
-        x = ca.SX.sym("x", nx)
-        u = ca.SX.sym("u", nu)
-        th = ca.SX.sym("theta", ntheta)
-        nxt = call_user(step, x, u, th, ntheta, "step")
-        if nxt.shape != (nx, 1):
-            raise ValueError(f"step must return {nx} next states, got shape {nxt.shape}")
-        f0, z = split_affine(nxt, x, u, th, "step")
-        return _build(cls, trim, nx=nx, nu=nu, ntheta=ntheta, Ts=Ts, f0=f0, z=z,
-                      discretization="exact", **kwargs)
+    # The constructors (lbnmpc.plant.constructors holds them, as it does the trim flag).
+    from_continuous = classmethod(_constructors.from_continuous)
+    from_discrete = classmethod(_constructors.from_discrete)
 
     # python-control systems (lbnmpc.plant.control_io holds them; no control import).
     from_statespace = classmethod(_control_io.from_statespace)
@@ -365,6 +282,10 @@ class Plant:
         ----------
         **changes
             The attributes to change and their values.
+
+        Returns
+        -------
+        Plant
         """
         out = replace(self, **changes)
         if self.from_data:
@@ -407,6 +328,10 @@ class Plant:
         ----------
         x, u, theta : array_like
             State, input and (optional) parameters.
+
+        Returns
+        -------
+        ndarray, shape (nx,)
         """
         x = as_vector(x, "x", self.nx)
         u = as_vector(u, "u", self.nu)
@@ -451,6 +376,10 @@ class Plant:
         ----------
         x, u : array_like
             State and input.
+
+        Returns
+        -------
+        ndarray, shape (nx, ntheta)
         """
         x = as_vector(x, "x", self.nx)
         u = as_vector(u, "u", self.nu)
@@ -476,6 +405,17 @@ class Plant:
             ``substeps`` sub-steps over ``Ts``: the difference is model error W must cover.
         substeps : int
             Sub-steps for the integrators.
+
+        Returns
+        -------
+        ndarray, shape (nx,)
+            The next true state.
+
+        Raises
+        ------
+        ValueError
+            An unknown integrator, "rk4"/"euler" for a plant without continuous
+            dynamics, or ``substeps < 1``.
         """
         x = as_vector(x, "x", self.nx)
         u = as_vector(u, "u", self.nu)
@@ -523,6 +463,17 @@ class Plant:
         x, u, theta : array_like, optional
             The point; ``time`` picks the discrete or the continuous model.
         time : {"discrete", "continuous"}
+
+        Returns
+        -------
+        (ndarray, ndarray)
+            ``A`` (nx, nx) and ``B`` (nx, nu).
+
+        Raises
+        ------
+        ValueError
+            ``time="continuous"`` for a plant without continuous dynamics, or another
+            ``time``.
         """
         x = self.x_e if x is None else as_vector(x, "x", self.nx)
         u = self.u_e if u is None else as_vector(u, "u", self.nu)
@@ -545,6 +496,10 @@ class Plant:
 
         The unit lists are written only when not empty, so a unitless plant's dictionary
         is the same as before units existed.
+
+        Returns
+        -------
+        dict
 
         Raises
         ------
@@ -595,21 +550,6 @@ class Plant:
     def __repr__(self) -> str:
         return (f"Plant({self.name!r}, nx={self.nx}, nu={self.nu}, ntheta={self.ntheta}, "
                 f"Ts={self.Ts}, discretization={self.discretization!r})")
-
-
-def _build(cls: type[Plant], trim: dict[str, Any] | None, **kwargs: Any) -> Plant:
-    """``cls(**kwargs)``, or, with ``trim``, the plant at the equilibrium trim finds."""
-    if trim is None:
-        return cls(**kwargs)
-    from .equilibrium import trim as _trim
-
-    token = _TRIMMING.set(True)
-    try:
-        rough = cls(**kwargs)
-    finally:
-        _TRIMMING.reset(token)
-    t = _trim(rough, **trim)
-    return rough.replace(x_e=t.x, u_e=t.u)
 
 
 __all__ = ["Plant", "TrustedCodeWarning", "UntrustedCodeError"]
