@@ -25,7 +25,8 @@ def from_continuous(cls: Any, rhs: Callable[..., Any], nx: int, nu: int, Ts: flo
 
     The model is the explicit Euler step ``x + Ts rhs(x, u, θ)`` (the paper's eq. 49),
     which keeps the θ-affine form; simulate the true plant more accurately with
-    :meth:`simulate_step` (``integrator="rk4"``), the difference then being model error.
+    :meth:`Plant.simulate_step <lbnmpc.plant.model.Plant.simulate_step>` (``integrator="rk4"``),
+    the difference then being model error.
 
     Parameters
     ----------
@@ -93,7 +94,7 @@ def from_discrete(cls: Any, step: Callable[..., Any], nx: int, nu: int, ntheta: 
     nx, nu, ntheta : int
         Dimensions.
     Ts, trim, **kwargs
-        As in :meth:`from_continuous` (``Ts`` optional here).
+        As in :func:`from_continuous` (``Ts`` optional here).
 
     Returns
     -------
