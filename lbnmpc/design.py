@@ -380,8 +380,9 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
         # not taken silently: the re-design's outcome is the knob the check names.
         alt = _rpi_alternative(plant, A, B, Wset, int(N), X_con, U_con, Qm, Rm,
                                dict(remainder=remainder, method=rm, margin=W_margin,
-                                    seed=seed, options=remainder_options), terminal_kw,
-                               tube_report)
+                                    seed=seed, options=remainder_options),
+                               {**terminal_kw, "known": (None if tc.kind == "contraction"
+                                                         else tc.terminal)}, tube_report)
         rob["label"] += f"; {alt}"
     term, poly = tc.terminal, tc.polytope
     stage(f"terminal ({tc.kind})", t0)

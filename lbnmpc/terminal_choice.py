@@ -30,6 +30,7 @@ from .sets import HPolytope
 from .terminal import (
     ContractionTerminal,
     TerminalSet,
+    constraint_level,
     contraction_terminal,
     design_terminal,
     robust_terminal,
@@ -79,7 +80,8 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
                     R: NDArray[np.float64], N: int, *, tau: float, method: str,
                     level_options: dict[str, Any] | None, seed: int, certify: bool,
                     robust_alpha: bool, terminal_set: str, single_gain: bool,
-                    terminal_radius: float = 1.0) -> TerminalChoice:
+                    terminal_radius: float = 1.0, known: TerminalSet | None = None
+                    ) -> TerminalChoice:
     """The terminal ingredients for the tube ``tr`` (module docstring).
 
     Parameters
@@ -95,6 +97,15 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
     single_gain : bool
         ``tube_gain="terminal"``: the remainder tube's gain is the terminal LQR gain
         (the paper's single K), reused.
+    terminal_radius : float
+        Where the contraction terminal set's radius lies (see :func:`lbnmpc.design`).
+    known : TerminalSet, optional
+        For ``tr.kind == "rpi"``: a terminal set of the same weights and gain whose
+        decrease (ii) was verified up to its α (the paper-tube design's). When the RPI
+        tube's condition-(i) level is at most that α, it is the level — (ii) holds on
+        every sublevel set; when that α was set by (ii) itself, the level is the smaller
+        of the two. The level search is skipped then (the decrease is still re-checked
+        at the final α).
 
     Returns
     -------
@@ -124,6 +135,19 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
                                   checks={"robust_terminal": check}, report=report)
     K_term = tr.K_tube if (tr.kind == "remainder" and single_gain and method == "lqr") \
         else None
+    if known is not None and tr.kind == "rpi":
+        try:
+            a_i = float(constraint_level(known.P, known.K, X=tg.X[N], U=tg.U[N],
+                                         x_e=plant.x_e, u_e=plant.u_e)[0])
+        except ValueError:  # x_e on or outside a tightened facet: the search says so
+            a_i = np.inf
+        # (ii) holds on every sublevel set of the known one; where the known level was
+        # set by (ii) itself (not by its tube's constraints), no larger level has it
+        by_decrease = known.level is not None and known.level.binding == "decrease"
+        if a_i <= known.alpha or by_decrease:
+            term = replace(known, alpha=min(a_i, known.alpha),
+                           settings={**known.settings, "alpha_from_known_level": known.alpha})
+            return _rpi_terminal(plant, tr, term, seed, certify)
     try:
         term = design_terminal(plant, Q, R, X=tg.X[N], U=tg.U[N], K=K_term, tau=tau,
                                method=method, **(level_options or {"seed": seed}))
