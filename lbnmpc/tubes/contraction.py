@@ -301,6 +301,13 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
             # Past the best rates: both shares grow from here down (near infeasibility
             # the solves also get slow: the chain of 12 pendula's took 30 s each).
             break
+        pool_seen = [t for t in seen if t["share_inf"] <= TERMINAL_SHARE]
+        if pool_seen and share_n > min(t["share"] for t in pool_seen):
+            # The pick below is the least stage-N share among the rates whose infinite
+            # tube fits; once one fits and the stage-N share grows again, the lower rates
+            # are past it (the share is unimodal in ρ on every shipped plant; the chain of
+            # 12 pendula: 7 solves instead of 10)
+            break
     feasible = [t for t in tried if t["feasible"]]
     # The least share at stage N among the rates whose infinite tube fits with room to
     # spare (then the metric also gives a robust terminal set, see
