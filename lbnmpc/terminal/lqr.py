@@ -56,12 +56,17 @@ def unstabilizable_modes(A: ArrayLike | control.StateSpace, B: ArrayLike | None 
     bad = []
     for lam in np.linalg.eigvals(A):
         unstable = abs(lam) >= 1 - 1e-12 if time == "discrete" else lam.real >= -1e-12
-        if not unstable:
+        # [A − λ̄I, B] is the conjugate of [A − λI, B] (A, B real): the same singular
+        # values, so a complex pair is tested once, at the member with Im λ > 0
+        if not unstable or lam.imag < 0:
             continue
         M = np.hstack([A - lam * np.eye(n), B.astype(complex)])
-        U, s, _ = np.linalg.svd(M)
-        if s[-1] <= _PBH_RTOL * scale:
+        # the singular values alone (cheaper); the left vector only for a failing mode
+        if np.linalg.svd(M, compute_uv=False)[-1] <= _PBH_RTOL * scale:
+            U, _, _ = np.linalg.svd(M)
             bad.append((complex(lam), U[:, -1].conj()))
+            if lam.imag > 0:
+                bad.append((complex(lam.conjugate()), U[:, -1]))
     return bad
 
 
