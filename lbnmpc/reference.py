@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -246,3 +247,31 @@ def paper_reference(plant: Plant, n_steps: int, horizon: int = 0) -> Reference:
         return _paper_states(np.array([t], float))[0]
 
     return reference_from_function(plant, xd, n_steps, horizon)
+
+
+def checked_reference(ref: Any, nx: int, nu: int) -> Reference:
+    """``ref`` if it is a :class:`Reference` of dimensions ``(nx, nu)``.
+
+    Parameters
+    ----------
+    ref : Reference
+    nx, nu : int
+        The plant's dimensions.
+
+    Returns
+    -------
+    Reference
+
+    Raises
+    ------
+    TypeError
+        When ``ref`` is not a Reference.
+    ValueError
+        When its dimensions differ.
+    """
+    if not isinstance(ref, Reference):
+        raise TypeError(f"reference must be a lbnmpc.Reference, got {type(ref).__name__}")
+    if ref.nx != nx or ref.nu != nu:
+        raise ValueError(f"reference has (nx, nu) = ({ref.nx}, {ref.nu}), the plant "
+                         f"({nx}, {nu})")
+    return ref

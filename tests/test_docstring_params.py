@@ -37,9 +37,6 @@ import textwrap
 _CAP = " is at the 600-line cap of tests/test_layout.py; the sections would exceed it"
 _ALL = ("parameters", "returns", "raises")
 EXCEPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
-    "lbnmpc.LBNMPC.parameters": (_ALL, "mpc/controller.py" + _CAP),
-    "lbnmpc.LBNMPC.set_reference": (("parameters",), "mpc/controller.py" + _CAP),
-    "lbnmpc.LBNMPC.inject_failure": (("parameters",), "mpc/controller.py" + _CAP),
     "lbnmpc.estimator.FusedRegression.*": (_ALL, "estimator/filters.py" + _CAP
                                            + " (internal machinery of the estimators)"),
     "lbnmpc.estimator.NumpyRegression.*": (_ALL, "estimator/filters.py" + _CAP

@@ -218,6 +218,30 @@ class _Layout:
         self.ubx[j][loc] = values
 
 
+def nlp_parameters(x: NDArray, theta: NDArray, xr: NDArray, ur: NDArray,
+                   x_term: NDArray) -> NDArray:
+    """The NLP's parameter vector (:func:`build_nlp`'s ``p``).
+
+    Parameters
+    ----------
+    x : ndarray, shape (nx,)
+        The measured state.
+    theta : ndarray, shape (ntheta,)
+        θ̂.
+    xr : ndarray, shape (N + 1, nx)
+        The reference window (``vec`` of the (nx, N+1) symbol stacks its columns, i.e.
+        the rows of ``xr``).
+    ur : ndarray, shape (N, nu)
+    x_term : ndarray, shape (nx,)
+        The terminal set's center.
+
+    Returns
+    -------
+    ndarray
+    """
+    return np.concatenate([x, theta, xr.ravel(), ur.ravel(), x_term])
+
+
 def build_nlp(data: ProblemData, spec: OCPSpec) -> BuiltNLP:
     """Assemble the NLP of ``spec`` on ``data``. Called once per controller."""
     plant = data.plant

@@ -12,8 +12,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from .._validate import as_vector
 from ..design import Design
-from ..reference import Reference
-from .builder import BuiltNLP, build_nlp, problem_data
+from ..reference import Reference, checked_reference
+from .builder import BuiltNLP, build_nlp, nlp_parameters, problem_data
 from .problem import VARIANTS, Estimator, GuaranteeLostWarning, OCPSpec, StepInfo
 from .recovery import RECOVERY_TERMINAL_WEIGHT as RECOVERY_TERMINAL_WEIGHT
 from .recovery import Recovery
@@ -51,19 +51,13 @@ class LBNMPC:
         :meth:`lbnmpc.Design.without_tube`; anything else is refused with a TypeError
         (a missing ``K_tube`` would silently break Lemma 1's candidate).
     estimator : Estimator, optional
-        Supplies θ̂. The controller calls ``estimator.update(x, u_prev)`` at each
-        :meth:`step` with the measured state and the input applied since the last
-        call, then uses ``estimator.theta_hat`` in the learned model. Without one,
-        θ̂ = θ0 ("LBNMPC without learning").
+        Supplies θ̂: each :meth:`step` calls ``estimator.update(x, u_prev)``, then uses
+        ``estimator.theta_hat``. Without one, θ̂ = θ0 ("LBNMPC without learning").
     variant : {"lbnmpc", "nmpc", "ampc"}
         See :class:`~lbnmpc.mpc.problem.OCPSpec`.
     solver : str
-        One of :data:`lbnmpc.mpc.SOLVERS`: "auto" (default: the symbolically condensed
-        "sqp" on small problems, the numerically condensed "sqp-condensed" on large
-        ones, see
-        :func:`~lbnmpc.mpc.solvers.auto_solver`), "ipopt" (interior point), "sqp"
-        and "sqp-condensed" (the converged Gauss–Newton SQP), "rti" (real-time
-        iteration on the same core). See :func:`~lbnmpc.mpc.solvers.make_solver`.
+        One of :data:`lbnmpc.mpc.SOLVERS`: "auto" (default,
+        :func:`~lbnmpc.mpc.solvers.auto_solver`), "ipopt", "sqp", "sqp-condensed", "rti".
     reference : Reference, optional
         ``x_r(k)``, ``u_r(k)``; defaults to the equilibrium.
     tightened : bool, optional
@@ -82,29 +76,21 @@ class LBNMPC:
     solver_options : dict, optional
         Extra CasADi options.
     jit : bool, optional
-        Compile the solver core's functions as generated C (cached on disk by the hash of
-        the generated source, :func:`~lbnmpc.mpc.solvers.cache_dir`; only code lbnmpc
-        generates is compiled). None (default): ``$LBNMPC_JIT`` ("0"/"1") if set, else
-        whenever a C compiler is found (:func:`~lbnmpc.mpc.solvers.compile.resolve_jit`),
-        except for a plant read from a file (:attr:`lbnmpc.Plant.from_data`: only
-        ``jit=True`` compiles code generated from a file's expression graphs);
-        a failed build falls back to the interpreted functions with one
-        :class:`~lbnmpc.mpc.solvers.compile.CompileFallbackWarning`. The first build of a
-        design compiles (about a second for the manipulator), later ones load the cache.
+        Compile the solver core's functions as generated C, cached on disk
+        (:func:`~lbnmpc.mpc.solvers.cache_dir`). None (default): ``$LBNMPC_JIT`` if set,
+        else whenever a C compiler is found (:func:`~lbnmpc.mpc.solvers.compile.resolve_jit`),
+        except for a plant read from a file (:attr:`lbnmpc.Plant.from_data`); a failed
+        build falls back with one :class:`~lbnmpc.mpc.solvers.compile.CompileFallbackWarning`.
         IPOPT is not compiled unless ``jit=True``.
     check_tol : float
         Largest constraint residual accepted in a returned solution; solutions beyond it
         are treated as failures whatever the solver says.
     constraint_backoff : float, optional
-        How far the tightened state bounds of stages k >= 1 are moved inward, so that an
-        accepted residual cannot become a violation of X under the worst model error.
-        Default: the accepted residual (``check_tol``, x100 for the one-iteration "rti"
-        solvers).
+        How far the tightened state bounds of stages k >= 1 move inward, so an accepted
+        residual cannot become a violation of X. Default ``check_tol`` (x100 for "rti").
     recovery : bool
-        Solve the recovery problem (see Notes) on a step with no accepted solution and no
-        feasible Lemma-1 candidate. False applies the candidate clipped to U (or the
-        local feedback without a previous plan) instead, as earlier versions did; such
-        steps are still reported with ``guaranteed=False``.
+        Solve the recovery problem (see Notes) when neither a solution nor Lemma 1's
+        candidate is accepted; False applies the candidate clipped to U (as before).
     target : LearnedTarget, optional
         Offset-free learning (:class:`lbnmpc.mpc.LearnedTarget`): the set point's
         equilibrium recomputed on the learned model whenever θ̂ moves, used as the
@@ -113,14 +99,8 @@ class LBNMPC:
 
     Notes
     -----
-    When the main problem has no accepted solution, the step applies Lemma 1's candidate
-    if it satisfies the tightened constraints (checked, not assumed); otherwise — no
-    previous plan (a start outside the feasible set), or a candidate that violates them
-    — it solves the *recovery* problem: the same OCP with every state row and the
-    terminal constraint softened by the L1 exact penalty (``soft="all"``) and the inputs
-    in the plant's U, solved by IPOPT (built on first need, once per controller). Such a
-    step has ``StepInfo.guaranteed = False`` and the first one after each :meth:`reset`
-    emits a :class:`~lbnmpc.mpc.GuaranteeLostWarning`.
+    Without an accepted solution a step applies Lemma 1's candidate (checked), else solves
+    the *recovery* problem (every state row and Ω softened, IPOPT): :meth:`step`'s Notes.
 
     Examples
     --------
@@ -204,7 +184,7 @@ class LBNMPC:
             reference = target.reference
         if reference is None:
             reference = Reference.constant(plant.x_e, plant.u_e)
-        self.reference = self._check_reference(reference)
+        self.reference = checked_reference(reference, plant.nx, plant.nu)
         self.check_tol = float(check_tol)
         self.use_recovery = bool(recovery)
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
@@ -239,7 +219,17 @@ class LBNMPC:
 
     # ---------------------------------------------------------------- state
     def reset(self) -> None:
-        """Forget the previous plan, multipliers and step history; reset the estimator."""
+        """Forget the previous plan, multipliers and step history; reset the estimator.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc import LBNMPC, design
+        >>> from lbnmpc.plants import pendulum
+        >>> ctrl = LBNMPC(design(pendulum(), np.eye(2), 0.1, 5, verification=False), jit=False)
+        >>> _ = ctrl.step(np.array([0.2, 0.0])); ctrl.reset(); ctrl.history, ctrl.last
+        ([], None)
+        """
         self._lam_g: NDArray[np.float64] | None = None
         self._lam_x: NDArray[np.float64] | None = None
         if getattr(self, "history", None):  # a solver that has solved: forget its state
@@ -258,21 +248,29 @@ class LBNMPC:
         self._guarantee_warned = False
         self.history: list[StepInfo] = []
 
-    def _check_reference(self, ref: Reference) -> Reference:
-        plant = self.data.plant
-        if not isinstance(ref, Reference):
-            raise TypeError(f"reference must be a lbnmpc.Reference, got {type(ref).__name__}")
-        if ref.nx != plant.nx or ref.nu != plant.nu:
-            raise ValueError(f"reference has (nx, nu) = ({ref.nx}, {ref.nu}), the plant "
-                             f"({plant.nx}, {plant.nu})")
-        return ref
-
     def set_reference(self, reference: Reference) -> None:
-        """Replace the reference (keeps the warm start)."""
-        self.reference = self._check_reference(reference)
+        """Replace the reference (keeps the warm start).
+
+        Parameters
+        ----------
+        reference : Reference
+            Of the plant's dimensions.
+
+        Raises
+        ------
+        TypeError, ValueError
+            Not a :class:`~lbnmpc.Reference`, or of other dimensions.
+        """
+        self.reference = checked_reference(reference, self.data.plant.nx,
+                                           self.data.plant.nu)
 
     def inject_failure(self, n: int = 1) -> None:
-        """Treat the next ``n`` solves as failed (for testing the fallback path)."""
+        """Treat the next ``n`` solves as failed (for testing the fallback path).
+
+        Parameters
+        ----------
+        n : int
+        """
         self._fail_next = int(n)
 
     @property
@@ -309,16 +307,7 @@ class LBNMPC:
             return self.target.center.window(k, self.data.N)
         return self.reference.window(k, self.data.N)
 
-    @staticmethod
-    def parameters(x: NDArray, theta: NDArray, xr: NDArray, ur: NDArray,
-                   x_term: NDArray) -> NDArray:
-        """The NLP's parameter vector: the measured state, θ̂, the reference window
-        (``vec`` of the (nx, N+1) symbol stacks columns, i.e. the rows of ``xr``) and the
-        terminal set's center."""
-        return np.concatenate([x, theta, xr.ravel(), ur.ravel(), x_term])
-
-    def _rollouts(self, x: NDArray, U: NDArray, theta: NDArray) -> tuple[NDArray, NDArray]:
-        return self._cand.rollouts(x, U, theta)
+    parameters = staticmethod(nlp_parameters)
 
     def _initial_guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray,
                        par: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
@@ -333,13 +322,13 @@ class LBNMPC:
             if np.array_equal(Uc, U):
                 return w0, U, Xn, Xl
             U = Uc
-            Xn, Xl = self._rollouts(x, U, theta)
+            Xn, Xl = self._cand.rollouts(x, U, theta)
         else:
             b = self.built
             lo = np.maximum(b.lbx[self._iu].reshape(self._u_shape), self._u_lo)
             hi = np.minimum(b.ubx[self._iu].reshape(self._u_shape), self._u_hi)
             U = self._cand.feedback(x, xr, ur, lo, hi)
-            Xn, Xl = self._rollouts(x, U, theta)
+            Xn, Xl = self._cand.rollouts(x, U, theta)
         return fill_guess(self._fill, x, U, Xn, Xl, par), U, Xn, Xl
 
     def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray, par: NDArray
@@ -399,9 +388,21 @@ class LBNMPC:
         Never raises on a solver failure. It applies Lemma 1's candidate (the shifted plan
         with the tube-gain correction and a terminal-feedback tail) when the candidate
         satisfies the tightened constraints (``guaranteed`` stays True); otherwise the
-        recovery problem's plan (see the class notes), and if even that fails the
-        candidate clipped to U (or, without a previous plan, the local feedback
+        recovery problem's plan — the same OCP with every state row and Ω softened by the
+        L1 exact penalty and the inputs in U, by IPOPT (``guaranteed=False``; the first
+        such step after :meth:`reset` warns) — and if even that fails the candidate
+        clipped to U (or, without a previous plan, the local feedback
         ``u_r + K (x − x_r)``). All of these record ``fallback=True`` in :attr:`last`.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbnmpc import LBNMPC, design
+        >>> from lbnmpc.plants import pendulum
+        >>> ctrl = LBNMPC(design(pendulum(), np.eye(2), 0.1, 5, verification=False), jit=False)
+        >>> u = ctrl.step(np.array([0.2, 0.0]))
+        >>> u.shape, ctrl.last.guaranteed, ctrl.last.k
+        ((1,), True, 0)
         """
         plant = self.data.plant
         b = self.built
@@ -533,7 +534,7 @@ class LBNMPC:
                     else:
                         U = self._clip_to_U(np.tile(uc[0] + self.data.K @ (x - xc[0]),
                                                     (N, 1)))
-                        xn, xl = self._rollouts(x, U, theta)
+                        xn, xl = self._cand.rollouts(x, U, theta)
                         what = "local feedback"
                     status = (f"fallback: {why}, no feasible plan, {what} (main: {status}; "
                               f"recovery: {r_status})")
