@@ -37,12 +37,6 @@ import textwrap
 _CAP = " is at the 600-line cap of tests/test_layout.py; the sections would exceed it"
 _ALL = ("parameters", "returns", "raises")
 EXCEPTIONS: dict[str, tuple[tuple[str, ...], str]] = {
-    "lbnmpc.estimator.FusedRegression.*": (_ALL, "estimator/filters.py" + _CAP
-                                           + " (internal machinery of the estimators)"),
-    "lbnmpc.estimator.NumpyRegression.*": (_ALL, "estimator/filters.py" + _CAP
-                                           + " (the same interface as FusedRegression)"),
-    "lbnmpc.estimator.RegressionFilter.*": (_ALL, "estimator/filters.py" + _CAP),
-    "lbnmpc.estimator.ModelEvaluator.*": (_ALL, "estimator/filters.py" + _CAP),
     "lbnmpc.terminal.decrease_function": (("raises",), "terminal/level.py" + _CAP),
 }
 

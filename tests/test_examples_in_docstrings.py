@@ -43,9 +43,9 @@ def test_pytest_doctest_modules_reads_the_examples_with_the_same_flags():
 
 
 #: What a user calls first (issue 27); each has an Examples section, or — for a method —
-#: its class's Example calls it. The regression machinery of lbnmpc.estimator.filters
+#: its class's Example calls it. The regression machinery of lbnmpc.estimator
 #: (FusedRegression, NumpyRegression, RegressionFilter, ModelEvaluator) is not called by
-#: users, and that module is at the 600-line cap.
+#: users: the estimators build it.
 FIRST_CALLS = [
     "lbnmpc.design", "lbnmpc.simulate", "lbnmpc.trim", "lbnmpc.campaign.campaign",
     "lbnmpc.Plant", "lbnmpc.Plant.from_continuous", "lbnmpc.Plant.from_discrete",

@@ -15,7 +15,9 @@ held since the previous call; the returned θ̂ is the one to use for ``u(k)``.
 from ._base import EstimatorBase, steps_to_relative_error
 from .baselines import GradientEstimator, RLSEstimator
 from .concurrent import ConcurrentLearningEstimator, NormalizedGradientEstimator
-from .filters import FusedRegression, ModelEvaluator, NumpyRegression, RegressionFilter
+from .evaluator import ModelEvaluator
+from .filters import NumpyRegression, RegressionFilter
+from .fused import FusedRegression
 from .history import HistoryStack, batched_lambda_min, eig_extremes
 
 __all__ = [

@@ -13,13 +13,9 @@ from numpy.typing import ArrayLike, NDArray
 from .._validate import as_vector
 from .._validate import finite_array as _finite
 from ..sets import Box
-from .filters import (
-    FilterInit,
-    FusedRegression,
-    ModelEvaluator,
-    NumpyRegression,
-    RegressionFilter,
-)
+from .evaluator import ModelEvaluator
+from .filters import FilterInit, NumpyRegression, RegressionFilter
+from .fused import FusedRegression
 
 
 def check_open_interval(value: Any, name: str, lo: float, hi: float) -> float:

@@ -183,7 +183,7 @@ class ConcurrentLearningEstimator(NormalizedGradientEstimator):
 
     Cost: for a Plant, one CasADi buffer call evaluates f0, z, the filters, β,
     ``z_f'z_f``, ``z_f'β``, the novelty data and (p ≤ 2) the update (42) with closed-form
-    eigenvalues and the projection (:class:`~lbnmpc.estimator.filters.FusedRegression`);
+    eigenvalues and the projection (:class:`~lbnmpc.estimator.fused.FusedRegression`);
     numpy work is left only for stack decisions. The stack sums are kept incrementally,
     and the batched λ_min of the candidate replacements is evaluated only for a novel point
     that passes an exact eigenvector screen. User callables take the (slower) numpy path.
