@@ -108,6 +108,8 @@ def campaign(d, starts=STARTS, steps: int = STEPS) -> dict[str, Any]:
         out["path_violations"] += m["path_violations"]
         out["state_violations"] += m["state_violations"]
         out["without_guarantee"] += m["steps_without_guarantee"]
+        if m["min_path_margin"] < out["min_path_margin"]:
+            out["worst_run"] = r  # the run closest to (or furthest past) the wall
         out["min_path_margin"] = min(out["min_path_margin"], m["min_path_margin"])
         bind = -np.inf
         for h in ctrl.history[-steps:]:
@@ -124,7 +126,7 @@ def campaign(d, starts=STARTS, steps: int = STEPS) -> dict[str, Any]:
 
 def summary(res: dict[str, Any], d) -> dict[str, Any]:
     """The campaign's numbers (JSON), with the tube-admitted g on its binding plans."""
-    out = {k: v for k, v in res.items() if k != "plans"}
+    out = {k: v for k, v in res.items() if k not in ("plans", "worst_run")}
     out["binding_plans"] = len(res["plans"])
     out["tube_admitted_g"] = tube_admitted_g(d, res["plans"]) if res["plans"] else None
     return out
@@ -175,6 +177,35 @@ def criteria(doc: dict[str, Any]) -> bool:
             and m["tube_admitted_g"] > 1e-3)
 
 
+def plot(d, res: dict[str, Any], res0: dict[str, Any], path: Path) -> None:
+    """The load's position in the worst run of each campaign, against the wall and the
+    stage-1 tightened bound: the design stays inside, the mutant crosses."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ln = 0.3  # the cart-pole's pole length (cart_pole's default)
+    fig, ax = plt.subplots(figsize=(7.5, 4.4))
+    for r, lab, st in ((res["worst_run"], "with the tightening", "-"),
+                       (res0["worst_run"], "tightening removed (mutant)", "--")):
+        load = r.x[:, 0] + ln * np.sin(r.x[:, 1])
+        ax.plot(r.t, load, st, lw=1.6,
+                label=f"{lab}: start p = {r.x[0, 0]:.2f} m, ṗ = {r.x[0, 2]:.1f} m/s")
+    ax.axhline(WALL, color="tab:red", lw=1.2, label=f"the wall (p + l sin φ = {WALL} m)")
+    ax.axhline(X_E, color="0.5", lw=0.8, ls=":", label=f"equilibrium (p = {X_E} m)")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("load position p + l sin φ [m]")
+    ax.set_title("the run of each campaign closest to the wall (adversarial model error)",
+                 fontsize=10)
+    ax.grid(alpha=0.3)
+    fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=8.5,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     t0 = time.perf_counter()
     d = make_design()
@@ -189,14 +220,17 @@ def main() -> None:
                    "seconds": t_design, "label": pt.label,
                    "checks": {k: bool(v["holds"]) for k, v in d.diagnostics["checks"].items()
                               if k.startswith("path")}},
-        "campaign": summary(campaign(d), d),
     }
+    res = campaign(d)
+    doc["campaign"] = summary(res, d)
     d0 = without_tightening(d)
-    doc["mutant"] = summary(campaign(d0), d0)
+    res0 = campaign(d0)
+    doc["mutant"] = summary(res0, d0)
     doc["criteria_hold"] = criteria(doc)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "path_constraints.json").write_text(json.dumps(doc, indent=1) + "\n")
     (OUT / "path_constraints.md").write_text(render(doc))
+    plot(d, res, res0, OUT / "path_constraints.png")
     print(render(doc))
 
 

@@ -207,6 +207,8 @@ def test_the_published_campaign_meets_its_criteria_and_is_current(cp):
     assert doc["design"]["c_N"] == pt.offsets[-1].tolist()
     assert doc["design"]["terminal_scale"] == pt.terminal_scale
     assert doc["campaign"]["runs"] >= 9 and doc["campaign"]["steps"] >= 360
+    png = ROOT / "docs" / "results" / "path_constraints.png"
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 @pytest.mark.slow
