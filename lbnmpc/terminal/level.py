@@ -31,6 +31,7 @@ from ..sets import Box, as_set
 from ..tubes.tightening import row_text
 from .linearization import Time, check_time, linearize
 from .options import ipopt_options
+from .sampling import unit_ball_samples
 
 
 @dataclass(frozen=True, eq=False)
@@ -257,7 +258,8 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
 # ---------------------------------------------------------------------------- (ii)
 def decrease_function(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
                       x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
-                      time: Time = "discrete", kappa: float | None = None) -> ca.Function:
+                      time: Time = "discrete", kappa: float | None = None,
+                      extra_cost: ca.Function | None = None) -> ca.Function:
     """The function of condition (ii) as a CasADi Function ``x -> value`` (<= 0 required).
 
     discrete: ``V_f(f(x, κ_f(x))) − V_f(x) + l(x, κ_f(x))`` with the nominal model f and
@@ -275,6 +277,8 @@ def decrease_function(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayL
         The equilibrium (default the plant's).
     time, kappa : optional
         The condition (``"discrete"`` or ``"continuous"``) and its decay rate κ.
+    extra_cost : casadi.Function, optional
+        A stage cost ``ℓ(x, u)`` beside the quadratic one (discrete), added to ``l``.
 
     Returns
     -------
@@ -297,6 +301,8 @@ def decrease_function(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayL
     if time == "discrete":
         dxn = plant.f_nominal(x, u) - ca.DM(x_e)
         val = ca.bilin(Pd, dxn, dxn) - V + ca.bilin(ca.DM(Q), dx, dx) + ca.bilin(ca.DM(R), du, du)
+        if extra_cost is not None:
+            val = val + extra_cost(x, u)
     else:
         if plant.rhs is None:
             raise ValueError("time='continuous' needs a plant built with Plant.from_continuous")
@@ -307,32 +313,6 @@ def decrease_function(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayL
         phi = plant.rhs(x, u, ca.DM(plant.theta_nominal)) - ca.mtimes(ca.DM(A_K), dx)
         val = ca.dot(dx, ca.mtimes(Pd, phi)) - float(kappa) * V
     return ca.Function("decrease", [x], [val], ["x"], ["value"])
-
-
-def unit_ball_samples(n: int, n_samples: int, rng: np.random.Generator) -> NDArray[np.float64]:
-    """``n_samples`` points of the unit ball, columns: half on the sphere, half inside.
-
-    The principal axes ``±e_i`` are always included: in the whitened coordinates used
-    here they are the ellipsoid's axes, where polynomial remainders tend to peak.
-
-    Parameters
-    ----------
-    n, n_samples, rng
-        Dimension, number of points and the ``numpy.random.Generator``.
-
-    Returns
-    -------
-    ndarray
-        Shape ``(n, n_samples)``.
-    """
-    axes = np.hstack([np.eye(n), -np.eye(n)])
-    k = max(0, n_samples - 2 * n)
-    g = rng.standard_normal((n, k))
-    g /= np.linalg.norm(g, axis=0, keepdims=True)
-    n_in = k // 2
-    # radius U^(1/n) is uniform in volume
-    g[:, :n_in] *= rng.random(n_in) ** (1.0 / n)
-    return np.hstack([axes, g])
 
 
 class _DecreaseSearch:
@@ -416,7 +396,8 @@ class _DecreaseSearch:
 def check_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
                    level: float, x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
                    *, n_samples: int = 2000, n_starts: int = 6, seed: int = 0,
-                   vtol: float = 1e-14) -> tuple[bool, float, NDArray[np.float64]]:
+                   vtol: float = 1e-14, extra_cost: ca.Function | None = None
+                   ) -> tuple[bool, float, NDArray[np.float64]]:
     """Search for a violation of the decrease condition (ii) on ``Ω_level`` (discrete).
 
     Sampled and optimized (the same search :func:`terminal_level` runs per level), so a
@@ -426,7 +407,7 @@ def check_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
 
     Parameters
     ----------
-    plant, P, K, Q, R, x_e, u_e
+    plant, P, K, Q, R, x_e, u_e, extra_cost
         As in :func:`decrease_function`.
     level : float
         The level α of ``Ω_level``.
@@ -446,7 +427,7 @@ def check_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
     P = as_weight(P, "P", n, definite=True)
     level = positive(level, "level")
     x_e = plant.x_e if x_e is None else as_vector(x_e, "x_e", n)
-    F = decrease_function(plant, P, K, Q, R, x_e, u_e)
+    F = decrease_function(plant, P, K, Q, R, x_e, u_e, extra_cost=extra_cost)
     search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol)
     v, xw = search.check(level, use_nlp=True)
     return not search.violated(level, v), float(v), xw

@@ -22,7 +22,6 @@ from collections.abc import Callable
 from typing import Any
 
 import casadi as ca
-import numpy as np
 from numpy.typing import NDArray
 
 from ..plant import Plant
@@ -73,11 +72,9 @@ def as_stage_cost(fn: Callable[..., Any] | ca.Function, nx: int, nu: int) -> ca.
 def check_decrease_with_cost(plant: Plant, P: NDArray, K: NDArray, Q: NDArray, R: NDArray,
                              alpha: float, ell: ca.Function, *, n: int = 5000, seed: int = 0,
                              vtol: float = 1e-14) -> dict[str, Any]:
-    """Condition (ii) with the whole stage cost, sampled on Ω = {V_f <= α}:
-    ``max V_f(f(x, κ_f)) − V_f(x) + |x − x_e|²_Q + |κ_f − u_e|²_R + ℓ(x, κ_f)``.
-
-    Half the points are uniform in Ω, half on its boundary; the equilibrium is one of
-    them. Sampled.
+    """Condition (ii) with the whole stage cost on Ω = {V_f <= α}: the search of
+    :func:`~lbnmpc.terminal.check_decrease` (sampled points and IPOPT starts) on
+    ``V_f(f(x, κ_f)) − V_f(x) + |x − x_e|²_Q + |κ_f − u_e|²_R + ℓ(x, κ_f)``. Sampled.
 
     Parameters
     ----------
@@ -102,35 +99,17 @@ def check_decrease_with_cost(plant: Plant, P: NDArray, K: NDArray, Q: NDArray, R
         ``holds``, ``worst`` (the largest value), ``margin`` (``vtol α − worst``: >= 0
         exactly when it holds), ``at_equilibrium`` (ℓ(x_e, u_e)), ``label``, ``n``.
     """
-    rng = np.random.default_rng(seed)
-    nx = plant.nx
-    x_e, u_e = np.asarray(plant.x_e, float), np.asarray(plant.u_e, float)
-    L = np.linalg.cholesky(np.linalg.inv(P))
-    d = rng.standard_normal((n, nx))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    r = np.where(np.arange(n) % 2 == 0, 1.0, rng.random(n) ** (1.0 / nx))
-    X = x_e + np.sqrt(alpha) * (r[:, None] * d) @ L.T
-    X[0] = x_e
-    U = u_e + (X - x_e) @ np.asarray(K, float).T
-    F = np.asarray(plant.f_nominal.map(n)(X.T, U.T), float).T
+    from .level import check_decrease
 
-    def V(Z):
-        E = Z - x_e
-        return np.einsum("ij,jk,ik->i", E, P, E)
-
-    E, Du = X - x_e, U - u_e
-    quad = np.einsum("ij,jk,ik->i", E, Q, E) + np.einsum("ij,jk,ik->i", Du, R, Du)
-    extra = np.asarray(ell.map(n)(X.T, U.T), float).ravel()
-    val = V(F) - V(X) + quad + extra
-    worst = float(val.max())
-    at_e = float(ell(x_e, u_e))
-    holds = bool(worst <= vtol * alpha)
+    holds, worst, _ = check_decrease(plant, P, K, Q, R, alpha, n_samples=n, seed=seed,
+                                     vtol=vtol, extra_cost=ell)
+    at_e = float(ell(plant.x_e, plant.u_e))
     why = "" if holds else (
         f"; ℓ(x_e, u_e) = {at_e:.3g} ≠ 0: no terminal set satisfies (ii) with this cost"
         if abs(at_e) > vtol * max(alpha, 1.0) else "; a smaller α or a smaller ℓ near x_e")
-    return {"holds": holds, "worst": worst, "margin": vtol * alpha - worst,
+    return {"holds": bool(holds), "worst": float(worst), "margin": vtol * alpha - worst,
             "at_equilibrium": at_e, "n": n,
-            "label": f"sampled ({n} points of Ω, half on its boundary){why}"}
+            "label": f"sampled ({n} points of Ω and IPOPT starts){why}"}
 
 
 __all__ = ["as_stage_cost", "check_decrease_with_cost"]
