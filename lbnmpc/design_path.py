@@ -26,7 +26,6 @@ from .sets import Box, HPolytope
 from .tube_choice import TubeResult
 from .tubes.path import (
     PathTightening,
-    choose_terminal_scale,
     path_tightening,
     sample_path_increments,
 )
@@ -54,9 +53,7 @@ def tighten_path(plant: Plant, tr: TubeResult, X: Box, U: Box) -> PathTightening
     """
     if plant.constraints is None:
         return None
-    pt = path_tightening(plant, tr.K_tube, tr.gaps, X, U, constant=tr.kind == "rpi")
-    s = choose_terminal_scale(pt, plant.constraints.g, plant.nx, plant.x_e, plant.u_e)
-    return replace(pt, terminal_scale=s)
+    return path_tightening(plant, tr.K_tube, tr.gaps, X, U, constant=tr.kind == "rpi")
 
 
 def with_terminal_rows(plant: Plant, tr: TubeResult, pt: PathTightening | None

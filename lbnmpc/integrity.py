@@ -26,7 +26,7 @@ polytope's is labelled ``exact``: the recomputation is deterministic, no samplin
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -40,7 +40,7 @@ from .terminal import (
 )
 from .tubes import gap_sets, stage_tube, tighten
 from .tubes.contraction import metric_size, recertify_rate
-from .tubes.path import choose_terminal_scale, path_tightening
+from .tubes.path import path_tightening
 
 #: Relative tolerance of a recomputed number against the stored one: rounding only (the
 #: same computation on another BLAS differs in the last digits, a tampered file by more).
@@ -282,8 +282,6 @@ def _path_check(d: Any, X: Any, U: Any, gaps: Any, constant: bool) -> str:
     hx = X if isinstance(X, Box) else X.interval_hull()
     hu = U if isinstance(U, Box) else U.interval_hull()
     new = path_tightening(d.plant, d.K_tube, gaps, hx, hu, constant=constant)
-    new = replace(new, terminal_scale=choose_terminal_scale(
-        new, d.plant.constraints.g, d.plant.nx, d.plant.x_e, d.plant.u_e))
     for name in ("offsets", "J_lo", "J_hi", "box_lb", "box_ub", "g_e", "terminal_scale"):
         _same(getattr(pt, name), getattr(new, name), f"path_tightening.{name}")
     if pt.names != new.names or pt.constant != new.constant:
@@ -291,14 +289,11 @@ def _path_check(d: Any, X: Any, U: Any, gaps: Any, constant: bool) -> str:
     term = d.terminal
     rx, ru = pt.terminal_rows(d.plant.constraints.g, d.plant.nx, d.plant.x_e, d.plant.u_e, d.N)
     if getattr(d, "terminal_polytope", None) is None:
-        # Ω and κ_f(Ω) inside the rows that imply g(x, κ_f(x)) + c_N <= 0 (exact support)
-        for H, h, c in ((rx.H, rx.h, term.x_e), (ru.H @ term.K, ru.h - ru.H @ term.u_e
-                                                 + ru.H @ term.K @ term.x_e, term.x_e)):
-            v = H @ c + np.sqrt(term.alpha * np.einsum("ij,ij->i", H,
-                                                       np.linalg.solve(term.P, H.T).T))
-            if not np.all(v <= h + RTOL * np.maximum(1.0, np.abs(h))):
-                raise _Mismatch(f"Ω leaves the path constraints' terminal rows (by "
-                                f"{float(np.max(v - h)):.3g})")
+        # Ω and κ_f(Ω) inside the rows that imply g(x, κ_f(x)) + c_N <= 0: condition (i)
+        a_g = constraint_level(term.P, term.K, X=rx, U=ru, x_e=term.x_e, u_e=term.u_e)[0]
+        if not term.alpha <= a_g * (1 + RTOL):
+            raise _Mismatch(f"Ω leaves the path constraints' terminal rows (α = "
+                            f"{term.alpha!r}, largest level inside them {a_g!r})")
     return (f"c_0..c_{d.N} of {len(pt.names)} rows from the gaps (certified); Ω inside "
             f"their terminal rows")
 

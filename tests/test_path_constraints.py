@@ -34,6 +34,7 @@ from lbnmpc.integrity import recompute
 from lbnmpc.plants import cart_pole, pendulum
 from lbnmpc.sets import Box, Zonotope
 from lbnmpc.simulation import adversarial_disturbance
+from lbnmpc.terminal import constraint_level
 from lbnmpc.tubes.path import (
     PathTighteningError,
     increment_bound,
@@ -157,9 +158,7 @@ def test_the_design_reports_checks_and_stores_the_tightening(cp, tmp_path):
     # the load's position is a row of x alone (λ = 1): input rows only from the box B_s
     assert Tu.H.shape[0] == (0 if pt.terminal_scale == 1.0 else 2)
     t = d.terminal
-    supp = T.H @ t.x_e + np.sqrt(t.alpha * np.einsum("ij,ij->i", T.H,
-                                                      np.linalg.solve(t.P, T.H.T).T))
-    assert np.all(supp <= T.h)
+    assert t.alpha <= constraint_level(t.P, t.K, X=T, U=Tu, x_e=t.x_e, u_e=t.u_e)[0]
     back = Design.load(d.save(tmp_path / "cp.lbn"))
     assert np.array_equal(back.path_tightening.offsets, pt.offsets)
 
@@ -172,6 +171,16 @@ def test_integrity_catches_a_tampered_tightening(cp):
     assert recompute(bad).first_failure().startswith("path constraints' offsets")
     big = replace(d, terminal=replace(d.terminal, alpha=1000 * d.terminal.alpha))
     assert not recompute(big).holds
+    # an Ω that meets the linear condition (i) but not the path rows: only their check
+    # can catch it
+    t, pc_ = d.terminal, d.plant.constraints
+    rx, ru = pt.terminal_rows(pc_.g, 4, d.plant.x_e, d.plant.u_e, d.N)
+    a_g = constraint_level(t.P, t.K, X=rx, U=ru, x_e=t.x_e, u_e=t.u_e)[0]
+    a_i = constraint_level(t.P, t.K, X=d.X_tight[d.N], U=d.U_tight[d.N], x_e=t.x_e,
+                           u_e=t.u_e)[0]
+    assert 2 * a_g < a_i
+    wide = recompute(replace(d, terminal=replace(t, alpha=2 * a_g)))
+    assert wide.first_failure().startswith("path constraints' offsets c_k: Ω leaves")
 
 
 # --------------------------------------------------------------------- the closed loops

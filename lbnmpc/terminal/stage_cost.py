@@ -49,6 +49,7 @@ def as_stage_cost(fn: Callable[..., Any] | ca.Function, nx: int, nu: int) -> ca.
 
     Examples
     --------
+    >>> import numpy as np
     >>> ell = as_stage_cost(lambda x, u: (1 - np.cos(x[0])) ** 2, 2, 1)
     >>> float(ell([np.pi, 0.0], [0.0]))
     4.0

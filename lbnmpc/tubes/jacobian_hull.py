@@ -69,6 +69,48 @@ class JacobianHull:
         return int(self.A.shape[0])
 
 
+def jacobian_cells(fn: ca.Function, lb: NDArray[np.float64], ub: NDArray[np.float64],
+                   nx: int, *, splits: int = 8) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Certified enclosures of ``vec(∂fn/∂(x, u))`` (column-major) on sub-boxes of
+    ``[lb, ub]``: ``splits`` sub-intervals along every coordinate the Jacobian depends on
+    (at most 4096 sub-boxes), each by outward-rounded interval arithmetic.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        ``fn(x, u)`` returning one column (the dynamics, a path constraint's ``g``).
+    lb, ub : ndarray, shape (nx + nu,)
+        The box.
+    nx : int
+        State dimension (the rest of the box is u).
+    splits : int
+        Sub-intervals per coordinate.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        Lower and upper ends, shape ``(m · (nx + nu), cells)`` for an output of m rows.
+    """
+    nv = lb.size
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nv - nx)
+    v = ca.vertcat(x, u)
+    f = fn(x, u)
+    J = ca.vertcat(ca.vec(ca.densify(ca.jacobian(f, x))), ca.vec(ca.densify(ca.jacobian(f, u))))
+    dep = np.array([ca.depends_on(J, v[i]) for i in range(nv)], bool)
+    n_dep = int(dep.sum())
+    per = np.ones(nv, int)
+    if n_dep:
+        per[dep] = max(1, min(int(splits), int(np.floor(4096 ** (1.0 / n_dep) + 1e-9))))
+    edges = [np.linspace(lb[i], ub[i], per[i] + 1) for i in range(nv)]
+    # itertools, not meshgrid: numpy arrays have at most 32 axes (a chain has nx + nu 36).
+    idx = np.array(list(itertools.product(*[range(p) for p in per])), int).reshape(-1, nv)
+    blo = np.array([[edges[i][k[i]] for i in range(nv)] for k in idx]).T
+    bhi = np.array([[edges[i][k[i] + 1] for i in range(nv)] for k in idx]).T
+    (clo, chi), = interval_eval(ca.Function("J", [x, u], [J]), [blo[:nx], blo[nx:]],
+                                [bhi[:nx], bhi[nx:]])
+    return clo, chi
+
+
 def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
                   max_vertices: int = MAX_VERTICES, cover: str = "cells",
                   interval: bool = False) -> JacobianHull:
@@ -114,35 +156,17 @@ def jacobian_hull(plant: Plant, X: Box, U: Box, *, splits: int = 8,
     (2, True)
     """
     nx, nu = plant.nx, plant.nu
-    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
-    f = plant.f_nominal(x, u)
-    Ja = ca.densify(ca.jacobian(f, x))
-    Jb = ca.densify(ca.jacobian(f, u))
-    v = ca.vertcat(x, u)
-    J = ca.vertcat(ca.vec(Ja), ca.vec(Jb))
-    dep = np.array([ca.depends_on(J, v[i]) for i in range(nx + nu)], bool)
-    lo_v = np.concatenate([X.lb, U.lb])
-    hi_v = np.concatenate([X.ub, U.ub])
-    n_dep = int(dep.sum())
-    per = np.ones(nx + nu, int)
-    if n_dep:
-        per[dep] = max(1, min(int(splits), int(np.floor(4096 ** (1.0 / n_dep) + 1e-9))))
-    edges = [np.linspace(lo_v[i], hi_v[i], per[i] + 1) for i in range(nx + nu)]
-    # itertools, not meshgrid: numpy arrays have at most 32 axes (a chain has nx + nu 36).
-    idx = np.array(list(itertools.product(*[range(p) for p in per])), int).reshape(
-        -1, nx + nu)
-    blo = np.array([[edges[i][k[i]] for i in range(nx + nu)] for k in idx]).T
-    bhi = np.array([[edges[i][k[i] + 1] for i in range(nx + nu)] for k in idx]).T
-    fn = ca.Function("J", [x, u], [J])
-    (clo, chi), = interval_eval(fn, [blo[:nx], blo[nx:]], [bhi[:nx], bhi[nx:]])
+    clo, chi = jacobian_cells(plant.f_nominal, np.concatenate([X.lb, U.lb]),
+                              np.concatenate([X.ub, U.ub]), nx, splits=splits)
     jlo, jhi = clo.min(axis=1), chi.max(axis=1)
     if not (np.all(np.isfinite(jlo)) and np.all(np.isfinite(jhi))):
         raise ContractionInfeasibleError("the Jacobian is unbounded over the region "
                                          "(a division by a range containing 0?)")
+    # vec([∂f/∂x, ∂f/∂u]) column-major: the entries of A, then those of B
     na = nx * nx
     A_lo, A_hi = jlo[:na].reshape(nx, nx, order="F"), jhi[:na].reshape(nx, nx, order="F")
     B_lo, B_hi = jlo[na:].reshape(nx, nu, order="F"), jhi[na:].reshape(nx, nu, order="F")
-    cells = idx.shape[0]
+    cells = clo.shape[1]
     n_var = int(np.count_nonzero(jhi > jlo))
     if 2 ** n_var > max_vertices and n_var > CELL_COVER_MAX_ENTRIES and not interval:
         raise ContractionInfeasibleError(

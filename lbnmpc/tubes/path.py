@@ -37,7 +37,7 @@ cover the path constraints too, for any terminal gain. Exact for a row linear in
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import casadi as ca
@@ -46,7 +46,8 @@ from numpy.typing import NDArray
 
 from ..plant import Plant
 from ..sets import Box, HPolytope, Zonotope
-from .interval import interval_eval, round_up
+from .interval import round_up
+from .jacobian_hull import jacobian_cells
 
 #: Machine epsilon; the dot products' rounding error is bounded by Higham's γ_n.
 _EPS = float(np.finfo(float).eps)
@@ -167,20 +168,8 @@ class PathTightening:
             When ``b < 0`` for a row: no state and input meet it there.
         """
         s = self.terminal_scale if scale is None else float(scale)
-        ctr = np.concatenate([x_e, u_e])
-        lb, ub = self.terminal_box(ctr, s)
-        J_lo, J_hi = (self.J_lo, self.J_hi) if s == 1.0 else \
-            jacobian_enclosure(g, lb, ub, nx)[:2]
-        Jc = 0.5 * (J_lo + J_hi)
-        rad = round_up(np.maximum(J_hi - Jc, Jc - J_lo))
-        D = np.maximum(np.abs(ub - ctr), np.abs(lb - ctr))
-        spread = _up_sum(rad * D)
-        b = -self.g_e - self.offsets[stage] - spread
+        Jc, b, spread, lb, ub = self._terminal_room(g, nx, x_e, u_e, stage, s)
         Hx, Hu = Jc[:, :nx], Jc[:, nx:]
-        # Rounding of the sums above and of H v_e: pulled in by γ_n of their magnitudes.
-        n = D.size + 2
-        b = b - 2 * n * _EPS * (np.abs(self.g_e) + np.abs(self.offsets[stage]) + spread
-                                + np.abs(Jc) @ np.abs(ctr))
         bad = np.flatnonzero(b < 0)
         if bad.size:
             i = int(bad[0])
@@ -205,6 +194,26 @@ class PathTightening:
             rows_u = HPolytope(np.vstack([rows_u.H, Iu, -Iu]),
                                np.concatenate([rows_u.h, ub[nx:], -lb[nx:]]))
         return rows_x, rows_u
+
+    def _terminal_room(self, g: ca.Function, nx: int, x_e: NDArray[np.float64],
+                       u_e: NDArray[np.float64], stage: int, s: float) -> tuple:
+        """``(J_c, b, spread, lb, ub)`` on the terminal box of scale ``s``: the center
+        Jacobian, the room ``b`` left after the offset and the spread (rounded down),
+        the spread ``r · D`` (rounded up) and the box."""
+        ctr = np.concatenate([x_e, u_e])
+        lb, ub = self.terminal_box(ctr, s)
+        J_lo, J_hi = (self.J_lo, self.J_hi) if s == 1.0 else \
+            jacobian_enclosure(g, lb, ub, nx)[:2]
+        Jc = 0.5 * (J_lo + J_hi)
+        rad = round_up(np.maximum(J_hi - Jc, Jc - J_lo))
+        D = np.maximum(np.abs(ub - ctr), np.abs(lb - ctr))
+        spread = _up_sum(rad * D)
+        b = -self.g_e - self.offsets[stage] - spread
+        # Rounding of the sums above and of H v_e: pulled in by γ_n of their magnitudes.
+        n = D.size + 2
+        b = b - 2 * n * _EPS * (np.abs(self.g_e) + np.abs(self.offsets[stage]) + spread
+                                + np.abs(Jc) @ np.abs(ctr))
+        return Jc, b, spread, lb, ub
 
     def terminal_box(self, v_e: NDArray[np.float64], scale: float
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -271,11 +280,8 @@ def _up_sum(terms: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def jacobian_enclosure(g: ca.Function, lb: NDArray[np.float64], ub: NDArray[np.float64],
                        nx: int, *, splits: int = 4) -> tuple[NDArray, NDArray, int]:
-    """Certified ``[J_lo, J_hi]`` of ``∂g/∂(x, u)`` over the box ``[lb, ub]``.
-
-    The box is split into ``splits`` sub-intervals along every coordinate the Jacobian
-    depends on (at most 4096 sub-boxes), each enclosed by interval arithmetic
-    (:func:`~lbnmpc.tubes.interval.interval_eval`), and the hull of their enclosures taken.
+    """Certified ``[J_lo, J_hi]`` of ``∂g/∂(x, u)`` over the box ``[lb, ub]``: the hull of
+    the sub-boxes' enclosures of :func:`~lbnmpc.tubes.jacobian_hull.jacobian_cells`.
 
     Parameters
     ----------
@@ -300,32 +306,13 @@ def jacobian_enclosure(g: ca.Function, lb: NDArray[np.float64], ub: NDArray[np.f
         When the enclosure is unbounded (a division by a range containing 0).
     """
     nv = lb.size
-    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nv - nx)
-    v = ca.vertcat(x, u)
-    J = ca.densify(ca.jacobian(g(x, u), v))
-    m = J.shape[0]
-    dep = np.array([ca.depends_on(J, v[i]) for i in range(nv)], bool)
-    per = np.ones(nv, int)
-    n_dep = int(dep.sum())
-    if n_dep:
-        per[dep] = max(1, min(int(splits), int(np.floor(4096 ** (1.0 / n_dep) + 1e-9))))
-    edges = [np.linspace(lb[i], ub[i], per[i] + 1) for i in range(nv)]
-    grids = np.meshgrid(*[np.arange(p) for p in per], indexing="ij") if nv <= 32 else None
-    if grids is None:  # numpy arrays have at most 32 axes
-        import itertools
-
-        idx = np.array(list(itertools.product(*[range(p) for p in per])), int)
-    else:
-        idx = np.stack([g_.ravel() for g_ in grids], axis=1)
-    blo = np.array([edges[i][idx[:, i]] for i in range(nv)])
-    bhi = np.array([edges[i][idx[:, i] + 1] for i in range(nv)])
-    fn = ca.Function("Jg", [x, u], [ca.vec(J)])
-    (clo, chi), = interval_eval(fn, [blo[:nx], blo[nx:]], [bhi[:nx], bhi[nx:]])
+    m = g.size1_out(0)
+    clo, chi = jacobian_cells(g, lb, ub, nx, splits=splits)
     jlo, jhi = clo.min(axis=1), chi.max(axis=1)
     if not (np.all(np.isfinite(jlo)) and np.all(np.isfinite(jhi))):
         raise ValueError("the path constraints' Jacobian is unbounded over the constraint "
                          "box (a division by a range containing 0?): bound X and U")
-    return (jlo.reshape(m, nv, order="F"), jhi.reshape(m, nv, order="F"), int(idx.shape[0]))
+    return (jlo.reshape(m, nv, order="F"), jhi.reshape(m, nv, order="F"), int(clo.shape[1]))
 
 
 def increment_bound(J_lo: NDArray, J_hi: NDArray, M: NDArray, S: Any) -> NDArray[np.float64]:
@@ -378,6 +365,7 @@ def path_tightening(plant: Plant, K_tube: NDArray[np.float64], gaps: Sequence[An
     Returns
     -------
     PathTightening
+        With its terminal box scale chosen (:func:`choose_terminal_scale`).
 
     Raises
     ------
@@ -431,7 +419,8 @@ def path_tightening(plant: Plant, K_tube: NDArray[np.float64], gaps: Sequence[An
             f"off it by stage N = {N}: no plan fits. Knobs: a shorter N, a smaller W "
             f"(W_region_x / W_region_u, theta_box), a gentler tube gain, or relax the "
             f"constraint", pc.names[i], float(offsets[-1, i] + g_e[i]))
-    return pt
+    return replace(pt, terminal_scale=choose_terminal_scale(pt, pc.g, nx, plant.x_e,
+                                                            plant.u_e))
 
 
 #: Terminal box scales tried by :func:`choose_terminal_scale`, largest first.
@@ -462,25 +451,13 @@ def choose_terminal_scale(pt: PathTightening, g: ca.Function, nx: int,
     N = pt.offsets.shape[0] - 1
     best, best_s = -np.inf, 1.0
     for s in TERMINAL_SCALES:
-        try:
-            pt.terminal_rows(g, nx, x_e, u_e, N, scale=s)  # raises where no room is left
-        except PathTighteningError:
-            continue
-        score = min(s, _room_share(pt, g, nx, x_e, u_e, s))
+        b = pt._terminal_room(g, nx, x_e, u_e, N, s)[1]
+        if np.any(b < 0):
+            continue  # no room at this scale (terminal_rows would refuse it)
+        score = min(s, float(np.min(b / (-pt.g_e))))
         if score > best:
             best, best_s = score, s
     return best_s
-
-
-def _room_share(pt: PathTightening, g: ca.Function, nx: int, x_e, u_e, s: float) -> float:
-    """``min_i b_i(s) / room_i`` at stage N (see :func:`choose_terminal_scale`)."""
-    ctr = np.concatenate([x_e, u_e])
-    lb, ub = pt.terminal_box(ctr, s)
-    J_lo, J_hi = jacobian_enclosure(g, lb, ub, nx)[:2]
-    rad = 0.5 * (J_hi - J_lo)
-    D = np.maximum(np.abs(ub - ctr), np.abs(lb - ctr))
-    b = -pt.g_e - pt.offsets[-1] - np.sum(rad * D, axis=1)
-    return float(np.min(b / (-pt.g_e)))
 
 
 def path_tightening_from_dict(v: Any, N: int, m: int, nv: int) -> PathTightening:
