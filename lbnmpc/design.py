@@ -441,6 +441,7 @@ def _rpi_alternative(plant: Plant, A, B, W: Box, N: int, X_con, U_con, Q, R,
     entry = tube_entry(plant, tr)
     holds = bool(tc.checks["robust_terminal"]["holds"])
     entry["robust_terminal"] = holds
+    entry["alpha"] = float(tc.terminal.alpha)
     report["candidates"]["rpi"] = entry
     if not holds:
         return "not with tube='rpi' (re-designed: its terminal step fails too)"

@@ -143,6 +143,9 @@ def test_auto_names_rpi_as_the_knob_when_lemma1_fails():
     # the knob, measured: the re-design with it holds
     d2 = design(plant, Q=np.eye(2), R=0.1, N=20, W=region, tube=TubeOptions(kind="rpi"))
     assert d2.diagnostics["checks"]["robust_terminal"]["holds"]
+    # the alternative reuses the paper-tube design's verified level instead of searching
+    # again: it must reach the level the re-design's own search finds (to its tolerance)
+    assert rep["candidates"]["rpi"]["alpha"] == pytest.approx(d2.alpha, rel=2e-3)
 
 
 def test_the_published_adversarial_campaign_on_the_rpi_designs(rpi_design):
