@@ -92,7 +92,8 @@ def table(rows: list[dict]) -> str:
             rpi = r.get("rpi") or {}
             if rpi and not rpi.get("exists", True):
                 why = rpi["error"].removeprefix("design: ").removeprefix("tube='rpi': ")
-                tried += f"; tube-MPC initial constraint (tube='rpi'): {why[:110]}"
+                tried += (f"; tube-MPC initial constraint (tube='rpi'): "
+                          f"{why.split(' (half-widths')[0][:110]}")
             elif rpi and rpi.get("robust_terminal"):
                 tried += (f"; holds with the tube-MPC initial constraint (tube='rpi', "
                           f"re-designed: {100 * rpi['left_share']:.1f} % of the room left)")
@@ -103,8 +104,10 @@ def table(rows: list[dict]) -> str:
             kn = r.get("knobs") or []
             ok = [k for k in kn if k["holds"]]
             if ok:
-                rob += (f"; holds (certified polytope) with Θ shrunk to "
-                        f"{ok[0]['theta_factor']:g}× its width around θ0 (re-designed)")
+                no = [f"{k['theta_factor']:g}" for k in kn if not k["holds"]]
+                rob += (f"; holds (certified polytope, box scale {ok[0]['box_scale']:g}) with "
+                        f"Θ shrunk to {ok[0]['theta_factor']:g}× its width around θ0 "
+                        f"(re-designed" + (f"; not at {', '.join(no)}" if no else "") + ")")
             elif kn:
                 factors = ", ".join(f"{k['theta_factor']:g}" for k in kn)
                 rob += (f"; not with Θ shrunk to {factors}× its width "
@@ -121,20 +124,27 @@ def sentence(rows: list[dict]) -> str:
     n_poly = sum(r["robust_terminal"] and r["terminal_set"] == "polytope" for r in rows)
     n_ct = sum(r["robust_terminal"] and r["terminal_set"] == "contraction" for r in rows)
     sampled = sorted({c for r in rows for c in r["by_kind"].get("sampled", [])})
+    fixed = [(r["design"], k["theta_factor"]) for r in rows if not r["robust_terminal"]
+             for k in (r.get("knobs") or [])[-1:] if k["holds"]]
+    knobs = ("" if not fixed else "; where it fails it holds, by a certified polytope, with "
+             "Θ shrunk around θ0 (re-designed): " + ", ".join(
+                 f"{name} to {f:g}× its width" for name, f in fixed))
     return (f"On the {len(rows)} shipped designs every premise check holds in "
             f"{sum(r['checks_hold'] == r['checks'] for r in rows)} of {len(rows)}; the "
             f"checks {', '.join(f'`{c}`' for c in sampled)} are sampled, not certified, "
             f"with the defaults; Lemma 1's terminal step (recursive feasibility) holds on "
             f"{n_rob} of {len(rows)} ({n_poly} by a certified robust invariant terminal "
             f"polytope, `terminal_set = \"auto\"`; {n_ct} by the contraction tube's own "
-            f"terminal set, `tube = \"auto\"`). Where it does not, the constraints are "
-            "met while the online problem stays feasible, and a step without a feasible "
+            f"terminal set, `tube = \"auto\"`){knobs}. Where it does not, the constraints "
+            "are met while the online problem stays feasible, and a step without a feasible "
             "tightened plan is reported, never silent.")
 
 
 #: The knob tried where Lemma 1's terminal step fails, smallest change first: the width of
 #: Θ around θ0 (the model error W scales with it), by these factors.
-THETA_FACTORS = (0.5, 0.25, 0.1)
+THETA_FACTORS = (0.5, 0.25, 0.1, 0.05, 0.03, 0.01)
+#: Time budget of each re-design's polytope search (the design's default is 5 s).
+KNOB_POLYTOPE_SECONDS = 60.0
 
 
 def knob_search(spec: dict) -> list[dict]:
@@ -156,6 +166,7 @@ def knob_search(spec: dict) -> list[dict]:
         s["plant"]["theta_box"] = {"lower": nl.tolist(), "upper": nh.tolist()}
         s["plant"]["theta_true"] = mid.tolist() if mid.size > 1 else float(mid[0])
         s["design"]["terminal_set"] = "polytope"
+        s["design"]["polytope_seconds"] = KNOB_POLYTOPE_SECONDS
         t0 = time.perf_counter()
         try:
             d = design_from_spec(s)
@@ -168,7 +179,10 @@ def knob_search(spec: dict) -> list[dict]:
                     "terminal_set": rob.get("terminal_set"),
                     "W_max_half_width": float(np.max((d.W.ub - d.W.lb) / 2)),
                     "seconds": time.perf_counter() - t0, "label": rob["label"],
-                    "polytope": (d.diagnostics.get("terminal_polytope") or {}).get("label")})
+                    "polytope": (d.diagnostics.get("terminal_polytope") or {}).get("label"),
+                    "box_scale": (d.diagnostics.get("terminal_polytope") or {}).get("scale")})
+        print(f"  Θ × {f:g}: {'holds' if rob['holds'] else 'fails'} "
+              f"({out[-1]['seconds']:.1f} s)", file=sys.stderr)
         if rob["holds"]:
             break
     return out

@@ -232,6 +232,8 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
         holds, else the polytope when one exists (tried up to nx = 8,
         ``AUTO_POLYTOPE_MAX_NX``); the ``robust_terminal`` check says which set was
         chosen and why.
+    TerminalOptions.polytope_seconds
+        Time budget of that polytope's search (5 s).
     VerifyOptions.verify (was ``verify=``)
         Run the invariance check and the W validation and store them.
     VerifyOptions.samples (was ``verify_samples=``)
@@ -272,7 +274,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
     remainder, remainder_method = to.remainder, to.remainder_method
     remainder_options, contraction_options = to.remainder_options, to.contraction
     terminal_method, tau, level_options = te.method, te.tau, te.level_options
-    robust_alpha, terminal_set = te.robust_alpha, te.set
+    robust_alpha, terminal_set, polytope_seconds = te.robust_alpha, te.set, te.polytope_seconds
     verify, verify_samples, certify = vo.verify, vo.samples, vo.certify
 
     if not isinstance(plant, Plant):
@@ -368,7 +370,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
                        seed=seed, certify=certify, robust_alpha=robust_alpha,
                        terminal_set=terminal_set,
                        single_gain=(isinstance(tube_gain, str) and tube_gain == "terminal"),
-                       terminal_radius=terminal_radius)
+                       terminal_radius=terminal_radius, polytope_seconds=polytope_seconds)
     tc = choose_terminal(plant, tr_term, Qm, Rm, int(N), **terminal_kw)
     default_gain = (isinstance(tube_gain, str) and tube_gain == "lqr" and Q_tube is None
                     and R_tube is None)

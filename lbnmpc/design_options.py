@@ -199,6 +199,9 @@ class TerminalOptions:
         Raise α where it makes Lemma 1's terminal step hold (True).
     set : {"auto", "ellipsoid", "polytope"}
         The terminal set's shape (:mod:`lbnmpc.terminal_choice`).
+    polytope_seconds : float
+        Time budget of the robust terminal polytope's search over box scales (5 s; its
+        report says "time budget spent" when it ran out before a scale held).
     """
 
     method: str = "lqr"
@@ -206,6 +209,7 @@ class TerminalOptions:
     level_options: dict[str, Any] | None = None
     robust_alpha: bool = True
     set: str = "auto"
+    polytope_seconds: float = 5.0
 
     def __post_init__(self) -> None:
         _choice("TerminalOptions", "method", self.method, TERMINAL_METHODS)
@@ -214,6 +218,7 @@ class TerminalOptions:
         _mapping("TerminalOptions", "level_options", self.level_options)
         _flag("TerminalOptions", "robust_alpha", self.robust_alpha)
         _choice("TerminalOptions", "set", self.set, TERMINAL_SETS)
+        _number("TerminalOptions", "polytope_seconds", self.polytope_seconds, low=1e-3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -258,6 +263,30 @@ LEGACY: dict[str, tuple[str, str]] = {
 }
 _CLASSES = {"W": WOptions, "tube": TubeOptions, "terminal": TerminalOptions,
             "verification": VerifyOptions}
+#: Flat keys of a spec's ``[design]`` table that were never ``design()`` keywords.
+SPEC_ONLY: dict[str, tuple[str, str]] = {
+    "tube": ("tube", "kind"), "polytope_seconds": ("terminal", "polytope_seconds"),
+}
+
+
+def flat_key_field(key: str) -> tuple[str | None, str | None]:
+    """The option group and field a flat key names (a spec's ``[design]`` key or an old
+    ``design()`` keyword), or ``(None, None)`` for a ``design()`` argument of its own.
+
+    Parameters
+    ----------
+    key : str
+
+    Returns
+    -------
+    tuple of (str or None, str or None)
+
+    Examples
+    --------
+    >>> flat_key_field("polytope_seconds"), flat_key_field("N")
+    (('terminal', 'polytope_seconds'), (None, None))
+    """
+    return SPEC_ONLY.get(key) or LEGACY.get(key, (None, None))
 
 
 @dataclass(frozen=True, eq=False)

@@ -90,7 +90,7 @@ DESIGN_KEYS: dict[str, type | tuple[type, ...]] = {
     "W_margin": float, "W_method": str, "W_samples": int, "W_region_x": dict,
     "W_region_u": dict, "terminal_method": str, "verify": bool, "verify_samples": int,
     "seed": int, "remainder": bool, "remainder_method": str, "certify": bool,
-    "discretization": str, "terminal_set": str, "tube": str,
+    "discretization": str, "terminal_set": str, "tube": str, "polytope_seconds": float,
 }
 SIMULATION_KEYS: dict[str, type | tuple[type, ...]] = {
     "steps": int, "x0": list, "solver": str, "soft": (bool, str), "penalty": float,
@@ -454,7 +454,13 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
     plant = plant_from_spec(spec)
     d = dict(spec["design"])
     check_design_resources(d, plant)
-    from .design_options import LEGACY, TerminalOptions, TubeOptions, VerifyOptions, WOptions
+    from .design_options import (
+        TerminalOptions,
+        TubeOptions,
+        VerifyOptions,
+        WOptions,
+        flat_key_field,
+    )
 
     # The spec's flat keys are the option objects' fields (lbnmpc.design_options).
     groups: dict[str, dict[str, Any]] = {"W": {}, "tube": {}, "terminal": {},
@@ -467,7 +473,7 @@ def design_from_spec(spec: dict[str, Any], progress: bool = False):
             v = (np.asarray(v["lower"], float), np.asarray(v["upper"], float))
         elif key == "tube_gain" and isinstance(v, list):
             v = np.asarray(v, float)
-        g, f = ("tube", "kind") if key == "tube" else LEGACY.get(key, (None, None))
+        g, f = flat_key_field(key)
         if g is not None:
             groups[g][f] = v
     try:

@@ -80,8 +80,8 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
                     R: NDArray[np.float64], N: int, *, tau: float, method: str,
                     level_options: dict[str, Any] | None, seed: int, certify: bool,
                     robust_alpha: bool, terminal_set: str, single_gain: bool,
-                    terminal_radius: float = 1.0, known: TerminalSet | None = None
-                    ) -> TerminalChoice:
+                    terminal_radius: float = 1.0, known: TerminalSet | None = None,
+                    polytope_seconds: float = 5.0) -> TerminalChoice:
     """The terminal ingredients for the tube ``tr`` (module docstring).
 
     Parameters
@@ -106,6 +106,8 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
         every sublevel set; when that α was set by (ii) itself, the level is the smaller
         of the two. The level search is skipped then (the decrease is still re-checked
         at the final α).
+    polytope_seconds : float
+        Time budget of the robust terminal polytope's search.
 
     Returns
     -------
@@ -179,7 +181,8 @@ def choose_terminal(plant: Plant, tr: TubeResult, Q: NDArray[np.float64],
     if terminal_set == "polytope" or (terminal_set == "auto" and not rob.holds
                                       and not skipped):
         poly = robust_terminal_polytope(plant, term, tr.gaps[-1], tg.X[N], tg.X[N - 1],
-                                        tg.U[N - 1], seed=seed)
+                                        tg.U[N - 1], seed=seed,
+                                        max_seconds=polytope_seconds)
     ellipsoid = dict(alpha=rob.alpha, alpha_needed=rob.alpha_needed, epsilon=rob.epsilon,
                      beta=rob.beta, sampled_worst=rob.sampled_worst,
                      input_margin=rob.input_margin, alpha_shrunk_from=alpha_shrunk_from)

@@ -272,3 +272,48 @@ def test_the_adversarial_campaign_catches_a_W_computed_too_small():
     assert r["model_error_outside_W"] > 0
     good = mod.campaign(d0, "theta", runs=10, steps=30, seed=0)
     assert good["model_error_outside_W"] == 0
+
+
+def test_the_polytope_budget_is_an_option_and_its_label_names_it(pend):
+    """TerminalOptions.polytope_seconds reaches the search: a budget spent before the
+    first scale ends says so, with the knob that gives it more."""
+    from lbnmpc.design_options import TerminalOptions
+
+    with pytest.raises(ValueError, match="polytope_seconds must be a finite number"):
+        TerminalOptions(polytope_seconds=0.0)
+    d = load_pendulum(terminal=TerminalOptions(set="polytope", polytope_seconds=1e-3))
+    poly = d.diagnostics["terminal_polytope"]
+    assert not poly["holds"]
+    assert "time budget spent (0.001 s; more: TerminalOptions(polytope_seconds=...))" \
+        in poly["label"]
+
+
+def load_pendulum(**options):
+    from conftest import load_example
+
+    return load_example("guarantee_table").readme_pendulum(tube="remainder", **options)
+
+
+@pytest.mark.slow
+def test_the_cart_pole_knob_of_the_guarantee_table_holds_when_re_designed(monkeypatch):
+    """The guarantee table's claim for the cart-pole: Lemma 1's terminal step holds (a
+    certified polytope) with Θ shrunk to the published factor around θ0, and not at the
+    factor before it — re-designed here from the spec, not read from the file."""
+    import json
+    from pathlib import Path
+
+    from conftest import load_example
+
+    gt = load_example("guarantee_table")
+    rows = json.loads((Path(gt.__file__).parents[1] / "docs" / "results" /
+                       "guarantee.json").read_text())["rows"]
+    knobs = next(r for r in rows if "cart_pole" in r["design"])["knobs"]
+    assert knobs[-1]["holds"] and not any(k["holds"] for k in knobs[:-1])
+    from lbnmpc.spec import load_spec
+
+    spec = load_spec(Path(gt.__file__).parent / "cart_pole.toml")
+    f_ok, f_before = knobs[-1]["theta_factor"], knobs[-2]["theta_factor"]
+    monkeypatch.setattr(gt, "THETA_FACTORS", (f_before, f_ok))
+    out = gt.knob_search(spec)
+    assert [k["holds"] for k in out] == [False, True]
+    assert out[1]["label"].startswith("certified (maximal RPI polytope")

@@ -540,7 +540,7 @@ def spec_keys() -> dict[str, list[SpecKey]]:
 
     for key, want in spec.DESIGN_KEYS.items():
         # The flat spec keys are fields of design()'s option objects.
-        g, f = ("tube", "kind") if key == "tube" else opts.LEGACY.get(key, (None, None))
+        g, f = opts.flat_key_field(key)
         if g is None:
             add("design", f"design.{key}", want, design, key)
         else:

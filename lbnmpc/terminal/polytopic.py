@@ -525,6 +525,8 @@ def robust_terminal_polytope(plant, terminal, E_last: Zonotope, X_N: HPolytope,
     if best is not None:
         return replace(best, seconds=time.perf_counter() - t0, attempts=attempts)
     why, box, Phi, j = last
+    if why == "time budget spent":
+        why += f" ({max_seconds:g} s; more: TerminalOptions(polytope_seconds=...))"
     tried = ", ".join(f"{a['scale']:g}" for a in attempts) or "none"
     return PolytopicTerminal(False, f"fails: {why} (box scales tried: {tried})",
                              *empty, j, -np.inf, scales[-1], box, Phi,
