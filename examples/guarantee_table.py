@@ -4,8 +4,9 @@ Designs each spec of ``examples/*.toml`` and the README's pendulum with the defa
 writes ``docs/results/guarantee.json`` and ``docs/results/guarantee.md``: per design, which
 checks hold and how each is established (exact, certified, sampled), and whether Lemma 1's
 terminal step (the robust terminal conditions: recursive feasibility) holds, with its
-binding number; where it fails, re-designs with Θ shrunk around θ0 (``knob_search``) say
-which smallest change of that knob makes it hold. The README's guarantee sentence and
+binding number; where it fails, the re-designs with Θ shrunk around θ0 that
+``python examples/terminal_knobs.py`` measured (run it first) say which smallest change of
+that knob makes it hold. The README's guarantee sentence and
 table are filled from this file by ``python examples/update_readme_results.py``;
 ``tests/test_readme.py`` fails when they differ. Run: ``python examples/guarantee_table.py``
 (about three minutes on 2 cores).
@@ -112,7 +113,7 @@ def table(rows: list[dict]) -> str:
                 factors = ", ".join(f"{k['theta_factor']:g}" for k in kn)
                 rob += (f"; not with Θ shrunk to {factors}× its width "
                         f"(re-designed; at {kn[-1]['theta_factor']:g}: "
-                        f"{(kn[-1].get('polytope') or kn[-1]['label'])[:90]})")
+                        f"{kn[-1]['label'][:90]})")
         lines.append(f"| {r['design']} (N = {r['N']}) | {r['checks_hold']} of {r['checks']} "
                      f"| {len(k.get('exact', []))} | {len(k.get('certified', []))} | "
                      f"{len(k.get('sampled', []))} | {rob} |")
@@ -140,52 +141,18 @@ def sentence(rows: list[dict]) -> str:
             "tightened plan is reported, never silent.")
 
 
-#: The knob tried where Lemma 1's terminal step fails, smallest change first: the width of
-#: Θ around θ0 (the model error W scales with it), by these factors.
-THETA_FACTORS = (0.5, 0.25, 0.1, 0.05, 0.03, 0.01)
-#: Time budget of each re-design's polytope search (the design's default is 5 s).
-KNOB_POLYTOPE_SECONDS = 60.0
-
-
-def knob_search(spec: dict) -> list[dict]:
-    """Re-design with Θ shrunk around θ0 until the robust terminal step holds (the
-    polytope tried whatever nx). One entry per re-design: factor, holds, W's largest
-    half-width, seconds, the robust check's label."""
-    import copy
-
-    from lbnmpc.spec import design_from_spec
-
-    tb = spec["plant"]["theta_box"]
-    th0 = np.atleast_1d(np.asarray(spec["plant"]["theta_nominal"], float))
-    lo, hi = np.asarray(tb["lower"], float), np.asarray(tb["upper"], float)
-    out = []
-    for f in THETA_FACTORS:
-        s = copy.deepcopy(spec)
-        nl, nh = th0 - f * (th0 - lo), th0 + f * (hi - th0)
-        mid = (nl + nh) / 2
-        s["plant"]["theta_box"] = {"lower": nl.tolist(), "upper": nh.tolist()}
-        s["plant"]["theta_true"] = mid.tolist() if mid.size > 1 else float(mid[0])
-        s["design"]["terminal_set"] = "polytope"
-        s["design"]["polytope_seconds"] = KNOB_POLYTOPE_SECONDS
-        t0 = time.perf_counter()
-        try:
-            d = design_from_spec(s)
-        except ValueError as exc:
-            out.append({"theta_factor": f, "holds": False, "seconds": time.perf_counter() - t0,
-                        "label": f"design fails: {' '.join(str(exc).split())[:160]}"})
-            continue
-        rob = d.diagnostics["checks"]["robust_terminal"]
-        out.append({"theta_factor": f, "holds": bool(rob["holds"]),
-                    "terminal_set": rob.get("terminal_set"),
-                    "W_max_half_width": float(np.max((d.W.ub - d.W.lb) / 2)),
-                    "seconds": time.perf_counter() - t0, "label": rob["label"],
-                    "polytope": (d.diagnostics.get("terminal_polytope") or {}).get("label"),
-                    "box_scale": (d.diagnostics.get("terminal_polytope") or {}).get("scale")})
-        print(f"  Θ × {f:g}: {'holds' if rob['holds'] else 'fails'} "
-              f"({out[-1]['seconds']:.1f} s)", file=sys.stderr)
-        if rob["holds"]:
-            break
-    return out
+def knobs_of(design: str) -> list[dict]:
+    """The re-designs with Θ shrunk around θ0 that ``python examples/terminal_knobs.py``
+    measured for ``design`` (its ``Theta_width`` knob; run it first): one entry per
+    factor, smallest change first, up to the first that holds."""
+    doc = json.loads((OUT / "terminal_knobs.json").read_text())
+    row = next((r for r in doc["rows"] if f"`{r['design']}`" == design), None)
+    if row is None:
+        return []
+    return [{"theta_factor": t["value"], "holds": bool(t.get("holds")),
+             "box_scale": t.get("box_scale"), "seconds": t["seconds"],
+             "label": t.get("label") or t.get("error", "")}
+            for t in row["tries"] if t["knob"] == "Theta_width"]
 
 
 def main() -> None:
@@ -198,7 +165,7 @@ def main() -> None:
         d = design_from_spec(spec)
         rows.append(row(f"`examples/{name}.toml`", d))
         if not rows[-1]["robust_terminal"]:
-            rows[-1]["knobs"] = knob_search(spec)
+            rows[-1]["knobs"] = knobs_of(rows[-1]["design"])
         print(f"{name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     rows.append(row("the README's pendulum", readme_pendulum()))
     text = sentence(rows)

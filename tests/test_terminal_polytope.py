@@ -295,25 +295,27 @@ def load_pendulum(**options):
 
 
 @pytest.mark.slow
-def test_the_cart_pole_knob_of_the_guarantee_table_holds_when_re_designed(monkeypatch):
-    """The guarantee table's claim for the cart-pole: Lemma 1's terminal step holds (a
-    certified polytope) with Θ shrunk to the published factor around θ0, and not at the
-    factor before it — re-designed here from the spec, not read from the file."""
+def test_the_cart_pole_knob_of_the_guarantee_table_holds_when_re_designed():
+    """The published claim for the cart-pole (docs/results/terminal_knobs.json, quoted by
+    the guarantee table): Lemma 1's terminal step holds (a certified polytope) with Θ
+    shrunk to the published factor around θ0, and not at the factor before it —
+    re-designed here from the spec, not read from the file."""
     import json
     from pathlib import Path
 
     from conftest import load_example
 
+    tk = load_example("terminal_knobs")
+    rows = json.loads((Path(tk.__file__).parents[1] / "docs" / "results" /
+                       "terminal_knobs.json").read_text())["rows"]
+    row = next(r for r in rows if "cart_pole" in r["design"])
+    widths = [t for t in row["tries"] if t["knob"] == "Theta_width"]
+    assert widths[-1]["holds"] and not any(t["holds"] for t in widths[:-1])
+    assert row["first_that_holds"] == {"knob": "Theta_width", "value": widths[-1]["value"]}
     gt = load_example("guarantee_table")
-    rows = json.loads((Path(gt.__file__).parents[1] / "docs" / "results" /
-                       "guarantee.json").read_text())["rows"]
-    knobs = next(r for r in rows if "cart_pole" in r["design"])["knobs"]
-    assert knobs[-1]["holds"] and not any(k["holds"] for k in knobs[:-1])
-    from lbnmpc.spec import load_spec
-
-    spec = load_spec(Path(gt.__file__).parent / "cart_pole.toml")
-    f_ok, f_before = knobs[-1]["theta_factor"], knobs[-2]["theta_factor"]
-    monkeypatch.setattr(gt, "THETA_FACTORS", (f_before, f_ok))
-    out = gt.knob_search(spec)
-    assert [k["holds"] for k in out] == [False, True]
-    assert out[1]["label"].startswith("certified (maximal RPI polytope")
+    assert [k["holds"] for k in gt.knobs_of("`examples/cart_pole.toml`")] == \
+        [t["holds"] for t in widths]
+    case = dict(tk.cases())["examples/cart_pole.toml"]
+    before, ok = (tk.redesign(case, "Theta_width", t["value"]) for t in widths[-2:])
+    assert (before["holds"], ok["holds"]) == (False, True)
+    assert ok["label"].startswith("certified (maximal RPI polytope")
