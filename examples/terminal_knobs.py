@@ -25,11 +25,12 @@ re-designs one row and compares. Run: ``python examples/terminal_knobs.py`` (≈
 
 from __future__ import annotations
 
-import copy
 import json
 import subprocess
+import sys
 import time
 import warnings
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -37,15 +38,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "results"
 SPECS = ("two_link", "cart_pole", "quadrotor")
-N_FACTORS = (0.5, 0.75, 1.5, 2.0)
-THETA_SHARES = (0.5, 0.25, 0.0)
-THETA_WIDTHS = (0.5, 0.25, 0.1, 0.05, 0.03, 0.01)
-#: Time budget of each ``Theta_width`` re-design's polytope search (the default is 5 s).
-POLYTOPE_SECONDS = 60.0
 
 
 def cases() -> list[tuple[str, dict]]:
-    """(name, case): a spec dict, or ``{"chain": m, "kw": design keywords}``."""
+    """(name, case): a spec dict, or ``{"chain": m, "kw": design keywords}`` (no spec
+    plant: only its default is designed)."""
     from lbnmpc.spec import load_spec
 
     out = [(f"examples/{n}.toml", {"spec": load_spec(ROOT / "examples" / f"{n}.toml")})
@@ -54,106 +51,42 @@ def cases() -> list[tuple[str, dict]]:
     return out
 
 
-def _theta_box(lo, hi, theta0, theta_true, share: float):
-    """The box ``[a − s (a − lo), b + s (hi − b)]`` with ``[a, b]`` the hull of θ0 and
-    the true θ: its margins beyond them shrunk to the share s."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    a = np.minimum(theta0, theta_true)
-    b = np.maximum(theta0, theta_true)
-    return a - share * (a - lo), b + share * (hi - b)
-
-
-def _width_box(lo, hi, theta0, f: float):
-    """Θ shrunk around θ0 to the share f of its width, and its midpoint."""
-    lo, hi, th0 = (np.asarray(v, float) for v in (lo, hi, theta0))
-    nl, nh = th0 - f * (th0 - lo), th0 + f * (hi - th0)
-    return nl, nh, (nl + nh) / 2
-
-
 def redesign(case: dict, knob: str | None = None, value=None) -> dict:
-    """Design ``case`` with one knob changed; the robust terminal check's verdict."""
+    """Design ``case`` with one knob changed (:func:`lbnmpc.knobs.redesign`); the robust
+    terminal check's verdict."""
+    from lbnmpc.knobs import KnobTry
+    from lbnmpc.knobs import redesign as knob_redesign
+
+    if "spec" in case:
+        return asdict(knob_redesign(case["spec"], knob, value))
+    if knob is not None:
+        raise ValueError("the chain has no spec: only its default is designed")
     from lbnmpc.design import design
-    from lbnmpc.design_options import TerminalOptions
     from lbnmpc.plants.chain import pendulum_chain
-    from lbnmpc.sets import Box
-    from lbnmpc.spec import design_from_spec
 
     t0 = time.perf_counter()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            if "spec" in case:
-                spec = copy.deepcopy(case["spec"])
-                spec["design"]["verify"] = False
-                if knob == "N":
-                    spec["design"]["N"] = int(round(spec["design"]["N"] * value))
-                elif knob == "Theta":
-                    pl = spec["plant"]
-                    lo, hi = _theta_box(pl["theta_box"]["lower"], pl["theta_box"]["upper"],
-                                        np.asarray(pl["theta_nominal"], float),
-                                        np.asarray(pl["theta_true"], float), value)
-                    pl["theta_box"] = {"lower": lo.tolist(), "upper": hi.tolist()}
-                elif knob == "tube":
-                    spec["design"]["tube"] = value
-                elif knob == "Theta_width":
-                    pl = spec["plant"]
-                    lo, hi, mid = _width_box(pl["theta_box"]["lower"],
-                                             pl["theta_box"]["upper"], pl["theta_nominal"],
-                                             value)
-                    pl["theta_box"] = {"lower": lo.tolist(), "upper": hi.tolist()}
-                    pl["theta_true"] = mid.tolist() if mid.size > 1 else float(mid[0])
-                    spec["design"]["terminal_set"] = "polytope"
-                    spec["design"]["polytope_seconds"] = POLYTOPE_SECONDS
-                d = design_from_spec(spec)
-            else:
-                plant = pendulum_chain(case["chain"])
-                kw = dict(case["kw"])
-                if knob == "N":
-                    kw["N"] = int(round(kw["N"] * value))
-                elif knob == "Theta":
-                    tb = plant.theta_box
-                    plant = plant.replace(theta_box=Box(*_theta_box(
-                        tb.lb, tb.ub, plant.theta_nominal, plant.theta_true, value)))
-                elif knob == "tube":
-                    kw["tube"] = value
-                elif knob == "Theta_width":
-                    tb = plant.theta_box
-                    lo, hi, mid = _width_box(tb.lb, tb.ub, plant.theta_nominal, value)
-                    plant = plant.replace(theta_box=Box(lo, hi), theta_true=mid)
-                    kw["terminal"] = TerminalOptions(set="polytope",
-                                                     polytope_seconds=POLYTOPE_SECONDS)
-                d = design(plant, kw.pop("Q") * np.eye(plant.nx), kw.pop("R") * np.eye(plant.nu),
-                           kw.pop("N"), verify=False, **kw)
-    except ValueError as exc:
-        return {"knob": knob, "value": value, "designs": False,
-                "seconds": time.perf_counter() - t0,
-                "error": " ".join(str(exc).split())[:200]}
+    plant = pendulum_chain(case["chain"])
+    kw = dict(case["kw"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        d = design(plant, kw.pop("Q") * np.eye(plant.nx), kw.pop("R") * np.eye(plant.nu),
+                   kw.pop("N"), verification=False)
     rob = d.diagnostics["checks"]["robust_terminal"]
-    return {"knob": knob, "value": value, "designs": True, "holds": bool(rob["holds"]),
-            "margin": rob.get("margin"), "label": rob.get("label", "")[:200],
-            "terminal_set": rob.get("terminal_set"), "tube": d.diagnostics["tube"]["kind"],
-            "W_max_half_width": float(np.max((d.W.ub - d.W.lb) / 2)),
-            "box_scale": (d.diagnostics.get("terminal_polytope") or {}).get("scale"),
-            "seconds": time.perf_counter() - t0}
+    return asdict(KnobTry(None, None, True, bool(rob["holds"]), rob.get("margin"),
+                          rob.get("label", "")[:200], time.perf_counter() - t0,
+                          float(np.max((d.W.ub - d.W.lb) / 2))))
 
 
 def row(name: str, case: dict) -> dict:
-    base = redesign(case)
-    tries: list[dict] = []
-    found = None
-    if base.get("holds"):
-        return {"design": name, "default": base, "tries": tries, "first_that_holds": None}
-    for knob, values in (("N", N_FACTORS), ("Theta", THETA_SHARES), ("tube", ("contraction",)),
-                         ("Theta_width", THETA_WIDTHS)):
-        for v in values:
-            t = redesign(case, knob, v)
-            tries.append(t)
-            if t.get("holds"):
-                found = found or t
-                break  # the smallest value of this knob; the next knob
-    return {"design": name, "default": base, "tries": tries,
-            "first_that_holds": None if found is None else {"knob": found["knob"],
-                                                             "value": found["value"]}}
+    """Every try of :func:`lbnmpc.knobs.knob_search` for a spec case."""
+    from lbnmpc.knobs import knob_search
+
+    if "spec" not in case:
+        base = redesign(case)
+        return {"design": name, "default": base, "tries": [], "first_that_holds": None}
+    r = knob_search(case["spec"], on_try=lambda t: print(
+        f"  {name}: {t.change()}: {t.verdict()} ({t.seconds:.1f} s)", file=sys.stderr))
+    return {"design": name, **r.to_dict()}
 
 
 def _fmt(t: dict) -> str:
@@ -165,9 +98,9 @@ def _fmt(t: dict) -> str:
 
 
 def _change(f: dict) -> str:
-    return {"N": f"N × {f['value']}", "Theta": f"Θ margins {100 * f['value']:g} %",
-            "tube": f"tube = {f['value']}",
-            "Theta_width": f"Θ width × {f['value']} around θ0"}[f["knob"]]
+    from lbnmpc.knobs import KnobTry
+
+    return KnobTry(f["knob"], f["value"], True, True, None, "", 0.0).change()
 
 
 def table(rows: list[dict]) -> str:

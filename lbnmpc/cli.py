@@ -22,6 +22,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from . import cli_knobs
 from ._atomic import (
     atomic_dir,
     atomic_path,
@@ -76,7 +77,8 @@ TRACEBACK_ENV = "LBNMPC_TRACEBACK"
 EXIT_CODES_EPILOG = f"""\
 exit codes (every subcommand):
   0    success
-  1    internal error (a bug: the traceback is printed); `verify`: a check failed
+  1    internal error (a bug: the traceback is printed); `verify`: a check failed;
+       `knobs`: no change tried makes Lemma 1's terminal step hold
   2    user error: bad option, spec, design file or output path -- one line
        "error: <what and where>" on stderr, nothing written
   3    `simulate`: the true state or input violated X or U
@@ -521,6 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--seed", type=_NONNEG, default=0, help="campaign seed, >= 0")
     c.add_argument("--out", required=True, help="output folder (resumable)")
     c.set_defaults(func=_cmd_campaign)
+    cli_knobs.add_parser(sub, _para)
     return p
 
 

@@ -49,8 +49,8 @@ LAYERS: dict[str, int] = {
     "simulation": 6, "simulation_display": 6,
     "plotting": 7, "campaign": 7, "testing": 7,
     "display": 8, "spec": 8,
-    "reproduce": 9,
-    "cli": 10, "_cli_io": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
+    "reproduce": 9, "knobs": 9,
+    "cli": 10, "_cli_io": 10, "cli_knobs": 10, "": 10,  # "" is lbnmpc/__init__.py, the facade
     "resources": 0, "checks": 0, "gains": 0, "markdown": 0,
 }
 UTILITIES = frozenset({"_validate", "_json", "_atomic", "_version", "_batch", "_fields", "checks",
