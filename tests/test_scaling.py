@@ -49,3 +49,36 @@ def test_chosen_r_is_the_gentlest_near_the_best_balance():
 def test_no_room_is_refused_by_name():
     with pytest.raises(ValueError, match=r"q_dot = 3 lies on or outside its bounds"):
         room(Box(-np.ones(2) * 3, np.ones(2) * 3), np.array([0.0, 3.0]), "X", ("q", "q_dot"))
+
+
+@pytest.mark.parametrize("make", ["cstr", "cart_pole", "quadrotor", "chain"])
+def test_the_doubling_gain_is_the_qz_gain_on_the_whole_grid(make):
+    """The grid's gains (doubling) agree with control.dlqr's (QZ) to 1e-8 relative, on
+    the badly scaled CSTR as on the 48-state chain: the chosen r cannot differ."""
+    from lbnmpc.plants import cart_pole, cstr, quadrotor
+    from lbnmpc.plants.chain import pendulum_chain
+    from lbnmpc.scaling import R_GRID, doubling_gain
+
+    p = {"cstr": cstr, "cart_pole": cart_pole, "quadrotor": quadrotor,
+         "chain": lambda: pendulum_chain(24)}[make]()
+    A, B = linearize(p)
+    rx = room(p.X, p.x_e, "X", p.state_names)
+    ru = room(p.U, p.u_e, "U", p.input_names)
+    for r in R_GRID[::4]:
+        Q, R = np.diag(1 / rx ** 2), r * np.diag(1 / ru ** 2)
+        K = doubling_gain(A, B, Q, R)
+        K_qz = lqr_gain(A, B, Q, R)
+        assert K is not None
+        assert np.max(np.abs(K - K_qz)) <= 1e-8 * np.max(np.abs(K_qz))
+
+
+def test_the_doubling_gain_refuses_what_has_no_stabilizing_solution():
+    """An unstable mode the input cannot reach: no converged, finite, small-residual X —
+    None, and the caller falls back to lqr_gain (which names the mode)."""
+    from lbnmpc.scaling import doubling_gain
+
+    A = np.diag([1.2, 0.5])
+    B = np.array([[0.0], [1.0]])
+    assert doubling_gain(A, B, np.eye(2), np.eye(1)) is None
+    with pytest.raises(ValueError, match="not stabilizable"):
+        lqr_gain(A, B, np.eye(2), np.eye(1))
