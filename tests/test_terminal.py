@@ -504,3 +504,34 @@ def test_facets_of_a_tightened_box_are_named_by_state(arm, arm_lqr):
     _, _, per = constraint_level(arm_lqr.P, arm_lqr.K, X, None, state_names=arm.state_names)
     assert per[0][0] == f"X: facet 0 (q1 <= {np.pi / 2:.6g})"
     assert per[4][0] == f"X: facet 4 (q1 >= {-np.pi / 2:.6g})"
+
+
+def test_the_level_search_keeps_the_violations_its_nlp_found(monkeypatch):
+    """The chain of 12 pendula (nx = 24, the scale benchmark's plant): the level search
+    used to return α = 27.79, on whose boundary (ii) fails by 4e-5 α at points its own NLP
+    had found at higher levels. Those directions now stay among the samples, so the level
+    returned is refuted by none of them, and they refute the old one (seen failing with
+    the directions left out of the sample checks: α 27.79)."""
+    import lbnmpc.terminal.level as level
+    from lbnmpc.plants.chain import pendulum_chain
+    from lbnmpc.terminal import design_terminal
+
+    searches = []
+    init = level._DecreaseSearch.__init__
+
+    def keep(self, *a, **k):
+        init(self, *a, **k)
+        searches.append(self)
+
+    monkeypatch.setattr(level._DecreaseSearch, "__init__", keep)
+    plant = pendulum_chain(12)
+    term = design_terminal(plant, 10.0 * np.eye(plant.nx), np.eye(plant.nu))
+    s = searches[0]
+    assert s.bad_dirs, "the NLP found no violation the samples missed: nothing tested"
+
+    def F(alpha, y):
+        return float(s.F(s.points(alpha, y[:, None]).ravel())) / alpha
+
+    assert all(F(term.alpha, y) <= s.vtol for y in s.bad_dirs)
+    assert max(F(27.791374807958693, y) for y in s.bad_dirs) > 1e-5
+    assert term.alpha < 27.0
