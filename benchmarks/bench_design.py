@@ -20,7 +20,8 @@ Rows:
 * the scale rows (issue 15): the whole design of the chain of m coupled pendula
   (:func:`lbnmpc.plants.pendulum_chain`, nx = 2m, ``Q = 10 I``, ``R = I``, N = 10,
   ``verify=False``) at nx = 12, 16, 24, with the median time of each stage from
-  ``Design.diagnostics["seconds"]`` — target: the whole design ≤ 5 s at nx = 24. Each run
+  ``Design.diagnostics["seconds"]`` — target: the whole design ≤ 5 s at nx = 24; and the
+  design with ``tube="contraction"`` at nx = 24 (issue 24's target: ≤ 5 s). Each run
   is a fresh process (no warm caches). ``--before REV`` measures the same in the same run
   on the package of git revision ``REV`` (exported with ``git archive``), interleaved run
   by run with this tree, so both see the same load.
@@ -58,20 +59,28 @@ def bench(fn, runs: int):
     return statistics.median(times), min(times), max(times), out
 
 
-#: nx of the scale rows (the chain has nx = 2m).
+#: nx of the scale rows (the chain has nx = 2m), and the tube: the default, and the
+#: contraction tube at nx = 24 (issue 24's target: ≤ 5 s).
 SCALE_NX = (12, 16, 24)
+SCALE_CASES = tuple((nx, "auto") for nx in SCALE_NX) + ((24, "contraction"),)
 
 
-def scale_worker(nx: int) -> None:
+def _key(nx: int, tube: str) -> int | str:
+    return nx if tube == "auto" else f"{nx} {tube}"
+
+
+def scale_worker(nx: int, tube: str = "auto") -> None:
     """One design of the chain with ``nx`` states; prints its stage times as JSON."""
     from lbnmpc.design import design
     from lbnmpc.plants.chain import pendulum_chain
 
     plant = pendulum_chain(nx // 2)
-    # The flat keyword on purpose: this worker also runs on older trees (--before).
-    d = design(plant, 10.0 * np.eye(plant.nx), np.eye(plant.nu), 10, verify=False)
+    # The flat keywords on purpose: this worker also runs on older trees (--before).
+    kw = {} if tube == "auto" else {"tube": tube}
+    d = design(plant, 10.0 * np.eye(plant.nx), np.eye(plant.nu), 10, verify=False, **kw)
+    R = d.remainder
     print(json.dumps({"seconds": d.diagnostics["seconds"], "alpha": d.alpha,
-                      "W_ub": d.W.ub.tolist(), "R_ub": d.remainder.ub.tolist()}))
+                      "W_ub": d.W.ub.tolist(), "R_ub": None if R is None else R.ub.tolist()}))
 
 
 def _export(rev: str, into: str) -> str:
@@ -93,7 +102,7 @@ def scale(runs: int, before: str | None) -> dict:
         trees = {"before": _export(before, tmp.name), **trees}
     out: dict = {name: {} for name in trees}
     try:
-        for nx in SCALE_NX:
+        for nx, tube in SCALE_CASES:
             per: dict = {name: [] for name in trees}
             for _ in range(runs):
                 for name, path in trees.items():
@@ -101,17 +110,18 @@ def scale(runs: int, before: str | None) -> dict:
                     # the worker is this file, so "before" runs this tree's measurement
                     # code on the old package
                     res = subprocess.run([sys.executable, __file__, "--scale-worker",
-                                          str(nx)], env=env, check=True,
-                                         capture_output=True, text=True, cwd=path)
+                                          str(nx), "--scale-tube", tube], env=env,
+                                         check=True, capture_output=True, text=True,
+                                         cwd=path)
                     per[name].append(json.loads(res.stdout.strip().splitlines()[-1]))
             for name, rs in per.items():
                 stages = rs[0]["seconds"].keys()
-                out[name][nx] = {
+                out[name][_key(nx, tube)] = {
                     "median_s": {k: statistics.median(r["seconds"][k] for r in rs)
                                  for k in stages},
                     "total_s": [r["seconds"]["total"] for r in rs],
                     "alpha": rs[0]["alpha"], "W_ub_max": max(rs[0]["W_ub"]),
-                    "R_ub_max": max(rs[0]["R_ub"])}
+                    "R_ub_max": None if rs[0]["R_ub"] is None else max(rs[0]["R_ub"])}
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -122,29 +132,34 @@ def scale_rows(res: dict, runs: int) -> list:
     """Summary rows of :func:`scale` (target: ≤ 5 s at nx = 24)."""
     rows = []
     after = res["after"]
-    for nx in SCALE_NX:
-        med = after[nx]["median_s"]
+    for nx, tube in SCALE_CASES:
+        key = _key(nx, tube)
+        med = after[key]["median_s"]
         stages = sorted(((v, k) for k, v in med.items() if k != "total"), reverse=True)
         parts = ", ".join(f"{k} {v:.2f}" for v, k in stages[:3])
         was = ""
         if "before" in res:
-            was = f"; before {res['before'][nx]['median_s']['total']:.3g} s"
+            was = f"; before {res['before'][key]['median_s']['total']:.3g} s"
+        target = nx == 24
         what = (f"whole offline design at nx = {nx} ≤ 5 s (chain, N = 10, median of {runs})"
-                if nx == 24 else f"whole offline design at nx = {nx} (chain, N = 10)")
+                if target and tube == "auto" else
+                f"contraction tube design at nx = {nx} ≤ 5 s (chain, N = 10, "
+                f"tube='contraction', median of {runs})" if target else
+                f"whole offline design at nx = {nx} (chain, N = 10)")
         rows.append(summary.row(what, f"{med['total']:.3g} s ({parts}{was})",
-                                "≤ 5 s" if nx == 24 else "—",
-                                med["total"] <= 5.0 if nx == 24 else None))
+                                "≤ 5 s" if target else "—",
+                                med["total"] <= 5.0 if target else None))
     return rows
 
 
 def print_scale(res: dict) -> None:
-    stages = list(res["after"][SCALE_NX[0]]["median_s"])
-    print("| tree | nx | " + " | ".join(stages) + " | α |")
-    print("|---|---|" + "---|" * (len(stages) + 1))
+    print("| tree | nx (tube) | stages [s] | total [s] | α |")
+    print("|---|---|---|---|---|")
     for name, per in res.items():
-        for nx, r in per.items():
-            print(f"| {name} | {nx} | " + " | ".join(f"{r['median_s'][k]:.2f}"
-                                                  for k in stages) + f" | {r['alpha']:.6g} |")
+        for key, r in per.items():
+            parts = ", ".join(f"{k} {v:.2f}" for k, v in r["median_s"].items() if k != "total")
+            print(f"| {name} | {key} | {parts} | {r['median_s']['total']:.2f} | "
+                  f"{r['alpha']:.6g} |")
 
 
 def main() -> None:
@@ -156,9 +171,10 @@ def main() -> None:
     ap.add_argument("--before", metavar="REV",
                     help="also measure the scale rows on git revision REV, same run")
     ap.add_argument("--scale-worker", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--scale-tube", default="auto", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.scale_worker:
-        scale_worker(args.scale_worker)
+        scale_worker(args.scale_worker, args.scale_tube)
         return
     load0 = list(os.getloadavg())
     res = scale(args.runs, args.before)
