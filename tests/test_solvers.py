@@ -408,6 +408,43 @@ def test_working_set_qp_accepts_only_optimal_working_sets():
     assert working_set_qp(H, g, A, lba, uba, lbx, ubx, la, wrong) is None
 
 
+def test_working_set_repairs_reach_the_qp_solution_from_a_nearby_working_set():
+    """A warm start's working set is off by a few members when the plan moves: from the
+    optimal set with one or two members dropped or wrongly added, the repairs reach
+    qpOASES's solution on random strictly convex QPs (each accepted only by the KKT
+    check); with no repair every one of those starts is refused."""
+    from lbnmpc.mpc.solvers.qp import REPAIRS, working_set_qp
+
+    rng = np.random.default_rng(3)
+    tried = reached = 0
+    for _ in range(60):
+        n, m = int(rng.integers(4, 25)), int(rng.integers(2, 15))
+        M = rng.standard_normal((n, n))
+        H = M @ M.T + 0.1 * np.eye(n)
+        g = rng.standard_normal(n) * 3
+        A = rng.standard_normal((m, n))
+        lba, uba = -np.ones(m), np.ones(m)
+        lbx, ubx = -0.4 * np.ones(n), 0.4 * np.ones(n)
+        qp = ca.conic("t", "qpoases", {"h": ca.Sparsity.dense(n, n),
+                                       "a": ca.Sparsity.dense(m, n)}, {"printLevel": "none"})
+        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        x, la, lx = (np.asarray(sol[k]).ravel() for k in ("x", "lam_a", "lam_x"))
+        la[np.abs(la) < 1e-12], lx[np.abs(lx) < 1e-12] = 0.0, 0.0
+        ws = np.concatenate([np.sign(la), np.sign(lx)])
+        for j in rng.permutation(ws.size)[:int(rng.integers(1, 3))]:
+            # drop an active member, or add an inactive one at a random side
+            ws[j] = 0.0 if ws[j] else rng.choice([-1.0, 1.0])
+        start = (ws[:m], ws[m:])
+        if working_set_qp(H, g, A, lba, uba, lbx, ubx, *start) is not None:
+            continue  # the change did not matter (a degenerate member)
+        tried += 1
+        got = working_set_qp(H, g, A, lba, uba, lbx, ubx, *start, repairs=REPAIRS)
+        if got is not None:
+            reached += 1
+            np.testing.assert_allclose(got[0], x, atol=1e-8)
+    assert tried >= 30 and reached >= 0.7 * tried, (tried, reached)  # 48 of 60 seen
+
+
 def test_working_set_qp_recovers_constructed_kkt_points():
     # QPs built around a known KKT point (active rows, equalities and fixed bounds with
     # multipliers of the right sign): the shortcut must return that point and multipliers,

@@ -24,7 +24,7 @@ from .condensing import (
     step_views,
 )
 from .process import quiet_casadi_stdout
-from .qp import complementarity, qp_choice, working_set_qp, zero_inactive
+from .qp import REPAIRS, complementarity, qp_choice, working_set_qp, zero_inactive
 
 #: Largest ``rows × dependent variables`` for which the numeric condensing keeps the
 #: rows' state Jacobian dense (see :class:`~lbnmpc.mpc.solvers.core.GaussNewtonSQP`).
@@ -549,7 +549,7 @@ class GaussNewtonSQP:
             self._qp_data(lam_a)
             it += 1
             guess = working_set_qp(self.Hq, self.grad, self.Aq, r[4], r[5], r[6], r[7],
-                                    lam_a, lam_z) if self.working_set else None
+                                    lam_a, lam_z, repairs=REPAIRS) if self.working_set else None
             if guess is not None:  # the previous active set is optimal: no qpOASES call
                 self.n_guessed += 1
                 dz, lam_a[:], lam_z[:] = guess

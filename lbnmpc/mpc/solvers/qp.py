@@ -35,9 +35,15 @@ def qp_choice(built: BuiltNLP, qp: str, dense: bool = False) -> tuple[str, dict[
     raise ValueError(f"unknown QP solver {qp!r}")
 
 
+#: Working-set repairs the core's shortcut tries before it calls qpOASES (each one
+#: equality-constrained solve; see :func:`working_set_qp`).
+REPAIRS = 8
+
+
 def working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArray,
                     lbx: NDArray, ubx: NDArray, lam_a: NDArray, lam_x: NDArray,
-                    tol: float = 1e-9) -> tuple[NDArray, NDArray, NDArray] | None:
+                    tol: float = 1e-9, repairs: int = 0
+                    ) -> tuple[NDArray, NDArray, NDArray] | None:
     """The QP's solution if the working set of ``lam_a``, ``lam_x`` is optimal, else None.
 
     ``min ½ xᵀHx + gᵀx`` s.t. ``lba ≤ Ax ≤ uba``, ``lbx ≤ x ≤ ubx``, with the rows and
@@ -49,7 +55,52 @@ def working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArra
     it satisfies the QP's KKT conditions — every row and bound within ``tol`` and every
     multiplier of the right sign — so it is the QP's unique minimizer (H ≻ 0 on the free
     variables); otherwise the caller runs the active-set solver.
+
+    ``repairs`` > 0: where the check fails, the working set is changed and the
+    equality-constrained problem solved again, at most that many times (a primal-dual
+    active-set step: members whose multiplier has the wrong sign leave, rows and bounds
+    the solution violates join at the violated side) — still accepted only by the same
+    KKT check. The chain of 24 pendula's first warm step after IPOPT: qpOASES's cold start
+    took 575 ms (480 working-set changes).
     """
+    la_w, lx_w = np.sign(lam_a), np.sign(lam_x)
+    for attempt in range(int(repairs) + 1):
+        sol = _equality_qp(H, g, A, lba, uba, lbx, ubx, la_w, lx_w)
+        if sol is None:
+            return None
+        x, la, lx, ax = sol
+        act, at_up, at_lo = np.flatnonzero(la_w), lx_w > 0, lx_w < 0
+        mu = la[act]
+        ineq = lba[act] != uba[act]  # an equality row's multiplier may have either sign
+        up = la_w[act] > 0
+        wrong_a = act[ineq & ((up & (mu < -tol)) | (~up & (mu > tol)))]
+        wrong_x = np.flatnonzero((at_up & (lx < -tol)) | (at_lo & (lx > tol)))
+        # The working set must also hold: the Schur complement loses digits when H has
+        # tiny entries (the slacks' 1e-8 against their O(1e3) linear cost made an active
+        # row end 1.3e-5 inside its bound on the manipulator); no repair mends that.
+        side = np.where(up, uba[act], lba[act])
+        held = np.abs(ax[act] - side).max(initial=0.0)
+        if not (held <= tol * (1.0 + np.abs(side).max(initial=0.0)) and np.isfinite(x).all()):
+            return None
+        over_a, under_a = ax - uba > tol, lba - ax > tol
+        over_x, under_x = x - ubx > tol, lbx - x > tol
+        if not (wrong_a.size or wrong_x.size or over_a.any() or under_a.any()
+                or over_x.any() or under_x.any()):
+            return x, la, lx
+        if attempt == repairs:
+            return None
+        la_w, lx_w = la_w.copy(), lx_w.copy()
+        la_w[wrong_a], lx_w[wrong_x] = 0.0, 0.0
+        la_w[over_a], la_w[under_a] = 1.0, -1.0
+        lx_w[over_x], lx_w[under_x] = 1.0, -1.0
+    return None
+
+
+def _equality_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArray,
+                 lbx: NDArray, ubx: NDArray, lam_a: NDArray, lam_x: NDArray
+                 ) -> tuple[NDArray, NDArray, NDArray, NDArray] | None:
+    """``x``, the multipliers and ``A x`` of the QP with the working set held as
+    equalities (see :func:`working_set_qp`); None when a factorization fails."""
     at_up, at_lo = lam_x > 0, lam_x < 0
     fixed = np.flatnonzero(at_up | at_lo)
     x = np.zeros(g.size)
@@ -97,24 +148,7 @@ def working_set_qp(H: NDArray, g: NDArray, A: NDArray, lba: NDArray, uba: NDArra
     lx = np.zeros(g.size)
     if fixed.size:
         lx[fixed] = -(H[fixed] @ x + g[fixed] + A[:, fixed].T @ la)
-    ax = A @ x
-    ineq = lba[act] != uba[act]  # an equality row's multiplier may have either sign
-    up = lam_a[act] > 0
-    dual_ok = ((mu[up & ineq] >= -tol).all() and (mu[~up & ineq] <= tol).all()
-               and (lx[at_up] >= -tol).all() and (lx[at_lo] <= tol).all())
-    if not dual_ok:
-        return None
-    primal = max((lba - ax).max(initial=0.0), (ax - uba).max(initial=0.0),
-                 (lbx - x).max(initial=0.0), (x - ubx).max(initial=0.0))
-    # The working set must also hold: the Schur complement loses digits when H has tiny
-    # entries (the slacks' 1e-8 against their O(1e3) linear cost made an active row end
-    # 1.3e-5 inside its bound on the manipulator), and feasibility alone does not see it.
-    side = np.where(up, uba[act], lba[act])
-    held = np.abs(ax[act] - side).max(initial=0.0)
-    if not (primal <= tol and held <= tol * (1.0 + np.abs(side).max(initial=0.0))
-            and np.isfinite(x).all()):
-        return None
-    return x, la, lx
+    return x, la, lx, A @ x
 
 
 def zero_inactive(lam: NDArray, tol: float) -> None:
