@@ -104,10 +104,9 @@ SIMULATE_EPILOG = (
 
 
 #: Help of ``--trust`` (verify, simulate, campaign).
-TRUST_HELP = ("also read a design file of format 1-3, whose plant is stored as CasADi "
-              "serialized functions: loading those can run code (compiler options, external "
-              "libraries), so only for a file whose author you trust; save it again to get "
-              "a data-only file")
+TRUST_HELP = ("deprecated, no effect: a design file of format 1-3 (its plant stored as "
+              "CasADi serialized functions, which can run code when loaded) is refused "
+              "either way; re-create it from its spec with 'lbnmpc design'")
 
 
 # --------------------------------------------------------------------------- parsing and output

@@ -12,7 +12,8 @@ rebuilt by an interpreter over CasADi's elementary operations, so a jit option, 
 compiler command, an external library or an unknown operation cannot be expressed.
 Files of formats 1–3 hold CasADi serialized blobs, which *can* run code when loaded
 (``casadi.Function.deserialize`` honours ``jit``/``compiler`` options and
-``external``); they load only with ``trusted=True`` and a warning. What is derived from
+``external``), so they are refused, ``trusted=True`` or not: such a design is re-created
+from its spec. What is derived from
 the primary data (the gaps, the tube, the tightening, the linearization) is recomputed
 by :func:`lbnmpc.integrity.recompute` when loading with ``check=True``.
 """
@@ -43,7 +44,8 @@ FORMAT = "lbnmpc-design"
 FORMAT_VERSION = 6
 #: Versions still read. 1 had no remainder (gaps from W alone); 1 and 2 stored the tube
 #: gain of the tightening as "K", 3 as "K_tube"; 1–3 stored the plant's functions as
-#: CasADi serialized blobs (read only with ``trusted=True``); 4 as expression graphs; 5
+#: CasADi serialized blobs (such a plant is refused: never deserialized); 4 as expression
+#: graphs; 5
 #: adds the contraction tube (ellipsoidal T_k and its metric); 6 the plant's nonlinear
 #: path constraints and their tightening (a reader of 5 would drop them silently).
 READABLE_VERSIONS = (1, 2, 3, 4, 5, 6)
@@ -116,7 +118,7 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
     data : dict
         The document (:meth:`lbnmpc.design.Design.to_dict`).
     trusted : bool
-        Accept the CasADi blobs of formats 1–3 (they can run code when loaded).
+        Deprecated, no effect: the CasADi blobs of formats 1–3 are refused either way.
 
     Returns
     -------

@@ -366,7 +366,7 @@ class Design:
         data : dict
             The document.
         trusted : bool
-            Accept the CasADi serialized blobs of format 1–3 files (they can run code).
+            Deprecated, no effect: the CasADi blobs of format 1–3 files are refused.
 
         Returns
         -------
@@ -433,11 +433,11 @@ class Design:
         path : str or Path
             A ``.lbn`` file.
         trusted : bool
-            Also read files of format 1–3, whose plant is stored as CasADi serialized
-            functions: deserializing those can run code (a ``jit``/``compiler`` option
-            hands a command to the shell; ``external`` loads a library). Only for a file
-            whose author you trust; a :class:`~lbnmpc.plant.model.TrustedCodeWarning`
-            says it happened. Save the design again to get a data-only file.
+            Deprecated, no effect. Files of format 1–3 store the plant as CasADi
+            serialized functions, and deserializing those can run code (a
+            ``jit``/``compiler`` option hands a command to the shell; ``external`` loads a
+            library), so they are refused either way: re-create such a design from its
+            spec.
         check : bool
             Recompute every derived quantity from the primary data
             (:func:`lbnmpc.integrity.recompute`: linearization, gaps, tube, tightening,
@@ -454,7 +454,7 @@ class Design:
         DesignFileError
             When it is a folder, not gzip, truncated, not JSON, not a design of a
             readable format version, has a field of the wrong type or shape, holds
-            code where data belongs (without ``trusted``), or (``check``) does not
+            code where data belongs (a CasADi serialized function), or (``check``) does not
             recompute. The message names the file and the field.
         """
         from .integrity import recompute

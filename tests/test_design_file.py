@@ -28,7 +28,7 @@ from lbnmpc.design import Design, DesignFileError, design
 from lbnmpc.design_file import encode
 from lbnmpc.integrity import recompute
 from lbnmpc.plant.graph import GraphError, function_from_graph, function_to_graph, graphs_equal
-from lbnmpc.plant.model import TrustedCodeWarning, UntrustedCodeError
+from lbnmpc.plant.model import UntrustedCodeError
 from lbnmpc.plants import pendulum
 
 
@@ -108,10 +108,14 @@ def test_jit_shell_payload_is_refused_and_never_runs(doc, tmp_path, capsys):
     for crafted in (_as_format3(doc, f0=blob),                       # an old-format file
                     {**doc, "plant": {**doc["plant"], "f0": blob}}):  # a blob in format 4
         path = _write(tmp_path, crafted)
-        with pytest.raises(DesignFileError, match=r"plant\.f0: a CasADi serialized"):
-            Design.load(path)
-        for cmd in (["verify", str(path), "--samples", "20"],):
-            _one_error(capsys, main(cmd), "plant.f0", "can run code", "--trust")
+        for trusted in (False, True):  # trust no longer deserializes (it did: seen firing)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                with pytest.raises(DesignFileError, match=r"plant\.f0: a CasADi serialized"):
+                    Design.load(path, trusted=trusted)
+        for cmd in (["verify", str(path), "--samples", "20"],
+                    ["verify", str(path), "--trust", "--samples", "20"]):
+            _one_error(capsys, main(cmd), "plant.f0", "can run code", "never deserializes")
         assert not marker.exists()
 
 
@@ -183,25 +187,34 @@ def test_a_plant_that_is_not_elementary_operations_cannot_be_saved():
 
 
 # --------------------------------------------------------------------------- old files
-def test_old_format_loads_only_when_trusted_with_a_warning(pend, doc, tmp_path, capsys):
+def test_old_format_is_refused_even_when_trusted(pend, doc, tmp_path, capsys, monkeypatch):
+    """A format-3 file (its plant as CasADi blobs) is refused with or without trust, and
+    casadi.Function.deserialize is never called; the message says how to go on."""
+    calls = []
+    monkeypatch.setattr(ca.Function, "deserialize",
+                        staticmethod(lambda *a, **k: calls.append(a) or None))
     path = _write(tmp_path, _as_format3(doc))
-    with pytest.raises(DesignFileError, match="trusted=True"):
+    with pytest.raises(DesignFileError, match="never deserializes one, trusted or not"):
         Design.load(path)
-    _one_error(capsys, main(["verify", str(path), "--samples", "20"]), "--trust")
-    with pytest.warns(TrustedCodeWarning):
-        d = Design.load(path, trusted=True)
-    assert d.alpha == pend.alpha and recompute(d).holds
-    # saved again, it is data only and loads without trust
-    again = d.save(tmp_path / "again.lbn")
-    assert Design.load(again).to_dict() == pend.to_dict()
+    with pytest.warns(DeprecationWarning, match="no effect"):
+        with pytest.raises(DesignFileError, match="lbnmpc design SPEC"):
+            Design.load(path, trusted=True)
+    _one_error(capsys, main(["verify", str(path), "--samples", "20"]), "Re-create the design")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        rc = main(["verify", str(path), "--trust", "--samples", "20"])
+    _one_error(capsys, rc, "plant.f0", "never deserializes")
+    assert calls == []
+    # the data-only format of the same design loads
+    assert Design.load(pend.save(tmp_path / "again.lbn")).to_dict() == pend.to_dict()
 
 
 def test_trusted_garbage_blob_is_one_line(doc, tmp_path, capsys):
     path = _write(tmp_path, _as_format3(doc, f0="not a casadi blob"))
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", TrustedCodeWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
         rc = main(["verify", str(path), "--trust", "--samples", "20"])
-    _one_error(capsys, rc, "plant.f0", "not a valid CasADi serialized function")
+    _one_error(capsys, rc, "plant.f0", "a CasADi serialized function")
 
 
 # --------------------------------------------------------------------------- tampering

@@ -519,8 +519,8 @@ class Plant:
         data : dict
             The plant's document.
         trusted : bool
-            Also accept CasADi serialized blobs (design files of format 1–3): deserializing
-            can run code (``jit`` options, external libraries), so only for a trusted file.
+            Deprecated, no effect: a CasADi serialized blob (design files of format 1–3)
+            is refused either way, since deserializing one can run code.
         field : str
             Where the document sits (for the messages).
 
@@ -533,7 +533,7 @@ class Plant:
         ValueError
             (:class:`~lbnmpc._fields.FieldError` or
             :class:`~lbnmpc.plant.graph.GraphError`) naming the field that is missing,
-            of the wrong type or shape, or a serialized blob without ``trusted``.
+            of the wrong type or shape, or a CasADi serialized blob.
 
         Examples
         --------

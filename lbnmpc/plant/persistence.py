@@ -3,9 +3,8 @@
 
 The functions ``f0``, ``z`` and ``rhs`` are stored as expression graphs
 (:mod:`lbnmpc.plant.graph`), which load without running code. Design files of format 1–3
-stored CasADi serialized blobs instead; those can run code when loaded and are read only
-with ``trusted=True`` (:class:`UntrustedCodeError` otherwise, a
-:class:`TrustedCodeWarning` when it happens).
+stored CasADi serialized blobs instead; deserializing one can run code, so a blob is
+always refused (:class:`UntrustedCodeError`) — ``trusted=True`` no longer changes that.
 """
 
 from __future__ import annotations
@@ -78,7 +77,8 @@ def plant_fields(data: dict[str, Any], *, trusted: bool = False, field: str = "p
     data : dict
         The document.
     trusted : bool, optional
-        Accept an old file's serialized CasADi functions (they run code when loaded).
+        Deprecated, no effect: a serialized CasADi function is refused whatever it says
+        (deserializing one can run code).
     field : str, optional
         The document's name in error messages.
 
@@ -108,7 +108,7 @@ def plant_fields(data: dict[str, Any], *, trusted: bool = False, field: str = "p
         if v is None and key == "rhs":
             return None
         if isinstance(v, str):
-            return _deserialize_trusted(v, f"{field}.{key}", trusted)
+            raise _blob_refused(f"{field}.{key}", trusted)
         return function_from_graph(v, f"{field}.{key}")
 
     def vec(key: str, n: int, optional: bool = False):
@@ -155,29 +155,27 @@ def _constraints(v: Any, field: str) -> PathConstraints | None:
 
 class UntrustedCodeError(ValueError):
     """A design file holds a CasADi serialized function (formats 1–3), which can run
-    code when loaded; refused unless the caller says the file is trusted."""
+    code when loaded; always refused."""
 
 
-def _deserialize_trusted(blob: str, field: str, trusted: bool) -> ca.Function:
-    """``casadi.Function.deserialize`` of an old file's blob, only when ``trusted``."""
-    if not trusted:
-        raise UntrustedCodeError(
-            f"{field}: a CasADi serialized function (design files of format 1-3 store "
-            "the plant so), which can run code when it is loaded (jit/compiler options, "
-            "external libraries); refused. Load it only if you trust the file's author: "
-            "Design.load(path, trusted=True) or the command line's --trust, then save it "
-            "again to get a file that is data only")
-    warnings.warn(f"{field}: deserializing a CasADi function blob (trusted=True): this "
-                  "can run code embedded in the file", TrustedCodeWarning, stacklevel=5)
-    try:
-        return ca.Function.deserialize(blob)
-    except RuntimeError as exc:
-        raise FieldError(f"{field}: not a valid CasADi serialized function "
-                           f"({str(exc).strip().splitlines()[-1][:120]})") from None
+def _blob_refused(field: str, trusted: bool) -> UntrustedCodeError:
+    """The error for a serialized CasADi function: no file's blob is ever deserialized
+    (``casadi.Function.deserialize`` honours ``jit``/``compiler`` options and opens
+    ``external`` libraries, so reading one can run code); the way on is a re-design."""
+    if trusted:
+        warnings.warn("trusted=True (--trust) is deprecated and has no effect: lbnmpc "
+                      "never deserializes a file's CasADi functions", DeprecationWarning,
+                      stacklevel=6)
+    return UntrustedCodeError(
+        f"{field}: a CasADi serialized function (design files of format 1-3 store the "
+        "plant so), which can run code when it is loaded (jit/compiler options, external "
+        "libraries): lbnmpc never deserializes one, trusted or not. Re-create the design "
+        "from its spec with this version (lbnmpc design SPEC -o new.lbn; the old file's "
+        "'spec' entry is plain data): the new file stores the plant as data")
 
 
 class TrustedCodeWarning(UserWarning):
-    """A design file's CasADi blob was deserialized because the caller trusted it."""
+    """Kept for imports only: no blob is deserialized any more, so it is never issued."""
 
 
 __all__ = ["TrustedCodeWarning", "UntrustedCodeError", "plant_fields", "plant_to_dict"]
