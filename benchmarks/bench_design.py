@@ -146,7 +146,9 @@ def scale_rows(res: dict, runs: int) -> list:
                 f"contraction tube design at nx = {nx} ≤ 5 s (chain, N = 10, "
                 f"tube='contraction', median of {runs})" if target else
                 f"whole offline design at nx = {nx} (chain, N = 10)")
-        rows.append(summary.row(what, f"{med['total']:.3g} s ({parts}{was})",
+        tot = after[key]["total_s"]
+        rows.append(summary.row(what, f"{med['total']:.3g} s median, min–max "
+                                f"{min(tot):.3g}–{max(tot):.3g} s ({parts}{was})",
                                 "≤ 5 s" if target else "—",
                                 med["total"] <= 5.0 if target else None))
     return rows

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ._atomic import check_output_file, write_text
-from ._cli_io import UsageError, factory_note
+from ._cli_io import factory_note
 from .knobs import KNOBS
 
 #: Exit code when no change of the knobs tried makes the terminal step hold.
@@ -66,8 +66,8 @@ def run(args: argparse.Namespace) -> int:
 
     Raises
     ------
-    UsageError
-        For a spec without the parameter box a Θ knob needs.
+    ValueError
+        For a spec without the parameter box a Θ knob needs (a one-line user error).
     """
     from .knobs import knob_search
     from .spec import load_spec
@@ -75,9 +75,6 @@ def run(args: argparse.Namespace) -> int:
     factory_note(args.spec)
     spec = load_spec(args.spec)
     out = None if args.json is None else check_output_file(args.json, "--json")
-    if any(k.startswith("Theta") for k in args.knobs) and "theta_box" not in spec["plant"]:
-        raise UsageError(f"{args.spec}: the Θ knobs need plant.theta_box; pass --knobs "
-                         f"N,tube")
     r = knob_search(spec, args.knobs, on_try=lambda t: print(
         f"{t.change()}: {t.verdict()} ({t.seconds:.1f} s)", flush=True))
     f = r.first_that_holds

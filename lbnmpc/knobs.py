@@ -278,7 +278,8 @@ def knob_search(spec: dict[str, Any], knobs: tuple[str, ...] = tuple(KNOBS), *,
     Raises
     ------
     ValueError
-        For an unknown knob.
+        For an unknown knob, or a Θ knob on a spec without ``theta_box`` (before any
+        design).
 
     Examples
     --------
@@ -290,6 +291,10 @@ def knob_search(spec: dict[str, Any], knobs: tuple[str, ...] = tuple(KNOBS), *,
     unknown = [k for k in knobs if k not in KNOBS]
     if unknown:
         raise ValueError(f"knob must be one of {', '.join(KNOBS)}, got {unknown[0]!r}")
+    if any(k.startswith("Theta") for k in knobs) and "theta_box" not in spec["plant"]:
+        # before the first design, not after it (each one takes seconds)
+        raise ValueError("the Θ knobs need plant.theta_box in the spec; pass knobs "
+                         "without them (N, tube)")
     report = on_try or (lambda t: None)
     base = redesign(spec)
     report(base)

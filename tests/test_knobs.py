@@ -85,3 +85,34 @@ def test_cli_user_errors_are_one_line_before_any_design(tmp_path, capsys):
     assert main(["knobs", str(spec), "--json", str(tmp_path)]) == 2  # a folder
     assert capsys.readouterr().err.startswith("error: ")
     assert set(KNOBS) == {"N", "Theta", "tube", "Theta_width"}
+
+
+def test_a_theta_knob_without_a_parameter_box_is_refused_before_any_design(arm, monkeypatch,
+                                                                           tmp_path, capsys):
+    import copy
+
+    import lbnmpc.knobs as knobs
+
+    spec = copy.deepcopy(arm)
+    del spec["plant"]["theta_box"]
+    monkeypatch.setattr(knobs, "redesign", lambda *a, **k: pytest.fail("designed first"))
+    with pytest.raises(ValueError, match="need plant.theta_box"):
+        knob_search(spec, ("N", "Theta_width"))
+    text = (ROOT / "examples" / "two_link.toml").read_text()
+    path = tmp_path / "no_box.toml"
+    path.write_text("\n".join(ln for ln in text.splitlines()
+                              if not ln.startswith("theta_box")) + "\n")
+    assert main(["knobs", str(path), "--knobs", "Theta_width"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and "theta_box" in err and err.count("\n") == 1
+
+
+def test_the_user_guide_quotes_the_published_cart_pole_answer():
+    """docs/user-guide/offline.md quotes the cart-pole's smallest change: it must be the one
+    examples/terminal_knobs.py wrote."""
+    rows = json.loads((ROOT / "docs" / "results" / "terminal_knobs.json").read_text())["rows"]
+    f = next(r for r in rows if "cart_pole" in r["design"])["first_that_holds"]
+    text = (ROOT / "docs" / "user-guide" / "offline.md").read_text()
+    assert f["knob"] == "Theta_width"
+    assert f'"Θ width × {f["value"]} around θ0"' in " ".join(text.split())
+    assert f"to {round(100 * f['value']):d} % of the box" in " ".join(text.split())

@@ -57,7 +57,8 @@ def test_the_doubling_gain_is_the_qz_gain_on_the_whole_grid(make):
     the badly scaled CSTR as on the 48-state chain: the chosen r cannot differ."""
     from lbnmpc.plants import cart_pole, cstr, quadrotor
     from lbnmpc.plants.chain import pendulum_chain
-    from lbnmpc.scaling import R_GRID, doubling_gain
+    from lbnmpc.scaling import R_GRID
+    from lbnmpc.terminal import doubling_gain
 
     p = {"cstr": cstr, "cart_pole": cart_pole, "quadrotor": quadrotor,
          "chain": lambda: pendulum_chain(24)}[make]()
@@ -75,7 +76,7 @@ def test_the_doubling_gain_is_the_qz_gain_on_the_whole_grid(make):
 def test_the_doubling_gain_refuses_what_has_no_stabilizing_solution():
     """An unstable mode the input cannot reach: no converged, finite, small-residual X —
     None, and the caller falls back to lqr_gain (which names the mode)."""
-    from lbnmpc.scaling import doubling_gain
+    from lbnmpc.terminal import doubling_gain
 
     A = np.diag([1.2, 0.5])
     B = np.array([[0.0], [1.0]])

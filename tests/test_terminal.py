@@ -534,4 +534,6 @@ def test_the_level_search_keeps_the_violations_its_nlp_found(monkeypatch):
 
     assert all(F(term.alpha, y) <= s.vtol for y in s.bad_dirs)
     assert max(F(27.791374807958693, y) for y in s.bad_dirs) > 1e-5
+    # docs/theory.md quotes it: "(ii) fails by 4·10⁻⁵ α"
+    assert 4e-5 <= max(F(27.791374807958693, y) for y in s.bad_dirs) < 5e-5
     assert term.alpha < 27.0

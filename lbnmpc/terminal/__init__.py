@@ -40,7 +40,7 @@ from .level import (
 )
 from .linearization import linearize
 from .lmi import LmiResult, lmi_terminal
-from .lqr import closed_loop, lqr_gain, unstabilizable_modes
+from .lqr import closed_loop, doubling_gain, lqr_gain, unstabilizable_modes
 from .options import TAU_FALLBACK, TAU_FRACTION, default_tau, ipopt_options
 from .penalty import kappa_range, lyapunov_residual, terminal_penalty
 from .polytopic import (
@@ -65,4 +65,5 @@ __all__ = ["DecreaseCertificate", "certify_decrease", "certify_terminal",
            "constraint_level", "decrease_function", "default_tau", "design_terminal",
            "ipopt_options", "kappa_range", "TAU_FALLBACK", "TAU_FRACTION",
            "linearize", "lmi_terminal", "lqr_gain", "lyapunov_residual", "terminal_level",
+           "doubling_gain",
            "terminal_penalty", "unstabilizable_modes"]

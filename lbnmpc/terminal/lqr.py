@@ -140,6 +140,85 @@ def lqr_gain(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
     return -np.asarray(Kc, dtype=float)
 
 
+def doubling_gain(A: NDArray[np.float64], B: NDArray[np.float64], Q: NDArray[np.float64],
+                  R: NDArray[np.float64], *, max_iter: int = 60, rtol: float = 1e-14
+                  ) -> NDArray[np.float64] | None:
+    """The discrete LQR gain (``u = K x``) by the structure-preserving doubling algorithm,
+    or None when it does not converge or its Riccati residual is not small.
+
+    SDA (Chu, Fan, Lin & Wang 2004): ``A_0 = A``, ``G_0 = B R⁻¹ B'``, ``H_0 = Q``,
+    ``A_{k+1} = A_k (I + G_k H_k)⁻¹ A_k``, ``G_{k+1} = G_k + A_k (I + G_k H_k)⁻¹ G_k A_k'``,
+    ``H_{k+1} = H_k + A_k' H_k (I + G_k H_k)⁻¹ A_k``; ``H_k`` converges quadratically to the
+    stabilizing solution X of the DARE. A few dense solves per step: on the chain of 24
+    pendula (nx = 48) 1.4 ms against 70 ms for :func:`lqr_gain` (``control.dlqr``'s QZ
+    method and its PBH test), which :func:`lbnmpc.scaling.default_tube_weights` would
+    otherwise call once per point of its grid. No stabilizability check of its own: a
+    caller checks (A, B) once with :func:`lqr_gain`.
+
+    Parameters
+    ----------
+    A, B, Q, R : ndarray
+        The system and weights (Q symmetric PSD, R symmetric PD).
+    max_iter : int
+        Doubling steps at most.
+    rtol : float
+        Stop when ``|H_{k+1} − H_k| <= rtol |H_{k+1}|`` (max norms).
+
+    Returns
+    -------
+    ndarray or None
+        ``K = −(R + B'XB)⁻¹ B'XA``; None when the iteration did not converge, X is not
+        finite, or the DARE's relative residual exceeds 1e-9 (the caller then uses the
+        QZ method).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> A, B = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]])
+    >>> K = doubling_gain(A, B, np.eye(2), np.eye(1))
+    >>> bool(np.allclose(K, lqr_gain(A, B, np.eye(2), np.eye(1)), rtol=1e-10))
+    True
+    """
+    n = A.shape[0]
+    Ak, Hk = A.copy(), Q.copy()
+    Gk = B @ np.linalg.solve(R, B.T)
+    eye = np.eye(n)
+    with np.errstate(over="ignore", invalid="ignore"):  # divergence is answered by None
+        return _doubling(A, B, Q, R, Ak, Hk, Gk, eye, int(max_iter), rtol)
+
+
+def _doubling(A, B, Q, R, Ak, Hk, Gk, eye, max_iter, rtol):
+    """The iteration of :func:`doubling_gain` and its residual check."""
+    for _ in range(max_iter):
+        W = eye + Gk @ Hk
+        try:
+            V1 = np.linalg.solve(W, Ak)            # (I + G H)⁻¹ A
+            V2 = np.linalg.solve(W, Gk)            # (I + G H)⁻¹ G
+        except np.linalg.LinAlgError:
+            return None
+        H1 = Hk + Ak.T @ Hk @ V1
+        G1 = Gk + Ak @ V2 @ Ak.T
+        Ak = Ak @ V1
+        H1, G1 = 0.5 * (H1 + H1.T), 0.5 * (G1 + G1.T)
+        done = np.max(np.abs(H1 - Hk)) <= rtol * np.max(np.abs(H1))
+        Hk, Gk = H1, G1
+        if not np.all(np.isfinite(Hk)):
+            return None
+        if done:
+            break
+    else:
+        return None
+    X = Hk
+    try:
+        K = -np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
+    except np.linalg.LinAlgError:
+        return None
+    resid = A.T @ X @ A - X + Q + A.T @ X @ B @ K
+    if not np.max(np.abs(resid)) <= 1e-9 * max(np.max(np.abs(X)), np.max(np.abs(Q))):
+        return None
+    return K
+
+
 def closed_loop(A: ArrayLike | control.StateSpace, B: ArrayLike | None = None,
                 K: ArrayLike | None = None) -> NDArray[np.float64]:
     """``A_K = A + B K`` with shapes checked (``closed_loop(sys, K)`` for a StateSpace).
