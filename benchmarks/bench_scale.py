@@ -9,7 +9,8 @@ nx = 2m, nu = m, θ = the damping of each link, Ts = 0.05 s). For each (nx, N):
   ``q_i = 0.3 cos i``) for ``--steps`` closed-loop steps on the Euler plant at the true θ,
   once per solver, solvers interleaved, ``--repeats`` times. Timed: the *whole*
   ``LBNMPC.step`` (warm start, solve, checks), the first (cold, IPOPT-initialized) step
-  excluded; median and p95 per run, then the median over the runs. IPOPT runs in the same
+  excluded from median, p95 and p99 per run (then the median over the runs) and reported
+  on its own (cold), with the largest step of all runs (max). IPOPT runs in the same
   process, interleaved, so the ratios ``IPOPT / solver`` compare like with like under
   the same load;
 * the closed-loop cost ``Σ x'Qx + u'Ru`` and its relative difference to IPOPT's.
@@ -91,7 +92,8 @@ def closed_loop(c: LBNMPC, plant, steps: int) -> dict:
         cost += float(x @ Q @ x + u @ R @ u)
         x = np.asarray(plant.step(x, u, plant.theta_true), float).ravel()
     h = c.history
-    return {"step": t[1:], "cost": cost, "fallbacks": int(sum(i.fallback for i in h)),
+    return {"step": t[1:], "cold": float(t[0]), "cost": cost,
+            "fallbacks": int(sum(i.fallback for i in h)),
             "iterations": float(np.median([i.iterations for i in h[1:]])),
             "fallback_statuses": [i.status[:120] for i in h if i.fallback][:3]}
 
@@ -132,7 +134,11 @@ def run_case(nx: int, N: int, solvers: tuple[str, ...], steps: int, repeats: int
         med = float(np.median([np.median(r["step"]) for r in rs])) * 1e3
         p95 = float(np.median([np.percentile(r["step"], 95) for r in rs])) * 1e3
         cost = float(np.median([r["cost"] for r in rs]))
-        e = {"step_median_ms": med, "step_p95_ms": p95, "closed_loop_cost": cost,
+        p99 = float(np.median([np.percentile(r["step"], 99) for r in rs])) * 1e3
+        mx = float(max(np.max(r["step"]) for r in rs)) * 1e3
+        cold = float(np.median([r["cold"] for r in rs])) * 1e3
+        e = {"step_median_ms": med, "step_p95_ms": p95, "step_p99_ms": p99,
+             "step_max_ms": mx, "step_cold_ms": cold, "closed_loop_cost": cost,
              "fallbacks": max(r["fallbacks"] for r in rs),
              "iterations_median": float(np.median([r["iterations"] for r in rs])),
              "fallback_statuses": rs[0]["fallback_statuses"], "build_s": build[s]}
@@ -330,7 +336,9 @@ def summary_rows(out: dict, solver: str = "auto") -> list[dict]:
         if c is not None and solver in c["solvers"]:
             e = c["solvers"][solver]
             rows.append(summary.row(f"whole LBNMPC step median, chain nx = {nx}, N = {N}",
-                                    f"{e['step_median_ms']:.3f} ms (p95 {e['step_p95_ms']:.3f})",
+                                    f"{e['step_median_ms']:.3f} ms (p95 {e['step_p95_ms']:.3f}, "
+                                    f"p99 {e['step_p99_ms']:.3f}, max {e['step_max_ms']:.3f}, "
+                                    f"cold {e['step_cold_ms']:.3f})",
                                     f"≤ {limit:g} ms", e["step_median_ms"] <= limit))
     if timed:
         worst = max(abs(c["solvers"][solver]["cost_rel_diff_vs_ipopt"]) for c in timed)
