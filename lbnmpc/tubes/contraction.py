@@ -40,12 +40,11 @@ divided by the half-width of its range, W normalized to unit size, for condition
 
 minimize γ. The share of a facet's room the tube takes at stage N is then at most
 ``sqrt(γ) (1 − ρ^N) / (1 − ρ)``, and the infinite tube's ``sqrt(γ) / (1 − ρ)``. ρ is
-chosen on a grid (from the top down to the first infeasible value, or the first whose
-shares at N and at infinity both exceed ones already found): the least share at
-stage N among the rates whose infinite tube takes at most :data:`TERMINAL_SHARE` of the
-room (those leave a robust terminal set in the metric's own shape,
-:func:`lbnmpc.terminal.contraction_terminal`), else the least share at stage N.
-cvxpy + Clarabel.
+chosen on a grid: the least share at stage N among the rates whose infinite tube takes at
+most :data:`TERMINAL_SHARE` of the room (those leave a robust terminal set in the metric's
+own shape, :func:`lbnmpc.terminal.contraction_terminal`), else the least share at stage
+N — found by a walk from ρ = 0.95 that the SDP's slope in ρ steers
+(:mod:`lbnmpc.tubes.rate_search`). cvxpy + Clarabel.
 """
 
 from __future__ import annotations
@@ -69,6 +68,7 @@ from .jacobian_hull import ContractionInfeasibleError as ContractionInfeasibleEr
 from .jacobian_hull import JacobianHull as JacobianHull
 from .jacobian_hull import hull_from_bounds as hull_from_bounds
 from .jacobian_hull import jacobian_hull as jacobian_hull
+from .rate_search import search_rate
 
 #: ρ tried by :func:`contraction_tube` (largest share of the room wins the least).
 RHO_GRID = (0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
@@ -281,48 +281,15 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     ru = Up.h - Up.H @ plant.u_e
     if np.any(rx <= 0) or np.any(ru <= 0):
         raise ContractionInfeasibleError("the equilibrium is not inside the region")
-    tried = []
-    # Feasibility is monotone in ρ (a larger ρ relaxes the vertex LMIs): from the top of
-    # the grid down, stop at the first infeasible ρ (or once past the best one).
     solve = contraction_lmi(hull, W, Sx, Su, Hx, rx, Hu, ru)
-    for rho in sorted(rho_grid, reverse=True):
-        sol = solve(rho)
-        if sol is None:
-            tried.append({"rho": rho, "feasible": False})
-            break
-        E, Y, g, lam = sol
-        share_n = float(np.sqrt(g) * (1 - rho ** N) / (1 - rho))
-        share_i = float(np.sqrt(g) / (1 - rho))
-        seen = [t for t in tried if t["feasible"]]
-        tried.append({"rho": rho, "feasible": True, "share": share_n,
-                      "share_inf": share_i, "sol": (E, Y, lam)})
-        if seen and share_n > min(t["share"] for t in seen) and share_i > min(
-                t["share_inf"] for t in seen):
-            # Past the best rates: both shares grow from here down (near infeasibility
-            # the solves also get slow: the chain of 12 pendula's took 30 s each).
-            break
-        pool_seen = [t for t in seen if t["share_inf"] <= TERMINAL_SHARE]
-        if pool_seen and share_n > min(t["share"] for t in pool_seen):
-            # The pick below is the least stage-N share among the rates whose infinite
-            # tube fits; once one fits and the stage-N share grows again, the lower rates
-            # are past it (the share is unimodal in ρ on every shipped plant; the chain of
-            # 12 pendula: 7 solves instead of 10)
-            break
-    feasible = [t for t in tried if t["feasible"]]
-    # The least share at stage N among the rates whose infinite tube fits with room to
-    # spare (then the metric also gives a robust terminal set, see
-    # lbnmpc.terminal.contraction_terminal); else the least share at stage N.
-    pool = [t for t in feasible if t["share_inf"] <= TERMINAL_SHARE] or feasible
-    pick = min(pool, key=lambda t: t["share"]) if pool else None
-    best = None if pick is None else (pick["share"], pick["rho"], *pick["sol"])
-    for t in feasible:
-        del t["sol"]
-    if best is None:
+    pick, tried = search_rate(solve, tuple(rho_grid), N, terminal_share=TERMINAL_SHARE)
+    if pick is None:
         raise ContractionInfeasibleError(
             f"no contraction metric over the region for ρ in {list(rho_grid)} "
             f"({hull.n_vertices} Jacobian vertices, {hull.varying} varying entries): "
             f"shrink the region (W_region_x / W_region_u) or the uncertain directions")
-    share, rho_lmi, E, Y, lam = best
+    rho_lmi = pick["rho"]
+    E, Y, _, lam = pick["sol"]
     Et = Sx @ E @ Sx                 # P_δ⁻¹ in plant coordinates
     P = np.linalg.inv(Et)
     P = 0.5 * (P + P.T)

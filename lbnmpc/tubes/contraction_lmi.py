@@ -38,14 +38,20 @@ from numpy.typing import NDArray
 from ..sets import Box
 from .jacobian_hull import ContractionInfeasibleError, JacobianHull
 
-#: Clarabel's tolerances for the second attempt after a numerical failure.
-_LOOSE = {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7}
+#: Clarabel's tolerances. Loose on purpose: ρ, w̄ and the tightening are recomputed from
+#: the returned P and K (and Λ), so accuracy only buys optimality. At 1e-5 the chain of
+#: 12 pendula's solves take 1.9 s against 2.45 s at Clarabel's 1e-8, and its share at
+#: stage N grows by 3e-4 relative (0.38547 → 0.38557).
+TOLERANCES = {"tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-6}
+#: The second attempt after a numerical failure.
+_LOOSE = {"tol_gap_abs": 1e-4, "tol_gap_rel": 1e-4, "tol_feas": 1e-5}
 #: W's vertices are used as constraints up to this many; beyond, the S-procedure (one
 #: cone instead of 2^nw: the chain of 6 pendula's 64 vertex cones took 1.0 s per ρ in
 #: Clarabel, the S-procedure 0.2 s for the same optimum).
 W_VERTEX_LIMIT = 4
 
-Solution = tuple[NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64] | None]
+Solution = tuple[NDArray[np.float64], NDArray[np.float64], float, NDArray[np.float64] | None,
+                 float]
 
 
 def lft_data(hull: JacobianHull) -> tuple[NDArray[np.float64], ...]:
@@ -180,8 +186,10 @@ def contraction_lmi(hull: JacobianHull, W: Box, Sx: NDArray[np.float64],
                     Su: NDArray[np.float64], Hx, rx, Hu, ru
                     ) -> Callable[[float], Solution | None]:
     """The LMI problem in scaled coordinates (``x = Sx x̃``, ``u = Su ũ``), built once with
-    ρ² a parameter; the returned function solves it for one ρ: ``(E, Y, γ, Λ)`` (Λ in the
-    plant's LFT of :func:`lft_data`; None at the vertices) or None when infeasible.
+    ρ² a parameter; the returned function solves it for one ρ: ``(E, Y, γ, Λ, dγ/dρ²)``
+    (Λ in the plant's LFT of :func:`lft_data`, None at the vertices; the slope of the
+    optimal value from the duals of the ``ρ² E`` blocks, ``−Σ ⟨Z_i, E⟩``, nan where a
+    dual is missing) or None when infeasible.
 
     ``hull.form`` picks the vertex LMIs or the S-procedure; the facet rows ``h_j' E h_j <=
     γ r_j²`` and ``g_j' Y E⁻¹ Y' g_j <= γ r_j²`` are the same for both. The input rows go
@@ -228,12 +236,14 @@ def _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone):
     rho2 = cp.Parameter(nonneg=True)
     cons = [E >> 1e-9 * np.eye(n)]
     lam_var, tscale = None, None
+    rho_cons = []           # the LMIs with a ρ² E block (their duals give dγ/dρ²)
     if hull.form == "vertices":
         As = np.einsum("ij,vjk,kl->vil", Sxi, hull.A, Sx)
         Bs = np.einsum("ij,vjk,kl->vil", Sxi, hull.B, Su)
         for A, B in zip(As, Bs, strict=True):
             M = A @ E + B @ Y
-            cons.append(cp.bmat([[rho2 * E, M.T], [M, E]]) >> 0)
+            rho_cons.append(cp.bmat([[rho2 * E, M.T], [M, E]]) >> 0)
+            cons.append(rho_cons[-1])
     else:
         A0, B0, L, Cx, Cu = lft_data(hull)
         A0, B0, L = Sxi @ A0 @ Sx, Sxi @ B0 @ Su, Sxi @ L
@@ -247,9 +257,10 @@ def _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone):
         lam_var = cp.Variable(k, nonneg=True)
         G = A0 @ E + B0 @ Y
         H = Cx @ E + Cu @ Y
-        cons.append(cp.bmat([[rho2 * E, G.T, H.T],
-                             [G, E - L @ cp.diag(lam_var) @ L.T, np.zeros((n, k))],
-                             [H, np.zeros((k, n)), cp.diag(lam_var)]]) >> 0)
+        rho_cons.append(cp.bmat([[rho2 * E, G.T, H.T],
+                                 [G, E - L @ cp.diag(lam_var) @ L.T, np.zeros((n, k))],
+                                 [H, np.zeros((k, n)), cp.diag(lam_var)]]) >> 0)
+        cons.append(rho_cons[-1])
         cons.append(lam_var >= 1e-9)
     cons += _w_constraints(cp, E, Wn, sx)
     for h in Hx:
@@ -268,7 +279,7 @@ def _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone):
 
     def solve(rho: float) -> Solution | None | str:
         rho2.value = float(rho) ** 2
-        for opts in ({}, _LOOSE):
+        for opts in (TOLERANCES, _LOOSE):
             try:
                 with warnings.catch_warnings():
                     # "optimal_inaccurate" is accepted: ρ and w̄ are recomputed from the
@@ -292,7 +303,10 @@ def _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone):
             # scaled coordinates map by congruence, which leaves Λ as it is.
             lam = (np.maximum(np.asarray(lam_var.value, float), 1e-12) * tscale ** 2
                    * omega ** 2)
+        duals = [c.dual_value for c in rho_cons]
+        slope = (-sum(float(np.sum(np.asarray(z)[:n, :n] * E.value)) for z in duals)
+                 if all(z is not None for z in duals) else float("nan"))
         return (E.value * omega ** 2, Y.value * omega ** 2, float(g.value) * omega ** 2,
-                lam)
+                lam, slope * omega ** 2)
 
     return solve

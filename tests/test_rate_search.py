@@ -1,0 +1,107 @@
+"""The walk over ρ (lbnmpc.tubes.rate_search): it picks what a scan of the whole grid
+picks, with fewer SDPs, and the SDP's slope it steers by is the optimal value's derivative
+(a finite difference agrees; a wrong sign would send the walk the wrong way)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lbnmpc.plants import cstr, pendulum
+from lbnmpc.sets import Box, as_polytope
+from lbnmpc.tubes import bound_disturbance
+from lbnmpc.tubes.contraction import RHO_GRID, TERMINAL_SHARE, contraction_tube, jacobian_hull
+from lbnmpc.tubes.contraction_lmi import contraction_lmi
+from lbnmpc.tubes.rate_search import search_rate, share_slopes
+
+WIDE = Box(np.array([-2.5, -3.0]), np.array([2.5, 3.0]))
+
+
+def _lmi(plant, X, U, N):
+    W = bound_disturbance(plant, X, U).W
+    hull = jacobian_hull(plant, X, U)
+    sx, su = 0.5 * (X.ub - X.lb), 0.5 * (U.ub - U.lb)
+    Xp, Up = as_polytope(X, "X", plant.nx), as_polytope(U, "U", plant.nu)
+    solve = contraction_lmi(hull, W, np.diag(sx), np.diag(su), Xp.H @ np.diag(sx),
+                            Xp.h - Xp.H @ plant.x_e, Up.H @ np.diag(su),
+                            Up.h - Up.H @ plant.u_e)
+    return W, hull, solve
+
+
+def _scan_pick(solve, N):
+    """The pick rule applied to every rate of the grid."""
+    rows = []
+    for rho in RHO_GRID:
+        sol = solve(rho)
+        if sol is not None:
+            s_n, _, s_i, _ = share_slopes(rho, sol[2], sol[4], N)
+            rows.append((rho, s_n, s_i))
+    pool = [r for r in rows if r[2] <= TERMINAL_SHARE] or rows
+    return min(pool, key=lambda r: r[1])[0], len(rows)
+
+
+@pytest.mark.parametrize("case", ["pendulum wide", "cstr"])
+def test_walk_picks_what_the_whole_grid_picks(case):
+    if case == "cstr":
+        plant, N = cstr(), 15
+        X, U = plant.X, plant.U
+    else:
+        plant, N = pendulum(), 10
+        X, U = WIDE, plant.U
+    W, hull, solve = _lmi(plant, X, U, N)
+    want, n_feasible = _scan_pick(solve, N)
+    t = contraction_tube(plant, W, N, X, U, hull=hull)
+    assert t.rho_lmi == want
+    assert len(t.tried) < len(RHO_GRID)
+
+
+def test_slope_is_the_derivative_of_the_optimal_value():
+    plant = pendulum()
+    _, _, solve = _lmi(plant, WIDE, plant.U, 10)
+    rho, h = 0.9, 1e-3
+    slope = solve(rho)[4]
+    fd = (solve(rho + h)[2] - solve(rho - h)[2]) / ((rho + h) ** 2 - (rho - h) ** 2)
+    assert slope < 0 and fd < 0
+    assert math.isclose(slope, fd, rel_tol=0.1), (slope, fd)
+
+
+def _toy(c=5e-4, floor=0.6, slopes=True):
+    calls = []
+
+    def solve(rho):
+        calls.append(rho)
+        if rho <= floor:
+            return None
+        dg = -c / (rho - floor) ** 2 / (2 * rho) if slopes else float("nan")
+        return None, None, c / (rho - floor), None, dg
+    return solve, calls
+
+
+GRID = (0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99)
+
+
+def _brute(c, floor, N=10, share=TERMINAL_SHARE):
+    rows = [(r, *share_slopes(r, c / (r - floor), 0.0, N)[::2]) for r in GRID if r > floor]
+    pool = [r for r in rows if r[2] <= share] or rows
+    return min(pool, key=lambda r: r[1])[0]
+
+
+@pytest.mark.parametrize("c", [1e-5, 5e-4, 1e-2, 0.2, 5.0])
+@pytest.mark.parametrize("floor", [0.3, 0.6, 0.92, 0.975])
+@pytest.mark.parametrize("slopes", [True, False])
+def test_walk_matches_brute_force_on_unimodal_stand_ins(c, floor, slopes):
+    solve, calls = _toy(c, floor, slopes)
+    pick, tried = search_rate(solve, GRID, 10, terminal_share=TERMINAL_SHARE)
+    assert pick is not None and pick["rho"] == _brute(c, floor)
+    assert len(calls) == len(set(calls))         # no rate solved twice
+    assert [t["rho"] for t in tried] == sorted({t["rho"] for t in tried}, reverse=True)
+
+
+def test_no_feasible_rate_gives_none():
+    solve, calls = _toy(floor=0.999)
+    pick, tried = search_rate(solve, GRID, 10, terminal_share=TERMINAL_SHARE)
+    assert pick is None and not any(t["feasible"] for t in tried)
+    # from the start upward only: below an infeasible rate all are infeasible
+    assert min(calls) == 0.95
