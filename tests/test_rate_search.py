@@ -105,3 +105,15 @@ def test_no_feasible_rate_gives_none():
     assert pick is None and not any(t["feasible"] for t in tried)
     # from the start upward only: below an infeasible rate all are infeasible
     assert min(calls) == 0.95
+
+
+def test_a_failed_solve_above_a_feasible_rate_is_stepped_over():
+    """The two-link arm's case: Clarabel fails at 0.97, the best rate is above it."""
+    def solve(rho):
+        if rho == 0.97 or rho <= 0.93:
+            return None
+        g = 1e-6 / (rho - 0.93) ** 4      # share_N falls with ρ: the best is the top
+        return None, None, g, None, -4e-6 / (rho - 0.93) ** 5 / (2 * rho)
+    pick, tried = search_rate(solve, GRID, 10, terminal_share=TERMINAL_SHARE)
+    assert pick["rho"] == 0.99
+    assert {"rho": 0.97, "feasible": False} in tried

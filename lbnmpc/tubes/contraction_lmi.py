@@ -38,13 +38,19 @@ from numpy.typing import NDArray
 from ..sets import Box
 from .jacobian_hull import ContractionInfeasibleError, JacobianHull
 
-#: Clarabel's tolerances. Loose on purpose: ρ, w̄ and the tightening are recomputed from
-#: the returned P and K (and Λ), so accuracy only buys optimality. At 1e-5 the chain of
-#: 12 pendula's solves take 1.9 s against 2.45 s at Clarabel's 1e-8, and its share at
-#: stage N grows by 3e-4 relative (0.38547 → 0.38557).
+#: Clarabel's tolerances for a contraction LMI of at least :data:`LOOSE_SIZE` rows (below,
+#: Clarabel's own 1e-8, which costs little there). Loose on purpose: ρ, w̄ and the
+#: tightening are recomputed from the returned P and K (and Λ), so accuracy buys only
+#: optimality. At 1e-5 the chain of 12 pendula's solves (size 60) take 1.9 s against
+#: 2.45 s, and its share at stage N grows by 3e-4 relative (0.38547 → 0.38557); on the
+#: pendulum (size 4) the certified ρ would grow by 6e-6 relative.
 TOLERANCES = {"tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-6}
+#: The size of the contraction LMI (``2 nx``, or ``2 nx + m`` by the S-procedure) from
+#: which :data:`TOLERANCES` apply.
+LOOSE_SIZE = 48
 #: The second attempt after a numerical failure.
-_LOOSE = {"tol_gap_abs": 1e-4, "tol_gap_rel": 1e-4, "tol_feas": 1e-5}
+_LOOSE = {"tol_gap_abs": 1e-6, "tol_gap_rel": 1e-6, "tol_feas": 1e-7}
+_LOOSER = {"tol_gap_abs": 1e-4, "tol_gap_rel": 1e-4, "tol_feas": 1e-5}
 #: W's vertices are used as constraints up to this many; beyond, the S-procedure (one
 #: cone instead of 2^nw: the chain of 6 pendula's 64 vertex cones took 1.0 s per ρ in
 #: Clarabel, the S-procedure 0.2 s for the same optimum).
@@ -276,10 +282,12 @@ def _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone):
             cons.append(cp.bmat([[cp.reshape(g, (1, 1), order="F"), row],
                                  [row.T, E]]) >> 0)
     prob = cp.Problem(cp.Minimize(g), cons)
+    size = rho_cons[0].shape[0] if rho_cons else 0
+    attempts = ((TOLERANCES, _LOOSER) if size >= LOOSE_SIZE else ({}, _LOOSE))
 
     def solve(rho: float) -> Solution | None | str:
         rho2.value = float(rho) ** 2
-        for opts in (TOLERANCES, _LOOSE):
+        for opts in attempts:
             try:
                 with warnings.catch_warnings():
                     # "optimal_inaccurate" is accepted: ρ and w̄ are recomputed from the

@@ -13,7 +13,9 @@ and ``dγ/d(ρ²) = −Σ ⟨Z_i, E⟩`` with ``Z_i`` the dual of the ``ρ² E``
 contraction LMI (the envelope theorem). The walk stops when a neighbour is no better (or
 infeasible: feasibility is monotone in ρ), or when the slope changes sign between two
 neighbours (the minimum lies between them). Where a dual is not available the slope is
-unknown and both neighbours are tried.
+unknown and both neighbours are tried. A rate above a feasible one without a solution is
+the solver's failure (Clarabel's "insufficient progress" on the two-link arm at 0.97), not
+infeasibility: the walk goes on to the next rate up.
 
 The search is local; it finds the grid's best pick where ``share_N`` is unimodal in ρ, as
 on every shipped plant. Results are the same as the top-down scan of earlier releases,
@@ -134,14 +136,20 @@ def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...],
     def walk(i: int, key, direction) -> None:
         r = at(i)
         assert r is not None
-        d = direction(r)
-        for d in ((d,) if d else (-1, 1)):
+        first = direction(r)
+        for d in ((first,) if first else (-1, 1)):
             moved = False
             while 0 <= i + d < len(rates):
-                nxt = at(i + d)
+                j = i + d
+                nxt = at(j)
+                while nxt is None and d > 0 and j + 1 < len(rates):
+                    # No solution above a feasible rate is the solver's failure, not
+                    # infeasibility (which is monotone): the rate above is tried.
+                    j += 1
+                    nxt = at(j)
                 if nxt is None or key(nxt) >= key(r):
                     break
-                i, r, moved = i + d, nxt, True
+                i, r, moved = j, nxt, True
                 turn = direction(r)
                 if turn and turn != d:
                     break       # the minimum lies between the last two rates
