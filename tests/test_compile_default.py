@@ -11,7 +11,13 @@ from lbnmpc.mpc.solvers.compile import CompileFallbackWarning, compiler, resolve
 
 
 def _external(c: LBNMPC) -> bool:
-    return "External" in c.solver.function.lin.fn.class_name()
+    """The core's linearization compiled, and with it the warm start's helpers (Lemma 1's
+    candidate is on every step's path: 30 µs interpreted at nx = 16)."""
+    core = "External" in c.solver.function.lin.fn.class_name()
+    helpers = ["External" in b.fn.class_name() for b in
+               (c._cand.guess_buf, c._cand.roll_buf, c._cand.feedback_buf)]
+    assert all(h == core for h in helpers), (core, helpers)
+    return core
 
 
 def test_resolve_jit(monkeypatch):

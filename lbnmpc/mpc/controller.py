@@ -188,6 +188,9 @@ class LBNMPC:
         self.check_tol = float(check_tol)
         self.use_recovery = bool(recovery)
         self.built: BuiltNLP = build_nlp(self.data, self.spec)
+        # A plant read from a file is compiled only when asked: data files are data.
+        auto = resolve_jit(jit) and not (jit is None and design.plant.from_data)
+        self._jit = auto if solver != "ipopt" else bool(jit)
         self._build_helpers()
         self._fill = fill_function(self.built, self.data.plant.nx, self.data.plant.nu,
                                    self.data.N)
@@ -202,11 +205,8 @@ class LBNMPC:
         self._u_lo = np.asarray(Ub.lb if hasattr(Ub, "lb") else -np.inf, float)
         self._u_hi = np.asarray(Ub.ub if hasattr(Ub, "ub") else np.inf, float)
         with quiet_c_stdout():  # qpOASES prints its licence banner from C++
-            # A plant read from a file is compiled only when asked: data files are data.
-            auto = resolve_jit(jit) and not (jit is None and design.plant.from_data)
             self.solver: SolverChoice = make_solver(self.built, solver, solver_options,
-                                                    jit=auto if solver != "ipopt"
-                                                    else bool(jit))
+                                                    jit=self._jit)
         self.solver_name = solver
         self._fail_next = 0
         #: solves left with C stdout silenced: a back-end creates its QP memories (and
@@ -296,7 +296,7 @@ class LBNMPC:
         """The rollouts and Lemma 1's candidate as CasADi functions, built once
         (:class:`~lbnmpc.mpc.warmstart.Candidate`)."""
         self._cand = Candidate(self.built, self.data.plant, self.data.N, self._K_tube,
-                               self.data.K)
+                               self.data.K, jit=self._jit)
 
     def _center_window(self, k: int) -> tuple[NDArray, NDArray]:
         """The terminal set's centers and feedback inputs over the horizon: the

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from ..plant import Plant
 from .builder import BuiltNLP
 from .solvers import Buffered
+from .solvers.compile import jit_options, sx
 
 
 class Candidate:
@@ -30,10 +31,14 @@ class Candidate:
     N : int
     K_tube, K_terminal : ndarray
         The tube gain (the candidate's correction) and the terminal gain (its last input).
+    jit : bool
+        Compile the functions as generated C (:func:`~lbnmpc.mpc.solvers.compile.sx`,
+        cached on disk; interpreted on a failed build): the candidate's call is on every
+        step's path (the chain nx = 16: 30 µs interpreted).
     """
 
     def __init__(self, built: BuiltNLP, plant: Plant, N: int, K_tube: NDArray,
-                 K_terminal: NDArray) -> None:
+                 K_terminal: NDArray, jit: bool = False) -> None:
         import casadi as ca
 
         nx, nu = plant.nx, plant.nu
@@ -45,6 +50,7 @@ class Candidate:
         for j in range(N):
             xn.append(plant.f_nominal(xn[-1], U[:, j]))
             xl.append(plant.f_learned(xl[-1], U[:, j], th))
+        fopts = jit_options(jit)
         roll = ca.Function("rollout", [x, U, th],
                            [ca.horzcat(*xn), ca.horzcat(*xl)]).expand()
         Up = ca.SX.sym("U_prev", nu, N)
@@ -62,9 +68,9 @@ class Candidate:
         Uc = ca.horzcat(*cols)
         rn, rl = roll(x, Uc, th)
         par = ca.SX.sym("p", built.n_p)
-        self.guess_buf = Buffered(ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
-            Uc, rn, rl, start_vector(built, x, Uc, rn, rl, par)]).expand())
-        self.roll_buf = Buffered(roll)
+        self.guess_buf = Buffered(sx(ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
+            Uc, rn, rl, start_vector(built, x, Uc, rn, rl, par)]), fopts))
+        self.roll_buf = Buffered(sx(roll, fopts))
         # Without a previous plan: the terminal controller's closed loop on the nominal
         # model about the centers (x_c, u_c), clipped to the input bounds.
         Xc, Ucs = ca.SX.sym("Xc", nx, N), ca.SX.sym("Uc", nu, N)
@@ -75,8 +81,8 @@ class Candidate:
                                  lo[:, j]), hi[:, j])
             cols.append(uj)
             xb = plant.f_nominal(xb, uj)
-        self.feedback_buf = Buffered(ca.Function("feedback", [x, Xc, Ucs, lo, hi],
-                                                 [ca.horzcat(*cols)]).expand())
+        self.feedback_buf = Buffered(sx(ca.Function("feedback", [x, Xc, Ucs, lo, hi],
+                                                    [ca.horzcat(*cols)]), fopts))
 
     def violation(self, built: BuiltNLP, w0: NDArray, par: NDArray) -> float:
         """How far Lemma 1's candidate (the start vector ``w0``) is from being feasible.
