@@ -33,6 +33,10 @@ ALLOWED_NUMBERS: dict[tuple[str, str], str] = {
                                  "constant of the code (asserted below), not a measurement",
     ("docs/theory.md", "1189"): "the pole of the paper's printed K (a property of the paper's "
                                 "numbers); examples/compare_paper_terminal.py prints it",
+    ("docs/theory.md", "27.79"): "the α the level search returned before it kept the "
+                                 "violating directions (no results file holds an old "
+                                 "search's output); tests/test_terminal.py refutes that "
+                                 "α at 27.7914 and pins the 4e-5",
 }
 
 
