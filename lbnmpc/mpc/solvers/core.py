@@ -25,6 +25,7 @@ from .condensing import (
 )
 from .process import quiet_casadi_stdout
 from .qp import REPAIRS, complementarity, qp_choice, working_set_qp, zero_inactive
+from .symbolic import symbolic_qp_data
 
 #: Largest ``rows × dependent variables`` for which the numeric condensing keeps the
 #: rows' state Jacobian dense (see :class:`~lbnmpc.mpc.solvers.core.GaussNewtonSQP`).
@@ -51,8 +52,8 @@ class GaussNewtonSQP:
 
     ``condensing="numeric"`` (``"sqp-condensed"``) condenses with numpy at every iteration
     (steps 2–3 below); ``condensing="symbolic"`` (``"sqp"``) has steps 2–3 written out as
-    one SX function once (:meth:`_symbolic_qp_data`) and sends the QPs straight to
-    qpOASES.
+    one SX function once (:func:`~lbnmpc.mpc.solvers.symbolic.symbolic_qp_data`) and
+    sends the QPs straight to qpOASES.
 
     The free variables are ``z = (ũ, slacks)``; every other variable ``y`` (x_0, the
     nominal and learned trajectories, the last stage's slack carries) is fixed by the x_0
@@ -322,7 +323,9 @@ class GaussNewtonSQP:
         self.grad = self.qp.arg[qi["g"]]
         self.qpd: Buffered | None = None
         if condensing == "symbolic":
-            self._symbolic_qp_data(built, p, w, fopts)
+            self.qpd = symbolic_qp_data(self, built, p, w, fopts)
+            self.Hq = self.qpd.res[0].reshape(nz, nz)
+            self.Aq = self.qpd.res[1].reshape(nz, self.nc).T
         #: QPs solved from the previous working set (no qpOASES call), over the lifetime
         self.n_guessed = 0
         self.cold: Any = None
@@ -333,72 +336,6 @@ class GaussNewtonSQP:
         self._stats: dict[str, Any] = {}
         # RTI: softened rows the nonlinearity pushes past their bounds get their slack
         self.need = slack_need(built, fopts) if self.rti else None
-
-    def _symbolic_qp_data(self, built: BuiltNLP, p: Any, w: Any,
-                          fopts: dict[str, Any]) -> None:
-        """The QP's ``H`` and ``A`` as one SX function of ``(w, p, λ_T⁺)`` (``"sqp"``).
-
-        The same arithmetic as :meth:`_condense` and :meth:`_hessian` — the forward
-        substitution through the gap rows' Jacobian blocks, ``Hzz + (Lᵀ S)ᵀ(Lᵀ S) +
-        λ_T⁺ (L_Tᵀ S)ᵀ(L_Tᵀ S)`` with only the lower triangle computed — written out
-        symbolically once, so that an iteration costs one buffered call instead of tens
-        of small numpy calls. The expression grows like N² nx² nu (sensitivities) and
-        N³ nu² nx (the Gram): for small problems (:func:`auto_solver`). It reads
-        the simulated ``w`` and ``p`` from the linearization's buffers and writes
-        straight into the QP's ``h`` and ``a``.
-        """
-        import scipy.sparse as sp
-
-        nlp = built.nlp
-        jfn = ca.Function("sc_jw", [nlp["x"], nlp["p"]],
-                          [ca.jacobian(nlp["g"], nlp["x"])]).expand()
-        # at the linearization's simulated w (an input: the rollout is not redone here)
-        w_in = ca.SX.sym("w", w.shape[0])
-        J = jfn(w_in, p)
-        if J.sparsity() != self.jac.fn.sparsity_out(0):
-            raise ValueError("the constraint Jacobian's pattern changed under substitution")
-        jpad = ca.vertcat(*[J.nz[i] for i in range(J.nnz())], ca.SX(0))
-        Ev = jpad[self.e_map.tolist()] * ca.DM(self.e_sign)
-        Fv = jpad[self.f_map.tolist()] * ca.DM(self.f_sign)
-        ny, nz = self.ny, self.nz
-
-        def idx(sl: Any, n: int) -> list[int]:
-            return list(range(*sl.indices(n))) if isinstance(sl, slice) else [int(i) for i in sl]
-
-        S = ca.SX(ny, nz)
-        for rows_, prev, cols, zc, e_sl, e_shape, f_sl, f_shape, _ in self.blocks:
-            r, cl = idx(rows_, ny), idx(cols, nz)
-            out = ca.SX(len(r), len(cl))
-            if e_shape[1]:  # numpy's row-major reshape is casadi's reshape transposed
-                E = ca.reshape(Ev[idx(e_sl, Ev.shape[0])], e_shape[1], e_shape[0]).T
-                out = ca.mtimes(E, S[idx(prev, ny), cl])
-            if f_shape[1]:
-                F = ca.reshape(Fv[idx(f_sl, Fv.shape[0])], f_shape[1], f_shape[0]).T
-                zcl = idx(zc, len(cl))
-                out[:, zcl] = out[:, zcl] + F
-            S[r, cl] = out
-        rows, y = self.rows.tolist(), self.y.tolist()
-        Jr = J[rows, :]
-        A = ca.vertcat(Jr[:, self.idx_z.tolist()] + ca.mtimes(Jr[:, y], S), S[self.sb.tolist(), :])
-
-        def gram(M: Any) -> Any:
-            if M.shape[0] == 0:
-                return ca.SX(nz, nz)
-            F = ca.mtimes(ca.DM(sp.csc_matrix(M)), S)
-            return ca.tril(ca.mtimes(F.T, F))  # only the lower triangle is evaluated
-
-        lt = ca.SX.sym("lam_t")
-        Hl = ca.tril(ca.DM(self.Hzz)) + gram(self.L) + lt * gram(self.Lt)
-        H = Hl + ca.tril(Hl, False).T
-        self.qpd = Buffered(sx(ca.Function("sc_qp", [w_in, p, lt],
-                                            [ca.densify(H), ca.densify(A)]), fopts))
-        self.qpd.link_arg(0, self.lin.res[0])
-        self.qpd.link_arg(1, self.lin.arg[1])
-        qi = self.qp.i_in
-        self.qp.link_arg(qi["h"], self.qpd.res[0])
-        self.qp.link_arg(qi["a"], self.qpd.res[1])
-        self.Hq = self.qpd.res[0].reshape(nz, nz)
-        self.Aq = self.qpd.res[1].reshape(nz, self.nc).T
 
     def _qp_data(self, lam_a: NDArray) -> None:
         """The condensed QP's ``H``, ``A`` and ``g`` at the last linearization, into the QP.
