@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..builder import BuiltNLP
+from .adjoint_hessian import AdjointHessian, sparse_steps
 from .buffered import Buffered, buffered_conic, renew_quietly, vec
 from .compile import sx
 from .condensing import (
@@ -91,7 +92,8 @@ class GaussNewtonSQP:
                  tol_du: float = 1e-6, max_iter: int = 50, slack_reg: float = 1e-8,
                  condensing: str = "numeric", working_set: bool | None = None,
                  rti: bool = False, rti_tol: float = 1e-5, rti_max_iter: int = 3,
-                 rti_step_tol: float = np.inf, cold_max_iter: int = 0) -> None:
+                 rti_step_tol: float = np.inf, cold_max_iter: int = 0,
+                 sparse: bool | None = None) -> None:
         import scipy.sparse as sp
 
         #: Real-time iteration: stop after the first QP whose new point meets the rows
@@ -308,6 +310,13 @@ class GaussNewtonSQP:
         self.chunks = [(slice(int(a), int(b)), int(last[b - 1])) for a, b in
                        zip(edges[:-1], edges[1:], strict=True) if b > a and last[b - 1] > 0]
         self.Lt = psd_factor(sp, Ht[np.ix_(y, y)], drop_below=0.0)
+        # Large sparse state blocks (None: by the rule of :func:`sparse_steps`): the
+        # Hessian by the adjoint substitution
+        self.sparse = (AdjointHessian(self.blocks, self.e_map, self.f_map, nnz, self.S,
+                                   self.Ebuf, self.Fbuf, self.L.T @ self.L,
+                                   self.Lt.T @ self.Lt)
+                       if condensing == "numeric" and sparse_steps(self.blocks, self.e_map,
+                                                                   nnz, sparse) else None)
         # ---- the dense QP (qpOASES hot-starts from its previous working set)
         plugin, qopts = qp_choice(built, qp, dense=True)
         self.qp = buffered_conic("nc_qp", plugin, {"h": ca.Sparsity.dense(nz, nz),
@@ -383,6 +392,10 @@ class GaussNewtonSQP:
 
     def _hessian(self, lam_a: NDArray) -> None:
         """The condensed Gauss–Newton Hessian at the last :meth:`_condense`, into the QP."""
+        if self.sparse is not None:
+            lt = float(lam_a[self.i_row_term]) if self.i_row_term >= 0 else 0.0
+            self.sparse.hessian(self.Hzz, lt if lt > 0 else 0.0, self.Hq)
+            return
         S, H = self.S, self.Hq
         F = self.L @ S
         H[:] = self.Hzz
