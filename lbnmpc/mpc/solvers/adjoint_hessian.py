@@ -29,7 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .condensing import batched_runs
+from .condensing import batched_runs, contiguous_runs
 
 #: Largest share of structural nonzeros in the state blocks for the adjoint Hessian.
 SPARSE_DENSITY_MAX = 0.15
@@ -219,12 +219,8 @@ def _blocks(C: Any) -> tuple[list[tuple[slice, NDArray]], list[tuple[Any, NDArra
 
 
 def _runs(idx: NDArray) -> list[slice]:
-    """Sorted indices as the slices of their contiguous runs."""
-    idx = np.asarray(idx, int)
-    if not idx.size:
-        return []
-    cut = np.flatnonzero(np.diff(idx) != 1) + 1
-    return [slice(int(a[0]), int(a[-1]) + 1) for a in np.split(idx, cut)]
+    """Indices as the slices of their contiguous runs."""
+    return [sl for _, sl in contiguous_runs(idx)]
 
 
 def _contiguous(idx: NDArray) -> bool:

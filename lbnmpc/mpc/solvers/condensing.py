@@ -76,6 +76,25 @@ def row_blocks(rows: NDArray, rows_of: list[list[int]], is_z: NDArray) -> list[l
     return sorted(groups.values(), key=lambda g: g[0])
 
 
+def contiguous_runs(idx: NDArray) -> list[tuple[int, slice]]:
+    """Sorted or not, ``idx`` cut where it stops counting up by one: ``(position in idx,
+    slice)`` per run, so that ``X[idx]`` is read run by run without a gathered copy.
+
+    Examples
+    --------
+    >>> contiguous_runs(np.array([3, 4, 5, 9, 10]))
+    [(0, slice(3, 6, None)), (3, slice(9, 11, None))]
+    """
+    idx = np.asarray(idx, int)
+    if not idx.size:
+        return []
+    cut = np.flatnonzero(np.diff(idx) != 1) + 1
+    starts = np.concatenate([[0], cut])
+    stops = np.concatenate([cut, [idx.size]])
+    return [(int(a), slice(int(idx[a]), int(idx[b - 1]) + 1)) for a, b in zip(starts, stops,
+                                                                              strict=True)]
+
+
 def as_slice(idx: NDArray) -> NDArray | slice:
     """``idx`` as a slice when it is a contiguous increasing range (cheaper indexing)."""
     idx = np.asarray(idx, int)
