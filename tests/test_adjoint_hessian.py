@@ -101,3 +101,73 @@ def test_the_rule_takes_large_sparse_blocks_only(chain):
     small = (*blk[:5], (n // 2, n // 2), *blk[6:])
     assert not sparse_steps([small], np.where(band[:n // 2, :n // 2].ravel(), 0, 7), pad=7)
     assert sparse_steps([small], np.zeros(n * n // 4, int), pad=7, force=True)
+
+
+def _synthetic(rng, n_sub=2, nx=3, N=3, nu_sub=(1, 2)):
+    """Blocks laid out as the core lays them out, for ``n_sub`` decoupled subsystems (one
+    block per subsystem and stage: a subsystem's first column is past 0), with sparse
+    random state blocks and dense input blocks; S by the core's forward substitution."""
+    from lbnmpc.mpc.solvers.condensing import batched_runs, step_views
+
+    nu = sum(nu_sub)
+    nz, ny = N * nu, n_sub * nx * (N + 1)
+    u_off = np.cumsum((0, *nu_sub))
+    blocks, e_vals, f_vals = [], [], []
+    e_off = f_off = 0
+    crange = {}
+    row = lambda k, s: (k * n_sub + s) * nx       # noqa: E731  (y: stage by stage)
+    for s in range(n_sub):
+        crange[(0, s)] = (nz, 0)
+    for k in range(N):
+        for s in range(n_sub):
+            zc = np.arange(k * nu + u_off[s], k * nu + u_off[s + 1])
+            plo, phi = crange[(k, s)]
+            lo, hi = min(plo, zc[0]), max(phi, zc[-1] + 1)
+            crange[(k + 1, s)] = (lo, hi)
+            E = rng.standard_normal((nx, nx)) * (rng.random((nx, nx)) < 0.5)
+            F = rng.standard_normal((nx, zc.size))
+            blocks.append((slice(row(k + 1, s), row(k + 1, s) + nx),
+                           slice(row(k, s), row(k, s) + nx), slice(lo, hi),
+                           slice(int(zc[0]) - lo, int(zc[-1]) + 1 - lo),
+                           slice(e_off, e_off + nx * nx), (nx, nx),
+                           slice(f_off, f_off + F.size), F.shape, None))
+            e_vals.append(E.ravel())
+            f_vals.append(F.ravel())
+            e_off += nx * nx
+            f_off += F.size
+    Eb, Fb = np.concatenate(e_vals), np.concatenate(f_vals)
+    pad = Eb.size + Fb.size
+    e_map = np.where(Eb != 0, 0, pad)
+    f_map = np.zeros(Fb.size, int)
+    S = np.zeros((ny, nz))
+    for E, Sp, out, oz, F in (step_views(S, Eb, Fb, r) for r in batched_runs(blocks)):
+        if E is not None:
+            np.matmul(E, Sp, out=out)
+        np.add(oz, F, out=oz)
+    return blocks, e_map, f_map, pad, S, Eb, Fb
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_adjoint_hessian_on_blocks_past_the_first_input_and_a_coupling_cost(seed):
+    """Decoupled subsystems whose cost couples them (a subsystem's blocks start past
+    column 0): the case a column range of the blocks' own would get wrong."""
+    import scipy.sparse as sp
+
+    from lbnmpc.mpc.solvers.adjoint_hessian import AdjointHessian
+
+    rng = np.random.default_rng(seed)
+    blocks, e_map, f_map, pad, S, Eb, Fb = _synthetic(rng)
+    assert any(b[2].start > 0 for b in blocks)
+    ny, nz = S.shape
+    G = rng.standard_normal((ny, ny)) * (rng.random((ny, ny)) < 0.2)
+    C = G @ G.T
+    T = rng.standard_normal((2, ny))
+    Ct = T.T @ T
+    Hzz = np.diag(rng.random(nz))
+    ah = AdjointHessian(blocks, e_map, f_map, pad, S, Eb, Fb, sp.csr_matrix(C),
+                        sp.csr_matrix(Ct))
+    for lam_t in (0.0, 2.5):
+        H = np.zeros((nz, nz))
+        ah.hessian(Hzz, lam_t, H)
+        want = Hzz + S.T @ (C + lam_t * Ct) @ S
+        np.testing.assert_allclose(H, want, rtol=0, atol=1e-10 * np.abs(want).max())

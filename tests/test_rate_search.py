@@ -35,7 +35,7 @@ def _scan_pick(solve, N):
     rows = []
     for rho in RHO_GRID:
         sol = solve(rho)
-        if sol is not None:
+        if isinstance(sol, tuple):
             s_n, _, s_i, _ = share_slopes(rho, sol[2], sol[4], N)
             rows.append((rho, s_n, s_i))
     pool = [r for r in rows if r[2] <= TERMINAL_SHARE] or rows
@@ -117,3 +117,74 @@ def test_a_failed_solve_above_a_feasible_rate_is_stepped_over():
     pick, tried = search_rate(solve, GRID, 10, terminal_share=TERMINAL_SHARE)
     assert pick["rho"] == 0.99
     assert {"rho": 0.97, "feasible": False} in tried
+
+
+def _exp_family(c, a):
+    """γ = (c e^{−aρ})²: share_N falls with ρ while share_∞ has one minimum — where a walk
+    judged by share_N outside the pool but steered by share_∞ stopped outside it."""
+    def solve(rho):
+        g = (c * math.exp(-a * rho)) ** 2
+        return None, None, g, None, -a * g / rho
+    return solve
+
+
+def _scan(solve, grid, share=TERMINAL_SHARE, N=10):
+    rows = []
+    for r in grid:
+        sol = solve(r)
+        if isinstance(sol, tuple):
+            s_n, _, s_i, _ = share_slopes(r, sol[2], sol[4], N)
+            rows.append((r, s_n, s_i))
+    pool = [x for x in rows if x[2] <= share] or rows
+    return min(pool, key=lambda x: x[1])[0]
+
+
+@pytest.mark.parametrize("a", [2, 4, 6, 10, 20])
+def test_walk_matches_the_scan_when_the_pool_is_reached_by_share_inf(a):
+    bad = []
+    for k in range(1, 120):
+        c = k * 0.02 / math.exp(-a * 0.9)
+        solve = _exp_family(c, a)
+        pick, _ = search_rate(solve, RHO_GRID, 10, terminal_share=TERMINAL_SHARE)
+        if pick["rho"] != _scan(solve, RHO_GRID):
+            bad.append((c, pick["rho"], _scan(solve, RHO_GRID)))
+    assert not bad, bad[:3]
+
+
+@pytest.mark.parametrize("failed_at", [0.95, 0.9, 0.85])
+def test_a_failed_solve_at_or_below_the_start_is_stepped_over(failed_at):
+    from lbnmpc.tubes.rate_search import FAILED
+
+    base, _ = _toy()
+
+    def solve(rho):
+        return FAILED if rho == failed_at else base(rho)
+    pick, tried = search_rate(solve, GRID, 10, terminal_share=TERMINAL_SHARE)
+    want = _scan(lambda r: None if r == failed_at else base(r), GRID)
+    assert pick["rho"] == want == 0.8
+    assert {"rho": failed_at, "feasible": False, "failed": True} in tried
+
+
+def test_a_wrong_slope_costs_an_sdp_not_the_pick():
+    base, calls = _toy()
+
+    def solve(rho):
+        sol = base(rho)
+        if rho == 0.95 and sol is not None:   # the slope at the start points the wrong way
+            sol = (*sol[:4], 20 * sol[4])
+        return sol
+    pick, _ = search_rate(solve, GRID, 10, terminal_share=TERMINAL_SHARE)
+    assert pick["rho"] == _brute(5e-4, 0.6) == 0.8
+
+
+@pytest.mark.parametrize("grid", [(), (0.5, 1.0), (0.0, 0.9), (1.2,)])
+def test_a_bad_grid_is_refused(grid):
+    with pytest.raises(ValueError, match="in \\(0, 1\\)"):
+        search_rate(_toy()[0], grid, 10, terminal_share=TERMINAL_SHARE)
+
+
+def test_one_rate_and_a_negative_gamma():
+    def solve(rho):
+        return None, None, -1e-14, None, float("nan")   # a solver's round-off below 0
+    pick, tried = search_rate(solve, (0.9,), 10, terminal_share=TERMINAL_SHARE)
+    assert pick["rho"] == 0.9 and pick["share"] == 0.0 and len(tried) == 1

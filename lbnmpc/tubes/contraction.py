@@ -98,7 +98,8 @@ class ContractionTube:
         Largest share of a facet's room at the equilibrium taken at stage N.
     hull : JacobianHull
     tried : list of dict
-        Per ρ of the grid: feasible, share.
+        Per ρ the search solved (:func:`~lbnmpc.tubes.rate_search.search_rate`):
+        feasible, share.
     seconds : float
     rho_lmi : float
         The grid value the LMIs were solved for.

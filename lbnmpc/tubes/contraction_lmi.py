@@ -190,12 +190,13 @@ def _unsigned(H, r):
 
 def contraction_lmi(hull: JacobianHull, W: Box, Sx: NDArray[np.float64],
                     Su: NDArray[np.float64], Hx, rx, Hu, ru
-                    ) -> Callable[[float], Solution | None]:
+                    ) -> Callable[[float], Solution | str | None]:
     """The LMI problem in scaled coordinates (``x = Sx x̃``, ``u = Su ũ``), built once with
     ρ² a parameter; the returned function solves it for one ρ: ``(E, Y, γ, Λ, dγ/dρ²)``
     (Λ in the plant's LFT of :func:`lft_data`, None at the vertices; the slope of the
     optimal value from the duals of the ``ρ² E`` blocks, ``−Σ ⟨Z_i, E⟩``, nan where a
-    dual is missing) or None when infeasible.
+    dual is missing), None when infeasible, or ``"failed"`` when Clarabel gave no verdict
+    (:data:`lbnmpc.tubes.rate_search.FAILED`).
 
     ``hull.form`` picks the vertex LMIs or the S-procedure; the facet rows ``h_j' E h_j <=
     γ r_j²`` and ``g_j' Y E⁻¹ Y' g_j <= γ r_j²`` are the same for both. The input rows go
@@ -216,14 +217,14 @@ def contraction_lmi(hull: JacobianHull, W: Box, Sx: NDArray[np.float64],
     Hx, Hu = Hx / rx[:, None], Hu / ru[:, None]
     built: dict[bool, Callable[[float], Solution | None | str]] = {}
 
-    def solve(rho: float) -> Solution | None:
+    def solve(rho: float) -> Solution | str | None:
         for one_cone in (True, False):
             if one_cone not in built:
                 built[one_cone] = _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone)
             sol = built[one_cone](rho)
             if sol != "failed":
                 return sol  # type: ignore[return-value]
-        return None
+        return "failed"
 
     return solve
 
@@ -303,8 +304,10 @@ def _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone):
                 continue
         else:
             return "failed"
-        if prob.status not in ("optimal", "optimal_inaccurate") or E.value is None:
+        if prob.status in ("infeasible", "infeasible_inaccurate"):
             return None
+        if prob.status not in ("optimal", "optimal_inaccurate") or E.value is None:
+            return "failed"
         lam = None
         if lam_var is not None:
             # Λ of the balanced LFT → the plant's (L t, C / t: λ_plant = λ t²); the

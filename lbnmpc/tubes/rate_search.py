@@ -12,14 +12,18 @@ The direction comes from the derivative of each share: ``γ(ρ)`` is the SDP's o
 and ``dγ/d(ρ²) = −Σ ⟨Z_i, E⟩`` with ``Z_i`` the dual of the ``ρ² E`` block of each
 contraction LMI (the envelope theorem). The walk stops when a neighbour is no better (or
 infeasible: feasibility is monotone in ρ), or when the slope changes sign between two
-neighbours (the minimum lies between them). Where a dual is not available the slope is
-unknown and both neighbours are tried. A rate above a feasible one without a solution is
-the solver's failure (Clarabel's "insufficient progress" on the two-link arm at 0.97), not
-infeasibility: the walk goes on to the next rate up.
+neighbours (the minimum lies between them); where the slope's first step is refused the
+other direction is tried, so a wrong slope costs an SDP, not the pick. Outside the pool
+a rate is judged by ``share_∞`` (what brings the walk into the pool), inside by
+``share_N``. Where a dual is not available the slope is unknown and both neighbours are
+tried. A solver failure (no verdict) is stepped over in either direction, and so is a
+rate without a solution above a feasible one (infeasibility is monotone in ρ: that is a
+failure too, Clarabel's "insufficient progress" on the two-link arm at 0.97).
 
-The search is local; it finds the grid's best pick where ``share_N`` is unimodal in ρ, as
-on every shipped plant. Results are the same as the top-down scan of earlier releases,
-with fewer SDPs: on the chain of 12 pendula 2 solves instead of 7.
+The search is local: it finds the grid's best pick where ``share_N`` is unimodal in ρ and
+``share_∞`` is unimodal outside the pool (every shipped plant; ``tests/test_rate_search.py``
+compares it with a scan of the whole grid on stand-ins and on two plants), with fewer
+SDPs than a scan: on the chain of 12 pendula 2 instead of 7.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ import numpy as np
 
 #: The rate the search starts from (the grid's value nearest to it).
 START_RHO = 0.95
+#: What ``solve`` returns when the solver failed (no verdict on feasibility).
+FAILED = "failed"
 
 
 def share_slopes(rho: float, gamma: float, dgamma_drho2: float, N: int
@@ -59,7 +65,7 @@ def share_slopes(rho: float, gamma: float, dgamma_drho2: float, N: int
     >>> s, ds, si, dsi
     (2.0, 0.0, 4.0, 8.0)
     """
-    root = float(np.sqrt(gamma))
+    root = float(np.sqrt(max(gamma, 0.0)))      # a solver's −1e-12 is 0
     s_n = (1 - rho ** N) / (1 - rho)
     ds_n = ((1 - rho ** N) - N * rho ** (N - 1) * (1 - rho)) / (1 - rho) ** 2
     s_i, ds_i = 1 / (1 - rho), 1 / (1 - rho) ** 2
@@ -76,7 +82,8 @@ def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...],
     Parameters
     ----------
     solve : callable
-        ``solve(ρ)`` → ``(E, Y, γ, Λ, dγ/dρ²)`` or None when infeasible.
+        ``solve(ρ)`` → ``(E, Y, γ, Λ, dγ/dρ²)``, None when infeasible, or :data:`FAILED`
+        when the solver gave no verdict.
     grid : tuple of float
         Rates allowed.
     N : int
@@ -92,7 +99,12 @@ def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...],
         ``rho, share, share_inf, sol`` of the pick (None when no rate was feasible).
     tried : list of dict
         Per rate solved (highest ρ first): ``rho, feasible`` and, when feasible, ``share,
-        share_inf``.
+        share_inf`` (``failed: True`` where the solver gave no verdict).
+
+    Raises
+    ------
+    ValueError
+        An empty grid or a rate outside (0, 1).
 
     Examples
     --------
@@ -112,21 +124,29 @@ def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...],
     0.8
     """
     rates = sorted(set(float(r) for r in grid))
-    seen: dict[int, dict[str, Any] | None] = {}
+    if not rates or not all(0.0 < r < 1.0 for r in rates):
+        raise ValueError(f"the grid of rates must be non-empty with every rate in (0, 1), "
+                         f"got {list(grid)}")
+    seen: dict[int, dict[str, Any] | str | None] = {}
 
-    def at(i: int) -> dict[str, Any] | None:
+    def at(i: int) -> dict[str, Any] | str | None:
         if i not in seen:
             sol = solve(rates[i])
-            if sol is None:
-                seen[i] = None
+            if sol is None or isinstance(sol, str):
+                seen[i] = FAILED if isinstance(sol, str) else None
             else:
                 s_n, ds_n, s_i, ds_i = share_slopes(rates[i], sol[2], sol[4], N)
                 seen[i] = {"rho": rates[i], "share": s_n, "share_inf": s_i,
                            "slope": ds_n, "slope_inf": ds_i, "sol": sol[:4]}
         return seen[i]
 
+    def solved(r: Any) -> bool:
+        return isinstance(r, dict)
+
     def pooled(r: dict[str, Any]) -> tuple[bool, float]:
-        return (r["share_inf"] > terminal_share, r["share"])
+        # outside the pool a rate is judged by what steers there: share_∞
+        out = r["share_inf"] > terminal_share
+        return (out, r["share_inf"] if out else r["share"])
 
     def toward_pool(r: dict[str, Any]) -> int:
         if r["share_inf"] > terminal_share:
@@ -135,19 +155,20 @@ def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...],
 
     def walk(i: int, key, direction) -> None:
         r = at(i)
-        assert r is not None
+        assert solved(r)
         first = direction(r)
-        for d in ((first,) if first else (-1, 1)):
+        # the slope's direction first; the other one when its first step is refused
+        for d in ((first, -first) if first else (-1, 1)):
             moved = False
             while 0 <= i + d < len(rates):
                 j = i + d
                 nxt = at(j)
-                while nxt is None and d > 0 and j + 1 < len(rates):
-                    # No solution above a feasible rate is the solver's failure, not
-                    # infeasibility (which is monotone): the rate above is tried.
-                    j += 1
+                while (nxt is FAILED or (nxt is None and d > 0)) and 0 <= j + d < len(rates):
+                    # The solver failed (no verdict), or no solution above a feasible
+                    # rate (infeasibility is monotone: a failure too): the next rate.
+                    j += d
                     nxt = at(j)
-                if nxt is None or key(nxt) >= key(r):
+                if not solved(nxt) or key(nxt) >= key(r):
                     break
                 i, r, moved = j, nxt, True
                 turn = direction(r)
@@ -157,21 +178,21 @@ def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...],
                 break
 
     i = int(np.argmin([abs(r - start) for r in rates]))
-    while at(i) is None and i + 1 < len(rates):
-        i += 1              # infeasible here, so at every lower rate too
-    if at(i) is not None:
+    while not solved(at(i)) and i + 1 < len(rates):
+        i += 1              # infeasible here, so at every lower rate too (or failed)
+    if solved(at(i)):
         walk(i, pooled, toward_pool)
-        feasible = {j: r for j, r in seen.items() if r is not None}
+        feasible = {j: r for j, r in seen.items() if solved(r)}
         if all(r["share_inf"] > terminal_share for r in feasible.values()):
             # No rate leaves a terminal set: the least share_N over the feasible ones.
             best = min(feasible, key=lambda j: feasible[j]["share"])
             walk(best, lambda r: r["share"], lambda r: _sign_down(r["slope"]))
-    feasible = [r for r in seen.values() if r is not None]
+    feasible = [r for r in seen.values() if solved(r)]
     pool = [r for r in feasible if r["share_inf"] <= terminal_share] or feasible
     pick = min(pool, key=lambda r: r["share"]) if pool else None
-    tried = [{"rho": rates[j], "feasible": False} if r is None else
-             {"rho": r["rho"], "feasible": True, "share": r["share"],
-              "share_inf": r["share_inf"]}
+    tried = [{"rho": r["rho"], "feasible": True, "share": r["share"],
+              "share_inf": r["share_inf"]} if solved(r) else
+             {"rho": rates[j], "feasible": False, **({"failed": True} if r is FAILED else {})}
              for j, r in sorted(seen.items(), reverse=True)]
     return pick, tried
 

@@ -12,12 +12,14 @@ the largest part of an iteration at nx = 48, N = 20. The same matrix is
 ``W = C S`` (``C`` is block diagonal by stage), then backwards over the blocks
 ``W_prev += E_kᵀ W_out``, and ``Nᵀ W`` through ``F_kᵀ``; both with the blocks in CSR
 form, so each costs a block's nonzeros times its columns instead of a Gram. Only the
-lower block triangle is formed: block ``k`` needs ``W`` only on the inputs up to stage k
-(its columns of ``S``), and the rest is its mirror image. The products are bound by
+lower triangle is used: the rows of H of block ``k``'s inputs need ``W`` only on the
+columns up to block ``k``'s last (inputs up to stage k), and the rest is the mirror
+image. The products are bound by
 their memory traffic (scipy copies the strided blocks), not their flops: at nx = 48 the
 Hessian takes 3.1 against the Gram's 3.7 ms, and the closed-loop step 13 % less.
 
-The result equals the Gram's up to rounding (``tests/test_solvers.py`` compares both). The
+The result equals the Gram's up to rounding (``tests/test_adjoint_hessian.py``
+compares both, also on blocks that do not start at the first input). The
 core takes this path when the blocks are large and sparse (:func:`sparse_steps`).
 """
 
@@ -71,7 +73,6 @@ class AdjointHessian:
         self.W = np.zeros((ny, nz))
         self.Hy = np.zeros((nz, nz))
         self.runs = []
-        diag_blocks: dict[tuple, Any] = {}
         for run in batched_runs(blocks):
             out = slice(run[0][0].start, run[-1][0].stop)
             prev = (run[0][1] if len(run) == 1 else
@@ -93,13 +94,14 @@ class AdjointHessian:
                 fmask = (f_map[f_lo:f_lo + r * nb * nf] != pad).reshape(r * nb, nf)
                 rr, cc = np.nonzero(fmask)
                 Ft, ft_idx = _csr(cc, rr, f_lo + rr * nf + cc, (nf, r * nb))
-                key = ((zcols.start, zcols.stop) if isinstance(zcols, slice)
-                       else tuple(int(i) for i in zcols))
-                diag_blocks[key] = zcols
-            self.runs.append((out, prev, cols, zcols, Et, et_idx, Ft, ft_idx))
-        # Hy + Hyᵀ counts each diagonal block twice: those are halved after the mirror
-        self.diag = [(z, z) if isinstance(z, slice) else np.ix_(z, z)
-                     for z in diag_blocks.values()]
+            # W on the prefix of columns up to the block's last: a block whose first
+            # column is past 0 (independent subsystems) still gets the columns of the
+            # other inputs before its own, which its rows of H need in the lower triangle
+            self.runs.append((out, prev, slice(0, cols.stop), zcols, Et, et_idx, Ft, ft_idx))
+        # The lower triangle of Hy is complete (each of its rows on the columns up to
+        # the row's block); the mask keeps it and half the diagonal, and H is that plus
+        # its transpose.
+        self.mask = np.tril(np.ones((nz, nz)), -1) + 0.5 * np.eye(nz)
         self.C_blocks = _blocks(C)
         self.Ct_blocks = _blocks(Ct)
         # W's rows that C does not write are zeroed before each pass (the terminal
@@ -146,9 +148,8 @@ class AdjointHessian:
             if Ft is not None:
                 np.take(Fb, ft_idx, out=Ft.data)
                 Hy[zcols, cols] += Ft @ W[out, cols]
+        np.multiply(Hy, self.mask, out=Hy)
         np.add(Hy, Hy.T, out=H)
-        for d in self.diag:
-            H[d] *= 0.5
         H += Hzz
 
 
