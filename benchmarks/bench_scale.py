@@ -223,7 +223,9 @@ def plot(out: dict, path: Path) -> None:
     ax.set_xlabel("state dimension nx [-]")
     ax.set_ylabel("design time [s]")
     ax.set_title(f"offline design by stage (N = {n0})")
-    ax.legend(fontsize=7)
+    # headroom above the tallest bar for the legend, so that it hides no bar
+    ax.set_ylim(0, 1.8 * max(float(bottom.max(initial=0.0)), 1e-3))
+    ax.legend(fontsize=7, loc="upper center", ncol=2)
     fig.suptitle("bench_scale: chain of pendula, LBNMPC soft terminal; "
                  f"{out['machine']['nproc']} shared cores, load "
                  f"{out['machine']['load_start'][0]:.1f}→{out['machine']['load_end'][0]:.1f}",

@@ -30,18 +30,6 @@ def _lmi(plant, X, U, N):
     return W, hull, solve
 
 
-def _scan_pick(solve, N):
-    """The pick rule applied to every rate of the grid."""
-    rows = []
-    for rho in RHO_GRID:
-        sol = solve(rho)
-        if isinstance(sol, tuple):
-            s_n, _, s_i, _ = share_slopes(rho, sol[2], sol[4], N)
-            rows.append((rho, s_n, s_i))
-    pool = [r for r in rows if r[2] <= TERMINAL_SHARE] or rows
-    return min(pool, key=lambda r: r[1])[0], len(rows)
-
-
 @pytest.mark.parametrize("case", ["pendulum wide", "cstr"])
 def test_walk_picks_what_the_whole_grid_picks(case):
     if case == "cstr":
@@ -51,7 +39,7 @@ def test_walk_picks_what_the_whole_grid_picks(case):
         plant, N = pendulum(), 10
         X, U = WIDE, plant.U
     W, hull, solve = _lmi(plant, X, U, N)
-    want, n_feasible = _scan_pick(solve, N)
+    want = _scan(solve, RHO_GRID, N=N)
     t = contraction_tube(plant, W, N, X, U, hull=hull)
     assert t.rho_lmi == want
     assert len(t.tried) < len(RHO_GRID)
@@ -129,6 +117,7 @@ def _exp_family(c, a):
 
 
 def _scan(solve, grid, share=TERMINAL_SHARE, N=10):
+    """The pick rule applied to every rate of the grid."""
     rows = []
     for r in grid:
         sol = solve(r)
