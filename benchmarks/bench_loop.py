@@ -46,15 +46,17 @@ from lbnmpc.plants.chain import pendulum_chain  # noqa: E402
 from lbnmpc.simulation import simulate  # noqa: E402
 
 #: (nx, N, back-ends) measured; "auto" is the default as users meet it (compiled where a
-#: C compiler exists), "+jit" forces compiling, IPOPT is the peer.
-CASES = ((16, 10, ("ipopt", "auto", "rti+jit")), (48, 20, ("ipopt", "auto")))
+#: C compiler exists), "+jit" forces compiling, "+gram" the Gram Hessian where the default
+#: takes the adjoint one (lbnmpc.mpc.solvers.adjoint_hessian), IPOPT is the peer.
+CASES = ((16, 10, ("ipopt", "auto", "rti+jit")), (48, 20, ("ipopt", "auto", "auto+gram")))
 
 
 def controller(d, name: str) -> LBNMPC:
     solver, *flags = name.split("+")
     jit = True if "jit" in flags else (None if solver == "auto" else False)
+    opts = {"sparse": False} if "gram" in flags else None
     return LBNMPC(d, estimator=ConcurrentLearningEstimator(d.plant), soft="terminal",
-                  solver=solver, jit=jit)
+                  solver=solver, jit=jit, solver_options=opts)
 
 
 def stats(t: np.ndarray) -> dict[str, float]:
@@ -128,8 +130,12 @@ def rows(cases: list[dict]) -> list[dict]:
         else:
             st = a["solve"]["median_ms"]
             ok = st <= 5 and c["design_s"] <= 10
+            g = c["backends"].get("auto+gram")
+            gram = ("" if g is None else
+                    f"; with the Gram Hessian instead of the adjoint one "
+                    f"{g['loop']['median_ms']:.3g} ms (p95 {g['loop']['p95_ms']:.3g})")
             out.append(summary.row(what, meas + f"; solve {st:.3g} ms median; design "
-                                   f"{c['design_s']:.1f} s",
+                                   f"{c['design_s']:.1f} s" + gram,
                                    "step ≤ 5 ms median, design ≤ 10 s", ok))
     return out
 
