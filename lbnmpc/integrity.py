@@ -41,6 +41,7 @@ from .terminal import (
 from .tubes import gap_sets, stage_tube, tighten
 from .tubes.contraction import metric_size, recertify_rate
 from .tubes.path import path_tightening
+from .tubes.tightening import paired_numbers
 
 #: Relative tolerance of a recomputed number against the stored one: rounding only (the
 #: same computation on another BLAS differs in the last digits, a tampered file by more).
@@ -227,15 +228,10 @@ def recompute(d: Any) -> IntegrityReport:
     def tightening_check() -> str:
         tg = tighten(X, U, d.K_tube, tube, state_names=plant.state_names,
                      input_names=plant.input_names)
-        st = d.tightening
-        _same(st.K_tube, d.K_tube, "tightening.K_tube")
-        for name, a, b in (("X", st.X, tg.X), ("U", st.U, tg.U)):
-            for k, (S, S2) in enumerate(zip(a, b, strict=True)):
-                _same(S.H, S2.H, f"tightening.{name}[{k}].H")
-                _same(S.h, S2.h, f"tightening.{name}[{k}].h")
-        _same(st.offsets_x, tg.offsets_x, "tightening.offsets_x")
-        _same(st.offsets_u, tg.offsets_u, "tightening.offsets_u")
-        _same(st.margins, tg.margins, "tightening.margins")
+        for which, k, field, a, b in paired_numbers(d.tightening, tg):
+            if field == "stages":
+                raise _Mismatch(f"tightening.{which}: {a} stages stored, {b} recomputed")
+            _same(a, b, f"tightening.{which}" + ("" if k is None else f"[{k}].{field}"))
         return "X ⊖ T_k and U ⊖ K_tube T_k of the plant's sets ∩ W's region"
 
     items.append(_item("tightened sets and offsets", tightening_check))

@@ -42,6 +42,7 @@ from ..terminal import (
 from ..terminal.level import check_decrease
 from ..tube_rpi import shrunk_box
 from ..tubes import gap_hull, remainder_function, tighten
+from ..tubes.tightening import paired_numbers
 from .base import Outcome, as_design, constraint_region, count, failure, vec
 
 
@@ -452,16 +453,9 @@ def assert_tightening_recomputed(design: Design | str | Path, *, rtol: float = 1
             for S, r in zip((d.plant.X, d.plant.U), d.W_region or (None, None), strict=True))
     tg = tighten(X, U, d.K_tube, d.tube, state_names=d.plant.state_names,
                  input_names=d.plant.input_names)
-    st = d.tightening
-    pairs = [("K_tube", st.K_tube, d.K_tube)]
-    for which, a, b in (("X", st.X, tg.X), ("U", st.U, tg.U)):
-        if len(a) != len(b):
-            pairs.append((f"{which} stages", len(a), len(b)))
-            continue
-        for k, (S, S2) in enumerate(zip(a, b, strict=True)):
-            pairs += [(f"{which}_{k}.H", S.H, S2.H), (f"{which}_{k}.h", S.h, S2.h)]
-    pairs += [("offsets_x", st.offsets_x, tg.offsets_x),
-              ("offsets_u", st.offsets_u, tg.offsets_u), ("margins", st.margins, tg.margins)]
+    pairs = [(which if k is None and not field else
+              f"{which} stages" if field == "stages" else f"{which}_{k}.{field}", a, b)
+             for which, k, field, a, b in paired_numbers(d.tightening, tg)]
     name = "tightened sets recomputed from the tube"
     label = "exact (recomputed from the stored tube)"
     worst = 0.0

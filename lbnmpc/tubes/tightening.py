@@ -17,6 +17,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -296,3 +297,41 @@ def tighten(X, U, K_tube: ArrayLike | None = None, tube: Sequence | None = None,
         a.setflags(write=False)
     return Tightening(X=tuple(Xk), U=tuple(Uk), offsets_x=off_x, offsets_u=off_u,
                       margins=margins, K_tube=Kt)
+
+
+def paired_numbers(stored: Tightening, recomputed: Tightening
+                   ) -> list[tuple[str, int | None, str, Any, Any]]:
+    """Every number of two tightenings side by side, for a recomputation check:
+    ``(set, stage, field, stored, recomputed)`` — ``K_tube``, each stage's ``H`` and ``h``
+    of ``X`` and ``U`` (``("X", None, "stages", n, m)`` where the stage counts differ),
+    the offsets and the margins.
+
+    Parameters
+    ----------
+    stored, recomputed : Tightening
+
+    Returns
+    -------
+    list of tuple
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc.sets import Box
+    >>> X, U = Box(-np.ones(1), np.ones(1)), Box(-np.ones(1), np.ones(1))
+    >>> t = tighten(X, U, np.zeros((1, 1)), [Box(-0.1 * np.ones(1), 0.1 * np.ones(1))])
+    >>> [(s, k, f) for s, k, f, _, _ in paired_numbers(t, t)][:3]
+    [('K_tube', None, ''), ('X', 0, 'H'), ('X', 0, 'h')]
+    """
+    out: list[tuple[str, int | None, str, Any, Any]] = [
+        ("K_tube", None, "", stored.K_tube, recomputed.K_tube)]
+    for which in ("X", "U"):
+        a, b = getattr(stored, which), getattr(recomputed, which)
+        if len(a) != len(b):
+            out.append((which, None, "stages", len(a), len(b)))
+            continue
+        for k, (S, S2) in enumerate(zip(a, b, strict=True)):
+            out += [(which, k, "H", S.H, S2.H), (which, k, "h", S.h, S2.h)]
+    out += [(f, None, "", getattr(stored, f), getattr(recomputed, f))
+            for f in ("offsets_x", "offsets_u", "margins")]
+    return out
