@@ -11,12 +11,12 @@ from lbnmpc.mpc.solvers.compile import CompileFallbackWarning, compiler, resolve
 
 
 def _external(c: LBNMPC) -> bool:
-    """The core's linearization compiled, and with it the warm start's helpers (Lemma 1's
-    candidate is on every step's path: 30 µs interpreted at nx = 16)."""
+    """The core's linearization compiled, and with it Lemma 1's candidate (on every step's
+    path; the arm's is small), not the rollouts and the feedback start (cold paths)."""
     core = "External" in c.solver.function.lin.fn.class_name()
-    helpers = ["External" in b.fn.class_name() for b in
-               (c._cand.guess_buf, c._cand.roll_buf, c._cand.feedback_buf)]
-    assert all(h == core for h in helpers), (core, helpers)
+    assert ("External" in c._cand.guess_buf.fn.class_name()) == core
+    assert not any("External" in b.fn.class_name()
+                   for b in (c._cand.roll_buf, c._cand.feedback_buf))
     return core
 
 

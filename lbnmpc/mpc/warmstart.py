@@ -19,6 +19,12 @@ from .builder import BuiltNLP
 from .solvers import Buffered
 from .solvers.compile import jit_options, sx
 
+#: Largest candidate function (SX instructions) that is compiled: the chain nx = 16,
+#: N = 10 has 8303 (13.4 µs interpreted, 2.5 µs compiled, 188 KB of C); nx = 48,
+#: N = 20 has 84175 (134 µs against 25 µs, but 2 MB of C that a cold cache spends tens
+#: of seconds compiling, for 1 % of its step).
+GUESS_COMPILE_MAX = 20_000
+
 
 class Candidate:
     """The rollouts of both models and Lemma 1's candidate, each one buffered call.
@@ -32,9 +38,11 @@ class Candidate:
     K_tube, K_terminal : ndarray
         The tube gain (the candidate's correction) and the terminal gain (its last input).
     jit : bool
-        Compile the functions as generated C (:func:`~lbnmpc.mpc.solvers.compile.sx`,
-        cached on disk; interpreted on a failed build): the candidate's call is on every
-        step's path (the chain nx = 16: 30 µs interpreted).
+        Compile the candidate's function as generated C
+        (:func:`~lbnmpc.mpc.solvers.compile.sx`, cached on disk; interpreted on a failed
+        build) when it has at most :data:`GUESS_COMPILE_MAX` instructions: it runs on
+        every step. The rollouts and the feedback start (first steps and fallbacks) stay
+        interpreted.
     """
 
     def __init__(self, built: BuiltNLP, plant: Plant, N: int, K_tube: NDArray,
@@ -50,7 +58,6 @@ class Candidate:
         for j in range(N):
             xn.append(plant.f_nominal(xn[-1], U[:, j]))
             xl.append(plant.f_learned(xl[-1], U[:, j], th))
-        fopts = jit_options(jit)
         roll = ca.Function("rollout", [x, U, th],
                            [ca.horzcat(*xn), ca.horzcat(*xl)]).expand()
         Up = ca.SX.sym("U_prev", nu, N)
@@ -68,9 +75,11 @@ class Candidate:
         Uc = ca.horzcat(*cols)
         rn, rl = roll(x, Uc, th)
         par = ca.SX.sym("p", built.n_p)
-        self.guess_buf = Buffered(sx(ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
-            Uc, rn, rl, start_vector(built, x, Uc, rn, rl, par)]), fopts))
-        self.roll_buf = Buffered(sx(roll, fopts))
+        guess = ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
+            Uc, rn, rl, start_vector(built, x, Uc, rn, rl, par)]).expand()
+        small = guess.n_instructions() <= GUESS_COMPILE_MAX
+        self.guess_buf = Buffered(sx(guess, jit_options(bool(jit) and small)))
+        self.roll_buf = Buffered(roll)
         # Without a previous plan: the terminal controller's closed loop on the nominal
         # model about the centers (x_c, u_c), clipped to the input bounds.
         Xc, Ucs = ca.SX.sym("Xc", nx, N), ca.SX.sym("Uc", nu, N)
@@ -81,8 +90,8 @@ class Candidate:
                                  lo[:, j]), hi[:, j])
             cols.append(uj)
             xb = plant.f_nominal(xb, uj)
-        self.feedback_buf = Buffered(sx(ca.Function("feedback", [x, Xc, Ucs, lo, hi],
-                                                    [ca.horzcat(*cols)]), fopts))
+        self.feedback_buf = Buffered(ca.Function("feedback", [x, Xc, Ucs, lo, hi],
+                                                 [ca.horzcat(*cols)]).expand())
 
     def violation(self, built: BuiltNLP, w0: NDArray, par: NDArray) -> float:
         """How far Lemma 1's candidate (the start vector ``w0``) is from being feasible.
