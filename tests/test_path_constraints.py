@@ -281,3 +281,15 @@ def test_the_cli_warning_and_exit_code_count_path_violations():
     assert "a path constraint violated at 3" in line and line.endswith("exit code 3")
     ok = dict(m, path_violations=0)
     assert guarantee_line(None, ok, 3) is None
+
+
+def test_the_testing_assertion_recomputes_the_path_offsets(cp):
+    """lbnmpc.testing's recomputation covers the path constraints' offsets too."""
+    from lbnmpc.testing import assert_tightening_recomputed
+
+    _, d = cp
+    assert assert_tightening_recomputed(d)[0].margin > 0.5
+    pt = d.path_tightening
+    bad = replace(d, path_tightening=replace(pt, offsets=0.9 * pt.offsets))
+    with pytest.raises(AssertionError, match="path_tightening.offsets"):
+        assert_tightening_recomputed(bad)

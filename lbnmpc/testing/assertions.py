@@ -42,6 +42,7 @@ from ..terminal import (
 from ..terminal.level import check_decrease
 from ..tube_rpi import shrunk_box
 from ..tubes import gap_hull, remainder_function, tighten
+from ..tubes.path import path_tightening
 from ..tubes.tightening import paired_numbers
 from .base import Outcome, as_design, constraint_region, count, failure, vec
 
@@ -412,7 +413,8 @@ def assert_remainder_in_R(design: Design | str | Path, *, samples: int = 5000,
 
 def assert_tightening_recomputed(design: Design | str | Path, *, rtol: float = 1e-9
                                  ) -> tuple[Outcome, ...]:
-    """The tightened sets ``X ⊖ T_k``, ``U ⊖ K_tube T_k`` and their offsets, recomputed
+    """The tightened sets ``X ⊖ T_k``, ``U ⊖ K_tube T_k`` and their offsets, and the path
+    constraints' offsets ``c_k`` where the plant has path constraints, recomputed
     (exactly) from the stored tube, match the stored ones.
 
     Parameters
@@ -456,6 +458,19 @@ def assert_tightening_recomputed(design: Design | str | Path, *, rtol: float = 1
     pairs = [(which if k is None and not field else
               f"{which} stages" if field == "stages" else f"{which}_{k}.{field}", a, b)
              for which, k, field, a, b in paired_numbers(d.tightening, tg)]
+    pt = d.path_tightening
+    if pt is not None and d.plant.constraints is not None:
+        # the path constraints' offsets c_k from the stored tube's gaps (bit for bit)
+        init = d.initial_set
+        gaps = (d.contraction.stage_sets(d.N)[1] if d.contraction is not None else
+                (init,) * d.N if init is not None else d.gaps)
+        new = path_tightening(d.plant, d.K_tube, gaps,
+                              X if isinstance(X, Box) else X.interval_hull(),
+                              U if isinstance(U, Box) else U.interval_hull(),
+                              constant=init is not None)
+        pairs += [(f"path_tightening.{f}", getattr(pt, f), getattr(new, f))
+                  for f in ("offsets", "J_lo", "J_hi", "box_lb", "box_ub", "g_e",
+                            "terminal_scale")]
     name = "tightened sets recomputed from the tube"
     label = "exact (recomputed from the stored tube)"
     worst = 0.0
