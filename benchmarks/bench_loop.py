@@ -54,7 +54,7 @@ CASES = ((16, 10, ("ipopt", "auto", "rti+jit")), (48, 20, ("ipopt", "auto", "aut
 def controller(d, name: str) -> LBNMPC:
     solver, *flags = name.split("+")
     jit = True if "jit" in flags else (None if solver == "auto" else False)
-    opts = {"sparse": False} if "gram" in flags else None
+    opts = {"adjoint_hessian": False} if "gram" in flags else None
     return LBNMPC(d, estimator=ConcurrentLearningEstimator(d.plant), soft="terminal",
                   solver=solver, jit=jit, solver_options=opts)
 
@@ -131,9 +131,11 @@ def rows(cases: list[dict]) -> list[dict]:
             st = a["solve"]["median_ms"]
             ok = st <= 5 and c["design_s"] <= 10
             g = c["backends"].get("auto+gram")
-            gram = ("" if g is None else
+            gl = None if g is None else g["loop"]
+            gram = ("" if gl is None else
                     f"; with the Gram Hessian instead of the adjoint one "
-                    f"{g['loop']['median_ms']:.3g} ms (p95 {g['loop']['p95_ms']:.3g})")
+                    f"{gl['median_ms']:.3g} ms (p95 {gl['p95_ms']:.3g}, p99 "
+                    f"{gl['p99_ms']:.3g}, max {gl['max_ms']:.3g}, cold {gl['first_ms']:.3g})")
             out.append(summary.row(what, meas + f"; solve {st:.3g} ms median; design "
                                    f"{c['design_s']:.1f} s" + gram,
                                    "step ≤ 5 ms median, design ≤ 10 s", ok))

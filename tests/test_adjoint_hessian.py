@@ -11,7 +11,7 @@ import pytest
 from lbnmpc.design import design
 from lbnmpc.design_options import VerifyOptions
 from lbnmpc.mpc import LBNMPC
-from lbnmpc.mpc.solvers.adjoint_hessian import SPARSE_BLOCK_MIN, sparse_steps
+from lbnmpc.mpc.solvers.adjoint_hessian import SPARSE_BLOCK_MIN, takes_adjoint
 
 
 @pytest.fixture(scope="module")
@@ -26,10 +26,10 @@ def chain():
 def _cores(d, **kw):
     out = {}
     for sparse in (False, True):
-        c = LBNMPC(d, solver="sqp-condensed", jit=False, solver_options={"sparse": sparse},
+        c = LBNMPC(d, solver="sqp-condensed", jit=False, solver_options={"adjoint_hessian": sparse},
                    **kw)
         out[sparse] = c.solver.function
-    assert out[False].sparse is None and out[True].sparse is not None
+    assert out[False].adjoint is None and out[True].adjoint is not None
     return out
 
 
@@ -85,22 +85,22 @@ def test_the_closed_loop_is_the_same(chain):
 
     x0 = np.concatenate([0.3 * np.cos(np.arange(5)), np.zeros(5)])
     runs = [simulate(LBNMPC(chain, solver="sqp-condensed", jit=False, soft="terminal",
-                            solver_options={"sparse": s}), x0, 15) for s in (False, True)]
+                            solver_options={"adjoint_hessian": s}), x0, 15) for s in (False, True)]
     np.testing.assert_allclose(runs[1].u, runs[0].u, rtol=0, atol=1e-9)
 
 
 def test_the_rule_takes_large_sparse_blocks_only(chain):
     core = LBNMPC(chain, solver="sqp-condensed", jit=False).solver.function
-    assert core.sparse is None      # the chain's 10 × 10 blocks: the Gram
+    assert core.adjoint is None      # the chain's 10 × 10 blocks: the Gram
     n = int(np.ceil(np.sqrt(SPARSE_BLOCK_MIN)))
     blk = (slice(0, n), slice(0, n), slice(0, 3), slice(0, 1), slice(0, n * n), (n, n),
            slice(0, n), (n, 1), None)
     band = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 1
-    assert sparse_steps([blk], np.where(band.ravel(), 0, 7), pad=7)
-    assert not sparse_steps([blk], np.zeros(n * n, int), pad=7)        # dense
+    assert takes_adjoint([blk], np.where(band.ravel(), 0, 7), pad=7)
+    assert not takes_adjoint([blk], np.zeros(n * n, int), pad=7)        # dense
     small = (*blk[:5], (n // 2, n // 2), *blk[6:])
-    assert not sparse_steps([small], np.where(band[:n // 2, :n // 2].ravel(), 0, 7), pad=7)
-    assert sparse_steps([small], np.zeros(n * n // 4, int), pad=7, force=True)
+    assert not takes_adjoint([small], np.where(band[:n // 2, :n // 2].ravel(), 0, 7), pad=7)
+    assert takes_adjoint([small], np.zeros(n * n // 4, int), pad=7, force=True)
 
 
 def _synthetic(rng, n_sub=2, nx=3, N=3, nu_sub=(1, 2)):

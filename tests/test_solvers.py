@@ -375,24 +375,30 @@ def test_symbolic_qp_data_matches_the_numeric_condensing(chain_design):
     assert np.shares_memory(s_sym.qp.arg[qi["a"]], s_sym.Aq)
 
 
-def test_working_set_qp_accepts_only_optimal_working_sets():
-    # A random strictly convex QP solved by qpOASES; its working set must reproduce the
-    # solution and multipliers, and a wrong working set must be refused.
-    from lbnmpc.mpc.solvers.qp import working_set_qp
-
-    rng = np.random.default_rng(1)
-    n, m = 8, 6
+def _random_qp(rng, n, m, g_scale, box):
+    """A random strictly convex QP (rows in [-1, 1], variables in [-box, box]) and
+    qpOASES's solution with its multipliers (round-off ones set to 0)."""
     M = rng.standard_normal((n, n))
     H = M @ M.T + 0.1 * np.eye(n)
-    g = rng.standard_normal(n) * 5
+    g = rng.standard_normal(n) * g_scale
     A = rng.standard_normal((m, n))
     lba, uba = -np.ones(m), np.ones(m)
-    lbx, ubx = -0.3 * np.ones(n), 0.3 * np.ones(n)
+    lbx, ubx = -box * np.ones(n), box * np.ones(n)
     qp = ca.conic("t", "qpoases", {"h": ca.Sparsity.dense(n, n),
                                    "a": ca.Sparsity.dense(m, n)}, {"printLevel": "none"})
     sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
     x, la, lx = (np.asarray(sol[k]).ravel() for k in ("x", "lam_a", "lam_x"))
     la[np.abs(la) < 1e-12], lx[np.abs(lx) < 1e-12] = 0.0, 0.0
+    return (H, g, A, lba, uba, lbx, ubx), (x, la, lx)
+
+
+def test_working_set_qp_accepts_only_optimal_working_sets():
+    # A random strictly convex QP solved by qpOASES; its working set must reproduce the
+    # solution and multipliers, and a wrong working set must be refused.
+    from lbnmpc.mpc.solvers.qp import working_set_qp
+
+    (H, g, A, lba, uba, lbx, ubx), (x, la, lx) = _random_qp(np.random.default_rng(1), 8, 6,
+                                                            5.0, 0.3)
     assert np.count_nonzero(la) + np.count_nonzero(lx) >= 2  # some rows/bounds active
     got = working_set_qp(H, g, A, lba, uba, lbx, ubx, la, lx)
     assert got is not None
@@ -419,17 +425,7 @@ def test_working_set_repairs_reach_the_qp_solution_from_a_nearby_working_set():
     tried = reached = 0
     for _ in range(60):
         n, m = int(rng.integers(4, 25)), int(rng.integers(2, 15))
-        M = rng.standard_normal((n, n))
-        H = M @ M.T + 0.1 * np.eye(n)
-        g = rng.standard_normal(n) * 3
-        A = rng.standard_normal((m, n))
-        lba, uba = -np.ones(m), np.ones(m)
-        lbx, ubx = -0.4 * np.ones(n), 0.4 * np.ones(n)
-        qp = ca.conic("t", "qpoases", {"h": ca.Sparsity.dense(n, n),
-                                       "a": ca.Sparsity.dense(m, n)}, {"printLevel": "none"})
-        sol = qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-        x, la, lx = (np.asarray(sol[k]).ravel() for k in ("x", "lam_a", "lam_x"))
-        la[np.abs(la) < 1e-12], lx[np.abs(lx) < 1e-12] = 0.0, 0.0
+        (H, g, A, lba, uba, lbx, ubx), (x, la, lx) = _random_qp(rng, n, m, 3.0, 0.4)
         ws = np.concatenate([np.sign(la), np.sign(lx)])
         for j in rng.permutation(ws.size)[:int(rng.integers(1, 3))]:
             # drop an active member, or add an inactive one at a random side

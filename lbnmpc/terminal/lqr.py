@@ -179,41 +179,35 @@ def doubling_gain(A: NDArray[np.float64], B: NDArray[np.float64], Q: NDArray[np.
     >>> bool(np.allclose(K, lqr_gain(A, B, np.eye(2), np.eye(1)), rtol=1e-10))
     True
     """
-    n = A.shape[0]
     Ak, Hk = A.copy(), Q.copy()
     Gk = B @ np.linalg.solve(R, B.T)
-    eye = np.eye(n)
+    eye = np.eye(A.shape[0])
     with np.errstate(over="ignore", invalid="ignore"):  # divergence is answered by None
-        return _doubling(A, B, Q, R, Ak, Hk, Gk, eye, int(max_iter), rtol)
-
-
-def _doubling(A, B, Q, R, Ak, Hk, Gk, eye, max_iter, rtol):
-    """The iteration of :func:`doubling_gain` and its residual check."""
-    for _ in range(max_iter):
-        W = eye + Gk @ Hk
+        for _ in range(int(max_iter)):
+            W = eye + Gk @ Hk
+            try:
+                V1 = np.linalg.solve(W, Ak)            # (I + G H)⁻¹ A
+                V2 = np.linalg.solve(W, Gk)            # (I + G H)⁻¹ G
+            except np.linalg.LinAlgError:
+                return None
+            H1 = Hk + Ak.T @ Hk @ V1
+            G1 = Gk + Ak @ V2 @ Ak.T
+            Ak = Ak @ V1
+            H1, G1 = 0.5 * (H1 + H1.T), 0.5 * (G1 + G1.T)
+            done = np.max(np.abs(H1 - Hk)) <= rtol * np.max(np.abs(H1))
+            Hk, Gk = H1, G1
+            if not np.all(np.isfinite(Hk)):
+                return None
+            if done:
+                break
+        else:
+            return None
+        X = Hk
         try:
-            V1 = np.linalg.solve(W, Ak)            # (I + G H)⁻¹ A
-            V2 = np.linalg.solve(W, Gk)            # (I + G H)⁻¹ G
+            K = -np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
         except np.linalg.LinAlgError:
             return None
-        H1 = Hk + Ak.T @ Hk @ V1
-        G1 = Gk + Ak @ V2 @ Ak.T
-        Ak = Ak @ V1
-        H1, G1 = 0.5 * (H1 + H1.T), 0.5 * (G1 + G1.T)
-        done = np.max(np.abs(H1 - Hk)) <= rtol * np.max(np.abs(H1))
-        Hk, Gk = H1, G1
-        if not np.all(np.isfinite(Hk)):
-            return None
-        if done:
-            break
-    else:
-        return None
-    X = Hk
-    try:
-        K = -np.linalg.solve(R + B.T @ X @ B, B.T @ X @ A)
-    except np.linalg.LinAlgError:
-        return None
-    resid = A.T @ X @ A - X + Q + A.T @ X @ B @ K
+        resid = A.T @ X @ A - X + Q + A.T @ X @ B @ K
     if not np.max(np.abs(resid)) <= 1e-9 * max(np.max(np.abs(X)), np.max(np.abs(Q))):
         return None
     return K

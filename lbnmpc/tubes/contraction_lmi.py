@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from ..sets import Box
 from .jacobian_hull import ContractionInfeasibleError, JacobianHull
+from .rate_search import FAILED
 
 #: Clarabel's tolerances for a contraction LMI of at least :data:`LOOSE_SIZE` rows (below,
 #: Clarabel's own 1e-8, which costs little there). Loose on purpose: ρ, w̄ and the
@@ -195,8 +196,8 @@ def contraction_lmi(hull: JacobianHull, W: Box, Sx: NDArray[np.float64],
     ρ² a parameter; the returned function solves it for one ρ: ``(E, Y, γ, Λ, dγ/dρ²)``
     (Λ in the plant's LFT of :func:`lft_data`, None at the vertices; the slope of the
     optimal value from the duals of the ``ρ² E`` blocks, ``−Σ ⟨Z_i, E⟩``, nan where a
-    dual is missing), None when infeasible, or ``"failed"`` when Clarabel gave no verdict
-    (:data:`lbnmpc.tubes.rate_search.FAILED`).
+    dual is missing), None when infeasible, or :data:`~lbnmpc.tubes.rate_search.FAILED`
+    when Clarabel gave no verdict.
 
     ``hull.form`` picks the vertex LMIs or the S-procedure; the facet rows ``h_j' E h_j <=
     γ r_j²`` and ``g_j' Y E⁻¹ Y' g_j <= γ r_j²`` are the same for both. The input rows go
@@ -222,16 +223,16 @@ def contraction_lmi(hull: JacobianHull, W: Box, Sx: NDArray[np.float64],
             if one_cone not in built:
                 built[one_cone] = _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone)
             sol = built[one_cone](rho)
-            if sol != "failed":
+            if sol != FAILED:
                 return sol  # type: ignore[return-value]
-        return "failed"
+        return FAILED
 
     return solve
 
 
 def _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone):
     """One cvxpy problem of :func:`contraction_lmi`; its solve returns the solution, None
-    (infeasible) or ``"failed"`` (Clarabel failed at both tolerances)."""
+    (infeasible) or ``FAILED`` (Clarabel failed at both tolerances)."""
     import cvxpy as cp
 
     sx = np.diag(Sx)
@@ -303,11 +304,11 @@ def _problem(hull, Wn, Sx, Su, Hx, Hu, omega, one_cone):
                 # of ρ and w̄ makes safe.
                 continue
         else:
-            return "failed"
+            return FAILED
         if prob.status in ("infeasible", "infeasible_inaccurate"):
             return None
         if prob.status not in ("optimal", "optimal_inaccurate") or E.value is None:
-            return "failed"
+            return FAILED
         lam = None
         if lam_var is not None:
             # Λ of the balanced LFT → the plant's (L t, C / t: λ_plant = λ t²); the

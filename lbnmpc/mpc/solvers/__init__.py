@@ -191,9 +191,9 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     options : dict, optional
         For ``"ipopt"``: CasADi nlpsol options merged over the defaults. For the core
         (``"sqp"``, ``"sqp-condensed"``, ``"rti"``): ``tol_pr``, ``tol_du``, ``max_iter``,
-        ``working_set``, ``slack_reg``, ``sparse`` (the numeric condensing with sparse
-        blocks, :mod:`~lbnmpc.mpc.solvers.adjoint_hessian`; None: by its rule), ``qp``
-        ("qpoases" or "qrqp"), ``cold_start``
+        ``working_set``, ``slack_reg``, ``adjoint_hessian`` (the numeric condensing's
+        Hessian by the adjoint substitution, :mod:`~lbnmpc.mpc.solvers.adjoint_hessian`;
+        None: by its rule), ``qp`` ("qpoases" or "qrqp"), ``cold_start``
         ("core", "ipopt" or None: :data:`COLD_START`), ``cold_max_iter``, and for
         ``"rti"`` ``rti_tol``, ``rti_max_iter``, ``rti_step_tol``.
     jit : bool
@@ -245,7 +245,7 @@ def make_solver(built: BuiltNLP, name: str = "ipopt", options: dict[str, Any] | 
     if qp not in ("qpoases", "qrqp"):
         raise ValueError(f"qp must be 'qpoases' or 'qrqp' (the core's QPs are dense), got "
                          f"{qp!r}")
-    known = ["tol_pr", "tol_du", "max_iter", "working_set", "slack_reg", "sparse"]
+    known = ["tol_pr", "tol_du", "max_iter", "working_set", "slack_reg", "adjoint_hessian"]
     if name == "rti":
         known += ["rti_tol", "rti_max_iter", "rti_step_tol"]
     unknown = sorted(set(options) - set(known))

@@ -20,7 +20,7 @@ Hessian takes 3.1 against the Gram's 3.7 ms, and the closed-loop step 13 % less.
 
 The result equals the Gram's up to rounding (``tests/test_adjoint_hessian.py``
 compares both, also on blocks that do not start at the first input). The
-core takes this path when the blocks are large and sparse (:func:`sparse_steps`).
+core takes this path when the blocks are large and sparse (:func:`takes_adjoint`).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .condensing import batched_runs, contiguous_runs
+from .condensing import as_slice, batched_runs, contiguous_runs
 
 #: Largest share of structural nonzeros in the state blocks for the adjoint Hessian.
 SPARSE_DENSITY_MAX = 0.15
@@ -110,7 +110,7 @@ class AdjointHessian:
         diag, blks = self.C_blocks
         for where, _ in (*diag, *blks):
             reached[where] = True
-        self.unreached = _runs(np.flatnonzero(~reached))
+        self.unreached = [sl for _, sl in contiguous_runs(np.flatnonzero(~reached))]
 
     def hessian(self, Hzz: NDArray, lam_t: float, H: NDArray) -> None:
         """``H = Hzz + Sᵀ (C + λ_T C_T) S`` at the current ``S`` and blocks, into ``H``.
@@ -153,9 +153,9 @@ class AdjointHessian:
         H += Hzz
 
 
-def sparse_steps(blocks: list[tuple], e_map: NDArray, pad: int, force: bool | None = None
+def takes_adjoint(blocks: list[tuple], e_map: NDArray, pad: int, force: bool | None = None
                  ) -> bool:
-    """Whether the core should take the adjoint Hessian: its state blocks' structural
+    """Whether the core takes the adjoint Hessian: its state blocks' structural
     density at most :data:`SPARSE_DENSITY_MAX` and their mean size at least
     :data:`SPARSE_BLOCK_MIN` (``force`` decides when given).
 
@@ -164,7 +164,7 @@ def sparse_steps(blocks: list[tuple], e_map: NDArray, pad: int, force: bool | No
     >>> import numpy as np
     >>> blk = (slice(0, 48), slice(0, 48), slice(0, 3), slice(0, 1), slice(0, 2304),
     ...        (48, 48), slice(0, 48), (48, 1), None)
-    >>> sparse_steps([blk], np.where(np.eye(48).ravel() > 0, 0, 5), pad=5)
+    >>> takes_adjoint([blk], np.where(np.eye(48).ravel() > 0, 0, 5), pad=5)
     True
     """
     if force is not None:
@@ -213,16 +213,6 @@ def _blocks(C: Any) -> tuple[list[tuple[slice, NDArray]], list[tuple[Any, NDArra
             if diag[idx[0]] != 0:
                 singles.append(int(idx[0]))
         else:
-            where = (slice(int(idx[0]), int(idx[-1]) + 1) if _contiguous(idx) else idx)
-            out.append((where, C[idx][:, idx].toarray()))
+            out.append((as_slice(idx), C[idx][:, idx].toarray()))
     s = np.array(sorted(singles), int)
-    return [(sl, diag[sl][:, None].copy()) for sl in _runs(s)], out
-
-
-def _runs(idx: NDArray) -> list[slice]:
-    """Indices as the slices of their contiguous runs."""
-    return [sl for _, sl in contiguous_runs(idx)]
-
-
-def _contiguous(idx: NDArray) -> bool:
-    return bool(np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)))
+    return [(sl, diag[sl][:, None].copy()) for _, sl in contiguous_runs(s)], out

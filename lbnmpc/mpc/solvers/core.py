@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..builder import BuiltNLP
-from .adjoint_hessian import AdjointHessian, sparse_steps
+from .adjoint_hessian import AdjointHessian, takes_adjoint
 from .buffered import Buffered, buffered_conic, renew_quietly, vec
 from .compile import sx
 from .condensing import (
@@ -94,7 +94,7 @@ class GaussNewtonSQP:
                  condensing: str = "numeric", working_set: bool | None = None,
                  rti: bool = False, rti_tol: float = 1e-5, rti_max_iter: int = 3,
                  rti_step_tol: float = np.inf, cold_max_iter: int = 0,
-                 sparse: bool | None = None) -> None:
+                 adjoint_hessian: bool | None = None) -> None:
         import scipy.sparse as sp
 
         #: Real-time iteration: stop after the first QP whose new point meets the rows
@@ -314,13 +314,14 @@ class GaussNewtonSQP:
         self.chunks = [(slice(int(a), int(b)), int(last[b - 1])) for a, b in
                        zip(edges[:-1], edges[1:], strict=True) if b > a and last[b - 1] > 0]
         self.Lt = psd_factor(sp, Ht[np.ix_(y, y)], drop_below=0.0)
-        # Large sparse state blocks (None: by the rule of :func:`sparse_steps`): the
+        # Large sparse state blocks (None: by the rule of :func:`takes_adjoint`): the
         # Hessian by the adjoint substitution
-        self.sparse = (AdjointHessian(self.blocks, self.e_map, self.f_map, nnz, self.S,
-                                   self.Ebuf, self.Fbuf, self.L.T @ self.L,
-                                   self.Lt.T @ self.Lt)
-                       if condensing == "numeric" and sparse_steps(self.blocks, self.e_map,
-                                                                   nnz, sparse) else None)
+        self.adjoint = (AdjointHessian(self.blocks, self.e_map, self.f_map, nnz, self.S,
+                                       self.Ebuf, self.Fbuf, self.L.T @ self.L,
+                                       self.Lt.T @ self.Lt)
+                        if condensing == "numeric"
+                        and takes_adjoint(self.blocks, self.e_map, nnz, adjoint_hessian)
+                        else None)
         # ---- the dense QP (qpOASES hot-starts from its previous working set)
         plugin, qopts = qp_choice(built, qp, dense=True)
         self.qp = buffered_conic("nc_qp", plugin, {"h": ca.Sparsity.dense(nz, nz),
@@ -359,8 +360,7 @@ class GaussNewtonSQP:
             self._condense()
             self._hessian(lam_a)
         else:
-            lt = float(lam_a[self.i_row_term]) if self.i_row_term >= 0 else 0.0
-            self.qpd.arg[2][0] = lt if lt > 0 else 0.0  # as _hessian: negative or NaN → 0
+            self.qpd.arg[2][0] = self._terminal_multiplier(lam_a)
             self.qpd()
         # ∇f = ∇L − A_cᵀ λ_c (Aq.T is the C-ordered nz × nc buffer: one gemv)
         np.subtract(self.lin.res[3], self.Aq.T @ lam_a, out=self.grad)
@@ -395,11 +395,17 @@ class GaussNewtonSQP:
         for off, sl in self.sb_runs:
             A[off:off + sl.stop - sl.start] = S[sl]
 
+    def _terminal_multiplier(self, lam_a: NDArray) -> float:
+        """The terminal row's multiplier in the Hessian: a negative (or NaN) estimate is 0,
+        as it would make the Hessian indefinite (as in builder._gauss_newton_hessian)."""
+        lt = float(lam_a[self.i_row_term]) if self.i_row_term >= 0 else 0.0
+        return lt if lt > 0 else 0.0
+
     def _hessian(self, lam_a: NDArray) -> None:
         """The condensed Gauss–Newton Hessian at the last :meth:`_condense`, into the QP."""
-        if self.sparse is not None:
-            lt = float(lam_a[self.i_row_term]) if self.i_row_term >= 0 else 0.0
-            self.sparse.hessian(self.Hzz, lt if lt > 0 else 0.0, self.Hq)
+        lt = self._terminal_multiplier(lam_a)
+        if self.adjoint is not None:
+            self.adjoint.hessian(self.Hzz, lt, self.Hq)
             return
         S, H = self.S, self.Hq
         F = self.L @ S
@@ -407,13 +413,9 @@ class GaussNewtonSQP:
         for rows, m in self.chunks:
             Fc = F[rows, :m]
             H[:m, :m] += Fc.T @ Fc  # syrk: Fc.T is a view of Fc
-        if self.i_row_term >= 0:
-            # A negative multiplier estimate would make the Hessian indefinite (as in
-            # builder._gauss_newton_hessian).
-            lt = max(float(lam_a[self.i_row_term]), 0.0)
-            if lt > 0:
-                Ft = np.sqrt(lt) * (self.Lt @ S)
-                H += Ft.T @ Ft
+        if lt > 0:
+            Ft = np.sqrt(lt) * (self.Lt @ S)
+            H += Ft.T @ Ft
 
     def __call__(self, **args: Any) -> dict[str, Any]:
         if args.get("lam_g0") is None or args.get("lam_x0") is None:
