@@ -75,6 +75,7 @@ from .tubes import (
     sample_error_dynamics,
     sample_remainder,
 )
+from .tubes.ldi import LDI_MAX_NX
 
 
 def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
@@ -313,10 +314,15 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
                 plant, discretization, W_region_x, W_region_u, W_margin, seed,
                 discretization_options)
         # bound_disturbance normalizes the regions (pairs, polytopes' interval hulls).
+        # The parallelotope along the error's principal axes serves the contraction tube
+        # where its difference-inclusion sets are computed (small nx): correlated error
+        # components (the CSTR's both come from the one rate constant) make it far
+        # smaller than the box in the directions the tube grows in.
         wb = bound_disturbance(plant, X=W_region_x, U=W_region_u, margin=W_margin,
-                               method=W_method,
-                               n_samples=W_samples, seed=seed)
-        Wset = wb.W
+                               method=W_method, n_samples=W_samples, seed=seed,
+                               zonotope=tube in ("auto", "contraction")
+                               and nx <= LDI_MAX_NX)
+        Wset, W_poly = wb.W, wb.W_zonotope
         w_diag = {**w_diag, "method": wb.method, "margin": wb.margin,
                   "certified": bool(wb.certified),
                   "raw_lb": wb.raw_bound.lb, "raw_ub": wb.raw_bound.ub,
@@ -329,7 +335,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
             raise ValueError("discretization= adds its bound to a computed W; with W given "
                              "explicitly, add lbnmpc.tubes.bound_discretization(...)"
                              ".D to it yourself")
-        Wset, wb = W, None
+        Wset, wb, W_poly = W, None, None
         w_diag = {"method": "given"}
         # A given W still holds only where its author bounded it: the region, if named,
         # joins the constraints as for a computed W.
@@ -354,7 +360,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
         remainder_args=dict(tube_gain=tube_gain, Q_tube=Q_tube, R_tube=R_tube, Q=Qm, R=Rm,
                             remainder=remainder, method=rm, margin=W_margin, seed=seed,
                             options=remainder_options),
-        contraction_options=contraction_options)
+        contraction_options=contraction_options, W_poly=W_poly)
     Kt, tg = tr.K_tube, tr.tightening
     A_K = A + B @ Kt
     stage(f"tube ({tr.kind}) + tightening", t0)
@@ -511,9 +517,12 @@ def _verify(plant: Plant, term, wb, tr: TubeResult, A_K, X_con, U_con, N: int, n
             meaning="tol − (largest bound of the decrease function on Ω)")
     if wb is not None:
         val = wb.validate(plant, n=n, seed=seed + 1)
-        checks["W_covers_samples"] = _check(val.all_inside, f"sampled ({val.n} points)",
-                                            0.0 - val.worst_excess,
-                                            meaning="−(largest excess of a sample over W)")
+        # The contraction tube over W_poly needs every sample in it too.
+        poly = tr.metric is not None and tr.metric.W_poly is not None
+        checks["W_covers_samples"] = _check(
+            val.all_inside and (not poly or bool(val.all_inside_zonotope)),
+            f"sampled ({val.n} points{', in W and in W_poly' if poly else ''})",
+            0.0 - val.worst_excess, meaning="−(largest excess of a sample over W)")
         checks["W_bound"] = _check(
             True, "certified (interval arithmetic, outward rounding)" if wb.certified
             else f"sampled/optimized ({wb.n_samples} samples, {wb.n_starts} starts)")

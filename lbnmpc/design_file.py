@@ -32,23 +32,25 @@ import numpy as np
 from ._fields import FieldError, read_array, read_int, read_mapping, read_number, read_string
 from .plant import Plant
 from .plant.graph import function_from_graph
-from .sets import set_from_doc
+from .sets import set_from_doc, set_to_dict
 from .terminal import TerminalSet
 from .terminal.level import LevelResult
 from .tubes import Tightening
 from .tubes.contraction import ContractionMetric
-from .tubes.jacobian_hull import hull_from_bounds, interval_hull
+from .tubes.jacobian_hull import JacobianHull, hull_from_bounds, interval_hull
 from .tubes.path import PathTightening, path_tightening_from_dict
 
 FORMAT = "lbnmpc-design"
-FORMAT_VERSION = 6
+FORMAT_VERSION = 7
 #: Versions still read. 1 had no remainder (gaps from W alone); 1 and 2 stored the tube
 #: gain of the tightening as "K", 3 as "K_tube"; 1–3 stored the plant's functions as
 #: CasADi serialized blobs (such a plant is refused: never deserialized); 4 as expression
 #: graphs; 5
 #: adds the contraction tube (ellipsoidal T_k and its metric); 6 the plant's nonlinear
-#: path constraints and their tightening (a reader of 5 would drop them silently).
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6)
+#: path constraints and their tightening (a reader of 5 would drop them silently); 7 the
+#: contraction tube's difference-inclusion sets (vertex T_k, the hull's vertices and the
+#: model error's parallelotope: a reader of 6 would rebuild other sets).
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7)
 #: Versions whose plant is stored as CasADi blobs (loading them can run code).
 BLOB_VERSIONS = (1, 2, 3)
 #: The longest horizon :func:`lbnmpc.design.design` accepts and a file may hold.
@@ -174,8 +176,9 @@ def parse_document(data: dict[str, Any], *, trusted: bool = False) -> dict[str, 
     metric = data.get("contraction")
     metric = None if metric is None else contraction_from_doc(metric, nx, nu)
     init = data.get("initial_set")
-    # A contraction tube's T_k are ellipsoids (T_0 = {0} a point zonotope).
-    tube_kinds = ("zonotope",) if metric is None else ("zonotope", "ellipsoid")
+    # A contraction tube's T_k are ellipsoids or vertex sets (T_0 = {0} a point zonotope).
+    tube_kinds = (("zonotope",) if metric is None else
+                  ("zonotope", "vpolytope") if metric.ldi else ("zonotope", "ellipsoid"))
     return dict(
         plant=plant, Q=read_array(data["Q"], "Q", (nx, nx)), R=read_array(data["R"], "R", (nu, nu)),
         N=N, terminal=_terminal(data["terminal"], nx, nu),
@@ -224,13 +227,16 @@ def _path(v: Any, plant: Plant, N: int) -> PathTightening | None:
 
 
 def contraction_to_doc(m: ContractionMetric) -> dict[str, Any]:
-    """The document of a contraction metric (the hull as its entrywise bounds)."""
+    """The document of a contraction metric (the hull as its entrywise bounds, and its
+    vertices when the tube is the difference inclusion's: they define its sets)."""
     h = m.hull
     return {"P": m.P.tolist(), "rho": float(m.rho), "wbar": float(m.wbar),
             "multipliers": None if m.multipliers is None else m.multipliers.tolist(),
             "hull": {"A_lo": h.A_lo.tolist(), "A_hi": h.A_hi.tolist(),
                      "B_lo": h.B_lo.tolist(), "B_hi": h.B_hi.tolist(), "label": h.label,
-                     "form": h.form}}
+                     "form": h.form},
+            "W_poly": set_to_dict(m.W_poly), "ldi": bool(m.ldi),
+            "vertices": ({"A": h.A.tolist(), "B": h.B.tolist()} if m.ldi else None)}
 
 
 def contraction_from_doc(v: Any, nx: int, nu: int) -> ContractionMetric:
@@ -241,8 +247,9 @@ def contraction_from_doc(v: Any, nx: int, nu: int) -> ContractionMetric:
     """
     d = read_mapping(v, "contraction")
     keys = {"P", "rho", "wbar", "hull", "multipliers"}
-    if set(d) != keys:
-        raise FieldError(f"contraction: expected the entries {sorted(keys)}, got "
+    new = {"W_poly", "ldi", "vertices"}     # format 7
+    if set(d) not in (keys, keys | new):
+        raise FieldError(f"contraction: expected the entries {sorted(keys | new)}, got "
                          f"{sorted(d)}")
     P = read_array(d["P"], "contraction.P", (nx, nx))
     rho = read_number(d["rho"], "contraction.rho", positive=True)
@@ -278,9 +285,41 @@ def contraction_from_doc(v: Any, nx: int, nu: int) -> ContractionMetric:
         hull = (interval_hull(b["A_lo"], b["A_hi"], b["B_lo"], b["B_hi"], label)
                 if form == "interval" else
                 hull_from_bounds(b["A_lo"], b["A_hi"], b["B_lo"], b["B_hi"], label))
-        return ContractionMetric(P, rho, wbar, hull, lam)
     except ValueError as exc:
         raise FieldError(f"contraction.hull: {exc}") from None
+    W_poly, ldi = None, False
+    if "ldi" in d:
+        W_poly = (None if d["W_poly"] is None else
+                  set_from_doc(d["W_poly"], "contraction.W_poly", nx, ("zonotope",)))
+        ldi = d["ldi"]
+        if not isinstance(ldi, bool):
+            raise FieldError(f"contraction.ldi: expected true or false, got {ldi!r}")
+        if ldi:
+            hull = _stored_vertices(d["vertices"], hull, form, W_poly, nx, nu)
+        elif d["vertices"] is not None:
+            raise FieldError("contraction.vertices: expected null without ldi")
+    return ContractionMetric(P, rho, wbar, hull, lam, W_poly, ldi)
+
+
+def _stored_vertices(v: Any, hull: JacobianHull, form: str, W_poly: Any, nx: int,
+                     nu: int) -> JacobianHull:
+    """The hull with the stored vertices (each inside the stored bounds, to a relative
+    1e-12): a difference-inclusion tube's sets are computed from them."""
+    if form != "vertices" or W_poly is None:
+        raise FieldError("contraction.ldi: needs a hull given by its vertices and W_poly")
+    v = read_mapping(v, "contraction.vertices")
+    if set(v) != {"A", "B"}:
+        raise FieldError(f"contraction.vertices: expected the entries ['A', 'B'], got "
+                         f"{sorted(v)}")
+    A = read_array(v["A"], "contraction.vertices.A", (None, nx, nx))
+    B = read_array(v["B"], "contraction.vertices.B", (A.shape[0], nx, nu))
+    for M, lo, hi, what in ((A, hull.A_lo, hull.A_hi, "A"), (B, hull.B_lo, hull.B_hi, "B")):
+        tol = 1e-12 * np.maximum(np.abs(lo), np.abs(hi))
+        if A.shape[0] == 0 or np.any(M < lo - tol) or np.any(M > hi + tol):
+            raise FieldError(f"contraction.vertices.{what}: a vertex outside the stored "
+                             f"bounds (or none)")
+    return JacobianHull(A, B, hull.A_lo, hull.A_hi, hull.B_lo, hull.B_hi, hull.varying,
+                        hull.label, "vertices")
 
 
 def _list(v: Any, field: str, n: int) -> list[Any]:

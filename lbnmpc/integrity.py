@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from .sets import Box, Ellipsoid, intersect_box
+from .sets import Box, Ellipsoid, VPolytope, intersect_box
 from .terminal import (
     check_contraction_terminal,
     check_terminal_polytope,
@@ -185,7 +185,7 @@ def recompute(d: Any) -> IntegrityReport:
     init = getattr(d, "initial_set", None)
     if metric is not None:
         items.append(_metric_item(d, X, U))
-        tube, gaps = metric.stage_sets(N)
+        tube, gaps = metric.stage_sets(N, d.K_tube)
     elif init is not None:
         items.append(_item("invariant error set E (tube-MPC initial constraint)",
                            lambda: _rpi_check(d, A_K, X, U)))
@@ -213,13 +213,18 @@ def recompute(d: Any) -> IntegrityReport:
             if type(Z) is not type(Z2):
                 raise _Mismatch(f"tube[{k}]: a {type(Z).__name__} stored, a "
                                 f"{type(Z2).__name__} recomputed")
+            if isinstance(Z2, VPolytope):
+                _same(Z.V, Z2.V, f"tube[{k}].V")
+                continue
             _same(Z.c, Z2.c, f"tube[{k}].c")
             if isinstance(Z2, Ellipsoid):
                 _same(Z.P, Z2.P, f"tube[{k}].P")
                 _same(Z.alpha, Z2.alpha, f"tube[{k}].alpha")
             else:
                 _same(Z.G, Z2.G, f"tube[{k}].G")
-        return ("T_k = {|e|_P <= s_k}, s_(k+1) = s_k + ρ^k w̄" if metric is not None else
+        return ("T_k = G_0 ⊕ … ⊕ G_(k−1), G_(j+1) = conv ∪ M_i G_j (the hull's vertices)"
+                if metric is not None and metric.ldi else
+                "T_k = {|e|_P <= s_k}, s_(k+1) = s_k + ρ^k w̄" if metric is not None else
                 "every T_k is the invariant set E" if init is not None else
                 f"T_0..T_{N} = sums of the gaps")
 
@@ -317,14 +322,20 @@ def _metric_item(d: Any, X: Any, U: Any) -> IntegrityItem:
                                      f"the recomputed hull of {what}{list(idx)} "
                                      f"[{lo[idx]!r}, {hi[idx]!r}] is not inside the stored "
                                      f"[{lo0[idx]!r}, {hi0[idx]!r}]")
+        if m.ldi and not (h.A.shape == old.A.shape and np.array_equal(h.A, old.A)
+                          and np.array_equal(h.B, old.B)):
+            return IntegrityItem(name, False, label, "the stored hull's vertices (which "
+                                 "the difference inclusion's tube is computed from) differ "
+                                 "from the recomputed ones")
         if not rate <= m.rho:
             return IntegrityItem(name, False, label, f"ρ = {m.rho!r} stored, the "
                                  f"{'multipliers' if old.form == 'interval' else 'vertices'}"
                                  f" give {rate!r}")
-        size = metric_size(d.W, m.P)
+        size = metric_size(d.W if m.W_poly is None else m.W_poly, m.P)
         if size > m.wbar:
-            return IntegrityItem(name, False, label, f"w̄ = {m.wbar!r} stored, W's "
-                                 f"vertices give {size!r}")
+            return IntegrityItem(name, False, label, f"w̄ = {m.wbar!r} stored, "
+                                 f"{'W' if m.W_poly is None else 'W_poly'}'s vertices give "
+                                 f"{size!r}")
     except (ValueError, np.linalg.LinAlgError) as exc:
         return IntegrityItem(name, False, label, f"cannot be checked: "
                              f"{' '.join(str(exc).split())[:200]}")

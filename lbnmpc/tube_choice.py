@@ -35,7 +35,7 @@ from .checks import labelled_check
 from .gains import as_gain
 from .plant import Plant
 from .scaling import default_tube_weights
-from .sets import Box, HPolytope
+from .sets import Box, HPolytope, Zonotope
 from .terminal import lqr_gain
 from .tube_rpi import rpi_tube_result
 from .tubes import (
@@ -62,8 +62,12 @@ from .tubes.jacobian_hull import (
 #: The choices of ``design(tube=...)``.
 TUBES = ("auto", "remainder", "contraction", "rpi")
 #: Most Jacobian-hull vertices for which ``tube="auto"`` tries the contraction tube (its
-#: LMIs grow with them: the cart-pole's 256 take 5 s to be refused).
-AUTO_CONTRACTION_MAX_VERTICES = 64
+#: LMIs grow with them; :data:`AUTO_CONTRACTION_MAX_COST` is the binding limit beyond the
+#: plane: the cart-pole's 256 at nx = 4 are refused by it). The CSTR's cell cover has 158
+#: vertices at nx = 2 (cost 10 112): with 64 here "auto" fell back to the 16 corners of
+#: the entrywise box, a looser hull (20.6 % of the heater's room left at ±10 K against
+#: 16.6 %).
+AUTO_CONTRACTION_MAX_VERTICES = 256
 #: Largest LMI size ``vertices × (2 nx)³`` for which ``tube="auto"`` tries the contraction
 #: tube: a chain of 6 pendula (nx = 12, 64 vertices: 884 736) takes 30–45 s per ρ in
 #: Clarabel; the CSTR (16 vertices, nx = 2: 1 024) 0.03 s.
@@ -264,10 +268,13 @@ def remainder_tube(plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64],
 def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope,
                             U_con: Box | HPolytope, *, max_vertices: int = MAX_VERTICES,
                             max_cost: float = MAX_COST, max_size: int = INTERVAL_MAX_SIZE,
-                            options: dict[str, Any] | None = None) -> TubeResult:
+                            options: dict[str, Any] | None = None,
+                            W_poly: Zonotope | None = None) -> TubeResult:
     """The contraction tube over ``X_con × U_con`` (their interval hulls: a larger region
-    keeps the hull valid) and its tightening ``X ⊖ s_k``, ``U ⊖ K_δ s_k`` (exact per
-    facet: the ellipsoids' support values).
+    keeps the hull valid) and its tightening ``X ⊖ T_k``, ``U ⊖ K_δ T_k`` (exact per
+    facet: the support values of the ellipsoids, or of the difference inclusion's vertex
+    sets, :mod:`lbnmpc.tubes.ldi`). ``W_poly``: a tighter set of the model error than the
+    box W (correlated components), used by the LMIs, w̄ and the difference inclusion.
 
     Raises
     ------
@@ -305,16 +312,19 @@ def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope
             f"exceeds {max_cost:.0f} (design(contraction_options={{'max_cost': ...}}) "
             f"solves them anyway, {{'form': 'interval'}} uses the S-procedure over the "
             f"hull's box; shrink the region to need fewer vertices)")
-    ct = contraction_tube(plant, W, int(N), Xb, Ub, hull=hull, **options)
+    ct = contraction_tube(plant, W, int(N), Xb, Ub, hull=hull, W_poly=W_poly, **options)
     metric = ct.metric
-    tube, gaps = metric.stage_sets(int(N))
+    tube, gaps = metric.stage_sets(int(N), ct.K)
     tg = tighten(X_con, U_con, ct.K, tube, state_names=plant.state_names,
                  input_names=plant.input_names)
     diag = {"rho": ct.rho, "rho_lmi": ct.rho_lmi, "wbar": ct.wbar, "share": ct.share,
             "tried": ct.tried, "hull_label": hull.label, "hull_vertices": hull.n_vertices,
-            "hull_form": hull.form, "seconds": ct.seconds,
+            "hull_form": hull.form, "seconds": ct.seconds, "ldi": bool(ct.ldi),
+            "W_poly": ct.W_poly is not None,
             "label": (f"contraction metric: LMIs at the vertices of a {hull.label} hull, "
                       f"ρ recomputed from P and K at every vertex"
+                      + ("; the tube the difference inclusion's reachable sets over those "
+                         "vertices (vertex sets, certified by the hull)" if ct.ldi else "")
                       if hull.form == "vertices" else
                       f"contraction metric: the S-procedure over a {hull.label} hull "
                       f"(diagonal multipliers), ρ recomputed from P, K and the multipliers")}
@@ -328,8 +338,8 @@ def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope
 def choose_tube(kind: str, plant: Plant, A: NDArray[np.float64], B: NDArray[np.float64],
                 W: Box, N: int, X_con: Box | HPolytope, U_con: Box | HPolytope, *,
                 remainder_args: dict[str, Any],
-                contraction_options: dict[str, Any] | None = None
-                ) -> tuple[TubeResult, dict[str, Any]]:
+                contraction_options: dict[str, Any] | None = None,
+                W_poly: Zonotope | None = None) -> tuple[TubeResult, dict[str, Any]]:
     """The tube ``design(tube=kind)`` uses and the report of the choice.
 
     Parameters
@@ -341,7 +351,9 @@ def choose_tube(kind: str, plant: Plant, A: NDArray[np.float64], B: NDArray[np.f
     remainder_args : dict
         Keywords of :func:`remainder_tube` (gain, weights, remainder settings).
     contraction_options : dict, optional
-        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``).
+        Passed to :func:`~lbnmpc.tubes.contraction_tube` (``rho_grid``, ``ldi``).
+    W_poly : Zonotope, optional
+        The model error's parallelotope (correlated components) for the contraction tube.
 
     Returns
     -------
@@ -377,7 +389,7 @@ def choose_tube(kind: str, plant: Plant, A: NDArray[np.float64], B: NDArray[np.f
         return res, report
     if kind == "contraction":
         res = contraction_tube_result(plant, W, N, X_con, U_con,
-                                      options=contraction_options)
+                                      options=contraction_options, W_poly=W_poly)
         report["candidates"]["contraction"] = _entry(plant, res)
         report.update(kind="contraction", reason="requested")
         return res, report
@@ -393,7 +405,7 @@ def choose_tube(kind: str, plant: Plant, A: NDArray[np.float64], B: NDArray[np.f
                                               max_vertices=AUTO_CONTRACTION_MAX_VERTICES,
                                               max_cost=AUTO_CONTRACTION_MAX_COST,
                                               max_size=AUTO_INTERVAL_MAX_SIZE,
-                                              options=contraction_options)
+                                              options=contraction_options, W_poly=W_poly)
             found[name] = res
             report["candidates"][name] = _entry(plant, res)
         except (RemainderDivergenceError, ContractionInfeasibleError,
@@ -430,7 +442,8 @@ def contraction_checks(plant: Plant, metric: ContractionMetric, K: NDArray[np.fl
       vertices;
     * ``contraction_sampled`` (sampled): ``|f(x, u_x) − f(z, u_z)|_P <= ρ |x − z|_P`` on
       ``n`` pairs of the region, independent of the hull and the LMIs;
-    * ``W_in_metric`` (exact): ``max_{w ∈ W} |w|_P <= w̄`` at W's vertices.
+    * ``W_in_metric`` (exact): ``max_{w ∈ W} |w|_P <= w̄`` at W's vertices (W_poly's when
+      the metric has one).
 
     Parameters
     ----------
@@ -462,10 +475,12 @@ def contraction_checks(plant: Plant, metric: ContractionMetric, K: NDArray[np.fl
     out["contraction_sampled"] = labelled_check(
         ratio <= 1.0, f"sampled ({n} pairs of the region, half of them close)", 1.0 - ratio,
         meaning="1 − max |f(x,u_x) − f(z,u_z)|_P / (ρ |x − z|_P)")
-    if W is not None:
-        size = metric_size(W, metric.P)
+    if W is not None or metric.W_poly is not None:
+        poly = metric.W_poly is not None
+        size = metric_size(metric.W_poly if poly else W, metric.P)
         out["W_in_metric"] = labelled_check(
-            size <= metric.wbar, "exact (the vertices of W)", metric.wbar - size,
+            size <= metric.wbar, "exact (the vertices of W_poly, the model error's "
+            "parallelotope)" if poly else "exact (the vertices of W)", metric.wbar - size,
             meaning="w̄ − max_{w ∈ W} |w|_P")
     return out
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from lbnmpc.design import design
+from lbnmpc.design_options import VerifyOptions
 from lbnmpc.estimator import ConcurrentLearningEstimator
 from lbnmpc.mpc import LBNMPC
 from lbnmpc.plants import cstr, pendulum
@@ -59,17 +60,19 @@ def test_closed_loop_binds_and_keeps_the_constraints(wide):
     assert np.abs(res.x[-1]).max() < 0.05
 
 
-def test_cstr_5K_designs_with_the_contraction_tube_and_says_the_terminal_step_fails():
-    """A "no", kept: the CSTR over ±5 K designs (contraction tube) but no rate of the grid
-    fits the infinite tube w̄/(1 − ρ) inside the heater's room, so the metric's terminal
-    set does not exist, and the design says so (the robust check fails, labelled)."""
+def test_cstr_5K_designs_with_the_contraction_tube_and_lemma_1_holds_by_a_polytope():
+    """The CSTR over ±5 K designs (contraction tube, its difference-inclusion sets). No
+    rate of the grid fits the infinite tube w̄/(1 − ρ) inside the heater's room, so the
+    metric's own terminal set does not exist (said, labelled); the tighter sets leave a
+    robust terminal polytope instead (before the difference inclusion: a "no")."""
     d = design(cstr(temperature_band=5.0), np.diag([100.0, 10.0]), 1 / 20000 ** 2, 20,
-               verify=False)
-    assert d.diagnostics["tube"]["kind"] == "contraction"
+               verification=VerifyOptions(verify=False))
+    assert d.diagnostics["tube"]["kind"] == "contraction" and d.contraction.ldi
     rob = d.diagnostics["checks"]["robust_terminal"]
-    assert not rob["holds"] and "infinite tube" in rob["label"]
-    assert d.diagnostics["terminal"]["contraction"]["r_max"] < \
-        d.diagnostics["terminal"]["contraction"]["r_min"]
+    assert rob["holds"] and rob["label"].startswith("certified (maximal RPI polytope")
+    assert "the ellipsoid fails" in rob["label"]
+    ct = d.diagnostics["terminal"]["contraction"]
+    assert not ct["holds"] and ct["r_max"] < ct["r_min"] and "infinite tube" in ct["label"]
 
 
 def test_terminal_step_mutants_fail(wide):

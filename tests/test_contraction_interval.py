@@ -72,7 +72,8 @@ def test_one_varying_entry_is_exact():
     W = bound_disturbance(p, WIDE, p.U).W
     hv = jacobian_hull(p, WIDE, p.U)
     assert hv.varying == 1
-    tv = contraction_tube(p, W, 10, WIDE, p.U, hull=hv)
+    # the ellipsoids of both (the difference-inclusion sets need the vertices)
+    tv = contraction_tube(p, W, 10, WIDE, p.U, hull=hv, ldi=False)
     ti = contraction_tube(p, W, 10, WIDE, p.U, hull=_interval(hv))
     assert abs(ti.share - tv.share) <= 1e-4 * tv.share, (ti.share, tv.share)
 

@@ -26,6 +26,7 @@ from lbnmpc import Plant
 from lbnmpc.cli import main
 from lbnmpc.design import Design, DesignFileError, design
 from lbnmpc.design_file import encode
+from lbnmpc.design_options import TubeOptions
 from lbnmpc.integrity import recompute
 from lbnmpc.plant.graph import GraphError, function_from_graph, function_to_graph, graphs_equal
 from lbnmpc.plant.model import UntrustedCodeError
@@ -41,8 +42,10 @@ def pend():
 
 @pytest.fixture(scope="module")
 def pend_ct():
-    """The same with the contraction tube and its terminal set."""
-    d = design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify=False, tube="contraction")
+    """The same with the contraction tube (its ellipsoids: the difference-inclusion sets
+    are tampered in tests/test_ldi_tube.py) and its terminal set."""
+    d = design(pendulum(), Q=np.eye(2), R=0.1, N=6, verify=False,
+               tube=TubeOptions(kind="contraction", contraction={"ldi": False}))
     assert d.terminal.settings["method"] == "contraction"
     return d
 

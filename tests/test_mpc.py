@@ -47,7 +47,7 @@ def test_design_round_trip_is_exact(arm_design, tmp_path):
 def test_design_file_of_version_2_still_loads(arm_design, tmp_path):
     # Versions 1 and 2 stored the tube gain of the tightening as "K".
     doc = arm_design.to_dict()
-    assert doc["format_version"] == 6 and "K" not in doc["tightening"]
+    assert doc["format_version"] == 7 and "K" not in doc["tightening"]
     doc["format_version"] = 2
     doc["tightening"]["K"] = doc["tightening"].pop("K_tube")
     path = tmp_path / "old.lbn"

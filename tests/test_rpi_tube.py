@@ -134,7 +134,14 @@ def test_auto_names_rpi_as_the_knob_when_lemma1_fails():
         ntheta=1, theta_nominal=[0.2], theta_box=([0.1], [0.5]), theta_true=[0.4],
         X=([-1, -2], [1, 2]), U=([-2], [2]))
     region = WOptions(region_x=([-1, -2], [1, 2]))
-    d = design(plant, Q=np.eye(2), R=0.1, N=20, W=region)
+    # With its difference-inclusion sets the contraction tube wins "auto" here and
+    # Lemma 1's terminal step holds (a robust polytope); with the ellipsoids only it
+    # loses to the remainder tube, whose terminal step fails: the case this test is for.
+    best = design(plant, Q=np.eye(2), R=0.1, N=20, W=region)
+    assert best.diagnostics["tube"]["kind"] == "contraction"
+    assert best.diagnostics["checks"]["robust_terminal"]["holds"]
+    d = design(plant, Q=np.eye(2), R=0.1, N=20, W=region,
+               tube=TubeOptions(kind="auto", contraction={"ldi": False}))
     rep = d.diagnostics["tube"]
     rob = d.diagnostics["checks"]["robust_terminal"]
     assert rep["kind"] == "remainder" and not rob["holds"] and d.initial_set is None

@@ -1,6 +1,7 @@
 """Convex sets: the geometry, and nothing of plants or tubes.
 
 * :class:`Box`, :class:`Zonotope`, :class:`HPolytope`, :class:`Ellipsoid` (all frozen;
+  and :class:`VPolytope`, a polytope by its vertices, with support, membership and plots;
   constructors copy their inputs) with ``M @ S``, ``S1 + S2``, ``S ± v`` (a translation,
   same type), ``P - S`` (the Pontryagin difference), ``a * S``, ``support``,
   ``contains``, ``interval_hull``, ``vertices`` and ``plot``;
@@ -31,6 +32,7 @@ from .operations import (
     translate,
 )
 from .serialize import set_from_dict, set_from_doc, set_to_dict
+from .vpolytope import VPolytope, extreme_points
 from .zonotope import Zonotope
 
 __all__ = [
@@ -38,9 +40,11 @@ __all__ = [
     "ConvexSet",
     "Ellipsoid",
     "HPolytope",
+    "VPolytope",
     "Zonotope",
     "as_polytope",
     "as_set",
+    "extreme_points",
     "intersect_box",
     "is_subset",
     "linear_map",

@@ -11,12 +11,13 @@ from .._json import register
 from .box import Box
 from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope
+from .vpolytope import VPolytope
 from .zonotope import Zonotope
 
 
 def set_to_dict(S: Box | HPolytope | Zonotope | Ellipsoid | None) -> dict[str, Any] | None:
-    """``{"kind": "box"|"hpolytope"|"zonotope"|"ellipsoid", ...}`` for a set (None stays
-    None).
+    """``{"kind": "box"|"hpolytope"|"zonotope"|"ellipsoid"|"vpolytope", ...}`` for a set
+    (None stays None).
 
     Parameters
     ----------
@@ -45,6 +46,8 @@ def set_to_dict(S: Box | HPolytope | Zonotope | Ellipsoid | None) -> dict[str, A
     if isinstance(S, Ellipsoid):
         return {"kind": "ellipsoid", "P": S.P.tolist(), "alpha": float(S.alpha),
                 "c": S.c.tolist()}
+    if isinstance(S, VPolytope):
+        return {"kind": "vpolytope", "V": S.V.tolist()}
     raise TypeError(f"cannot serialize a {type(S).__name__}")
 
 
@@ -79,6 +82,8 @@ def set_from_dict(d: dict[str, Any] | None) -> Box | HPolytope | Zonotope | None
     if kind == "ellipsoid":
         return Ellipsoid(np.asarray(d["P"], float), float(d["alpha"]),
                          np.asarray(d["c"], float))
+    if kind == "vpolytope":
+        return VPolytope(np.asarray(d["V"], float))
     raise ValueError(f"unknown set kind {kind!r}")
 
 
@@ -118,8 +123,8 @@ def set_from_doc(d: Any, field: str, dim: int | None = None,
     if kind not in kinds:
         raise FieldError(f"{field}.kind: expected one of {list(kinds)}, got {kind!r}")
     want = {"box": {"kind", "lb", "ub"}, "hpolytope": {"kind", "H", "h"},
-            "zonotope": {"kind", "c", "G", "m"}, "ellipsoid": {"kind", "P", "alpha", "c"}
-            }[kind]
+            "zonotope": {"kind", "c", "G", "m"}, "ellipsoid": {"kind", "P", "alpha", "c"},
+            "vpolytope": {"kind", "V"}}[kind]
     if set(d) != want:
         raise FieldError(f"{field}: a {kind} has the entries {sorted(want)}, got "
                            f"{sorted(d)}")
@@ -136,6 +141,8 @@ def set_from_doc(d: Any, field: str, dim: int | None = None,
             P = read_array(d["P"], f"{field}.P", (n, n))
             alpha = read_number(d["alpha"], f"{field}.alpha", positive=True)
             return Ellipsoid(P, alpha, c)
+        if kind == "vpolytope":
+            return VPolytope(read_array(d["V"], f"{field}.V", (None, dim)))
         c = read_array(d["c"], f"{field}.c", (dim,))
         m = read_int(d["m"], f"{field}.m", 0, 10_000_000)
         G = read_array(d["G"], f"{field}.G", (c.shape[0], m)) if m else np.zeros((c.shape[0], 0))
@@ -148,6 +155,6 @@ def set_from_doc(d: Any, field: str, dim: int | None = None,
 
 # to_jsonable (lbnmpc._json, a leaf module that must not import the sets) encodes the
 # serializable set types through this registration.
-for _cls in (Box, HPolytope, Zonotope, Ellipsoid):
+for _cls in (Box, HPolytope, Zonotope, Ellipsoid, VPolytope):
     register(_cls, set_to_dict)
 del _cls

@@ -462,7 +462,7 @@ def assert_tightening_recomputed(design: Design | str | Path, *, rtol: float = 1
     if pt is not None and d.plant.constraints is not None:
         # the path constraints' offsets c_k from the stored tube's gaps (bit for bit)
         init = d.initial_set
-        gaps = (d.contraction.stage_sets(d.N)[1] if d.contraction is not None else
+        gaps = (d.contraction.stage_sets(d.N, d.K_tube)[1] if d.contraction is not None else
                 (init,) * d.N if init is not None else d.gaps)
         new = path_tightening(d.plant, d.K_tube, gaps,
                               X if isinstance(X, Box) else X.interval_hull(),

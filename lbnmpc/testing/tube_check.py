@@ -5,7 +5,7 @@ The tube says: while the plan keeps the tightened sets, ``x̄_k ∈ X ⊖ T_k`` 
 ``u_k = ū_k + K_tube (x_k − x̄_k)`` and any model error ``w_k ∈ W`` keeps
 ``x_k − x̄_k ∈ T_k``. This module drives both with the nominal model (so the remainder of
 the linearization, or the contraction, is what is tested), the model error at vertices of
-W, and checks every error against its cross-section, exactly.
+W (of the contraction tube's parallelotope W_poly when it has one), and checks every error against its cross-section, exactly.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..design_record import Design
-from ..sets import Box, Ellipsoid, HPolytope, Zonotope
+from ..sets import Box, Ellipsoid, HPolytope, VPolytope, Zonotope
 from .base import Outcome, as_design, count, failure, vec
 from .strategies import gauge
 
@@ -57,11 +57,13 @@ def section_room(T, e: NDArray[np.float64]) -> NDArray[np.float64]:
     if isinstance(T, Ellipsoid):
         z = e - T.c
         return 1.0 - np.sqrt(np.einsum("ij,jk,ik->i", z, T.P, z) / T.alpha)
+    if isinstance(T, VPolytope):
+        return _vertex_room(T, e)
     if isinstance(T, Box):
         T = T.to_zonotope()
     if not isinstance(T, Zonotope):
-        raise TypeError(f"a tube cross-section must be a Zonotope, Box or Ellipsoid, got "
-                        f"{type(T).__name__}")
+        raise TypeError(f"a tube cross-section must be a Zonotope, Box, Ellipsoid or "
+                        f"VPolytope, got {type(T).__name__}")
     z = e - T.c
     if T.n_generators == 0 or T.rank() < T.dim:
         # e.g. the first stage under a flat W: on the section up to rounding there is no
@@ -78,6 +80,35 @@ def section_room(T, e: NDArray[np.float64]) -> NDArray[np.float64]:
     except ValueError:  # too many generator subsets: the LP per point
         return np.array([1.0 - gauge(T, zi, T.c) for zi in z])
     return 1.0 - np.max((z @ H.H.T) / (H.h - H.H @ T.c), axis=1)
+
+
+def _vertex_room(T: VPolytope, e: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`section_room` of a vertex set: the gauge from the vertices' mean over the
+    facets of their hull (Qhull); a flat set (lower rank) by membership, as for a flat
+    zonotope."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    c = T.V.mean(axis=0)
+    z = e - c
+    try:
+        eq = ConvexHull(T.V).equations       # n' x + off <= 0 inside
+    except (QhullError, ValueError):
+        on = np.asarray(T.contains(e, tol=1e-12), dtype=bool).reshape(-1)
+        return np.where(on, np.inf, -1.0)
+    n, off = eq[:, :-1], eq[:, -1]
+    return 1.0 - np.max((z @ n.T) / -(n @ c + off), axis=1)
+
+
+def _error_draw(d: Design, rng: np.random.Generator):
+    """``draw(n)``: n model errors at vertices of the set the tube was designed for —
+    W_poly's (a contraction tube over the model error's parallelotope), else W's corners
+    (one coin per coordinate)."""
+    m = d.contraction
+    if m is not None and m.W_poly is not None:
+        V = m.error_vertices()
+        return lambda n: V[rng.integers(len(V), size=n)]
+    W = d.W
+    return lambda n: np.where(rng.random((n, W.lb.size)) < 0.5, W.lb, W.ub)
 
 
 def _inside(S: HPolytope | Box, pts: NDArray[np.float64]) -> NDArray[np.bool_]:
@@ -133,7 +164,7 @@ def assert_tube_contains(design: Design | str | Path, *, trajectories: int = 200
     """
     d = as_design(design)
     n, seed = count(trajectories, "trajectories"), int(seed)
-    plant, N, W, K = d.plant, d.N, d.W, d.K_tube
+    plant, N, K = d.plant, d.N, d.K_tube
     term = d.terminal
     rng = np.random.default_rng(seed)
     f = plant.f_nominal.map(n)
@@ -158,7 +189,8 @@ def assert_tube_contains(design: Design | str | Path, *, trajectories: int = 200
         x = xbar + E.c + sig @ E.G.T
     else:
         x = xbar.copy()
-    fixed = np.where(rng.random((n, plant.nx)) < 0.5, W.lb, W.ub)
+    draw = _error_draw(d, rng)
+    fixed = draw(n)
     steady = np.arange(n) < n // 2
     worst = (np.inf, None)
     checked = 0
@@ -172,8 +204,7 @@ def assert_tube_contains(design: Design | str | Path, *, trajectories: int = 200
         alive &= _inside(d.U_tight[k], ubar)
         if not alive.any():
             break
-        w = np.where(steady[:, None], fixed,
-                     np.where(rng.random((n, plant.nx)) < 0.5, W.lb, W.ub))
+        w = np.where(steady[:, None], fixed, draw(n))
         x_next = step(x, ubar + (x - xbar) @ K.T) + w
         xbar = step(xbar, ubar)
         x = x_next

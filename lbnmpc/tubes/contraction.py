@@ -57,9 +57,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..plant import Plant
-from ..sets import Box, Ellipsoid, HPolytope, Zonotope, as_polytope
+from ..sets import Box, Ellipsoid, HPolytope, VPolytope, Zonotope, as_polytope
 from .contraction_lmi import box_vertices as box_vertices
-from .contraction_lmi import contraction_lmi, interval_rate
+from .contraction_lmi import as_generators, contraction_lmi, interval_rate, set_vertices
 
 # Re-exported: the hull's home was this module before lbnmpc.tubes.jacobian_hull.
 from .jacobian_hull import CELL_COVER_MAX_ENTRIES as CELL_COVER_MAX_ENTRIES
@@ -68,7 +68,8 @@ from .jacobian_hull import ContractionInfeasibleError as ContractionInfeasibleEr
 from .jacobian_hull import JacobianHull as JacobianHull
 from .jacobian_hull import hull_from_bounds as hull_from_bounds
 from .jacobian_hull import jacobian_hull as jacobian_hull
-from .rate_search import search_rate
+from .ldi import LDI_MAX_NX, LDITooLarge, closed_loop_vertices, ldi_gaps, ldi_offsets, ldi_tube
+from .rate_search import FAILED, search_rate, share_slopes
 
 #: ρ tried by :func:`contraction_tube` (largest share of the room wins the least).
 RHO_GRID = (0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
@@ -95,7 +96,8 @@ class ContractionTube:
     c_x, c_u : ndarray
         ``sqrt(h_j' P⁻¹ h_j)`` per state facet, ``sqrt(g_j' K P⁻¹ K' g_j)`` per input facet.
     share : float
-        Largest share of a facet's room at the equilibrium taken at stage N.
+        Largest share of a facet's room at the equilibrium taken at stage N (by the
+        difference inclusion's sets when ``ldi``, else by the ellipsoids).
     hull : JacobianHull
     tried : list of dict
         Per ρ the search solved (:func:`~lbnmpc.tubes.rate_search.search_rate`):
@@ -106,6 +108,10 @@ class ContractionTube:
     multipliers : ndarray or None
         The S-procedure's Λ (interval-form hull; the certificate of ρ with P and K,
         :func:`certified_rate`); None at the vertices.
+    W_poly : Zonotope or None
+        The model error's set the LMIs and w̄ used when it is not the box W.
+    ldi : bool
+        The share is the difference inclusion's (:mod:`lbnmpc.tubes.ldi`).
     """
 
     P: NDArray[np.float64]
@@ -121,10 +127,14 @@ class ContractionTube:
     seconds: float = 0.0
     rho_lmi: float = float("nan")
     multipliers: NDArray[np.float64] | None = None
+    W_poly: Zonotope | None = None
+    ldi: bool = False
 
     def tightened(self, X: HPolytope, U: HPolytope) -> tuple[tuple[HPolytope, ...],
                                                              tuple[HPolytope, ...]]:
-        """``X ⊖ s_k`` and ``U ⊖ s_k`` per stage (exact for this tube: per facet).
+        """``X ⊖ s_k`` and ``U ⊖ s_k`` per stage, by the ellipsoids (exact for them: per
+        facet; :meth:`ContractionMetric.stage_sets` gives the difference inclusion's
+        tighter sets when ``ldi``).
 
         Parameters
         ----------
@@ -143,7 +153,8 @@ class ContractionTube:
     @property
     def metric(self) -> ContractionMetric:
         """The primary data (what a design stores and recomputes the tube from)."""
-        return ContractionMetric(self.P, self.rho, self.wbar, self.hull, self.multipliers)
+        return ContractionMetric(self.P, self.rho, self.wbar, self.hull, self.multipliers,
+                                 self.W_poly, self.ldi)
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,6 +175,13 @@ class ContractionMetric:
     multipliers : ndarray or None
         The S-procedure's Λ for an interval-form hull (with P and ``K_δ`` the certificate
         of ρ, :func:`certified_rate`); None for a hull given by its vertices.
+    W_poly : Zonotope or None
+        The model error's set w̄ was taken over when it is not the design's box W (a
+        parallelotope along the error's principal axes, :func:`~lbnmpc.tubes.
+        bound_disturbance`'s ``W_zonotope``).
+    ldi : bool
+        The tube is the difference inclusion's reachable sets (:mod:`lbnmpc.tubes.ldi`)
+        over the hull's vertices, inside the ellipsoids; needs a vertex-form hull.
     """
 
     P: NDArray[np.float64]
@@ -171,6 +189,8 @@ class ContractionMetric:
     wbar: float
     hull: JacobianHull
     multipliers: NDArray[np.float64] | None = None
+    W_poly: Zonotope | None = None
+    ldi: bool = False
 
     def radii(self, N: int) -> NDArray[np.float64]:
         """``s_k = w̄ (1 − ρ^k) / (1 − ρ)``, ``k = 0..N`` (summed term by term, so
@@ -189,16 +209,28 @@ class ContractionMetric:
         steps = self.wbar * self.rho ** np.arange(N)
         return np.concatenate([[0.0], np.cumsum(steps)])
 
-    def stage_sets(self, N: int) -> tuple[tuple[Ellipsoid | Zonotope, ...],
-                                          tuple[Zonotope, ...]]:
+    def stage_sets(self, N: int, K: NDArray[np.float64] | None = None
+                   ) -> tuple[tuple[Ellipsoid | Zonotope | VPolytope, ...],
+                              tuple[Zonotope, ...]]:
         """The tube ``T_k = {e : |e|_P <= s_k}`` (exact ellipsoids; ``T_0 = {0}``) and the
         gaps ``E_j ⊇ {e : |e|_P <= ρ^j w̄}`` as boxes (outer: the ellipsoid's interval
-        hull, rounded outward) for the terminal step's disturbance.
+        hull, rounded outward) for the terminal step's disturbance. With ``ldi`` the
+        difference inclusion's sets instead (:func:`~lbnmpc.tubes.ldi.ldi_tube`: vertex
+        sets inside the ellipsoids), the gaps their interval hulls.
 
         Parameters
         ----------
         N : int
             The horizon.
+        K : ndarray, optional
+            ``K_δ`` (the design's K_tube); needed with ``ldi``.
+
+        Raises
+        ------
+        TypeError
+            With ``ldi`` and no K.
+        ValueError
+            With ``ldi`` and no ``W_poly``.
 
         Returns
         -------
@@ -216,6 +248,15 @@ class ContractionMetric:
         (0.15, 0.05)
         """
         nx = self.P.shape[0]
+        if self.ldi:
+            if K is None:
+                raise TypeError("stage_sets of a difference-inclusion tube needs K (K_tube)")
+            G = ldi_gaps(closed_loop_vertices(self.hull.A, self.hull.B, K),
+                         self.error_vertices(), int(N))
+            boxes = tuple(Zonotope(0.5 * (g.max(axis=0) + g.min(axis=0)),
+                                   np.diag(0.5 * (g.max(axis=0) - g.min(axis=0))
+                                           * (1 + 1e-12))) for g in G)
+            return ldi_tube(G), boxes
         s = self.radii(N)
         half = np.sqrt(np.diag(np.linalg.inv(self.P))) * (1 + 1e-12)
         zero = Zonotope.point(np.zeros(nx))
@@ -224,10 +265,27 @@ class ContractionMetric:
                      for j in range(N))
         return tube, gaps
 
+    def error_vertices(self) -> NDArray[np.float64]:
+        """The vertices of the model error's polytope (``W_poly``; ldi tubes need it).
+
+        Returns
+        -------
+        ndarray, shape (p, nx)
+
+        Raises
+        ------
+        ValueError
+            Without ``W_poly``.
+        """
+        if self.W_poly is None:
+            raise ValueError("the metric has no W_poly: the difference inclusion needs it")
+        return set_vertices(self.W_poly)
+
 
 def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
                      rho_grid: tuple[float, ...] = RHO_GRID,
-                     hull: JacobianHull | None = None) -> ContractionTube:
+                     hull: JacobianHull | None = None, W_poly: Zonotope | None = None,
+                     ldi: bool = True) -> ContractionTube:
     """A contraction metric ``P_δ, K_δ, ρ`` over ``X × U`` and the tube it gives.
 
     Parameters
@@ -243,6 +301,15 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
         Rates tried.
     hull : JacobianHull, optional
         Precomputed (default :func:`jacobian_hull` over ``X × U``).
+    W_poly : Zonotope, optional
+        A tighter set of the model error than the box W (``bound_disturbance(...,
+        zonotope=True).W_zonotope``: correlated components): the LMIs and w̄ use it.
+    ldi : bool
+        Where the hull is given by its vertices and ``nx <=`` :data:`~lbnmpc.tubes.ldi.
+        LDI_MAX_NX`, take the tube as the difference inclusion's reachable sets
+        (:mod:`lbnmpc.tubes.ldi`, inside the ellipsoids) and judge each rate of the grid
+        by their share at stage N (a scan from the top: the walk's slope is the
+        ellipsoids').
 
     Returns
     -------
@@ -282,8 +349,21 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     ru = Up.h - Up.H @ plant.u_e
     if np.any(rx <= 0) or np.any(ru <= 0):
         raise ContractionInfeasibleError("the equilibrium is not inside the region")
-    solve = contraction_lmi(hull, W, Sx, Su, Hx, rx, Hu, ru)
-    pick, tried = search_rate(solve, tuple(rho_grid), N, terminal_share=TERMINAL_SHARE)
+    use_ldi = bool(ldi) and hull.form == "vertices" and plant.nx <= LDI_MAX_NX
+    if use_ldi and W_poly is None:
+        W_poly = Zonotope(*as_generators(W))
+    Wm = W if W_poly is None else W_poly
+    solve = contraction_lmi(hull, Wm, Sx, Su, Hx, rx, Hu, ru)
+    pick = None
+    if use_ldi:
+        dirs = (Xp.H, Up.H, np.concatenate([rx, ru]))
+        try:
+            pick, tried = _ldi_scan(solve, tuple(rho_grid), N, hull, Sx, Su,
+                                    set_vertices(Wm), dirs)
+        except LDITooLarge:
+            use_ldi = False
+    if not use_ldi:
+        pick, tried = search_rate(solve, tuple(rho_grid), N, terminal_share=TERMINAL_SHARE)
     if pick is None:
         raise ContractionInfeasibleError(
             f"no contraction metric over the region for ρ in {list(rho_grid)} "
@@ -291,10 +371,8 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
             f"shrink the region (W_region_x / W_region_u) or the uncertain directions")
     rho_lmi = pick["rho"]
     E, Y, _, lam = pick["sol"]
-    Et = Sx @ E @ Sx                 # P_δ⁻¹ in plant coordinates
-    P = np.linalg.inv(Et)
-    P = 0.5 * (P + P.T)
-    K = Su @ Y @ np.linalg.inv(E) @ Sxi
+    P, K = _plant_metric(E, Y, Sx, Su)
+    Et = np.linalg.inv(P)            # P_δ⁻¹ in plant coordinates
     # The solver meets the LMIs only to its tolerance: ρ is recomputed from P and K at
     # every vertex (the P-norm of A_i + B_i K) or from P, K and Λ over the interval box,
     # with a relative 1e-9 for the eigenvalue.
@@ -304,23 +382,66 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
             f"the LMIs' solution certifies no contraction (rate {rho:.6g} recomputed "
             f"from P and K, the solver's {rho_lmi}): shrink the region or the uncertain "
             f"directions")
-    wbar = metric_size(W, P)
+    wbar = metric_size(Wm, P)
     s = ContractionMetric(P, float(rho), wbar, hull, lam).radii(N)
     c_x = np.sqrt(np.einsum("ji,ik,jk->j", Xp.H, Et, Xp.H))
     KE = K @ Et @ K.T
     c_u = np.sqrt(np.einsum("ji,ik,jk->j", Up.H, KE, Up.H))
-    share = float(max(np.max(c_x * s[-1] / rx), np.max(c_u * s[-1] / ru)))
+    share = (float(pick["share"]) if use_ldi else
+             float(max(np.max(c_x * s[-1] / rx), np.max(c_u * s[-1] / ru))))
     return ContractionTube(P, K, float(rho), wbar, s, c_x, c_u, share, hull, tried,
-                           time.perf_counter() - t0, float(rho_lmi), lam)
+                           time.perf_counter() - t0, float(rho_lmi), lam, W_poly, use_ldi)
 
 
-def metric_size(W: Box, P: NDArray[np.float64]) -> float:
-    """``max_{w ∈ W} |w|_P`` — exact: a convex function's maximum over a box is at a
-    vertex (rounded up by a relative 1e-12).
+def _plant_metric(E, Y, Sx, Su) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``P_δ`` and ``K_δ`` in plant coordinates from the LMIs' scaled ``E`` and ``Y``."""
+    P = np.linalg.inv(Sx @ E @ Sx)
+    return 0.5 * (P + P.T), Su @ Y @ np.linalg.inv(E) @ np.diag(1 / np.diag(Sx))
+
+
+def _ldi_scan(solve, grid, N, hull, Sx, Su, Wv, dirs
+              ) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
+    """The rates of the grid from the top down, judged by the difference inclusion's share
+    at stage N (the pool rule of :mod:`lbnmpc.tubes.rate_search`, ``share_∞`` the
+    ellipsoids': what the metric's own terminal set needs); the scan stops at the first
+    infeasible rate (infeasibility is monotone in ρ) or after two rates in a row worse
+    than the best (the share is unimodal in ρ on every plant tried; a miss costs
+    optimality, not soundness)."""
+    Hx, Hu, room = dirs
+    tried: list[dict[str, Any]] = []
+    worse = 0
+    for rho in sorted({float(r) for r in grid}, reverse=True):
+        if worse >= 2:
+            break                        # two rates in a row past the best: it lies above
+        sol = solve(rho)
+        if sol is None or sol == FAILED:
+            tried.append({"rho": rho, "feasible": False, **({"failed": True} if sol else {})})
+            if sol is None:
+                break                    # infeasibility is monotone in ρ
+            continue
+        E, Y, gamma, lam, slope = sol
+        _, K = _plant_metric(E, Y, Sx, Su)
+        gaps = ldi_gaps(closed_loop_vertices(hull.A, hull.B, K), Wv, int(N))
+        off = ldi_offsets(gaps, np.vstack([Hx, Hu @ K]))[-1]
+        ell, _, share_inf, _ = share_slopes(rho, gamma, slope, int(N))
+        share = float(np.max(off / room))
+        best = min((t["share"] for t in tried if t["feasible"]), default=np.inf)
+        worse = worse + 1 if share > best else 0
+        tried.append({"rho": rho, "feasible": True, "share": share,
+                      "share_inf": share_inf, "share_ellipsoid": ell, "sol": sol[:4]})
+    ok = [t for t in tried if t["feasible"]]
+    pool = [t for t in ok if t["share_inf"] <= TERMINAL_SHARE] or ok
+    pick = min(pool, key=lambda t: t["share"]) if pool else None
+    return pick, [{k: v for k, v in t.items() if k != "sol"} for t in tried]
+
+
+def metric_size(W: Box | Zonotope, P: NDArray[np.float64]) -> float:
+    """``max_{w ∈ W} |w|_P`` — exact: a convex function's maximum over a box or a
+    zonotope is at a vertex (rounded up by a relative 1e-12).
 
     Parameters
     ----------
-    W : Box
+    W : Box or Zonotope
         The disturbance set.
     P : ndarray
         The metric.
@@ -335,7 +456,7 @@ def metric_size(W: Box, P: NDArray[np.float64]) -> float:
     >>> round(metric_size(Box(np.array([-1.0, 0.0]), np.array([1.0, 0.0])), 4 * np.eye(2)), 9)
     2.0
     """
-    V = box_vertices(W)
+    V = set_vertices(W)
     return float(np.sqrt(np.max(np.einsum("vi,ij,vj->v", V, P, V)))) * (1 + 1e-12)
 
 
@@ -388,8 +509,9 @@ def certified_rate(hull: JacobianHull, P: NDArray[np.float64], K: NDArray[np.flo
 def recertify_rate(plant: Plant, metric: ContractionMetric, K: NDArray[np.float64],
                    X: Box, U: Box) -> tuple[bool, float, str, JacobianHull]:
     """The metric's rate re-established from the plant: the Jacobian hull recomputed over
-    ``X × U`` (certified interval enclosure) must lie inside the stored bounds, and the
-    rate is taken at the *recomputed* hull's vertices (vertex form: whatever was stored
+    ``X × U`` (certified interval enclosure; with as many vertices as the stored one for
+    a difference-inclusion tube) must lie inside the stored bounds, and the rate is taken at the
+    *recomputed* hull's vertices (vertex form: whatever was stored
     cannot vouch for itself) or over the stored interval box with the stored multipliers
     (interval form: it contains the recomputed one).
 
@@ -413,7 +535,11 @@ def recertify_rate(plant: Plant, metric: ContractionMetric, K: NDArray[np.float6
     if old.form == "interval":
         fresh = jacobian_hull(plant, X, U, max_vertices=1, interval=True)
     else:
-        fresh = jacobian_hull(plant, X, U, max_vertices=max(MAX_VERTICES, old.n_vertices))
+        # A difference-inclusion tube is computed from the vertices: the design's own
+        # budget gives the same cover (or the same box corners) again. Else the largest
+        # budget: the tightest cover (a file stores the bounds only, read as the corners).
+        fresh = jacobian_hull(plant, X, U, max_vertices=(
+            old.n_vertices if metric.ldi else max(MAX_VERTICES, old.n_vertices)))
     inside = bool(np.all(fresh.A_lo >= old.A_lo) and np.all(fresh.A_hi <= old.A_hi)
                   and np.all(fresh.B_lo >= old.B_lo) and np.all(fresh.B_hi <= old.B_hi))
     if old.form == "interval":

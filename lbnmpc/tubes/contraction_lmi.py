@@ -20,8 +20,9 @@ encloses (:mod:`lbnmpc.tubes.jacobian_hull`):
   certifies is closed form (:func:`interval_rate`), so the multipliers are the
   certificate a design stores and anyone re-checks without a solver.
 
-The model error enters as ``|w|_{P_δ} <= 1`` for every ``w ∈ W``: at W's vertices, or by
-the S-procedure over W's box (``w = c + D ζ``, ``|ζ_i| <= 1``) when it has more than
+The model error enters as ``|w|_{P_δ} <= 1`` for every ``w ∈ W`` (a box, or a zonotope
+when the error's components are correlated): at W's vertices, or by the S-procedure over
+its generators (``w = c + D ζ``, ``|ζ_i| <= 1``) when it has more than
 :data:`W_VERTEX_LIMIT` vertices. cvxpy + Clarabel; built once per problem with ρ² a
 parameter.
 """
@@ -35,7 +36,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ..sets import Box
+from ..sets import Box, Zonotope
 from .jacobian_hull import ContractionInfeasibleError, JacobianHull
 from .rate_search import FAILED
 
@@ -153,21 +154,60 @@ def box_vertices(W: Box, max_vertices: int = 2 ** 14) -> NDArray[np.float64]:
     return V
 
 
-def _w_constraints(cp, E, W: Box, scale: NDArray[np.float64]) -> list:
-    """``|w|_{E⁻¹} <= 1`` for every w of W (scaled by ``1/scale``): at the vertices or by
-    the S-procedure over the box."""
-    n = E.shape[0]
+def as_generators(W: Box | Zonotope) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(c, D)`` with ``W = {c + D ζ : |ζ|_∞ <= 1}``, zero columns dropped (a box's
+    generators are its positive half-widths).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> c, D = as_generators(Box(np.array([0.0, 1.0]), np.array([2.0, 1.0])))
+    >>> c.tolist(), D.tolist()
+    ([1.0, 1.0], [[1.0], [0.0]])
+    """
+    if isinstance(W, Zonotope):
+        G = np.asarray(W.G, float)
+        return np.asarray(W.c, float), G[:, np.any(G != 0, axis=0)]
     var = np.flatnonzero(W.ub > W.lb)
-    if 2 ** var.size <= W_VERTEX_LIMIT:
+    D = np.zeros((W.lb.size, var.size))
+    D[var, np.arange(var.size)] = 0.5 * (W.ub - W.lb)[var]
+    return 0.5 * (W.lb + W.ub), D
+
+
+def set_vertices(W: Box | Zonotope, max_vertices: int = 2 ** 14) -> NDArray[np.float64]:
+    """The vertices of a box or a zonotope (``c + D s``, ``s ∈ {±1}^m``; a superset of a
+    zonotope's vertices, exact for its hull).
+
+    Raises
+    ------
+    ContractionInfeasibleError
+        With more than ``max_vertices`` of them.
+    """
+    if isinstance(W, Box):
+        return box_vertices(W, max_vertices)
+    c, D = as_generators(W)
+    if 2 ** D.shape[1] > max_vertices:
+        raise ContractionInfeasibleError(
+            f"W has 2^{D.shape[1]} vertices (more than {max_vertices}): {D.shape[1]} "
+            f"generators")
+    S = np.array(list(itertools.product((-1.0, 1.0), repeat=D.shape[1]))).reshape(-1, D.shape[1])
+    return c + S @ D.T
+
+
+def _w_constraints(cp, E, W: Box | Zonotope, scale: NDArray[np.float64]) -> list:
+    """``|w|_{E⁻¹} <= 1`` for every w of W (scaled by ``1/scale``): at the vertices or by
+    the S-procedure over the generators."""
+    n = E.shape[0]
+    c, D = as_generators(W)
+    if 2 ** D.shape[1] <= W_VERTEX_LIMIT:
         return [cp.bmat([[np.ones((1, 1)), w[None, :]], [w[:, None], E]]) >> 0
-                for w in box_vertices(W) / scale]
-    c = 0.5 * (W.lb + W.ub) / scale
-    D = np.zeros((n, var.size))
-    D[var, np.arange(var.size)] = 0.5 * (W.ub - W.lb)[var] / scale[var]
-    t = cp.Variable(var.size, nonneg=True)
+                for w in set_vertices(W) / scale]
+    c, D = c / scale, D / scale[:, None]
+    m = D.shape[1]
+    t = cp.Variable(m, nonneg=True)
     top = cp.reshape(1 - cp.sum(t), (1, 1), order="F")
-    return [cp.bmat([[top, np.zeros((1, var.size)), c[None, :]],
-                     [np.zeros((var.size, 1)), cp.diag(t), D.T],
+    return [cp.bmat([[top, np.zeros((1, m)), c[None, :]],
+                     [np.zeros((m, 1)), cp.diag(t), D.T],
                      [c[:, None], D, E]]) >> 0]
 
 
@@ -189,7 +229,7 @@ def _unsigned(H, r):
     return np.array(rows).reshape(-1, H.shape[1]), np.array(rooms)
 
 
-def contraction_lmi(hull: JacobianHull, W: Box, Sx: NDArray[np.float64],
+def contraction_lmi(hull: JacobianHull, W: Box | Zonotope, Sx: NDArray[np.float64],
                     Su: NDArray[np.float64], Hx, rx, Hu, ru
                     ) -> Callable[[float], Solution | str | None]:
     """The LMI problem in scaled coordinates (``x = Sx x̃``, ``u = Su ũ``), built once with
@@ -209,8 +249,10 @@ def contraction_lmi(hull: JacobianHull, W: Box, Sx: NDArray[np.float64],
     # Everything but W's constraint is homogeneous in (E, Y, γ, Λ): W is normalized to
     # unit size so that E is O(1) (a small model error otherwise makes E tiny and the
     # solver's absolute tolerance a large error in the rate), and the solution scaled back.
-    omega = float(max(np.max(np.maximum(np.abs(W.lb), np.abs(W.ub)) / sx), 1e-300))
-    Wn = Box(W.lb / omega, W.ub / omega)
+    Wb = W.interval_hull() if isinstance(W, Zonotope) else W
+    omega = float(max(np.max(np.maximum(np.abs(Wb.lb), np.abs(Wb.ub)) / sx), 1e-300))
+    Wn = (Zonotope(W.c / omega, W.G / omega) if isinstance(W, Zonotope)
+          else Box(W.lb / omega, W.ub / omega))
     Hx, rx = _unsigned(np.asarray(Hx, float), np.asarray(rx, float))
     Hu, ru = _unsigned(np.asarray(Hu, float), np.asarray(ru, float))
     # Rows divided by their room: h' E h <= γ r² becomes (h/r)' E (h/r) <= γ, every

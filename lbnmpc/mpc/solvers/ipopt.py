@@ -44,8 +44,13 @@ class FullNLP:
 def ipopt_solver(built: BuiltNLP, base: dict[str, Any], options: dict[str, Any]) -> FullNLP:
     """The buffered IPOPT of ``built`` (``base``: the function options, ``options``: the
     user's, merged over the defaults)."""
+    # bound_relax_factor 0: IPOPT relaxes every bound by 1e-8 relative by default, which
+    # for a heat input of 2e4 W (or a temperature bound of 360 K) is more than the
+    # absolute residual the controller accepts (check_tol): its solutions at an active
+    # bound were refused.
     opts = dict(base, ipopt={"print_level": 0, "sb": "yes", "tol": 1e-8,
                              "acceptable_tol": 1e-6, "max_iter": 200,
-                             "warm_start_init_point": "yes", "mu_init": 1e-3})
+                             "warm_start_init_point": "yes", "mu_init": 1e-3,
+                             "bound_relax_factor": 0.0})
     fn = ca.nlpsol("lbnmpc_ipopt", "ipopt", built.nlp, merge_options(opts, options))
     return FullNLP(fn, built)
