@@ -218,8 +218,10 @@ def tube_record(c: Case, rho: float, wbar: float, radius: float, cx, cu,
 
 # ----------------------------------------------------------------------------- lbnmpc
 def lbnmpc_design(c: Case, hull: JacobianHull | None = None):
-    """lbnmpc's tube (the hull computed inside unless given)."""
-    return contraction_tube(c.plant, c.W, N, c.X, c.U, hull=hull)
+    """lbnmpc's tube (the hull computed inside unless given): its ellipsoids, the scalar
+    tube ``s_k`` ampyc's is too (the difference-inclusion sets lbnmpc takes by default
+    for nx <= 3 are tighter still, and ampyc has no counterpart to compare them with)."""
+    return contraction_tube(c.plant, c.W, N, c.X, c.U, hull=hull, ldi=False)
 
 
 def lbnmpc_record(c: Case, tube=None) -> dict[str, Any]:

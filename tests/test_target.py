@@ -13,6 +13,7 @@ import pytest
 
 from lbnmpc import Plant
 from lbnmpc.design import design
+from lbnmpc.design_options import TubeOptions
 from lbnmpc.estimator import ConcurrentLearningEstimator
 from lbnmpc.mpc import LBNMPC, LearnedTarget
 from lbnmpc.sets import Box
@@ -32,7 +33,11 @@ def d():
         theta_box=Box([7.0], [10.5]), X=Box([-0.2, -2.0], [1.2, 2.0]),
         U=Box([-10.0], [10.0]), state_names=("q", "q_dot"), input_names=("u",),
         trim={"x": {"q": SETPOINT}})
-    return design(plant, 1.0, 0.1, 10, W_samples=300, verify_samples=300)
+    # The contraction tube's ellipsoids: with its difference-inclusion sets (the default)
+    # the tightened sets are roomier and the terminal constraint does not bind at rest,
+    # so the centering mutant below is not seen (measured: 5.4e-5 rad both ways).
+    return design(plant, 1.0, 0.1, 10, W_samples=300, verify_samples=300,
+                  tube=TubeOptions(contraction={"ldi": False}))
 
 
 def _offset(d, target: bool, terminal: bool) -> tuple[float, LBNMPC]:

@@ -16,6 +16,7 @@ from .base import ConvexSet, all_finite, operation, same_dim
 from .box import Box
 from .ellipsoid import Ellipsoid
 from .hpolytope import HPolytope
+from .vpolytope import VPolytope
 from .zonotope import EXACT_FACET_LIMIT, MAX_FACET_COMBINATIONS, Zonotope
 
 #: Zonotope/box vertex enumeration (for containment in an ellipsoid) is exact but
@@ -63,6 +64,7 @@ def linear_map(M: ArrayLike, S):
 
     * Box → Zonotope ``(M c, M diag(r))``, any ``M`` of shape ``(p, n)``;
     * Zonotope → Zonotope ``(M c, M G)``, any ``M``;
+    * VPolytope → VPolytope ``(V M')``, any ``M``;
     * Ellipsoid → Ellipsoid ``(M^-T P M^-1, α, M c)``, invertible ``M`` only;
     * HPolytope → HPolytope ``(H M^-1, h)``, invertible ``M`` only.
 
@@ -105,6 +107,8 @@ def linear_map(M: ArrayLike, S):
         return Zonotope._trusted(M @ c, M @ G)
     if isinstance(S, Zonotope):
         return Zonotope._trusted(M @ S.c, M @ S.G)
+    if isinstance(S, VPolytope):  # the hull of the images of the vertices
+        return VPolytope(S.V @ M.T)
     Minv = _invertible(M, type(S).__name__)
     if isinstance(S, Ellipsoid):
         return Ellipsoid(Minv.T @ S.P @ Minv, S.alpha, M @ S.c)
@@ -144,6 +148,8 @@ def scale(a: float, S):
         return Box(np.minimum(lo, hi), np.maximum(lo, hi))
     if isinstance(S, Zonotope):
         return Zonotope._trusted(a * S.c, a * S.G)
+    if isinstance(S, VPolytope):
+        return VPolytope(a * S.V)
     if a == 0:
         return Zonotope.point(np.zeros(S.dim))
     if isinstance(S, Ellipsoid):
@@ -161,6 +167,8 @@ def _shift(S, v):
         return Zonotope._trusted(S.c + v, S.G)
     if isinstance(S, HPolytope):
         return HPolytope(S.H, S.h + S.H @ v)
+    if isinstance(S, VPolytope):
+        return VPolytope(S.V + v)
     return Ellipsoid(S.P, S.alpha, S.c + v)
 
 

@@ -5,7 +5,8 @@ The tube says: while the plan keeps the tightened sets, ``x̄_k ∈ X ⊖ T_k`` 
 ``u_k = ū_k + K_tube (x_k − x̄_k)`` and any model error ``w_k ∈ W`` keeps
 ``x_k − x̄_k ∈ T_k``. This module drives both with the nominal model (so the remainder of
 the linearization, or the contraction, is what is tested), the model error at vertices of
-W (of the contraction tube's parallelotope W_poly when it has one), and checks every error against its cross-section, exactly.
+W (of the contraction tube's parallelotope W_poly when it has one), and checks every
+error against its cross-section, exactly.
 """
 
 from __future__ import annotations

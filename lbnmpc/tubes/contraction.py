@@ -58,8 +58,8 @@ from numpy.typing import NDArray
 
 from ..plant import Plant
 from ..sets import Box, Ellipsoid, HPolytope, VPolytope, Zonotope, as_polytope
-from .contraction_lmi import box_vertices as box_vertices
 from .contraction_lmi import as_generators, contraction_lmi, interval_rate, set_vertices
+from .contraction_lmi import box_vertices as box_vertices
 
 # Re-exported: the hull's home was this module before lbnmpc.tubes.jacobian_hull.
 from .jacobian_hull import CELL_COVER_MAX_ENTRIES as CELL_COVER_MAX_ENTRIES
@@ -307,9 +307,10 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     ldi : bool
         Where the hull is given by its vertices and ``nx <=`` :data:`~lbnmpc.tubes.ldi.
         LDI_MAX_NX`, take the tube as the difference inclusion's reachable sets
-        (:mod:`lbnmpc.tubes.ldi`, inside the ellipsoids) and judge each rate of the grid
-        by their share at stage N (a scan from the top: the walk's slope is the
-        ellipsoids').
+        (:mod:`lbnmpc.tubes.ldi`, inside the ellipsoids). Where the walk's pick leaves
+        no room for the metric's own terminal set (outside the pool), the rates are
+        judged by those sets' share at stage N instead (a scan from the top: the walk's
+        slope is the ellipsoids').
 
     Returns
     -------
@@ -341,7 +342,6 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     sx = 0.5 * (X.ub - X.lb)
     su = 0.5 * (U.ub - U.lb)
     Sx, Su = np.diag(sx), np.diag(su)
-    Sxi = np.diag(1 / sx)
     Xp, Up = as_polytope(X, "X", plant.nx), as_polytope(U, "U", plant.nu)
     Hx = Xp.H @ Sx
     rx = Xp.h - Xp.H @ plant.x_e
@@ -354,16 +354,28 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
         W_poly = Zonotope(*as_generators(W))
     Wm = W if W_poly is None else W_poly
     solve = contraction_lmi(hull, Wm, Sx, Su, Hx, rx, Hu, ru)
-    pick = None
-    if use_ldi:
+    memo: dict[float, Any] = {}
+
+    def once(rho: float) -> Any:
+        if rho not in memo:
+            memo[rho] = solve(rho)
+        return memo[rho]
+
+    pick, tried = search_rate(once, tuple(rho_grid), N, terminal_share=TERMINAL_SHARE)
+    if use_ldi and pick is not None:
+        # In the pool (the metric's own terminal set can exist) the walk's pick stays:
+        # that set's balls are the ellipsoids' geometry. Outside it the difference
+        # inclusion's share decides, by a scan (the walk's slope is the ellipsoids').
         dirs = (Xp.H, Up.H, np.concatenate([rx, ru]))
         try:
-            pick, tried = _ldi_scan(solve, tuple(rho_grid), N, hull, Sx, Su,
-                                    set_vertices(Wm), dirs)
+            if pick["share_inf"] <= TERMINAL_SHARE:
+                pick = {**pick, "share": _ldi_share(pick["sol"], N, hull, Sx, Su,
+                                                    set_vertices(Wm), dirs)}
+            else:
+                pick, tried = _ldi_scan(once, tuple(rho_grid), N, hull, Sx, Su,
+                                        set_vertices(Wm), dirs)
         except LDITooLarge:
             use_ldi = False
-    if not use_ldi:
-        pick, tried = search_rate(solve, tuple(rho_grid), N, terminal_share=TERMINAL_SHARE)
     if pick is None:
         raise ContractionInfeasibleError(
             f"no contraction metric over the region for ρ in {list(rho_grid)} "
@@ -399,6 +411,15 @@ def _plant_metric(E, Y, Sx, Su) -> tuple[NDArray[np.float64], NDArray[np.float64
     return 0.5 * (P + P.T), Su @ Y @ np.linalg.inv(E) @ np.diag(1 / np.diag(Sx))
 
 
+def _ldi_share(sol, N, hull, Sx, Su, Wv, dirs) -> float:
+    """The difference inclusion's largest share of a facet's room at stage N for the
+    LMIs' solution ``(E, Y, ...)``."""
+    Hx, Hu, room = dirs
+    _, K = _plant_metric(sol[0], sol[1], Sx, Su)
+    gaps = ldi_gaps(closed_loop_vertices(hull.A, hull.B, K), Wv, int(N))
+    return float(np.max(ldi_offsets(gaps, np.vstack([Hx, Hu @ K]))[-1] / room))
+
+
 def _ldi_scan(solve, grid, N, hull, Sx, Su, Wv, dirs
               ) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
     """The rates of the grid from the top down, judged by the difference inclusion's share
@@ -407,7 +428,6 @@ def _ldi_scan(solve, grid, N, hull, Sx, Su, Wv, dirs
     infeasible rate (infeasibility is monotone in ρ) or after two rates in a row worse
     than the best (the share is unimodal in ρ on every plant tried; a miss costs
     optimality, not soundness)."""
-    Hx, Hu, room = dirs
     tried: list[dict[str, Any]] = []
     worse = 0
     for rho in sorted({float(r) for r in grid}, reverse=True):
@@ -419,12 +439,8 @@ def _ldi_scan(solve, grid, N, hull, Sx, Su, Wv, dirs
             if sol is None:
                 break                    # infeasibility is monotone in ρ
             continue
-        E, Y, gamma, lam, slope = sol
-        _, K = _plant_metric(E, Y, Sx, Su)
-        gaps = ldi_gaps(closed_loop_vertices(hull.A, hull.B, K), Wv, int(N))
-        off = ldi_offsets(gaps, np.vstack([Hx, Hu @ K]))[-1]
-        ell, _, share_inf, _ = share_slopes(rho, gamma, slope, int(N))
-        share = float(np.max(off / room))
+        ell, _, share_inf, _ = share_slopes(rho, sol[2], sol[4], int(N))
+        share = _ldi_share(sol, N, hull, Sx, Su, Wv, dirs)
         best = min((t["share"] for t in tried if t["feasible"]), default=np.inf)
         worse = worse + 1 if share > best else 0
         tried.append({"rho": rho, "feasible": True, "share": share,

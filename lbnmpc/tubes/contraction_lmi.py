@@ -197,7 +197,6 @@ def set_vertices(W: Box | Zonotope, max_vertices: int = 2 ** 14) -> NDArray[np.f
 def _w_constraints(cp, E, W: Box | Zonotope, scale: NDArray[np.float64]) -> list:
     """``|w|_{E⁻¹} <= 1`` for every w of W (scaled by ``1/scale``): at the vertices or by
     the S-procedure over the generators."""
-    n = E.shape[0]
     c, D = as_generators(W)
     if 2 ** D.shape[1] <= W_VERTEX_LIMIT:
         return [cp.bmat([[np.ones((1, 1)), w[None, :]], [w[:, None], E]]) >> 0

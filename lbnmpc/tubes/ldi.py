@@ -49,7 +49,8 @@ def closed_loop_vertices(A: NDArray[np.float64], B: NDArray[np.float64],
     Examples
     --------
     >>> import numpy as np
-    >>> closed_loop_vertices(np.ones((2, 1, 1)), np.ones((2, 1, 1)), -0.5 * np.ones((1, 1)))[:, 0, 0]
+    >>> M = closed_loop_vertices(np.ones((2, 1, 1)), np.ones((2, 1, 1)), -0.5 * np.eye(1))
+    >>> M[:, 0, 0]
     array([0.5, 0.5])
     """
     return np.asarray(A, float) + np.asarray(B, float) @ np.asarray(K, float)
