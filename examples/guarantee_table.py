@@ -70,6 +70,20 @@ def row(name: str, d) -> dict:
             "rpi": d.diagnostics.get("tube", {}).get("candidates", {}).get("rpi")}
 
 
+def _ellipsoid_why(r: dict) -> str:
+    """Why the ellipsoid was not the terminal set: α short of the contraction bound, or
+    (α enough) the reason the robust check's label gives."""
+    if not r["alpha"] >= r["alpha_needed"]:
+        return f"the ellipsoid's α = {r['alpha']:.4g} vs {r['alpha_needed']:.4g} needed"
+    label = r["robust_label"]
+    # "... (the ellipsoid fails: <why>); the terminal set of ..." (<why> has parentheses)
+    why = label.split("the ellipsoid fails: ", 1)[-1].split("); ", 1)[0].rstrip(")")
+    while why.count("(") > why.count(")"):
+        why += ")"
+    return (f"the ellipsoid's α = {r['alpha']:.4g} meets the {r['alpha_needed']:.4g} "
+            f"needed, but {why}")
+
+
 def table(rows: list[dict]) -> str:
     lines = ["| design | premise checks hold | exact | certified | sampled | Lemma 1's "
              "terminal step (recursive feasibility) |", "|---|---|---|---|---|---|"]
@@ -78,8 +92,7 @@ def table(rows: list[dict]) -> str:
         poly = r.get("polytope") or {}
         if r["robust_terminal"] and r["terminal_set"] == "polytope":
             rob = (f"holds, certified: robust invariant polytope ({poly['n_rows']} rows, "
-                   f"index {poly['index']}); the ellipsoid's α = {r['alpha']:.4g} vs "
-                   f"{r['alpha_needed']:.4g} needed")
+                   f"index {poly['index']}); {_ellipsoid_why(r)}")
         elif r["robust_terminal"] and r["terminal_set"] == "contraction":
             rob = ("holds, certified: the contraction tube's own terminal set (its metric's "
                    "ellipsoid, robust and (ii) by the Jacobian hull)")

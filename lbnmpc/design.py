@@ -167,7 +167,7 @@ def design(plant: Plant, Q: ArrayLike, R: ArrayLike, N: int, *,
         hull's vertices, or the S-procedure over its interval box when they are too
         many; cvxpy + Clarabel); ``K_tube = K_δ`` from the LMIs, ``tube_gain`` and the
         tube weights unused. ``"auto"`` (default): both (the contraction tube's vertex
-        LMIs up to 64 vertices, the S-procedure up to size 40), the one leaving more of
+        LMIs up to 256 vertices, the S-procedure up to size 40), the one leaving more of
         the binding bound's room at stage N kept; ``diagnostics["tube"]`` says what was
         tried and why. With ``Q_tube``, ``R_tube`` or a ``tube_gain`` other than "lqr"
         given, "auto" is the remainder tube (they are its settings).

@@ -167,3 +167,18 @@ def test_cstr_10K_closed_loop_keeps_the_constraints_and_binds(cstr10):
     assert min(m["min_input_margin"] / rooms[2], m["min_state_margin"] / rooms[:2].min()) \
         <= 0.01
     assert abs(res.x[-1, 1] - p.x_e[1]) < 0.5
+
+
+def test_a_first_solve_at_an_active_heat_bound_is_accepted(cstr10):
+    """4 K below the setpoint the plan heats at the bound from the first step. IPOPT's
+    default relaxation of bounds (1e-8 relative) put that input 4.8e-5 W past its bound,
+    beyond the absolute check_tol, and the first step fell back (seen with
+    bound_relax_factor removed)."""
+    d = cstr10
+    p = d.plant
+    c = LBNMPC(d, estimator=ConcurrentLearningEstimator(p), soft="terminal",
+               reference=Reference.constant(p.x_e, p.u_e))
+    u = c.step(p.x_e + np.array([0.0, -4.0]), 0)
+    h = c.history[0]
+    assert not h.fallback and h.success, h.status
+    assert u[0] <= p.U.ub[0] and u[0] == pytest.approx(p.U.ub[0], rel=1e-8)  # binds

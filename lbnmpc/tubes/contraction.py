@@ -61,6 +61,9 @@ from ..sets import Box, Ellipsoid, HPolytope, VPolytope, Zonotope, as_polytope
 from .contraction_lmi import as_generators, contraction_lmi, interval_rate, set_vertices
 from .contraction_lmi import box_vertices as box_vertices
 
+# The sampled premise has its own module (re-exported: its home was this one).
+from .contraction_sample import sample_contraction as sample_contraction
+
 # Re-exported: the hull's home was this module before lbnmpc.tubes.jacobian_hull.
 from .jacobian_hull import CELL_COVER_MAX_ENTRIES as CELL_COVER_MAX_ENTRIES
 from .jacobian_hull import MAX_VERTICES as MAX_VERTICES
@@ -568,49 +571,3 @@ def recertify_rate(plant: Plant, metric: ContractionMetric, K: NDArray[np.float6
                   f"recomputed hull")
     return inside, rate, (f"{detail} (recomputed enclosure "
                           f"{'inside' if inside else 'NOT inside'} the stored one)"), fresh
-
-
-def sample_contraction(plant: Plant, tube: ContractionTube | ContractionMetric, X: Box,
-                       U: Box, n_samples: int = 20000, seed: int = 0, *,
-                       K: NDArray[np.float64] | None = None) -> float:
-    """Largest ``|f(x, u_x) − f(z, u_z)|_P / (ρ |x − z|_P)`` over sampled pairs of the
-    region (``u_x = u_z + K_δ (x − z)`` kept in U): ``<= 1`` is what the tube needs
-    (sampled, independent of the hull and the LMIs).
-
-    Parameters
-    ----------
-    plant : Plant
-    tube : ContractionTube or ContractionMetric
-        ``P_δ`` and ρ (and ``K_δ`` from a ContractionTube).
-    X, U : Box
-        The region the pairs are drawn from.
-    n_samples : int
-        Pairs drawn (half of them close: the local rate is what the hull bounds).
-    seed : int
-    K : ndarray, optional
-        ``K_δ`` (default ``tube.K``; a ContractionMetric needs it: the design's K_tube).
-
-    Returns
-    -------
-    float
-        The largest ratio (``> 1``: the claimed contraction fails at a sampled pair).
-    """
-    rng = np.random.default_rng(seed)
-    n = n_samples
-    z = rng.uniform(X.lb, X.ub, size=(n, plant.nx))
-    x = rng.uniform(X.lb, X.ub, size=(n, plant.nx))
-    # Pairs near each other too: the local rate is what the Jacobian condition bounds.
-    near = rng.uniform(size=n) < 0.5
-    x[near] = np.clip(z[near] + 1e-3 * (x[near] - z[near]), X.lb, X.ub)
-    uz = rng.uniform(U.lb, U.ub, size=(n, plant.nu))
-    K = tube.K if K is None else np.asarray(K, float)
-    ux = uz + (x - z) @ K.T
-    ok = np.all((ux >= U.lb) & (ux <= U.ub), axis=1)
-    x, z, ux, uz = x[ok], z[ok], ux[ok], uz[ok]
-    fx = np.asarray(plant.f_nominal(x.T, ux.T)).T
-    fz = np.asarray(plant.f_nominal(z.T, uz.T)).T
-    d0, d1 = x - z, fx - fz
-    num = np.sqrt(np.einsum("vi,ij,vj->v", d1, tube.P, d1))
-    den = tube.rho * np.sqrt(np.einsum("vi,ij,vj->v", d0, tube.P, d0))
-    keep = den > 0
-    return float(np.max(num[keep] / den[keep]))

@@ -85,7 +85,7 @@ def ldi_gaps(M: NDArray[np.float64], W_vertices: NDArray[np.float64], N: int, *,
     --------
     >>> import numpy as np
     >>> M = np.array([[[0.5]], [[-0.8]]])
-    >>> [g.ravel().round(6).tolist() for g in ldi_gaps(M, np.array([[-1.0], [2.0]]), 3)]
+    >>> [sorted(g.ravel().round(6).tolist()) for g in ldi_gaps(M, np.array([[-1.0], [2.0]]), 3)]
     [[-1.0, 2.0], [-1.6, 1.0], [-0.8, 1.28]]
     """
     M = np.asarray(M, float)
