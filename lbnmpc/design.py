@@ -518,7 +518,8 @@ def _verify(plant: Plant, term, wb, tr: TubeResult, A_K, X_con, U_con, N: int, n
     if wb is not None:
         val = wb.validate(plant, n=n, seed=seed + 1)
         # The contraction tube over W_poly needs every sample in it too.
-        poly = tr.metric is not None and tr.metric.W_poly is not None
+        poly = (tr.metric is not None and tr.metric.W_poly is not None
+                and wb.W_zonotope is not None)
         checks["W_covers_samples"] = _check(
             val.all_inside and (not poly or bool(val.all_inside_zonotope)),
             f"sampled ({val.n} points{', in W and in W_poly' if poly else ''})",

@@ -181,7 +181,9 @@ def design_html(d: Any) -> str:
                      fmt(rem.get("share"), 3)))
     elif d.contraction is not None:
         m = d.contraction
-        rows.append(("tube", f"contraction: |e|_P <= s_k, ρ = {fmt(m.rho)}, w̄ = "
+        sets = ("the difference inclusion's sets over the hull's vertices" if m.ldi
+                else "|e|_P <= s_k")
+        rows.append(("tube", f"contraction: {sets}, ρ = {fmt(m.rho)}, w̄ = "
                              f"{fmt(m.wbar)} ({m.hull.label})"))
     else:
         rows.append(("remainder", "switched off: the paper's ⊕ A_K^j W (sound only for "

@@ -515,8 +515,10 @@ class Design:
                 f"{np.round(rem.get('share', []), 3).tolist()})")
         elif self.contraction is not None:
             m = self.contraction
-            lines.append(f"* tube: contraction, |x − x̄|_P <= s_k with ρ = {m.rho:.6g}, "
-                         f"w̄ = {m.wbar:.6g}, s_N = {m.radii(self.N)[-1]:.6g} "
+            sets = ("the difference inclusion's sets T_k over the hull's vertices, inside "
+                    if m.ldi else "")
+            lines.append(f"* tube: contraction, {sets}|x − x̄|_P <= s_k with ρ = "
+                         f"{m.rho:.6g}, w̄ = {m.wbar:.6g}, s_N = {m.radii(self.N)[-1]:.6g} "
                          f"({m.hull.label})")
         else:
             lines.append("* remainder: switched off — the tube is the paper's ⊕ A_K^j W, "

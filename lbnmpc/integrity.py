@@ -9,8 +9,11 @@ was bounded over — :func:`recompute` derives again
 * the gaps ``E_0 = W``, ``E_{j+1} = A_K E_j ⊕ R`` and the tube ``T_{k+1} = T_k ⊕ E_k``
   (:func:`~lbnmpc.tubes.gap_sets`, :func:`~lbnmpc.tubes.stage_tube`, exact zonotopes);
   for a contraction tube, the metric re-established (the Jacobian hull recomputed from
-  the plant, ρ and ``w̄`` at its and W's vertices; labelled certified) and the ellipsoids
-  ``T_k = {|e|_{P_δ} <= s_k}`` and the gaps from ρ, ``w̄``, ``P_δ``;
+  the plant, ρ and ``w̄`` at its and W's (or W_poly's) vertices; labelled certified) and
+  the ellipsoids ``T_k = {|e|_{P_δ} <= s_k}`` and the gaps from ρ, ``w̄``, ``P_δ`` — or,
+  for its difference-inclusion sets, the stored hull's vertices covering the recomputed
+  ones and the sets from them (compared by support values). W and W_poly are primary
+  data: ``lbnmpc verify`` samples the model error against both;
 * the tightened sets ``X ⊖ T_k``, ``U ⊖ K_tube T_k``, their offsets and margins
   (:func:`~lbnmpc.tubes.tighten`, exact);
 * condition (i) of the terminal set at the stored α, ``Ω ⊆ X ⊖ T_N`` and
@@ -120,6 +123,23 @@ def _same(stored: Any, new: Any, what: str) -> None:
                         f"recomputed {b[idx]!r}")
 
 
+def _directions(n: int) -> np.ndarray:
+    """Fixed directions a vertex set is compared by: the axes both ways and 32 more."""
+    rng = np.random.default_rng(0)
+    return np.vstack([np.eye(n), -np.eye(n), rng.normal(size=(32, n))])
+
+
+def _covers(stored: Any, fresh: Any) -> bool:
+    """Every recomputed hull vertex in the convex hull of the stored ones (an LP each, to
+    a relative 1e-9; equal lists pass at once)."""
+    a = np.hstack([stored.A.reshape(len(stored.A), -1), stored.B.reshape(len(stored.B), -1)])
+    b = np.hstack([fresh.A.reshape(len(fresh.A), -1), fresh.B.reshape(len(fresh.B), -1)])
+    if a.shape == b.shape and np.array_equal(a, b):
+        return True
+    tol = 1e-9 * max(float(np.abs(a).max(initial=0.0)), 1e-300)
+    return bool(np.all(VPolytope(a).contains(b, tol=tol)))
+
+
 def _item(name: str, fn) -> IntegrityItem:
     try:
         detail = fn() or ""
@@ -214,7 +234,10 @@ def recompute(d: Any) -> IntegrityReport:
                 raise _Mismatch(f"tube[{k}]: a {type(Z).__name__} stored, a "
                                 f"{type(Z2).__name__} recomputed")
             if isinstance(Z2, VPolytope):
-                _same(Z.V, Z2.V, f"tube[{k}].V")
+                # by support values, not vertex lists: Qhull on another machine may keep
+                # or drop a point within rounding of a facet
+                D = _directions(Z2.dim)
+                _same(Z.support(D), Z2.support(D), f"tube[{k}] (support values)")
                 continue
             _same(Z.c, Z2.c, f"tube[{k}].c")
             if isinstance(Z2, Ellipsoid):
@@ -322,11 +345,10 @@ def _metric_item(d: Any, X: Any, U: Any) -> IntegrityItem:
                                      f"the recomputed hull of {what}{list(idx)} "
                                      f"[{lo[idx]!r}, {hi[idx]!r}] is not inside the stored "
                                      f"[{lo0[idx]!r}, {hi0[idx]!r}]")
-        if m.ldi and not (h.A.shape == old.A.shape and np.array_equal(h.A, old.A)
-                          and np.array_equal(h.B, old.B)):
+        if m.ldi and not _covers(old, h):
             return IntegrityItem(name, False, label, "the stored hull's vertices (which "
-                                 "the difference inclusion's tube is computed from) differ "
-                                 "from the recomputed ones")
+                                 "the difference inclusion's tube is computed from) do not "
+                                 "cover the recomputed ones")
         if not rate <= m.rho:
             return IntegrityItem(name, False, label, f"ρ = {m.rho!r} stored, the "
                                  f"{'multipliers' if old.form == 'interval' else 'vertices'}"

@@ -155,6 +155,14 @@ def verify_design(d: Design, *, samples: int = 20000, seed: int = 0) -> VerifyRe
         add("W covers the model error", excess <= 1e-12 * max(1.0, float(
             np.abs(d.W.ub).max())), f"sampled ({n} points)",
             f"largest excess {excess:.3g} (0 holds)")
+        Wp = None if d.contraction is None else d.contraction.W_poly
+        if Wp is not None:
+            # primary data like W: the contraction tube's sets and w̄ rest on it
+            scale = float(np.abs(Wp.G).sum(axis=1).max(initial=0.0)) + float(
+                np.abs(Wp.c).max(initial=0.0))
+            inside = np.asarray(Wp.contains(w, tol=1e-12 * max(scale, 1e-300)), bool)
+            add("W_poly covers the model error", bool(inside.all()),
+                f"sampled ({n} points)", f"{int((~inside).sum())} outside (0 holds)")
     else:
         add("W covers the model error", None, "skipped",
             "W was given explicitly, or the plant has no θ")

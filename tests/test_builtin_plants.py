@@ -18,8 +18,10 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 #: Checks every built-in spec must pass. robust_terminal (Lemma 1 for every w in W) is
 #: reported, not required: it fails for these plants as for the paper's manipulator.
 REQUIRED = ("terminal_invariance", "terminal_constraints", "terminal_decrease",
-            "W_covers_samples", "error_dynamics_in_W_plus_R", "remainder_in_R",
-            "tightened_nonempty")
+            "W_covers_samples", "tightened_nonempty")
+#: The premises of the tube "auto" kept (the CSTR's is the contraction tube).
+TUBE_PREMISES = {"remainder": ("error_dynamics_in_W_plus_R", "remainder_in_R"),
+                 "contraction": ("contraction_rate", "contraction_sampled", "W_in_metric")}
 
 
 @pytest.mark.slow
@@ -30,9 +32,11 @@ def test_builtin_spec_designs_with_defaults_and_keeps_constraints(name, steps):
     spec["design"]["verify_samples"] = 4000  # fast; the CLI's verify uses the default
     d = design_from_spec(spec)
     checks = d.diagnostics["checks"]
-    for key in REQUIRED:
+    kind = d.diagnostics["tube"]["kind"]
+    for key in REQUIRED + TUBE_PREMISES[kind]:
         assert checks[key]["holds"], (key, checks[key])
-    assert d.diagnostics["tube_weights"]["worst_share"] < 1
+    if kind == "remainder":
+        assert d.diagnostics["tube_weights"]["worst_share"] < 1
     plant = d.plant
     c = LBNMPC(d, estimator=ConcurrentLearningEstimator(plant), soft="terminal",
                reference=Reference.constant(plant.x_e, plant.u_e))

@@ -182,3 +182,42 @@ def test_a_first_solve_at_an_active_heat_bound_is_accepted(cstr10):
     h = c.history[0]
     assert not h.fallback and h.success, h.status
     assert u[0] <= p.U.ub[0] and u[0] == pytest.approx(p.U.ub[0], rel=1e-8)  # binds
+
+
+def test_a_model_error_off_the_origin_keeps_the_plan_in_the_region():
+    """Found by review: with D = [0.05, 0.06] (0 ∉ W) the sets did not contain the origin,
+    the offsets went negative, X ⊖ T_k reached outside X and an error left T_2. The origin
+    now joins W: every offset is >= 0 and the reviewer's trajectory stays inside."""
+    from lbnmpc import Plant
+    from lbnmpc.sets import Box
+
+    p = Plant.from_discrete(
+        lambda x, u, th: [0.5 * x[0] + u[0] + 0.2 * x[0] ** 3 + 0 * th[0]], nx=1, nu=1,
+        ntheta=1, theta_nominal=[0.0], theta_box=Box(np.array([-1.0]), np.array([1.0])),
+        X=Box(np.array([-1.0]), np.array([1.0])), U=Box(np.array([-1.0]), np.array([1.0])),
+        D=Box(np.array([0.05]), np.array([0.06])), x_e=np.zeros(1), u_e=np.zeros(1))
+    d = design(p, np.eye(1), np.eye(1), 5, tube="contraction",
+               verification=VerifyOptions(samples=500))
+    assert d.contraction.ldi
+    assert np.all(d.tightening.offsets_x >= 0) and np.all(d.tightening.offsets_u >= 0)
+    K = d.K_tube
+    z1 = np.array([-d.tightening.X[1].h[1]])
+    assert z1[0] >= -1.0
+    e1 = np.array([0.06])
+    e2 = (np.asarray(p.step(z1 + e1, K @ e1)).ravel() + 0.06
+          - np.asarray(p.step(z1, np.zeros(1))).ravel())
+    assert d.tube[2].contains(e2)
+    assert_tube_contains(d, trajectories=100)
+
+
+def test_extreme_points_keep_a_thin_direction():
+    """Found by review: a cloud 1e-13 thick lost that direction (its support turned
+    negative); each coordinate is now scaled to its range first, and what a flat direction
+    holds is added back as a box."""
+    P = np.array([[1, 1e-13], [1, -1e-13], [-1, 1e-13], [-1, -1e-13]], float)
+    V = extreme_points(P)
+    assert (V @ [0, 1.0]).max() >= 1e-13 and (V @ [0, -1.0]).max() >= 1e-13
+    thin = np.c_[RNG.normal(size=40), 1e-13 * RNG.normal(size=40)] @ np.array(
+        [[np.cos(0.3), np.sin(0.3)], [-np.sin(0.3), np.cos(0.3)]])
+    V = extreme_points(thin)
+    assert np.all((DIRS @ V.T).max(axis=1) >= (DIRS @ thin.T).max(axis=1) - 1e-15)

@@ -26,13 +26,16 @@ FLAT_RTOL = 1e-12
 
 
 def extreme_points(points: ArrayLike, *, inflate: float = 1e-12) -> NDArray[np.float64]:
-    """The vertices of ``conv(points)``, moved outward from their centroid by the relative
-    ``inflate`` (the pruning is floating point: the small push keeps the result a
-    superset of the cloud's hull).
+    """The vertices of a polytope containing ``conv(points)``: the hull's vertices, moved
+    outward from their centroid by the relative ``inflate`` (the pruning is floating
+    point: the small push keeps the result a superset of the cloud's hull).
 
-    The cloud's affine hull is found first (an SVD of the centred points; singular values
-    below :data:`FLAT_RTOL` of the largest are flat directions), and Qhull runs in it, so
-    flat clouds are handled; 1-D clouds keep their two ends.
+    The cloud's affine hull is found first (an SVD of the centred points, each coordinate
+    scaled to its range; singular values below :data:`FLAT_RTOL` of the largest are flat
+    directions) and Qhull runs in it, so flat clouds are handled; 1-D clouds keep their two
+    ends. What the flat directions held (thinner than ``FLAT_RTOL``, but not zero) is not
+    dropped: the vertices are summed with its box along them, so the result still
+    contains every point.
 
     Parameters
     ----------
@@ -57,7 +60,9 @@ def extreme_points(points: ArrayLike, *, inflate: float = 1e-12) -> NDArray[np.f
     if P.shape[0] <= 1:
         return P
     c = P.mean(axis=0)
-    D = P - c
+    width = P.max(axis=0) - P.min(axis=0)
+    scale = np.where(width > 0, width, 1.0)
+    D = (P - c) / scale
     _, sv, Vt = np.linalg.svd(D, full_matrices=False)
     rank = int(np.sum(sv > FLAT_RTOL * sv[0])) if sv[0] > 0 else 0
     if rank == 0:
@@ -69,8 +74,18 @@ def extreme_points(points: ArrayLike, *, inflate: float = 1e-12) -> NDArray[np.f
         from scipy.spatial import ConvexHull
 
         keep = np.sort(ConvexHull(Y).vertices)
-    V = P[keep]
-    return c + (V - c) * (1.0 + inflate)
+    V = D[keep]
+    flat = Vt[rank:]
+    R = D @ flat.T
+    # Thicker than rounding along a flat direction: the kept vertices, projected into the
+    # affine hull, summed with the box of what the points hold along the flat ones.
+    if flat.shape[0] and np.abs(R).max() > 64 * np.finfo(float).eps * np.abs(D).max():
+        lo, hi = R.min(axis=0), R.max(axis=0)
+        corners = np.array(np.meshgrid(*zip(lo, hi, strict=True), indexing="ij")
+                           ).reshape(flat.shape[0], -1).T
+        V = (Y[keep] @ Vt[:rank])[:, None, :] + (corners @ flat)[None, :, :]
+        V = V.reshape(-1, P.shape[1])
+    return c + V * scale * (1.0 + inflate)
 
 
 @dataclass(frozen=True, eq=False)

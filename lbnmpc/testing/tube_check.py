@@ -91,6 +91,13 @@ def _vertex_room(T: VPolytope, e: NDArray[np.float64]) -> NDArray[np.float64]:
 
     c = T.V.mean(axis=0)
     z = e - c
+    if T.dim == 1:                           # Qhull needs two dimensions: the interval
+        lo, hi = float(T.V.min()), float(T.V.max())
+        half = np.where(z[:, 0] >= 0, hi - c[0], c[0] - lo)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = np.where(half > 0, np.abs(z[:, 0]) / half,
+                         np.where(np.abs(z[:, 0]) <= 1e-12, 0.0, np.inf))
+        return 1.0 - g
     try:
         eq = ConvexHull(T.V).equations       # n' x + off <= 0 inside
     except (QhullError, ValueError):

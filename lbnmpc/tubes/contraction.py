@@ -377,8 +377,15 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
             else:
                 pick, tried = _ldi_scan(once, tuple(rho_grid), N, hull, Sx, Su,
                                         set_vertices(Wm), dirs)
+            if pick is not None:
+                # the sums too must fit (stage_sets builds them from the stored data)
+                _, Kp = _plant_metric(pick["sol"][0], pick["sol"][1], Sx, Su)
+                ldi_tube(ldi_gaps(closed_loop_vertices(hull.A, hull.B, Kp),
+                                  set_vertices(Wm), int(N)))
         except LDITooLarge:
             use_ldi = False
+            pick, tried = search_rate(once, tuple(rho_grid), N,
+                                      terminal_share=TERMINAL_SHARE)
     if pick is None:
         raise ContractionInfeasibleError(
             f"no contraction metric over the region for ρ in {list(rho_grid)} "

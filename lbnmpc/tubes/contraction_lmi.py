@@ -186,6 +186,8 @@ def set_vertices(W: Box | Zonotope, max_vertices: int = 2 ** 14) -> NDArray[np.f
     if isinstance(W, Box):
         return box_vertices(W, max_vertices)
     c, D = as_generators(W)
+    if D.shape[1] == 0:
+        return c[None, :]
     if 2 ** D.shape[1] > max_vertices:
         raise ContractionInfeasibleError(
             f"W has 2^{D.shape[1]} vertices (more than {max_vertices}): {D.shape[1]} "

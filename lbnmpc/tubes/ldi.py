@@ -5,14 +5,15 @@ With the gain ``K_δ`` the error ``e = x − z`` between the true and the nomina
 
     e⁺ = M̄ e + w,    M̄ = ∫_0^1 [A + B K_δ](z + t e) dt ∈ conv{M_i = A_i + B_i K_δ},
 
-so ``e⁺ ∈ conv ∪_i M_i S ⊕ W`` when ``e ∈ S`` (``M̄ e = Σ λ_i M_i e``). The *gaps* ``G_0 =
-W``, ``G_{j+1} = conv ∪_i M_i G_j`` bound how one step's model error spreads over j steps,
-and the tube ``C_k = G_0 ⊕ … ⊕ G_{k−1}`` is what the contraction metric's ellipsoids bound
-from outside (each ``M_i`` contracts the ``P_δ`` norm by ρ, so ``G_j`` lies in the ball of
-radius ``ρ^j w̄``): the same certificate, a tighter tube. ``C_k ⊕ G_k = C_{k+1}`` holds by
-construction, which is what Lemma 1's candidate needs (its deviation from the previous
-plan at stage k lies in ``G_k``); the recursion ``C_{k+1} = conv ∪ M_i C_k ⊕ W`` would be
-tighter still but breaks that inclusion.
+so ``e⁺ ∈ conv ∪_i M_i S ⊕ W`` when ``e ∈ S`` (``M̄ e = Σ λ_i M_i e``). The *gaps*
+``G_0 = conv(W ∪ {0})`` (the origin in every set keeps ``X ⊖ T_k ⊆ X``: the plan stays in
+the hull's region), ``G_{j+1} = conv ∪_i M_i G_j`` bound how one step's model error
+spreads over j steps, and the tube ``C_k = G_0 ⊕ … ⊕ G_{k−1}`` is what the contraction
+metric's ellipsoids bound from outside (each ``M_i`` contracts the ``P_δ`` norm by ρ, so
+``G_j`` lies in the ball of radius ``ρ^j w̄``): the same certificate, a tighter tube.
+``C_k ⊕ G_k = C_{k+1}`` holds by construction, which is what Lemma 1's candidate needs
+(its deviation from the previous plan at stage k lies in ``G_k``); the recursion
+``C_{k+1} = conv ∪ M_i C_k ⊕ W`` would be tighter still but breaks that inclusion.
 
 Every set is kept by its vertices (:class:`~lbnmpc.sets.VPolytope`): the hull of the images
 of a polytope's vertices is exact for ``conv ∪_i M_i S``, and a Minkowski sum is the hull
@@ -58,7 +59,7 @@ def closed_loop_vertices(A: NDArray[np.float64], B: NDArray[np.float64],
 
 def ldi_gaps(M: NDArray[np.float64], W_vertices: NDArray[np.float64], N: int, *,
              max_points: int = MAX_POINTS) -> tuple[NDArray[np.float64], ...]:
-    """The vertices of ``G_0 = conv W``, ``G_{j+1} = conv ∪_i M_i G_j``, ``j < N``.
+    """The vertices of ``G_0 = conv(W ∪ {0})``, ``G_{j+1} = conv ∪_i M_i G_j``, ``j < N``.
 
     Parameters
     ----------
@@ -89,7 +90,11 @@ def ldi_gaps(M: NDArray[np.float64], W_vertices: NDArray[np.float64], N: int, *,
     [[-1.0, 2.0], [-1.6, 1.0], [-0.8, 1.28]]
     """
     M = np.asarray(M, float)
-    G = extreme_points(np.asarray(W_vertices, float))
+    Wv = np.asarray(W_vertices, float)
+    # The origin joins W: every set then contains it, so X ⊖ T_k ⊆ X keeps the nominal
+    # state in the hull's region too (a W off the origin, a biased D, would otherwise
+    # give negative offsets and a plan outside the region; found by review).
+    G = extreme_points(np.vstack([Wv, np.zeros((1, Wv.shape[1]))]))
     out = []
     for _ in range(int(N)):
         out.append(G)
