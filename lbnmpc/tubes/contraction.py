@@ -180,8 +180,8 @@ class ContractionMetric:
         of ρ, :func:`certified_rate`); None for a hull given by its vertices.
     W_poly : Zonotope or None
         The model error's set w̄ was taken over when it is not the design's box W (a
-        parallelotope along the error's principal axes, :func:`~lbnmpc.tubes.
-        bound_disturbance`'s ``W_zonotope``).
+        parallelotope along the error's principal axes,
+        :func:`~lbnmpc.tubes.bound_disturbance`'s ``W_zonotope``).
     ldi : bool
         The tube is the difference inclusion's reachable sets (:mod:`lbnmpc.tubes.ldi`)
         over the hull's vertices, inside the ellipsoids; needs a vertex-form hull.
@@ -308,12 +308,12 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
         A tighter set of the model error than the box W (``bound_disturbance(...,
         zonotope=True).W_zonotope``: correlated components): the LMIs and w̄ use it.
     ldi : bool
-        Where the hull is given by its vertices and ``nx <=`` :data:`~lbnmpc.tubes.ldi.
-        LDI_MAX_NX`, take the tube as the difference inclusion's reachable sets
-        (:mod:`lbnmpc.tubes.ldi`, inside the ellipsoids). Where the walk's pick leaves
-        no room for the metric's own terminal set (outside the pool), the rates are
-        judged by those sets' share at stage N instead (a scan from the top: the walk's
-        slope is the ellipsoids').
+        Where the hull is given by its vertices and ``nx <=``
+        :data:`~lbnmpc.tubes.ldi.LDI_MAX_NX`, take the tube as the difference
+        inclusion's reachable sets (:mod:`lbnmpc.tubes.ldi`, inside the ellipsoids).
+        Where the walk's pick leaves no room for the metric's own terminal set (outside
+        the pool), the rates are judged by those sets' share at stage N instead (a scan
+        from the top: the walk's slope is the ellipsoids').
 
     Returns
     -------
