@@ -220,7 +220,9 @@ def recompute(d: Any) -> IntegrityReport:
         for k, (Z, Z2) in enumerate(zip(d.gaps, gaps, strict=True)):
             _same(Z.c, Z2.c, f"gaps[{k}].c")
             _same(Z.G, Z2.G, f"gaps[{k}].G")
-        return (f"E_0..E_{N - 1} from ρ, w̄ and P_δ" if metric is not None else
+        return (f"E_0..E_{N - 1}: the difference inclusion's sets' interval hulls"
+                if metric is not None and metric.ldi else
+                f"E_0..E_{N - 1} from ρ, w̄ and P_δ" if metric is not None else
                 "every E_k is the invariant set E" if init is not None else
                 f"E_0..E_{N - 1} from W, A_K = A + B K_tube and the remainder")
 

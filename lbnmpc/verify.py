@@ -26,7 +26,7 @@ import numpy as np
 
 from .integrity import recompute
 from .sets import Box
-from .terminal import check_contraction_terminal, robust_terminal
+from .terminal import check_contraction_terminal, check_terminal_polytope, robust_terminal
 from .terminal.level import check_decrease
 from .tubes import sample_contraction, sample_error_dynamics, sample_model_errors
 
@@ -209,6 +209,21 @@ def verify_design(d: Design, *, samples: int = 20000, seed: int = 0) -> VerifyRe
                 "certified (the terminal set of the contraction metric; its facets exact)",
                 f"smallest relative margin {m:.3g} ({what}; recursive feasibility is "
                 "established only when this holds)", kind="property")
+        elif d.terminal_polytope is not None:
+            # the design's terminal set is its robust polytope: that is what Lemma 1's
+            # terminal step rests on (the ellipsoid's conditions are not)
+            try:
+                info = d.diagnostics["terminal_polytope"]["box"]
+                box = Box(np.asarray(info["lower"], float), np.asarray(info["upper"], float))
+                m, what = check_terminal_polytope(plant, term, d.gaps[-1], d.X_tight[N],
+                                                  d.X_tight[N - 1], d.U_tight[N - 1],
+                                                  d.terminal_polytope, box)
+            except (KeyError, TypeError, ValueError, IndexError) as exc:
+                m, what = -1.0, f"cannot be checked: {' '.join(str(exc).split())[:200]}"
+            add("robust terminal conditions of Lemma 1", m >= 0,
+                "certified (the robust terminal polytope; LP duality, interval)",
+                f"smallest room {m:.3g} ({what}; recursive feasibility is established "
+                "only when this holds)", kind="property")
         else:
             rob = robust_terminal(plant, term, d.gaps[-1], d.X_tight[N - 1],
                                   d.U_tight[N - 1], seed=seed)

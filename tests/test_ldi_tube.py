@@ -221,3 +221,23 @@ def test_extreme_points_keep_a_thin_direction():
         [[np.cos(0.3), np.sin(0.3)], [-np.sin(0.3), np.cos(0.3)]])
     V = extreme_points(thin)
     assert np.all((DIRS @ V.T).max(axis=1) >= (DIRS @ thin.T).max(axis=1) - 1e-15)
+
+
+def test_verify_judges_lemma_1_by_the_terminal_polytope_when_there_is_one():
+    """The CSTR over ±5 K: Lemma 1's terminal step holds by a robust polytope (the
+    ellipsoid's conditions fail). `verify` judged the ellipsoid and said "no"; it now
+    re-certifies the polytope, and a polytope enlarged by half fails it."""
+    from lbnmpc.sets import HPolytope
+    from lbnmpc.verify import verify_design
+
+    d = design(cstr(temperature_band=5.0), np.diag([100.0, 10.0]), 1 / 20000 ** 2, 20,
+               verification=VerifyOptions(verify=False))
+    assert d.terminal_polytope is not None
+    item = {c.name: c for c in verify_design(d, samples=500).checks}
+    rob = item["robust terminal conditions of Lemma 1"]
+    assert rob.holds and "robust terminal polytope" in rob.label
+    O = d.terminal_polytope
+    grown = HPolytope(O.H, 1.5 * O.h - 0.5 * O.H @ d.plant.x_e)   # 1.5x about x_e
+    big = dataclasses.replace(d, terminal_polytope=grown)
+    item = {c.name: c for c in verify_design(big, samples=500).checks}
+    assert not item["robust terminal conditions of Lemma 1"].holds
