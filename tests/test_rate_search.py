@@ -177,3 +177,40 @@ def test_one_rate_and_a_negative_gamma():
         return None, None, -1e-14, None, float("nan")   # a solver's round-off below 0
     pick, tried = search_rate(solve, (0.9,), 10, terminal_share=TERMINAL_SHARE)
     assert pick["rho"] == 0.9 and pick["share"] == 0.0 and len(tried) == 1
+
+
+def test_prefetch_is_told_the_rate_below_the_start_and_the_walk_is_unchanged():
+    calls, hints = [], []
+    c = 5e-4
+
+    def solve(rho):
+        calls.append(rho)
+        return None if rho <= 0.6 else (None, None, c / (rho - 0.6), None,
+                                         -c / (rho - 0.6) ** 2 / (2 * rho))
+
+    grid = (0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99)
+    plain = search_rate(solve, grid, 10, terminal_share=0.9)
+    n = len(calls)
+    hinted = search_rate(solve, grid, 10, terminal_share=0.9, prefetch=hints.append)
+    assert hints == [0.93] and plain[0]["rho"] == hinted[0]["rho"]
+    assert calls[n:] == calls[:n]
+
+
+def test_contraction_tube_with_a_second_core_picks_the_same(monkeypatch):
+    """The speculative second SDP (on its own copy of the problem, another thread) gives
+    the same metric as the sequential walk; forced on the pendulum (its LMI is small)."""
+    import lbnmpc.tubes.contraction as C
+    from lbnmpc.plants import pendulum
+    from lbnmpc.sets import Box
+    from lbnmpc.tubes import bound_disturbance
+
+    p = pendulum()
+    X = Box(np.array([-2.5, -3.0]), np.array([2.5, 3.0]))
+    W = bound_disturbance(p, X, p.U).W
+    monkeypatch.setattr(C, "worker_count", lambda a, b: 1)
+    seq = C.contraction_tube(p, W, 10, X, p.U, ldi=False)
+    monkeypatch.setattr(C, "worker_count", lambda a, b: 2)
+    monkeypatch.setattr(C, "LOOSE_SIZE", 2)
+    par = C.contraction_tube(p, W, 10, X, p.U, ldi=False)
+    assert par.rho == seq.rho and np.array_equal(par.P, seq.P)
+    assert [t["rho"] for t in par.tried] == [t["rho"] for t in seq.tried]

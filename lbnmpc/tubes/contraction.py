@@ -50,6 +50,7 @@ N — found by a walk from ρ = 0.95 that the SDP's slope in ρ steers
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,8 +58,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..plant import Plant
+from ..resources import worker_count
 from ..sets import Box, Ellipsoid, HPolytope, VPolytope, Zonotope, as_polytope
-from .contraction_lmi import as_generators, contraction_lmi, interval_rate, set_vertices
+from .contraction_lmi import (
+    LOOSE_SIZE,
+    as_generators,
+    contraction_lmi,
+    interval_rate,
+    set_vertices,
+)
 from .contraction_lmi import box_vertices as box_vertices
 
 # The sampled premise has its own module (re-exported: its home was this one).
@@ -71,8 +79,9 @@ from .jacobian_hull import ContractionInfeasibleError as ContractionInfeasibleEr
 from .jacobian_hull import JacobianHull as JacobianHull
 from .jacobian_hull import hull_from_bounds as hull_from_bounds
 from .jacobian_hull import jacobian_hull as jacobian_hull
-from .ldi import LDI_MAX_NX, LDITooLarge, closed_loop_vertices, ldi_gaps, ldi_offsets, ldi_tube
-from .rate_search import FAILED, search_rate, share_slopes
+from .ldi import LDI_MAX_NX, LDITooLarge, closed_loop_vertices, ldi_gaps, ldi_tube
+from .ldi_rates import ldi_scan, ldi_share, plant_metric
+from .rate_search import search_rate
 
 #: ρ tried by :func:`contraction_tube` (largest share of the room wins the least).
 RHO_GRID = (0.5, 0.7, 0.8, 0.85, 0.9, 0.93, 0.95, 0.97, 0.98, 0.99, 0.995)
@@ -358,13 +367,29 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     Wm = W if W_poly is None else W_poly
     solve = contraction_lmi(hull, Wm, Sx, Su, Hx, rx, Hu, ru)
     memo: dict[float, Any] = {}
+    ahead: dict[float, Future] = {}
+    # A large LMI (seconds per rate) and a second core: the rate the walk likely needs
+    # second is solved meanwhile, on its own copy of the problem.
+    spare = (contraction_lmi(hull, Wm, Sx, Su, Hx, rx, Hu, ru)
+             if 2 * plant.nx >= LOOSE_SIZE and worker_count(-1, 2) >= 2 else None)
+    pool = ThreadPoolExecutor(1) if spare is not None else None
 
     def once(rho: float) -> Any:
         if rho not in memo:
-            memo[rho] = solve(rho)
+            f = ahead.pop(rho, None)
+            memo[rho] = f.result() if f is not None else solve(rho)
         return memo[rho]
 
-    pick, tried = search_rate(once, tuple(rho_grid), N, terminal_share=TERMINAL_SHARE)
+    def prefetch(rho: float) -> None:
+        if pool is not None and rho not in memo and rho not in ahead:
+            ahead[rho] = pool.submit(spare, rho)
+
+    try:
+        pick, tried = search_rate(once, tuple(rho_grid), N, terminal_share=TERMINAL_SHARE,
+                                  prefetch=prefetch if pool is not None else None)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)    # an unused guess still runs to its end
     if use_ldi and pick is not None:
         # In the pool (the metric's own terminal set can exist) the walk's pick stays:
         # that set's balls are the ellipsoids' geometry. Outside it the difference
@@ -372,14 +397,14 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
         dirs = (Xp.H, Up.H, np.concatenate([rx, ru]))
         try:
             if pick["share_inf"] <= TERMINAL_SHARE:
-                pick = {**pick, "share": _ldi_share(pick["sol"], N, hull, Sx, Su,
+                pick = {**pick, "share": ldi_share(pick["sol"], N, hull, Sx, Su,
                                                     set_vertices(Wm), dirs)}
             else:
-                pick, tried = _ldi_scan(once, tuple(rho_grid), N, hull, Sx, Su,
-                                        set_vertices(Wm), dirs)
+                pick, tried = ldi_scan(once, tuple(rho_grid), N, hull, Sx, Su,
+                                       set_vertices(Wm), dirs, TERMINAL_SHARE)
             if pick is not None:
                 # the sums too must fit (stage_sets builds them from the stored data)
-                _, Kp = _plant_metric(pick["sol"][0], pick["sol"][1], Sx, Su)
+                _, Kp = plant_metric(pick["sol"][0], pick["sol"][1], Sx, Su)
                 ldi_tube(ldi_gaps(closed_loop_vertices(hull.A, hull.B, Kp),
                                   set_vertices(Wm), int(N)))
         except LDITooLarge:
@@ -393,7 +418,7 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
             f"shrink the region (W_region_x / W_region_u) or the uncertain directions")
     rho_lmi = pick["rho"]
     E, Y, _, lam = pick["sol"]
-    P, K = _plant_metric(E, Y, Sx, Su)
+    P, K = plant_metric(E, Y, Sx, Su)
     Et = np.linalg.inv(P)            # P_δ⁻¹ in plant coordinates
     # The solver meets the LMIs only to its tolerance: ρ is recomputed from P and K at
     # every vertex (the P-norm of A_i + B_i K) or from P, K and Λ over the interval box,
@@ -413,52 +438,6 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
              float(max(np.max(c_x * s[-1] / rx), np.max(c_u * s[-1] / ru))))
     return ContractionTube(P, K, float(rho), wbar, s, c_x, c_u, share, hull, tried,
                            time.perf_counter() - t0, float(rho_lmi), lam, W_poly, use_ldi)
-
-
-def _plant_metric(E, Y, Sx, Su) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``P_δ`` and ``K_δ`` in plant coordinates from the LMIs' scaled ``E`` and ``Y``."""
-    P = np.linalg.inv(Sx @ E @ Sx)
-    return 0.5 * (P + P.T), Su @ Y @ np.linalg.inv(E) @ np.diag(1 / np.diag(Sx))
-
-
-def _ldi_share(sol, N, hull, Sx, Su, Wv, dirs) -> float:
-    """The difference inclusion's largest share of a facet's room at stage N for the
-    LMIs' solution ``(E, Y, ...)``."""
-    Hx, Hu, room = dirs
-    _, K = _plant_metric(sol[0], sol[1], Sx, Su)
-    gaps = ldi_gaps(closed_loop_vertices(hull.A, hull.B, K), Wv, int(N))
-    return float(np.max(ldi_offsets(gaps, np.vstack([Hx, Hu @ K]))[-1] / room))
-
-
-def _ldi_scan(solve, grid, N, hull, Sx, Su, Wv, dirs
-              ) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
-    """The rates of the grid from the top down, judged by the difference inclusion's share
-    at stage N (the pool rule of :mod:`lbnmpc.tubes.rate_search`, ``share_∞`` the
-    ellipsoids': what the metric's own terminal set needs); the scan stops at the first
-    infeasible rate (infeasibility is monotone in ρ) or after two rates in a row worse
-    than the best (the share is unimodal in ρ on every plant tried; a miss costs
-    optimality, not soundness)."""
-    tried: list[dict[str, Any]] = []
-    worse = 0
-    for rho in sorted({float(r) for r in grid}, reverse=True):
-        if worse >= 2:
-            break                        # two rates in a row past the best: it lies above
-        sol = solve(rho)
-        if sol is None or sol == FAILED:
-            tried.append({"rho": rho, "feasible": False, **({"failed": True} if sol else {})})
-            if sol is None:
-                break                    # infeasibility is monotone in ρ
-            continue
-        ell, _, share_inf, _ = share_slopes(rho, sol[2], sol[4], int(N))
-        share = _ldi_share(sol, N, hull, Sx, Su, Wv, dirs)
-        best = min((t["share"] for t in tried if t["feasible"]), default=np.inf)
-        worse = worse + 1 if share > best else 0
-        tried.append({"rho": rho, "feasible": True, "share": share,
-                      "share_inf": share_inf, "share_ellipsoid": ell, "sol": sol[:4]})
-    ok = [t for t in tried if t["feasible"]]
-    pool = [t for t in ok if t["share_inf"] <= TERMINAL_SHARE] or ok
-    pick = min(pool, key=lambda t: t["share"]) if pool else None
-    return pick, [{k: v for k, v in t.items() if k != "sol"} for t in tried]
 
 
 def metric_size(W: Box | Zonotope, P: NDArray[np.float64]) -> float:

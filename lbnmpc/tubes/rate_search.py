@@ -75,7 +75,8 @@ def share_slopes(rho: float, gamma: float, dgamma_drho2: float, N: int
 
 
 def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...], N: int, *,
-                terminal_share: float, start: float = START_RHO
+                terminal_share: float, start: float = START_RHO,
+                prefetch: Callable[[float], None] | None = None
                 ) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
     """The pick of the module's rule over the rates the walk solves.
 
@@ -92,6 +93,10 @@ def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...],
         Largest ``share_∞`` of a preferred rate.
     start : float
         Where the walk starts (the nearest grid value).
+    prefetch : callable, optional
+        ``prefetch(ρ)``: told the rate below the start before the start is solved, so a
+        caller with a second core can solve it meanwhile (``solve`` is then asked for it
+        like any other rate; the walk is the same).
 
     Returns
     -------
@@ -178,6 +183,8 @@ def search_rate(solve: Callable[[float], tuple | None], grid: tuple[float, ...],
                 break
 
     i = int(np.argmin([abs(r - start) for r in rates]))
+    if prefetch is not None and i > 0:
+        prefetch(rates[i - 1])     # the walk's likeliest second rate (every chain's)
     while not solved(at(i)) and i + 1 < len(rates):
         i += 1              # infeasible here, so at every lower rate too (or failed)
     if solved(at(i)):
