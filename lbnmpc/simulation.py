@@ -293,9 +293,10 @@ def simulate(controller: Any, x0: ArrayLike, n_steps: int, *, plant: Plant | Non
     SimulationResult
         Besides the trajectories, it checks the premise of the tube guarantee: the
         realized one-step model error ``x(k+1) − f(x(k), u(k))`` against the design's W
-        (``model_error_outside_W``) and the true state against the region W was bounded
-        over (``steps_outside_W_region``), and records the steps without the tube
-        guarantee (``guaranteed``, ``metrics()["steps_without_guarantee"]``).
+        and its contraction tube's ``W_poly`` (``model_error_outside_W``) and the true
+        state against the region W was bounded over (``steps_outside_W_region``), and
+        records the steps without the tube guarantee (``guaranteed``,
+        ``metrics()["steps_without_guarantee"]``).
 
     Raises
     ------
@@ -435,7 +436,15 @@ def _premise(design: Any, nominal: Plant, xs: NDArray, us: NDArray) -> dict[str,
     excess = np.maximum(w - W.ub, W.lb - w)
     rad = np.asarray(W.radius, float)
     used = np.abs(w - W.center)[:, rad > 0] / rad[rad > 0]
-    out = {"model_error_outside_W": int(np.sum(excess.max(axis=1) > 1e-9)),
+    outside = excess.max(axis=1) > 1e-9
+    metric = getattr(design, "contraction", None)
+    Wp = None if metric is None else metric.W_poly
+    if Wp is not None and len(w):
+        # the contraction tube rests on the model error's parallelotope, not the box:
+        # an error in the box but off W_poly breaks its premise too
+        scale = float(np.abs(Wp.G).sum(axis=1).max(initial=0.0)) + 1e-300
+        outside |= ~np.asarray(Wp.contains(w, tol=1e-9 * scale), bool).reshape(-1)
+    out = {"model_error_outside_W": int(np.sum(outside)),
            "max_w_excess": float(np.max(excess)),
            "w_utilization": float(np.max(used, initial=0.0))}
     region = design.W_region if hasattr(design, "W_region") else None

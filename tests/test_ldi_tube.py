@@ -241,3 +241,21 @@ def test_verify_judges_lemma_1_by_the_terminal_polytope_when_there_is_one():
     big = dataclasses.replace(d, terminal_polytope=grown)
     item = {c.name: c for c in verify_design(big, samples=500).checks}
     assert not item["robust terminal conditions of Lemma 1"].holds
+
+
+def test_a_run_counts_model_errors_off_w_poly_as_outside_w(cstr10):
+    """The contraction tube rests on W_poly (a segment), not the box around it: a run
+    whose model error sits in the box but off the segment breaks the premise, and the
+    run says so (it counted only the box before)."""
+    d = cstr10
+    p = d.plant
+    W = d.W
+    corner = np.array([W.ub[0], W.ub[1]])       # in the box, off the segment (signs agree)
+    assert not d.contraction.W_poly.contains(corner, tol=1e-9)
+    c = LBNMPC(d, estimator=ConcurrentLearningEstimator(p), soft="terminal",
+               reference=Reference.constant(p.x_e, p.u_e))
+    r = simulate(c, p.x_e, 5, plant=p.replace(theta_true=p.theta_nominal),
+                 disturbance=np.tile(corner, (5, 1)))
+    assert r.meta["model_error_outside_W"] == 5
+    r = simulate(c, p.x_e, 5, plant=p.replace(theta_true=p.theta_nominal))
+    assert r.meta["model_error_outside_W"] == 0
