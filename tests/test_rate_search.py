@@ -214,3 +214,20 @@ def test_contraction_tube_with_a_second_core_picks_the_same(monkeypatch):
     par = C.contraction_tube(p, W, 10, X, p.U, ldi=False)
     assert par.rho == seq.rho and np.array_equal(par.P, seq.P)
     assert [t["rho"] for t in par.tried] == [t["rho"] for t in seq.tried]
+
+
+def test_loose_settings_without_refinement_still_certify(monkeypatch):
+    """The large LMIs' settings (loose tolerances, no iterative refinement), forced on the
+    pendulum: the rate is recertified from P and K (so soundness does not rest on the
+    solver), below 1, and the share within 1e-3 of Clarabel's defaults."""
+    import lbnmpc.tubes.contraction_lmi as CL
+
+    p = pendulum()
+    X = Box(np.array([-2.5, -3.0]), np.array([2.5, 3.0]))
+    W = bound_disturbance(p, X, p.U).W
+    ref = contraction_tube(p, W, 10, X, p.U, ldi=False)
+    assert CL.TOLERANCES["iterative_refinement_enable"] is False
+    monkeypatch.setattr(CL, "LOOSE_SIZE", 2)
+    loose = contraction_tube(p, W, 10, X, p.U, ldi=False)
+    assert loose.rho < 1 and loose.rho >= 0.5
+    assert abs(loose.share - ref.share) <= 1e-3 * ref.share, (loose.share, ref.share)

@@ -45,8 +45,12 @@ from .rate_search import FAILED
 #: tightening are recomputed from the returned P and K (and Λ), so accuracy buys only
 #: optimality. At 1e-5 the chain of 12 pendula's solves (size 60) take 1.9 s against
 #: 2.45 s, and its share at stage N grows by 3e-4 relative (0.38547 → 0.38557); on the
-#: pendulum (size 4) the certified ρ would grow by 6e-6 relative.
-TOLERANCES = {"tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-6}
+#: pendulum (size 4) the certified ρ would grow by 6e-6 relative. Without Clarabel's
+#: iterative refinement of its linear solves each SDP of the chain takes 20–25 % less
+#: (0.93: 1.76 → 1.38 s, 0.95: 2.06 → 1.57 s, timed by hand), the certified ρ and the share
+#: moving by 4e-10 relative; the second attempt (:data:`_LOOSER`) refines again.
+TOLERANCES = {"tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-6,
+              "iterative_refinement_enable": False}
 #: The size of the contraction LMI (``2 nx``, or ``2 nx + m`` by the S-procedure) from
 #: which :data:`TOLERANCES` apply.
 LOOSE_SIZE = 48
