@@ -150,7 +150,8 @@ class TubeOptions:
         Passed to the remainder's fixed point.
     contraction : dict, optional
         The contraction metric's options (``rho_grid``, ``form``, ``max_vertices``,
-        ``max_cost``, ``max_size``, ``terminal_radius``).
+        ``max_cost``, ``max_size``, ``terminal_radius``, ``ldi``: False keeps the
+        metric's balls instead of the difference inclusion's sets).
 
     Examples
     --------
