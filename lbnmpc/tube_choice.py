@@ -314,7 +314,7 @@ def contraction_tube_result(plant: Plant, W: Box, N: int, X_con: Box | HPolytope
             f"hull's box; shrink the region to need fewer vertices)")
     ct = contraction_tube(plant, W, int(N), Xb, Ub, hull=hull, W_poly=W_poly, **options)
     metric = ct.metric
-    tube, gaps = metric.stage_sets(int(N), ct.K)
+    tube, gaps = ct.sets if ct.sets is not None else metric.stage_sets(int(N), ct.K)
     tg = tighten(X_con, U_con, ct.K, tube, state_names=plant.state_names,
                  input_names=plant.input_names)
     diag = {"rho": ct.rho, "rho_lmi": ct.rho_lmi, "wbar": ct.wbar, "share": ct.share,

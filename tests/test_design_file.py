@@ -434,3 +434,27 @@ def test_a_mangled_W_region_in_the_diagnostics_is_a_one_line_error(pend, tmp_pat
     with pytest.raises(DesignFileError) as info:
         Design.load(path)
     assert "\n" not in str(info.value) and "region_x" in str(info.value)
+
+
+def test_no_module_of_the_package_calls_a_deserializer_or_an_evaluator():
+    """Data files are data: no lbnmpc module calls casadi's Function.deserialize or
+    Function.load, pickle/marshal loads, eval or exec (the docstrings that name the
+    deserializer say why it is never called). An AST scan, so a call added later fails
+    here; the campaign back-ends' cloudpickle.dumps only writes."""
+    import ast
+
+    banned_attr = {"deserialize", "load", "loads"}
+    banned_mod = {"pickle", "cloudpickle", "marshal", "dill", "Function", "ca", "casadi"}
+    found = []
+    for path in sorted((Path(__file__).resolve().parents[1] / "lbnmpc").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.Call):
+                continue
+            f = node.func
+            if isinstance(f, ast.Name) and f.id in {"eval", "exec"}:
+                found.append(f"{path.name}:{node.lineno} {f.id}")
+            elif (isinstance(f, ast.Attribute) and f.attr in banned_attr
+                  and (f.attr == "deserialize" or (isinstance(f.value, (ast.Name, ast.Attribute))
+                       and getattr(f.value, "id", getattr(f.value, "attr", "")) in banned_mod))):
+                found.append(f"{path.name}:{node.lineno} .{f.attr}")
+    assert not found, found

@@ -124,6 +124,10 @@ class ContractionTube:
         The model error's set the LMIs and w̄ used when it is not the box W.
     ldi : bool
         The share is the difference inclusion's (:mod:`lbnmpc.tubes.ldi`).
+    sets : tuple or None
+        ``(tube, gaps)`` of :meth:`ContractionMetric.stage_sets` for the horizon, computed
+        once here (the difference inclusion's sums are the costly part); None for the
+        ellipsoids (cheap to derive).
     """
 
     P: NDArray[np.float64]
@@ -141,6 +145,7 @@ class ContractionTube:
     multipliers: NDArray[np.float64] | None = None
     W_poly: Zonotope | None = None
     ldi: bool = False
+    sets: tuple | None = None
 
     def tightened(self, X: HPolytope, U: HPolytope) -> tuple[tuple[HPolytope, ...],
                                                              tuple[HPolytope, ...]]:
@@ -265,10 +270,7 @@ class ContractionMetric:
                 raise TypeError("stage_sets of a difference-inclusion tube needs K (K_tube)")
             G = ldi_gaps(closed_loop_vertices(self.hull.A, self.hull.B, K),
                          self.error_vertices(), int(N))
-            boxes = tuple(Zonotope(0.5 * (g.max(axis=0) + g.min(axis=0)),
-                                   np.diag(0.5 * (g.max(axis=0) - g.min(axis=0))
-                                           * (1 + 1e-12))) for g in G)
-            return ldi_tube(G), boxes
+            return ldi_tube(G), tuple(gap_box(g) for g in G)
         s = self.radii(N)
         half = np.sqrt(np.diag(np.linalg.inv(self.P))) * (1 + 1e-12)
         zero = Zonotope.point(np.zeros(nx))
@@ -390,6 +392,7 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     finally:
         if pool is not None:
             pool.shutdown(wait=True)    # an unused guess still runs to its end
+    sets = None
     if use_ldi and pick is not None:
         # In the pool (the metric's own terminal set can exist) the walk's pick stays:
         # that set's balls are the ellipsoids' geometry. Outside it the difference
@@ -403,12 +406,13 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
                 pick, tried = ldi_scan(once, tuple(rho_grid), N, hull, Sx, Su,
                                        set_vertices(Wm), dirs, TERMINAL_SHARE)
             if pick is not None:
-                # the sums too must fit (stage_sets builds them from the stored data)
+                # the sums too must fit; kept: the design uses them (computed once)
                 _, Kp = plant_metric(pick["sol"][0], pick["sol"][1], Sx, Su)
-                ldi_tube(ldi_gaps(closed_loop_vertices(hull.A, hull.B, Kp),
-                                  set_vertices(Wm), int(N)))
+                gaps = ldi_gaps(closed_loop_vertices(hull.A, hull.B, Kp),
+                                set_vertices(Wm), int(N))
+                sets = (ldi_tube(gaps), tuple(gap_box(g) for g in gaps))
         except LDITooLarge:
-            use_ldi = False
+            use_ldi, sets = False, None
             pick, tried = search_rate(once, tuple(rho_grid), N,
                                       terminal_share=TERMINAL_SHARE)
     if pick is None:
@@ -437,7 +441,30 @@ def contraction_tube(plant: Plant, W: Box, N: int, X=None, U=None, *,
     share = (float(pick["share"]) if use_ldi else
              float(max(np.max(c_x * s[-1] / rx), np.max(c_u * s[-1] / ru))))
     return ContractionTube(P, K, float(rho), wbar, s, c_x, c_u, share, hull, tried,
-                           time.perf_counter() - t0, float(rho_lmi), lam, W_poly, use_ldi)
+                           time.perf_counter() - t0, float(rho_lmi), lam, W_poly, use_ldi,
+                           sets)
+
+
+def gap_box(V: NDArray[np.float64]) -> Zonotope:
+    """The interval hull of a gap's vertices as a zonotope, pushed out by 1e-12 relative
+    (what the terminal step and the path constraints take as the gap).
+
+    Parameters
+    ----------
+    V : ndarray, shape (p, nx)
+
+    Returns
+    -------
+    Zonotope
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> gap_box(np.array([[0.0, 1.0], [2.0, -1.0]])).interval_hull().ub.round(9).tolist()
+    [2.0, 1.0]
+    """
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    return Zonotope(0.5 * (hi + lo), np.diag(0.5 * (hi - lo) * (1 + 1e-12)))
 
 
 def metric_size(W: Box | Zonotope, P: NDArray[np.float64]) -> float:
