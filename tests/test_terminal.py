@@ -537,3 +537,34 @@ def test_the_level_search_keeps_the_violations_its_nlp_found(monkeypatch):
     # docs/theory.md quotes it: "(ii) fails by 4·10⁻⁵ α"
     assert 4e-5 <= max(F(27.791374807958693, y) for y in s.bad_dirs) < 5e-5
     assert term.alpha < 27.0
+
+
+@pytest.mark.parametrize("case", ["discrete", "continuous", "extra_cost", "chain"])
+def test_decrease_batch_is_the_decrease_function(case):
+    """The sampled search evaluates (ii) by DecreaseBatch (the model mapped, the quadratic
+    forms by numpy): its values must be decrease_function's at the same points (a dropped
+    term, a transposed K or P shows here)."""
+    import casadi as ca
+
+    from lbnmpc.plants.chain import pendulum_chain
+    from lbnmpc.terminal import DecreaseBatch, decrease_function
+
+    plant = pendulum_chain(3) if case == "chain" else chen_allgower()
+    n, m = plant.nx, plant.nu
+    rng = np.random.default_rng(7)
+    G = rng.normal(size=(n, n))
+    P = G @ G.T + n * np.eye(n)
+    K = rng.normal(size=(m, n))
+    Q, R = np.diag(rng.uniform(0.5, 2, n)), np.diag(rng.uniform(0.5, 2, m))
+    kw: dict = {}
+    if case == "continuous":
+        kw = {"time": "continuous", "kappa": 0.3}
+    if case == "extra_cost":
+        x, u = ca.SX.sym("x", n), ca.SX.sym("u", m)
+        kw = {"extra_cost": ca.Function("ell", [x, u], [ca.sin(x[0]) * u[0] ** 2])}
+    F = decrease_function(plant, P, K, Q, R, **kw)
+    pts = plant.x_e + 0.4 * rng.normal(size=(300, n))
+    got = DecreaseBatch(plant, P, K, Q, R, **kw, chunk=128)(pts)
+    want = np.array([float(F(x)) for x in pts])
+    scale = np.abs(want).max()
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * scale)

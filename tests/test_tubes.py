@@ -503,3 +503,33 @@ def test_empty_tightened_set_message_names_set_state_bound_and_knobs(arm):
     P = HPolytope([[0, 0, 1.0, 0], [0, 0, -1.0, 0], [0, 0, 1.0, 1.0]], [0.05, 0.05, 2.0])
     with pytest.raises(EmptyTighteningError, match=r"X ⊖ C_2.*row 0: X says q1_dot <= 0\.05"):
         tighten(P, arm.U, np.zeros((2, 4)), tube, state_names=arm.state_names)
+
+
+def test_remainder_samples_are_the_remainder_function():
+    """The sampler evaluates f's difference in CasADi and the linear parts (K_tube e,
+    A_K e) with numpy: its values must be those of ``remainder_function`` at the same
+    points (a dropped or transposed linear term shows here)."""
+    import casadi as ca
+
+    from lbnmpc.plants.chain import pendulum_chain
+    from lbnmpc.sets import Box
+    from lbnmpc.tubes import remainder_function
+    from lbnmpc.tubes.remainder_bound import RemainderSearch
+
+    plant = pendulum_chain(3)
+    rng = np.random.default_rng(3)
+    A_K = rng.normal(size=(plant.nx, plant.nx))
+    K = rng.normal(size=(plant.nu, plant.nx))
+    X = Box(-np.ones(plant.nx), np.ones(plant.nx))
+    U = Box(-2 * np.ones(plant.nu), 2 * np.ones(plant.nu))
+    E = Box(-0.3 * np.ones(plant.nx), 0.2 * np.ones(plant.nx))
+    search = RemainderSearch(plant, A_K, K, X, U, n_samples=500, n_starts=1, seed=0,
+                             max_boxes=100)
+    lo, hi = search.sample(E)
+    es, _, _ = search._last
+    r = np.asarray(remainder_function(plant, A_K, K).map(500)(
+        search.xs.T, search.us.T, ca.DM(es.T))).T
+    r[:, search.affine] = 0.0
+    scale = np.abs(r).max()
+    np.testing.assert_allclose(lo, r.min(axis=0), atol=1e-12 * scale)
+    np.testing.assert_allclose(hi, r.max(axis=0), atol=1e-12 * scale)

@@ -30,12 +30,12 @@ from .contraction_terminal import (
     check_contraction_terminal,
     contraction_terminal,
 )
+from .decrease import DecreaseBatch, decrease_function
 from .level import (
     LevelResult,
     OutsideConstraintError,
     check_decrease,
     constraint_level,
-    decrease_function,
     terminal_level,
 )
 from .linearization import linearize
@@ -62,7 +62,8 @@ __all__ = ["DecreaseCertificate", "certify_decrease", "certify_terminal",
            "terminal_remainder", "invariance_margin", "maximal_rpi",
            "check_terminal_polytope", "ContractionTerminal", "contraction_terminal",
            "check_contraction_terminal",
-           "constraint_level", "decrease_function", "default_tau", "design_terminal",
+           "DecreaseBatch", "constraint_level", "decrease_function", "default_tau",
+           "design_terminal",
            "ipopt_options", "kappa_range", "TAU_FALLBACK", "TAU_FRACTION",
            "linearize", "lmi_terminal", "lqr_gain", "lyapunov_residual", "terminal_level",
            "doubling_gain",

@@ -85,7 +85,7 @@ from ..tubes.interval import (
     round_down,
     round_up,
 )
-from .level import decrease_function
+from .decrease import decrease_function
 from .linearization import Time, check_time
 
 _EPS = float(np.finfo(float).eps)

@@ -29,7 +29,8 @@ from .._batch import BatchEval
 from .._validate import as_matrix, as_vector, as_weight, positive
 from ..sets import Box, as_set
 from ..tubes.tightening import row_text
-from .linearization import Time, check_time, linearize
+from .decrease import DecreaseBatch, decrease_function
+from .linearization import Time, check_time
 from .options import ipopt_options
 from .sampling import unit_ball_samples
 
@@ -256,65 +257,6 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
 
 
 # ---------------------------------------------------------------------------- (ii)
-def decrease_function(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike,
-                      x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
-                      time: Time = "discrete", kappa: float | None = None,
-                      extra_cost: ca.Function | None = None) -> ca.Function:
-    """The function of condition (ii) as a CasADi Function ``x -> value`` (<= 0 required).
-
-    discrete: ``V_f(f(x, κ_f(x))) − V_f(x) + l(x, κ_f(x))`` with the nominal model f and
-    ``l = ||x − x_e||²_Q + ||κ_f(x) − u_e||²_R``;
-    continuous: ``(x − x_e)' P φ(x) − κ (x − x_e)' P (x − x_e)``,
-    ``φ(x) = rhs(x, κ_f(x), θ0) − A_K (x − x_e)``.
-
-    Parameters
-    ----------
-    plant : Plant
-        The nominal model.
-    P, K, Q, R : array_like
-        Terminal cost, feedback and stage weights.
-    x_e, u_e : array_like, optional
-        The equilibrium (default the plant's).
-    time, kappa : optional
-        The condition (``"discrete"`` or ``"continuous"``) and its decay rate κ.
-    extra_cost : casadi.Function, optional
-        A stage cost ``ℓ(x, u)`` beside the quadratic one (discrete), added to ``l``.
-
-    Returns
-    -------
-    casadi.Function
-    """
-    check_time(time)
-    n, m = plant.nx, plant.nu
-    P = as_matrix(P, "P", (n, n))
-    K = as_matrix(K, "K", (m, n))
-    Q = as_weight(Q, "Q", n, definite=False)
-    R = as_weight(R, "R", m, definite=True)
-    x_e = plant.x_e if x_e is None else as_vector(x_e, "x_e", n)
-    u_e = plant.u_e if u_e is None else as_vector(u_e, "u_e", m)
-    x = ca.SX.sym("x", n)
-    dx = x - ca.DM(x_e)
-    du = ca.mtimes(ca.DM(K), dx)
-    u = ca.DM(u_e) + du
-    Pd = ca.DM(P)
-    V = ca.bilin(Pd, dx, dx)
-    if time == "discrete":
-        dxn = plant.f_nominal(x, u) - ca.DM(x_e)
-        val = ca.bilin(Pd, dxn, dxn) - V + ca.bilin(ca.DM(Q), dx, dx) + ca.bilin(ca.DM(R), du, du)
-        if extra_cost is not None:
-            val = val + extra_cost(x, u)
-    else:
-        if plant.rhs is None:
-            raise ValueError("time='continuous' needs a plant built with Plant.from_continuous")
-        if kappa is None:
-            raise ValueError("kappa is required for the continuous-time decrease condition")
-        A, B = linearize(plant, x_e, u_e, time="continuous")
-        A_K = A + B @ K
-        phi = plant.rhs(x, u, ca.DM(plant.theta_nominal)) - ca.mtimes(ca.DM(A_K), dx)
-        val = ca.dot(dx, ca.mtimes(Pd, phi)) - float(kappa) * V
-    return ca.Function("decrease", [x], [val], ["x"], ["value"])
-
-
 class _DecreaseSearch:
     """Sampling + multistart NLP maximization of the decrease function over ``Ω_α``.
 
@@ -324,7 +266,7 @@ class _DecreaseSearch:
     """
 
     def __init__(self, F: ca.Function, P, x_e, n_samples: int, n_starts: int, seed: int,
-                 vtol: float):
+                 vtol: float, batch: DecreaseBatch | None = None):
         n = P.shape[0]
         self.n = n
         self.x_e = np.asarray(x_e, float)
@@ -334,7 +276,9 @@ class _DecreaseSearch:
         self.rng = np.random.default_rng(seed)
         self.Y = unit_ball_samples(n, n_samples, self.rng)
         # all samples in one mapped call on numpy buffers, built once for every level
-        self.Fmap = BatchEval(F, self.Y.shape[1])
+        # (``batch``: the model mapped, the quadratic forms by numpy)
+        self.Fmap = (BatchEval(F, self.Y.shape[1]) if batch is None
+                     else lambda X: [batch(X)])
         self.n_starts = int(n_starts)
         self.vtol = vtol
         y = ca.SX.sym("y", n)
@@ -435,7 +379,9 @@ def check_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
     level = positive(level, "level")
     x_e = plant.x_e if x_e is None else as_vector(x_e, "x_e", n)
     F = decrease_function(plant, P, K, Q, R, x_e, u_e, extra_cost=extra_cost)
-    search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol)
+    batch = DecreaseBatch(plant, P, K, Q, R, x_e, u_e, extra_cost=extra_cost,
+                          chunk=int(n_samples))
+    search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol, batch)
     v, xw = search.check(level, use_nlp=True)
     return not search.violated(level, v), float(v), xw
 
@@ -505,7 +451,8 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
     alpha_c, facet, facet_alphas = constraint_level(
         P, K, X, U, x_e, u_e, state_names=plant.state_names, input_names=plant.input_names)
     F = decrease_function(plant, P, K, Q, R, x_e, u_e, time, kappa)
-    search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol)
+    batch = DecreaseBatch(plant, P, K, Q, R, x_e, u_e, time, kappa, chunk=int(n_samples))
+    search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol, batch)
     counts = {"levels": 0, "nlp": 0}
 
     def check(a, full):
@@ -590,4 +537,4 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
 
 
 __all__ = ["LevelResult", "OutsideConstraintError", "check_decrease", "constraint_level",
-           "decrease_function", "terminal_level", "unit_ball_samples"]
+           "terminal_level", "unit_ball_samples"]

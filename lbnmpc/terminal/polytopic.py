@@ -56,7 +56,7 @@ from scipy.optimize import linprog
 
 from ..sets import Box, HPolytope, Zonotope
 from ..tubes.interval import interval_eval, interval_mul, round_down, round_up
-from .level import decrease_function
+from .decrease import decrease_function
 
 #: Relative padding of the rows' right-hand sides against rounding of the recursion.
 PAD = 1e-9

@@ -154,12 +154,20 @@ class RemainderSearch:
         self.n_starts = int(n_starts)
         self.max_boxes = int(max_boxes)
         self._nlp = None
-        # One mapped r on numpy buffers for every batch of every iteration (the DM
+        # One mapped function on numpy buffers for every batch of every iteration (the DM
         # conversion of 20000 x 24 samples per iteration cost more than evaluating r).
-        self._batch = BatchEval(self.rfun, min(_CHUNK, max(n, 1)))
+        # The linear parts K_tube e and A_K e are dense products: written out in SX they
+        # are nx (nx + nu) scalar operations a point, nine tenths of r at nx = 48, so
+        # the batch evaluates f's difference only and numpy's matmul does them.
+        xb, ub = ca.SX.sym("xbar", nx), ca.SX.sym("ubar", nu)
+        e, v = ca.SX.sym("e", nx), ca.SX.sym("v", nu)
+        df = ca.Function("f_difference", [xb, ub, e, v],
+                         [plant.f_nominal(xb + e, ub + v) - plant.f_nominal(xb, ub)])
+        self._batch = BatchEval(df, min(_CHUNK, max(n, 1)))
 
     def _eval(self, xs, us, es) -> NDArray[np.float64]:
-        return self._batch(xs, us, es)[0]
+        es = np.asarray(es, float)
+        return self._batch(xs, us, es, es @ self.K.T)[0] - es @ self.A_K.T
 
     def sample(self, E: Box) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Extremes of r over the samples; the gaps at vertices of E (where the
@@ -180,12 +188,17 @@ class RemainderSearch:
         nx, nu = plant.nx, plant.nu
         if self._nlp is None:
             v = ca.SX.sym("v", 2 * nx + nu)
-            d = ca.SX.sym("d", nx)
-            r = self.rfun(v[:nx], v[nx:nx + nu], v[nx + nu:])
+            d, c = ca.SX.sym("d", nx), ca.SX.sym("c", nx)
+            xb, ub, e = v[:nx], v[nx:nx + nu], v[nx + nu:]
+            # −d·r with its linear part d·A_K e as c·e, c = A_Kᵀ d a parameter: the dense
+            # A_K e (nx² operations, with its reverse sweep) leaves every evaluation
+            f = plant.f_nominal
+            obj = -ca.dot(d, f(xb + e, ub + ca.mtimes(ca.DM(self.K), e)) - f(xb, ub))
             opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                     "ipopt.max_iter": 100, "ipopt.tol": 1e-10}
             self._nlp = ca.nlpsol("remainder_bound", "ipopt",
-                                  {"x": v, "p": d, "f": -ca.dot(d, r)}, opts)
+                                  {"x": v, "p": ca.vertcat(d, c), "f": obj + ca.dot(c, e)},
+                                  opts)
         es, ilo, ihi = self._last
         lbv = np.concatenate([self.X.lb, self.U.lb, E.lb])
         ubv = np.concatenate([self.X.ub, self.U.ub, E.ub])
@@ -194,12 +207,13 @@ class RemainderSearch:
             for sign, k0 in ((1.0, ihi[i]), (-1.0, ilo[i])):
                 d = np.zeros(nx)
                 d[i] = sign
+                dc = np.concatenate([d, self.A_K.T @ d])
                 starts = [np.concatenate([self.xs[k0], self.us[k0], es[k0]])]
                 for _ in range(self.n_starts - 1):
                     starts.append(self.rng.uniform(lbv, ubv))
                 for v0 in starts:
                     try:
-                        sol = self._nlp(x0=v0, lbx=lbv, ubx=ubv, p=d)
+                        sol = self._nlp(x0=v0, lbx=lbv, ubx=ubv, p=dc)
                     except RuntimeError:
                         continue
                     v = np.clip(np.asarray(sol["x"]).ravel(), lbv, ubv)
