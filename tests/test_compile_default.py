@@ -87,3 +87,24 @@ def test_a_design_read_from_a_file_is_not_compiled_unless_asked(arm_design, monk
     assert _external(LBNMPC(arm_design))            # built in code: compiled
     assert not _external(LBNMPC(loaded))            # read from a file: interpreted
     assert _external(LBNMPC(loaded, jit=True))      # asked for in code: compiled
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler on this machine")
+def test_code_larger_than_the_l2_cache_is_interpreted(monkeypatch, tmp_path):
+    """The numeric core's linearization is compiled only when its straight-line code fits
+    the L2 cache (in the closed loop at nx = 48 the compiled one was slower)."""
+    import casadi as ca
+
+    from lbnmpc.mpc.solvers import compile as comp
+
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 3)
+    fn = ca.Function("probe_l2", [x], [ca.sin(x) * ca.dot(x, x)])
+    opts = comp.jit_options(True)
+    assert comp.fits_l2(fn.expand())
+    assert "External" in comp.sx(fn, opts, cache_bound=True).class_name()
+    tiny = fn.expand().n_instructions() * comp.CODE_BYTES_PER_INSTRUCTION - 1
+    monkeypatch.setattr(comp, "l2_cache_bytes", lambda: tiny)
+    assert not comp.fits_l2(fn.expand())
+    assert comp.sx(fn, opts, cache_bound=True).class_name() == "SXFunction"
+    assert "External" in comp.sx(fn, opts).class_name()  # without the bound: compiled

@@ -21,6 +21,13 @@ import casadi as ca
 #: Free space the cache directory must have before a library is compiled into it.
 MIN_FREE_BYTES = 64 * 2**20
 
+#: Machine code per SX instruction of the generated C at -O2, measured on the core's
+#: linearization of the chain: 68 145 instructions gave a 946 KB library (nx = 32,
+#: N = 20), 114 989 gave 1.54 MB (nx = 48, N = 20): about 14 bytes.
+CODE_BYTES_PER_INSTRUCTION = 14
+#: The L2 size assumed where sysfs does not give it.
+L2_FALLBACK_BYTES = 2**20
+
 
 class CompileFallbackWarning(UserWarning):
     """Compiling failed (no C compiler, a failed build, a full disk): the interpreted
@@ -131,11 +138,62 @@ def jit_options(jit: bool) -> dict[str, Any]:
             "jit_options": {"flags": ["-O2"], "verbose": False}}
 
 
-def sx(fn: ca.Function, fopts: dict[str, Any]) -> ca.Function:
+def l2_cache_bytes() -> int:
+    """The L2 cache of one core in bytes (Linux sysfs), else :data:`L2_FALLBACK_BYTES`.
+
+    Returns
+    -------
+    int
+
+    Examples
+    --------
+    >>> l2_cache_bytes() > 0
+    True
+    """
+    base = Path("/sys/devices/system/cpu/cpu0/cache")
+    try:
+        for idx in sorted(base.glob("index*")):
+            if (idx / "level").read_text().strip() == "2":
+                size = (idx / "size").read_text().strip().upper()
+                mult = {"K": 2**10, "M": 2**20}.get(size[-1:], 1)
+                return int(size.rstrip("KM")) * mult
+    except (OSError, ValueError):
+        pass
+    return L2_FALLBACK_BYTES
+
+
+def fits_l2(fn: ca.Function) -> bool:
+    """Whether ``fn``'s generated code (:data:`CODE_BYTES_PER_INSTRUCTION` a
+    instruction) fits one core's L2 cache.
+
+    Generated SX code is straight-line: a call runs every instruction once, so code larger
+    than the L2 is fetched from L3 or memory on every call, between which the solver's
+    large matrices evict it. Measured in the chain's closed loop (``solver="auto"``, 60
+    steps; this machine's L2 is 1 MiB): the linearization of nx = 32, N = 20 (946 KB)
+    took 49 µs a call compiled against 102 µs interpreted; that of nx = 48, N = 20
+    (1.54 MB) 344–403 µs compiled against 190 µs interpreted (the same library, called
+    200 times in a row, 45 µs).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        An SX function.
+
+    Returns
+    -------
+    bool
+    """
+    return fn.n_instructions() * CODE_BYTES_PER_INSTRUCTION <= l2_cache_bytes()
+
+
+def sx(fn: ca.Function, fopts: dict[str, Any], *, cache_bound: bool = False) -> ca.Function:
     """``fn`` expanded to SX; with ``fopts`` (jit requested) generated as C, compiled and
-    cached by :func:`compile_cached` (seconds once, milliseconds on later builds)."""
+    cached by :func:`compile_cached` (seconds once, milliseconds on later builds).
+
+    ``cache_bound``: compile only if the code fits the L2 cache (:func:`fits_l2`), else
+    interpret — for functions called between large matrix operations."""
     fx = fn.expand()
-    if not fopts:
+    if not fopts or (cache_bound and not fits_l2(fx)):
         return fx
     flags = tuple(fopts.get("jit_options", {}).get("flags", ["-O2"]))
     try:

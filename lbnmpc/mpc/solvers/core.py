@@ -254,7 +254,8 @@ class GaussNewtonSQP:
         grad_lag = ca.gradient(lag, z)
         self.lin = Buffered(sx(ca.Function("nc_lin", [z, p, lam_c, lam_z, lbc, ubc, lbz, ubz], [
             w, *lin_out, grad_lag, lbc - cz, ubc - cz, lbz - z, ubz - z,
-            ca.mmax(viol), ca.norm_inf(grad_lag + lam_z)]), fopts))
+            ca.mmax(viol), ca.norm_inf(grad_lag + lam_z)]), fopts,
+            cache_bound=condensing == "numeric"))
         self.jac.link_arg(0, self.lin.res[0])  # J at the simulated w, same parameters
         self.jac.link_arg(1, self.lin.arg[1])
         sel = np.isin(jrow, rows_kept)
