@@ -108,3 +108,20 @@ def test_code_larger_than_the_l2_cache_is_interpreted(monkeypatch, tmp_path):
     assert not comp.fits_l2(fn.expand())
     assert comp.sx(fn, opts, cache_bound=True).class_name() == "SXFunction"
     assert "External" in comp.sx(fn, opts).class_name()  # without the bound: compiled
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler on this machine")
+def test_the_symbolic_qp_data_beyond_the_l2_cache_is_not_compiled(arm_design, monkeypatch,
+                                                                  tmp_path):
+    """``"sqp"``'s QP data (tens of MB of C at nx = 12, N = 20: minutes of gcc) is compiled
+    only when it fits the cache; the small linearization still is."""
+    from lbnmpc.mpc.solvers import compile as comp
+
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    monkeypatch.setattr(comp, "l2_cache_bytes", lambda: 1000)
+    core = LBNMPC(arm_design, solver="sqp", jit=True).solver.function
+    assert core.qpd.fn.class_name() == "SXFunction"
+    assert "External" in core.lin.fn.class_name()
+    monkeypatch.setattr(comp, "l2_cache_bytes", lambda: 2**20)
+    fits = LBNMPC(arm_design, solver="sqp", jit=True).solver.function
+    assert "External" in fits.qpd.fn.class_name()
