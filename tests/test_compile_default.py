@@ -111,17 +111,17 @@ def test_code_larger_than_the_l2_cache_is_interpreted(monkeypatch, tmp_path):
 
 
 @pytest.mark.skipif(compiler() is None, reason="no C compiler on this machine")
-def test_the_symbolic_qp_data_beyond_the_l2_cache_is_not_compiled(arm_design, monkeypatch,
-                                                                  tmp_path):
-    """``"sqp"``'s QP data (tens of MB of C at nx = 12, N = 20: minutes of gcc) is compiled
-    only when it fits the cache; the small linearization still is."""
+def test_a_function_beyond_the_compile_cap_is_interpreted(arm_design, monkeypatch, tmp_path):
+    """``"sqp"``'s QP data of nx = 12, N = 20 (27 MB of C: minutes of gcc at 8 GB) is not
+    compiled; the small linearization still is."""
     from lbnmpc.mpc.solvers import compile as comp
 
     monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
-    monkeypatch.setattr(comp, "l2_cache_bytes", lambda: 1000)
+    core = LBNMPC(arm_design, solver="sqp", jit=True).solver.function
+    assert "External" in core.qpd.fn.class_name()
+    interpreted = LBNMPC(arm_design, solver="sqp", jit=False).solver.function
+    monkeypatch.setattr(comp, "COMPILE_MAX_INSTRUCTIONS",
+                        interpreted.qpd.fn.n_instructions() - 1)
     core = LBNMPC(arm_design, solver="sqp", jit=True).solver.function
     assert core.qpd.fn.class_name() == "SXFunction"
     assert "External" in core.lin.fn.class_name()
-    monkeypatch.setattr(comp, "l2_cache_bytes", lambda: 2**20)
-    fits = LBNMPC(arm_design, solver="sqp", jit=True).solver.function
-    assert "External" in fits.qpd.fn.class_name()

@@ -27,6 +27,11 @@ MIN_FREE_BYTES = 64 * 2**20
 CODE_BYTES_PER_INSTRUCTION = 14
 #: The L2 size assumed where sysfs does not give it.
 L2_FALLBACK_BYTES = 2**20
+#: Largest function (SX instructions) compiled whatever the cache: the symbolic
+#: condensing's QP data of the chain nx = 2, N = 50 (113 837 instructions) took gcc 24 s
+#: once and then ran 0.234 ms a step against 0.332 interpreted; that of nx = 12, N = 20
+#: (1 025 024 instructions, 27 MB of C) ran gcc for over five minutes at 8 GB of memory.
+COMPILE_MAX_INSTRUCTIONS = 500_000
 
 
 class CompileFallbackWarning(UserWarning):
@@ -190,10 +195,12 @@ def sx(fn: ca.Function, fopts: dict[str, Any], *, cache_bound: bool = False) -> 
     """``fn`` expanded to SX; with ``fopts`` (jit requested) generated as C, compiled and
     cached by :func:`compile_cached` (seconds once, milliseconds on later builds).
 
-    ``cache_bound``: compile only if the code fits the L2 cache (:func:`fits_l2`), else
-    interpret — for functions called between large matrix operations."""
+    Not compiled (interpreted, the same values) beyond :data:`COMPILE_MAX_INSTRUCTIONS`,
+    and with ``cache_bound`` when its code does not fit the L2 cache (:func:`fits_l2`) —
+    for functions called between large matrix operations, which evict it."""
     fx = fn.expand()
-    if not fopts or (cache_bound and not fits_l2(fx)):
+    if not fopts or fx.n_instructions() > COMPILE_MAX_INSTRUCTIONS or (
+            cache_bound and not fits_l2(fx)):
         return fx
     flags = tuple(fopts.get("jit_options", {}).get("flags", ["-O2"]))
     try:

@@ -68,11 +68,8 @@ def symbolic_qp_data(core: Any, built: BuiltNLP, p: Any, w: Any,
     lt = ca.SX.sym("lam_t")
     Hl = ca.tril(ca.DM(core.Hzz)) + gram(core.L) + lt * gram(core.Lt)
     H = Hl + ca.tril(Hl, False).T
-    # Compiled only while the code fits the L2 cache: beyond it the straight-line code
-    # comes from memory every call, and its C (tens of MB at nx = 12, N = 20) took gcc
-    # minutes and 8 GB of memory.
     qpd = Buffered(sx(ca.Function("sc_qp", [w_in, p, lt],
-                                  [ca.densify(H), ca.densify(A)]), fopts, cache_bound=True))
+                                  [ca.densify(H), ca.densify(A)]), fopts))
     qpd.link_arg(0, core.lin.res[0])
     qpd.link_arg(1, core.lin.arg[1])
     qi = core.qp.i_in
