@@ -205,7 +205,8 @@ def main(argv: list[str] | None = None) -> dict:
         dompc_runs.append(run_dompc(steps, Ts, N))
 
     dompc = {"timing": {k: float(np.median([r["timing"][k] for r in dompc_runs]))
-                        for k in ("median_ms", "p95_ms", "max_ms", "mean_ms")},
+                        for k in ("median_ms", "p95_ms", "p99_ms", "max_ms", "mean_ms",
+                                  "first_step_ms")},
              "closed_loop_cost": float(np.median([r["closed_loop_cost"] for r in dompc_runs])),
              "n_failed": int(max(r["n_failed"] for r in dompc_runs)),
              "setup_s": float(np.median([r["setup_s"] for r in dompc_runs])),
@@ -302,9 +303,21 @@ def summary_rows(out: dict) -> list[dict]:
             f"`{name}` {best['solve']['median_ms']:.3g} ms (p95 {best['solve']['p95_ms']:.3g}, "
             f"p99 {best['solve']['p99_ms']:.3g}, max {best['solve']['max_ms']:.3g}, cold "
             f"{best['solve']['first_step_ms']:.3g}) vs do-mpc "
-            f"{dm['timing']['median_ms']:.3g} ms (p95 {dm['timing']['p95_ms']:.3g}, max "
-            f"{dm['timing']['max_ms']:.3g}): {best['speedup_vs_dompc']:.0f}×",
+            f"{dm['timing']['median_ms']:.3g} ms (p95 {dm['timing']['p95_ms']:.3g}, p99 "
+            f"{dm['timing']['p99_ms']:.3g}, max {dm['timing']['max_ms']:.3g}, cold "
+            f"{dm['timing']['first_step_ms']:.3g}): {best['speedup_vs_dompc']:.0f}×",
             "≥ 10×", best["speedup_vs_dompc"] >= 10))
+        # issue 26: our whole controller step against do-mpc's make_step (its solver call
+        # and its bookkeeping), the fastest back-end by its step
+        fast = min((nm[s] for s in nm if s != "ipopt"), key=lambda e: e["step"]["median_ms"])
+        fname = next(s for s in nm if nm[s] is fast)
+        rows.append(summary.row(
+            f"nominal NMPC whole controller step vs do-mpc {dm['version']}'s step, same run "
+            f"(issue 26)",
+            f"`{fname}` {fast['step']['median_ms']:.3g} ms (p99 {fast['step']['p99_ms']:.3g}, "
+            f"cold {fast['step']['first_step_ms']:.3g}) vs do-mpc "
+            f"{dm['timing']['median_ms']:.3g} ms: {fast['speedup_step_vs_dompc']:.0f}×",
+            "≥ 100×", fast["speedup_step_vs_dompc"] >= 100))
     return rows
 
 
