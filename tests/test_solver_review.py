@@ -109,7 +109,11 @@ def test_impossible_step_fails_in_bounded_iterations_then_recovers(arm_design, r
     st = c.solver.function.stats()
     assert c.last.fallback and not c.last.success
     assert st["return_status"].startswith("QP_Failed") and not st["success"]
-    assert QP_STATS_AFTER < st["iter_count"] <= 2 * QP_STATS_AFTER
+    if c.solver.function.fused is not None:
+        # "sqp"'s fused iteration reads every QP's return code (free): the first fails
+        assert st["iter_count"] == 1, st
+    else:
+        assert QP_STATS_AFTER < st["iter_count"] <= 2 * QP_STATS_AFTER
     assert c.last.solve_time < 2.0
     b.ubg[b.idx_g_terminal] = old
     for k in range(3, 8):
@@ -264,15 +268,20 @@ def test_a_converged_solve_reads_its_last_qps_status(arm_design, ref, solver):
         def stats(self):
             return {"success": False, "return_status": "injected"}
 
-    real = s.qp.buf
-    s.qp.buf = FailingStats()
+        def ret(self):  # the fused iteration's return code ("sqp")
+            return 17
+
+    owner = s.qp if s.fused is None else s.fused
+    real = owner.buf
+    owner.buf = FailingStats()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             c.step(x + 1e-3, 3)  # a new point: at least one QP runs
     finally:
-        s.qp.buf = real
-    assert not c.history[-1].success and "injected" in c.history[-1].status
+        owner.buf = real
+    why = "injected" if s.fused is None else "returned 17"
+    assert not c.history[-1].success and why in c.history[-1].status
 
 
 def test_requested_ipopt_output_is_not_swallowed(arm_design, ref, capfd):

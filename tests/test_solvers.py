@@ -615,3 +615,26 @@ def test_the_first_warm_step_after_ipopt_uses_the_working_set(chain_design, monk
     n_ws, n_it = used[default]
     assert n_ws == n_it
     assert used[0.0][0] < used[0.0][1]  # the mutant: every multiplier counted active
+
+
+@pytest.mark.parametrize("solver", ["sqp", "rti"])
+def test_the_fused_iteration_takes_the_unfused_loops_steps(arm, arm_design, ref, solver):
+    """The symbolic core's iteration as one CasADi call (lbnmpc.mpc.solvers.fused) must
+    take the same steps as the loop of separate calls: same inputs, statuses and
+    iteration counts over a learning closed loop (a dropped slack raise, a wrong sign of
+    Aᵀλ or the terminal multiplier shows here)."""
+    runs = []
+    for fused in (True, False):
+        c = LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal", jit=False,
+                   estimator=ConcurrentLearningEstimator(arm))
+        assert c.solver.function.fused is not None
+        if not fused:
+            c.solver.function.fused = None
+        r = simulate(c, X0, 25, plant=arm)
+        runs.append((r.u, [h.status for h in c.history], [h.iterations for h in c.history],
+                     np.array([h.slack for h in c.history])))
+    (u1, s1, i1, sl1), (u2, s2, i2, sl2) = runs
+    np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sl1, sl2, rtol=1e-9, atol=1e-12)  # the slacks raised alike
+    assert s1 == s2 and i1 == i2
+    assert max(i1) >= 2  # a second QP ran somewhere (the step after one is fused too)

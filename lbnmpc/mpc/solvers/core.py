@@ -25,6 +25,7 @@ from .condensing import (
     slack_need,
     step_views,
 )
+from .fused import buffered_fused
 from .process import quiet_casadi_stdout
 from .qp import REPAIRS, complementarity, qp_choice, working_set_qp, zero_inactive
 from .symbolic import symbolic_qp_data
@@ -351,6 +352,13 @@ class GaussNewtonSQP:
         self._stats: dict[str, Any] = {}
         # RTI: softened rows the nonlinearity pushes past their bounds get their slack
         self.need = slack_need(built, fopts) if self.rti else None
+        #: The symbolic core's iteration as one call (:mod:`~lbnmpc.mpc.solvers.fused`;
+        #: None: the numeric condensing or the working-set shortcut), and its outputs that
+        #: are the linearization at the new point.
+        self.fused = (buffered_fused(self, plugin, {"h": ca.Sparsity.dense(nz, nz),
+                                                    "a": ca.Sparsity.dense(nc, nz)}, qopts)
+                      if self.qpd is not None and not self.working_set else None)
+        self.fused_lin = None if self.fused is None else self.fused.res[3:]
 
     def _qp_data(self, lam_a: NDArray) -> None:
         """The condensed QP's ``H``, ``A`` and ``g`` at the last linearization, into the QP.
@@ -465,10 +473,19 @@ class GaussNewtonSQP:
         pr = du = np.inf
         qp_unread = False  # whether the multipliers come from a QP whose status is unread
         last_step = np.inf  # largest input move of the last QP step (rti_step_tol)
+        fz = self.fused
+        if fz is not None:
+            fa = fz.arg
+            fa[1][:], fa[4][:], fa[5][:], fa[6][:], fa[7][:] = p, lbc, ubc, lbz, ubz
+        at_new = False  # the fused call has linearized at z already
         while True:
             status = "Maximum_Iterations_Exceeded"  # what this iteration ends as, unless...
-            la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
-            self.lin()
+            if at_new:
+                r = self.fused_lin
+            else:
+                la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
+                self.lin()
+                r = self.lin.res
             pr, du = float(r[8][0]), float(r[9][0])
             if rti and it and (it >= self.rti_max_iter or (
                     pr <= self.rti_tol and last_step <= self.rti_step_tol)):
@@ -504,8 +521,31 @@ class GaussNewtonSQP:
                 break
             if it >= max_iter:
                 break
-            self._qp_data(lam_a)
             it += 1
+            if fz is not None:  # QP data, QP, step and linearization in one call
+                fa[0][:], fa[2][:], fa[3][:] = z, lam_a, lam_z
+                with quiet_casadi_stdout():
+                    fz()
+                zn, qla, qlx = fz.res[0], fz.res[1], fz.res[2]
+                ret = fz.buf.ret()  # nonzero: the QP failed (its later nodes did not run)
+                if ret != 0 or not (np.isfinite(zn).all() and np.isfinite(qla).all()
+                                    and np.isfinite(qlx).all()):
+                    status = (f"QP_Failed (the fused iteration returned {ret})" if ret else
+                              "QP_Failed (non-finite output)")
+                    if at_new:  # the failed call may have overwritten the current point's
+                        la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
+                        self.lin()
+                        r = self.lin.res
+                    break
+                if self.rti_step_tol < np.inf:
+                    last_step = float(np.max(np.abs(zn[:self.n_u] - z[:self.n_u]),
+                                             initial=0.0))
+                z = zn.copy()
+                lam_a[:] = qla
+                lam_z[:] = qlx
+                at_new, qp_unread = True, False
+                continue
+            self._qp_data(lam_a)
             guess = working_set_qp(self.Hq, self.grad, self.Aq, r[4], r[5], r[6], r[7],
                                     lam_a, lam_z, repairs=REPAIRS) if self.working_set else None
             if guess is not None:  # the previous active set is optimal: no qpOASES call
@@ -536,7 +576,7 @@ class GaussNewtonSQP:
             lam_a[:] = qla
             lam_z[:] = qlx
         if status not in ("Solve_Succeeded", RTI_STATUS) and it:
-            renew_quietly(self.qp)
+            renew_quietly(self.qp if fz is None else fz)
         self._stats = {"return_status": status, "iter_count": it,
                        "success": status in ("Solve_Succeeded", RTI_STATUS), "pr_inf": pr,
                        "du_inf": du,

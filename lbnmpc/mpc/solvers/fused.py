@@ -1,0 +1,95 @@
+"""One SQP iteration of the symbolic core as one CasADi call.
+
+On the small problems of ``"sqp"`` and ``"rti"`` (symbolic condensing) an iteration's
+arithmetic — the QP data, the dense QP, the linearization at the new point — takes about
+18 µs on the manipulator, and the numpy glue between those calls (the gradient's
+``Aᵀλ``, finiteness tests, the slack raise, copies) as much again. The fused iteration
+is one MX Function of the same pieces::
+
+    (H, A) = qp_data(w(z), p, max(λ_T, 0))
+    dz, λ_a⁺, λ_z⁺ = QP(H, ∇L − Aᵀλ_a, A, bounds at z)
+    z⁺ = z + dz, slacks raised to what the softened rows need (RTI)
+    the linearization at (z⁺, λ_a⁺, λ_z⁺)
+
+called through the buffer interface (:class:`~lbnmpc.mpc.solvers.buffered.Buffered`): the
+same functions on the same inputs, so the iterates equal the unfused loop's to rounding
+(``tests/test_solvers.py``). A failed QP makes the call return nonzero
+(``Buffered.buf.ret()``) before the later nodes run; the core then stops with the QP's
+status.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import casadi as ca
+
+from .buffered import Buffered
+
+
+def fused_iteration(core: Any, conic: Any) -> ca.Function:
+    """The fused iteration of ``core`` (a symbolic :class:`GaussNewtonSQP`) around
+    ``conic`` (a dense ``ca.conic``), as an MX Function.
+
+    Inputs are the linearization's (``z, p, λ_c, λ_z, lbc, ubc, lbz, ubz``); outputs
+    ``z⁺, λ_a⁺, λ_z⁺`` followed by the linearization's outputs at the new point.
+
+    Parameters
+    ----------
+    core : GaussNewtonSQP
+        Supplies ``lin``, ``qpd``, ``need``, the sizes and the terminal row.
+    conic : casadi.Function
+        The dense QP solver (fresh memories: qpOASES hot-starts from what it keeps).
+
+    Returns
+    -------
+    casadi.Function
+    """
+    nz, nc = core.nz, core.nc
+    lin, qpd = core.lin.fn, core.qpd.fn
+    z, p = ca.MX.sym("z", nz), ca.MX.sym("p", core.n_p)
+    lam_c, lam_z = ca.MX.sym("lam_c", nc), ca.MX.sym("lam_z", nz)
+    lbc, ubc = ca.MX.sym("lbc", nc), ca.MX.sym("ubc", nc)
+    lbz, ubz = ca.MX.sym("lbz", nz), ca.MX.sym("ubz", nz)
+    bounds = [lbc, ubc, lbz, ubz]
+    out = lin(z, p, lam_c, lam_z, *bounds)
+    # a negative (or NaN: C fmax) terminal multiplier is 0, as in _terminal_multiplier
+    lt = ca.fmax(lam_c[core.i_row_term], 0) if core.i_row_term >= 0 else ca.MX(0)
+    H, A = qpd(out[0], p, lt)
+    sol = conic(h=H, g=out[3] - ca.mtimes(A.T, lam_c), a=A, lba=out[4], uba=out[5],
+                lbx=out[6], ubx=out[7])
+    z_new = z + sol["x"]
+    if core.need is not None:
+        need_fn, pos = core.need
+        need = need_fn.fn(z_new, p)
+        parts = ca.vertsplit(z_new)
+        for j, i in enumerate(pos):
+            parts[int(i)] = ca.fmax(parts[int(i)], need[j])
+        z_new = ca.vertcat(*parts)
+    after = lin(z_new, p, sol["lam_a"], sol["lam_x"], *bounds)
+    return ca.Function("fused_iteration", [z, p, lam_c, lam_z, *bounds],
+                       [z_new, sol["lam_a"], sol["lam_x"], *after])
+
+
+def buffered_fused(core: Any, plugin: str, sparsity: dict[str, Any],
+                   opts: dict[str, Any]) -> Buffered:
+    """:func:`fused_iteration` buffered, with a fresh QP solver on every
+    :meth:`~lbnmpc.mpc.solvers.buffered.Buffered.renew` (a reset forgets the working set).
+
+    Parameters
+    ----------
+    core : GaussNewtonSQP
+    plugin, sparsity, opts
+        The conic's plugin, sparsity and options (as :func:`buffered_conic` takes them).
+
+    Returns
+    -------
+    Buffered
+    """
+    def make() -> ca.Function:
+        return fused_iteration(core, ca.conic("fused_qp", plugin, sparsity, opts))
+
+    return Buffered(make(), remake=make)
+
+
+__all__ = ["buffered_fused", "fused_iteration"]
