@@ -13,6 +13,8 @@ The package (issue 28: one core instead of twelve names):
   linearization, condensing (symbolic or numeric), the dense QP
   (:mod:`lbnmpc.mpc.solvers.qp`), full steps, convergence and residual checks;
   ``"sqp"``, ``"sqp-condensed"`` and ``"rti"`` are its three settings;
+* :mod:`lbnmpc.mpc.solvers.fused` — the symbolic core's iteration (QP data, QP, step,
+  linearization) as one CasADi call;
 * :mod:`lbnmpc.mpc.solvers.ipopt` — IPOPT on the full NLP (the reference and the cold
   start);
 * :mod:`lbnmpc.mpc.solvers.process` (C stdout silencing, single-threaded BLAS),
