@@ -638,3 +638,12 @@ def test_the_fused_iteration_takes_the_unfused_loops_steps(arm, arm_design, ref,
     np.testing.assert_allclose(sl1, sl2, rtol=1e-9, atol=1e-12)  # the slacks raised alike
     assert s1 == s2 and i1 == i2
     assert max(i1) >= 2  # a second QP ran somewhere (the step after one is fused too)
+
+
+def test_qrqp_keeps_the_unfused_loop(arm_design, ref):
+    """qrqp's failures return 0 from its call (error_on_fail off), so a fused iteration
+    could not see them: the symbolic core keeps the separate calls and reads its stats."""
+    c = LBNMPC(arm_design, reference=ref, solver="sqp", jit=False,
+               solver_options={"qp": "qrqp"})
+    assert c.solver.function.fused is None
+    assert LBNMPC(arm_design, reference=ref, solver="sqp", jit=False).solver.function.fused

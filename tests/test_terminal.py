@@ -568,3 +568,34 @@ def test_decrease_batch_is_the_decrease_function(case):
     want = np.array([float(F(x)) for x in pts])
     scale = np.abs(want).max()
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * scale)
+
+
+def test_a_level_where_the_model_is_not_a_number_is_refused():
+    """Condition (ii) NaN at some points of Ω (the model undefined there: sqrt of a
+    negative number beyond x = 0.5) must count as a violation; ``v > best`` is False for
+    NaN, and the search accepted such a level before."""
+    import casadi as ca
+
+    from lbnmpc import Plant
+    from lbnmpc.terminal import terminal_level
+
+    p = Plant.from_discrete(lambda x, u, th: [0.5 * x[0] + u[0]
+                                             + 1e-9 * (ca.sqrt(0.5 - x[0]) - np.sqrt(0.5))],
+                            nx=1, nu=1, X=([-10.0], [10.0]), U=([-10.0], [10.0]))
+    res = terminal_level(p, np.eye(1), np.zeros((1, 1)), 0.1 * np.eye(1), np.eye(1))
+    # the level's ellipsoid |x| <= sqrt(α) must stay where the model is defined
+    assert np.sqrt(res.alpha) <= 0.5 * (1 + 1e-3), res.alpha
+
+
+def test_a_vector_extra_cost_is_refused():
+    import casadi as ca
+
+    from lbnmpc.terminal import DecreaseBatch, decrease_function
+
+    p = chen_allgower()
+    x, u = ca.SX.sym("x", p.nx), ca.SX.sym("u", p.nu)
+    ell = ca.Function("ell", [x, u], [ca.vertcat(x[0] ** 2, u[0] ** 2)])
+    args = (p, 10 * np.eye(2), np.zeros((1, 2)), np.eye(2), np.eye(1))
+    for build in (decrease_function, DecreaseBatch):
+        with pytest.raises(ValueError, match="one scalar"):
+            build(*args, extra_cost=ell)

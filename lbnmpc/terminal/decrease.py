@@ -25,9 +25,13 @@ from .._validate import as_matrix, as_vector, as_weight
 from .linearization import Time, check_time, linearize
 
 
-def _parts(plant, P, K, Q, R, x_e, u_e, time, kappa) -> dict[str, Any]:
+def _parts(plant, P, K, Q, R, x_e, u_e, time, kappa, extra_cost=None) -> dict[str, Any]:
     """The validated data of the condition (and A_K in continuous time)."""
     check_time(time)
+    if extra_cost is not None and (extra_cost.n_out() != 1
+                                   or extra_cost.size_out(0) != (1, 1)):
+        raise ValueError(f"extra_cost must return one scalar ℓ(x, u), got outputs of sizes "
+                         f"{[extra_cost.size_out(i) for i in range(extra_cost.n_out())]}")
     n, m = plant.nx, plant.nu
     out: dict[str, Any] = {
         "P": as_matrix(P, "P", (n, n)), "K": as_matrix(K, "K", (m, n)),
@@ -81,7 +85,7 @@ def decrease_function(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayL
     >>> float(F(p.x_e))
     0.0
     """
-    d = _parts(plant, P, K, Q, R, x_e, u_e, time, kappa)
+    d = _parts(plant, P, K, Q, R, x_e, u_e, time, kappa, extra_cost)
     x = ca.SX.sym("x", plant.nx)
     dx = x - ca.DM(d["x_e"])
     du = ca.mtimes(ca.DM(d["K"]), dx)
@@ -138,7 +142,7 @@ class DecreaseBatch:
                  x_e: ArrayLike | None = None, u_e: ArrayLike | None = None,
                  time: Time = "discrete", kappa: float | None = None,
                  extra_cost: ca.Function | None = None, *, chunk: int = 2000) -> None:
-        d = _parts(plant, P, K, Q, R, x_e, u_e, time, kappa)
+        d = _parts(plant, P, K, Q, R, x_e, u_e, time, kappa, extra_cost)
         self.P, self.K, self.Q, self.R = d["P"], d["K"], d["Q"], d["R"]
         self.x_e, self.u_e, self.A_K = d["x_e"], d["u_e"], d["A_K"]
         self.continuous = time == "continuous"

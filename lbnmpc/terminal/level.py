@@ -257,6 +257,12 @@ def constraint_level(P: ArrayLike, K: ArrayLike, X=None, U=None,
 
 
 # ---------------------------------------------------------------------------- (ii)
+def _violation_value(v: Any) -> float:
+    """The value of (ii) at a point as a float, NaN as +inf (a violation)."""
+    v = float(v)
+    return np.inf if v != v else v
+
+
 class _DecreaseSearch:
     """Sampling + multistart NLP maximization of the decrease function over ``Ω_α``.
 
@@ -311,10 +317,13 @@ class _DecreaseSearch:
             # spin beside the IPOPT solves that follow on a loaded 2-core machine).
             self.MY = self.M @ self.Y
         vals = self.Fmap(self.points(alpha, self.Y, self.MY).T)[0].ravel()
+        # A point where the condition is not a number (the model undefined there) is a
+        # violation: ``v > best`` is False for NaN, which would accept the level.
+        vals = np.where(np.isnan(vals), np.inf, vals)
         j = int(np.argmax(vals))
         best_val, best_y = float(vals[j]), self.Y[:, j]
         for y in self.bad_dirs:
-            v = float(self.F(self.points(alpha, y[:, None]).ravel()))
+            v = _violation_value(self.F(self.points(alpha, y[:, None]).ravel()))
             if v > best_val:
                 best_val, best_y = v, y
         spread = float(np.max(np.abs(vals)))
@@ -334,7 +343,7 @@ class _DecreaseSearch:
                 r = np.linalg.norm(y)
                 if r > 1:  # IPOPT may end a hair outside the ball: project back
                     y = y / r
-                v = float(self.F(self.points(alpha, y[:, None]).ravel()))
+                v = _violation_value(self.F(self.points(alpha, y[:, None]).ravel()))
                 if v > best_val:
                     best_val, best_y = v, y
         self.last_best = best_y

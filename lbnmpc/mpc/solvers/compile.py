@@ -168,7 +168,7 @@ def l2_cache_bytes() -> int:
 
 
 def fits_l2(fn: ca.Function) -> bool:
-    """Whether ``fn``'s generated code (:data:`CODE_BYTES_PER_INSTRUCTION` a
+    """Whether ``fn``'s generated code (:data:`CODE_BYTES_PER_INSTRUCTION` an
     instruction) fits one core's L2 cache.
 
     Generated SX code is straight-line: a call runs every instruction once, so code larger
@@ -187,6 +187,13 @@ def fits_l2(fn: ca.Function) -> bool:
     Returns
     -------
     bool
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> x = ca.SX.sym("x")
+    >>> fits_l2(ca.Function("f", [x], [ca.sin(x)]))
+    True
     """
     return fn.n_instructions() * CODE_BYTES_PER_INSTRUCTION <= l2_cache_bytes()
 

@@ -352,12 +352,14 @@ class GaussNewtonSQP:
         self._stats: dict[str, Any] = {}
         # RTI: softened rows the nonlinearity pushes past their bounds get their slack
         self.need = slack_need(built, fopts) if self.rti else None
-        #: The symbolic core's iteration as one call (:mod:`~lbnmpc.mpc.solvers.fused`;
-        #: None: the numeric condensing or the working-set shortcut), and its outputs that
-        #: are the linearization at the new point.
+        #: The symbolic core's iteration as one call (:mod:`~lbnmpc.mpc.solvers.fused`);
+        #: None with the numeric condensing, the working-set shortcut, or qrqp (whose
+        #: failures return 0: the call could not report them), and its outputs that are
+        #: the linearization at the new point.
         self.fused = (buffered_fused(self, plugin, {"h": ca.Sparsity.dense(nz, nz),
                                                     "a": ca.Sparsity.dense(nc, nz)}, qopts)
-                      if self.qpd is not None and not self.working_set else None)
+                      if self.qpd is not None and not self.working_set
+                      and plugin == "qpoases" else None)
         self.fused_lin = None if self.fused is None else self.fused.res[3:]
 
     def _qp_data(self, lam_a: NDArray) -> None:

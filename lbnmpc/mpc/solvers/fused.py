@@ -44,6 +44,21 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     Returns
     -------
     casadi.Function
+
+    Examples
+    --------
+    >>> import casadi as ca, numpy as np
+    >>> from lbnmpc import LBNMPC, design
+    >>> from lbnmpc.plants import pendulum
+    >>> core = LBNMPC(design(pendulum(), np.eye(2), 0.1, 5, verification=False),
+    ...               solver="sqp", jit=False).solver.function
+    >>> from lbnmpc.mpc.solvers import quiet_c_stdout
+    >>> sp = {"h": ca.Sparsity.dense(core.nz, core.nz),
+    ...       "a": ca.Sparsity.dense(core.nc, core.nz)}
+    >>> with quiet_c_stdout():  # qpOASES prints its banner for a new memory
+    ...     f = fused_iteration(core, ca.conic("qp", "qpoases", sp, {"printLevel": "none"}))
+    >>> f.n_out() == 3 + core.lin.fn.n_out()
+    True
     """
     nz, nc = core.nz, core.nc
     lin, qpd = core.lin.fn, core.qpd.fn
@@ -64,7 +79,8 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
         need = need_fn.fn(z_new, p)
         parts = ca.vertsplit(z_new)
         for j, i in enumerate(pos):
-            parts[int(i)] = ca.fmax(parts[int(i)], need[j])
+            # not fmax: C's fmax(NaN, need) is need, and a NaN step must stay NaN
+            parts[int(i)] = ca.if_else(parts[int(i)] < need[j], need[j], parts[int(i)])
         z_new = ca.vertcat(*parts)
     after = lin(z_new, p, sol["lam_a"], sol["lam_x"], *bounds)
     return ca.Function("fused_iteration", [z, p, lam_c, lam_z, *bounds],
@@ -85,6 +101,16 @@ def buffered_fused(core: Any, plugin: str, sparsity: dict[str, Any],
     Returns
     -------
     Buffered
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbnmpc import LBNMPC, design
+    >>> from lbnmpc.plants import pendulum
+    >>> core = LBNMPC(design(pendulum(), np.eye(2), 0.1, 5, verification=False),
+    ...               solver="sqp", jit=False).solver.function
+    >>> core.fused.fn.name()  # what the core builds with buffered_fused
+    'fused_iteration'
     """
     def make() -> ca.Function:
         return fused_iteration(core, ca.conic("fused_qp", plugin, sparsity, opts))
