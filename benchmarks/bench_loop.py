@@ -129,16 +129,21 @@ def rows(cases: list[dict]) -> list[dict]:
             out.append(summary.row(what, meas, "≥ 10× IPOPT, cost within 1e-6", ok))
         else:
             st = a["solve"]["median_ms"]
-            ok = st <= 5 and c["design_s"] <= 10
             g = c["backends"].get("auto+gram")
             gl = None if g is None else g["loop"]
             gram = ("" if gl is None else
                     f"; with the Gram Hessian instead of the adjoint one "
                     f"{gl['median_ms']:.3g} ms (p95 {gl['p95_ms']:.3g}, p99 "
                     f"{gl['p99_ms']:.3g}, max {gl['max_ms']:.3g}, cold {gl['first_ms']:.3g})")
-            out.append(summary.row(what, meas + f"; solve {st:.3g} ms median; design "
-                                   f"{c['design_s']:.1f} s" + gram,
-                                   "step ≤ 5 ms median, design ≤ 10 s", ok))
+            # the whole loop (estimator, controller step, plant) against the step's
+            # target: the stricter reading (the solve alone is a part of the step)
+            out.append(summary.row(what, meas + f"; solve {st:.3g} ms median" + gram,
+                                   "step ≤ 5 ms median (judged on the whole loop)",
+                                   lp["median_ms"] <= 5))
+            out.append(summary.row(
+                f"offline design, chain nx = {c['nx']}, N = {c['N']} (`design(plant, 10 I, "
+                f"I, N)`, verification off, one run)", f"{c['design_s']:.2f} s", "≤ 10 s",
+                c["design_s"] <= 10))
     return out
 
 
