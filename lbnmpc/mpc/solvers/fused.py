@@ -96,7 +96,8 @@ def buffered_fused(core: Any, plugin: str, sparsity: dict[str, Any],
     ----------
     core : GaussNewtonSQP
     plugin, sparsity, opts
-        The conic's plugin, sparsity and options (as :func:`buffered_conic` takes them).
+        The conic's plugin, sparsity and options (as
+        :func:`~lbnmpc.mpc.solvers.buffered.buffered_conic` takes them).
 
     Returns
     -------
