@@ -30,7 +30,8 @@ L2_FALLBACK_BYTES = 2**20
 #: Largest function (SX instructions) compiled whatever the cache: the symbolic
 #: condensing's QP data of the chain nx = 2, N = 50 (113 837 instructions) took gcc 24 s
 #: once and then ran 0.234 ms a step against 0.332 interpreted; that of nx = 12, N = 20
-#: (1 025 024 instructions, 27 MB of C) ran gcc for over five minutes at 8 GB of memory.
+#: (1 025 024 instructions, 27 MB of C) had gcc at 4 min 50 s of CPU and 8 GB resident,
+#: unfinished, when it was killed.
 COMPILE_MAX_INSTRUCTIONS = 500_000
 
 
