@@ -11,7 +11,7 @@ range) before it is used, with a one-line error naming it; the plant's functions
 rebuilt by an interpreter over CasADi's elementary operations, so a jit option, a
 compiler command, an external library or an unknown operation cannot be expressed.
 Files of formats 1–3 hold CasADi serialized blobs, which *can* run code when loaded
-(``casadi.Function.deserialize`` honours ``jit``/``compiler`` options and
+(CasADi's deserializer honours ``jit``/``compiler`` options and
 ``external``), so they are refused, ``trusted=True`` or not: such a design is re-created
 from its spec. What is derived from
 the primary data (the gaps, the tube, the tightening, the linearization) is recomputed

@@ -1,7 +1,7 @@
 """A plant's CasADi functions as data: the SX expression graph as a list of operations.
 
 A design file is shared (with a colleague, a reviewer, a paper's artifact), so reading
-one must never run code. ``casadi.Function.deserialize`` does not promise that: a blob
+one must never run code. CasADi's own deserializer does not promise that: a blob
 may carry ``jit``/``compiler`` options (the compiler command goes to the shell) or name
 an external library (``dlopen`` runs its constructor). Here a function is written as
 its SX algorithm — the sequence of elementary operations CasADi itself evaluates — and

@@ -160,7 +160,7 @@ class UntrustedCodeError(ValueError):
 
 def _blob_refused(field: str, trusted: bool) -> UntrustedCodeError:
     """The error for a serialized CasADi function: no file's blob is ever deserialized
-    (``casadi.Function.deserialize`` honours ``jit``/``compiler`` options and opens
+    (CasADi's deserializer honours ``jit``/``compiler`` options and opens
     ``external`` libraries, so reading one can run code); the way on is a re-design."""
     if trusted:
         warnings.warn("trusted=True (--trust) is deprecated and has no effect: lbnmpc "

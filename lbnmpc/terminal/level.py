@@ -25,7 +25,6 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._batch import BatchEval
 from .._validate import as_matrix, as_vector, as_weight, positive
 from ..sets import Box, as_set
 from ..tubes.tightening import row_text
@@ -271,8 +270,8 @@ class _DecreaseSearch:
     into the unit ball ``y'y <= 1`` at every α, which keeps IPOPT well scaled.
     """
 
-    def __init__(self, F: ca.Function, P, x_e, n_samples: int, n_starts: int, seed: int,
-                 vtol: float, batch: DecreaseBatch | None = None):
+    def __init__(self, F: ca.Function, batch: DecreaseBatch, P, x_e, n_samples: int,
+                 n_starts: int, seed: int, vtol: float):
         n = P.shape[0]
         self.n = n
         self.x_e = np.asarray(x_e, float)
@@ -281,10 +280,9 @@ class _DecreaseSearch:
         self.F = F
         self.rng = np.random.default_rng(seed)
         self.Y = unit_ball_samples(n, n_samples, self.rng)
-        # all samples in one mapped call on numpy buffers, built once for every level
-        # (``batch``: the model mapped, the quadratic forms by numpy)
-        self.Fmap = (BatchEval(F, self.Y.shape[1]) if batch is None
-                     else lambda X: [batch(X)])
+        # all samples at once, built once for every level: the model mapped on numpy
+        # buffers, the quadratic forms by numpy (DecreaseBatch)
+        self.batch = batch
         self.n_starts = int(n_starts)
         self.vtol = vtol
         y = ca.SX.sym("y", n)
@@ -316,7 +314,7 @@ class _DecreaseSearch:
             # (a (n, n) x (n, 2000) product wakes all of OpenBLAS's threads, which then
             # spin beside the IPOPT solves that follow on a loaded 2-core machine).
             self.MY = self.M @ self.Y
-        vals = self.Fmap(self.points(alpha, self.Y, self.MY).T)[0].ravel()
+        vals = self.batch(self.points(alpha, self.Y, self.MY).T)
         # A point where the condition is not a number (the model undefined there) is a
         # violation: ``v > best`` is False for NaN, which would accept the level.
         vals = np.where(np.isnan(vals), np.inf, vals)
@@ -390,7 +388,7 @@ def check_decrease(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
     F = decrease_function(plant, P, K, Q, R, x_e, u_e, extra_cost=extra_cost)
     batch = DecreaseBatch(plant, P, K, Q, R, x_e, u_e, extra_cost=extra_cost,
                           chunk=int(n_samples))
-    search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol, batch)
+    search = _DecreaseSearch(F, batch, P, x_e, int(n_samples), int(n_starts), seed, vtol)
     v, xw = search.check(level, use_nlp=True)
     return not search.violated(level, v), float(v), xw
 
@@ -461,7 +459,7 @@ def terminal_level(plant, P: ArrayLike, K: ArrayLike, Q: ArrayLike, R: ArrayLike
         P, K, X, U, x_e, u_e, state_names=plant.state_names, input_names=plant.input_names)
     F = decrease_function(plant, P, K, Q, R, x_e, u_e, time, kappa)
     batch = DecreaseBatch(plant, P, K, Q, R, x_e, u_e, time, kappa, chunk=int(n_samples))
-    search = _DecreaseSearch(F, P, x_e, int(n_samples), int(n_starts), seed, vtol, batch)
+    search = _DecreaseSearch(F, batch, P, x_e, int(n_samples), int(n_starts), seed, vtol)
     counts = {"levels": 0, "nlp": 0}
 
     def check(a, full):

@@ -188,17 +188,12 @@ class RemainderSearch:
         nx, nu = plant.nx, plant.nu
         if self._nlp is None:
             v = ca.SX.sym("v", 2 * nx + nu)
-            d, c = ca.SX.sym("d", nx), ca.SX.sym("c", nx)
-            xb, ub, e = v[:nx], v[nx:nx + nu], v[nx + nu:]
-            # −d·r with its linear part d·A_K e as c·e, c = A_Kᵀ d a parameter: the dense
-            # A_K e (nx² operations, with its reverse sweep) leaves every evaluation
-            f = plant.f_nominal
-            obj = -ca.dot(d, f(xb + e, ub + ca.mtimes(ca.DM(self.K), e)) - f(xb, ub))
+            d = ca.SX.sym("d", nx)
+            r = self.rfun(v[:nx], v[nx:nx + nu], v[nx + nu:])
             opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                     "ipopt.max_iter": 100, "ipopt.tol": 1e-10}
             self._nlp = ca.nlpsol("remainder_bound", "ipopt",
-                                  {"x": v, "p": ca.vertcat(d, c), "f": obj + ca.dot(c, e)},
-                                  opts)
+                                  {"x": v, "p": d, "f": -ca.dot(d, r)}, opts)
         es, ilo, ihi = self._last
         lbv = np.concatenate([self.X.lb, self.U.lb, E.lb])
         ubv = np.concatenate([self.X.ub, self.U.ub, E.ub])
@@ -207,13 +202,12 @@ class RemainderSearch:
             for sign, k0 in ((1.0, ihi[i]), (-1.0, ilo[i])):
                 d = np.zeros(nx)
                 d[i] = sign
-                dc = np.concatenate([d, self.A_K.T @ d])
                 starts = [np.concatenate([self.xs[k0], self.us[k0], es[k0]])]
                 for _ in range(self.n_starts - 1):
                     starts.append(self.rng.uniform(lbv, ubv))
                 for v0 in starts:
                     try:
-                        sol = self._nlp(x0=v0, lbx=lbv, ubx=ubv, p=dc)
+                        sol = self._nlp(x0=v0, lbx=lbv, ubx=ubv, p=d)
                     except RuntimeError:
                         continue
                     v = np.clip(np.asarray(sol["x"]).ravel(), lbv, ubv)
