@@ -25,7 +25,7 @@ from .condensing import (
     slack_need,
     step_views,
 )
-from .fused import buffered_fused
+from .fused import CURRENT, buffered_fused
 from .process import quiet_casadi_stdout
 from .qp import REPAIRS, complementarity, qp_choice, working_set_qp, zero_inactive
 from .symbolic import symbolic_qp_data
@@ -352,10 +352,8 @@ class GaussNewtonSQP:
         self._stats: dict[str, Any] = {}
         # RTI: softened rows the nonlinearity pushes past their bounds get their slack
         self.need = slack_need(built, fopts) if self.rti else None
-        #: The symbolic core's iteration as one call (:mod:`~lbnmpc.mpc.solvers.fused`);
-        #: None with the numeric condensing, the working-set shortcut, or qrqp (whose
-        #: failures return 0: the call could not report them), and its outputs that are
-        #: the linearization at the new point.
+        #: The symbolic core's iteration as one call (:mod:`~lbnmpc.mpc.solvers.fused`;
+        #: not with qrqp, whose failures return 0) and its linearization at the new point
         self.fused = (buffered_fused(self, plugin, {"h": ca.Sparsity.dense(nz, nz),
                                                     "a": ca.Sparsity.dense(nc, nz)}, qopts)
                       if self.qpd is not None and not self.working_set
@@ -526,6 +524,8 @@ class GaussNewtonSQP:
             it += 1
             if fz is not None:  # QP data, QP, step and linearization in one call
                 fa[0][:], fa[2][:], fa[3][:] = z, lam_a, lam_z
+                for i, j in enumerate(CURRENT, start=8):  # the linearization at z
+                    fa[i][:] = r[j]
                 with quiet_casadi_stdout():
                     fz()
                 zn, qla, qlx = fz.res[0], fz.res[1], fz.res[2]

@@ -26,12 +26,18 @@ import casadi as ca
 
 from .buffered import Buffered
 
+#: The linearization's outputs the fused iteration takes at the current point: ``w``,
+#: ``∇_z L`` and the QP's bounds ``lbc − c, ubc − c, lbz − z, ubz − z``. Evaluating them
+#: again inside the call cost 8 of 48 µs interpreted, 1 of 21 µs compiled (manipulator).
+CURRENT = (0, 3, 4, 5, 6, 7)
+
 
 def fused_iteration(core: Any, conic: Any) -> ca.Function:
     """The fused iteration of ``core`` (a symbolic :class:`GaussNewtonSQP`) around
     ``conic`` (a dense ``ca.conic``), as an MX Function.
 
-    Inputs are the linearization's (``z, p, λ_c, λ_z, lbc, ubc, lbz, ubz``); outputs
+    Inputs are the linearization's (``z, p, λ_c, λ_z, lbc, ubc, lbz, ubz``) and then its
+    outputs :data:`CURRENT` at ``z`` (``w``, ``∇L`` and the QP's bounds); outputs
     ``z⁺, λ_a⁺, λ_z⁺`` followed by the linearization's outputs at the new point.
 
     Parameters
@@ -57,8 +63,8 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     ...       "a": ca.Sparsity.dense(core.nc, core.nz)}
     >>> with quiet_c_stdout():  # qpOASES prints its banner for a new memory
     ...     f = fused_iteration(core, ca.conic("qp", "qpoases", sp, {"printLevel": "none"}))
-    >>> f.n_out() == 3 + core.lin.fn.n_out()
-    True
+    >>> f.n_in() == 8 + len(CURRENT), f.n_out() == 3 + core.lin.fn.n_out()
+    (True, True)
     """
     nz, nc = core.nz, core.nc
     lin, qpd = core.lin.fn, core.qpd.fn
@@ -67,12 +73,15 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     lbc, ubc = ca.MX.sym("lbc", nc), ca.MX.sym("ubc", nc)
     lbz, ubz = ca.MX.sym("lbz", nz), ca.MX.sym("ubz", nz)
     bounds = [lbc, ubc, lbz, ubz]
-    out = lin(z, p, lam_c, lam_z, *bounds)
+    # the linearization at z, which the caller has (outputs CURRENT of ``lin``): passed
+    # in, not evaluated again (one linearization an iteration, not two)
+    cur = [ca.MX.sym(f"lin_{i}", lin.nnz_out(i)) for i in CURRENT]
+    w, grad_lag, lo_c, up_c, lo_z, up_z = cur
     # a negative (or NaN: C fmax) terminal multiplier is 0, as in _terminal_multiplier
     lt = ca.fmax(lam_c[core.i_row_term], 0) if core.i_row_term >= 0 else ca.MX(0)
-    H, A = qpd(out[0], p, lt)
-    sol = conic(h=H, g=out[3] - ca.mtimes(A.T, lam_c), a=A, lba=out[4], uba=out[5],
-                lbx=out[6], ubx=out[7])
+    H, A = qpd(w, p, lt)
+    sol = conic(h=H, g=grad_lag - ca.mtimes(A.T, lam_c), a=A, lba=lo_c, uba=up_c,
+                lbx=lo_z, ubx=up_z)
     z_new = z + sol["x"]
     if core.need is not None:
         need_fn, pos = core.need
@@ -83,7 +92,7 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
             parts[int(i)] = ca.if_else(parts[int(i)] < need[j], need[j], parts[int(i)])
         z_new = ca.vertcat(*parts)
     after = lin(z_new, p, sol["lam_a"], sol["lam_x"], *bounds)
-    return ca.Function("fused_iteration", [z, p, lam_c, lam_z, *bounds],
+    return ca.Function("fused_iteration", [z, p, lam_c, lam_z, *bounds, *cur],
                        [z_new, sol["lam_a"], sol["lam_x"], *after])
 
 
@@ -119,4 +128,4 @@ def buffered_fused(core: Any, plugin: str, sparsity: dict[str, Any],
     return Buffered(make(), remake=make)
 
 
-__all__ = ["buffered_fused", "fused_iteration"]
+__all__ = ["CURRENT", "buffered_fused", "fused_iteration"]
