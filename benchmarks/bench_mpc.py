@@ -314,9 +314,12 @@ def summary_rows(out: dict) -> list[dict]:
         rows.append(summary.row(
             f"nominal NMPC whole controller step vs do-mpc {dm['version']}'s step, same run "
             f"(issue 26)",
-            f"`{fname}` {fast['step']['median_ms']:.3g} ms (p99 {fast['step']['p99_ms']:.3g}, "
-            f"cold {fast['step']['first_step_ms']:.3g}) vs do-mpc "
-            f"{dm['timing']['median_ms']:.3g} ms: {fast['speedup_step_vs_dompc']:.0f}×",
+            f"`{fname}` {fast['step']['median_ms']:.3g} ms (p95 {fast['step']['p95_ms']:.3g}, "
+            f"p99 {fast['step']['p99_ms']:.3g}, max {fast['step']['max_ms']:.3g}, cold "
+            f"{fast['step']['first_step_ms']:.3g}) vs do-mpc {dm['timing']['median_ms']:.3g} "
+            f"ms (p95 {dm['timing']['p95_ms']:.3g}, p99 {dm['timing']['p99_ms']:.3g}, max "
+            f"{dm['timing']['max_ms']:.3g}, cold {dm['timing']['first_step_ms']:.3g}): "
+            f"{fast['speedup_step_vs_dompc']:.0f}×",
             "≥ 100×", fast["speedup_step_vs_dompc"] >= 100))
     return rows
 
