@@ -31,6 +31,7 @@ from .warmstart import (
     Candidate,
     fill_function,
     fill_guess,
+    nonneg_max,
     tube_starts,
     violation,
 )
@@ -319,7 +320,7 @@ class LBNMPC:
         if self._plan is not None:
             U, Xn, Xl, w0 = self._guess(x, xr, ur, theta, par)
             Uc = self._clip_to_U(U)
-            if np.array_equal(Uc, U):
+            if (Uc == U).all():
                 return w0, U, Xn, Xl
             U = Uc
             Xn, Xl = self._cand.rollouts(x, U, theta)
@@ -408,7 +409,7 @@ class LBNMPC:
         b = self.built
         N = self.data.N
         x = as_vector(x, "measured state x", plant.nx, finite=False)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError(f"measured state x has non-finite entries {x}; a NaN "
                              f"measurement cannot be controlled on — filter or hold it")
         k = self._k if k is None else int(k)
@@ -460,8 +461,9 @@ class LBNMPC:
             if self._fail_next > 0:
                 self._fail_next -= 1
                 success, status = False, f"injected failure ({status})"
-            slack = float(np.max(w[b.idx_s], initial=0.0)) if success else 0.0
-            if success and float(np.max(w[b.idx_s_state], initial=0.0)) <= tol:
+            slack = nonneg_max(w[b.idx_s]) if success else 0.0
+            s_state = nonneg_max(w[b.idx_s_state]) if success else 0.0
+            if success and s_state <= tol:
                 break
         if x is not x_meas:
             status = f"{status} (tube-MPC start: the previous plan's x̄(1))"
@@ -486,7 +488,6 @@ class LBNMPC:
             xn = self._trajectory(x, w, self._ixn)
             xl = self._trajectory(x, w, self._ixl)
             fallback = False
-            s_state = float(np.max(w[b.idx_s_state], initial=0.0))
             if s_state > tol:
                 reasons.append(f"state slack {s_state:.3g} used (the tightened X is "
                                f"violated)")
@@ -596,3 +597,4 @@ class LBNMPC:
         U = np.minimum(np.maximum(U, b.lbx[iu].reshape(self._u_shape)),
                        b.ubx[iu].reshape(self._u_shape))
         return np.minimum(np.maximum(U, self._u_lo), self._u_hi)
+

@@ -189,3 +189,76 @@ def raise_slacks(need: tuple[Any, NDArray], z: NDArray, p: NDArray) -> NDArray:
     fn()
     z[pos] = np.maximum(z[pos], fn.res[0])
     return z
+
+
+def gather_maps(n_w: int, n_g: int, rows: NDArray, y_bounded: NDArray,
+                iz: NDArray) -> tuple[NDArray, NDArray]:
+    """Where the condensed QP's bounds and multipliers sit in the NLP's vectors.
+
+    Returns ``bound_src`` into ``[lbx; ubx; lbg; ubg]``, giving
+    ``[lbc; ubc; lbz; ubz]`` with ``lbc = [lbg[rows]; lbx[y_bounded]]``, and ``lam_src``
+    into ``[λ_g; λ_x]``, giving ``[λ_c; λ_z]`` (and, scattered, back): one ``np.take`` a
+    call instead of a concatenation each.
+
+    Parameters
+    ----------
+    n_w, n_g : int
+        Sizes of the NLP's variables and rows.
+    rows, y_bounded, iz : ndarray of int
+        The kept rows, the bounded dependent variables and the free variables.
+
+    Returns
+    -------
+    bound_src, lam_src : ndarray of intp
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> b, lam = gather_maps(3, 2, np.array([1]), np.array([2]), np.array([0]))
+    >>> b.tolist(), lam.tolist()
+    ([7, 2, 9, 5, 0, 3], [1, 4, 2])
+    """
+    bound_src = np.concatenate([2 * n_w + rows, y_bounded, 2 * n_w + n_g + rows,
+                                n_w + y_bounded, iz, n_w + iz])
+    lam_src = np.concatenate([rows, n_g + y_bounded, n_g + iz])
+    return bound_src.astype(np.intp), lam_src.astype(np.intp)
+
+
+def condensed_hessian(H: NDArray, Hzz: NDArray, S: NDArray, L: Any, Lt: Any,
+                      chunks: list[tuple[slice, int]], lt: float) -> None:
+    """``H = H_zz + (L S)ᵀ(L S) + λ_T (L_T S)ᵀ(L_T S)``, in place (the numeric core's step 3).
+
+    ``chunks`` are row ranges of ``L S`` with the number of leading columns they touch
+    (the block lower-triangular structure: each chunk's product skips the zero columns).
+
+    Parameters
+    ----------
+    H : ndarray, shape (nz, nz)
+        Written.
+    Hzz : ndarray, shape (nz, nz)
+        The Hessian's constant part.
+    S : ndarray, shape (ny, nz)
+        The sensitivities.
+    L, Lt : scipy.sparse matrix
+        Factors of the cost's and the terminal row's Gauss–Newton Hessians on ``y``.
+    chunks : list of (slice, int)
+    lt : float
+        The terminal row's multiplier (≥ 0).
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse as sp
+    >>> H = np.zeros((1, 1))
+    >>> condensed_hessian(H, np.eye(1), np.ones((1, 1)), sp.csr_matrix([[2.0]]),
+    ...                   sp.csr_matrix([[1.0]]), [(slice(0, 1), 1)], 4.0)
+    >>> float(H[0, 0])  # 1 + 2² + 4 · 1²
+    9.0
+    """
+    F = L @ S
+    H[:] = Hzz
+    for rows, m in chunks:
+        Fc = F[rows, :m]
+        H[:m, :m] += Fc.T @ Fc  # syrk: Fc.T is a view of Fc
+    if lt > 0:
+        Ft = np.sqrt(lt) * (Lt @ S)
+        H += Ft.T @ Ft

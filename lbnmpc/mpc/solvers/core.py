@@ -5,6 +5,8 @@ the convergence and residual checks.
 
 from __future__ import annotations
 
+import math
+from itertools import pairwise
 from typing import Any
 
 import casadi as ca
@@ -18,7 +20,9 @@ from .compile import sx
 from .condensing import (
     as_slice,
     batched_runs,
+    condensed_hessian,
     contiguous_runs,
+    gather_maps,
     psd_factor,
     raise_slacks,
     row_blocks,
@@ -253,10 +257,23 @@ class GaussNewtonSQP:
         # in :meth:`_qp_data` from the rows the QP needs anyway (a second sweep for ∇f
         # was a third of this function's instructions).
         grad_lag = ca.gradient(lag, z)
+        # FIN: a sum is NaN or ±inf when an entry is (barring overflow near 1e308, which
+        # then reads as non-finite: conservative), so one float replaces four isfinite
+        # tests of arrays (~2 µs each in numpy)
+        fin = lin_out[0] + ca.sum1(w) + ca.sum1(lin_out[1]) + ca.sum1(grad_lag)
         self.lin = Buffered(sx(ca.Function("nc_lin", [z, p, lam_c, lam_z, lbc, ubc, lbz, ubz], [
             w, *lin_out, grad_lag, lbc - cz, ubc - cz, lbz - z, ubz - z,
-            ca.mmax(viol), ca.norm_inf(grad_lag + lam_z)]), fopts,
+            ca.mmax(viol), ca.norm_inf(grad_lag + lam_z), fin]), fopts,
             cache_bound=condensing == "numeric"))
+        # One buffer each for the bounds and the multipliers the linearization (and the
+        # fused iteration) read, filled by one gather from the caller's vectors
+        self.bound_src, self.lam_src = gather_maps(n_w, n_g, rows_kept, y[self.sb], iz)
+        self.bound_buf, self.lam_buf = np.zeros(2 * nc + 2 * nz), np.zeros(nc + nz)
+        for i, (a, b) in enumerate(pairwise((0, nc, 2 * nc, 2 * nc + nz, 2 * (nc + nz))),
+                                   start=4):
+            self.lin.link_arg(i, self.bound_buf[a:b])
+        self.lin.link_arg(2, self.lam_buf[:nc])
+        self.lin.link_arg(3, self.lam_buf[nc:])
         self.jac.link_arg(0, self.lin.res[0])  # J at the simulated w, same parameters
         self.jac.link_arg(1, self.lin.arg[1])
         sel = np.isin(jrow, rows_kept)
@@ -316,8 +333,7 @@ class GaussNewtonSQP:
         self.chunks = [(slice(int(a), int(b)), int(last[b - 1])) for a, b in
                        zip(edges[:-1], edges[1:], strict=True) if b > a and last[b - 1] > 0]
         self.Lt = psd_factor(sp, Ht[np.ix_(y, y)], drop_below=0.0)
-        # Large sparse state blocks (None: by the rule of :func:`takes_adjoint`): the
-        # Hessian by the adjoint substitution
+        # Large sparse state blocks (rule: :func:`takes_adjoint`): the adjoint Hessian
         self.adjoint = (AdjointHessian(self.blocks, self.e_map, self.f_map, nnz, self.S,
                                        self.Ebuf, self.Fbuf, self.L.T @ self.L,
                                        self.Lt.T @ self.Lt)
@@ -358,7 +374,10 @@ class GaussNewtonSQP:
                                                     "a": ca.Sparsity.dense(nc, nz)}, qopts)
                       if self.qpd is not None and not self.working_set
                       and plugin == "qpoases" else None)
-        self.fused_lin = None if self.fused is None else self.fused.res[3:]
+        self.fused_lin = None if self.fused is None else self.fused.res[3:-1]
+        if self.fused is not None:  # it reads the linearization's inputs, in place
+            for i in range(8):
+                self.fused.link_arg(i, self.lin.arg[i])
 
     def _qp_data(self, lam_a: NDArray) -> None:
         """The condensed QP's ``H``, ``A`` and ``g`` at the last linearization, into the QP.
@@ -416,15 +435,7 @@ class GaussNewtonSQP:
         if self.adjoint is not None:
             self.adjoint.hessian(self.Hzz, lt, self.Hq)
             return
-        S, H = self.S, self.Hq
-        F = self.L @ S
-        H[:] = self.Hzz
-        for rows, m in self.chunks:
-            Fc = F[rows, :m]
-            H[:m, :m] += Fc.T @ Fc  # syrk: Fc.T is a view of Fc
-        if lt > 0:
-            Ft = np.sqrt(lt) * (self.Lt @ S)
-            H += Ft.T @ Ft
+        condensed_hessian(self.Hq, self.Hzz, self.S, self.L, self.Lt, self.chunks, lt)
 
     def __call__(self, **args: Any) -> dict[str, Any]:
         if args.get("lam_g0") is None or args.get("lam_x0") is None:
@@ -444,29 +455,27 @@ class GaussNewtonSQP:
 
     def _solve(self, args: dict[str, Any], max_iter: int, rti: bool) -> dict[str, Any]:
         """The loop (class docstring) from ``args`` (multipliers zero where absent)."""
-        n_w, n_g, nr = self.n_w, self.n_g, self.rows.size
-        iz, y, sb = self.idx_z, self.y, self.sb
+        n_w, n_g = self.n_w, self.n_g
+        la, r = self.lin.arg, self.lin.res
         w0 = vec(args["x0"], n_w)
-        p = vec(args["p"], self.n_p)
-        lbx, ubx = vec(args["lbx"], n_w), vec(args["ubx"], n_w)
-        lbg, ubg = vec(args["lbg"], n_g), vec(args["ubg"], n_g)
-        lbz, ubz = lbx[iz], ubx[iz]
-        lbc = np.concatenate([lbg[self.rows], lbx[y[sb]]])
-        ubc = np.concatenate([ubg[self.rows], ubx[y[sb]]])
+        la[1][:] = vec(args["p"], self.n_p)
+        p = la[1]
+        np.take(np.concatenate((vec(args["lbx"], n_w), vec(args["ubx"], n_w),
+                                vec(args["lbg"], n_g), vec(args["ubg"], n_g))),
+                self.bound_src, out=self.bound_buf)
         lg, lx = args.get("lam_g0"), args.get("lam_x0")
-        lam_a = np.zeros(self.nc)
-        lam_z = np.zeros(self.nz)
+        # lam_a, lam_z are the linearization's (and the fused iteration's) input buffers
+        lam_a, lam_z = la[2], la[3]
         if lg is not None and lx is not None:
-            lg, lx = vec(lg, n_g), vec(lx, n_w)
-            lam_a[:nr], lam_a[nr:] = lg[self.rows], lx[y[sb]]
-            lam_z[:] = lx[iz]
+            np.take(np.concatenate((vec(lg, n_g), vec(lx, n_w))), self.lam_src,
+                    out=self.lam_buf)
             if self._after_cold:  # IPOPT's multipliers: never exactly zero
                 zero_inactive(lam_a, ACTIVE_TOL)
                 zero_inactive(lam_z, ACTIVE_TOL)
             self._after_cold = False
-        z = w0[iz].copy()
-        la, r = self.lin.arg, self.lin.res
-        la[1][:], la[4][:], la[5][:], la[6][:], la[7][:] = p, lbc, ubc, lbz, ubz
+        else:
+            self.lam_buf.fill(0.0)
+        z = w0[self.idx_z].copy()
         guessed0 = self.n_guessed
         qr, qo = self.qp.res, self.qp.i_out
         it, status = 0, "Maximum_Iterations_Exceeded"
@@ -474,24 +483,20 @@ class GaussNewtonSQP:
         qp_unread = False  # whether the multipliers come from a QP whose status is unread
         last_step = np.inf  # largest input move of the last QP step (rti_step_tol)
         fz = self.fused
-        if fz is not None:
-            fa = fz.arg
-            fa[1][:], fa[4][:], fa[5][:], fa[6][:], fa[7][:] = p, lbc, ubc, lbz, ubz
         at_new = False  # the fused call has linearized at z already
         while True:
             status = "Maximum_Iterations_Exceeded"  # what this iteration ends as, unless...
             if at_new:
                 r = self.fused_lin
             else:
-                la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
+                la[0][:] = z
                 self.lin()
                 r = self.lin.res
             pr, du = float(r[8][0]), float(r[9][0])
+            finite = math.isfinite(r[10][0])  # w, f, g and ∇L (see FIN)
             if rti and it and (it >= self.rti_max_iter or (
                     pr <= self.rti_tol and last_step <= self.rti_step_tol)):
-                finite = (np.isfinite(pr) and np.isfinite(r[1][0])
-                          and np.isfinite(r[0]).all() and np.isfinite(r[2]).all())
-                status = RTI_STATUS if finite else "Invalid_Number_Detected"
+                status = RTI_STATUS if finite and math.isfinite(pr) else "Invalid_Number_Detected"
                 if status == RTI_STATUS and qp_unread:
                     st = self.qp.buf.stats()
                     if not st.get("success", False):
@@ -500,9 +505,7 @@ class GaussNewtonSQP:
             if pr <= self.tol_pr and du <= self.tol_du:
                 # CasADi's mmax / norm_inf skip NaN entries (C fmax), so pr and du alone
                 # would pass a point whose states, objective, rows or gradient are NaN.
-                status = ("Solve_Succeeded" if np.isfinite(r[1][0]) and np.isfinite(r[0]).all()
-                          and np.isfinite(r[2]).all() and np.isfinite(r[3]).all()
-                          else "Invalid_Number_Detected")
+                status = "Solve_Succeeded" if finite else "Invalid_Number_Detected"
                 if status == "Solve_Succeeded" and qp_unread:
                     # pr and du do not see the multipliers' signs: the QP that gave them
                     # must have succeeded (read once per solve, the last QP only).
@@ -516,35 +519,35 @@ class GaussNewtonSQP:
                 # Stationary and feasible, but a row with a nonzero multiplier is off the
                 # side its sign says (a wrong working set): iterate on.
                 status = "Multipliers_Not_Complementary"
-            if not (np.isfinite(pr) and np.isfinite(du)):
+            if not (math.isfinite(pr) and math.isfinite(du)):
                 status = "Invalid_Number_Detected"
                 break
             if it >= max_iter:
                 break
             it += 1
             if fz is not None:  # QP data, QP, step and linearization in one call
-                fa[0][:], fa[2][:], fa[3][:] = z, lam_a, lam_z
+                fa = fz.arg  # 0..7 are the linearization's inputs (linked)
                 for i, j in enumerate(CURRENT, start=8):  # the linearization at z
                     fa[i][:] = r[j]
                 with quiet_casadi_stdout():
                     fz()
-                zn, qla, qlx = fz.res[0], fz.res[1], fz.res[2]
+                fr = fz.res
+                zn = fr[0]
                 ret = fz.buf.ret()  # nonzero: the QP failed (its later nodes did not run)
-                if ret != 0 or not (np.isfinite(zn).all() and np.isfinite(qla).all()
-                                    and np.isfinite(qlx).all()):
+                if ret != 0 or not math.isfinite(fr[-1][0]):  # the QP's outputs (FIN)
                     status = (f"QP_Failed (the fused iteration returned {ret})" if ret else
                               "QP_Failed (non-finite output)")
                     if at_new:  # the failed call may have overwritten the current point's
-                        la[0][:], la[2][:], la[3][:] = z, lam_a, lam_z
-                        self.lin()
+                        self.lin()  # (its inputs still hold the current point)
                         r = self.lin.res
                     break
                 if self.rti_step_tol < np.inf:
                     last_step = float(np.max(np.abs(zn[:self.n_u] - z[:self.n_u]),
                                              initial=0.0))
-                z = zn.copy()
-                lam_a[:] = qla
-                lam_z[:] = qlx
+                z = la[0]
+                z[:] = zn
+                lam_a[:] = fr[1]
+                lam_z[:] = fr[2]
                 at_new, qp_unread = True, False
                 continue
             self._qp_data(lam_a)
@@ -583,13 +586,10 @@ class GaussNewtonSQP:
                        "success": status in ("Solve_Succeeded", RTI_STATUS), "pr_inf": pr,
                        "du_inf": du,
                        "qp_from_working_set": self.n_guessed - guessed0}
-        lam_g = np.zeros(n_g)
-        lam_g[self.rows] = lam_a[:nr]
-        lam_x = np.zeros(n_w)
-        lam_x[iz] = lam_z
-        lam_x[y[sb]] = lam_a[nr:]
-        return {"x": r[0].copy(), "f": float(r[1][0]), "g": r[2].copy(), "lam_g": lam_g,
-                "lam_x": lam_x}
+        lam_gx = np.zeros(n_g + n_w)  # scattered back where the gather took them
+        lam_gx[self.lam_src] = self.lam_buf
+        return {"x": r[0].copy(), "f": float(r[1][0]), "g": r[2].copy(),
+                "lam_g": lam_gx[:n_g], "lam_x": lam_gx[n_g:]}
 
     def _with_slacks(self, z: NDArray, p: NDArray) -> NDArray:
         """RTI: raise each slack to what its softened rows need at ``z`` (else ``z``)."""

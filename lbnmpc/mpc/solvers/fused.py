@@ -38,7 +38,8 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
 
     Inputs are the linearization's (``z, p, λ_c, λ_z, lbc, ubc, lbz, ubz``) and then its
     outputs :data:`CURRENT` at ``z`` (``w``, ``∇L`` and the QP's bounds); outputs
-    ``z⁺, λ_a⁺, λ_z⁺`` followed by the linearization's outputs at the new point.
+    ``z⁺, λ_a⁺, λ_z⁺``, the linearization's outputs at the new point, and last a scalar
+    that is finite exactly when the QP's outputs are (their sum).
 
     Parameters
     ----------
@@ -63,7 +64,7 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     ...       "a": ca.Sparsity.dense(core.nc, core.nz)}
     >>> with quiet_c_stdout():  # qpOASES prints its banner for a new memory
     ...     f = fused_iteration(core, ca.conic("qp", "qpoases", sp, {"printLevel": "none"}))
-    >>> f.n_in() == 8 + len(CURRENT), f.n_out() == 3 + core.lin.fn.n_out()
+    >>> f.n_in() == 8 + len(CURRENT), f.n_out() == 4 + core.lin.fn.n_out()
     (True, True)
     """
     nz, nc = core.nz, core.nc
@@ -92,8 +93,10 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
             parts[int(i)] = ca.if_else(parts[int(i)] < need[j], need[j], parts[int(i)])
         z_new = ca.vertcat(*parts)
     after = lin(z_new, p, sol["lam_a"], sol["lam_x"], *bounds)
+    # the QP's outputs finite: NaN or ±inf in a sum when an entry is (as the core's FIN)
+    fin = ca.sum1(sol["x"]) + ca.sum1(sol["lam_a"]) + ca.sum1(sol["lam_x"])
     return ca.Function("fused_iteration", [z, p, lam_c, lam_z, *bounds, *cur],
-                       [z_new, sol["lam_a"], sol["lam_x"], *after])
+                       [z_new, sol["lam_a"], sol["lam_x"], *after, fin])
 
 
 def buffered_fused(core: Any, plugin: str, sparsity: dict[str, Any],

@@ -69,8 +69,27 @@ class _Discard(io.TextIOBase):
         return len(text)
 
 
+#: the one sink (it keeps nothing)
+_SINK = _Discard()
+
+
+class _QuietStdout:
+    """``sys.stdout`` swapped for a sink for the block (``contextlib.redirect_stdout``
+    costs ~2.5 µs a use, a tenth of an RTI iteration on the manipulator)."""
+
+    __slots__ = ("saved",)
+
+    def __enter__(self) -> _QuietStdout:
+        self.saved = sys.stdout
+        sys.stdout = _SINK
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        sys.stdout = self.saved
+
+
 def quiet_casadi_stdout() -> contextlib.AbstractContextManager:
-    """Drop what CasADi's plugins print through Python's ``sys.stdout`` (~1 µs).
+    """Drop what CasADi's plugins print through Python's ``sys.stdout`` (< 1 µs).
 
     qpOASES's messages ("ERROR: Premature homotopy termination ..." on an infeasible
     QP, its banner) reach Python this way, whatever ``printLevel`` says; the back-ends
@@ -81,7 +100,7 @@ def quiet_casadi_stdout() -> contextlib.AbstractContextManager:
     -------
     contextlib.AbstractContextManager
     """
-    return contextlib.redirect_stdout(_Discard())
+    return _QuietStdout()
 
 
 def c_flush() -> None:
