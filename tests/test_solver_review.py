@@ -49,7 +49,7 @@ def _quiet_sim(c, arm, steps):
         return simulate(c, X0, steps, plant=arm)
 
 
-@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed"])
+@pytest.mark.parametrize("solver", ["sqp", "sqp-condensed", "rti"])
 def test_nan_parameters_are_not_reported_as_converged(arm, arm_design, ref, solver):
     # Bug: the NaN-blind residuals passed at once ("Solve_Succeeded", f = nan).
     c = LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal")
@@ -68,6 +68,50 @@ def test_nan_parameters_are_not_reported_as_converged(arm, arm_design, ref, solv
     assert not np.isfinite(sol["x"]).all()
     assert not st["success"] and st["return_status"] != "Solve_Succeeded", st
     assert st["return_status"] not in c.solver.ok_status
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_multiplier_fails_the_fused_qp(arm, arm_design, ref, bad):
+    # The fused iteration's finiteness output (one sum, not isfinite tests of arrays): a
+    # NaN or inf row multiplier makes the QP's gradient ∇L − Aᵀλ non-finite; that QP
+    # must end the solve as failed, not be taken as a step.
+    c = LBNMPC(arm_design, reference=ref, solver="rti", soft="terminal")
+    core = c.solver.function
+    assert core.fused is not None
+    x = X0.copy()
+    for k in range(3):
+        x = arm.simulate_step(x, c.step(x, k))
+    b, th = c.built, c.theta_hat
+    xr, ur = ref.window(3, arm_design.N)
+    par = c.parameters(x, th, xr, ur, xr[-1])
+    w0 = c._initial_guess(x, xr, ur, th, par)[0]
+    lam_g = c._lam_g.copy()
+    lam_g[core.rows[0]] = bad
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        core(x0=w0, p=par, lbx=b.lbx, ubx=b.ubx, lbg=b.lbg, ubg=b.ubg, lam_g0=lam_g,
+             lam_x0=c._lam_x)
+    st = core.stats()
+    assert not st["success"], st
+    if np.isnan(bad):  # the residual du skips NaN (C fmax): the fused QP must see it
+        assert st["return_status"].startswith("QP_Failed") and st["iter_count"] == 1, st
+    else:  # inf reaches du at once
+        assert st["return_status"] == "Invalid_Number_Detected", st
+
+
+def test_the_linearization_finiteness_output_sees_every_entry(arm_design, ref):
+    # FIN = f + Σw + Σg + Σ∇L: NaN or inf when any of them is.
+    c = LBNMPC(arm_design, reference=ref, solver="rti", soft="terminal")
+    lin = c.solver.function.lin
+    lin()
+    assert np.isfinite(lin.res[10][0])
+    for i in range(lin.arg[1].size):  # each parameter: rows and states all depend on p
+        saved = lin.arg[1][i]
+        lin.arg[1][i] = np.nan
+        lin()
+        lin.arg[1][i] = saved
+        if not all(np.isfinite(lin.res[j]).all() for j in range(4)):
+            assert not np.isfinite(lin.res[10][0]), i
 
 
 @pytest.mark.parametrize("solver", ["sqp", "sqp-condensed", "rti"])
