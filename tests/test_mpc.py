@@ -362,10 +362,21 @@ def test_fused_warm_start_equals_the_assembled_one(arm_design, soft):
         theta = c.theta_hat
         xr, ur = c.reference.window(k + 1, c.data.N)
         par = c.parameters(x, theta, xr, ur, xr[-1])
-        U, Xn, Xl, w0 = c._guess(x, xr, ur, theta, par)
+        inf = np.full((c.data.N, c.data.plant.nu), np.inf)
+        U, Xn, Xl, w0 = c._guess(x, xr, ur, theta, par, -inf, inf)
         expected = by_hand(c.built, x, U, Xn, Xl, par)
         assert np.array_equal(w0, expected)
         assert np.array_equal(_fill_guess(c._fill, x, U, Xn, Xl, par), expected)
+        # clipped in the same call: the inputs, their rollouts and the start
+        mid = 0.5 * (U.max(axis=0) + U.min(axis=0))
+        lo, hi = np.broadcast_to(mid - 1e-3, U.shape), np.broadcast_to(mid + 1e-3, U.shape)
+        Uk, Xnk, Xlk, w0k = c._guess(x, xr, ur, theta, par, lo, hi)
+        np.testing.assert_array_equal(Uk, np.clip(U, lo, hi))
+        assert not np.array_equal(Uk, U)
+        Xn_ref, Xl_ref = c._cand.rollouts(x, Uk, theta)
+        np.testing.assert_allclose(Xnk, Xn_ref, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(Xlk, Xl_ref, rtol=0, atol=1e-14)
+        np.testing.assert_array_equal(w0k, by_hand(c.built, x, Uk, Xnk, Xlk, par))
 
 
 def test_fallback_clip_reads_the_problems_input_bounds_each_time(arm_design):

@@ -317,27 +317,25 @@ class LBNMPC:
         With a previous plan, ``U`` is Lemma 1's candidate clipped to the input bounds
         and doubles as the fallback plan; without one it is the feed-forward.
         """
+        # the problem's bounds are read every call: edited in place, they must reach the
+        # start and the fallback as they reach the solver
+        b = self.built
+        lo = np.maximum(b.lbx[self._iu].reshape(self._u_shape), self._u_lo)
+        hi = np.minimum(b.ubx[self._iu].reshape(self._u_shape), self._u_hi)
         if self._plan is not None:
-            U, Xn, Xl, w0 = self._guess(x, xr, ur, theta, par)
-            Uc = self._clip_to_U(U)
-            if (Uc == U).all():
-                return w0, U, Xn, Xl
-            U = Uc
-            Xn, Xl = self._cand.rollouts(x, U, theta)
-        else:
-            b = self.built
-            lo = np.maximum(b.lbx[self._iu].reshape(self._u_shape), self._u_lo)
-            hi = np.minimum(b.ubx[self._iu].reshape(self._u_shape), self._u_hi)
-            U = self._cand.feedback(x, xr, ur, lo, hi)
-            Xn, Xl = self._cand.rollouts(x, U, theta)
+            U, Xn, Xl, w0 = self._guess(x, xr, ur, theta, par, lo, hi)
+            return w0, U, Xn, Xl
+        U = self._cand.feedback(x, xr, ur, lo, hi)
+        Xn, Xl = self._cand.rollouts(x, U, theta)
         return fill_guess(self._fill, x, U, Xn, Xl, par), U, Xn, Xl
 
-    def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray, par: NDArray
-               ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """Lemma 1's candidate from the previous plan (:meth:`Candidate.guess`)."""
+    def _guess(self, x: NDArray, xr: NDArray, ur: NDArray, theta: NDArray, par: NDArray,
+               lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Lemma 1's candidate from the previous plan, clipped to ``[lo, hi]``
+        (:meth:`Candidate.guess`)."""
         N = self.data.N
         return self._cand.guess(x, self._plan, self._xbar_plan, xr[N - 1], ur[N - 1], theta,
-                                par)
+                                par, lo, hi)
 
     def _violation(self, w: NDArray, g: NDArray, b: BuiltNLP | None = None) -> float:
         """Largest violation of the bounds and constraint rows of ``b`` (the main NLP)."""
@@ -425,7 +423,7 @@ class LBNMPC:
         if self.target is not None:  # offset-free: the set point's learned equilibrium
             self.reference = self.target.update(theta)
         xr, ur = self.reference.window(k, N)
-        xc, uc = self._center_window(k)
+        xc, uc = (xr, ur) if self.target is None else self._center_window(k)
         x_meas = x
         reasons: list[str] = []
         # lazily: x − x̄*(1) ∈ E (an LP) is asked only when the start at x fails

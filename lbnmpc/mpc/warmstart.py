@@ -70,12 +70,14 @@ class Candidate:
             cols.append(uj)
             xb = plant.f_nominal(xb, uj)
         cols.append(ur + ca.mtimes(ca.DM(K_terminal), xb - xr))
-        # Lemma 1's candidate, both rollouts of it and the solver's start made of them
-        # (start_vector, as the fill function makes it) in one buffered call.
-        Uc = ca.horzcat(*cols)
+        # Lemma 1's candidate clipped to the input bounds [lo, hi] (a no-op when it is
+        # inside, as Lemma 1 says it is), both rollouts of it and the solver's start made
+        # of them (start_vector, as the fill function makes it) in one buffered call.
+        lo, hi = ca.SX.sym("lo", nu, N), ca.SX.sym("hi", nu, N)
+        Uc = ca.fmin(ca.fmax(ca.horzcat(*cols), lo), hi)
         rn, rl = roll(x, Uc, th)
         par = ca.SX.sym("p", built.n_p)
-        guess = ca.Function("guess", [x, Up, Xp, xr, ur, th, par], [
+        guess = ca.Function("guess", [x, Up, Xp, xr, ur, th, par, lo, hi], [
             Uc, rn, rl, start_vector(built, x, Uc, rn, rl, par)]).expand()
         small = guess.n_instructions() <= GUESS_COMPILE_MAX
         self.guess_buf = Buffered(sx(guess, jit_options(bool(jit) and small)))
@@ -83,7 +85,6 @@ class Candidate:
         # Without a previous plan: the terminal controller's closed loop on the nominal
         # model about the centers (x_c, u_c), clipped to the input bounds.
         Xc, Ucs = ca.SX.sym("Xc", nx, N), ca.SX.sym("Uc", nu, N)
-        lo, hi = ca.SX.sym("lo", nu, N), ca.SX.sym("hi", nu, N)
         cols, xb = [], x
         for j in range(N):
             uj = ca.fmin(ca.fmax(Ucs[:, j] + ca.mtimes(ca.DM(K_terminal), xb - Xc[:, j]),
@@ -141,14 +142,17 @@ class Candidate:
         return fb.res[0].reshape(self.N, self.nu).copy()
 
     def guess(self, x: NDArray, plan: NDArray, xbar_plan: NDArray, xc: NDArray, uc: NDArray,
-              theta: NDArray, par: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """Lemma 1's feasible candidate, its nominal and learned rollouts and the solver's
-        start made of them (:func:`start_vector`), in one call.
+              theta: NDArray, par: NDArray, lo: NDArray, hi: NDArray
+              ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """Lemma 1's feasible candidate clipped to ``[lo, hi]`` (N, nu), its nominal and
+        learned rollouts and the solver's start made of them (:func:`start_vector`), in
+        one call.
 
         ``ũ_j = ũ*_{j+1} + K_tube (x̄_j − x̄*_{j+1})`` for ``j < N − 1`` along the nominal
         rollout from ``x`` (the correction the tightening ``U ⊖ K_tube C_k`` was built to
         absorb), and the terminal feedback ``ũ_{N−1} = u_c + K (x̄_{N−1} − x_c)`` about
-        the terminal set's center ``(x_c, u_c)`` at stage N − 1.
+        the terminal set's center ``(x_c, u_c)`` at stage N − 1; the rollouts are of the
+        clipped inputs.
         """
         gb = self.guess_buf
         N, nx, nu = self.N, self.nx, self.nu
@@ -159,6 +163,8 @@ class Candidate:
         gb.arg[4][:] = uc
         gb.arg[5][:] = theta
         gb.arg[6][:] = par
+        gb.arg[7][:] = lo.ravel()
+        gb.arg[8][:] = hi.ravel()
         gb()
         return (gb.res[0].reshape(N, nu).copy(), gb.res[1].reshape(N + 1, nx).copy(),
                 gb.res[2].reshape(N + 1, nx).copy(), gb.res[3].copy())

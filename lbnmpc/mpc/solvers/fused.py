@@ -87,11 +87,12 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     if core.need is not None:
         need_fn, pos = core.need
         need = need_fn.fn(z_new, p)
-        parts = ca.vertsplit(z_new)
-        for j, i in enumerate(pos):
-            # not fmax: C's fmax(NaN, need) is need, and a NaN step must stay NaN
-            parts[int(i)] = ca.if_else(parts[int(i)] < need[j], need[j], parts[int(i)])
-        z_new = ca.vertcat(*parts)
+        a, b = int(pos[0]), int(pos[-1]) + 1  # contiguous (after the inputs)
+        assert b - a == len(pos)
+        s = z_new[a:b]
+        # not fmax: C's fmax(NaN, need) is need, and a NaN step must stay NaN; one
+        # elementwise node, not one per slack (MX nodes cost ~0.1 µs each here)
+        z_new = ca.vertcat(z_new[:a], ca.if_else(s < need, need, s), z_new[b:])
     after = lin(z_new, p, sol["lam_a"], sol["lam_x"], *bounds)
     # the QP's outputs finite: NaN or ±inf in a sum when an entry is (as the core's FIN)
     fin = ca.sum1(sol["x"]) + ca.sum1(sol["lam_a"]) + ca.sum1(sol["lam_x"])
