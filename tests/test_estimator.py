@@ -325,7 +325,7 @@ def test_stack_sums_are_exact_after_many_replacements():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(1, 4), st.integers(0, 2**32 - 1), st.floats(-8, 3))
+@given(st.integers(1, 9), st.integers(0, 2**32 - 1), st.floats(-8, 3))
 def test_eigen_closed_forms_match_eigvalsh(p, seed, logscale):
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((3, p, p)) * 10.0 ** logscale

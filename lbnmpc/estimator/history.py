@@ -24,6 +24,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dsyevd
 
 Selection = Literal["min_eig", "rank"]
 
@@ -57,7 +58,11 @@ def eig_extremes(M: NDArray[np.float64]) -> tuple[float, float]:
         if lmax <= 0.0:
             return 0.0, 0.0
         return max((a * c - b * b) / lmax, 0.0), lmax
-    w = np.linalg.eigvalsh(M)
+    # LAPACK's dsyevd directly: the same eigenvalues (ascending) at about half of
+    # eigvalsh's cost for p = 8 (its gufunc machinery is most of it there)
+    w, _, info = dsyevd(M, compute_v=0, lower=1)
+    if info != 0:  # not converged (NaN entries, for one): numpy raises as before
+        w = np.linalg.eigvalsh(M)
     return float(max(w[0], 0.0)), float(w[-1])
 
 
