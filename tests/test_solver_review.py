@@ -352,3 +352,61 @@ def test_own_loop_sqps_take_their_options_and_refuse_others(arm_design, ref):
         with pytest.raises(ValueError, match="takes the options"):
             LBNMPC(arm_design, reference=ref, solver=solver, soft="terminal",
                    solver_options={"max_itr": 7})
+
+
+def test_readout_residual_equals_the_numpy_check_on_hostile_points(arm_design, ref):
+    # The compiled residual check (C's fmax skips NaN) must say what violation() says:
+    # NaN or +inf anywhere -> inf; -inf bounds are unbounded sides; bounds edited in
+    # place are read.
+    c = LBNMPC(arm_design, reference=ref, solver="rti", soft="terminal")
+    b = c.built
+    rng = np.random.default_rng(3)
+    x = X0.copy()
+    saved = b.ubx.copy(), b.lbg.copy()
+    n_inf = 0
+    try:
+        for trial in range(300):
+            w = np.clip(rng.normal(size=b.n_w), b.lbx, b.ubx)
+            if trial % 3 == 0:
+                w = w + 0.01 * rng.normal(size=b.n_w)
+            g = np.clip(rng.normal(size=b.lbg.size), b.lbg, b.ubg)
+            if trial % 5 == 1:
+                (w if trial % 2 else g)[rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
+            if trial % 7 == 2:
+                b.ubx[rng.integers(b.n_w)] = rng.choice([np.nan, -1.0, np.inf])
+            if trial % 11 == 3:
+                b.lbg[rng.integers(b.lbg.size)] = rng.choice([np.nan, -np.inf, 0.5])
+            got = c._readout(w, g, 0.0, x, x)["violation"]
+            want = c._violation(w, g)
+            n_inf += want == np.inf
+            assert got == want or (np.isfinite(want)
+                                   and abs(got - want) <= 1e-15 * max(1.0, want)), (trial, got,
+                                                                                    want)
+            b.ubx[:], b.lbg[:] = saved
+    finally:
+        b.ubx[:], b.lbg[:] = saved
+    assert n_inf >= 30  # the hostile cases ran
+
+
+def test_readout_plan_is_the_solution_read_by_hand(arm, arm_design, ref):
+    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal")
+    x = X0.copy()
+    for k in range(3):
+        x = arm.simulate_step(x, c.step(x, k))
+    b = c.built
+    h = c.last
+    iu = b.idx_u.ravel()
+    w = np.zeros(b.n_w)
+    w[iu] = h.u_plan.ravel() + 10.0  # some beyond the input bounds
+    w[b.idx_xn.ravel()] = h.x_nominal[1:].ravel()
+    w[b.idx_xl.ravel()] = h.x_learned[1:].ravel()
+    w[b.idx_s] = 0.25
+    r = c._readout(w, np.zeros(b.lbg.size), 3.0, x, x)
+    np.testing.assert_array_equal(r["U"].ravel(), np.clip(w[iu], b.lbx[iu], b.ubx[iu]))
+    assert np.any(r["U"].ravel() != w[iu])
+    np.testing.assert_array_equal(r["x_nominal"], np.vstack([x, h.x_nominal[1:]]))
+    np.testing.assert_array_equal(r["x_learned"], np.vstack([x, h.x_learned[1:]]))
+    assert r["slack"] == 0.25
+    assert r["state_slack"] == (0.25 if b.idx_s_state.size else 0.0)
+    assert r["cost"] == pytest.approx((3.0 - b.slack_weights @ w[b.idx_s]) / b.scale,
+                                      rel=1e-14)

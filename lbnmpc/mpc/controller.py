@@ -15,6 +15,7 @@ from ..design import Design
 from ..reference import Reference, checked_reference
 from .builder import BuiltNLP, build_nlp, nlp_parameters, problem_data
 from .problem import VARIANTS, Estimator, GuaranteeLostWarning, OCPSpec, StepInfo
+from .readout import Readout
 from .recovery import RECOVERY_TERMINAL_WEIGHT as RECOVERY_TERMINAL_WEIGHT
 from .recovery import Recovery
 from .solvers import (
@@ -31,7 +32,6 @@ from .warmstart import (
     Candidate,
     fill_function,
     fill_guess,
-    nonneg_max,
     tube_starts,
     violation,
 )
@@ -200,8 +200,6 @@ class LBNMPC:
         b = self.built
         self._iu = b.idx_u.ravel()
         self._u_shape = b.idx_u.shape
-        self._ixn = b.idx_xn.ravel() if b.idx_xn is not None else None
-        self._ixl = b.idx_xl.ravel() if b.idx_xl is not None else None
         Ub = self.data.plant.U
         self._u_lo = np.asarray(Ub.lb if hasattr(Ub, "lb") else -np.inf, float)
         self._u_hi = np.asarray(Ub.ub if hasattr(Ub, "ub") else np.inf, float)
@@ -298,6 +296,8 @@ class LBNMPC:
         (:class:`~lbnmpc.mpc.warmstart.Candidate`)."""
         self._cand = Candidate(self.built, self.data.plant, self.data.N, self._K_tube,
                                self.data.K, jit=self._jit)
+        self._readout = Readout(self.built, self.data.plant.nx, self._X0_H, self._X0_h,
+                                jit=self._jit)
 
     def _center_window(self, k: int) -> tuple[NDArray, NDArray]:
         """The terminal set's centers and feedback inputs over the horizon: the
@@ -454,21 +454,23 @@ class LBNMPC:
                 status, iters, w, g, sol = (f"exception: {exc}", -1, w0 * np.nan,
                                             b.lbg * np.nan, None)
             solve_time += time.perf_counter() - t0
-            viol = self._violation(w, g)
+            # the residual check, the slacks and the plan, in one compiled call
+            ro = self._readout(w, g, float(sol["f"]) if sol is not None else np.nan, x,
+                               x_meas if self._E is not None else x)
+            viol = ro["violation"]
             success = (status in self.solver.ok_status) and viol <= tol
             if self._fail_next > 0:
                 self._fail_next -= 1
                 success, status = False, f"injected failure ({status})"
-            slack = nonneg_max(w[b.idx_s]) if success else 0.0
-            s_state = nonneg_max(w[b.idx_s_state]) if success else 0.0
+            slack = ro["slack"] if success else 0.0
+            s_state = ro["state_slack"] if success else 0.0
             if success and s_state <= tol:
                 break
         if x is not x_meas:
             status = f"{status} (tube-MPC start: the previous plan's x̄(1))"
         recovery = False
         if self._X0 is not None and self.spec.variant == "lbnmpc" and self.spec.tightened:
-            out = float((self._X0_H @ (x_meas if self._E is not None else x)
-                         - self._X0_h).max())
+            out = ro["X0_excess"]
             if out > 1e-9:
                 # The premise of the tube: the true state starts in X ∩ (W's region).
                 reasons.append(f"measured state outside X ∩ W region by {out:.3g} (the "
@@ -476,15 +478,12 @@ class LBNMPC:
         if success:
             # Interior-point solutions sit up to ~1e-8 outside their bounds; the actuator
             # gets the plan projected onto the (tightened) input bounds.
-            iu = self._iu
-            U = np.minimum(np.maximum(w[iu], b.lbx[iu]), b.ubx[iu]).reshape(self._u_shape)
+            U = ro["U"]
             self._lam_g = np.asarray(sol["lam_g"]).ravel()
             self._lam_x = np.asarray(sol["lam_x"]).ravel()
             # The tracking cost (10): the solver's objective without the slack penalty,
             # unscaled.
-            cost = (float(sol["f"]) - float(b.slack_weights @ w[b.idx_s])) / b.scale
-            xn = self._trajectory(x, w, self._ixn)
-            xl = self._trajectory(x, w, self._ixl)
+            cost, xn, xl = ro["cost"], ro["x_nominal"], ro["x_learned"]
             fallback = False
             if s_state > tol:
                 reasons.append(f"state slack {s_state:.3g} used (the tightened X is "
@@ -572,15 +571,6 @@ class LBNMPC:
         on = self._E is not None and self.spec.variant == "lbnmpc" and self.spec.tightened
         prev = None if self._xbar_plan is None else self._xbar_plan[1]
         return tube_starts(x, self._E if on else None, self._zero_in_E, prev, reasons)
-
-    def _trajectory(self, x: NDArray, w: NDArray, idx: NDArray | None) -> NDArray | None:
-        """``x`` followed by the states of ``w`` at the flat indices ``idx``, (N + 1, nx)."""
-        if idx is None:
-            return None
-        out = np.empty(idx.size + x.size)
-        out[:x.size] = x
-        out[x.size:] = w[idx]
-        return out.reshape(-1, x.size)
 
     def _clip_to_U(self, U: NDArray) -> NDArray:
         """Clip a fallback plan into the problem's input bounds and the box hull of U.

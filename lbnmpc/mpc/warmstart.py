@@ -192,19 +192,6 @@ def tube_starts(x: NDArray, E: Any, zero_in_E: bool, prev: NDArray | None,
         yield x
 
 
-def nonneg_max(a: NDArray) -> float:
-    """``max(0, max(a))``, NaN if ``a`` has a NaN: ``np.max(a, initial=0.0)`` without
-    its wrapper's ~2 µs (the controller's step takes it of the slacks).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> nonneg_max(np.array([-1.0, 0.5])), nonneg_max(np.zeros(0)), nonneg_max(np.array([-2.0]))
-    (0.5, 0.0, 0.0)
-    """
-    return max(float(a.max()), 0.0) if a.size else 0.0
-
-
 def violation(w: NDArray, g: NDArray, b: BuiltNLP) -> float:
     """Largest violation of the bounds and constraint rows of ``b`` at ``(w, g)``."""
     # A NaN entry makes its difference NaN, and a ±inf one makes it +inf or NaN
