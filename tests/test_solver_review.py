@@ -354,11 +354,13 @@ def test_own_loop_sqps_take_their_options_and_refuse_others(arm_design, ref):
                    solver_options={"max_itr": 7})
 
 
-def test_readout_residual_equals_the_numpy_check_on_hostile_points(arm_design, ref):
+@pytest.mark.parametrize("jit", [True, False])
+def test_readout_residual_equals_the_numpy_check_on_hostile_points(arm_design, ref, jit):
     # The compiled residual check (C's fmax skips NaN) must say what violation() says:
     # NaN or +inf anywhere -> inf; -inf bounds are unbounded sides; bounds edited in
-    # place are read.
-    c = LBNMPC(arm_design, reference=ref, solver="rti", soft="terminal")
+    # place are read. Without jit numpy reads the solution.
+    c = LBNMPC(arm_design, reference=ref, solver="rti", soft="terminal", jit=jit)
+    assert c._readout.compiled == jit
     b = c.built
     rng = np.random.default_rng(3)
     x = X0.copy()
@@ -388,8 +390,10 @@ def test_readout_residual_equals_the_numpy_check_on_hostile_points(arm_design, r
     assert n_inf >= 30  # the hostile cases ran
 
 
-def test_readout_plan_is_the_solution_read_by_hand(arm, arm_design, ref):
-    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal")
+@pytest.mark.parametrize("jit", [True, False])
+def test_readout_plan_is_the_solution_read_by_hand(arm, arm_design, ref, jit):
+    c = LBNMPC(arm_design, reference=ref, solver="sqp", soft="terminal", jit=jit)
+    assert c._readout.compiled == jit
     x = X0.copy()
     for k in range(3):
         x = arm.simulate_step(x, c.step(x, k))
@@ -410,3 +414,23 @@ def test_readout_plan_is_the_solution_read_by_hand(arm, arm_design, ref):
     assert r["state_slack"] == (0.25 if b.idx_s_state.size else 0.0)
     assert r["cost"] == pytest.approx((3.0 - b.slack_weights @ w[b.idx_s]) / b.scale,
                                       rel=1e-14)
+
+
+def test_a_large_readout_is_not_compiled(arm_design, ref, monkeypatch):
+    # gcc spent 13.7 GB and 9 minutes, unfinished, on the nx = 48 read-out (52 433
+    # instructions): beyond READOUT_COMPILE_MAX numpy reads the solution, with jit on.
+    import lbnmpc.mpc.readout as readout
+
+    c = LBNMPC(arm_design, reference=ref, solver="rti", soft="terminal", jit=True)
+    assert c._readout.compiled
+    monkeypatch.setattr(readout, "READOUT_COMPILE_MAX", 100)
+    small = readout.Readout(c.built, 4, c._X0_H, c._X0_h, jit=True)
+    assert not small.compiled
+    b = c.built
+    w = np.clip(np.zeros(b.n_w), b.lbx, b.ubx)
+    g = np.clip(np.zeros(b.lbg.size), b.lbg, b.ubg)
+    a, r = small(w, g, 1.0, X0, X0), c._readout(w, g, 1.0, X0, X0)
+    for key in ("violation", "slack", "state_slack", "cost", "X0_excess"):
+        assert a[key] == pytest.approx(r[key], rel=1e-14, abs=1e-15), key
+    for key in ("U", "x_nominal", "x_learned"):
+        np.testing.assert_array_equal(a[key], r[key])

@@ -19,11 +19,21 @@ from __future__ import annotations
 from typing import Any
 
 import casadi as ca
+import numpy as np
 from numpy.typing import NDArray
 
 from .builder import BuiltNLP
 from .solvers import Buffered
 from .solvers.compile import jit_options, sx
+from .warmstart import violation
+
+#: Largest read-out function (SX instructions) that is compiled; beyond, and without
+#: jit, numpy reads the solution (interpreted SX would be slower than numpy's vectorized
+#: calls there). gcc's time grows fast with it (its long chains of ``fmax``): the
+#: manipulator's 1 674 instructions compile in 1.6 s, the chain nx = 16, N = 10 (9 041)
+#: in 22 s and nx = 24 in 52 s (numpy reads those); nx = 48, N = 20
+#: (52 433, 1.7 MB of C) had gcc at 13.7 GB resident after 9 minutes, unfinished.
+READOUT_COMPILE_MAX = 5_000
 
 
 def residual(w: Any, g: Any, lbx: Any, ubx: Any, lbg: Any, ubg: Any) -> Any:
@@ -68,7 +78,9 @@ class Readout:
         reports (None: no such check).
     jit : bool
         Generate the function as C (:func:`~lbnmpc.mpc.solvers.compile.sx`, cached on
-        disk; interpreted on a failed build).
+        disk) when it has at most :data:`READOUT_COMPILE_MAX` instructions; otherwise
+        (or on a failed build) numpy computes the same values
+        (:attr:`compiled` tells which).
 
     Examples
     --------
@@ -110,8 +122,14 @@ class Readout:
             ca.fmin(ca.fmax(w[iu], lbx[iu]), ubx[iu]),
             traj(built.idx_xn), traj(built.idx_xl),
             (f - ca.dot(ca.DM(built.slack_weights), s)) / built.scale, out])
-        self.buf = Buffered(sx(fn, jit_options(jit)))
+        fx = sx(fn, jit_options(True)) if jit and fn.n_instructions() <= READOUT_COMPILE_MAX \
+            else None
+        #: whether the generated C reads the solution (else numpy does)
+        self.compiled = fx is not None and "External" in fx.class_name()
+        self.buf = Buffered(fx) if self.compiled else None
         self.built = built
+        self._X0 = (None if X0_H is None else (np.asarray(X0_H, float),
+                                                np.asarray(X0_h, float)))
 
     def __call__(self, w: NDArray, g: NDArray, f: float, x: NDArray, x_check: NDArray
                  ) -> dict[str, Any]:
@@ -136,6 +154,8 @@ class Readout:
             (N + 1, nx; None where the NLP has no such trajectory), ``cost`` (the
             tracking cost (10), unscaled, without the slack penalty) and ``X0_excess``.
         """
+        if self.buf is None:
+            return self._numpy(w, g, f, x, x_check)
         b, a, r = self.built, self.buf.arg, self.buf.res
         a[0][:], a[1][:] = w, g
         a[2][:], a[3][:], a[4][:], a[5][:] = b.lbx, b.ubx, b.lbg, b.ubg
@@ -149,5 +169,24 @@ class Readout:
                 "x_learned": r[5].reshape(-1, nx).copy() if self.has_xl else None,
                 "cost": float(r[6][0]), "X0_excess": float(r[7][0])}
 
+    def _numpy(self, w: NDArray, g: NDArray, f: float, x: NDArray, x_check: NDArray
+               ) -> dict[str, Any]:
+        """:meth:`__call__` by numpy (the reference: :func:`violation` and indexing)."""
+        b, nx = self.built, self.nx
+        iu = b.idx_u.ravel()
+        s, s_state = w[b.idx_s], w[b.idx_s_state]
 
-__all__ = ["Readout", "residual"]
+        def traj(idx: NDArray | None) -> NDArray | None:
+            return None if idx is None else np.concatenate([x, w[idx.ravel()]]).reshape(-1, nx)
+
+        return {"violation": violation(w, g, b),
+                "slack": max(float(s.max()), 0.0) if s.size else 0.0,
+                "state_slack": max(float(s_state.max()), 0.0) if s_state.size else 0.0,
+                "U": np.minimum(np.maximum(w[iu], b.lbx[iu]), b.ubx[iu]).reshape(self.u_shape),
+                "x_nominal": traj(b.idx_xn), "x_learned": traj(b.idx_xl),
+                "cost": (f - float(b.slack_weights @ s)) / b.scale,
+                "X0_excess": (float((self._X0[0] @ x_check - self._X0[1]).max())
+                              if self._X0 is not None else -np.inf)}
+
+
+__all__ = ["READOUT_COMPILE_MAX", "Readout", "residual"]
