@@ -125,3 +125,48 @@ def test_a_function_beyond_the_compile_cap_is_interpreted(arm_design, monkeypatc
     core = LBNMPC(arm_design, solver="sqp", jit=True).solver.function
     assert core.qpd.fn.class_name() == "SXFunction"
     assert "External" in core.lin.fn.class_name()
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler on this machine")
+def test_a_compiler_past_its_time_is_stopped_and_the_function_interpreted(monkeypatch,
+                                                                          tmp_path):
+    """gcc spent 13.7 GB and 9 minutes, unfinished, on one generated file: a compilation
+    past COMPILE_TIMEOUT_S is killed (its process group), the function stays
+    interpreted with one warning, and the failure is recorded so the next build does
+    not wait again."""
+    import casadi as ca
+
+    from lbnmpc.mpc.solvers import compile as comp
+
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    cc = tmp_path / "slow-cc"
+    cc.write_text("#!/bin/sh\nsleep 30 &\nwait\n")  # a child that outlives the driver
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setattr(comp, "COMPILE_TIMEOUT_S", 0.5)
+    x = ca.SX.sym("x")
+    fn = ca.Function("slow_to_build", [x], [ca.sin(x) * 2])
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.warns(CompileFallbackWarning, match="stopped after"):
+        out = comp.sx(fn, comp.jit_options(True))
+    assert time.perf_counter() - t0 < 10  # the child was killed too (it holds the pipes)
+    assert out.class_name() == "SXFunction" and float(out(0.5)) == pytest.approx(
+        2 * np.sin(0.5))
+    assert list(tmp_path.glob("slow_to_build_*.failed"))
+    assert not list(tmp_path.glob("*.tmp"))
+    monkeypatch.setenv("CC", "/bin/false")  # not called again: the record answers
+    with pytest.warns(CompileFallbackWarning, match="earlier build"):
+        comp.sx(fn, comp.jit_options(True))
+
+
+def test_run_bounded_caps_memory():
+    import subprocess
+    import sys
+
+    from lbnmpc.mpc.solvers.compile import run_bounded
+
+    with pytest.raises(subprocess.CalledProcessError):
+        run_bounded([sys.executable, "-c", "b = bytearray(2 ** 31)"], memory=2 ** 30)
+    run_bounded([sys.executable, "-c", "b = bytearray(2 ** 20)"], memory=2 ** 30)

@@ -20,6 +20,11 @@ import casadi as ca
 
 #: Free space the cache directory must have before a library is compiled into it.
 MIN_FREE_BYTES = 64 * 2**20
+#: Wall time and address space one compilation may take; beyond, it is stopped (its whole
+#: process group) and the function stays interpreted. gcc took 13.7 GB and 9 minutes,
+#: unfinished, on a 1.7 MB generated file (lbnmpc.mpc.readout's note).
+COMPILE_TIMEOUT_S = 180.0
+COMPILE_MEMORY_BYTES = 4 * 2**30
 
 #: Machine code per SX instruction of the generated C at -O2, measured on the core's
 #: linearization of the chain: 68 145 instructions gave a 946 KB library (nx = 32,
@@ -127,13 +132,79 @@ def compile_cached(fn: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
         cc = compiler()
         if cc is None:
             raise OSError("no C compiler found ($CC, gcc, cc)")
+        failed = lib.with_suffix(".failed")
+        if failed.exists():  # not again on every build: delete the file to retry
+            raise OSError(f"an earlier build of this function failed "
+                          f"({failed.read_text()[:120]}); {failed} records it")
         src = cache_dir() / f"{fn.name()}_{key}.c"
         src.write_bytes(code)
         tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp")
-        subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(tmp_lib), "-lm"],
-                       check=True, capture_output=True)
+        try:
+            run_bounded([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(tmp_lib), "-lm"])
+        except subprocess.TimeoutExpired as exc:
+            tmp_lib.unlink(missing_ok=True)
+            failed.write_text(f"stopped after {exc.timeout:.0f} s")
+            raise OSError(f"the compiler was stopped after {exc.timeout:.0f} s") from exc
+        except subprocess.CalledProcessError:
+            tmp_lib.unlink(missing_ok=True)
+            raise
         os.replace(tmp_lib, lib)  # atomic: concurrent builders never see a partial file
     return ca.external(fn.name(), str(lib))
+
+
+def run_bounded(cmd: list[str], timeout: float | None = None,
+                memory: int | None = None) -> None:
+    """Run ``cmd`` with at most ``timeout`` seconds (default :data:`COMPILE_TIMEOUT_S`)
+    and ``memory`` bytes of address space per process (default
+    :data:`COMPILE_MEMORY_BYTES`; POSIX ``RLIMIT_AS``, which gcc's ``cc1`` inherits).
+
+    On the timeout the whole process group is killed (the compiler driver's children
+    too) and :class:`subprocess.TimeoutExpired` raised; a non-zero exit raises
+    :class:`subprocess.CalledProcessError` (an exhausted memory cap ends so).
+
+    Parameters
+    ----------
+    cmd : list of str
+    timeout : float, optional
+    memory : int, optional
+
+    Examples
+    --------
+    >>> run_bounded(["true"])
+    >>> import subprocess
+    >>> try:
+    ...     run_bounded(["sleep", "5"], timeout=0.2)
+    ... except subprocess.TimeoutExpired:
+    ...     print("stopped")
+    stopped
+    """
+    import signal
+
+    timeout = COMPILE_TIMEOUT_S if timeout is None else timeout
+    memory = COMPILE_MEMORY_BYTES if memory is None else memory
+
+    def limit() -> None:  # in the child, before exec
+        try:
+            import resource
+
+            resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
+        except (ImportError, ValueError, OSError):
+            pass
+
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True,
+                            preexec_fn=limit if os.name == "posix" else None)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError, AttributeError):
+            proc.kill()
+        proc.communicate()
+        raise
+    if proc.returncode != 0:
+        raise subprocess.CalledProcessError(proc.returncode, cmd, out, err)
 
 
 def jit_options(jit: bool) -> dict[str, Any]:
