@@ -74,7 +74,7 @@ class Readout:
     nx : int
         The state dimension (the trajectories' rows).
     X0_H, X0_h : ndarray or None
-        The tightened first state set ``{x : H x ≤ h}`` whose excess :meth:`__call__`
+        The tightened first state set ``{x : H x ≤ h}`` whose excess the call
         reports (None: no such check).
     jit : bool
         Generate the function as C (:func:`~lbnmpc.mpc.solvers.compile.sx`, cached on
@@ -171,7 +171,7 @@ class Readout:
 
     def _numpy(self, w: NDArray, g: NDArray, f: float, x: NDArray, x_check: NDArray
                ) -> dict[str, Any]:
-        """:meth:`__call__` by numpy (the reference: :func:`violation` and indexing)."""
+        """The call by numpy (the reference: :func:`violation` and indexing)."""
         b, nx = self.built, self.nx
         iu = b.idx_u.ravel()
         s, s_state = w[b.idx_s], w[b.idx_s_state]

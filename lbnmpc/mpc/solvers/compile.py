@@ -159,8 +159,8 @@ def run_bounded(cmd: list[str], timeout: float | None = None,
     :data:`COMPILE_MEMORY_BYTES`; POSIX ``RLIMIT_AS``, which gcc's ``cc1`` inherits).
 
     On the timeout the whole process group is killed (the compiler driver's children
-    too) and :class:`subprocess.TimeoutExpired` raised; a non-zero exit raises
-    :class:`subprocess.CalledProcessError` (an exhausted memory cap ends so).
+    too) and ``subprocess.TimeoutExpired`` raised; a non-zero exit raises
+    ``subprocess.CalledProcessError`` (an exhausted memory cap ends so).
 
     Parameters
     ----------
