@@ -156,9 +156,64 @@ def test_a_compiler_past_its_time_is_stopped_and_the_function_interpreted(monkey
         2 * np.sin(0.5))
     assert list(tmp_path.glob("slow_to_build_*.failed"))
     assert not list(tmp_path.glob("*.tmp"))
-    monkeypatch.setenv("CC", "/bin/false")  # not called again: the record answers
+    t0 = time.perf_counter()  # not waited for again: the record answers
     with pytest.warns(CompileFallbackWarning, match="earlier build"):
         comp.sx(fn, comp.jit_options(True))
+    assert time.perf_counter() - t0 < 0.4
+    monkeypatch.setattr(comp, "COMPILE_TIMEOUT_S", 0.6)  # larger caps: tried again
+    with pytest.warns(CompileFallbackWarning, match="stopped after"):
+        comp.sx(fn, comp.jit_options(True))
+
+
+@pytest.mark.skipif(compiler() is None, reason="no C compiler on this machine")
+def test_a_failed_build_is_recorded_and_not_repeated(monkeypatch, tmp_path):
+    import casadi as ca
+
+    from lbnmpc.mpc.solvers import compile as comp
+
+    monkeypatch.setenv("LBNMPC_CACHE", str(tmp_path))
+    calls = tmp_path / "calls"
+    cc = tmp_path / "failing-cc"
+    cc.write_text(f"#!/bin/sh\necho x >> {calls}\necho 'virtual memory exhausted' >&2\n"
+                  f"exit 1\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    x = ca.SX.sym("x")
+    fn = ca.Function("fails_to_build", [x], [ca.cos(x)])
+    with pytest.warns(CompileFallbackWarning, match="status 1"):
+        comp.sx(fn, comp.jit_options(True))
+    rec = next(tmp_path.glob("fails_to_build_*.failed")).read_text()
+    assert "virtual memory exhausted" in rec
+    with pytest.warns(CompileFallbackWarning, match="earlier build"):
+        comp.sx(fn, comp.jit_options(True))
+    assert calls.read_text().count("x") == 1
+
+
+def test_an_interrupt_stops_the_whole_compiler_group(tmp_path):
+    # its own session does not get the terminal's Ctrl-C: run_bounded must kill it
+    import signal
+    import time
+
+    from lbnmpc.mpc.solvers.compile import run_bounded
+
+    marker = tmp_path / "still-running"
+    script = tmp_path / "cc.sh"
+    script.write_text(f"#!/bin/sh\n(sleep 2; touch {marker}) &\nwait\n")
+    script.chmod(0o755)
+
+    def interrupt(*_):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 0.3)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_bounded([str(script)], timeout=30)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    time.sleep(2.5)
+    assert not marker.exists()  # the child was killed with the group
 
 
 def test_run_bounded_caps_memory():

@@ -61,7 +61,7 @@ def eig_extremes(M: NDArray[np.float64]) -> tuple[float, float]:
     # LAPACK's dsyevd directly: the same eigenvalues (ascending) at about half of
     # eigvalsh's cost for p = 8 (its gufunc machinery is most of it there)
     w, _, info = dsyevd(M, compute_v=0, lower=1)
-    if info != 0:  # not converged (NaN entries, for one): numpy raises as before
+    if info != 0:  # not converged: numpy's eigvalsh decides (it raises or returns NaN)
         w = np.linalg.eigvalsh(M)
     return float(max(w[0], 0.0)), float(w[-1])
 

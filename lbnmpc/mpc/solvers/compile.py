@@ -132,10 +132,14 @@ def compile_cached(fn: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
         cc = compiler()
         if cc is None:
             raise OSError("no C compiler found ($CC, gcc, cc)")
+        # A failed build is recorded with the compiler and the caps it had: not tried
+        # again on every build, but again with another compiler or larger caps (or
+        # after deleting the record).
         failed = lib.with_suffix(".failed")
-        if failed.exists():  # not again on every build: delete the file to retry
+        caps = f"{cc} {COMPILE_TIMEOUT_S:g} s {COMPILE_MEMORY_BYTES} B"
+        if failed.exists() and failed.read_text().startswith(caps + ":"):
             raise OSError(f"an earlier build of this function failed "
-                          f"({failed.read_text()[:120]}); {failed} records it")
+                          f"({failed.read_text()[:160]}); {failed} records it")
         src = cache_dir() / f"{fn.name()}_{key}.c"
         src.write_bytes(code)
         tmp_lib = lib.with_suffix(f".{os.getpid()}.tmp")
@@ -143,10 +147,12 @@ def compile_cached(fn: ca.Function, flags: tuple[str, ...] = ("-O2",)) -> ca.Fun
             run_bounded([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(tmp_lib), "-lm"])
         except subprocess.TimeoutExpired as exc:
             tmp_lib.unlink(missing_ok=True)
-            failed.write_text(f"stopped after {exc.timeout:.0f} s")
+            failed.write_text(f"{caps}: stopped after {exc.timeout:.0f} s")
             raise OSError(f"the compiler was stopped after {exc.timeout:.0f} s") from exc
-        except subprocess.CalledProcessError:
+        except subprocess.CalledProcessError as exc:  # a compile error or the memory cap
             tmp_lib.unlink(missing_ok=True)
+            why = " ".join((exc.stderr or b"").decode(errors="replace").split())[-120:]
+            failed.write_text(f"{caps}: exit status {exc.returncode} {why}")
             raise
         os.replace(tmp_lib, lib)  # atomic: concurrent builders never see a partial file
     return ca.external(fn.name(), str(lib))
@@ -158,8 +164,9 @@ def run_bounded(cmd: list[str], timeout: float | None = None,
     and ``memory`` bytes of address space per process (default
     :data:`COMPILE_MEMORY_BYTES`; POSIX ``RLIMIT_AS``, which gcc's ``cc1`` inherits).
 
-    On the timeout the whole process group is killed (the compiler driver's children
-    too) and ``subprocess.TimeoutExpired`` raised; a non-zero exit raises
+    On the timeout, or any exception while waiting (Ctrl-C), the whole process group is
+    killed (the compiler driver's children too) and the exception raised
+    (``subprocess.TimeoutExpired`` for the timeout); a non-zero exit raises
     ``subprocess.CalledProcessError`` (an exhausted memory cap ends so).
 
     Parameters
@@ -182,26 +189,31 @@ def run_bounded(cmd: list[str], timeout: float | None = None,
 
     timeout = COMPILE_TIMEOUT_S if timeout is None else timeout
     memory = COMPILE_MEMORY_BYTES if memory is None else memory
+    try:  # imported here, not in the forked child (an import there can deadlock)
+        import resource
+    except ImportError:
+        resource = None
 
     def limit() -> None:  # in the child, before exec
         try:
-            import resource
-
             resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
-        except (ImportError, ValueError, OSError):
+        except (ValueError, OSError):
             pass
 
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True,
-                            preexec_fn=limit if os.name == "posix" else None)
+                            preexec_fn=limit if resource is not None else None)
     try:
         out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
+    except BaseException:  # the timeout, and Ctrl-C: its own session does not get that
         try:
             os.killpg(proc.pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError, AttributeError):
             proc.kill()
-        proc.communicate()
+        try:
+            proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
         raise
     if proc.returncode != 0:
         raise subprocess.CalledProcessError(proc.returncode, cmd, out, err)

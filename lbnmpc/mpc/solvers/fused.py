@@ -27,9 +27,11 @@ import casadi as ca
 from .buffered import Buffered
 
 #: The linearization's outputs the fused iteration takes at the current point: ``w``,
-#: ``∇_z L`` and the QP's bounds ``lbc − c, ubc − c, lbz − z, ubz − z``. Evaluating them
-#: again inside the call cost 8 of 48 µs interpreted, 1 of 21 µs compiled (manipulator).
-CURRENT = (0, 3, 4, 5, 6, 7)
+#: ``∇_z L`` and the QP's row bounds ``lbc − c, ubc − c``. Evaluating them again inside
+#: the call cost 8 of 48 µs interpreted, 1 of 21 µs compiled (manipulator); the bounds on
+#: ``z``, ``lbz − z`` and ``ubz − z``, it forms itself (the same operations as the
+#: linearization's, two copies fewer an iteration).
+CURRENT = (0, 3, 4, 5)
 
 
 def fused_iteration(core: Any, conic: Any) -> ca.Function:
@@ -37,7 +39,7 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     ``conic`` (a dense ``ca.conic``), as an MX Function.
 
     Inputs are the linearization's (``z, p, λ_c, λ_z, lbc, ubc, lbz, ubz``) and then its
-    outputs :data:`CURRENT` at ``z`` (``w``, ``∇L`` and the QP's bounds); outputs
+    outputs :data:`CURRENT` at ``z`` (``w``, ``∇L`` and the QP's row bounds); outputs
     ``z⁺, λ_a⁺, λ_z⁺``, the linearization's outputs at the new point, and last a scalar
     that is finite exactly when the QP's outputs are (their sum).
 
@@ -77,7 +79,8 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     # the linearization at z, which the caller has (outputs CURRENT of ``lin``): passed
     # in, not evaluated again (one linearization an iteration, not two)
     cur = [ca.MX.sym(f"lin_{i}", lin.nnz_out(i)) for i in CURRENT]
-    w, grad_lag, lo_c, up_c, lo_z, up_z = cur
+    w, grad_lag, lo_c, up_c = cur
+    lo_z, up_z = lbz - z, ubz - z
     # a negative (or NaN: C fmax) terminal multiplier is 0, as in _terminal_multiplier
     lt = ca.fmax(lam_c[core.i_row_term], 0) if core.i_row_term >= 0 else ca.MX(0)
     H, A = qpd(w, p, lt)
