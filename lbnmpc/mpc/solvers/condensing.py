@@ -191,37 +191,31 @@ def raise_slacks(need: tuple[Any, NDArray], z: NDArray, p: NDArray) -> NDArray:
     return z
 
 
-def gather_maps(n_w: int, n_g: int, rows: NDArray, y_bounded: NDArray,
-                iz: NDArray) -> tuple[NDArray, NDArray]:
-    """Where the condensed QP's bounds and multipliers sit in the NLP's vectors.
+def multiplier_gather(n_g: int, rows: NDArray, y_bounded: NDArray, iz: NDArray) -> NDArray:
+    """Where the condensed QP's multipliers sit in the NLP's ``[λ_g; λ_x]``.
 
-    Returns ``bound_src`` into ``[lbx; ubx; lbg; ubg]``, giving
-    ``[lbc; ubc; lbz; ubz]`` with ``lbc = [lbg[rows]; lbx[y_bounded]]``, and ``lam_src``
-    into ``[λ_g; λ_x]``, giving ``[λ_c; λ_z]`` (and, scattered, back): one ``np.take`` a
-    call instead of a concatenation each.
+    ``[λ_c; λ_z]`` is ``[λ_g; λ_x]`` taken at the returned indices (and scattered back
+    there): ``λ_c = [λ_g[rows]; λ_x[y_bounded]]``, ``λ_z = λ_x[iz]``; one ``np.take`` a
+    call instead of a concatenation.
 
     Parameters
     ----------
-    n_w, n_g : int
-        Sizes of the NLP's variables and rows.
+    n_g : int
+        The number of the NLP's rows.
     rows, y_bounded, iz : ndarray of int
         The kept rows, the bounded dependent variables and the free variables.
 
     Returns
     -------
-    bound_src, lam_src : ndarray of intp
+    ndarray of intp
 
     Examples
     --------
     >>> import numpy as np
-    >>> b, lam = gather_maps(3, 2, np.array([1]), np.array([2]), np.array([0]))
-    >>> b.tolist(), lam.tolist()
-    ([7, 2, 9, 5, 0, 3], [1, 4, 2])
+    >>> multiplier_gather(2, np.array([1]), np.array([2]), np.array([0])).tolist()
+    [1, 4, 2]
     """
-    bound_src = np.concatenate([2 * n_w + rows, y_bounded, 2 * n_w + n_g + rows,
-                                n_w + y_bounded, iz, n_w + iz])
-    lam_src = np.concatenate([rows, n_g + y_bounded, n_g + iz])
-    return bound_src.astype(np.intp), lam_src.astype(np.intp)
+    return np.concatenate([rows, n_g + y_bounded, n_g + iz]).astype(np.intp)
 
 
 def condensed_hessian(H: NDArray, Hzz: NDArray, S: NDArray, L: Any, Lt: Any,

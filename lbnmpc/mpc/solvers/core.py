@@ -6,7 +6,6 @@ the convergence and residual checks.
 from __future__ import annotations
 
 import math
-from itertools import pairwise
 from typing import Any
 
 import casadi as ca
@@ -22,7 +21,7 @@ from .condensing import (
     batched_runs,
     condensed_hessian,
     contiguous_runs,
-    gather_maps,
+    multiplier_gather,
     psd_factor,
     raise_slacks,
     row_blocks,
@@ -248,8 +247,12 @@ class GaussNewtonSQP:
         # reverse sweep through the simulation, a few rollouts' cost) and the convergence
         # test's residuals, so the test after a step needs no condensing.
         lam_c, lam_z = ca.SX.sym("lam_c", nc), ca.SX.sym("lam_z", nz)
-        lbc, ubc = ca.SX.sym("lbc", nc), ca.SX.sym("ubc", nc)
-        lbz, ubz = ca.SX.sym("lbz", nz), ca.SX.sym("ubz", nz)
+        # the NLP's own bounds in, gathered here (compiled: no numpy gather a call)
+        lbx, ubx = ca.SX.sym("lbx", n_w), ca.SX.sym("ubx", n_w)
+        lbg, ubg = ca.SX.sym("lbg", n_g), ca.SX.sym("ubg", n_g)
+        ysb, rk = y[self.sb].tolist(), rows_kept.tolist()
+        lbc, ubc = ca.vertcat(lbg[rk], lbx[ysb]), ca.vertcat(ubg[rk], ubx[ysb])
+        lbz, ubz = lbx[iz.tolist()], ubx[iz.tolist()]
         cz = ca.vertcat(lin_out[1][rows_kept.tolist()], w[y[self.sb].tolist()])
         lag = lin_out[0] + ca.dot(lam_c, cz)
         viol = ca.vertcat(lbc - cz, cz - ubc, lbz - z, z - ubz, 0)
@@ -261,17 +264,14 @@ class GaussNewtonSQP:
         # then reads as non-finite: conservative), so one float replaces four isfinite
         # tests of arrays (~2 µs each in numpy)
         fin = lin_out[0] + ca.sum1(w) + ca.sum1(lin_out[1]) + ca.sum1(grad_lag)
-        self.lin = Buffered(sx(ca.Function("nc_lin", [z, p, lam_c, lam_z, lbc, ubc, lbz, ubz], [
+        self.lin = Buffered(sx(ca.Function("nc_lin", [z, p, lam_c, lam_z, lbx, ubx, lbg, ubg], [
             w, *lin_out, grad_lag, lbc - cz, ubc - cz, lbz - z, ubz - z,
             ca.mmax(viol), ca.norm_inf(grad_lag + lam_z), fin]), fopts,
             cache_bound=condensing == "numeric"))
-        # One buffer each for the bounds and the multipliers the linearization (and the
-        # fused iteration) read, filled by one gather from the caller's vectors
-        self.bound_src, self.lam_src = gather_maps(n_w, n_g, rows_kept, y[self.sb], iz)
-        self.bound_buf, self.lam_buf = np.zeros(2 * nc + 2 * nz), np.zeros(nc + nz)
-        for i, (a, b) in enumerate(pairwise((0, nc, 2 * nc, 2 * nc + nz, 2 * (nc + nz))),
-                                   start=4):
-            self.lin.link_arg(i, self.bound_buf[a:b])
+        # One buffer for the multipliers the linearization (and the fused iteration)
+        # read, filled by one gather from the caller's vectors
+        self.lam_src = multiplier_gather(n_g, rows_kept, y[self.sb], iz)
+        self.lam_buf = np.zeros(nc + nz)
         self.lin.link_arg(2, self.lam_buf[:nc])
         self.lin.link_arg(3, self.lam_buf[nc:])
         self.jac.link_arg(0, self.lin.res[0])  # J at the simulated w, same parameters
@@ -460,9 +460,8 @@ class GaussNewtonSQP:
         w0 = vec(args["x0"], n_w)
         la[1][:] = vec(args["p"], self.n_p)
         p = la[1]
-        np.take(np.concatenate((vec(args["lbx"], n_w), vec(args["ubx"], n_w),
-                                vec(args["lbg"], n_g), vec(args["ubg"], n_g))),
-                self.bound_src, out=self.bound_buf)
+        la[4][:], la[5][:] = vec(args["lbx"], n_w), vec(args["ubx"], n_w)
+        la[6][:], la[7][:] = vec(args["lbg"], n_g), vec(args["ubg"], n_g)
         lg, lx = args.get("lam_g0"), args.get("lam_x0")
         # lam_a, lam_z are the linearization's (and the fused iteration's) input buffers
         lam_a, lam_z = la[2], la[3]

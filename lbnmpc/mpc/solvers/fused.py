@@ -38,7 +38,7 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     """The fused iteration of ``core`` (a symbolic :class:`GaussNewtonSQP`) around
     ``conic`` (a dense ``ca.conic``), as an MX Function.
 
-    Inputs are the linearization's (``z, p, λ_c, λ_z, lbc, ubc, lbz, ubz``) and then its
+    Inputs are the linearization's (``z, p, λ_c, λ_z, lbx, ubx, lbg, ubg``) and then its
     outputs :data:`CURRENT` at ``z`` (``w``, ``∇L`` and the QP's row bounds); outputs
     ``z⁺, λ_a⁺, λ_z⁺``, the linearization's outputs at the new point, and last a scalar
     that is finite exactly when the QP's outputs are (their sum).
@@ -73,9 +73,10 @@ def fused_iteration(core: Any, conic: Any) -> ca.Function:
     lin, qpd = core.lin.fn, core.qpd.fn
     z, p = ca.MX.sym("z", nz), ca.MX.sym("p", core.n_p)
     lam_c, lam_z = ca.MX.sym("lam_c", nc), ca.MX.sym("lam_z", nz)
-    lbc, ubc = ca.MX.sym("lbc", nc), ca.MX.sym("ubc", nc)
-    lbz, ubz = ca.MX.sym("lbz", nz), ca.MX.sym("ubz", nz)
-    bounds = [lbc, ubc, lbz, ubz]
+    # the NLP's bounds, as the linearization takes them
+    bounds = [ca.MX.sym(lin.name_in(i), lin.sparsity_in(i)) for i in range(4, 8)]
+    iz = [int(i) for i in core.idx_z]
+    lbz, ubz = bounds[0][iz], bounds[1][iz]
     # the linearization at z, which the caller has (outputs CURRENT of ``lin``): passed
     # in, not evaluated again (one linearization an iteration, not two)
     cur = [ca.MX.sym(f"lin_{i}", lin.nnz_out(i)) for i in CURRENT]
