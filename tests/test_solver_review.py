@@ -434,3 +434,27 @@ def test_a_large_readout_is_not_compiled(arm_design, ref, monkeypatch):
         assert a[key] == pytest.approx(r[key], rel=1e-14, abs=1e-15), key
     for key in ("U", "x_nominal", "x_learned"):
         np.testing.assert_array_equal(a[key], r[key])
+
+
+@pytest.mark.parametrize("jit", [True, False])
+def test_a_measurement_outside_the_premise_region_loses_the_guarantee(arm_design, ref, jit):
+    # The tube's premise: the true state starts in X ∩ (W's region). The read-out reports
+    # the excess (compiled or numpy); the step must name it and drop the guarantee.
+    c = LBNMPC(arm_design, reference=ref, solver="rti", soft="terminal", jit=jit)
+    H, h = c._X0_H, c._X0_h
+    inside = X0.copy()
+    assert float((H @ inside - h).max()) < 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c.step(inside, 0)
+        assert "outside X ∩ W region" not in c.last.guarantee_reason
+        i = int(np.argmax(H @ inside - h))
+        d = H[i] / np.linalg.norm(H[i])
+        t = (h[i] - H[i] @ inside) / (H[i] @ d) + 0.02 / np.linalg.norm(H[i])
+        outside = inside + t * d
+        excess = float((H @ outside - h).max())
+        assert excess > 1e-3
+        c.step(outside, 1)
+    assert not c.last.guaranteed
+    assert "outside X ∩ W region" in c.last.guarantee_reason, c.last.guarantee_reason
+    assert f"{excess:.3g}" in c.last.guarantee_reason
