@@ -317,11 +317,7 @@ class LBNMPC:
         With a previous plan, ``U`` is Lemma 1's candidate clipped to the input bounds
         and doubles as the fallback plan; without one it is the feed-forward.
         """
-        # the problem's bounds are read every call: edited in place, they must reach the
-        # start and the fallback as they reach the solver
-        b = self.built
-        lo = np.maximum(b.lbx[self._iu].reshape(self._u_shape), self._u_lo)
-        hi = np.minimum(b.ubx[self._iu].reshape(self._u_shape), self._u_hi)
+        lo, hi = self._input_box()
         if self._plan is not None:
             U, Xn, Xl, w0 = self._guess(x, xr, ur, theta, par, lo, hi)
             return w0, U, Xn, Xl
@@ -572,17 +568,19 @@ class LBNMPC:
         prev = None if self._xbar_plan is None else self._xbar_plan[1]
         return tube_starts(x, self._E if on else None, self._zero_in_E, prev, reasons)
 
-    def _clip_to_U(self, U: NDArray) -> NDArray:
-        """Clip a fallback plan into the problem's input bounds and the box hull of U.
+    def _input_box(self) -> tuple[NDArray, NDArray]:
+        """The problem's input bounds intersected with the box hull of U, (N, nu) each.
 
-        Box bounds only: for a polytopic U (no ``lb``/``ub``) the plan is clipped to the
-        problem's bounds on the inputs, not projected onto U.
+        Box bounds only: for a polytopic U (no ``lb``/``ub``) the problem's bounds on the
+        inputs. Read every call: bounds edited in place must reach the start and the
+        fallback as they reach the solver.
         """
-        # The problem's bounds are read every call: edited in place, they must reach the
-        # fallback as they reach the solver.
-        b = self.built
-        iu = self._iu
-        U = np.minimum(np.maximum(U, b.lbx[iu].reshape(self._u_shape)),
-                       b.ubx[iu].reshape(self._u_shape))
-        return np.minimum(np.maximum(U, self._u_lo), self._u_hi)
+        b, iu = self.built, self._iu
+        return (np.maximum(b.lbx[iu].reshape(self._u_shape), self._u_lo),
+                np.minimum(b.ubx[iu].reshape(self._u_shape), self._u_hi))
 
+    def _clip_to_U(self, U: NDArray) -> NDArray:
+        """Clip a fallback plan into :meth:`_input_box` (not a projection onto a
+        polytopic U)."""
+        lo, hi = self._input_box()
+        return np.minimum(np.maximum(U, lo), hi)

@@ -99,6 +99,16 @@ class Readout:
 
     def __init__(self, built: BuiltNLP, nx: int, X0_H: NDArray | None,
                  X0_h: NDArray | None, jit: bool = False) -> None:
+        self.u_shape = built.idx_u.shape
+        self.has_xn, self.has_xl = built.idx_xn is not None, built.idx_xl is not None
+        self.nx, self.built = nx, built
+        self._X0 = (None if X0_H is None else (np.asarray(X0_H, float),
+                                                np.asarray(X0_h, float)))
+        #: whether the generated C reads the solution (else numpy does)
+        self.compiled = False
+        self.buf: Buffered | None = None
+        if not jit:  # numpy reads it: no function to build
+            return
         n_w, n_g = built.n_w, int(built.lbg.size)
         w, g = ca.SX.sym("w", n_w), ca.SX.sym("g", n_g)
         lbx, ubx = ca.SX.sym("lbx", n_w), ca.SX.sym("ubx", n_w)
@@ -113,23 +123,15 @@ class Readout:
 
         out = ca.mmax(ca.mtimes(ca.DM(X0_H), xc) - ca.DM(X0_h)) if X0_H is not None \
             else ca.SX(-ca.inf)
-        self.u_shape = built.idx_u.shape
-        self.has_xn, self.has_xl = built.idx_xn is not None, built.idx_xl is not None
-        self.nx = nx
         fn = ca.Function("readout", [w, g, lbx, ubx, lbg, ubg, f, x, xc], [
             residual(w, g, lbx, ubx, lbg, ubg),
             ca.mmax(ca.vertcat(s, 0)), ca.mmax(ca.vertcat(s_state, 0)),
             ca.fmin(ca.fmax(w[iu], lbx[iu]), ubx[iu]),
             traj(built.idx_xn), traj(built.idx_xl),
             (f - ca.dot(ca.DM(built.slack_weights), s)) / built.scale, out])
-        fx = sx(fn, jit_options(True)) if jit and fn.n_instructions() <= READOUT_COMPILE_MAX \
-            else None
-        #: whether the generated C reads the solution (else numpy does)
-        self.compiled = fx is not None and "External" in fx.class_name()
+        fx = sx(fn, jit_options(True), max_instructions=READOUT_COMPILE_MAX)
+        self.compiled = "External" in fx.class_name()
         self.buf = Buffered(fx) if self.compiled else None
-        self.built = built
-        self._X0 = (None if X0_H is None else (np.asarray(X0_H, float),
-                                                np.asarray(X0_h, float)))
 
     def __call__(self, w: NDArray, g: NDArray, f: float, x: NDArray, x_check: NDArray
                  ) -> dict[str, Any]:

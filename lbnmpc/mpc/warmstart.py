@@ -79,8 +79,8 @@ class Candidate:
         par = ca.SX.sym("p", built.n_p)
         guess = ca.Function("guess", [x, Up, Xp, xr, ur, th, par, lo, hi], [
             Uc, rn, rl, start_vector(built, x, Uc, rn, rl, par)]).expand()
-        small = guess.n_instructions() <= GUESS_COMPILE_MAX
-        self.guess_buf = Buffered(sx(guess, jit_options(bool(jit) and small)))
+        self.guess_buf = Buffered(sx(guess, jit_options(bool(jit)),
+                                     max_instructions=GUESS_COMPILE_MAX))
         self.roll_buf = Buffered(roll)
         # Without a previous plan: the terminal controller's closed loop on the nominal
         # model about the centers (x_c, u_c), clipped to the input bounds.

@@ -282,16 +282,19 @@ def fits_l2(fn: ca.Function) -> bool:
     return fn.n_instructions() * CODE_BYTES_PER_INSTRUCTION <= l2_cache_bytes()
 
 
-def sx(fn: ca.Function, fopts: dict[str, Any], *, cache_bound: bool = False) -> ca.Function:
+def sx(fn: ca.Function, fopts: dict[str, Any], *, cache_bound: bool = False,
+       max_instructions: int | None = None) -> ca.Function:
     """``fn`` expanded to SX; with ``fopts`` (jit requested) generated as C, compiled and
     cached by :func:`compile_cached` (seconds once, milliseconds on later builds).
 
-    Not compiled (interpreted, the same values) beyond :data:`COMPILE_MAX_INSTRUCTIONS`,
-    and with ``cache_bound`` when its code does not fit the L2 cache (:func:`fits_l2`) —
-    for functions called between large matrix operations, which evict it."""
+    Not compiled (interpreted, the same values) beyond ``max_instructions`` (default
+    :data:`COMPILE_MAX_INSTRUCTIONS`; a caller whose function gcc handles badly, or whose
+    call is a small share of the step, gives less), and with ``cache_bound`` when its code
+    does not fit the L2 cache (:func:`fits_l2`) — for functions called between large
+    matrix operations, which evict it."""
     fx = fn.expand()
-    if not fopts or fx.n_instructions() > COMPILE_MAX_INSTRUCTIONS or (
-            cache_bound and not fits_l2(fx)):
+    cap = COMPILE_MAX_INSTRUCTIONS if max_instructions is None else max_instructions
+    if not fopts or fx.n_instructions() > cap or (cache_bound and not fits_l2(fx)):
         return fx
     flags = tuple(fopts.get("jit_options", {}).get("flags", ["-O2"]))
     try:

@@ -253,7 +253,7 @@ class GaussNewtonSQP:
         ysb, rk = y[self.sb].tolist(), rows_kept.tolist()
         lbc, ubc = ca.vertcat(lbg[rk], lbx[ysb]), ca.vertcat(ubg[rk], ubx[ysb])
         lbz, ubz = lbx[iz.tolist()], ubx[iz.tolist()]
-        cz = ca.vertcat(lin_out[1][rows_kept.tolist()], w[y[self.sb].tolist()])
+        cz = ca.vertcat(lin_out[1][rk], w[ysb])
         lag = lin_out[0] + ca.dot(lam_c, cz)
         viol = ca.vertcat(lbc - cz, cz - ubc, lbz - z, z - ubz, 0)
         # One reverse sweep, of the Lagrangian: the QP's ∇f = ∇L − A_cᵀ λ_c is recovered
