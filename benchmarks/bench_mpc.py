@@ -33,6 +33,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import sys
@@ -171,7 +172,18 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--repeats", type=int, default=None, help="runs per solver (default 5)")
     ap.add_argument("--solvers", default=None, help="comma-separated solver names")
     ap.add_argument("--out", default=summary.default_out("bench_mpc"))
+    ap.add_argument("--summary-only", action="store_true",
+                    help="recompute the summary rows of the results file --out from its "
+                         "stored measurements (nothing is timed; its date and machine kept)")
     a = ap.parse_args(argv)
+    if a.summary_only:
+        path = Path(a.out)
+        data = json.loads(path.read_text())
+        data["summary"] = summary_rows(data)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(data, indent=1, default=str) + "\n")
+        tmp.replace(path)
+        return data
     argv = sys.argv[1:] if argv is None else argv
     steps = a.steps or (100 if a.quick else 300)
     repeats = a.repeats or (2 if a.quick else 5)
@@ -278,15 +290,17 @@ def summary_rows(out: dict) -> list[dict]:
             f"< {target} ms", e["step"]["median_ms"] < target))
     fast = lb.get("rti+jit+core")
     if fast:
-        st = fast["step"]
+        st, lp = fast["step"], fast["loop"]
         ok = (st["median_ms"] <= 0.1 and st["p99_ms"] <= 3 * st["median_ms"]
               and st["first_step_ms"] <= 10 * st["median_ms"])
         rows.append(summary.row(
             "whole controller step, LBNMPC `rti` + jit + cold start by the core (issue 26)",
-            f"median {st['median_ms']:.3g} ms, p99 {st['p99_ms']:.3g} ms "
-            f"({st['p99_ms'] / st['median_ms']:.1f}× median), cold first step "
-            f"{st['first_step_ms']:.3g} ms ({st['first_step_ms'] / st['median_ms']:.1f}× "
-            f"median); closed-loop iteration (step + plant) {fast['loop']['median_ms']:.3g} ms",
+            f"median {st['median_ms']:.3g} ms, p95 {st['p95_ms']:.3g}, p99 "
+            f"{st['p99_ms']:.3g} ms ({st['p99_ms'] / st['median_ms']:.1f}× median), max "
+            f"{st['max_ms']:.3g}, cold first step {st['first_step_ms']:.3g} ms "
+            f"({st['first_step_ms'] / st['median_ms']:.1f}× median); closed-loop iteration "
+            f"(step + plant) {lp['median_ms']:.3g} ms (p95 {lp['p95_ms']:.3g}, p99 "
+            f"{lp['p99_ms']:.3g}, max {lp['max_ms']:.3g}, cold {lp['first_step_ms']:.3g})",
             "median ≤ 0.1 ms, p99 ≤ 3× median, cold ≤ 10× median", ok))
     if ip:
         st = ip["step"]
