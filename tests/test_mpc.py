@@ -12,6 +12,7 @@ import pytest
 from lbnmpc.design import Design, design
 from lbnmpc.estimator import ConcurrentLearningEstimator
 from lbnmpc.mpc import LBNMPC, OCPSpec
+from lbnmpc.mpc.warmstart import violation
 from lbnmpc.plants import chen_allgower
 from lbnmpc.reference import Reference, paper_reference
 from lbnmpc.simulation import simulate
@@ -319,18 +320,18 @@ def test_residual_check_is_nan_and_inf_safe(arm_design):
     b = c.built
     w = np.clip(np.zeros(b.n_w), b.lbx, b.ubx)
     g = np.clip(np.zeros(b.lbg.size), b.lbg, b.ubg)
-    assert c._violation(w, g) == 0.0
+    assert violation(w, g, c.built) == 0.0
     j = int(np.flatnonzero(np.isfinite(b.ubx))[0])
     w2 = w.copy()
     w2[j] = b.ubx[j] + 0.25
-    assert c._violation(w2, g) == pytest.approx(0.25)
+    assert violation(w2, g, c.built) == pytest.approx(0.25)
     for bad in (np.nan, np.inf, -np.inf):
         w3 = w.copy()
         w3[int(np.flatnonzero(~np.isfinite(b.ubx))[0])] = bad  # even on an unbounded entry
-        assert c._violation(w3, g) == np.inf
+        assert violation(w3, g, c.built) == np.inf
         g3 = g.copy()
         g3[0] = bad
-        assert c._violation(w, g3) == np.inf
+        assert violation(w, g3, c.built) == np.inf
 
 
 @pytest.mark.parametrize("soft", ["terminal", "all", False])

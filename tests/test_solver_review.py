@@ -20,6 +20,7 @@ import pytest
 
 from lbnmpc.mpc import LBNMPC
 from lbnmpc.mpc.solvers import QP_STATS_AFTER
+from lbnmpc.mpc.warmstart import violation
 from lbnmpc.reference import Reference, paper_reference
 from lbnmpc.simulation import simulate
 
@@ -243,16 +244,16 @@ def test_violation_is_nan_and_inf_safe(arm_design, ref):
     b = c.built
     w = np.clip(np.zeros(b.n_w), b.lbx, b.ubx)
     g = np.clip(np.zeros(b.lbg.size), b.lbg, b.ubg)
-    assert c._violation(w, g) == 0.0
+    assert violation(w, g, c.built) == 0.0
     for arr, i in ((w, 0), (g, 0), (g, -1)):
         for bad in (np.nan, np.inf, -np.inf):
             a = arr.copy()
             a[i] = bad
-            v = c._violation(a, g) if arr is w else c._violation(w, a)
+            v = violation(a, g, c.built) if arr is w else violation(w, a, c.built)
             assert v == np.inf, (bad, i)
     g2 = g.copy()
     g2[b.idx_g_terminal] = b.ubg[b.idx_g_terminal] + 0.25
-    assert c._violation(w, g2) == pytest.approx(0.25)
+    assert violation(w, g2, c.built) == pytest.approx(0.25)
 
 
 @pytest.mark.parametrize("nu_rows", ["T", "T+1"])
@@ -379,7 +380,7 @@ def test_readout_residual_equals_the_numpy_check_on_hostile_points(arm_design, r
             if trial % 11 == 3:
                 b.lbg[rng.integers(b.lbg.size)] = rng.choice([np.nan, -np.inf, 0.5])
             got = c._readout(w, g, 0.0, x, x)["violation"]
-            want = c._violation(w, g)
+            want = violation(w, g, c.built)
             n_inf += want == np.inf
             assert got == want or (np.isfinite(want)
                                    and abs(got - want) <= 1e-15 * max(1.0, want)), (trial, got,

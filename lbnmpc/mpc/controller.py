@@ -33,7 +33,6 @@ from .warmstart import (
     fill_function,
     fill_guess,
     tube_starts,
-    violation,
 )
 
 #: How many solves after a build or reset run with C stdout silenced (the cold start,
@@ -332,10 +331,6 @@ class LBNMPC:
         N = self.data.N
         return self._cand.guess(x, self._plan, self._xbar_plan, xr[N - 1], ur[N - 1], theta,
                                 par, lo, hi)
-
-    def _violation(self, w: NDArray, g: NDArray, b: BuiltNLP | None = None) -> float:
-        """Largest violation of the bounds and constraint rows of ``b`` (the main NLP)."""
-        return violation(w, g, self.built if b is None else b)
 
     def _candidate_violation(self, w0: NDArray, par: NDArray) -> float:
         """How far Lemma 1's candidate (the warm start ``w0``) is from being feasible
